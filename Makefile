@@ -1,0 +1,31 @@
+# Front door: `make demo` and `make test`. Every target sets itself up on a fresh clone.
+PYTHON ?= python3
+VENV   ?= .venv
+PY     := $(VENV)/bin/python
+STAMP  := $(VENV)/.installed
+
+.PHONY: setup demo test bench reproduce clean
+
+setup: $(STAMP)
+
+# Idempotent: rebuilt only when pyproject.toml changes (or the venv is missing).
+$(STAMP): pyproject.toml
+	test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --upgrade pip
+	$(PY) -m pip install --quiet -e '.[test]'
+	touch $(STAMP)
+
+demo: setup
+	$(VENV)/bin/fleet-gcs simulate scenarios/paper_sim2.toml --out runs/demo
+
+test: setup
+	$(PY) -m pytest -q
+
+bench: setup
+	$(PY) bench/run_all.py
+
+reproduce: setup
+	$(PY) tools/reproduce.py --out docs/reproduction.md
+
+clean:
+	rm -rf runs .pytest_cache

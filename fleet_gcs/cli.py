@@ -1,0 +1,146 @@
+"""`fleet-gcs`: the ground-control supervisor's command line.
+
+Exit codes: 0 success, 1 the run completed but failed a safety check (pair or obstacle
+violation), 2 bad input (arguments or scenario file: nothing ran).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+
+from .engine import simulate, with_overrides
+from .scenario import ScenarioError, load_scenario
+from .summary import summarize
+
+EXIT_OK, EXIT_UNSAFE, EXIT_BAD_INPUT = 0, 1, 2
+
+
+def _fmt(value: Any, digits: int = 3) -> str:
+    if value is None:
+        return "-"
+    if isinstance(value, float):
+        return f"{value:.{digits}f}"
+    return str(value)
+
+
+def summary_table(summary: dict[str, Any]) -> str:
+    """The scorecard as a plain-text table (what `make demo` prints)."""
+    rows = [
+        ("engine", summary["engine"]),
+        ("scenario", summary["scenario"]),
+        ("law preset", summary.get("law_preset")),
+        ("seed", summary["seed"]),
+        ("vessels", summary["vessels"]),
+        ("sim time [s]", _fmt(summary["sim_time_s"], 2)),
+        ("wall time [s]", _fmt(summary["wall_time_s"], 2)),
+        ("real-time factor", _fmt(summary["real_time_factor"], 1)),
+        ("min pair distance [m]", _fmt(summary["min_pair_distance_m"])),
+        ("pair violations [ticks]", summary["pair_violations"]),
+        ("settled pair distance [m]", _fmt(summary.get("pair_distance_settled_m"))),
+        ("min obstacle clearance [m]", _fmt(summary["min_obstacle_clearance_m"])),
+        ("obstacle violations [ticks]", summary["obstacle_violations"]),
+        ("centroid error RMS [m]", _fmt(summary["centroid_error_rms_m"])),
+        ("stalled [s]", _fmt(summary.get("stall_s"), 2)),
+    ]
+    width = max(len(k) for k, _ in rows)
+    lines = [f"{k:<{width}}  {v}" for k, v in rows]
+    lines.append("")
+    lines.append(f"{'t [s]':>7} {'target x':>9} {'target y':>9} {'σ_d':>5} {'centroid err [m]':>17} {'σ − σ_d':>9} {'settle [s]':>10}")
+    for wp in summary["waypoints"]:
+        tx, ty, sd = wp["target"]
+        lines.append(
+            f"{wp['time_s']:>7.1f} {tx:>9.1f} {ty:>9.1f} {sd:>5.1f} {wp['centroid_error_m']:>17.3f} "
+            f"{wp['sigma_error']:>9.3f} {_fmt(wp['settling_time_s'], 2):>10}"
+        )
+    return "\n".join(lines)
+
+
+def write_outputs(out_dir: Path, summary: dict[str, Any], traj: dict[str, np.ndarray], vessel_ids: Sequence[int]) -> None:
+    out_dir.mkdir(parents=True, exist_ok=True)
+    np.savez_compressed(out_dir / "trajectory.npz", vessel_ids=np.array(vessel_ids), **traj)
+    tmp = out_dir / "summary.json.tmp"
+    tmp.write_text(json.dumps(summary, indent=2, sort_keys=False) + "\n")
+    tmp.replace(out_dir / "summary.json")
+
+
+def _cmd_simulate(args: argparse.Namespace) -> int:
+    try:
+        scn = with_overrides(load_scenario(args.scenario), seed=args.seed, duration_s=args.duration)
+    except (ScenarioError, ValueError) as exc:
+        print(f"fleet-gcs: error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    out_dir = Path(args.out)
+    show = sys.stdout.isatty() and not args.quiet
+
+    def progress(t: float, wall: float) -> None:
+        rtf = t / wall if wall > 0 else 0.0
+        print(f"\r  sim {t:7.2f} / {scn.duration_s:.2f} s   {rtf:6.1f}× real time", end="", file=sys.stderr, flush=True)
+
+    traj, wall = simulate(scn, progress=progress if show else None)
+    if show:
+        print(file=sys.stderr)
+    summary = summarize(scn, traj, engine="inprocess", seed=scn.seed, wall_time_s=wall)
+    write_outputs(out_dir, summary, traj, scn.vessel_ids)
+    if args.json:
+        print(json.dumps(summary, indent=2))
+    elif not args.quiet:
+        print(summary_table(summary))
+        print(f"\nwrote {out_dir / 'summary.json'} and {out_dir / 'trajectory.npz'}")
+    unsafe = summary["pair_violations"] > 0 or summary["obstacle_violations"] > 0
+    return EXIT_UNSAFE if unsafe else EXIT_OK
+
+
+def _cmd_report(args: argparse.Namespace) -> int:
+    path = Path(args.run) / "summary.json"
+    try:
+        summary = json.loads(path.read_text())
+        text = summary_table(summary)
+    except FileNotFoundError:
+        print(f"fleet-gcs: error: {path}: no such file", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except (json.JSONDecodeError, KeyError, TypeError, ValueError) as exc:
+        print(f"fleet-gcs: error: {path}: not a summary.json written by fleet-gcs ({exc})", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    print(json.dumps(summary, indent=2) if args.json else text)
+    return EXIT_OK
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> None:  # argparse exits 2 already; keep its message short
+        self.print_usage(sys.stderr)
+        self.exit(EXIT_BAD_INPUT, f"{self.prog}: error: {message}\n")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="fleet-gcs", description="Ground-control supervisor for a USV swarm SITL.")
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    sim = sub.add_parser("simulate", help="run a scenario in one process (the reference engine)")
+    sim.add_argument("scenario", help="scenario TOML file (see scenarios/)")
+    sim.add_argument("--out", required=True, help="output folder for summary.json and trajectory.npz")
+    sim.add_argument("--seed", type=int, default=None, help="override the scenario's seed")
+    sim.add_argument("--duration", type=float, default=None, help="override the scenario's duration [s]")
+    sim.add_argument("--json", action="store_true", help="print the summary as JSON instead of a table")
+    sim.add_argument("--quiet", action="store_true", help="print nothing on success")
+    sim.set_defaults(func=_cmd_simulate)
+
+    rep = sub.add_parser("report", help="print a run's summary.json as a table")
+    rep.add_argument("run", help="run folder holding summary.json")
+    rep.add_argument("--json", action="store_true", help="print the summary as JSON")
+    rep.set_defaults(func=_cmd_report)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    return int(args.func(args))
+
+
+if __name__ == "__main__":
+    sys.exit(main())

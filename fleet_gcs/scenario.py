@@ -1,0 +1,423 @@
+"""Scenario files (TOML, read with the standard library's tomllib) and their validation.
+
+A scenario holds everything a run needs: vessels and initial states, hull, actuator limits,
+disturbances, gains, safe distances, law options, timing, orders and obstacles. The loader
+rejects unknown keys, wrong types, NaN/inf, non-positive masses or radii, r ≥ R, initial
+positions closer than R_r and times out of order; every message names the file, the key and the
+value. See ``scenarios/paper_sim2.toml`` for a commented example.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, fields
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sitl_plant.hull import ActuatorLimits, DisturbanceParams, HullError, HullParams
+from vessel_agent.obstacles import Circle, Obstacle, ObstacleError, Polygon
+from vessel_agent.orders import OrderError, Orders
+from vessel_agent.params import Gains, LawOptions, ParamError, SafeDistances
+
+
+class ScenarioError(ValueError):
+    """A scenario file that cannot be used; ``str()`` names the file, the key and the value."""
+
+
+@dataclass(frozen=True, slots=True)
+class VesselInit:
+    id: int  # also the MAVLink system id: 1…250
+    state: tuple[float, float, float, float, float, float]  # x, y, ψ, u, v, r
+
+
+@dataclass(frozen=True, slots=True)
+class Timing:
+    control_rate_hz: float
+    integration_step_s: float
+
+    @property
+    def control_period_s(self) -> float:
+        return 1.0 / self.control_rate_hz
+
+    @property
+    def substeps(self) -> int:
+        return round(self.control_period_s / self.integration_step_s)
+
+
+@dataclass(frozen=True, slots=True)
+class Scenario:
+    name: str
+    description: str
+    path: str
+    seed: int
+    duration_s: float
+    timing: Timing
+    hull: HullParams
+    limits: ActuatorLimits
+    disturbance: DisturbanceParams
+    gains: Gains
+    safe: SafeDistances
+    law_preset: str
+    options: LawOptions
+    vessels: tuple[VesselInit, ...]
+    orders: Orders
+    obstacles: tuple[Obstacle, ...]
+
+    @property
+    def vessel_ids(self) -> tuple[int, ...]:
+        return tuple(v.id for v in self.vessels)
+
+    def initial_states(self) -> np.ndarray:
+        return np.array([v.state for v in self.vessels], dtype=float)
+
+    @property
+    def ticks(self) -> int:
+        return round(self.duration_s * self.timing.control_rate_hz)
+
+
+# ----------------------------------------------------------------------------------------------
+# Typed access to the parsed TOML with errors that name file, key and value.
+
+
+class _Reader:
+    def __init__(self, path: str) -> None:
+        self.path = path
+
+    def fail(self, key: str, value: Any, problem: str) -> ScenarioError:
+        return ScenarioError(f"{self.path}: {key} = {value!r}: {problem}")
+
+    def table(self, data: dict[str, Any], key: str, *, required: bool = True) -> dict[str, Any]:
+        if key not in data:
+            if required:
+                raise ScenarioError(f"{self.path}: [{key}] is missing")
+            return {}
+        value = data[key]
+        if not isinstance(value, dict):
+            raise self.fail(key, value, "expected a table")
+        return value
+
+    def keys(self, data: dict[str, Any], prefix: str, allowed: set[str]) -> None:
+        for key in data:
+            if key not in allowed:
+                full = f"{prefix}.{key}" if prefix else key
+                raise ScenarioError(
+                    f"{self.path}: {full} = {data[key]!r}: unknown key (allowed: {', '.join(sorted(allowed))})"
+                )
+
+    def number(
+        self,
+        data: dict[str, Any],
+        key: str,
+        prefix: str,
+        *,
+        default: float | None = None,
+        positive: bool = False,
+        nonnegative: bool = False,
+    ) -> float:
+        full = f"{prefix}.{key}" if prefix else key
+        if key not in data:
+            if default is None:
+                raise ScenarioError(f"{self.path}: {full} is missing")
+            return default
+        value = data[key]
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise self.fail(full, value, "expected a number")
+        value = float(value)
+        if not math.isfinite(value):
+            raise self.fail(full, value, "must be finite (NaN and inf are not allowed)")
+        if positive and value <= 0:
+            raise self.fail(full, value, "must be > 0")
+        if nonnegative and value < 0:
+            raise self.fail(full, value, "must be >= 0")
+        return value
+
+    def integer(self, data: dict[str, Any], key: str, prefix: str, *, default: int | None = None) -> int:
+        full = f"{prefix}.{key}" if prefix else key
+        if key not in data:
+            if default is None:
+                raise ScenarioError(f"{self.path}: {full} is missing")
+            return default
+        value = data[key]
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise self.fail(full, value, "expected an integer")
+        return value
+
+    def string(self, data: dict[str, Any], key: str, prefix: str, *, default: str | None = None) -> str:
+        full = f"{prefix}.{key}" if prefix else key
+        if key not in data:
+            if default is None:
+                raise ScenarioError(f"{self.path}: {full} is missing")
+            return default
+        value = data[key]
+        if not isinstance(value, str):
+            raise self.fail(full, value, "expected a string")
+        return value
+
+    def boolean(self, data: dict[str, Any], key: str, prefix: str, *, default: bool) -> bool:
+        full = f"{prefix}.{key}" if prefix else key
+        value = data.get(key, default)
+        if not isinstance(value, bool):
+            raise self.fail(full, value, "expected true or false")
+        return value
+
+    def array_of_tables(self, data: dict[str, Any], key: str, prefix: str) -> list[dict[str, Any]]:
+        full = f"{prefix}.{key}" if prefix else key
+        value = data.get(key, [])
+        if not isinstance(value, list) or not all(isinstance(item, dict) for item in value):
+            raise self.fail(full, value, f"expected an array of tables ([[{full}]])")
+        return value
+
+    def times(self, values: list[float], key: str) -> None:
+        if values and values[0] < 0:
+            raise self.fail(key, values[0], "times must be >= 0")
+        for a, b in zip(values, values[1:]):
+            if b <= a:
+                raise self.fail(key, b, f"times out of order: {b} follows {a} (must be strictly increasing)")
+
+
+def _from_fields(cls: type, rd: _Reader, data: dict[str, Any], prefix: str, **number_kw: Any) -> Any:
+    """Build a numeric frozen dataclass from a table: unknown keys rejected, defaults kept."""
+    names = {f.name for f in fields(cls) if not f.name.startswith("_")}
+    rd.keys(data, prefix, names)
+    kwargs = {k: rd.number(data, k, prefix, **number_kw) for k in data}
+    try:
+        return cls(**kwargs)
+    except (ParamError, HullError) as exc:
+        raise ScenarioError(f"{rd.path}: [{prefix}] {exc}") from None
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    """Parse and validate a scenario file; raises :class:`ScenarioError`."""
+    path = str(path)
+    rd = _Reader(path)
+    try:
+        with open(path, "rb") as fh:
+            data = tomllib.load(fh)
+    except FileNotFoundError:
+        raise ScenarioError(f"{path}: no such file") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{path}: not valid TOML: {exc}") from None
+    except OSError as exc:
+        raise ScenarioError(f"{path}: cannot read: {exc}") from None
+    return parse_scenario(data, path=path)
+
+
+def parse_scenario(data: dict[str, Any], *, path: str = "<scenario>") -> Scenario:
+    rd = _Reader(path)
+    rd.keys(
+        data,
+        "",
+        {"scenario", "timing", "hull", "actuators", "disturbance", "gains", "safety", "law", "vessels", "orders", "obstacles"},
+    )
+
+    head = rd.table(data, "scenario")
+    rd.keys(head, "scenario", {"name", "description", "seed", "duration_s"})
+    name = rd.string(head, "name", "scenario")
+    description = rd.string(head, "description", "scenario", default="")
+    seed = rd.integer(head, "seed", "scenario")
+    if seed < 0:
+        raise rd.fail("scenario.seed", seed, "must be >= 0")
+    duration = rd.number(head, "duration_s", "scenario", positive=True)
+
+    tm = rd.table(data, "timing")
+    rd.keys(tm, "timing", {"control_rate_hz", "integration_step_s"})
+    rate = rd.number(tm, "control_rate_hz", "timing", positive=True)
+    step = rd.number(tm, "integration_step_s", "timing", positive=True)
+    period = 1.0 / rate
+    sub = round(period / step)
+    if sub < 1 or abs(sub * step - period) > 1e-9 * period:
+        raise rd.fail("timing.integration_step_s", step, f"must divide the control period 1/{rate:g} s into whole steps")
+    ticks = duration * rate
+    if abs(ticks - round(ticks)) > 1e-6:
+        raise rd.fail("scenario.duration_s", duration, f"must be a whole number of control periods (1/{rate:g} s)")
+    timing = Timing(rate, step)
+
+    hull = _from_fields(HullParams, rd, rd.table(data, "hull", required=False), "hull", positive=True)
+
+    act = rd.table(data, "actuators", required=False)
+    rd.keys(act, "actuators", {"tau_u_max", "tau_r_max"})
+    limits = ActuatorLimits(
+        tau_u_max=rd.number(act, "tau_u_max", "actuators", positive=True) if "tau_u_max" in act else None,
+        tau_r_max=rd.number(act, "tau_r_max", "actuators", positive=True) if "tau_r_max" in act else None,
+    )
+
+    dist = rd.table(data, "disturbance", required=False)
+    rd.keys(dist, "disturbance", {"enabled", "xi_u_max", "xi_v_max", "xi_r_max", "hold_s", "symmetric"})
+    dkw: dict[str, Any] = {
+        k: rd.number(dist, k, "disturbance", nonnegative=True) for k in ("xi_u_max", "xi_v_max", "xi_r_max") if k in dist
+    }
+    if "hold_s" in dist:
+        dkw["hold_s"] = rd.number(dist, "hold_s", "disturbance", positive=True)
+    disturbance = DisturbanceParams(
+        enabled=rd.boolean(dist, "enabled", "disturbance", default=True),
+        symmetric=rd.boolean(dist, "symmetric", "disturbance", default=False),
+        **dkw,
+    )
+    hold_steps = disturbance.hold_s / step
+    if abs(hold_steps - round(hold_steps)) > 1e-6:
+        raise rd.fail("disturbance.hold_s", disturbance.hold_s, f"must be a whole number of integration steps ({step:g} s)")
+
+    gtab = dict(rd.table(data, "gains", required=False))
+    if "K1" in gtab:
+        k1diag = gtab.pop("K1")
+        if not (isinstance(k1diag, list) and len(k1diag) == 3):
+            raise rd.fail("gains.K1", k1diag, "expected [k11, k22, k33]")
+        for key, val in zip(("k11", "k22", "k33"), k1diag):
+            gtab[key] = val
+    gains = _from_fields(Gains, rd, gtab, "gains")
+
+    safe = _from_fields(SafeDistances, rd, rd.table(data, "safety", required=False), "safety", positive=True)
+
+    law = rd.table(data, "law", required=False)
+    option_names = {f.name for f in fields(LawOptions)}
+    rd.keys(law, "law", {"preset"} | option_names)
+    preset = rd.string(law, "preset", "law", default="default")
+    try:
+        options = LawOptions.preset(preset)
+        overrides: dict[str, Any] = {}
+        for key in option_names & set(law):
+            value = law[key]
+            if key in ("speed_feedforward", "heading_speed_reduction"):
+                overrides[key] = rd.boolean(law, key, "law", default=False)
+            else:
+                overrides[key] = rd.string(law, key, "law")
+        options = options.with_overrides(**overrides)
+    except ParamError as exc:
+        raise ScenarioError(f"{path}: [law] {exc}") from None
+
+    vessels = _vessels(rd, data, safe)
+    orders = _orders(rd, data)
+    obstacles = _obstacles(rd, data)
+
+    return Scenario(
+        name=name,
+        description=description,
+        path=path,
+        seed=seed,
+        duration_s=duration,
+        timing=timing,
+        hull=hull,
+        limits=limits,
+        disturbance=disturbance,
+        gains=gains,
+        safe=safe,
+        law_preset=preset,
+        options=options,
+        vessels=vessels,
+        orders=orders,
+        obstacles=obstacles,
+    )
+
+
+def _vessels(rd: _Reader, data: dict[str, Any], safe: SafeDistances) -> tuple[VesselInit, ...]:
+    items = rd.array_of_tables(data, "vessels", "")
+    if not items:
+        raise ScenarioError(f"{rd.path}: [[vessels]] is missing: a scenario needs at least one vessel")
+    out: list[VesselInit] = []
+    seen: set[int] = set()
+    for k, item in enumerate(items):
+        prefix = f"vessels[{k}]"
+        rd.keys(item, prefix, {"id", "x", "y", "psi", "u", "v", "r"})
+        vid = rd.integer(item, "id", prefix)
+        if not 1 <= vid <= 250:
+            raise rd.fail(f"{prefix}.id", vid, "vessel ids are MAVLink system ids: 1…250")
+        if vid in seen:
+            raise rd.fail(f"{prefix}.id", vid, "duplicate vessel id")
+        seen.add(vid)
+        state = tuple(rd.number(item, key, prefix, default=0.0 if key in "uvr" or key == "psi" else None) for key in ("x", "y", "psi", "u", "v", "r"))
+        out.append(VesselInit(vid, state))  # type: ignore[arg-type]
+    pos = np.array([v.state[:2] for v in out])
+    for i in range(len(out)):
+        for j in range(i + 1, len(out)):
+            d = float(np.hypot(*(pos[i] - pos[j])))
+            if d <= safe.R_r:
+                raise rd.fail(
+                    f"vessels[{j}]",
+                    [float(pos[j][0]), float(pos[j][1])],
+                    f"starts {d:.2f} m from vessel {out[i].id}; initial positions must be farther apart than R_r = {safe.R_r:g} m",
+                )
+    return tuple(out)
+
+
+def _orders(rd: _Reader, data: dict[str, Any]) -> Orders:
+    od = rd.table(data, "orders")
+    rd.keys(od, "orders", {"kind", "points", "sigma"})
+    kind = rd.string(od, "kind", "orders")
+    if kind not in ("track", "waypoints"):
+        raise rd.fail("orders.kind", kind, "must be 'track' or 'waypoints'")
+    pts = rd.array_of_tables(od, "points", "orders")
+    if not pts:
+        raise ScenarioError(f"{rd.path}: [[orders.points]] is missing: orders need at least one point")
+    times, points = [], []
+    for k, item in enumerate(pts):
+        prefix = f"orders.points[{k}]"
+        rd.keys(item, prefix, {"t", "x", "y"})
+        times.append(rd.number(item, "t", prefix))
+        points.append((rd.number(item, "x", prefix), rd.number(item, "y", prefix)))
+    rd.times(times, "orders.points.t")
+    sig = rd.array_of_tables(od, "sigma", "orders")
+    if not sig:
+        raise ScenarioError(f"{rd.path}: [[orders.sigma]] is missing: orders need a sigma_d schedule")
+    st, sv = [], []
+    for k, item in enumerate(sig):
+        prefix = f"orders.sigma[{k}]"
+        rd.keys(item, prefix, {"t", "sigma_d"})
+        st.append(rd.number(item, "t", prefix))
+        sv.append(rd.number(item, "sigma_d", prefix, positive=True))
+    rd.times(st, "orders.sigma.t")
+    try:
+        return Orders(kind, tuple(times), tuple(points), tuple(st), tuple(sv))  # type: ignore[arg-type]
+    except OrderError as exc:
+        raise ScenarioError(f"{rd.path}: [orders] {exc}") from None
+
+
+def _obstacles(rd: _Reader, data: dict[str, Any]) -> tuple[Obstacle, ...]:
+    out: list[Obstacle] = []
+    ids: set[str] = set()
+    for k, item in enumerate(rd.array_of_tables(data, "obstacles", "")):
+        prefix = f"obstacles[{k}]"
+        kind = rd.string(item, "kind", prefix)
+        oid = rd.string(item, "id", prefix, default=f"obstacle-{k + 1}")
+        if oid in ids:
+            raise rd.fail(f"{prefix}.id", oid, "duplicate obstacle id")
+        ids.add(oid)
+        try:
+            if kind == "circle":
+                rd.keys(item, prefix, {"kind", "id", "x", "y", "radius", "R_o", "r_o"})
+                out.append(
+                    Circle(
+                        oid,
+                        rd.number(item, "x", prefix),
+                        rd.number(item, "y", prefix),
+                        rd.number(item, "radius", prefix, nonnegative=True),
+                        rd.number(item, "R_o", prefix, positive=True),
+                        rd.number(item, "r_o", prefix, positive=True),
+                    )
+                )
+            elif kind == "polygon":
+                rd.keys(item, prefix, {"kind", "id", "points", "R_o", "r_o", "distance", "spacing_m"})
+                raw = item.get("points")
+                if not isinstance(raw, list) or not all(
+                    isinstance(p, list) and len(p) == 2 and all(isinstance(c, (int, float)) and not isinstance(c, bool) for c in p)
+                    for p in raw
+                ):
+                    raise rd.fail(f"{prefix}.points", raw, "expected a list of [x, y] number pairs")
+                verts = tuple((float(p[0]), float(p[1])) for p in raw)
+                out.append(
+                    Polygon(
+                        oid,
+                        verts,
+                        rd.number(item, "R_o", prefix, positive=True),
+                        rd.number(item, "r_o", prefix, positive=True),
+                        distance=rd.string(item, "distance", prefix, default="exact"),  # type: ignore[arg-type]
+                        spacing_m=rd.number(item, "spacing_m", prefix, default=0.5, positive=True),
+                    )
+                )
+            else:
+                raise rd.fail(f"{prefix}.kind", kind, "must be 'circle' or 'polygon'")
+        except ObstacleError as exc:
+            raise ScenarioError(f"{rd.path}: {prefix}: {exc}") from None
+    return tuple(out)

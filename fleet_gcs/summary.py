@@ -1,0 +1,161 @@
+"""The run scorecard (``summary.json``), computed the same way for every engine.
+
+Input is a trajectory: per control tick k = 0…K (t_k = k/f_c) the state of every vessel, the
+command it computed, and the target X_h. Pair distances and obstacle clearances are evaluated at
+the control ticks (the instants the law sees).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from vessel_agent.obstacles import clearance
+
+from .scenario import Scenario
+
+STALL_SPEED = 0.2  # [m/s] centroid speed below which the swarm counts as stalled (trap 16)
+STALL_DISTANCE = 10.0  # [m] …while the centroid is farther than this from the target
+SETTLE_THRESHOLD = 2.0  # [m] centroid error that counts as settled on a waypoint
+
+
+def min_pair_distance(positions: np.ndarray) -> np.ndarray:
+    """(K,) minimum distance between any two vessels at each tick, for (K, n, 2) positions."""
+    n = positions.shape[1]
+    if n < 2:
+        return np.full(positions.shape[0], math.inf)
+    iu, ju = np.triu_indices(n, 1)
+    diff = positions[:, iu, :] - positions[:, ju, :]
+    return np.hypot(diff[..., 0], diff[..., 1]).min(axis=1)
+
+
+def obstacle_clearances(scn: Scenario, positions: np.ndarray) -> np.ndarray:
+    """(K, n, m) signed clearance of each vessel to each obstacle's true outline [m]."""
+    K, n, _ = positions.shape
+    flat = positions.reshape(-1, 2)
+    cols = [clearance(obs, flat).reshape(K, n) for obs in scn.obstacles]
+    return np.stack(cols, axis=2) if cols else np.zeros((K, n, 0))
+
+
+def _chattering_index(tau: np.ndarray, dt: float) -> float:
+    """Total variation of a command per second divided by its RMS [1/s], mean over vessels.
+
+    A smooth command that follows the manoeuvres scores O(1); a command that reverses every
+    tick scores about 2/dt.
+    """
+    tv = np.abs(np.diff(tau, axis=0)).sum(axis=0) / (dt * (tau.shape[0] - 1))
+    rms = np.sqrt(np.mean(tau * tau, axis=0))
+    return float(np.mean(np.where(rms > 0, tv / np.where(rms > 0, rms, 1.0), 0.0)))
+
+
+def settling_time(t: np.ndarray, err: np.ndarray, t0: float, t1: float, threshold: float) -> float | None:
+    """First time in [t0, t1] after which ``err`` stays below ``threshold`` until t1 (from t0)."""
+    sel = (t >= t0 - 1e-9) & (t <= t1 + 1e-9)
+    tt, ee = t[sel], err[sel]
+    if len(ee) == 0 or ee[-1] >= threshold:
+        return None
+    above = np.nonzero(ee >= threshold)[0]
+    first = 0 if len(above) == 0 else above[-1] + 1
+    return float(tt[first] - t0)
+
+
+def summarize(
+    scn: Scenario,
+    traj: dict[str, np.ndarray],
+    *,
+    engine: str,
+    seed: int,
+    wall_time_s: float,
+    extra: dict[str, Any] | None = None,
+) -> dict[str, Any]:
+    t = traj["t"]
+    state = traj["state"]
+    pos = state[:, :, :2]
+    dt = scn.timing.control_period_s
+    sim_time = float(t[-1] - t[0])
+    dmin = min_pair_distance(pos)
+    r_r = scn.safe.r_r
+
+    out: dict[str, Any] = {
+        "engine": engine,
+        "scenario": scn.name,
+        "scenario_file": scn.path,
+        "law_preset": scn.law_preset,
+        "law_options": {f: getattr(scn.options, f) for f in scn.options.__slots__},  # type: ignore[attr-defined]
+        "seed": int(seed),
+        "vessels": len(scn.vessels),
+        "control_rate_hz": scn.timing.control_rate_hz,
+        "sim_time_s": sim_time,
+        "wall_time_s": float(wall_time_s),
+        "real_time_factor": float(sim_time / wall_time_s) if wall_time_s > 0 else None,
+        "min_pair_distance_m": float(dmin.min()) if math.isfinite(dmin.min()) else None,
+        "pair_violations": int(np.count_nonzero(dmin < r_r)),
+        # The value the minimum pair distance settles at: its median over the second half of the run.
+        "pair_distance_settled_m": float(np.median(dmin[len(dmin) // 2 :])) if math.isfinite(dmin.min()) else None,
+    }
+    if scn.obstacles:
+        clr = obstacle_clearances(scn, pos)
+        r_o = np.array([o.r_o for o in scn.obstacles])
+        out["min_obstacle_clearance_m"] = float(clr.min())
+        out["obstacle_violations"] = int(np.count_nonzero((clr < r_o[None, None, :]).any(axis=(1, 2))))
+        out["min_obstacle_clearance_by_obstacle_m"] = {o.id: float(clr[:, :, j].min()) for j, o in enumerate(scn.obstacles)}
+    else:
+        out["min_obstacle_clearance_m"] = None
+        out["obstacle_violations"] = 0
+
+    centroid = pos.mean(axis=1)
+    dev = pos - centroid[:, None, :]
+    sigma = (dev * dev).sum(axis=(1, 2)) / pos.shape[1] ** 2
+    target = traj["target"]
+    cerr = np.hypot(*(centroid - target[:, :2]).T)
+
+    waypoints = []
+    leg_start = 0.0
+    for tc, tgt in scn.orders.checkpoints(sim_time):
+        k = int(round(tc / dt))
+        if k >= len(t):
+            continue
+        settle = settling_time(t, np.hypot(*(centroid - tgt[None, :2]).T), leg_start, tc, SETTLE_THRESHOLD)
+        waypoints.append(
+            {
+                "time_s": float(tc),
+                "target": [float(tgt[0]), float(tgt[1]), float(tgt[2])],
+                "centroid": [float(centroid[k, 0]), float(centroid[k, 1])],
+                "centroid_error_m": float(np.hypot(*(centroid[k] - tgt[:2]))),
+                "sigma": float(sigma[k]),
+                "sigma_error": float(sigma[k] - tgt[2]),
+                "settling_time_s": settle,
+            }
+        )
+        leg_start = tc
+    out["waypoints"] = waypoints
+    out["settle_threshold_m"] = SETTLE_THRESHOLD
+    out["centroid_error_rms_m"] = float(np.sqrt(np.mean(cerr * cerr)))
+    out["sigma_error_rms"] = float(np.sqrt(np.mean((sigma - target[:, 2]) ** 2)))
+
+    # Trap 16: a stall is a slow centroid while far from the goal (reported, not fixed).
+    cspeed = np.hypot(*np.gradient(centroid, dt, axis=0).T)
+    stalled = (cspeed < STALL_SPEED) & (cerr > STALL_DISTANCE) & (t > 2.0)
+    out["stall_s"] = float(np.count_nonzero(stalled) * dt)
+
+    tau = traj["tau"]
+    out["control"] = {
+        "tau_u_rms_n": float(np.sqrt(np.mean(tau[:, :, 0] ** 2))),
+        "tau_r_rms_nm": float(np.sqrt(np.mean(tau[:, :, 1] ** 2))),
+        "tau_u_max_abs_n": float(np.abs(tau[:, :, 0]).max()),
+        "tau_r_max_abs_nm": float(np.abs(tau[:, :, 1]).max()),
+        "chattering_u_per_s": _chattering_index(tau[:, :, 0], dt),
+        "chattering_r_per_s": _chattering_index(tau[:, :, 1], dt),
+    }
+    if "pair_clamps" in traj:
+        out["law_pair_clamp_events"] = int(traj["pair_clamps"].sum())
+        out["law_obstacle_clamp_events"] = int(traj["obstacle_clamps"].sum())
+    out["final_states"] = {
+        str(vid): dict(zip(("x", "y", "psi", "u", "v", "r"), (float(c) for c in state[-1, i])))
+        for i, vid in enumerate(scn.vessel_ids)
+    }
+    if extra:
+        out.update(extra)
+    return out

@@ -1,0 +1,323 @@
+"""The agent core: Sections 3.1–3.3 of the paper for a batch of "own" vessels.
+
+One function, :func:`control_step`, maps (every roster vessel's state, which of them are "own",
+the orders X_h and Ẋ_h, the configuration, the explicit filter state) to the surge force and yaw
+moment of each own vessel, plus the internals telemetry needs. An agent process passes one own
+vessel; the in-process engine passes all of them. Nothing here reads a clock: the control period
+``dt`` is configuration.
+
+Only numpy and the standard library are imported (pure core, thin shells).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from sitl_plant.hull import PSI, R, U, V, HullParams
+
+from .obstacles import Obstacle
+from .params import Gains, LawOptions, SafeDistances
+from .potentials import pair_gradient, ring_gradient_along
+
+
+def wrap(angle: np.ndarray | float) -> np.ndarray:
+    """Wrap to (−π, π] (Fossen's ``ssa``)."""
+    a = np.mod(np.asarray(angle, dtype=float) + math.pi, 2.0 * math.pi) - math.pi
+    return np.where(a == -math.pi, math.pi, a)
+
+
+def sat(s: np.ndarray, kappa: float) -> np.ndarray:
+    """Eq. 33: s/κ inside the boundary layer, sgn(s) outside."""
+    return np.clip(s / kappa, -1.0, 1.0)
+
+
+@dataclass(frozen=True, slots=True)
+class LawConfig:
+    """Everything the law needs besides states, orders and filter state."""
+
+    hull: HullParams  # the model the controller uses (Eqs. 34, 42)
+    gains: Gains
+    safe: SafeDistances
+    options: LawOptions
+    obstacles: tuple[Obstacle, ...]
+    dt: float  # control period [s]
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.dt) and self.dt > 0):
+            raise ValueError(f"dt must be a finite number > 0, got {self.dt!r}")
+
+
+@dataclass(slots=True)
+class FilterState:
+    """Per-own-vessel memory of the law, passed in and returned (m entries each).
+
+    ``psi_id``     the last desired heading, unwrapped (continuous) [rad]
+    ``psi_a``      ψ^α, the Eq. 22 filter's estimate of ψ_id [rad]
+    ``psi_a_dot``  ψ̇^α [rad/s]
+    ``u_d``        the last surge-speed target [m/s] (for the trap-11 feed-forward)
+    ``u_d_dot``    its filtered derivative [m/s²]
+    ``started``    False until the first tick initialises the filters
+    """
+
+    psi_id: np.ndarray
+    psi_a: np.ndarray
+    psi_a_dot: np.ndarray
+    u_d: np.ndarray
+    u_d_dot: np.ndarray
+    started: np.ndarray
+
+    @classmethod
+    def initial(cls, m: int) -> "FilterState":
+        z = np.zeros(m)
+        return cls(z.copy(), z.copy(), z.copy(), z.copy(), z.copy(), np.zeros(m, dtype=bool))
+
+    def copy(self) -> "FilterState":
+        return FilterState(*(np.array(getattr(self, f)) for f in ("psi_id", "psi_a", "psi_a_dot", "u_d", "u_d_dot", "started")))
+
+
+@dataclass(slots=True)
+class Internals:
+    """What one tick computed, for telemetry (m = own vessels)."""
+
+    e_h: np.ndarray  # (3,) X_s − X_h as this roster sees it
+    centroid: np.ndarray  # (2,)
+    sigma: float  # [m²]
+    theta: np.ndarray  # (m,) ψ − ψ_id wrapped [rad]
+    speed: np.ndarray  # (m,) V = √(u² + v²) [m/s]
+    speed_d: np.ndarray  # (m,) V_id [m/s]
+    surge_d: np.ndarray  # (m,) the surge target the law regulates [m/s]
+    psi_d: np.ndarray  # (m,) ψ_id, unwrapped [rad]
+    s1: np.ndarray  # (m,) S₁ (Eq. 25)
+    s2: np.ndarray  # (m,) S₂ (Eq. 41)
+    grad: np.ndarray  # (m, 2) φ_i, the potential gradient (Eq. 14)
+    pdot_d: np.ndarray  # (m, 2) Ṗ_id after saturation [m/s]
+    pair_clamps: np.ndarray  # (m,) pairs inside r_r + δ this tick (trap 6)
+    obstacle_clamps: np.ndarray  # (m,) obstacles inside r_o + δ this tick
+    extra: dict[str, np.ndarray] = field(default_factory=dict)
+
+
+def _filter_transition(zeta: float, omega: float, dt: float) -> np.ndarray:
+    """exp(A·dt) for A = [[0, 1], [−ω², −2ζω]], the Eq. 22 filter held over one period."""
+    a, b = omega * omega, 2.0 * zeta * omega
+    A = np.array([[0.0, 1.0], [-a, -b]])
+    s = -b / 2.0
+    q2 = s * s - a
+    if abs(q2) < 1e-12:  # critically damped: sinh(qt)/q → t
+        c, sq = 1.0, dt
+    elif q2 > 0:
+        q = math.sqrt(q2)
+        c, sq = math.cosh(q * dt), math.sinh(q * dt) / q
+    else:
+        q = math.sqrt(-q2)
+        c, sq = math.cos(q * dt), math.sin(q * dt) / q
+    return math.exp(s * dt) * ((c - s * sq) * np.eye(2) + sq * A)
+
+
+def swarm_stats(positions: np.ndarray) -> tuple[np.ndarray, float]:
+    """Eq. 2: centroid (x̄, ȳ) and σ = (1/n²) Σ ‖P_i − P̄‖² [m²]."""
+    n = positions.shape[0]
+    centroid = positions.mean(axis=0)
+    dev = positions - centroid
+    return centroid, float(np.sum(dev * dev)) / (n * n)
+
+
+def sigma_gradient_coefficient(n: int, mode: str) -> float:
+    """∂σ/∂P_i = c·(P_i − P̄). Trap 1: the exact c is 2/n²; Eq. 5 prints 2(n−1)/n³."""
+    return 2.0 / n**2 if mode == "exact" else 2.0 * (n - 1) / n**3
+
+
+def jacobian(positions: np.ndarray, mode: str = "exact") -> np.ndarray:
+    """J_s (3 × 2n) of Eq. 5, for tests and diagnostics (the law uses the closed forms)."""
+    n = positions.shape[0]
+    centroid = positions.mean(axis=0)
+    c = sigma_gradient_coefficient(n, mode)
+    J = np.zeros((3, 2 * n))
+    J[0, 0::2] = 1.0 / n
+    J[1, 1::2] = 1.0 / n
+    J[2, :] = (c * (positions - centroid)).reshape(-1)
+    return J
+
+
+def pinv_rows(positions: np.ndarray, own: np.ndarray, w: np.ndarray, mode: str, sigma_floor: float) -> np.ndarray:
+    """(J_s⁺ w)_i for own vessels, in closed form (trap 2).
+
+    The rows of J_s are orthogonal, so J_s J_sᵀ = diag(1/n, 1/n, c²n²σ) and
+    (J_s⁺ w)_i = (w₁, w₂) + w₃ (P_i − P̄) / (c n² σ), O(n). σ is floored at ``sigma_floor``
+    (damping the singularity at σ → 0).
+    """
+    n = positions.shape[0]
+    centroid, sigma = swarm_stats(positions)
+    c = sigma_gradient_coefficient(n, mode)
+    dev = positions[own] - centroid
+    return w[None, :2] + (w[2] / (c * n * n * max(sigma, sigma_floor))) * dev
+
+
+def obstacle_gradient(
+    cfg: LawConfig, p_own: np.ndarray, vel_own: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Σ_j ∂Φ_oj/∂P_i (m, 2) with the damping factor of Eq. 10–11 (trap 8), and clamp counts."""
+    grad = np.zeros_like(p_own)
+    clamps = np.zeros(p_own.shape[0], dtype=int)
+    mode = cfg.options.obstacle_damping
+    for obs in cfg.obstacles:
+        d, normal = obs.nearest(p_own)
+        # ḋ: rate of change of the distance (negative when closing); the obstacle is static.
+        d_dot = np.einsum("ij,ij->i", normal, vel_own)
+        closing = np.maximum(0.0, -d_dot)
+        if mode == "eq10":  # Eq. 10–11 carried into the gradient: 0.5 + atan(−ḋ) when closing
+            factor = 0.5 + np.arctan(closing)
+        elif mode == "one_plus":  # bounded below by 1, so receding never weakens Eq. 9 (trap 8)
+            factor = 1.0 + (2.0 / math.pi) * np.arctan(closing)
+        else:  # "eq13": the printed gradient, which drops the factor
+            factor = np.ones_like(d)
+        g, clamped = ring_gradient_along(d, normal, obs.R_o, obs.r_o)
+        grad += factor[:, None] * g
+        clamps += clamped
+    return grad, clamps
+
+
+def control_step(
+    cfg: LawConfig,
+    states: np.ndarray,
+    own: np.ndarray,
+    x_h: np.ndarray,
+    x_h_dot: np.ndarray,
+    filt: FilterState,
+) -> tuple[np.ndarray, Internals, FilterState]:
+    """One control tick for the own vessels.
+
+    ``states`` (n, 6): every roster vessel's [x, y, ψ, u, v, r] as of this tick; ``own`` (m,)
+    indices into it; ``x_h``, ``x_h_dot`` (3,): X_h and Ẋ_h. Returns τ (m, 2) = (τ_u [N],
+    τ_r [N·m]), the internals, and the filter state for the next tick (``filt`` is not modified).
+    """
+    g, opt, hull = cfg.gains, cfg.options, cfg.hull
+    states = np.asarray(states, dtype=float)
+    own = np.asarray(own, dtype=int)
+    n = states.shape[0]
+    positions = states[:, :2]
+    me = states[own]
+    psi, u, v, r = me[:, PSI], me[:, U], me[:, V], me[:, R]
+    cpsi, spsi = np.cos(psi), np.sin(psi)
+    vel_own = np.stack([u * cpsi - v * spsi, u * spsi + v * cpsi], axis=1)  # earth-frame Ṗ_i
+
+    # --- 3.1 flocking: X_s, e_h (Eqs. 2–3) ---
+    centroid, sigma = swarm_stats(positions)
+    e_h = np.array([centroid[0] - x_h[0], centroid[1] - x_h[1], sigma - x_h[2]])
+    k_diag = np.array([g.k11, g.k22, g.k33])
+
+    # --- 3.2 potentials: φ_i = ∂Φ/∂P_i (Eq. 14) ---
+    pair_grad, pair_clamps = pair_gradient(
+        positions, own, cfg.safe.R_r, cfg.safe.r_r, exact=opt.pair_gradient == "exact"
+    )
+    obs_grad, obs_clamps = obstacle_gradient(cfg, positions[own], vel_own)
+    phi = g.k1 * obs_grad + g.k2 * pair_grad
+
+    # --- 3.2.3 desired velocity Ṗ_id ---
+    if opt.feedback == "pinv":
+        # Trap 4: Ṗ_d = J_s⁺(Ẋ_h − K₁e_h) − k₃φ gives ė_h = −K₁e_h, independent of n.
+        pdot_d = pinv_rows(positions, own, x_h_dot - k_diag * e_h, opt.sigma_gradient, g.sigma_floor) - g.k3 * phi
+    else:
+        # Eq. 17 as printed: Ṗ_d = −(J_sᵀK₁e_h + k₃φ) + J_s⁺Ẋ_h.
+        c = sigma_gradient_coefficient(n, opt.sigma_gradient)
+        dev = positions[own] - centroid
+        jt_ke = np.array([g.k11 * e_h[0], g.k22 * e_h[1]])[None, :] / n + g.k33 * e_h[2] * c * dev
+        pdot_d = -(jt_ke + g.k3 * phi) + pinv_rows(positions, own, x_h_dot, opt.sigma_gradient, g.sigma_floor)
+    # Trap 12: the APF gradient is unbounded as d → r, so ‖Ṗ_id‖ is saturated at v_max.
+    speed_raw = np.hypot(pdot_d[:, 0], pdot_d[:, 1])
+    scale = np.where(speed_raw > g.v_max, g.v_max / np.maximum(speed_raw, 1e-300), 1.0)
+    pdot_d = pdot_d * scale[:, None]
+
+    # --- Eq. 20–21: V_id, χ_id, ψ_id ---
+    speed_d = np.hypot(pdot_d[:, 0], pdot_d[:, 1])
+    chi_d = np.arctan2(pdot_d[:, 1], pdot_d[:, 0])
+    speed = np.hypot(u, v)
+    moving = speed > g.hold_speed
+    if opt.sideslip == "atan2":  # trap 10: ψ_id = χ_id − atan2(v, u), β = 0 at very low speed
+        beta = np.where(moving, np.arctan2(v, u), 0.0)
+    elif opt.sideslip == "atan":  # as printed: arctan(v/u), wrong branch when going astern
+        with np.errstate(divide="ignore", invalid="ignore"):
+            beta = np.where(moving & (np.abs(u) > 1e-9), np.arctan(v / np.where(u == 0, 1.0, u)), 0.0)
+    else:
+        beta = np.zeros_like(u)
+    psi_d_raw = chi_d - beta
+    started = filt.started
+    # Unwrap onto a continuous branch (trap 10): near the last ψ_id, or near ψ on the first tick.
+    ref = np.where(started, filt.psi_id, psi)
+    psi_d = ref + wrap(psi_d_raw - ref)
+    # When V_id ≈ 0 the desired heading is undefined: hold the last one (or the current heading).
+    psi_d = np.where(speed_d > g.hold_speed, psi_d, ref)
+
+    # --- Eq. 22: second-order filter, state explicit ---
+    psi_a = np.where(started, filt.psi_a, psi_d)
+    psi_a_dot = np.where(started, filt.psi_a_dot, 0.0)
+    w2, two_zw = g.omega**2, 2.0 * g.zeta * g.omega
+    psi_a_ddot = -two_zw * psi_a_dot - w2 * (psi_a - psi_d)
+
+    # --- 3.3 yaw moment (Eqs. 25, 34) ---
+    theta = wrap(psi - psi_d)
+    s1 = (r - psi_a_dot) + g.lambda1 * theta
+    tau_r = hull.m33 * (
+        psi_a_ddot
+        + g.lambda1 * (psi_a_dot - r)
+        - ((hull.m11 - hull.m22) / hull.m33) * u * v
+        + (hull.d_r + hull.d_rr * np.abs(r)) * r / hull.m33
+        - (g.k4 + g.xi_r_max) * sat(s1, g.kappa)
+    )
+
+    # --- 3.3 surge force (Eqs. 41–42) ---
+    if opt.surge_target == "signed":
+        # Trap 17: regulate the signed surge speed u → u_d = √(V_id² − v²), so that going
+        # astern is corrected instead of reinforced.
+        surge_d = np.sqrt(np.maximum(speed_d**2 - v**2, 0.0))
+    else:
+        surge_d = speed_d
+    if opt.heading_speed_reduction:
+        # Trap 18: an underactuated hull must turn before it can obey a lateral demand.
+        surge_d = surge_d * np.maximum(np.cos(theta), 0.0)
+    s2 = (u - surge_d) if opt.surge_target == "signed" else (speed - surge_d)
+    if opt.speed_feedforward:
+        # Trap 11: feed forward m₁₁·u̇_d, estimated by a first-order filtered difference.
+        raw = np.where(started, (surge_d - filt.u_d) / cfg.dt, 0.0)
+        alpha = cfg.dt / (g.speed_ff_tau_s + cfg.dt)
+        u_d_dot = np.where(started, filt.u_d_dot + alpha * (raw - filt.u_d_dot), 0.0)
+    else:
+        u_d_dot = np.zeros_like(u)
+    tau_u = hull.m11 * (
+        -(hull.m22 / hull.m11) * v * r
+        + (hull.d_u + hull.d_uu * np.abs(u)) * u / hull.m11
+        - g.k5 * sat(s2, g.kappa)
+        + u_d_dot
+    )
+
+    # --- propagate the filter over the period with ψ_id held (exact discretisation) ---
+    Phi = _filter_transition(g.zeta, g.omega, cfg.dt)
+    err = np.stack([psi_a - psi_d, psi_a_dot])  # (2, m)
+    nxt = Phi @ err
+    new = FilterState(
+        psi_id=psi_d,
+        psi_a=nxt[0] + psi_d,
+        psi_a_dot=nxt[1],
+        u_d=surge_d,
+        u_d_dot=u_d_dot,
+        started=np.ones_like(started, dtype=bool),
+    )
+    internals = Internals(
+        e_h=e_h,
+        centroid=centroid,
+        sigma=sigma,
+        theta=theta,
+        speed=speed,
+        speed_d=speed_d,
+        surge_d=surge_d,
+        psi_d=psi_d,
+        s1=s1,
+        s2=s2,
+        grad=phi,
+        pdot_d=pdot_d,
+        pair_clamps=pair_clamps,
+        obstacle_clamps=obs_clamps,
+    )
+    return np.stack([tau_u, tau_r], axis=1), internals, new

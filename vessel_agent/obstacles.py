@@ -1,0 +1,190 @@
+"""Static obstacles: circles and polygons, with the distance to their outline (Eq. 12).
+
+A polygon's distance is either ``exact`` (to its segments, the default: trap 9) or
+``discretised`` (to points spaced along the outline, Eq. 12 as the paper does it). A circle's
+distance is measured from its outline (its ``radius``; 0 makes it the point obstacle of Eq. 9).
+Distances are signed: negative inside the obstacle.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+
+DistanceMode = Literal["exact", "discretised"]
+
+
+class ObstacleError(ValueError):
+    """An invalid obstacle definition."""
+
+
+def _finite_positive(name: str, value: float, *, allow_zero: bool = False) -> None:
+    ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+    if not ok or value < 0 or (value == 0 and not allow_zero):
+        raise ObstacleError(f"{name} must be a finite number {'>= 0' if allow_zero else '> 0'}, got {value!r}")
+
+
+def _check_band(R_o: float, r_o: float) -> None:
+    _finite_positive("R_o", R_o)
+    _finite_positive("r_o", r_o)
+    if r_o >= R_o:
+        raise ObstacleError(f"r_o must be < R_o, got r_o={r_o!r} and R_o={R_o!r}")
+
+
+@dataclass(frozen=True, slots=True)
+class Circle:
+    """A round obstacle: centre (x, y) [m], outline ``radius`` [m], safe band R_o > r_o [m]."""
+
+    id: str
+    x: float
+    y: float
+    radius: float
+    R_o: float
+    r_o: float
+
+    def __post_init__(self) -> None:
+        for name in ("x", "y"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v)):
+                raise ObstacleError(f"{name} must be a finite number, got {v!r}")
+        _finite_positive("radius", self.radius, allow_zero=True)
+        _check_band(self.R_o, self.r_o)
+
+    def nearest(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Signed distance to the outline (k,) and the outward unit normal (k, 2) at the nearest point."""
+        rel = points - np.array([self.x, self.y])
+        dist_c = np.hypot(rel[:, 0], rel[:, 1])
+        safe = np.where(dist_c > 1e-12, dist_c, 1.0)
+        normal = np.where(dist_c[:, None] > 1e-12, rel / safe[:, None], np.array([1.0, 0.0]))
+        return dist_c - self.radius, normal
+
+
+def _segments_nearest(points: np.ndarray, a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Distance (k,) from each point to the nearest of the segments a→b (m, 2), and that nearest point."""
+    ab = b - a  # (m, 2)
+    ab2 = np.einsum("ij,ij->i", ab, ab)
+    ap = points[:, None, :] - a[None, :, :]  # (k, m, 2)
+    t = np.clip(np.einsum("kmj,mj->km", ap, ab) / np.where(ab2 > 0, ab2, 1.0), 0.0, 1.0)
+    foot = a[None, :, :] + t[..., None] * ab[None, :, :]
+    diff = points[:, None, :] - foot
+    d2 = np.einsum("kmj,kmj->km", diff, diff)
+    j = np.argmin(d2, axis=1)
+    rows = np.arange(points.shape[0])
+    return np.sqrt(d2[rows, j]), foot[rows, j]
+
+
+def _inside(points: np.ndarray, verts: np.ndarray) -> np.ndarray:
+    """Even-odd point-in-polygon test for (k, 2) points."""
+    x, y = points[:, 0:1], points[:, 1:2]
+    xa, ya = verts[:, 0][None, :], verts[:, 1][None, :]
+    xb, yb = np.roll(verts[:, 0], -1)[None, :], np.roll(verts[:, 1], -1)[None, :]
+    crosses = (ya > y) != (yb > y)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        x_at = xa + (y - ya) * (xb - xa) / (yb - ya)
+    return np.count_nonzero(crosses & (x < x_at), axis=1) % 2 == 1
+
+
+def _segments_intersect(p1: np.ndarray, p2: np.ndarray, q1: np.ndarray, q2: np.ndarray) -> bool:
+    def orient(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> float:
+        return float((b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0]))
+
+    d1, d2 = orient(q1, q2, p1), orient(q1, q2, p2)
+    d3, d4 = orient(p1, p2, q1), orient(p1, p2, q2)
+    return (d1 * d2 < 0) and (d3 * d4 < 0)
+
+
+def polygon_problem(verts: np.ndarray) -> str | None:
+    """Why ``verts`` is not a simple polygon, or ``None`` if it is."""
+    if verts.ndim != 2 or verts.shape[1] != 2:
+        return f"expected a list of [x, y] points, got shape {verts.shape}"
+    if verts.shape[0] < 3:
+        return f"a polygon needs at least 3 points, got {verts.shape[0]}"
+    if not np.all(np.isfinite(verts)):
+        return "polygon points must be finite"
+    m = verts.shape[0]
+    edges = [(verts[i], verts[(i + 1) % m]) for i in range(m)]
+    for i, (a, b) in enumerate(edges):
+        if np.allclose(a, b):
+            return f"points {i} and {(i + 1) % m} coincide"
+    for i in range(m):
+        for j in range(i + 1, m):
+            if j == i + 1 or (i == 0 and j == m - 1):
+                continue
+            if _segments_intersect(*edges[i], *edges[j]):
+                return f"edges {i} and {j} intersect (the polygon is self-intersecting)"
+    area = 0.5 * float(np.sum(verts[:, 0] * np.roll(verts[:, 1], -1) - np.roll(verts[:, 0], -1) * verts[:, 1]))
+    if abs(area) < 1e-9:
+        return "polygon has zero area"
+    return None
+
+
+@dataclass(frozen=True, slots=True)
+class Polygon:
+    """An irregular obstacle outline (a simple polygon, either orientation) with its safe band."""
+
+    id: str
+    vertices: tuple[tuple[float, float], ...]
+    R_o: float
+    r_o: float
+    distance: DistanceMode = "exact"
+    spacing_m: float = 0.5  # outline point spacing for ``discretised`` (trap 9: well below r_o)
+    _verts: np.ndarray = field(init=False, repr=False, compare=False)
+    _samples: np.ndarray = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        verts = np.array(self.vertices, dtype=float)
+        problem = polygon_problem(verts)
+        if problem:
+            raise ObstacleError(problem)
+        _check_band(self.R_o, self.r_o)
+        if self.distance not in ("exact", "discretised"):
+            raise ObstacleError(f"distance must be 'exact' or 'discretised', got {self.distance!r}")
+        _finite_positive("spacing_m", self.spacing_m)
+        object.__setattr__(self, "_verts", verts)
+        samples = []
+        nxt = np.roll(verts, -1, axis=0)
+        for a, b in zip(verts, nxt):
+            k = max(1, math.ceil(float(np.hypot(*(b - a))) / self.spacing_m))
+            t = np.arange(k)[:, None] / k
+            samples.append(a + t * (b - a))
+        object.__setattr__(self, "_samples", np.vstack(samples))
+
+    @property
+    def outline_points(self) -> np.ndarray:
+        """The Eq. 12 discretisation of the outline (l, 2)."""
+        return self._samples
+
+    def nearest(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        verts = self._verts
+        if self.distance == "exact":
+            dist, foot = _segments_nearest(points, verts, np.roll(verts, -1, axis=0))
+        else:  # Eq. 12: nearest of the discretised outline points
+            diff = points[:, None, :] - self._samples[None, :, :]
+            d2 = np.einsum("kmj,kmj->km", diff, diff)
+            j = np.argmin(d2, axis=1)
+            dist, foot = np.sqrt(d2[np.arange(len(points)), j]), self._samples[j]
+        inside = _inside(points, verts)
+        rel = points - foot
+        safe = np.where(dist > 1e-12, dist, 1.0)
+        normal = np.where(dist[:, None] > 1e-12, rel / safe[:, None], 0.0)
+        normal = np.where(inside[:, None], -normal, normal)
+        return np.where(inside, -dist, dist), normal
+
+    def exact_clearance(self, points: np.ndarray) -> np.ndarray:
+        """Signed distance to the true outline, whatever ``distance`` mode the law uses."""
+        verts = self._verts
+        dist, _ = _segments_nearest(points, verts, np.roll(verts, -1, axis=0))
+        return np.where(_inside(points, verts), -dist, dist)
+
+
+Obstacle = Circle | Polygon
+
+
+def clearance(obstacle: Obstacle, points: np.ndarray) -> np.ndarray:
+    """Signed distance from each point to the obstacle's true outline [m] (for the scorecard)."""
+    if isinstance(obstacle, Polygon):
+        return obstacle.exact_clearance(points)
+    return obstacle.nearest(points)[0]
