@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from pathlib import Path
 from typing import Any, Sequence
@@ -61,11 +62,22 @@ def summary_table(summary: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def _json_safe(value: Any) -> Any:
+    """Non-finite floats become null, so summary.json is strict JSON even for a diverged run."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: _json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_json_safe(v) for v in value]
+    return value
+
+
 def write_outputs(out_dir: Path, summary: dict[str, Any], traj: dict[str, np.ndarray], vessel_ids: Sequence[int]) -> None:
     out_dir.mkdir(parents=True, exist_ok=True)
     np.savez_compressed(out_dir / "trajectory.npz", vessel_ids=np.array(vessel_ids), **traj)
     tmp = out_dir / "summary.json.tmp"
-    tmp.write_text(json.dumps(summary, indent=2, sort_keys=False) + "\n")
+    tmp.write_text(json.dumps(_json_safe(summary), indent=2, allow_nan=False) + "\n")
     tmp.replace(out_dir / "summary.json")
 
 

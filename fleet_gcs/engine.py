@@ -95,6 +95,14 @@ def simulate(scn: Scenario, *, progress: ProgressFn | None = None) -> tuple[dict
 
     wall0 = time.perf_counter()
     last_report = wall0
+    with np.errstate(all="ignore"):  # a diverging run is reported by the summary, not by warnings
+        _loop(scn, cfg, plant, own, filt, rec, K, dt, progress, wall0)
+    wall = time.perf_counter() - wall0
+    return rec, wall
+
+
+def _loop(scn, cfg, plant, own, filt, rec, K, dt, progress, wall0):  # type: ignore[no-untyped-def]
+    last_report = wall0
     for k in range(K + 1):
         t = k * dt
         state = plant.state
@@ -120,5 +128,3 @@ def simulate(scn: Scenario, *, progress: ProgressFn | None = None) -> tuple[dict
             if now - last_report >= 0.5 or k == K:
                 progress(t, now - wall0)
                 last_report = now
-    wall = time.perf_counter() - wall0
-    return rec, wall

@@ -75,11 +75,18 @@ def summarize(
     pos = state[:, :, :2]
     dt = scn.timing.control_period_s
     sim_time = float(t[-1] - t[0])
-    dmin = min_pair_distance(pos)
+    # A run that blew up (e.g. a control rate too low for the boundary layer, trap 14) is
+    # reported as diverged at the first tick with a non-finite or absurd state.
+    bad = ~np.isfinite(state).all(axis=(1, 2)) | (np.abs(np.nan_to_num(pos, nan=np.inf)) > 1e7).any(axis=(1, 2))
+    diverged_at = float(t[np.argmax(bad)]) if bad.any() else None
+    with np.errstate(invalid="ignore"):
+        dmin = min_pair_distance(pos)
+    dmin = np.where(np.isfinite(dmin), dmin, 0.0)
     r_r = scn.safe.r_r
 
     out: dict[str, Any] = {
         "engine": engine,
+        "diverged_at_s": diverged_at,
         "scenario": scn.name,
         "scenario_file": scn.path,
         "law_preset": scn.law_preset,

@@ -1,0 +1,202 @@
+"""Regenerate docs/reproduction.md: the paper's Simulations 1 and 2 under the literal, corrected and
+default laws, one-trap ablations of the default law, the control-rate sweep (trap 14) and the
+Eq. 12 discretised outlines, all with the in-process engine.
+
+    make reproduce            # or: .venv/bin/python tools/reproduce.py --out docs/reproduction.md
+
+Every number in the document comes from this script; nothing is typed by hand. The runs are
+deterministic (fixed seeds), so rerunning gives the same table.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+from pathlib import Path
+from typing import Any
+
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+from fleet_gcs.engine import simulate  # noqa: E402
+from fleet_gcs.scenario import Scenario, Timing, load_scenario  # noqa: E402
+from fleet_gcs.summary import summarize  # noqa: E402
+from vessel_agent.params import PRESETS, LawOptions  # noqa: E402
+
+SIM1 = ROOT / "scenarios" / "paper_sim1.toml"
+SIM2 = ROOT / "scenarios" / "paper_sim2.toml"
+
+PAPER = {
+    "paper_sim1": "no collisions; min neighbour distance settles near 6 m (t = 10–35 s, 50–80 s); "
+    "tracks the target with overshoot at the turns",
+    "paper_sim2": "no collisions; splits around the round obstacle and reaches (100, 100) at t = 20 s; "
+    "transits the channel near its centreline; converges on (250, 50)",
+}
+
+# One option of the default law set back to its literal value, to show what each trap is worth.
+ABLATIONS: list[tuple[str, dict[str, Any], str]] = [
+    ("sigma_gradient", {"sigma_gradient": "paper"}, "Eq. 5 gradient 2(n−1)/n³ (trap 1)"),
+    ("feedback", {"feedback": "transpose"}, "Eq. 17 through J_sᵀ (trap 4)"),
+    ("obstacle_damping=eq13", {"obstacle_damping": "eq13"}, "Eq. 13 without the damping factor (trap 8)"),
+    ("obstacle_damping=eq10", {"obstacle_damping": "eq10"}, "Eq. 10–11 factor 0.5 + atan (trap 8)"),
+    ("pair_gradient", {"pair_gradient": "exact"}, "exact gradient of Eq. 14, ×2 (trap 7)"),
+    ("sideslip", {"sideslip": "atan"}, "arctan(v/u) sideslip (trap 10)"),
+    ("surge_target", {"surge_target": "resultant"}, "Eq. 42 on the resultant speed V (trap 17)"),
+    ("speed_feedforward", {"speed_feedforward": False}, "no V̇_id feed-forward (trap 11)"),
+    ("heading_speed_reduction", {"heading_speed_reduction": False}, "no surge reduction on heading error (trap 18)"),
+]
+RATES_HZ = (10.0, 20.0, 25.0, 100.0 / 3.0, 40.0, 50.0, 100.0)
+
+
+def run(scn: Scenario) -> dict[str, Any]:
+    traj, wall = simulate(scn)
+    return summarize(scn, traj, engine="inprocess", seed=scn.seed, wall_time_s=wall)
+
+
+def with_options(scn: Scenario, preset: str, **overrides: Any) -> Scenario:
+    opts = LawOptions.preset(preset).with_overrides(**overrides)
+    return dataclasses.replace(scn, options=opts, law_preset=preset)
+
+
+def f(value: Any, digits: int = 2) -> str:
+    if value is None:
+        return "–"
+    if isinstance(value, bool):
+        return str(value)
+    if isinstance(value, int):
+        return str(value)
+    if abs(value) >= 1e4:
+        return f"{value:.3g}"
+    return f"{value:.{digits}f}"
+
+
+def waypoint_cells(s: dict[str, Any]) -> tuple[str, str, str]:
+    wps = s["waypoints"]
+    errs = " / ".join(f(w["centroid_error_m"], 1) for w in wps)
+    sig = " / ".join(f(w["sigma_error"], 2) for w in wps)
+    settle = " / ".join(f(w["settling_time_s"], 1) for w in wps)
+    return errs, sig, settle
+
+
+HEADER = (
+    "| law | min pair d [m] | pair viol. | settled pair d [m] | min obst. clr [m] | obst. viol. | "
+    "centroid err at checkpoints [m] | σ − σ_d at checkpoints | settle ≤ 2 m [s] | τ_u RMS [kN] | "
+    "τ_r RMS [MN·m] | chatter τ_r [1/s] | law clamps | stalled [s] |\n"
+    "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"
+)
+
+
+def row(label: str, s: dict[str, Any]) -> str:
+    if s.get("diverged_at_s") is not None:
+        return f"| {label} | diverged at t = {s['diverged_at_s']:.2f} s |" + " |" * 12
+    errs, sig, settle = waypoint_cells(s)
+    c = s["control"]
+    clamps = s.get("law_pair_clamp_events", 0) + s.get("law_obstacle_clamp_events", 0)
+    return (
+        f"| {label} | {f(s['min_pair_distance_m'])} | {s['pair_violations']} | {f(s['pair_distance_settled_m'])} | "
+        f"{f(s['min_obstacle_clearance_m'])} | {s['obstacle_violations']} | {errs} | {sig} | {settle} | "
+        f"{f(c['tau_u_rms_n'] / 1e3, 0)} | {f(c['tau_r_rms_nm'] / 1e6, 1)} | {f(c['chattering_r_per_s'], 1)} | "
+        f"{clamps} | {f(s['stall_s'], 1)} |"
+    )
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--out", default=str(ROOT / "docs" / "reproduction.md"))
+    args = ap.parse_args(argv)
+
+    sims = {"paper_sim1": load_scenario(SIM1), "paper_sim2": load_scenario(SIM2)}
+    lines: list[str] = []
+    w = lines.append
+    w("# Reproduction of the paper's simulations")
+    w("")
+    w("Generated by `make reproduce` (`tools/reproduce.py`) with the in-process engine "
+      "(`fleet-gcs simulate`); do not edit by hand. The runs are deterministic: rerunning gives the same numbers.")
+    w("")
+    w("Scenarios: `scenarios/paper_sim1.toml` and `scenarios/paper_sim2.toml`, the paper's gains, "
+      "disturbances as held accelerations (trap 5), 50 Hz control, RK4 at 5 ms. "
+      "Metrics are those of `summary.json`: pair distances and clearances at the control ticks; "
+      "checkpoints are t = 20, 35, 50, 65, 80 s against the target (Simulation 1) and the end of each "
+      "leg, t = 20, 40, 60 s, against that leg's waypoint (Simulation 2); σ in m² (trap 3); "
+      "'settled pair d' is the median of the per-tick minimum pair distance over the second half of the run; "
+      "'settle' is the time from the leg's start after which the centroid stays within 2 m of the checkpoint "
+      "target (– if never); 'chatter' is the total variation of τ_r per second divided by its RMS "
+      "(smooth manoeuvring is O(1), a command reversing every tick scores ≈ 2/dt = 100); "
+      "'law clamps' counts the ticks × pairs the law saw inside r + δ (trap 6).")
+    w("")
+    w("The three laws (see `vessel_agent/params.py`):")
+    w("")
+    for name, opts in PRESETS.items():
+        fields = ", ".join(f"{k} = {getattr(opts, k)}" for k in opts.__slots__)  # type: ignore[attr-defined]
+        w(f"- **{name}**: {fields}")
+    w("")
+
+    for key, scn in sims.items():
+        w(f"## {key}: {scn.description}")
+        w("")
+        w(f"What the paper reports: {PAPER[key]}.")
+        w("")
+        w(HEADER)
+        for preset in ("literal", "corrected", "default"):
+            w(row(preset, run(with_options(scn, preset))))
+        w("")
+
+    w("## One trap at a time: the default law with a single option set back to the paper's")
+    w("")
+    for key, scn in sims.items():
+        w(f"### {key}")
+        w("")
+        w(HEADER.replace("| law |", "| default law except |"))
+        w(row("(none: default)", run(scn)))
+        for _label, override, text in ABLATIONS:
+            w(row(text, run(with_options(scn, "default", **override))))
+        w("")
+
+    w("## Control rate (trap 14), Simulation 2, default law")
+    w("")
+    w("Inside the boundary layer S₁ and S₂ decay at about (k₄ + ξ_r,max)/κ ≈ k₅/κ = 40 1/s; a controller "
+      "holding its output for dt is stable only while 40·dt < 2 and smooth only while it is well below 1.")
+    w("")
+    w(HEADER.replace("| law |", "| control rate |"))
+    scn2 = sims["paper_sim2"]
+    by_rate = {}
+    for hz in RATES_HZ:
+        scn = dataclasses.replace(scn2, timing=Timing(hz, scn2.timing.integration_step_s))
+        by_rate[hz] = s = run(scn)
+        w(row(f"{hz:.4g} Hz (40·dt = {40.0 / hz:.2f})", s))
+    w("")
+    ref = by_rate[max(RATES_HZ)]["control"]["chattering_r_per_s"]
+    smooth = [
+        hz for hz, s in sorted(by_rate.items())
+        if s.get("diverged_at_s") is None and s["pair_violations"] == 0 and s["obstacle_violations"] == 0
+        and s["control"]["chattering_r_per_s"] <= 1.5 * ref
+    ]
+    if smooth:
+        w(f"Lowest rate tested that stays smooth (no violation, τ_r chatter ≤ 1.5 × the {max(RATES_HZ):g} Hz value "
+          f"of {ref:.1f} 1/s): **{smooth[0]:.4g} Hz**. The scenarios run at {scn2.timing.control_rate_hz:g} Hz.")
+    else:
+        w("No tested rate stays smooth by that criterion.")
+    w("")
+
+    w("## Obstacle outlines as discretised points (Eq. 12, trap 9), Simulation 2, default law")
+    w("")
+    w(HEADER.replace("| law |", "| outline distance |"))
+    w(row("exact distance to segments (default)", run(scn2)))
+    for spacing in (0.5, 2.0, 5.0):
+        obs = tuple(
+            dataclasses.replace(o, distance="discretised", spacing_m=spacing) if hasattr(o, "vertices") else o
+            for o in scn2.obstacles
+        )
+        w(row(f"discretised, {spacing:g} m spacing", run(dataclasses.replace(scn2, obstacles=obs))))
+    w("")
+
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    Path(args.out).write_text("\n".join(lines) + "\n")
+    print(f"wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
