@@ -22,7 +22,7 @@ test: setup
 	$(PY) -m pytest -q
 
 bench: setup
-	$(PY) bench/run_all.py
+	@$(PY) bench/run_all.py
 
 reproduce: setup
 	$(PY) tools/reproduce.py --out docs/reproduction.md

@@ -22,7 +22,7 @@ from .scenario import Scenario
 ProgressFn = Callable[[float, float], None]  # (sim time, wall time)
 
 TRAJECTORY_FIELDS = (
-    "t", "state", "tau", "target", "target_dot", "e_h", "theta", "speed", "speed_d", "surge_d",
+    "t", "state", "tau", "tau_applied", "target", "target_dot", "e_h", "theta", "speed", "speed_d", "surge_d",
     "psi_d", "s1", "s2", "grad", "pdot_d", "pair_clamps", "obstacle_clamps", "xi",
 )
 
@@ -59,7 +59,8 @@ def simulate(scn: Scenario, *, progress: ProgressFn | None = None) -> tuple[dict
 
     Every array has the tick as its first axis; per-vessel arrays have the vessel as second axis
     in scenario order. ``tau`` at tick k is the command computed from the tick-k states and held
-    over [t_k, t_k+1) (the last row is computed but not applied).
+    over [t_k, t_k+1) (the last row is computed but not applied); ``tau_applied`` is what the plant
+    applied after its actuator limits (zero in the last row).
     """
     cfg = law_config(scn)
     dt = cfg.dt
@@ -81,6 +82,7 @@ def simulate(scn: Scenario, *, progress: ProgressFn | None = None) -> tuple[dict
         "t": np.zeros(K + 1),
         "state": np.zeros((K + 1, n, 6)),
         "tau": np.zeros((K + 1, n, 2)),
+        "tau_applied": np.zeros((K + 1, n, 2)),
         "target": np.zeros((K + 1, 3)),
         "target_dot": np.zeros((K + 1, 3)),
         "e_h": np.zeros((K + 1, n, 3)),
@@ -122,6 +124,7 @@ def _loop(scn, cfg, plant, own, filt, rec, K, dt, progress, wall0):  # type: ign
             rec[name][k] = getattr(internals, name)
         if k < K:
             plant.advance(tau, dt)
+            rec["tau_applied"][k] = plant.applied_tau
             rec["xi"][k] = plant.last_xi
         if progress is not None:
             now = time.perf_counter()

@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 
 from sitl_plant.hull import ActuatorLimits, DisturbanceParams, HullError, HullParams
-from vessel_agent.obstacles import Circle, Obstacle, ObstacleError, Polygon
+from vessel_agent.obstacles import Circle, Obstacle, ObstacleError, Polygon, polygon_problem
 from vessel_agent.orders import OrderError, Orders
 from vessel_agent.params import Gains, LawOptions, ParamError, SafeDistances
 
@@ -406,6 +406,9 @@ def _obstacles(rd: _Reader, data: dict[str, Any]) -> tuple[Obstacle, ...]:
                 ):
                     raise rd.fail(f"{prefix}.points", raw, "expected a list of [x, y] number pairs")
                 verts = tuple((float(p[0]), float(p[1])) for p in raw)
+                problem = polygon_problem(np.array(verts, dtype=float))
+                if problem:
+                    raise rd.fail(f"{prefix}.points", raw, problem)
                 out.append(
                     Polygon(
                         oid,

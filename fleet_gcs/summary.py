@@ -147,7 +147,8 @@ def summarize(
     stalled = (cspeed < STALL_SPEED) & (cerr > STALL_DISTANCE) & (t > 2.0)
     out["stall_s"] = float(np.count_nonzero(stalled) * dt)
 
-    tau = traj["tau"]
+    # Control effort is what the hull received (after actuator limits), over the applied ticks.
+    tau = traj["tau_applied"][:-1] if "tau_applied" in traj else traj["tau"]
     out["control"] = {
         "tau_u_rms_n": float(np.sqrt(np.mean(tau[:, :, 0] ** 2))),
         "tau_r_rms_nm": float(np.sqrt(np.mean(tau[:, :, 1] ** 2))),

@@ -46,6 +46,7 @@ ABLATIONS: list[tuple[str, dict[str, Any], str]] = [
     ("surge_target", {"surge_target": "resultant"}, "Eq. 42 on the resultant speed V (trap 17)"),
     ("speed_feedforward", {"speed_feedforward": False}, "no V̇_id feed-forward (trap 11)"),
     ("heading_speed_reduction", {"heading_speed_reduction": False}, "no surge reduction on heading error (trap 18)"),
+    ("inside_ring", {"inside_ring": "zero"}, "no repulsion inside r, as printed (trap 6)"),
 ]
 RATES_HZ = (10.0, 20.0, 25.0, 100.0 / 3.0, 40.0, 50.0, 100.0)
 
@@ -102,6 +103,24 @@ def row(label: str, s: dict[str, Any]) -> str:
     )
 
 
+def verdict(label: str, s: dict[str, Any]) -> str:
+    """One generated sentence on a run: safe or not, checkpoints met or missed by how much."""
+    if s.get("diverged_at_s") is not None:
+        return f"**{label}**: diverged at t = {s['diverged_at_s']:.2f} s."
+    worst = max(s["waypoints"], key=lambda wp: wp["centroid_error_m"])
+    worst_sigma = max(abs(wp["sigma_error"]) for wp in s["waypoints"])
+    safety = (
+        "no pair or obstacle violation"
+        if s["pair_violations"] == 0 and s["obstacle_violations"] == 0
+        else f"{s['pair_violations']} ticks with a pair closer than r_r and {s['obstacle_violations']} inside r_o "
+        f"(closest pair {s['min_pair_distance_m']:.2f} m)"
+    )
+    return (
+        f"**{label}**: {safety}; worst checkpoint centroid error {worst['centroid_error_m']:.1f} m "
+        f"(t = {worst['time_s']:g} s), worst |σ − σ_d| {worst_sigma:.3g} m²."
+    )
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--out", default=str(ROOT / "docs" / "reproduction.md"))
@@ -139,8 +158,13 @@ def main(argv: list[str] | None = None) -> int:
         w(f"What the paper reports: {PAPER[key]}.")
         w("")
         w(HEADER)
+        results = {}
         for preset in ("literal", "corrected", "default"):
-            w(row(preset, run(with_options(scn, preset))))
+            results[preset] = run(with_options(scn, preset))
+            w(row(preset, results[preset]))
+        w("")
+        for preset, s in results.items():
+            w(f"- {verdict(preset, s)}")
         w("")
 
     w("## One trap at a time: the default law with a single option set back to the paper's")
@@ -190,6 +214,31 @@ def main(argv: list[str] | None = None) -> int:
             for o in scn2.obstacles
         )
         w(row(f"discretised, {spacing:g} m spacing", run(dataclasses.replace(scn2, obstacles=obs))))
+    w("")
+
+    w("## Disturbance model (trap 5), Simulation 2, default law")
+    w("")
+    w(HEADER.replace("| law |", "| disturbance |"))
+    dist = scn2.disturbance
+    step = scn2.timing.integration_step_s
+    for label, dp in (
+        ("uniform [0, max), held 1 s (default)", dist),
+        (f"uniform [0, max), redrawn every {step * 1e3:g} ms integration step", dataclasses.replace(dist, hold_s=step)),
+        ("uniform [−max, max), held 1 s (zero mean)", dataclasses.replace(dist, symmetric=True)),
+        ("none", dataclasses.replace(dist, enabled=False)),
+    ):
+        w(row(label, run(dataclasses.replace(scn2, disturbance=dp))))
+    w("")
+
+    real = load_scenario(ROOT / "scenarios" / "realistic_sim2.toml")
+    w("## Realistic actuators (trap 13): `scenarios/realistic_sim2.toml`, not in the paper")
+    w("")
+    w(f"{real.description} |τ_u| ≤ {real.limits.tau_u_max / 1e3:g} kN, |τ_r| ≤ {real.limits.tau_r_max / 1e6:g} MN·m, "
+      f"ξ_r,max = {real.disturbance.xi_r_max:g} rad/s², v_max = {real.gains.v_max:g} m/s; the paper's gains and timing.")
+    w("")
+    w(HEADER)
+    for preset in ("literal", "corrected", "default"):
+        w(row(preset, run(with_options(real, preset))))
     w("")
 
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)

@@ -141,15 +141,22 @@ def jacobian(positions: np.ndarray, mode: str = "exact") -> np.ndarray:
     return J
 
 
-def pinv_rows(positions: np.ndarray, own: np.ndarray, w: np.ndarray, mode: str, sigma_floor: float) -> np.ndarray:
+def pinv_rows(
+    positions: np.ndarray,
+    own: np.ndarray,
+    w: np.ndarray,
+    mode: str,
+    sigma_floor: float,
+    stats: tuple[np.ndarray, float] | None = None,
+) -> np.ndarray:
     """(J_s⁺ w)_i for own vessels, in closed form (trap 2).
 
     The rows of J_s are orthogonal, so J_s J_sᵀ = diag(1/n, 1/n, c²n²σ) and
     (J_s⁺ w)_i = (w₁, w₂) + w₃ (P_i − P̄) / (c n² σ), O(n). σ is floored at ``sigma_floor``
-    (damping the singularity at σ → 0).
+    (damping the singularity at σ → 0). ``stats``: (centroid, σ) if the caller has them.
     """
     n = positions.shape[0]
-    centroid, sigma = swarm_stats(positions)
+    centroid, sigma = stats if stats is not None else swarm_stats(positions)
     c = sigma_gradient_coefficient(n, mode)
     dev = positions[own] - centroid
     return w[None, :2] + (w[2] / (c * n * n * max(sigma, sigma_floor))) * dev
@@ -173,7 +180,7 @@ def obstacle_gradient(
             factor = 1.0 + (2.0 / math.pi) * np.arctan(closing)
         else:  # "eq13": the printed gradient, which drops the factor
             factor = np.ones_like(d)
-        g, clamped = ring_gradient_along(d, normal, obs.R_o, obs.r_o)
+        g, clamped = ring_gradient_along(d, normal, obs.R_o, obs.r_o, clamp=cfg.options.inside_ring == "clamp")
         grad += factor[:, None] * g
         clamps += clamped
     return grad, clamps
@@ -210,7 +217,7 @@ def control_step(
 
     # --- 3.2 potentials: φ_i = ∂Φ/∂P_i (Eq. 14) ---
     pair_grad, pair_clamps = pair_gradient(
-        positions, own, cfg.safe.R_r, cfg.safe.r_r, exact=opt.pair_gradient == "exact"
+        positions, own, cfg.safe.R_r, cfg.safe.r_r, exact=opt.pair_gradient == "exact", clamp=opt.inside_ring == "clamp"
     )
     obs_grad, obs_clamps = obstacle_gradient(cfg, positions[own], vel_own)
     phi = g.k1 * obs_grad + g.k2 * pair_grad
@@ -218,13 +225,17 @@ def control_step(
     # --- 3.2.3 desired velocity Ṗ_id ---
     if opt.feedback == "pinv":
         # Trap 4: Ṗ_d = J_s⁺(Ẋ_h − K₁e_h) − k₃φ gives ė_h = −K₁e_h, independent of n.
-        pdot_d = pinv_rows(positions, own, x_h_dot - k_diag * e_h, opt.sigma_gradient, g.sigma_floor) - g.k3 * phi
+        pdot_d = pinv_rows(
+            positions, own, x_h_dot - k_diag * e_h, opt.sigma_gradient, g.sigma_floor, (centroid, sigma)
+        ) - g.k3 * phi
     else:
         # Eq. 17 as printed: Ṗ_d = −(J_sᵀK₁e_h + k₃φ) + J_s⁺Ẋ_h.
         c = sigma_gradient_coefficient(n, opt.sigma_gradient)
         dev = positions[own] - centroid
         jt_ke = np.array([g.k11 * e_h[0], g.k22 * e_h[1]])[None, :] / n + g.k33 * e_h[2] * c * dev
-        pdot_d = -(jt_ke + g.k3 * phi) + pinv_rows(positions, own, x_h_dot, opt.sigma_gradient, g.sigma_floor)
+        pdot_d = -(jt_ke + g.k3 * phi) + pinv_rows(
+            positions, own, x_h_dot, opt.sigma_gradient, g.sigma_floor, (centroid, sigma)
+        )
     # Trap 12: the APF gradient is unbounded as d → r, so ‖Ṗ_id‖ is saturated at v_max.
     speed_raw = np.hypot(pdot_d[:, 0], pdot_d[:, 1])
     scale = np.where(speed_raw > g.v_max, g.v_max / np.maximum(speed_raw, 1e-300), 1.0)

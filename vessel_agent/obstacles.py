@@ -76,11 +76,13 @@ def _segments_nearest(points: np.ndarray, a: np.ndarray, b: np.ndarray) -> tuple
     return np.sqrt(d2[rows, j]), foot[rows, j]
 
 
-def _inside(points: np.ndarray, verts: np.ndarray) -> np.ndarray:
-    """Even-odd point-in-polygon test for (k, 2) points."""
+def _inside(points: np.ndarray, verts: np.ndarray, nxt: np.ndarray | None = None) -> np.ndarray:
+    """Even-odd point-in-polygon test for (k, 2) points (``nxt``: the vertices rolled by one)."""
+    if nxt is None:
+        nxt = np.roll(verts, -1, axis=0)
     x, y = points[:, 0:1], points[:, 1:2]
     xa, ya = verts[:, 0][None, :], verts[:, 1][None, :]
-    xb, yb = np.roll(verts[:, 0], -1)[None, :], np.roll(verts[:, 1], -1)[None, :]
+    xb, yb = nxt[:, 0][None, :], nxt[:, 1][None, :]
     crosses = (ya > y) != (yb > y)
     with np.errstate(divide="ignore", invalid="ignore"):
         x_at = xa + (y - ya) * (xb - xa) / (yb - ya)
@@ -132,6 +134,7 @@ class Polygon:
     distance: DistanceMode = "exact"
     spacing_m: float = 0.5  # outline point spacing for ``discretised`` (trap 9: well below r_o)
     _verts: np.ndarray = field(init=False, repr=False, compare=False)
+    _next: np.ndarray = field(init=False, repr=False, compare=False)
     _samples: np.ndarray = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -144,6 +147,7 @@ class Polygon:
             raise ObstacleError(f"distance must be 'exact' or 'discretised', got {self.distance!r}")
         _finite_positive("spacing_m", self.spacing_m)
         object.__setattr__(self, "_verts", verts)
+        object.__setattr__(self, "_next", np.roll(verts, -1, axis=0))
         samples = []
         nxt = np.roll(verts, -1, axis=0)
         for a, b in zip(verts, nxt):
@@ -160,13 +164,13 @@ class Polygon:
     def nearest(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         verts = self._verts
         if self.distance == "exact":
-            dist, foot = _segments_nearest(points, verts, np.roll(verts, -1, axis=0))
+            dist, foot = _segments_nearest(points, verts, self._next)
         else:  # Eq. 12: nearest of the discretised outline points
             diff = points[:, None, :] - self._samples[None, :, :]
             d2 = np.einsum("kmj,kmj->km", diff, diff)
             j = np.argmin(d2, axis=1)
             dist, foot = np.sqrt(d2[np.arange(len(points)), j]), self._samples[j]
-        inside = _inside(points, verts)
+        inside = _inside(points, verts, self._next)
         rel = points - foot
         safe = np.where(dist > 1e-12, dist, 1.0)
         normal = np.where(dist[:, None] > 1e-12, rel / safe[:, None], 0.0)
@@ -175,9 +179,8 @@ class Polygon:
 
     def exact_clearance(self, points: np.ndarray) -> np.ndarray:
         """Signed distance to the true outline, whatever ``distance`` mode the law uses."""
-        verts = self._verts
-        dist, _ = _segments_nearest(points, verts, np.roll(verts, -1, axis=0))
-        return np.where(_inside(points, verts), -dist, dist)
+        dist, _ = _segments_nearest(points, self._verts, self._next)
+        return np.where(_inside(points, self._verts, self._next), -dist, dist)
 
 
 Obstacle = Circle | Polygon

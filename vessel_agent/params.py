@@ -4,7 +4,8 @@ Every place where the paper cannot be followed literally (``shared/notes/paper-t
 field of :class:`LawOptions`; the presets name three consistent sets:
 
 ``literal``    the equations as printed (Eq. 5 gradient, Eq. 13 without damping factor, Eq. 17
-               through J_sᵀ, Eq. 42 on the resultant speed without feed-forward, arctan sideslip).
+               through J_sᵀ, Eq. 42 on the resultant speed without feed-forward, arctan sideslip,
+               no repulsion at all inside r).
 ``corrected``  the printed law with its mathematical slips fixed (exact ∇σ, damping factor in the
                obstacle gradient, signed surge target, atan2 sideslip) but still Eq. 17's J_sᵀ.
 ``default``    ``corrected`` plus J_s⁺ feedback (trap 4), V̇ feed-forward (trap 11) and surge
@@ -24,6 +25,7 @@ ObstacleDamping = Literal["one_plus", "eq10", "eq13"]
 PairGradient = Literal["per_pair", "exact"]
 Sideslip = Literal["atan2", "atan", "none"]
 SurgeTarget = Literal["signed", "resultant"]
+InsideRing = Literal["clamp", "zero"]
 
 _CHOICES: dict[str, tuple[str, ...]] = {
     "sigma_gradient": ("exact", "paper"),
@@ -32,6 +34,7 @@ _CHOICES: dict[str, tuple[str, ...]] = {
     "pair_gradient": ("per_pair", "exact"),
     "sideslip": ("atan2", "atan", "none"),
     "surge_target": ("signed", "resultant"),
+    "inside_ring": ("clamp", "zero"),
 }
 
 
@@ -103,6 +106,7 @@ class LawOptions:
     surge_target: SurgeTarget = "signed"  # trap 17
     speed_feedforward: bool = True  # trap 11
     heading_speed_reduction: bool = True  # trap 18
+    inside_ring: InsideRing = "clamp"  # trap 6: repel at r + δ inside r, or Φ = 0 as printed
 
     def __post_init__(self) -> None:
         for name, allowed in _CHOICES.items():
@@ -142,5 +146,6 @@ PRESETS: dict[str, LawOptions] = {
         surge_target="resultant",
         speed_feedforward=False,
         heading_speed_reduction=False,
+        inside_ring="zero",
     ),
 }

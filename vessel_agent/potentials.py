@@ -25,7 +25,7 @@ def ring_value(d: np.ndarray, R: float, r: float) -> np.ndarray:
     return np.where((d > r) & (d < R), ratio * ratio, 0.0)
 
 
-def ring_coefficient(d: np.ndarray, R: float, r: float) -> tuple[np.ndarray, np.ndarray]:
+def ring_coefficient(d: np.ndarray, R: float, r: float, *, clamp: bool = True) -> tuple[np.ndarray, np.ndarray]:
     """(|∇Φ| signed, clamped): ∇Φ = value · unit(P − O) at the clamped distance d_c.
 
     The value is 4(R² − r²)(d_c² − R²)/(d_c² − r²)³ · d_c, negative inside the ring and zero for
@@ -35,17 +35,21 @@ def ring_coefficient(d: np.ndarray, R: float, r: float) -> tuple[np.ndarray, np.
     d_c = np.where(active, np.maximum(d, r + CLAMP_FRACTION * (R - r)), R)
     d2 = d_c * d_c
     coef = 4.0 * (R * R - r * r) * (d2 - R * R) / (d2 - r * r) ** 3
+    if not clamp:
+        active = active & (d > r)
     return np.where(active, coef, 0.0) * d_c, (d <= r + CLAMP_FRACTION * (R - r))
 
 
-def ring_gradient_along(d: np.ndarray, unit: np.ndarray, R: float, r: float) -> tuple[np.ndarray, np.ndarray]:
+def ring_gradient_along(
+    d: np.ndarray, unit: np.ndarray, R: float, r: float, *, clamp: bool = True
+) -> tuple[np.ndarray, np.ndarray]:
     """∇Φ (k, 2) given distances (k,) and the unit vectors (k, 2) from O to P; and the clamp flags."""
-    mag, clamped = ring_coefficient(d, R, r)
+    mag, clamped = ring_coefficient(d, R, r, clamp=clamp)
     return mag[:, None] * unit, clamped
 
 
 def pair_gradient(
-    positions: np.ndarray, own: np.ndarray, R_r: float, r_r: float, *, exact: bool
+    positions: np.ndarray, own: np.ndarray, R_r: float, r_r: float, *, exact: bool, clamp: bool = True
 ) -> tuple[np.ndarray, np.ndarray]:
     """∂(Σ_j Φ_rj)/∂P_i for each own vessel i (m, 2), and the number of clamped pairs per vessel.
 
@@ -60,7 +64,7 @@ def pair_gradient(
     d = np.where(self_mask, np.inf, d)
     with np.errstate(divide="ignore", invalid="ignore"):
         unit = np.where((d > 0)[..., None] & np.isfinite(d)[..., None], diff / d[..., None], 0.0)
-    mag, clamped = ring_coefficient(d, R_r, r_r)
+    mag, clamped = ring_coefficient(d, R_r, r_r, clamp=clamp)
     mag = np.where(np.isfinite(d), mag, 0.0)
     grad = np.einsum("mn,mnj->mj", mag, unit)
     if exact:

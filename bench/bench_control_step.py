@@ -1,0 +1,264 @@
+"""Cost of the control law (vessel_agent.law.control_step) against the swarm size n.
+
+Two measurements per n, on a synthetic swarm with the gains, hull and obstacles of
+scenarios/paper_sim2.toml:
+
+* ``single``:  one vessel's step (``own = [i]``), what one agent process runs each tick;
+* ``batched``: all vessels at once (``own = all n``), what the in-process engine runs, reported
+  per vessel (call time / n).
+
+Every (n, mode) point is calibrated to at least ``--min-time`` seconds per round; the rounds are
+interleaved across points (round 1 of every point, then round 2, ...) so slow phases of a noisy
+machine hit all points alike. Ratios and exponents are computed from numbers of this one run.
+
+Usage: .venv/bin/python bench/bench_control_step.py [--full] [--min-time S] [--rounds K]
+Prints one JSON document to stdout.
+"""
+
+from __future__ import annotations
+
+import argparse
+import cProfile
+import io
+import json
+import math
+import pstats
+import sys
+from typing import Any
+
+import numpy as np
+
+import _util
+
+_util.ensure_project_importable()
+
+from fleet_gcs.engine import law_config  # noqa: E402
+from fleet_gcs.scenario import load_scenario  # noqa: E402
+from vessel_agent.law import FilterState, LawConfig, control_step  # noqa: E402
+
+SCENARIO = _util.SCENARIOS / "paper_sim2.toml"
+SIZES = (6, 25, 100, 400)
+FULL_SIZES = SIZES + (1000,)
+SPACING_M = 8.0
+JITTER_M = 1.5  # uniform ±, per axis: nearest neighbours 5–11 m apart, some inside R_r = 6 m
+SPEED_MS = 5.0
+TARGET_OFFSET_M = (50.0, 0.0)
+SEED = 12345
+
+
+def synthetic_swarm(n: int, centre: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """(n, 6) states [x, y, ψ, u, v, r]: a jittered square grid, heading north (+x) at ~5 m/s."""
+    side = math.ceil(math.sqrt(n))
+    ij = np.array([(i, j) for i in range(side) for j in range(side)][:n], dtype=float)
+    pos = (ij - ij.mean(axis=0)) * SPACING_M + centre
+    pos += rng.uniform(-JITTER_M, JITTER_M, size=pos.shape)
+    states = np.zeros((n, 6))
+    states[:, :2] = pos
+    states[:, 2] = rng.normal(0.0, 0.1, n)  # ψ: towards X_h (+x), ±0.1 rad
+    states[:, 3] = SPEED_MS + rng.normal(0.0, 0.25, n)  # u
+    states[:, 4] = rng.normal(0.0, 0.1, n)  # v
+    states[:, 5] = rng.normal(0.0, 0.01, n)  # r
+    return states
+
+
+class Case:
+    """One swarm of size n with a warmed-up filter state for both modes."""
+
+    def __init__(self, cfg: LawConfig, n: int, centre: np.ndarray, sigma_d: float, rng: np.random.Generator) -> None:
+        self.cfg, self.n = cfg, n
+        self.states = synthetic_swarm(n, centre, rng)
+        centroid = self.states[:, :2].mean(axis=0)
+        self.x_h = np.array([centroid[0] + TARGET_OFFSET_M[0], centroid[1] + TARGET_OFFSET_M[1], sigma_d])
+        self.x_h_dot = np.zeros(3)
+        self.index = n // 2
+        self.own_single = np.array([self.index])
+        self.own_all = np.arange(n)
+        # One tick first, so the timed calls run with ``started`` filters (the steady-state path).
+        self.filt_single = self._step(self.own_single, FilterState.initial(1))[2]
+        self.filt_all = self._step(self.own_all, FilterState.initial(n))[2]
+        tau_s = self.single()[0]
+        tau_b = self.batched()[0]
+        if not (np.all(np.isfinite(tau_s)) and np.all(np.isfinite(tau_b))):
+            raise RuntimeError(f"non-finite control output at n={n}")
+        if not np.allclose(tau_s[0], tau_b[self.index], rtol=1e-9, atol=1e-6):
+            raise RuntimeError(f"single and batched steps disagree at n={n}: {tau_s[0]} vs {tau_b[self.index]}")
+
+    def _step(self, own: np.ndarray, filt: FilterState):
+        return control_step(self.cfg, self.states, own, self.x_h, self.x_h_dot, filt)
+
+    def single(self):
+        return control_step(self.cfg, self.states, self.own_single, self.x_h, self.x_h_dot, self.filt_single)
+
+    def batched(self):
+        return control_step(self.cfg, self.states, self.own_all, self.x_h, self.x_h_dot, self.filt_all)
+
+
+def build_cases(sizes: tuple[int, ...]) -> tuple[dict[int, Case], dict[str, Any]]:
+    scn = load_scenario(SCENARIO)
+    cfg = law_config(scn)
+    centre = scn.initial_states()[:, :2].mean(axis=0)
+    sigma_d = float(scn.orders.target(0.0)[0][2])
+    rng = np.random.default_rng(SEED)
+    cases = {n: Case(cfg, n, centre, sigma_d, rng) for n in sizes}
+    setup = {
+        "scenario": SCENARIO.relative_to(_util.REPO_ROOT).as_posix(),
+        "law_preset": scn.law_preset,
+        "obstacles": len(cfg.obstacles),
+        "grid_spacing_m": SPACING_M,
+        "jitter_m": JITTER_M,
+        "speed_ms": SPEED_MS,
+        "x_h": "swarm centroid + (%g, %g), sigma_d of the scenario at t = 0" % TARGET_OFFSET_M,
+        "sigma_d": sigma_d,
+        "seed": SEED,
+        "single_index": "n // 2",
+    }
+    return cases, setup
+
+
+def run(sizes: tuple[int, ...] = SIZES, *, min_time: float = 0.3, rounds: int = 5) -> dict[str, Any]:
+    cases, setup = build_cases(sizes)
+    points = [(n, mode) for n in sizes for mode in ("single", "batched")]
+    fns = {(n, mode): getattr(cases[n], mode) for n, mode in points}
+    iters = {p: _util.calibrate(fns[p], min_time) for p in points}
+    samples: dict[tuple[int, str], list[float]] = {p: [] for p in points}
+    for _ in range(rounds):  # interleaved rounds
+        for p in points:
+            samples[p].append(_util.timed_round(fns[p], iters[p]))
+
+    n0, n1 = sizes[0], sizes[-1]
+    rows = []
+    for n in sizes:
+        s = _util.summarise(samples[(n, "single")])
+        b = _util.summarise(samples[(n, "batched")])
+        b_pv = {"median_us": b["median_us"] / n, "min_us": b["min_us"] / n}
+        rows.append(
+            {
+                "n": n,
+                "single": {**s, "iters_per_round": iters[(n, "single")]},
+                "batched_call": {**b, "iters_per_round": iters[(n, "batched")]},
+                "batched_per_vessel": b_pv,
+            }
+        )
+    base = rows[0]
+    for row in rows:
+        row["single_ratio_vs_n0"] = row["single"]["min_us"] / base["single"]["min_us"]
+        row["batched_per_vessel_ratio_vs_n0"] = row["batched_per_vessel"]["min_us"] / base["batched_per_vessel"]["min_us"]
+        row["batched_per_vessel_over_single"] = row["batched_per_vessel"]["min_us"] / row["single"]["min_us"]
+
+    def exponents(key: str) -> dict[str, Any]:
+        get = (lambda r, stat: r[key][stat])
+        out = {
+            "n_range": [n0, n1],
+            "endpoints_min": _util.loglog_slope(n0, get(rows[0], "min_us"), n1, get(rows[-1], "min_us")),
+            "endpoints_median": _util.loglog_slope(n0, get(rows[0], "median_us"), n1, get(rows[-1], "median_us")),
+            "segments_min": [
+                {"n": [a["n"], b["n"]], "exponent": _util.loglog_slope(a["n"], get(a, "min_us"), b["n"], get(b, "min_us"))}
+                for a, b in zip(rows, rows[1:])
+            ],
+        }
+        return out
+
+    # Fixed + linear model of the single step, t(n) ≈ a + b·n (least squares on the min times):
+    # a is the per-call overhead, b the cost of one more roster vessel in the dense pair term.
+    ns = np.array([r["n"] for r in rows], dtype=float)
+    ts = np.array([r["single"]["min_us"] for r in rows])
+    b, a = np.polyfit(ns, ts, 1)
+    linear = {
+        "intercept_us": float(a),
+        "per_roster_vessel_ns": float(b) * 1e3,
+        "n_where_linear_term_equals_intercept": float(a / b) if b > 0 else None,
+    }
+
+    return {
+        "benchmark": "control_step",
+        "what": "cost of vessel_agent.law.control_step per vessel vs swarm size n",
+        "method": {
+            "timer": "time.perf_counter",
+            "min_time_per_round_s": min_time,
+            "rounds": rounds,
+            "interleaved_rounds": True,
+            "gc_disabled_while_timing": True,
+            "statistics": "median and min over rounds of (round time / calls); ratios and exponents use min",
+        },
+        "setup": setup,
+        "sizes": list(sizes),
+        "results": rows,
+        "exponent_single": exponents("single"),
+        "exponent_batched_per_vessel": exponents("batched_per_vessel"),
+        "single_linear_fit": linear,
+    }
+
+
+def _profiled_single(n: int, calls: int) -> pstats.Stats:
+    cases, _ = build_cases((n,))
+    case = cases[n]
+    prof = cProfile.Profile()
+    prof.enable()
+    for _ in range(calls):
+        case.single()
+    prof.disable()
+    return pstats.Stats(prof, stream=io.StringIO())
+
+
+def profile(n: int = 100, calls: int = 2000, top: int = 8) -> dict[str, Any]:
+    """cProfile of the single-vessel step at ``n``: the functions below control_step with the
+    largest cumulative time, as shares of control_step's own cumulative time."""
+    stats = _profiled_single(n, calls).stats  # {(file, line, name): (cc, nc, tt, ct, callers)}
+    root = next(ct for (f, _, name), (_, _, _, ct, _) in stats.items() if name == "control_step" and f.endswith("law.py"))
+    rows = []
+    for (f, line, name), (cc, nc, tt, ct, _) in stats.items():
+        if name in ("control_step", "single") or f == "~" and name.startswith("<method 'disable'"):
+            continue
+        short = f.replace(str(_util.REPO_ROOT) + "/", "")
+        if "site-packages/" in short:
+            short = short.split("site-packages/", 1)[1]
+        rows.append(
+            {
+                "function": f"{short}:{line}({name})" if f != "~" else name,
+                "calls_per_step": cc / calls,  # primitive (non-recursive) calls
+                "cumulative_us_per_step": ct / calls * 1e6,
+                "own_us_per_step": tt / calls * 1e6,
+                "share_of_control_step": ct / root,
+            }
+        )
+    rows.sort(key=lambda r: r["cumulative_us_per_step"], reverse=True)
+    return {
+        "n": n,
+        "calls": calls,
+        "control_step_us_per_call_under_profiler": root / calls * 1e6,
+        "note": "cProfile adds per-call overhead, so Python-heavy functions look larger than they are",
+        "top_by_cumulative": rows[:top],
+    }
+
+
+def profile_text(n: int = 100, calls: int = 2000, top: int = 15) -> str:
+    buf = io.StringIO()
+    stats = _profiled_single(n, calls)
+    stats.stream = buf
+    stats.sort_stats("cumulative").print_stats(top)
+    return buf.getvalue()
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--full", action="store_true", help="also n = 1000")
+    ap.add_argument("--sizes", help="comma-separated swarm sizes (overrides --full)")
+    ap.add_argument("--min-time", type=float, default=0.3, help="seconds per round per point (default 0.3)")
+    ap.add_argument("--rounds", type=int, default=5, help="rounds per point (default 5)")
+    ap.add_argument("--profile", type=int, metavar="N", help="print a cProfile of the single step at n = N instead")
+    args = ap.parse_args(argv)
+    if args.rounds < 1 or not args.min_time > 0:
+        ap.error("--rounds must be >= 1 and --min-time > 0")
+    if args.profile:
+        print(profile_text(args.profile))
+        return 0
+    sizes = tuple(int(s) for s in args.sizes.split(",")) if args.sizes else (FULL_SIZES if args.full else SIZES)
+    if len(sizes) < 2 or list(sizes) != sorted(set(sizes)) or sizes[0] < 1:
+        ap.error("--sizes needs at least two distinct increasing sizes >= 1")
+    json.dump(run(sizes, min_time=args.min_time, rounds=args.rounds), sys.stdout, indent=2)
+    print()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
