@@ -1,0 +1,184 @@
+"""The plant ↔ agent MAVLink 2 mapping (common.xml messages only). Nothing else builds MAVLink.
+
+State, plant → agent: ``ODOMETRY`` (#331)
+    frame_id = MAV_FRAME_LOCAL_NED, child_frame_id = MAV_FRAME_BODY_FRD
+    x, y [m] north/east, z = 0; q = (cos ψ/2, 0, 0, sin ψ/2) (w, x, y, z; yaw about down)
+    vx = u, vy = v [m/s] (body), vz = 0; yawspeed = r [rad/s]; roll/pitch rates 0
+    pose/velocity covariance unknown: first element NaN, as common.xml says
+    time_usec = the plant's simulation time [µs]; reset_counter = plant restarts
+
+Command, agent → plant: ``HIL_ACTUATOR_CONTROLS`` (#93)
+    controls[CH_SURGE] = τ_u / TAU_U_SCALE, controls[CH_YAW] = τ_r / TAU_R_SCALE, in [−1, 1];
+    the other 14 channels 0. time_usec = the time stamp of the state it answers (lockstep);
+    flags = HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP in lockstep, 0 in real time;
+    mode = MAV_MODE_FLAG_SAFETY_ARMED | MAV_MODE_FLAG_HIL_ENABLED when armed.
+
+The scales are full-scale values, not limits: the paper's scenarios run without actuator limits
+and command up to ~1.3·10⁷ N and ~7·10⁹ N·m, so the full scale sits well above that. float32
+keeps 24 bits of mantissa, so the quantisation is at most 2⁻²⁴ of full scale (6 N, 6 kN·m).
+
+Decoders return typed values or raise :class:`MavlinkPayloadError` naming the field; callers log,
+count and drop, and never apply a rejected message.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass
+
+os.environ.setdefault("MAVLINK20", "1")
+
+import numpy as np  # noqa: E402
+from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402
+
+CH_SURGE = 0
+CH_YAW = 2
+N_CHANNELS = 16
+TAU_U_SCALE = 1.0e8  # [N] full scale of channel 0
+TAU_R_SCALE = 1.0e11  # [N·m] full scale of channel 2
+
+MAV_TYPE = mavlink2.MAV_TYPE_SURFACE_BOAT
+PLANT_COMPONENT = mavlink2.MAV_COMP_ID_USER1  # the simulator component of a vessel's system
+AGENT_COMPONENT = mavlink2.MAV_COMP_ID_AUTOPILOT1
+ARMED_MODE = mavlink2.MAV_MODE_FLAG_SAFETY_ARMED | mavlink2.MAV_MODE_FLAG_HIL_ENABLED
+LOCKSTEP_FLAG = mavlink2.HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP
+
+
+class MavlinkPayloadError(ValueError):
+    """A MAVLink message whose content cannot be used; the message names the field."""
+
+
+@dataclass(frozen=True, slots=True)
+class StateReport:
+    time_usec: int
+    state: np.ndarray  # [x, y, ψ, u, v, r], ψ in (−π, π]
+    reset_counter: int
+
+
+@dataclass(frozen=True, slots=True)
+class ActuatorCommand:
+    time_usec: int
+    tau: np.ndarray  # (τ_u [N], τ_r [N·m])
+    lockstep: bool
+    armed: bool
+    clipped: bool  # the command exceeded full scale and was clipped when encoded
+
+
+def new_link(system_id: int, component_id: int) -> mavlink2.MAVLink:
+    """A MAVLink 2 encoder/decoder with no file behind it (bytes go where the caller sends them)."""
+    if not 1 <= system_id <= 255:
+        raise ValueError(f"system_id must be 1…255, got {system_id}")
+    mav = mavlink2.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
+    mav.robust_parsing = True
+    return mav
+
+
+def odometry(mav: mavlink2.MAVLink, time_usec: int, state: np.ndarray, reset_counter: int = 0) -> bytes:
+    """Encode a vessel state as ODOMETRY bytes."""
+    x, y, psi, u, v, r = (float(c) for c in state)
+    half = 0.5 * psi
+    msg = mav.odometry_encode(
+        time_usec=int(time_usec),
+        frame_id=mavlink2.MAV_FRAME_LOCAL_NED,
+        child_frame_id=mavlink2.MAV_FRAME_BODY_FRD,
+        x=x,
+        y=y,
+        z=0.0,
+        q=[math.cos(half), 0.0, 0.0, math.sin(half)],
+        vx=u,
+        vy=v,
+        vz=0.0,
+        rollspeed=0.0,
+        pitchspeed=0.0,
+        yawspeed=r,
+        pose_covariance=[math.nan] + [0.0] * 20,
+        velocity_covariance=[math.nan] + [0.0] * 20,
+        reset_counter=int(reset_counter) & 0xFF,
+    )
+    return msg.pack(mav)
+
+
+def decode_odometry(msg: object) -> StateReport:
+    """Validate an ODOMETRY message and return the vessel state it carries."""
+    if getattr(msg, "get_type", lambda: None)() != "ODOMETRY":
+        raise MavlinkPayloadError(f"expected ODOMETRY, got {getattr(msg, 'get_type', lambda: type(msg).__name__)()}")
+    if msg.frame_id != mavlink2.MAV_FRAME_LOCAL_NED:  # type: ignore[attr-defined]
+        raise MavlinkPayloadError(f"ODOMETRY.frame_id must be MAV_FRAME_LOCAL_NED (1), got {msg.frame_id}")  # type: ignore[attr-defined]
+    if msg.child_frame_id != mavlink2.MAV_FRAME_BODY_FRD:  # type: ignore[attr-defined]
+        raise MavlinkPayloadError(f"ODOMETRY.child_frame_id must be MAV_FRAME_BODY_FRD (12), got {msg.child_frame_id}")  # type: ignore[attr-defined]
+    values = {name: float(getattr(msg, name)) for name in ("x", "y", "vx", "vy", "yawspeed")}
+    q = [float(c) for c in msg.q]  # type: ignore[attr-defined]
+    for name, value in list(values.items()) + [(f"q[{i}]", c) for i, c in enumerate(q)]:
+        if not math.isfinite(value):
+            raise MavlinkPayloadError(f"ODOMETRY.{name} is not finite ({value})")
+    norm = math.sqrt(sum(c * c for c in q))
+    if not 0.99 < norm < 1.01:
+        raise MavlinkPayloadError(f"ODOMETRY.q is not a unit quaternion (norm {norm:.4f})")
+    w, qx, qy, qz = (c / norm for c in q)
+    if abs(qx) > 1e-3 or abs(qy) > 1e-3:
+        raise MavlinkPayloadError("ODOMETRY.q has roll or pitch: a surface vessel's attitude is yaw only")
+    psi = 2.0 * math.atan2(qz, w)
+    psi = math.atan2(math.sin(psi), math.cos(psi))
+    state = np.array([values["x"], values["y"], psi, values["vx"], values["vy"], values["yawspeed"]])
+    return StateReport(int(msg.time_usec), state, int(msg.reset_counter))  # type: ignore[attr-defined]
+
+
+def actuator_controls(
+    mav: mavlink2.MAVLink, time_usec: int, tau: np.ndarray, *, lockstep: bool, armed: bool = True
+) -> tuple[bytes, bool]:
+    """Encode (τ_u, τ_r) as HIL_ACTUATOR_CONTROLS bytes; returns (bytes, clipped)."""
+    tau_u, tau_r = float(tau[0]), float(tau[1])
+    if not (math.isfinite(tau_u) and math.isfinite(tau_r)):
+        raise MavlinkPayloadError(f"refusing to encode a non-finite command ({tau_u}, {tau_r})")
+    cu, cr = tau_u / TAU_U_SCALE, tau_r / TAU_R_SCALE
+    clipped = abs(cu) > 1.0 or abs(cr) > 1.0
+    controls = [0.0] * N_CHANNELS
+    controls[CH_SURGE] = min(1.0, max(-1.0, cu))
+    controls[CH_YAW] = min(1.0, max(-1.0, cr))
+    msg = mav.hil_actuator_controls_encode(
+        time_usec=int(time_usec),
+        controls=controls,
+        mode=ARMED_MODE if armed else 0,
+        flags=LOCKSTEP_FLAG if lockstep else 0,
+    )
+    return msg.pack(mav), clipped
+
+
+def decode_actuator_controls(msg: object) -> ActuatorCommand:
+    """Validate a HIL_ACTUATOR_CONTROLS message and return the command it carries."""
+    if getattr(msg, "get_type", lambda: None)() != "HIL_ACTUATOR_CONTROLS":
+        raise MavlinkPayloadError(
+            f"expected HIL_ACTUATOR_CONTROLS, got {getattr(msg, 'get_type', lambda: type(msg).__name__)()}"
+        )
+    controls = [float(c) for c in msg.controls]  # type: ignore[attr-defined]
+    for i, c in enumerate(controls):
+        if not math.isfinite(c):
+            raise MavlinkPayloadError(f"HIL_ACTUATOR_CONTROLS.controls[{i}] is not finite ({c})")
+        if abs(c) > 1.0:
+            raise MavlinkPayloadError(f"HIL_ACTUATOR_CONTROLS.controls[{i}] = {c} is outside [-1, 1]")
+    tau = np.array([controls[CH_SURGE] * TAU_U_SCALE, controls[CH_YAW] * TAU_R_SCALE])
+    return ActuatorCommand(
+        time_usec=int(msg.time_usec),  # type: ignore[attr-defined]
+        tau=tau,
+        lockstep=bool(int(msg.flags) & LOCKSTEP_FLAG),  # type: ignore[attr-defined]
+        armed=bool(int(msg.mode) & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED),  # type: ignore[attr-defined]
+        clipped=False,
+    )
+
+
+def parse_datagram(mav: mavlink2.MAVLink, data: bytes) -> tuple[list[object], int]:
+    """Parse one UDP datagram into messages; returns (messages, leftover bytes).
+
+    A datagram is self-contained: bytes of an incomplete (truncated) frame at its end are
+    discarded rather than glued to the next datagram, and returned as a count for the caller's
+    ``malformed`` counter. Frames with a bad CRC come back as ``BAD_DATA`` messages (pymavlink's
+    robust parsing), which callers also count as malformed and drop.
+    """
+    msgs = list(mav.parse_buffer(data) or [])
+    leftover = len(mav.buf) - mav.buf_index
+    if leftover:
+        mav.buf = bytearray()
+        mav.buf_index = 0
+        mav.expected_length = mavlink2.HEADER_LEN_V1 + 2  # as a fresh parser starts
+    return msgs, leftover
