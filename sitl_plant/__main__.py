@@ -1,18 +1,62 @@
-"""Process entry point for `sitl-plant`.
+"""`sitl-plant`: one vessel's hull simulated behind a MAVLink 2 UDP endpoint (see server.py).
 
-The multi-process SITL (MAVLink between plant and agent, Zenoh between agents and supervisor) is
-issue 3 and is not implemented yet; until then this command refuses to run rather than pretend.
-The pure core it will wrap is importable today (see the package's modules).
+Exit codes: 0 finished (duration reached or SIGTERM/SIGINT), 2 bad arguments or scenario.
+On exit it prints one JSON line with its counters to stdout.
 """
 
 from __future__ import annotations
 
+import argparse
 import sys
 
+from .server import report, serve
 
-def main() -> int:
-    print("sitl-plant: the multi-process SITL is not implemented yet (issue 3); use 'fleet-gcs simulate'", file=sys.stderr)
-    return 2
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="sitl-plant", description="One USV's plant: Eq. 1 behind MAVLink 2 on UDP.")
+    ap.add_argument("scenario", help="scenario TOML (hull, disturbances, timing, initial state)")
+    ap.add_argument("--id", type=int, required=True, help="vessel id in the scenario = MAVLink system id")
+    ap.add_argument("--bind", default="127.0.0.1:0", help="UDP HOST:PORT to listen on (port 0: OS-assigned)")
+    ap.add_argument("--agent", required=True, help="UDP HOST:PORT of this vessel's agent")
+    mode = ap.add_mutually_exclusive_group()
+    mode.add_argument("--lockstep", dest="lockstep", action="store_true", default=True, help="advance on commands (default)")
+    mode.add_argument("--realtime", dest="lockstep", action="store_false", help="integrate on the wall clock")
+    ap.add_argument("--seed", type=int, default=None, help="override the scenario's seed")
+    ap.add_argument("--duration", type=float, default=None, help="override the scenario's duration [s]")
+    ap.add_argument("--resend", type=float, default=0.2, help="lockstep: re-send the state after this many wall seconds [s]")
+    ap.add_argument("--failsafe", type=float, default=0.5, help="real time: zero the command after this long without one [s]")
+    ap.add_argument("--port-file", default=None, help="write the bound UDP port to this file")
+    ap.add_argument("--tlog", default=None, help="append the MAVLink traffic to this .tlog file")
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    from fleet_gcs.scenario import ScenarioError
+
+    for name in ("resend", "failsafe"):
+        if not getattr(args, name) > 0:
+            print(f"sitl-plant: error: --{name} must be > 0, got {getattr(args, name)}", file=sys.stderr)
+            return 2
+    try:
+        result = serve(
+            scenario_path=args.scenario,
+            vessel_id=args.id,
+            bind=args.bind,
+            agent=args.agent,
+            lockstep=args.lockstep,
+            seed=args.seed,
+            duration_s=args.duration,
+            resend_s=args.resend,
+            failsafe_s=args.failsafe,
+            port_file=args.port_file,
+            tlog_path=args.tlog,
+        )
+    except (ScenarioError, ValueError, OSError) as exc:
+        print(f"sitl-plant: error: {exc}", file=sys.stderr)
+        return 2
+    print(report(result), flush=True)
+    return 0
 
 
 if __name__ == "__main__":

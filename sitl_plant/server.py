@@ -1,0 +1,278 @@
+"""`sitl-plant`: one vessel's plant core behind a MAVLink 2 endpoint on UDP.
+
+Lockstep (PX4's model, with ArduPilot's robustness): the plant sends ODOMETRY stamped with its
+simulation time t_k; it advances exactly one control period when it accepts a
+HIL_ACTUATOR_CONTROLS whose time stamp is t_k, then sends the t_k+1 state. A command with any
+other stamp (stale, duplicated, from the future) is ignored and counted, so a command is never
+applied twice. Until a command arrives the plant re-sends its current state every ``resend_s``
+of wall time, so either side may start first or restart. Re-sending is a liveness retransmit,
+not a failsafe: in lockstep no failsafe runs, because sim time stands still while nobody answers.
+
+Real time: the plant integrates on the wall clock, sends its state every control period, holds
+the newest command, and applies the failsafe (zero force and moment) once no command has
+arrived for ``failsafe_s`` of wall time.
+
+Every datagram sent and received is written to a MAVLink telemetry log (.tlog: each packet
+preceded by a big-endian uint64 wall-clock time in µs), readable by pymavlink's mavlogdump.py.
+"""
+
+from __future__ import annotations
+
+import json
+import select
+import signal
+import socket
+import struct
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import BinaryIO
+
+import numpy as np
+
+from protocols import mavlink as pm
+
+from .plant import Plant
+
+HEARTBEAT_PERIOD_S = 1.0
+
+
+@dataclass
+class PlantCounters:
+    sent: int = 0
+    received: int = 0
+    accepted: int = 0
+    stale: int = 0  # commands whose stamp is not the current one (lockstep) or older (real time)
+    malformed: int = 0  # bad CRC, truncated, undecodable, out of range
+    wrong_system: int = 0  # valid MAVLink from another system id
+    resent: int = 0
+    failsafe_ticks: int = 0
+
+    def as_dict(self) -> dict[str, int]:
+        return dict(self.__dict__)
+
+
+@dataclass
+class PlantServer:
+    plant: Plant
+    vessel_id: int
+    period_s: float
+    sock: socket.socket
+    agent_addr: tuple[str, int]
+    lockstep: bool = True
+    resend_s: float = 0.2
+    failsafe_s: float = 0.5
+    duration_s: float | None = None
+    tlog: BinaryIO | None = None
+    counters: PlantCounters = field(default_factory=PlantCounters)
+    _stop: bool = False
+
+    def __post_init__(self) -> None:
+        self.mav = pm.new_link(self.vessel_id, pm.PLANT_COMPONENT)
+        self.steps_per_tick = self.plant.substeps(self.period_s)
+        self.tick = 0
+        self._last_heartbeat = -1e9
+
+    @property
+    def time_usec(self) -> int:
+        return round(self.tick * self.period_s * 1e6)
+
+    def stop(self, *_: object) -> None:
+        self._stop = True
+
+    def _log(self, data: bytes) -> None:
+        if self.tlog is not None:
+            self.tlog.write(struct.pack(">Q", int(time.time() * 1e6)) + data)
+
+    def _send(self, data: bytes) -> None:
+        try:
+            self.sock.sendto(data, self.agent_addr)
+            self.counters.sent += 1
+            self._log(data)
+        except OSError:
+            pass  # the agent is not there (yet): lockstep re-sends, real time sends the next tick
+
+    def send_state(self) -> None:
+        self._send(pm.odometry(self.mav, self.time_usec, self.plant.state[0]))
+
+    def _heartbeat(self, now: float) -> None:
+        if now - self._last_heartbeat >= HEARTBEAT_PERIOD_S:
+            self._last_heartbeat = now
+            msg = self.mav.heartbeat_encode(pm.MAV_TYPE, pm.mavlink2.MAV_AUTOPILOT_INVALID, 0, 0, pm.mavlink2.MAV_STATE_ACTIVE)
+            self._send(msg.pack(self.mav))
+
+    def _commands(self, data: bytes) -> list[pm.ActuatorCommand]:
+        """Decode one datagram; everything unusable is counted and dropped."""
+        self.counters.received += 1
+        self._log(data)
+        msgs, leftover = pm.parse_datagram(self.mav, data)
+        if leftover:
+            self.counters.malformed += 1
+        out = []
+        for msg in msgs:
+            kind = msg.get_type()  # type: ignore[attr-defined]
+            if kind == "BAD_DATA":
+                self.counters.malformed += 1
+                continue
+            if msg.get_srcSystem() != self.vessel_id:  # type: ignore[attr-defined]
+                self.counters.wrong_system += 1
+                continue
+            if kind != "HIL_ACTUATOR_CONTROLS":
+                continue  # heartbeats and other traffic from our own agent
+            try:
+                out.append(pm.decode_actuator_controls(msg))
+            except pm.MavlinkPayloadError:
+                self.counters.malformed += 1
+        return out
+
+    def _done(self) -> bool:
+        return self.duration_s is not None and self.tick * self.period_s >= self.duration_s - 1e-9
+
+    def run_lockstep(self) -> None:
+        self.send_state()
+        last_send = time.monotonic()
+        while not self._stop:
+            now = time.monotonic()
+            if self._done() and now - last_send >= self.resend_s:
+                break  # the final state went out; lingered one resend period for a late command
+            self._heartbeat(now)
+            wait = max(0.0, last_send + self.resend_s - now)
+            readable, _, _ = select.select([self.sock], [], [], min(wait, 0.1))
+            if readable:
+                data, _addr = self.sock.recvfrom(65535)
+                for cmd in self._commands(data):
+                    if cmd.time_usec != self.time_usec or self._done():
+                        self.counters.stale += 1
+                        continue
+                    self.counters.accepted += 1
+                    self.plant.advance(cmd.tau[None, :], self.period_s)
+                    self.tick += 1
+                    self.send_state()
+                    last_send = time.monotonic()
+            elif not self._done() and time.monotonic() - last_send >= self.resend_s:
+                self.send_state()
+                self.counters.resent += 1
+                last_send = time.monotonic()
+
+    def run_realtime(self) -> None:
+        tau = np.zeros(2)
+        last_cmd_wall = time.monotonic()
+        last_stamp = -1
+        t0 = time.monotonic()
+        while not self._stop and not self._done():
+            deadline = t0 + (self.tick + 1) * self.period_s
+            self.send_state()
+            while True:
+                now = time.monotonic()
+                self._heartbeat(now)
+                timeout = deadline - now
+                if timeout <= 0:
+                    break
+                readable, _, _ = select.select([self.sock], [], [], timeout)
+                if not readable:
+                    continue
+                data, _addr = self.sock.recvfrom(65535)
+                for cmd in self._commands(data):
+                    if cmd.time_usec <= last_stamp:
+                        self.counters.stale += 1
+                        continue
+                    last_stamp = cmd.time_usec
+                    tau = cmd.tau
+                    last_cmd_wall = time.monotonic()
+                    self.counters.accepted += 1
+            applied = tau
+            if time.monotonic() - last_cmd_wall > self.failsafe_s:
+                applied = np.zeros(2)  # failsafe: no force, no moment
+                self.counters.failsafe_ticks += 1
+            self.plant.advance(applied[None, :], self.period_s)
+            self.tick += 1
+        self.send_state()
+
+    def run(self) -> dict[str, object]:
+        if self.lockstep:
+            self.run_lockstep()
+        else:
+            self.run_realtime()
+        return {
+            "role": "sitl-plant",
+            "vessel_id": self.vessel_id,
+            "mode": "lockstep" if self.lockstep else "realtime",
+            "sim_time_s": self.tick * self.period_s,
+            "counters": self.counters.as_dict(),
+        }
+
+
+def parse_endpoint(text: str) -> tuple[str, int]:
+    host, sep, port = text.rpartition(":")
+    if not sep or not host or not port.isdigit() or not 0 <= int(port) <= 65535:
+        raise ValueError(f"expected HOST:PORT, got {text!r}")
+    return host, int(port)
+
+
+def serve(
+    *,
+    scenario_path: str,
+    vessel_id: int,
+    bind: str,
+    agent: str,
+    lockstep: bool,
+    seed: int | None,
+    duration_s: float | None,
+    resend_s: float,
+    failsafe_s: float,
+    port_file: str | None,
+    tlog_path: str | None,
+) -> dict[str, object]:
+    from fleet_gcs.scenario import load_scenario  # the scenario format is the supervisor's
+
+    scn = load_scenario(scenario_path)
+    ids = scn.vessel_ids
+    if vessel_id not in ids:
+        raise ValueError(f"vessel id {vessel_id} is not in {scenario_path} (ids: {list(ids)})")
+    init = scn.initial_states()[ids.index(vessel_id)][None, :]
+    plant = Plant(
+        hull=scn.hull,
+        limits=scn.limits,
+        disturbance=scn.disturbance,
+        seed=scn.seed if seed is None else seed,
+        vessel_ids=(vessel_id,),
+        initial_state=init,
+        step_s=scn.timing.integration_step_s,
+    )
+    bind_addr = parse_endpoint(bind)
+    agent_addr = parse_endpoint(agent)
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        sock.bind(bind_addr)
+        if port_file:
+            tmp = Path(port_file + ".tmp")
+            tmp.write_text(str(sock.getsockname()[1]))
+            tmp.replace(port_file)
+        tlog = open(tlog_path, "ab", buffering=0) if tlog_path else None
+        try:
+            server = PlantServer(
+                plant=plant,
+                vessel_id=vessel_id,
+                period_s=scn.timing.control_period_s,
+                sock=sock,
+                agent_addr=agent_addr,
+                lockstep=lockstep,
+                resend_s=resend_s,
+                failsafe_s=failsafe_s,
+                duration_s=scn.duration_s if duration_s is None else duration_s,
+                tlog=tlog,
+            )
+            signal.signal(signal.SIGTERM, server.stop)
+            signal.signal(signal.SIGINT, server.stop)
+            result = server.run()
+            result["final_state"] = [float(c) for c in plant.state[0]]
+            return result
+        finally:
+            if tlog is not None:
+                tlog.close()
+    finally:
+        sock.close()
+
+
+def report(result: dict[str, object]) -> str:
+    return json.dumps(result)

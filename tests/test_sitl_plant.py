@@ -1,0 +1,160 @@
+"""`sitl-plant` as a real OS process on loopback UDP: lockstep against an agent loop run here.
+
+The agent side of this test is the real agent core (`control_step`) fed by real MAVLink bytes;
+the reference is the in-process engine on the same one-vessel scenario.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from fleet_gcs.engine import law_config, simulate, with_overrides
+from fleet_gcs.scenario import load_scenario
+from protocols import mavlink as pm
+from vessel_agent.law import FilterState, control_step
+
+ROOT = Path(__file__).resolve().parents[1]
+SIM1 = ROOT / "scenarios" / "paper_sim1.toml"
+DURATION = 2.0
+
+
+def _wait_for(path: Path, deadline: float) -> str:
+    while time.monotonic() < deadline:
+        if path.exists():
+            return path.read_text()
+        time.sleep(0.01)
+    raise TimeoutError(f"{path} did not appear")
+
+
+@pytest.fixture()
+def agent_socket():
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind(("127.0.0.1", 0))
+    sock.settimeout(0.5)
+    yield sock
+    sock.close()
+
+
+def _start_plant(tmp_path: Path, agent_port: int, *extra: str) -> tuple[subprocess.Popen, int]:
+    port_file = tmp_path / "plant.port"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "sitl_plant", str(SIM1), "--id", "1", "--agent", f"127.0.0.1:{agent_port}",
+         "--port-file", str(port_file), "--tlog", str(tmp_path / "vessel-1.tlog"), *extra],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    port = int(_wait_for(port_file, time.monotonic() + 20.0))
+    return proc, port
+
+
+def test_lockstep_plant_matches_in_process_engine(tmp_path: Path, agent_socket: socket.socket) -> None:
+    scn = with_overrides(dataclasses.replace(load_scenario(SIM1), vessels=load_scenario(SIM1).vessels[:1]), duration_s=DURATION)
+    reference, _ = simulate(scn)
+    cfg = law_config(scn)
+    proc, plant_port = _start_plant(tmp_path, agent_socket.getsockname()[1], "--duration", str(DURATION))
+    mav = pm.new_link(1, pm.AGENT_COMPONENT)
+    spoof = pm.new_link(9, pm.AGENT_COMPONENT)
+    filt = FilterState.initial(1)
+    states: dict[int, np.ndarray] = {}
+    last_cmd: bytes | None = None
+    ticks = round(DURATION * scn.timing.control_rate_hz)
+    deadline = time.monotonic() + 60.0
+    try:
+        while len(states) <= ticks and time.monotonic() < deadline:
+            try:
+                data, _ = agent_socket.recvfrom(65535)
+            except socket.timeout:
+                continue
+            msgs, _ = pm.parse_datagram(mav, data)
+            for msg in msgs:
+                if msg.get_type() != "ODOMETRY":
+                    continue
+                rep = pm.decode_odometry(msg)
+                k = round(rep.time_usec / (cfg.dt * 1e6))
+                if k in states:
+                    continue  # a re-send
+                states[k] = rep.state
+                if k == 10 and last_cmd is not None:
+                    # A duplicated (stale) command and a spoofed one must not move the plant.
+                    agent_socket.sendto(last_cmd, ("127.0.0.1", plant_port))
+                    bad, _ = pm.actuator_controls(spoof, rep.time_usec, np.array([1e6, 0.0]), lockstep=True)
+                    agent_socket.sendto(bad, ("127.0.0.1", plant_port))
+                x_h, x_h_dot = scn.orders.target(k * cfg.dt)
+                tau, _, filt = control_step(cfg, rep.state[None, :], np.array([0]), x_h, x_h_dot, filt)
+                last_cmd, _ = pm.actuator_controls(mav, rep.time_usec, tau[0], lockstep=True)
+                agent_socket.sendto(last_cmd, ("127.0.0.1", plant_port))
+        out, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, err
+    result = json.loads(out.strip().splitlines()[-1])
+    counters = result["counters"]
+    assert sorted(states) == list(range(ticks + 1))
+    assert counters["accepted"] == ticks  # one period per accepted command, never twice
+    assert counters["stale"] >= 1
+    assert counters["wrong_system"] >= 1
+    assert result["sim_time_s"] == pytest.approx(DURATION)
+    # Lockstep equivalence: the float32 fields of ODOMETRY leave a residual far below 0.05 m.
+    got = np.array([states[k][:2] for k in range(ticks + 1)])
+    err_m = np.hypot(*(got - reference["state"][:, 0, :2]).T)
+    assert err_m.max() < 1e-3, f"max position difference {err_m.max():.2e} m"
+    assert np.hypot(*(np.array(result["final_state"][:2]) - reference["state"][-1, 0, :2])) < 1e-3
+
+    # The tlog is readable by pymavlink and holds both directions.
+    from pymavlink import mavutil
+
+    log = mavutil.mavlink_connection(str(tmp_path / "vessel-1.tlog"))
+    kinds: dict[str, int] = {}
+    while (msg := log.recv_match()) is not None:
+        kinds[msg.get_type()] = kinds.get(msg.get_type(), 0) + 1
+    assert kinds.get("ODOMETRY", 0) >= ticks + 1
+    assert kinds.get("HIL_ACTUATOR_CONTROLS", 0) >= ticks
+    assert kinds.get("HEARTBEAT", 0) >= 1
+
+
+def test_lockstep_plant_resends_until_the_agent_answers(tmp_path: Path, agent_socket: socket.socket) -> None:
+    proc, _ = _start_plant(tmp_path, agent_socket.getsockname()[1], "--resend", "0.05")
+    mav = pm.new_link(1, pm.AGENT_COMPONENT)
+    stamps = []
+    try:
+        deadline = time.monotonic() + 20.0
+        while len(stamps) < 4 and time.monotonic() < deadline:
+            try:
+                data, _ = agent_socket.recvfrom(65535)
+            except socket.timeout:
+                continue
+            for msg in pm.parse_datagram(mav, data)[0]:
+                if msg.get_type() == "ODOMETRY":
+                    stamps.append(msg.time_usec)
+        # Nobody answered: the same t = 0 state again and again, and sim time did not move.
+        assert stamps == [0, 0, 0, 0]
+    finally:
+        proc.terminate()
+        out, _ = proc.communicate(timeout=20)
+    assert proc.returncode == 0
+    result = json.loads(out.strip().splitlines()[-1])
+    assert result["sim_time_s"] == 0.0 and result["counters"]["resent"] >= 3
+
+
+def test_plant_rejects_bad_arguments(tmp_path: Path) -> None:
+    run = subprocess.run(
+        [sys.executable, "-m", "sitl_plant", str(SIM1), "--id", "42", "--agent", "127.0.0.1:9"],
+        capture_output=True, text=True, timeout=30,
+    )
+    assert run.returncode == 2 and "vessel id 42" in run.stderr
+    run = subprocess.run(
+        [sys.executable, "-m", "sitl_plant", str(SIM1), "--id", "1", "--agent", "nowhere"],
+        capture_output=True, text=True, timeout=30,
+    )
+    assert run.returncode == 2 and "HOST:PORT" in run.stderr
