@@ -41,12 +41,12 @@ def law_config(scn: Scenario) -> LawConfig:
 def with_overrides(scn: Scenario, *, seed: int | None = None, duration_s: float | None = None) -> Scenario:
     """The scenario with the CLI's --seed / --duration applied (validated like the file)."""
     if seed is not None:
-        if seed < 0:
-            raise ValueError(f"--seed must be >= 0, got {seed}")
+        if not 0 <= seed < 2**32:
+            raise ValueError(f"--seed must be in 0 … 2**32 - 1, got {seed}")
         scn = replace(scn, seed=seed)
     if duration_s is not None:
         ticks = duration_s * scn.timing.control_rate_hz
-        if not (duration_s > 0 and abs(ticks - round(ticks)) < 1e-6):
+        if not (duration_s > 0 and round(ticks) >= 1 and abs(ticks - round(ticks)) <= 1e-9 * max(1.0, ticks)):
             raise ValueError(
                 f"--duration must be > 0 and a whole number of control periods (1/{scn.timing.control_rate_hz:g} s), got {duration_s}"
             )

@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 
 from sitl_plant.hull import ActuatorLimits, DisturbanceParams, HullError, HullParams
-from vessel_agent.obstacles import Circle, Obstacle, ObstacleError, Polygon, polygon_problem
+from vessel_agent.obstacles import Circle, Obstacle, ObstacleError, Polygon, clearance, polygon_problem
 from vessel_agent.orders import OrderError, Orders
 from vessel_agent.params import Gains, LawOptions, ParamError, SafeDistances
 
@@ -218,20 +218,22 @@ def parse_scenario(data: dict[str, Any], *, path: str = "<scenario>") -> Scenari
     name = rd.string(head, "name", "scenario")
     description = rd.string(head, "description", "scenario", default="")
     seed = rd.integer(head, "seed", "scenario")
-    if seed < 0:
-        raise rd.fail("scenario.seed", seed, "must be >= 0")
+    if not 0 <= seed < 2**32:
+        raise rd.fail("scenario.seed", seed, "must be in 0 … 2³² − 1")
     duration = rd.number(head, "duration_s", "scenario", positive=True)
 
     tm = rd.table(data, "timing")
     rd.keys(tm, "timing", {"control_rate_hz", "integration_step_s"})
     rate = rd.number(tm, "control_rate_hz", "timing", positive=True)
+    if not 1.0 <= rate <= 10_000.0:
+        raise rd.fail("timing.control_rate_hz", rate, "must be between 1 and 10000 Hz")
     step = rd.number(tm, "integration_step_s", "timing", positive=True)
     period = 1.0 / rate
     sub = round(period / step)
     if sub < 1 or abs(sub * step - period) > 1e-9 * period:
         raise rd.fail("timing.integration_step_s", step, f"must divide the control period 1/{rate:g} s into whole steps")
     ticks = duration * rate
-    if abs(ticks - round(ticks)) > 1e-6:
+    if round(ticks) < 1 or abs(ticks - round(ticks)) > 1e-9 * max(1.0, ticks):
         raise rd.fail("scenario.duration_s", duration, f"must be a whole number of control periods (1/{rate:g} s)")
     timing = Timing(rate, step)
 
@@ -291,6 +293,15 @@ def parse_scenario(data: dict[str, Any], *, path: str = "<scenario>") -> Scenari
     vessels = _vessels(rd, data, safe)
     orders = _orders(rd, data)
     obstacles = _obstacles(rd, data)
+    for k, ves in enumerate(vessels):
+        for obs in obstacles:
+            clr = float(clearance(obs, np.array([ves.state[:2]]))[0])
+            if clr <= obs.r_o:
+                raise rd.fail(
+                    f"vessels[{k}]",
+                    [ves.state[0], ves.state[1]],
+                    f"starts {clr:.2f} m from obstacle {obs.id!r}, inside its r_o = {obs.r_o:g} m",
+                )
 
     return Scenario(
         name=name,

@@ -81,7 +81,7 @@ def summarize(
     diverged_at = float(t[np.argmax(bad)]) if bad.any() else None
     with np.errstate(invalid="ignore"):
         dmin = min_pair_distance(pos)
-    dmin = np.where(np.isfinite(dmin), dmin, 0.0)
+    dmin = np.where(np.isfinite(dmin), dmin, 0.0)  # a diverged tick counts as a collision
     r_r = scn.safe.r_r
 
     out: dict[str, Any] = {
@@ -108,6 +108,9 @@ def summarize(
         out["min_obstacle_clearance_m"] = float(clr.min())
         out["obstacle_violations"] = int(np.count_nonzero((clr < r_o[None, None, :]).any(axis=(1, 2))))
         out["min_obstacle_clearance_by_obstacle_m"] = {o.id: float(clr[:, :, j].min()) for j, o in enumerate(scn.obstacles)}
+        out["obstacle_violations_by_obstacle"] = {
+            o.id: int(np.count_nonzero((clr[:, :, j] < o.r_o).any(axis=1))) for j, o in enumerate(scn.obstacles)
+        }
     else:
         out["min_obstacle_clearance_m"] = None
         out["obstacle_violations"] = 0

@@ -5,7 +5,8 @@ simulation time t_k; it advances exactly one control period when it accepts a
 HIL_ACTUATOR_CONTROLS whose time stamp is t_k, then sends the t_k+1 state. A command with any
 other stamp (stale, duplicated, from the future) is ignored and counted, so a command is never
 applied twice. Until a command arrives the plant re-sends its current state every ``resend_s``
-of wall time, so either side may start first or restart. Re-sending is a liveness retransmit,
+of wall time, so either side may start first or restart; after the last tick the final state is
+re-sent ``FINAL_RESENDS`` times before the plant exits. Re-sending is a liveness retransmit,
 not a failsafe: in lockstep no failsafe runs, because sim time stands still while nobody answers.
 
 Real time: the plant integrates on the wall clock, sends its state every control period, holds
@@ -35,6 +36,7 @@ from protocols import mavlink as pm
 from .plant import Plant
 
 HEARTBEAT_PERIOD_S = 1.0
+FINAL_RESENDS = 3  # lockstep: after the last tick, the final state is re-sent this many times
 
 
 @dataclass
@@ -131,27 +133,34 @@ class PlantServer:
     def run_lockstep(self) -> None:
         self.send_state()
         last_send = time.monotonic()
+        finals = 0  # re-sends of the final state: a lost last datagram must not strand the agent
         while not self._stop:
             now = time.monotonic()
-            if self._done() and now - last_send >= self.resend_s:
-                break  # the final state went out; lingered one resend period for a late command
+            if now - last_send >= self.resend_s:
+                if self._done():
+                    if finals >= FINAL_RESENDS:
+                        break
+                    finals += 1
+                self.send_state()
+                self.counters.resent += 1
+                last_send = now
             self._heartbeat(now)
             wait = max(0.0, last_send + self.resend_s - now)
             readable, _, _ = select.select([self.sock], [], [], min(wait, 0.1))
-            if readable:
+            if not readable:
+                continue
+            try:
                 data, _addr = self.sock.recvfrom(65535)
-                for cmd in self._commands(data):
-                    if cmd.time_usec != self.time_usec or self._done():
-                        self.counters.stale += 1
-                        continue
-                    self.counters.accepted += 1
-                    self.plant.advance(cmd.tau[None, :], self.period_s)
-                    self.tick += 1
-                    self.send_state()
-                    last_send = time.monotonic()
-            elif not self._done() and time.monotonic() - last_send >= self.resend_s:
+            except OSError:
+                continue
+            for cmd in self._commands(data):
+                if cmd.time_usec != self.time_usec or self._done():
+                    self.counters.stale += 1
+                    continue
+                self.counters.accepted += 1
+                self.plant.advance(cmd.tau[None, :], self.period_s)
+                self.tick += 1
                 self.send_state()
-                self.counters.resent += 1
                 last_send = time.monotonic()
 
     def run_realtime(self) -> None:
@@ -171,7 +180,10 @@ class PlantServer:
                 readable, _, _ = select.select([self.sock], [], [], timeout)
                 if not readable:
                     continue
-                data, _addr = self.sock.recvfrom(65535)
+                try:
+                    data, _addr = self.sock.recvfrom(65535)
+                except OSError:
+                    continue
                 for cmd in self._commands(data):
                     if cmd.time_usec <= last_stamp:
                         self.counters.stale += 1

@@ -426,3 +426,34 @@ def test_cli_short_run_writes_outputs(tmp_path, capsys):
 def test_cli_report_missing_dir_exits_2(tmp_path, capsys):
     assert main(["report", str(tmp_path / "no-such-run")]) == 2
     assert "no-such-run" in capsys.readouterr().err
+
+
+def _variant_text(tmp_path, old: str, new: str):
+    text = (Path(__file__).resolve().parents[1] / "scenarios" / "paper_sim2.toml").read_text()
+    assert old in text
+    path = tmp_path / "variant.toml"
+    path.write_text(text.replace(old, new, 1))
+    return path
+
+
+def test_initial_position_inside_an_obstacle_is_rejected(tmp_path):
+    # Vessel 1 moved next to the round obstacle's centre (52, 48): inside its r_o = 10 m.
+    path = _variant_text(tmp_path, "id = 1\nx = 10.0\ny = 15.0", "id = 1\nx = 50.0\ny = 45.0")
+    with pytest.raises(ScenarioError) as exc:
+        load_scenario(path)
+    msg = str(exc.value)
+    assert str(path) in msg and "vessels[0]" in msg and "islet" in msg and "50.0" in msg
+
+
+@pytest.mark.parametrize("rate", ["1e-9", "0.5", "20000.0"])
+def test_control_rate_out_of_range_is_rejected(tmp_path, rate):
+    path = _variant_text(tmp_path, "control_rate_hz = 50.0", f"control_rate_hz = {rate}")
+    with pytest.raises(ScenarioError, match="timing.control_rate_hz"):
+        load_scenario(path)
+
+
+def test_checkpoints_skip_legs_after_the_end_of_the_run():
+    scn = load_scenario(Path(__file__).resolve().parents[1] / "scenarios" / "paper_sim2.toml")
+    cps = scn.orders.checkpoints(30.0)
+    assert [t for t, _ in cps] == [20.0, 30.0]
+    assert list(cps[1][1]) == [200.0, 100.0, 8.0]  # the second leg, cut short, judged at t = 30 s

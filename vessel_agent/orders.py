@@ -96,7 +96,10 @@ class Orders:
                     out.append((t, self.target(t, left=True)[0]))
         else:
             ends = list(self.times[1:]) + [duration_s]
-            for (x, y), t_end in zip(self.points, ends):
+            for (x, y), t_start, t_end in zip(self.points, self.times, ends):
+                if t_start >= duration_s - 1e-9:
+                    break  # this leg starts after the run ends: nothing to judge
+                t_end = min(t_end, duration_s)  # a leg cut short by the duration is judged at the end
                 if t_end <= duration_s + 1e-9:
                     out.append((t_end, np.array([x, y, self.sigma_d(t_end, left=True)])))
         return out

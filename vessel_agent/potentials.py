@@ -32,11 +32,13 @@ def ring_coefficient(d: np.ndarray, R: float, r: float, *, clamp: bool = True) -
     d ≥ R; ``clamped`` flags d ≤ r + δ (trap 6).
     """
     active = d < R
-    d_c = np.where(active, np.maximum(d, r + CLAMP_FRACTION * (R - r)), R)
+    if clamp:
+        d_c = np.where(active, np.maximum(d, r + CLAMP_FRACTION * (R - r)), R)
+    else:  # as printed: the raw distance in the ring, nothing at all for d ≤ r
+        active = active & (d > r)
+        d_c = np.where(active, d, R)
     d2 = d_c * d_c
     coef = 4.0 * (R * R - r * r) * (d2 - R * R) / (d2 - r * r) ** 3
-    if not clamp:
-        active = active & (d > r)
     return np.where(active, coef, 0.0) * d_c, (d <= r + CLAMP_FRACTION * (R - r))
 
 
