@@ -127,6 +127,17 @@ class PlantServer:
                 self.counters.malformed += 1
         return out
 
+    def _receive(self, timeout: float) -> list[pm.ActuatorCommand]:
+        """Wait up to ``timeout`` for one datagram and return the usable commands in it."""
+        readable, _, _ = select.select([self.sock], [], [], timeout)
+        if not readable:
+            return []
+        try:
+            data, _addr = self.sock.recvfrom(65535)
+        except OSError:
+            return []
+        return self._commands(data)
+
     def _done(self) -> bool:
         return self.duration_s is not None and self.tick * self.period_s >= self.duration_s - 1e-9
 
@@ -146,14 +157,7 @@ class PlantServer:
                 last_send = now
             self._heartbeat(now)
             wait = max(0.0, last_send + self.resend_s - now)
-            readable, _, _ = select.select([self.sock], [], [], min(wait, 0.1))
-            if not readable:
-                continue
-            try:
-                data, _addr = self.sock.recvfrom(65535)
-            except OSError:
-                continue
-            for cmd in self._commands(data):
+            for cmd in self._receive(min(wait, 0.1)):
                 if cmd.time_usec != self.time_usec or self._done():
                     self.counters.stale += 1
                     continue
@@ -177,14 +181,7 @@ class PlantServer:
                 timeout = deadline - now
                 if timeout <= 0:
                     break
-                readable, _, _ = select.select([self.sock], [], [], timeout)
-                if not readable:
-                    continue
-                try:
-                    data, _addr = self.sock.recvfrom(65535)
-                except OSError:
-                    continue
-                for cmd in self._commands(data):
+                for cmd in self._receive(timeout):
                     if cmd.time_usec <= last_stamp:
                         self.counters.stale += 1
                         continue
