@@ -108,6 +108,42 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     return EXIT_UNSAFE if unsafe else EXIT_OK
 
 
+def _cmd_up(args: argparse.Namespace) -> int:
+    from protocols.zenoh_keys import KeyError_, check_fleet
+
+    from .up import FleetRun, run_fleet
+
+    try:
+        scn = with_overrides(load_scenario(args.scenario), seed=args.seed, duration_s=args.duration)
+        check_fleet(args.fleet)
+        if args.zenoh_config and not Path(args.zenoh_config).is_file():
+            raise ValueError(f"--zenoh-config {args.zenoh_config}: no such file")
+        if not args.wait_bound > 0:
+            raise ValueError(f"--wait-bound must be > 0, got {args.wait_bound}")
+    except (ScenarioError, ValueError, KeyError_) as exc:
+        print(f"fleet-gcs: error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    run = FleetRun(
+        scn,
+        Path(args.out),
+        lockstep=not args.realtime,
+        fleet=args.fleet,
+        connect=args.connect,
+        zenoh_config=args.zenoh_config,
+        wait_bound_s=args.wait_bound,
+        progress=sys.stderr.isatty() and not args.quiet,
+    )
+    summary, code = run_fleet(run)
+    if args.json:
+        print(json.dumps(_json_safe(summary), indent=2))
+    elif not args.quiet:
+        print(summary_table(summary))
+        if summary.get("lost_vessels"):
+            print("\nlost vessels: " + ", ".join(f"{v['id']} (after t = {v['last_time_s']:.2f} s)" for v in summary["lost_vessels"]))
+        print(f"\noutcome: {summary.get('outcome')}; wrote {args.out}/summary.json, trajectory.npz, run.json, logs/, vessel-<id>.tlog")
+    return code
+
+
 def _cmd_report(args: argparse.Namespace) -> int:
     path = Path(args.run) / "summary.json"
     try:
@@ -141,6 +177,23 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--json", action="store_true", help="print the summary as JSON instead of a table")
     sim.add_argument("--quiet", action="store_true", help="print nothing on success")
     sim.set_defaults(func=_cmd_simulate)
+
+    up = sub.add_parser("up", help="launch the fleet as separate plant and agent processes (MAVLink + Zenoh)")
+    up.add_argument("scenario", help="scenario TOML file (see scenarios/)")
+    up.add_argument("--out", required=True, help="run folder: run.json, summary.json, trajectory.npz, logs/, *.tlog")
+    mode = up.add_mutually_exclusive_group()
+    mode.add_argument("--lockstep", action="store_true", default=True, help="deterministic, as fast as possible (default)")
+    mode.add_argument("--realtime", action="store_true", help="on the wall clock")
+    up.add_argument("--seed", type=int, default=None, help="override the scenario's seed")
+    up.add_argument("--duration", type=float, default=None, help="override the scenario's duration [s]")
+    up.add_argument("--fleet", default="default", help="fleet name: part of every Zenoh key")
+    zg = up.add_mutually_exclusive_group()
+    zg.add_argument("--zenoh-config", default=None, help="Zenoh JSON5 config for every process (join an existing network)")
+    zg.add_argument("--connect", action="append", default=None, help="Zenoh endpoint to join, e.g. tcp/10.0.0.5:7447 (repeatable)")
+    up.add_argument("--wait-bound", type=float, default=5.0, help="lockstep: an agent's longest wait for the swarm [s]")
+    up.add_argument("--json", action="store_true", help="print the summary as JSON instead of a table")
+    up.add_argument("--quiet", action="store_true", help="print nothing")
+    up.set_defaults(func=_cmd_up)
 
     rep = sub.add_parser("report", help="print a run's summary.json as a table")
     rep.add_argument("run", help="run folder holding summary.json")

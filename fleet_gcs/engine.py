@@ -14,6 +14,7 @@ from typing import Callable
 
 import numpy as np
 
+from protocols.mavlink import quantize_state
 from sitl_plant.plant import Plant
 from vessel_agent.law import FilterState, LawConfig, control_step
 
@@ -109,7 +110,10 @@ def _loop(scn, cfg, plant, own, filt, rec, K, dt, progress, wall0):  # type: ign
         t = k * dt
         state = plant.state
         x_h, x_h_dot = scn.orders.target(t)
-        tau, internals, filt = control_step(cfg, state, own, x_h, x_h_dot, filt)
+        # The law sees each state as an agent decodes it from ODOMETRY (float32 fields), so this
+        # engine and `fleet-gcs up --lockstep` compute the same thing.
+        seen = np.array([quantize_state(s) for s in state])
+        tau, internals, filt = control_step(cfg, seen, own, x_h, x_h_dot, filt)
         rec["t"][k] = t
         rec["state"][k] = state
         rec["tau"][k] = tau

@@ -22,13 +22,17 @@ SETTLE_THRESHOLD = 2.0  # [m] centroid error that counts as settled on a waypoin
 
 
 def min_pair_distance(positions: np.ndarray) -> np.ndarray:
-    """(K,) minimum distance between any two vessels at each tick, for (K, n, 2) positions."""
+    """(K,) minimum distance between any two vessels at each tick, for (K, n, 2) positions.
+
+    NaN positions (a vessel not present at that tick) are left out; inf if fewer than two remain.
+    """
     n = positions.shape[1]
     if n < 2:
         return np.full(positions.shape[0], math.inf)
     iu, ju = np.triu_indices(n, 1)
     diff = positions[:, iu, :] - positions[:, ju, :]
-    return np.hypot(diff[..., 0], diff[..., 1]).min(axis=1)
+    d = np.hypot(diff[..., 0], diff[..., 1])
+    return np.where(np.isnan(d), np.inf, d).min(axis=1)
 
 
 def obstacle_clearances(scn: Scenario, positions: np.ndarray) -> np.ndarray:
@@ -72,16 +76,20 @@ def summarize(
 ) -> dict[str, Any]:
     t = traj["t"]
     state = traj["state"]
-    pos = state[:, :, :2]
+    # ``present`` (K, n): the vessel was in the fleet at that tick (a multi-process run loses a
+    # vessel whose agent dies). Absent rows are NaN in the trajectory and left out of every metric.
+    present = traj.get("present")
+    present = np.ones(state.shape[:2], dtype=bool) if present is None else present.astype(bool)
+    pos = np.where(present[:, :, None], state[:, :, :2], np.nan)
     dt = scn.timing.control_period_s
     sim_time = float(t[-1] - t[0])
     # A run that blew up (e.g. a control rate too low for the boundary layer, trap 14) is
-    # reported as diverged at the first tick with a non-finite or absurd state.
-    bad = ~np.isfinite(state).all(axis=(1, 2)) | (np.abs(np.nan_to_num(pos, nan=np.inf)) > 1e7).any(axis=(1, 2))
+    # reported as diverged at the first tick with a non-finite or absurd state of a present vessel.
+    with np.errstate(invalid="ignore"):
+        bad = ((~np.isfinite(state).all(axis=2) | (np.abs(state[:, :, :2]) > 1e7).any(axis=2)) & present).any(axis=1)
     diverged_at = float(t[np.argmax(bad)]) if bad.any() else None
     with np.errstate(invalid="ignore"):
-        dmin = min_pair_distance(pos)
-    dmin = np.where(np.isfinite(dmin), dmin, 0.0)  # a diverged tick counts as a collision
+        dmin = min_pair_distance(np.where(bad[:, None, None], 0.0, pos))  # a diverged tick counts as a collision
     r_r = scn.safe.r_r
 
     out: dict[str, Any] = {
@@ -103,7 +111,8 @@ def summarize(
         "pair_distance_settled_m": float(np.median(dmin[len(dmin) // 2 :])) if math.isfinite(dmin.min()) else None,
     }
     if scn.obstacles:
-        clr = obstacle_clearances(scn, pos)
+        with np.errstate(invalid="ignore"):
+            clr = obstacle_clearances(scn, np.nan_to_num(pos, nan=1e12))  # absent vessels are far away
         r_o = np.array([o.r_o for o in scn.obstacles])
         out["min_obstacle_clearance_m"] = float(clr.min())
         out["obstacle_violations"] = int(np.count_nonzero((clr < r_o[None, None, :]).any(axis=(1, 2))))
@@ -115,9 +124,10 @@ def summarize(
         out["min_obstacle_clearance_m"] = None
         out["obstacle_violations"] = 0
 
-    centroid = pos.mean(axis=1)
+    n_present = np.maximum(present.sum(axis=1), 1)
+    centroid = np.nansum(pos, axis=1) / n_present[:, None]
     dev = pos - centroid[:, None, :]
-    sigma = (dev * dev).sum(axis=(1, 2)) / pos.shape[1] ** 2
+    sigma = np.nansum(dev * dev, axis=(1, 2)) / n_present**2
     target = traj["target"]
     cerr = np.hypot(*(centroid - target[:, :2]).T)
 
@@ -152,6 +162,7 @@ def summarize(
 
     # Control effort is what the hull received (after actuator limits), over the applied ticks.
     tau = traj["tau_applied"][:-1] if "tau_applied" in traj else traj["tau"]
+    tau = np.where(present[: len(tau), :, None], np.nan_to_num(tau), 0.0)
     out["control"] = {
         "tau_u_rms_n": float(np.sqrt(np.mean(tau[:, :, 0] ** 2))),
         "tau_r_rms_nm": float(np.sqrt(np.mean(tau[:, :, 1] ** 2))),
@@ -163,10 +174,16 @@ def summarize(
     if "pair_clamps" in traj:
         out["law_pair_clamp_events"] = int(traj["pair_clamps"].sum())
         out["law_obstacle_clamp_events"] = int(traj["obstacle_clamps"].sum())
+    last = [int(np.nonzero(present[:, i])[0][-1]) if present[:, i].any() else 0 for i in range(state.shape[1])]
     out["final_states"] = {
-        str(vid): dict(zip(("x", "y", "psi", "u", "v", "r"), (float(c) for c in state[-1, i])))
+        str(vid): dict(zip(("x", "y", "psi", "u", "v", "r"), (float(c) for c in state[last[i], i])))
         for i, vid in enumerate(scn.vessel_ids)
     }
+    out["lost_vessels"] = [
+        {"id": int(vid), "last_tick": last[i], "last_time_s": float(t[last[i]])}
+        for i, vid in enumerate(scn.vessel_ids)
+        if not present[-1, i]
+    ]
     if extra:
         out.update(extra)
     return out

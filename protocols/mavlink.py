@@ -115,13 +115,32 @@ def decode_odometry(msg: object) -> StateReport:
     norm = math.sqrt(sum(c * c for c in q))
     if not 0.99 < norm < 1.01:
         raise MavlinkPayloadError(f"ODOMETRY.q is not a unit quaternion (norm {norm:.4f})")
-    w, qx, qy, qz = (c / norm for c in q)
-    if abs(qx) > 1e-3 or abs(qy) > 1e-3:
+    if abs(q[1]) > 1e-3 * norm or abs(q[2]) > 1e-3 * norm:
         raise MavlinkPayloadError("ODOMETRY.q has roll or pitch: a surface vessel's attitude is yaw only")
-    psi = 2.0 * math.atan2(qz, w)
-    psi = math.atan2(math.sin(psi), math.cos(psi))
-    state = np.array([values["x"], values["y"], psi, values["vx"], values["vy"], values["yawspeed"]])
+    state = _state_from_fields(values["x"], values["y"], q, values["vx"], values["vy"], values["yawspeed"])
     return StateReport(int(msg.time_usec), state, int(msg.reset_counter))  # type: ignore[attr-defined]
+
+
+def _state_from_fields(x: float, y: float, q: list[float], u: float, v: float, r: float) -> np.ndarray:
+    """The state an agent sees, from ODOMETRY's (float32) fields; ψ wrapped to (−π, π]."""
+    norm = math.sqrt(sum(c * c for c in q))
+    psi = 2.0 * math.atan2(q[3] / norm, q[0] / norm)
+    psi = math.atan2(math.sin(psi), math.cos(psi))
+    return np.array([x, y, psi, u, v, r])
+
+
+def _f32(value: float) -> float:
+    return float(np.float32(value))
+
+
+def quantize_state(state: np.ndarray) -> np.ndarray:
+    """Exactly the state an agent decodes from this state's ODOMETRY (float32 fields, ψ via the
+    quaternion), without building bytes: the in-process engine feeds its law through this, so it
+    computes what the SITL computes (the float32 residual is otherwise ~0.1 m after 60 s)."""
+    x, y, psi, u, v, r = (float(c) for c in state)
+    half = 0.5 * psi
+    q = [_f32(math.cos(half)), 0.0, 0.0, _f32(math.sin(half))]
+    return _state_from_fields(_f32(x), _f32(y), q, _f32(u), _f32(v), _f32(r))
 
 
 def actuator_controls(

@@ -9,9 +9,9 @@ of wall time, so either side may start first or restart; after the last tick the
 re-sent ``FINAL_RESENDS`` times before the plant exits. Re-sending is a liveness retransmit,
 not a failsafe: in lockstep no failsafe runs, because sim time stands still while nobody answers.
 
-Real time: the plant integrates on the wall clock, sends its state every control period, holds
-the newest command, and applies the failsafe (zero force and moment) once no command has
-arrived for ``failsafe_s`` of wall time.
+Real time: the plant holds t = 0 until the first command, then integrates on the wall clock,
+sends its state every control period, holds the newest command, and applies the failsafe (zero
+force and moment) once no command has arrived for ``failsafe_s`` of wall time.
 
 Every datagram sent and received is written to a MAVLink telemetry log (.tlog: each packet
 preceded by a big-endian uint64 wall-clock time in µs), readable by pymavlink's mavlogdump.py.
@@ -168,13 +168,29 @@ class PlantServer:
                 last_send = time.monotonic()
 
     def run_realtime(self) -> None:
-        tau = np.zeros(2)
+        # Hold at t = 0, re-sending the state, until the agent's first command: the wall clock
+        # starts then, so a vessel's start does not depend on how long its processes took to spawn.
+        tau, last_stamp, last_send = None, -1, -1e9
+        while tau is None and not self._stop:
+            now = time.monotonic()
+            if now - last_send >= self.resend_s:
+                self.send_state()
+                last_send = now
+            self._heartbeat(now)
+            for cmd in self._receive(min(self.resend_s, 0.1)):
+                if cmd.time_usec == 0:
+                    tau, last_stamp = cmd.tau, 0
+                    self.counters.accepted += 1
+        if tau is None:
+            return
         last_cmd_wall = time.monotonic()
-        last_stamp = -1
         t0 = time.monotonic()
+        first = True
         while not self._stop and not self._done():
             deadline = t0 + (self.tick + 1) * self.period_s
-            self.send_state()
+            if not first:
+                self.send_state()
+            first = False
             while True:
                 now = time.monotonic()
                 self._heartbeat(now)
@@ -284,4 +300,5 @@ def serve(
 
 
 def report(result: dict[str, object]) -> str:
-    return json.dumps(result)
+    """The final line a plant prints: ``REPORT`` and its JSON (the supervisor reads it from the log)."""
+    return "REPORT " + json.dumps(result)

@@ -98,7 +98,7 @@ def test_lockstep_plant_matches_in_process_engine(tmp_path: Path, agent_socket: 
         if proc.poll() is None:
             proc.kill()
     assert proc.returncode == 0, err
-    result = json.loads(out.strip().splitlines()[-1])
+    result = json.loads(out.strip().splitlines()[-1].removeprefix("REPORT "))
     counters = result["counters"]
     assert sorted(states) == list(range(ticks + 1))
     assert counters["accepted"] == ticks  # one period per accepted command, never twice
@@ -143,7 +143,7 @@ def test_lockstep_plant_resends_until_the_agent_answers(tmp_path: Path, agent_so
         proc.terminate()
         out, _ = proc.communicate(timeout=20)
     assert proc.returncode == 0
-    result = json.loads(out.strip().splitlines()[-1])
+    result = json.loads(out.strip().splitlines()[-1].removeprefix("REPORT "))
     assert result["sim_time_s"] == 0.0 and result["counters"]["resent"] >= 3
 
 

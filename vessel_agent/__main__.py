@@ -1,18 +1,62 @@
-"""Process entry point for `vessel-agent`.
+"""`vessel-agent`: one vessel's agent core as a process (see process.py).
 
-The multi-process SITL (MAVLink between plant and agent, Zenoh between agents and supervisor) is
-issue 3 and is not implemented yet; until then this command refuses to run rather than pretend.
-The pure core it will wrap is importable today (see the package's modules).
+Exit codes: 0 finished (run complete, or SIGTERM/SIGINT), 2 bad arguments, scenario, or a
+duplicate vessel id in the fleet, 3 could not start (no orders or no plant).
+On exit it prints one JSON line with its counters to stdout.
 """
 
 from __future__ import annotations
 
+import argparse
+import json
+import logging
 import sys
 
 
-def main() -> int:
-    print("vessel-agent: the multi-process SITL is not implemented yet (issue 3); use 'fleet-gcs simulate'", file=sys.stderr)
-    return 2
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="vessel-agent", description="One USV's agent: flocking, APF and sliding-mode control.")
+    ap.add_argument("scenario", help="scenario TOML (gains, hull model, safe distances, timing)")
+    ap.add_argument("--id", type=int, required=True, help="vessel id = MAVLink system id")
+    ap.add_argument("--fleet", default="default", help="fleet name (one Zenoh key chunk)")
+    ap.add_argument("--bind", default="127.0.0.1:0", help="UDP HOST:PORT for the plant link (port 0: OS-assigned)")
+    ap.add_argument("--connect", action="append", default=None, help="Zenoh endpoint to connect to (repeatable)")
+    ap.add_argument("--zenoh-config", default=None, help="Zenoh JSON5 configuration file")
+    mode = ap.add_mutually_exclusive_group()
+    mode.add_argument("--lockstep", dest="lockstep", action="store_true", default=True, help="lockstep (default)")
+    mode.add_argument("--realtime", dest="lockstep", action="store_false", help="real time")
+    ap.add_argument("--duration", type=float, default=None, help="override the scenario's duration [s]")
+    ap.add_argument("--wait-bound", type=float, default=5.0, help="lockstep: longest wait for the swarm's states [s]")
+    ap.add_argument("--start-timeout", type=float, default=60.0, help="longest wait for orders and roster at start [s]")
+    ap.add_argument("--port-file", default=None, help="write the bound UDP port to this file")
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format=f"%(asctime)s vessel-agent[{args.id}] %(levelname)s %(message)s")
+    from fleet_gcs.scenario import ScenarioError
+    from protocols.zenoh_keys import KeyError_
+
+    from .process import DuplicateVessel, StartupError, serve
+
+    for name in ("wait_bound", "start_timeout"):
+        if not getattr(args, name) > 0:
+            print(f"vessel-agent: error: --{name.replace('_', '-')} must be > 0", file=sys.stderr)
+            return 2
+    try:
+        result = serve(
+            scenario_path=args.scenario, vessel_id=args.id, fleet=args.fleet, bind=args.bind, connect=args.connect,
+            zenoh_config=args.zenoh_config, lockstep=args.lockstep, duration_s=args.duration,
+            wait_bound_s=args.wait_bound, start_timeout_s=args.start_timeout, port_file=args.port_file,
+        )  # fmt: skip
+    except (ScenarioError, KeyError_, ValueError, DuplicateVessel) as exc:
+        print(f"vessel-agent: error: {exc}", file=sys.stderr)
+        return 2
+    except StartupError as exc:
+        print(f"vessel-agent: error: {exc}", file=sys.stderr)
+        return 3
+    print("REPORT " + json.dumps(result), flush=True)
+    return 0
 
 
 if __name__ == "__main__":

@@ -1,0 +1,397 @@
+"""`fleet-gcs up`: launch a fleet as 2N OS processes, command it over Zenoh, collect its run.
+
+Start-up: open the supervisor's Zenoh session (by default a peer listening on a loopback port,
+multicast scouting off), declare the orders queryable (late joiners get the current orders) and
+publisher, the ground station's liveliness token, a liveliness subscriber (presence) and the
+telemetry subscriber; spawn one `vessel-agent` per vessel, then one `sitl-plant` per vessel
+pointed at its agent's UDP port; write ``run.json``.
+
+Run: follow presence and telemetry until every agent has finished; a lost vessel is logged and
+named in the summary. Shutdown (end of run, Ctrl-C or SIGTERM): SIGTERM every child, SIGKILL
+what is left after a bound, so no process is orphaned and no port stays bound.
+
+Outputs in the run folder: run.json, summary.json (the same scorecard as `simulate`, plus
+processes and counters), trajectory.npz (from the agents' telemetry), logs/<role>-<id>.log,
+vessel-<id>.tlog (each plant's MAVLink traffic).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import zenoh
+
+from protocols import payloads, zenoh_keys
+from protocols.zenoh_config import free_tcp_port, session_config
+
+from .scenario import Scenario
+from .summary import summarize
+
+EXIT_OK, EXIT_UNSAFE, EXIT_BAD_INPUT, EXIT_LOST, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
+STARTUP_TIMEOUT_S = 60.0
+STALL_TIMEOUT_S = 30.0  # no telemetry at all for this long (wall) ends the run as stalled
+KILL_GRACE_S = 5.0
+
+
+@dataclass
+class Child:
+    role: str
+    vessel_id: int
+    proc: subprocess.Popen
+    log_path: Path
+    endpoint: str | None = None
+
+
+@dataclass
+class Collector:
+    """Telemetry and presence, filled by Zenoh callbacks."""
+
+    ids: tuple[int, ...]
+    ticks: int
+    lock: threading.Lock = field(default_factory=threading.Lock)
+    rows: dict[int, dict[int, payloads.TelemetryMsg]] = field(default_factory=dict)
+    malformed: int = 0
+    received: int = 0
+    joined: dict[int, float] = field(default_factory=dict)
+    left: dict[int, float] = field(default_factory=dict)
+    last_rx: float = field(default_factory=time.monotonic)
+    max_tick: int = -1
+
+    def on_telemetry(self, sample: zenoh.Sample) -> None:
+        try:
+            msg = payloads.decode_telemetry(sample.payload.to_bytes())
+            if zenoh_keys.vessel_id_of(str(sample.key_expr)) != msg.vessel_id or msg.vessel_id not in self.ids:
+                raise payloads.PayloadError("telemetry from a vessel that is not in this fleet's key")
+        except (payloads.PayloadError, zenoh_keys.KeyError_):
+            with self.lock:
+                self.malformed += 1
+            return
+        with self.lock:
+            self.received += 1
+            self.rows.setdefault(msg.vessel_id, {})[msg.tick] = msg
+            self.last_rx = time.monotonic()
+            self.max_tick = max(self.max_tick, msg.tick)
+
+    def on_liveliness(self, sample: zenoh.Sample) -> None:
+        try:
+            vid = zenoh_keys.vessel_id_of(str(sample.key_expr))
+        except zenoh_keys.KeyError_:
+            return
+        with self.lock:
+            if sample.kind == zenoh.SampleKind.PUT:
+                self.joined.setdefault(vid, time.monotonic())
+            else:
+                self.left.setdefault(vid, time.monotonic())
+
+    def trajectory(self, scn: Scenario) -> dict[str, np.ndarray]:
+        """Arrays shaped like the in-process engine's; ``present`` marks ticks with telemetry."""
+        K, n, dt = self.ticks, len(self.ids), scn.timing.control_period_s
+        rec: dict[str, np.ndarray] = {
+            "t": np.arange(K + 1) * dt,
+            "present": np.zeros((K + 1, n), dtype=bool),
+            "state": np.full((K + 1, n, 6), np.nan),
+            "tau": np.full((K + 1, n, 2), np.nan),
+            "e_h": np.full((K + 1, n, 3), np.nan),
+            "grad": np.full((K + 1, n, 2), np.nan),
+            "pdot_d": np.full((K + 1, n, 2), np.nan),
+            "pair_clamps": np.zeros((K + 1, n), dtype=np.int32),
+            "obstacle_clamps": np.zeros((K + 1, n), dtype=np.int32),
+            "roster": np.zeros((K + 1, n), dtype=np.int32),
+            "stale": np.zeros((K + 1, n), dtype=np.int32),
+        }
+        for name in ("theta", "speed", "speed_d", "surge_d", "psi_d", "s1", "s2"):
+            rec[name] = np.full((K + 1, n), np.nan)
+        with self.lock:
+            for i, vid in enumerate(self.ids):
+                for k, m in self.rows.get(vid, {}).items():
+                    if not 0 <= k <= K:
+                        continue
+                    rec["present"][k, i] = True
+                    rec["state"][k, i] = m.state
+                    rec["tau"][k, i] = m.tau
+                    rec["e_h"][k, i] = m.e_h
+                    rec["grad"][k, i] = m.grad
+                    rec["pdot_d"][k, i] = m.pdot_d
+                    rec["pair_clamps"][k, i] = m.pair_clamps
+                    rec["obstacle_clamps"][k, i] = m.obstacle_clamps
+                    rec["roster"][k, i] = m.roster
+                    rec["stale"][k, i] = m.stale
+                    for name in ("theta", "speed", "speed_d", "surge_d", "psi_d", "s1", "s2"):
+                        rec[name][k, i] = getattr(m, name)
+        # The target the swarm was given, for the scorecard.
+        rec["target"] = np.array([scn.orders.target(t)[0] for t in rec["t"]])
+        # A vessel's commanded τ is what its plant applied (the paper's scenarios have no limits).
+        rec["tau_applied"] = np.nan_to_num(scn.limits.apply(np.nan_to_num(rec["tau"])))
+        return rec
+
+
+def _orders_msg(scn: Scenario, seq: int) -> payloads.OrdersMsg:
+    return payloads.OrdersMsg(seq=seq, vessels=scn.vessel_ids, orders=scn.orders, obstacles=scn.obstacles)
+
+
+def _read_report(path: Path) -> dict[str, Any] | None:
+    try:
+        for line in reversed(path.read_text(errors="replace").splitlines()):
+            if line.startswith("REPORT "):
+                return json.loads(line[len("REPORT ") :])
+    except (OSError, json.JSONDecodeError):
+        return None
+    return None
+
+
+def _wait_file(path: Path, proc: subprocess.Popen, deadline: float) -> str:
+    while time.monotonic() < deadline:
+        if path.exists():
+            return path.read_text().strip()
+        if proc.poll() is not None:
+            raise RuntimeError(f"process exited with code {proc.returncode} before writing {path.name}")
+        time.sleep(0.02)
+    raise TimeoutError(f"{path} did not appear within {STARTUP_TIMEOUT_S:g} s")
+
+
+class FleetRun:
+    def __init__(
+        self,
+        scn: Scenario,
+        out_dir: Path,
+        *,
+        lockstep: bool,
+        fleet: str,
+        connect: list[str] | None,
+        zenoh_config: str | None,
+        wait_bound_s: float,
+        progress: bool,
+    ) -> None:
+        self.scn = scn
+        self.out = out_dir
+        self.lockstep = lockstep
+        self.fleet = zenoh_keys.check_fleet(fleet)
+        self.connect = connect
+        self.zenoh_config = zenoh_config
+        self.wait_bound_s = wait_bound_s
+        self.progress = progress
+        self.children: list[Child] = []
+        self.stop = threading.Event()
+        self.interrupted = False
+        self.collector = Collector(scn.vessel_ids, scn.ticks)
+        self.orders_bytes = payloads.encode_orders(_orders_msg(scn, 1))
+        self.scenario_file = out_dir / "scenario.toml"
+
+    # ------------------------------------------------------------------ processes
+
+    def _spawn(self, role: str, vid: int, args: list[str]) -> Child:
+        log_path = self.out / "logs" / f"{role}-{vid}.log"
+        fh = open(log_path, "wb")
+        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        proc = subprocess.Popen(args, stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=env)
+        fh.close()
+        child = Child(role, vid, proc, log_path)
+        self.children.append(child)
+        return child
+
+    def _launch(self, zenoh_endpoint: list[str]) -> None:
+        py = sys.executable
+        ports = self.out / "ports"
+        ports.mkdir(exist_ok=True)
+        mode = "--lockstep" if self.lockstep else "--realtime"
+        dur = repr(self.scn.duration_s)
+        zargs: list[str] = []
+        if self.zenoh_config:
+            zargs += ["--zenoh-config", self.zenoh_config]
+        for ep in zenoh_endpoint:
+            zargs += ["--connect", ep]
+        agents = []
+        for vid in self.scn.vessel_ids:
+            pf = ports / f"agent-{vid}"
+            agents.append((vid, pf, self._spawn("agent", vid, [
+                py, "-m", "vessel_agent", str(self.scenario_file), "--id", str(vid), "--fleet", self.fleet,
+                "--port-file", str(pf), "--duration", dur, mode, "--wait-bound", repr(self.wait_bound_s), *zargs,
+            ])))  # fmt: skip
+        deadline = time.monotonic() + STARTUP_TIMEOUT_S
+        for vid, pf, child in agents:
+            port = _wait_file(pf, child.proc, deadline)
+            child.endpoint = f"udp:127.0.0.1:{port}"
+            pf_plant = ports / f"plant-{vid}"
+            plant = self._spawn("plant", vid, [
+                py, "-m", "sitl_plant", str(self.scenario_file), "--id", str(vid), "--agent", f"127.0.0.1:{port}",
+                "--port-file", str(pf_plant), "--tlog", str(self.out / f"vessel-{vid}.tlog"), "--duration", dur,
+                "--seed", str(self.scn.seed), mode,
+            ])  # fmt: skip
+            plant.endpoint = f"udp:127.0.0.1:{_wait_file(pf_plant, plant.proc, deadline)}"
+
+    def _write_run_json(self, endpoints: list[str]) -> None:
+        doc = {
+            "fleet": self.fleet,
+            "mode": "lockstep" if self.lockstep else "realtime",
+            "scenario": self.scn.name,
+            "scenario_file": self.scn.path,
+            "seed": self.scn.seed,
+            "duration_s": self.scn.duration_s,
+            "zenoh": {"endpoints": endpoints, "config_file": self.zenoh_config},
+            "supervisor": {"pid": os.getpid()},
+            "processes": [
+                {"role": c.role, "vessel_id": c.vessel_id, "pid": c.proc.pid, "mavlink": c.endpoint, "log": str(c.log_path)}
+                for c in self.children
+            ],
+        }
+        tmp = self.out / "run.json.tmp"
+        tmp.write_text(json.dumps(doc, indent=2) + "\n")
+        tmp.replace(self.out / "run.json")
+
+    def terminate_children(self) -> None:
+        for c in self.children:
+            if c.proc.poll() is None:
+                c.proc.terminate()
+        deadline = time.monotonic() + KILL_GRACE_S
+        for c in self.children:
+            try:
+                c.proc.wait(timeout=max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                c.proc.kill()
+                c.proc.wait()
+
+    # ------------------------------------------------------------------ the run
+
+    def _monitor(self) -> str:
+        """Until every agent has exited; returns how the run ended."""
+        agents = [c for c in self.children if c.role == "agent"]
+        K = self.scn.ticks
+        last_print = 0.0
+        t0 = time.monotonic()
+        while not self.stop.is_set():
+            if all(c.proc.poll() is not None for c in agents):
+                return "complete"
+            now = time.monotonic()
+            with self.collector.lock:
+                idle = now - self.collector.last_rx
+                tick = self.collector.max_tick
+            if idle > STALL_TIMEOUT_S and now - t0 > STARTUP_TIMEOUT_S:
+                return "stalled"
+            if self.progress and now - last_print > 0.5:
+                alive = sum(c.proc.poll() is None for c in agents)
+                sim_t = max(tick, 0) * self.scn.timing.control_period_s
+                print(f"\r  sim {sim_t:7.2f} / {self.scn.duration_s:.2f} s   {sim_t / max(now - t0, 1e-9):6.1f}× real time"
+                      f"   vessels alive {alive}/{len(agents)}", end="", file=sys.stderr, flush=True)  # fmt: skip
+                last_print = now
+            time.sleep(0.05)
+            if tick >= K and all(c.proc.poll() is not None for c in agents):
+                return "complete"
+        return "interrupted"
+
+    def run(self) -> tuple[dict[str, Any], int]:
+        (self.out / "logs").mkdir(parents=True, exist_ok=True)
+        self.scenario_file.write_bytes(Path(self.scn.path).read_bytes())
+        if self.connect or self.zenoh_config:
+            listen, endpoints = None, list(self.connect or [])
+        else:
+            port = free_tcp_port()
+            listen, endpoints = [f"tcp/127.0.0.1:{port}"], [f"tcp/127.0.0.1:{port}"]
+        conf = session_config(listen=listen, connect=self.connect, config_file=self.zenoh_config)
+        wall0 = time.perf_counter()
+        outcome = "failed to start"
+        with zenoh.open(conf) as session:
+            f = self.fleet
+            decl = [
+                session.declare_queryable(zenoh_keys.orders(f), lambda q: q.reply(zenoh_keys.orders(f), self.orders_bytes)),
+                session.declare_subscriber(zenoh_keys.telemetry(f), self.collector.on_telemetry),
+                session.liveliness().declare_subscriber(zenoh_keys.alive(f), self.collector.on_liveliness, history=True),
+                session.liveliness().declare_token(zenoh_keys.gcs_alive(f)),
+            ]
+            orders_pub = session.declare_publisher(zenoh_keys.orders(f))
+            try:
+                self._launch(endpoints)
+                self._write_run_json(endpoints)
+                orders_pub.put(self.orders_bytes)
+                outcome = self._monitor()
+            except (RuntimeError, TimeoutError, OSError) as exc:
+                print(f"fleet-gcs: error: {exc}", file=sys.stderr)
+                outcome = f"failed to start: {exc}"
+            finally:
+                if self.progress:
+                    print(file=sys.stderr)
+                wall = time.perf_counter() - wall0
+                if outcome != "complete":
+                    self.terminate_children()
+                else:
+                    # Plants linger a moment for a lost final datagram, then exit by themselves.
+                    for c in self.children:
+                        try:
+                            c.proc.wait(timeout=KILL_GRACE_S)
+                        except subprocess.TimeoutExpired:
+                            pass
+                    self.terminate_children()
+                for d in decl:
+                    d.undeclare()
+        return self._finish(outcome, wall)
+
+    def _finish(self, outcome: str, wall: float) -> tuple[dict[str, Any], int]:
+        traj = self.collector.trajectory(self.scn)
+        np.savez_compressed(self.out / "trajectory.npz", vessel_ids=np.array(self.scn.vessel_ids), **traj)
+        processes = []
+        for c in self.children:
+            rep = _read_report(c.log_path)
+            processes.append({
+                "role": c.role, "vessel_id": c.vessel_id, "pid": c.proc.pid, "exit_code": c.proc.returncode,
+                "counters": (rep or {}).get("counters"), "report": rep,
+            })  # fmt: skip
+        # Lost: left the fleet (or never reported) before its last tick.
+        last_tick = {v: max(self.collector.rows.get(v, {-1: None})) for v in self.scn.vessel_ids}
+        lost = sorted(v for v, k in last_tick.items() if k < self.scn.ticks)
+        agent_reports = [p["report"] for p in processes if p["role"] == "agent" and p["report"]]
+        jit = [r["period_jitter"] for r in agent_reports if r.get("period_jitter", {}).get("p50_ms") is not None]
+        extra = {
+            "mode": "lockstep" if self.lockstep else "realtime",
+            "fleet": self.fleet,
+            "outcome": outcome,
+            "supervisor_pid": os.getpid(),
+            "processes": processes,
+            "telemetry": {"received": self.collector.received, "malformed": self.collector.malformed},
+            "vessels_left_fleet": lost,
+            "stale_states_used": int(traj["stale"].sum()),
+        }
+        if jit:
+            extra["period_jitter_ms"] = {
+                "p50": float(np.median([j["p50_ms"] for j in jit])),
+                "p99": float(max(j["p99_ms"] for j in jit)),
+                "max": float(max(j["max_ms"] for j in jit)),
+            }
+        summary = summarize(self.scn, traj, engine="sitl-" + extra["mode"], seed=self.scn.seed, wall_time_s=wall, extra=extra)
+        from .cli import _json_safe  # one JSON writer for every engine
+
+        tmp = self.out / "summary.json.tmp"
+        tmp.write_text(json.dumps(_json_safe(summary), indent=2, allow_nan=False) + "\n")
+        tmp.replace(self.out / "summary.json")
+        if self.interrupted or outcome == "interrupted":
+            code = EXIT_INTERRUPTED
+        elif outcome != "complete" or summary["lost_vessels"] or lost:
+            code = EXIT_LOST
+        elif summary["pair_violations"] or summary["obstacle_violations"]:
+            code = EXIT_UNSAFE
+        else:
+            code = EXIT_OK
+        return summary, code
+
+
+def run_fleet(run: FleetRun) -> tuple[dict[str, Any], int]:
+    """Run with SIGINT/SIGTERM turned into an orderly shutdown."""
+
+    def _stop(signum: int, _frame: object) -> None:
+        run.interrupted = True
+        run.stop.set()
+
+    old = {s: signal.signal(s, _stop) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        return run.run()
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)

@@ -1,0 +1,270 @@
+"""Zenoh payloads: versioned, validated on decode. Decoders raise :class:`PayloadError` naming the
+problem; receivers log, count and drop, and never apply a rejected payload.
+
+Binary (per tick, on the hot path), little-endian, header ``b"USV"`` + version + type:
+
+STATE      'S'  vessel_id u16, tick u32, time_usec u64, state [x, y, ψ, u, v, r] 6×f64
+TELEMETRY  'T'  the STATE fields, then τ_u, τ_r, θ, V, V_id, u_d, ψ_id, S₁, S₂ (9×f64),
+                e_h (3×f64), ∇Φ (2×f64), Ṗ_id (2×f64), pair clamps u16, obstacle clamps u16,
+                roster size u16, stale states used u16
+
+JSON (rare): ORDERS ``{"version": 1, "type": "orders", "seq", "vessels", "orders", "obstacles"}``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import struct
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from vessel_agent.obstacles import Circle, Obstacle, ObstacleError, Polygon
+from vessel_agent.orders import OrderError, Orders
+
+MAGIC = b"USV"
+VERSION = 1
+_HEAD = struct.Struct("<3sBc")
+_STATE = struct.Struct("<3sBcHIQ6d")
+_TELEMETRY = struct.Struct("<3sBcHIQ6d9d3d2d2dHHHH")
+MAX_COORD = 1.0e7  # [m] anything farther from the origin is absurd
+MAX_ORDER_POINTS = 10_000
+MAX_VESSELS = 250
+
+
+class PayloadError(ValueError):
+    """A payload that cannot be used; the message says why."""
+
+
+@dataclass(frozen=True, slots=True)
+class StateMsg:
+    vessel_id: int
+    tick: int
+    time_usec: int
+    state: np.ndarray  # (6,)
+
+
+@dataclass(frozen=True, slots=True)
+class TelemetryMsg:
+    vessel_id: int
+    tick: int
+    time_usec: int
+    state: np.ndarray  # (6,)
+    tau: np.ndarray  # (2,)
+    theta: float
+    speed: float
+    speed_d: float
+    surge_d: float
+    psi_d: float
+    s1: float
+    s2: float
+    e_h: np.ndarray  # (3,)
+    grad: np.ndarray  # (2,)
+    pdot_d: np.ndarray  # (2,)
+    pair_clamps: int
+    obstacle_clamps: int
+    roster: int
+    stale: int
+
+
+def _check_header(data: bytes, kind: bytes, size: int) -> None:
+    if len(data) < _HEAD.size:
+        raise PayloadError(f"payload too short ({len(data)} bytes)")
+    magic, version, typ = _HEAD.unpack_from(data)
+    if magic != MAGIC:
+        raise PayloadError(f"bad magic {magic!r} (expected {MAGIC!r})")
+    if version != VERSION:
+        raise PayloadError(f"unsupported payload version {version} (this build speaks {VERSION})")
+    if typ != kind:
+        raise PayloadError(f"expected payload type {kind!r}, got {typ!r}")
+    if len(data) != size:
+        raise PayloadError(f"{kind.decode()} payload must be {size} bytes, got {len(data)}")
+
+
+def _check_state(vessel_id: int, state: np.ndarray) -> None:
+    if not 1 <= vessel_id <= MAX_VESSELS:
+        raise PayloadError(f"vessel_id {vessel_id} out of range 1…{MAX_VESSELS}")
+    if not np.all(np.isfinite(state)):
+        raise PayloadError(f"state of vessel {vessel_id} is not finite")
+    if np.any(np.abs(state[:2]) > MAX_COORD):
+        raise PayloadError(f"position of vessel {vessel_id} is absurd ({state[0]:.3g}, {state[1]:.3g})")
+
+
+def encode_state(vessel_id: int, tick: int, time_usec: int, state: np.ndarray) -> bytes:
+    return _STATE.pack(MAGIC, VERSION, b"S", vessel_id, tick, time_usec, *map(float, state))
+
+
+def decode_state(data: bytes) -> StateMsg:
+    data = bytes(data)  # header and exact length are checked first, so unpack cannot fail
+    _check_header(data, b"S", _STATE.size)
+    fields = _STATE.unpack(data)
+    vid, tick, t_us = fields[3:6]
+    state = np.array(fields[6:12])
+    _check_state(vid, state)
+    return StateMsg(vid, tick, t_us, state)
+
+
+def encode_telemetry(msg: TelemetryMsg) -> bytes:
+    return _TELEMETRY.pack(
+        MAGIC, VERSION, b"T", msg.vessel_id, msg.tick, msg.time_usec,
+        *map(float, msg.state), *map(float, msg.tau),
+        msg.theta, msg.speed, msg.speed_d, msg.surge_d, msg.psi_d, msg.s1, msg.s2,
+        *map(float, msg.e_h), *map(float, msg.grad), *map(float, msg.pdot_d),
+        min(msg.pair_clamps, 65535), min(msg.obstacle_clamps, 65535), min(msg.roster, 65535), min(msg.stale, 65535),
+    )  # fmt: skip
+
+
+def decode_telemetry(data: bytes) -> TelemetryMsg:
+    data = bytes(data)
+    _check_header(data, b"T", _TELEMETRY.size)
+    f = _TELEMETRY.unpack(data)
+    vid, tick, t_us = f[3:6]
+    floats = np.array(f[6:28])
+    state = floats[0:6]
+    _check_state(vid, state)
+    if not np.all(np.isfinite(floats)):
+        raise PayloadError(f"telemetry of vessel {vid} has non-finite values")
+    return TelemetryMsg(
+        vessel_id=vid, tick=tick, time_usec=t_us, state=state, tau=floats[6:8],
+        theta=float(floats[8]), speed=float(floats[9]), speed_d=float(floats[10]), surge_d=float(floats[11]),
+        psi_d=float(floats[12]), s1=float(floats[13]), s2=float(floats[14]),
+        e_h=floats[15:18], grad=floats[18:20], pdot_d=floats[20:22],
+        pair_clamps=f[28], obstacle_clamps=f[29], roster=f[30], stale=f[31],
+    )  # fmt: skip
+
+
+# ------------------------------------------------------------------------------------ orders
+
+
+@dataclass(frozen=True, slots=True)
+class OrdersMsg:
+    seq: int
+    vessels: tuple[int, ...]  # the fleet's expected roster
+    orders: Orders
+    obstacles: tuple[Obstacle, ...]
+
+
+def obstacle_to_json(obs: Obstacle) -> dict[str, Any]:
+    if isinstance(obs, Circle):
+        return {"kind": "circle", "id": obs.id, "x": obs.x, "y": obs.y, "radius": obs.radius, "R_o": obs.R_o, "r_o": obs.r_o}
+    return {
+        "kind": "polygon", "id": obs.id, "points": [list(p) for p in obs.vertices], "R_o": obs.R_o, "r_o": obs.r_o,
+        "distance": obs.distance, "spacing_m": obs.spacing_m,
+    }  # fmt: skip
+
+
+def encode_orders(msg: OrdersMsg) -> bytes:
+    o = msg.orders
+    doc = {
+        "version": VERSION,
+        "type": "orders",
+        "seq": msg.seq,
+        "vessels": list(msg.vessels),
+        "orders": {
+            "kind": o.kind,
+            "times": list(o.times),
+            "points": [list(p) for p in o.points],
+            "sigma_times": list(o.sigma_times),
+            "sigma_values": list(o.sigma_values),
+        },
+        "obstacles": [obstacle_to_json(ob) for ob in msg.obstacles],
+    }
+    return json.dumps(doc, allow_nan=False, separators=(",", ":")).encode()
+
+
+def _num(value: Any, where: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise PayloadError(f"{where} must be a finite number, got {value!r}")
+    if abs(value) > MAX_COORD:
+        raise PayloadError(f"{where} = {value!r} is absurd (|value| > {MAX_COORD:g})")
+    return float(value)
+
+
+def _nums(value: Any, where: str, *, limit: int = MAX_ORDER_POINTS) -> list[float]:
+    if not isinstance(value, list) or len(value) > limit:
+        raise PayloadError(f"{where} must be a list of at most {limit} numbers")
+    return [_num(v, f"{where}[{i}]") for i, v in enumerate(value)]
+
+
+def _points(value: Any, where: str) -> list[tuple[float, float]]:
+    if not isinstance(value, list) or len(value) > MAX_ORDER_POINTS:
+        raise PayloadError(f"{where} must be a list of at most {MAX_ORDER_POINTS} [x, y] pairs")
+    out = []
+    for i, p in enumerate(value):
+        if not isinstance(p, list) or len(p) != 2:
+            raise PayloadError(f"{where}[{i}] must be an [x, y] pair, got {p!r}")
+        out.append((_num(p[0], f"{where}[{i}][0]"), _num(p[1], f"{where}[{i}][1]")))
+    return out
+
+
+def _keys(doc: dict[str, Any], where: str, allowed: set[str]) -> None:
+    missing = allowed - set(doc)
+    extra = set(doc) - allowed
+    if missing:
+        raise PayloadError(f"{where} is missing {sorted(missing)}")
+    if extra:
+        raise PayloadError(f"{where} has unknown fields {sorted(extra)}")
+
+
+def decode_orders(data: bytes) -> OrdersMsg:
+    try:
+        doc = json.loads(bytes(data).decode("utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise PayloadError(f"orders are not valid UTF-8 JSON: {exc}") from None
+    if not isinstance(doc, dict):
+        raise PayloadError("orders must be a JSON object")
+    if doc.get("version") != VERSION:
+        raise PayloadError(f"unsupported orders version {doc.get('version')!r} (this build speaks {VERSION})")
+    _keys(doc, "orders message", {"version", "type", "seq", "vessels", "orders", "obstacles"})
+    if doc["type"] != "orders":
+        raise PayloadError(f"expected type 'orders', got {doc['type']!r}")
+    seq = doc["seq"]
+    if isinstance(seq, bool) or not isinstance(seq, int) or seq < 0:
+        raise PayloadError(f"seq must be an integer >= 0, got {seq!r}")
+    vessels = doc["vessels"]
+    if not isinstance(vessels, list) or not 1 <= len(vessels) <= MAX_VESSELS or not all(
+        isinstance(v, int) and not isinstance(v, bool) and 1 <= v <= MAX_VESSELS for v in vessels
+    ):
+        raise PayloadError(f"vessels must be a list of 1…{MAX_VESSELS} ids in 1…{MAX_VESSELS}")
+    if len(set(vessels)) != len(vessels):
+        raise PayloadError("vessels has duplicate ids")
+    od = doc["orders"]
+    if not isinstance(od, dict):
+        raise PayloadError("orders.orders must be an object")
+    _keys(od, "orders.orders", {"kind", "times", "points", "sigma_times", "sigma_values"})
+    try:
+        orders = Orders(
+            od["kind"],
+            tuple(_nums(od["times"], "orders.times")),
+            tuple(_points(od["points"], "orders.points")),
+            tuple(_nums(od["sigma_times"], "orders.sigma_times")),
+            tuple(_nums(od["sigma_values"], "orders.sigma_values")),
+        )
+    except OrderError as exc:
+        raise PayloadError(f"orders: {exc}") from None
+    obstacles: list[Obstacle] = []
+    raw = doc["obstacles"]
+    if not isinstance(raw, list) or len(raw) > 1000:
+        raise PayloadError("obstacles must be a list of at most 1000 obstacles")
+    for i, ob in enumerate(raw):
+        where = f"obstacles[{i}]"
+        if not isinstance(ob, dict):
+            raise PayloadError(f"{where} must be an object")
+        try:
+            if ob.get("kind") == "circle":
+                _keys(ob, where, {"kind", "id", "x", "y", "radius", "R_o", "r_o"})
+                obstacles.append(Circle(str(ob["id"]), _num(ob["x"], f"{where}.x"), _num(ob["y"], f"{where}.y"),
+                                        _num(ob["radius"], f"{where}.radius"), _num(ob["R_o"], f"{where}.R_o"),
+                                        _num(ob["r_o"], f"{where}.r_o")))  # fmt: skip
+            elif ob.get("kind") == "polygon":
+                _keys(ob, where, {"kind", "id", "points", "R_o", "r_o", "distance", "spacing_m"})
+                obstacles.append(Polygon(str(ob["id"]), tuple(_points(ob["points"], f"{where}.points")),
+                                         _num(ob["R_o"], f"{where}.R_o"), _num(ob["r_o"], f"{where}.r_o"),
+                                         distance=ob["distance"], spacing_m=_num(ob["spacing_m"], f"{where}.spacing_m")))  # fmt: skip
+            else:
+                raise PayloadError(f"{where}.kind must be 'circle' or 'polygon', got {ob.get('kind')!r}")
+        except ObstacleError as exc:
+            raise PayloadError(f"{where}: {exc}") from None
+    return OrdersMsg(seq, tuple(vessels), orders, tuple(obstacles))

@@ -1,0 +1,48 @@
+"""Zenoh session configuration for the fleet's processes.
+
+Default (one machine, nothing else installed): peer mode, multicast scouting off, every session
+listening only on loopback with an OS-assigned port, and connected to the supervisor's loopback
+endpoint; gossip scouting (on by default in Zenoh 1.x) then lets the peers find and connect to
+each other, so vessel-to-vessel state goes directly, not through the supervisor.
+
+``--connect ENDPOINT`` joins an existing Zenoh network instead (for example a router); a
+``--zenoh-config FILE`` is Zenoh's own JSON5 configuration, used as given (TLS, auth, ACL,
+routers: see Zenoh's documentation), so one fleet can spread over machines with no code change.
+"""
+
+from __future__ import annotations
+
+import json
+import socket
+
+import zenoh
+
+
+def free_tcp_port(host: str = "127.0.0.1") -> int:
+    """An unused TCP port on ``host`` (bound and released: the caller should retry on a clash)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind((host, 0))
+        return int(s.getsockname()[1])
+
+
+def session_config(
+    *,
+    listen: list[str] | None = None,
+    connect: list[str] | None = None,
+    config_file: str | None = None,
+) -> zenoh.Config:
+    """A peer-mode config on loopback, or the user's own file (then ``listen``/``connect`` are
+    added to it only when given)."""
+    if config_file:
+        cfg = zenoh.Config.from_file(config_file)
+    else:
+        cfg = zenoh.Config()
+        cfg.insert_json5("mode", '"peer"')
+        cfg.insert_json5("scouting/multicast/enabled", "false")
+        if listen is None:
+            listen = ["tcp/127.0.0.1:0"]
+    if listen is not None:
+        cfg.insert_json5("listen/endpoints", json.dumps(listen))
+    if connect is not None:
+        cfg.insert_json5("connect/endpoints", json.dumps(connect))
+    return cfg

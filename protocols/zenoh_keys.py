@@ -1,0 +1,68 @@
+"""The fleet's Zenoh key space. Every key carries the fleet name, so two fleets share one machine
+or network without crosstalk.
+
+    usv/<fleet>/vessel/<id>/state       agent → swarm    the vessel's state at tick k (binary, STATE)
+    usv/<fleet>/vessel/<id>/telemetry   agent → gcs      state, command and law internals at tick k
+    usv/<fleet>/vessel/<id>/alive       liveliness token of the vessel's agent (presence, roster)
+    usv/<fleet>/vessel/<id>/status      queryable: the agent's status (JSON)
+    usv/<fleet>/orders                  gcs → swarm      orders (JSON, versioned, sequence-numbered);
+                                        also a queryable answering the current orders (latched)
+    usv/<fleet>/gcs/alive               liveliness token of the ground station
+"""
+
+from __future__ import annotations
+
+import re
+
+PREFIX = "usv"
+_FLEET_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_-]{0,62}$")
+
+
+class KeyError_(ValueError):
+    """An invalid fleet name or key."""
+
+
+def check_fleet(fleet: str) -> str:
+    """Fleet names are one key chunk of letters, digits, '_' and '-' (no '*', '$', '?', '#', '/')."""
+    if not isinstance(fleet, str) or not _FLEET_RE.match(fleet):
+        raise KeyError_(f"fleet name must be 1–63 letters, digits, '_' or '-' (starting with a letter or digit), got {fleet!r}")
+    return fleet
+
+
+def vessel(fleet: str, vessel_id: int | str, leaf: str) -> str:
+    return f"{PREFIX}/{check_fleet(fleet)}/vessel/{vessel_id}/{leaf}"
+
+
+def state(fleet: str, vessel_id: int | str = "*") -> str:
+    return vessel(fleet, vessel_id, "state")
+
+
+def telemetry(fleet: str, vessel_id: int | str = "*") -> str:
+    return vessel(fleet, vessel_id, "telemetry")
+
+
+def alive(fleet: str, vessel_id: int | str = "*") -> str:
+    return vessel(fleet, vessel_id, "alive")
+
+
+def status(fleet: str, vessel_id: int | str = "*") -> str:
+    return vessel(fleet, vessel_id, "status")
+
+
+def orders(fleet: str) -> str:
+    return f"{PREFIX}/{check_fleet(fleet)}/orders"
+
+
+def gcs_alive(fleet: str) -> str:
+    return f"{PREFIX}/{check_fleet(fleet)}/gcs/alive"
+
+
+def vessel_id_of(key: str) -> int:
+    """The vessel id in ``usv/<fleet>/vessel/<id>/<leaf>``; raises KeyError_ otherwise."""
+    parts = str(key).split("/")
+    if len(parts) != 5 or parts[0] != PREFIX or parts[2] != "vessel" or not parts[3].isdigit():
+        raise KeyError_(f"not a vessel key: {key!r}")
+    vid = int(parts[3])
+    if not 1 <= vid <= 250:
+        raise KeyError_(f"vessel id out of range 1…250 in {key!r}")
+    return vid

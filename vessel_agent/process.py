@@ -1,0 +1,439 @@
+"""`vessel-agent`: one vessel's agent core as a process. MAVLink to its plant, Zenoh to the swarm.
+
+Per control tick, in lockstep:
+
+1. the plant's ODOMETRY for tick k arrives (the plant's address is learnt from it);
+2. the agent publishes its tick-k state on ``usv/<fleet>/vessel/<id>/state``;
+3. it waits until it holds the tick-k state of every roster member (the fleet's live vessels, from
+   liveliness), at most ``wait_bound_s`` of wall time: a vessel that dies leaves the roster (log
+   line, counter) and the rest carry on; after the bound it uses the newest states it has and
+   counts them stale;
+4. it runs the law (``control_step`` with itself as the one own vessel), answers the plant with
+   HIL_ACTUATOR_CONTROLS stamped t_k, and publishes its telemetry.
+A re-sent ODOMETRY (same stamp) is answered with the same command, never recomputed.
+
+In real time the agent computes on each plant state with the newest swarm states it has, counts
+the ones older than two control periods as stale, and records the control-period jitter.
+
+The orders (targets, σ_d schedule, obstacles and the fleet's expected roster) come from the
+supervisor over Zenoh: fetched from its queryable at start (latched) and followed on updates.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import logging
+import math
+import select
+import signal
+import socket
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import zenoh
+
+from protocols import mavlink as pm
+from protocols import payloads, zenoh_keys
+from sitl_plant.server import parse_endpoint
+
+from .law import FilterState, LawConfig, control_step
+
+log = logging.getLogger("vessel-agent")
+
+
+@dataclass
+class AgentCounters:
+    ticks: int = 0
+    mav_received: int = 0
+    mav_malformed: int = 0
+    mav_wrong_system: int = 0
+    mav_sent: int = 0
+    commands_resent: int = 0
+    zenoh_sent: int = 0
+    zenoh_received: int = 0
+    zenoh_malformed: int = 0
+    orders_applied: int = 0
+    orders_rejected: int = 0
+    stale_states: int = 0
+    wait_timeouts: int = 0
+    vessels_lost: int = 0
+    clipped_commands: int = 0
+
+
+@dataclass
+class SwarmView:
+    """What the Zenoh callbacks collect; guarded by ``cond``."""
+
+    cond: threading.Condition = field(default_factory=threading.Condition)
+    by_tick: dict[int, dict[int, np.ndarray]] = field(default_factory=dict)
+    latest: dict[int, tuple[int, float, np.ndarray]] = field(default_factory=dict)  # id → (tick, wall, state)
+    live: set[int] = field(default_factory=set)
+    lost: list[int] = field(default_factory=list)
+    orders: payloads.OrdersMsg | None = None
+
+
+class Agent:
+    def __init__(
+        self,
+        *,
+        cfg: LawConfig,
+        vessel_id: int,
+        fleet: str,
+        session: zenoh.Session,
+        sock: socket.socket,
+        lockstep: bool,
+        duration_s: float,
+        wait_bound_s: float = 5.0,
+        start_timeout_s: float = 60.0,
+    ) -> None:
+        self.base_cfg = cfg
+        self.cfg = cfg
+        self.vessel_id = vessel_id
+        self.fleet = fleet
+        self.session = session
+        self.sock = sock
+        self.lockstep = lockstep
+        self.ticks_total = round(duration_s / cfg.dt)
+        self.wait_bound_s = wait_bound_s
+        self.start_timeout_s = start_timeout_s
+        self.counters = AgentCounters()
+        self.view = SwarmView()
+        self.mav = pm.new_link(vessel_id, pm.AGENT_COMPONENT)
+        self.filt = FilterState.initial(1)
+        self.plant_addr: tuple[str, int] | None = None
+        self.stop_flag = threading.Event()
+        self.started_wall = time.time()
+        self.tick_walls: list[float] = []
+        self.last_tick = -1
+        self.last_cmd: bytes | None = None
+        self.mode = "starting"
+        self._decl: list[Any] = []
+
+    # ------------------------------------------------------------------ Zenoh side
+
+    def _on_state(self, sample: zenoh.Sample) -> None:
+        try:
+            msg = payloads.decode_state(sample.payload.to_bytes())
+            if zenoh_keys.vessel_id_of(str(sample.key_expr)) != msg.vessel_id:
+                raise payloads.PayloadError("vessel id in payload does not match its key")
+        except (payloads.PayloadError, zenoh_keys.KeyError_) as exc:
+            self.counters.zenoh_malformed += 1
+            log.warning("dropped a malformed state on %s: %s", sample.key_expr, exc)
+            return
+        if msg.vessel_id == self.vessel_id:
+            return
+        self.counters.zenoh_received += 1
+        with self.view.cond:
+            self.view.by_tick.setdefault(msg.tick, {})[msg.vessel_id] = msg.state
+            self.view.latest[msg.vessel_id] = (msg.tick, time.monotonic(), msg.state)
+            self.view.cond.notify_all()
+
+    def _on_orders(self, sample: zenoh.Sample) -> None:
+        self._apply_orders(sample.payload.to_bytes(), origin=str(sample.key_expr))
+
+    def _apply_orders(self, data: bytes, *, origin: str) -> None:
+        try:
+            msg = payloads.decode_orders(data)
+        except payloads.PayloadError as exc:
+            self.counters.orders_rejected += 1
+            log.warning("rejected orders from %s: %s (the last good orders stay in force)", origin, exc)
+            return
+        with self.view.cond:
+            current = self.view.orders
+            if current is not None and msg.seq <= current.seq:
+                return  # a repeat or an old one: nothing to do
+            self.view.orders = msg
+            self.cfg = dataclasses.replace(self.base_cfg, obstacles=msg.obstacles)
+            self.counters.orders_applied += 1
+            self.view.cond.notify_all()
+        log.info("orders seq %d applied (%s, %d obstacles)", msg.seq, msg.orders.kind, len(msg.obstacles))
+
+    def _on_liveliness(self, sample: zenoh.Sample) -> None:
+        try:
+            vid = zenoh_keys.vessel_id_of(str(sample.key_expr))
+        except zenoh_keys.KeyError_:
+            return
+        with self.view.cond:
+            if sample.kind == zenoh.SampleKind.PUT:
+                self.view.live.add(vid)
+            elif vid in self.view.live:
+                self.view.live.discard(vid)
+                finished = self.view.latest.get(vid, (-1, 0.0, None))[0] >= self.ticks_total
+                if vid != self.vessel_id and not finished:
+                    self.view.lost.append(vid)
+                    self.counters.vessels_lost += 1
+                    log.warning("vessel %d left the fleet (liveliness lost); carrying on without it", vid)
+            self.view.cond.notify_all()
+
+    def _on_status_query(self, query: zenoh.Query) -> None:
+        with self.view.cond:
+            live = sorted(self.view.live)
+            seq = self.view.orders.seq if self.view.orders else None
+        doc = {
+            "version": payloads.VERSION,
+            "vessel_id": self.vessel_id,
+            "zid": str(self.session.zid()),
+            "started": self.started_wall,
+            "mode": self.mode,
+            "tick": self.last_tick,
+            "orders_seq": seq,
+            "roster": live,
+            "counters": dataclasses.asdict(self.counters),
+        }
+        query.reply(zenoh_keys.status(self.fleet, self.vessel_id), json.dumps(doc).encode())
+
+    def declare(self) -> None:
+        """Subscriptions, queryable, duplicate check and the liveliness token."""
+        s, f = self.session, self.fleet
+        existing = [r for r in s.liveliness().get(zenoh_keys.alive(f, self.vessel_id), timeout=1.0) if r.ok]
+        if existing:
+            raise DuplicateVessel(f"vessel id {self.vessel_id} is already live in fleet {f!r}: refusing to merge two vessels")
+        self._decl.append(s.declare_subscriber(zenoh_keys.state(f), self._on_state))
+        self._decl.append(s.declare_subscriber(zenoh_keys.orders(f), self._on_orders))
+        self._decl.append(s.liveliness().declare_subscriber(zenoh_keys.alive(f), self._on_liveliness, history=True))
+        self._decl.append(s.declare_queryable(zenoh_keys.status(f, self.vessel_id), self._on_status_query))
+        self.state_pub = s.declare_publisher(zenoh_keys.state(f, self.vessel_id), congestion_control=zenoh.CongestionControl.BLOCK)
+        self.telemetry_pub = s.declare_publisher(
+            zenoh_keys.telemetry(f, self.vessel_id), congestion_control=zenoh.CongestionControl.BLOCK
+        )
+        self._decl.append(s.liveliness().declare_token(zenoh_keys.alive(f, self.vessel_id)))
+
+    def fetch_orders(self) -> None:
+        """Latched orders: ask the supervisor's queryable until it answers (bounded)."""
+        deadline = time.monotonic() + self.start_timeout_s
+        while self.view.orders is None and not self.stop_flag.is_set():
+            for reply in self.session.get(zenoh_keys.orders(self.fleet), timeout=1.0):
+                if reply.ok is not None:
+                    self._apply_orders(reply.ok.payload.to_bytes(), origin="orders queryable")
+            if self.view.orders is None:
+                if time.monotonic() > deadline:
+                    raise StartupError(f"no orders from the ground station within {self.start_timeout_s:g} s")
+                time.sleep(0.1)
+
+    def wait_for_roster(self) -> None:
+        """Start barrier: every vessel of the fleet's expected roster is live (bounded)."""
+        assert self.view.orders is not None
+        expected = set(self.view.orders.vessels)
+        deadline = time.monotonic() + self.start_timeout_s
+        with self.view.cond:
+            while not expected <= self.view.live and not self.stop_flag.is_set():
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    log.warning("start: vessels %s never joined; starting without them", sorted(expected - self.view.live))
+                    return
+                self.view.cond.wait(min(left, 0.5))
+
+    # ------------------------------------------------------------------ control side
+
+    def _roster_states(self, tick: int, own_state: np.ndarray) -> tuple[np.ndarray, int, int, int]:
+        """(states sorted by id, own index, roster size, stale count) for tick ``tick``."""
+        view = self.view
+        with view.cond:
+            if self.lockstep:
+                deadline = time.monotonic() + self.wait_bound_s
+                while True:
+                    have = view.by_tick.get(tick, {})
+                    missing = [v for v in view.live if v != self.vessel_id and v not in have]
+                    if not missing or self.stop_flag.is_set():
+                        break
+                    left = deadline - time.monotonic()
+                    if left <= 0:
+                        self.counters.wait_timeouts += 1
+                        log.warning("tick %d: no state from %s within %.1f s; using their newest", tick, missing, self.wait_bound_s)
+                        break
+                    view.cond.wait(left)
+            have = dict(view.by_tick.get(tick, {}))
+            for old in [t for t in view.by_tick if t < tick - 1]:
+                del view.by_tick[old]
+            others = {}
+            stale = 0
+            now = time.monotonic()
+            for vid in view.live:
+                if vid == self.vessel_id:
+                    continue
+                if vid in have:
+                    others[vid] = have[vid]
+                elif vid in view.latest:
+                    t_other, wall, st = view.latest[vid]
+                    others[vid] = st
+                    if self.lockstep or now - wall > 2.0 * self.cfg.dt:
+                        stale += 1
+        ids = sorted([self.vessel_id, *others])
+        states = np.array([own_state if v == self.vessel_id else others[v] for v in ids])
+        return states, ids.index(self.vessel_id), len(ids), stale
+
+    def _send(self, data: bytes) -> None:
+        if self.plant_addr is None:
+            return
+        try:
+            self.sock.sendto(data, self.plant_addr)
+            self.counters.mav_sent += 1
+        except OSError:
+            pass
+
+    def on_plant_state(self, rep: pm.StateReport) -> bool:
+        """Handle one plant state; returns True when the run is complete."""
+        dt_us = self.cfg.dt * 1e6
+        tick = round(rep.time_usec / dt_us)
+        if tick == self.last_tick and self.last_cmd is not None:
+            self._send(self.last_cmd)  # the plant re-sent: same answer, never recomputed
+            self.counters.commands_resent += 1
+            return False
+        if tick < self.last_tick:
+            log.warning("plant state for tick %d after tick %d: ignored", tick, self.last_tick)
+            return False
+        self.state_pub.put(payloads.encode_state(self.vessel_id, tick, rep.time_usec, rep.state))
+        self.counters.zenoh_sent += 1
+        states, own_idx, roster, stale = self._roster_states(tick, rep.state)
+        self.counters.stale_states += stale
+        with self.view.cond:
+            orders = self.view.orders
+            cfg = self.cfg
+        assert orders is not None
+        t = tick * cfg.dt
+        x_h, x_h_dot = orders.orders.target(t)
+        tau, internals, self.filt = control_step(cfg, states, np.array([own_idx]), x_h, x_h_dot, self.filt)
+        data, clipped = pm.actuator_controls(self.mav, rep.time_usec, tau[0], lockstep=self.lockstep)
+        self.counters.clipped_commands += int(clipped)
+        self._send(data)
+        self.last_cmd, self.last_tick = data, tick
+        self.counters.ticks += 1
+        self.tick_walls.append(time.monotonic())
+        self.telemetry_pub.put(
+            payloads.encode_telemetry(
+                payloads.TelemetryMsg(
+                    vessel_id=self.vessel_id, tick=tick, time_usec=rep.time_usec, state=rep.state, tau=tau[0],
+                    theta=float(internals.theta[0]), speed=float(internals.speed[0]), speed_d=float(internals.speed_d[0]),
+                    surge_d=float(internals.surge_d[0]), psi_d=float(internals.psi_d[0]), s1=float(internals.s1[0]),
+                    s2=float(internals.s2[0]), e_h=internals.e_h, grad=internals.grad[0], pdot_d=internals.pdot_d[0],
+                    pair_clamps=int(internals.pair_clamps[0]), obstacle_clamps=int(internals.obstacle_clamps[0]),
+                    roster=roster, stale=stale,
+                )
+            )
+        )  # fmt: skip
+        self.counters.zenoh_sent += 1
+        return tick >= self.ticks_total
+
+    def run(self) -> dict[str, Any]:
+        self.declare()
+        self.fetch_orders()
+        self.wait_for_roster()
+        self.mode = "lockstep" if self.lockstep else "realtime"
+        log.info("started in %s with roster %s", self.mode, sorted(self.view.live))
+        done = False
+        while not done and not self.stop_flag.is_set():
+            readable, _, _ = select.select([self.sock], [], [], 0.2)
+            if not readable:
+                continue
+            try:
+                data, addr = self.sock.recvfrom(65535)
+            except OSError:
+                continue
+            self.counters.mav_received += 1
+            msgs, leftover = pm.parse_datagram(self.mav, data)
+            self.counters.mav_malformed += int(leftover > 0)
+            for msg in msgs:
+                kind = msg.get_type()  # type: ignore[attr-defined]
+                if kind == "BAD_DATA":
+                    self.counters.mav_malformed += 1
+                    continue
+                if msg.get_srcSystem() != self.vessel_id:  # type: ignore[attr-defined]
+                    self.counters.mav_wrong_system += 1
+                    continue
+                if kind != "ODOMETRY":
+                    continue
+                try:
+                    rep = pm.decode_odometry(msg)
+                except pm.MavlinkPayloadError as exc:
+                    self.counters.mav_malformed += 1
+                    log.warning("dropped plant state: %s", exc)
+                    continue
+                self.plant_addr = addr
+                done = self.on_plant_state(rep) or done
+        self.mode = "finished"
+        return self.report()
+
+    def report(self) -> dict[str, Any]:
+        walls = np.array(self.tick_walls)
+        jitter: dict[str, float | None] = {"p50_ms": None, "p99_ms": None, "max_ms": None}
+        if len(walls) > 2:
+            dev = np.abs(np.diff(walls) - self.cfg.dt) * 1e3
+            jitter = {"p50_ms": float(np.percentile(dev, 50)), "p99_ms": float(np.percentile(dev, 99)), "max_ms": float(dev.max())}
+        return {
+            "role": "vessel-agent",
+            "vessel_id": self.vessel_id,
+            "mode": "lockstep" if self.lockstep else "realtime",
+            "last_tick": self.last_tick,
+            "lost_vessels": list(self.view.lost),
+            "period_jitter": jitter,
+            "counters": dataclasses.asdict(self.counters),
+        }
+
+    def close(self) -> None:
+        for d in reversed(self._decl):
+            try:
+                d.undeclare()
+            except Exception:  # noqa: BLE001 - best effort on the way out
+                pass
+
+
+class DuplicateVessel(RuntimeError):
+    pass
+
+
+class StartupError(RuntimeError):
+    pass
+
+
+def serve(
+    *,
+    scenario_path: str,
+    vessel_id: int,
+    fleet: str,
+    bind: str,
+    connect: list[str] | None,
+    zenoh_config: str | None,
+    lockstep: bool,
+    duration_s: float | None,
+    wait_bound_s: float,
+    start_timeout_s: float,
+    port_file: str | None,
+) -> dict[str, Any]:
+    from fleet_gcs.engine import law_config  # the scenario format is the supervisor's
+    from fleet_gcs.scenario import load_scenario
+    from protocols.zenoh_config import session_config
+
+    scn = load_scenario(scenario_path)
+    if vessel_id not in scn.vessel_ids:
+        raise ValueError(f"vessel id {vessel_id} is not in {scenario_path} (ids: {list(scn.vessel_ids)})")
+    zenoh_keys.check_fleet(fleet)
+    cfg = dataclasses.replace(law_config(scn), obstacles=())  # obstacles come with the orders
+    duration = scn.duration_s if duration_s is None else duration_s
+    if not (math.isfinite(duration) and duration > 0):
+        raise ValueError(f"duration must be > 0, got {duration}")
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind(parse_endpoint(bind))
+    try:
+        conf = session_config(connect=connect, config_file=zenoh_config)
+        with zenoh.open(conf) as session:
+            agent = Agent(
+                cfg=cfg, vessel_id=vessel_id, fleet=fleet, session=session, sock=sock, lockstep=lockstep,
+                duration_s=duration, wait_bound_s=wait_bound_s, start_timeout_s=start_timeout_s,
+            )  # fmt: skip
+            signal.signal(signal.SIGTERM, lambda *_: agent.stop_flag.set())
+            signal.signal(signal.SIGINT, lambda *_: agent.stop_flag.set())
+            if port_file:
+                tmp = Path(port_file + ".tmp")
+                tmp.write_text(str(sock.getsockname()[1]))
+                tmp.replace(port_file)
+            try:
+                return agent.run()
+            finally:
+                agent.close()
+    finally:
+        sock.close()
