@@ -16,7 +16,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 demo: setup
-	$(VENV)/bin/fleet-gcs simulate scenarios/paper_sim2.toml --out runs/demo
+	$(VENV)/bin/fleet-gcs up scenarios/paper_sim2.toml --lockstep --out runs/demo
 
 test: setup
 	$(PY) -m pytest -q

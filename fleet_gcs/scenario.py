@@ -282,7 +282,7 @@ def parse_scenario(data: dict[str, Any], *, path: str = "<scenario>") -> Scenari
         overrides: dict[str, Any] = {}
         for key in option_names & set(law):
             value = law[key]
-            if key in ("speed_feedforward", "heading_speed_reduction"):
+            if key in ("speed_feedforward", "heading_speed_reduction", "pair_damping"):
                 overrides[key] = rd.boolean(law, key, "law", default=False)
             else:
                 overrides[key] = rd.string(law, key, "law")

@@ -17,6 +17,7 @@ vessel-<id>.tlog (each plant's MAVLink traffic).
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import signal
@@ -41,6 +42,7 @@ EXIT_OK, EXIT_UNSAFE, EXIT_BAD_INPUT, EXIT_LOST, EXIT_INTERRUPTED = 0, 1, 2, 3, 
 STARTUP_TIMEOUT_S = 60.0
 STALL_TIMEOUT_S = 30.0  # no telemetry at all for this long (wall) ends the run as stalled
 KILL_GRACE_S = 5.0
+REALTIME_START_DELAY_S = 1.5  # between the last process being up and the common real-time start
 
 
 @dataclass
@@ -311,6 +313,10 @@ class FleetRun:
             try:
                 self._launch(endpoints)
                 self._write_run_json(endpoints)
+                if not self.lockstep:
+                    # One start instant for the whole fleet, a moment after every process is up.
+                    msg = dataclasses.replace(_orders_msg(self.scn, 2), start_at=time.time() + REALTIME_START_DELAY_S)
+                    self.orders_bytes = payloads.encode_orders(msg)
                 orders_pub.put(self.orders_bytes)
                 outcome = self._monitor()
             except (RuntimeError, TimeoutError, OSError) as exc:

@@ -8,7 +8,8 @@ TELEMETRY  'T'  the STATE fields, then τ_u, τ_r, θ, V, V_id, u_d, ψ_id, S₁
                 e_h (3×f64), ∇Φ (2×f64), Ṗ_id (2×f64), pair clamps u16, obstacle clamps u16,
                 roster size u16, stale states used u16
 
-JSON (rare): ORDERS ``{"version": 1, "type": "orders", "seq", "vessels", "orders", "obstacles"}``.
+JSON (rare): ORDERS ``{"version": 1, "type": "orders", "seq", "vessels", "orders", "obstacles",
+"start_at"}``; ``start_at`` (Unix time or null) is when a real-time fleet starts, all at once.
 """
 
 from __future__ import annotations
@@ -144,6 +145,7 @@ class OrdersMsg:
     vessels: tuple[int, ...]  # the fleet's expected roster
     orders: Orders
     obstacles: tuple[Obstacle, ...]
+    start_at: float | None = None  # real time: the wall-clock instant (Unix s) every vessel starts
 
 
 def obstacle_to_json(obs: Obstacle) -> dict[str, Any]:
@@ -170,6 +172,7 @@ def encode_orders(msg: OrdersMsg) -> bytes:
             "sigma_values": list(o.sigma_values),
         },
         "obstacles": [obstacle_to_json(ob) for ob in msg.obstacles],
+        "start_at": msg.start_at,
     }
     return json.dumps(doc, allow_nan=False, separators=(",", ":")).encode()
 
@@ -217,7 +220,11 @@ def decode_orders(data: bytes) -> OrdersMsg:
         raise PayloadError("orders must be a JSON object")
     if doc.get("version") != VERSION:
         raise PayloadError(f"unsupported orders version {doc.get('version')!r} (this build speaks {VERSION})")
-    _keys(doc, "orders message", {"version", "type", "seq", "vessels", "orders", "obstacles"})
+    _keys(doc, "orders message", {"version", "type", "seq", "vessels", "orders", "obstacles", "start_at"})
+    start_at = doc["start_at"]
+    if start_at is not None and (isinstance(start_at, bool) or not isinstance(start_at, (int, float))
+                                 or not math.isfinite(start_at) or start_at <= 0):
+        raise PayloadError(f"start_at must be null or a positive Unix time, got {start_at!r}")
     if doc["type"] != "orders":
         raise PayloadError(f"expected type 'orders', got {doc['type']!r}")
     seq = doc["seq"]
@@ -267,4 +274,4 @@ def decode_orders(data: bytes) -> OrdersMsg:
                 raise PayloadError(f"{where}.kind must be 'circle' or 'polygon', got {ob.get('kind')!r}")
         except ObstacleError as exc:
             raise PayloadError(f"{where}: {exc}") from None
-    return OrdersMsg(seq, tuple(vessels), orders, tuple(obstacles))
+    return OrdersMsg(seq, tuple(vessels), orders, tuple(obstacles), None if start_at is None else float(start_at))

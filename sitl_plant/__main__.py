@@ -24,7 +24,10 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--seed", type=int, default=None, help="override the scenario's seed")
     ap.add_argument("--duration", type=float, default=None, help="override the scenario's duration [s]")
     ap.add_argument("--resend", type=float, default=0.2, help="lockstep: re-send the state after this many wall seconds [s]")
-    ap.add_argument("--failsafe", type=float, default=0.5, help="real time: zero the command after this long without one [s]")
+    ap.add_argument(
+        "--failsafe", type=float, default=None,
+        help="no command for this long: zero force and moment [s] (default 0.5 real time, 10 lockstep)",
+    )
     ap.add_argument("--port-file", default=None, help="write the bound UDP port to this file")
     ap.add_argument("--tlog", default=None, help="append the MAVLink traffic to this .tlog file")
     return ap
@@ -34,6 +37,8 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     from fleet_gcs.scenario import ScenarioError
 
+    if args.failsafe is None:
+        args.failsafe = 10.0 if args.lockstep else 0.5
     for name in ("resend", "failsafe"):
         if not getattr(args, name) > 0:
             print(f"sitl-plant: error: --{name} must be > 0, got {getattr(args, name)}", file=sys.stderr)

@@ -166,3 +166,28 @@ def rk4_step(state: np.ndarray, tau: np.ndarray, xi: np.ndarray, hull: HullParam
     k3 = hull_derivative(state + 0.5 * h * k2, tau, xi, hull)
     k4 = hull_derivative(state + h * k3, tau, xi, hull)
     return state + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+
+
+def _derivative_one(x: list[float], tau_u: float, tau_r: float, xi: list[float], h: HullParams) -> list[float]:
+    """Eq. 1 for one vessel in plain floats: the same operations in the same order as
+    :func:`hull_derivative`, without numpy's per-call overhead (a plant process steps one hull)."""
+    psi, u, v, r = x[2], x[3], x[4], x[5]
+    c, s = math.cos(psi), math.sin(psi)
+    return [
+        u * c - v * s,
+        u * s + v * c,
+        r,
+        (h.m22 / h.m11) * v * r - (h.d_u + h.d_uu * abs(u)) * u / h.m11 + tau_u / h.m11 + xi[0],
+        -(h.m11 / h.m22) * u * r - (h.d_v + h.d_vv * abs(v)) * v / h.m22 + xi[1],
+        ((h.m11 - h.m22) / h.m33) * u * v - (h.d_r + h.d_rr * abs(r)) * r / h.m33 + tau_r / h.m33 + xi[2],
+    ]
+
+
+def rk4_step_one(state: list[float], tau: tuple[float, float], xi: list[float], hull: HullParams, h: float) -> list[float]:
+    """:func:`rk4_step` for a single vessel in plain floats (equal to it up to rounding of cos/sin)."""
+    tu, tr = tau
+    k1 = _derivative_one(state, tu, tr, xi, hull)
+    k2 = _derivative_one([a + 0.5 * h * b for a, b in zip(state, k1)], tu, tr, xi, hull)
+    k3 = _derivative_one([a + 0.5 * h * b for a, b in zip(state, k2)], tu, tr, xi, hull)
+    k4 = _derivative_one([a + h * b for a, b in zip(state, k3)], tu, tr, xi, hull)
+    return [a + (h / 6.0) * (b1 + 2.0 * b2 + 2.0 * b3 + b4) for a, b1, b2, b3, b4 in zip(state, k1, k2, k3, k4)]

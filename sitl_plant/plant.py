@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .hull import STATE_DIM, ActuatorLimits, DisturbanceParams, HeldDisturbance, HullParams, rk4_step
+from .hull import STATE_DIM, ActuatorLimits, DisturbanceParams, HeldDisturbance, HullParams, rk4_step, rk4_step_one
 
 
 class Plant:
@@ -55,7 +55,18 @@ class Plant:
         """
         tau = self.limits.apply(np.asarray(tau, dtype=float).reshape(len(self.vessel_ids), 2))
         self.applied_tau = tau
-        for _ in range(self.substeps(period_s)):
+        steps = self.substeps(period_s)
+        if len(self.vessel_ids) == 1:  # a plant process: plain floats, ~10× less overhead
+            x = [float(c) for c in self.state[0]]
+            tau1 = (float(tau[0, 0]), float(tau[0, 1]))
+            for _ in range(steps):
+                xi = self._disturbance.value(self.time_s)
+                self.last_xi = xi
+                x = rk4_step_one(x, tau1, [float(c) for c in xi[0]], self.hull, self.step_s)
+                self.steps += 1
+            self.state = np.array([x])
+            return self.state
+        for _ in range(steps):
             xi = self._disturbance.value(self.time_s)
             self.last_xi = xi
             self.state = rk4_step(self.state, tau, xi, self.hull, self.step_s)

@@ -20,6 +20,7 @@ preceded by a big-endian uint64 wall-clock time in µs), readable by pymavlink's
 from __future__ import annotations
 
 import json
+import resource
 import select
 import signal
 import socket
@@ -48,7 +49,8 @@ class PlantCounters:
     malformed: int = 0  # bad CRC, truncated, undecodable, out of range
     wrong_system: int = 0  # valid MAVLink from another system id
     resent: int = 0
-    failsafe_ticks: int = 0
+    failsafe_ticks: int = 0  # real time: ticks integrated with the zero-force failsafe
+    failsafe_events: int = 0  # times the agent fell silent for longer than the failsafe bound
 
     def as_dict(self) -> dict[str, int]:
         return dict(self.__dict__)
@@ -67,6 +69,7 @@ class PlantServer:
     duration_s: float | None = None
     tlog: BinaryIO | None = None
     counters: PlantCounters = field(default_factory=PlantCounters)
+    failsafe: bool = False
     _stop: bool = False
 
     def __post_init__(self) -> None:
@@ -145,6 +148,7 @@ class PlantServer:
         self.send_state()
         last_send = time.monotonic()
         finals = 0  # re-sends of the final state: a lost last datagram must not strand the agent
+        silent_since = time.monotonic()
         while not self._stop:
             now = time.monotonic()
             if now - last_send >= self.resend_s:
@@ -155,6 +159,13 @@ class PlantServer:
                 self.send_state()
                 self.counters.resent += 1
                 last_send = now
+            if not self.failsafe and self.tick > 0 and now - silent_since > self.failsafe_s:
+                # The agent went silent mid-run. In lockstep no sim time passes without commands,
+                # so the hull stays where it is; the plant disarms, and the next step it is asked
+                # for without a fresh command would be a zero-force one.
+                self.failsafe = True
+                self.counters.failsafe_events += 1
+                print(f"sitl-plant[{self.vessel_id}]: agent silent for {now - silent_since:.1f} s at tick {self.tick}: failsafe", flush=True)
             self._heartbeat(now)
             wait = max(0.0, last_send + self.resend_s - now)
             for cmd in self._receive(min(wait, 0.1)):
@@ -162,6 +173,8 @@ class PlantServer:
                     self.counters.stale += 1
                     continue
                 self.counters.accepted += 1
+                self.failsafe = False
+                silent_since = time.monotonic()
                 self.plant.advance(cmd.tau[None, :], self.period_s)
                 self.tick += 1
                 self.send_state()
@@ -170,14 +183,17 @@ class PlantServer:
     def run_realtime(self) -> None:
         # Hold at t = 0, re-sending the state, until the agent's first command: the wall clock
         # starts then, so a vessel's start does not depend on how long its processes took to spawn.
+        # The hold re-sends every control period, so vessels whose agents pass the start barrier
+        # together start within one period of each other.
         tau, last_stamp, last_send = None, -1, -1e9
+        hold = min(self.resend_s, self.period_s)
         while tau is None and not self._stop:
             now = time.monotonic()
-            if now - last_send >= self.resend_s:
+            if now - last_send >= hold:
                 self.send_state()
                 last_send = now
             self._heartbeat(now)
-            for cmd in self._receive(min(self.resend_s, 0.1)):
+            for cmd in self._receive(hold):
                 if cmd.time_usec == 0:
                     tau, last_stamp = cmd.tau, 0
                     self.counters.accepted += 1
@@ -209,6 +225,12 @@ class PlantServer:
             if time.monotonic() - last_cmd_wall > self.failsafe_s:
                 applied = np.zeros(2)  # failsafe: no force, no moment
                 self.counters.failsafe_ticks += 1
+                if not self.failsafe:
+                    self.failsafe = True
+                    self.counters.failsafe_events += 1
+                    print(f"sitl-plant[{self.vessel_id}]: no command for {self.failsafe_s:g} s at tick {self.tick}: failsafe", flush=True)
+            else:
+                self.failsafe = False
             self.plant.advance(applied[None, :], self.period_s)
             self.tick += 1
         self.send_state()
@@ -223,6 +245,9 @@ class PlantServer:
             "vessel_id": self.vessel_id,
             "mode": "lockstep" if self.lockstep else "realtime",
             "sim_time_s": self.tick * self.period_s,
+            "failsafe": self.failsafe,
+            "cpu_s": _cpu_seconds(),
+            "max_rss_kib": _max_rss_kib(),
             "counters": self.counters.as_dict(),
         }
 
@@ -302,3 +327,12 @@ def serve(
 def report(result: dict[str, object]) -> str:
     """The final line a plant prints: ``REPORT`` and its JSON (the supervisor reads it from the log)."""
     return "REPORT " + json.dumps(result)
+
+
+def _cpu_seconds() -> float:
+    ru = resource.getrusage(resource.RUSAGE_SELF)
+    return float(ru.ru_utime + ru.ru_stime)
+
+
+def _max_rss_kib() -> int:
+    return int(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)

@@ -47,6 +47,7 @@ ABLATIONS: list[tuple[str, dict[str, Any], str]] = [
     ("speed_feedforward", {"speed_feedforward": False}, "no V̇_id feed-forward (trap 11)"),
     ("heading_speed_reduction", {"heading_speed_reduction": False}, "no surge reduction on heading error (trap 18)"),
     ("inside_ring", {"inside_ring": "zero"}, "no repulsion inside r, as printed (trap 6)"),
+    ("pair_damping", {"pair_damping": False}, "no closing-speed damping of the pair repulsion (trap 18)"),
 ]
 RATES_HZ = (10.0, 20.0, 25.0, 100.0 / 3.0, 40.0, 50.0, 100.0)
 

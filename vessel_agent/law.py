@@ -18,7 +18,7 @@ import numpy as np
 
 from sitl_plant.hull import PSI, R, U, V, HullParams
 
-from .obstacles import Obstacle
+from .obstacles import Obstacle, within_reach
 from .params import Gains, LawOptions, SafeDistances
 from .potentials import pair_gradient, ring_gradient_along
 
@@ -170,9 +170,13 @@ def obstacle_gradient(
     clamps = np.zeros(p_own.shape[0], dtype=int)
     mode = cfg.options.obstacle_damping
     for obs in cfg.obstacles:
-        d, normal = obs.nearest(p_own)
+        near = within_reach(obs, p_own, obs.R_o)  # the ring is zero beyond R_o: skip far obstacles
+        if not near.any():
+            continue
+        idx = np.nonzero(near)[0]
+        d, normal = obs.nearest(p_own[idx])
         # ḋ: rate of change of the distance (negative when closing); the obstacle is static.
-        d_dot = np.einsum("ij,ij->i", normal, vel_own)
+        d_dot = np.einsum("ij,ij->i", normal, vel_own[idx])
         closing = np.maximum(0.0, -d_dot)
         if mode == "eq10":  # Eq. 10–11 carried into the gradient: 0.5 + atan(−ḋ) when closing
             factor = 0.5 + np.arctan(closing)
@@ -181,8 +185,8 @@ def obstacle_gradient(
         else:  # "eq13": the printed gradient, which drops the factor
             factor = np.ones_like(d)
         g, clamped = ring_gradient_along(d, normal, obs.R_o, obs.r_o, clamp=cfg.options.inside_ring == "clamp")
-        grad += factor[:, None] * g
-        clamps += clamped
+        grad[idx] += factor[:, None] * g
+        clamps[idx] += clamped
     return grad, clamps
 
 
@@ -216,8 +220,19 @@ def control_step(
     k_diag = np.array([g.k11, g.k22, g.k33])
 
     # --- 3.2 potentials: φ_i = ∂Φ/∂P_i (Eq. 14) ---
+    vel_all = None
+    if opt.pair_damping:
+        ca, sa = np.cos(states[:, PSI]), np.sin(states[:, PSI])
+        ua, va = states[:, U], states[:, V]
+        vel_all = np.stack([ua * ca - va * sa, ua * sa + va * ca], axis=1)
     pair_grad, pair_clamps = pair_gradient(
-        positions, own, cfg.safe.R_r, cfg.safe.r_r, exact=opt.pair_gradient == "exact", clamp=opt.inside_ring == "clamp"
+        positions,
+        own,
+        cfg.safe.R_r,
+        cfg.safe.r_r,
+        exact=opt.pair_gradient == "exact",
+        clamp=opt.inside_ring == "clamp",
+        velocities=vel_all,
     )
     obs_grad, obs_clamps = obstacle_gradient(cfg, positions[own], vel_own)
     phi = g.k1 * obs_grad + g.k2 * pair_grad

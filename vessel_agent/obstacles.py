@@ -53,6 +53,10 @@ class Circle:
         _finite_positive("radius", self.radius, allow_zero=True)
         _check_band(self.R_o, self.r_o)
 
+    @property
+    def bbox(self) -> tuple[float, float, float, float]:
+        return (self.x - self.radius, self.y - self.radius, self.x + self.radius, self.y + self.radius)
+
     def nearest(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Signed distance to the outline (k,) and the outward unit normal (k, 2) at the nearest point."""
         rel = points - np.array([self.x, self.y])
@@ -157,6 +161,11 @@ class Polygon:
         object.__setattr__(self, "_samples", np.vstack(samples))
 
     @property
+    def bbox(self) -> tuple[float, float, float, float]:
+        v = self._verts
+        return (float(v[:, 0].min()), float(v[:, 1].min()), float(v[:, 0].max()), float(v[:, 1].max()))
+
+    @property
     def outline_points(self) -> np.ndarray:
         """The Eq. 12 discretisation of the outline (l, 2)."""
         return self._samples
@@ -191,3 +200,12 @@ def clearance(obstacle: Obstacle, points: np.ndarray) -> np.ndarray:
     if isinstance(obstacle, Polygon):
         return obstacle.exact_clearance(points)
     return obstacle.nearest(points)[0]
+
+
+def within_reach(obstacle: Obstacle, points: np.ndarray, reach: float) -> np.ndarray:
+    """Mask of the points that may lie closer than ``reach`` to the obstacle (a bounding-box test:
+    a point outside the box grown by ``reach`` is certainly farther). Lets the law skip far obstacles."""
+    x0, y0, x1, y1 = obstacle.bbox
+    dx = np.maximum(np.maximum(x0 - points[:, 0], points[:, 0] - x1), 0.0)
+    dy = np.maximum(np.maximum(y0 - points[:, 1], points[:, 1] - y1), 0.0)
+    return dx * dx + dy * dy < reach * reach

@@ -8,9 +8,9 @@ field of :class:`LawOptions`; the presets name three consistent sets:
                no repulsion at all inside r).
 ``corrected``  the printed law with its mathematical slips fixed (exact ∇σ, damping factor in the
                obstacle gradient, signed surge target, atan2 sideslip) but still Eq. 17's J_sᵀ.
-``default``    ``corrected`` plus J_s⁺ feedback (trap 4), V̇ feed-forward (trap 11) and surge
-               reduction on large heading error (trap 18): the law that reproduces the paper's
-               reported behaviour.
+``default``    ``corrected`` plus J_s⁺ feedback (trap 4), V̇ feed-forward (trap 11), surge
+               reduction on large heading error and closing-speed damping of the pair repulsion
+               (trap 18): the law that reproduces the paper's reported behaviour.
 """
 
 from __future__ import annotations
@@ -107,13 +107,14 @@ class LawOptions:
     speed_feedforward: bool = True  # trap 11
     heading_speed_reduction: bool = True  # trap 18
     inside_ring: InsideRing = "clamp"  # trap 6: repel at r + δ inside r, or Φ = 0 as printed
+    pair_damping: bool = True  # trap 18: the Eq. 10–11 closing-speed factor on pair repulsion too
 
     def __post_init__(self) -> None:
         for name, allowed in _CHOICES.items():
             value = getattr(self, name)
             if value not in allowed:
                 raise ParamError(f"{name} must be one of {', '.join(allowed)}; got {value!r}")
-        for name in ("speed_feedforward", "heading_speed_reduction"):
+        for name in ("speed_feedforward", "heading_speed_reduction", "pair_damping"):
             if not isinstance(getattr(self, name), bool):
                 raise ParamError(f"{name} must be true or false, got {getattr(self, name)!r}")
 
@@ -135,7 +136,11 @@ class LawOptions:
 PRESETS: dict[str, LawOptions] = {
     "default": LawOptions(),
     "corrected": LawOptions(
-        feedback="transpose", obstacle_damping="eq10", speed_feedforward=False, heading_speed_reduction=False
+        feedback="transpose",
+        obstacle_damping="eq10",
+        speed_feedforward=False,
+        heading_speed_reduction=False,
+        pair_damping=False,
     ),
     "literal": LawOptions(
         sigma_gradient="paper",
@@ -147,5 +152,6 @@ PRESETS: dict[str, LawOptions] = {
         speed_feedforward=False,
         heading_speed_reduction=False,
         inside_ring="zero",
+        pair_damping=False,
     ),
 }

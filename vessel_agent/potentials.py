@@ -51,13 +51,25 @@ def ring_gradient_along(
 
 
 def pair_gradient(
-    positions: np.ndarray, own: np.ndarray, R_r: float, r_r: float, *, exact: bool, clamp: bool = True
+    positions: np.ndarray,
+    own: np.ndarray,
+    R_r: float,
+    r_r: float,
+    *,
+    exact: bool,
+    clamp: bool = True,
+    velocities: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """∂(Σ_j Φ_rj)/∂P_i for each own vessel i (m, 2), and the number of clamped pairs per vessel.
 
     ``exact = False`` is the per-pair expression of Eq. 8 (the paper's force on vessel i);
     ``exact = True`` is the true gradient of Eq. 14's double sum, which counts each pair twice
     (Φ_rji = Φ_rij) and so is exactly twice as large (trap 7).
+
+    With ``velocities`` (n, 2, earth frame) each pair's term carries the damping factor the paper
+    gives obstacles (Eqs. 10–11), bounded below by 1: 1 + (2/π)·atan(max(0, −ḋ_ij)), where ḋ_ij
+    is the rate of change of the pair's distance. Not in the paper (trap 18: a hull closing at
+    several m/s needs the warning earlier than the static ring gives it).
     """
     p_own = positions[own]  # (m, 2)
     diff = p_own[:, None, :] - positions[None, :, :]  # (m, n, 2)
@@ -68,6 +80,10 @@ def pair_gradient(
         unit = np.where((d > 0)[..., None] & np.isfinite(d)[..., None], diff / d[..., None], 0.0)
     mag, clamped = ring_coefficient(d, R_r, r_r, clamp=clamp)
     mag = np.where(np.isfinite(d), mag, 0.0)
+    if velocities is not None:
+        rel_v = velocities[own][:, None, :] - velocities[None, :, :]
+        closing = np.maximum(0.0, -np.einsum("mnj,mnj->mn", unit, rel_v))
+        mag = mag * (1.0 + (2.0 / np.pi) * np.arctan(closing))
     grad = np.einsum("mn,mnj->mj", mag, unit)
     if exact:
         grad = 2.0 * grad

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import resource
 import logging
 import math
 import select
@@ -75,6 +76,7 @@ class SwarmView:
     live: set[int] = field(default_factory=set)
     lost: list[int] = field(default_factory=list)
     orders: payloads.OrdersMsg | None = None
+    waiting_tick: int = -1  # the tick the control loop is waiting for
 
 
 class Agent:
@@ -128,10 +130,14 @@ class Agent:
         if msg.vessel_id == self.vessel_id:
             return
         self.counters.zenoh_received += 1
-        with self.view.cond:
-            self.view.by_tick.setdefault(msg.tick, {})[msg.vessel_id] = msg.state
-            self.view.latest[msg.vessel_id] = (msg.tick, time.monotonic(), msg.state)
-            self.view.cond.notify_all()
+        view = self.view
+        with view.cond:
+            have = view.by_tick.setdefault(msg.tick, {})
+            have[msg.vessel_id] = msg.state
+            view.latest[msg.vessel_id] = (msg.tick, time.monotonic(), msg.state)
+            # Wake the control loop only when the tick it waits for is complete (one wake-up per tick).
+            if msg.tick == view.waiting_tick and all(v in have for v in view.live if v != self.vessel_id):
+                view.cond.notify_all()
 
     def _on_orders(self, sample: zenoh.Sample) -> None:
         self._apply_orders(sample.payload.to_bytes(), origin=str(sample.key_expr))
@@ -190,9 +196,21 @@ class Agent:
     def declare(self) -> None:
         """Subscriptions, queryable, duplicate check and the liveliness token."""
         s, f = self.session, self.fleet
-        existing = [r for r in s.liveliness().get(zenoh_keys.alive(f, self.vessel_id), timeout=1.0) if r.ok]
-        if existing:
-            raise DuplicateVessel(f"vessel id {self.vessel_id} is already live in fleet {f!r}: refusing to merge two vessels")
+        # Duplicate ids are refused, not merged. A fresh session learns the others' tokens only
+        # once it is connected and their declarations have arrived: wait for a peer, then ask twice.
+        deadline = time.monotonic() + self.start_timeout_s
+        while not (list(s.info.peers_zid()) or list(s.info.routers_zid())):
+            if time.monotonic() > deadline:
+                raise StartupError(f"no Zenoh peer or router reachable within {self.start_timeout_s:g} s")
+            time.sleep(0.05)
+        for _ in range(2):
+            time.sleep(0.25)
+            existing = [r for r in s.liveliness().get(zenoh_keys.alive(f, self.vessel_id), timeout=1.0) if r.ok]
+            existing += [r for r in s.get(zenoh_keys.status(f, self.vessel_id), timeout=1.0) if r.ok]
+            if existing:
+                raise DuplicateVessel(
+                    f"vessel id {self.vessel_id} is already live in fleet {f!r}: refusing to merge two vessels"
+                )
         self._decl.append(s.declare_subscriber(zenoh_keys.state(f), self._on_state))
         self._decl.append(s.declare_subscriber(zenoh_keys.orders(f), self._on_orders))
         self._decl.append(s.liveliness().declare_subscriber(zenoh_keys.alive(f), self._on_liveliness, history=True))
@@ -236,6 +254,7 @@ class Agent:
         with view.cond:
             if self.lockstep:
                 deadline = time.monotonic() + self.wait_bound_s
+                view.waiting_tick = tick
                 while True:
                     have = view.by_tick.get(tick, {})
                     missing = [v for v in view.live if v != self.vessel_id and v not in have]
@@ -260,6 +279,10 @@ class Agent:
                     others[vid] = have[vid]
                 elif vid in view.latest:
                     t_other, wall, st = view.latest[vid]
+                    if not self.lockstep and 0 < tick - t_other <= MAX_EXTRAPOLATION_TICKS:
+                        # Real time: the neighbour's tick-k state is not here yet; dead-reckon its
+                        # newest one forward to t_k (at 12 m/s one period is 0.24 m).
+                        st = dead_reckon(st, (tick - t_other) * self.cfg.dt)
                     others[vid] = st
                     if self.lockstep or now - wall > 2.0 * self.cfg.dt:
                         stale += 1
@@ -326,37 +349,66 @@ class Agent:
         self.mode = "lockstep" if self.lockstep else "realtime"
         log.info("started in %s with roster %s", self.mode, sorted(self.view.live))
         done = False
+        if not self.lockstep:
+            done = self._start_realtime()
         while not done and not self.stop_flag.is_set():
-            readable, _, _ = select.select([self.sock], [], [], 0.2)
-            if not readable:
-                continue
-            try:
-                data, addr = self.sock.recvfrom(65535)
-            except OSError:
-                continue
-            self.counters.mav_received += 1
-            msgs, leftover = pm.parse_datagram(self.mav, data)
-            self.counters.mav_malformed += int(leftover > 0)
-            for msg in msgs:
-                kind = msg.get_type()  # type: ignore[attr-defined]
-                if kind == "BAD_DATA":
-                    self.counters.mav_malformed += 1
-                    continue
-                if msg.get_srcSystem() != self.vessel_id:  # type: ignore[attr-defined]
-                    self.counters.mav_wrong_system += 1
-                    continue
-                if kind != "ODOMETRY":
-                    continue
-                try:
-                    rep = pm.decode_odometry(msg)
-                except pm.MavlinkPayloadError as exc:
-                    self.counters.mav_malformed += 1
-                    log.warning("dropped plant state: %s", exc)
-                    continue
-                self.plant_addr = addr
-                done = self.on_plant_state(rep) or done
+            got = self._receive_plant(0.2)
+            if got is not None:
+                done = self.on_plant_state(got) or done
         self.mode = "finished"
         return self.report()
+
+    def _start_realtime(self) -> bool:
+        """Real time: answer the plant's held t = 0 state at the fleet's common start instant, so
+        every plant starts its clock within about a millisecond of the others."""
+        deadline = time.monotonic() + self.start_timeout_s
+        held: pm.StateReport | None = None
+        while not self.stop_flag.is_set():
+            with self.view.cond:
+                start_at = self.view.orders.start_at if self.view.orders else None
+            now_wall = time.time()
+            if start_at is not None and held is not None and now_wall >= start_at:
+                return self.on_plant_state(held)
+            if time.monotonic() > deadline:
+                raise StartupError("real time: no common start time (or no plant state) from the ground station")
+            wait = 0.05 if start_at is None else max(0.0, min(0.05, start_at - now_wall))
+            got = self._receive_plant(wait)
+            if got is not None:
+                held = got
+        return True
+
+    def _receive_plant(self, timeout: float) -> pm.StateReport | None:
+        """One datagram from the plant: the newest valid ODOMETRY in it, or None."""
+        readable, _, _ = select.select([self.sock], [], [], timeout)
+        if not readable:
+            return None
+        try:
+            data, addr = self.sock.recvfrom(65535)
+        except OSError:
+            return None
+        rep_out = None
+        self.counters.mav_received += 1
+        msgs, leftover = pm.parse_datagram(self.mav, data)
+        self.counters.mav_malformed += int(leftover > 0)
+        for msg in msgs:
+            kind = msg.get_type()  # type: ignore[attr-defined]
+            if kind == "BAD_DATA":
+                self.counters.mav_malformed += 1
+                continue
+            if msg.get_srcSystem() != self.vessel_id:  # type: ignore[attr-defined]
+                self.counters.mav_wrong_system += 1
+                continue
+            if kind != "ODOMETRY":
+                continue
+            try:
+                rep = pm.decode_odometry(msg)
+            except pm.MavlinkPayloadError as exc:
+                self.counters.mav_malformed += 1
+                log.warning("dropped plant state: %s", exc)
+                continue
+            self.plant_addr = addr
+            rep_out = rep
+        return rep_out
 
     def report(self) -> dict[str, Any]:
         walls = np.array(self.tick_walls)
@@ -371,6 +423,8 @@ class Agent:
             "last_tick": self.last_tick,
             "lost_vessels": list(self.view.lost),
             "period_jitter": jitter,
+            "cpu_s": _cpu_seconds(),
+            "max_rss_kib": _max_rss_kib(),
             "counters": dataclasses.asdict(self.counters),
         }
 
@@ -380,6 +434,19 @@ class Agent:
                 d.undeclare()
             except Exception:  # noqa: BLE001 - best effort on the way out
                 pass
+
+
+MAX_EXTRAPOLATION_TICKS = 5
+
+
+def dead_reckon(state: np.ndarray, dt: float) -> np.ndarray:
+    """Advance a state's position by ``dt`` at its current earth-frame velocity (Eq. 1, kinematics)."""
+    x, y, psi, u, v, r = state
+    out = np.array(state, dtype=float)
+    out[0] = x + (u * math.cos(psi) - v * math.sin(psi)) * dt
+    out[1] = y + (u * math.sin(psi) + v * math.cos(psi)) * dt
+    out[2] = psi + r * dt
+    return out
 
 
 class DuplicateVessel(RuntimeError):
@@ -437,3 +504,12 @@ def serve(
                 agent.close()
     finally:
         sock.close()
+
+
+def _cpu_seconds() -> float:
+    ru = resource.getrusage(resource.RUSAGE_SELF)
+    return float(ru.ru_utime + ru.ru_stime)
+
+
+def _max_rss_kib() -> int:
+    return int(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)

@@ -1,0 +1,258 @@
+"""`fleet-gcs up`: the fleet as 2N real OS processes over MAVLink 2 (UDP) and Zenoh (loopback).
+
+These runs take real wall time (Simulation 2 in lockstep ≈ 20 s, in real time 60 s); each is
+run once per module and shared by the tests that read it.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from fleet_gcs.engine import simulate
+from fleet_gcs.scenario import load_scenario
+
+ROOT = Path(__file__).resolve().parents[1]
+SIM1 = ROOT / "scenarios" / "paper_sim1.toml"
+SIM2 = ROOT / "scenarios" / "paper_sim2.toml"
+FLEET_GCS = [sys.executable, "-m", "fleet_gcs.cli"]
+
+
+def _up(out: Path, scenario: Path, *args: str, timeout: float = 300.0) -> tuple[int, dict]:
+    run = subprocess.run([*FLEET_GCS, "up", str(scenario), "--out", str(out), "--quiet", *args], timeout=timeout,
+                         capture_output=True, text=True)  # fmt: skip
+    assert (out / "summary.json").exists(), run.stderr[-3000:]
+    return run.returncode, json.loads((out / "summary.json").read_text())
+
+
+def _start(out: Path, scenario: Path, *args: str) -> subprocess.Popen:
+    return subprocess.Popen([*FLEET_GCS, "up", str(scenario), "--out", str(out), "--quiet", *args],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
+
+
+def _wait_ticks(out: Path, vessel: int, ticks: int, proc: subprocess.Popen, deadline_s: float = 120.0) -> None:
+    """Wait until the agent of ``vessel`` has logged its start and the fleet has run ``ticks``
+    (read from the plant's tlog growth: an ODOMETRY is ~255 bytes with its tlog stamp)."""
+    deadline = time.monotonic() + deadline_s
+    tlog = out / f"vessel-{vessel}.tlog"
+    while time.monotonic() < deadline:
+        assert proc.poll() is None, proc.communicate()[1][-2000:]
+        if tlog.exists() and tlog.stat().st_size > ticks * 2 * 260:
+            return
+        time.sleep(0.05)
+    raise TimeoutError("the fleet did not make progress")
+
+
+def _pids(out: Path) -> list[int]:
+    return [p["pid"] for p in json.loads((out / "run.json").read_text())["processes"]]
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    # A zombie is gone for our purposes only once reaped; check its state.
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().split()[2] != "Z"
+    except OSError:
+        return False
+
+
+@pytest.fixture(scope="module")
+def lockstep_sim2(tmp_path_factory: pytest.TempPathFactory) -> tuple[int, dict, Path]:
+    out = tmp_path_factory.mktemp("up-sim2")
+    rc, summary = _up(out, SIM2)
+    return rc, summary, out
+
+
+def _max_position_difference(out: Path, scenario: Path) -> float:
+    ref, _ = simulate(load_scenario(scenario))
+    with np.load(out / "trajectory.npz") as got:
+        assert got["present"].all()
+        d = np.hypot(*(got["state"][:, :, :2] - ref["state"][:, :, :2]).transpose(2, 0, 1))
+    return float(d.max())
+
+
+def test_lockstep_sim2_is_real_processes(lockstep_sim2) -> None:
+    rc, summary, out = lockstep_sim2
+    assert rc == 0, summary.get("outcome")
+    assert summary["engine"] == "sitl-lockstep" and summary["outcome"] == "complete"
+    procs = summary["processes"]
+    pids = {p["pid"] for p in procs}
+    assert len(procs) == 12 and len(pids) == 12 and summary["supervisor_pid"] not in pids
+    assert sorted((p["role"], p["vessel_id"]) for p in procs) == sorted(
+        [("agent", i) for i in range(1, 7)] + [("plant", i) for i in range(1, 7)]
+    )
+    assert all(p["exit_code"] == 0 for p in procs)
+    for p in procs:
+        c = p["counters"]
+        assert c is not None, p
+        if p["role"] == "plant":
+            assert c["accepted"] == 3000 and c["malformed"] == 0
+        else:
+            assert c["ticks"] == 3001 and c["wait_timeouts"] == 0 and c["stale_states"] == 0
+    run = json.loads((out / "run.json").read_text())
+    assert run["fleet"] == "default" and run["zenoh"]["endpoints"][0].startswith("tcp/127.0.0.1:")
+    assert all(p["mavlink"].startswith("udp:127.0.0.1:") for p in run["processes"])
+    assert sorted(x.name for x in (out / "logs").iterdir()) == sorted(
+        [f"agent-{i}.log" for i in range(1, 7)] + [f"plant-{i}.log" for i in range(1, 7)]
+    )
+
+
+def test_lockstep_sim2_meets_the_safety_assertions(lockstep_sim2) -> None:
+    _, summary, _ = lockstep_sim2
+    assert summary["pair_violations"] == 0 and summary["min_pair_distance_m"] > 3.0
+    assert summary["obstacle_violations"] == 0
+    for w in summary["waypoints"]:
+        assert w["centroid_error_m"] < 3.0 and abs(w["sigma_error"]) <= 1.0, w
+
+
+def test_lockstep_sim2_matches_simulate(lockstep_sim2) -> None:
+    _, _, out = lockstep_sim2
+    # The in-process engine feeds its law the states as ODOMETRY's float32 fields carry them,
+    # so the residual is only floating-point summation order (≈ 2 mm after 60 s, measured).
+    assert _max_position_difference(out, SIM2) < 0.05
+
+
+def test_lockstep_sim1_matches_simulate(tmp_path: Path) -> None:
+    rc, summary = _up(tmp_path / "sim1", SIM1)
+    assert rc == 0 and summary["pair_violations"] == 0
+    assert _max_position_difference(tmp_path / "sim1", SIM1) < 0.05
+
+
+def test_tlog_is_readable_by_pymavlink(lockstep_sim2) -> None:
+    from pymavlink import mavutil
+
+    _, _, out = lockstep_sim2
+    log = mavutil.mavlink_connection(str(out / "vessel-2.tlog"))
+    kinds: dict[str, int] = {}
+    while (msg := log.recv_match()) is not None:
+        kinds[msg.get_type()] = kinds.get(msg.get_type(), 0) + 1
+    assert kinds["ODOMETRY"] >= 3001 and kinds["HIL_ACTUATOR_CONTROLS"] >= 3000
+
+
+def test_realtime_sim2_is_safe_and_reports_jitter(tmp_path: Path) -> None:
+    rc, summary = _up(tmp_path / "rt", SIM2, "--realtime")
+    assert summary["engine"] == "sitl-realtime" and summary["outcome"] == "complete", summary.get("outcome")
+    assert summary["pair_violations"] == 0 and summary["min_pair_distance_m"] > 3.0
+    assert summary["obstacle_violations"] == 0
+    for w in summary["waypoints"]:
+        assert w["centroid_error_m"] < 3.0 and abs(w["sigma_error"]) <= 1.0, w
+    jitter = summary["period_jitter_ms"]
+    assert 0.0 <= jitter["p50"] <= jitter["p99"] <= jitter["max"]
+    assert isinstance(summary["stale_states_used"], int)
+    assert rc == 0
+
+
+def test_two_fleets_on_one_machine_do_not_interfere(tmp_path: Path) -> None:
+    a = _start(tmp_path / "a", SIM1, "--fleet", "alpha", "--duration", "4")
+    b = _start(tmp_path / "b", SIM1, "--fleet", "bravo", "--duration", "4")
+    assert a.wait(timeout=240) == 0, a.communicate()[1][-2000:]
+    assert b.wait(timeout=240) == 0, b.communicate()[1][-2000:]
+    for name, fleet in (("a", "alpha"), ("b", "bravo")):
+        summary = json.loads((tmp_path / name / "summary.json").read_text())
+        assert summary["fleet"] == fleet and summary["outcome"] == "complete"
+        with np.load(tmp_path / name / "trajectory.npz") as traj:
+            assert traj["present"].all()
+            assert traj["roster"].max() == 6  # each agent saw its own six vessels, never twelve
+        assert _max_position_difference_short(tmp_path / name) < 0.05
+
+
+def _max_position_difference_short(out: Path) -> float:
+    from fleet_gcs.engine import with_overrides
+
+    ref, _ = simulate(with_overrides(load_scenario(SIM1), duration_s=4.0))
+    with np.load(out / "trajectory.npz") as got:
+        return float(np.hypot(*(got["state"][:, :, :2] - ref["state"][:, :, :2]).transpose(2, 0, 1)).max())
+
+
+@pytest.mark.parametrize("mode", ["--lockstep", "--realtime"])
+def test_kill_9_of_one_agent(tmp_path: Path, mode: str) -> None:
+    out = tmp_path / "kill"
+    duration = "30" if mode == "--lockstep" else "12"
+    proc = _start(out, SIM2, mode, "--duration", duration)
+    try:
+        _wait_ticks(out, 3, 150, proc)
+        run = json.loads((out / "run.json").read_text())
+        victim = next(p["pid"] for p in run["processes"] if p["role"] == "agent" and p["vessel_id"] == 3)
+        os.kill(victim, signal.SIGKILL)
+        rc = proc.wait(timeout=240)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    summary = json.loads((out / "summary.json").read_text())
+    assert rc == 3 and summary["outcome"] == "complete"
+    assert [v["id"] for v in summary["lost_vessels"]] == [3]
+    assert summary["vessels_left_fleet"] == [3]
+    procs = {(p["role"], p["vessel_id"]): p for p in summary["processes"]}
+    assert procs[("agent", 3)]["exit_code"] == -signal.SIGKILL
+    for vid in (1, 2, 4, 5, 6):
+        c = procs[("agent", vid)]["counters"]
+        assert procs[("agent", vid)]["exit_code"] == 0
+        assert c["vessels_lost"] == 1
+        assert c["wait_timeouts"] <= 1  # at most one bounded wait before liveliness said it was gone
+    plant3 = procs[("plant", 3)]["report"]
+    assert plant3["failsafe"] is True and plant3["counters"]["failsafe_events"] >= 1
+    if mode == "--realtime":
+        assert plant3["counters"]["failsafe_ticks"] > 0
+    with np.load(out / "trajectory.npz") as traj:
+        present = traj["present"]
+    assert present[:, [0, 1, 3, 4, 5]].all() and not present[-1, 2]
+
+
+def test_sigint_leaves_no_process_and_no_port(tmp_path: Path) -> None:
+    out = tmp_path / "int"
+    proc = _start(out, SIM2)
+    try:
+        _wait_ticks(out, 1, 100, proc)
+        pids = _pids(out)
+        run = json.loads((out / "run.json").read_text())
+        proc.send_signal(signal.SIGINT)
+        rc = proc.wait(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert rc == 130
+    assert not [pid for pid in pids if _alive(pid)]
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["outcome"] == "interrupted"
+    for p in run["processes"]:
+        port = int(p["mavlink"].rsplit(":", 1)[1])
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            s.bind(("127.0.0.1", port))  # raises if a process still holds it
+    zport = int(run["zenoh"]["endpoints"][0].rsplit(":", 1)[1])
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        s.bind(("127.0.0.1", zport))
+
+
+def test_duplicate_vessel_id_is_refused(tmp_path: Path) -> None:
+    out = tmp_path / "dup"
+    proc = _start(out, SIM2)
+    try:
+        _wait_ticks(out, 1, 50, proc)
+        run = json.loads((out / "run.json").read_text())
+        dup = subprocess.run(
+            [sys.executable, "-m", "vessel_agent", str(SIM2), "--id", "4", "--connect", run["zenoh"]["endpoints"][0]],
+            capture_output=True, text=True, timeout=60,
+        )
+        assert dup.returncode == 2 and "already live" in dup.stderr
+    finally:
+        proc.send_signal(signal.SIGINT)
+        proc.wait(timeout=60)
+
+
+def test_up_rejects_bad_input(tmp_path: Path) -> None:
+    bad = subprocess.run([*FLEET_GCS, "up", str(SIM2), "--out", str(tmp_path / "x"), "--fleet", "no/slash"],
+                         capture_output=True, text=True, timeout=60)  # fmt: skip
+    assert bad.returncode == 2 and "fleet name" in bad.stderr and not (tmp_path / "x").exists()
