@@ -28,6 +28,7 @@ import numpy as np  # noqa: E402
 
 import bench_control_step  # noqa: E402
 import bench_engine  # noqa: E402
+import bench_lockstep  # noqa: E402
 
 PROFILE_N = 100
 PROFILE_CALLS = 2000
@@ -292,6 +293,57 @@ def render_markdown(doc: dict[str, Any]) -> str:
         ],
     )
     lines += [""]
+    ls = doc.get("lockstep")
+    if ls:
+        pc = ls["pieces_us"]
+        agent_pieces = (pc["law_one_vessel_us"] + pc["mavlink_odometry_parse_us"] + pc["mavlink_command_pack_us"]
+                        + pc["payload_state_encode_decode_us"] * (1 + pc["payload_states_decoded_per_agent_tick"])
+                        + pc["payload_telemetry_encode_us"])  # fmt: skip
+        plant_pieces = pc["plant_period_us"] + pc["mavlink_odometry_pack_us"] + pc["mavlink_command_parse_us"]
+        cpt = ls["cpu_us_per_tick_per_process"]
+        lines += [
+            "## Multi-process lockstep (`bench/bench_lockstep.py`)",
+            "",
+            f"`fleet-gcs up --lockstep` on `{ls['scenario']}`: {ls['vessels']} vessels, {ls['processes']} processes "
+            "(one `sitl-plant` and one `vessel-agent` each, MAVLink 2 over UDP, Zenoh peers on loopback) beside the "
+            f"supervisor; the in-process engine on the same scenario in the same run. Outcome: {ls['outcome']}, "
+            f"exit code {ls['exit_code']}.",
+            "",
+        ]
+        lines += _table(
+            ["engine", "sim time s", "wall s", "real-time factor"],
+            [
+                ["lockstep, whole command (process start-up included)", _f(ls["sim_time_s"]), _f(ls["lockstep_total_wall_s"]), _f(ls["lockstep_rtf_total"])],
+                ["lockstep, stepping (first to last telemetry)", _f(ls["sim_time_s"]), _f(ls["lockstep_stepping_wall_s"]), _f(ls["lockstep_rtf_stepping"])],
+                ["in-process engine", _f(ls["sim_time_s"]), _f(ls["inprocess_wall_s"]), _f(ls["inprocess_rtf"])],
+            ],
+        )  # fmt: skip
+        lines += [
+            "",
+            f"The in-process engine is {_f(ls['inprocess_over_lockstep_stepping'])}× faster than the stepping lockstep. "
+            "Where the lockstep time goes, per vessel and control tick: each process's CPU (getrusage, start-up "
+            "included) against the pieces measured alone in this run:",
+            "",
+        ]
+        lines += _table(
+            ["process", "CPU µs / tick (measured in the run)", "pieces µs / tick (measured alone)", "pieces"],
+            [
+                ["vessel-agent", _f(cpt.get("agent", 0.0)), _f(agent_pieces),
+                 f"law {_f(pc['law_one_vessel_us'])}, MAVLink {_f(pc['mavlink_odometry_parse_us'] + pc['mavlink_command_pack_us'])}, "
+                 f"payloads {_f(pc['payload_state_encode_decode_us'] * (1 + pc['payload_states_decoded_per_agent_tick']) + pc['payload_telemetry_encode_us'])}"],
+                ["sitl-plant", _f(cpt.get("plant", 0.0)), _f(plant_pieces),
+                 f"RK4 {_f(pc['plant_period_us'])}, MAVLink {_f(pc['mavlink_odometry_pack_us'] + pc['mavlink_command_parse_us'])}"],
+            ],
+        )  # fmt: skip
+        lines += [
+            "",
+            "The gap between the two columns is the cost of being 2N processes on 2 cores: Python start-up "
+            "(counted in the CPU column), Zenoh's receive and transmit threads, a Python thread hand-off per "
+            "received sample, UDP system calls, and cache-cold wake-ups of 13 processes sharing 2 cores. "
+            f"While stepping, {_f(ls['cpu_cores_busy_while_stepping'] or 0.0)} cores' worth of CPU was used "
+            "(start-up included), i.e. the run is CPU-bound.",
+            "",
+        ]
     return "\n".join(lines)
 
 
@@ -310,6 +362,8 @@ def main(argv: list[str] | None = None) -> int:
     cs = bench_control_step.run(sizes)
     print("[bench] engine ...", file=sys.stderr, flush=True)
     en = bench_engine.run()
+    print("[bench] multi-process lockstep (fleet-gcs up, 12 processes) ...", file=sys.stderr, flush=True)
+    ls = bench_lockstep.run()
     print(f"[bench] profile (single step, n = {PROFILE_N}) ...", file=sys.stderr, flush=True)
     prof = bench_control_step.profile(PROFILE_N, PROFILE_CALLS, PROFILE_TOP)
     doc = {
@@ -319,6 +373,7 @@ def main(argv: list[str] | None = None) -> int:
         "total_wall_s": time.perf_counter() - t0,
         "control_step": cs,
         "engine": en,
+        "lockstep": ls,
         "profile": prof,
     }
     json.dump(doc, sys.stdout, indent=2)

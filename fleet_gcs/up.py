@@ -67,6 +67,7 @@ class Collector:
     joined: dict[int, float] = field(default_factory=dict)
     left: dict[int, float] = field(default_factory=dict)
     last_rx: float = field(default_factory=time.monotonic)
+    first_rx: float | None = None
     max_tick: int = -1
 
     def on_telemetry(self, sample: zenoh.Sample) -> None:
@@ -82,6 +83,8 @@ class Collector:
             self.received += 1
             self.rows.setdefault(msg.vessel_id, {})[msg.tick] = msg
             self.last_rx = time.monotonic()
+            if self.first_rx is None:
+                self.first_rx = self.last_rx
             self.max_tick = max(self.max_tick, msg.tick)
 
     def on_liveliness(self, sample: zenoh.Sample) -> None:
@@ -365,6 +368,13 @@ class FleetRun:
             "vessels_left_fleet": lost,
             "stale_states_used": int(traj["stale"].sum()),
         }
+        c = self.collector
+        if c.first_rx is not None and c.max_tick > 0 and c.last_rx > c.first_rx:
+            # Wall time from the first to the last telemetry: the stepping itself, without the
+            # seconds it takes to start 2N Python processes.
+            stepping = c.last_rx - c.first_rx
+            extra["stepping_wall_s"] = stepping
+            extra["stepping_real_time_factor"] = c.max_tick * self.scn.timing.control_period_s / stepping
         if jit:
             extra["period_jitter_ms"] = {
                 "p50": float(np.median([j["p50_ms"] for j in jit])),
