@@ -256,3 +256,28 @@ def test_up_rejects_bad_input(tmp_path: Path) -> None:
     bad = subprocess.run([*FLEET_GCS, "up", str(SIM2), "--out", str(tmp_path / "x"), "--fleet", "no/slash"],
                          capture_output=True, text=True, timeout=60)  # fmt: skip
     assert bad.returncode == 2 and "fleet name" in bad.stderr and not (tmp_path / "x").exists()
+
+
+def test_a_fleet_joins_an_existing_zenoh_router(tmp_path: Path) -> None:
+    """--connect and --zenoh-config: the multi-machine path, with a Zenoh router on loopback."""
+    import zenoh
+
+    from protocols.zenoh_config import free_tcp_port
+
+    port = free_tcp_port()
+    conf = zenoh.Config()
+    conf.insert_json5("mode", '"router"')
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    conf.insert_json5("listen/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
+    cfg_file = tmp_path / "zenoh.json5"
+    cfg_file.write_text(
+        '{ mode: "peer", connect: { endpoints: ["tcp/127.0.0.1:%d"] }, listen: { endpoints: ["tcp/127.0.0.1:0"] },'
+        " scouting: { multicast: { enabled: false } } }" % port
+    )
+    with zenoh.open(conf):
+        rc1, s1 = _up(tmp_path / "connect", SIM1, "--duration", "3", "--fleet", "viaconnect", "--connect", f"tcp/127.0.0.1:{port}")
+        rc2, s2 = _up(tmp_path / "config", SIM1, "--duration", "3", "--fleet", "viaconfig", "--zenoh-config", str(cfg_file))
+    for rc, s in ((rc1, s1), (rc2, s2)):
+        assert rc == 0 and s["outcome"] == "complete" and s["telemetry"]["received"] == 6 * 151
+    run = json.loads((tmp_path / "config" / "run.json").read_text())
+    assert run["zenoh"]["config_file"] == str(cfg_file)

@@ -1,0 +1,117 @@
+"""Zenoh keys and payloads: round trips, and rejection of everything malformed."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from fleet_gcs.scenario import load_scenario
+from protocols import payloads as P
+from protocols import zenoh_keys as K
+
+SIM2 = Path(__file__).resolve().parents[1] / "scenarios" / "paper_sim2.toml"
+
+
+def test_keys_carry_the_fleet_and_reject_bad_names() -> None:
+    assert K.state("alpha", 3) == "usv/alpha/vessel/3/state"
+    assert K.state("alpha") == "usv/alpha/vessel/*/state"
+    assert K.orders("bravo") == "usv/bravo/orders"
+    assert K.vessel_id_of("usv/alpha/vessel/17/telemetry") == 17
+    for bad in ("", "a/b", "*", "a$", "fleet#1", "x" * 64, "-lead"):
+        with pytest.raises(K.KeyError_):
+            K.check_fleet(bad)
+    for bad in ("usv/a/vessel/x/state", "usv/a/vessel/0/state", "usv/a/vessel/251/state", "usv/a/orders"):
+        with pytest.raises(K.KeyError_):
+            K.vessel_id_of(bad)
+
+
+def test_state_round_trip_and_rejections() -> None:
+    s = np.array([1.5, -2.25, 3.0, 4.0, -0.5, 0.125])
+    data = P.encode_state(7, 123, 2_460_000, s)
+    msg = P.decode_state(data)
+    assert (msg.vessel_id, msg.tick, msg.time_usec) == (7, 123, 2_460_000)
+    assert np.array_equal(msg.state, s)
+    with pytest.raises(P.PayloadError, match="bytes"):
+        P.decode_state(data[:-1])
+    with pytest.raises(P.PayloadError, match="magic"):
+        P.decode_state(b"XYZ" + data[3:])
+    with pytest.raises(P.PayloadError, match="version"):
+        P.decode_state(data[:3] + bytes([9]) + data[4:])
+    with pytest.raises(P.PayloadError, match="type"):
+        P.decode_state(data[:4] + b"T" + data[5:])
+    with pytest.raises(P.PayloadError, match="not finite"):
+        P.decode_state(P.encode_state(7, 1, 1, np.array([math.nan, 0, 0, 0, 0, 0])))
+    with pytest.raises(P.PayloadError, match="absurd"):
+        P.decode_state(P.encode_state(7, 1, 1, np.array([1e9, 0, 0, 0, 0, 0])))
+    with pytest.raises(P.PayloadError, match="vessel_id"):
+        P.decode_state(P.encode_state(0, 1, 1, s))
+    with pytest.raises(P.PayloadError, match="too short"):
+        P.decode_state(b"")
+
+
+def test_telemetry_round_trip() -> None:
+    m = P.TelemetryMsg(3, 9, 180_000, np.arange(6.0), np.array([1e6, -2e8]), 0.1, 2.0, 3.0, 2.9, 1.2, 0.01, -0.02,
+                       np.array([1.0, 2.0, 0.5]), np.array([0.3, -0.4]), np.array([5.0, 6.0]), 1, 0, 6, 2)  # fmt: skip
+    d = P.decode_telemetry(P.encode_telemetry(m))
+    for f in ("vessel_id", "tick", "time_usec", "theta", "speed", "speed_d", "surge_d", "psi_d", "s1", "s2",
+              "pair_clamps", "obstacle_clamps", "roster", "stale"):  # fmt: skip
+        assert getattr(d, f) == getattr(m, f), f
+    for f in ("state", "tau", "e_h", "grad", "pdot_d"):
+        assert np.array_equal(getattr(d, f), getattr(m, f)), f
+    bad = dataclasses.replace(m, speed=math.inf)
+    with pytest.raises(P.PayloadError, match="non-finite"):
+        P.decode_telemetry(P.encode_telemetry(bad))
+
+
+def _orders_doc() -> dict:
+    scn = load_scenario(SIM2)
+    data = P.encode_orders(P.OrdersMsg(4, scn.vessel_ids, scn.orders, scn.obstacles, start_at=1.7e9))
+    return json.loads(data)
+
+
+def test_orders_round_trip() -> None:
+    scn = load_scenario(SIM2)
+    msg = P.decode_orders(json.dumps(_orders_doc()).encode())
+    assert msg.seq == 4 and msg.vessels == scn.vessel_ids and msg.start_at == 1.7e9
+    assert msg.orders == scn.orders
+    assert [o.id for o in msg.obstacles] == [o.id for o in scn.obstacles]
+    assert msg.obstacles[0] == scn.obstacles[0]
+    assert msg.obstacles[1].vertices == scn.obstacles[1].vertices
+
+
+@pytest.mark.parametrize(
+    ("mutate", "needle"),
+    [
+        (lambda d: d.update(version=2), "version"),
+        (lambda d: d.pop("seq"), "missing"),
+        (lambda d: d.update(extra=1), "unknown"),
+        (lambda d: d.update(seq=-1), "seq"),
+        (lambda d: d.update(vessels=[1, 1]), "duplicate"),
+        (lambda d: d.update(vessels=[]), "vessels"),
+        (lambda d: d["orders"].update(kind="teleport"), "kind"),
+        (lambda d: d["orders"].update(sigma_values=[0.0, 7.0]), "sigma_d"),
+        (lambda d: d["orders"].update(times=[0.0, 40.0, 20.0]), "increasing"),
+        (lambda d: d["orders"]["points"].__setitem__(0, [1e12, 0.0]), "absurd"),
+        (lambda d: d["orders"]["points"].__setitem__(0, ["a", 0.0]), "finite number"),
+        (lambda d: d["obstacles"][1].update(points=[[0, 0], [10, 10], [10, 0], [0, 10]]), "self-intersecting"),
+        (lambda d: d["obstacles"][0].update(r_o=30.0), "r_o"),
+        (lambda d: d["obstacles"][0].update(kind="blob"), "kind"),
+        (lambda d: d.update(start_at=-5), "start_at"),
+    ],
+)
+def test_orders_rejections(mutate, needle: str) -> None:
+    doc = _orders_doc()
+    mutate(doc)
+    with pytest.raises(P.PayloadError, match=needle):
+        P.decode_orders(json.dumps(doc).encode())
+
+
+@pytest.mark.parametrize("data", [b"", b"\xff\xfe", b"[]", b"null", b"{", json.dumps({"version": 1}).encode()])
+def test_orders_garbage(data: bytes) -> None:
+    with pytest.raises(P.PayloadError):
+        P.decode_orders(data)
