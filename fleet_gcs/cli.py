@@ -81,6 +81,24 @@ def write_outputs(out_dir: Path, summary: dict[str, Any], traj: dict[str, np.nda
     tmp.replace(out_dir / "summary.json")
 
 
+def parse_viewer(words: list[str] | None) -> tuple[str, str | None]:
+    """``--viewer none|spawn|serve|connect URL`` → (mode, url)."""
+    from .telemetry import VIEWER_MODES
+
+    if not words:
+        return "none", None
+    mode, rest = words[0], words[1:]
+    if mode not in VIEWER_MODES:
+        raise ValueError(f"--viewer must be one of {', '.join(VIEWER_MODES)}, got {mode!r}")
+    if mode == "connect":
+        if len(rest) != 1 or not rest[0].startswith(("rerun://", "rerun+http://", "rerun+https://")):
+            raise ValueError("--viewer connect takes one URL, e.g. rerun+http://127.0.0.1:9876/proxy")
+        return mode, rest[0]
+    if rest:
+        raise ValueError(f"--viewer {mode} takes no URL, got {' '.join(rest)!r}")
+    return mode, None
+
+
 def _cmd_simulate(args: argparse.Namespace) -> int:
     try:
         scn = with_overrides(load_scenario(args.scenario), seed=args.seed, duration_s=args.duration)
@@ -88,13 +106,26 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         print(f"fleet-gcs: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
     out_dir = Path(args.out)
-    show = sys.stdout.isatty() and not args.quiet
+    show = sys.stderr.isatty() and not args.quiet
+    try:
+        viewer, url = parse_viewer(args.viewer)
+    except ValueError as exc:
+        print(f"fleet-gcs: error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    from .telemetry import RerunTelemetry
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    tele = RerunTelemetry(scn, out_dir / "telemetry.rrd", engine="inprocess", seed=scn.seed, viewer=viewer, url=url)
+    if tele.viewer_uri and not args.quiet:
+        print(f"Rerun viewer: rerun --connect {tele.viewer_uri}", file=sys.stderr)
 
     def progress(t: float, wall: float) -> None:
         rtf = t / wall if wall > 0 else 0.0
-        print(f"\r  sim {t:7.2f} / {scn.duration_s:.2f} s   {rtf:6.1f}× real time", end="", file=sys.stderr, flush=True)
+        print(f"\r  sim {t:7.2f} / {scn.duration_s:.2f} s   {rtf:6.1f}× real time   vessels {len(scn.vessels)}",
+              end="", file=sys.stderr, flush=True)  # fmt: skip
 
-    traj, wall = simulate(scn, progress=progress if show else None)
+    traj, wall = simulate(scn, progress=progress if show else None, on_ticks=tele.send_ticks)
+    tele.close()
     if show:
         print(file=sys.stderr)
     summary = summarize(scn, traj, engine="inprocess", seed=scn.seed, wall_time_s=wall)
@@ -103,7 +134,8 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         print(json.dumps(summary, indent=2))
     elif not args.quiet:
         print(summary_table(summary))
-        print(f"\nwrote {out_dir / 'summary.json'} and {out_dir / 'trajectory.npz'}")
+        print(f"\nwrote {out_dir / 'summary.json'}, {out_dir / 'trajectory.npz'} and {out_dir / 'telemetry.rrd'}"
+              f" (open it with: rerun {out_dir / 'telemetry.rrd'})")  # fmt: skip
     unsafe = summary["pair_violations"] > 0 or summary["obstacle_violations"] > 0
     return EXIT_UNSAFE if unsafe else EXIT_OK
 
@@ -120,6 +152,7 @@ def _cmd_up(args: argparse.Namespace) -> int:
             raise ValueError(f"--zenoh-config {args.zenoh_config}: no such file")
         if not args.wait_bound > 0:
             raise ValueError(f"--wait-bound must be > 0, got {args.wait_bound}")
+        viewer, url = parse_viewer(args.viewer)
     except (ScenarioError, ValueError, KeyError_) as exc:
         print(f"fleet-gcs: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
@@ -132,6 +165,8 @@ def _cmd_up(args: argparse.Namespace) -> int:
         zenoh_config=args.zenoh_config,
         wait_bound_s=args.wait_bound,
         progress=sys.stderr.isatty() and not args.quiet,
+        viewer=viewer,
+        viewer_url=url,
     )
     summary, code = run_fleet(run)
     if args.json:
@@ -140,7 +175,7 @@ def _cmd_up(args: argparse.Namespace) -> int:
         print(summary_table(summary))
         if summary.get("lost_vessels"):
             print("\nlost vessels: " + ", ".join(f"{v['id']} (after t = {v['last_time_s']:.2f} s)" for v in summary["lost_vessels"]))
-        print(f"\noutcome: {summary.get('outcome')}; wrote {args.out}/summary.json, trajectory.npz, run.json, logs/, vessel-<id>.tlog")
+        print(f"\noutcome: {summary.get('outcome')}; wrote {args.out}/summary.json, trajectory.npz, telemetry.rrd, run.json, logs/, vessel-<id>.tlog")
     return code
 
 
@@ -174,6 +209,8 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--out", required=True, help="output folder for summary.json and trajectory.npz")
     sim.add_argument("--seed", type=int, default=None, help="override the scenario's seed")
     sim.add_argument("--duration", type=float, default=None, help="override the scenario's duration [s]")
+    sim.add_argument("--viewer", nargs="+", metavar="MODE", default=None,
+                     help="live Rerun viewing besides DIR/telemetry.rrd: none (default), spawn, serve, connect URL")  # fmt: skip
     sim.add_argument("--json", action="store_true", help="print the summary as JSON instead of a table")
     sim.add_argument("--quiet", action="store_true", help="print nothing on success")
     sim.set_defaults(func=_cmd_simulate)
@@ -191,6 +228,8 @@ def build_parser() -> argparse.ArgumentParser:
     zg.add_argument("--zenoh-config", default=None, help="Zenoh JSON5 config for every process (join an existing network)")
     zg.add_argument("--connect", action="append", default=None, help="Zenoh endpoint to join, e.g. tcp/10.0.0.5:7447 (repeatable)")
     up.add_argument("--wait-bound", type=float, default=5.0, help="lockstep: an agent's longest wait for the swarm [s]")
+    up.add_argument("--viewer", nargs="+", metavar="MODE", default=None,
+                    help="live Rerun viewing besides DIR/telemetry.rrd: none (default), spawn, serve, connect URL")  # fmt: skip
     up.add_argument("--json", action="store_true", help="print the summary as JSON instead of a table")
     up.add_argument("--quiet", action="store_true", help="print nothing")
     up.set_defaults(func=_cmd_up)

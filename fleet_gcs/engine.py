@@ -21,6 +21,8 @@ from vessel_agent.law import FilterState, LawConfig, control_step
 from .scenario import Scenario
 
 ProgressFn = Callable[[float, float], None]  # (sim time, wall time)
+TicksFn = Callable[[dict, int, int], None]  # (trajectory so far, first tick, last tick) of a finished chunk
+CHUNK_TICKS = 250  # ticks per telemetry chunk (5 s of sim at 50 Hz)
 
 TRAJECTORY_FIELDS = (
     "t", "state", "tau", "tau_applied", "target", "target_dot", "e_h", "theta", "speed", "speed_d", "surge_d",
@@ -55,7 +57,9 @@ def with_overrides(scn: Scenario, *, seed: int | None = None, duration_s: float 
     return scn
 
 
-def simulate(scn: Scenario, *, progress: ProgressFn | None = None) -> tuple[dict[str, np.ndarray], float]:
+def simulate(
+    scn: Scenario, *, progress: ProgressFn | None = None, on_ticks: TicksFn | None = None
+) -> tuple[dict[str, np.ndarray], float]:
     """Run the scenario; returns the trajectory (ticks 0…K, arrays below) and the wall time.
 
     Every array has the tick as its first axis; per-vessel arrays have the vessel as second axis
@@ -99,13 +103,14 @@ def simulate(scn: Scenario, *, progress: ProgressFn | None = None) -> tuple[dict
     wall0 = time.perf_counter()
     last_report = wall0
     with np.errstate(all="ignore"):  # a diverging run is reported by the summary, not by warnings
-        _loop(scn, cfg, plant, own, filt, rec, K, dt, progress, wall0)
+        _loop(scn, cfg, plant, own, filt, rec, K, dt, progress, wall0, on_ticks)
     wall = time.perf_counter() - wall0
     return rec, wall
 
 
-def _loop(scn, cfg, plant, own, filt, rec, K, dt, progress, wall0):  # type: ignore[no-untyped-def]
+def _loop(scn, cfg, plant, own, filt, rec, K, dt, progress, wall0, on_ticks):  # type: ignore[no-untyped-def]
     last_report = wall0
+    chunk_start = 0
     for k in range(K + 1):
         t = k * dt
         state = plant.state
@@ -130,6 +135,9 @@ def _loop(scn, cfg, plant, own, filt, rec, K, dt, progress, wall0):  # type: ign
             plant.advance(tau, dt)
             rec["tau_applied"][k] = plant.applied_tau
             rec["xi"][k] = plant.last_xi
+        if on_ticks is not None and (k - chunk_start + 1 >= CHUNK_TICKS or k == K):
+            on_ticks(rec, chunk_start, k)
+            chunk_start = k + 1
         if progress is not None:
             now = time.perf_counter()
             if now - last_report >= 0.5 or k == K:

@@ -12,7 +12,8 @@ what is left after a bound, so no process is orphaned and no port stays bound.
 
 Outputs in the run folder: run.json, summary.json (the same scorecard as `simulate`, plus
 processes and counters), trajectory.npz (from the agents' telemetry), logs/<role>-<id>.log,
-vessel-<id>.tlog (each plant's MAVLink traffic).
+vessel-<id>.tlog (each plant's MAVLink traffic), telemetry.rrd (Rerun; ``--viewer`` adds live
+viewing).
 """
 
 from __future__ import annotations
@@ -60,6 +61,7 @@ class Collector:
 
     ids: tuple[int, ...]
     ticks: int
+    dt: float
     lock: threading.Lock = field(default_factory=threading.Lock)
     rows: dict[int, dict[int, payloads.TelemetryMsg]] = field(default_factory=dict)
     malformed: int = 0
@@ -98,9 +100,23 @@ class Collector:
             else:
                 self.left.setdefault(vid, time.monotonic())
 
-    def trajectory(self, scn: Scenario) -> dict[str, np.ndarray]:
-        """Arrays shaped like the in-process engine's; ``present`` marks ticks with telemetry."""
+    def ready_tick(self) -> int:
+        """The newest tick for which every vessel still reporting has sent its telemetry."""
+        with self.lock:
+            tops = [max(r) for r in self.rows.values() if r]
+        if not tops:
+            return -1
+        newest = max(tops)
+        # A vessel that stopped reporting more than 2 s of ticks ago is not waited for.
+        lag = round(2.0 / max(self.dt, 1e-9))
+        live = [t for t in tops if t >= newest - lag]
+        return min(live) if live else newest
+
+    def trajectory(self, scn: Scenario, k0: int = 0, k1: int | None = None) -> dict[str, np.ndarray]:
+        """Arrays shaped like the in-process engine's (ticks 0…K); rows k0…k1 are filled, and
+        ``present`` marks the ticks that have telemetry."""
         K, n, dt = self.ticks, len(self.ids), scn.timing.control_period_s
+        k1 = K if k1 is None else min(k1, K)
         rec: dict[str, np.ndarray] = {
             "t": np.arange(K + 1) * dt,
             "present": np.zeros((K + 1, n), dtype=bool),
@@ -118,8 +134,10 @@ class Collector:
             rec[name] = np.full((K + 1, n), np.nan)
         with self.lock:
             for i, vid in enumerate(self.ids):
-                for k, m in self.rows.get(vid, {}).items():
-                    if not 0 <= k <= K:
+                rows = self.rows.get(vid, {})
+                for k in range(max(k0, 0), k1 + 1):
+                    m = rows.get(k)
+                    if m is None:
                         continue
                     rec["present"][k, i] = True
                     rec["state"][k, i] = m.state
@@ -176,6 +194,8 @@ class FleetRun:
         zenoh_config: str | None,
         wait_bound_s: float,
         progress: bool,
+        viewer: str = "none",
+        viewer_url: str | None = None,
     ) -> None:
         self.scn = scn
         self.out = out_dir
@@ -185,10 +205,12 @@ class FleetRun:
         self.zenoh_config = zenoh_config
         self.wait_bound_s = wait_bound_s
         self.progress = progress
+        self.viewer, self.viewer_url = viewer, viewer_url
+        self.telemetry: Any = None
         self.children: list[Child] = []
         self.stop = threading.Event()
         self.interrupted = False
-        self.collector = Collector(scn.vessel_ids, scn.ticks)
+        self.collector = Collector(scn.vessel_ids, scn.ticks, scn.timing.control_period_s)
         self.orders_bytes = payloads.encode_orders(_orders_msg(scn, 1))
         self.scenario_file = out_dir / "scenario.toml"
 
@@ -271,7 +293,7 @@ class FleetRun:
         """Until every agent has exited; returns how the run ended."""
         agents = [c for c in self.children if c.role == "agent"]
         K = self.scn.ticks
-        last_print = 0.0
+        last_print = last_flush = 0.0
         t0 = time.monotonic()
         while not self.stop.is_set():
             if all(c.proc.poll() is not None for c in agents):
@@ -282,6 +304,9 @@ class FleetRun:
                 tick = self.collector.max_tick
             if idle > STALL_TIMEOUT_S and now - t0 > STARTUP_TIMEOUT_S:
                 return "stalled"
+            if now - last_flush > 0.5:
+                self._flush_telemetry()
+                last_flush = now
             if self.progress and now - last_print > 0.5:
                 alive = sum(c.proc.poll() is None for c in agents)
                 sim_t = max(tick, 0) * self.scn.timing.control_period_s
@@ -293,8 +318,25 @@ class FleetRun:
                 return "complete"
         return "interrupted"
 
+    def _flush_telemetry(self, final: bool = False) -> None:
+        """Send the ticks every reporting vessel has completed since the last flush to Rerun."""
+        if self.telemetry is None:
+            return
+        k1 = self.scn.ticks if final else min(self.collector.ready_tick(), self.scn.ticks)
+        k0 = self.telemetry.sent_until + 1
+        if k1 >= k0:
+            self.telemetry.send_ticks(self.collector.trajectory(self.scn, k0, k1), k0, k1)
+
     def run(self) -> tuple[dict[str, Any], int]:
         (self.out / "logs").mkdir(parents=True, exist_ok=True)
+        from .telemetry import RerunTelemetry
+
+        self.telemetry = RerunTelemetry(
+            self.scn, self.out / "telemetry.rrd", engine="sitl-" + ("lockstep" if self.lockstep else "realtime"),
+            seed=self.scn.seed, viewer=self.viewer, url=self.viewer_url,
+        )  # fmt: skip
+        if self.telemetry.viewer_uri and self.progress:
+            print(f"Rerun viewer: rerun --connect {self.telemetry.viewer_uri}", file=sys.stderr)
         self.scenario_file.write_bytes(Path(self.scn.path).read_bytes())
         if self.connect or self.zenoh_config:
             listen, endpoints = None, list(self.connect or [])
@@ -344,6 +386,9 @@ class FleetRun:
         return self._finish(outcome, wall)
 
     def _finish(self, outcome: str, wall: float) -> tuple[dict[str, Any], int]:
+        self._flush_telemetry(final=True)
+        if self.telemetry is not None:
+            self.telemetry.close()
         traj = self.collector.trajectory(self.scn)
         np.savez_compressed(self.out / "trajectory.npz", vessel_ids=np.array(self.scn.vessel_ids), **traj)
         processes = []

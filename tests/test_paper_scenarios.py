@@ -7,6 +7,7 @@ runs Simulation 2 twice more.
 from __future__ import annotations
 
 import json
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -31,8 +32,9 @@ def _run(scenario: Path, out: Path, *extra: str) -> tuple[dict, dict]:
 
 
 @pytest.fixture(scope="module")
-def sim2(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict, dict]:
-    return _run(SIM2, tmp_path_factory.mktemp("sim2"))
+def sim2(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict, dict, Path]:
+    out = tmp_path_factory.mktemp("sim2")
+    return (*_run(SIM2, out), out)
 
 
 @pytest.fixture(scope="module")
@@ -70,8 +72,8 @@ def test_sim2_obstacles_are_really_in_the_way() -> None:
     assert len(north_y) == 1
 
 
-def test_sim2_safety(sim2: tuple[dict, dict]) -> None:
-    summary, _ = sim2
+def test_sim2_safety(sim2: tuple[dict, dict, Path]) -> None:
+    summary, _, _ = sim2
     assert summary["pair_violations"] == 0
     assert summary["min_pair_distance_m"] > 3.0
     assert summary["obstacle_violations"] == 0
@@ -80,7 +82,7 @@ def test_sim2_safety(sim2: tuple[dict, dict]) -> None:
 
 
 def test_sim2_reaches_each_waypoint(sim2: tuple[dict, dict]) -> None:
-    summary, _ = sim2
+    summary, _, _ = sim2
     wps = summary["waypoints"]
     assert [w["time_s"] for w in wps] == [20.0, 40.0, 60.0]
     assert [w["target"] for w in wps] == [[100.0, 100.0, 8.0], [200.0, 100.0, 8.0], [250.0, 50.0, 7.0]]
@@ -90,7 +92,7 @@ def test_sim2_reaches_each_waypoint(sim2: tuple[dict, dict]) -> None:
 
 
 def test_sim2_every_vessel_transits_the_channel(sim2: tuple[dict, dict]) -> None:
-    _, traj = sim2
+    _, traj, _ = sim2
     pos = traj["state"][:, :, :2]
     # Where each vessel's track crosses x = 152 (mid-channel), it is between the banks.
     for i in range(pos.shape[1]):
@@ -101,7 +103,7 @@ def test_sim2_every_vessel_transits_the_channel(sim2: tuple[dict, dict]) -> None
 
 
 def test_sim2_splits_around_the_round_obstacle(sim2: tuple[dict, dict]) -> None:
-    _, traj = sim2
+    _, traj, _ = sim2
     scn = load_scenario(SIM2)
     islet = next(o for o in scn.obstacles if isinstance(o, Circle))
     pos = traj["state"][:, :, :2]
@@ -120,7 +122,7 @@ def test_sim2_splits_around_the_round_obstacle(sim2: tuple[dict, dict]) -> None:
 
 
 def test_sim2_trajectory_layout(sim2: tuple[dict, dict]) -> None:
-    summary, traj = sim2
+    summary, traj, _ = sim2
     K = 60 * 50 + 1
     n = summary["vessels"]
     assert traj["t"].shape == (K,)
@@ -138,7 +140,7 @@ def test_sim2_trajectory_layout(sim2: tuple[dict, dict]) -> None:
 
 
 def test_sim2_deterministic_per_seed(sim2: tuple[dict, dict], tmp_path: Path) -> None:
-    summary, _ = sim2
+    summary, _, _ = sim2
     again, _ = _run(SIM2, tmp_path / "again")
     other, _ = _run(SIM2, tmp_path / "other", "--seed", "2")
     assert again["final_states"] == summary["final_states"]
@@ -179,3 +181,46 @@ def test_sim1_neighbour_distance_settles_near_R_r(sim1: tuple[dict, dict]) -> No
     window = ((t >= 10) & (t <= 35)) | ((t >= 50) & (t <= 80))
     assert dmin[window].min() > 3.0
     assert np.median(dmin[window]) < 7.0
+
+
+def _rrd_rows(path: Path) -> dict[str, int]:
+    """Rows per entity in an .rrd, read back with the Rerun CLI shipped in rerun-sdk."""
+    import collections
+    import re
+    import shutil
+    import subprocess
+
+    rerun = shutil.which("rerun") or str(Path(sys.executable).with_name("rerun"))
+    out = subprocess.run([rerun, "rrd", "print", str(path)], capture_output=True, text=True, timeout=120, check=True).stdout
+    rows: collections.Counter[str] = collections.Counter()
+    for line in out.splitlines():
+        m = re.match(r"Chunk\(\S+\) with (\d+) rows .* - (\S+) - data columns: \[(.*)\]", line)
+        if m:
+            rows[m.group(2)] += int(m.group(1))
+    return dict(rows)
+
+
+def test_sim2_telemetry_rrd_holds_the_paper_figures(sim2: tuple[dict, dict, Path]) -> None:
+    import shutil
+    import subprocess
+
+    _, traj, out = sim2
+    rrd = out / "telemetry.rrd"
+    rerun = shutil.which("rerun") or str(Path(sys.executable).with_name("rerun"))
+    verify = subprocess.run([rerun, "rrd", "verify", str(rrd)], capture_output=True, text=True, timeout=120)
+    assert verify.returncode == 0, verify.stderr[-2000:]
+    rows = _rrd_rows(rrd)
+    ticks = len(traj["t"])
+    for vid in range(1, 7):
+        for leaf in ("", "/heading"):
+            assert rows.get(f"/map/vessel/{vid}{leaf}") == ticks, (vid, leaf)
+        for leaf in ("theta", "psi", "psi_d", "V", "V_d", "tau_u", "tau_r", "S1", "S2"):
+            assert rows.get(f"/vessel/{vid}/{leaf}") == ticks, (vid, leaf)
+    for path in ("/swarm/e1", "/swarm/e2", "/swarm/e3", "/swarm/min_pair_distance", "/swarm/min_obstacle_clearance",
+                 "/map/centroid", "/map/sigma_ring", "/map/target"):  # fmt: skip
+        assert rows.get(path) == ticks, path
+    for obs in ("islet", "north-bank", "south-bank"):
+        for band in ("outline", "R", "r"):
+            assert rows.get(f"/map/obstacles/{obs}/{band}") == 1
+    assert rows.get("/__properties/run") == 1
+    assert any(k.startswith("/viewport") for k in rows)  # the blueprint travels with the file

@@ -11,6 +11,7 @@ Only numpy and the standard library are imported (pure core, thin shells).
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 
@@ -99,6 +100,7 @@ class Internals:
     extra: dict[str, np.ndarray] = field(default_factory=dict)
 
 
+@functools.lru_cache(maxsize=64)
 def _filter_transition(zeta: float, omega: float, dt: float) -> np.ndarray:
     """exp(A·dt) for A = [[0, 1], [−ω², −2ζω]], the Eq. 22 filter held over one period."""
     a, b = omega * omega, 2.0 * zeta * omega
@@ -113,7 +115,9 @@ def _filter_transition(zeta: float, omega: float, dt: float) -> np.ndarray:
     else:
         q = math.sqrt(-q2)
         c, sq = math.cos(q * dt), math.sin(q * dt) / q
-    return math.exp(s * dt) * ((c - s * sq) * np.eye(2) + sq * A)
+    out = math.exp(s * dt) * ((c - s * sq) * np.eye(2) + sq * A)
+    out.flags.writeable = False  # cached: shared by every call with these parameters
+    return out
 
 
 def swarm_stats(positions: np.ndarray) -> tuple[np.ndarray, float]:
