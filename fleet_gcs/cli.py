@@ -10,6 +10,7 @@ import argparse
 import json
 import math
 import sys
+import time
 from pathlib import Path
 from typing import Any, Sequence
 
@@ -124,7 +125,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         print(f"\r  sim {t:7.2f} / {scn.duration_s:.2f} s   {rtf:6.1f}× real time   vessels {len(scn.vessels)}",
               end="", file=sys.stderr, flush=True)  # fmt: skip
 
-    traj, wall = simulate(scn, progress=progress if show else None, on_ticks=tele.send_ticks)
+    traj, wall = simulate(scn, progress=progress if show else None, on_ticks=tele.send_ticks)  # rows = ticks here
     tele.close()
     if show:
         print(file=sys.stderr)
@@ -146,7 +147,10 @@ def _cmd_up(args: argparse.Namespace) -> int:
     from .up import FleetRun, run_fleet
 
     try:
-        scn = with_overrides(load_scenario(args.scenario), seed=args.seed, duration_s=args.duration)
+        endless = args.duration == 0
+        if endless and not args.realtime:
+            raise ValueError("--duration 0 (no fixed end) needs --realtime")
+        scn = with_overrides(load_scenario(args.scenario), seed=args.seed, duration_s=None if endless else args.duration)
         check_fleet(args.fleet)
         if args.zenoh_config and not Path(args.zenoh_config).is_file():
             raise ValueError(f"--zenoh-config {args.zenoh_config}: no such file")
@@ -167,6 +171,7 @@ def _cmd_up(args: argparse.Namespace) -> int:
         progress=sys.stderr.isatty() and not args.quiet,
         viewer=viewer,
         viewer_url=url,
+        endless=endless,
     )
     summary, code = run_fleet(run)
     if args.json:
@@ -192,6 +197,50 @@ def _cmd_report(args: argparse.Namespace) -> int:
         return EXIT_BAD_INPUT
     print(json.dumps(summary, indent=2) if args.json else text)
     return EXIT_OK
+
+
+def _client_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--run", default=None, help="run folder of `fleet-gcs up` (fleet and endpoints from its run.json)")
+    p.add_argument("--fleet", default=None, help="fleet name (default: from --run, else 'default')")
+    p.add_argument("--connect", action="append", default=None, help="Zenoh endpoint of the fleet (repeatable)")
+    p.add_argument("--zenoh-config", default=None, help="Zenoh JSON5 configuration file")
+    p.add_argument("--timeout", type=float, default=15.0, help="how long to wait for the ground station's answer [s]")
+    p.add_argument("--json", action="store_true", help="print the reply as JSON")
+
+
+def _cmd_client(args: argparse.Namespace) -> int:
+    from . import commands as C
+
+    def payload() -> bytes:
+        name = args.gcs_cmd
+        if name == "goto":
+            fields = {"x": C._num(args.x, "X"), "y": C._num(args.y, "Y")}
+            if args.sigma is not None:
+                fields["sigma"] = C._num(args.sigma, "--sigma", positive=True)
+            return C.command_payload("goto", **fields)
+        if name == "sigma":
+            return C.command_payload("sigma", sigma=C._num(args.sigma, "S", positive=True))
+        if name == "track":
+            return C.command_payload("track", **C.load_track(args.file))
+        if name == "obstacle_add_circle":
+            return C.command_payload("obstacle_add", obstacle=C.circle_obstacle(
+                args.id or f"circle-{int(time.time() * 1000) % 100000}", args.x, args.y, args.R_o, args.r_o, args.radius))  # fmt: skip
+        if name == "obstacle_add_polygon":
+            return C.command_payload("obstacle_add", obstacle=C.load_polygon(args.file))
+        if name == "obstacle_remove":
+            return C.command_payload("obstacle_remove", id=args.id)
+        return C.command_payload(name)
+
+    if not (args.timeout > 0):
+        print(f"fleet-gcs: error: --timeout must be > 0, got {args.timeout}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    return C.run_client(args, payload)
+
+
+def _cmd_record(args: argparse.Namespace) -> int:
+    from .record import record
+
+    return record(args)
 
 
 class _Parser(argparse.ArgumentParser):
@@ -222,7 +271,8 @@ def build_parser() -> argparse.ArgumentParser:
     mode.add_argument("--lockstep", action="store_true", default=True, help="deterministic, as fast as possible (default)")
     mode.add_argument("--realtime", action="store_true", help="on the wall clock")
     up.add_argument("--seed", type=int, default=None, help="override the scenario's seed")
-    up.add_argument("--duration", type=float, default=None, help="override the scenario's duration [s]")
+    up.add_argument("--duration", type=float, default=None,
+                    help="override the scenario's duration [s]; 0 with --realtime: no fixed end, until `fleet-gcs down`")  # fmt: skip
     up.add_argument("--fleet", default="default", help="fleet name: part of every Zenoh key")
     zg = up.add_mutually_exclusive_group()
     zg.add_argument("--zenoh-config", default=None, help="Zenoh JSON5 config for every process (join an existing network)")
@@ -233,6 +283,52 @@ def build_parser() -> argparse.ArgumentParser:
     up.add_argument("--json", action="store_true", help="print the summary as JSON instead of a table")
     up.add_argument("--quiet", action="store_true", help="print nothing")
     up.set_defaults(func=_cmd_up)
+
+    def client(name: str, help_: str, cmd: str | None = None) -> argparse.ArgumentParser:
+        p = sub.add_parser(name, help=help_, description=help_)
+        _client_options(p)
+        p.set_defaults(func=_cmd_client, gcs_cmd=cmd or name)
+        return p
+
+    client("status", "table of the fleet's vessels: alive, position, speed, heading, age of the last state, mode")
+    g = client("goto", "send the swarm's centroid to X Y (and optionally a new σ_d)")
+    g.add_argument("x", type=float, metavar="X")
+    g.add_argument("y", type=float, metavar="Y")
+    g.add_argument("--sigma", type=float, default=None, help="new σ_d [m²]")
+    sg = client("sigma", "set the desired distance variance σ_d [m²]")
+    sg.add_argument("sigma", type=float, metavar="S")
+    tr = client("track", "follow a moving target: a TOML polyline ([[points]] t, x, y; t in s from now)")
+    tr.add_argument("file", metavar="FILE")
+    client("hold", "hold station at the swarm's current centroid")
+    client("resume", "resume the orders that were in force before `hold`")
+    client("down", "stop the fleet: every process ends")
+    ob = sub.add_parser("obstacle", help="add, remove or list obstacles")
+    obs = ob.add_subparsers(dest="obstacle_cmd", required=True, parser_class=_Parser)
+    add = obs.add_parser("add", help="add an obstacle")
+    adds = add.add_subparsers(dest="shape", required=True, parser_class=_Parser)
+    circ = adds.add_parser("circle", help="a round obstacle: X Y R_o r_o (distances from its outline)")
+    for name in ("x", "y", "R_o", "r_o"):
+        circ.add_argument(name, type=float, metavar=name.upper() if len(name) == 1 else name)
+    circ.add_argument("--radius", type=float, default=0.0, help="outline radius [m] (0: a point obstacle, as Eq. 9)")
+    circ.add_argument("--id", default=None, help="obstacle id")
+    _client_options(circ)
+    circ.set_defaults(func=_cmd_client, gcs_cmd="obstacle_add_circle")
+    poly = adds.add_parser("polygon", help="a polygon from a TOML file (id, points, R_o, r_o)")
+    poly.add_argument("file", metavar="FILE")
+    _client_options(poly)
+    poly.set_defaults(func=_cmd_client, gcs_cmd="obstacle_add_polygon")
+    rm = obs.add_parser("remove", help="remove an obstacle by id")
+    rm.add_argument("id", metavar="ID")
+    _client_options(rm)
+    rm.set_defaults(func=_cmd_client, gcs_cmd="obstacle_remove")
+    ls = obs.add_parser("list", help="list the obstacles in force")
+    _client_options(ls)
+    ls.set_defaults(func=_cmd_client, gcs_cmd="obstacle_list")
+    rec = sub.add_parser("record", help="attach a Rerun recorder to a running fleet")
+    rec.add_argument("out", metavar="OUT.rrd")
+    _client_options(rec)
+    rec.add_argument("--duration", type=float, default=None, help="stop after this many wall seconds (default: Ctrl-C)")
+    rec.set_defaults(func=_cmd_record)
 
     rep = sub.add_parser("report", help="print a run's summary.json as a table")
     rep.add_argument("run", help="run folder holding summary.json")

@@ -73,6 +73,7 @@ def summarize(
     seed: int,
     wall_time_s: float,
     extra: dict[str, Any] | None = None,
+    lost_grace_s: float = 0.0,
 ) -> dict[str, Any]:
     t = traj["t"]
     state = traj["state"]
@@ -182,7 +183,7 @@ def summarize(
     out["lost_vessels"] = [
         {"id": int(vid), "last_tick": last[i], "last_time_s": float(t[last[i]])}
         for i, vid in enumerate(scn.vessel_ids)
-        if not present[-1, i]
+        if not present[max(0, len(t) - 1 - round(lost_grace_s / dt)) :, i].any()
     ]
     if extra:
         out.update(extra)

@@ -163,7 +163,8 @@ class RerunTelemetry:
             rec.log("map/track", rr.LineStrips2D([np.array(o.points)], colors=[(40, 40, 40)]), static=True)
 
     def send_ticks(self, traj: dict[str, np.ndarray], k0: int, k1: int) -> None:
-        """Send ticks k0…k1 (inclusive) of a trajectory laid out like the engine's."""
+        """Send rows k0…k1 (inclusive) of a trajectory laid out like the engine's; the caller keeps
+        ``sent_until`` (the last tick sent)."""
         if k1 < k0:
             return
         rec = self.rec
@@ -227,7 +228,6 @@ class RerunTelemetry:
             if self.scn.obstacles:
                 clr = obstacle_clearances(self.scn, np.nan_to_num(masked, nan=1e12))
                 scalars("swarm/min_obstacle_clearance", clr.min(axis=(1, 2)))
-        self.sent_until = k1
 
     def close(self) -> None:
         self.rec.flush()

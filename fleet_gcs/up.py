@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import os
 import signal
 import subprocess
@@ -36,6 +37,8 @@ import zenoh
 from protocols import payloads, zenoh_keys
 from protocols.zenoh_config import free_tcp_port, session_config
 
+from vessel_agent.orders import Orders
+
 from .scenario import Scenario
 from .summary import summarize
 
@@ -43,7 +46,13 @@ EXIT_OK, EXIT_UNSAFE, EXIT_BAD_INPUT, EXIT_LOST, EXIT_INTERRUPTED = 0, 1, 2, 3, 
 STARTUP_TIMEOUT_S = 60.0
 STALL_TIMEOUT_S = 30.0  # no telemetry at all for this long (wall) ends the run as stalled
 KILL_GRACE_S = 5.0
-REALTIME_START_DELAY_S = 1.5  # between the last process being up and the common real-time start
+REALTIME_START_DELAY_S = 1.5
+ACK_TIMEOUT_S = 3.0  # how long an order waits for every vessel's acknowledgement
+STATUS_TIMEOUT_S = 2.0
+
+
+class CommandError(ValueError):
+    """A ground-station command that cannot be carried out; nothing was changed."""  # between the last process being up and the common real-time start
 
 
 @dataclass
@@ -71,6 +80,7 @@ class Collector:
     last_rx: float = field(default_factory=time.monotonic)
     first_rx: float | None = None
     max_tick: int = -1
+    history: list[tuple[int, Orders]] = field(default_factory=list)  # (from tick, orders)
 
     def on_telemetry(self, sample: zenoh.Sample) -> None:
         try:
@@ -100,6 +110,14 @@ class Collector:
             else:
                 self.left.setdefault(vid, time.monotonic())
 
+    def orders_at(self, tick: int) -> Orders:
+        """The orders in force at ``tick`` (the supervisor's record of what it sent and when)."""
+        current = self.history[0][1]
+        for k, o in self.history:
+            if k <= tick:
+                current = o
+        return current
+
     def ready_tick(self) -> int:
         """The newest tick for which every vessel still reporting has sent its telemetry."""
         with self.lock:
@@ -113,12 +131,13 @@ class Collector:
         return min(live) if live else newest
 
     def trajectory(self, scn: Scenario, k0: int = 0, k1: int | None = None) -> dict[str, np.ndarray]:
-        """Arrays shaped like the in-process engine's (ticks 0…K); rows k0…k1 are filled, and
-        ``present`` marks the ticks that have telemetry."""
-        K, n, dt = self.ticks, len(self.ids), scn.timing.control_period_s
-        k1 = K if k1 is None else min(k1, K)
+        """Ticks k0…k1 as arrays shaped like the in-process engine's (row 0 is tick k0);
+        ``present`` marks the rows that have telemetry."""
+        n, dt = len(self.ids), scn.timing.control_period_s
+        k1 = self.ticks if k1 is None else k1
+        K = k1 - k0  # rows 0…K
         rec: dict[str, np.ndarray] = {
-            "t": np.arange(K + 1) * dt,
+            "t": (k0 + np.arange(K + 1)) * dt,
             "present": np.zeros((K + 1, n), dtype=bool),
             "state": np.full((K + 1, n, 6), np.nan),
             "tau": np.full((K + 1, n, 2), np.nan),
@@ -139,6 +158,7 @@ class Collector:
                     m = rows.get(k)
                     if m is None:
                         continue
+                    k -= k0
                     rec["present"][k, i] = True
                     rec["state"][k, i] = m.state
                     rec["tau"][k, i] = m.tau
@@ -151,8 +171,8 @@ class Collector:
                     rec["stale"][k, i] = m.stale
                     for name in ("theta", "speed", "speed_d", "surge_d", "psi_d", "s1", "s2"):
                         rec[name][k, i] = getattr(m, name)
-        # The target the swarm was given, for the scorecard.
-        rec["target"] = np.array([scn.orders.target(t)[0] for t in rec["t"]])
+        # The target the swarm was given (the orders in force at each tick), for the scorecard.
+        rec["target"] = np.array([self.orders_at(k0 + j).target(t)[0] for j, t in enumerate(rec["t"])])
         # A vessel's commanded τ is what its plant applied (the paper's scenarios have no limits).
         rec["tau_applied"] = np.nan_to_num(scn.limits.apply(np.nan_to_num(rec["tau"])))
         return rec
@@ -196,6 +216,7 @@ class FleetRun:
         progress: bool,
         viewer: str = "none",
         viewer_url: str | None = None,
+        endless: bool = False,
     ) -> None:
         self.scn = scn
         self.out = out_dir
@@ -206,11 +227,18 @@ class FleetRun:
         self.wait_bound_s = wait_bound_s
         self.progress = progress
         self.viewer, self.viewer_url = viewer, viewer_url
+        self.endless = endless  # real time with no fixed end: runs until `fleet-gcs down`
         self.telemetry: Any = None
         self.children: list[Child] = []
         self.stop = threading.Event()
         self.interrupted = False
+        self.down_requested = False
+        self.session: zenoh.Session | None = None
         self.collector = Collector(scn.vessel_ids, scn.ticks, scn.timing.control_period_s)
+        self.collector.history.append((0, scn.orders))
+        self.orders_msg = _orders_msg(scn, 1)
+        self.before_hold: payloads.OrdersMsg | None = None
+        self.command_lock = threading.Lock()
         self.orders_bytes = payloads.encode_orders(_orders_msg(scn, 1))
         self.scenario_file = out_dir / "scenario.toml"
 
@@ -231,7 +259,7 @@ class FleetRun:
         ports = self.out / "ports"
         ports.mkdir(exist_ok=True)
         mode = "--lockstep" if self.lockstep else "--realtime"
-        dur = repr(self.scn.duration_s)
+        dur = "0" if self.endless else repr(self.scn.duration_s)
         zargs: list[str] = []
         if self.zenoh_config:
             zargs += ["--zenoh-config", self.zenoh_config]
@@ -302,7 +330,7 @@ class FleetRun:
             with self.collector.lock:
                 idle = now - self.collector.last_rx
                 tick = self.collector.max_tick
-            if idle > STALL_TIMEOUT_S and now - t0 > STARTUP_TIMEOUT_S:
+            if idle > STALL_TIMEOUT_S and now - t0 > STARTUP_TIMEOUT_S and not self.endless:
                 return "stalled"
             if now - last_flush > 0.5:
                 self._flush_telemetry()
@@ -316,16 +344,168 @@ class FleetRun:
             time.sleep(0.05)
             if tick >= K and all(c.proc.poll() is not None for c in agents):
                 return "complete"
-        return "interrupted"
+        return "down" if self.down_requested else "interrupted"
+
+    # ------------------------------------------------------------------ ground-station commands
+
+    def _on_command(self, query: zenoh.Query) -> None:
+        payload = query.payload.to_bytes() if query.payload is not None else b""
+        # Orders wait for acknowledgements: do it off the Zenoh callback thread.
+        threading.Thread(target=self._answer_command, args=(query, payload), daemon=True).start()
+
+    def _answer_command(self, query: zenoh.Query, payload: bytes) -> None:
+        try:
+            result = self.command(payload)
+        except CommandError as exc:
+            result = {"ok": False, "error": str(exc)}
+        except Exception as exc:  # noqa: BLE001 - a bad command must never take the supervisor down
+            result = {"ok": False, "error": f"internal error: {exc!r}"}
+        query.reply(zenoh_keys.gcs_command(self.fleet), json.dumps(result).encode())
+
+    def _live_vessels(self) -> list[int]:
+        with self.collector.lock:
+            joined, left = dict(self.collector.joined), dict(self.collector.left)
+        return sorted(v for v in joined if v not in left or left[v] < joined[v])
+
+    def _now_tick(self) -> int:
+        with self.collector.lock:
+            return max(self.collector.max_tick, 0)
+
+    def _centroid(self) -> tuple[float, float]:
+        with self.collector.lock:
+            latest = [rows[max(rows)].state[:2] for vid, rows in self.collector.rows.items() if rows]
+        if not latest:
+            raise CommandError("no vessel has reported a state yet")
+        c = np.mean(latest, axis=0)
+        return float(c[0]), float(c[1])
+
+    def command(self, payload: bytes) -> dict[str, Any]:
+        """Validate and carry out one ground-station command (JSON); returns the reply."""
+        from .commands import parse_command
+
+        cmd = parse_command(payload)
+        name = cmd["cmd"]
+        if name == "down":
+            self.down_requested = True
+            self.stop.set()
+            return {"ok": True, "cmd": "down"}
+        if name == "obstacle_list":
+            return {"ok": True, "cmd": name, "obstacles": [payloads.obstacle_to_json(o) for o in self.orders_msg.obstacles]}
+        if name == "status":
+            return self._status()
+        with self.command_lock:
+            tick = self._now_tick()
+            t_now = tick * self.scn.timing.control_period_s
+            cur = self.orders_msg
+            orders, obstacles = cur.orders, cur.obstacles
+            sigma_now = orders.sigma_d(t_now)
+            if name == "goto":
+                sigma = cmd.get("sigma", sigma_now)
+                orders = Orders("waypoints", (t_now,), ((cmd["x"], cmd["y"]),), (0.0,), (sigma,))
+            elif name == "sigma":
+                orders = dataclasses.replace(orders, sigma_times=(0.0,), sigma_values=(cmd["sigma"],))
+            elif name == "track":
+                times = tuple(t_now + t for t in cmd["times"])
+                orders = Orders("track", times, tuple(map(tuple, cmd["points"])), (0.0,), (cmd.get("sigma", sigma_now),))
+            elif name == "hold":
+                self.before_hold = cur
+                cx, cy = self._centroid()
+                orders = Orders("waypoints", (t_now,), ((cx, cy),), (0.0,), (sigma_now,))
+            elif name == "resume":
+                if self.before_hold is None:
+                    raise CommandError("nothing to resume: the fleet is not holding")
+                orders, obstacles = self.before_hold.orders, self.before_hold.obstacles
+                self.before_hold = None
+            elif name == "obstacle_add":
+                obs = cmd["obstacle"]
+                if any(o.id == obs.id for o in obstacles):
+                    raise CommandError(f"an obstacle with id {obs.id!r} exists already")
+                obstacles = (*obstacles, obs)
+            elif name == "obstacle_remove":
+                if not any(o.id == cmd["id"] for o in obstacles):
+                    raise CommandError(f"no obstacle with id {cmd['id']!r}")
+                obstacles = tuple(o for o in obstacles if o.id != cmd["id"])
+            new = payloads.OrdersMsg(cur.seq + 1, cur.vessels, orders, obstacles, cur.start_at)
+            return self._send_orders(name, new, tick)
+
+    def _send_orders(self, name: str, msg: payloads.OrdersMsg, tick: int) -> dict[str, Any]:
+        """Latch the new orders, send them to every vessel's queryable, collect the answers."""
+        data = payloads.encode_orders(msg)
+        self.orders_msg, self.orders_bytes = msg, data
+        with self.collector.lock:
+            self.collector.history.append((tick, msg.orders))
+        expected = self._live_vessels()
+        acked, rejected = [], {}
+        assert self.session is not None
+        replies = self.session.get(
+            zenoh_keys.vessel_orders(self.fleet), payload=data, timeout=ACK_TIMEOUT_S,
+            target=zenoh.QueryTarget.ALL, consolidation=zenoh.ConsolidationMode.NONE,
+        )  # fmt: skip
+        for reply in replies:
+            if reply.ok is None:
+                continue
+            try:
+                ans = json.loads(reply.ok.payload.to_bytes())
+                vid = int(ans["vessel_id"])
+            except (ValueError, KeyError, TypeError):
+                continue
+            if ans.get("ok") and ans.get("seq") == msg.seq:
+                acked.append(vid)
+            else:
+                rejected[str(vid)] = ans.get("reason", "rejected")
+        self.orders_pub.put(data)  # late joiners and anyone who missed the query
+        missing = sorted(set(expected) - set(acked) - {int(k) for k in rejected})
+        expected_all = sorted(set(self.scn.vessel_ids))
+        dead = sorted(set(expected_all) - set(expected))
+        return {
+            "ok": not missing and not rejected and not dead,
+            "cmd": name,
+            "seq": msg.seq,
+            "acknowledged": sorted(acked),
+            "missing": sorted(set(missing) | set(dead)),
+            "rejected": rejected,
+        }
+
+    def _status(self) -> dict[str, Any]:
+        assert self.session is not None
+        live = set(self._live_vessels())
+        rows = {}
+        for reply in self.session.get(zenoh_keys.status(self.fleet), timeout=STATUS_TIMEOUT_S,
+                                      target=zenoh.QueryTarget.ALL, consolidation=zenoh.ConsolidationMode.NONE):  # fmt: skip
+            if reply.ok is None:
+                continue
+            try:
+                doc = json.loads(reply.ok.payload.to_bytes())
+                rows[int(doc["vessel_id"])] = doc
+            except (ValueError, KeyError, TypeError):
+                continue
+        vessels = []
+        for vid in self.scn.vessel_ids:
+            doc = rows.get(vid)
+            st = doc.get("state") if doc else None
+            vessels.append({
+                "id": vid,
+                "alive": vid in live and doc is not None,
+                "x": st[0] if st else None, "y": st[1] if st else None,
+                "speed": math.hypot(st[3], st[4]) if st else None,
+                "heading_deg": math.degrees(math.atan2(math.sin(st[2]), math.cos(st[2]))) if st else None,
+                "state_age_s": doc.get("state_age_s") if doc else None,
+                "mode": doc.get("mode") if doc else "lost",
+                "orders_seq": doc.get("orders_seq") if doc else None,
+            })  # fmt: skip
+        return {"ok": True, "cmd": "status", "fleet": self.fleet, "sim_time_s": self._now_tick() * self.scn.timing.control_period_s,
+                "orders_seq": self.orders_msg.seq, "holding": self.before_hold is not None, "vessels": vessels}  # fmt: skip
 
     def _flush_telemetry(self, final: bool = False) -> None:
         """Send the ticks every reporting vessel has completed since the last flush to Rerun."""
         if self.telemetry is None:
             return
-        k1 = self.scn.ticks if final else min(self.collector.ready_tick(), self.scn.ticks)
+        last = self.collector.ticks if not self.endless else self.collector.max_tick
+        k1 = last if final else min(self.collector.ready_tick(), last)
         k0 = self.telemetry.sent_until + 1
         if k1 >= k0:
-            self.telemetry.send_ticks(self.collector.trajectory(self.scn, k0, k1), k0, k1)
+            self.telemetry.send_ticks(self.collector.trajectory(self.scn, k0, k1), 0, k1 - k0)
+            self.telemetry.sent_until = k1
 
     def run(self) -> tuple[dict[str, Any], int]:
         (self.out / "logs").mkdir(parents=True, exist_ok=True)
@@ -347,9 +527,11 @@ class FleetRun:
         wall0 = time.perf_counter()
         outcome = "failed to start"
         with zenoh.open(conf) as session:
+            self.session = session
             f = self.fleet
             decl = [
                 session.declare_queryable(zenoh_keys.orders(f), lambda q: q.reply(zenoh_keys.orders(f), self.orders_bytes)),
+                session.declare_queryable(zenoh_keys.gcs_command(f), self._on_command),
                 session.declare_subscriber(zenoh_keys.telemetry(f), self.collector.on_telemetry),
                 session.liveliness().declare_subscriber(zenoh_keys.alive(f), self.collector.on_liveliness, history=True),
                 session.liveliness().declare_token(zenoh_keys.gcs_alive(f)),
@@ -360,8 +542,9 @@ class FleetRun:
                 self._write_run_json(endpoints)
                 if not self.lockstep:
                     # One start instant for the whole fleet, a moment after every process is up.
-                    msg = dataclasses.replace(_orders_msg(self.scn, 2), start_at=time.time() + REALTIME_START_DELAY_S)
-                    self.orders_bytes = payloads.encode_orders(msg)
+                    self.orders_msg = dataclasses.replace(_orders_msg(self.scn, 2), start_at=time.time() + REALTIME_START_DELAY_S)
+                    self.orders_bytes = payloads.encode_orders(self.orders_msg)
+                self.orders_pub = orders_pub
                 orders_pub.put(self.orders_bytes)
                 outcome = self._monitor()
             except (RuntimeError, TimeoutError, OSError) as exc:
@@ -386,6 +569,11 @@ class FleetRun:
         return self._finish(outcome, wall)
 
     def _finish(self, outcome: str, wall: float) -> tuple[dict[str, Any], int]:
+        if self.endless:
+            # No fixed end: the run is as long as the fleet ran.
+            K = max(self.collector.max_tick, 1)
+            self.collector.ticks = K
+            self.scn = dataclasses.replace(self.scn, duration_s=K * self.scn.timing.control_period_s)
         self._flush_telemetry(final=True)
         if self.telemetry is not None:
             self.telemetry.close()
@@ -400,7 +588,7 @@ class FleetRun:
             })  # fmt: skip
         # Lost: left the fleet (or never reported) before its last tick.
         last_tick = {v: max(self.collector.rows.get(v, {-1: None})) for v in self.scn.vessel_ids}
-        lost = sorted(v for v, k in last_tick.items() if k < self.scn.ticks)
+        lost = sorted(v for v, k in last_tick.items() if k < self.scn.ticks - (round(2.0 / self.scn.timing.control_period_s) if self.endless else 0))
         agent_reports = [p["report"] for p in processes if p["role"] == "agent" and p["report"]]
         jit = [r["period_jitter"] for r in agent_reports if r.get("period_jitter", {}).get("p50_ms") is not None]
         extra = {
@@ -426,13 +614,18 @@ class FleetRun:
                 "p99": float(max(j["p99_ms"] for j in jit)),
                 "max": float(max(j["max_ms"] for j in jit)),
             }
-        summary = summarize(self.scn, traj, engine="sitl-" + extra["mode"], seed=self.scn.seed, wall_time_s=wall, extra=extra)
+        # A fleet brought down mid-run stops its vessels a tick or two apart: not lost.
+        grace = 2.0 if self.endless or outcome == "down" else 0.0
+        summary = summarize(self.scn, traj, engine="sitl-" + extra["mode"], seed=self.scn.seed, wall_time_s=wall,
+                            extra=extra, lost_grace_s=grace)  # fmt: skip
         from .cli import _json_safe  # one JSON writer for every engine
 
         tmp = self.out / "summary.json.tmp"
         tmp.write_text(json.dumps(_json_safe(summary), indent=2, allow_nan=False) + "\n")
         tmp.replace(self.out / "summary.json")
-        if self.interrupted or outcome == "interrupted":
+        if outcome == "down":
+            code = EXIT_OK if not summary["lost_vessels"] else EXIT_LOST
+        elif self.interrupted or outcome == "interrupted":
             code = EXIT_INTERRUPTED
         elif outcome != "complete" or summary["lost_vessels"] or lost:
             code = EXIT_LOST

@@ -256,22 +256,24 @@ def decode_orders(data: bytes) -> OrdersMsg:
     if not isinstance(raw, list) or len(raw) > 1000:
         raise PayloadError("obstacles must be a list of at most 1000 obstacles")
     for i, ob in enumerate(raw):
-        where = f"obstacles[{i}]"
-        if not isinstance(ob, dict):
-            raise PayloadError(f"{where} must be an object")
-        try:
-            if ob.get("kind") == "circle":
-                _keys(ob, where, {"kind", "id", "x", "y", "radius", "R_o", "r_o"})
-                obstacles.append(Circle(str(ob["id"]), _num(ob["x"], f"{where}.x"), _num(ob["y"], f"{where}.y"),
-                                        _num(ob["radius"], f"{where}.radius"), _num(ob["R_o"], f"{where}.R_o"),
-                                        _num(ob["r_o"], f"{where}.r_o")))  # fmt: skip
-            elif ob.get("kind") == "polygon":
-                _keys(ob, where, {"kind", "id", "points", "R_o", "r_o", "distance", "spacing_m"})
-                obstacles.append(Polygon(str(ob["id"]), tuple(_points(ob["points"], f"{where}.points")),
-                                         _num(ob["R_o"], f"{where}.R_o"), _num(ob["r_o"], f"{where}.r_o"),
-                                         distance=ob["distance"], spacing_m=_num(ob["spacing_m"], f"{where}.spacing_m")))  # fmt: skip
-            else:
-                raise PayloadError(f"{where}.kind must be 'circle' or 'polygon', got {ob.get('kind')!r}")
-        except ObstacleError as exc:
-            raise PayloadError(f"{where}: {exc}") from None
+        obstacles.append(decode_obstacle(ob, f"obstacles[{i}]"))
     return OrdersMsg(seq, tuple(vessels), orders, tuple(obstacles), None if start_at is None else float(start_at))
+
+
+def decode_obstacle(ob: Any, where: str = "obstacle") -> Obstacle:
+    """One obstacle from its JSON form (as in ORDERS); raises PayloadError naming ``where``."""
+    if not isinstance(ob, dict):
+        raise PayloadError(f"{where} must be an object")
+    try:
+        if ob.get("kind") == "circle":
+            _keys(ob, where, {"kind", "id", "x", "y", "radius", "R_o", "r_o"})
+            return Circle(str(ob["id"]), _num(ob["x"], f"{where}.x"), _num(ob["y"], f"{where}.y"),
+                          _num(ob["radius"], f"{where}.radius"), _num(ob["R_o"], f"{where}.R_o"), _num(ob["r_o"], f"{where}.r_o"))  # fmt: skip
+        if ob.get("kind") == "polygon":
+            _keys(ob, where, {"kind", "id", "points", "R_o", "r_o", "distance", "spacing_m"})
+            return Polygon(str(ob["id"]), tuple(_points(ob["points"], f"{where}.points")),
+                           _num(ob["R_o"], f"{where}.R_o"), _num(ob["r_o"], f"{where}.r_o"),
+                           distance=ob["distance"], spacing_m=_num(ob["spacing_m"], f"{where}.spacing_m"))  # fmt: skip
+    except ObstacleError as exc:
+        raise PayloadError(f"{where}: {exc}") from None
+    raise PayloadError(f"{where}.kind must be 'circle' or 'polygon', got {ob.get('kind')!r}")

@@ -5,9 +5,11 @@ or network without crosstalk.
     usv/<fleet>/vessel/<id>/telemetry   agent → gcs      state, command and law internals at tick k
     usv/<fleet>/vessel/<id>/alive       liveliness token of the vessel's agent (presence, roster)
     usv/<fleet>/vessel/<id>/status      queryable: the agent's status (JSON)
+    usv/<fleet>/vessel/<id>/orders      queryable: apply these ORDERS and answer an ack (JSON)
     usv/<fleet>/orders                  gcs → swarm      orders (JSON, versioned, sequence-numbered);
                                         also a queryable answering the current orders (latched)
     usv/<fleet>/gcs/alive               liveliness token of the ground station
+    usv/<fleet>/gcs/command             queryable of the supervisor: ground-station commands (JSON)
 """
 
 from __future__ import annotations
@@ -47,6 +49,14 @@ def alive(fleet: str, vessel_id: int | str = "*") -> str:
 
 def status(fleet: str, vessel_id: int | str = "*") -> str:
     return vessel(fleet, vessel_id, "status")
+
+
+def vessel_orders(fleet: str, vessel_id: int | str = "*") -> str:
+    return vessel(fleet, vessel_id, "orders")
+
+
+def gcs_command(fleet: str) -> str:
+    return f"{PREFIX}/{check_fleet(fleet)}/gcs/command"
 
 
 def orders(fleet: str) -> str:

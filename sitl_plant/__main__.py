@@ -22,7 +22,7 @@ def build_parser() -> argparse.ArgumentParser:
     mode.add_argument("--lockstep", dest="lockstep", action="store_true", default=True, help="advance on commands (default)")
     mode.add_argument("--realtime", dest="lockstep", action="store_false", help="integrate on the wall clock")
     ap.add_argument("--seed", type=int, default=None, help="override the scenario's seed")
-    ap.add_argument("--duration", type=float, default=None, help="override the scenario's duration [s]")
+    ap.add_argument("--duration", type=float, default=None, help="override the scenario's duration [s]; 0: no fixed end")
     ap.add_argument("--resend", type=float, default=0.2, help="lockstep: re-send the state after this many wall seconds [s]")
     ap.add_argument(
         "--failsafe", type=float, default=None,
@@ -51,7 +51,8 @@ def main(argv: list[str] | None = None) -> int:
             agent=args.agent,
             lockstep=args.lockstep,
             seed=args.seed,
-            duration_s=args.duration,
+            duration_s=(None if args.duration == 0 else args.duration) if args.duration is not None else None,
+            endless=args.duration == 0,
             resend_s=args.resend,
             failsafe_s=args.failsafe,
             port_file=args.port_file,

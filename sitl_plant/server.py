@@ -272,6 +272,7 @@ def serve(
     failsafe_s: float,
     port_file: str | None,
     tlog_path: str | None,
+    endless: bool = False,
 ) -> dict[str, object]:
     from fleet_gcs.scenario import load_scenario  # the scenario format is the supervisor's
 
@@ -309,7 +310,7 @@ def serve(
                 lockstep=lockstep,
                 resend_s=resend_s,
                 failsafe_s=failsafe_s,
-                duration_s=scn.duration_s if duration_s is None else duration_s,
+                duration_s=None if endless else (scn.duration_s if duration_s is None else duration_s),
                 tlog=tlog,
             )
             signal.signal(signal.SIGTERM, server.stop)

@@ -29,6 +29,7 @@ import math
 import select
 import signal
 import socket
+import sys
 import threading
 import time
 from dataclasses import dataclass, field
@@ -100,7 +101,7 @@ class Agent:
         self.session = session
         self.sock = sock
         self.lockstep = lockstep
-        self.ticks_total = round(duration_s / cfg.dt)
+        self.ticks_total = round(duration_s / cfg.dt) if duration_s > 0 else sys.maxsize  # 0: no fixed end
         self.wait_bound_s = wait_bound_s
         self.start_timeout_s = start_timeout_s
         self.counters = AgentCounters()
@@ -112,6 +113,8 @@ class Agent:
         self.started_wall = time.time()
         self.tick_walls: list[float] = []
         self.last_tick = -1
+        self.last_state: np.ndarray | None = None
+        self.last_state_wall: float | None = None
         self.last_cmd: bytes | None = None
         self.mode = "starting"
         self._decl: list[Any] = []
@@ -142,22 +145,34 @@ class Agent:
     def _on_orders(self, sample: zenoh.Sample) -> None:
         self._apply_orders(sample.payload.to_bytes(), origin=str(sample.key_expr))
 
-    def _apply_orders(self, data: bytes, *, origin: str) -> None:
+    def _apply_orders(self, data: bytes, *, origin: str) -> tuple[bool, int | None, str]:
+        """Validate and apply orders; (in force, seq in force, reason). Never raises."""
         try:
             msg = payloads.decode_orders(data)
         except payloads.PayloadError as exc:
             self.counters.orders_rejected += 1
             log.warning("rejected orders from %s: %s (the last good orders stay in force)", origin, exc)
-            return
+            with self.view.cond:
+                seq = self.view.orders.seq if self.view.orders else None
+            return False, seq, str(exc)
         with self.view.cond:
             current = self.view.orders
             if current is not None and msg.seq <= current.seq:
-                return  # a repeat or an old one: nothing to do
+                # A repeat (or an older one): acknowledged if it is the one in force.
+                return msg.seq == current.seq, current.seq, "already in force" if msg.seq == current.seq else "stale seq"
             self.view.orders = msg
             self.cfg = dataclasses.replace(self.base_cfg, obstacles=msg.obstacles)
             self.counters.orders_applied += 1
             self.view.cond.notify_all()
         log.info("orders seq %d applied (%s, %d obstacles)", msg.seq, msg.orders.kind, len(msg.obstacles))
+        return True, msg.seq, "applied"
+
+    def _on_orders_query(self, query: zenoh.Query) -> None:
+        """A ground-station order addressed to every vessel: apply it and answer (ack or nack)."""
+        payload = query.payload.to_bytes() if query.payload is not None else b""
+        ok, seq, reason = self._apply_orders(payload, origin="order query")
+        doc = {"version": payloads.VERSION, "vessel_id": self.vessel_id, "ok": ok, "seq": seq, "reason": reason}
+        query.reply(zenoh_keys.vessel_orders(self.fleet, self.vessel_id), json.dumps(doc).encode())
 
     def _on_liveliness(self, sample: zenoh.Sample) -> None:
         try:
@@ -187,6 +202,8 @@ class Agent:
             "started": self.started_wall,
             "mode": self.mode,
             "tick": self.last_tick,
+            "state": None if self.last_state is None else [float(c) for c in self.last_state],
+            "state_age_s": None if self.last_state_wall is None else time.monotonic() - self.last_state_wall,
             "orders_seq": seq,
             "roster": live,
             "counters": dataclasses.asdict(self.counters),
@@ -215,6 +232,7 @@ class Agent:
         self._decl.append(s.declare_subscriber(zenoh_keys.orders(f), self._on_orders))
         self._decl.append(s.liveliness().declare_subscriber(zenoh_keys.alive(f), self._on_liveliness, history=True))
         self._decl.append(s.declare_queryable(zenoh_keys.status(f, self.vessel_id), self._on_status_query))
+        self._decl.append(s.declare_queryable(zenoh_keys.vessel_orders(f, self.vessel_id), self._on_orders_query))
         self.state_pub = s.declare_publisher(zenoh_keys.state(f, self.vessel_id), congestion_control=zenoh.CongestionControl.BLOCK)
         self.telemetry_pub = s.declare_publisher(
             zenoh_keys.telemetry(f, self.vessel_id), congestion_control=zenoh.CongestionControl.BLOCK
@@ -310,6 +328,7 @@ class Agent:
         if tick < self.last_tick:
             log.warning("plant state for tick %d after tick %d: ignored", tick, self.last_tick)
             return False
+        self.last_state, self.last_state_wall = rep.state, time.monotonic()
         self.state_pub.put(payloads.encode_state(self.vessel_id, tick, rep.time_usec, rep.state))
         self.counters.zenoh_sent += 1
         states, own_idx, roster, stale = self._roster_states(tick, rep.state)
@@ -481,8 +500,8 @@ def serve(
     zenoh_keys.check_fleet(fleet)
     cfg = dataclasses.replace(law_config(scn), obstacles=())  # obstacles come with the orders
     duration = scn.duration_s if duration_s is None else duration_s
-    if not (math.isfinite(duration) and duration > 0):
-        raise ValueError(f"duration must be > 0, got {duration}")
+    if not (math.isfinite(duration) and duration >= 0):
+        raise ValueError(f"duration must be >= 0 (0: no fixed end), got {duration}")
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sock.bind(parse_endpoint(bind))
     try:

@@ -1,0 +1,63 @@
+"""`fleet-gcs record OUT.rrd`: attach a Rerun recorder to a running fleet (until Ctrl-C or --duration)."""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+import threading
+import time
+from pathlib import Path
+
+import zenoh
+
+from protocols import zenoh_keys
+from protocols.zenoh_config import session_config
+
+from .commands import CommandInputError, resolve_fleet
+from .scenario import ScenarioError, load_scenario
+from .telemetry import RerunTelemetry
+from .up import Collector
+
+
+def record(args: argparse.Namespace) -> int:
+    try:
+        fleet, connect, zconf = resolve_fleet(run_dir=args.run, fleet=args.fleet, connect=args.connect, zenoh_config=args.zenoh_config)
+        if not args.run:
+            raise CommandInputError("record needs --run DIR (it reads the fleet's scenario from the run folder)")
+        scn = load_scenario(Path(args.run) / "scenario.toml")
+        if args.duration is not None and not args.duration > 0:
+            raise CommandInputError(f"--duration must be > 0, got {args.duration}")
+    except (CommandInputError, ScenarioError, zenoh_keys.KeyError_) as exc:
+        print(f"fleet-gcs: error: {exc}", file=sys.stderr)
+        return 2
+    stop = threading.Event()
+    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    collector = Collector(scn.vessel_ids, 10**9, scn.timing.control_period_s)
+    collector.history.append((0, scn.orders))
+    tele = RerunTelemetry(scn, Path(args.out), engine="recorder", seed=scn.seed)
+    conf = session_config(listen=[], connect=connect, config_file=zconf) if not zconf else session_config(connect=connect, config_file=zconf)
+    start = time.monotonic()
+    with zenoh.open(conf) as session:
+        sub = session.declare_subscriber(zenoh_keys.telemetry(fleet), collector.on_telemetry)
+        while not stop.is_set() and (args.duration is None or time.monotonic() - start < args.duration):
+            time.sleep(0.5)
+            _flush(collector, tele, scn, final=False)
+        sub.undeclare()
+    _flush(collector, tele, scn, final=True)
+    tele.close()
+    print(f"recorded {collector.received} telemetry samples to {args.out}")
+    return 0
+
+
+def _flush(collector: Collector, tele: RerunTelemetry, scn, *, final: bool) -> None:  # type: ignore[no-untyped-def]
+    with collector.lock:
+        ticks = sorted({k for rows in collector.rows.values() for k in rows})
+    if not ticks:
+        return
+    k0 = max(tele.sent_until + 1, ticks[0])
+    k1 = collector.max_tick if final else collector.ready_tick()
+    if k1 >= k0:
+        tele.send_ticks(collector.trajectory(scn, k0, k1), 0, k1 - k0)
+        tele.sent_until = k1

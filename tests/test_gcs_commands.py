@@ -1,0 +1,149 @@
+"""Ground-station commands to a running real-time fleet (6 vessels, 13 processes), end to end."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+SIM1 = ROOT / "scenarios" / "paper_sim1.toml"
+GCS = [sys.executable, "-m", "fleet_gcs.cli"]
+
+
+def gcs(*args: str, timeout: float = 60.0) -> tuple[int, str, str]:
+    run = subprocess.run([*GCS, *args], capture_output=True, text=True, timeout=timeout)
+    return run.returncode, run.stdout, run.stderr
+
+
+def status(run_dir: Path) -> dict:
+    rc, out, err = gcs("status", "--run", str(run_dir), "--json")
+    assert rc == 0, err
+    return json.loads(out)
+
+
+def swarm(st: dict) -> tuple[np.ndarray, float, float]:
+    pos = np.array([[v["x"], v["y"]] for v in st["vessels"] if v["alive"]])
+    c = pos.mean(axis=0)
+    sigma = float(((pos - c) ** 2).sum()) / len(pos) ** 2
+    speed = max(v["speed"] for v in st["vessels"] if v["alive"])
+    return c, sigma, speed
+
+
+def wait_until(fn, deadline_s: float, what: str):  # type: ignore[no-untyped-def]
+    end = time.monotonic() + deadline_s
+    last = None
+    while time.monotonic() < end:
+        ok, last = fn()
+        if ok:
+            return last
+        time.sleep(0.5)
+    raise AssertionError(f"{what} did not happen within {deadline_s:g} s (last: {last})")
+
+
+@pytest.fixture()
+def live_fleet(tmp_path: Path):
+    out = tmp_path / "live"
+    proc = subprocess.Popen([*GCS, "up", str(SIM1), "--out", str(out), "--realtime", "--duration", "0", "--quiet"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
+    try:
+        wait_until(lambda: ((out / "run.json").exists(), None), 60, "run.json")
+        wait_until(lambda: (gcs("status", "--run", str(out), "--json")[0] == 0 and
+                            all(v["alive"] and v["x"] is not None
+                                for v in json.loads(gcs("status", "--run", str(out), "--json")[1])["vessels"]), None),
+                   60, "six live vessels with states")  # fmt: skip
+        yield out, proc
+    finally:
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGINT)
+            try:
+                proc.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+
+
+def test_goto_status_hold_down(live_fleet) -> None:
+    out, proc = live_fleet
+    st = status(out)
+    assert len(st["vessels"]) == 6 and all(v["alive"] for v in st["vessels"])
+    assert all(v["mode"] == "realtime" for v in st["vessels"])
+
+    rc, text, _ = gcs("goto", "70", "95", "--sigma", "9", "--run", str(out))
+    assert rc == 0 and "acknowledged by 6 vessel(s) [1, 2, 3, 4, 5, 6]" in text, text
+
+    def converged():
+        c, sigma, _ = swarm(status(out))
+        return np.hypot(*(c - [70.0, 95.0])) < 1.5 and abs(sigma - 9.0) < 1.0, (c.tolist(), sigma)
+
+    wait_until(converged, 60, "convergence on (70, 95) with σ_d = 9")
+
+    # Bad input changes nothing: a NaN target is refused before it leaves the command line,
+    # and a remove of an unknown obstacle is refused by the supervisor.
+    seq = status(out)["orders_seq"]
+    rc, _, err = gcs("goto", "nan", "3", "--run", str(out))
+    assert rc == 2 and "finite" in err
+    rc, text, _ = gcs("obstacle", "remove", "nothing-here", "--run", str(out))
+    assert rc == 1 and "no obstacle" in text
+    assert status(out)["orders_seq"] == seq
+
+    rc, text, _ = gcs("sigma", "7", "--run", str(out))
+    assert rc == 0
+    rc, text, _ = gcs("hold", "--run", str(out))
+    assert rc == 0 and "acknowledged by 6" in text
+    assert status(out)["holding"] is True
+
+    def stopped():
+        c, _, speed = swarm(status(out))
+        return speed < 0.6, (c.tolist(), speed)
+
+    c_hold = np.array(wait_until(stopped, 60, "the swarm stopping")[0])
+    time.sleep(2.0)
+    c_later, _, speed = swarm(status(out))
+    assert np.hypot(*(c_later - c_hold)) < 1.5 and speed < 0.8
+
+    rc, text, _ = gcs("resume", "--run", str(out))
+    assert rc == 0
+
+    pids = [p["pid"] for p in json.loads((out / "run.json").read_text())["processes"]]
+    rc, text, _ = gcs("down", "--run", str(out))
+    assert rc == 0
+    assert proc.wait(timeout=60) == 0
+    for pid in pids:
+        with pytest.raises(ProcessLookupError):
+            os.kill(pid, 0)
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["outcome"] == "down" and summary["lost_vessels"] == []
+    assert summary["pair_violations"] == 0
+
+
+def test_an_order_while_a_vessel_is_dead_names_it(live_fleet) -> None:
+    out, _ = live_fleet
+    run = json.loads((out / "run.json").read_text())
+    victim = next(p["pid"] for p in run["processes"] if p["role"] == "agent" and p["vessel_id"] == 5)
+    os.kill(victim, signal.SIGKILL)
+    wait_until(lambda: (not next(v for v in status(out)["vessels"] if v["id"] == 5)["alive"], None), 30, "vessel 5 seen dead")
+    rc, text, _ = gcs("goto", "80", "80", "--run", str(out))
+    assert rc == 1
+    assert "acknowledged by 5 vessel(s) [1, 2, 3, 4, 6]" in text and "NOT acknowledged (no answer): vessels [5]" in text
+    rc, out_json, _ = gcs("sigma", "8", "--run", str(out), "--json")
+    reply = json.loads(out_json)
+    assert rc == 1 and reply["missing"] == [5] and reply["acknowledged"] == [1, 2, 3, 4, 6]
+
+
+def test_commands_without_a_fleet_fail_clearly(tmp_path: Path) -> None:
+    rc, _, err = gcs("status", "--run", str(tmp_path))
+    assert rc == 2 and "run.json" in err
+    rc, _, err = gcs("status")
+    assert rc == 2 and "--run" in err
+    rc, _, err = gcs("status", "--connect", "tcp/127.0.0.1:9", "--timeout", "1")
+    assert rc == 3 and "no ground station" in err
+    (tmp_path / "track.toml").write_text("[[points]]\nt = 5.0\nx = 1.0\ny = 2.0\n[[points]]\nt = 1.0\nx = 3.0\ny = 4.0\n")
+    rc, _, err = gcs("track", str(tmp_path / "track.toml"), "--connect", "tcp/127.0.0.1:9")
+    assert rc == 2 and "increasing" in err
