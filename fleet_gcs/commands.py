@@ -87,15 +87,19 @@ def command_payload(cmd: str, **fields: Any) -> bytes:
     return json.dumps({"version": payloads.VERSION, "cmd": cmd, **fields}, allow_nan=False).encode()
 
 
-def load_track(path: str) -> dict[str, Any]:
-    """A moving target file: TOML with ``[[points]] t, x, y`` (t in s from now) and optional ``sigma_d``."""
+def _load_toml(path: str) -> dict[str, Any]:
     try:
         with open(path, "rb") as fh:
-            doc = tomllib.load(fh)
+            return tomllib.load(fh)
     except FileNotFoundError:
         raise CommandInputError(f"{path}: no such file") from None
     except (tomllib.TOMLDecodeError, OSError) as exc:
         raise CommandInputError(f"{path}: not a readable TOML file: {exc}") from None
+
+
+def load_track(path: str) -> dict[str, Any]:
+    """A moving target file: TOML with ``[[points]] t, x, y`` (t in s from now) and optional ``sigma_d``."""
+    doc = _load_toml(path)
     unknown = set(doc) - {"points", "sigma_d"}
     if unknown:
         raise CommandInputError(f"{path}: unknown keys {sorted(unknown)} (allowed: points, sigma_d)")
@@ -120,13 +124,7 @@ def load_track(path: str) -> dict[str, Any]:
 
 def load_polygon(path: str) -> dict[str, Any]:
     """A polygon obstacle file: TOML with ``id``, ``points = [[x, y], …]``, ``R_o``, ``r_o``."""
-    try:
-        with open(path, "rb") as fh:
-            doc = tomllib.load(fh)
-    except FileNotFoundError:
-        raise CommandInputError(f"{path}: no such file") from None
-    except (tomllib.TOMLDecodeError, OSError) as exc:
-        raise CommandInputError(f"{path}: not a readable TOML file: {exc}") from None
+    doc = _load_toml(path)
     allowed = {"id", "points", "R_o", "r_o", "distance", "spacing_m"}
     if set(doc) - allowed or not {"id", "points", "R_o", "r_o"} <= set(doc):
         raise CommandInputError(f"{path}: needs id, points, R_o, r_o (optional distance, spacing_m); got {sorted(doc)}")
