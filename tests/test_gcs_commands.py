@@ -147,3 +147,18 @@ def test_commands_without_a_fleet_fail_clearly(tmp_path: Path) -> None:
     (tmp_path / "track.toml").write_text("[[points]]\nt = 5.0\nx = 1.0\ny = 2.0\n[[points]]\nt = 1.0\nx = 3.0\ny = 4.0\n")
     rc, _, err = gcs("track", str(tmp_path / "track.toml"), "--connect", "tcp/127.0.0.1:9")
     assert rc == 2 and "increasing" in err
+
+
+def test_record_attaches_to_a_running_fleet(live_fleet, tmp_path: Path) -> None:
+    import shutil
+
+    out, _ = live_fleet
+    rrd = tmp_path / "attached.rrd"
+    rc, text, err = gcs("record", str(rrd), "--run", str(out), "--duration", "3")
+    assert rc == 0, err
+    rerun = shutil.which("rerun") or str(Path(sys.executable).with_name("rerun"))
+    assert subprocess.run([rerun, "rrd", "verify", str(rrd)], capture_output=True, timeout=60).returncode == 0
+    printed = subprocess.run([rerun, "rrd", "print", str(rrd)], capture_output=True, text=True, timeout=60).stdout
+    rows = sum(int(line.split(" with ")[1].split()[0]) for line in printed.splitlines()
+               if line.startswith("Chunk(") and line.rstrip().split(" - ")[1] == "/map/vessel/1")  # fmt: skip
+    assert rows >= 100  # 3 s at 50 Hz, less the start-up of the recorder's session
