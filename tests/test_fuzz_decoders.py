@@ -1,0 +1,243 @@
+"""Property-based tests: every decoder, driven by 10 000 generated inputs each, either returns a
+valid value or raises its own documented error; nothing else escapes, and a rejected input
+changes no state (issue 5: bad input gets a clear error and changes nothing)."""
+
+from __future__ import annotations
+
+import json
+import math
+import struct
+
+import numpy as np
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from protocols import mavlink as pm
+from protocols import payloads as P
+
+FUZZ = settings(max_examples=10_000, deadline=None, suppress_health_check=[HealthCheck.too_slow], database=None)
+
+
+def _mutations(valid: bytes) -> st.SearchStrategy[bytes]:
+    """Random bytes, truncations, bit flips and splices of a valid payload."""
+    flips = st.lists(st.tuples(st.integers(0, max(len(valid) - 1, 0)), st.integers(1, 255)), max_size=6).map(
+        lambda fl: bytes(b ^ dict(fl).get(i, 0) for i, b in enumerate(valid))
+    )
+    return st.one_of(
+        st.binary(max_size=400),
+        st.integers(0, len(valid)).map(lambda k: valid[:k]),
+        flips,
+        st.binary(max_size=40).map(lambda tail: valid + tail),
+    )
+
+
+VALID_STATE = P.encode_state(3, 10, 200_000, np.array([1.0, 2.0, 0.5, 4.0, 0.1, 0.01]))
+
+
+@FUZZ
+@given(_mutations(VALID_STATE))
+def test_decode_state_never_crashes(data: bytes) -> None:
+    try:
+        msg = P.decode_state(data)
+    except P.PayloadError:
+        return
+    assert 1 <= msg.vessel_id <= 250 and np.all(np.isfinite(msg.state))
+
+
+VALID_TELEMETRY = P.encode_telemetry(
+    P.TelemetryMsg(3, 9, 1, np.arange(6.0), np.zeros(2), 0, 0, 0, 0, 0, 0, 0, np.zeros(3), np.zeros(2), np.zeros(2), 0, 0, 6, 0)
+)
+
+
+@FUZZ
+@given(_mutations(VALID_TELEMETRY))
+def test_decode_telemetry_never_crashes(data: bytes) -> None:
+    try:
+        msg = P.decode_telemetry(data)
+    except P.PayloadError:
+        return
+    assert np.all(np.isfinite(msg.state)) and np.all(np.isfinite(msg.tau))
+
+
+def _orders_doc() -> dict:
+    return {
+        "version": 1, "type": "orders", "seq": 3, "vessels": [1, 2], "start_at": None,
+        "orders": {"kind": "waypoints", "times": [0.0, 20.0], "points": [[100.0, 100.0], [200.0, 100.0]],
+                   "sigma_times": [0.0], "sigma_values": [8.0]},
+        "obstacles": [{"kind": "circle", "id": "a", "x": 5.0, "y": 5.0, "radius": 0.0, "R_o": 20.0, "r_o": 10.0},
+                      {"kind": "polygon", "id": "b", "points": [[0, 0], [10, 0], [10, 10]], "R_o": 10.0, "r_o": 5.0,
+                       "distance": "exact", "spacing_m": 0.5}],
+    }  # fmt: skip
+
+
+JSON_VALUES = st.recursive(
+    st.none() | st.booleans() | st.integers(-10**12, 10**12) | st.floats(allow_nan=True, allow_infinity=True) | st.text(max_size=8),
+    lambda inner: st.lists(inner, max_size=4) | st.dictionaries(st.text(max_size=8), inner, max_size=4),
+    max_leaves=12,
+)
+
+
+def _replace_somewhere(doc: object, path: list[int], value: object) -> object:
+    """Replace one node of the document, chosen by ``path``, with ``value``."""
+    if not path or not isinstance(doc, (dict, list)) or not doc:
+        return value
+    keys = list(doc.keys()) if isinstance(doc, dict) else list(range(len(doc)))
+    k = keys[path[0] % len(keys)]
+    out = dict(doc) if isinstance(doc, dict) else list(doc)
+    out[k] = _replace_somewhere(out[k], path[1:], value)  # type: ignore[index]
+    return out
+
+
+@FUZZ
+@given(st.lists(st.integers(0, 50), max_size=5), JSON_VALUES, st.booleans())
+def test_decode_orders_never_crashes(path: list[int], value: object, raw: bool) -> None:
+    doc = _replace_somewhere(_orders_doc(), path, value)
+    try:
+        data = json.dumps(doc).encode() if not raw else json.dumps(doc)[: max(1, len(path) * 7)].encode()
+    except (ValueError, TypeError):
+        return
+    try:
+        msg = P.decode_orders(data)
+    except P.PayloadError:
+        return
+    assert msg.seq >= 0 and len(msg.vessels) >= 1
+    assert all(math.isfinite(t) for t in msg.orders.times) and all(s > 0 for s in msg.orders.sigma_values)
+
+
+_plant = pm.new_link(4, pm.PLANT_COMPONENT)
+_agent = pm.new_link(4, pm.AGENT_COMPONENT)
+VALID_ODOMETRY = pm.odometry(_plant, 20_000, np.array([50.0, 60.0, 1.0, 5.0, 0.2, 0.01]))
+VALID_COMMAND = pm.actuator_controls(_agent, 20_000, np.array([1e5, 1e7]), lockstep=True)[0]
+
+
+@FUZZ
+@given(_mutations(VALID_ODOMETRY + VALID_COMMAND))
+def test_mavlink_datagrams_never_crash_the_decoders(data: bytes) -> None:
+    rx = pm.new_link(4, pm.AGENT_COMPONENT)
+    msgs, leftover = pm.parse_datagram(rx, data)
+    assert leftover >= 0
+    for msg in msgs:
+        kind = msg.get_type()
+        try:
+            if kind == "ODOMETRY":
+                rep = pm.decode_odometry(msg)
+                assert np.all(np.isfinite(rep.state)) and -math.pi <= rep.state[2] <= math.pi
+            elif kind == "HIL_ACTUATOR_CONTROLS":
+                cmd = pm.decode_actuator_controls(msg)
+                assert np.all(np.abs(cmd.tau) <= [pm.TAU_U_SCALE, pm.TAU_R_SCALE])
+        except pm.MavlinkPayloadError:
+            pass
+    # The parser is left clean for the next datagram: a valid one still decodes.
+    assert [m.get_type() for m in pm.parse_datagram(rx, VALID_ODOMETRY)[0]] == ["ODOMETRY"]
+
+
+@FUZZ
+@given(st.floats(allow_nan=True, allow_infinity=True), st.floats(allow_nan=True, allow_infinity=True),
+       st.lists(st.floats(allow_nan=True, allow_infinity=True), min_size=16, max_size=16))  # fmt: skip
+def test_hostile_field_values_are_rejected(x: float, y: float, controls: list[float]) -> None:
+    tx = pm.new_link(4, pm.PLANT_COMPONENT)
+    try:
+        data = tx.odometry_encode(1, 1, 12, x, y, 0.0, [1, 0, 0, 0], 0, 0, 0, 0, 0, 0, [0] * 21, [0] * 21).pack(tx)
+    except (struct.error, OverflowError):
+        data = b""
+    for msg in pm.parse_datagram(pm.new_link(4, pm.AGENT_COMPONENT), data)[0]:
+        try:
+            rep = pm.decode_odometry(msg)
+            assert np.all(np.isfinite(rep.state))
+        except pm.MavlinkPayloadError:
+            pass
+    try:
+        data = _agent.hil_actuator_controls_encode(1, controls, 0, 0).pack(_agent)
+    except (struct.error, OverflowError):
+        return
+    for msg in pm.parse_datagram(pm.new_link(4, pm.PLANT_COMPONENT), data)[0]:
+        try:
+            cmd = pm.decode_actuator_controls(msg)
+            assert np.all(np.isfinite(cmd.tau))
+        except pm.MavlinkPayloadError:
+            pass
+
+
+@FUZZ
+@given(st.lists(st.integers(0, 50), max_size=4), JSON_VALUES)
+def test_ground_station_commands_never_crash(path: list[int], value: object) -> None:
+    from fleet_gcs.commands import parse_command
+    from fleet_gcs.up import CommandError
+
+    base = {"version": 1, "cmd": "goto", "x": 1.0, "y": 2.0, "sigma": 7.0}
+    doc = _replace_somewhere(base, path, value)
+    try:
+        data = json.dumps(doc).encode()
+    except (ValueError, TypeError):
+        return
+    try:
+        cmd = parse_command(data)
+    except CommandError:
+        return
+    assert cmd["cmd"] in ("goto", "sigma", "track", "hold", "resume", "obstacle_add", "obstacle_remove", "obstacle_list", "down", "status")
+
+
+def _agent_with_orders():  # type: ignore[no-untyped-def]
+    import dataclasses
+    from pathlib import Path
+
+    from fleet_gcs.engine import law_config
+    from fleet_gcs.scenario import load_scenario
+    from vessel_agent.process import Agent
+
+    scn = load_scenario(Path(__file__).resolve().parents[1] / "scenarios" / "paper_sim2.toml")
+    agent = Agent(cfg=dataclasses.replace(law_config(scn), obstacles=()), vessel_id=1, fleet="f", session=None,  # type: ignore[arg-type]
+                  sock=None, lockstep=True, duration_s=60.0)  # type: ignore[arg-type]  # fmt: skip
+    good = P.encode_orders(P.OrdersMsg(5, scn.vessel_ids, scn.orders, scn.obstacles))
+    assert agent._apply_orders(good, origin="test")[0]
+    return agent
+
+
+_AGENT = None
+
+
+@FUZZ
+@given(st.lists(st.integers(0, 50), max_size=5), JSON_VALUES)
+def test_rejected_orders_change_nothing_in_the_agent(path: list[int], value: object) -> None:
+    global _AGENT
+    if _AGENT is None:
+        _AGENT = _agent_with_orders()
+    agent = _AGENT
+    before_orders, before_cfg = agent.view.orders, agent.cfg
+    doc = _replace_somewhere(_orders_doc(), path, value)
+    doc = dict(doc) if isinstance(doc, dict) else doc
+    if isinstance(doc, dict):
+        doc["seq"] = 4 if not isinstance(doc.get("seq"), int) or isinstance(doc.get("seq"), bool) else doc["seq"]
+    try:
+        data = json.dumps(doc).encode()
+    except (ValueError, TypeError):
+        return
+    ok, seq, reason = agent._apply_orders(data, origin="fuzz")
+    if agent.view.orders is not before_orders:
+        # Only a valid, newer order may replace the one in force; put the old one back.
+        assert ok and seq == agent.view.orders.seq > before_orders.seq
+        agent.view.orders, agent.cfg = before_orders, before_cfg
+    else:
+        assert agent.cfg is before_cfg
+
+
+@FUZZ
+@given(st.lists(st.integers(0, 60), max_size=4), JSON_VALUES)
+def test_scenario_loader_never_crashes(path: list[int], value: object) -> None:
+    import tomllib
+    from pathlib import Path
+
+    from fleet_gcs.scenario import ScenarioError, parse_scenario
+
+    global _SCN_DOC
+    if "_SCN_DOC" not in globals():
+        _SCN_DOC = tomllib.loads((Path(__file__).resolve().parents[1] / "scenarios" / "paper_sim1.toml").read_text())
+    doc = _replace_somewhere(_SCN_DOC, path, value)
+    if not isinstance(doc, dict):
+        return
+    try:
+        scn = parse_scenario(doc, path="fuzz.toml")
+    except ScenarioError as exc:
+        assert str(exc).startswith("fuzz.toml")
+        return
+    assert scn.duration_s > 0 and len(scn.vessels) >= 1
