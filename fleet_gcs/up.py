@@ -34,6 +34,7 @@ from typing import Any
 import numpy as np
 import zenoh
 
+from protocols import mavlink as pm
 from protocols import payloads, zenoh_keys
 from protocols.zenoh_config import free_tcp_port, session_config
 
@@ -265,12 +266,17 @@ class FleetRun:
             zargs += ["--zenoh-config", self.zenoh_config]
         for ep in zenoh_endpoint:
             zargs += ["--connect", ep]
+        # One MAVLink 2 signing key per run, readable by this user only.
+        key_file = self.out / "mavlink.key"
+        if not key_file.exists():
+            pm.create_key_file(str(key_file))
+        kargs = ["--key-file", str(key_file)]
         agents = []
         for vid in self.scn.vessel_ids:
             pf = ports / f"agent-{vid}"
             agents.append((vid, pf, self._spawn("agent", vid, [
                 py, "-m", "vessel_agent", str(self.scenario_file), "--id", str(vid), "--fleet", self.fleet,
-                "--port-file", str(pf), "--duration", dur, mode, "--wait-bound", repr(self.wait_bound_s), *zargs,
+                "--port-file", str(pf), "--duration", dur, mode, "--wait-bound", repr(self.wait_bound_s), *zargs, *kargs,
             ])))  # fmt: skip
         deadline = time.monotonic() + STARTUP_TIMEOUT_S
         for vid, pf, child in agents:
@@ -280,7 +286,7 @@ class FleetRun:
             plant = self._spawn("plant", vid, [
                 py, "-m", "sitl_plant", str(self.scenario_file), "--id", str(vid), "--agent", f"127.0.0.1:{port}",
                 "--port-file", str(pf_plant), "--tlog", str(self.out / f"vessel-{vid}.tlog"), "--duration", dur,
-                "--seed", str(self.scn.seed), mode,
+                "--seed", str(self.scn.seed), mode, *kargs,
             ])  # fmt: skip
             plant.endpoint = f"udp:127.0.0.1:{_wait_file(pf_plant, plant.proc, deadline)}"
 

@@ -23,8 +23,13 @@ count and drop, and never apply a rejected message.
 
 from __future__ import annotations
 
+import hashlib
+import hmac
 import math
 import os
+import struct
+import time
+import types
 from dataclasses import dataclass
 
 os.environ.setdefault("MAVLINK20", "1")
@@ -65,13 +70,88 @@ class ActuatorCommand:
     clipped: bool  # the command exceeded full scale and was clipped when encoded
 
 
-def new_link(system_id: int, component_id: int) -> mavlink2.MAVLink:
-    """A MAVLink 2 encoder/decoder with no file behind it (bytes go where the caller sends them)."""
+KEY_BYTES = 32
+SIGNING_EPOCH = 1420070400  # 2015-01-01 UTC: MAVLink 2 signing timestamps count 10 µs from it
+UNSIGNED_ALLOWED = frozenset({mavlink2.MAVLINK_MSG_ID_HEARTBEAT})  # as PX4: presence may be unsigned
+
+
+def new_link(system_id: int, component_id: int, *, key: bytes | None = None, link_id: int = 0) -> mavlink2.MAVLink:
+    """A MAVLink 2 encoder/decoder with no file behind it (bytes go where the caller sends them).
+
+    With ``key`` every outgoing frame is signed and every incoming one must carry a valid
+    signature with a timestamp newer than the last from its stream (replays are refused); only
+    HEARTBEAT may come unsigned. A refused frame parses as ``BAD_DATA``; :func:`signing_counters`
+    says why.
+    """
     if not 1 <= system_id <= 255:
         raise ValueError(f"system_id must be 1…255, got {system_id}")
     mav = mavlink2.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
     mav.robust_parsing = True
+    if key is not None:
+        if len(key) != KEY_BYTES:
+            raise ValueError(f"a MAVLink signing key is {KEY_BYTES} bytes, got {len(key)}")
+        mav.signing.secret_key = bytes(key)
+        mav.signing.link_id = link_id & 0xFF
+        mav.signing.sign_outgoing = True
+        mav.signing.timestamp = int((time.time() - SIGNING_EPOCH) * 100_000)
+        mav.signing.allow_unsigned_callback = lambda _mav, msg_id: msg_id in UNSIGNED_ALLOWED
+        # pymavlink (2.4.x) records a frame's timestamp for its stream *before* it checks the
+        # signature, so one forged frame with a future timestamp makes every genuine frame after
+        # it look like a replay: a one-packet denial of service. Check the signature first.
+        mav.check_signature = types.MethodType(_check_signature_first, mav)
     return mav
+
+
+def _check_signature_first(mav: mavlink2.MAVLink, msgbuf: bytearray, src_system: int, src_component: int) -> bool:
+    """MAVLink 2 signature check: HMAC first, then the per-stream timestamp (replay) rules."""
+    sg = mav.signing
+    assert sg.secret_key is not None
+    h = hashlib.sha256()
+    h.update(sg.secret_key)
+    h.update(msgbuf[:-6])
+    if not hmac.compare_digest(h.digest()[:6], bytes(msgbuf[-6:])):
+        return False
+    tlow, thigh = struct.unpack("<IH", bytes(msgbuf[-12:-6]))
+    timestamp = tlow + (thigh << 32)
+    stream = (msgbuf[-13], src_system, src_component)
+    last = sg.stream_timestamps.get(stream)
+    if last is not None and timestamp <= last:
+        return False  # a replay, or a frame older than one already accepted
+    if last is None and timestamp + 6_000_000 < sg.timestamp:
+        return False  # a new stream more than a minute behind our clock
+    sg.stream_timestamps[stream] = timestamp
+    sg.timestamp = max(sg.timestamp, timestamp)
+    return True
+
+
+def signing_counters(mav: mavlink2.MAVLink) -> dict[str, int]:
+    """pymavlink's signing counters: good and bad signatures, unsigned frames accepted or refused."""
+    sg = mav.signing
+    return {"goodsig": sg.goodsig_count, "badsig": sg.badsig_count, "unsigned_accepted": sg.unsigned_count, "refused": sg.reject_count}
+
+
+def create_key_file(path: str) -> bytes:
+    """A new random signing key, written with permissions 0600 (created so: never world-readable)."""
+    key = os.urandom(KEY_BYTES)
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+    with os.fdopen(fd, "wb") as fh:
+        fh.write(key.hex().encode() + b"\n")
+    return key
+
+
+def read_key_file(path: str) -> bytes:
+    """Read a key written by :func:`create_key_file` (64 hex digits); refuses group/world access."""
+    st = os.stat(path)
+    if st.st_mode & 0o077:
+        raise ValueError(f"{path}: signing key must not be readable by group or others (mode {st.st_mode & 0o777:o}, want 600)")
+    text = open(path, "rb").read().strip()
+    try:
+        key = bytes.fromhex(text.decode("ascii"))
+    except (UnicodeDecodeError, ValueError):
+        raise ValueError(f"{path}: not a hex signing key") from None
+    if len(key) != KEY_BYTES:
+        raise ValueError(f"{path}: a signing key is {KEY_BYTES} bytes ({2 * KEY_BYTES} hex digits), got {len(key)}")
+    return key
 
 
 def odometry(mav: mavlink2.MAVLink, time_usec: int, state: np.ndarray, reset_counter: int = 0) -> bytes:

@@ -30,6 +30,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     ap.add_argument("--port-file", default=None, help="write the bound UDP port to this file")
     ap.add_argument("--tlog", default=None, help="append the MAVLink traffic to this .tlog file")
+    ap.add_argument("--key-file", default=None, help="MAVLink 2 signing key (hex, mode 0600): sign and require signatures")
     return ap
 
 
@@ -57,6 +58,7 @@ def main(argv: list[str] | None = None) -> int:
             failsafe_s=args.failsafe,
             port_file=args.port_file,
             tlog_path=args.tlog,
+            key_file=args.key_file,
         )
     except (ScenarioError, ValueError, OSError) as exc:
         print(f"sitl-plant: error: {exc}", file=sys.stderr)

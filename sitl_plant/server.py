@@ -69,11 +69,12 @@ class PlantServer:
     duration_s: float | None = None
     tlog: BinaryIO | None = None
     counters: PlantCounters = field(default_factory=PlantCounters)
+    key: bytes | None = None  # MAVLink 2 signing key: unsigned or badly signed commands are refused
     failsafe: bool = False
     _stop: bool = False
 
     def __post_init__(self) -> None:
-        self.mav = pm.new_link(self.vessel_id, pm.PLANT_COMPONENT)
+        self.mav = pm.new_link(self.vessel_id, pm.PLANT_COMPONENT, key=self.key)
         self.steps_per_tick = self.plant.substeps(self.period_s)
         self.tick = 0
         self._last_heartbeat = -1e9
@@ -249,6 +250,7 @@ class PlantServer:
             "cpu_s": _cpu_seconds(),
             "max_rss_kib": _max_rss_kib(),
             "counters": self.counters.as_dict(),
+            "signing": pm.signing_counters(self.mav) if self.key is not None else None,
         }
 
 
@@ -273,6 +275,7 @@ def serve(
     port_file: str | None,
     tlog_path: str | None,
     endless: bool = False,
+    key_file: str | None = None,
 ) -> dict[str, object]:
     from fleet_gcs.scenario import load_scenario  # the scenario format is the supervisor's
 
@@ -290,6 +293,7 @@ def serve(
         initial_state=init,
         step_s=scn.timing.integration_step_s,
     )
+    key = pm.read_key_file(key_file) if key_file else None
     bind_addr = parse_endpoint(bind)
     agent_addr = parse_endpoint(agent)
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -312,6 +316,7 @@ def serve(
                 failsafe_s=failsafe_s,
                 duration_s=None if endless else (scn.duration_s if duration_s is None else duration_s),
                 tlog=tlog,
+                key=key,
             )
             signal.signal(signal.SIGTERM, server.stop)
             signal.signal(signal.SIGINT, server.stop)

@@ -92,3 +92,44 @@ def test_decoders_reject_wrong_content(links) -> None:
 
 def msg_of_type_heartbeat(mav):
     return mav.heartbeat_encode(pm.MAV_TYPE, 0, 0, 0, 0)
+
+
+def test_signing_refuses_unsigned_forged_and_replayed_frames() -> None:
+    key = bytes(range(32))
+    agent = pm.new_link(2, pm.AGENT_COMPONENT, key=key)
+    plant = pm.new_link(2, pm.PLANT_COMPONENT, key=key)
+    forger = pm.new_link(2, pm.AGENT_COMPONENT, key=bytes(32))
+    forger.signing.timestamp += 10**9  # far in the future
+    unsigned = pm.new_link(2, pm.AGENT_COMPONENT)
+
+    def kinds(data: bytes) -> list[str]:
+        return [m.get_type() for m in pm.parse_datagram(plant, data)[0]]
+
+    genuine, _ = pm.actuator_controls(agent, 0, np.array([1.0, 2.0]), lockstep=True)
+    assert kinds(genuine) == ["HIL_ACTUATOR_CONTROLS"]
+    assert kinds(pm.actuator_controls(forger, 0, np.array([9e7, 0.0]), lockstep=True)[0]) == ["BAD_DATA"]
+    assert kinds(pm.actuator_controls(unsigned, 0, np.array([9e7, 0.0]), lockstep=True)[0]) == ["BAD_DATA"]
+    assert kinds(genuine) == ["BAD_DATA"]  # a replay
+    # The forged frame's future timestamp did not poison the stream (pymavlink alone would refuse
+    # every genuine frame from here on).
+    assert kinds(pm.actuator_controls(agent, 0, np.array([1.0, 2.0]), lockstep=True)[0]) == ["HIL_ACTUATOR_CONTROLS"]
+    hb = unsigned.heartbeat_encode(pm.MAV_TYPE, 0, 0, 0, 0).pack(unsigned)
+    assert kinds(hb) == ["HEARTBEAT"]  # presence may come unsigned, as in PX4
+    c = pm.signing_counters(plant)
+    assert c["goodsig"] == 2 and c["badsig"] == 2 and c["refused"] >= 3 and c["unsigned_accepted"] == 1
+
+
+def test_key_files(tmp_path) -> None:
+    path = tmp_path / "k"
+    key = pm.create_key_file(str(path))
+    assert (path.stat().st_mode & 0o777) == 0o600 and pm.read_key_file(str(path)) == key
+    path.chmod(0o644)
+    with pytest.raises(ValueError, match="600"):
+        pm.read_key_file(str(path))
+    bad = tmp_path / "bad"
+    bad.write_text("zz")
+    bad.chmod(0o600)
+    with pytest.raises(ValueError, match="hex"):
+        pm.read_key_file(str(bad))
+    with pytest.raises(FileExistsError):
+        pm.create_key_file(str(path))

@@ -281,3 +281,62 @@ def test_a_fleet_joins_an_existing_zenoh_router(tmp_path: Path) -> None:
         assert rc == 0 and s["outcome"] == "complete" and s["telemetry"]["received"] == 6 * 151
     run = json.loads((tmp_path / "config" / "run.json").read_text())
     assert run["zenoh"]["config_file"] == str(cfg_file)
+
+
+def _tlog_frames(path: Path, msg_type: str) -> list[bytes]:
+    """Raw MAVLink frames of one type from a .tlog (8-byte time stamp, then the frame)."""
+    from pymavlink import mavutil
+
+    log = mavutil.mavlink_connection(str(path))
+    frames = []
+    while (msg := log.recv_match(type=msg_type)) is not None:
+        frames.append(bytes(msg.get_msgbuf()))
+    return frames
+
+
+def test_spoofed_and_replayed_commands_move_nothing(tmp_path: Path) -> None:
+    """MAVLink 2 signing on every agent–plant link: a spoofer that floods a plant's port with
+    unsigned commands, commands signed with a wrong key, and replays of genuine signed frames
+    changes nothing; the plant refuses and counts them."""
+    from fleet_gcs.engine import with_overrides
+    from protocols import mavlink as pm
+
+    out = tmp_path / "spoof"
+    proc = _start(out, SIM2, "--duration", "12")
+    try:
+        _wait_ticks(out, 2, 60, proc)
+        key_file = out / "mavlink.key"
+        assert (key_file.stat().st_mode & 0o777) == 0o600
+        run = json.loads((out / "run.json").read_text())
+        plant = next(p for p in run["processes"] if p["role"] == "plant" and p["vessel_id"] == 2)
+        port = int(plant["mavlink"].rsplit(":", 1)[1])
+        unsigned = pm.new_link(2, pm.AGENT_COMPONENT)
+        wrong = pm.new_link(2, pm.AGENT_COMPONENT, key=bytes(32))
+        replays = _tlog_frames(out / "vessel-2.tlog", "HIL_ACTUATOR_CONTROLS")
+        assert replays, "no genuine command captured to replay"
+        sent = 0
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            for stamp_tick in range(0, 600):
+                stamp = stamp_tick * 20_000
+                for link in (unsigned, wrong):
+                    data, _ = pm.actuator_controls(link, stamp, np.array([9e7, 9e10]), lockstep=True)
+                    s.sendto(data, ("127.0.0.1", port))
+                    sent += 1
+                s.sendto(replays[stamp_tick % len(replays)], ("127.0.0.1", port))
+                sent += 1
+                if stamp_tick % 50 == 0:
+                    time.sleep(0.01)
+        rc = proc.wait(timeout=240)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert rc == 0
+    summary = json.loads((out / "summary.json").read_text())
+    rep = next(p["report"] for p in summary["processes"] if p["role"] == "plant" and p["vessel_id"] == 2)
+    sig = rep["signing"]
+    assert sig["badsig"] >= 600 + 1  # wrong key and replays (old timestamps)
+    assert rep["counters"]["malformed"] >= sent - 50  # every spoofed frame was refused and counted
+    ref, _ = simulate(with_overrides(load_scenario(SIM2), duration_s=12.0))
+    with np.load(out / "trajectory.npz") as got:
+        d = np.hypot(*(got["state"][:, :, :2] - ref["state"][:, :, :2]).transpose(2, 0, 1))
+    assert float(d.max()) < 0.05, "a spoofed command moved a vessel"

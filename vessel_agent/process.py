@@ -93,6 +93,7 @@ class Agent:
         duration_s: float,
         wait_bound_s: float = 5.0,
         start_timeout_s: float = 60.0,
+        key: bytes | None = None,
     ) -> None:
         self.base_cfg = cfg
         self.cfg = cfg
@@ -106,7 +107,8 @@ class Agent:
         self.start_timeout_s = start_timeout_s
         self.counters = AgentCounters()
         self.view = SwarmView()
-        self.mav = pm.new_link(vessel_id, pm.AGENT_COMPONENT)
+        self.key = key
+        self.mav = pm.new_link(vessel_id, pm.AGENT_COMPONENT, key=key)
         self.filt = FilterState.initial(1)
         self.plant_addr: tuple[str, int] | None = None
         self.stop_flag = threading.Event()
@@ -116,6 +118,7 @@ class Agent:
         self.last_state: np.ndarray | None = None
         self.last_state_wall: float | None = None
         self.last_cmd: bytes | None = None
+        self.last_tau: np.ndarray | None = None
         self.mode = "starting"
         self._decl: list[Any] = []
 
@@ -322,7 +325,9 @@ class Agent:
         dt_us = self.cfg.dt * 1e6
         tick = round(rep.time_usec / dt_us)
         if tick == self.last_tick and self.last_cmd is not None:
-            self._send(self.last_cmd)  # the plant re-sent: same answer, never recomputed
+            # The plant re-sent: the same command, never recomputed; encoded afresh so that its
+            # signature timestamp is new (a signed frame sent twice would be refused as a replay).
+            self._send(pm.actuator_controls(self.mav, rep.time_usec, self.last_tau, lockstep=self.lockstep)[0])
             self.counters.commands_resent += 1
             return False
         if tick < self.last_tick:
@@ -343,7 +348,7 @@ class Agent:
         data, clipped = pm.actuator_controls(self.mav, rep.time_usec, tau[0], lockstep=self.lockstep)
         self.counters.clipped_commands += int(clipped)
         self._send(data)
-        self.last_cmd, self.last_tick = data, tick
+        self.last_cmd, self.last_tick, self.last_tau = data, tick, tau[0]
         self.counters.ticks += 1
         self.tick_walls.append(time.monotonic())
         self.telemetry_pub.put(
@@ -445,6 +450,7 @@ class Agent:
             "cpu_s": _cpu_seconds(),
             "max_rss_kib": _max_rss_kib(),
             "counters": dataclasses.asdict(self.counters),
+            "signing": pm.signing_counters(self.mav) if self.key is not None else None,
         }
 
     def close(self) -> None:
@@ -489,6 +495,7 @@ def serve(
     wait_bound_s: float,
     start_timeout_s: float,
     port_file: str | None,
+    key_file: str | None = None,
 ) -> dict[str, Any]:
     from fleet_gcs.engine import law_config  # the scenario format is the supervisor's
     from fleet_gcs.scenario import load_scenario
@@ -502,6 +509,7 @@ def serve(
     duration = scn.duration_s if duration_s is None else duration_s
     if not (math.isfinite(duration) and duration >= 0):
         raise ValueError(f"duration must be >= 0 (0: no fixed end), got {duration}")
+    key = pm.read_key_file(key_file) if key_file else None
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sock.bind(parse_endpoint(bind))
     try:
@@ -509,7 +517,7 @@ def serve(
         with zenoh.open(conf) as session:
             agent = Agent(
                 cfg=cfg, vessel_id=vessel_id, fleet=fleet, session=session, sock=sock, lockstep=lockstep,
-                duration_s=duration, wait_bound_s=wait_bound_s, start_timeout_s=start_timeout_s,
+                duration_s=duration, wait_bound_s=wait_bound_s, start_timeout_s=start_timeout_s, key=key,
             )  # fmt: skip
             signal.signal(signal.SIGTERM, lambda *_: agent.stop_flag.set())
             signal.signal(signal.SIGINT, lambda *_: agent.stop_flag.set())
