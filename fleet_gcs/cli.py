@@ -204,6 +204,7 @@ def _client_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--fleet", default=None, help="fleet name (default: from --run, else 'default')")
     p.add_argument("--connect", action="append", default=None, help="Zenoh endpoint of the fleet (repeatable)")
     p.add_argument("--zenoh-config", default=None, help="Zenoh JSON5 configuration file")
+    p.add_argument("--fleet-key-file", default=None, help="the fleet's key (default: DIR/fleet.key of --run)")
     p.add_argument("--timeout", type=float, default=15.0, help="how long to wait for the ground station's answer [s]")
     p.add_argument("--json", action="store_true", help="print the reply as JSON")
 

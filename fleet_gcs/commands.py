@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import sys
 import time
 import tomllib
@@ -53,6 +54,12 @@ def parse_command(data: bytes) -> dict[str, Any]:
         raise CommandError(f"unknown command {name!r} (known: {', '.join(COMMANDS)})")
     try:
         out: dict[str, Any] = {"cmd": name}
+        nonce, issued = doc.get("nonce"), doc.get("issued_at")
+        if not isinstance(nonce, str) or not 8 <= len(nonce) <= 64:
+            raise CommandInputError("a command needs a nonce (8–64 characters)")
+        if isinstance(issued, bool) or not isinstance(issued, (int, float)) or not math.isfinite(issued) or issued <= 0:
+            raise CommandInputError(f"issued_at must be a Unix time, got {issued!r}")
+        out["nonce"], out["issued_at"] = nonce, float(issued)
         if name == "goto":
             out["x"], out["y"] = _num(doc.get("x"), "x"), _num(doc.get("y"), "y")
             if doc.get("sigma") is not None:
@@ -84,7 +91,9 @@ def parse_command(data: bytes) -> dict[str, Any]:
 
 
 def command_payload(cmd: str, **fields: Any) -> bytes:
-    return json.dumps({"version": payloads.VERSION, "cmd": cmd, **fields}, allow_nan=False).encode()
+    """A command, with a fresh nonce and issue time (the supervisor accepts each once)."""
+    doc = {"version": payloads.VERSION, "cmd": cmd, "nonce": os.urandom(12).hex(), "issued_at": time.time(), **fields}
+    return json.dumps(doc, allow_nan=False).encode()
 
 
 def _load_toml(path: str) -> dict[str, Any]:
@@ -143,6 +152,19 @@ def circle_obstacle(oid: str, x: float, y: float, R_o: float, r_o: float, radius
         raise CommandInputError(str(exc)) from None
 
 
+def fleet_key(run_dir: str | None, key_file: str | None) -> bytes | None:
+    """The fleet key: --fleet-key-file, else DIR/fleet.key of --run (None: an open fleet)."""
+    from protocols.mavlink import read_key_file
+
+    path = key_file or (str(Path(run_dir) / "fleet.key") if run_dir and (Path(run_dir) / "fleet.key").exists() else None)
+    if path is None:
+        return None
+    try:
+        return read_key_file(path)
+    except (OSError, ValueError) as exc:
+        raise CommandInputError(str(exc)) from None
+
+
 def resolve_fleet(*, run_dir: str | None, fleet: str | None, connect: list[str] | None, zenoh_config: str | None) -> tuple[str, list[str] | None, str | None]:
     """(fleet, connect endpoints, config file) from --run DIR (run.json) or the explicit options."""
     if run_dir:
@@ -162,7 +184,9 @@ def resolve_fleet(*, run_dir: str | None, fleet: str | None, connect: list[str] 
     return fleet, connect, zenoh_config
 
 
-def send(fleet: str, connect: list[str] | None, zenoh_config: str | None, payload: bytes, timeout: float) -> dict[str, Any] | None:
+def send(
+    fleet: str, connect: list[str] | None, zenoh_config: str | None, payload: bytes, timeout: float, key: bytes | None = None
+) -> dict[str, Any] | None:
     """Send one command to the supervisor and return its reply (None: no supervisor answered)."""
     import zenoh
 
@@ -175,10 +199,12 @@ def send(fleet: str, connect: list[str] | None, zenoh_config: str | None, payloa
         deadline = time.monotonic() + min(timeout, 5.0)
         while not (list(session.info.peers_zid()) or list(session.info.routers_zid())) and time.monotonic() < deadline:
             time.sleep(0.02)
-        for reply in session.get(zenoh_keys.gcs_command(fleet), payload=payload, timeout=timeout):
+        for reply in session.get(zenoh_keys.gcs_command(fleet), payload=payloads.seal(key, payload), timeout=timeout):
             if reply.ok is not None:
                 try:
-                    return json.loads(reply.ok.payload.to_bytes())
+                    return json.loads(payloads.unseal(key, reply.ok.payload.to_bytes()))
+                except payloads.PayloadError:
+                    continue  # not our ground station's answer
                 except json.JSONDecodeError:
                     return {"ok": False, "error": "the supervisor's reply is not JSON"}
     return None
@@ -226,11 +252,12 @@ def print_reply(reply: dict[str, Any], *, as_json: bool) -> None:
 def run_client(args: Any, payload_fn: Any) -> int:
     try:
         fleet, connect, zconf = resolve_fleet(run_dir=args.run, fleet=args.fleet, connect=args.connect, zenoh_config=args.zenoh_config)
+        key = fleet_key(args.run, args.fleet_key_file)
         payload = payload_fn()
     except (CommandInputError, zenoh_keys.KeyError_) as exc:
         print(f"fleet-gcs: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    reply = send(fleet, connect, zconf, payload, args.timeout)
+    reply = send(fleet, connect, zconf, payload, args.timeout, key)
     if reply is None:
         print(f"fleet-gcs: error: no ground station of fleet {fleet!r} answered within {args.timeout:g} s", file=sys.stderr)
         return EXIT_NO_FLEET

@@ -36,6 +36,13 @@ def record(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     collector = Collector(scn.vessel_ids, 10**9, scn.timing.control_period_s)
     collector.history.append((0, scn.orders))
+    from .commands import fleet_key
+
+    try:
+        collector.key = fleet_key(args.run, args.fleet_key_file)
+    except CommandInputError as exc:
+        print(f"fleet-gcs: error: {exc}", file=sys.stderr)
+        return 2
     tele = RerunTelemetry(scn, Path(args.out), engine="recorder", seed=scn.seed)
     conf = session_config(listen=[], connect=connect, config_file=zconf) if not zconf else session_config(connect=connect, config_file=zconf)
     start = time.monotonic()

@@ -48,6 +48,7 @@ STARTUP_TIMEOUT_S = 60.0
 STALL_TIMEOUT_S = 30.0  # no telemetry at all for this long (wall) ends the run as stalled
 KILL_GRACE_S = 5.0
 REALTIME_START_DELAY_S = 1.5
+COMMAND_MAX_AGE_S = 30.0
 ACK_TIMEOUT_S = 3.0  # how long an order waits for every vessel's acknowledgement
 STATUS_TIMEOUT_S = 2.0
 
@@ -82,10 +83,11 @@ class Collector:
     first_rx: float | None = None
     max_tick: int = -1
     history: list[tuple[int, Orders]] = field(default_factory=list)  # (from tick, orders)
+    key: bytes | None = None  # the fleet key: telemetry not sealed with it is dropped
 
     def on_telemetry(self, sample: zenoh.Sample) -> None:
         try:
-            msg = payloads.decode_telemetry(sample.payload.to_bytes())
+            msg = payloads.decode_telemetry(payloads.unseal(self.key, sample.payload.to_bytes()))
             if zenoh_keys.vessel_id_of(str(sample.key_expr)) != msg.vessel_id or msg.vessel_id not in self.ids:
                 raise payloads.PayloadError("telemetry from a vessel that is not in this fleet's key")
         except (payloads.PayloadError, zenoh_keys.KeyError_):
@@ -234,13 +236,16 @@ class FleetRun:
         self.stop = threading.Event()
         self.interrupted = False
         self.down_requested = False
+        self.commands_refused = 0
         self.session: zenoh.Session | None = None
         self.collector = Collector(scn.vessel_ids, scn.ticks, scn.timing.control_period_s)
         self.collector.history.append((0, scn.orders))
         self.orders_msg = _orders_msg(scn, 1)
         self.before_hold: payloads.OrdersMsg | None = None
         self.command_lock = threading.Lock()
-        self.orders_bytes = payloads.encode_orders(_orders_msg(scn, 1))
+        self.fleet_key: bytes | None = None
+        self.orders_bytes = b""
+        self.seen_nonces: dict[str, float] = {}
         self.scenario_file = out_dir / "scenario.toml"
 
     # ------------------------------------------------------------------ processes
@@ -271,12 +276,13 @@ class FleetRun:
         if not key_file.exists():
             pm.create_key_file(str(key_file))
         kargs = ["--key-file", str(key_file)]
+        akargs = [*kargs, "--fleet-key-file", str(self.out / "fleet.key")]
         agents = []
         for vid in self.scn.vessel_ids:
             pf = ports / f"agent-{vid}"
             agents.append((vid, pf, self._spawn("agent", vid, [
                 py, "-m", "vessel_agent", str(self.scenario_file), "--id", str(vid), "--fleet", self.fleet,
-                "--port-file", str(pf), "--duration", dur, mode, "--wait-bound", repr(self.wait_bound_s), *zargs, *kargs,
+                "--port-file", str(pf), "--duration", dur, mode, "--wait-bound", repr(self.wait_bound_s), *zargs, *akargs,
             ])))  # fmt: skip
         deadline = time.monotonic() + STARTUP_TIMEOUT_S
         for vid, pf, child in agents:
@@ -356,6 +362,13 @@ class FleetRun:
 
     def _on_command(self, query: zenoh.Query) -> None:
         payload = query.payload.to_bytes() if query.payload is not None else b""
+        try:
+            payload = payloads.unseal(self.fleet_key, payload)
+        except payloads.PayloadError as exc:
+            # Not from a holder of the fleet key: refused, nothing changes.
+            query.reply(zenoh_keys.gcs_command(self.fleet), payloads.seal(self.fleet_key, json.dumps({"ok": False, "error": str(exc)}).encode()))
+            self.commands_refused += 1
+            return
         # Orders wait for acknowledgements: do it off the Zenoh callback thread.
         threading.Thread(target=self._answer_command, args=(query, payload), daemon=True).start()
 
@@ -366,7 +379,7 @@ class FleetRun:
             result = {"ok": False, "error": str(exc)}
         except Exception as exc:  # noqa: BLE001 - a bad command must never take the supervisor down
             result = {"ok": False, "error": f"internal error: {exc!r}"}
-        query.reply(zenoh_keys.gcs_command(self.fleet), json.dumps(result).encode())
+        query.reply(zenoh_keys.gcs_command(self.fleet), payloads.seal(self.fleet_key, json.dumps(result).encode()))
 
     def _live_vessels(self) -> list[int]:
         with self.collector.lock:
@@ -391,6 +404,7 @@ class FleetRun:
 
         cmd = parse_command(payload)
         name = cmd["cmd"]
+        self._check_fresh(cmd)
         if name == "down":
             self.down_requested = True
             self.stop.set()
@@ -434,9 +448,24 @@ class FleetRun:
             new = payloads.OrdersMsg(cur.seq + 1, cur.vessels, orders, obstacles, cur.start_at)
             return self._send_orders(name, new, tick)
 
+    def _check_fresh(self, cmd: dict[str, Any]) -> None:
+        """A sealed command is accepted once, and only within COMMAND_MAX_AGE_S of being issued:
+        a captured genuine command replayed later is refused."""
+        now = time.time()
+        for nonce, seen in list(self.seen_nonces.items()):
+            if now - seen > 2 * COMMAND_MAX_AGE_S:
+                del self.seen_nonces[nonce]
+        if abs(now - cmd["issued_at"]) > COMMAND_MAX_AGE_S:
+            self.commands_refused += 1
+            raise CommandError(f"command issued {now - cmd['issued_at']:.0f} s ago: too old (a replay?)")
+        if cmd["nonce"] in self.seen_nonces:
+            self.commands_refused += 1
+            raise CommandError("command already carried out once (a replay)")
+        self.seen_nonces[cmd["nonce"]] = now
+
     def _send_orders(self, name: str, msg: payloads.OrdersMsg, tick: int) -> dict[str, Any]:
         """Latch the new orders, send them to every vessel's queryable, collect the answers."""
-        data = payloads.encode_orders(msg)
+        data = payloads.seal(self.fleet_key, payloads.encode_orders(msg))
         self.orders_msg, self.orders_bytes = msg, data
         with self.collector.lock:
             self.collector.history.append((tick, msg.orders))
@@ -451,9 +480,9 @@ class FleetRun:
             if reply.ok is None:
                 continue
             try:
-                ans = json.loads(reply.ok.payload.to_bytes())
+                ans = json.loads(payloads.unseal(self.fleet_key, reply.ok.payload.to_bytes()))
                 vid = int(ans["vessel_id"])
-            except (ValueError, KeyError, TypeError):
+            except (ValueError, KeyError, TypeError):  # PayloadError is a ValueError: a forged ack
                 continue
             if ans.get("ok") and ans.get("seq") == msg.seq:
                 acked.append(vid)
@@ -481,7 +510,7 @@ class FleetRun:
             if reply.ok is None:
                 continue
             try:
-                doc = json.loads(reply.ok.payload.to_bytes())
+                doc = json.loads(payloads.unseal(self.fleet_key, reply.ok.payload.to_bytes()))
                 rows[int(doc["vessel_id"])] = doc
             except (ValueError, KeyError, TypeError):
                 continue
@@ -515,6 +544,12 @@ class FleetRun:
 
     def run(self) -> tuple[dict[str, Any], int]:
         (self.out / "logs").mkdir(parents=True, exist_ok=True)
+        # The fleet key seals every Zenoh payload (orders, states, telemetry, commands): a peer
+        # without it can neither command nor impersonate a vessel. 0600, in the run folder.
+        fleet_key_file = self.out / "fleet.key"
+        self.fleet_key = pm.read_key_file(str(fleet_key_file)) if fleet_key_file.exists() else pm.create_key_file(str(fleet_key_file))
+        self.collector.key = self.fleet_key
+        self.orders_bytes = payloads.seal(self.fleet_key, payloads.encode_orders(self.orders_msg))
         from .telemetry import RerunTelemetry
 
         self.telemetry = RerunTelemetry(
@@ -549,7 +584,7 @@ class FleetRun:
                 if not self.lockstep:
                     # One start instant for the whole fleet, a moment after every process is up.
                     self.orders_msg = dataclasses.replace(_orders_msg(self.scn, 2), start_at=time.time() + REALTIME_START_DELAY_S)
-                    self.orders_bytes = payloads.encode_orders(self.orders_msg)
+                    self.orders_bytes = payloads.seal(self.fleet_key, payloads.encode_orders(self.orders_msg))
                 self.orders_pub = orders_pub
                 orders_pub.put(self.orders_bytes)
                 outcome = self._monitor()
@@ -604,6 +639,7 @@ class FleetRun:
             "supervisor_pid": os.getpid(),
             "processes": processes,
             "telemetry": {"received": self.collector.received, "malformed": self.collector.malformed},
+            "commands_refused": self.commands_refused,
             "vessels_left_fleet": lost,
             "stale_states_used": int(traj["stale"].sum()),
         }

@@ -14,6 +14,8 @@ JSON (rare): ORDERS ``{"version": 1, "type": "orders", "seq", "vessels", "orders
 
 from __future__ import annotations
 
+import hashlib
+import hmac
 import json
 import math
 import struct
@@ -277,3 +279,28 @@ def decode_obstacle(ob: Any, where: str = "obstacle") -> Obstacle:
     except ObstacleError as exc:
         raise PayloadError(f"{where}: {exc}") from None
     raise PayloadError(f"{where}.kind must be 'circle' or 'polygon', got {ob.get('kind')!r}")
+
+
+# ------------------------------------------------------------------------------------ fleet key
+
+TAG_BYTES = 16  # HMAC-SHA256 truncated to 128 bits
+
+
+def seal(key: bytes | None, data: bytes) -> bytes:
+    """Append the fleet key's HMAC-SHA256 tag (nothing without a key: an open fleet)."""
+    if key is None:
+        return data
+    return data + hmac.new(key, data, hashlib.sha256).digest()[:TAG_BYTES]
+
+
+def unseal(key: bytes | None, data: bytes) -> bytes:
+    """Check and strip the tag; raises PayloadError if the payload was not sealed with ``key``."""
+    if key is None:
+        return bytes(data)
+    data = bytes(data)
+    if len(data) < TAG_BYTES:
+        raise PayloadError("payload has no fleet signature")
+    body, tag = data[:-TAG_BYTES], data[-TAG_BYTES:]
+    if not hmac.compare_digest(hmac.new(key, body, hashlib.sha256).digest()[:TAG_BYTES], tag):
+        raise PayloadError("bad fleet signature (not from this fleet's key)")
+    return body

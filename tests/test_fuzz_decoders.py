@@ -164,7 +164,7 @@ def test_ground_station_commands_never_crash(path: list[int], value: object) -> 
     from fleet_gcs.commands import parse_command
     from fleet_gcs.up import CommandError
 
-    base = {"version": 1, "cmd": "goto", "x": 1.0, "y": 2.0, "sigma": 7.0}
+    base = {"version": 1, "cmd": "goto", "x": 1.0, "y": 2.0, "sigma": 7.0, "nonce": "0123456789ab", "issued_at": 1.8e9}
     doc = _replace_somewhere(base, path, value)
     try:
         data = json.dumps(doc).encode()

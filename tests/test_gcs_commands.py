@@ -162,3 +162,67 @@ def test_record_attaches_to_a_running_fleet(live_fleet, tmp_path: Path) -> None:
     rows = sum(int(line.split(" with ")[1].split()[0]) for line in printed.splitlines()
                if line.startswith("Chunk(") and line.rstrip().split(" - ")[1] == "/map/vessel/1")  # fmt: skip
     assert rows >= 100  # 3 s at 50 Hz, less the start-up of the recorder's session
+
+
+def test_a_rogue_peer_cannot_move_the_fleet(live_fleet) -> None:
+    """Every Zenoh payload is sealed with the fleet key (DIR/fleet.key, 0600): a rogue peer on the
+    same network publishes forged orders and states, queries the vessels with orders of its own,
+    and replays a captured genuine order and a captured genuine command; the fleet obeys only the
+    ground station."""
+    import zenoh
+
+    from fleet_gcs.commands import command_payload
+    from protocols import payloads as P
+    from protocols import zenoh_keys as K
+    from protocols.zenoh_config import session_config
+    from vessel_agent.orders import Orders
+
+    out, _ = live_fleet
+    assert ((out / "fleet.key").stat().st_mode & 0o777) == 0o600
+    run = json.loads((out / "run.json").read_text())
+    fleet = run["fleet"]
+    captured_orders: list[bytes] = []
+    captured_commands: list[bytes] = []
+    rogue_orders = P.encode_orders(P.OrdersMsg(10_000, (1, 2, 3, 4, 5, 6), Orders("waypoints", (0.0,), ((900.0, 900.0),), (0.0,), (7.0,)), ()))
+    with zenoh.open(session_config(connect=run["zenoh"]["endpoints"])) as rogue:
+        sub = rogue.declare_subscriber(K.orders(fleet), lambda s: captured_orders.append(s.payload.to_bytes()))
+        # A rogue queryable on the ground station's command key sees the operator's next command.
+        spy = rogue.declare_queryable(K.gcs_command(fleet), lambda q: captured_commands.append(q.payload.to_bytes()))
+        time.sleep(1.0)
+        rc, text, _ = gcs("goto", "75", "90", "--run", str(out))
+        assert rc == 0, text
+        seq = status(out)["orders_seq"]
+        assert captured_orders and captured_commands
+        # 1. forged orders, unsealed and sealed with a wrong key, published and queried
+        for data in (rogue_orders, P.seal(bytes(32), rogue_orders)):
+            rogue.put(K.orders(fleet), data)
+            replies = list(rogue.get(K.vessel_orders(fleet), payload=data, timeout=2.0))
+            assert all(r.ok is None or b'"ok": true' not in r.ok.payload.to_bytes() for r in replies)
+        # 2. a forged state for vessel 3, far away
+        rogue.put(K.state(fleet, 3), P.encode_state(3, 10**6, 0, np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.0])))
+        # 3. replays of the captured genuine order and command
+        rogue.put(K.orders(fleet), captured_orders[-1])
+        spy.undeclare()
+        for reply in rogue.get(K.gcs_command(fleet), payload=captured_commands[-1], timeout=5.0):
+            if reply.ok is not None:
+                assert b"replay" in P.unseal(_key(out), reply.ok.payload.to_bytes())
+        # 4. a command without the key
+        for reply in rogue.get(K.gcs_command(fleet), payload=command_payload("goto", x=900.0, y=900.0), timeout=5.0):
+            if reply.ok is not None:
+                assert b"signature" in P.unseal(_key(out), reply.ok.payload.to_bytes())
+        sub.undeclare()
+    st = status(out)
+    assert st["orders_seq"] == seq  # nothing the rogue sent became an order
+    assert all(v["orders_seq"] == seq for v in st["vessels"])
+
+    def arrived():
+        c, _, _ = swarm(status(out))
+        return np.hypot(*(c - [75.0, 90.0])) < 2.0, c.tolist()
+
+    wait_until(arrived, 60, "the swarm obeying the genuine goto")
+
+
+def _key(out: Path) -> bytes:
+    from protocols.mavlink import read_key_file
+
+    return read_key_file(str(out / "fleet.key"))

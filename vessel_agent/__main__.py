@@ -29,6 +29,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--start-timeout", type=float, default=60.0, help="longest wait for orders and roster at start [s]")
     ap.add_argument("--port-file", default=None, help="write the bound UDP port to this file")
     ap.add_argument("--key-file", default=None, help="MAVLink 2 signing key (hex, mode 0600) shared with the plant")
+    ap.add_argument("--fleet-key-file", default=None, help="the fleet's key (hex, mode 0600): Zenoh payloads are sealed with it")
     return ap
 
 
@@ -49,7 +50,7 @@ def main(argv: list[str] | None = None) -> int:
             scenario_path=args.scenario, vessel_id=args.id, fleet=args.fleet, bind=args.bind, connect=args.connect,
             zenoh_config=args.zenoh_config, lockstep=args.lockstep, duration_s=args.duration,
             wait_bound_s=args.wait_bound, start_timeout_s=args.start_timeout, port_file=args.port_file,
-            key_file=args.key_file,
+            key_file=args.key_file, fleet_key_file=args.fleet_key_file,
         )  # fmt: skip
     except (ScenarioError, KeyError_, ValueError, DuplicateVessel) as exc:
         print(f"vessel-agent: error: {exc}", file=sys.stderr)

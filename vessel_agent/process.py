@@ -94,6 +94,7 @@ class Agent:
         wait_bound_s: float = 5.0,
         start_timeout_s: float = 60.0,
         key: bytes | None = None,
+        fleet_key: bytes | None = None,
     ) -> None:
         self.base_cfg = cfg
         self.cfg = cfg
@@ -108,6 +109,7 @@ class Agent:
         self.counters = AgentCounters()
         self.view = SwarmView()
         self.key = key
+        self.fleet_key = fleet_key  # Zenoh payloads are sealed with it: a rogue peer cannot inject
         self.mav = pm.new_link(vessel_id, pm.AGENT_COMPONENT, key=key)
         self.filt = FilterState.initial(1)
         self.plant_addr: tuple[str, int] | None = None
@@ -126,7 +128,7 @@ class Agent:
 
     def _on_state(self, sample: zenoh.Sample) -> None:
         try:
-            msg = payloads.decode_state(sample.payload.to_bytes())
+            msg = payloads.decode_state(payloads.unseal(self.fleet_key, sample.payload.to_bytes()))
             if zenoh_keys.vessel_id_of(str(sample.key_expr)) != msg.vessel_id:
                 raise payloads.PayloadError("vessel id in payload does not match its key")
         except (payloads.PayloadError, zenoh_keys.KeyError_) as exc:
@@ -151,7 +153,7 @@ class Agent:
     def _apply_orders(self, data: bytes, *, origin: str) -> tuple[bool, int | None, str]:
         """Validate and apply orders; (in force, seq in force, reason). Never raises."""
         try:
-            msg = payloads.decode_orders(data)
+            msg = payloads.decode_orders(payloads.unseal(self.fleet_key, data))
         except payloads.PayloadError as exc:
             self.counters.orders_rejected += 1
             log.warning("rejected orders from %s: %s (the last good orders stay in force)", origin, exc)
@@ -175,7 +177,7 @@ class Agent:
         payload = query.payload.to_bytes() if query.payload is not None else b""
         ok, seq, reason = self._apply_orders(payload, origin="order query")
         doc = {"version": payloads.VERSION, "vessel_id": self.vessel_id, "ok": ok, "seq": seq, "reason": reason}
-        query.reply(zenoh_keys.vessel_orders(self.fleet, self.vessel_id), json.dumps(doc).encode())
+        query.reply(zenoh_keys.vessel_orders(self.fleet, self.vessel_id), payloads.seal(self.fleet_key, json.dumps(doc).encode()))
 
     def _on_liveliness(self, sample: zenoh.Sample) -> None:
         try:
@@ -211,7 +213,7 @@ class Agent:
             "roster": live,
             "counters": dataclasses.asdict(self.counters),
         }
-        query.reply(zenoh_keys.status(self.fleet, self.vessel_id), json.dumps(doc).encode())
+        query.reply(zenoh_keys.status(self.fleet, self.vessel_id), payloads.seal(self.fleet_key, json.dumps(doc).encode()))
 
     def declare(self) -> None:
         """Subscriptions, queryable, duplicate check and the liveliness token."""
@@ -334,7 +336,7 @@ class Agent:
             log.warning("plant state for tick %d after tick %d: ignored", tick, self.last_tick)
             return False
         self.last_state, self.last_state_wall = rep.state, time.monotonic()
-        self.state_pub.put(payloads.encode_state(self.vessel_id, tick, rep.time_usec, rep.state))
+        self.state_pub.put(payloads.seal(self.fleet_key, payloads.encode_state(self.vessel_id, tick, rep.time_usec, rep.state)))
         self.counters.zenoh_sent += 1
         states, own_idx, roster, stale = self._roster_states(tick, rep.state)
         self.counters.stale_states += stale
@@ -351,7 +353,7 @@ class Agent:
         self.last_cmd, self.last_tick, self.last_tau = data, tick, tau[0]
         self.counters.ticks += 1
         self.tick_walls.append(time.monotonic())
-        self.telemetry_pub.put(
+        self.telemetry_pub.put(payloads.seal(self.fleet_key,
             payloads.encode_telemetry(
                 payloads.TelemetryMsg(
                     vessel_id=self.vessel_id, tick=tick, time_usec=rep.time_usec, state=rep.state, tau=tau[0],
@@ -361,7 +363,7 @@ class Agent:
                     pair_clamps=int(internals.pair_clamps[0]), obstacle_clamps=int(internals.obstacle_clamps[0]),
                     roster=roster, stale=stale,
                 )
-            )
+            ))
         )  # fmt: skip
         self.counters.zenoh_sent += 1
         return tick >= self.ticks_total
@@ -496,6 +498,7 @@ def serve(
     start_timeout_s: float,
     port_file: str | None,
     key_file: str | None = None,
+    fleet_key_file: str | None = None,
 ) -> dict[str, Any]:
     from fleet_gcs.engine import law_config  # the scenario format is the supervisor's
     from fleet_gcs.scenario import load_scenario
@@ -510,6 +513,7 @@ def serve(
     if not (math.isfinite(duration) and duration >= 0):
         raise ValueError(f"duration must be >= 0 (0: no fixed end), got {duration}")
     key = pm.read_key_file(key_file) if key_file else None
+    fleet_key = pm.read_key_file(fleet_key_file) if fleet_key_file else None
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sock.bind(parse_endpoint(bind))
     try:
@@ -517,7 +521,7 @@ def serve(
         with zenoh.open(conf) as session:
             agent = Agent(
                 cfg=cfg, vessel_id=vessel_id, fleet=fleet, session=session, sock=sock, lockstep=lockstep,
-                duration_s=duration, wait_bound_s=wait_bound_s, start_timeout_s=start_timeout_s, key=key,
+                duration_s=duration, wait_bound_s=wait_bound_s, start_timeout_s=start_timeout_s, key=key, fleet_key=fleet_key,
             )  # fmt: skip
             signal.signal(signal.SIGTERM, lambda *_: agent.stop_flag.set())
             signal.signal(signal.SIGINT, lambda *_: agent.stop_flag.set())
