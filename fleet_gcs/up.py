@@ -296,6 +296,32 @@ class FleetRun:
             ])  # fmt: skip
             plant.endpoint = f"udp:127.0.0.1:{_wait_file(pf_plant, plant.proc, deadline)}"
 
+    def _backfill_from_tlogs(self, traj: dict[str, np.ndarray]) -> int:
+        """Ticks whose telemetry never arrived (the ground station was paused or overloaded) get
+        their state from the plant's .tlog, which records every ODOMETRY it sent."""
+        from pymavlink import mavutil
+
+        filled = 0
+        dt_us = self.scn.timing.control_period_s * 1e6
+        for i, vid in enumerate(self.scn.vessel_ids):
+            missing = ~traj["present"][:, i]
+            path = self.out / f"vessel-{vid}.tlog"
+            if not missing.any() or not path.exists():
+                continue
+            log = mavutil.mavlink_connection(str(path))
+            while (msg := log.recv_match(type="ODOMETRY")) is not None:
+                try:
+                    rep = pm.decode_odometry(msg)
+                except pm.MavlinkPayloadError:
+                    continue
+                k = round(rep.time_usec / dt_us)
+                if 0 <= k < len(missing) and missing[k]:
+                    traj["state"][k, i] = rep.state
+                    traj["present"][k, i] = True
+                    missing[k] = False
+                    filled += 1
+        return filled
+
     def _write_run_json(self, endpoints: list[str]) -> None:
         doc = {
             "fleet": self.fleet,
@@ -619,6 +645,7 @@ class FleetRun:
         if self.telemetry is not None:
             self.telemetry.close()
         traj = self.collector.trajectory(self.scn)
+        backfilled = self._backfill_from_tlogs(traj)
         np.savez_compressed(self.out / "trajectory.npz", vessel_ids=np.array(self.scn.vessel_ids), **traj)
         processes = []
         for c in self.children:
@@ -627,9 +654,18 @@ class FleetRun:
                 "role": c.role, "vessel_id": c.vessel_id, "pid": c.proc.pid, "exit_code": c.proc.returncode,
                 "counters": (rep or {}).get("counters"), "report": rep,
             })  # fmt: skip
-        # Lost: left the fleet (or never reported) before its last tick.
-        last_tick = {v: max(self.collector.rows.get(v, {-1: None})) for v in self.scn.vessel_ids}
-        lost = sorted(v for v, k in last_tick.items() if k < self.scn.ticks - (round(2.0 / self.scn.timing.control_period_s) if self.endless else 0))
+        # Lost: its agent did not run to the end (it says so in its report), or, without a report,
+        # its telemetry and tlog stop before the last tick.
+        agent_last = {p["vessel_id"]: (p["report"] or {}).get("last_tick") for p in processes if p["role"] == "agent"}
+        grace_ticks = round(2.0 / self.scn.timing.control_period_s) if self.endless or outcome == "down" else 0
+        present_last = {
+            v: (int(np.nonzero(traj["present"][:, i])[0][-1]) if traj["present"][:, i].any() else -1)
+            for i, v in enumerate(self.scn.vessel_ids)
+        }
+        lost = sorted(
+            v for v in self.scn.vessel_ids
+            if max(agent_last.get(v) if agent_last.get(v) is not None else -1, present_last[v]) < self.scn.ticks - grace_ticks
+        )  # fmt: skip
         agent_reports = [p["report"] for p in processes if p["role"] == "agent" and p["report"]]
         jit = [r["period_jitter"] for r in agent_reports if r.get("period_jitter", {}).get("p50_ms") is not None]
         extra = {
@@ -638,7 +674,8 @@ class FleetRun:
             "outcome": outcome,
             "supervisor_pid": os.getpid(),
             "processes": processes,
-            "telemetry": {"received": self.collector.received, "malformed": self.collector.malformed},
+            "telemetry": {"received": self.collector.received, "malformed": self.collector.malformed,
+                          "states_backfilled_from_tlogs": backfilled},  # fmt: skip
             "commands_refused": self.commands_refused,
             "vessels_left_fleet": lost,
             "stale_states_used": int(traj["stale"].sum()),

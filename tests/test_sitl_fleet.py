@@ -340,3 +340,34 @@ def test_spoofed_and_replayed_commands_move_nothing(tmp_path: Path) -> None:
     with np.load(out / "trajectory.npz") as got:
         d = np.hypot(*(got["state"][:, :, :2] - ref["state"][:, :, :2]).transpose(2, 0, 1))
     assert float(d.max()) < 0.05, "a spoofed command moved a vessel"
+
+
+def test_pausing_the_supervisor_trips_nothing_in_lockstep(tmp_path: Path) -> None:
+    """SIGSTOP the ground station for 6 s of wall time mid-run: the swarm does not depend on it,
+    so no wait bound, failsafe or roster change fires and the run equals the in-process one."""
+    from fleet_gcs.engine import with_overrides
+
+    out = tmp_path / "pause"
+    proc = _start(out, SIM2, "--duration", "20")
+    try:
+        _wait_ticks(out, 1, 150, proc)
+        proc.send_signal(signal.SIGSTOP)
+        time.sleep(6.0)
+        proc.send_signal(signal.SIGCONT)
+        rc = proc.wait(timeout=240)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    summary = json.loads((out / "summary.json").read_text())
+    assert rc == 0 and summary["outcome"] == "complete" and summary["lost_vessels"] == []
+    for p in summary["processes"]:
+        c = p["counters"]
+        if p["role"] == "agent":
+            assert c["wait_timeouts"] == 0 and c["vessels_lost"] == 0 and c["stale_states"] == 0
+        else:
+            assert c["failsafe_events"] == 0 and c["accepted"] == 1000
+    ref, _ = simulate(with_overrides(load_scenario(SIM2), duration_s=20.0))
+    with np.load(out / "trajectory.npz") as got:
+        present = got["present"]
+        d = np.hypot(*(got["state"][:, :, :2] - ref["state"][:, :, :2]).transpose(2, 0, 1))
+    assert float(np.nanmax(np.where(present, d, np.nan))) < 0.05

@@ -239,8 +239,11 @@ class Agent:
         self._decl.append(s.declare_queryable(zenoh_keys.status(f, self.vessel_id), self._on_status_query))
         self._decl.append(s.declare_queryable(zenoh_keys.vessel_orders(f, self.vessel_id), self._on_orders_query))
         self.state_pub = s.declare_publisher(zenoh_keys.state(f, self.vessel_id), congestion_control=zenoh.CongestionControl.BLOCK)
+        # Telemetry never holds the swarm back: if the ground station stalls (paused, overloaded,
+        # dead) samples are dropped at the congested link instead of blocking the control loop.
+        # Swarm states block (CongestionControl.BLOCK): lockstep needs every one of them.
         self.telemetry_pub = s.declare_publisher(
-            zenoh_keys.telemetry(f, self.vessel_id), congestion_control=zenoh.CongestionControl.BLOCK
+            zenoh_keys.telemetry(f, self.vessel_id), congestion_control=zenoh.CongestionControl.DROP
         )
         self._decl.append(s.liveliness().declare_token(zenoh_keys.alive(f, self.vessel_id)))
 
