@@ -296,9 +296,19 @@ class FleetRun:
             ])  # fmt: skip
             plant.endpoint = f"udp:127.0.0.1:{_wait_file(pf_plant, plant.proc, deadline)}"
 
-    def _backfill_from_tlogs(self, traj: dict[str, np.ndarray]) -> int:
+    def _finished_agents(self) -> set[int]:
+        """Vessels whose agent ran to the end of the run (its own report says so)."""
+        done = set()
+        for c in self.children:
+            rep = _read_report(c.log_path) if c.role == "agent" else None
+            if rep and rep.get("last_tick", -1) >= self.scn.ticks:
+                done.add(c.vessel_id)
+        return done
+
+    def _backfill_from_tlogs(self, traj: dict[str, np.ndarray], vessels: set[int]) -> int:
         """Ticks whose telemetry never arrived (the ground station was paused or overloaded) get
-        their state from the plant's .tlog, which records every ODOMETRY it sent."""
+        their state from the plant's .tlog, which records every ODOMETRY it sent; only for
+        ``vessels`` whose agent ran to the end (a lost vessel's record stops where it was lost)."""
         from pymavlink import mavutil
 
         filled = 0
@@ -306,7 +316,7 @@ class FleetRun:
         for i, vid in enumerate(self.scn.vessel_ids):
             missing = ~traj["present"][:, i]
             path = self.out / f"vessel-{vid}.tlog"
-            if not missing.any() or not path.exists():
+            if vid not in vessels or not missing.any() or not path.exists():
                 continue
             log = mavutil.mavlink_connection(str(path))
             while (msg := log.recv_match(type="ODOMETRY")) is not None:
@@ -362,7 +372,11 @@ class FleetRun:
         last_print = last_flush = 0.0
         t0 = time.monotonic()
         while not self.stop.is_set():
-            if all(c.proc.poll() is not None for c in agents):
+            # Done when every agent has exited, or has left the fleet (an agent whose plant died
+            # holds and leaves the roster; it is stopped with the rest at the end).
+            live = set(self._live_vessels())
+            if all(c.proc.poll() is not None or (c.vessel_id not in live and c.vessel_id in self.collector.left) for c in agents) \
+                    and any(c.proc.poll() is not None for c in agents):
                 return "complete"
             now = time.monotonic()
             with self.collector.lock:
@@ -645,7 +659,9 @@ class FleetRun:
         if self.telemetry is not None:
             self.telemetry.close()
         traj = self.collector.trajectory(self.scn)
-        backfilled = self._backfill_from_tlogs(traj)
+        reported = {v: bool(traj["present"][:, i].any()) and int(np.nonzero(traj["present"][:, i])[0][-1])
+                    for i, v in enumerate(self.scn.vessel_ids)}  # fmt: skip
+        backfilled = self._backfill_from_tlogs(traj, self._finished_agents())
         np.savez_compressed(self.out / "trajectory.npz", vessel_ids=np.array(self.scn.vessel_ids), **traj)
         processes = []
         for c in self.children:
@@ -658,10 +674,7 @@ class FleetRun:
         # its telemetry and tlog stop before the last tick.
         agent_last = {p["vessel_id"]: (p["report"] or {}).get("last_tick") for p in processes if p["role"] == "agent"}
         grace_ticks = round(2.0 / self.scn.timing.control_period_s) if self.endless or outcome == "down" else 0
-        present_last = {
-            v: (int(np.nonzero(traj["present"][:, i])[0][-1]) if traj["present"][:, i].any() else -1)
-            for i, v in enumerate(self.scn.vessel_ids)
-        }
+        present_last = {v: (k if k is not False else -1) for v, k in reported.items()}  # telemetry only
         lost = sorted(
             v for v in self.scn.vessel_ids
             if max(agent_last.get(v) if agent_last.get(v) is not None else -1, present_last[v]) < self.scn.ticks - grace_ticks

@@ -371,3 +371,28 @@ def test_pausing_the_supervisor_trips_nothing_in_lockstep(tmp_path: Path) -> Non
         present = got["present"]
         d = np.hypot(*(got["state"][:, :, :2] - ref["state"][:, :, :2]).transpose(2, 0, 1))
     assert float(np.nanmax(np.where(present, d, np.nan))) < 0.05
+
+
+def test_kill_9_of_one_plant(tmp_path: Path) -> None:
+    """A dead plant: its agent notices within its bound, holds, leaves the roster and reports;
+    the rest of the swarm carries on to the end."""
+    out = tmp_path / "killplant"
+    proc = _start(out, SIM2, "--duration", "20")
+    try:
+        _wait_ticks(out, 4, 150, proc)
+        run = json.loads((out / "run.json").read_text())
+        victim = next(p["pid"] for p in run["processes"] if p["role"] == "plant" and p["vessel_id"] == 4)
+        os.kill(victim, signal.SIGKILL)
+        rc = proc.wait(timeout=240)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    summary = json.loads((out / "summary.json").read_text())
+    assert rc == 3 and summary["outcome"] == "complete"
+    assert [v["id"] for v in summary["lost_vessels"]] == [4]
+    procs = {(p["role"], p["vessel_id"]): p for p in summary["processes"]}
+    agent4 = procs[("agent", 4)]["report"]
+    assert agent4 is not None and agent4["counters"]["plant_lost"] == 1
+    for vid in (1, 2, 3, 5, 6):
+        c = procs[("agent", vid)]["counters"]
+        assert c["ticks"] == 1001 and c["vessels_lost"] == 1 and c["wait_timeouts"] <= 1

@@ -64,6 +64,7 @@ class AgentCounters:
     stale_states: int = 0
     wait_timeouts: int = 0
     vessels_lost: int = 0
+    plant_lost: int = 0
     clipped_commands: int = 0
 
 
@@ -114,6 +115,8 @@ class Agent:
         self.filt = FilterState.initial(1)
         self.plant_addr: tuple[str, int] | None = None
         self.stop_flag = threading.Event()
+        self.token: Any = None
+        self.plant_timeout_s = 3.0  # wall seconds without any plant datagram: the plant is lost
         self.started_wall = time.time()
         self.tick_walls: list[float] = []
         self.last_tick = -1
@@ -245,7 +248,7 @@ class Agent:
         self.telemetry_pub = s.declare_publisher(
             zenoh_keys.telemetry(f, self.vessel_id), congestion_control=zenoh.CongestionControl.DROP
         )
-        self._decl.append(s.liveliness().declare_token(zenoh_keys.alive(f, self.vessel_id)))
+        self.token = s.liveliness().declare_token(zenoh_keys.alive(f, self.vessel_id))
 
     def fetch_orders(self) -> None:
         """Latched orders: ask the supervisor's queryable until it answers (bounded)."""
@@ -380,11 +383,22 @@ class Agent:
         done = False
         if not self.lockstep:
             done = self._start_realtime()
+        last_plant = time.monotonic()
         while not done and not self.stop_flag.is_set():
             got = self._receive_plant(0.2)
             if got is not None:
+                last_plant = time.monotonic()
                 done = self.on_plant_state(got) or done
-        self.mode = "finished"
+            elif self.token is not None and time.monotonic() - last_plant > self.plant_timeout_s:
+                # The plant is gone (a plant re-sends at least every resend period). Hold, leave
+                # the roster so the swarm stops waiting for this vessel, and keep answering status.
+                log.error("no state from the plant for %.1f s: plant lost; leaving the roster and holding", self.plant_timeout_s)
+                self.mode = "plant lost"
+                self.counters.plant_lost += 1
+                self.token.undeclare()
+                self.token = None
+        if self.mode != "plant lost":
+            self.mode = "finished"
         return self.report()
 
     def _start_realtime(self) -> bool:
@@ -459,6 +473,9 @@ class Agent:
         }
 
     def close(self) -> None:
+        if self.token is not None:
+            self.token.undeclare()
+            self.token = None
         for d in reversed(self._decl):
             try:
                 d.undeclare()
