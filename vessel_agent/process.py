@@ -387,8 +387,8 @@ class Agent:
         while not done and not self.stop_flag.is_set():
             got = self._receive_plant(0.2)
             if got is not None:
-                last_plant = time.monotonic()
                 done = self.on_plant_state(got) or done
+                last_plant = time.monotonic()  # silence counts from the end of our own work (a wait for the swarm is not the plant's)
             elif self.token is not None and time.monotonic() - last_plant > self.plant_timeout_s:
                 # The plant is gone (a plant re-sends at least every resend period). Hold, leave
                 # the roster so the swarm stops waiting for this vessel, and keep answering status.
