@@ -167,7 +167,7 @@ def test_record_attaches_to_a_running_fleet(live_fleet, tmp_path: Path) -> None:
 def test_a_rogue_peer_cannot_move_the_fleet(live_fleet) -> None:
     """Every Zenoh payload is sealed with the fleet key (DIR/fleet.key, 0600): a rogue peer on the
     same network publishes forged orders and states, queries the vessels with orders of its own,
-    and replays a captured genuine order and a captured genuine command; the fleet obeys only the
+    and replays a genuine order and a genuine command it captured; the fleet obeys only the
     ground station."""
     import zenoh
 
@@ -182,17 +182,22 @@ def test_a_rogue_peer_cannot_move_the_fleet(live_fleet) -> None:
     run = json.loads((out / "run.json").read_text())
     fleet = run["fleet"]
     captured_orders: list[bytes] = []
-    captured_commands: list[bytes] = []
+    key = _key(out)
     rogue_orders = P.encode_orders(P.OrdersMsg(10_000, (1, 2, 3, 4, 5, 6), Orders("waypoints", (0.0,), ((900.0, 900.0),), (0.0,), (7.0,)), ()))
+    # A genuine command exactly as the operator's CLI sends it (sealed with the fleet key); the
+    # rogue "captures" these bytes and replays them below.
+    genuine = P.seal(key, command_payload("goto", x=75.0, y=90.0))
     with zenoh.open(session_config(connect=run["zenoh"]["endpoints"])) as rogue:
         sub = rogue.declare_subscriber(K.orders(fleet), lambda s: captured_orders.append(s.payload.to_bytes()))
-        # A rogue queryable on the ground station's command key sees the operator's next command.
-        spy = rogue.declare_queryable(K.gcs_command(fleet), lambda q: captured_commands.append(q.payload.to_bytes()))
         time.sleep(1.0)
-        rc, text, _ = gcs("goto", "75", "90", "--run", str(out))
-        assert rc == 0, text
+        answers = [P.unseal(key, r.ok.payload.to_bytes()) for r in rogue.get(K.gcs_command(fleet), payload=genuine, timeout=10.0)
+                   if r.ok is not None]  # fmt: skip
+        assert answers and json.loads(answers[0])["ok"], answers
         seq = status(out)["orders_seq"]
-        assert captured_orders and captured_commands
+        deadline = time.monotonic() + 5
+        while not captured_orders and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert captured_orders
         # 1. forged orders, unsealed and sealed with a wrong key, published and queried
         for data in (rogue_orders, P.seal(bytes(32), rogue_orders)):
             rogue.put(K.orders(fleet), data)
@@ -202,14 +207,14 @@ def test_a_rogue_peer_cannot_move_the_fleet(live_fleet) -> None:
         rogue.put(K.state(fleet, 3), P.encode_state(3, 10**6, 0, np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.0])))
         # 3. replays of the captured genuine order and command
         rogue.put(K.orders(fleet), captured_orders[-1])
-        spy.undeclare()
-        for reply in rogue.get(K.gcs_command(fleet), payload=captured_commands[-1], timeout=5.0):
-            if reply.ok is not None:
-                assert b"replay" in P.unseal(_key(out), reply.ok.payload.to_bytes())
+        replies = [P.unseal(key, r.ok.payload.to_bytes()) for r in rogue.get(K.gcs_command(fleet), payload=genuine, timeout=5.0)
+                   if r.ok is not None]  # fmt: skip
+        assert replies and all(b"replay" in r for r in replies), replies
         # 4. a command without the key
-        for reply in rogue.get(K.gcs_command(fleet), payload=command_payload("goto", x=900.0, y=900.0), timeout=5.0):
-            if reply.ok is not None:
-                assert b"signature" in P.unseal(_key(out), reply.ok.payload.to_bytes())
+        replies = [P.unseal(key, r.ok.payload.to_bytes())
+                   for r in rogue.get(K.gcs_command(fleet), payload=command_payload("goto", x=900.0, y=900.0), timeout=5.0)
+                   if r.ok is not None]  # fmt: skip
+        assert replies and all(b"signature" in r for r in replies), replies
         sub.undeclare()
     st = status(out)
     assert st["orders_seq"] == seq  # nothing the rogue sent became an order
