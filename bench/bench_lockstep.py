@@ -60,7 +60,6 @@ def pieces(scenario: Path) -> dict[str, float]:
     cmd, _ = pm.actuator_controls(b, 0, np.array([1e5, 1e6]), lockstep=True)
     tm = P.TelemetryMsg(1, 1, 1, states[0], np.zeros(2), 0, 0, 0, 0, 0, 0, 0, np.zeros(3), np.zeros(2), np.zeros(2), 0, 0, 6, 0)
     tel = P.encode_telemetry(tm)
-    st = P.encode_state(1, 1, 1, states[0])
     n = len(scn.vessels)
     return {
         "law_one_vessel_us": _per_call_us(lambda: control_step(cfg, states, np.array([0]), x_h, x_h_dot, filt)),
@@ -76,7 +75,6 @@ def pieces(scenario: Path) -> dict[str, float]:
         "payload_telemetry_encode_us": _per_call_us(lambda: P.encode_telemetry(tm)),
         "payload_telemetry_decode_us": _per_call_us(lambda: P.decode_telemetry(tel)),
         "payload_states_decoded_per_agent_tick": float(n - 1),
-        "_unused": float(len(st)),
     }
 
 
@@ -125,7 +123,6 @@ def run(scenario: Path = DEFAULT_SCENARIO, duration_s: float | None = None) -> d
         "cpu_cores_busy_while_stepping": (sum(cpu.values()) / stepping) if stepping else None,
         "pieces_us": pieces(scenario),
     }
-    res["pieces_us"].pop("_unused")
     return res
 
 

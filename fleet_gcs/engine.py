@@ -24,12 +24,6 @@ ProgressFn = Callable[[float, float], None]  # (sim time, wall time)
 TicksFn = Callable[[dict, int, int], None]  # (trajectory so far, first tick, last tick) of a finished chunk
 CHUNK_TICKS = 250  # ticks per telemetry chunk (5 s of sim at 50 Hz)
 
-TRAJECTORY_FIELDS = (
-    "t", "state", "tau", "tau_applied", "target", "target_dot", "e_h", "theta", "speed", "speed_d", "surge_d",
-    "psi_d", "s1", "s2", "grad", "pdot_d", "pair_clamps", "obstacle_clamps", "xi",
-)
-
-
 def law_config(scn: Scenario) -> LawConfig:
     return LawConfig(
         hull=scn.hull,

@@ -176,21 +176,26 @@ def _max_position_difference_short(out: Path) -> float:
         return float(np.hypot(*(got["state"][:, :, :2] - ref["state"][:, :, :2]).transpose(2, 0, 1)).max())
 
 
-@pytest.mark.parametrize("mode", ["--lockstep", "--realtime"])
-def test_kill_9_of_one_agent(tmp_path: Path, mode: str) -> None:
-    out = tmp_path / "kill"
-    duration = "30" if mode == "--lockstep" else "12"
-    proc = _start(out, SIM2, mode, "--duration", duration)
+def _kill_mid_run(out: Path, role: str, vessel: int, *args: str) -> tuple[int, dict]:
+    """Start a fleet, kill -9 one of its processes after ~150 ticks, wait for the end."""
+    proc = _start(out, SIM2, *args)
     try:
-        _wait_ticks(out, 3, 150, proc)
+        _wait_ticks(out, vessel, 150, proc)
         run = json.loads((out / "run.json").read_text())
-        victim = next(p["pid"] for p in run["processes"] if p["role"] == "agent" and p["vessel_id"] == 3)
+        victim = next(p["pid"] for p in run["processes"] if p["role"] == role and p["vessel_id"] == vessel)
         os.kill(victim, signal.SIGKILL)
         rc = proc.wait(timeout=240)
     finally:
         if proc.poll() is None:
             proc.kill()
-    summary = json.loads((out / "summary.json").read_text())
+    return rc, json.loads((out / "summary.json").read_text())
+
+
+@pytest.mark.parametrize("mode", ["--lockstep", "--realtime"])
+def test_kill_9_of_one_agent(tmp_path: Path, mode: str) -> None:
+    out = tmp_path / "kill"
+    duration = "30" if mode == "--lockstep" else "12"
+    rc, summary = _kill_mid_run(out, "agent", 3, mode, "--duration", duration)
     assert rc == 3 and summary["outcome"] == "complete"
     assert [v["id"] for v in summary["lost_vessels"]] == [3]
     assert summary["vessels_left_fleet"] == [3]
@@ -379,18 +384,7 @@ def test_pausing_the_supervisor_trips_nothing_in_lockstep(tmp_path: Path) -> Non
 def test_kill_9_of_one_plant(tmp_path: Path) -> None:
     """A dead plant: its agent notices within its bound, holds, leaves the roster and reports;
     the rest of the swarm carries on to the end."""
-    out = tmp_path / "killplant"
-    proc = _start(out, SIM2, "--duration", "20")
-    try:
-        _wait_ticks(out, 4, 150, proc)
-        run = json.loads((out / "run.json").read_text())
-        victim = next(p["pid"] for p in run["processes"] if p["role"] == "plant" and p["vessel_id"] == 4)
-        os.kill(victim, signal.SIGKILL)
-        rc = proc.wait(timeout=240)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-    summary = json.loads((out / "summary.json").read_text())
+    rc, summary = _kill_mid_run(tmp_path / "killplant", "plant", 4, "--duration", "20")
     assert rc == 3 and summary["outcome"] == "complete"
     assert [v["id"] for v in summary["lost_vessels"]] == [4]
     procs = {(p["role"], p["vessel_id"]): p for p in summary["processes"]}
