@@ -154,8 +154,8 @@ def _cmd_up(args: argparse.Namespace) -> int:
         check_fleet(args.fleet)
         if args.zenoh_config and not Path(args.zenoh_config).is_file():
             raise ValueError(f"--zenoh-config {args.zenoh_config}: no such file")
-        if not args.wait_bound > 0:
-            raise ValueError(f"--wait-bound must be > 0, got {args.wait_bound}")
+        if not (args.wait_bound >= 0 and math.isfinite(args.wait_bound)):
+            raise ValueError(f"--wait-bound must be >= 0 (0: no bound), got {args.wait_bound}")
         viewer, url = parse_viewer(args.viewer)
     except (ScenarioError, ValueError, KeyError_) as exc:
         print(f"fleet-gcs: error: {exc}", file=sys.stderr)
@@ -278,7 +278,9 @@ def build_parser() -> argparse.ArgumentParser:
     zg = up.add_mutually_exclusive_group()
     zg.add_argument("--zenoh-config", default=None, help="Zenoh JSON5 config for every process (join an existing network)")
     zg.add_argument("--connect", action="append", default=None, help="Zenoh endpoint to join, e.g. tcp/10.0.0.5:7447 (repeatable)")
-    up.add_argument("--wait-bound", type=float, default=5.0, help="lockstep: an agent's longest wait for the swarm [s]")
+    up.add_argument("--wait-bound", type=float, default=0.0,
+                    help="lockstep: wall-clock guard on an agent's wait for a live but hung vessel [s]; "
+                         "default 0: none (sim time stands still; a dead vessel leaves at once)")  # fmt: skip
     up.add_argument("--viewer", nargs="+", metavar="MODE", default=None,
                     help="live Rerun viewing besides DIR/telemetry.rrd: none (default), spawn, serve, connect URL")  # fmt: skip
     up.add_argument("--json", action="store_true", help="print the summary as JSON instead of a table")

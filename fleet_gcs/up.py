@@ -45,7 +45,7 @@ from .summary import summarize
 
 EXIT_OK, EXIT_UNSAFE, EXIT_BAD_INPUT, EXIT_LOST, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
 STARTUP_TIMEOUT_S = 60.0
-STALL_TIMEOUT_S = 30.0  # no telemetry at all for this long (wall) ends the run as stalled
+STALL_TIMEOUT_S = 30.0  # real time: no telemetry at all for this long ends the run as stalled (lockstep: a note)
 KILL_GRACE_S = 5.0
 REALTIME_START_DELAY_S = 1.5
 COMMAND_MAX_AGE_S = 30.0
@@ -369,7 +369,7 @@ class FleetRun:
         """Until every agent has exited; returns how the run ended."""
         agents = [c for c in self.children if c.role == "agent"]
         K = self.scn.ticks
-        last_print = last_flush = 0.0
+        last_print = last_flush = last_stall_note = 0.0
         t0 = time.monotonic()
         while not self.stop.is_set():
             # Done when every agent has exited, or has left the fleet (an agent whose plant died
@@ -383,7 +383,13 @@ class FleetRun:
                 idle = now - self.collector.last_rx
                 tick = self.collector.max_tick
             if idle > STALL_TIMEOUT_S and now - t0 > STARTUP_TIMEOUT_S and not self.endless:
-                return "stalled"
+                if not self.lockstep:
+                    return "stalled"
+                # Lockstep counts sim time only: a paused or debugged process is waited for.
+                if now - last_stall_note > STALL_TIMEOUT_S:
+                    print(f"fleet-gcs: no progress for {idle:.0f} s of wall time at tick {tick} (lockstep waits; "
+                          "`fleet-gcs down` or Ctrl-C ends the run)", file=sys.stderr, flush=True)  # fmt: skip
+                    last_stall_note = now
             if now - last_flush > 0.5:
                 self._flush_telemetry()
                 last_flush = now

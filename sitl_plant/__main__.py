@@ -26,8 +26,11 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--resend", type=float, default=0.2, help="lockstep: re-send the state after this many wall seconds [s]")
     ap.add_argument(
         "--failsafe", type=float, default=None,
-        help="no command for this long: zero force and moment [s] (default 0.5 real time, 10 lockstep)",
+        help="real time: no command for this long: zero force and moment [s] (default 0.5); "
+        "lockstep: a silence this long is only logged (default 10), as no sim time passes",
     )
+    ap.add_argument("--resume", default=None, metavar="TLOG",
+                    help="restart from the last state this plant sent, read from its tlog (reset counter + 1)")  # fmt: skip
     ap.add_argument("--port-file", default=None, help="write the bound UDP port to this file")
     ap.add_argument("--tlog", default=None, help="append the MAVLink traffic to this .tlog file")
     ap.add_argument("--key-file", default=None, help="MAVLink 2 signing key (hex, mode 0600): sign and require signatures")
@@ -59,6 +62,7 @@ def main(argv: list[str] | None = None) -> int:
             port_file=args.port_file,
             tlog_path=args.tlog,
             key_file=args.key_file,
+            resume=args.resume,
         )
     except (ScenarioError, ValueError, OSError) as exc:
         print(f"sitl-plant: error: {exc}", file=sys.stderr)

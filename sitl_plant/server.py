@@ -7,11 +7,18 @@ other stamp (stale, duplicated, from the future) is ignored and counted, so a co
 applied twice. Until a command arrives the plant re-sends its current state every ``resend_s``
 of wall time, so either side may start first or restart; after the last tick the final state is
 re-sent ``FINAL_RESENDS`` times before the plant exits. Re-sending is a liveness retransmit,
-not a failsafe: in lockstep no failsafe runs, because sim time stands still while nobody answers.
+not a failsafe: in lockstep no failsafe and no timeout runs, because sim time stands still
+while nobody answers (a paused or debugged agent costs wall time only). A silence longer than
+``failsafe_s`` of wall time is logged once, and nothing else happens.
 
 Real time: the plant holds t = 0 until the first command, then integrates on the wall clock,
 sends its state every control period, holds the newest command, and applies the failsafe (zero
 force and moment) once no command has arrived for ``failsafe_s`` of wall time.
+
+Restart: ``resume`` starts the plant from the last state it sent before it died, read from its
+own tlog (its black box), with the ODOMETRY reset counter one higher so the agent knows the
+estimate may have jumped. In real time the hull first coasts, with zero force and moment (the
+failsafe it would have applied), over the wall time it was down, so its clock stays the fleet's.
 
 Every datagram sent and received is written to a MAVLink telemetry log (.tlog: each packet
 preceded by a big-endian uint64 wall-clock time in µs), readable by pymavlink's mavlogdump.py.
@@ -20,6 +27,7 @@ preceded by a big-endian uint64 wall-clock time in µs), readable by pymavlink's
 from __future__ import annotations
 
 import json
+import math
 import resource
 import select
 import signal
@@ -50,7 +58,8 @@ class PlantCounters:
     wrong_system: int = 0  # valid MAVLink from another system id
     resent: int = 0
     failsafe_ticks: int = 0  # real time: ticks integrated with the zero-force failsafe
-    failsafe_events: int = 0  # times the agent fell silent for longer than the failsafe bound
+    failsafe_events: int = 0  # real time: times the agent fell silent for longer than the failsafe bound
+    silences: int = 0  # lockstep: times the agent fell silent for longer than failsafe_s of wall time (logged only)
 
     def as_dict(self) -> dict[str, int]:
         return dict(self.__dict__)
@@ -71,12 +80,14 @@ class PlantServer:
     counters: PlantCounters = field(default_factory=PlantCounters)
     key: bytes | None = None  # MAVLink 2 signing key: unsigned or badly signed commands are refused
     failsafe: bool = False
+    reset_counter: int = 0  # ODOMETRY reset_counter: 0 at first start, +1 per restart (resume)
+    start_tick: int = 0  # a resumed plant starts at the tick it had reached
     _stop: bool = False
 
     def __post_init__(self) -> None:
         self.mav = pm.new_link(self.vessel_id, pm.PLANT_COMPONENT, key=self.key)
         self.steps_per_tick = self.plant.substeps(self.period_s)
-        self.tick = 0
+        self.tick = self.start_tick
         self._last_heartbeat = -1e9
 
     @property
@@ -99,7 +110,7 @@ class PlantServer:
             pass  # the agent is not there (yet): lockstep re-sends, real time sends the next tick
 
     def send_state(self) -> None:
-        self._send(pm.odometry(self.mav, self.time_usec, self.plant.state[0]))
+        self._send(pm.odometry(self.mav, self.time_usec, self.plant.state[0], self.reset_counter))
 
     def _heartbeat(self, now: float) -> None:
         if now - self._last_heartbeat >= HEARTBEAT_PERIOD_S:
@@ -149,7 +160,7 @@ class PlantServer:
         self.send_state()
         last_send = time.monotonic()
         finals = 0  # re-sends of the final state: a lost last datagram must not strand the agent
-        silent_since = time.monotonic()
+        silent_since: float | None = time.monotonic()
         while not self._stop:
             now = time.monotonic()
             if now - last_send >= self.resend_s:
@@ -160,13 +171,13 @@ class PlantServer:
                 self.send_state()
                 self.counters.resent += 1
                 last_send = now
-            if not self.failsafe and self.tick > 0 and now - silent_since > self.failsafe_s:
-                # The agent went silent mid-run. In lockstep no sim time passes without commands,
-                # so the hull stays where it is; the plant disarms, and the next step it is asked
-                # for without a fresh command would be a zero-force one.
-                self.failsafe = True
-                self.counters.failsafe_events += 1
-                print(f"sitl-plant[{self.vessel_id}]: agent silent for {now - silent_since:.1f} s at tick {self.tick}: failsafe", flush=True)
+            if silent_since is not None and self.tick > 0 and now - silent_since > self.failsafe_s:
+                # The agent went silent mid-run. No sim time passes without commands, so the hull
+                # stays where it is: nothing to make safe, and nothing trips. Said once.
+                self.counters.silences += 1
+                silent_since = None
+                print(f"sitl-plant[{self.vessel_id}]: no command for {self.failsafe_s:g} s of wall time at tick {self.tick}: "
+                      "waiting (lockstep: sim time stands still)", flush=True)  # fmt: skip
             self._heartbeat(now)
             wait = max(0.0, last_send + self.resend_s - now)
             for cmd in self._receive(min(wait, 0.1)):
@@ -174,7 +185,6 @@ class PlantServer:
                     self.counters.stale += 1
                     continue
                 self.counters.accepted += 1
-                self.failsafe = False
                 silent_since = time.monotonic()
                 self.plant.advance(cmd.tau[None, :], self.period_s)
                 self.tick += 1
@@ -195,16 +205,16 @@ class PlantServer:
                 last_send = now
             self._heartbeat(now)
             for cmd in self._receive(hold):
-                if cmd.time_usec == 0:
-                    tau, last_stamp = cmd.tau, 0
+                if cmd.time_usec == self.time_usec:
+                    tau, last_stamp = cmd.tau, cmd.time_usec
                     self.counters.accepted += 1
         if tau is None:
             return
         last_cmd_wall = time.monotonic()
-        t0 = time.monotonic()
+        t0, tick0 = time.monotonic(), self.tick
         first = True
         while not self._stop and not self._done():
-            deadline = t0 + (self.tick + 1) * self.period_s
+            deadline = t0 + (self.tick - tick0 + 1) * self.period_s
             if not first:
                 self.send_state()
             first = False
@@ -247,6 +257,8 @@ class PlantServer:
             "mode": "lockstep" if self.lockstep else "realtime",
             "sim_time_s": self.tick * self.period_s,
             "failsafe": self.failsafe,
+            "reset_counter": self.reset_counter,
+            "start_tick": self.start_tick,
             "cpu_s": _cpu_seconds(),
             "max_rss_kib": _max_rss_kib(),
             "counters": self.counters.as_dict(),
@@ -259,6 +271,36 @@ def parse_endpoint(text: str) -> tuple[str, int]:
     if not sep or not host or not port.isdigit() or not 0 <= int(port) <= 65535:
         raise ValueError(f"expected HOST:PORT, got {text!r}")
     return host, int(port)
+
+
+@dataclass(frozen=True)
+class ResumePoint:
+    tick: int
+    state: np.ndarray
+    reset_counter: int
+    wall_s: float  # when it was sent (the tlog's time stamp) [s since the epoch]
+
+
+def resume_point(tlog_path: str, vessel_id: int, period_s: float) -> ResumePoint:
+    """The last ODOMETRY this plant sent, from its own tlog. Raises ValueError when there is none."""
+    from pymavlink import mavutil
+
+    try:
+        log = mavutil.mavlink_connection(tlog_path)
+    except OSError as exc:
+        raise ValueError(f"--resume {tlog_path}: {exc.strerror or exc}") from None
+    last: ResumePoint | None = None
+    while (msg := log.recv_match(type="ODOMETRY")) is not None:
+        if msg.get_srcSystem() != vessel_id or msg.get_srcComponent() != pm.PLANT_COMPONENT:
+            continue
+        try:
+            rep = pm.decode_odometry(msg)
+        except pm.MavlinkPayloadError:
+            continue
+        last = ResumePoint(round(rep.time_usec / (period_s * 1e6)), rep.state, rep.reset_counter, float(msg._timestamp))
+    if last is None:
+        raise ValueError(f"--resume {tlog_path}: no state sent by vessel {vessel_id}'s plant in it")
+    return last
 
 
 def serve(
@@ -276,6 +318,7 @@ def serve(
     tlog_path: str | None,
     endless: bool = False,
     key_file: str | None = None,
+    resume: str | None = None,
 ) -> dict[str, object]:
     from fleet_gcs.scenario import load_scenario  # the scenario format is the supervisor's
 
@@ -283,7 +326,9 @@ def serve(
     ids = scn.vessel_ids
     if vessel_id not in ids:
         raise ValueError(f"vessel id {vessel_id} is not in {scenario_path} (ids: {list(ids)})")
-    init = scn.initial_states()[ids.index(vessel_id)][None, :]
+    period = scn.timing.control_period_s
+    start = resume_point(resume, vessel_id, period) if resume else None
+    init = scn.initial_states()[ids.index(vessel_id)][None, :] if start is None else start.state[None, :]
     plant = Plant(
         hull=scn.hull,
         limits=scn.limits,
@@ -293,6 +338,16 @@ def serve(
         initial_state=init,
         step_s=scn.timing.integration_step_s,
     )
+    start_tick, reset_counter = 0, 0
+    if start is not None:
+        start_tick, reset_counter = start.tick, (start.reset_counter + 1) & 0xFF
+        plant.steps = start_tick * plant.substeps(period)
+        if not lockstep:
+            # Coast over the outage with the failsafe's zero force, so the clock is the fleet's.
+            down = max(0, math.floor((time.time() - start.wall_s) / period))
+            for _ in range(down):
+                plant.advance(np.zeros((1, 2)), period)
+            start_tick += down
     key = pm.read_key_file(key_file) if key_file else None
     bind_addr = parse_endpoint(bind)
     agent_addr = parse_endpoint(agent)
@@ -317,6 +372,8 @@ def serve(
                 duration_s=None if endless else (scn.duration_s if duration_s is None else duration_s),
                 tlog=tlog,
                 key=key,
+                reset_counter=reset_counter,
+                start_tick=start_tick,
             )
             signal.signal(signal.SIGTERM, server.stop)
             signal.signal(signal.SIGINT, server.stop)

@@ -205,11 +205,15 @@ def test_kill_9_of_one_agent(tmp_path: Path, mode: str) -> None:
         c = procs[("agent", vid)]["counters"]
         assert procs[("agent", vid)]["exit_code"] == 0
         assert c["vessels_lost"] == 1
-        assert c["wait_timeouts"] <= 1  # at most one bounded wait before liveliness said it was gone
+        assert c["wait_timeouts"] == 0  # no wall-clock wait: liveliness said at once that it was gone
     plant3 = procs[("plant", 3)]["report"]
-    assert plant3["failsafe"] is True and plant3["counters"]["failsafe_events"] >= 1
     if mode == "--realtime":
+        assert plant3["failsafe"] is True and plant3["counters"]["failsafe_events"] >= 1
         assert plant3["counters"]["failsafe_ticks"] > 0
+    else:
+        # Lockstep: the hull waits where it was (no sim time passes); no failsafe trips.
+        assert plant3["failsafe"] is False and plant3["counters"]["failsafe_events"] == 0
+        assert 100 < plant3["counters"]["accepted"] < 1500
     with np.load(out / "trajectory.npz") as traj:
         present = traj["present"]
     assert present[:, [0, 1, 3, 4, 5]].all() and not present[-1, 2]
@@ -350,18 +354,23 @@ def test_spoofed_and_replayed_commands_move_nothing(tmp_path: Path) -> None:
     assert float(d.max()) < 0.05, "a spoofed command moved a vessel"
 
 
-def test_pausing_the_supervisor_trips_nothing_in_lockstep(tmp_path: Path) -> None:
-    """SIGSTOP the ground station for 6 s of wall time mid-run: the swarm does not depend on it,
-    so no wait bound, failsafe or roster change fires and the run equals the in-process one."""
+def test_pausing_processes_trips_nothing_in_lockstep(tmp_path: Path) -> None:
+    """Lockstep counts sim time only. SIGSTOP the ground station for 6 s of wall time mid-run,
+    then one agent for 6 s, then one plant for 4 s: no wait bound, failsafe or roster change
+    fires, and the run equals the in-process one."""
     from fleet_gcs.engine import with_overrides
 
     out = tmp_path / "pause"
     proc = _start(out, SIM2, "--duration", "20")
     try:
         _wait_ticks(out, 1, 150, proc)
-        proc.send_signal(signal.SIGSTOP)
-        time.sleep(6.0)
-        proc.send_signal(signal.SIGCONT)
+        run = json.loads((out / "run.json").read_text())
+        pid = {(p["role"], p["vessel_id"]): p["pid"] for p in run["processes"]}
+        for tick, target, pause in ((150, proc.pid, 6.0), (350, pid[("agent", 2)], 6.0), (550, pid[("plant", 5)], 4.0)):
+            _wait_ticks(out, 1, tick, proc)
+            os.kill(target, signal.SIGSTOP)
+            time.sleep(pause)
+            os.kill(target, signal.SIGCONT)
         rc = proc.wait(timeout=240)
     finally:
         if proc.poll() is None:
@@ -373,7 +382,7 @@ def test_pausing_the_supervisor_trips_nothing_in_lockstep(tmp_path: Path) -> Non
         if p["role"] == "agent":
             assert c["wait_timeouts"] == 0 and c["vessels_lost"] == 0 and c["stale_states"] == 0
         else:
-            assert c["failsafe_events"] == 0 and c["accepted"] == 1000
+            assert c["failsafe_events"] == 0 and c["accepted"] == 1000 and p["report"]["failsafe"] is False
     ref, _ = simulate(with_overrides(load_scenario(SIM2), duration_s=20.0))
     with np.load(out / "trajectory.npz") as got:
         present = got["present"]
@@ -392,4 +401,4 @@ def test_kill_9_of_one_plant(tmp_path: Path) -> None:
     assert agent4 is not None and agent4["counters"]["plant_lost"] == 1
     for vid in (1, 2, 3, 5, 6):
         c = procs[("agent", vid)]["counters"]
-        assert c["ticks"] == 1001 and c["vessels_lost"] == 1 and c["wait_timeouts"] <= 1
+        assert c["ticks"] == 1001 and c["vessels_lost"] == 1 and c["wait_timeouts"] == 0

@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import math
 import sys
 
 
@@ -25,7 +26,11 @@ def build_parser() -> argparse.ArgumentParser:
     mode.add_argument("--lockstep", dest="lockstep", action="store_true", default=True, help="lockstep (default)")
     mode.add_argument("--realtime", dest="lockstep", action="store_false", help="real time")
     ap.add_argument("--duration", type=float, default=None, help="override the scenario's duration [s]")
-    ap.add_argument("--wait-bound", type=float, default=5.0, help="lockstep: longest wait for the swarm's states [s]")
+    ap.add_argument(
+        "--wait-bound", type=float, default=0.0,
+        help="lockstep: wall-clock guard on the wait for a live but hung vessel's state [s] (default 0: none; "
+        "a dead vessel leaves the roster at once)",
+    )  # fmt: skip
     ap.add_argument("--start-timeout", type=float, default=60.0, help="longest wait for orders and roster at start [s]")
     ap.add_argument("--port-file", default=None, help="write the bound UDP port to this file")
     ap.add_argument("--key-file", default=None, help="MAVLink 2 signing key (hex, mode 0600) shared with the plant")
@@ -41,10 +46,12 @@ def main(argv: list[str] | None = None) -> int:
 
     from .process import DuplicateVessel, StartupError, serve
 
-    for name in ("wait_bound", "start_timeout"):
-        if not getattr(args, name) > 0:
-            print(f"vessel-agent: error: --{name.replace('_', '-')} must be > 0", file=sys.stderr)
-            return 2
+    if not args.start_timeout > 0:
+        print(f"vessel-agent: error: --start-timeout must be > 0, got {args.start_timeout}", file=sys.stderr)
+        return 2
+    if not (args.wait_bound >= 0 and math.isfinite(args.wait_bound)):
+        print(f"vessel-agent: error: --wait-bound must be >= 0 (0: no bound), got {args.wait_bound}", file=sys.stderr)
+        return 2
     try:
         result = serve(
             scenario_path=args.scenario, vessel_id=args.id, fleet=args.fleet, bind=args.bind, connect=args.connect,

@@ -201,12 +201,19 @@ def control_step(
     x_h: np.ndarray,
     x_h_dot: np.ndarray,
     filt: FilterState,
+    *,
+    pair_search: str = "auto",
 ) -> tuple[np.ndarray, Internals, FilterState]:
     """One control tick for the own vessels.
 
     ``states`` (n, 6): every roster vessel's [x, y, ψ, u, v, r] as of this tick; ``own`` (m,)
     indices into it; ``x_h``, ``x_h_dot`` (3,): X_h and Ẋ_h. Returns τ (m, 2) = (τ_u [N],
     τ_r [N·m]), the internals, and the filter state for the next tick (``filt`` is not modified).
+
+    Cost (issue 6): the global terms (centroid, σ, J_s⁺) are O(n) closed forms; the pair
+    potential only visits vessels within R_r (``pair_search``, see
+    :func:`~vessel_agent.potentials.pair_gradient`: ``"auto"`` keeps small swarms on the dense
+    sum, bit for bit), so one vessel's cost stays flat as n grows.
     """
     g, opt, hull = cfg.gains, cfg.options, cfg.hull
     states = np.asarray(states, dtype=float)
@@ -237,6 +244,7 @@ def control_step(
         exact=opt.pair_gradient == "exact",
         clamp=opt.inside_ring == "clamp",
         velocities=vel_all,
+        search=pair_search,
     )
     obs_grad, obs_clamps = obstacle_gradient(cfg, positions[own], vel_own)
     phi = g.k1 * obs_grad + g.k2 * pair_grad

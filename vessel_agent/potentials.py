@@ -50,6 +50,17 @@ def ring_gradient_along(
     return mag[:, None] * unit, clamped
 
 
+# Roster sizes up to this use the dense pair sum: the paper's six-vessel scenarios (and anything of
+# that size) keep their results bit for bit; above it the culled sum, equal to rounding, is used.
+DENSE_MAX_N = 32
+# With at most this many own vessels (an agent process has one) the candidates are screened by a
+# direct O(m·n) distance pass; with more (the in-process engine) a uniform grid finds them.
+DIRECT_MAX_OWN = 16
+# A swarm spread over more than this many cells per axis cannot be keyed in an int64; it is
+# screened directly instead (correct, just O(m·n)).
+_MAX_CELLS_PER_AXIS = 2**31
+
+
 def pair_gradient(
     positions: np.ndarray,
     own: np.ndarray,
@@ -59,6 +70,7 @@ def pair_gradient(
     exact: bool,
     clamp: bool = True,
     velocities: np.ndarray | None = None,
+    search: str = "auto",
 ) -> tuple[np.ndarray, np.ndarray]:
     """∂(Σ_j Φ_rj)/∂P_i for each own vessel i (m, 2), and the number of clamped pairs per vessel.
 
@@ -70,7 +82,37 @@ def pair_gradient(
     gives obstacles (Eqs. 10–11), bounded below by 1: 1 + (2/π)·atan(max(0, −ḋ_ij)), where ḋ_ij
     is the rate of change of the pair's distance. Not in the paper (trap 18: a hull closing at
     several m/s needs the warning earlier than the static ring gives it).
+
+    ``search`` picks how the pairs are found (issue 6): ``"dense"`` sums over every roster vessel
+    (O(m·n)); ``"culled"`` only over vessels closer than R_r, found with a uniform grid (O(m + n)
+    for a swarm of bounded density); ``"auto"`` is dense for n ≤ DENSE_MAX_N, culled above. Both
+    give the same result to rounding: a pair at d ≥ R_r contributes exactly zero (the ring and its
+    gradient vanish there, and the damping factor only multiplies them), and a clamp needs
+    d ≤ r_r + δ < R_r.
     """
+    if search not in ("auto", "dense", "culled"):
+        raise ValueError(f"search must be 'auto', 'dense' or 'culled', got {search!r}")
+    n = positions.shape[0]
+    if search == "dense" or (search == "auto" and n <= DENSE_MAX_N) or not _all_finite(positions, velocities):
+        # Non-finite input (a diverged run) poisons the dense sum in ways culling would not
+        # reproduce (0 · NaN is NaN), so it takes the dense path, whatever ``search`` says.
+        grad, clamps = _pair_sum_dense(positions, own, R_r, r_r, clamp=clamp, velocities=velocities)
+    else:
+        rows, cols = neighbour_candidates(positions, own, R_r)
+        grad, clamps = _pair_sum_over(positions, own, rows, cols, R_r, r_r, clamp=clamp, velocities=velocities)
+    if exact:
+        grad = 2.0 * grad
+    return grad, clamps
+
+
+def _all_finite(positions: np.ndarray, velocities: np.ndarray | None) -> bool:
+    return bool(np.isfinite(positions).all() and (velocities is None or np.isfinite(velocities).all()))
+
+
+def _pair_sum_dense(
+    positions: np.ndarray, own: np.ndarray, R_r: float, r_r: float, *, clamp: bool, velocities: np.ndarray | None
+) -> tuple[np.ndarray, np.ndarray]:
+    """Σ_j over every roster vessel j ≠ i, as an (m, n) array: the reference for culling."""
     p_own = positions[own]  # (m, 2)
     diff = p_own[:, None, :] - positions[None, :, :]  # (m, n, 2)
     d = np.hypot(diff[..., 0], diff[..., 1])
@@ -85,9 +127,114 @@ def pair_gradient(
         closing = np.maximum(0.0, -np.einsum("mnj,mnj->mn", unit, rel_v))
         mag = mag * (1.0 + (2.0 / np.pi) * np.arctan(closing))
     grad = np.einsum("mn,mnj->mj", mag, unit)
-    if exact:
-        grad = 2.0 * grad
     return grad, np.count_nonzero(clamped & ~self_mask, axis=1)
+
+
+def _pair_sum_over(
+    positions: np.ndarray,
+    own: np.ndarray,
+    rows: np.ndarray,
+    cols: np.ndarray,
+    R_r: float,
+    r_r: float,
+    *,
+    clamp: bool,
+    velocities: np.ndarray | None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The dense sum's terms, evaluated only on the candidate pairs (own[rows[k]], cols[k]).
+
+    Candidates may include pairs at d ≥ R_r (they are dropped here) but must include every pair
+    at d < R_r; the self pair must not be among them. Terms are the dense path's, element by
+    element; only the order of summation differs.
+    """
+    m = own.shape[0]
+    diff = positions[own[rows]] - positions[cols]  # (k, 2)
+    d = np.hypot(diff[:, 0], diff[:, 1])
+    inside = d < R_r  # the only pairs whose term is non-zero
+    rows, cols, diff, d = rows[inside], cols[inside], diff[inside], d[inside]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        unit = np.where((d > 0)[:, None], diff / d[:, None], 0.0)  # coincident vessels: no direction
+    mag, clamped = ring_coefficient(d, R_r, r_r, clamp=clamp)
+    if velocities is not None:
+        rel_v = velocities[own[rows]] - velocities[cols]
+        closing = np.maximum(0.0, -(unit[:, 0] * rel_v[:, 0] + unit[:, 1] * rel_v[:, 1]))
+        mag = mag * (1.0 + (2.0 / np.pi) * np.arctan(closing))
+    grad = np.stack(
+        [np.bincount(rows, weights=mag * unit[:, 0], minlength=m), np.bincount(rows, weights=mag * unit[:, 1], minlength=m)],
+        axis=1,
+    )
+    return grad, np.bincount(rows[clamped], minlength=m)
+
+
+def neighbour_candidates(positions: np.ndarray, own: np.ndarray, reach: float) -> tuple[np.ndarray, np.ndarray]:
+    """Index pairs (rows into ``own``, columns into ``positions``), self pairs excluded, that
+    contain every pair whose computed distance ``np.hypot`` is below ``reach`` (and maybe some a
+    little further). Positions must be finite.
+
+    Few own vessels: one direct pass over the roster. Many: a uniform grid of cells a hair wider
+    than ``reach``, so that any pair closer than ``reach`` sits in the same or adjacent cells.
+    """
+    own = np.asarray(own, dtype=np.intp)
+    if own.shape[0] <= DIRECT_MAX_OWN:
+        return _direct_candidates(positions, own, reach)
+    grid = _grid_candidates(positions, own, reach)
+    return grid if grid is not None else _direct_candidates(positions, own, reach)
+
+
+def _direct_candidates(positions: np.ndarray, own: np.ndarray, reach: float) -> tuple[np.ndarray, np.ndarray]:
+    """Screen every (own, roster) pair by squared distance, O(m·n) but a few cheap operations.
+
+    The screen is widened by a relative 1e-9 so that rounding in d² against hypot cannot drop a
+    pair; an overflowing d² is inf and a huge distance anyway.
+    """
+    diff = positions[own][:, None, :] - positions[None, :, :]
+    with np.errstate(over="ignore"):
+        d2 = diff[..., 0] ** 2 + diff[..., 1] ** 2
+    near = d2 < (reach * (1.0 + 1e-9)) ** 2
+    rows, cols = np.nonzero(near)
+    not_self = cols != own[rows]
+    return rows[not_self], cols[not_self]
+
+
+def _grid_candidates(positions: np.ndarray, own: np.ndarray, reach: float) -> tuple[np.ndarray, np.ndarray] | None:
+    """Candidates from the 3 × 3 block of grid cells around each own vessel (None: too spread).
+
+    Each vessel gets an int64 cell key; vessels sorted by key make each cell a contiguous run,
+    and each own vessel looks up the runs of its nine cells with one binary search each. All
+    numpy, no Python loop over vessels: O(n log n + m log n + pairs found).
+    """
+    lo = positions.min(axis=0)
+    span = float((positions.max(axis=0) - lo).max())
+    # Wider than ``reach`` by more than the rounding of (p − lo)/cell and of hypot can account
+    # for, so that two vessels closer than ``reach`` never land two cells apart.
+    cell = reach * (1.0 + 1e-9) + 1e-12 * span
+    if span / cell >= _MAX_CELLS_PER_AXIS:
+        return None
+    ij = np.floor((positions - lo) / cell).astype(np.int64) + 1  # ≥ 1: neighbours of cell 0 stay ≥ 0
+    stride = int(ij[:, 1].max()) + 2  # column offsets −1…+1 never wrap into another row
+    key = ij[:, 0] * stride + ij[:, 1]
+
+    order = np.argsort(key, kind="stable")
+    sorted_key = key[order]
+    first = np.flatnonzero(np.r_[True, sorted_key[1:] != sorted_key[:-1]])  # start of each cell's run
+    cell_key = sorted_key[first]
+    run_len = np.diff(np.r_[first, sorted_key.shape[0]])
+
+    offsets = (np.array([-1, 0, 1])[:, None] * stride + np.array([-1, 0, 1])[None, :]).ravel()
+    probe = key[own][:, None] + offsets[None, :]  # (m, 9) keys of the neighbouring cells
+    at = np.minimum(np.searchsorted(cell_key, probe), cell_key.shape[0] - 1)
+    hit = cell_key[at] == probe
+    count = np.where(hit, run_len[at], 0).ravel()
+    start = np.where(hit, first[at], 0).ravel()
+
+    total = int(count.sum())
+    rows = np.repeat(np.repeat(np.arange(own.shape[0]), offsets.shape[0]), count)
+    # Position k of the concatenated runs is start[run] + (k − where that run begins).
+    run_begin = np.cumsum(count) - count
+    within = np.arange(total) - np.repeat(run_begin, count)
+    cols = order[np.repeat(start, count) + within]
+    not_self = cols != own[rows]
+    return rows[not_self], cols[not_self]
 
 
 def pair_potential(positions: np.ndarray, R_r: float, r_r: float) -> float:

@@ -5,15 +5,25 @@ Per control tick, in lockstep:
 1. the plant's ODOMETRY for tick k arrives (the plant's address is learnt from it);
 2. the agent publishes its tick-k state on ``usv/<fleet>/vessel/<id>/state``;
 3. it waits until it holds the tick-k state of every roster member (the fleet's live vessels, from
-   liveliness), at most ``wait_bound_s`` of wall time: a vessel that dies leaves the roster (log
-   line, counter) and the rest carry on; after the bound it uses the newest states it has and
-   counts them stale;
+   liveliness). The wait counts no wall time: sim time stands still while a member is slow,
+   paused or stopped in a debugger. A vessel that dies leaves the roster (its Zenoh session
+   closes, so its liveliness token goes at once; log line, counter) and the rest carry on. An
+   optional ``wait_bound_s`` > 0 is a wall-clock deadlock guard for a member that is alive but
+   hung: after it the newest states are used and counted stale;
 4. it runs the law (``control_step`` with itself as the one own vessel), answers the plant with
    HIL_ACTUATOR_CONTROLS stamped t_k, and publishes its telemetry.
 A re-sent ODOMETRY (same stamp) is answered with the same command, never recomputed.
 
 In real time the agent computes on each plant state with the newest swarm states it has, counts
 the ones older than two control periods as stale, and records the control-period jitter.
+
+The plant link. The UDP socket is connected to the plant once its address is known, so a dead
+plant's closed port comes back as "connection refused" at once: in lockstep that, not a wall
+clock, is how the agent knows its plant is gone (it probes with a HEARTBEAT after each second of
+silence). In real time three seconds without a plant state also count as lost. A plant that comes
+back (a restart: a new ODOMETRY reset counter) is followed again: the law's filters restart from
+the new state and the vessel rejoins the roster (real time; in lockstep a lost vessel stays out,
+since the swarm's sim time has moved on without it).
 
 The orders (targets, σ_d schedule, obstacles and the fleet's expected roster) come from the
 supervisor over Zenoh: fetched from its queryable at start (latched) and followed on updates.
@@ -65,6 +75,8 @@ class AgentCounters:
     wait_timeouts: int = 0
     vessels_lost: int = 0
     plant_lost: int = 0
+    plant_unreachable: int = 0  # "connection refused" on the plant link: its port is closed
+    plant_restarts: int = 0  # ODOMETRY with a new reset counter: the plant restarted
     clipped_commands: int = 0
 
 
@@ -92,7 +104,7 @@ class Agent:
         sock: socket.socket,
         lockstep: bool,
         duration_s: float,
-        wait_bound_s: float = 5.0,
+        wait_bound_s: float = 0.0,
         start_timeout_s: float = 60.0,
         key: bytes | None = None,
         fleet_key: bytes | None = None,
@@ -116,7 +128,9 @@ class Agent:
         self.plant_addr: tuple[str, int] | None = None
         self.stop_flag = threading.Event()
         self.token: Any = None
-        self.plant_timeout_s = 3.0  # wall seconds without any plant datagram: the plant is lost
+        self.plant_timeout_s = 3.0  # real time: wall seconds without any plant datagram: the plant is lost
+        self.plant_refused = False  # the plant's port was closed since its last datagram
+        self.reset_counter: int | None = None
         self.started_wall = time.time()
         self.tick_walls: list[float] = []
         self.last_tick = -1
@@ -125,6 +139,7 @@ class Agent:
         self.last_cmd: bytes | None = None
         self.last_tau: np.ndarray | None = None
         self.mode = "starting"
+        self.mode_running = "lockstep" if lockstep else "realtime"
         self._decl: list[Any] = []
 
     # ------------------------------------------------------------------ Zenoh side
@@ -192,7 +207,9 @@ class Agent:
                 self.view.live.add(vid)
             elif vid in self.view.live:
                 self.view.live.discard(vid)
-                finished = self.view.latest.get(vid, (-1, 0.0, None))[0] >= self.ticks_total
+                # A vessel that reached its last second has finished, not died: at the end of a
+                # run its liveliness can overtake its last states (another Zenoh channel).
+                finished = self.view.latest.get(vid, (-1, 0.0, None))[0] >= self.ticks_total - round(1.0 / self.cfg.dt)
                 if vid != self.vessel_id and not finished:
                     self.view.lost.append(vid)
                     self.counters.vessels_lost += 1
@@ -282,7 +299,7 @@ class Agent:
         view = self.view
         with view.cond:
             if self.lockstep:
-                deadline = time.monotonic() + self.wait_bound_s
+                deadline = time.monotonic() + self.wait_bound_s if self.wait_bound_s > 0 else math.inf
                 view.waiting_tick = tick
                 while True:
                     have = view.by_tick.get(tick, {})
@@ -294,7 +311,7 @@ class Agent:
                         self.counters.wait_timeouts += 1
                         log.warning("tick %d: no state from %s within %.1f s; using their newest", tick, missing, self.wait_bound_s)
                         break
-                    view.cond.wait(left)
+                    view.cond.wait(min(left, 1.0))
             have = dict(view.by_tick.get(tick, {}))
             for old in [t for t in view.by_tick if t < tick - 1]:
                 del view.by_tick[old]
@@ -323,15 +340,31 @@ class Agent:
         if self.plant_addr is None:
             return
         try:
-            self.sock.sendto(data, self.plant_addr)
+            self.sock.send(data)
             self.counters.mav_sent += 1
+        except ConnectionRefusedError:
+            self._refused()
         except OSError:
             pass
+
+    def _refused(self) -> None:
+        if not self.plant_refused:
+            log.warning("plant link: connection refused (the plant's port is closed)")
+        self.plant_refused = True
+        self.counters.plant_unreachable += 1
 
     def on_plant_state(self, rep: pm.StateReport) -> bool:
         """Handle one plant state; returns True when the run is complete."""
         dt_us = self.cfg.dt * 1e6
         tick = round(rep.time_usec / dt_us)
+        if self.reset_counter is not None and rep.reset_counter != self.reset_counter:
+            # The plant restarted (its state may jump): start the law's filters afresh from the
+            # new state, as at the first tick, and forget the last command.
+            log.warning("plant restarted (reset counter %d -> %d) at tick %d: filters restart", self.reset_counter, rep.reset_counter, tick)
+            self.counters.plant_restarts += 1
+            self.filt = FilterState.initial(1)
+            self.last_tick, self.last_cmd = min(self.last_tick, tick - 1), None
+        self.reset_counter = rep.reset_counter
         if tick == self.last_tick and self.last_cmd is not None:
             # The plant re-sent: the same command, never recomputed; encoded afresh so that its
             # signature timestamp is new (a signed frame sent twice would be refused as a replay).
@@ -378,21 +411,34 @@ class Agent:
         self.declare()
         self.fetch_orders()
         self.wait_for_roster()
-        self.mode = "lockstep" if self.lockstep else "realtime"
+        self.mode = self.mode_running = "lockstep" if self.lockstep else "realtime"
         log.info("started in %s with roster %s", self.mode, sorted(self.view.live))
         done = False
         if not self.lockstep:
             done = self._start_realtime()
-        last_plant = time.monotonic()
+        last_plant = last_probe = time.monotonic()
         while not done and not self.stop_flag.is_set():
             got = self._receive_plant(0.2)
+            now = time.monotonic()
             if got is not None:
+                if self.mode == "plant lost":
+                    if self.lockstep:
+                        continue  # the swarm's sim time moved on without this vessel: it stays out
+                    self._rejoin()
                 done = self.on_plant_state(got) or done
-                last_plant = time.monotonic()  # silence counts from the end of our own work (a wait for the swarm is not the plant's)
-            elif self.token is not None and time.monotonic() - last_plant > self.plant_timeout_s:
-                # The plant is gone (a plant re-sends at least every resend period). Hold, leave
-                # the roster so the swarm stops waiting for this vessel, and keep answering status.
-                log.error("no state from the plant for %.1f s: plant lost; leaving the roster and holding", self.plant_timeout_s)
+                last_plant = last_probe = time.monotonic()  # silence counts from the end of our own work
+                continue
+            if self.lockstep and self.plant_addr is not None and now - last_probe > 1.0:
+                # No wall-clock verdict in lockstep: a probe, so a closed port says "refused".
+                last_probe = now
+                self._send(self.mav.heartbeat_encode(pm.MAV_TYPE, pm.mavlink2.MAV_AUTOPILOT_INVALID, 0, 0,
+                                                     pm.mavlink2.MAV_STATE_ACTIVE).pack(self.mav))  # fmt: skip
+            silent = (not self.lockstep) and now - last_plant > self.plant_timeout_s
+            if self.token is not None and (self.plant_refused or silent):
+                # The plant is gone. Hold, leave the roster so the swarm stops waiting for this
+                # vessel, and keep answering status (and, in real time, wait for a restart).
+                why = "its port is closed" if self.plant_refused else f"no state for {self.plant_timeout_s:g} s"
+                log.error("plant lost (%s): leaving the roster and holding", why)
                 self.mode = "plant lost"
                 self.counters.plant_lost += 1
                 self.token.undeclare()
@@ -400,6 +446,12 @@ class Agent:
         if self.mode != "plant lost":
             self.mode = "finished"
         return self.report()
+
+    def _rejoin(self) -> None:
+        """Real time: the plant is back (restarted): declare liveliness again and carry on."""
+        log.warning("plant back: rejoining the roster")
+        self.token = self.session.liveliness().declare_token(zenoh_keys.alive(self.fleet, self.vessel_id))
+        self.mode = self.mode_running
 
     def _start_realtime(self) -> bool:
         """Real time: answer the plant's held t = 0 state at the fleet's common start instant, so
@@ -427,6 +479,9 @@ class Agent:
             return None
         try:
             data, addr = self.sock.recvfrom(65535)
+        except ConnectionRefusedError:
+            self._refused()
+            return None
         except OSError:
             return None
         rep_out = None
@@ -449,7 +504,11 @@ class Agent:
                 self.counters.mav_malformed += 1
                 log.warning("dropped plant state: %s", exc)
                 continue
-            self.plant_addr = addr
+            if addr != self.plant_addr:
+                # Connected from now on: only this address is heard, and a closed port is reported.
+                self.sock.connect(addr)
+                self.plant_addr = addr
+            self.plant_refused = False
             rep_out = rep
         return rep_out
 
