@@ -7,9 +7,15 @@ scenarios/paper_sim2.toml:
 * ``batched``: all vessels at once (``own = all n``), what the in-process engine runs, reported
   per vessel (call time / n).
 
-Every (n, mode) point is calibrated to at least ``--min-time`` seconds per round; the rounds are
-interleaved across points (round 1 of every point, then round 2, ...) so slow phases of a noisy
-machine hit all points alike. Ratios and exponents are computed from numbers of this one run.
+Each is measured with the pair potential summed densely over the roster and culled to the
+vessels within R_r (issue 6); ``single``/``batched`` at the top of a row are the path the law
+takes by default (``pair_search="auto"``: dense for n <= DENSE_MAX_N, culled above). The dense
+batched step is skipped above ``DENSE_BATCHED_MAX_N`` (O(n²) time and memory).
+
+Every (n, mode, path) point is calibrated to at least ``--min-time`` seconds per round; the
+rounds are interleaved across points (round 1 of every point, then round 2, ...) so slow phases
+of a noisy machine hit all points alike. Ratios and exponents are computed from numbers of this
+one run.
 
 Usage: .venv/bin/python bench/bench_control_step.py [--full] [--min-time S] [--rounds K]
 Prints one JSON document to stdout.
@@ -35,10 +41,15 @@ _util.ensure_project_importable()
 from fleet_gcs.engine import law_config  # noqa: E402
 from fleet_gcs.scenario import load_scenario  # noqa: E402
 from vessel_agent.law import FilterState, LawConfig, control_step  # noqa: E402
+from vessel_agent.potentials import DENSE_MAX_N  # noqa: E402
 
 SCENARIO = _util.SCENARIOS / "paper_sim2.toml"
-SIZES = (6, 25, 100, 400)
-FULL_SIZES = SIZES + (1000,)
+SIZES = (6, 50, 200, 1000)
+FULL_SIZES = (6, 25, 50, 100, 200, 400, 1000, 4000)
+PATHS = ("dense", "culled")
+DENSE_BATCHED_MAX_N = 1000  # beyond this the dense n × n batched step takes seconds and GBs
+FLAT_FROM_N = 50  # issue 6: per-vessel cost within 2× from this n to the largest
+FLAT_TARGET = 2.0
 SPACING_M = 8.0
 JITTER_M = 1.5  # uniform ±, per axis: nearest neighbours 5–11 m apart, some inside R_r = 6 m
 SPEED_MS = 5.0
@@ -74,23 +85,42 @@ class Case:
         self.own_single = np.array([self.index])
         self.own_all = np.arange(n)
         # One tick first, so the timed calls run with ``started`` filters (the steady-state path).
-        self.filt_single = self._step(self.own_single, FilterState.initial(1))[2]
-        self.filt_all = self._step(self.own_all, FilterState.initial(n))[2]
-        tau_s = self.single()[0]
-        tau_b = self.batched()[0]
-        if not (np.all(np.isfinite(tau_s)) and np.all(np.isfinite(tau_b))):
-            raise RuntimeError(f"non-finite control output at n={n}")
-        if not np.allclose(tau_s[0], tau_b[self.index], rtol=1e-9, atol=1e-6):
-            raise RuntimeError(f"single and batched steps disagree at n={n}: {tau_s[0]} vs {tau_b[self.index]}")
+        self.filt_single = self._step(self.own_single, FilterState.initial(1), "auto")[2]
+        self.filt_all = self._step(self.own_all, FilterState.initial(n), "auto")[2]
+        self._check()
 
-    def _step(self, own: np.ndarray, filt: FilterState):
-        return control_step(self.cfg, self.states, own, self.x_h, self.x_h_dot, filt)
+    def _check(self) -> None:
+        """Every mode and pair path computes the dense single step's command (to rounding)."""
+        ref = self.single("dense")[0][0]
+        others = {"single culled": self.single("culled")[0][0]}
+        for path in PATHS:
+            if self.has("batched", path):
+                tau = self.batched(path)[0]
+                if not np.all(np.isfinite(tau)):
+                    raise RuntimeError(f"non-finite batched {path} output at n={self.n}")
+                others[f"batched {path}"] = tau[self.index]
+        for name, tau in [("single dense", ref), *others.items()]:
+            if not np.all(np.isfinite(tau)):
+                raise RuntimeError(f"non-finite {name} output at n={self.n}")
+            if not np.allclose(tau, ref, rtol=1e-9, atol=1e-6):
+                raise RuntimeError(f"{name} step disagrees with the dense single step at n={self.n}: {tau} vs {ref}")
 
-    def single(self):
-        return control_step(self.cfg, self.states, self.own_single, self.x_h, self.x_h_dot, self.filt_single)
+    def has(self, mode: str, path: str) -> bool:
+        return not (mode == "batched" and path == "dense" and self.n > DENSE_BATCHED_MAX_N)
 
-    def batched(self):
-        return control_step(self.cfg, self.states, self.own_all, self.x_h, self.x_h_dot, self.filt_all)
+    def _step(self, own: np.ndarray, filt: FilterState, path: str):
+        return control_step(self.cfg, self.states, own, self.x_h, self.x_h_dot, filt, pair_search=path)
+
+    def single(self, path: str = "auto"):
+        return self._step(self.own_single, self.filt_single, path)
+
+    def batched(self, path: str = "auto"):
+        return self._step(self.own_all, self.filt_all, path)
+
+    def fn(self, mode: str, path: str):
+        """A zero-argument callable for the timer."""
+        step = self.single if mode == "single" else self.batched
+        return lambda: step(path)
 
 
 def build_cases(sizes: tuple[int, ...]) -> tuple[dict[int, Case], dict[str, Any]]:
@@ -115,12 +145,44 @@ def build_cases(sizes: tuple[int, ...]) -> tuple[dict[int, Case], dict[str, Any]
     return cases, setup
 
 
+def _timed(samples: list[float], iters: int, n: int, mode: str) -> dict[str, Any]:
+    """Summary of one point; a batched point also per vessel (call time / n)."""
+    out: dict[str, Any] = {**_util.summarise(samples), "iters_per_round": iters}
+    if mode == "batched":
+        out["per_vessel"] = {"median_us": out["median_us"] / n, "min_us": out["min_us"] / n}
+    return out
+
+
+def _flatness(rows: list[dict[str, Any]]) -> dict[str, Any] | None:
+    """Issue 6's criterion: per-vessel cost at the largest n over that at FLAT_FROM_N (min times)."""
+    by_n = {r["n"]: r for r in rows}
+    if FLAT_FROM_N not in by_n or rows[-1]["n"] <= FLAT_FROM_N:
+        return None
+    a, b = by_n[FLAT_FROM_N], rows[-1]
+    out: dict[str, Any] = {"n": [a["n"], b["n"]], "target_max_ratio": FLAT_TARGET}
+    for path in PATHS:
+        for mode, key in (("single", "single"), ("batched_per_vessel", "batched")):
+            pa, pb = a[path].get(key), b[path].get(key)
+            if pa is None or pb is None:
+                out[f"{mode}_{path}"] = None
+                continue
+            ta = pa["per_vessel"]["min_us"] if key == "batched" else pa["min_us"]
+            tb = pb["per_vessel"]["min_us"] if key == "batched" else pb["min_us"]
+            out[f"{mode}_{path}"] = tb / ta
+    out["culled_within_target"] = all(
+        out[k] is not None and out[k] <= FLAT_TARGET for k in ("single_culled", "batched_per_vessel_culled")
+    )
+    return out
+
+
 def run(sizes: tuple[int, ...] = SIZES, *, min_time: float = 0.3, rounds: int = 5) -> dict[str, Any]:
     cases, setup = build_cases(sizes)
-    points = [(n, mode) for n in sizes for mode in ("single", "batched")]
-    fns = {(n, mode): getattr(cases[n], mode) for n, mode in points}
+    points = [
+        (n, mode, path) for n in sizes for mode in ("single", "batched") for path in PATHS if cases[n].has(mode, path)
+    ]
+    fns = {p: cases[p[0]].fn(p[1], p[2]) for p in points}
     iters = {p: _util.calibrate(fns[p], min_time) for p in points}
-    samples: dict[tuple[int, str], list[float]] = {p: [] for p in points}
+    samples: dict[tuple[int, str, str], list[float]] = {p: [] for p in points}
     for _ in range(rounds):  # interleaved rounds
         for p in points:
             samples[p].append(_util.timed_round(fns[p], iters[p]))
@@ -128,15 +190,27 @@ def run(sizes: tuple[int, ...] = SIZES, *, min_time: float = 0.3, rounds: int = 
     n0, n1 = sizes[0], sizes[-1]
     rows = []
     for n in sizes:
-        s = _util.summarise(samples[(n, "single")])
-        b = _util.summarise(samples[(n, "batched")])
-        b_pv = {"median_us": b["median_us"] / n, "min_us": b["min_us"] / n}
+        auto = "dense" if n <= DENSE_MAX_N else "culled"  # what pair_search="auto" runs
+        by_path = {
+            path: {mode: _timed(samples[(n, mode, path)], iters[(n, mode, path)], n, mode)
+                   for mode in ("single", "batched") if (n, mode, path) in samples}
+            for path in PATHS
+        }  # fmt: skip
+        s, b = by_path[auto]["single"], by_path[auto]["batched"]
         rows.append(
             {
                 "n": n,
-                "single": {**s, "iters_per_round": iters[(n, "single")]},
-                "batched_call": {**b, "iters_per_round": iters[(n, "batched")]},
-                "batched_per_vessel": b_pv,
+                "pair_path": auto,  # the numbers below are this path's; "dense"/"culled" hold both
+                "single": {k: v for k, v in s.items()},
+                "batched_call": {k: v for k, v in b.items() if k != "per_vessel"},
+                "batched_per_vessel": b["per_vessel"],
+                "dense": by_path["dense"],
+                "culled": by_path["culled"],
+                "single_culled_over_dense": by_path["culled"]["single"]["min_us"] / by_path["dense"]["single"]["min_us"],
+                "batched_culled_over_dense": (
+                    by_path["culled"]["batched"]["min_us"] / by_path["dense"]["batched"]["min_us"]
+                    if "batched" in by_path["dense"] else None
+                ),
             }
         )
     base = rows[0]
@@ -158,8 +232,9 @@ def run(sizes: tuple[int, ...] = SIZES, *, min_time: float = 0.3, rounds: int = 
         }
         return out
 
-    # Fixed + linear model of the single step, t(n) ≈ a + b·n (least squares on the min times):
-    # a is the per-call overhead, b the cost of one more roster vessel in the dense pair term.
+    # Fixed + linear model of the default single step, t(n) ≈ a + b·n (least squares on the min
+    # times): a is the per-call overhead, b the cost of one more roster vessel (the O(n) centroid
+    # and σ sums and the neighbour screen; the culled pair term itself does not grow with n).
     ns = np.array([r["n"] for r in rows], dtype=float)
     ts = np.array([r["single"]["min_us"] for r in rows])
     b, a = np.polyfit(ns, ts, 1)
@@ -171,7 +246,7 @@ def run(sizes: tuple[int, ...] = SIZES, *, min_time: float = 0.3, rounds: int = 
 
     return {
         "benchmark": "control_step",
-        "what": "cost of vessel_agent.law.control_step per vessel vs swarm size n",
+        "what": "cost of vessel_agent.law.control_step per vessel vs swarm size n, dense and culled pair potential",
         "method": {
             "timer": "time.perf_counter",
             "min_time_per_round_s": min_time,
@@ -180,12 +255,13 @@ def run(sizes: tuple[int, ...] = SIZES, *, min_time: float = 0.3, rounds: int = 
             "gc_disabled_while_timing": True,
             "statistics": "median and min over rounds of (round time / calls); ratios and exponents use min",
         },
-        "setup": setup,
+        "setup": {**setup, "dense_max_n": DENSE_MAX_N, "dense_batched_max_n": DENSE_BATCHED_MAX_N},
         "sizes": list(sizes),
         "results": rows,
         "exponent_single": exponents("single"),
         "exponent_batched_per_vessel": exponents("batched_per_vessel"),
         "single_linear_fit": linear,
+        "flatness": _flatness(rows),
     }
 
 
@@ -195,7 +271,7 @@ def _profiled_single(n: int, calls: int) -> pstats.Stats:
     prof = cProfile.Profile()
     prof.enable()
     for _ in range(calls):
-        case.single()
+        case.single("auto")
     prof.disable()
     return pstats.Stats(prof, stream=io.StringIO())
 
@@ -241,7 +317,7 @@ def profile_text(n: int = 100, calls: int = 2000, top: int = 15) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--full", action="store_true", help="also n = 1000")
+    ap.add_argument("--full", action="store_true", help=f"sizes {', '.join(map(str, FULL_SIZES))}")
     ap.add_argument("--sizes", help="comma-separated swarm sizes (overrides --full)")
     ap.add_argument("--min-time", type=float, default=0.3, help="seconds per round per point (default 0.3)")
     ap.add_argument("--rounds", type=int, default=5, help="rounds per point (default 5)")

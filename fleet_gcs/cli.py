@@ -150,6 +150,10 @@ def _cmd_up(args: argparse.Namespace) -> int:
         endless = args.duration == 0
         if endless and not args.realtime:
             raise ValueError("--duration 0 (no fixed end) needs --realtime")
+        if args.restart_plants < 0:
+            raise ValueError(f"--restart-plants must be >= 0, got {args.restart_plants}")
+        if args.restart_plants and not args.realtime:
+            raise ValueError("--restart-plants needs --realtime (in lockstep the swarm's sim time moves on without a lost vessel)")
         scn = with_overrides(load_scenario(args.scenario), seed=args.seed, duration_s=None if endless else args.duration)
         check_fleet(args.fleet)
         if args.zenoh_config and not Path(args.zenoh_config).is_file():
@@ -172,6 +176,7 @@ def _cmd_up(args: argparse.Namespace) -> int:
         viewer=viewer,
         viewer_url=url,
         endless=endless,
+        restart_plants=args.restart_plants,
     )
     summary, code = run_fleet(run)
     if args.json:
@@ -281,6 +286,8 @@ def build_parser() -> argparse.ArgumentParser:
     up.add_argument("--wait-bound", type=float, default=0.0,
                     help="lockstep: wall-clock guard on an agent's wait for a live but hung vessel [s]; "
                          "default 0: none (sim time stands still; a dead vessel leaves at once)")  # fmt: skip
+    up.add_argument("--restart-plants", type=int, default=0, metavar="N",
+                    help="real time: restart a plant that dies mid-run, from its tlog, up to N times each (default 0)")  # fmt: skip
     up.add_argument("--viewer", nargs="+", metavar="MODE", default=None,
                     help="live Rerun viewing besides DIR/telemetry.rrd: none (default), spawn, serve, connect URL")  # fmt: skip
     up.add_argument("--json", action="store_true", help="print the summary as JSON instead of a table")

@@ -64,6 +64,9 @@ class Child:
     proc: subprocess.Popen
     log_path: Path
     endpoint: str | None = None
+    args: list[str] = field(default_factory=list)
+    restarts: int = 0  # how many times this process has been restarted (its predecessors stay listed)
+    replaced: bool = False  # a dead plant that has been dealt with (restarted, or out of restarts)
 
 
 @dataclass
@@ -220,6 +223,7 @@ class FleetRun:
         viewer: str = "none",
         viewer_url: str | None = None,
         endless: bool = False,
+        restart_plants: int = 0,
     ) -> None:
         self.scn = scn
         self.out = out_dir
@@ -231,6 +235,8 @@ class FleetRun:
         self.progress = progress
         self.viewer, self.viewer_url = viewer, viewer_url
         self.endless = endless  # real time with no fixed end: runs until `fleet-gcs down`
+        self.restart_plants = restart_plants  # real time: a plant that dies is restarted this many times
+        self.plant_restarts: list[dict[str, Any]] = []
         self.telemetry: Any = None
         self.children: list[Child] = []
         self.stop = threading.Event()
@@ -250,15 +256,35 @@ class FleetRun:
 
     # ------------------------------------------------------------------ processes
 
-    def _spawn(self, role: str, vid: int, args: list[str]) -> Child:
-        log_path = self.out / "logs" / f"{role}-{vid}.log"
+    def _spawn(self, role: str, vid: int, args: list[str], restarts: int = 0) -> Child:
+        suffix = f".{restarts}" if restarts else ""
+        log_path = self.out / "logs" / f"{role}-{vid}{suffix}.log"
         fh = open(log_path, "wb")
         env = dict(os.environ, PYTHONUNBUFFERED="1")
         proc = subprocess.Popen(args, stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=env)
         fh.close()
-        child = Child(role, vid, proc, log_path)
+        child = Child(role, vid, proc, log_path, args=args, restarts=restarts)
         self.children.append(child)
         return child
+
+    def _restart_dead_plants(self) -> None:
+        """Real time, ``restart_plants`` > 0: a plant that died mid-run is started again on its
+        port, from the last state in its tlog (``sitl-plant --resume``); its agent follows it."""
+        for c in list(self.children):
+            if c.role != "plant" or c.proc.poll() is None or c.proc.returncode == 0 or c.replaced:
+                continue
+            c.replaced = True
+            if c.restarts >= self.restart_plants or c.endpoint is None:
+                continue
+            port = c.endpoint.rsplit(":", 1)[1]
+            args = [a for a in c.args if a != "--resume"]
+            args = [*args, "--bind", f"127.0.0.1:{port}", "--resume", str(self.out / f"vessel-{c.vessel_id}.tlog")]
+            new = self._spawn("plant", c.vessel_id, args, restarts=c.restarts + 1)
+            new.endpoint = c.endpoint
+            self.plant_restarts.append({"vessel_id": c.vessel_id, "exit_code": c.proc.returncode, "wall": time.time()})
+            print(f"fleet-gcs: plant {c.vessel_id} exited with code {c.proc.returncode}: restarted from its tlog "
+                  f"({new.restarts}/{self.restart_plants})", file=sys.stderr, flush=True)  # fmt: skip
+            self._write_run_json(self.endpoints)
 
     def _launch(self, zenoh_endpoint: list[str]) -> None:
         py = sys.executable
@@ -393,6 +419,8 @@ class FleetRun:
             if now - last_flush > 0.5:
                 self._flush_telemetry()
                 last_flush = now
+            if self.restart_plants:
+                self._restart_dead_plants()
             if self.progress and now - last_print > 0.5:
                 alive = sum(c.proc.poll() is None for c in agents)
                 sim_t = max(tick, 0) * self.scn.timing.control_period_s
@@ -625,6 +653,7 @@ class FleetRun:
             ]
             orders_pub = session.declare_publisher(zenoh_keys.orders(f))
             try:
+                self.endpoints = endpoints
                 self._launch(endpoints)
                 self._write_run_json(endpoints)
                 if not self.lockstep:
@@ -673,7 +702,7 @@ class FleetRun:
         for c in self.children:
             rep = _read_report(c.log_path)
             processes.append({
-                "role": c.role, "vessel_id": c.vessel_id, "pid": c.proc.pid, "exit_code": c.proc.returncode,
+                "role": c.role, "vessel_id": c.vessel_id, "pid": c.proc.pid, "exit_code": c.proc.returncode, "restarts": c.restarts,
                 "counters": (rep or {}).get("counters"), "report": rep,
             })  # fmt: skip
         # Lost: its agent did not run to the end (it says so in its report), or, without a report,
@@ -696,6 +725,7 @@ class FleetRun:
             "telemetry": {"received": self.collector.received, "malformed": self.collector.malformed,
                           "states_backfilled_from_tlogs": backfilled},  # fmt: skip
             "commands_refused": self.commands_refused,
+            "plant_restarts": self.plant_restarts,
             "vessels_left_fleet": lost,
             "stale_states_used": int(traj["stale"].sum()),
         }

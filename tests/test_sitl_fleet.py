@@ -402,3 +402,24 @@ def test_kill_9_of_one_plant(tmp_path: Path) -> None:
     for vid in (1, 2, 3, 5, 6):
         c = procs[("agent", vid)]["counters"]
         assert c["ticks"] == 1001 and c["vessels_lost"] == 1 and c["wait_timeouts"] == 0
+
+
+def test_a_plant_restarted_mid_run_is_followed_by_its_agent(tmp_path: Path) -> None:
+    """Real time, --restart-plants 1: kill -9 of plant 4 mid-run; the supervisor restarts it from
+    its tlog on the same port (reset counter 1), its agent restarts its filters and rejoins the
+    roster, and the run completes with no vessel lost and no pair violation."""
+    out = tmp_path / "restart"
+    rc, summary = _kill_mid_run(out, "plant", 4, "--realtime", "--duration", "16", "--restart-plants", "1")
+    procs = [p for p in summary["processes"] if p["vessel_id"] == 4]
+    plants = sorted((p for p in procs if p["role"] == "plant"), key=lambda p: p["restarts"])
+    assert [p["restarts"] for p in plants] == [0, 1] and plants[0]["exit_code"] == -signal.SIGKILL
+    new = plants[1]["report"]
+    assert new["reset_counter"] == 1 and new["start_tick"] > 150 and plants[1]["exit_code"] == 0
+    agent4 = next(p for p in procs if p["role"] == "agent")["report"]
+    assert agent4["counters"]["plant_restarts"] == 1 and agent4["last_tick"] == 800
+    assert rc == 0 and summary["outcome"] == "complete" and summary["lost_vessels"] == []
+    assert summary["pair_violations"] == 0 and len(summary["plant_restarts"]) == 1
+    with np.load(out / "trajectory.npz") as traj:
+        present = traj["present"]
+    gap = int((~present[:, 3]).sum())
+    assert present[-1].all() and gap < 100, f"vessel 4 reported nothing for {gap} ticks"

@@ -1,0 +1,388 @@
+"""Zenoh's own authentication (transport/auth/usrpwd) and access control (access_control) with the
+shipped example configs of ``configs/zenoh/``, on loopback, with real Zenoh sessions (no mocks).
+
+The router is a Python Zenoh session opened in router mode from ``configs/zenoh/router.json5`` in
+its own OS process; the ground station and vessels are client sessions of this test process opened
+from ``gcs.json5`` / ``vessel.json5``. Every config is the shipped file with only the router's
+port and the credentials file's path substituted (and, where a test says so, the user and
+password), written to a temporary folder.
+
+What the installed Zenoh (1.10.2 when written) does, and what is asserted:
+- a client with a wrong password, an unknown user or no credentials at all cannot open its
+  session (``zenoh.open`` raises ``zenoh.ZError``: the router refuses the transport);
+- a peer-mode session (the project's default session config, ``--connect`` to the router) opens,
+  but never gets a transport to the router: nothing it puts arrives anywhere;
+- the ACL drops a vessel user's put on the orders key and its query of the ground station's
+  command queryable, and hides its queryable on the orders key, while its own state arrives;
+- with the same sessions and the ACL switched off, the same forged orders do arrive (so the
+  negative assertions above are the ACL's doing, not a slow route).
+"""
+
+from __future__ import annotations
+
+import json
+import secrets
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+import zenoh
+
+from protocols import payloads, zenoh_keys
+from protocols.zenoh_config import session_config
+
+ROOT = Path(__file__).resolve().parents[1]
+CONFIGS = ROOT / "configs" / "zenoh"
+FLEET = "default"  # the fleet name the shipped ACL is written for
+SILENCE_S = 1.5  # how long a denied message is given to (not) arrive
+ROUTE_TIMEOUT_S = 5.0  # how long an allowed message is given to arrive (declarations propagate)
+
+GCS_PASSWORD = "EXAMPLE-ONLY-replace-me-gcs-password"
+VESSEL1_PASSWORD = "EXAMPLE-ONLY-replace-me-vessel-1-password"
+
+_ROUTER_MAIN = """
+import sys, zenoh
+session = zenoh.open(zenoh.Config.from_file(sys.argv[1]))
+print("ready", session.zid(), flush=True)
+sys.stdin.read()  # runs until the test closes our stdin
+session.close()
+"""
+
+
+def _free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _substitute(text: str, old: str, new: str) -> str:
+    assert old in text, f"the shipped config no longer contains {old!r}: update this test"
+    return text.replace(old, new)
+
+
+class Router:
+    """The shipped router config in its own OS process, on a free loopback port."""
+
+    def __init__(self, folder: Path, *, acl: bool = True) -> None:
+        folder.mkdir(parents=True, exist_ok=True)
+        self.folder = folder
+        cred = folder / "credentials.txt"
+        cred.write_text((CONFIGS / "credentials.txt").read_text())
+        cred.chmod(0o600)
+        base = (CONFIGS / "router.json5").read_text()
+        base = _substitute(base, '"configs/zenoh/credentials.txt"', json.dumps(str(cred)))
+        if not acl:
+            base = _substitute(base, "    enabled: true,", "    enabled: false,")
+        for _attempt in range(5):  # a free port can be taken between probe and bind: retry
+            self.port = _free_port()
+            path = folder / "router.json5"
+            path.write_text(_substitute(base, "tcp/0.0.0.0:7447", f"tcp/127.0.0.1:{self.port}"))
+            self.proc = subprocess.Popen([sys.executable, "-c", _ROUTER_MAIN, str(path)], stdin=subprocess.PIPE,
+                                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
+            line = self.proc.stdout.readline() if self.proc.stdout else ""
+            if line.startswith("ready"):
+                return
+            self.proc.wait(timeout=10)
+        raise RuntimeError(f"router did not start: {self.proc.stderr.read() if self.proc.stderr else ''}")
+
+    @property
+    def endpoint(self) -> str:
+        return f"tcp/127.0.0.1:{self.port}"
+
+    def client_config(self, base: str, *, user: str | None = None, password: str | None = None) -> zenoh.Config:
+        """The shipped client config ``base`` pointed at this router, optionally as another user."""
+        text = _substitute((CONFIGS / base).read_text(), "tcp/127.0.0.1:7447", self.endpoint)
+        if user is not None:
+            text = _substitute(text, '"vessel-1"' if base == "vessel.json5" else '"gcs"', json.dumps(user))
+        if password is not None:
+            text = _substitute(text, json.dumps(VESSEL1_PASSWORD if base == "vessel.json5" else GCS_PASSWORD), json.dumps(password))
+        path = self.folder / f"{base}.{secrets.token_hex(4)}.json5"
+        path.write_text(text)
+        return zenoh.Config.from_file(str(path))
+
+    def close(self) -> None:
+        if self.proc.poll() is None:
+            assert self.proc.stdin is not None
+            self.proc.stdin.close()
+            try:
+                self.proc.wait(timeout=5)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()  # the process this test started, by its handle
+                self.proc.wait(timeout=5)
+
+
+class Inbox:
+    """Every sample a subscriber receives, as (key, payload)."""
+
+    def __init__(self) -> None:
+        self.lock = threading.Lock()
+        self.samples: list[tuple[str, bytes]] = []
+
+    def __call__(self, sample: zenoh.Sample) -> None:
+        with self.lock:
+            self.samples.append((str(sample.key_expr), sample.payload.to_bytes()))
+
+    def has(self, key: str, payload: bytes) -> bool:
+        with self.lock:
+            return (key, payload) in self.samples
+
+    def payloads_on(self, key: str) -> list[bytes]:
+        with self.lock:
+            return [p for k, p in self.samples if k == key]
+
+    def all_payloads(self) -> list[bytes]:
+        with self.lock:
+            return [p for _k, p in self.samples]
+
+
+def _deliver(session: zenoh.Session, key: str, payload: bytes, *inboxes: Inbox) -> None:
+    """Put until every inbox has it (the subscribers' declarations reach the router
+    asynchronously), or fail."""
+    deadline = time.monotonic() + ROUTE_TIMEOUT_S
+    while time.monotonic() < deadline:
+        session.put(key, payload)
+        time.sleep(0.05)
+        if all(i.has(key, payload) for i in inboxes):
+            return
+    missing = [n for n, i in enumerate(inboxes) if not i.has(key, payload)]
+    raise AssertionError(f"allowed put on {key} did not reach subscriber(s) {missing} within {ROUTE_TIMEOUT_S} s")
+
+
+def _replies(session: zenoh.Session, key: str, *, payload: bytes | None = None, timeout: float = 1.0) -> list[bytes]:
+    return [r.ok.payload.to_bytes() for r in session.get(key, payload=payload, timeout=timeout) if r.ok is not None]
+
+
+@pytest.fixture(scope="module")
+def router(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Router]:
+    r = Router(tmp_path_factory.mktemp("zenoh-acl"))
+    try:
+        yield r
+    finally:
+        r.close()
+
+
+@pytest.fixture
+def sessions() -> Iterator[list[zenoh.Session]]:
+    """Sessions opened by a test, closed after it."""
+    opened: list[zenoh.Session] = []
+    yield opened
+    for s in opened:
+        s.close()
+
+
+def _open(opened: list[zenoh.Session], conf: zenoh.Config) -> zenoh.Session:
+    s = zenoh.open(conf)
+    opened.append(s)
+    return s
+
+
+# ----------------------------------------------------------------------------- the files
+
+
+def test_shipped_configs_load_in_the_installed_zenoh_and_agree() -> None:
+    """Zenoh's config is strict (an unknown key or message name is an error): the shipped files
+    load, and every client's user and password is in the router's dictionary and ACL."""
+    router = zenoh.Config.from_file(str(CONFIGS / "router.json5"))
+    assert json.loads(router.get_json("mode")) == "router"
+    assert json.loads(router.get_json("access_control/enabled")) is True
+    assert json.loads(router.get_json("access_control/default_permission")) == "deny"
+    dictionary = dict(line.split(":", 1) for line in (CONFIGS / "credentials.txt").read_text().split())
+    acl_users = {u for s in json.loads(router.get_json("access_control/subjects")) for u in s["usernames"]}
+    for name in ("gcs.json5", "vessel.json5"):
+        conf = zenoh.Config.from_file(str(CONFIGS / name))
+        assert json.loads(conf.get_json("mode")) == "client"
+        user = json.loads(conf.get_json("transport/auth/usrpwd/user"))
+        assert dictionary[user] == json.loads(conf.get_json("transport/auth/usrpwd/password"))
+        assert user in acl_users
+    assert set(dictionary) == acl_users
+    assert all("EXAMPLE" in pw for pw in dictionary.values())
+
+
+# ----------------------------------------------------------------------------- (a) authorised
+
+
+def test_authorised_gcs_orders_reach_authorised_vessel(router: Router, sessions: list[zenoh.Session]) -> None:
+    gcs = _open(sessions, router.client_config("gcs.json5"))
+    vessel = _open(sessions, router.client_config("vessel.json5"))
+    assert list(gcs.info.routers_zid()) and list(vessel.info.routers_zid())
+    inbox = Inbox()
+    sub = vessel.declare_subscriber(zenoh_keys.orders(FLEET), inbox)
+    # Both layers: the payload is also sealed with a fleet key, as the stack does.
+    key = secrets.token_bytes(32)
+    sealed = payloads.seal(key, b'{"seq": 1}')
+    _deliver(gcs, zenoh_keys.orders(FLEET), sealed, inbox)
+    assert payloads.unseal(key, inbox.payloads_on(zenoh_keys.orders(FLEET))[0]) == b'{"seq": 1}'
+    sub.undeclare()
+
+
+def test_fleet_protocol_roles_allowed(router: Router, sessions: list[zenoh.Session]) -> None:
+    """What the stack does on the wire is allowed for the right role: vessel state between vessels,
+    telemetry to the gcs, liveliness tokens both ways, the latched orders queryable, vessel status
+    queries, and a second ground-station session (the `fleet-gcs goto` CLI) reaching the command
+    queryable."""
+    f = FLEET
+    gcs = _open(sessions, router.client_config("gcs.json5"))
+    cli = _open(sessions, router.client_config("gcs.json5"))
+    v1 = _open(sessions, router.client_config("vessel.json5"))
+    v2 = _open(sessions, router.client_config("vessel.json5", user="vessel-2", password="EXAMPLE-ONLY-replace-me-vessel-2-password"))
+    states, telemetry = Inbox(), Inbox()
+    decl = [
+        v2.declare_subscriber(zenoh_keys.state(f), states),
+        gcs.declare_subscriber(zenoh_keys.telemetry(f), telemetry),
+        gcs.declare_queryable(zenoh_keys.orders(f), lambda q: q.reply(zenoh_keys.orders(f), b"latched")),
+        gcs.declare_queryable(zenoh_keys.gcs_command(f), lambda q: q.reply(zenoh_keys.gcs_command(f), b"command-ok")),
+        v1.declare_queryable(zenoh_keys.status(f, 1), lambda q: q.reply(zenoh_keys.status(f, 1), b"status-1")),
+        v1.liveliness().declare_token(zenoh_keys.alive(f, 1)),
+        gcs.liveliness().declare_token(zenoh_keys.gcs_alive(f)),
+    ]
+    _deliver(v1, zenoh_keys.state(f, 1), b"state-1", states)
+    _deliver(v1, zenoh_keys.telemetry(f, 1), b"telemetry-1", telemetry)
+    deadline = time.monotonic() + ROUTE_TIMEOUT_S
+    while time.monotonic() < deadline:
+        roster = {str(r.ok.key_expr) for r in gcs.liveliness().get(zenoh_keys.alive(f), timeout=0.5) if r.ok}
+        seen_by_v2 = {str(r.ok.key_expr) for r in v2.liveliness().get(zenoh_keys.gcs_alive(f), timeout=0.5) if r.ok}
+        if zenoh_keys.alive(f, 1) in roster and zenoh_keys.gcs_alive(f) in seen_by_v2:
+            break
+    else:
+        raise AssertionError("liveliness tokens not seen across the router")
+    assert _replies(v2, zenoh_keys.orders(f)) == [b"latched"]
+    assert _replies(gcs, zenoh_keys.status(f)) == [b"status-1"]
+    assert _replies(cli, zenoh_keys.gcs_command(f), payload=b"goto") == [b"command-ok"]
+    for d in decl:
+        d.undeclare()
+
+
+# ----------------------------------------------------------------------------- (b) unauthorised
+
+
+@pytest.mark.parametrize(
+    ("user", "password", "strip_credentials"),
+    [("vessel-1", "wrong-password", False), ("mallory", "EXAMPLE-ONLY-replace-me-vessel-1-password", False), (None, None, True)],
+    ids=["wrong-password", "unknown-user", "no-credentials"],
+)
+def test_unauthorised_client_cannot_open(router: Router, sessions: list[zenoh.Session], user: str | None, password: str | None,
+                                         strip_credentials: bool) -> None:  # fmt: skip
+    """In client mode (the shipped configs) the router refuses the transport and ``zenoh.open``
+    raises; the same config with the right credentials opens (control)."""
+    conf = router.client_config("vessel.json5", user=user, password=password)
+    if strip_credentials:
+        conf.insert_json5("transport/auth/usrpwd", "{}")
+        assert json.loads(conf.get_json("transport/auth/usrpwd/user")) is None
+    t0 = time.monotonic()
+    with pytest.raises(zenoh.ZError, match="Unable to connect"):
+        _open(sessions, conf)
+    assert time.monotonic() - t0 < 5.0
+    good = _open(sessions, router.client_config("vessel.json5"))
+    assert list(good.info.routers_zid())
+
+
+def test_unauthorised_peer_opens_but_delivers_nothing(router: Router, sessions: list[zenoh.Session]) -> None:
+    """A peer-mode session (what a process gets from ``--connect ROUTER`` without a config file,
+    and the same with a wrong password) opens, but the router never accepts its transport: none of
+    its puts arrives at an authorised subscriber of the whole fleet, while the gcs's do."""
+    gcs = _open(sessions, router.client_config("gcs.json5"))
+    vessel = _open(sessions, router.client_config("vessel.json5"))
+    inbox = Inbox()
+    sub = vessel.declare_subscriber(f"usv/{FLEET}/**", inbox)
+    _deliver(gcs, zenoh_keys.orders(FLEET), b"genuine-1", inbox)  # the route is live
+
+    no_creds = _open(sessions, session_config(connect=[router.endpoint]))
+    wrong_pw = session_config(connect=[router.endpoint])
+    wrong_pw.insert_json5("transport/auth/usrpwd/user", '"gcs"')
+    wrong_pw.insert_json5("transport/auth/usrpwd/password", '"not-the-password"')
+    wrong = _open(sessions, wrong_pw)
+    for rogue in (no_creds, wrong):
+        assert list(rogue.info.routers_zid()) == [] and list(rogue.info.peers_zid()) == []
+    end = time.monotonic() + SILENCE_S
+    while time.monotonic() < end:
+        for n, rogue in enumerate((no_creds, wrong)):
+            rogue.put(zenoh_keys.orders(FLEET), b"rogue-orders-%d" % n)
+            rogue.put(zenoh_keys.state(FLEET, 3), b"rogue-state-%d" % n)
+        time.sleep(0.05)
+    _deliver(gcs, zenoh_keys.orders(FLEET), b"genuine-2", inbox)  # still live after the attempts
+    assert not [p for p in inbox.all_payloads() if p.startswith(b"rogue")]
+    for rogue in (no_creds, wrong):
+        assert list(rogue.info.routers_zid()) == []
+    sub.undeclare()
+
+
+# ----------------------------------------------------------------------------- (c) ACL
+
+
+def _forgery_round(router: Router, sessions: list[zenoh.Session]) -> tuple[Inbox, Inbox, zenoh.Session, zenoh.Session]:
+    """An authorised vessel-1 puts forged orders between two genuine puts of its own state; the
+    ground station and vessel-2 subscribe to the whole fleet."""
+    gcs = _open(sessions, router.client_config("gcs.json5"))
+    v1 = _open(sessions, router.client_config("vessel.json5"))
+    v2 = _open(sessions, router.client_config("vessel.json5", user="vessel-2", password="EXAMPLE-ONLY-replace-me-vessel-2-password"))
+    at_v2, at_gcs = Inbox(), Inbox()
+    decl = [v2.declare_subscriber(f"usv/{FLEET}/**", at_v2), gcs.declare_subscriber(f"usv/{FLEET}/**", at_gcs)]
+    _deliver(gcs, zenoh_keys.orders(FLEET), b"genuine-orders", at_v2)  # orders route to v2 is live
+    _deliver(v1, zenoh_keys.state(FLEET, 1), b"state-tick-1", at_v2, at_gcs)  # v1's routes are live
+    for _ in range(5):
+        v1.put(zenoh_keys.orders(FLEET), b"forged-orders")
+        v1.put(zenoh_keys.gcs_command(FLEET), b"forged-command")
+    # Sent after the forgeries on the same session and link: arriving, it proves they were sent.
+    _deliver(v1, zenoh_keys.state(FLEET, 1), b"state-tick-2", at_v2, at_gcs)
+    time.sleep(SILENCE_S)
+    for d in decl:
+        d.undeclare()
+    return at_v2, at_gcs, gcs, v1
+
+
+def test_acl_denies_vessel_orders_but_passes_its_state(router: Router, sessions: list[zenoh.Session]) -> None:
+    at_v2, at_gcs, _gcs, _v1 = _forgery_round(router, sessions)
+    for inbox in (at_v2, at_gcs):
+        assert inbox.has(zenoh_keys.state(FLEET, 1), b"state-tick-2")
+        assert b"forged-orders" not in inbox.all_payloads()
+        assert b"forged-command" not in inbox.all_payloads()
+    assert at_v2.payloads_on(zenoh_keys.orders(FLEET)) and set(at_v2.payloads_on(zenoh_keys.orders(FLEET))) == {b"genuine-orders"}
+
+
+def test_acl_denies_vessel_command_query_and_fake_orders_queryable(router: Router, sessions: list[zenoh.Session]) -> None:
+    """A vessel user's query of the command queryable never reaches it, and its own queryable on
+    the orders key is never asked: only the ground station's latched orders answer."""
+    f = FLEET
+    gcs = _open(sessions, router.client_config("gcs.json5"))
+    cli = _open(sessions, router.client_config("gcs.json5"))
+    v1 = _open(sessions, router.client_config("vessel.json5"))
+    asked: list[bytes] = []
+
+    def on_command(q: zenoh.Query) -> None:
+        asked.append(q.payload.to_bytes() if q.payload is not None else b"")
+        q.reply(zenoh_keys.gcs_command(f), b"command-ok")
+
+    decl = [
+        gcs.declare_queryable(zenoh_keys.gcs_command(f), on_command),
+        gcs.declare_queryable(zenoh_keys.orders(f), lambda q: q.reply(zenoh_keys.orders(f), b"latched-genuine")),
+        v1.declare_queryable(zenoh_keys.orders(f), lambda q: q.reply(zenoh_keys.orders(f), b"latched-FAKE")),
+    ]
+    deadline = time.monotonic() + ROUTE_TIMEOUT_S
+    while _replies(cli, zenoh_keys.gcs_command(f), payload=b"genuine", timeout=0.5) != [b"command-ok"]:
+        assert time.monotonic() < deadline, "the command queryable is not reachable by the gcs user"
+    assert _replies(v1, zenoh_keys.gcs_command(f), payload=b"from-vessel", timeout=SILENCE_S) == []
+    assert b"from-vessel" not in asked and b"genuine" in asked
+    assert _replies(cli, zenoh_keys.orders(f)) == [b"latched-genuine"]
+    for d in decl:
+        d.undeclare()
+
+
+def test_without_acl_the_same_forgery_arrives(tmp_path: Path, sessions: list[zenoh.Session]) -> None:
+    """Control: the same router config with access_control disabled (authentication still on)
+    delivers vessel-1's forged orders, so the denials above are the ACL's."""
+    open_router = Router(tmp_path / "no-acl", acl=False)
+    try:
+        at_v2, at_gcs, _gcs, _v1 = _forgery_round(open_router, sessions)
+        assert b"forged-orders" in at_v2.payloads_on(zenoh_keys.orders(FLEET))
+        assert b"forged-orders" in at_gcs.payloads_on(zenoh_keys.orders(FLEET))
+    finally:
+        for s in sessions:
+            s.close()
+        sessions.clear()
+        open_router.close()
+
