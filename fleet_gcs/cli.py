@@ -189,6 +189,29 @@ def _cmd_up(args: argparse.Namespace) -> int:
     return code
 
 
+def _cmd_attach(args: argparse.Namespace) -> int:
+    from .attach import AttachError, attach, attach_report
+    from .up import run_fleet
+
+    try:
+        viewer, url = parse_viewer(args.viewer)
+        run = attach(Path(args.run), progress=sys.stderr.isatty() and not args.quiet, viewer=viewer, viewer_url=url)
+    except (AttachError, ScenarioError, ValueError) as exc:
+        print(f"fleet-gcs: error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    if not args.quiet:
+        took = attach_report(run)
+        print(f"attached to fleet {took['fleet']!r}: {took['processes_alive']}/{took['processes']} processes alive, "
+              f"orders seq {took['orders_seq']} in force; recording to {run.rrd_path}", file=sys.stderr)  # fmt: skip
+    summary, code = run_fleet(run)
+    if args.json:
+        print(json.dumps(_json_safe(summary), indent=2))
+    elif not args.quiet:
+        print(summary_table(summary))
+        print(f"\noutcome: {summary.get('outcome')}; wrote {args.run}/summary.json, trajectory.npz, {run.rrd_path.name}")
+    return code
+
+
 def _cmd_report(args: argparse.Namespace) -> int:
     path = Path(args.run) / "summary.json"
     try:
@@ -339,6 +362,15 @@ def build_parser() -> argparse.ArgumentParser:
     _client_options(rec)
     rec.add_argument("--duration", type=float, default=None, help="stop after this many wall seconds (default: Ctrl-C)")
     rec.set_defaults(func=_cmd_record)
+
+    att = sub.add_parser("attach", help="take over a running fleet whose supervisor died (kill -9, crash)",
+                         description="A new supervisor for the fleet of a run folder: the same orders, keys and "
+                         "endpoints; records to DIR/telemetry.attach-N.rrd and writes the run's summary at its end.")  # fmt: skip
+    att.add_argument("run", metavar="DIR", help="the run folder of the fleet (fleet-gcs up --out DIR)")
+    att.add_argument("--viewer", nargs="+", metavar="MODE", default=None, help="live Rerun viewing, as for up")
+    att.add_argument("--json", action="store_true", help="print the summary as JSON instead of a table")
+    att.add_argument("--quiet", action="store_true", help="print nothing")
+    att.set_defaults(func=_cmd_attach)
 
     rep = sub.add_parser("report", help="print a run's summary.json as a table")
     rep.add_argument("run", help="run folder holding summary.json")

@@ -229,6 +229,14 @@ class RerunTelemetry:
                 clr = obstacle_clearances(self.scn, np.nan_to_num(masked, nan=1e12))
                 scalars("swarm/min_obstacle_clearance", clr.min(axis=(1, 2)))
 
+    def sync(self) -> None:
+        """Push what has been sent through Rerun's batcher to the file (bounded wait): what a
+        crash of this process would otherwise lose."""
+        try:
+            self.rec.flush(timeout_sec=1.0)
+        except Exception:  # noqa: BLE001 - a slow disk must not take the supervisor down
+            pass
+
     def close(self) -> None:
         self.rec.flush()
         self.rec.disconnect()

@@ -27,6 +27,7 @@ import subprocess
 import sys
 import threading
 import time
+import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -253,6 +254,11 @@ class FleetRun:
         self.orders_bytes = b""
         self.seen_nonces: dict[str, float] = {}
         self.scenario_file = out_dir / "scenario.toml"
+        self.recording_id = str(uuid.uuid4())  # every supervisor of this run records into one recording
+        self.attached: dict[str, Any] | None = None  # set by `fleet-gcs attach`: the run.json it took over
+        self.listen: list[str] | None = None
+        self.endpoints: list[str] = []
+        self.rrd_path = out_dir / "telemetry.rrd"
 
     # ------------------------------------------------------------------ processes
 
@@ -274,7 +280,7 @@ class FleetRun:
             if c.role != "plant" or c.proc.poll() is None or c.proc.returncode == 0 or c.replaced:
                 continue
             c.replaced = True
-            if c.restarts >= self.restart_plants or c.endpoint is None:
+            if c.restarts >= self.restart_plants or c.endpoint is None or not c.args:
                 continue
             port = c.endpoint.rsplit(":", 1)[1]
             args = [a for a in c.args if a != "--resume"]
@@ -322,12 +328,13 @@ class FleetRun:
             ])  # fmt: skip
             plant.endpoint = f"udp:127.0.0.1:{_wait_file(pf_plant, plant.proc, deadline)}"
 
-    def _finished_agents(self) -> set[int]:
-        """Vessels whose agent ran to the end of the run (its own report says so)."""
+    def _finished_agents(self, grace_ticks: int = 0) -> set[int]:
+        """Vessels whose agent ran to the end of the run (its own report says so; a fleet brought
+        down stops its vessels up to ``grace_ticks`` apart)."""
         done = set()
         for c in self.children:
             rep = _read_report(c.log_path) if c.role == "agent" else None
-            if rep and rep.get("last_tick", -1) >= self.scn.ticks:
+            if rep and rep.get("last_tick", -1) >= self.scn.ticks - grace_ticks:
                 done.add(c.vessel_id)
         return done
 
@@ -359,6 +366,8 @@ class FleetRun:
         return filled
 
     def _write_run_json(self, endpoints: list[str]) -> None:
+        supervisors = list((self.attached or {}).get("supervisors", []))
+        supervisors.append({"pid": os.getpid(), "started": time.time(), "rrd": self.rrd_path.name})
         doc = {
             "fleet": self.fleet,
             "mode": "lockstep" if self.lockstep else "realtime",
@@ -366,8 +375,12 @@ class FleetRun:
             "scenario_file": self.scn.path,
             "seed": self.scn.seed,
             "duration_s": self.scn.duration_s,
-            "zenoh": {"endpoints": endpoints, "config_file": self.zenoh_config},
+            "endless": self.endless,
+            "restart_plants": self.restart_plants,
+            "recording_id": self.recording_id,
+            "zenoh": {"endpoints": endpoints, "listen": self.listen, "config_file": self.zenoh_config},
             "supervisor": {"pid": os.getpid()},
+            "supervisors": supervisors,
             "processes": [
                 {"role": c.role, "vessel_id": c.vessel_id, "pid": c.proc.pid, "mavlink": c.endpoint, "log": str(c.log_path)}
                 for c in self.children
@@ -537,10 +550,43 @@ class FleetRun:
             raise CommandError("command already carried out once (a replay)")
         self.seen_nonces[cmd["nonce"]] = now
 
+    def _supervisors(self) -> list[dict[str, Any]]:
+        return [*(self.attached or {}).get("supervisors", []), {"rrd": self.rrd_path.name}]
+
+    def _merge_recordings(self) -> str | None:
+        """After a take-over: every supervisor's .rrd merged into DIR/telemetry.full.rrd (one
+        recording, with the footer a killed supervisor's file lacks), by the Rerun CLI."""
+        rerun = Path(sys.executable).with_name("rerun")
+        parts = [str(self.out / sv["rrd"]) for sv in self._supervisors() if (self.out / sv["rrd"]).exists()]
+        try:
+            done = subprocess.run([str(rerun), "rrd", "merge", *parts, "-o", str(self.out / "telemetry.full.rrd")],
+                                  capture_output=True, timeout=300)  # fmt: skip
+        except (OSError, subprocess.TimeoutExpired) as exc:
+            print(f"fleet-gcs: could not merge the recordings: {exc}", file=sys.stderr)
+            return None
+        if done.returncode != 0:
+            print(f"fleet-gcs: could not merge the recordings: {done.stderr.decode(errors='replace')[-500:]}", file=sys.stderr)
+            return None
+        return "telemetry.full.rrd"
+
+    def _persist_orders(self, tick: int) -> None:
+        """Append the orders in force (and what `resume` would restore) to DIR/orders.jsonl, so a
+        supervisor that takes over after a crash (`fleet-gcs attach`) serves the same latched orders."""
+        line = {
+            "tick": tick,
+            "orders": payloads.encode_orders(self.orders_msg).decode(),
+            "before_hold": None if self.before_hold is None else payloads.encode_orders(self.before_hold).decode(),
+        }
+        with open(self.out / "orders.jsonl", "a") as fh:
+            fh.write(json.dumps(line) + "\n")
+            fh.flush()
+            os.fsync(fh.fileno())
+
     def _send_orders(self, name: str, msg: payloads.OrdersMsg, tick: int) -> dict[str, Any]:
         """Latch the new orders, send them to every vessel's queryable, collect the answers."""
         data = payloads.seal(self.fleet_key, payloads.encode_orders(msg))
         self.orders_msg, self.orders_bytes = msg, data
+        self._persist_orders(tick)
         with self.collector.lock:
             self.collector.history.append((tick, msg.orders))
         expected = self._live_vessels()
@@ -612,9 +658,17 @@ class FleetRun:
         last = self.collector.ticks if not self.endless else self.collector.max_tick
         k1 = last if final else min(self.collector.ready_tick(), last)
         k0 = self.telemetry.sent_until + 1
+        if self.attached is not None and self.telemetry.sent_until < 0:
+            with self.collector.lock:
+                firsts = [min(r) for r in self.collector.rows.values() if r]
+            if not firsts:
+                return
+            k0 = min(firsts)  # a supervisor that took over records from what it has seen
         if k1 >= k0:
             self.telemetry.send_ticks(self.collector.trajectory(self.scn, k0, k1), 0, k1 - k0)
             self.telemetry.sent_until = k1
+            if not final:
+                self.telemetry.sync()  # on disk now: a supervisor killed -9 loses at most a flush period
 
     def run(self) -> tuple[dict[str, Any], int]:
         (self.out / "logs").mkdir(parents=True, exist_ok=True)
@@ -627,17 +681,22 @@ class FleetRun:
         from .telemetry import RerunTelemetry
 
         self.telemetry = RerunTelemetry(
-            self.scn, self.out / "telemetry.rrd", engine="sitl-" + ("lockstep" if self.lockstep else "realtime"),
-            seed=self.scn.seed, viewer=self.viewer, url=self.viewer_url,
+            self.scn, self.rrd_path, engine="sitl-" + ("lockstep" if self.lockstep else "realtime"),
+            seed=self.scn.seed, viewer=self.viewer, url=self.viewer_url, recording_id=self.recording_id,
         )  # fmt: skip
         if self.telemetry.viewer_uri and self.progress:
             print(f"Rerun viewer: rerun --connect {self.telemetry.viewer_uri}", file=sys.stderr)
-        self.scenario_file.write_bytes(Path(self.scn.path).read_bytes())
-        if self.connect or self.zenoh_config:
+        if self.attached is not None:
+            # Taking over: the children connect to the endpoint the dead supervisor listened on.
+            listen, endpoints = self.attached["zenoh"].get("listen"), list(self.attached["zenoh"]["endpoints"])
+        elif self.connect or self.zenoh_config:
             listen, endpoints = None, list(self.connect or [])
         else:
             port = free_tcp_port()
             listen, endpoints = [f"tcp/127.0.0.1:{port}"], [f"tcp/127.0.0.1:{port}"]
+        if self.attached is None:
+            self.scenario_file.write_bytes(Path(self.scn.path).read_bytes())
+        self.listen = listen
         conf = session_config(listen=listen, connect=self.connect, config_file=self.zenoh_config)
         wall0 = time.perf_counter()
         outcome = "failed to start"
@@ -654,14 +713,18 @@ class FleetRun:
             orders_pub = session.declare_publisher(zenoh_keys.orders(f))
             try:
                 self.endpoints = endpoints
-                self._launch(endpoints)
-                self._write_run_json(endpoints)
-                if not self.lockstep:
-                    # One start instant for the whole fleet, a moment after every process is up.
-                    self.orders_msg = dataclasses.replace(_orders_msg(self.scn, 2), start_at=time.time() + REALTIME_START_DELAY_S)
-                    self.orders_bytes = payloads.seal(self.fleet_key, payloads.encode_orders(self.orders_msg))
                 self.orders_pub = orders_pub
-                orders_pub.put(self.orders_bytes)
+                if self.attached is None:
+                    self._launch(endpoints)
+                    self._write_run_json(endpoints)
+                    if not self.lockstep:
+                        # One start instant for the whole fleet, a moment after every process is up.
+                        self.orders_msg = dataclasses.replace(_orders_msg(self.scn, 2), start_at=time.time() + REALTIME_START_DELAY_S)
+                        self.orders_bytes = payloads.seal(self.fleet_key, payloads.encode_orders(self.orders_msg))
+                    self._persist_orders(0)
+                    orders_pub.put(self.orders_bytes)
+                else:
+                    self._write_run_json(endpoints)
                 outcome = self._monitor()
             except (RuntimeError, TimeoutError, OSError) as exc:
                 print(f"fleet-gcs: error: {exc}", file=sys.stderr)
@@ -693,10 +756,12 @@ class FleetRun:
         self._flush_telemetry(final=True)
         if self.telemetry is not None:
             self.telemetry.close()
+        merged = self._merge_recordings() if self.attached is not None else None
         traj = self.collector.trajectory(self.scn)
         reported = {v: bool(traj["present"][:, i].any()) and int(np.nonzero(traj["present"][:, i])[0][-1])
                     for i, v in enumerate(self.scn.vessel_ids)}  # fmt: skip
-        backfilled = self._backfill_from_tlogs(traj, self._finished_agents())
+        grace_ticks = round(2.0 / self.scn.timing.control_period_s) if self.endless or outcome == "down" else 0
+        backfilled = self._backfill_from_tlogs(traj, self._finished_agents(grace_ticks))
         np.savez_compressed(self.out / "trajectory.npz", vessel_ids=np.array(self.scn.vessel_ids), **traj)
         processes = []
         for c in self.children:
@@ -708,7 +773,6 @@ class FleetRun:
         # Lost: its agent did not run to the end (it says so in its report), or, without a report,
         # its telemetry and tlog stop before the last tick.
         agent_last = {p["vessel_id"]: (p["report"] or {}).get("last_tick") for p in processes if p["role"] == "agent"}
-        grace_ticks = round(2.0 / self.scn.timing.control_period_s) if self.endless or outcome == "down" else 0
         present_last = {v: (k if k is not False else -1) for v, k in reported.items()}  # telemetry only
         lost = sorted(
             v for v in self.scn.vessel_ids
@@ -726,6 +790,7 @@ class FleetRun:
                           "states_backfilled_from_tlogs": backfilled},  # fmt: skip
             "commands_refused": self.commands_refused,
             "plant_restarts": self.plant_restarts,
+            "recordings": [sv["rrd"] for sv in self._supervisors()] + ([merged] if merged else []),
             "vessels_left_fleet": lost,
             "stale_states_used": int(traj["stale"].sum()),
         }

@@ -231,3 +231,81 @@ def _key(out: Path) -> bytes:
     from protocols.mavlink import read_key_file
 
     return read_key_file(str(out / "fleet.key"))
+
+
+def _tlog_ticks(path: Path, dt: float) -> list[tuple[float, int]]:
+    """(wall time, tick) of every ODOMETRY a plant's tlog holds; pymavlink reads it whole."""
+    from pymavlink import mavutil
+
+    log = mavutil.mavlink_connection(str(path))
+    out = []
+    while (m := log.recv_match(type="ODOMETRY")) is not None:
+        out.append((float(m._timestamp), round(m.time_usec / (dt * 1e6))))
+    return out
+
+
+def test_kill_9_of_the_supervisor_then_a_new_one_attaches(live_fleet) -> None:
+    """kill -9 of `fleet-gcs up`: the vessels keep their orders and their distances; the .rrd on
+    disk holds every tick up to one second before the kill, the tlogs are whole; `fleet-gcs
+    attach` takes the fleet over (status, an order acknowledged by all six, down), and its
+    summary covers the whole run."""
+    from test_paper_scenarios import _rrd_rows
+
+    out, proc = live_fleet
+    before = status(out)
+    time.sleep(2.0)
+    proc.kill()
+    killed_at = time.time()
+    proc.wait(timeout=10)
+    time.sleep(3.0)  # unsupervised
+
+    # Data: the recording is on disk up to at most a second before the kill.
+    ticks = _tlog_ticks(out / "vessel-1.tlog", 0.02)
+    wanted = max(k for wall, k in ticks if wall <= killed_at - 1.0)
+    rows = _rrd_rows(out / "telemetry.rrd")
+    assert rows.get("/map/vessel/1", 0) >= wanted + 1, (rows.get("/map/vessel/1"), wanted)
+    assert max(wall for wall, _ in ticks) > killed_at + 2.0  # the plants ran on, logging
+
+    att = subprocess.Popen([*GCS, "attach", str(out), "--quiet"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        def answers() -> tuple[bool, object]:
+            rc, text, _ = gcs("status", "--run", str(out), "--json")
+            alive = [v["alive"] for v in json.loads(text)["vessels"]] if rc == 0 else None
+            return alive == [True] * 6, alive
+
+        wait_until(answers, 30, "the new supervisor sees six live vessels")
+        st = status(out)
+        assert st["orders_seq"] == before["orders_seq"]
+        assert all(v["orders_seq"] == before["orders_seq"] for v in st["vessels"])  # they kept their orders
+        rc, text, err = gcs("goto", "70", "95", "--sigma", "9", "--run", str(out))
+        assert rc == 0 and "acknowledged by 6 vessel(s)" in text, text + err
+        c0 = swarm(status(out))[0]
+        time.sleep(5.0)
+        c1 = swarm(status(out))[0]
+        assert np.hypot(*(c1 - [70, 95])) < np.hypot(*(c0 - [70, 95])) - 3.0, (c0, c1)
+        rc, text, err = gcs("down", "--run", str(out))
+        assert rc == 0, err
+        assert att.wait(timeout=60) == 0, att.communicate()[1][-2000:]
+    finally:
+        if att.poll() is None:
+            att.kill()
+        for p in json.loads((out / "run.json").read_text())["processes"]:  # no orphan outlives a failed test
+            try:
+                os.kill(p["pid"], signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["outcome"] == "down" and summary["lost_vessels"] == [] and summary["pair_violations"] == 0
+    assert summary["telemetry"]["states_backfilled_from_tlogs"] > 100  # the unsupervised seconds, from the tlogs
+    with np.load(out / "trajectory.npz") as traj:
+        assert traj["present"][: len(traj["present"]) - 100].all()  # no hole in the record (the last 2 s may stop ragged)
+    run = json.loads((out / "run.json").read_text())
+    assert len(run["supervisors"]) == 2 and run["recording_id"]
+    rerun = str(Path(sys.executable).with_name("rerun"))
+    # The killed supervisor's file has no footer (it never closed it); the merge of both is whole.
+    assert summary["recordings"] == ["telemetry.rrd", "telemetry.attach-1.rrd", "telemetry.full.rrd"]
+    for rrd in ("telemetry.attach-1.rrd", "telemetry.full.rrd"):
+        assert subprocess.run([rerun, "rrd", "verify", str(out / rrd)], capture_output=True, timeout=60).returncode == 0, rrd
+    assert _rrd_rows(out / "telemetry.full.rrd")["/map/vessel/1"] > rows["/map/vessel/1"] + 200
+    for p in run["processes"]:
+        assert not Path(f"/proc/{p['pid']}").exists() or "Z" in Path(f"/proc/{p['pid']}/stat").read_text().split()[2]

@@ -1,0 +1,175 @@
+"""`fleet-gcs attach DIR`: a new supervisor takes over a running fleet whose supervisor died.
+
+The vessels do not need their supervisor to stay safe: each agent holds the last orders it
+acknowledged and the swarm keeps its distances. What a dead supervisor takes with it is the
+ground station: the orders queryable, the command queryable, telemetry recording, the run's end.
+`attach` brings those back from what the run folder holds:
+
+- ``run.json``: fleet, mode, Zenoh endpoints (the new supervisor listens on the endpoint the old
+  one did, and the children's Zenoh sessions reconnect to it by themselves), the processes;
+- ``fleet.key`` and ``mavlink.key``: the same keys, so commands and orders stay sealed;
+- ``orders.jsonl``: every order the old supervisor latched (the newest is in force);
+- ``scenario.toml``: the scenario the fleet was started with.
+
+The processes are adopted by pid (they are no longer anyone's children to wait for): a pid is
+taken for its process only while its command line is still that process's. An adopted process's
+exit code cannot be known; it is 0 when its log ends with its REPORT line, else unknown (-1).
+Telemetry goes to ``telemetry.attach-<n>.rrd`` with the run's recording id, so a viewer opening
+both files shows one recording; the ticks missed while no supervisor ran are filled from the
+plants' tlogs in the summary.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import time
+from pathlib import Path
+from typing import Any
+
+from protocols import payloads
+
+from .scenario import load_scenario
+from .up import Child, FleetRun, _read_report
+
+
+class AttachError(ValueError):
+    """The run folder cannot be taken over; nothing was changed."""
+
+
+class AdoptedProcess:
+    """A Popen look-alike for a process this supervisor did not start."""
+
+    def __init__(self, pid: int, marker: str, log_path: Path) -> None:
+        self.pid = pid
+        self.marker = marker  # a string its /proc cmdline must hold (pid reuse guard)
+        self.log_path = log_path
+        self.returncode: int | None = None
+
+    def _alive(self) -> bool:
+        try:
+            cmdline = Path(f"/proc/{self.pid}/cmdline").read_bytes()
+            state = Path(f"/proc/{self.pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+        except OSError:
+            return False
+        return self.marker.encode() in cmdline and state != "Z"
+
+    def poll(self) -> int | None:
+        if self.returncode is None and not self._alive():
+            self.returncode = 0 if _read_report(self.log_path) is not None else -1
+        return self.returncode
+
+    def wait(self, timeout: float | None = None) -> int:
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while self.poll() is None:
+            if deadline is not None and time.monotonic() > deadline:
+                raise subprocess.TimeoutExpired(f"pid {self.pid}", timeout or 0.0)
+            time.sleep(0.05)
+        assert self.returncode is not None
+        return self.returncode
+
+    def _signal(self, sig: int) -> None:
+        if self._alive():
+            try:
+                os.kill(self.pid, sig)
+            except ProcessLookupError:
+                pass
+
+    def terminate(self) -> None:
+        self._signal(signal.SIGTERM)
+
+    def kill(self) -> None:
+        self._signal(signal.SIGKILL)
+
+
+def _supervisor_alive(pid: int) -> bool:
+    try:
+        cmdline = Path(f"/proc/{pid}/cmdline").read_bytes()
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return b"fleet" in cmdline and state != "Z"
+
+
+def _load_orders(path: Path) -> tuple[list[tuple[int, payloads.OrdersMsg]], payloads.OrdersMsg | None]:
+    """(history, before_hold) from orders.jsonl; every line must decode."""
+    history: list[tuple[int, payloads.OrdersMsg]] = []
+    before_hold = None
+    try:
+        lines = path.read_text().splitlines()
+    except FileNotFoundError:
+        raise AttachError(f"{path}: no such file (the run's latched orders)") from None
+    for n, line in enumerate(lines, 1):
+        if not line.strip():
+            continue
+        try:
+            doc = json.loads(line)
+            msg = payloads.decode_orders(doc["orders"].encode())
+            before_hold = payloads.decode_orders(doc["before_hold"].encode()) if doc.get("before_hold") else None
+            history.append((int(doc["tick"]), msg))
+        except (ValueError, KeyError, TypeError, AttributeError) as exc:
+            if n == len(lines):
+                break  # a line cut short by the crash: the one before it is in force
+            raise AttachError(f"{path}, line {n}: not an orders record ({exc})") from None
+    if not history:
+        raise AttachError(f"{path}: holds no orders")
+    return history, before_hold
+
+
+def attach(out_dir: Path, *, progress: bool, viewer: str = "none", viewer_url: str | None = None) -> FleetRun:
+    """A FleetRun that takes over the fleet of ``out_dir``; raises AttachError (nothing changed)."""
+    path = out_dir / "run.json"
+    try:
+        doc = json.loads(path.read_text())
+        fleet, mode, zen = doc["fleet"], doc["mode"], doc["zenoh"]
+        procs = [(p["role"], int(p["vessel_id"]), int(p["pid"]), Path(p["log"]), p.get("mavlink")) for p in doc["processes"]]
+        old_pid = int(doc["supervisor"]["pid"])
+        if mode not in ("lockstep", "realtime") or not isinstance(zen.get("endpoints"), list):
+            raise ValueError(f"mode {mode!r} / endpoints {zen.get('endpoints')!r}")
+    except FileNotFoundError:
+        raise AttachError(f"{path}: no such file (is DIR the folder of a fleet-gcs up run?)") from None
+    except (json.JSONDecodeError, KeyError, TypeError, ValueError) as exc:
+        raise AttachError(f"{path}: not a run.json written by fleet-gcs up ({exc})") from None
+    if _supervisor_alive(old_pid):
+        raise AttachError(f"the run's supervisor (pid {old_pid}) is still running: use the ground-station commands instead")
+    for name in ("fleet.key", "scenario.toml"):
+        if not (out_dir / name).is_file():
+            raise AttachError(f"{out_dir / name}: no such file")
+    history, before_hold = _load_orders(out_dir / "orders.jsonl")
+    from .engine import with_overrides
+
+    scn = load_scenario(out_dir / "scenario.toml")
+    if not doc.get("endless"):
+        scn = with_overrides(scn, duration_s=float(doc["duration_s"]))
+    run = FleetRun(
+        scn, out_dir, lockstep=mode == "lockstep", fleet=fleet, connect=None, zenoh_config=zen.get("config_file"),
+        wait_bound_s=0.0, progress=progress, viewer=viewer, viewer_url=viewer_url, endless=bool(doc.get("endless")),
+        restart_plants=int(doc.get("restart_plants", 0)),
+    )  # fmt: skip
+    run.attached = doc
+    run.recording_id = doc.get("recording_id") or run.recording_id
+    n = len(doc.get("supervisors", [])) or 1
+    run.rrd_path = out_dir / f"telemetry.attach-{n}.rrd"
+    run.orders_msg = history[-1][1]
+    run.before_hold = before_hold
+    run.collector.history = [(k, m.orders) for k, m in history]
+    alive = 0
+    for role, vid, pid, log_path, endpoint in procs:
+        proc = AdoptedProcess(pid, "vessel_agent" if role == "agent" else "sitl_plant", log_path)
+        alive += proc.poll() is None
+        try:  # its command line, so that a plant can be restarted as it was started
+            args = [a.decode() for a in Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0") if a]
+        except OSError:
+            args = []
+        run.children.append(Child(role, vid, proc, log_path, endpoint=endpoint, args=args))  # type: ignore[arg-type]
+    if not alive:
+        raise AttachError(f"no process of the run in {out_dir} is still running: nothing to attach to")
+    return run
+
+
+def attach_report(run: FleetRun) -> dict[str, Any]:
+    """What was taken over, for the console."""
+    live = sum(c.proc.poll() is None for c in run.children)
+    return {"fleet": run.fleet, "processes_alive": live, "processes": len(run.children), "orders_seq": run.orders_msg.seq}
