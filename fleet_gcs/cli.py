@@ -158,6 +158,13 @@ def _cmd_up(args: argparse.Namespace) -> int:
         check_fleet(args.fleet)
         if args.zenoh_config and not Path(args.zenoh_config).is_file():
             raise ValueError(f"--zenoh-config {args.zenoh_config}: no such file")
+        if args.vessel_zenoh_config:
+            if not args.zenoh_config:
+                raise ValueError("--vessel-zenoh-config needs --zenoh-config (the ground station's own)")
+            for vid in scn.vessel_ids:
+                path = args.vessel_zenoh_config.replace("{id}", str(vid))
+                if not Path(path).is_file():
+                    raise ValueError(f"--vessel-zenoh-config {args.vessel_zenoh_config}: no file {path} for vessel {vid}")
         if not (args.wait_bound >= 0 and math.isfinite(args.wait_bound)):
             raise ValueError(f"--wait-bound must be >= 0 (0: no bound), got {args.wait_bound}")
         viewer, url = parse_viewer(args.viewer)
@@ -177,6 +184,7 @@ def _cmd_up(args: argparse.Namespace) -> int:
         viewer_url=url,
         endless=endless,
         restart_plants=args.restart_plants,
+        vessel_zenoh_config=args.vessel_zenoh_config,
     )
     summary, code = run_fleet(run)
     if args.json:
@@ -309,6 +317,9 @@ def build_parser() -> argparse.ArgumentParser:
     up.add_argument("--wait-bound", type=float, default=0.0,
                     help="lockstep: wall-clock guard on an agent's wait for a live but hung vessel [s]; "
                          "default 0: none (sim time stands still; a dead vessel leaves at once)")  # fmt: skip
+    up.add_argument("--vessel-zenoh-config", default=None, metavar="TEMPLATE",
+                    help="each agent's own Zenoh config, {id} = its vessel id (e.g. vessel-{id}.json5: one login per "
+                         "vessel on a router with access control); default: the --zenoh-config file")  # fmt: skip
     up.add_argument("--restart-plants", type=int, default=0, metavar="N",
                     help="real time: restart a plant that dies mid-run, from its tlog, up to N times each (default 0)")  # fmt: skip
     up.add_argument("--viewer", nargs="+", metavar="MODE", default=None,

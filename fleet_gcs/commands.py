@@ -172,7 +172,8 @@ def resolve_fleet(*, run_dir: str | None, fleet: str | None, connect: list[str] 
         try:
             run = json.loads(path.read_text())
             fleet = fleet or run["fleet"]
-            connect = connect or list(run["zenoh"]["endpoints"])
+            # An empty list would wipe the config file's own connect endpoints: None keeps them.
+            connect = connect or list(run["zenoh"]["endpoints"]) or None
             zenoh_config = zenoh_config or run["zenoh"].get("config_file")
         except FileNotFoundError:
             raise CommandInputError(f"{path}: no such file (is --run the folder of a fleet-gcs up run?)") from None

@@ -225,6 +225,7 @@ class FleetRun:
         viewer_url: str | None = None,
         endless: bool = False,
         restart_plants: int = 0,
+        vessel_zenoh_config: str | None = None,
     ) -> None:
         self.scn = scn
         self.out = out_dir
@@ -232,6 +233,7 @@ class FleetRun:
         self.fleet = zenoh_keys.check_fleet(fleet)
         self.connect = connect
         self.zenoh_config = zenoh_config
+        self.vessel_zenoh_config = vessel_zenoh_config  # a path template with {id}: one config per vessel
         self.wait_bound_s = wait_bound_s
         self.progress = progress
         self.viewer, self.viewer_url = viewer, viewer_url
@@ -299,8 +301,6 @@ class FleetRun:
         mode = "--lockstep" if self.lockstep else "--realtime"
         dur = "0" if self.endless else repr(self.scn.duration_s)
         zargs: list[str] = []
-        if self.zenoh_config:
-            zargs += ["--zenoh-config", self.zenoh_config]
         for ep in zenoh_endpoint:
             zargs += ["--connect", ep]
         # One MAVLink 2 signing key per run, readable by this user only.
@@ -314,7 +314,8 @@ class FleetRun:
             pf = ports / f"agent-{vid}"
             agents.append((vid, pf, self._spawn("agent", vid, [
                 py, "-m", "vessel_agent", str(self.scenario_file), "--id", str(vid), "--fleet", self.fleet,
-                "--port-file", str(pf), "--duration", dur, mode, "--wait-bound", repr(self.wait_bound_s), *zargs, *akargs,
+                "--port-file", str(pf), "--duration", dur, mode, "--wait-bound", repr(self.wait_bound_s),
+                *self._agent_zenoh_config(vid), *zargs, *akargs,
             ])))  # fmt: skip
         deadline = time.monotonic() + STARTUP_TIMEOUT_S
         for vid, pf, child in agents:
@@ -327,6 +328,13 @@ class FleetRun:
                 "--seed", str(self.scn.seed), mode, *kargs,
             ])  # fmt: skip
             plant.endpoint = f"udp:127.0.0.1:{_wait_file(pf_plant, plant.proc, deadline)}"
+
+    def _agent_zenoh_config(self, vid: int) -> list[str]:
+        """The agent's Zenoh config: ``vessel_zenoh_config`` with {id} filled in (one login per
+        vessel on a router with access control), else the supervisor's own file, else none."""
+        if self.vessel_zenoh_config:
+            return ["--zenoh-config", self.vessel_zenoh_config.replace("{id}", str(vid))]
+        return ["--zenoh-config", self.zenoh_config] if self.zenoh_config else []
 
     def _finished_agents(self, grace_ticks: int = 0) -> set[int]:
         """Vessels whose agent ran to the end of the run (its own report says so; a fleet brought

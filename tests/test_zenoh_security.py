@@ -13,15 +13,18 @@ What the installed Zenoh (1.10.2 when written) does, and what is asserted:
 - a peer-mode session (the project's default session config, ``--connect`` to the router) opens,
   but never gets a transport to the router: nothing it puts arrives anywhere;
 - the ACL drops a vessel user's put on the orders key and its query of the ground station's
-  command queryable, and hides its queryable on the orders key, while its own state arrives;
-- with the same sessions and the ACL switched off, the same forged orders do arrive (so the
-  negative assertions above are the ACL's doing, not a slow route).
+  command queryable, and hides its queryable on the orders key, while its own state arrives; it
+  drops the ground-station user's put on a vessel state key;
+- with the same configs and only the router's ACL switched off, the same forged orders and
+  command arrive and the fake orders queryable answers (so the negative assertions above are the
+  ACL's doing, not a slow route).
 """
 
 from __future__ import annotations
 
 import json
 import secrets
+import select
 import socket
 import subprocess
 import sys
@@ -44,6 +47,8 @@ ROUTE_TIMEOUT_S = 5.0  # how long an allowed message is given to arrive (declara
 
 GCS_PASSWORD = "EXAMPLE-ONLY-replace-me-gcs-password"
 VESSEL1_PASSWORD = "EXAMPLE-ONLY-replace-me-vessel-1-password"
+VESSEL2_PASSWORD = "EXAMPLE-ONLY-replace-me-vessel-2-password"
+STARTUP_TIMEOUT_S = 15.0
 
 _ROUTER_MAIN = """
 import sys, zenoh
@@ -82,13 +87,16 @@ class Router:
             self.port = _free_port()
             path = folder / "router.json5"
             path.write_text(_substitute(base, "tcp/0.0.0.0:7447", f"tcp/127.0.0.1:{self.port}"))
-            self.proc = subprocess.Popen([sys.executable, "-c", _ROUTER_MAIN, str(path)], stdin=subprocess.PIPE,
-                                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
-            line = self.proc.stdout.readline() if self.proc.stdout else ""
-            if line.startswith("ready"):
+            self.log = folder / "router.log"
+            with open(self.log, "wb") as log:
+                self.proc = subprocess.Popen([sys.executable, "-c", _ROUTER_MAIN, str(path)], stdin=subprocess.PIPE,
+                                             stdout=subprocess.PIPE, stderr=log, text=True)  # fmt: skip
+            assert self.proc.stdout is not None
+            ready, _, _ = select.select([self.proc.stdout], [], [], STARTUP_TIMEOUT_S)
+            if ready and self.proc.stdout.readline().startswith("ready"):
                 return
-            self.proc.wait(timeout=10)
-        raise RuntimeError(f"router did not start: {self.proc.stderr.read() if self.proc.stderr else ''}")
+            self.close()
+        raise RuntimeError(f"router did not start: {self.log.read_text()[-2000:]}")
 
     @property
     def endpoint(self) -> str:
@@ -154,7 +162,11 @@ def _deliver(session: zenoh.Session, key: str, payload: bytes, *inboxes: Inbox) 
 
 
 def _replies(session: zenoh.Session, key: str, *, payload: bytes | None = None, timeout: float = 1.0) -> list[bytes]:
-    return [r.ok.payload.to_bytes() for r in session.get(key, payload=payload, timeout=timeout) if r.ok is not None]
+    """Every reply, from every matching queryable (no consolidation: two replies on one key are
+    both kept)."""
+    replies = session.get(key, payload=payload, timeout=timeout, target=zenoh.QueryTarget.ALL,
+                          consolidation=zenoh.ConsolidationMode.NONE)  # fmt: skip
+    return [r.ok.payload.to_bytes() for r in replies if r.ok is not None]
 
 
 @pytest.fixture(scope="module")
@@ -229,7 +241,7 @@ def test_fleet_protocol_roles_allowed(router: Router, sessions: list[zenoh.Sessi
     gcs = _open(sessions, router.client_config("gcs.json5"))
     cli = _open(sessions, router.client_config("gcs.json5"))
     v1 = _open(sessions, router.client_config("vessel.json5"))
-    v2 = _open(sessions, router.client_config("vessel.json5", user="vessel-2", password="EXAMPLE-ONLY-replace-me-vessel-2-password"))
+    v2 = _open(sessions, router.client_config("vessel.json5", user="vessel-2", password=VESSEL2_PASSWORD))
     states, telemetry = Inbox(), Inbox()
     decl = [
         v2.declare_subscriber(zenoh_keys.state(f), states),
@@ -308,18 +320,27 @@ def test_unauthorised_peer_opens_but_delivers_nothing(router: Router, sessions: 
     assert not [p for p in inbox.all_payloads() if p.startswith(b"rogue")]
     for rogue in (no_creds, wrong):
         assert list(rogue.info.routers_zid()) == []
+    # Control: the same peer-mode config with the right password is let in and delivers.
+    right_pw = session_config(connect=[router.endpoint])
+    right_pw.insert_json5("transport/auth/usrpwd/user", '"gcs"')
+    right_pw.insert_json5("transport/auth/usrpwd/password", json.dumps(GCS_PASSWORD))
+    authorised_peer = _open(sessions, right_pw)
+    assert list(authorised_peer.info.routers_zid())
+    _deliver(authorised_peer, zenoh_keys.orders(FLEET), b"genuine-from-peer", inbox)
     sub.undeclare()
 
 
 # ----------------------------------------------------------------------------- (c) ACL
 
 
-def _forgery_round(router: Router, sessions: list[zenoh.Session]) -> tuple[Inbox, Inbox, zenoh.Session, zenoh.Session]:
-    """An authorised vessel-1 puts forged orders between two genuine puts of its own state; the
-    ground station and vessel-2 subscribe to the whole fleet."""
+def _forgery_round(router: Router, sessions: list[zenoh.Session]) -> tuple[Inbox, Inbox]:
+    """An authorised vessel-1 puts forged orders and a forged command between two genuine puts of
+    its own state, and the ground station puts a vessel state (which only vessels may publish: so
+    `fleet-gcs up` cannot hand its gcs credentials to its agents); the ground station and vessel-2
+    subscribe to the whole fleet."""
     gcs = _open(sessions, router.client_config("gcs.json5"))
     v1 = _open(sessions, router.client_config("vessel.json5"))
-    v2 = _open(sessions, router.client_config("vessel.json5", user="vessel-2", password="EXAMPLE-ONLY-replace-me-vessel-2-password"))
+    v2 = _open(sessions, router.client_config("vessel.json5", user="vessel-2", password=VESSEL2_PASSWORD))
     at_v2, at_gcs = Inbox(), Inbox()
     decl = [v2.declare_subscriber(f"usv/{FLEET}/**", at_v2), gcs.declare_subscriber(f"usv/{FLEET}/**", at_gcs)]
     _deliver(gcs, zenoh_keys.orders(FLEET), b"genuine-orders", at_v2)  # orders route to v2 is live
@@ -327,26 +348,30 @@ def _forgery_round(router: Router, sessions: list[zenoh.Session]) -> tuple[Inbox
     for _ in range(5):
         v1.put(zenoh_keys.orders(FLEET), b"forged-orders")
         v1.put(zenoh_keys.gcs_command(FLEET), b"forged-command")
+        gcs.put(zenoh_keys.state(FLEET, 2), b"gcs-as-vessel-state")
     # Sent after the forgeries on the same session and link: arriving, it proves they were sent.
     _deliver(v1, zenoh_keys.state(FLEET, 1), b"state-tick-2", at_v2, at_gcs)
     time.sleep(SILENCE_S)
     for d in decl:
         d.undeclare()
-    return at_v2, at_gcs, gcs, v1
+    return at_v2, at_gcs
 
 
 def test_acl_denies_vessel_orders_but_passes_its_state(router: Router, sessions: list[zenoh.Session]) -> None:
-    at_v2, at_gcs, _gcs, _v1 = _forgery_round(router, sessions)
+    at_v2, at_gcs = _forgery_round(router, sessions)
     for inbox in (at_v2, at_gcs):
         assert inbox.has(zenoh_keys.state(FLEET, 1), b"state-tick-2")
         assert b"forged-orders" not in inbox.all_payloads()
         assert b"forged-command" not in inbox.all_payloads()
+    assert b"gcs-as-vessel-state" not in at_v2.all_payloads()
     assert at_v2.payloads_on(zenoh_keys.orders(FLEET)) and set(at_v2.payloads_on(zenoh_keys.orders(FLEET))) == {b"genuine-orders"}
 
 
-def test_acl_denies_vessel_command_query_and_fake_orders_queryable(router: Router, sessions: list[zenoh.Session]) -> None:
-    """A vessel user's query of the command queryable never reaches it, and its own queryable on
-    the orders key is never asked: only the ground station's latched orders answer."""
+def _query_round(router: Router, sessions: list[zenoh.Session]) -> tuple[list[bytes], list[bytes], list[bytes]]:
+    """The ground station serves the command and latched-orders queryables, vessel-1 declares its
+    own (fake) orders queryable; once a second gcs session (the CLI) reaches the command queryable,
+    vessel-1 queries it. Returns (vessel-1's command replies, the payloads the command queryable
+    was asked with, the CLI's orders replies)."""
     f = FLEET
     gcs = _open(sessions, router.client_config("gcs.json5"))
     cli = _open(sessions, router.client_config("gcs.json5"))
@@ -365,24 +390,42 @@ def test_acl_denies_vessel_command_query_and_fake_orders_queryable(router: Route
     deadline = time.monotonic() + ROUTE_TIMEOUT_S
     while _replies(cli, zenoh_keys.gcs_command(f), payload=b"genuine", timeout=0.5) != [b"command-ok"]:
         assert time.monotonic() < deadline, "the command queryable is not reachable by the gcs user"
-    assert _replies(v1, zenoh_keys.gcs_command(f), payload=b"from-vessel", timeout=SILENCE_S) == []
-    assert b"from-vessel" not in asked and b"genuine" in asked
-    assert _replies(cli, zenoh_keys.orders(f)) == [b"latched-genuine"]
+    # vessel-1's fake queryable must have reached the router too before the CLI asks for orders
+    # (with the ACL off it answers within this window; with it on it never does).
+    orders_replies: list[bytes] = []
+    window = time.monotonic() + SILENCE_S
+    while time.monotonic() < window and len(orders_replies) < 2:
+        orders_replies = sorted(_replies(cli, zenoh_keys.orders(f), timeout=0.5))
+    from_vessel = _replies(v1, zenoh_keys.gcs_command(f), payload=b"from-vessel", timeout=SILENCE_S)
     for d in decl:
         d.undeclare()
+    return from_vessel, list(asked), orders_replies
 
 
-def test_without_acl_the_same_forgery_arrives(tmp_path: Path, sessions: list[zenoh.Session]) -> None:
+def test_acl_denies_vessel_command_query_and_fake_orders_queryable(router: Router, sessions: list[zenoh.Session]) -> None:
+    """A vessel user's query of the command queryable never reaches it, and its own queryable on
+    the orders key is never asked: only the ground station's latched orders answer."""
+    from_vessel, asked, orders_replies = _query_round(router, sessions)
+    assert from_vessel == []
+    assert b"genuine" in asked and b"from-vessel" not in asked
+    assert orders_replies == [b"latched-genuine"]
+
+
+def test_without_acl_the_same_forgeries_arrive(tmp_path: Path, sessions: list[zenoh.Session]) -> None:
     """Control: the same router config with access_control disabled (authentication still on)
-    delivers vessel-1's forged orders, so the denials above are the ACL's."""
+    delivers vessel-1's forged orders and command, so the denials above are the ACL's."""
     open_router = Router(tmp_path / "no-acl", acl=False)
     try:
-        at_v2, at_gcs, _gcs, _v1 = _forgery_round(open_router, sessions)
-        assert b"forged-orders" in at_v2.payloads_on(zenoh_keys.orders(FLEET))
-        assert b"forged-orders" in at_gcs.payloads_on(zenoh_keys.orders(FLEET))
+        at_v2, at_gcs = _forgery_round(open_router, sessions)
+        for inbox in (at_v2, at_gcs):
+            assert b"forged-orders" in inbox.payloads_on(zenoh_keys.orders(FLEET))
+            assert b"forged-command" in inbox.payloads_on(zenoh_keys.gcs_command(FLEET))
+        assert b"gcs-as-vessel-state" in at_v2.payloads_on(zenoh_keys.state(FLEET, 2))
+        from_vessel, asked, orders_replies = _query_round(open_router, sessions)
+        assert from_vessel == [b"command-ok"] and b"from-vessel" in asked
+        assert orders_replies == [b"latched-FAKE", b"latched-genuine"]
     finally:
         for s in sessions:
             s.close()
         sessions.clear()
         open_router.close()
-
