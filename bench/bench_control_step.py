@@ -201,7 +201,7 @@ def run(sizes: tuple[int, ...] = SIZES, *, min_time: float = 0.3, rounds: int = 
             {
                 "n": n,
                 "pair_path": auto,  # the numbers below are this path's; "dense"/"culled" hold both
-                "single": {k: v for k, v in s.items()},
+                "single": dict(s),
                 "batched_call": {k: v for k, v in b.items() if k != "per_vessel"},
                 "batched_per_vessel": b["per_vessel"],
                 "dense": by_path["dense"],
@@ -283,7 +283,7 @@ def profile(n: int = 100, calls: int = 2000, top: int = 8) -> dict[str, Any]:
     root = next(ct for (f, _, name), (_, _, _, ct, _) in stats.items() if name == "control_step" and f.endswith("law.py"))
     rows = []
     for (f, line, name), (cc, nc, tt, ct, _) in stats.items():
-        if name in ("control_step", "single") or f == "~" and name.startswith("<method 'disable'"):
+        if name == "control_step" or f == __file__ or f == "~" and name.startswith("<method 'disable'"):
             continue
         short = f.replace(str(_util.REPO_ROOT) + "/", "")
         if "site-packages/" in short:

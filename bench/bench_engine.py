@@ -53,8 +53,8 @@ def swarm_scenario(n: int) -> Scenario:
     side = math.ceil(math.sqrt(n))
     ij = np.array([(i, j) for i in range(side) for j in range(side)][:n], dtype=float)
     pos = (ij - ij.mean(axis=0)) * SWARM_SPACING_M
-    if n > 1 and np.min(np.hypot(*(pos[:1] - pos[1:]).T)) <= base.safe.R_r:  # spacing sanity
-        raise ValueError("swarm grid spacing must exceed R_r")
+    if SWARM_SPACING_M <= base.safe.R_r:  # the loader's rule for initial positions
+        raise ValueError(f"swarm grid spacing {SWARM_SPACING_M} m must exceed R_r = {base.safe.R_r} m")
     centroid, sigma = swarm_stats(pos)
     target = (float(centroid[0] + SWARM_WAYPOINT_OFFSET_M[0]), float(centroid[1] + SWARM_WAYPOINT_OFFSET_M[1]))
     heading = math.atan2(SWARM_WAYPOINT_OFFSET_M[1], SWARM_WAYPOINT_OFFSET_M[0])
@@ -137,6 +137,7 @@ def _pair_violations(rec: dict[str, np.ndarray], r_r: float) -> int:
     stayed a swarm rather than a pile-up (pairs found with the law's own neighbour grid)."""
     count = 0
     for pos in rec["state"][:, :, :2]:
+        pos = pos[np.isfinite(pos).all(axis=1)]  # a diverged vessel is not a pair
         rows, cols = neighbour_candidates(pos, np.arange(pos.shape[0]), r_r)
         d = np.hypot(*(pos[rows] - pos[cols]).T)
         count += int(np.count_nonzero(d < r_r)) // 2  # each pair is found from both ends

@@ -158,8 +158,9 @@ def growth_sentences(cs: dict[str, Any], prof: dict[str, Any] | None) -> list[st
         cross = lin["n_where_linear_term_equals_intercept"]
         s += f", so it would match the fixed cost only near n ≈ {_f(cross)}. " if cross else ". "
     s += (
-        "What scales with n is mainly the pair potential, evaluated against all n vessels (dense: O(n) per "
-        "vessel, O(n²) per batched step), plus the O(n) centroid and σ sums; neighbour culling is issue 6."
+        f"Above n = {cs['setup']['dense_max_n']} the pair potential only visits the vessels within R_r "
+        "(neighbour culling, issue 6), so what still grows with n is O(n): the centroid and σ sums, the "
+        "roster's earth-frame velocities and the neighbour screen."
     )
     out.append(s)
 
@@ -172,7 +173,7 @@ def growth_sentences(cs: dict[str, Any], prof: dict[str, Any] | None) -> list[st
             f"U-shaped. It falls while the fixed per-call cost is shared by more vessels (local exponent "
             f"{_e(segs_b[0]['exponent'])} for n = {segs_b[0]['n'][0]}→{segs_b[0]['n'][1]}), is lowest at n = {rows[k]['n']} "
             f"({_f(pv[k])} µs per vessel), then grows (local exponent {_e(seg_b['exponent'])} for "
-            f"n = {seg_b['n'][0]}→{seg_b['n'][1]}) as the dense n × n pair term takes over; end to end "
+            f"n = {seg_b['n'][0]}→{seg_b['n'][1]}) as the terms that grow with n take over; end to end "
             f"(n = {n0}→{n1}) the exponent is {_e(eb)} (×{_f(rows[-1]['batched_per_vessel_ratio_vs_n0'])})."
         )
     else:
@@ -182,6 +183,17 @@ def growth_sentences(cs: dict[str, Any], prof: dict[str, Any] | None) -> list[st
         )
     out.append(b)
 
+    fl = cs.get("flatness")
+    if fl:
+        lo, hi = fl["n"]
+        out.append(
+            f"**Issue 6 (per-vessel cost within ×{_f(fl['target_max_ratio'])} from n = {lo} to n = {hi}):** "
+            f"{'met' if fl['culled_within_target'] else 'NOT met'} with culling: single step "
+            f"×{_f(fl['single_culled'])}, batched per vessel ×{_f(fl['batched_per_vessel_culled'])}; "
+            f"the dense sum gives ×{_f(fl['single_dense'])} and "
+            + (f"×{_f(fl['batched_per_vessel_dense'])}." if fl["batched_per_vessel_dense"] is not None else "– (not run).")
+        )
+
     if prof:
         top = prof["top_by_cumulative"][0]
         out.append(
@@ -189,6 +201,25 @@ def growth_sentences(cs: dict[str, Any], prof: dict[str, Any] | None) -> list[st
             f"control_step is `{top['function']}` at {100 * top['share_of_control_step']:.0f} % of the step "
             "(profiler overhead inflates Python-heavy functions; the table below lists the top entries)."
         )
+    return out
+
+
+def _path_table(cs: dict[str, Any]) -> list[str]:
+    """Dense against culled pair potential at every n (min times); '–' where not run."""
+    def pv(r: dict[str, Any], path: str) -> float | None:
+        b = r[path].get("batched")
+        return b["per_vessel"]["min_us"] if b else None
+
+    rows = [
+        [str(r["n"]), _f(r["dense"]["single"]["min_us"]), _f(r["culled"]["single"]["min_us"]), _f(r["single_culled_over_dense"]),
+         _f(pv(r, "dense")), _f(pv(r, "culled")), _f(r["batched_culled_over_dense"])]
+        for r in cs["results"]
+    ]  # fmt: skip
+    header = ["n", "single dense min µs", "single culled min µs", "single culled ÷ dense",
+              "batched/vessel dense min µs", "batched/vessel culled min µs", "batched culled ÷ dense"]  # fmt: skip
+    out = ["Dense against culled pair potential:", ""] + _table(header, rows) + [""]
+    if any(pv(r, "dense") is None for r in cs["results"]):
+        out += [f"Dense batched steps are not run above n = {cs['setup']['dense_batched_max_n']} (O(n²) time and memory).", ""]
     return out
 
 
@@ -220,17 +251,20 @@ def render_markdown(doc: dict[str, Any]) -> str:
         f"Each point: ≥ {meth['min_time_per_round_s']:g} s per round, {meth['rounds']} interleaved rounds, "
         "median and min of the per-call time; ratios and exponents use the min. "
         "*Single* is one vessel's step (`own = [n // 2]`, an agent process); *batched* is `own = all n` "
-        "(the in-process engine) divided by n.",
+        "(the in-process engine) divided by n. The first table is the law as it runs (`pair_search = \"auto\"`: "
+        f"the dense pair sum for n ≤ {cs['setup']['dense_max_n']}, culled to the vessels within R_r above); "
+        "the second compares the two pair paths at every n.",
         "",
     ]
     header = [
-        "n", "single median µs", "single min µs", "single ×(n₀)",
+        "n", "pair path", "single median µs", "single min µs", "single ×(n₀)",
         "batched call min µs", "batched/vessel median µs", "batched/vessel min µs", "batched/vessel ×(n₀)",
         "batched/vessel ÷ single",
     ]
     rows = [
         [
             str(r["n"]),
+            r.get("pair_path", "dense"),
             _f(r["single"]["median_us"]),
             _f(r["single"]["min_us"]),
             _f(r["single_ratio_vs_n0"]),
@@ -244,6 +278,7 @@ def render_markdown(doc: dict[str, Any]) -> str:
     ]
     lines += _table(header, rows)
     lines += ["", f"×(n₀): per-vessel cost relative to n = {cs['sizes'][0]}.", ""]
+    lines += _path_table(cs)
 
     exp_rows = []
     for label, key in (("single step", "exponent_single"), ("batched, per vessel", "exponent_batched_per_vessel")):
@@ -279,16 +314,25 @@ def render_markdown(doc: dict[str, Any]) -> str:
         "## In-process engine real-time factor (`bench/bench_engine.py`)",
         "",
         f"`fleet_gcs.engine.simulate` on each scenario, {em['repeats']} interleaved runs; real-time factor = "
-        "sim time / wall time, with the wall time `simulate` returns (stepping loop only).",
+        "sim time / wall time, with the wall time `simulate` returns (stepping loop only)."
+        + (
+            f" `swarm_<n>` rows are built by the benchmark, not read from scenarios/: paper_sim2's hull, gains, "
+            f"disturbances and timing, n vessels on a {en['swarm_setup']['spacing_m']:g} m grid, no obstacles, "
+            f"one waypoint ({en['swarm_setup']['waypoint']}), {_f(en['swarm_setup']['duration_s'])} s of sim time "
+            "(issue 6: 1000 vessels at ≥ 1× real time). Pairs < r_r: vessel pairs closer than r_r, summed over "
+            "every 10th tick."
+            if "swarm_setup" in en else ""
+        ),
         "",
     ]
     lines += _table(
         ["scenario", "vessels", "obstacles", "sim time s", "ticks", "RK4 steps / tick", "wall min s", "wall median s",
-         "RTF (best)", "RTF (median)", "wall µs / tick (best)"],
+         "RTF (best)", "RTF (median)", "wall µs / tick (best)", "wall µs / tick / vessel", "pairs < r_r"],
         [
             [r["scenario"], str(r["vessels"]), str(r["obstacles"]), _f(r["sim_time_s"]), str(r["control_ticks"]),
              str(r["rk4_steps_per_tick"]), _f(r["wall_min_s"]), _f(r["wall_median_s"]), _f(r["rtf_best"]),
-             _f(r["rtf_median"]), _f(r["wall_per_tick_us_best"])]
+             _f(r["rtf_median"]), _f(r["wall_per_tick_us_best"]), _f(r.get("wall_per_tick_per_vessel_us_best")),
+             str(r.get("pair_violations", "–"))]
             for r in en["results"]
         ],
     )
@@ -352,7 +396,7 @@ def render_markdown(doc: dict[str, Any]) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--full", action="store_true", help="also n = 1000 in the control-step benchmark")
+    ap.add_argument("--full", action="store_true", help="more sizes (up to n = 4000) in the control-step benchmark")
     ap.add_argument("--results", default=str(Path(__file__).resolve().parent / "RESULTS.md"), help="Markdown output path")
     args = ap.parse_args(argv)
 

@@ -19,7 +19,13 @@ from fleet_gcs.engine import law_config
 from fleet_gcs.scenario import load_scenario
 from vessel_agent.law import FilterState, control_step
 from vessel_agent.params import LawOptions
-from vessel_agent.potentials import DENSE_MAX_N, neighbour_candidates, pair_gradient
+from vessel_agent.potentials import (
+    DENSE_MAX_N,
+    _direct_candidates,
+    _grid_candidates,
+    neighbour_candidates,
+    pair_gradient,
+)
 
 SIM2 = Path(__file__).resolve().parents[1] / "scenarios" / "paper_sim2.toml"
 R_R, R_SMALL = 6.0, 3.0
@@ -29,8 +35,9 @@ TOL = dict(rtol=1e-9, atol=1e-9)
 def awkward_swarm(rng: np.random.Generator, n: int, R: float = R_R) -> np.ndarray:
     """(n, 6) states: a random cloud dense enough for many ring pairs, plus the edge cases.
 
-    Vessels 0–4 coincide with 5–9; 10–14 sit R along the x axis from
-    15–19 (d == R up to one rounding); 20–29 sit R·(1 ± 1e-12) from 30–39; 40–44 are inside r_r of 45–49 (clamped).
+    Vessels 0–4 coincide with 5–9; 10–14 sit R along the x axis from 15–19 (d == R up to one
+    rounding); 20–29 sit R·(1 ± 1e-12) from 30–39; 40–44 are within 2.2 m of 45–49 (inside
+    r_r: clamped).
     """
     box = math.sqrt(n) * rng.uniform(3.0, 7.0)
     states = np.zeros((n, 6))
@@ -80,6 +87,23 @@ def test_candidates_hold_every_pair_within_reach(n, seed):
         d = np.hypot(*(P[own][:, None, :] - P[None, :, :]).transpose(2, 0, 1))
         want = {(i, j) for i, j in zip(*np.nonzero(d < R_R)) if own[i] != j}
         assert want <= got
+
+
+@pytest.mark.parametrize("n, seed", [(50, 5), (300, 6)])
+def test_grid_and_direct_screens_find_the_same_pairs_within_reach(n, seed):
+    """Whichever search the cost model picks, the pairs closer than R_r are the same."""
+    rng = np.random.default_rng(seed)
+    P = awkward_swarm(rng, n)[:, :2]
+    in_reach = 0
+    for own in own_sets(rng, n):
+        found = []
+        for search in (_direct_candidates, _grid_candidates):
+            rows, cols = search(P, own, R_R)
+            d = np.hypot(*(P[own[rows]] - P[cols]).T)
+            found.append(set(zip(rows[d < R_R].tolist(), cols[d < R_R].tolist())))
+        assert found[0] == found[1]
+        in_reach += len(found[0])
+    assert in_reach > 0, "no pair in reach: the comparison is vacuous"
 
 
 def test_candidates_of_a_very_spread_swarm_fall_back_to_direct_screening():
@@ -193,16 +217,17 @@ def test_culled_control_step_equals_dense(n, seed, preset):
         assert np.count_nonzero(int_d.grad) > 0
 
 
-def test_engine_and_agent_see_the_same_culled_law():
-    """Batched (the engine: every vessel own) and one own vessel (an agent) agree, culled."""
-    rng = np.random.default_rng(41)
+@pytest.mark.parametrize("n, seed", [(50, 41), (200, 42)])
+def test_engine_and_agent_see_the_same_culled_law_bit_for_bit(n, seed):
+    """Batched (the engine: every vessel own; the grid search at n = 200) and one own vessel (an
+    agent: the direct screen) sum each vessel's pair terms in the same order: exactly equal."""
+    rng = np.random.default_rng(seed)
     cfg = law_config(load_scenario(SIM2))
-    states = awkward_swarm(rng, 200, cfg.safe.R_r)
+    states = awkward_swarm(rng, n, cfg.safe.R_r)
     x_h = np.array([states[:, 0].mean() + 40.0, states[:, 1].mean(), 30.0])
-    n = states.shape[0]
     tau_all, int_all, _ = control_step(cfg, states, np.arange(n), x_h, np.zeros(3), FilterState.initial(n))
-    for i in (0, 12, 17, 45, n - 1):
+    for i in range(n):
         tau_i, int_i, _ = control_step(cfg, states, np.array([i]), x_h, np.zeros(3), FilterState.initial(1))
-        np.testing.assert_allclose(tau_i[0], tau_all[i], **TOL)
-        np.testing.assert_allclose(int_i.grad[0], int_all.grad[i], **TOL)
+        assert tau_i[0].tobytes() == tau_all[i].tobytes(), i
+        assert int_i.grad[0].tobytes() == int_all.grad[i].tobytes(), i
         assert int_i.pair_clamps[0] == int_all.pair_clamps[i]

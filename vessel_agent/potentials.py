@@ -53,9 +53,12 @@ def ring_gradient_along(
 # Roster sizes up to this use the dense pair sum: the paper's six-vessel scenarios (and anything of
 # that size) keep their results bit for bit; above it the culled sum, equal to rounding, is used.
 DENSE_MAX_N = 32
-# With at most this many own vessels (an agent process has one) the candidates are screened by a
-# direct O(m·n) distance pass; with more (the in-process engine) a uniform grid finds them.
-DIRECT_MAX_OWN = 16
+# Candidate search cost model (measured with numpy on this project's bench machine): a direct
+# screen of all m·n pairs costs ≈ 8 µs + 12 ns per pair, the grid ≈ 50 µs + 70 ns per roster
+# vessel. Direct is used while m·n ≤ DIRECT_PER_VESSEL·n + DIRECT_FIXED_PAIRS, i.e. for an agent
+# process (m = 1) always, and for the in-process engine (m = n) only for small swarms.
+DIRECT_PER_VESSEL = 8
+DIRECT_FIXED_PAIRS = 4096
 # A swarm spread over more than this many cells per axis cannot be keyed in an int64; it is
 # screened directly instead (correct, just O(m·n)).
 _MAX_CELLS_PER_AXIS = 2**31
@@ -84,9 +87,10 @@ def pair_gradient(
     several m/s needs the warning earlier than the static ring gives it).
 
     ``search`` picks how the pairs are found (issue 6): ``"dense"`` sums over every roster vessel
-    (O(m·n)); ``"culled"`` only over vessels closer than R_r, found with a uniform grid (O(m + n)
-    for a swarm of bounded density); ``"auto"`` is dense for n ≤ DENSE_MAX_N, culled above. Both
-    give the same result to rounding: a pair at d ≥ R_r contributes exactly zero (the ring and its
+    (O(m·n)); ``"culled"`` only over vessels closer than R_r (:func:`neighbour_candidates`,
+    O((m + n) log n) for a swarm of bounded density), in the same order for a vessel whether it
+    is the only own vessel or one of many; ``"auto"`` is dense for n ≤ DENSE_MAX_N, culled above.
+    Both give the same result to rounding: a pair at d ≥ R_r contributes exactly zero (the ring and its
     gradient vanish there, and the damping factor only multiplies them), and a clamp needs
     d ≤ r_r + δ < R_r.
     """
@@ -159,11 +163,10 @@ def _pair_sum_over(
         rel_v = velocities[own[rows]] - velocities[cols]
         closing = np.maximum(0.0, -(unit[:, 0] * rel_v[:, 0] + unit[:, 1] * rel_v[:, 1]))
         mag = mag * (1.0 + (2.0 / np.pi) * np.arctan(closing))
-    grad = np.stack(
-        [np.bincount(rows, weights=mag * unit[:, 0], minlength=m), np.bincount(rows, weights=mag * unit[:, 1], minlength=m)],
-        axis=1,
-    )
-    return grad, np.bincount(rows[clamped], minlength=m)
+    # bincount adds each row's terms in the order given: the candidates' (row-major) order.
+    gx = np.bincount(rows, weights=mag * unit[:, 0], minlength=m)
+    gy = np.bincount(rows, weights=mag * unit[:, 1], minlength=m)
+    return np.stack([gx, gy], axis=1), np.bincount(rows[clamped], minlength=m)
 
 
 def neighbour_candidates(positions: np.ndarray, own: np.ndarray, reach: float) -> tuple[np.ndarray, np.ndarray]:
@@ -175,7 +178,8 @@ def neighbour_candidates(positions: np.ndarray, own: np.ndarray, reach: float) -
     than ``reach``, so that any pair closer than ``reach`` sits in the same or adjacent cells.
     """
     own = np.asarray(own, dtype=np.intp)
-    if own.shape[0] <= DIRECT_MAX_OWN:
+    m, n = own.shape[0], positions.shape[0]
+    if m * n <= DIRECT_PER_VESSEL * n + DIRECT_FIXED_PAIRS:
         return _direct_candidates(positions, own, reach)
     grid = _grid_candidates(positions, own, reach)
     return grid if grid is not None else _direct_candidates(positions, own, reach)
@@ -234,7 +238,11 @@ def _grid_candidates(positions: np.ndarray, own: np.ndarray, reach: float) -> tu
     within = np.arange(total) - np.repeat(run_begin, count)
     cols = order[np.repeat(start, count) + within]
     not_self = cols != own[rows]
-    return rows[not_self], cols[not_self]
+    rows, cols = rows[not_self], cols[not_self]
+    # Row-major order, as the direct screen gives: each vessel's terms are then summed in the same
+    # order whether it is one own vessel (an agent) or one of all (the engine), bit for bit.
+    by_pair = np.argsort(rows * positions.shape[0] + cols, kind="stable")
+    return rows[by_pair], cols[by_pair]
 
 
 def pair_potential(positions: np.ndarray, R_r: float, r_r: float) -> float:
