@@ -3,7 +3,7 @@ shipped example configs of ``configs/zenoh/``, on loopback, with real Zenoh sess
 
 The router is a Python Zenoh session opened in router mode from ``configs/zenoh/router.json5`` in
 its own OS process; the ground station and vessels are client sessions of this test process opened
-from ``gcs.json5`` / ``vessel.json5``. Every config is the shipped file with only the router's
+from ``gcs.json5`` / ``vessel-<id>.json5``. Every config is the shipped file with only the router's
 port and the credentials file's path substituted (and, where a test says so, the user and
 password), written to a temporary folder.
 
@@ -17,14 +17,21 @@ What the installed Zenoh (1.10.2 when written) does, and what is asserted:
   drops the ground-station user's put on a vessel state key;
 - with the same configs and only the router's ACL switched off, the same forged orders and
   command arrive and the fake orders queryable answers (so the negative assertions above are the
-  ACL's doing, not a slow route).
+  ACL's doing, not a slow route);
+- a whole fleet (``fleet-gcs up`` of Simulation 1 in lockstep: the supervisor as ``gcs``, each
+  agent as its own ``vessel-<id>``) runs to completion through the router with the ACL on, and
+  ``fleet-gcs status --run DIR`` reaches it while it runs.
 """
 
 from __future__ import annotations
 
+import collections
 import json
+import os
+import re
 import secrets
 import select
+import signal
 import socket
 import subprocess
 import sys
@@ -46,14 +53,22 @@ SILENCE_S = 1.5  # how long a denied message is given to (not) arrive
 ROUTE_TIMEOUT_S = 5.0  # how long an allowed message is given to arrive (declarations propagate)
 
 GCS_PASSWORD = "EXAMPLE-ONLY-replace-me-gcs-password"
-VESSEL1_PASSWORD = "EXAMPLE-ONLY-replace-me-vessel-1-password"
-VESSEL2_PASSWORD = "EXAMPLE-ONLY-replace-me-vessel-2-password"
+VESSEL_IDS = range(1, 7)  # users vessel-1 … vessel-6, client configs vessel-1.json5 … vessel-6.json5
+_PASSWORDS = dict(line.split(":", 1) for line in (CONFIGS / "credentials.txt").read_text().split())
 STARTUP_TIMEOUT_S = 15.0
 
+# The router logs every decision of its ACL to router.log (Zenoh's access-control interceptor, at
+# trace level): "<zid> on <subject> is (un)authorized to <message> on <key>", or "Using cached
+# result: <zid> is (un)authorized to …" for a key whose decisions it has cached. See `acl_decisions`.
+ACL_LOG = "error,zenoh::net::routing::interceptor::access_control=trace"
+ACL_CACHE_SIZE = 9  # decisions Zenoh 1.10 precomputes per key and direction (one per message type)
 _ROUTER_MAIN = """
-import sys, zenoh
+import os, sys, zenoh
+ready = os.fdopen(os.dup(1), "w")  # the pipe to the test, for the ready line only
+os.dup2(2, 1)  # Zenoh logs to stdout: into router.log with stderr
+zenoh.init_log_from_env_or("error")
 session = zenoh.open(zenoh.Config.from_file(sys.argv[1]))
-print("ready", session.zid(), flush=True)
+print("ready", session.zid(), file=ready, flush=True)
 sys.stdin.read()  # runs until the test closes our stdin
 session.close()
 """
@@ -90,7 +105,8 @@ class Router:
             self.log = folder / "router.log"
             with open(self.log, "wb") as log:
                 self.proc = subprocess.Popen([sys.executable, "-c", _ROUTER_MAIN, str(path)], stdin=subprocess.PIPE,
-                                             stdout=subprocess.PIPE, stderr=log, text=True)  # fmt: skip
+                                             stdout=subprocess.PIPE, stderr=log, text=True,
+                                             env=dict(os.environ, RUST_LOG=ACL_LOG))  # fmt: skip
             assert self.proc.stdout is not None
             ready, _, _ = select.select([self.proc.stdout], [], [], STARTUP_TIMEOUT_S)
             if ready and self.proc.stdout.readline().startswith("ready"):
@@ -104,14 +120,21 @@ class Router:
 
     def client_config(self, base: str, *, user: str | None = None, password: str | None = None) -> zenoh.Config:
         """The shipped client config ``base`` pointed at this router, optionally as another user."""
+        return zenoh.Config.from_file(str(self.client_file(base, user=user, password=password)))
+
+    def client_file(self, base: str, *, user: str | None = None, password: str | None = None, name: str | None = None) -> Path:
+        """The shipped client config ``base`` (``gcs.json5``, ``vessel-<id>.json5``) pointed at this
+        router, optionally as another user, written to this router's folder (as ``name``)."""
+        own_user = base.removesuffix(".json5")  # every shipped client file is named after its user
         text = _substitute((CONFIGS / base).read_text(), "tcp/127.0.0.1:7447", self.endpoint)
         if user is not None:
-            text = _substitute(text, '"vessel-1"' if base == "vessel.json5" else '"gcs"', json.dumps(user))
+            text = _substitute(text, json.dumps(own_user), json.dumps(user))
         if password is not None:
-            text = _substitute(text, json.dumps(VESSEL1_PASSWORD if base == "vessel.json5" else GCS_PASSWORD), json.dumps(password))
-        path = self.folder / f"{base}.{secrets.token_hex(4)}.json5"
+            text = _substitute(text, json.dumps(_PASSWORDS[own_user]), json.dumps(password))
+        path = self.folder / (name or f"{base}.{secrets.token_hex(4)}.json5")
         path.write_text(text)
-        return zenoh.Config.from_file(str(path))
+        path.chmod(0o600)
+        return path
 
     def close(self) -> None:
         if self.proc.poll() is None:
@@ -122,6 +145,50 @@ class Router:
             except subprocess.TimeoutExpired:
                 self.proc.kill()  # the process this test started, by its handle
                 self.proc.wait(timeout=5)
+
+
+_ACL_DECISION = re.compile(
+    r"(?:Using cached result: )?(?P<zid>[0-9a-f]+)(?: on \S+)? is (?P<verdict>authorized|unauthorized) "
+    r"to (?P<message>.+ \((?:ingress|egress)\)) on (?P<key>\S+)$"
+)
+
+
+def acl_decisions(log: str) -> list[dict[str, str]]:
+    """Every message the router's ACL decided on, from its trace log, as dicts of the sender's or
+    receiver's ``user`` (from the session's zid), ``verdict`` ("authorized"/"unauthorized"),
+    ``message`` ("Put (ingress)", …), ``key`` and the ``line``. When the router first sees a key
+    expression it precomputes and caches its verdict for every message type on it ("ACL
+    (ingress|egress): caching permissions for `KEY` ...", then one verdict line per type on the
+    same thread): those verdicts are about no message (a vessel's state key is denied for
+    queryables, say, though none is declared) and are left out."""
+    text = re.sub(r"\x1b\[[0-9;]*m", "", log)
+    users = dict(re.findall(r"([0-9a-f]{16,32}) on \S*Username\(([^)]*)\)", text))  # zid → authenticated user
+    out: list[dict[str, str]] = []
+    precomputing: dict[str, int] = {}  # thread → verdict lines of a cache computation still to come
+    for line in text.splitlines():
+        if "interceptor::access_control" not in line:
+            continue
+        thread = m.group(1) if (m := re.search(r"ThreadId\((\d+)\)", line)) else ""
+        if "caching permissions for" in line:
+            precomputing[thread] = ACL_CACHE_SIZE
+            continue
+        body = line.split("access_control: ", 1)[-1]
+        if "authorization error" in body:
+            out.append({"user": "?", "verdict": "unauthorized", "message": "?", "key": "?", "line": line})
+            continue
+        if not (d := _ACL_DECISION.match(body)):
+            continue
+        if not body.startswith("Using cached result") and precomputing.get(thread, 0) > 0:
+            precomputing[thread] -= 1
+            continue
+        out.append({"user": users.get(d["zid"], d["zid"]), "verdict": d["verdict"], "message": d["message"], "key": d["key"],
+                    "line": line})  # fmt: skip
+    return out
+
+
+def acl_drops(log: str) -> list[str]:
+    """The log lines of the messages the router's ACL dropped."""
+    return [d["line"] for d in acl_decisions(log) if d["verdict"] == "unauthorized"]
 
 
 class Inbox:
@@ -198,20 +265,26 @@ def _open(opened: list[zenoh.Session], conf: zenoh.Config) -> zenoh.Session:
 
 def test_shipped_configs_load_in_the_installed_zenoh_and_agree() -> None:
     """Zenoh's config is strict (an unknown key or message name is an error): the shipped files
-    load, and every client's user and password is in the router's dictionary and ACL."""
+    load, every client's user and password is in the router's dictionary and ACL, and there is one
+    client file per user, named after it (``vessel-{id}.json5`` is what ``fleet-gcs up
+    --vessel-zenoh-config`` expands)."""
     router = zenoh.Config.from_file(str(CONFIGS / "router.json5"))
     assert json.loads(router.get_json("mode")) == "router"
     assert json.loads(router.get_json("access_control/enabled")) is True
     assert json.loads(router.get_json("access_control/default_permission")) == "deny"
     dictionary = dict(line.split(":", 1) for line in (CONFIGS / "credentials.txt").read_text().split())
     acl_users = {u for s in json.loads(router.get_json("access_control/subjects")) for u in s["usernames"]}
-    for name in ("gcs.json5", "vessel.json5"):
+    clients = ["gcs.json5", *(f"vessel-{i}.json5" for i in VESSEL_IDS)]
+    assert sorted(p.name for p in CONFIGS.glob("*.json5") if p.name != "router.json5") == sorted(clients)
+    for name in clients:
         conf = zenoh.Config.from_file(str(CONFIGS / name))
         assert json.loads(conf.get_json("mode")) == "client"
+        assert json.loads(conf.get_json("connect/endpoints")) == ["tcp/127.0.0.1:7447"]
         user = json.loads(conf.get_json("transport/auth/usrpwd/user"))
+        assert user == name.removesuffix(".json5")
         assert dictionary[user] == json.loads(conf.get_json("transport/auth/usrpwd/password"))
         assert user in acl_users
-    assert set(dictionary) == acl_users
+    assert set(dictionary) == acl_users == {"gcs", *(f"vessel-{i}" for i in VESSEL_IDS)}
     assert all("EXAMPLE" in pw for pw in dictionary.values())
 
 
@@ -220,7 +293,7 @@ def test_shipped_configs_load_in_the_installed_zenoh_and_agree() -> None:
 
 def test_authorised_gcs_orders_reach_authorised_vessel(router: Router, sessions: list[zenoh.Session]) -> None:
     gcs = _open(sessions, router.client_config("gcs.json5"))
-    vessel = _open(sessions, router.client_config("vessel.json5"))
+    vessel = _open(sessions, router.client_config("vessel-1.json5"))
     assert list(gcs.info.routers_zid()) and list(vessel.info.routers_zid())
     inbox = Inbox()
     sub = vessel.declare_subscriber(zenoh_keys.orders(FLEET), inbox)
@@ -240,8 +313,8 @@ def test_fleet_protocol_roles_allowed(router: Router, sessions: list[zenoh.Sessi
     f = FLEET
     gcs = _open(sessions, router.client_config("gcs.json5"))
     cli = _open(sessions, router.client_config("gcs.json5"))
-    v1 = _open(sessions, router.client_config("vessel.json5"))
-    v2 = _open(sessions, router.client_config("vessel.json5", user="vessel-2", password=VESSEL2_PASSWORD))
+    v1 = _open(sessions, router.client_config("vessel-1.json5"))
+    v2 = _open(sessions, router.client_config("vessel-2.json5"))
     states, telemetry = Inbox(), Inbox()
     decl = [
         v2.declare_subscriber(zenoh_keys.state(f), states),
@@ -281,7 +354,7 @@ def test_unauthorised_client_cannot_open(router: Router, sessions: list[zenoh.Se
                                          strip_credentials: bool) -> None:  # fmt: skip
     """In client mode (the shipped configs) the router refuses the transport and ``zenoh.open``
     raises; the same config with the right credentials opens (control)."""
-    conf = router.client_config("vessel.json5", user=user, password=password)
+    conf = router.client_config("vessel-1.json5", user=user, password=password)
     if strip_credentials:
         conf.insert_json5("transport/auth/usrpwd", "{}")
         assert json.loads(conf.get_json("transport/auth/usrpwd/user")) is None
@@ -289,7 +362,7 @@ def test_unauthorised_client_cannot_open(router: Router, sessions: list[zenoh.Se
     with pytest.raises(zenoh.ZError, match="Unable to connect"):
         _open(sessions, conf)
     assert time.monotonic() - t0 < 5.0
-    good = _open(sessions, router.client_config("vessel.json5"))
+    good = _open(sessions, router.client_config("vessel-1.json5"))
     assert list(good.info.routers_zid())
 
 
@@ -298,7 +371,7 @@ def test_unauthorised_peer_opens_but_delivers_nothing(router: Router, sessions: 
     and the same with a wrong password) opens, but the router never accepts its transport: none of
     its puts arrives at an authorised subscriber of the whole fleet, while the gcs's do."""
     gcs = _open(sessions, router.client_config("gcs.json5"))
-    vessel = _open(sessions, router.client_config("vessel.json5"))
+    vessel = _open(sessions, router.client_config("vessel-1.json5"))
     inbox = Inbox()
     sub = vessel.declare_subscriber(f"usv/{FLEET}/**", inbox)
     _deliver(gcs, zenoh_keys.orders(FLEET), b"genuine-1", inbox)  # the route is live
@@ -339,8 +412,8 @@ def _forgery_round(router: Router, sessions: list[zenoh.Session]) -> tuple[Inbox
     `fleet-gcs up` cannot hand its gcs credentials to its agents); the ground station and vessel-2
     subscribe to the whole fleet."""
     gcs = _open(sessions, router.client_config("gcs.json5"))
-    v1 = _open(sessions, router.client_config("vessel.json5"))
-    v2 = _open(sessions, router.client_config("vessel.json5", user="vessel-2", password=VESSEL2_PASSWORD))
+    v1 = _open(sessions, router.client_config("vessel-1.json5"))
+    v2 = _open(sessions, router.client_config("vessel-2.json5"))
     at_v2, at_gcs = Inbox(), Inbox()
     decl = [v2.declare_subscriber(f"usv/{FLEET}/**", at_v2), gcs.declare_subscriber(f"usv/{FLEET}/**", at_gcs)]
     _deliver(gcs, zenoh_keys.orders(FLEET), b"genuine-orders", at_v2)  # orders route to v2 is live
@@ -375,7 +448,7 @@ def _query_round(router: Router, sessions: list[zenoh.Session]) -> tuple[list[by
     f = FLEET
     gcs = _open(sessions, router.client_config("gcs.json5"))
     cli = _open(sessions, router.client_config("gcs.json5"))
-    v1 = _open(sessions, router.client_config("vessel.json5"))
+    v1 = _open(sessions, router.client_config("vessel-1.json5"))
     asked: list[bytes] = []
 
     def on_command(q: zenoh.Query) -> None:
@@ -429,3 +502,131 @@ def test_without_acl_the_same_forgeries_arrive(tmp_path: Path, sessions: list[ze
             s.close()
         sessions.clear()
         open_router.close()
+
+
+# ----------------------------------------------------------------------------- (d) a whole fleet
+
+UP_TIMEOUT_S = 120.0  # generous: the run itself takes ~15 s on 2 cores
+
+
+def _kill_leftovers(out: Path) -> list[int]:
+    """SIGKILL every process of the run (``out/run.json``) still running; returns their pids. A
+    pid counts as the run's only if its command line names the run folder (not a recycled pid)."""
+    try:
+        procs = json.loads((out / "run.json").read_text())["processes"]
+    except (OSError, ValueError, KeyError):
+        return []
+    killed = []
+    for p in procs:
+        try:
+            cmdline = Path(f"/proc/{p['pid']}/cmdline").read_bytes()
+            state = Path(f"/proc/{p['pid']}/stat").read_text().rsplit(")", 1)[1].split()[0]
+        except (OSError, IndexError):
+            continue  # gone
+        if str(out).encode() in cmdline and state != "Z":
+            try:
+                os.kill(p["pid"], signal.SIGKILL)
+                killed.append(p["pid"])
+            except ProcessLookupError:
+                pass
+    return killed
+
+
+def test_a_whole_fleet_runs_through_the_authenticated_router(tmp_path: Path) -> None:
+    """`fleet-gcs up` of Simulation 1 (six vessels, lockstep, 6 s) through the shipped router
+    config with authentication and the ACL on: the supervisor logs in as `gcs`
+    (``--zenoh-config``), each agent as its own `vessel-<id>` (``--vessel-zenoh-config
+    vessel-{id}.json5``), every session in client mode, so every state, order, acknowledgement,
+    status, telemetry sample and liveliness token of the run passed the router and its ACL.
+
+    Asserted: the run completes safely with every vessel; every agent heard its neighbours and
+    applied the orders; `fleet-gcs status --run DIR` (the gcs user, found from run.json) reaches
+    the ground station while it runs; and the router's own ACL log shows that only the seven fleet
+    users had sessions, that each vessel's 301 states and 301 telemetry samples were put by its
+    own user on its own keys, and that the ACL dropped nothing of the fleet (control: it does log
+    the drop of a vessel user's forged orders put afterwards)."""
+    router = Router(tmp_path / "router")
+    out = tmp_path / "run"
+    gcs_file = router.client_file("gcs.json5", name="gcs.json5")
+    for i in VESSEL_IDS:
+        router.client_file(f"vessel-{i}.json5", name=f"vessel-{i}.json5")
+    fleet_gcs = [sys.executable, "-m", "fleet_gcs.cli"]
+    up = subprocess.Popen(
+        [*fleet_gcs, "up", str(ROOT / "scenarios" / "paper_sim1.toml"), "--lockstep", "--duration", "6", "--out", str(out),
+         "--quiet", "--zenoh-config", str(gcs_file), "--vessel-zenoh-config", str(router.folder / "vessel-{id}.json5")],
+        cwd=ROOT, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    ok = False
+    try:
+        deadline = time.monotonic() + UP_TIMEOUT_S
+        while not (out / "run.json").exists():  # written once every agent and plant is up
+            assert up.poll() is None, f"fleet-gcs up exited with {up.returncode} before run.json: {up.communicate()[1][-3000:]}"
+            assert time.monotonic() < deadline, "run.json never appeared"
+            time.sleep(0.05)
+        logins = {}  # vessel id → the --zenoh-config its agent was started with
+        for p in json.loads((out / "run.json").read_text())["processes"]:
+            if p["role"] == "agent":
+                argv = Path(f"/proc/{p['pid']}/cmdline").read_bytes().decode().split("\0")
+                logins[p["vessel_id"]] = argv[argv.index("--zenoh-config") + 1]
+        status = subprocess.run([*fleet_gcs, "status", "--run", str(out), "--json", "--timeout", "10"], cwd=ROOT,
+                                stdin=subprocess.DEVNULL, capture_output=True, text=True, timeout=30)  # fmt: skip
+        _stdout, stderr = up.communicate(timeout=max(1.0, deadline - time.monotonic()))
+        ok = True
+        fleet_log = router.log.read_text(errors="replace")
+        # Control: a vessel user's forged orders, after the run: the router's log does show a drop.
+        with zenoh.open(router.client_config("vessel-1.json5")) as rogue:
+            control = time.monotonic() + ROUTE_TIMEOUT_S
+            while not acl_drops(router.log.read_text(errors="replace")[len(fleet_log):]) and time.monotonic() < control:
+                rogue.put(zenoh_keys.orders(FLEET), b"forged-orders")
+                time.sleep(0.1)
+        control_drops = acl_drops(router.log.read_text(errors="replace")[len(fleet_log):])
+    finally:
+        if not ok:  # stop the supervisor (it stops its children), then whatever it left behind
+            if up.poll() is None:
+                up.terminate()
+                try:
+                    up.wait(timeout=10)
+                except subprocess.TimeoutExpired:
+                    up.kill()
+                    up.wait()
+            _kill_leftovers(out)
+        router.close()
+    assert up.returncode == 0, stderr[-3000:]
+    assert _kill_leftovers(out) == [], "a process of the run outlived fleet-gcs up"
+
+    # The run.
+    run = json.loads((out / "run.json").read_text())
+    assert run["zenoh"]["config_file"] == str(gcs_file) and run["zenoh"]["endpoints"] == []
+    assert logins == {i: str(router.folder / f"vessel-{i}.json5") for i in VESSEL_IDS}  # one login per vessel
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["outcome"] == "complete"
+    assert summary["lost_vessels"] == [] and summary["vessels_left_fleet"] == []
+    assert summary["pair_violations"] == 0
+    telemetry = summary["telemetry"]  # every tick of every vessel: via the router, or (if dropped on the way) from the tlogs
+    assert telemetry["received"] > 0 and telemetry["received"] + telemetry["states_backfilled_from_tlogs"] == 6 * 301
+    agents = [p for p in summary["processes"] if p["role"] == "agent"]
+    assert sorted(p["vessel_id"] for p in agents) == list(VESSEL_IDS)
+    for p in agents:
+        c = p["counters"]
+        assert p["exit_code"] == 0 and c is not None, p
+        assert c["ticks"] == 301 and c["zenoh_received"] > 0 and c["orders_applied"] >= 1, (p["vessel_id"], c)
+        assert c["zenoh_malformed"] == 0 and c["orders_rejected"] == 0 and c["vessels_lost"] == 0, (p["vessel_id"], c)
+
+    # The status command during the run.
+    assert status.returncode == 0, status.stderr[-2000:]
+    (out / "status.json").write_text(status.stdout)  # for a look after the test
+    reply = json.loads(status.stdout)
+    assert reply["ok"] and reply["cmd"] == "status" and reply["fleet"] == FLEET
+    assert [v["id"] for v in reply["vessels"]] == list(VESSEL_IDS)
+
+    # The router's view: who sent what, and what its ACL dropped.
+    decisions = acl_decisions(fleet_log)
+    drops = [d["line"] for d in decisions if d["verdict"] == "unauthorized"]
+    assert drops == [], f"the ACL dropped messages of the fleet: {drops[:10]}"
+    assert {d["user"] for d in decisions} == {"gcs", *(f"vessel-{i}" for i in VESSEL_IDS)}
+    for i in VESSEL_IDS:
+        puts = collections.Counter(d["key"] for d in decisions if d["user"] == f"vessel-{i}" and d["message"] == "Put (ingress)")
+        assert puts == {zenoh_keys.state(FLEET, i): 301, zenoh_keys.telemetry(FLEET, i): 301}, (i, puts)
+    assert {d["key"] for d in decisions if d["user"] == "gcs" and d["message"] == "Put (ingress)"} == {zenoh_keys.orders(FLEET)}
+    assert control_drops, "the router's log shows no drop of the forged orders: is Zenoh's ACL log format still the same?"
+    assert all("Put (ingress)" in d and d.endswith(zenoh_keys.orders(FLEET)) for d in control_drops), control_drops[:3]
