@@ -4,7 +4,7 @@ VENV   ?= .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: setup demo test bench reproduce clean
+.PHONY: setup demo test bench reproduce reliability clean
 
 setup: $(STAMP)
 
@@ -26,6 +26,9 @@ bench: setup
 
 reproduce: setup
 	$(PY) tools/reproduce.py --out docs/reproduction.md
+
+reliability: setup
+	$(PY) tools/reliability.py --out docs/reliability.md
 
 clean:
 	rm -rf runs .pytest_cache

@@ -157,7 +157,8 @@ def attach(out_dir: Path, *, progress: bool, viewer: str = "none", viewer_url: s
     run.collector.history = [(k, m.orders) for k, m in history]
     alive = 0
     for role, vid, pid, log_path, endpoint in procs:
-        proc = AdoptedProcess(pid, "vessel_agent" if role == "agent" else "sitl_plant", log_path)
+        marker = {"agent": "vessel_agent", "plant": "sitl_plant", "relay": "fleet_gcs.relay", "router": "fleet_gcs.router"}.get(role, role)
+        proc = AdoptedProcess(pid, marker, log_path)
         alive += proc.poll() is None
         try:  # its command line, so that a plant can be restarted as it was started
             args = [a.decode() for a in Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0") if a]

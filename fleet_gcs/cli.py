@@ -150,6 +150,14 @@ def _cmd_up(args: argparse.Namespace) -> int:
         endless = args.duration == 0
         if endless and not args.realtime:
             raise ValueError("--duration 0 (no fixed end) needs --realtime")
+        link_fault = None
+        if args.link_loss is not None or args.link_delay is not None:
+            loss, delay = args.link_loss or 0.0, args.link_delay or 0.0
+            if not 0.0 <= loss < 1.0:
+                raise ValueError(f"--link-loss must be a probability in [0, 1), got {loss}")
+            if not (0.0 <= delay <= 5.0):
+                raise ValueError(f"--link-delay must be in [0, 5] s, got {delay}")
+            link_fault = (loss, delay)
         if args.restart_plants < 0:
             raise ValueError(f"--restart-plants must be >= 0, got {args.restart_plants}")
         if args.restart_plants and not args.realtime:
@@ -185,6 +193,8 @@ def _cmd_up(args: argparse.Namespace) -> int:
         endless=endless,
         restart_plants=args.restart_plants,
         vessel_zenoh_config=args.vessel_zenoh_config,
+        link_fault=link_fault,
+        zenoh_router=args.zenoh_router,
     )
     summary, code = run_fleet(run)
     if args.json:
@@ -320,6 +330,12 @@ def build_parser() -> argparse.ArgumentParser:
     up.add_argument("--vessel-zenoh-config", default=None, metavar="TEMPLATE",
                     help="each agent's own Zenoh config, {id} = its vessel id (e.g. vessel-{id}.json5: one login per "
                          "vessel on a router with access control); default: the --zenoh-config file")  # fmt: skip
+    zg.add_argument("--zenoh-router", action="store_true",
+                    help="start a Zenoh router for the fleet; every process is its client (no peer mesh)")  # fmt: skip
+    up.add_argument("--link-loss", type=float, default=None, metavar="P",
+                    help="a bad radio: drop each agent-plant datagram with probability P (a relay per link)")  # fmt: skip
+    up.add_argument("--link-delay", type=float, default=None, metavar="S",
+                    help="... and delay each one uniformly in [0, S] seconds (may reorder)")  # fmt: skip
     up.add_argument("--restart-plants", type=int, default=0, metavar="N",
                     help="real time: restart a plant that dies mid-run, from its tlog, up to N times each (default 0)")  # fmt: skip
     up.add_argument("--viewer", nargs="+", metavar="MODE", default=None,

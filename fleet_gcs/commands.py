@@ -250,11 +250,22 @@ def print_reply(reply: dict[str, Any], *, as_json: bool) -> None:
         print(f"REJECTED by vessel {vid}: {why}")
 
 
+def _check_before_sending(payload: bytes) -> None:
+    """The supervisor's own validation, run here first: a command it would refuse is not sent."""
+    from .up import CommandError
+
+    try:
+        parse_command(payload)
+    except CommandError as exc:
+        raise CommandInputError(str(exc)) from None
+
+
 def run_client(args: Any, payload_fn: Any) -> int:
     try:
         fleet, connect, zconf = resolve_fleet(run_dir=args.run, fleet=args.fleet, connect=args.connect, zenoh_config=args.zenoh_config)
         key = fleet_key(args.run, args.fleet_key_file)
         payload = payload_fn()
+        _check_before_sending(payload)
     except (CommandInputError, zenoh_keys.KeyError_) as exc:
         print(f"fleet-gcs: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT

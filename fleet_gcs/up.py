@@ -226,6 +226,8 @@ class FleetRun:
         endless: bool = False,
         restart_plants: int = 0,
         vessel_zenoh_config: str | None = None,
+        link_fault: tuple[float, float] | None = None,
+        zenoh_router: bool = False,
     ) -> None:
         self.scn = scn
         self.out = out_dir
@@ -234,6 +236,8 @@ class FleetRun:
         self.connect = connect
         self.zenoh_config = zenoh_config
         self.vessel_zenoh_config = vessel_zenoh_config  # a path template with {id}: one config per vessel
+        self.link_fault = link_fault  # (drop probability, max delay [s]): a relay on every agent-plant link
+        self.zenoh_router = zenoh_router  # start a router; every session is its client (no peer mesh)
         self.wait_bound_s = wait_bound_s
         self.progress = progress
         self.viewer, self.viewer_url = viewer, viewer_url
@@ -298,9 +302,11 @@ class FleetRun:
         py = sys.executable
         ports = self.out / "ports"
         ports.mkdir(exist_ok=True)
+        for stale in ports.iterdir():  # a reused run folder: an old port file would be read as new
+            stale.unlink()
         mode = "--lockstep" if self.lockstep else "--realtime"
         dur = "0" if self.endless else repr(self.scn.duration_s)
-        zargs: list[str] = []
+        zargs: list[str] = ["--zenoh-mode", "client"] if self.zenoh_router else []
         for ep in zenoh_endpoint:
             zargs += ["--connect", ep]
         # One MAVLink 2 signing key per run, readable by this user only.
@@ -321,6 +327,8 @@ class FleetRun:
         for vid, pf, child in agents:
             port = _wait_file(pf, child.proc, deadline)
             child.endpoint = f"udp:127.0.0.1:{port}"
+            if self.link_fault is not None:
+                port = self._spawn_relay(vid, port, ports, deadline)
             pf_plant = ports / f"plant-{vid}"
             plant = self._spawn("plant", vid, [
                 py, "-m", "sitl_plant", str(self.scenario_file), "--id", str(vid), "--agent", f"127.0.0.1:{port}",
@@ -328,6 +336,29 @@ class FleetRun:
                 "--seed", str(self.scn.seed), mode, *kargs,
             ])  # fmt: skip
             plant.endpoint = f"udp:127.0.0.1:{_wait_file(pf_plant, plant.proc, deadline)}"
+
+    def _start_router(self) -> str:
+        """``--zenoh-router``: a Zenoh router process (fleet_gcs.router); returns its endpoint."""
+        (self.out / "ports").mkdir(parents=True, exist_ok=True)
+        pf = self.out / "ports" / "router"
+        pf.unlink(missing_ok=True)
+        router = self._spawn("router", 0, [sys.executable, "-m", "fleet_gcs.router", "--port-file", str(pf)])
+        router.endpoint = _wait_file(pf, router.proc, time.monotonic() + STARTUP_TIMEOUT_S)
+        return router.endpoint
+
+    def _spawn_relay(self, vid: int, agent_port: int | str, ports: Path, deadline: float) -> int:
+        """A lossy, delayed link between agent ``vid`` and its plant (fleet_gcs.relay); returns
+        the port the plant is to send its states to."""
+        drop, delay = self.link_fault  # type: ignore[misc]
+        pf = ports / f"relay-{vid}"
+        relay = self._spawn("relay", vid, [
+            sys.executable, "-m", "fleet_gcs.relay", "--listen-agent", "127.0.0.1:0", "--listen-plant", "127.0.0.1:0",
+            "--agent", f"127.0.0.1:{agent_port}", "--drop", repr(drop), "--delay-max", repr(delay),
+            "--seed", str(self.scn.seed * 1000 + vid), "--port-file", str(pf),
+        ])  # fmt: skip
+        layout = json.loads(_wait_file(pf, relay.proc, deadline))
+        relay.endpoint = f"udp:127.0.0.1:{layout['listen_agent']}"
+        return int(layout["listen_plant"])
 
     def _agent_zenoh_config(self, vid: int) -> list[str]:
         """The agent's Zenoh config: ``vessel_zenoh_config`` with {id} filled in (one login per
@@ -385,8 +416,9 @@ class FleetRun:
             "duration_s": self.scn.duration_s,
             "endless": self.endless,
             "restart_plants": self.restart_plants,
+            "link_fault": None if self.link_fault is None else {"drop": self.link_fault[0], "delay_max_s": self.link_fault[1]},
             "recording_id": self.recording_id,
-            "zenoh": {"endpoints": endpoints, "listen": self.listen, "config_file": self.zenoh_config},
+            "zenoh": {"endpoints": endpoints, "listen": self.listen, "config_file": self.zenoh_config, "router": self.zenoh_router},
             "supervisor": {"pid": os.getpid()},
             "supervisors": supervisors,
             "processes": [
@@ -697,6 +729,9 @@ class FleetRun:
         if self.attached is not None:
             # Taking over: the children connect to the endpoint the dead supervisor listened on.
             listen, endpoints = self.attached["zenoh"].get("listen"), list(self.attached["zenoh"]["endpoints"])
+            self.zenoh_router = bool(self.attached["zenoh"].get("router"))
+        elif self.zenoh_router:
+            listen, endpoints = None, [self._start_router()]
         elif self.connect or self.zenoh_config:
             listen, endpoints = None, list(self.connect or [])
         else:
@@ -705,7 +740,9 @@ class FleetRun:
         if self.attached is None:
             self.scenario_file.write_bytes(Path(self.scn.path).read_bytes())
         self.listen = listen
-        conf = session_config(listen=listen, connect=self.connect, config_file=self.zenoh_config)
+        connect = endpoints if self.zenoh_router else self.connect
+        conf = session_config(listen=listen, connect=connect, config_file=self.zenoh_config,
+                              mode="client" if self.zenoh_router else "peer")  # fmt: skip
         wall0 = time.perf_counter()
         outcome = "failed to start"
         with zenoh.open(conf) as session:
@@ -746,6 +783,8 @@ class FleetRun:
                 else:
                     # Plants linger a moment for a lost final datagram, then exit by themselves.
                     for c in self.children:
+                        if c.role in ("router", "relay"):
+                            continue  # they serve until told to stop
                         try:
                             c.proc.wait(timeout=KILL_GRACE_S)
                         except subprocess.TimeoutExpired:
@@ -814,6 +853,7 @@ class FleetRun:
                 "p50": float(np.median([j["p50_ms"] for j in jit])),
                 "p99": float(max(j["p99_ms"] for j in jit)),
                 "max": float(max(j["max_ms"] for j in jit)),
+                "missed_deadlines": int(sum(j.get("missed_deadlines") or 0 for j in jit)),
             }
         # A fleet brought down mid-run stops its vessels a tick or two apart: not lost.
         grace = 2.0 if self.endless or outcome == "down" else 0.0

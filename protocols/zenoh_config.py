@@ -5,6 +5,10 @@ listening only on loopback with an OS-assigned port, and connected to the superv
 endpoint; gossip scouting (on by default in Zenoh 1.x) then lets the peers find and connect to
 each other, so vessel-to-vessel state goes directly, not through the supervisor.
 
+``fleet-gcs up --zenoh-router`` starts a Zenoh router (``python -m fleet_gcs.router``) and puts
+every session in client mode, connected to it: one TCP link per process instead of a full peer
+mesh (n·(n−1)/2 links), at the cost of one more hop for every vessel-to-vessel state.
+
 ``--connect ENDPOINT`` joins an existing Zenoh network instead (for example a router); a
 ``--zenoh-config FILE`` is Zenoh's own JSON5 configuration, used as given (TLS, auth, ACL,
 routers: see Zenoh's documentation), so one fleet can spread over machines with no code change.
@@ -25,19 +29,25 @@ def free_tcp_port(host: str = "127.0.0.1") -> int:
         return int(s.getsockname()[1])
 
 
+MODES = ("peer", "client", "router")
+
+
 def session_config(
     *,
     listen: list[str] | None = None,
     connect: list[str] | None = None,
     config_file: str | None = None,
+    mode: str = "peer",
 ) -> zenoh.Config:
-    """A peer-mode config on loopback, or the user's own file (then ``listen``/``connect`` are
-    added to it only when given)."""
+    """A config on loopback in ``mode`` (peer by default; client: everything through a router),
+    or the user's own file (then ``listen``/``connect`` are added to it only when given)."""
+    if mode not in MODES:
+        raise ValueError(f"Zenoh mode must be one of {', '.join(MODES)}, got {mode!r}")
     if config_file:
         cfg = zenoh.Config.from_file(config_file)
     else:
         cfg = zenoh.Config()
-        cfg.insert_json5("mode", '"peer"')
+        cfg.insert_json5("mode", json.dumps(mode))
         cfg.insert_json5("scouting/multicast/enabled", "false")
         if listen is None:
             listen = ["tcp/127.0.0.1:0"]

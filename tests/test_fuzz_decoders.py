@@ -12,6 +12,7 @@ import numpy as np
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+import ledger
 from protocols import mavlink as pm
 from protocols import payloads as P
 
@@ -40,7 +41,9 @@ def test_decode_state_never_crashes(data: bytes) -> None:
     try:
         msg = P.decode_state(data)
     except P.PayloadError:
+        ledger.tally("Zenoh STATE payload", "test_decode_state_never_crashes", rejected=True)
         return
+    ledger.tally("Zenoh STATE payload", "test_decode_state_never_crashes", rejected=False)
     assert 1 <= msg.vessel_id <= 250 and np.all(np.isfinite(msg.state))
 
 
@@ -55,7 +58,9 @@ def test_decode_telemetry_never_crashes(data: bytes) -> None:
     try:
         msg = P.decode_telemetry(data)
     except P.PayloadError:
+        ledger.tally("Zenoh TELEMETRY payload", "test_decode_telemetry_never_crashes", rejected=True)
         return
+    ledger.tally("Zenoh TELEMETRY payload", "test_decode_telemetry_never_crashes", rejected=False)
     assert np.all(np.isfinite(msg.state)) and np.all(np.isfinite(msg.tau))
 
 
@@ -99,7 +104,9 @@ def test_decode_orders_never_crashes(path: list[int], value: object, raw: bool) 
     try:
         msg = P.decode_orders(data)
     except P.PayloadError:
+        ledger.tally("Zenoh ORDERS payload", "test_decode_orders_never_crashes", rejected=True)
         return
+    ledger.tally("Zenoh ORDERS payload", "test_decode_orders_never_crashes", rejected=False)
     assert msg.seq >= 0 and len(msg.vessels) >= 1
     assert all(math.isfinite(t) for t in msg.orders.times) and all(s > 0 for s in msg.orders.sigma_values)
 
@@ -116,19 +123,25 @@ def test_mavlink_datagrams_never_crash_the_decoders(data: bytes) -> None:
     rx = pm.new_link(4, pm.AGENT_COMPONENT)
     msgs, leftover = pm.parse_datagram(rx, data)
     assert leftover >= 0
+    usable = 0
     for msg in msgs:
         kind = msg.get_type()
         try:
             if kind == "ODOMETRY":
                 rep = pm.decode_odometry(msg)
                 assert np.all(np.isfinite(rep.state)) and -math.pi <= rep.state[2] <= math.pi
+                usable += 1
             elif kind == "HIL_ACTUATOR_CONTROLS":
                 cmd = pm.decode_actuator_controls(msg)
                 assert np.all(np.abs(cmd.tau) <= [pm.TAU_U_SCALE, pm.TAU_R_SCALE])
+                usable += 1
         except pm.MavlinkPayloadError:
             pass
     # The parser is left clean for the next datagram: a valid one still decodes.
-    assert [m.get_type() for m in pm.parse_datagram(rx, VALID_ODOMETRY)[0]] == ["ODOMETRY"]
+    clean = [m.get_type() for m in pm.parse_datagram(rx, VALID_ODOMETRY)[0]] == ["ODOMETRY"]
+    ledger.tally("MAVLink datagram", "test_mavlink_datagrams_never_crash_the_decoders",
+                 rejected=usable < 2 or leftover > 0, state_changed=not clean)  # fmt: skip
+    assert clean
 
 
 @FUZZ
@@ -140,12 +153,14 @@ def test_hostile_field_values_are_rejected(x: float, y: float, controls: list[fl
         data = tx.odometry_encode(1, 1, 12, x, y, 0.0, [1, 0, 0, 0], 0, 0, 0, 0, 0, 0, [0] * 21, [0] * 21).pack(tx)
     except (struct.error, OverflowError):
         data = b""
+    name = "MAVLink field values (NaN, inf, out of range)"
     for msg in pm.parse_datagram(pm.new_link(4, pm.AGENT_COMPONENT), data)[0]:
         try:
             rep = pm.decode_odometry(msg)
             assert np.all(np.isfinite(rep.state))
+            ledger.tally(name, "test_hostile_field_values_are_rejected", rejected=False)
         except pm.MavlinkPayloadError:
-            pass
+            ledger.tally(name, "test_hostile_field_values_are_rejected", rejected=True)
     try:
         data = _agent.hil_actuator_controls_encode(1, controls, 0, 0).pack(_agent)
     except (struct.error, OverflowError):
@@ -154,8 +169,9 @@ def test_hostile_field_values_are_rejected(x: float, y: float, controls: list[fl
         try:
             cmd = pm.decode_actuator_controls(msg)
             assert np.all(np.isfinite(cmd.tau))
+            ledger.tally(name, "test_hostile_field_values_are_rejected", rejected=False)
         except pm.MavlinkPayloadError:
-            pass
+            ledger.tally(name, "test_hostile_field_values_are_rejected", rejected=True)
 
 
 @FUZZ
@@ -173,7 +189,9 @@ def test_ground_station_commands_never_crash(path: list[int], value: object) -> 
     try:
         cmd = parse_command(data)
     except CommandError:
+        ledger.tally("Ground-station command payload", "test_ground_station_commands_never_crash", rejected=True)
         return
+    ledger.tally("Ground-station command payload", "test_ground_station_commands_never_crash", rejected=False)
     assert cmd["cmd"] in ("goto", "sigma", "track", "hold", "resume", "obstacle_add", "obstacle_remove", "obstacle_list", "down", "status")
 
 
@@ -213,6 +231,9 @@ def test_rejected_orders_change_nothing_in_the_agent(path: list[int], value: obj
     except (ValueError, TypeError):
         return
     ok, seq, reason = agent._apply_orders(data, origin="fuzz")
+    changed = agent.view.orders is not before_orders or agent.cfg is not before_cfg
+    ledger.tally("ORDERS to a running agent", "test_rejected_orders_change_nothing_in_the_agent",
+                 rejected=not ok, state_changed=changed and not ok)  # fmt: skip
     if agent.view.orders is not before_orders:
         # Only a valid, newer order may replace the one in force; put the old one back.
         assert ok and seq == agent.view.orders.seq > before_orders.seq
@@ -238,6 +259,61 @@ def test_scenario_loader_never_crashes(path: list[int], value: object) -> None:
     try:
         scn = parse_scenario(doc, path="fuzz.toml")
     except ScenarioError as exc:
+        ledger.tally("Scenario file", "test_scenario_loader_never_crashes", rejected=True)
         assert str(exc).startswith("fuzz.toml")
         return
+    ledger.tally("Scenario file", "test_scenario_loader_never_crashes", rejected=False)
     assert scn.duration_s > 0 and len(scn.vessels) >= 1
+
+
+TOKENS = st.one_of(
+    st.floats(allow_nan=True, allow_infinity=True).map(repr),
+    st.integers(-10**9, 10**9).map(str),
+    st.sampled_from(["--sigma", "--radius", "--id", "--timeout", "--json", "--fleet", "nan", "-inf", "1e309", "", "-", "--"]),
+    st.text(max_size=10),
+)
+CLIENT_COMMANDS = [["goto"], ["sigma"], ["obstacle", "add", "circle"], ["obstacle", "remove"], ["hold"], ["down"], ["status"]]
+
+
+@FUZZ
+@given(st.sampled_from(CLIENT_COMMANDS), st.lists(TOKENS, max_size=6))
+def test_ground_station_cli_arguments_never_crash(command: list[str], tokens: list[str]) -> None:
+    """argv of the client commands: exits 2 with a message, or sends a command the supervisor
+    accepts. The network send is replaced by a recorder (it is what is being observed)."""
+    import contextlib
+    import io
+    import tempfile
+
+    import fleet_gcs.commands as C
+    from fleet_gcs.cli import build_parser
+
+    global _KEY_FILE, _PARSER
+    if "_KEY_FILE" not in globals():
+        _KEY_FILE = tempfile.mkdtemp() + "/fleet.key"
+        pm.create_key_file(_KEY_FILE)
+        _PARSER = build_parser()  # what `fleet-gcs` main() builds, once
+    sent: list[bytes] = []
+
+    def recorder(fleet, connect, zconf, payload, timeout, key):  # type: ignore[no-untyped-def]
+        sent.append(P.unseal(key, P.seal(key, payload)))
+        return None  # nobody answers
+
+    argv = [*command, *tokens, "--connect", "tcp/127.0.0.1:9", "--fleet-key-file", _KEY_FILE]
+    err = io.StringIO()
+    real_send, C.send = C.send, recorder
+    try:
+        with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
+            try:
+                args = _PARSER.parse_args(argv)
+                rc = args.func(args)
+            except SystemExit as exc:  # argparse
+                rc = exc.code
+    finally:
+        C.send = real_send
+    from fleet_gcs.commands import parse_command
+
+    if sent:
+        parse_command(sent[0])  # what the CLI sends, the supervisor accepts
+    else:
+        assert rc == 2 and "error" in err.getvalue(), (argv, rc, err.getvalue())
+    ledger.tally("Ground-station CLI arguments", "test_ground_station_cli_arguments_never_crash", rejected=not sent)

@@ -13,6 +13,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+import ledger
+
 ROOT = Path(__file__).resolve().parents[1]
 SIM1 = ROOT / "scenarios" / "paper_sim1.toml"
 GCS = [sys.executable, "-m", "fleet_gcs.cli"]
@@ -217,6 +219,9 @@ def test_a_rogue_peer_cannot_move_the_fleet(live_fleet) -> None:
         assert replies and all(b"signature" in r for r in replies), replies
         sub.undeclare()
     st = status(out)
+    moved = int(st["orders_seq"] != seq or any(v["orders_seq"] != seq for v in st["vessels"]))
+    ledger.tally_many("Rogue Zenoh peer: forged order, forged state, replayed order and command, unkeyed command (live)",
+                      "test_a_rogue_peer_cannot_move_the_fleet", tried=6, rejected=6 - moved, state_changes=moved)  # fmt: skip
     assert st["orders_seq"] == seq  # nothing the rogue sent became an order
     assert all(v["orders_seq"] == seq for v in st["vessels"])
 
@@ -295,6 +300,11 @@ def test_kill_9_of_the_supervisor_then_a_new_one_attaches(live_fleet) -> None:
             except ProcessLookupError:
                 pass
     summary = json.loads((out / "summary.json").read_text())
+    from test_sitl_fleet import _record_fault
+
+    _record_fault("kill -9 of the supervisor; `fleet-gcs attach` takes over (real time)",
+                  "test_kill_9_of_the_supervisor_then_a_new_one_attaches", summary, out,
+                  lost=[v["id"] for v in summary["lost_vessels"]], rrd_ticks_before_kill_missing=max(0, wanted + 1 - rows["/map/vessel/1"]))  # fmt: skip
     assert summary["outcome"] == "down" and summary["lost_vessels"] == [] and summary["pair_violations"] == 0
     assert summary["telemetry"]["states_backfilled_from_tlogs"] > 100  # the unsupervised seconds, from the tlogs
     with np.load(out / "trajectory.npz") as traj:

@@ -16,6 +16,8 @@ import time
 from pathlib import Path
 
 import numpy as np
+
+import ledger
 import pytest
 
 from fleet_gcs.engine import simulate
@@ -50,6 +52,24 @@ def _wait_ticks(out: Path, vessel: int, ticks: int, proc: subprocess.Popen, dead
             return
         time.sleep(0.05)
     raise TimeoutError("the fleet did not make progress")
+
+
+def _telemetry_lost(summary: dict, out: Path) -> int:
+    """Vessel-ticks missing from trajectory.npz (after the tlog backfill), counting a lost vessel
+    only up to its last record: what a reviewer of the run cannot see."""
+    with np.load(out / "trajectory.npz") as traj:
+        present = traj["present"]
+    lost = 0
+    for i in range(present.shape[1]):
+        rows = np.nonzero(present[:, i])[0]
+        end = present.shape[0] if rows.size == 0 else rows[-1] + 1
+        lost += int((~present[:end, i]).sum())
+    return lost
+
+
+def _record_fault(name: str, test: str, summary: dict, out: Path, **extra: object) -> None:
+    ledger.fault(name, test, outcome=summary["outcome"], pair_violations=summary["pair_violations"],
+                 min_pair_distance_m=summary["min_pair_distance_m"], telemetry_lost=_telemetry_lost(summary, out), **extra)  # fmt: skip
 
 
 def _pids(out: Path) -> list[int]:
@@ -196,6 +216,8 @@ def test_kill_9_of_one_agent(tmp_path: Path, mode: str) -> None:
     out = tmp_path / "kill"
     duration = "30" if mode == "--lockstep" else "12"
     rc, summary = _kill_mid_run(out, "agent", 3, mode, "--duration", duration)
+    _record_fault(f"kill -9 of an agent ({mode[2:]})", "test_kill_9_of_one_agent", summary, out,
+                  lost=[v["id"] for v in summary["lost_vessels"]])  # fmt: skip
     assert rc == 3 and summary["outcome"] == "complete"
     assert [v["id"] for v in summary["lost_vessels"]] == [3]
     assert summary["vessels_left_fleet"] == [3]
@@ -351,6 +373,11 @@ def test_spoofed_and_replayed_commands_move_nothing(tmp_path: Path) -> None:
     ref, _ = simulate(with_overrides(load_scenario(SIM2), duration_s=12.0))
     with np.load(out / "trajectory.npz") as got:
         d = np.hypot(*(got["state"][:, :, :2] - ref["state"][:, :, :2]).transpose(2, 0, 1))
+    # Tried: what reached the plant besides its agent's 600 commands; rejected: what it refused.
+    arrived = rep["counters"]["received"] - rep["counters"]["accepted"] - rep["counters"]["stale"]
+    ledger.tally_many("Spoofed, wrongly signed and replayed MAVLink commands to a plant (live)",
+                      "test_spoofed_and_replayed_commands_move_nothing", tried=arrived,
+                      rejected=rep["counters"]["malformed"], state_changes=int(float(d.max()) >= 0.05))  # fmt: skip
     assert float(d.max()) < 0.05, "a spoofed command moved a vessel"
 
 
@@ -376,6 +403,9 @@ def test_pausing_processes_trips_nothing_in_lockstep(tmp_path: Path) -> None:
         if proc.poll() is None:
             proc.kill()
     summary = json.loads((out / "summary.json").read_text())
+    _record_fault("SIGSTOP of the supervisor 6 s, an agent 6 s, a plant 4 s (lockstep)",
+                  "test_pausing_processes_trips_nothing_in_lockstep", summary, out,
+                  lost=[v["id"] for v in summary["lost_vessels"]])  # fmt: skip
     assert rc == 0 and summary["outcome"] == "complete" and summary["lost_vessels"] == []
     for p in summary["processes"]:
         c = p["counters"]
@@ -394,6 +424,8 @@ def test_kill_9_of_one_plant(tmp_path: Path) -> None:
     """A dead plant: its agent notices within its bound, holds, leaves the roster and reports;
     the rest of the swarm carries on to the end."""
     rc, summary = _kill_mid_run(tmp_path / "killplant", "plant", 4, "--duration", "20")
+    _record_fault("kill -9 of a plant (lockstep)", "test_kill_9_of_one_plant", summary, tmp_path / "killplant",
+                  lost=[v["id"] for v in summary["lost_vessels"]])  # fmt: skip
     assert rc == 3 and summary["outcome"] == "complete"
     assert [v["id"] for v in summary["lost_vessels"]] == [4]
     procs = {(p["role"], p["vessel_id"]): p for p in summary["processes"]}
@@ -410,6 +442,8 @@ def test_a_plant_restarted_mid_run_is_followed_by_its_agent(tmp_path: Path) -> N
     roster, and the run completes with no vessel lost and no pair violation."""
     out = tmp_path / "restart"
     rc, summary = _kill_mid_run(out, "plant", 4, "--realtime", "--duration", "16", "--restart-plants", "1")
+    _record_fault("kill -9 of a plant, restarted from its tlog (real time)", "test_a_plant_restarted_mid_run_is_followed_by_its_agent",
+                  summary, out, lost=[v["id"] for v in summary["lost_vessels"]])  # fmt: skip
     procs = [p for p in summary["processes"] if p["vessel_id"] == 4]
     plants = sorted((p for p in procs if p["role"] == "plant"), key=lambda p: p["restarts"])
     assert [p["restarts"] for p in plants] == [0, 1] and plants[0]["exit_code"] == -signal.SIGKILL
@@ -423,3 +457,34 @@ def test_a_plant_restarted_mid_run_is_followed_by_its_agent(tmp_path: Path) -> N
         present = traj["present"]
     gap = int((~present[:, 3]).sum())
     assert present[-1].all() and gap < 100, f"vessel 4 reported nothing for {gap} ticks"
+
+
+def _lossy_run(out: Path, loss: str, delay: str, *args: str) -> dict:
+    rc = _start(out, SIM2, "--realtime", "--link-loss", loss, "--link-delay", delay, *args).wait(timeout=300)
+    summary = json.loads((out / "summary.json").read_text())
+    relays = [p["report"] for p in summary["processes"] if p["role"] == "relay"]
+    assert len(relays) == 6
+    for r in relays:
+        for way in ("agent_to_plant", "plant_to_agent"):
+            c = r["counters"][way]
+            assert abs(c["dropped"] / c["received"] - float(loss)) < 0.04, (way, c)
+            assert c["delay_max_ms"] <= float(delay) * 1e3 + 30.0  # the bound, plus scheduling on 2 busy cores
+    _record_fault(f"lossy MAVLink links: {float(loss):.0%} drop, delay ≤ {float(delay) * 1e3:.0f} ms each way "
+                  f"(real time, Simulation 2, {summary['sim_time_s']:.0f} s)", "test_lossy_delayed_links_in_real_time",
+                  summary, out, lost=[v["id"] for v in summary["lost_vessels"]])  # fmt: skip
+    assert summary["outcome"] == "complete" and summary["lost_vessels"] == [] and rc in (0, 1)
+    for p in summary["processes"]:
+        if p["role"] == "plant":
+            assert p["counters"]["failsafe_events"] == 0  # never 0.5 s without a command
+    return summary
+
+
+def test_lossy_delayed_links_in_real_time(tmp_path: Path) -> None:
+    """Real time, every agent-plant link through a relay that drops and delays datagrams (and so
+    reorders them). The fleet always completes: nobody is lost, no plant goes 0.5 s without a
+    command. 10 % drop with up to 5 ms of delay keeps Simulation 2 clear of pair violations;
+    the issue's 10 % / 20 ms is recorded in docs/reliability.md and not asserted safe: with
+    the paper's gains at 50 Hz the yaw loop's delay margin is under 10 ms (it diverges)."""
+    tolerated = _lossy_run(tmp_path / "lossy5", "0.1", "0.005", "--duration", "30")
+    assert tolerated["pair_violations"] == 0 and tolerated["obstacle_violations"] == 0, tolerated["min_pair_distance_m"]
+    _lossy_run(tmp_path / "lossy20", "0.1", "0.02")

@@ -22,6 +22,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--bind", default="127.0.0.1:0", help="UDP HOST:PORT for the plant link (port 0: OS-assigned)")
     ap.add_argument("--connect", action="append", default=None, help="Zenoh endpoint to connect to (repeatable)")
     ap.add_argument("--zenoh-config", default=None, help="Zenoh JSON5 configuration file")
+    ap.add_argument("--zenoh-mode", choices=("peer", "client"), default="peer",
+                    help="peer (default: a mesh with the other vessels) or client (everything through a router)")  # fmt: skip
     mode = ap.add_mutually_exclusive_group()
     mode.add_argument("--lockstep", dest="lockstep", action="store_true", default=True, help="lockstep (default)")
     mode.add_argument("--realtime", dest="lockstep", action="store_false", help="real time")
@@ -57,7 +59,7 @@ def main(argv: list[str] | None = None) -> int:
             scenario_path=args.scenario, vessel_id=args.id, fleet=args.fleet, bind=args.bind, connect=args.connect,
             zenoh_config=args.zenoh_config, lockstep=args.lockstep, duration_s=args.duration,
             wait_bound_s=args.wait_bound, start_timeout_s=args.start_timeout, port_file=args.port_file,
-            key_file=args.key_file, fleet_key_file=args.fleet_key_file,
+            key_file=args.key_file, fleet_key_file=args.fleet_key_file, zenoh_mode=args.zenoh_mode,
         )  # fmt: skip
     except (ScenarioError, KeyError_, ValueError, DuplicateVessel) as exc:
         print(f"vessel-agent: error: {exc}", file=sys.stderr)

@@ -466,7 +466,8 @@ class Agent:
                 return self.on_plant_state(held)
             if time.monotonic() > deadline:
                 raise StartupError("real time: no common start time (or no plant state) from the ground station")
-            wait = 0.05 if start_at is None else max(0.0, min(0.05, start_at - now_wall))
+            # Until the start instant, or (past it) until the plant's first state: never a busy wait.
+            wait = 0.05 if start_at is None or now_wall >= start_at else min(0.05, start_at - now_wall)
             got = self._receive_plant(wait)
             if got is not None:
                 held = got
@@ -514,10 +515,13 @@ class Agent:
 
     def report(self) -> dict[str, Any]:
         walls = np.array(self.tick_walls)
-        jitter: dict[str, float | None] = {"p50_ms": None, "p99_ms": None, "max_ms": None}
+        jitter: dict[str, float | int | None] = {"p50_ms": None, "p99_ms": None, "max_ms": None, "missed_deadlines": None}
         if len(walls) > 2:
-            dev = np.abs(np.diff(walls) - self.cfg.dt) * 1e3
-            jitter = {"p50_ms": float(np.percentile(dev, 50)), "p99_ms": float(np.percentile(dev, 99)), "max_ms": float(dev.max())}
+            gaps = np.diff(walls)
+            dev = np.abs(gaps - self.cfg.dt) * 1e3
+            # A missed deadline: a control period with no command at all (a gap of 1.5 periods or more).
+            jitter = {"p50_ms": float(np.percentile(dev, 50)), "p99_ms": float(np.percentile(dev, 99)), "max_ms": float(dev.max()),
+                      "missed_deadlines": int((gaps >= 1.5 * self.cfg.dt).sum())}  # fmt: skip
         return {
             "role": "vessel-agent",
             "vessel_id": self.vessel_id,
@@ -578,6 +582,7 @@ def serve(
     port_file: str | None,
     key_file: str | None = None,
     fleet_key_file: str | None = None,
+    zenoh_mode: str = "peer",
 ) -> dict[str, Any]:
     from fleet_gcs.engine import law_config  # the scenario format is the supervisor's
     from fleet_gcs.scenario import load_scenario
@@ -596,7 +601,7 @@ def serve(
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sock.bind(parse_endpoint(bind))
     try:
-        conf = session_config(connect=connect, config_file=zenoh_config)
+        conf = session_config(connect=connect, config_file=zenoh_config, mode=zenoh_mode)
         with zenoh.open(conf) as session:
             agent = Agent(
                 cfg=cfg, vessel_id=vessel_id, fleet=fleet, session=session, sock=sock, lockstep=lockstep,

@@ -1,0 +1,59 @@
+"""`python -m fleet_gcs.router`: a Zenoh router for one fleet (``fleet-gcs up --zenoh-router``).
+
+A Zenoh session in router mode listening on one endpoint; every process of the fleet connects to
+it in client mode. It runs until SIGTERM or SIGINT and then prints its ``REPORT`` line (the same
+convention as the plants and agents, read by the supervisor from its log).
+
+Exit codes: 0 stopped, 2 bad arguments or the endpoint cannot be listened on.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import resource
+import signal
+import sys
+import threading
+import time
+from pathlib import Path
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="usv-router", description="A Zenoh router for one USV fleet.")
+    ap.add_argument("--listen", default="tcp/127.0.0.1:0", help="Zenoh endpoint to listen on (port 0: OS-assigned)")
+    ap.add_argument("--port-file", default=None, help="write the endpoint actually listened on to this file")
+    args = ap.parse_args(argv)
+    import zenoh
+
+    from protocols.zenoh_config import free_tcp_port, session_config
+
+    listen = args.listen
+    if listen.endswith(":0"):
+        listen = f"{listen[:-2]}:{free_tcp_port(listen.split('/', 1)[-1].rsplit(':', 1)[0])}"
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    t0 = time.time()
+    try:
+        session = zenoh.open(session_config(listen=[listen], mode="router"))
+    except Exception as exc:  # noqa: BLE001 - zenoh raises its own ZError
+        print(f"usv-router: error: cannot listen on {listen}: {exc}", file=sys.stderr)
+        return 2
+    try:
+        if args.port_file:
+            tmp = Path(args.port_file + ".tmp")
+            tmp.write_text(listen)
+            tmp.replace(args.port_file)
+        while not stop.wait(0.5):
+            pass
+    finally:
+        session.close()
+    ru = resource.getrusage(resource.RUSAGE_SELF)
+    print("REPORT " + json.dumps({"role": "usv-router", "listen": listen, "wall_s": time.time() - t0,
+                                  "cpu_s": ru.ru_utime + ru.ru_stime, "max_rss_kib": ru.ru_maxrss}), flush=True)  # fmt: skip
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
