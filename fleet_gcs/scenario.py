@@ -206,6 +206,8 @@ def load_scenario(path: str | Path) -> Scenario:
 
 
 def parse_scenario(data: dict[str, Any], *, path: str = "<scenario>") -> Scenario:
+    if not isinstance(data, dict):
+        raise ScenarioError(f"{path}: a scenario is a table of tables, got {type(data).__name__}")
     rd = _Reader(path)
     rd.keys(
         data,

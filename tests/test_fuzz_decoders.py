@@ -153,25 +153,26 @@ def test_hostile_field_values_are_rejected(x: float, y: float, controls: list[fl
         data = tx.odometry_encode(1, 1, 12, x, y, 0.0, [1, 0, 0, 0], 0, 0, 0, 0, 0, 0, [0] * 21, [0] * 21).pack(tx)
     except (struct.error, OverflowError):
         data = b""
-    name = "MAVLink field values (NaN, inf, out of range)"
+    refused = not data  # pymavlink itself would not encode the value
     for msg in pm.parse_datagram(pm.new_link(4, pm.AGENT_COMPONENT), data)[0]:
         try:
             rep = pm.decode_odometry(msg)
             assert np.all(np.isfinite(rep.state))
-            ledger.tally(name, "test_hostile_field_values_are_rejected", rejected=False)
         except pm.MavlinkPayloadError:
-            ledger.tally(name, "test_hostile_field_values_are_rejected", rejected=True)
+            refused = True
     try:
         data = _agent.hil_actuator_controls_encode(1, controls, 0, 0).pack(_agent)
     except (struct.error, OverflowError):
-        return
+        data = b""
+        refused = True
     for msg in pm.parse_datagram(pm.new_link(4, pm.PLANT_COMPONENT), data)[0]:
         try:
             cmd = pm.decode_actuator_controls(msg)
             assert np.all(np.isfinite(cmd.tau))
-            ledger.tally(name, "test_hostile_field_values_are_rejected", rejected=False)
         except pm.MavlinkPayloadError:
-            ledger.tally(name, "test_hostile_field_values_are_rejected", rejected=True)
+            refused = True
+    # One example = one hostile odometry and one hostile command; rejected if either was refused.
+    ledger.tally("MAVLink field values (NaN, inf, out of range)", "test_hostile_field_values_are_rejected", rejected=refused)
 
 
 @FUZZ
@@ -254,8 +255,6 @@ def test_scenario_loader_never_crashes(path: list[int], value: object) -> None:
     if "_SCN_DOC" not in globals():
         _SCN_DOC = tomllib.loads((Path(__file__).resolve().parents[1] / "scenarios" / "paper_sim1.toml").read_text())
     doc = _replace_somewhere(_SCN_DOC, path, value)
-    if not isinstance(doc, dict):
-        return
     try:
         scn = parse_scenario(doc, path="fuzz.toml")
     except ScenarioError as exc:
