@@ -3,7 +3,7 @@
 This is what ``make bench`` runs. RESULTS.md is generated from the numbers of this one run;
 edit this script, not the file.
 
-Usage: .venv/bin/python bench/run_all.py [--full] [--results PATH]
+Usage: .venv/bin/python bench/run_all.py [--full] [--results PATH] [--scale-budget S] [--render-from JSON]
 """
 
 from __future__ import annotations
@@ -12,8 +12,10 @@ import argparse
 import datetime as _dt
 import importlib.metadata
 import json
+import math
 import os
 import platform
+import statistics
 import subprocess
 import sys
 import time
@@ -29,6 +31,7 @@ import numpy as np  # noqa: E402
 import bench_control_step  # noqa: E402
 import bench_engine  # noqa: E402
 import bench_lockstep  # noqa: E402
+import bench_scale  # noqa: E402
 
 PROFILE_N = 100
 PROFILE_CALLS = 2000
@@ -388,7 +391,433 @@ def render_markdown(doc: dict[str, Any]) -> str:
             "(start-up included), i.e. the run is CPU-bound.",
             "",
         ]
+    sc = doc.get("scale")
+    if sc:
+        lines += render_scale(sc, ls, int(m.get("usable_cpus") or m.get("logical_cpus") or 1))
     return "\n".join(lines)
+
+
+# ----------------------------------------------------------------------------------------------
+# Scale (bench_scale.py): issue 6's fleets of 6…50 vessels
+
+TARGET_LOCKSTEP = ((6, 20.0), (50, 1.0))  # (vessels, minimum stepping real-time factor)
+TARGET_REALTIME = ((24, 5.0, True), (6, 2.0, False))  # (vessels, maximum p99 jitter ms, no missed deadline)
+
+
+def _mib(kib: float | None) -> str:
+    return "–" if kib is None else _f(kib / 1024)
+
+
+def _pick(rows: list[dict[str, Any]], n: int, zenoh: str = "peer mesh") -> dict[str, Any] | None:
+    return next((r for r in rows if r["vessels"] == n and r.get("zenoh", "peer mesh") == zenoh), None)
+
+
+def _verdict(ok: bool) -> str:
+    return "**met**" if ok else "**missed**"
+
+
+def _fit(xs: list[float], ys: list[float]) -> tuple[float, float] | None:
+    """Least-squares slope and intercept (None with fewer than two distinct x)."""
+    if len(set(xs)) < 2:
+        return None
+    slope, icpt = np.polyfit(np.array(xs, dtype=float), np.array(ys, dtype=float), 1)
+    return float(slope), float(icpt)
+
+
+def _role(r: dict[str, Any], role: str, key: str = "cpu_us_per_tick") -> float | None:
+    v = r["roles"].get(role)
+    return None if v is None else v.get(key)
+
+
+def _rate(r: dict[str, Any]) -> float:
+    return r["control_ticks"] / r["sim_time_s"]
+
+
+def _cpu_cap(r: dict[str, Any], cores: int) -> float | None:
+    """The real-time factor the measured CPU per tick allows on ``cores`` cores."""
+    c = r.get("fleet_cpu_us_per_tick")
+    return cores / (c * 1e-6 * _rate(r)) if c else None
+
+
+def _pieces_cap(p: dict[str, float], rate: float, cores: int) -> float:
+    return cores / (p["fleet_us_per_tick"] * 1e-6 * rate)
+
+
+def _why_lockstep(sc: dict[str, Any], r: dict[str, Any], target: float, cores: int) -> str:
+    n, rate = r["vessels"], _rate(r)
+    p = sc["pieces_us"].get(str(n))
+    cap = _cpu_cap(r, cores) or math.nan
+    need_ms = cores / (target * rate) * 1e3
+    agent, plant, sup = _role(r, "agent"), _role(r, "plant"), _role(r, "supervisor")
+    busy = r["cores_busy"] or math.nan
+    wall_tick_ms = 1e3 / (r["rtf_stepping"] * rate)
+    s = f"**{n} vessels, lockstep ≥ {target:g}× (measured {_f(r['rtf_stepping'])}×, {_f(wall_tick_ms)} ms of wall time per tick).** "
+    if busy >= 0.85 * cores:
+        s += f"The run is CPU-bound: while stepping its {r['processes']} processes kept {_f(busy)} of {cores} cores busy. "
+    else:
+        s += (
+            f"While stepping its {r['processes']} processes kept {_f(busy)} of {cores} cores busy: each tick is a chain "
+            "(plant → agent over UDP, agent → every other agent over Zenoh, wait for all n states, law, command back), "
+            "so part of every tick's wall time is spent waiting on the slowest link of the chain rather than computing. "
+        )
+    s += (
+        f"Together they used {_f((r['fleet_cpu_us_per_tick'] or math.nan) / 1e3)} ms "
+        f"of CPU per control tick ({_f(agent)} µs per agent, {_f(plant)} µs per plant, {_f(sup)} µs for the supervisor), "
+        f"which caps the real-time factor on {cores} cores at {_f(cap)}× (the measured {_f(r['rtf_stepping'])}× is "
+        f"{100 * r['rtf_stepping'] / cap:.0f} % of that cap). {target:g}× at {rate:g} Hz leaves {_f(need_ms)} ms of CPU per "
+        f"tick for the whole fleet, {_f(need_ms * 1e3 / n)} µs per vessel for its agent and plant together. "
+    )
+    if p:
+        pcap = _pieces_cap(p, rate, cores)
+        s += (
+            f"The pieces alone (measured in one process in this run: the law {_f(p['law_one_vessel_us'])} µs, "
+            f"RK4 {_f(p['plant_period_us'])} µs, MAVLink and payload encoding, {n - 1} states decoded per agent tick) are "
+            f"{_f(p['agent_us_per_tick'])} µs per agent and {_f(p['plant_us_per_tick'])} µs per plant per tick, "
+            f"{_f(p['fleet_us_per_tick'] / 1e3)} ms per tick for the fleet with the supervisor's telemetry decoding: a cap of "
+            f"{_f(pcap)}× with no messaging overhead at all. The rest, {_f((agent or 0) - p['agent_us_per_tick'])} µs per agent "
+            f"tick and {_f((plant or 0) - p['plant_us_per_tick'])} µs per plant tick, is the transport: Zenoh's I/O threads "
+            f"and a GIL hand-off for each of the {n - 1} neighbour states and the telemetry put, UDP system calls, and the "
+            f"wake-ups of {r['processes']} processes on {cores} cores. "
+        )
+        if pcap < target:
+            s += (
+                f"Even without that overhead the pieces alone would allow only {_f(pcap)}× on {cores} cores, below "
+                f"{target:g}×: the target needs fewer processes doing more vessels each (the in-process engine does "
+                f"{_f(r['inprocess_rtf'])}× on the same scenario), a cheaper law, or more cores."
+            )
+        else:
+            s += (
+                f"So it is the per-process messaging overhead, not the control law, that misses the target: the pieces "
+                f"would allow {_f(pcap)}×."
+            )
+    return s
+
+
+def _why_realtime(r: dict[str, Any], p99_max: float, cores: int, lock: dict[str, Any] | None = None) -> str:
+    n = r["vessels"]
+    j = r["period_jitter_ms"] or {}
+    agent, plant = _role(r, "agent") or 0.0, _role(r, "plant") or 0.0
+    burst_ms = n * (agent + plant) / cores / 1e3
+    period_ms = 1e3 / _rate(r)
+    busy = r["cores_busy"]
+    s = (
+        f"**Real time, {n} vessels (p99 {_f(j.get('p99'))} ms against ≤ {p99_max:g} ms, {j.get('missed_deadlines')} missed "
+        f"deadlines).** Every plant ticks at the same instant (one common start), so each control period's work arrives "
+        f"as one burst: {n} agents × {_f(agent)} µs and {n} plants × {_f(plant)} µs of CPU per period (measured "
+        f"while stepping) take at least {_f(burst_ms)} ms of wall time on {cores} cores, and the agent that the scheduler "
+        f"runs last in a period sends its command up to that much late. "
+    )
+    if busy is not None and busy >= 0.85 * cores:
+        s += (
+            f"The fleet kept {_f(busy)} of {cores} cores busy for the whole run: it is saturated, so work carries over "
+            f"from one {_f(period_ms)} ms period into the next and periods go by without a command (the missed "
+            f"deadlines). "
+        )
+    else:
+        s += f"The fleet used {_f(busy)} of {cores} cores on average; the burst, not the average load, sets the tail. "
+    demand = lock["fleet_cpu_us_per_tick"] * 1e-6 * _rate(lock) if lock and lock.get("fleet_cpu_us_per_tick") else None
+    if demand is not None and demand > cores:
+        s += (
+            f"The lockstep run with the same {n} vessels, which does every tick, needed "
+            f"{_f(lock['fleet_cpu_us_per_tick'] / 1e3)} ms of CPU per tick: {_f(demand)} cores' worth at "
+            f"{_f(_rate(lock))} Hz, against {cores} cores here: more than the machine has, so real time cannot be "
+            "kept at all. "
+        )
+    s += (
+        f"A p99 of {p99_max:g} ms needs that burst below about {p99_max:g} ms, i.e. at most "
+        f"{_f(p99_max * 1e3 * cores / n)} µs of CPU per vessel and tick (agent and plant) on {cores} cores, "
+        "or fewer processes competing for each core."
+    )
+    return s
+
+
+def render_scale(sc: dict[str, Any], ls: dict[str, Any] | None, cores: int) -> list[str]:
+    st = sc["setup"]
+    lock, rt, fan, mem = sc["lockstep"], sc["realtime"], sc["fanout"], sc["memory"]
+    durs = ", ".join(f"{d:g} s for n = {n}" for n, d in st["sim_duration_s"].items())
+    imp = sc["import_cpu_s"]
+    lines = [
+        "## Scale: fleets of 6 to 50 vessels (`bench/bench_scale.py`)",
+        "",
+        "Each row below is one `fleet-gcs up` run in this bench (2n + 1 processes: a plant and an agent per vessel and "
+        "the supervisor; with `--zenoh-router` one more). n = 6 is `scenarios/paper_sim2.toml` (3 obstacles); every "
+        f"other n is a scenario file written by the bench: {st['generated']}. Sim time per lockstep run: {durs}; "
+        f"real-time runs {st['realtime_duration_s']:g} s. CPU comes from each process's report "
+        "and from /proc while the run goes (below); the supervisor is a thin wrapper that runs `fleet-gcs up` "
+        "in-process, so its own CPU and peak RSS are measured without its children's. Start-up CPU of one process, "
+        f"measured alone (Python and its imports): agent {_f(imp.get('agent'))} s, plant {_f(imp.get('plant'))} s, "
+        f"supervisor {_f(imp.get('supervisor'))} s, router {_f(imp.get('router'))} s: a "
+        f"{_f(max((r['sim_time_s'] for r in lock), default=0))} s run pays it once per process, which is why the stepping "
+        "numbers below are sampled while stepping. "
+        f"`bench_scale.py` took {_f(sc['wall_s'])} s.",
+        "",
+    ]
+    if sc.get("skipped"):
+        lines += ["Skipped to stay within the time budget: " + "; ".join(sc["skipped"]) + ".", ""]
+
+    # Targets
+    trows = []
+    for n, target in TARGET_LOCKSTEP:
+        r = _pick(lock, n)
+        if r is None:
+            trows.append([f"{n} vessels, lockstep ≥ {target:g}× real time", "not run", "–"])
+            continue
+        extra = ""
+        rr = _pick(lock, n, "router")
+        if rr is not None:
+            extra += f"; router {_f(rr['rtf_stepping'])}×"
+        if n == 6 and ls:
+            extra += f"; 60 s run above {_f(ls['lockstep_rtf_stepping'])}×"
+        trows.append([f"{n} vessels, lockstep ≥ {target:g}× real time (stepping)",
+                      f"{_f(r['rtf_stepping'])}× ({_f(r['sim_time_s'])} s sim{extra})", _verdict(r["rtf_stepping"] >= target)])  # fmt: skip
+    for n, p99, nomiss in TARGET_REALTIME:
+        r = _pick(rt, n)
+        if r is None or not r.get("period_jitter_ms"):
+            trows.append([f"real time, {n} vessels: p99 jitter ≤ {p99:g} ms", "not run", "–"])
+            continue
+        j = r["period_jitter_ms"]
+        ok = j["p99"] <= p99 and (not nomiss or j["missed_deadlines"] == 0)
+        trows.append([f"real time, {n} vessels: p99 jitter ≤ {p99:g} ms" + (" and no missed deadline" if nomiss else ""),
+                      f"p99 {_f(j['p99'])} ms, {j['missed_deadlines']} missed", _verdict(ok)])  # fmt: skip
+    lines += ["### Issue 6 targets", ""] + _table(["target", "measured", "verdict"], trows) + [""]
+
+    # (c) lockstep RTF
+    lines += [
+        "### Lockstep real-time factor against n",
+        "",
+        "RTF stepping = sim time / wall time from the first to the last telemetry (summary.json); RTF total = sim time / "
+        "the whole command's wall time, process start-up and shutdown included. The in-process engine ran the same "
+        "scenario in this bench right after each fleet.",
+        "",
+    ]
+    lines += _table(
+        ["n", "Zenoh", "processes", "sim s", "total wall s", "RTF total", "stepping wall s", "RTF stepping",
+         "in-process RTF", "in-process ÷ stepping", "outcome", "pairs < r_r"],
+        [[str(r["vessels"]), r["zenoh"], str(r["processes"]), _f(r["sim_time_s"]), _f(r["total_wall_s"]), _f(r["rtf_total"]),
+          _f(r["stepping_wall_s"]), _f(r["rtf_stepping"]), _f(r["inprocess_rtf"]), _f(r["inprocess_over_lockstep_stepping"]),
+          f"{r['outcome']} ({r['exit_code']})", str(r["pair_violations"])]
+         for r in lock],
+    )  # fmt: skip
+    lines += [
+        "",
+        "Where the time goes, while stepping: each process's CPU time read from /proc every "
+        f"{st['sample_period_s']:g} s, over the samples within the stepping wall time (summary.json) before the last "
+        "sample at which every agent was alive (agents exit at the end of the run); ticks in that window = its wall "
+        "time × RTF stepping × the control rate. Per control tick and process by role; "
+        f"cores busy = that CPU ÷ the window's wall time; the real-time factor that CPU allows on {cores} cores; an "
+        "agent's CPU per tick over its whole life from its report (start-up included); and the same per-tick cost for "
+        "the pieces alone (`bench_lockstep.pieces` on each scenario, in one process) with the RTF they would allow.",
+        "",
+    ]
+    rows = []
+    for r in lock:
+        p = sc["pieces_us"].get(str(r["vessels"]))
+        rows.append([
+            str(r["vessels"]), r["zenoh"], _f(_role(r, "agent")), _f(_role(r, "plant")), _f(_role(r, "supervisor")),
+            _f(_role(r, "router")), _f((r["fleet_cpu_us_per_tick"] or math.nan) / 1e3),
+            _f(r["cores_busy"]), _f(_cpu_cap(r, cores)), _f(_role(r, "agent", "cpu_us_per_tick_whole_run")),
+            _f(p["agent_us_per_tick"]) if p else "–", _f(p["plant_us_per_tick"]) if p else "–",
+            _f(_pieces_cap(p, _rate(r), cores)) if p else "–",
+        ])  # fmt: skip
+    lines += _table(
+        ["n", "Zenoh", "agent µs / tick", "plant µs / tick", "supervisor µs / tick", "router µs / tick",
+         "fleet CPU ms / tick", "cores busy", "RTF cap from CPU", "agent µs / tick, whole life", "agent pieces µs",
+         "plant pieces µs", "RTF cap from pieces"],
+        rows,
+    )  # fmt: skip
+    peer = [r for r in lock if r["zenoh"] == "peer mesh"]
+    xs, ys = [], []
+    for r in peer:
+        p = sc["pieces_us"].get(str(r["vessels"]))
+        a = _role(r, "agent")
+        if p and a is not None:
+            xs.append(r["vessels"] - 1)
+            ys.append(a - p["law_one_vessel_us"])
+    fit = _fit(xs, ys)
+    lines += [""]
+    if fit:
+        dec = statistics.median(p["payload_state_encode_decode_us"] for p in sc["pieces_us"].values())
+        lines += [
+            f"An agent's CPU per tick beyond its law (measured − law alone) grows by {_f(fit[0])} µs per neighbour state "
+            f"it receives (least-squares over the peer-mesh runs, n − 1 = {', '.join(map(str, xs))}; intercept "
+            f"{_f(fit[1])} µs), {_f(fit[0] / dec)}× the {_f(dec)} µs to encode and decode one state payload alone: what a "
+            "received state costs is its delivery (Zenoh's I/O thread, a Python callback with its GIL hand-off, the lock "
+            "and notify in the agent's state handler) and more processes sharing the cores, not the decoding. Every agent needs every state (the centroid and σ are "
+            "global), so the fleet handles n(n − 1) state deliveries per tick and the per-tick CPU grows as n².",
+            "",
+        ]
+
+    # Peer mesh vs router
+    lines += ["### Peer mesh vs router", ""]
+    rrows = []
+    for r in lock:
+        s_ = r["vessels"] + 1
+        design = s_ * (s_ - 1) // 2 if r["zenoh"] == "peer mesh" else s_
+        rrows.append([str(r["vessels"]), r["zenoh"], str(s_), str(design), f"{r['tcp_links_max']} ({r['tcp_process_pairs_max']})",
+                      _f(r["rtf_stepping"]), _f(_role(r, "router"))])  # fmt: skip
+    lines += _table(["n", "Zenoh", "sessions", "links by design", "TCP connections measured (process pairs)",
+                     "RTF stepping", "router CPU µs / tick"], rrows)  # fmt: skip
+    cmp_ = []
+    for n in sorted({r["vessels"] for r in lock if r["zenoh"] == "router"}):
+        a, b = _pick(lock, n), _pick(lock, n, "router")
+        if a and b and a["rtf_stepping"] and b["rtf_stepping"]:
+            cmp_.append(f"n = {n}: router {_f(b['rtf_stepping'])}× against peer mesh {_f(a['rtf_stepping'])}× "
+                        f"(router ÷ peer {_f(b['rtf_stepping'] / a['rtf_stepping'])})")  # fmt: skip
+    lines += [
+        "",
+        "The default peer mesh connects every Zenoh session (n agents and the supervisor) to every other one by gossip: "
+        "(n + 1)·n/2 links, which the TCP connections counted between the fleet's processes (sampled from /proc every "
+        f"{st['link_sample_period_s']:g} s) confirm; `--zenoh-router` makes every session a client of one router: n + 1 links. "
+        + ("Measured: " + "; ".join(cmp_) + ". " if cmp_ else "")
+        + "The trade-off: through the router every state takes one more hop (agent → router → agent) and the router "
+        "process must forward all of them, it is a single point of failure for the whole fleet, and it is one more "
+        "process on the same cores; the mesh costs O(n²) links (connections, keep-alives, per-link buffers) but no extra "
+        "hop. State messages per tick are n(n − 1) deliveries either way, because every agent needs every vessel's "
+        "state for the global centroid and σ: the router changes how they travel, not how many there are. An aggregate "
+        "(one process, or a tree, that publishes the centroid and σ each tick so each agent receives O(1) summaries plus "
+        "its neighbours within R_r) is the way to make it O(n); it is not built.",
+        "",
+    ]
+
+    # (d) real time
+    lines += [
+        "### Real time: control-period jitter",
+        "",
+        f"`fleet-gcs up --realtime --duration {st['realtime_duration_s']:g}`: each agent's jitter is |interval between its "
+        "successive commands − the control period|; p50 is the median of the agents' p50, p99 and max the worst agent's, "
+        "missed deadlines (a gap of ≥ 1.5 periods) summed over agents (summary.json `period_jitter_ms`). CPU per control "
+        "period and cores busy sampled from /proc over the stepping as above. Lost: vessels whose agent did not reach the "
+        "last tick (summary.json `lost_vessels`; `up` then exits 3).",
+        "",
+    ]
+    lines += _table(
+        ["n", "processes", "p50 ms", "p99 ms", "max ms", "missed deadlines", "stale states used", "agent µs / tick",
+         "plant µs / tick", "cores busy", "lost", "outcome"],
+        [[str(r["vessels"]), str(r["processes"]), _f((r["period_jitter_ms"] or {}).get("p50")), _f((r["period_jitter_ms"] or {}).get("p99")),
+          _f((r["period_jitter_ms"] or {}).get("max")), str((r["period_jitter_ms"] or {}).get("missed_deadlines")),
+          str(r["stale_states_used"]), _f(_role(r, "agent")), _f(_role(r, "plant")),
+          _f(r["cores_busy"]), str(r["lost_vessels"]), f"{r['outcome']} ({r['exit_code']})"] for r in rt],
+    )  # fmt: skip
+    lines += [""]
+    for r in rt:
+        if r["lost_vessels"]:
+            lines += [
+                f"With n = {r['vessels']}, {r['lost_vessels']} vessels were counted lost (exit code {r['exit_code']}) although "
+                "no process failed: an agent that cannot keep up takes only its plant's newest state (periods in between "
+                "are skipped: the missed deadlines) and falls behind the plant's wall clock; when the plants' "
+                f"{st['realtime_duration_s']:g} s end and their ports close, those agents have not reached the last tick. "
+                f"The supervisor's telemetry fell behind too: its stepping wall time (first to last telemetry) was "
+                f"{_f(r['stepping_wall_s'])} s for a {_f(r['sim_time_s'])} s run.",
+                "",
+            ]
+
+    # (d2) fan-out
+    if fan:
+        lines += [
+            "### Order fan-out latency",
+            "",
+            f"A real-time fleet with no fixed end (`up --realtime --duration 0`); one Zenoh session opened as the CLI's "
+            f"`send` does (run.json endpoints, fleet.key), {st['fanout_commands']} `sigma` commands one after another "
+            "(alternating σ_d and σ_d + 0.5 m², a fresh nonce each), each timed from the query to the supervisor's reply, "
+            "which it sends after every vessel has acknowledged; then `fleet-gcs down`. Session opening is not included. "
+            "For comparison, on the same session: `obstacle_list` (answered by the supervisor alone) and `status` (the "
+            "supervisor queries every vessel, writes nothing), and one append + fsync of an orders line measured alone "
+            "(the supervisor persists every order before sending it).",
+            "",
+        ]
+        lines += _table(
+            ["n", "commands", "p50 ms", "p99 ms", "max ms", "vessels acknowledged", "not ok", "supervisor only p50 ms",
+             "status p50 ms", "fsync ms"],
+            [[str(f["vessels"]), str(f["commands"]), _f(f["latency_ms"]["p50"]), _f(f["latency_ms"]["p99"]), _f(f["latency_ms"]["max"]),
+              f"{f['acknowledged_min']}–{f['acknowledged_max']} of {f['vessels']}" if f["acknowledged_min"] != f["acknowledged_max"]
+              else f"{f['acknowledged_min']} of {f['vessels']}", str(len(f["failures"])),
+              _f(f["supervisor_only_latency_ms"]["p50"]), _f(f["status_latency_ms"]["p50"]), _f(f["fsync_append_ms"])] for f in fan],
+        )  # fmt: skip
+        lines += [""]
+        f0 = min(fan, key=lambda f: f["vessels"])
+        for f in fan:
+            lat_, loc, sta = f["latency_ms"], f["supervisor_only_latency_ms"], f["status_latency_ms"]
+            if lat_["p50"] is None or loc["p50"] is None or sta["p50"] is None:
+                continue
+            fs = (
+                f"n = {f['vessels']}: median {_f(lat_['p50'])} ms per order; on the same session the supervisor alone answered "
+                f"in {_f(loc['p50'])} ms (`obstacle_list`), asking every vessel without writing anything took {_f(sta['p50'])} ms "
+                f"(`status`), and the orders' fsync takes {_f(f['fsync_append_ms'])} ms"
+            )
+            if loc["p50"] + sta["p50"] < lat_["p50"]:
+                fs += (
+                    ", so most of an order's time is the orders round itself: every agent decoding, applying and "
+                    "acknowledging it in a Zenoh callback while its control loop competes for the same interpreter"
+                )
+            same = _pick(rt, f["vessels"]) or _pick(lock, f["vessels"])
+            rate_f = _rate(same) if same else 50.0
+            if f is not f0 and f0["supervisor_only_latency_ms"]["p50"]:
+                fs += (
+                    f". With {f['vessels']} vessels even a command that involves no vessel takes "
+                    f"{_f(loc['p50'] / f0['supervisor_only_latency_ms']['p50'])}× as long as with {f0['vessels']}: the "
+                    f"supervisor receives {f['vessels']} × {_f(rate_f)} telemetry samples a second, each decoded in a Zenoh "
+                    "callback under its GIL, on cores the fleet keeps saturated, so a command waits behind that backlog"
+                )
+            if f["failures"]:
+                fs += (
+                    f". {len(f['failures'])} of {f['commands']} orders were not acknowledged by every vessel within the "
+                    "supervisor's 3 s acknowledgement window (`ACK_TIMEOUT_S`; the order is still published to all)"
+                )
+            if f.get("lost_vessels"):
+                fs += f"; at `down`, {f['lost_vessels']} vessels had fallen more than 2 s behind and were counted lost"
+            if f.get("stopped_early_after_s"):
+                fs += f"; the commands were stopped after {f['stopped_early_after_s']:g} s"
+            lines += [fs + ".", ""]
+
+    # (e) memory
+    if mem:
+        lines += [
+            "### Memory",
+            "",
+            "Peak RSS per process (VmHWM, read from /proc every "
+            f"{st['sample_period_s']:g} s while the lockstep run went; the supervisor's from /proc/self/status at its end), MiB. "
+            "The router is from the `--zenoh-router` run with the same n. The last column is what the processes' own "
+            "reports say (`max_rss_kib` = `ru_maxrss`): Linux carries a process's pre-exec high-water mark across exec, "
+            "so every child reports at least the supervisor's RSS at the moment it was spawned; those numbers are not "
+            "the children's own.",
+            "",
+        ]
+        mrows = []
+        for m_ in mem:
+            for role in ("agent", "plant", "supervisor"):
+                v = m_["roles"].get(role)
+                if v:
+                    pk, rp = v["peak_rss_kib"] or {}, v["report_max_rss_kib"] or {}
+                    mrows.append([str(m_["vessels"]), role, str(v["count"]), _mib(pk.get("max")), _mib(pk.get("mean")),
+                                  _mib(pk.get("sum")), _mib(rp.get("max"))])  # fmt: skip
+            rt_ = m_.get("router_in_router_run")
+            if rt_:
+                pk, rp = rt_["peak_rss_kib"] or {}, rt_["report_max_rss_kib"] or {}
+                mrows.append([str(m_["vessels"]), "router (router run)", str(rt_["count"]), _mib(pk.get("max")), _mib(pk.get("mean")),
+                              _mib(pk.get("sum")), _mib(rp.get("max"))])  # fmt: skip
+            mrows.append([str(m_["vessels"]), "**total (peer mesh)**", str(sum(v["count"] for v in m_["roles"].values())), "", "",
+                          f"**{_mib(m_['total_peak_rss_kib'])}**", ""])  # fmt: skip
+        lines += _table(["n", "role", "processes", "peak RSS MiB (largest)", "peak RSS MiB (mean)", "peak RSS MiB (sum)",
+                         "report max_rss MiB (largest)"], mrows)  # fmt: skip
+        lines += [""]
+
+    # Why
+    why = []
+    for n, target in TARGET_LOCKSTEP:
+        r = _pick(lock, n)
+        if r is not None and r["rtf_stepping"] < target:
+            why.append(_why_lockstep(sc, r, target, cores))
+    for n, p99, nomiss in TARGET_REALTIME:
+        r = _pick(rt, n)
+        if r is not None and r.get("period_jitter_ms"):
+            j = r["period_jitter_ms"]
+            if j["p99"] > p99 or (nomiss and j["missed_deadlines"]):
+                why.append(_why_realtime(r, p99, cores, _pick(lock, n)))
+    if why:
+        lines += ["### Why the missed targets are missed", ""]
+        for w in why:
+            lines += [w, ""]
+    return lines
 
 
 # ----------------------------------------------------------------------------------------------
@@ -398,7 +827,20 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--full", action="store_true", help="more sizes (up to n = 4000) in the control-step benchmark")
     ap.add_argument("--results", default=str(Path(__file__).resolve().parent / "RESULTS.md"), help="Markdown output path")
+    ap.add_argument("--scale-budget", type=float, default=bench_scale.BUDGET_S,
+                    help="seconds for bench_scale.py; its optional runs are skipped past it (default %(default)g)")
+    ap.add_argument("--render-from", metavar="JSON", default=None,
+                    help="only write the Markdown, from the JSON a previous run printed (no benchmark is run)")
     args = ap.parse_args(argv)
+
+    out = Path(args.results)
+    if args.render_from:
+        doc = json.loads(Path(args.render_from).read_text())
+        tmp = out.with_name(out.name + ".tmp")
+        tmp.write_text(render_markdown(doc), encoding="utf-8")
+        tmp.replace(out)
+        print(f"[bench] wrote {out} from {args.render_from}", file=sys.stderr)
+        return 0
 
     t0 = time.perf_counter()
     sizes = bench_control_step.FULL_SIZES if args.full else bench_control_step.SIZES
@@ -408,6 +850,9 @@ def main(argv: list[str] | None = None) -> int:
     en = bench_engine.run()
     print("[bench] multi-process lockstep (fleet-gcs up, 12 processes) ...", file=sys.stderr, flush=True)
     ls = bench_lockstep.run()
+    print("[bench] scale: fleet-gcs up with 6, 12, 24, 50 vessels (lockstep, router, real time, fan-out) ...",
+          file=sys.stderr, flush=True)
+    sc = bench_scale.run(args.scale_budget)
     print(f"[bench] profile (single step, n = {PROFILE_N}) ...", file=sys.stderr, flush=True)
     prof = bench_control_step.profile(PROFILE_N, PROFILE_CALLS, PROFILE_TOP)
     doc = {
@@ -419,11 +864,11 @@ def main(argv: list[str] | None = None) -> int:
         "engine": en,
         "lockstep": ls,
         "profile": prof,
+        "scale": sc,
     }
     json.dump(doc, sys.stdout, indent=2)
     print()
 
-    out = Path(args.results)
     tmp = out.with_name(out.name + ".tmp")
     tmp.write_text(render_markdown(doc), encoding="utf-8")
     tmp.replace(out)

@@ -49,7 +49,6 @@ import json
 import math
 import os
 import random
-import resource
 import select
 import signal
 import socket
@@ -59,6 +58,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from sitl_plant.procinfo import cpu_seconds, peak_rss_kib
 from sitl_plant.server import parse_endpoint, report
 
 PROG = "usv-relay"
@@ -339,7 +339,6 @@ class Relay:
             return None if addr is None else f"{addr[0]}:{addr[1]}"
 
         la, lp = self.agent_side.getsockname(), self.plant_side.getsockname()
-        ru = resource.getrusage(resource.RUSAGE_SELF)
         return {
             "role": PROG,
             "listen_agent": name(la),
@@ -352,8 +351,8 @@ class Relay:
             "max_pending": self.a2p.max_pending,
             "seed": self.seed,
             "wall_s": time.monotonic() - self.started,
-            "cpu_s": float(ru.ru_utime + ru.ru_stime),
-            "max_rss_kib": int(ru.ru_maxrss),
+            "cpu_s": cpu_seconds(),
+            "max_rss_kib": peak_rss_kib(),
             "accounting": ACCOUNTING,
             "counters": {"agent_to_plant": self.a2p.as_dict(), "plant_to_agent": self.p2a.as_dict()},
         }

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import resource
 import signal
 import sys
 import threading
@@ -27,6 +26,7 @@ def main(argv: list[str] | None = None) -> int:
     import zenoh
 
     from protocols.zenoh_config import free_tcp_port, session_config
+    from sitl_plant.procinfo import cpu_seconds, peak_rss_kib
 
     listen = args.listen
     if listen.endswith(":0"):
@@ -49,9 +49,8 @@ def main(argv: list[str] | None = None) -> int:
             pass
     finally:
         session.close()
-    ru = resource.getrusage(resource.RUSAGE_SELF)
     print("REPORT " + json.dumps({"role": "usv-router", "listen": listen, "wall_s": time.time() - t0,
-                                  "cpu_s": ru.ru_utime + ru.ru_stime, "max_rss_kib": ru.ru_maxrss}), flush=True)  # fmt: skip
+                                  "cpu_s": cpu_seconds(), "max_rss_kib": peak_rss_kib()}), flush=True)  # fmt: skip
     return 0
 
 

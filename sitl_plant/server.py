@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import json
 import math
-import resource
 import select
 import signal
 import socket
@@ -43,6 +42,7 @@ import numpy as np
 from protocols import mavlink as pm
 
 from .plant import Plant
+from .procinfo import cpu_seconds, peak_rss_kib
 
 HEARTBEAT_PERIOD_S = 1.0
 FINAL_RESENDS = 3  # lockstep: after the last tick, the final state is re-sent this many times
@@ -259,8 +259,8 @@ class PlantServer:
             "failsafe": self.failsafe,
             "reset_counter": self.reset_counter,
             "start_tick": self.start_tick,
-            "cpu_s": _cpu_seconds(),
-            "max_rss_kib": _max_rss_kib(),
+            "cpu_s": cpu_seconds(),
+            "max_rss_kib": peak_rss_kib(),
             "counters": self.counters.as_dict(),
             "signing": pm.signing_counters(self.mav) if self.key is not None else None,
         }
@@ -390,12 +390,3 @@ def serve(
 def report(result: dict[str, object]) -> str:
     """The final line a plant prints: ``REPORT`` and its JSON (the supervisor reads it from the log)."""
     return "REPORT " + json.dumps(result)
-
-
-def _cpu_seconds() -> float:
-    ru = resource.getrusage(resource.RUSAGE_SELF)
-    return float(ru.ru_utime + ru.ru_stime)
-
-
-def _max_rss_kib() -> int:
-    return int(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)

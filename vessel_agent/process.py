@@ -33,7 +33,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import resource
 import logging
 import math
 import select
@@ -51,6 +50,7 @@ import zenoh
 
 from protocols import mavlink as pm
 from protocols import payloads, zenoh_keys
+from sitl_plant.procinfo import cpu_seconds, peak_rss_kib
 from sitl_plant.server import parse_endpoint
 
 from .law import FilterState, LawConfig, control_step
@@ -422,8 +422,11 @@ class Agent:
             now = time.monotonic()
             if got is not None:
                 if self.mode == "plant lost":
-                    if self.lockstep:
-                        continue  # the swarm's sim time moved on without this vessel: it stays out
+                    if self.lockstep or got.reset_counter == self.reset_counter:
+                        # Lockstep: the swarm's sim time moved on without this vessel; it stays
+                        # out. Real time: only a restarted plant (a new reset counter) is
+                        # followed, not a datagram the dead one left queued.
+                        continue
                     self._rejoin()
                 done = self.on_plant_state(got) or done
                 last_plant = last_probe = time.monotonic()  # silence counts from the end of our own work
@@ -529,8 +532,8 @@ class Agent:
             "last_tick": self.last_tick,
             "lost_vessels": list(self.view.lost),
             "period_jitter": jitter,
-            "cpu_s": _cpu_seconds(),
-            "max_rss_kib": _max_rss_kib(),
+            "cpu_s": cpu_seconds(),
+            "max_rss_kib": peak_rss_kib(),
             "counters": dataclasses.asdict(self.counters),
             "signing": pm.signing_counters(self.mav) if self.key is not None else None,
         }
@@ -619,12 +622,3 @@ def serve(
                 agent.close()
     finally:
         sock.close()
-
-
-def _cpu_seconds() -> float:
-    ru = resource.getrusage(resource.RUSAGE_SELF)
-    return float(ru.ru_utime + ru.ru_stime)
-
-
-def _max_rss_kib() -> int:
-    return int(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)
