@@ -777,9 +777,9 @@ def render_scale(sc: dict[str, Any], ls: dict[str, Any] | None, cores: int) -> l
             "Peak RSS per process (VmHWM, read from /proc every "
             f"{st['sample_period_s']:g} s while the lockstep run went; the supervisor's from /proc/self/status at its end), MiB. "
             "The router is from the `--zenoh-router` run with the same n. The last column is what the processes' own "
-            "reports say (`max_rss_kib` = `ru_maxrss`): Linux carries a process's pre-exec high-water mark across exec, "
-            "so every child reports at least the supervisor's RSS at the moment it was spawned; those numbers are not "
-            "the children's own.",
+            "reports say (`max_rss_kib`): VmHWM from /proc/self/status since commit d172afd, so it should agree with "
+            "the sampled peak; before, it was `ru_maxrss`, which Linux carries across exec from the parent's "
+            "high-water mark (every child then reported at least the supervisor's RSS at the moment it was spawned).",
             "",
         ]
         mrows = []
