@@ -43,12 +43,13 @@ def _start(out: Path, scenario: Path, *args: str) -> subprocess.Popen:
 
 def _wait_ticks(out: Path, vessel: int, ticks: int, proc: subprocess.Popen, deadline_s: float = 120.0) -> None:
     """Wait until the agent of ``vessel`` has logged its start and the fleet has run ``ticks``
-    (read from the plant's tlog growth: an ODOMETRY is ~255 bytes with its tlog stamp)."""
+    (read from the plant's tlog growth: per tick a signed ODOMETRY, ~265 bytes with its tlog
+    stamp, and a signed HIL_ACTUATOR_CONTROLS, ~114; re-sends only make it return earlier)."""
     deadline = time.monotonic() + deadline_s
     tlog = out / f"vessel-{vessel}.tlog"
     while time.monotonic() < deadline:
         assert proc.poll() is None, proc.communicate()[1][-2000:]
-        if tlog.exists() and tlog.stat().st_size > ticks * 2 * 260:
+        if tlog.exists() and tlog.stat().st_size > ticks * 380:
             return
         time.sleep(0.05)
     raise TimeoutError("the fleet did not make progress")
@@ -388,7 +389,7 @@ def test_pausing_processes_trips_nothing_in_lockstep(tmp_path: Path) -> None:
     from fleet_gcs.engine import with_overrides
 
     out = tmp_path / "pause"
-    proc = _start(out, SIM2, "--duration", "20")
+    proc = _start(out, SIM2, "--duration", "30")
     try:
         _wait_ticks(out, 1, 150, proc)
         run = json.loads((out / "run.json").read_text())
@@ -412,8 +413,8 @@ def test_pausing_processes_trips_nothing_in_lockstep(tmp_path: Path) -> None:
         if p["role"] == "agent":
             assert c["wait_timeouts"] == 0 and c["vessels_lost"] == 0 and c["stale_states"] == 0
         else:
-            assert c["failsafe_events"] == 0 and c["accepted"] == 1000 and p["report"]["failsafe"] is False
-    ref, _ = simulate(with_overrides(load_scenario(SIM2), duration_s=20.0))
+            assert c["failsafe_events"] == 0 and c["accepted"] == 1500 and p["report"]["failsafe"] is False
+    ref, _ = simulate(with_overrides(load_scenario(SIM2), duration_s=30.0))
     with np.load(out / "trajectory.npz") as got:
         present = got["present"]
         d = np.hypot(*(got["state"][:, :, :2] - ref["state"][:, :, :2]).transpose(2, 0, 1))
