@@ -45,7 +45,7 @@ from .plant import Plant
 from .procinfo import cpu_seconds, peak_rss_kib
 
 HEARTBEAT_PERIOD_S = 1.0
-FINAL_RESENDS = 3  # lockstep: after the last tick, the final state is re-sent this many times
+FINAL_RESENDS = 3  # after the last tick, the final state is sent this many times (a lost one must not strand the agent)
 
 
 @dataclass
@@ -244,7 +244,12 @@ class PlantServer:
                 self.failsafe = False
             self.plant.advance(applied[None, :], self.period_s)
             self.tick += 1
-        self.send_state()
+        # The final state, re-sent like lockstep's: on a lossy link a single last datagram may be
+        # lost, and the agent would never learn that the run reached its end.
+        for k in range(FINAL_RESENDS if not self._stop else 1):
+            if k:
+                time.sleep(self.period_s)
+            self.send_state()
 
     def run(self) -> dict[str, object]:
         if self.lockstep:
