@@ -422,12 +422,13 @@ class Agent:
             now = time.monotonic()
             if got is not None:
                 if self.mode == "plant lost":
-                    if self.lockstep or got.reset_counter == self.reset_counter:
-                        # Lockstep: the swarm's sim time moved on without this vessel; it stays
-                        # out. Real time: only a restarted plant (a new reset counter) is
-                        # followed, not a datagram the dead one left queued.
-                        continue
-                    self._rejoin()
+                    if self.lockstep:
+                        continue  # the swarm's sim time moved on without this vessel: it stays out
+                    if got.reset_counter != self.reset_counter:
+                        self._rejoin()  # a restarted plant
+                    # Else a state the plant sent before its port closed, still queued (an agent
+                    # that fell behind its plant's wall clock): used, so the agent can reach the
+                    # end of the run, but the vessel does not rejoin the roster on it.
                 done = self.on_plant_state(got) or done
                 last_plant = last_probe = time.monotonic()  # silence counts from the end of our own work
                 continue
