@@ -485,11 +485,11 @@ def _lossy_run(out: Path, loss: str, delay: str, *args: str) -> dict:
 def test_lossy_delayed_links_in_real_time(tmp_path: Path) -> None:
     """Real time, every agent-plant link through a relay that drops and delays datagrams (and so
     reorders them). The fleet always completes: nobody is lost, no plant goes 0.5 s without a
-    command. 10 % drop alone keeps Simulation 2 clear of pair violations (3.30-3.40 m in three
+    command. 10 % drop alone keeps Simulation 2 clear of pair violations (3.16-3.40 m in five
     runs); the issue's 10 % / 20 ms is recorded in docs/reliability.md and not asserted safe:
     with the paper's gains at 50 Hz the yaw loop has almost no delay margin, and the outcome
     varies run to run (10 % / 5 ms: 0 and 7 violating ticks in two runs; 10 ms: 6; 20 ms:
-    from 0 violations at 3.05 m to tau_r diverging from tick 0 and 0.41 m)."""
+    0, 79 and 71 ticks over 60 s, down to tau_r diverging from tick 0 and 0.41 m)."""
     tolerated = _lossy_run(tmp_path / "lossy0", "0.1", "0", "--duration", "30")
     assert tolerated["pair_violations"] == 0 and tolerated["obstacle_violations"] == 0, tolerated["min_pair_distance_m"]
     _lossy_run(tmp_path / "lossy20", "0.1", "0.02")
