@@ -199,6 +199,19 @@ def _read_report(path: Path) -> dict[str, Any] | None:
     return None
 
 
+def _without_options(args: list[str], *options: str) -> list[str]:
+    """``args`` without each of ``options`` and the value that follows it."""
+    out, skip = [], False
+    for a in args:
+        if skip:
+            skip = False
+        elif a in options:
+            skip = True
+        else:
+            out.append(a)
+    return out
+
+
 def _wait_file(path: Path, proc: subprocess.Popen, deadline: float) -> str:
     while time.monotonic() < deadline:
         if path.exists():
@@ -289,7 +302,7 @@ class FleetRun:
             if c.restarts >= self.restart_plants or c.endpoint is None or not c.args:
                 continue
             port = c.endpoint.rsplit(":", 1)[1]
-            args = [a for a in c.args if a != "--resume"]
+            args = _without_options(c.args, "--bind", "--resume")  # a restart of a restart: set afresh
             args = [*args, "--bind", f"127.0.0.1:{port}", "--resume", str(self.out / f"vessel-{c.vessel_id}.tlog")]
             new = self._spawn("plant", c.vessel_id, args, restarts=c.restarts + 1)
             new.endpoint = c.endpoint

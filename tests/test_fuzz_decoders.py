@@ -32,18 +32,26 @@ def _mutations(valid: bytes) -> st.SearchStrategy[bytes]:
     )
 
 
+def _decoded_or_tallied(decode, data: bytes, input_class: str, test: str):  # type: ignore[no-untyped-def]
+    """``decode(data)``, or None when it raises PayloadError; either way counted in the ledger."""
+    try:
+        msg = decode(data)
+    except P.PayloadError:
+        ledger.tally(input_class, test, rejected=True)
+        return None
+    ledger.tally(input_class, test, rejected=False)
+    return msg
+
+
 VALID_STATE = P.encode_state(3, 10, 200_000, np.array([1.0, 2.0, 0.5, 4.0, 0.1, 0.01]))
 
 
 @FUZZ
 @given(_mutations(VALID_STATE))
 def test_decode_state_never_crashes(data: bytes) -> None:
-    try:
-        msg = P.decode_state(data)
-    except P.PayloadError:
-        ledger.tally("Zenoh STATE payload", "test_decode_state_never_crashes", rejected=True)
+    msg = _decoded_or_tallied(P.decode_state, data, "Zenoh STATE payload", "test_decode_state_never_crashes")
+    if msg is None:
         return
-    ledger.tally("Zenoh STATE payload", "test_decode_state_never_crashes", rejected=False)
     assert 1 <= msg.vessel_id <= 250 and np.all(np.isfinite(msg.state))
 
 
@@ -55,12 +63,9 @@ VALID_TELEMETRY = P.encode_telemetry(
 @FUZZ
 @given(_mutations(VALID_TELEMETRY))
 def test_decode_telemetry_never_crashes(data: bytes) -> None:
-    try:
-        msg = P.decode_telemetry(data)
-    except P.PayloadError:
-        ledger.tally("Zenoh TELEMETRY payload", "test_decode_telemetry_never_crashes", rejected=True)
+    msg = _decoded_or_tallied(P.decode_telemetry, data, "Zenoh TELEMETRY payload", "test_decode_telemetry_never_crashes")
+    if msg is None:
         return
-    ledger.tally("Zenoh TELEMETRY payload", "test_decode_telemetry_never_crashes", rejected=False)
     assert np.all(np.isfinite(msg.state)) and np.all(np.isfinite(msg.tau))
 
 
@@ -101,12 +106,9 @@ def test_decode_orders_never_crashes(path: list[int], value: object, raw: bool) 
         data = json.dumps(doc).encode() if not raw else json.dumps(doc)[: max(1, len(path) * 7)].encode()
     except (ValueError, TypeError):
         return
-    try:
-        msg = P.decode_orders(data)
-    except P.PayloadError:
-        ledger.tally("Zenoh ORDERS payload", "test_decode_orders_never_crashes", rejected=True)
+    msg = _decoded_or_tallied(P.decode_orders, data, "Zenoh ORDERS payload", "test_decode_orders_never_crashes")
+    if msg is None:
         return
-    ledger.tally("Zenoh ORDERS payload", "test_decode_orders_never_crashes", rejected=False)
     assert msg.seq >= 0 and len(msg.vessels) >= 1
     assert all(math.isfinite(t) for t in msg.orders.times) and all(s > 0 for s in msg.orders.sigma_values)
 
