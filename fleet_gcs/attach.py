@@ -157,7 +157,7 @@ def attach(out_dir: Path, *, progress: bool, viewer: str = "none", viewer_url: s
     run.collector.history = [(k, m.orders) for k, m in history]
     alive = 0
     for role, vid, pid, log_path, endpoint in procs:
-        marker = {"agent": "vessel_agent", "plant": "sitl_plant", "relay": "fleet_gcs.relay", "router": "fleet_gcs.router"}.get(role, role)
+        marker = {"agent": "vessel_agent", "plant": "sitl_plant", "relay": "fleet_gcs.relay", "router": "fleet_gcs.router", "hub": "vessel_agent.hub"}.get(role, role)
         proc = AdoptedProcess(pid, marker, log_path)
         alive += proc.poll() is None
         try:  # its command line, so that a plant can be restarted as it was started

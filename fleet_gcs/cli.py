@@ -195,6 +195,7 @@ def _cmd_up(args: argparse.Namespace) -> int:
         vessel_zenoh_config=args.vessel_zenoh_config,
         link_fault=link_fault,
         zenoh_router=args.zenoh_router,
+        state_exchange=args.state_exchange,
     )
     summary, code = run_fleet(run)
     if args.json:
@@ -332,6 +333,10 @@ def build_parser() -> argparse.ArgumentParser:
                          "vessel on a router with access control); default: the --zenoh-config file")  # fmt: skip
     zg.add_argument("--zenoh-router", action="store_true",
                     help="start a Zenoh router for the fleet; every process is its client (no peer mesh)")  # fmt: skip
+    up.add_argument("--state-exchange", choices=("mesh", "hub"), default="mesh",
+                    help="mesh (default): every agent receives every vessel's state (n(n-1) deliveries a tick); "
+                         "hub: a state hub process sends each agent one batch a tick (2n deliveries; the agents "
+                         "fall back to the mesh if it dies)")  # fmt: skip
     up.add_argument("--link-loss", type=float, default=None, metavar="P",
                     help="a bad radio: drop each agent-plant datagram with probability P (a relay per link)")  # fmt: skip
     up.add_argument("--link-delay", type=float, default=None, metavar="S",

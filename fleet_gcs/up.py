@@ -241,6 +241,7 @@ class FleetRun:
         vessel_zenoh_config: str | None = None,
         link_fault: tuple[float, float] | None = None,
         zenoh_router: bool = False,
+        state_exchange: str = "mesh",
     ) -> None:
         self.scn = scn
         self.out = out_dir
@@ -251,6 +252,9 @@ class FleetRun:
         self.vessel_zenoh_config = vessel_zenoh_config  # a path template with {id}: one config per vessel
         self.link_fault = link_fault  # (drop probability, max delay [s]): a relay on every agent-plant link
         self.zenoh_router = zenoh_router  # start a router; every session is its client (no peer mesh)
+        if state_exchange not in ("mesh", "hub"):
+            raise ValueError(f"state exchange must be 'mesh' or 'hub', got {state_exchange!r}")
+        self.state_exchange = state_exchange  # hub: a state hub process batches the swarm's states
         self.wait_bound_s = wait_bound_s
         self.progress = progress
         self.viewer, self.viewer_url = viewer, viewer_url
@@ -327,7 +331,13 @@ class FleetRun:
         if not key_file.exists():
             pm.create_key_file(str(key_file))
         kargs = ["--key-file", str(key_file)]
-        akargs = [*kargs, "--fleet-key-file", str(self.out / "fleet.key")]
+        fkargs = ["--fleet-key-file", str(self.out / "fleet.key")]
+        akargs = [*kargs, *fkargs, "--state-exchange", self.state_exchange]
+        if self.state_exchange == "hub":
+            # Before the agents: they wait for its liveliness token at their start barrier.
+            self._spawn("hub", 0, [py, "-m", "vessel_agent.hub", str(self.scenario_file), "--fleet", self.fleet,
+                                   "--duration", dur, mode, *(["--zenoh-config", self.zenoh_config] if self.zenoh_config else []),
+                                   *zargs, *fkargs])  # fmt: skip
         agents = []
         for vid in self.scn.vessel_ids:
             pf = ports / f"agent-{vid}"
@@ -431,7 +441,8 @@ class FleetRun:
             "restart_plants": self.restart_plants,
             "link_fault": None if self.link_fault is None else {"drop": self.link_fault[0], "delay_max_s": self.link_fault[1]},
             "recording_id": self.recording_id,
-            "zenoh": {"endpoints": endpoints, "listen": self.listen, "config_file": self.zenoh_config, "router": self.zenoh_router},
+            "zenoh": {"endpoints": endpoints, "listen": self.listen, "config_file": self.zenoh_config, "router": self.zenoh_router,
+                      "state_exchange": self.state_exchange},
             "supervisor": {"pid": os.getpid()},
             "supervisors": supervisors,
             "processes": [

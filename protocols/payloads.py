@@ -4,6 +4,8 @@ problem; receivers log, count and drop, and never apply a rejected payload.
 Binary (per tick, on the hot path), little-endian, header ``b"USV"`` + version + type:
 
 STATE      'S'  vessel_id u16, tick u32, time_usec u64, state [x, y, ψ, u, v, r] 6×f64
+STATES     'B'  tick u32, count u16, then count × (vessel_id u16, tick u32, time_usec u64,
+                6×f64): every vessel's state at one tick, from the state hub
 TELEMETRY  'T'  the STATE fields, then τ_u, τ_r, θ, V, V_id, u_d, ψ_id, S₁, S₂ (9×f64),
                 e_h (3×f64), ∇Φ (2×f64), Ṗ_id (2×f64), pair clamps u16, obstacle clamps u16,
                 roster size u16, stale states used u16
@@ -31,6 +33,10 @@ MAGIC = b"USV"
 VERSION = 1
 _HEAD = struct.Struct("<3sBc")
 _STATE = struct.Struct("<3sBcHIQ6d")
+_BATCH_HEAD = struct.Struct("<3sBcIH")
+_BATCH_ENTRY = struct.Struct("<HIQ6d")
+_BATCH_DTYPE = np.dtype([("id", "<u2"), ("tick", "<u4"), ("time_usec", "<u8"), ("state", "<f8", (6,))])
+assert _BATCH_DTYPE.itemsize == _BATCH_ENTRY.size
 _TELEMETRY = struct.Struct("<3sBcHIQ6d9d3d2d2dHHHH")
 MAX_COORD = 1.0e7  # [m] anything farther from the origin is absurd
 MAX_ORDER_POINTS = 10_000
@@ -107,6 +113,62 @@ def decode_state(data: bytes) -> StateMsg:
     state = np.array(fields[6:12])
     _check_state(vid, state)
     return StateMsg(vid, tick, t_us, state)
+
+
+def encode_state_batch(tick: int, msgs: list[StateMsg]) -> bytes:
+    """STATES: the hub's batch for ``tick``, in vessel id order."""
+    parts = [_BATCH_HEAD.pack(MAGIC, VERSION, b"B", tick, len(msgs))]
+    parts += [_BATCH_ENTRY.pack(m.vessel_id, m.tick, m.time_usec, *map(float, m.state)) for m in sorted(msgs, key=lambda m: m.vessel_id)]
+    return b"".join(parts)
+
+
+def decode_state_batch(data: bytes) -> tuple[int, list[StateMsg]]:
+    """(batch tick, states); every entry checked as a STATE is, ids unique, none from the future."""
+    data = bytes(data)
+    if len(data) < _BATCH_HEAD.size:
+        raise PayloadError(f"STATES payload too short ({len(data)} bytes)")
+    _check_header(data[: _HEAD.size], b"B", _HEAD.size)
+    _, _, _, tick, count = _BATCH_HEAD.unpack_from(data)
+    if count > MAX_VESSELS:
+        raise PayloadError(f"STATES batch of {count} vessels (at most {MAX_VESSELS})")
+    size = _BATCH_HEAD.size + count * _BATCH_ENTRY.size
+    if len(data) != size:
+        raise PayloadError(f"STATES payload of {count} vessels must be {size} bytes, got {len(data)}")
+    rows = np.frombuffer(data, dtype=_BATCH_DTYPE, offset=_BATCH_HEAD.size)  # one pass, checked as a whole
+    ids, ticks, states = rows["id"].astype(int), rows["tick"].astype(int), rows["state"]
+    bad = (ids < 1) | (ids > MAX_VESSELS) | ~np.isfinite(states).all(axis=1) | (np.abs(states[:, :2]) > MAX_COORD).any(axis=1)
+    if bad.any():
+        i = int(np.argmax(bad))
+        _check_state(int(ids[i]), states[i])  # raises, naming the vessel and the fault
+    uniq, counts = np.unique(ids, return_counts=True)
+    if (counts > 1).any():
+        raise PayloadError(f"STATES batch lists vessel {int(uniq[np.argmax(counts > 1)])} twice")
+    if count and ticks.max() > tick:
+        i = int(np.argmax(ticks))
+        raise PayloadError(f"STATES batch for tick {tick} holds vessel {ids[i]}'s state of tick {ticks[i]}")
+    t_us = rows["time_usec"].tolist()
+    return tick, [StateMsg(v, t, u, np.array(st)) for v, t, u, st in zip(ids.tolist(), ticks.tolist(), t_us, states)]
+
+
+def decode_recent_states(doc: Any) -> list[StateMsg]:
+    """The ``recent_states`` of an agent's status reply (JSON: ``[[tick, [x, y, ψ, u, v, r]], …]``,
+    its newest published states), checked as STATE payloads are."""
+    if not isinstance(doc, dict):
+        raise PayloadError("status reply is not a JSON object")
+    vid, recent = doc.get("vessel_id"), doc.get("recent_states")
+    if not isinstance(vid, int) or isinstance(vid, bool):
+        raise PayloadError(f"status reply: vessel_id must be an integer, got {vid!r}")
+    if not isinstance(recent, list) or len(recent) > 2:
+        raise PayloadError("status reply: recent_states must be a list of at most 2 [tick, state] pairs")
+    out = []
+    for item in recent:
+        if not (isinstance(item, list) and len(item) == 2 and isinstance(item[0], int) and not isinstance(item[0], bool)
+                and item[0] >= 0 and isinstance(item[1], list) and len(item[1]) == 6):  # fmt: skip
+            raise PayloadError(f"status reply: recent state {item!r} is not [tick >= 0, 6 numbers]")
+        state = np.array(_nums(item[1], "recent_states"), dtype=float)
+        _check_state(vid, state)
+        out.append(StateMsg(vid, item[0], 0, state))
+    return out
 
 
 def encode_telemetry(msg: TelemetryMsg) -> bytes:

@@ -8,6 +8,9 @@ or network without crosstalk.
     usv/<fleet>/vessel/<id>/orders      queryable: apply these ORDERS and answer an ack (JSON)
     usv/<fleet>/orders                  gcs → swarm      orders (JSON, versioned, sequence-numbered);
                                         also a queryable answering the current orders (latched)
+    usv/<fleet>/hub/states              hub → agents     every vessel's state at tick k (STATES), when
+                                        the fleet runs with a state hub (``up --state-exchange hub``)
+    usv/<fleet>/hub/alive               liveliness token of the state hub
     usv/<fleet>/gcs/alive               liveliness token of the ground station
     usv/<fleet>/gcs/command             queryable of the supervisor: ground-station commands (JSON)
 """
@@ -61,6 +64,14 @@ def gcs_command(fleet: str) -> str:
 
 def orders(fleet: str) -> str:
     return f"{PREFIX}/{check_fleet(fleet)}/orders"
+
+
+def hub_states(fleet: str) -> str:
+    return f"{PREFIX}/{check_fleet(fleet)}/hub/states"
+
+
+def hub_alive(fleet: str) -> str:
+    return f"{PREFIX}/{check_fleet(fleet)}/hub/alive"
 
 
 def gcs_alive(fleet: str) -> str:

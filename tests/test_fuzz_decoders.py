@@ -69,6 +69,38 @@ def test_decode_telemetry_never_crashes(data: bytes) -> None:
     assert np.all(np.isfinite(msg.state)) and np.all(np.isfinite(msg.tau))
 
 
+VALID_BATCH = P.encode_state_batch(
+    10, [P.StateMsg(v, 10 - (v == 2), 200_000, np.array([1.0 * v, 2.0, 0.5, 4.0, 0.1, 0.01])) for v in (1, 2, 5)]
+)
+
+
+@FUZZ
+@given(_mutations(VALID_BATCH))
+def test_decode_state_batch_never_crashes(data: bytes) -> None:
+    got = _decoded_or_tallied(P.decode_state_batch, data, "Zenoh STATES batch (state hub)", "test_decode_state_batch_never_crashes")
+    if got is None:
+        return
+    tick, msgs = got
+    ids = [m.vessel_id for m in msgs]
+    assert len(set(ids)) == len(ids) and all(1 <= v <= 250 for v in ids)
+    assert all(m.tick <= tick and np.all(np.isfinite(m.state)) for m in msgs)
+
+
+@FUZZ
+@given(st.one_of(
+    st.none(), st.integers(), st.text(max_size=4), st.lists(st.integers(), max_size=3),
+    st.fixed_dictionaries({"vessel_id": st.integers(-1, 300), "recent_states": st.lists(
+        st.lists(st.one_of(st.integers(-2, 10), st.lists(st.floats(allow_nan=True, allow_infinity=True), max_size=7)),
+                 min_size=2, max_size=2), max_size=3)}),
+))  # fmt: skip
+def test_decode_recent_states_never_crashes(doc: object) -> None:
+    msgs = _decoded_or_tallied(P.decode_recent_states, doc, "agent status: recent states (hub fallback)",
+                               "test_decode_recent_states_never_crashes")  # fmt: skip
+    if msgs is None:
+        return
+    assert len(msgs) <= 2 and all(1 <= m.vessel_id <= 250 and m.tick >= 0 and np.all(np.isfinite(m.state)) for m in msgs)
+
+
 def _orders_doc() -> dict:
     return {
         "version": 1, "type": "orders", "seq": 3, "vessels": [1, 2], "start_at": None,

@@ -151,6 +151,39 @@ def test_lockstep_sim1_matches_simulate(tmp_path: Path) -> None:
     assert _max_position_difference(tmp_path / "sim1", SIM1) < 0.05
 
 
+def test_a_state_hub_gives_the_same_run_and_its_loss_is_survived(lockstep_sim2, tmp_path: Path) -> None:
+    """``--state-exchange hub``: one STATES batch per tick instead of n − 1 states per agent. The
+    hub is killed (-9) after ~150 ticks; the agents fall back to the peer mesh by themselves. The
+    states are the same float64 values either way, so the trajectory equals the mesh run's (the
+    fixture) bit for bit."""
+    out = tmp_path / "hub"
+    proc = _start(out, SIM2, "--state-exchange", "hub")
+    try:
+        _wait_ticks(out, 1, 150, proc)
+        run = json.loads((out / "run.json").read_text())
+        assert run["zenoh"]["state_exchange"] == "hub"
+        os.kill(next(p["pid"] for p in run["processes"] if p["role"] == "hub"), signal.SIGKILL)
+        assert proc.wait(timeout=240) == 0, proc.communicate()[1][-2000:]
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    summary = json.loads((out / "summary.json").read_text())
+    _record_fault("kill -9 of the state hub (lockstep)", "test_a_state_hub_gives_the_same_run_and_its_loss_is_survived",
+                  summary, out, lost=[v["id"] for v in summary["lost_vessels"]])  # fmt: skip
+    assert summary["outcome"] == "complete" and not summary["lost_vessels"]
+    procs = {(p["role"], p["vessel_id"]): p for p in summary["processes"]}
+    assert procs[("hub", 0)]["exit_code"] == -signal.SIGKILL
+    for vid in range(1, 7):
+        c = procs[("agent", vid)]["counters"]
+        assert c["ticks"] == 3001 and c["wait_timeouts"] == 0 and c["stale_states"] == 0
+        assert c["hub_fallbacks"] == 1 and 100 < c["batches_received"] < 2900, c
+    _, _, mesh = lockstep_sim2
+    with np.load(out / "trajectory.npz") as got, np.load(mesh / "trajectory.npz") as ref:
+        assert got["present"].all()
+        for key in ("state", "tau", "tau_applied", "grad", "s1", "s2"):
+            assert np.array_equal(got[key], ref[key]), key
+
+
 def test_tlog_is_readable_by_pymavlink(lockstep_sim2) -> None:
     from pymavlink import mavutil
 
@@ -163,7 +196,8 @@ def test_tlog_is_readable_by_pymavlink(lockstep_sim2) -> None:
 
 
 def test_realtime_sim2_is_safe_and_reports_jitter(tmp_path: Path) -> None:
-    rc, summary = _up(tmp_path / "rt", SIM2, "--realtime")
+    # Through the state hub (the peer mesh runs in real time in the fault and lossy-link tests).
+    rc, summary = _up(tmp_path / "rt", SIM2, "--realtime", "--state-exchange", "hub")
     assert summary["engine"] == "sitl-realtime" and summary["outcome"] == "complete", summary.get("outcome")
     assert summary["pair_violations"] == 0 and summary["min_pair_distance_m"] > 3.0
     assert summary["obstacle_violations"] == 0
@@ -172,6 +206,11 @@ def test_realtime_sim2_is_safe_and_reports_jitter(tmp_path: Path) -> None:
     jitter = summary["period_jitter_ms"]
     assert 0.0 <= jitter["p50"] <= jitter["p99"] <= jitter["max"]
     assert isinstance(summary["stale_states_used"], int)
+    procs = {(p["role"], p["vessel_id"]): p for p in summary["processes"]}
+    assert procs[("hub", 0)]["exit_code"] == 0 and procs[("hub", 0)]["report"]["counters"]["batches"] >= 2990
+    for vid in range(1, 7):
+        c = procs[("agent", vid)]["counters"]
+        assert c["batches_received"] >= 2990 and c["hub_fallbacks"] == 0, c
     assert rc == 0
 
 

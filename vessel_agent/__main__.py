@@ -11,7 +11,9 @@ import argparse
 import json
 import logging
 import math
+import os
 import sys
+import time
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -24,6 +26,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--zenoh-config", default=None, help="Zenoh JSON5 configuration file")
     ap.add_argument("--zenoh-mode", choices=("peer", "client"), default="peer",
                     help="peer (default: a mesh with the other vessels) or client (everything through a router)")  # fmt: skip
+    ap.add_argument("--state-exchange", choices=("mesh", "hub"), default="mesh",
+                    help="mesh (default: every agent receives every state) or hub (one batch per tick from the "
+                    "fleet's state hub, vessel_agent.hub; falls back to the mesh if the hub goes)")  # fmt: skip
     mode = ap.add_mutually_exclusive_group()
     mode.add_argument("--lockstep", dest="lockstep", action="store_true", default=True, help="lockstep (default)")
     mode.add_argument("--realtime", dest="lockstep", action="store_false", help="real time")
@@ -54,12 +59,14 @@ def main(argv: list[str] | None = None) -> int:
     if not (args.wait_bound >= 0 and math.isfinite(args.wait_bound)):
         print(f"vessel-agent: error: --wait-bound must be >= 0 (0: no bound), got {args.wait_bound}", file=sys.stderr)
         return 2
+    profiler = _profiler(f"agent-{args.id}")
     try:
         result = serve(
             scenario_path=args.scenario, vessel_id=args.id, fleet=args.fleet, bind=args.bind, connect=args.connect,
             zenoh_config=args.zenoh_config, lockstep=args.lockstep, duration_s=args.duration,
             wait_bound_s=args.wait_bound, start_timeout_s=args.start_timeout, port_file=args.port_file,
             key_file=args.key_file, fleet_key_file=args.fleet_key_file, zenoh_mode=args.zenoh_mode,
+            state_exchange=args.state_exchange,
         )  # fmt: skip
     except (ScenarioError, KeyError_, ValueError, DuplicateVessel) as exc:
         print(f"vessel-agent: error: {exc}", file=sys.stderr)
@@ -67,8 +74,25 @@ def main(argv: list[str] | None = None) -> int:
     except StartupError as exc:
         print(f"vessel-agent: error: {exc}", file=sys.stderr)
         return 3
+    finally:
+        if profiler is not None:
+            profiler.disable()
+            profiler.dump_stats(profiler.usv_path)
     print("REPORT " + json.dumps(result), flush=True)
     return 0
+
+
+def _profiler(name: str):  # noqa: ANN202
+    """USV_PROFILE_DIR set: profile this process's main thread (cProfile) into DIR/NAME.pstats."""
+    folder = os.environ.get("USV_PROFILE_DIR")
+    if not folder:
+        return None
+    import cProfile
+
+    prof = cProfile.Profile(time.thread_time)  # CPU of this thread, not wall: 2N processes share the cores
+    prof.usv_path = os.path.join(folder, f"{name}.pstats")  # type: ignore[attr-defined]
+    prof.enable()
+    return prof
 
 
 if __name__ == "__main__":

@@ -25,6 +25,13 @@ back (a restart: a new ODOMETRY reset counter) is followed again: the law's filt
 the new state and the vessel rejoins the roster (real time; in lockstep a lost vessel stays out,
 since the swarm's sim time has moved on without it).
 
+The state exchange. By default a peer mesh: each agent subscribes to every vessel's state key
+(n − 1 deliveries per agent and tick). With a state hub (``--state-exchange hub``,
+vessel_agent/hub.py) it receives one STATES batch per tick instead; while the hub's liveliness
+token is there. If the hub goes, the agent falls back to the mesh by itself: it subscribes to the
+state keys and asks every agent's status queryable for its two newest states, so a lockstep tick
+whose states went out before the fallback is not waited for in vain.
+
 The orders (targets, σ_d schedule, obstacles and the fleet's expected roster) come from the
 supervisor over Zenoh: fetched from its queryable at start (latched) and followed on updates.
 """
@@ -77,6 +84,8 @@ class AgentCounters:
     plant_lost: int = 0
     plant_unreachable: int = 0  # "connection refused" on the plant link: its port is closed
     plant_restarts: int = 0  # ODOMETRY with a new reset counter: the plant restarted
+    batches_received: int = 0  # STATES batches from the state hub
+    hub_fallbacks: int = 0  # the state hub went: fell back to the peer mesh
     clipped_commands: int = 0
 
 
@@ -91,6 +100,8 @@ class SwarmView:
     lost: list[int] = field(default_factory=list)
     orders: payloads.OrdersMsg | None = None
     waiting_tick: int = -1  # the tick the control loop is waiting for
+    hub_live: bool = False  # the state hub's liveliness token is there
+    hub_lost: bool = False  # ... and has gone since
 
 
 class Agent:
@@ -108,7 +119,11 @@ class Agent:
         start_timeout_s: float = 60.0,
         key: bytes | None = None,
         fleet_key: bytes | None = None,
+        state_exchange: str = "mesh",
     ) -> None:
+        if state_exchange not in STATE_EXCHANGES:
+            raise ValueError(f"state exchange must be one of {STATE_EXCHANGES}, got {state_exchange!r}")
+        self.exchange = state_exchange
         self.base_cfg = cfg
         self.cfg = cfg
         self.vessel_id = vessel_id
@@ -136,6 +151,7 @@ class Agent:
         self.last_tick = -1
         self.last_state: np.ndarray | None = None
         self.last_state_wall: float | None = None
+        self.recent: list[tuple[int, np.ndarray]] = []  # the two newest states published (tick, state)
         self.last_cmd: bytes | None = None
         self.last_tau: np.ndarray | None = None
         self.mode = "starting"
@@ -153,17 +169,62 @@ class Agent:
             self.counters.zenoh_malformed += 1
             log.warning("dropped a malformed state on %s: %s", sample.key_expr, exc)
             return
-        if msg.vessel_id == self.vessel_id:
+        self._store_states([msg])
+
+    def _on_batch(self, sample: zenoh.Sample) -> None:
+        try:
+            _tick, msgs = payloads.decode_state_batch(payloads.unseal(self.fleet_key, sample.payload.to_bytes()))
+        except payloads.PayloadError as exc:
+            self.counters.zenoh_malformed += 1
+            log.warning("dropped a malformed state batch: %s", exc)
             return
-        self.counters.zenoh_received += 1
+        self.counters.batches_received += 1
+        self._store_states(msgs)
+
+    def _store_states(self, msgs: list[payloads.StateMsg]) -> None:
         view = self.view
+        now = time.monotonic()
         with view.cond:
-            have = view.by_tick.setdefault(msg.tick, {})
-            have[msg.vessel_id] = msg.state
-            view.latest[msg.vessel_id] = (msg.tick, time.monotonic(), msg.state)
+            for msg in msgs:
+                if msg.vessel_id == self.vessel_id:
+                    continue
+                self.counters.zenoh_received += 1
+                view.by_tick.setdefault(msg.tick, {})[msg.vessel_id] = msg.state
+                if msg.tick >= view.latest.get(msg.vessel_id, (-1, 0.0, None))[0]:
+                    view.latest[msg.vessel_id] = (msg.tick, now, msg.state)
             # Wake the control loop only when the tick it waits for is complete (one wake-up per tick).
-            if msg.tick == view.waiting_tick and all(v in have for v in view.live if v != self.vessel_id):
+            have = view.by_tick.get(view.waiting_tick, {})
+            if any(m.tick == view.waiting_tick for m in msgs) and all(v in have for v in view.live if v != self.vessel_id):
                 view.cond.notify_all()
+
+    def _on_hub_liveliness(self, sample: zenoh.Sample) -> None:
+        with self.view.cond:
+            if sample.kind == zenoh.SampleKind.PUT:
+                self.view.hub_live = True
+            elif self.view.hub_live:
+                self.view.hub_lost = True
+                log.warning("the state hub left")
+            self.view.cond.notify_all()
+
+    def _fallback_to_mesh(self) -> None:
+        """The hub is gone: subscribe to every vessel's state, and fetch the two newest states each
+        agent published before this subscription existed (its status queryable)."""
+        log.warning("state exchange: falling back to the peer mesh")
+        self.exchange = "mesh"
+        self.counters.hub_fallbacks += 1
+        self._decl.append(self.session.declare_subscriber(zenoh_keys.state(self.fleet), self._on_state,
+                                                          allowed_origin=zenoh.Locality.REMOTE))  # fmt: skip
+        for reply in self.session.get(zenoh_keys.status(self.fleet), timeout=1.0):
+            if reply.ok is None:
+                continue
+            try:
+                doc = json.loads(payloads.unseal(self.fleet_key, reply.ok.payload.to_bytes()))
+                msgs = payloads.decode_recent_states(doc)
+            except (payloads.PayloadError, ValueError) as exc:
+                self.counters.zenoh_malformed += 1
+                log.warning("dropped a malformed status reply: %s", exc)
+                continue
+            self._store_states(msgs)
 
     def _on_orders(self, sample: zenoh.Sample) -> None:
         self._apply_orders(sample.payload.to_bytes(), origin=str(sample.key_expr))
@@ -230,6 +291,7 @@ class Agent:
             "state": None if self.last_state is None else [float(c) for c in self.last_state],
             "state_age_s": None if self.last_state_wall is None else time.monotonic() - self.last_state_wall,
             "orders_seq": seq,
+            "recent_states": [[t, [float(c) for c in st]] for t, st in self.recent],
             "roster": live,
             "counters": dataclasses.asdict(self.counters),
         }
@@ -253,7 +315,12 @@ class Agent:
                 raise DuplicateVessel(
                     f"vessel id {self.vessel_id} is already live in fleet {f!r}: refusing to merge two vessels"
                 )
-        self._decl.append(s.declare_subscriber(zenoh_keys.state(f), self._on_state))
+        if self.exchange == "hub":
+            self._decl.append(s.declare_subscriber(zenoh_keys.hub_states(f), self._on_batch))
+            self._decl.append(s.liveliness().declare_subscriber(zenoh_keys.hub_alive(f), self._on_hub_liveliness, history=True))
+        else:
+            # Not its own states (REMOTE): one delivery fewer per tick.
+            self._decl.append(s.declare_subscriber(zenoh_keys.state(f), self._on_state, allowed_origin=zenoh.Locality.REMOTE))
         self._decl.append(s.declare_subscriber(zenoh_keys.orders(f), self._on_orders))
         self._decl.append(s.liveliness().declare_subscriber(zenoh_keys.alive(f), self._on_liveliness, history=True))
         self._decl.append(s.declare_queryable(zenoh_keys.status(f, self.vessel_id), self._on_status_query))
@@ -285,10 +352,17 @@ class Agent:
         expected = set(self.view.orders.vessels)
         deadline = time.monotonic() + self.start_timeout_s
         with self.view.cond:
-            while not expected <= self.view.live and not self.stop_flag.is_set():
+            while not self.stop_flag.is_set():
+                hub_missing = self.exchange == "hub" and not self.view.hub_live
+                if expected <= self.view.live and not hub_missing:
+                    return
                 left = deadline - time.monotonic()
                 if left <= 0:
-                    log.warning("start: vessels %s never joined; starting without them", sorted(expected - self.view.live))
+                    if not expected <= self.view.live:
+                        log.warning("start: vessels %s never joined; starting without them", sorted(expected - self.view.live))
+                    if hub_missing:
+                        log.warning("start: no state hub within %g s", self.start_timeout_s)
+                        self.view.hub_lost = True  # the first tick falls back to the mesh
                     return
                 self.view.cond.wait(min(left, 0.5))
 
@@ -297,21 +371,13 @@ class Agent:
     def _roster_states(self, tick: int, own_state: np.ndarray) -> tuple[np.ndarray, int, int, int]:
         """(states sorted by id, own index, roster size, stale count) for tick ``tick``."""
         view = self.view
+        if self.lockstep:
+            deadline = time.monotonic() + self.wait_bound_s if self.wait_bound_s > 0 else math.inf
+            while not self._wait_tick(tick, deadline):
+                self._fallback_to_mesh()
+        elif self.exchange == "hub" and view.hub_lost:
+            self._fallback_to_mesh()
         with view.cond:
-            if self.lockstep:
-                deadline = time.monotonic() + self.wait_bound_s if self.wait_bound_s > 0 else math.inf
-                view.waiting_tick = tick
-                while True:
-                    have = view.by_tick.get(tick, {})
-                    missing = [v for v in view.live if v != self.vessel_id and v not in have]
-                    if not missing or self.stop_flag.is_set():
-                        break
-                    left = deadline - time.monotonic()
-                    if left <= 0:
-                        self.counters.wait_timeouts += 1
-                        log.warning("tick %d: no state from %s within %.1f s; using their newest", tick, missing, self.wait_bound_s)
-                        break
-                    view.cond.wait(min(left, 1.0))
             have = dict(view.by_tick.get(tick, {}))
             for old in [t for t in view.by_tick if t < tick - 1]:
                 del view.by_tick[old]
@@ -335,6 +401,26 @@ class Agent:
         ids = sorted([self.vessel_id, *others])
         states = np.array([own_state if v == self.vessel_id else others[v] for v in ids])
         return states, ids.index(self.vessel_id), len(ids), stale
+
+    def _wait_tick(self, tick: int, deadline: float) -> bool:
+        """Lockstep: wait until every roster member's tick-k state is in. False: the hub is gone
+        (fall back, then wait again)."""
+        view = self.view
+        with view.cond:
+            view.waiting_tick = tick
+            while True:
+                have = view.by_tick.get(tick, {})
+                missing = [v for v in view.live if v != self.vessel_id and v not in have]
+                if not missing or self.stop_flag.is_set():
+                    return True
+                if self.exchange == "hub" and view.hub_lost:
+                    return False
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    self.counters.wait_timeouts += 1
+                    log.warning("tick %d: no state from %s within %.1f s; using their newest", tick, missing, self.wait_bound_s)
+                    return True
+                view.cond.wait(min(left, 1.0))
 
     def _send(self, data: bytes) -> None:
         if self.plant_addr is None:
@@ -375,6 +461,7 @@ class Agent:
             log.warning("plant state for tick %d after tick %d: ignored", tick, self.last_tick)
             return False
         self.last_state, self.last_state_wall = rep.state, time.monotonic()
+        self.recent = [*self.recent[-1:], (tick, rep.state)]
         self.state_pub.put(payloads.seal(self.fleet_key, payloads.encode_state(self.vessel_id, tick, rep.time_usec, rep.state)))
         self.counters.zenoh_sent += 1
         states, own_idx, roster, stale = self._roster_states(tick, rep.state)
@@ -551,6 +638,7 @@ class Agent:
 
 
 MAX_EXTRAPOLATION_TICKS = 5
+STATE_EXCHANGES = ("mesh", "hub")
 
 
 def dead_reckon(state: np.ndarray, dt: float) -> np.ndarray:
@@ -587,6 +675,7 @@ def serve(
     key_file: str | None = None,
     fleet_key_file: str | None = None,
     zenoh_mode: str = "peer",
+    state_exchange: str = "mesh",
 ) -> dict[str, Any]:
     from fleet_gcs.engine import law_config  # the scenario format is the supervisor's
     from fleet_gcs.scenario import load_scenario
@@ -610,6 +699,7 @@ def serve(
             agent = Agent(
                 cfg=cfg, vessel_id=vessel_id, fleet=fleet, session=session, sock=sock, lockstep=lockstep,
                 duration_s=duration, wait_bound_s=wait_bound_s, start_timeout_s=start_timeout_s, key=key, fleet_key=fleet_key,
+                state_exchange=state_exchange,
             )  # fmt: skip
             signal.signal(signal.SIGTERM, lambda *_: agent.stop_flag.set())
             signal.signal(signal.SIGINT, lambda *_: agent.stop_flag.set())

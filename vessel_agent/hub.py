@@ -1,0 +1,220 @@
+"""`python -m vessel_agent.hub`: the swarm's state hub (``fleet-gcs up --state-exchange hub``).
+
+Why: the law needs the whole swarm's centroid and distance variance σ, so in the peer-to-peer
+exchange every agent receives every other vessel's state, n(n − 1) Zenoh deliveries per tick,
+and a delivery into a Python process costs far more than the 68 bytes it carries (bench/RESULTS.md).
+With the hub, each agent's STATE goes to the hub alone (n deliveries); the hub publishes one
+STATES batch per tick with every vessel's state (n deliveries, one per agent). The states are the
+very same float64 values, so a lockstep run gives the same trajectory bit for bit either way.
+
+Lockstep: the batch for tick k goes out once every live vessel's tick-k state is in; a vessel
+that leaves (its liveliness token goes) is waited for no longer. Real time: also when a state of a
+later tick arrives (a vessel late by a period is left out of that batch; its agent's neighbours
+dead-reckon its newest state, as in the mesh). At start it waits for the orders' expected roster,
+for at most ``--start-timeout`` seconds (the agents' own start barrier).
+
+A single point of failure, by design removable: its liveliness token ``usv/<fleet>/hub/alive``
+tells the agents it is there, and when it goes they fall back to the peer mesh by themselves
+(vessel_agent/process.py) and the run goes on. Every payload is sealed with the fleet key.
+
+It exits when the run's last tick is out, when every vessel has left, or on SIGTERM/SIGINT, and
+prints one ``REPORT`` JSON line. Exit codes: 0 done, 2 bad arguments, 3 no orders or no peer.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import signal
+import sys
+import threading
+import time
+from typing import Any
+
+import zenoh
+
+from protocols import payloads, zenoh_keys
+from sitl_plant.procinfo import cpu_seconds, peak_rss_kib
+
+log = logging.getLogger("usv-hub")
+
+
+class Hub:
+    def __init__(self, *, session: zenoh.Session, fleet: str, fleet_key: bytes | None, lockstep: bool,
+                 ticks_total: int | None, start_timeout_s: float) -> None:  # fmt: skip
+        self.session = session
+        self.fleet = fleet
+        self.fleet_key = fleet_key
+        self.lockstep = lockstep
+        self.ticks_total = ticks_total  # None: no fixed end
+        self.start_timeout_s = start_timeout_s
+        self.lock = threading.Lock()
+        self.pending: dict[int, dict[int, payloads.StateMsg]] = {}
+        self.live: set[int] = set()
+        self.awaited: set[int] = set()  # the expected roster not yet seen live (start)
+        self.seen: set[int] = set()
+        self.next_tick = 0  # lowest tick whose batch is not out yet
+        self.done = threading.Event()
+        self.counters = {"states_received": 0, "states_malformed": 0, "states_late": 0, "batches": 0,
+                         "partial_batches": 0, "vessels_left": 0}  # fmt: skip
+        self._decl: list[Any] = []
+
+    def declare(self, expected: set[int]) -> None:
+        s, f = self.session, self.fleet
+        with self.lock:
+            self.awaited = set(expected)
+        self.pub = s.declare_publisher(zenoh_keys.hub_states(f), congestion_control=zenoh.CongestionControl.BLOCK)
+        self._decl.append(s.liveliness().declare_subscriber(zenoh_keys.alive(f), self._on_liveliness, history=True))
+        self._decl.append(s.declare_subscriber(zenoh_keys.state(f), self._on_state))
+        self._decl.append(s.liveliness().declare_token(zenoh_keys.hub_alive(f)))
+
+    def _on_state(self, sample: zenoh.Sample) -> None:
+        try:
+            msg = payloads.decode_state(payloads.unseal(self.fleet_key, sample.payload.to_bytes()))
+            if zenoh_keys.vessel_id_of(str(sample.key_expr)) != msg.vessel_id:
+                raise payloads.PayloadError("vessel id in payload does not match its key")
+        except (payloads.PayloadError, zenoh_keys.KeyError_) as exc:
+            with self.lock:
+                self.counters["states_malformed"] += 1
+            log.warning("dropped a malformed state on %s: %s", sample.key_expr, exc)
+            return
+        with self.lock:
+            self.counters["states_received"] += 1
+            if msg.tick < self.next_tick:
+                self.counters["states_late"] += 1  # its tick's batch is out (real time): the next one carries it
+                return
+            self.pending.setdefault(msg.tick, {})[msg.vessel_id] = msg
+            self._flush()
+
+    def _on_liveliness(self, sample: zenoh.Sample) -> None:
+        try:
+            vid = zenoh_keys.vessel_id_of(str(sample.key_expr))
+        except zenoh_keys.KeyError_:
+            return
+        with self.lock:
+            if sample.kind == zenoh.SampleKind.PUT:
+                self.live.add(vid)
+                self.seen.add(vid)
+                self.awaited.discard(vid)
+            elif vid in self.live:
+                self.live.discard(vid)
+                self.counters["vessels_left"] += 1
+                log.info("vessel %d left; batches no longer wait for it", vid)
+                if not self.live and not self.awaited:
+                    self.done.set()
+            self._flush()
+
+    def give_up_awaited(self) -> None:
+        """The start barrier is over: batches wait only for vessels that joined."""
+        with self.lock:
+            if self.awaited:
+                log.warning("start: vessels %s never joined; batching without them", sorted(self.awaited))
+            self.awaited.clear()
+            self._flush()
+
+    def _flush(self) -> None:
+        """Publish every batch that is due, oldest first (under the lock)."""
+        while self.pending:
+            k = min(self.pending)
+            have = self.pending[k]
+            complete = (self.live | self.awaited) <= have.keys()
+            if not (complete or (not self.lockstep and max(self.pending) > k)):
+                return
+            del self.pending[k]
+            self.next_tick = k + 1
+            self.pub.put(payloads.seal(self.fleet_key, payloads.encode_state_batch(k, list(have.values()))))
+            self.counters["batches"] += 1
+            self.counters["partial_batches"] += int(not complete)
+            if self.ticks_total is not None and k >= self.ticks_total:
+                self.done.set()
+
+    def close(self) -> None:
+        for d in reversed(self._decl):
+            try:
+                d.undeclare()
+            except Exception:  # noqa: BLE001 - best effort on the way out
+                pass
+
+
+def fetch_expected(session: zenoh.Session, fleet: str, fleet_key: bytes | None, deadline: float,
+                   stop: threading.Event) -> set[int]:  # fmt: skip
+    """The orders' expected roster (the supervisor's latched orders queryable)."""
+    while not stop.is_set():
+        for reply in session.get(zenoh_keys.orders(fleet), timeout=1.0):
+            if reply.ok is None:
+                continue
+            try:
+                return set(payloads.decode_orders(payloads.unseal(fleet_key, reply.ok.payload.to_bytes())).vessels)
+            except payloads.PayloadError as exc:
+                log.warning("rejected orders: %s", exc)
+        if time.monotonic() > deadline:
+            break
+        time.sleep(0.1)
+    raise RuntimeError("no orders from the ground station")
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="usv-hub", description="The state hub of one USV fleet.")
+    ap.add_argument("scenario", help="scenario TOML (timing: control period and duration)")
+    ap.add_argument("--fleet", default="default", help="fleet name (one Zenoh key chunk)")
+    ap.add_argument("--connect", action="append", default=None, help="Zenoh endpoint to connect to (repeatable)")
+    ap.add_argument("--zenoh-config", default=None, help="Zenoh JSON5 configuration file")
+    ap.add_argument("--zenoh-mode", choices=("peer", "client"), default="peer")
+    mode = ap.add_mutually_exclusive_group()
+    mode.add_argument("--lockstep", dest="lockstep", action="store_true", default=True, help="lockstep (default)")
+    mode.add_argument("--realtime", dest="lockstep", action="store_false", help="real time")
+    ap.add_argument("--duration", type=float, default=None, help="override the scenario's duration [s]; 0: no fixed end")
+    ap.add_argument("--start-timeout", type=float, default=60.0, help="longest wait for orders and roster at start [s]")
+    ap.add_argument("--fleet-key-file", default=None, help="the fleet's key (hex, mode 0600)")
+    args = ap.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s usv-hub %(levelname)s %(message)s")
+    from fleet_gcs.scenario import ScenarioError, load_scenario
+    from protocols import mavlink as pm
+    from protocols.zenoh_config import session_config
+
+    try:
+        scn = load_scenario(args.scenario)
+        zenoh_keys.check_fleet(args.fleet)
+        duration = scn.duration_s if args.duration is None else args.duration
+        if not (duration >= 0 and args.start_timeout > 0):
+            raise ValueError(f"--duration must be >= 0 and --start-timeout > 0, got {duration}, {args.start_timeout}")
+        fleet_key = pm.read_key_file(args.fleet_key_file) if args.fleet_key_file else None
+    except (ScenarioError, zenoh_keys.KeyError_, ValueError, OSError) as exc:
+        print(f"usv-hub: error: {exc}", file=sys.stderr)
+        return 2
+    ticks_total = round(duration / scn.timing.control_period_s) if duration > 0 else None
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    t0 = time.time()
+    conf = session_config(connect=args.connect, config_file=args.zenoh_config, mode=args.zenoh_mode)
+    with zenoh.open(conf) as session:
+        hub = Hub(session=session, fleet=args.fleet, fleet_key=fleet_key, lockstep=args.lockstep,
+                  ticks_total=ticks_total, start_timeout_s=args.start_timeout)  # fmt: skip
+        deadline = time.monotonic() + args.start_timeout
+        try:
+            expected = fetch_expected(session, args.fleet, fleet_key, deadline, stop)
+        except RuntimeError as exc:
+            if stop.is_set():
+                return 0
+            print(f"usv-hub: error: {exc} within {args.start_timeout:g} s", file=sys.stderr)
+            return 3
+        hub.declare(expected)
+        log.info("serving fleet %r: %d vessels expected, %s", args.fleet, len(expected), "lockstep" if args.lockstep else "real time")
+        barrier = True
+        while not stop.is_set() and not hub.done.is_set():
+            stop.wait(0.2)
+            if barrier and time.monotonic() > deadline:
+                barrier = False
+                hub.give_up_awaited()
+        hub.close()
+    with hub.lock:
+        counters = dict(hub.counters)
+    print("REPORT " + json.dumps({"role": "usv-hub", "fleet": args.fleet, "next_tick": hub.next_tick, "wall_s": time.time() - t0,
+                                  "counters": counters, "cpu_s": cpu_seconds(), "max_rss_kib": peak_rss_kib()}), flush=True)  # fmt: skip
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
