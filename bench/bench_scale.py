@@ -3,10 +3,11 @@ order fan-out latency and memory, each measured with `fleet-gcs up` in this one 
 
 (c) ``up --lockstep`` real-time factor for n = 6, 12, 24, 50 vessels (stepping RTF from
     summary.json, and the whole command's wall time with process start-up), the in-process engine
-    (``fleet_gcs.engine.simulate``) on the same scenario as the reference, and ``--zenoh-router``
+    (``fleet_gcs.engine.simulate``) on the same scenario as the reference, ``--state-exchange hub``
+    (one STATES batch per agent and tick from the state hub) for every n, and ``--zenoh-router``
     (every session a client of one router) against the default peer mesh for n = 24 and 50.
-(d) ``up --realtime --duration 10`` with 6 and 24 vessels: the agents' control-period jitter
-    (summary.json ``period_jitter_ms``) and missed deadlines.
+(d) ``up --realtime --duration 10`` with 6 and 24 vessels, peer mesh and state hub: the agents'
+    control-period jitter (summary.json ``period_jitter_ms``) and missed deadlines.
 (d2) order fan-out: a real-time fleet with no fixed end (``--duration 0``), a Zenoh session
     opened as the CLI does (``fleet_gcs.commands.send``), ``sigma`` commands one after another,
     each timed from the query to the supervisor's reply (which comes after every vessel has
@@ -70,7 +71,7 @@ FANOUT_WARMUP = 2
 BASELINE_COMMANDS = 10  # obstacle_list and status queries after the sigma commands
 FANOUT_MAX_S = 40.0  # stop sending sigma commands after this long (an overloaded fleet answers in seconds)
 MEMORY_SIZES = (6, 24)
-BUDGET_S = 480.0
+BUDGET_S = 600.0
 LINK_SAMPLE_S = 2.0
 SAMPLE_S = 0.5  # CPU and peak RSS of every process, from /proc
 RUN_TIMEOUT_S = 900.0
@@ -202,6 +203,7 @@ def import_cpu() -> dict[str, float]:
         "agent": "import vessel_agent.__main__, vessel_agent.process, zenoh",
         "plant": "import sitl_plant.__main__, sitl_plant.server",
         "router": "import fleet_gcs.router, zenoh, protocols.zenoh_config",
+        "hub": "import vessel_agent.hub, zenoh, protocols.zenoh_config",
         "supervisor": "import fleet_gcs.cli, fleet_gcs.up, fleet_gcs.telemetry, fleet_gcs.summary, zenoh",
     }
     out = {}
@@ -357,8 +359,8 @@ def _stats_kib(vals: list[int]) -> dict[str, float] | None:
 
 
 def run_up(scenario: Path, n: int, *, realtime: bool, duration_s: float, router: bool, imports: dict[str, float],
-           tmp: Path, label: str) -> dict[str, Any]:  # fmt: skip
-    """One `fleet-gcs up` run to its end; what it measured."""
+           tmp: Path, label: str, hub: bool = False) -> dict[str, Any]:  # fmt: skip
+    """One `fleet-gcs up` run to its end (``hub``: ``--state-exchange hub``); what it measured."""
     from fleet_gcs.engine import with_overrides
     from fleet_gcs.scenario import load_scenario
 
@@ -366,6 +368,8 @@ def run_up(scenario: Path, n: int, *, realtime: bool, duration_s: float, router:
     args = ["--realtime" if realtime else "--lockstep", "--duration", repr(duration_s)]
     if router:
         args.append("--zenoh-router")
+    if hub:
+        args += ["--state-exchange", "hub"]
     t0 = time.perf_counter()
     proc, rus = _popen_up(scenario, out, args)
     sampler = RunSampler(out, proc.pid)
@@ -431,7 +435,7 @@ def run_up(scenario: Path, n: int, *, realtime: bool, duration_s: float, router:
         "scenario": scn.name,
         "vessels": n,
         "mode": "realtime" if realtime else "lockstep",
-        "zenoh": "router" if router else "peer mesh",
+        "zenoh": "router" if router else "hub" if hub else "peer mesh",
         "processes": len(s["processes"]) + 1,
         "sim_time_s": sim_time,
         "control_ticks": ticks,
@@ -453,7 +457,7 @@ def run_up(scenario: Path, n: int, *, realtime: bool, duration_s: float, router:
         "cpu_s_whole_run": sum(rep_cpu.values()),
         "tcp_links_max": sampler.max_links,
         "tcp_process_pairs_max": sampler.max_pairs,
-        "zenoh_sessions": n + 1,
+        "zenoh_sessions": n + 1 + int(hub),
         "tcp_link_samples": sampler.link_samples,
         "telemetry_received": (s.get("telemetry") or {}).get("received"),
     }
@@ -656,35 +660,41 @@ def run(budget_s: float = BUDGET_S, *, quick: bool = False) -> dict[str, Any]:
 
         lockstep: list[dict[str, Any]] = []
         router_sizes = (6,) if quick else ROUTER_SIZES
-        plan = [(n, False) for n in sizes] + [(n, True) for n in router_sizes if n in sizes]
+        # (n, kind): kind "mesh" (peer mesh), "hub" (peer sessions, --state-exchange hub), "router".
+        plan = [(n, "mesh") for n in sizes] + [(n, "hub") for n in sizes] + [(n, "router") for n in router_sizes if n in sizes]
         # 50 through the router only after everything else, if the budget allows.
-        optional_router = [p for p in plan if p == (50, True)]
+        optional_router = [p for p in plan if p == (50, "router")]
         plan = [p for p in plan if p not in optional_router]
-        plan.sort(key=lambda p: (p[0], p[1]))
-        walls: dict[tuple[int, bool], float] = {}
+        order = {"mesh": 0, "hub": 1, "router": 2}
+        plan.sort(key=lambda p: (p[0], order[p[1]]))
+        walls: dict[tuple[int, str], float] = {}
 
-        def lockstep_run(n: int, router: bool) -> None:
-            label = f"lockstep-{n}" + ("-router" if router else "")
-            _log(f"{label}: fleet-gcs up --lockstep --duration {dur[n]:g}{' --zenoh-router' if router else ''} ...")
-            r = run_up(files[n], n, realtime=False, duration_s=dur[n], router=router, imports=imports, tmp=tmp, label=label)
+        def lockstep_run(n: int, kind: str) -> None:
+            label = f"lockstep-{n}" + ("" if kind == "mesh" else f"-{kind}")
+            flag = {"mesh": "", "hub": " --state-exchange hub", "router": " --zenoh-router"}[kind]
+            _log(f"{label}: fleet-gcs up --lockstep --duration {dur[n]:g}{flag} ...")
+            r = run_up(files[n], n, realtime=False, duration_s=dur[n], router=kind == "router", hub=kind == "hub",
+                       imports=imports, tmp=tmp, label=label)  # fmt: skip
             r.update(engine_reference(files[n], dur[n]))
             r["inprocess_over_lockstep_stepping"] = (r["inprocess_rtf"] / r["rtf_stepping"]) if r["rtf_stepping"] else None
-            walls[(n, router)] = r["total_wall_s"]
+            walls[(n, kind)] = r["total_wall_s"]
             lockstep.append(r)
             _log(f"{label}: RTF stepping {r['rtf_stepping']}, total wall {r['total_wall_s']:.1f} s, outcome {r['outcome']}")
 
-        for n, router in plan:
-            lockstep_run(n, router)
+        for n, kind in plan:
+            lockstep_run(n, kind)
 
         rt_sizes = (6,) if quick else REALTIME_SIZES
         realtime = []
         for n in rt_sizes:
-            f = files.get(n) or scenario_for(n, REALTIME_DURATION_S, tmp)
-            d = 2.0 if quick else REALTIME_DURATION_S
-            _log(f"realtime-{n}: fleet-gcs up --realtime --duration {d:g} ...")
-            r = run_up(f, n, realtime=True, duration_s=d, router=False, imports=imports, tmp=tmp, label=f"realtime-{n}")
-            realtime.append(r)
-            _log(f"realtime-{n}: jitter {r['period_jitter_ms']}")
+            for hub in (False, True):
+                f = files.get(n) or scenario_for(n, REALTIME_DURATION_S, tmp)
+                d = 2.0 if quick else REALTIME_DURATION_S
+                label = f"realtime-{n}" + ("-hub" if hub else "")
+                _log(f"{label}: fleet-gcs up --realtime --duration {d:g}{' --state-exchange hub' if hub else ''} ...")
+                r = run_up(f, n, realtime=True, duration_s=d, router=False, hub=hub, imports=imports, tmp=tmp, label=label)
+                realtime.append(r)
+                _log(f"{label}: jitter {r['period_jitter_ms']}")
 
         fan = []
         fan_sizes = (6,) if quick else FANOUT_SIZES
@@ -701,12 +711,12 @@ def run(budget_s: float = BUDGET_S, *, quick: bool = False) -> dict[str, Any]:
             _log(f"fanout-{n}: latency {r['latency_ms']}, acknowledged by {r['acknowledged_min']}…{r['acknowledged_max']}")
 
         for n, router in optional_router:
-            est = walls.get((n, False), 120.0) * 1.2
+            est = walls.get((n, "mesh"), 120.0) * 1.2
             if left() < est:
                 skipped.append(f"lockstep {n} vessels with --zenoh-router (needed ~{est:.0f} s, {max(left(), 0):.0f} s of the budget left)")
                 continue
             lockstep_run(n, router)
-        lockstep.sort(key=lambda r: (r["vessels"], r["zenoh"] != "peer mesh"))
+        lockstep.sort(key=lambda r: (r["vessels"], {"peer mesh": 0, "hub": 1, "router": 2}[r["zenoh"]]))
 
     memory = []
     for r in lockstep:
@@ -728,7 +738,7 @@ def run(budget_s: float = BUDGET_S, *, quick: bool = False) -> dict[str, Any]:
 
     return {
         "benchmark": "scale",
-        "what": "fleet-gcs up with 6…50 vessels: lockstep RTF (peer mesh and router), real-time jitter, order fan-out, memory",
+        "what": "fleet-gcs up with 6…50 vessels: lockstep RTF (peer mesh, state hub, router), real-time jitter, order fan-out, memory",
         "setup": {
             "base_scenario": "scenarios/paper_sim2.toml",
             "n6_scenario": "scenarios/paper_sim2.toml (3 obstacles)",

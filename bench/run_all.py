@@ -563,22 +563,31 @@ def render_scale(sc: dict[str, Any], ls: dict[str, Any] | None, cores: int) -> l
             trows.append([f"{n} vessels, lockstep ≥ {target:g}× real time", "not run", "–"])
             continue
         extra = ""
-        rr = _pick(lock, n, "router")
-        if rr is not None:
-            extra += f"; router {_f(rr['rtf_stepping'])}×"
+        best = r["rtf_stepping"] or 0.0
+        for kind in ("hub", "router"):
+            rr = _pick(lock, n, kind)
+            if rr is not None:
+                extra += f"; {'state hub' if kind == 'hub' else 'router'} {_f(rr['rtf_stepping'])}×"
+                best = max(best, rr["rtf_stepping"] or 0.0)
         if n == 6 and ls:
             extra += f"; 60 s run above {_f(ls['lockstep_rtf_stepping'])}×"
         trows.append([f"{n} vessels, lockstep ≥ {target:g}× real time (stepping)",
-                      f"{_f(r['rtf_stepping'])}× ({_f(r['sim_time_s'])} s sim{extra})", _verdict(r["rtf_stepping"] >= target)])  # fmt: skip
+                      f"peer mesh {_f(r['rtf_stepping'])}× ({_f(r['sim_time_s'])} s sim{extra})", _verdict(best >= target)])  # fmt: skip
     for n, p99, nomiss in TARGET_REALTIME:
-        r = _pick(rt, n)
-        if r is None or not r.get("period_jitter_ms"):
+        got, ok = [], False
+        for kind in ("peer mesh", "hub"):
+            r = _pick(rt, n, kind)
+            if r is None or not r.get("period_jitter_ms"):
+                continue
+            j = r["period_jitter_ms"]
+            ok = ok or (j["p99"] <= p99 and (not nomiss or j["missed_deadlines"] == 0) and not r["lost_vessels"])
+            got.append(f"{'state hub' if kind == 'hub' else 'peer mesh'}: p99 {_f(j['p99'])} ms, {j['missed_deadlines']} missed"
+                       + (f", {r['lost_vessels']} lost" if r["lost_vessels"] else ""))  # fmt: skip
+        if not got:
             trows.append([f"real time, {n} vessels: p99 jitter ≤ {p99:g} ms", "not run", "–"])
             continue
-        j = r["period_jitter_ms"]
-        ok = j["p99"] <= p99 and (not nomiss or j["missed_deadlines"] == 0)
         trows.append([f"real time, {n} vessels: p99 jitter ≤ {p99:g} ms" + (" and no missed deadline" if nomiss else ""),
-                      f"p99 {_f(j['p99'])} ms, {j['missed_deadlines']} missed", _verdict(ok)])  # fmt: skip
+                      "; ".join(got), _verdict(ok)])  # fmt: skip
     lines += ["### Issue 6 targets", ""] + _table(["target", "measured", "verdict"], trows) + [""]
 
     # (c) lockstep RTF
@@ -614,13 +623,13 @@ def render_scale(sc: dict[str, Any], ls: dict[str, Any] | None, cores: int) -> l
         p = sc["pieces_us"].get(str(r["vessels"]))
         rows.append([
             str(r["vessels"]), r["zenoh"], _f(_role(r, "agent")), _f(_role(r, "plant")), _f(_role(r, "supervisor")),
-            _f(_role(r, "router")), _f((r["fleet_cpu_us_per_tick"] or math.nan) / 1e3),
+            _f(_role(r, "router") if "router" in r["roles"] else _role(r, "hub")), _f((r["fleet_cpu_us_per_tick"] or math.nan) / 1e3),
             _f(r["cores_busy"]), _f(_cpu_cap(r, cores)), _f(_role(r, "agent", "cpu_us_per_tick_whole_run")),
             _f(p["agent_us_per_tick"]) if p else "–", _f(p["plant_us_per_tick"]) if p else "–",
             _f(_pieces_cap(p, _rate(r), cores)) if p else "–",
         ])  # fmt: skip
     lines += _table(
-        ["n", "Zenoh", "agent µs / tick", "plant µs / tick", "supervisor µs / tick", "router µs / tick",
+        ["n", "Zenoh", "agent µs / tick", "plant µs / tick", "supervisor µs / tick", "router or hub µs / tick",
          "fleet CPU ms / tick", "cores busy", "RTF cap from CPU", "agent µs / tick, whole life", "agent pieces µs",
          "plant pieces µs", "RTF cap from pieces"],
         rows,
@@ -647,16 +656,23 @@ def render_scale(sc: dict[str, Any], ls: dict[str, Any] | None, cores: int) -> l
             "",
         ]
 
-    # Peer mesh vs router
-    lines += ["### Peer mesh vs router", ""]
+    # Peer mesh vs router vs state hub
+    lines += ["### Peer mesh, state hub, router", ""]
     rrows = []
     for r in lock:
-        s_ = r["vessels"] + 1
-        design = s_ * (s_ - 1) // 2 if r["zenoh"] == "peer mesh" else s_
+        s_ = r["vessels"] + 1 + int(r["zenoh"] == "hub")
+        design = s_ * (s_ - 1) // 2 if r["zenoh"] in ("peer mesh", "hub") else s_
         rrows.append([str(r["vessels"]), r["zenoh"], str(s_), str(design), f"{r['tcp_links_max']} ({r['tcp_process_pairs_max']})",
                       _f(r["rtf_stepping"]), _f(_role(r, "router"))])  # fmt: skip
     lines += _table(["n", "Zenoh", "sessions", "links by design", "TCP connections measured (process pairs)",
                      "RTF stepping", "router CPU µs / tick"], rrows)  # fmt: skip
+    hub_cmp = []
+    for n in sorted({r["vessels"] for r in lock if r["zenoh"] == "hub"}):
+        a, b = _pick(lock, n), _pick(lock, n, "hub")
+        if a and b and a["rtf_stepping"] and b["rtf_stepping"]:
+            hub_cmp.append(f"n = {n}: {_f(b['rtf_stepping'])}× against {_f(a['rtf_stepping'])}× (hub ÷ mesh "
+                           f"{_f(b['rtf_stepping'] / a['rtf_stepping'])}; agent {_f(_role(b, 'agent'))} against "
+                           f"{_f(_role(a, 'agent'))} µs of CPU per tick)")  # fmt: skip
     cmp_ = []
     for n in sorted({r["vessels"] for r in lock if r["zenoh"] == "router"}):
         a, b = _pick(lock, n), _pick(lock, n, "router")
@@ -673,9 +689,20 @@ def render_scale(sc: dict[str, Any], ls: dict[str, Any] | None, cores: int) -> l
         "process must forward all of them, it is a single point of failure for the whole fleet, and it is one more "
         "process on the same cores; the mesh costs O(n²) links (connections, keep-alives, per-link buffers) but no extra "
         "hop. State messages per tick are n(n − 1) deliveries either way, because every agent needs every vessel's "
-        "state for the global centroid and σ: the router changes how they travel, not how many there are. An aggregate "
-        "(one process, or a tree, that publishes the centroid and σ each tick so each agent receives O(1) summaries plus "
-        "its neighbours within R_r) is the way to make it O(n); it is not built.",
+        "state for the global centroid and σ: the router changes how they travel, not how many there are.",
+        "",
+        "The state hub (`up --state-exchange hub`, vessel_agent/hub.py) changes how many: each agent's state goes to the "
+        "hub alone, and the hub publishes one STATES batch per tick with every vessel's state, so the fleet handles 2n "
+        "deliveries per tick instead of n(n − 1), and an agent one instead of n − 1. The batch carries the same float64 "
+        "values, so a lockstep run gives the same trajectory bit for bit (tests/test_sitl_fleet.py). "
+        + ("Measured, lockstep RTF stepping with the hub against the peer mesh: " + "; ".join(hub_cmp) + ". " if hub_cmp else "")
+        + "The trade-off against pure peer-to-peer: one more process and one more hop per tick (agent → hub → agents), "
+        "and the hub's own cost grows with n (it receives n states a tick); it is a single point of failure by design "
+        "removable: when its liveliness token goes, every agent falls back to the peer mesh by itself and takes the "
+        "states it missed from the other agents' status queryables (kill -9 of the hub mid-run: the run completes, "
+        "bit-identical, in the same test). What it does not change: each batch still carries all n states (n² bytes "
+        "a tick in all), which is cheap next to a delivery; an aggregate of the centroid and σ plus the neighbours "
+        "within R_r would carry O(1) per agent, at the price of the law's inputs no longer being the raw states.",
         "",
     ]
 
@@ -691,9 +718,9 @@ def render_scale(sc: dict[str, Any], ls: dict[str, Any] | None, cores: int) -> l
         "",
     ]
     lines += _table(
-        ["n", "processes", "p50 ms", "p99 ms", "max ms", "missed deadlines", "stale states used", "agent µs / tick",
+        ["n", "state exchange", "processes", "p50 ms", "p99 ms", "max ms", "missed deadlines", "stale states used", "agent µs / tick",
          "plant µs / tick", "cores busy", "lost", "outcome"],
-        [[str(r["vessels"]), str(r["processes"]), _f((r["period_jitter_ms"] or {}).get("p50")), _f((r["period_jitter_ms"] or {}).get("p99")),
+        [[str(r["vessels"]), "state hub" if r["zenoh"] == "hub" else "peer mesh", str(r["processes"]), _f((r["period_jitter_ms"] or {}).get("p50")), _f((r["period_jitter_ms"] or {}).get("p99")),
           _f((r["period_jitter_ms"] or {}).get("max")), str((r["period_jitter_ms"] or {}).get("missed_deadlines")),
           str(r["stale_states_used"]), _f(_role(r, "agent")), _f(_role(r, "plant")),
           _f(r["cores_busy"]), str(r["lost_vessels"]), f"{r['outcome']} ({r['exit_code']})"] for r in rt],
@@ -805,11 +832,14 @@ def render_scale(sc: dict[str, Any], ls: dict[str, Any] | None, cores: int) -> l
     why = []
     for n, target in TARGET_LOCKSTEP:
         r = _pick(lock, n)
-        if r is not None and r["rtf_stepping"] < target:
+        best = max((x["rtf_stepping"] or 0.0 for x in lock if x["vessels"] == n), default=0.0)
+        if r is not None and best < target:  # the analysis is of the peer mesh (the default)
             why.append(_why_lockstep(sc, r, target, cores))
     for n, p99, nomiss in TARGET_REALTIME:
         r = _pick(rt, n)
-        if r is not None and r.get("period_jitter_ms"):
+        met = any(x.get("period_jitter_ms") and x["period_jitter_ms"]["p99"] <= p99 and not x["lost_vessels"]
+                  and not (nomiss and x["period_jitter_ms"]["missed_deadlines"]) for x in rt if x["vessels"] == n)  # fmt: skip
+        if r is not None and r.get("period_jitter_ms") and not met:
             j = r["period_jitter_ms"]
             if j["p99"] > p99 or (nomiss and j["missed_deadlines"]):
                 why.append(_why_realtime(r, p99, cores, _pick(lock, n)))
@@ -850,7 +880,7 @@ def main(argv: list[str] | None = None) -> int:
     en = bench_engine.run()
     print("[bench] multi-process lockstep (fleet-gcs up, 12 processes) ...", file=sys.stderr, flush=True)
     ls = bench_lockstep.run()
-    print("[bench] scale: fleet-gcs up with 6, 12, 24, 50 vessels (lockstep, router, real time, fan-out) ...",
+    print("[bench] scale: fleet-gcs up with 6, 12, 24, 50 vessels (lockstep: mesh, hub, router; real time, fan-out) ...",
           file=sys.stderr, flush=True)
     sc = bench_scale.run(args.scale_budget)
     print(f"[bench] profile (single step, n = {PROFILE_N}) ...", file=sys.stderr, flush=True)

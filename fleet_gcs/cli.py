@@ -413,7 +413,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    return int(args.func(args))
+    from sitl_plant.procinfo import profiled
+
+    with profiled(f"fleet-gcs-{args.command}"):
+        return int(args.func(args))
 
 
 if __name__ == "__main__":

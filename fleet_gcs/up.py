@@ -185,6 +185,9 @@ class Collector:
         return rec
 
 
+FLUSH_MIN_TICKS = 100  # lockstep: rows per Rerun flush (2 s of sim time at 50 Hz)
+
+
 def _orders_msg(scn: Scenario, seq: int) -> payloads.OrdersMsg:
     return payloads.OrdersMsg(seq=seq, vessels=scn.vessel_ids, orders=scn.orders, obstacles=scn.obstacles)
 
@@ -493,7 +496,12 @@ class FleetRun:
                     print(f"fleet-gcs: no progress for {idle:.0f} s of wall time at tick {tick} (lockstep waits; "
                           "`fleet-gcs down` or Ctrl-C ends the run)", file=sys.stderr, flush=True)  # fmt: skip
                     last_stall_note = now
-            if now - last_flush > 0.5:
+            # Rerun's cost is per column chunk (~11 per vessel and flush), not per row: a slow
+            # lockstep fleet is flushed in chunks of at least FLUSH_MIN_TICKS (or every 2 s of wall
+            # time); real time every 0.5 s, so a supervisor killed -9 loses at most that.
+            if now - last_flush > 0.5 and (not self.lockstep or now - last_flush > 2.0
+                                           or self.telemetry is None
+                                           or self.collector.ready_tick() - self.telemetry.sent_until >= FLUSH_MIN_TICKS):  # fmt: skip
                 self._flush_telemetry()
                 last_flush = now
             if self.restart_plants:

@@ -11,9 +11,7 @@ import argparse
 import json
 import logging
 import math
-import os
 import sys
-import time
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -59,40 +57,25 @@ def main(argv: list[str] | None = None) -> int:
     if not (args.wait_bound >= 0 and math.isfinite(args.wait_bound)):
         print(f"vessel-agent: error: --wait-bound must be >= 0 (0: no bound), got {args.wait_bound}", file=sys.stderr)
         return 2
-    profiler = _profiler(f"agent-{args.id}")
+    from sitl_plant.procinfo import profiled
+
     try:
-        result = serve(
-            scenario_path=args.scenario, vessel_id=args.id, fleet=args.fleet, bind=args.bind, connect=args.connect,
-            zenoh_config=args.zenoh_config, lockstep=args.lockstep, duration_s=args.duration,
-            wait_bound_s=args.wait_bound, start_timeout_s=args.start_timeout, port_file=args.port_file,
-            key_file=args.key_file, fleet_key_file=args.fleet_key_file, zenoh_mode=args.zenoh_mode,
-            state_exchange=args.state_exchange,
-        )  # fmt: skip
+        with profiled(f"agent-{args.id}"):
+            result = serve(
+                scenario_path=args.scenario, vessel_id=args.id, fleet=args.fleet, bind=args.bind, connect=args.connect,
+                zenoh_config=args.zenoh_config, lockstep=args.lockstep, duration_s=args.duration,
+                wait_bound_s=args.wait_bound, start_timeout_s=args.start_timeout, port_file=args.port_file,
+                key_file=args.key_file, fleet_key_file=args.fleet_key_file, zenoh_mode=args.zenoh_mode,
+                state_exchange=args.state_exchange,
+            )  # fmt: skip
     except (ScenarioError, KeyError_, ValueError, DuplicateVessel) as exc:
         print(f"vessel-agent: error: {exc}", file=sys.stderr)
         return 2
     except StartupError as exc:
         print(f"vessel-agent: error: {exc}", file=sys.stderr)
         return 3
-    finally:
-        if profiler is not None:
-            profiler.disable()
-            profiler.dump_stats(profiler.usv_path)
     print("REPORT " + json.dumps(result), flush=True)
     return 0
-
-
-def _profiler(name: str):  # noqa: ANN202
-    """USV_PROFILE_DIR set: profile this process's main thread (cProfile) into DIR/NAME.pstats."""
-    folder = os.environ.get("USV_PROFILE_DIR")
-    if not folder:
-        return None
-    import cProfile
-
-    prof = cProfile.Profile(time.thread_time)  # CPU of this thread, not wall: 2N processes share the cores
-    prof.usv_path = os.path.join(folder, f"{name}.pstats")  # type: ignore[attr-defined]
-    prof.enable()
-    return prof
 
 
 if __name__ == "__main__":
