@@ -185,6 +185,9 @@ class Collector:
         return rec
 
 
+# Samples queued between two drains of the monitor loop; a ring, so a slow supervisor drops the
+# oldest telemetry and never holds Zenoh's threads (the agents publish it with DROP anyway).
+TELEMETRY_CHANNEL_CAPACITY = 1 << 16
 FLUSH_MIN_TICKS = 100  # lockstep: rows per Rerun flush (2 s of sim time at 50 Hz)
 
 
@@ -265,6 +268,7 @@ class FleetRun:
         self.restart_plants = restart_plants  # real time: a plant that dies is restarted this many times
         self.plant_restarts: list[dict[str, Any]] = []
         self.telemetry: Any = None
+        self.telemetry_sub: Any = None
         self.children: list[Child] = []
         self.stop = threading.Event()
         self.interrupted = False
@@ -513,6 +517,7 @@ class FleetRun:
                       f"   vessels alive {alive}/{len(agents)}", end="", file=sys.stderr, flush=True)  # fmt: skip
                 last_print = now
             time.sleep(0.05)
+            self._drain_telemetry()
             if tick >= K and all(c.proc.poll() is not None for c in agents):
                 return "complete"
         return "down" if self.down_requested else "interrupted"
@@ -723,6 +728,14 @@ class FleetRun:
         return {"ok": True, "cmd": "status", "fleet": self.fleet, "sim_time_s": self._now_tick() * self.scn.timing.control_period_s,
                 "orders_seq": self.orders_msg.seq, "holding": self.before_hold is not None, "vessels": vessels}  # fmt: skip
 
+    def _drain_telemetry(self) -> None:
+        """Hand every telemetry sample queued on the channel to the collector."""
+        sub = self.telemetry_sub
+        if sub is None:
+            return
+        while (sample := sub.try_recv()) is not None:
+            self.collector.on_telemetry(sample)
+
     def _flush_telemetry(self, final: bool = False) -> None:
         """Send the ticks every reporting vessel has completed since the last flush to Rerun."""
         if self.telemetry is None:
@@ -780,10 +793,12 @@ class FleetRun:
         with zenoh.open(conf) as session:
             self.session = session
             f = self.fleet
+            self.telemetry_sub = session.declare_subscriber(zenoh_keys.telemetry(f), zenoh.handlers.RingChannel(TELEMETRY_CHANNEL_CAPACITY))
             decl = [
                 session.declare_queryable(zenoh_keys.orders(f), lambda q: q.reply(zenoh_keys.orders(f), self.orders_bytes)),
                 session.declare_queryable(zenoh_keys.gcs_command(f), self._on_command),
-                session.declare_subscriber(zenoh_keys.telemetry(f), self.collector.on_telemetry),
+                # Pulled by the monitor loop (_drain_telemetry): no Python callback thread per sample.
+                self.telemetry_sub,
                 session.liveliness().declare_subscriber(zenoh_keys.alive(f), self.collector.on_liveliness, history=True),
                 session.liveliness().declare_token(zenoh_keys.gcs_alive(f)),
             ]
@@ -822,6 +837,7 @@ class FleetRun:
                         except subprocess.TimeoutExpired:
                             pass
                     self.terminate_children()
+                self._drain_telemetry()
                 for d in decl:
                     d.undeclare()
         return self._finish(outcome, wall)

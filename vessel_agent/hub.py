@@ -59,6 +59,8 @@ class Hub:
         self.counters = {"states_received": 0, "states_malformed": 0, "states_late": 0, "batches": 0,
                          "partial_batches": 0, "vessels_left": 0}  # fmt: skip
         self._decl: list[Any] = []
+        self._wake_lock = threading.Lock()
+        self._closing = False
 
     def declare(self, expected: set[int]) -> None:
         s, f = self.session, self.fleet
@@ -66,8 +68,36 @@ class Hub:
             self.awaited = set(expected)
         self.pub = s.declare_publisher(zenoh_keys.hub_states(f), congestion_control=zenoh.CongestionControl.BLOCK)
         self._decl.append(s.liveliness().declare_subscriber(zenoh_keys.alive(f), self._on_liveliness, history=True))
-        self._decl.append(s.declare_subscriber(zenoh_keys.state(f), self._on_state))
+        # Pulled by the main thread (serve): no Python callback thread per state.
+        self.sub = s.declare_subscriber(zenoh_keys.state(f), zenoh.handlers.FifoChannel(1 << 16))
+        self._decl.append(self.sub)
         self._decl.append(s.liveliness().declare_token(zenoh_keys.hub_alive(f)))
+
+    def wake(self) -> None:
+        """Wake the main thread blocked on the state channel: an empty sample, to this session only
+        (vessel 0 is no vessel). Never once close() has begun (a put would fail the close)."""
+        with self._wake_lock:
+            if self._closing:
+                return
+            try:
+                self.session.put(zenoh_keys.state(self.fleet, 0), b"", allowed_destination=zenoh.Locality.SESSION_LOCAL)
+            except Exception:  # noqa: BLE001 - best effort
+                pass
+
+    def serve(self, stop: threading.Event, deadline: float) -> None:
+        """Until the last batch is out, every vessel has left, or ``stop``: pull states, batch."""
+        barrier = True
+        while not stop.is_set() and not self.done.is_set():
+            sample = self.sub.recv()  # a state or a wake-up (at least one a second)
+            while sample is not None:
+                if len(sample.payload):
+                    self._on_state(sample)
+                sample = self.sub.try_recv()
+            with self.lock:
+                self._flush()
+            if barrier and time.monotonic() > deadline:
+                barrier = False
+                self.give_up_awaited()
 
     def _on_state(self, sample: zenoh.Sample) -> None:
         try:
@@ -85,7 +115,6 @@ class Hub:
                 self.counters["states_late"] += 1  # its tick's batch is out (real time): the next one carries it
                 return
             self.pending.setdefault(msg.tick, {})[msg.vessel_id] = msg
-            self._flush()
 
     def _on_liveliness(self, sample: zenoh.Sample) -> None:
         try:
@@ -103,7 +132,7 @@ class Hub:
                 log.info("vessel %d left; batches no longer wait for it", vid)
                 if not self.live and not self.awaited:
                     self.done.set()
-            self._flush()
+        self.wake()
 
     def give_up_awaited(self) -> None:
         """The start barrier is over: batches wait only for vessels that joined."""
@@ -130,6 +159,8 @@ class Hub:
                 self.done.set()
 
     def close(self) -> None:
+        with self._wake_lock:
+            self._closing = True
         for d in reversed(self._decl):
             try:
                 d.undeclare()
@@ -202,12 +233,13 @@ def main(argv: list[str] | None = None) -> int:
             return 3
         hub.declare(expected)
         log.info("serving fleet %r: %d vessels expected, %s", args.fleet, len(expected), "lockstep" if args.lockstep else "real time")
-        barrier = True
-        while not stop.is_set() and not hub.done.is_set():
-            stop.wait(0.2)
-            if barrier and time.monotonic() > deadline:
-                barrier = False
-                hub.give_up_awaited()
+        def heartbeat() -> None:
+            while not (stop.wait(1.0) or hub.done.is_set()):
+                hub.wake()
+            hub.wake()
+
+        threading.Thread(target=heartbeat, name="hub-heartbeat", daemon=True).start()
+        hub.serve(stop, deadline)
         hub.close()
     with hub.lock:
         counters = dict(hub.counters)

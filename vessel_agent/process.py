@@ -157,6 +157,10 @@ class Agent:
         self.mode = "starting"
         self.mode_running = "lockstep" if lockstep else "realtime"
         self._decl: list[Any] = []
+        self.swarm_sub: Any = None  # the FIFO channel of swarm states (or hub batches)
+        self.wake_key = ""
+        self._closing = threading.Event()
+        self._wake_lock = threading.Lock()
 
     # ------------------------------------------------------------------ Zenoh side
 
@@ -180,6 +184,46 @@ class Agent:
             return
         self.counters.batches_received += 1
         self._store_states(msgs)
+
+    # The swarm's states are pulled by the control loop itself from a FIFO channel (no Python
+    # callback thread: one thread hand-off and GIL transfer less per sample). Whatever must wake a
+    # loop blocked in ``recv()`` (a vessel left, the hub left, the 1 s heartbeat that lets it see
+    # SIGTERM and the wait bound) puts an empty sample on the channel's key, to this session only.
+
+    def _subscribe_swarm(self) -> None:
+        s, f = self.session, self.fleet
+        if self.exchange == "hub":
+            key, self.wake_key = zenoh_keys.hub_states(f), zenoh_keys.hub_states(f)
+        else:
+            key, self.wake_key = zenoh_keys.state(f), zenoh_keys.state(f, self.vessel_id)
+        old, self.swarm_sub = self.swarm_sub, s.declare_subscriber(key, zenoh.handlers.RingChannel(SWARM_CHANNEL_CAPACITY))
+        if old is not None:
+            old.undeclare()
+
+    def _wake(self) -> None:
+        """Wake the control loop if it is blocked on the swarm channel (any thread). Never once
+        close() has begun: a put while the session closes fails the close ("Already borrowed")."""
+        with self._wake_lock:
+            if self._closing.is_set():
+                return
+            try:
+                self.session.put(self.wake_key, b"", allowed_destination=zenoh.Locality.SESSION_LOCAL)
+            except Exception:  # noqa: BLE001 - best effort
+                pass
+
+    def _heartbeat(self) -> None:
+        while not self._closing.wait(1.0):
+            self._wake()
+
+    def _drain(self, block: bool) -> None:
+        """Handle the swarm samples queued (``block``: wait for at least one first)."""
+        sub = self.swarm_sub
+        sample = sub.recv() if block else sub.try_recv()
+        handle = self._on_batch if self.exchange == "hub" else self._on_state
+        while sample is not None:
+            if len(sample.payload):  # empty: a wake-up
+                handle(sample)
+            sample = sub.try_recv()
 
     def _store_states(self, msgs: list[payloads.StateMsg]) -> None:
         view = self.view
@@ -205,6 +249,7 @@ class Agent:
                 self.view.hub_lost = True
                 log.warning("the state hub left")
             self.view.cond.notify_all()
+        self._wake()
 
     def _fallback_to_mesh(self) -> None:
         """The hub is gone: subscribe to every vessel's state, and fetch the two newest states each
@@ -212,8 +257,7 @@ class Agent:
         log.warning("state exchange: falling back to the peer mesh")
         self.exchange = "mesh"
         self.counters.hub_fallbacks += 1
-        self._decl.append(self.session.declare_subscriber(zenoh_keys.state(self.fleet), self._on_state,
-                                                          allowed_origin=zenoh.Locality.REMOTE))  # fmt: skip
+        self._subscribe_swarm()
         for reply in self.session.get(zenoh_keys.status(self.fleet), timeout=1.0):
             if reply.ok is None:
                 continue
@@ -276,6 +320,8 @@ class Agent:
                     self.counters.vessels_lost += 1
                     log.warning("vessel %d left the fleet (liveliness lost); carrying on without it", vid)
             self.view.cond.notify_all()
+        if self.swarm_sub is not None:
+            self._wake()
 
     def _on_status_query(self, query: zenoh.Query) -> None:
         with self.view.cond:
@@ -315,17 +361,16 @@ class Agent:
                 raise DuplicateVessel(
                     f"vessel id {self.vessel_id} is already live in fleet {f!r}: refusing to merge two vessels"
                 )
+        self._subscribe_swarm()
         if self.exchange == "hub":
-            self._decl.append(s.declare_subscriber(zenoh_keys.hub_states(f), self._on_batch))
             self._decl.append(s.liveliness().declare_subscriber(zenoh_keys.hub_alive(f), self._on_hub_liveliness, history=True))
-        else:
-            # Not its own states (REMOTE): one delivery fewer per tick.
-            self._decl.append(s.declare_subscriber(zenoh_keys.state(f), self._on_state, allowed_origin=zenoh.Locality.REMOTE))
         self._decl.append(s.declare_subscriber(zenoh_keys.orders(f), self._on_orders))
         self._decl.append(s.liveliness().declare_subscriber(zenoh_keys.alive(f), self._on_liveliness, history=True))
         self._decl.append(s.declare_queryable(zenoh_keys.status(f, self.vessel_id), self._on_status_query))
         self._decl.append(s.declare_queryable(zenoh_keys.vessel_orders(f, self.vessel_id), self._on_orders_query))
-        self.state_pub = s.declare_publisher(zenoh_keys.state(f, self.vessel_id), congestion_control=zenoh.CongestionControl.BLOCK)
+        # Not to itself (REMOTE): its own state never comes back through its own channel.
+        self.state_pub = s.declare_publisher(zenoh_keys.state(f, self.vessel_id), congestion_control=zenoh.CongestionControl.BLOCK,
+                                             allowed_destination=zenoh.Locality.REMOTE)
         # Telemetry never holds the swarm back: if the ground station stalls (paused, overloaded,
         # dead) samples are dropped at the congested link instead of blocking the control loop.
         # Swarm states block (CongestionControl.BLOCK): lockstep needs every one of them.
@@ -375,8 +420,10 @@ class Agent:
             deadline = time.monotonic() + self.wait_bound_s if self.wait_bound_s > 0 else math.inf
             while not self._wait_tick(tick, deadline):
                 self._fallback_to_mesh()
-        elif self.exchange == "hub" and view.hub_lost:
-            self._fallback_to_mesh()
+        else:
+            if self.exchange == "hub" and view.hub_lost:
+                self._fallback_to_mesh()
+            self._drain(block=False)
         with view.cond:
             have = dict(view.by_tick.get(tick, {}))
             for old in [t for t in view.by_tick if t < tick - 1]:
@@ -406,21 +453,21 @@ class Agent:
         """Lockstep: wait until every roster member's tick-k state is in. False: the hub is gone
         (fall back, then wait again)."""
         view = self.view
-        with view.cond:
-            view.waiting_tick = tick
-            while True:
+        self._drain(block=False)
+        while True:
+            with view.cond:
+                view.waiting_tick = tick
                 have = view.by_tick.get(tick, {})
                 missing = [v for v in view.live if v != self.vessel_id and v not in have]
                 if not missing or self.stop_flag.is_set():
                     return True
                 if self.exchange == "hub" and view.hub_lost:
                     return False
-                left = deadline - time.monotonic()
-                if left <= 0:
-                    self.counters.wait_timeouts += 1
-                    log.warning("tick %d: no state from %s within %.1f s; using their newest", tick, missing, self.wait_bound_s)
-                    return True
-                view.cond.wait(min(left, 1.0))
+            if time.monotonic() >= deadline:
+                self.counters.wait_timeouts += 1
+                log.warning("tick %d: no state from %s within %.1f s; using their newest", tick, missing, self.wait_bound_s)
+                return True
+            self._drain(block=True)  # a state, a batch or a wake-up (at least one a second)
 
     def _send(self, data: bytes) -> None:
         if self.plant_addr is None:
@@ -496,6 +543,7 @@ class Agent:
 
     def run(self) -> dict[str, Any]:
         self.declare()
+        threading.Thread(target=self._heartbeat, name="swarm-heartbeat", daemon=True).start()
         self.fetch_orders()
         self.wait_for_roster()
         self.mode = self.mode_running = "lockstep" if self.lockstep else "realtime"
@@ -506,6 +554,7 @@ class Agent:
         last_plant = last_probe = time.monotonic()
         while not done and not self.stop_flag.is_set():
             got = self._receive_plant(0.2)
+            self._drain(block=False)  # also while holding: the newest states stay at hand
             now = time.monotonic()
             if got is not None:
                 if self.mode == "plant lost":
@@ -627,6 +676,13 @@ class Agent:
         }
 
     def close(self) -> None:
+        with self._wake_lock:
+            self._closing.set()
+        if self.swarm_sub is not None:
+            try:
+                self.swarm_sub.undeclare()
+            except Exception:  # noqa: BLE001 - best effort on the way out
+                pass
         if self.token is not None:
             self.token.undeclare()
             self.token = None
@@ -638,6 +694,10 @@ class Agent:
 
 
 MAX_EXTRAPOLATION_TICKS = 5
+# Samples queued for the control loop. A ring: when full (a loop that is not stepping: its plant
+# is lost) the oldest go, and Zenoh's threads are never held back. Stepping, the loop drains it
+# every tick, far below this.
+SWARM_CHANNEL_CAPACITY = 1 << 16
 STATE_EXCHANGES = ("mesh", "hub")
 
 
