@@ -460,6 +460,33 @@ def test_pausing_processes_trips_nothing_in_lockstep(tmp_path: Path) -> None:
     assert float(np.nanmax(np.where(present, d, np.nan))) < 0.05
 
 
+def test_the_opt_in_wait_bound_carries_on_past_a_hung_agent(tmp_path: Path) -> None:
+    """``--wait-bound 0.5``: an agent stopped (SIGSTOP) for 3 s is alive but silent; the others
+    wait 0.5 s of wall time per tick for it, then go on with its newest state (counted stale and
+    as a wait timeout), and the run completes once it is resumed. About 3 / 0.5 = 6 timeouts each."""
+    out = tmp_path / "bound"
+    proc = _start(out, SIM2, "--duration", "10", "--wait-bound", "0.5")
+    try:
+        _wait_ticks(out, 1, 150, proc)
+        run = json.loads((out / "run.json").read_text())
+        victim = next(p["pid"] for p in run["processes"] if p["role"] == "agent" and p["vessel_id"] == 2)
+        os.kill(victim, signal.SIGSTOP)
+        time.sleep(3.0)
+        os.kill(victim, signal.SIGCONT)
+        rc = proc.wait(timeout=240)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    summary = json.loads((out / "summary.json").read_text())
+    assert rc in (0, 1) and summary["outcome"] == "complete" and summary["lost_vessels"] == []
+    procs = {(p["role"], p["vessel_id"]): p for p in summary["processes"]}
+    for vid in (1, 3, 4, 5, 6):
+        c = procs[("agent", vid)]["counters"]
+        assert c["ticks"] == 501 and 3 <= c["wait_timeouts"] <= 8 and c["stale_states"] >= c["wait_timeouts"], c
+        assert c["vessels_lost"] == 0
+    assert procs[("agent", 2)]["counters"]["ticks"] == 501
+
+
 def test_kill_9_of_one_plant(tmp_path: Path) -> None:
     """A dead plant: its agent notices within its bound, holds, leaves the roster and reports;
     the rest of the swarm carries on to the end."""

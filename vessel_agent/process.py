@@ -212,7 +212,9 @@ class Agent:
                 pass
 
     def _heartbeat(self) -> None:
-        while not self._closing.wait(1.0):
+        # With a wait bound, often enough that a timeout fires within a quarter of the bound.
+        period = min(1.0, max(self.wait_bound_s / 4.0, 0.01)) if self.wait_bound_s > 0 else 1.0
+        while not self._closing.wait(period):
             self._wake()
 
     def _drain(self, block: bool) -> None:
