@@ -385,8 +385,8 @@ def render_markdown(doc: dict[str, Any]) -> str:
         lines += [
             "",
             "The gap between the two columns is the cost of being 2N processes on 2 cores: Python start-up "
-            "(counted in the CPU column), Zenoh's receive and transmit threads, a Python thread hand-off per "
-            "received sample, UDP system calls, and cache-cold wake-ups of 13 processes sharing 2 cores. "
+            "(counted in the CPU column), Zenoh's receive and transmit threads, a channel hand-off and a thread "
+            "wake-up per received sample, UDP system calls, and cache-cold wake-ups of 13 processes sharing 2 cores. "
             f"While stepping, {_f(ls['cpu_cores_busy_while_stepping'] or 0.0)} cores' worth of CPU was used "
             "(start-up included), i.e. the run is CPU-bound.",
             "",
@@ -476,7 +476,7 @@ def _why_lockstep(sc: dict[str, Any], r: dict[str, Any], target: float, cores: i
             f"{_f(p['fleet_us_per_tick'] / 1e3)} ms per tick for the fleet with the supervisor's telemetry decoding: a cap of "
             f"{_f(pcap)}× with no messaging overhead at all. The rest, {_f((agent or 0) - p['agent_us_per_tick'])} µs per agent "
             f"tick and {_f((plant or 0) - p['plant_us_per_tick'])} µs per plant tick, is the transport: Zenoh's I/O threads "
-            f"and a GIL hand-off for each of the {n - 1} neighbour states and the telemetry put, UDP system calls, and the "
+            f"and a channel hand-off and wake-up for each of the {n - 1} neighbour states and the telemetry put, UDP system calls, and the "
             f"wake-ups of {r['processes']} processes on {cores} cores. "
         )
         if pcap < target:
@@ -650,8 +650,8 @@ def render_scale(sc: dict[str, Any], ls: dict[str, Any] | None, cores: int) -> l
             f"An agent's CPU per tick beyond its law (measured − law alone) grows by {_f(fit[0])} µs per neighbour state "
             f"it receives (least-squares over the peer-mesh runs, n − 1 = {', '.join(map(str, xs))}; intercept "
             f"{_f(fit[1])} µs), {_f(fit[0] / dec)}× the {_f(dec)} µs to encode and decode one state payload alone: what a "
-            "received state costs is its delivery (Zenoh's I/O thread, a Python callback with its GIL hand-off, the lock "
-            "and notify in the agent's state handler) and more processes sharing the cores, not the decoding. Every agent needs every state (the centroid and σ are "
+            "received state costs is its delivery (Zenoh's I/O thread, the channel hand-off to the control loop and its "
+            "wake-up) and more processes sharing the cores, not the decoding. Every agent needs every state (the centroid and σ are "
             "global), so the fleet handles n(n − 1) state deliveries per tick and the per-tick CPU grows as n².",
             "",
         ]
@@ -782,8 +782,8 @@ def render_scale(sc: dict[str, Any], ls: dict[str, Any] | None, cores: int) -> l
                 fs += (
                     f". With {f['vessels']} vessels even a command that involves no vessel takes "
                     f"{_f(loc['p50'] / f0['supervisor_only_latency_ms']['p50'])}× as long as with {f0['vessels']}: the "
-                    f"supervisor receives {f['vessels']} × {_f(rate_f)} telemetry samples a second, each decoded in a Zenoh "
-                    "callback under its GIL, on cores the fleet keeps saturated, so a command waits behind that backlog"
+                    f"supervisor receives {f['vessels']} × {_f(rate_f)} telemetry samples a second, each decoded by its monitor "
+                    "loop, on cores the fleet keeps saturated, so a command waits behind that backlog"
                 )
             if f["failures"]:
                 fs += (

@@ -101,6 +101,9 @@ def test_orders_round_trip() -> None:
         (lambda d: d["obstacles"][1].update(points=[[0, 0], [10, 10], [10, 0], [0, 10]]), "self-intersecting"),
         (lambda d: d["obstacles"][0].update(r_o=30.0), "r_o"),
         (lambda d: d["obstacles"][0].update(kind="blob"), "kind"),
+        # Found by the fuzz test: a tiny spacing asked numpy for ~1e172 outline points.
+        (lambda d: d["obstacles"][1].update(spacing_m=3.638744207662635e-171), "outline points"),
+        (lambda d: d["obstacles"][1].update(points=[[float(i), 0.0] for i in range(2001)]), "at most 2000 points"),
         (lambda d: d.update(start_at=-5), "start_at"),
     ],
 )

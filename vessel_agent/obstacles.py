@@ -102,6 +102,10 @@ def _segments_intersect(p1: np.ndarray, p2: np.ndarray, q1: np.ndarray, q2: np.n
     return (d1 * d2 < 0) and (d3 * d4 < 0)
 
 
+MAX_POLYGON_VERTICES = 2000  # the simplicity check is O(m²)
+MAX_OUTLINE_POINTS = 200_000  # a polygon's discretised outline (spacing_m): bounded memory and cost
+
+
 def polygon_problem(verts: np.ndarray) -> str | None:
     """Why ``verts`` is not a simple polygon, or ``None`` if it is."""
     if verts.ndim != 2 or verts.shape[1] != 2:
@@ -111,20 +115,32 @@ def polygon_problem(verts: np.ndarray) -> str | None:
     if not np.all(np.isfinite(verts)):
         return "polygon points must be finite"
     m = verts.shape[0]
-    edges = [(verts[i], verts[(i + 1) % m]) for i in range(m)]
-    for i, (a, b) in enumerate(edges):
-        if np.allclose(a, b):
-            return f"points {i} and {(i + 1) % m} coincide"
+    if m > MAX_POLYGON_VERTICES:
+        return f"a polygon has at most {MAX_POLYGON_VERTICES} points, got {m}"
+    nxt = np.roll(verts, -1, axis=0)
     for i in range(m):
-        for j in range(i + 1, m):
-            if j == i + 1 or (i == 0 and j == m - 1):
-                continue
-            if _segments_intersect(*edges[i], *edges[j]):
-                return f"edges {i} and {j} intersect (the polygon is self-intersecting)"
+        if np.allclose(verts[i], nxt[i]):
+            return f"points {i} and {(i + 1) % m} coincide"
+    # Every pair of non-adjacent edges, one row of pairs at a time (vectorised: O(m²) work,
+    # O(m) Python steps): the same orientation products as _segments_intersect.
+    for i in range(m - 2):
+        j = np.arange(i + 2, m if i > 0 else m - 1)
+        if j.size == 0:
+            continue
+        p1, p2, q1, q2 = verts[i], nxt[i], verts[j], nxt[j]
+        d1 = (q2[:, 0] - q1[:, 0]) * (p1[1] - q1[:, 1]) - (q2[:, 1] - q1[:, 1]) * (p1[0] - q1[:, 0])
+        d2 = (q2[:, 0] - q1[:, 0]) * (p2[1] - q1[:, 1]) - (q2[:, 1] - q1[:, 1]) * (p2[0] - q1[:, 0])
+        d3 = (p2[0] - p1[0]) * (q1[:, 1] - p1[1]) - (p2[1] - p1[1]) * (q1[:, 0] - p1[0])
+        d4 = (p2[0] - p1[0]) * (q2[:, 1] - p1[1]) - (p2[1] - p1[1]) * (q2[:, 0] - p1[0])
+        hit = (d1 * d2 < 0) & (d3 * d4 < 0)
+        if hit.any():
+            return f"edges {i} and {int(j[np.argmax(hit)])} intersect (the polygon is self-intersecting)"
     area = 0.5 * float(np.sum(verts[:, 0] * np.roll(verts[:, 1], -1) - np.roll(verts[:, 0], -1) * verts[:, 1]))
     if abs(area) < 1e-9:
         return "polygon has zero area"
     return None
+
+
 
 
 @dataclass(frozen=True, slots=True)
@@ -150,12 +166,17 @@ class Polygon:
         if self.distance not in ("exact", "discretised"):
             raise ObstacleError(f"distance must be 'exact' or 'discretised', got {self.distance!r}")
         _finite_positive("spacing_m", self.spacing_m)
-        object.__setattr__(self, "_verts", verts)
-        object.__setattr__(self, "_next", np.roll(verts, -1, axis=0))
-        samples = []
         nxt = np.roll(verts, -1, axis=0)
-        for a, b in zip(verts, nxt):
-            k = max(1, math.ceil(float(np.hypot(*(b - a))) / self.spacing_m))
+        lengths = np.hypot(*(nxt - verts).T)
+        count = float(np.sum(np.maximum(1.0, np.ceil(lengths / self.spacing_m))))
+        if not count <= MAX_OUTLINE_POINTS:
+            raise ObstacleError(f"spacing_m = {self.spacing_m:g} m gives {count:.3g} outline points on a "
+                                f"{float(lengths.sum()):.6g} m outline (at most {MAX_OUTLINE_POINTS})")  # fmt: skip
+        object.__setattr__(self, "_verts", verts)
+        object.__setattr__(self, "_next", nxt)
+        samples = []
+        for a, b, length in zip(verts, nxt, lengths):
+            k = max(1, math.ceil(float(length) / self.spacing_m))
             t = np.arange(k)[:, None] / k
             samples.append(a + t * (b - a))
         object.__setattr__(self, "_samples", np.vstack(samples))
