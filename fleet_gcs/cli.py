@@ -173,6 +173,11 @@ def _cmd_up(args: argparse.Namespace) -> int:
                 path = args.vessel_zenoh_config.replace("{id}", str(vid))
                 if not Path(path).is_file():
                     raise ValueError(f"--vessel-zenoh-config {args.vessel_zenoh_config}: no file {path} for vessel {vid}")
+        if args.hub_zenoh_config:
+            if args.state_exchange != "hub":
+                raise ValueError("--hub-zenoh-config needs --state-exchange hub")
+            if not Path(args.hub_zenoh_config).is_file():
+                raise ValueError(f"--hub-zenoh-config {args.hub_zenoh_config}: no such file")
         if not (args.wait_bound >= 0 and math.isfinite(args.wait_bound)):
             raise ValueError(f"--wait-bound must be >= 0 (0: no bound), got {args.wait_bound}")
         viewer, url = parse_viewer(args.viewer)
@@ -196,6 +201,7 @@ def _cmd_up(args: argparse.Namespace) -> int:
         link_fault=link_fault,
         zenoh_router=args.zenoh_router,
         state_exchange=args.state_exchange,
+        hub_zenoh_config=args.hub_zenoh_config,
     )
     summary, code = run_fleet(run)
     if args.json:
@@ -337,6 +343,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help="mesh (default): every agent receives every vessel's state (n(n-1) deliveries a tick); "
                          "hub: a state hub process sends each agent one batch a tick (2n deliveries; the agents "
                          "fall back to the mesh if it dies)")  # fmt: skip
+    up.add_argument("--hub-zenoh-config", default=None, metavar="FILE",
+                    help="the state hub's own Zenoh config (its login on a router with access control, e.g. "
+                         "configs/zenoh/hub.json5); default: the --zenoh-config file")  # fmt: skip
     up.add_argument("--link-loss", type=float, default=None, metavar="P",
                     help="a bad radio: drop each agent-plant datagram with probability P (a relay per link)")  # fmt: skip
     up.add_argument("--link-delay", type=float, default=None, metavar="S",

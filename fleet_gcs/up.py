@@ -248,6 +248,7 @@ class FleetRun:
         link_fault: tuple[float, float] | None = None,
         zenoh_router: bool = False,
         state_exchange: str = "mesh",
+        hub_zenoh_config: str | None = None,
     ) -> None:
         self.scn = scn
         self.out = out_dir
@@ -261,6 +262,7 @@ class FleetRun:
         if state_exchange not in ("mesh", "hub"):
             raise ValueError(f"state exchange must be 'mesh' or 'hub', got {state_exchange!r}")
         self.state_exchange = state_exchange  # hub: a state hub process batches the swarm's states
+        self.hub_zenoh_config = hub_zenoh_config  # the hub's own Zenoh config (its login); default: zenoh_config
         self.wait_bound_s = wait_bound_s
         self.progress = progress
         self.viewer, self.viewer_url = viewer, viewer_url
@@ -343,7 +345,7 @@ class FleetRun:
         if self.state_exchange == "hub":
             # Before the agents: they wait for its liveliness token at their start barrier.
             self._spawn("hub", 0, [py, "-m", "vessel_agent.hub", str(self.scenario_file), "--fleet", self.fleet,
-                                   "--duration", dur, mode, *(["--zenoh-config", self.zenoh_config] if self.zenoh_config else []),
+                                   "--duration", dur, mode, *(["--zenoh-config", hub_conf] if (hub_conf := self.hub_zenoh_config or self.zenoh_config) else []),
                                    *zargs, *fkargs])  # fmt: skip
         agents = []
         for vid in self.scn.vessel_ids:

@@ -274,7 +274,7 @@ def test_shipped_configs_load_in_the_installed_zenoh_and_agree() -> None:
     assert json.loads(router.get_json("access_control/default_permission")) == "deny"
     dictionary = dict(line.split(":", 1) for line in (CONFIGS / "credentials.txt").read_text().split())
     acl_users = {u for s in json.loads(router.get_json("access_control/subjects")) for u in s["usernames"]}
-    clients = ["gcs.json5", *(f"vessel-{i}.json5" for i in VESSEL_IDS)]
+    clients = ["gcs.json5", "hub.json5", *(f"vessel-{i}.json5" for i in VESSEL_IDS)]
     assert sorted(p.name for p in CONFIGS.glob("*.json5") if p.name != "router.json5") == sorted(clients)
     for name in clients:
         conf = zenoh.Config.from_file(str(CONFIGS / name))
@@ -284,7 +284,7 @@ def test_shipped_configs_load_in_the_installed_zenoh_and_agree() -> None:
         assert user == name.removesuffix(".json5")
         assert dictionary[user] == json.loads(conf.get_json("transport/auth/usrpwd/password"))
         assert user in acl_users
-    assert set(dictionary) == acl_users == {"gcs", *(f"vessel-{i}" for i in VESSEL_IDS)}
+    assert set(dictionary) == acl_users == {"gcs", "hub", *(f"vessel-{i}" for i in VESSEL_IDS)}
     assert all("EXAMPLE" in pw for pw in dictionary.values())
 
 
@@ -532,7 +532,8 @@ def _kill_leftovers(out: Path) -> list[int]:
     return killed
 
 
-def test_a_whole_fleet_runs_through_the_authenticated_router(tmp_path: Path) -> None:
+@pytest.mark.parametrize("exchange", ["mesh", "hub"])
+def test_a_whole_fleet_runs_through_the_authenticated_router(tmp_path: Path, exchange: str) -> None:
     """`fleet-gcs up` of Simulation 1 (six vessels, lockstep, 6 s) through the shipped router
     config with authentication and the ACL on: the supervisor logs in as `gcs`
     (``--zenoh-config``), each agent as its own `vessel-<id>` (``--vessel-zenoh-config
@@ -544,16 +545,19 @@ def test_a_whole_fleet_runs_through_the_authenticated_router(tmp_path: Path) -> 
     the ground station while it runs; and the router's own ACL log shows that only the seven fleet
     users had sessions, that each vessel's 301 states and 301 telemetry samples were put by its
     own user on its own keys, and that the ACL dropped nothing of the fleet (control: it does log
-    the drop of a vessel user's forged orders put afterwards)."""
+    the drop of a vessel user's forged orders put afterwards). With ``--state-exchange hub`` the
+    state hub logs in as `hub` (``--hub-zenoh-config hub.json5``) and puts its 301 batches."""
     router = Router(tmp_path / "router")
     out = tmp_path / "run"
     gcs_file = router.client_file("gcs.json5", name="gcs.json5")
     for i in VESSEL_IDS:
         router.client_file(f"vessel-{i}.json5", name=f"vessel-{i}.json5")
     fleet_gcs = [sys.executable, "-m", "fleet_gcs.cli"]
+    hub_args = [] if exchange == "mesh" else [
+        "--state-exchange", "hub", "--hub-zenoh-config", str(router.client_file("hub.json5", name="hub.json5"))]
     up = subprocess.Popen(
         [*fleet_gcs, "up", str(ROOT / "scenarios" / "paper_sim1.toml"), "--lockstep", "--duration", "6", "--out", str(out),
-         "--quiet", "--zenoh-config", str(gcs_file), "--vessel-zenoh-config", str(router.folder / "vessel-{id}.json5")],
+         "--quiet", "--zenoh-config", str(gcs_file), "--vessel-zenoh-config", str(router.folder / "vessel-{id}.json5"), *hub_args],
         cwd=ROOT, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )  # fmt: skip
     ok = False
@@ -611,6 +615,7 @@ def test_a_whole_fleet_runs_through_the_authenticated_router(tmp_path: Path) -> 
         assert p["exit_code"] == 0 and c is not None, p
         assert c["ticks"] == 301 and c["zenoh_received"] > 0 and c["orders_applied"] >= 1, (p["vessel_id"], c)
         assert c["zenoh_malformed"] == 0 and c["orders_rejected"] == 0 and c["vessels_lost"] == 0, (p["vessel_id"], c)
+        assert c["hub_fallbacks"] == 0 and c["batches_received"] == (301 if exchange == "hub" else 0), (p["vessel_id"], c)
 
     # The status command during the run.
     assert status.returncode == 0, status.stderr[-2000:]
@@ -623,7 +628,11 @@ def test_a_whole_fleet_runs_through_the_authenticated_router(tmp_path: Path) -> 
     decisions = acl_decisions(fleet_log)
     drops = [d["line"] for d in decisions if d["verdict"] == "unauthorized"]
     assert drops == [], f"the ACL dropped messages of the fleet: {drops[:10]}"
-    assert {d["user"] for d in decisions} == {"gcs", *(f"vessel-{i}" for i in VESSEL_IDS)}
+    hub_user = {"hub"} if exchange == "hub" else set()
+    assert {d["user"] for d in decisions} == {"gcs", *hub_user, *(f"vessel-{i}" for i in VESSEL_IDS)}
+    if exchange == "hub":
+        hub_puts = collections.Counter(d["key"] for d in decisions if d["user"] == "hub" and d["message"] == "Put (ingress)")
+        assert hub_puts == {zenoh_keys.hub_states(FLEET): 301}, hub_puts
     for i in VESSEL_IDS:
         puts = collections.Counter(d["key"] for d in decisions if d["user"] == f"vessel-{i}" and d["message"] == "Put (ingress)")
         assert puts == {zenoh_keys.state(FLEET, i): 301, zenoh_keys.telemetry(FLEET, i): 301}, (i, puts)
