@@ -115,6 +115,21 @@ def decode_state(data: bytes) -> StateMsg:
     return StateMsg(vid, tick, t_us, state)
 
 
+def decode_sealed_state(key: bytes | None, key_expr: str, data: bytes) -> StateMsg:
+    """A STATE as it arrives on ``usv/<fleet>/vessel/<id>/state``: the fleet key's seal checked,
+    the payload decoded, and its vessel id the one in the key."""
+    from . import zenoh_keys
+
+    msg = decode_state(unseal(key, data))
+    try:
+        key_id = zenoh_keys.vessel_id_of(key_expr)
+    except zenoh_keys.KeyError_ as exc:
+        raise PayloadError(str(exc)) from None
+    if key_id != msg.vessel_id:
+        raise PayloadError("vessel id in payload does not match its key")
+    return msg
+
+
 def encode_state_batch(tick: int, msgs: list[StateMsg]) -> bytes:
     """STATES: the hub's batch for ``tick``, in vessel id order."""
     parts = [_BATCH_HEAD.pack(MAGIC, VERSION, b"B", tick, len(msgs))]

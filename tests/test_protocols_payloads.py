@@ -118,3 +118,15 @@ def test_orders_rejections(mutate, needle: str) -> None:
 def test_orders_garbage(data: bytes) -> None:
     with pytest.raises(P.PayloadError):
         P.decode_orders(data)
+
+
+def test_sealed_state_is_checked_against_its_key() -> None:
+    key = b"k" * 32
+    data = P.seal(key, P.encode_state(3, 10, 200_000, np.arange(6.0)))
+    assert P.decode_sealed_state(key, "usv/default/vessel/3/state", data).vessel_id == 3
+    with pytest.raises(P.PayloadError, match="does not match its key"):
+        P.decode_sealed_state(key, "usv/default/vessel/4/state", data)
+    with pytest.raises(P.PayloadError, match="not a vessel key"):
+        P.decode_sealed_state(key, "usv/default/orders", data)
+    with pytest.raises(P.PayloadError, match="fleet signature"):
+        P.decode_sealed_state(b"x" * 32, "usv/default/vessel/3/state", data)

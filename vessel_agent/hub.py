@@ -42,18 +42,16 @@ log = logging.getLogger("usv-hub")
 
 class Hub:
     def __init__(self, *, session: zenoh.Session, fleet: str, fleet_key: bytes | None, lockstep: bool,
-                 ticks_total: int | None, start_timeout_s: float) -> None:  # fmt: skip
+                 ticks_total: int | None) -> None:  # fmt: skip
         self.session = session
         self.fleet = fleet
         self.fleet_key = fleet_key
         self.lockstep = lockstep
         self.ticks_total = ticks_total  # None: no fixed end
-        self.start_timeout_s = start_timeout_s
         self.lock = threading.Lock()
         self.pending: dict[int, dict[int, payloads.StateMsg]] = {}
         self.live: set[int] = set()
         self.awaited: set[int] = set()  # the expected roster not yet seen live (start)
-        self.seen: set[int] = set()
         self.next_tick = 0  # lowest tick whose batch is not out yet
         self.done = threading.Event()
         self.counters = {"states_received": 0, "states_malformed": 0, "states_late": 0, "batches": 0,
@@ -101,10 +99,8 @@ class Hub:
 
     def _on_state(self, sample: zenoh.Sample) -> None:
         try:
-            msg = payloads.decode_state(payloads.unseal(self.fleet_key, sample.payload.to_bytes()))
-            if zenoh_keys.vessel_id_of(str(sample.key_expr)) != msg.vessel_id:
-                raise payloads.PayloadError("vessel id in payload does not match its key")
-        except (payloads.PayloadError, zenoh_keys.KeyError_) as exc:
+            msg = payloads.decode_sealed_state(self.fleet_key, str(sample.key_expr), sample.payload.to_bytes())
+        except payloads.PayloadError as exc:
             with self.lock:
                 self.counters["states_malformed"] += 1
             log.warning("dropped a malformed state on %s: %s", sample.key_expr, exc)
@@ -124,7 +120,6 @@ class Hub:
         with self.lock:
             if sample.kind == zenoh.SampleKind.PUT:
                 self.live.add(vid)
-                self.seen.add(vid)
                 self.awaited.discard(vid)
             elif vid in self.live:
                 self.live.discard(vid)
@@ -222,7 +217,7 @@ def main(argv: list[str] | None = None) -> int:
     conf = session_config(connect=args.connect, config_file=args.zenoh_config, mode=args.zenoh_mode)
     with zenoh.open(conf) as session:
         hub = Hub(session=session, fleet=args.fleet, fleet_key=fleet_key, lockstep=args.lockstep,
-                  ticks_total=ticks_total, start_timeout_s=args.start_timeout)  # fmt: skip
+                  ticks_total=ticks_total)  # fmt: skip
         deadline = time.monotonic() + args.start_timeout
         try:
             expected = fetch_expected(session, args.fleet, fleet_key, deadline, stop)

@@ -99,7 +99,6 @@ class SwarmView:
     live: set[int] = field(default_factory=set)
     lost: list[int] = field(default_factory=list)
     orders: payloads.OrdersMsg | None = None
-    waiting_tick: int = -1  # the tick the control loop is waiting for
     hub_live: bool = False  # the state hub's liveliness token is there
     hub_lost: bool = False  # ... and has gone since
 
@@ -166,10 +165,8 @@ class Agent:
 
     def _on_state(self, sample: zenoh.Sample) -> None:
         try:
-            msg = payloads.decode_state(payloads.unseal(self.fleet_key, sample.payload.to_bytes()))
-            if zenoh_keys.vessel_id_of(str(sample.key_expr)) != msg.vessel_id:
-                raise payloads.PayloadError("vessel id in payload does not match its key")
-        except (payloads.PayloadError, zenoh_keys.KeyError_) as exc:
+            msg = payloads.decode_sealed_state(self.fleet_key, str(sample.key_expr), sample.payload.to_bytes())
+        except payloads.PayloadError as exc:
             self.counters.zenoh_malformed += 1
             log.warning("dropped a malformed state on %s: %s", sample.key_expr, exc)
             return
@@ -238,10 +235,6 @@ class Agent:
                 view.by_tick.setdefault(msg.tick, {})[msg.vessel_id] = msg.state
                 if msg.tick >= view.latest.get(msg.vessel_id, (-1, 0.0, None))[0]:
                     view.latest[msg.vessel_id] = (msg.tick, now, msg.state)
-            # Wake the control loop only when the tick it waits for is complete (one wake-up per tick).
-            have = view.by_tick.get(view.waiting_tick, {})
-            if any(m.tick == view.waiting_tick for m in msgs) and all(v in have for v in view.live if v != self.vessel_id):
-                view.cond.notify_all()
 
     def _on_hub_liveliness(self, sample: zenoh.Sample) -> None:
         with self.view.cond:
@@ -458,7 +451,6 @@ class Agent:
         self._drain(block=False)
         while True:
             with view.cond:
-                view.waiting_tick = tick
                 have = view.by_tick.get(tick, {})
                 missing = [v for v in view.live if v != self.vessel_id and v not in have]
                 if not missing or self.stop_flag.is_set():
