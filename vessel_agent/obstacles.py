@@ -168,7 +168,8 @@ class Polygon:
         _finite_positive("spacing_m", self.spacing_m)
         nxt = np.roll(verts, -1, axis=0)
         lengths = np.hypot(*(nxt - verts).T)
-        count = float(np.sum(np.maximum(1.0, np.ceil(lengths / self.spacing_m))))
+        with np.errstate(over="ignore"):  # a tiny spacing overflows to inf: rejected just below
+            count = float(np.sum(np.maximum(1.0, np.ceil(lengths / self.spacing_m))))
         if not count <= MAX_OUTLINE_POINTS:
             raise ObstacleError(f"spacing_m = {self.spacing_m:g} m gives {count:.3g} outline points on a "
                                 f"{float(lengths.sum()):.6g} m outline (at most {MAX_OUTLINE_POINTS})")  # fmt: skip
