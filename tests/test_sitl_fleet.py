@@ -207,7 +207,8 @@ def test_realtime_sim2_is_safe_and_reports_jitter(tmp_path: Path) -> None:
     assert 0.0 <= jitter["p50"] <= jitter["p99"] <= jitter["max"]
     assert isinstance(summary["stale_states_used"], int)
     procs = {(p["role"], p["vessel_id"]): p for p in summary["processes"]}
-    assert procs[("hub", 0)]["exit_code"] == 0 and procs[("hub", 0)]["report"]["counters"]["batches"] >= 2990
+    hub = procs[("hub", 0)]["report"]["counters"]
+    assert procs[("hub", 0)]["exit_code"] == 0 and hub["batches"] >= 2990 and hub["vessels_left"] == 6, hub  # it left last
     for vid in range(1, 7):
         c = procs[("agent", vid)]["counters"]
         assert c["batches_received"] >= 2990 and c["hub_fallbacks"] == 0, c

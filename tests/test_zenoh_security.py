@@ -616,6 +616,11 @@ def test_a_whole_fleet_runs_through_the_authenticated_router(tmp_path: Path, exc
         assert c["ticks"] == 301 and c["zenoh_received"] > 0 and c["orders_applied"] >= 1, (p["vessel_id"], c)
         assert c["zenoh_malformed"] == 0 and c["orders_rejected"] == 0 and c["vessels_lost"] == 0, (p["vessel_id"], c)
         assert c["hub_fallbacks"] == 0 and c["batches_received"] == (301 if exchange == "hub" else 0), (p["vessel_id"], c)
+    if exchange == "hub":
+        # The hub left after every vessel (its token going could overtake its last batch, and an
+        # agent would fall back to the mesh at the last tick: seen once in CI before the hub lingered).
+        hub = next(p for p in summary["processes"] if p["role"] == "hub")
+        assert hub["exit_code"] == 0 and hub["report"]["counters"]["vessels_left"] == len(VESSEL_IDS), hub
 
     # The status command during the run.
     assert status.returncode == 0, status.stderr[-2000:]

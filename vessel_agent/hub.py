@@ -17,8 +17,11 @@ A single point of failure, by design removable: its liveliness token ``usv/<flee
 tells the agents it is there, and when it goes they fall back to the peer mesh by themselves
 (vessel_agent/process.py) and the run goes on. Every payload is sealed with the fleet key.
 
-It exits when the run's last tick is out, when every vessel has left, or on SIGTERM/SIGINT, and
-prints one ``REPORT`` JSON line. Exit codes: 0 done, 2 bad arguments, 3 no orders or no peer.
+It exits once every vessel has left (after the run's last batch, or earlier), at most
+``LINGER_S`` after the last batch is out, or on SIGTERM/SIGINT, and prints one ``REPORT`` JSON
+line. It does not leave with its last batch: its liveliness token's going can overtake that batch
+on the way (declarations and data travel apart, and through a router they can reorder), and an
+agent that saw the hub go before its last batch would fall back to the mesh for nothing. Exit codes: 0 done, 2 bad arguments, 3 no orders or no peer.
 """
 
 from __future__ import annotations
@@ -39,6 +42,8 @@ from sitl_plant.procinfo import cpu_seconds, peak_rss_kib
 
 log = logging.getLogger("usv-hub")
 
+LINGER_S = 5.0  # after the last batch, the longest wait for the vessels to leave first
+
 
 class Hub:
     def __init__(self, *, session: zenoh.Session, fleet: str, fleet_key: bytes | None, lockstep: bool,
@@ -54,6 +59,7 @@ class Hub:
         self.awaited: set[int] = set()  # the expected roster not yet seen live (start)
         self.next_tick = 0  # lowest tick whose batch is not out yet
         self.done = threading.Event()
+        self.last_out_at: float | None = None  # monotonic time the run's last batch went out
         self.counters = {"states_received": 0, "states_malformed": 0, "states_late": 0, "batches": 0,
                          "partial_batches": 0, "vessels_left": 0}  # fmt: skip
         self._decl: list[Any] = []
@@ -96,6 +102,10 @@ class Hub:
             if barrier and time.monotonic() > deadline:
                 barrier = False
                 self.give_up_awaited()
+            if self.last_out_at is not None and time.monotonic() - self.last_out_at > LINGER_S:
+                with self.lock:
+                    log.warning("vessels %s still live %g s after the last batch; leaving", sorted(self.live), LINGER_S)
+                self.done.set()
 
     def _on_state(self, sample: zenoh.Sample) -> None:
         try:
@@ -150,8 +160,11 @@ class Hub:
             self.pub.put(payloads.seal(self.fleet_key, payloads.encode_state_batch(k, list(have.values()))))
             self.counters["batches"] += 1
             self.counters["partial_batches"] += int(not complete)
-            if self.ticks_total is not None and k >= self.ticks_total:
-                self.done.set()
+            if self.ticks_total is not None and k >= self.ticks_total and self.last_out_at is None:
+                # The last batch: stay until the vessels have left (or LINGER_S), see the docstring.
+                self.last_out_at = time.monotonic()
+                if not self.live:
+                    self.done.set()
 
     def close(self) -> None:
         with self._wake_lock:

@@ -242,7 +242,10 @@ class Agent:
                 self.view.hub_live = True
             elif self.view.hub_live:
                 self.view.hub_lost = True
-                log.warning("the state hub left")
+                if self.mode == "finished":  # it leaves after the vessels: expected
+                    log.info("the state hub left after the run")
+                else:
+                    log.warning("the state hub left")
             self.view.cond.notify_all()
         self._wake()
 
