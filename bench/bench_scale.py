@@ -65,6 +65,7 @@ ROUTER_SIZES = (24, 50)  # 50: only if the budget allows
 SIM_DURATION_S = {6: 10.0, 12: 10.0, 24: 10.0, 50: 5.0}
 REALTIME_SIZES = (6, 24)
 REALTIME_DURATION_S = 10.0
+RT_PRIORITY = 10  # real time with SCHED_FIFO children: up --rt-priority 10
 FANOUT_SIZES = (6, 24)  # 24: only if the budget allows
 FANOUT_COMMANDS = 40
 FANOUT_WARMUP = 2
@@ -359,8 +360,9 @@ def _stats_kib(vals: list[int]) -> dict[str, float] | None:
 
 
 def run_up(scenario: Path, n: int, *, realtime: bool, duration_s: float, router: bool, imports: dict[str, float],
-           tmp: Path, label: str, hub: bool = False) -> dict[str, Any]:  # fmt: skip
-    """One `fleet-gcs up` run to its end (``hub``: ``--state-exchange hub``); what it measured."""
+           tmp: Path, label: str, hub: bool = False, rt_priority: int | None = None) -> dict[str, Any]:  # fmt: skip
+    """One `fleet-gcs up` run to its end (``hub``: ``--state-exchange hub``; ``rt_priority``:
+    ``--rt-priority``, SCHED_FIFO children); what it measured."""
     from fleet_gcs.engine import with_overrides
     from fleet_gcs.scenario import load_scenario
 
@@ -370,6 +372,8 @@ def run_up(scenario: Path, n: int, *, realtime: bool, duration_s: float, router:
         args.append("--zenoh-router")
     if hub:
         args += ["--state-exchange", "hub"]
+    if rt_priority is not None:
+        args += ["--rt-priority", str(rt_priority)]
     t0 = time.perf_counter()
     proc, rus = _popen_up(scenario, out, args)
     sampler = RunSampler(out, proc.pid)
@@ -436,6 +440,7 @@ def run_up(scenario: Path, n: int, *, realtime: bool, duration_s: float, router:
         "vessels": n,
         "mode": "realtime" if realtime else "lockstep",
         "zenoh": "router" if router else "hub" if hub else "peer mesh",
+        "sched": f"fifo:{rt_priority}" if rt_priority is not None else "normal",
         "processes": len(s["processes"]) + 1,
         "sim_time_s": sim_time,
         "control_ticks": ticks,
@@ -686,13 +691,25 @@ def run(budget_s: float = BUDGET_S, *, quick: bool = False) -> dict[str, Any]:
 
         rt_sizes = (6,) if quick else REALTIME_SIZES
         realtime = []
+        # The third variant: the state hub with every child SCHED_FIFO (up --rt-priority), where
+        # this user may use SCHED_FIFO; else skipped, with the reason.
+        from sitl_plant.procinfo import RtPriorityError, check_rt_priority
+
+        try:
+            check_rt_priority(RT_PRIORITY)
+            variants = [(False, None), (True, None), (True, RT_PRIORITY)]
+        except RtPriorityError as exc:
+            variants = [(False, None), (True, None)]
+            skipped.append(f"real time with --rt-priority {RT_PRIORITY}: {exc}")
         for n in rt_sizes:
-            for hub in (False, True):
+            for hub, prio in variants:
                 f = files.get(n) or scenario_for(n, REALTIME_DURATION_S, tmp)
                 d = 2.0 if quick else REALTIME_DURATION_S
-                label = f"realtime-{n}" + ("-hub" if hub else "")
-                _log(f"{label}: fleet-gcs up --realtime --duration {d:g}{' --state-exchange hub' if hub else ''} ...")
-                r = run_up(f, n, realtime=True, duration_s=d, router=False, hub=hub, imports=imports, tmp=tmp, label=label)
+                label = f"realtime-{n}" + ("-hub" if hub else "") + (f"-fifo{prio}" if prio is not None else "")
+                flags = (" --state-exchange hub" if hub else "") + (f" --rt-priority {prio}" if prio is not None else "")
+                _log(f"{label}: fleet-gcs up --realtime --duration {d:g}{flags} ...")
+                r = run_up(f, n, realtime=True, duration_s=d, router=False, hub=hub, imports=imports, tmp=tmp, label=label,
+                           rt_priority=prio)  # fmt: skip
                 realtime.append(r)
                 _log(f"{label}: jitter {r['period_jitter_ms']}")
 

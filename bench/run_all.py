@@ -408,8 +408,15 @@ def _mib(kib: float | None) -> str:
     return "–" if kib is None else _f(kib / 1024)
 
 
-def _pick(rows: list[dict[str, Any]], n: int, zenoh: str = "peer mesh") -> dict[str, Any] | None:
-    return next((r for r in rows if r["vessels"] == n and r.get("zenoh", "peer mesh") == zenoh), None)
+def _pick(rows: list[dict[str, Any]], n: int, zenoh: str = "peer mesh", sched: str = "normal") -> dict[str, Any] | None:
+    return next((r for r in rows if r["vessels"] == n and r.get("zenoh", "peer mesh") == zenoh and r.get("sched", "normal") == sched), None)
+
+
+def _exchange(r: dict[str, Any]) -> str:
+    """A run's state exchange and scheduling, for a table cell."""
+    name = {"hub": "state hub", "router": "router"}.get(r.get("zenoh", "peer mesh"), "peer mesh")
+    sched = r.get("sched", "normal")
+    return name + (f", SCHED_FIFO {sched.split(':', 1)[1]}" if sched.startswith("fifo") else "")
 
 
 def _verdict(ok: bool) -> str:
@@ -575,13 +582,12 @@ def render_scale(sc: dict[str, Any], ls: dict[str, Any] | None, cores: int) -> l
                       f"peer mesh {_f(r['rtf_stepping'])}× ({_f(r['sim_time_s'])} s sim{extra})", _verdict(best >= target)])  # fmt: skip
     for n, p99, nomiss in TARGET_REALTIME:
         got, ok = [], False
-        for kind in ("peer mesh", "hub"):
-            r = _pick(rt, n, kind)
-            if r is None or not r.get("period_jitter_ms"):
+        for r in rt:
+            if r["vessels"] != n or not r.get("period_jitter_ms"):
                 continue
             j = r["period_jitter_ms"]
             ok = ok or (j["p99"] <= p99 and (not nomiss or j["missed_deadlines"] == 0) and not r["lost_vessels"])
-            got.append(f"{'state hub' if kind == 'hub' else 'peer mesh'}: p99 {_f(j['p99'])} ms, {j['missed_deadlines']} missed"
+            got.append(f"{_exchange(r)}: p99 {_f(j['p99'])} ms, {j['missed_deadlines']} missed"
                        + (f", {r['lost_vessels']} lost" if r["lost_vessels"] else ""))  # fmt: skip
         if not got:
             trows.append([f"real time, {n} vessels: p99 jitter ≤ {p99:g} ms", "not run", "–"])
@@ -714,16 +720,17 @@ def render_scale(sc: dict[str, Any], ls: dict[str, Any] | None, cores: int) -> l
         "successive commands − the control period|; p50 is the median of the agents' p50, p99 and max the worst agent's, "
         "missed deadlines (a gap of ≥ 1.5 periods) summed over agents (summary.json `period_jitter_ms`). CPU per control "
         "period and cores busy sampled from /proc over the stepping as above. Lost: vessels whose agent did not reach the "
-        "last tick (summary.json `lost_vessels`; `up` then exits 3).",
+        "last tick (summary.json `lost_vessels`; `up` then exits 3). SCHED_FIFO: `up --rt-priority 10`, every plant at "
+        "priority 11, every agent and the hub at 10, the supervisor normal.",
         "",
     ]
     lines += _table(
-        ["n", "state exchange", "processes", "p50 ms", "p99 ms", "max ms", "missed deadlines", "stale states used", "agent µs / tick",
-         "plant µs / tick", "cores busy", "lost", "outcome"],
-        [[str(r["vessels"]), "state hub" if r["zenoh"] == "hub" else "peer mesh", str(r["processes"]), _f((r["period_jitter_ms"] or {}).get("p50")), _f((r["period_jitter_ms"] or {}).get("p99")),
+        ["n", "state exchange, scheduling", "processes", "p50 ms", "p99 ms", "max ms", "missed deadlines", "stale states used", "agent µs / tick",
+         "plant µs / tick", "cores busy", "lost", "pair violations", "outcome"],
+        [[str(r["vessels"]), _exchange(r), str(r["processes"]), _f((r["period_jitter_ms"] or {}).get("p50")), _f((r["period_jitter_ms"] or {}).get("p99")),
           _f((r["period_jitter_ms"] or {}).get("max")), str((r["period_jitter_ms"] or {}).get("missed_deadlines")),
           str(r["stale_states_used"]), _f(_role(r, "agent")), _f(_role(r, "plant")),
-          _f(r["cores_busy"]), str(r["lost_vessels"]), f"{r['outcome']} ({r['exit_code']})"] for r in rt],
+          _f(r["cores_busy"]), str(r["lost_vessels"]), str(r.get("pair_violations", "–")), f"{r['outcome']} ({r['exit_code']})"] for r in rt],
     )  # fmt: skip
     lines += [""]
     for r in rt:

@@ -146,7 +146,7 @@ def attach(out_dir: Path, *, progress: bool, viewer: str = "none", viewer_url: s
     run = FleetRun(
         scn, out_dir, lockstep=mode == "lockstep", fleet=fleet, connect=None, zenoh_config=zen.get("config_file"),
         wait_bound_s=0.0, progress=progress, viewer=viewer, viewer_url=viewer_url, endless=bool(doc.get("endless")),
-        restart_plants=int(doc.get("restart_plants", 0)),
+        restart_plants=int(doc.get("restart_plants", 0)), rt_priority=doc.get("rt_priority"),
     )  # fmt: skip
     run.attached = doc
     run.recording_id = doc.get("recording_id") or run.recording_id

@@ -143,6 +143,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 
 def _cmd_up(args: argparse.Namespace) -> int:
     from protocols.zenoh_keys import KeyError_, check_fleet
+    from sitl_plant.procinfo import RtPriorityError, check_rt_priority
 
     from .up import FleetRun, run_fleet
 
@@ -178,10 +179,14 @@ def _cmd_up(args: argparse.Namespace) -> int:
                 raise ValueError("--hub-zenoh-config needs --state-exchange hub")
             if not Path(args.hub_zenoh_config).is_file():
                 raise ValueError(f"--hub-zenoh-config {args.hub_zenoh_config}: no such file")
+        if args.rt_priority is not None:
+            if not args.realtime:
+                raise ValueError("--rt-priority needs --realtime (lockstep has no deadline to keep)")
+            check_rt_priority(args.rt_priority)
         if not (args.wait_bound >= 0 and math.isfinite(args.wait_bound)):
             raise ValueError(f"--wait-bound must be >= 0 (0: no bound), got {args.wait_bound}")
         viewer, url = parse_viewer(args.viewer)
-    except (ScenarioError, ValueError, KeyError_) as exc:
+    except (ScenarioError, ValueError, KeyError_, RtPriorityError) as exc:
         print(f"fleet-gcs: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
     run = FleetRun(
@@ -202,6 +207,7 @@ def _cmd_up(args: argparse.Namespace) -> int:
         zenoh_router=args.zenoh_router,
         state_exchange=args.state_exchange,
         hub_zenoh_config=args.hub_zenoh_config,
+        rt_priority=args.rt_priority,
     )
     summary, code = run_fleet(run)
     if args.json:
@@ -352,6 +358,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help="... and delay each one uniformly in [0, S] seconds (may reorder)")  # fmt: skip
     up.add_argument("--restart-plants", type=int, default=0, metavar="N",
                     help="real time: restart a plant that dies mid-run, from its tlog, up to N times each (default 0)")  # fmt: skip
+    up.add_argument("--rt-priority", type=int, default=None, metavar="P",
+                    help="real time: run every plant, relay (P + 1), agent and the hub (P) SCHED_FIFO at this "
+                         "priority, 1..98; needs root, CAP_SYS_NICE or an rtprio limit (default: normal scheduling)")  # fmt: skip
     up.add_argument("--viewer", nargs="+", metavar="MODE", default=None,
                     help="live Rerun viewing besides DIR/telemetry.rrd: none (default), spawn, serve, connect URL")  # fmt: skip
     up.add_argument("--json", action="store_true", help="print the summary as JSON instead of a table")

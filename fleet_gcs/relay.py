@@ -58,7 +58,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from sitl_plant.procinfo import cpu_seconds, peak_rss_kib
+from sitl_plant.procinfo import RtPriorityError, apply_rt_priority, cpu_seconds, end_rt_priority, peak_rss_kib, sched_policy
 from sitl_plant.server import parse_endpoint, report
 
 PROG = "usv-relay"
@@ -378,6 +378,11 @@ def main(argv: list[str] | None = None) -> int:
     if la == lp and la[1] != 0:
         ap.error(f"--listen-agent and --listen-plant must differ, both are {la[0]}:{la[1]}")
     seed = args.seed if args.seed is not None else int.from_bytes(os.urandom(4), "big")
+    try:
+        apply_rt_priority(boost=1)  # the radio's timing, as the plants' (up --rt-priority)
+    except RtPriorityError as exc:
+        print(f"{PROG}: error: {exc}", file=sys.stderr)
+        return 2
 
     socks: list[socket.socket] = []
     wake_r, wake_w = socket.socketpair()
@@ -412,7 +417,8 @@ def main(argv: list[str] | None = None) -> int:
             flush=True,
         )
         relay.run(wakeup=wake_r)
-        print(report(relay.result()), flush=True)
+        end_rt_priority()
+        print(report({**relay.result(), "sched": sched_policy()}), flush=True)
         return 0
     finally:
         signal.set_wakeup_fd(-1)

@@ -26,7 +26,13 @@ def main(argv: list[str] | None = None) -> int:
     import zenoh
 
     from protocols.zenoh_config import free_tcp_port, session_config
-    from sitl_plant.procinfo import cpu_seconds, peak_rss_kib
+    from sitl_plant.procinfo import RtPriorityError, apply_rt_priority, cpu_seconds, end_rt_priority, peak_rss_kib, sched_policy
+
+    try:
+        apply_rt_priority()  # on the fleet's data path, as the hub (up --rt-priority)
+    except RtPriorityError as exc:
+        print(f"usv-router: error: {exc}", file=sys.stderr)
+        return 2
 
     listen = args.listen
     if listen.endswith(":0"):
@@ -48,9 +54,10 @@ def main(argv: list[str] | None = None) -> int:
         while not stop.wait(0.5):
             pass
     finally:
+        end_rt_priority()
         session.close()
     print("REPORT " + json.dumps({"role": "usv-router", "listen": listen, "wall_s": time.time() - t0,
-                                  "cpu_s": cpu_seconds(), "max_rss_kib": peak_rss_kib()}), flush=True)  # fmt: skip
+                                  "cpu_s": cpu_seconds(), "max_rss_kib": peak_rss_kib(), "sched": sched_policy()}), flush=True)  # fmt: skip
     return 0
 
 

@@ -38,6 +38,7 @@ import zenoh
 from protocols import mavlink as pm
 from protocols import payloads, zenoh_keys
 from protocols.zenoh_config import free_tcp_port, session_config
+from sitl_plant import procinfo
 
 from vessel_agent.orders import Orders
 
@@ -249,6 +250,7 @@ class FleetRun:
         zenoh_router: bool = False,
         state_exchange: str = "mesh",
         hub_zenoh_config: str | None = None,
+        rt_priority: int | None = None,
     ) -> None:
         self.scn = scn
         self.out = out_dir
@@ -268,6 +270,10 @@ class FleetRun:
         self.viewer, self.viewer_url = viewer, viewer_url
         self.endless = endless  # real time with no fixed end: runs until `fleet-gcs down`
         self.restart_plants = restart_plants  # real time: a plant that dies is restarted this many times
+        # Real time: every child runs SCHED_FIFO (plants and relays at rt_priority + 1, agents, the
+        # hub and the router at rt_priority); the supervisor itself stays SCHED_OTHER (nothing of it
+        # is on a deadline, and Rerun's encoding threads must not preempt a control loop).
+        self.rt_priority = rt_priority
         self.plant_restarts: list[dict[str, Any]] = []
         self.telemetry: Any = None
         self.telemetry_sub: Any = None
@@ -299,6 +305,9 @@ class FleetRun:
         log_path = self.out / "logs" / f"{role}-{vid}{suffix}.log"
         fh = open(log_path, "wb")
         env = dict(os.environ, PYTHONUNBUFFERED="1")
+        env.pop(procinfo.RT_PRIORITY_ENV, None)
+        if self.rt_priority is not None:
+            env[procinfo.RT_PRIORITY_ENV] = str(self.rt_priority)
         proc = subprocess.Popen(args, stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=env)
         fh.close()
         child = Child(role, vid, proc, log_path, args=args, restarts=restarts)
@@ -448,6 +457,7 @@ class FleetRun:
             "duration_s": self.scn.duration_s,
             "endless": self.endless,
             "restart_plants": self.restart_plants,
+            "rt_priority": self.rt_priority,
             "link_fault": None if self.link_fault is None else {"drop": self.link_fault[0], "delay_max_s": self.link_fault[1]},
             "recording_id": self.recording_id,
             "zenoh": {"endpoints": endpoints, "listen": self.listen, "config_file": self.zenoh_config, "router": self.zenoh_router,

@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import sys
 
+from .procinfo import RtPriorityError, apply_rt_priority, sched_policy
 from .server import report, serve
 
 
@@ -48,6 +49,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"sitl-plant: error: --{name} must be > 0, got {getattr(args, name)}", file=sys.stderr)
             return 2
     try:
+        apply_rt_priority(boost=1)  # the fleet's clock: above the agents (up --rt-priority)
         result = serve(
             scenario_path=args.scenario,
             vessel_id=args.id,
@@ -64,10 +66,10 @@ def main(argv: list[str] | None = None) -> int:
             key_file=args.key_file,
             resume=args.resume,
         )
-    except (ScenarioError, ValueError, OSError) as exc:
+    except (ScenarioError, ValueError, OSError, RtPriorityError) as exc:
         print(f"sitl-plant: error: {exc}", file=sys.stderr)
         return 2
-    print(report(result), flush=True)
+    print(report({**result, "sched": sched_policy()}), flush=True)
     return 0
 
 

@@ -42,7 +42,7 @@ import numpy as np
 from protocols import mavlink as pm
 
 from .plant import Plant
-from .procinfo import cpu_seconds, peak_rss_kib
+from .procinfo import cpu_seconds, end_rt_priority, peak_rss_kib
 
 HEARTBEAT_PERIOD_S = 1.0
 FINAL_RESENDS = 3  # after the last tick, the final state is sent this many times (a lost one must not strand the agent)
@@ -383,6 +383,7 @@ def serve(
             signal.signal(signal.SIGTERM, server.stop)
             signal.signal(signal.SIGINT, server.stop)
             result = server.run()
+            end_rt_priority()
             result["final_state"] = [float(c) for c in plant.state[0]]
             return result
         finally:

@@ -195,6 +195,46 @@ def test_tlog_is_readable_by_pymavlink(lockstep_sim2) -> None:
     assert kinds["ODOMETRY"] >= 3001 and kinds["HIL_ACTUATOR_CONTROLS"] >= 3000
 
 
+def test_rt_priority_is_refused_before_anything_starts(tmp_path: Path) -> None:
+    """Bad ``--rt-priority``: exit 2 with a message saying what is wrong, and no run folder."""
+    cases = [
+        (["--rt-priority", "10"], "needs --realtime"),
+        (["--realtime", "--rt-priority", "0"], "in [1, 98], got 0"),
+        (["--realtime", "--rt-priority", "99"], "in [1, 98], got 99"),
+        (["--realtime", "--rt-priority", "high"], "invalid int value"),
+    ]
+    for i, (args, message) in enumerate(cases):
+        out = tmp_path / f"bad{i}"
+        run = subprocess.run([*FLEET_GCS, "up", str(SIM2), "--out", str(out), "--quiet", *args], timeout=60,
+                             capture_output=True, text=True)  # fmt: skip
+        assert run.returncode == 2 and message in run.stderr, (args, run.returncode, run.stderr[-500:])
+        assert not out.exists(), args
+
+
+def test_a_realtime_fleet_under_sched_fifo(tmp_path: Path) -> None:
+    """``--rt-priority 10``: every plant runs SCHED_FIFO at 11, every agent and the hub at 10 (each
+    says so in its REPORT line, read from the kernel), and the run is the same safe run. Where this user may not use SCHED_FIFO, ``up`` must refuse with the reason."""
+    from sitl_plant.procinfo import RtPriorityError, check_rt_priority
+
+    out = tmp_path / "fifo"
+    try:
+        check_rt_priority(10)
+    except RtPriorityError as exc:
+        run = subprocess.run([*FLEET_GCS, "up", str(SIM2), "--out", str(out), "--quiet", "--realtime", "--rt-priority", "10"],
+                             timeout=60, capture_output=True, text=True)  # fmt: skip
+        assert run.returncode == 2 and str(exc) in run.stderr and not out.exists(), run.stderr[-500:]
+        return
+    rc, summary = _up(out, SIM2, "--realtime", "--duration", "10", "--state-exchange", "hub", "--rt-priority", "10")
+    assert rc == 0 and summary["outcome"] == "complete" and summary["pair_violations"] == 0, summary.get("outcome")
+    assert json.loads((out / "run.json").read_text())["rt_priority"] == 10
+    sched = {(p["role"], p["vessel_id"]): (p["report"] or {}).get("sched") for p in summary["processes"]}
+    assert sched == {("hub", 0): "fifo:10", **{("plant", v): "fifo:11" for v in range(1, 7)},
+                     **{("agent", v): "fifo:10" for v in range(1, 7)}}, sched  # fmt: skip
+    for p in summary["processes"]:
+        if p["role"] == "agent":
+            assert p["report"]["period_jitter"]["missed_deadlines"] == 0, p["report"]["period_jitter"]
+
+
 def test_realtime_sim2_is_safe_and_reports_jitter(tmp_path: Path) -> None:
     # Through the state hub (the peer mesh runs in real time in the fault and lossy-link tests).
     rc, summary = _up(tmp_path / "rt", SIM2, "--realtime", "--state-exchange", "hub")

@@ -57,9 +57,10 @@ def main(argv: list[str] | None = None) -> int:
     if not (args.wait_bound >= 0 and math.isfinite(args.wait_bound)):
         print(f"vessel-agent: error: --wait-bound must be >= 0 (0: no bound), got {args.wait_bound}", file=sys.stderr)
         return 2
-    from sitl_plant.procinfo import profiled
+    from sitl_plant.procinfo import RtPriorityError, apply_rt_priority, profiled, sched_policy
 
     try:
+        apply_rt_priority()  # before Zenoh starts its threads: they inherit it (up --rt-priority)
         with profiled(f"agent-{args.id}"):
             result = serve(
                 scenario_path=args.scenario, vessel_id=args.id, fleet=args.fleet, bind=args.bind, connect=args.connect,
@@ -68,13 +69,13 @@ def main(argv: list[str] | None = None) -> int:
                 key_file=args.key_file, fleet_key_file=args.fleet_key_file, zenoh_mode=args.zenoh_mode,
                 state_exchange=args.state_exchange,
             )  # fmt: skip
-    except (ScenarioError, KeyError_, ValueError, DuplicateVessel) as exc:
+    except (ScenarioError, KeyError_, ValueError, DuplicateVessel, RtPriorityError) as exc:
         print(f"vessel-agent: error: {exc}", file=sys.stderr)
         return 2
     except StartupError as exc:
         print(f"vessel-agent: error: {exc}", file=sys.stderr)
         return 3
-    print("REPORT " + json.dumps(result), flush=True)
+    print("REPORT " + json.dumps({**result, "sched": sched_policy()}), flush=True)
     return 0
 
 

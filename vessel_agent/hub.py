@@ -38,7 +38,7 @@ from typing import Any
 import zenoh
 
 from protocols import payloads, zenoh_keys
-from sitl_plant.procinfo import cpu_seconds, peak_rss_kib
+from sitl_plant.procinfo import RtPriorityError, apply_rt_priority, cpu_seconds, end_rt_priority, peak_rss_kib, sched_policy
 
 log = logging.getLogger("usv-hub")
 
@@ -219,7 +219,8 @@ def main(argv: list[str] | None = None) -> int:
         if not (duration >= 0 and args.start_timeout > 0):
             raise ValueError(f"--duration must be >= 0 and --start-timeout > 0, got {duration}, {args.start_timeout}")
         fleet_key = pm.read_key_file(args.fleet_key_file) if args.fleet_key_file else None
-    except (ScenarioError, zenoh_keys.KeyError_, ValueError, OSError) as exc:
+        apply_rt_priority()  # before Zenoh starts its threads (up --rt-priority)
+    except (ScenarioError, zenoh_keys.KeyError_, ValueError, OSError, RtPriorityError) as exc:
         print(f"usv-hub: error: {exc}", file=sys.stderr)
         return 2
     ticks_total = round(duration / scn.timing.control_period_s) if duration > 0 else None
@@ -248,11 +249,13 @@ def main(argv: list[str] | None = None) -> int:
 
         threading.Thread(target=heartbeat, name="hub-heartbeat", daemon=True).start()
         hub.serve(stop, deadline)
+        end_rt_priority()  # closing is no deadline work
         hub.close()
     with hub.lock:
         counters = dict(hub.counters)
     print("REPORT " + json.dumps({"role": "usv-hub", "fleet": args.fleet, "next_tick": hub.next_tick, "wall_s": time.time() - t0,
-                                  "counters": counters, "cpu_s": cpu_seconds(), "max_rss_kib": peak_rss_kib()}), flush=True)  # fmt: skip
+                                  "counters": counters, "cpu_s": cpu_seconds(), "max_rss_kib": peak_rss_kib(),
+                                  "sched": sched_policy()}), flush=True)  # fmt: skip
     return 0
 
 

@@ -57,7 +57,7 @@ import zenoh
 
 from protocols import mavlink as pm
 from protocols import payloads, zenoh_keys
-from sitl_plant.procinfo import cpu_seconds, peak_rss_kib
+from sitl_plant.procinfo import cpu_seconds, end_rt_priority, peak_rss_kib
 from sitl_plant.server import parse_endpoint
 
 from .law import FilterState, LawConfig, control_step
@@ -582,6 +582,9 @@ class Agent:
                 self.token = None
         if self.mode != "plant lost":
             self.mode = "finished"
+        # Off real-time priority first: building the report takes ~10 ms of CPU (measured), and at
+        # SCHED_FIFO two agents doing it held the others' last tick off both cores for as long.
+        end_rt_priority()
         return self.report()
 
     def _rejoin(self) -> None:
@@ -767,6 +770,7 @@ def serve(
             try:
                 return agent.run()
             finally:
+                end_rt_priority()  # (again, if run() raised) the session's close is no deadline work
                 agent.close()
     finally:
         sock.close()
