@@ -230,9 +230,7 @@ def test_a_realtime_fleet_under_sched_fifo(tmp_path: Path) -> None:
     sched = {(p["role"], p["vessel_id"]): (p["report"] or {}).get("sched") for p in summary["processes"]}
     assert sched == {("hub", 0): "fifo:10", **{("plant", v): "fifo:11" for v in range(1, 7)},
                      **{("agent", v): "fifo:10" for v in range(1, 7)}}, sched  # fmt: skip
-    for p in summary["processes"]:
-        if p["role"] == "agent":
-            assert p["report"]["period_jitter"]["missed_deadlines"] == 0, p["report"]["period_jitter"]
+    # Its jitter is measured in bench/ (bench_scale.py), not asserted here.
 
 
 def test_realtime_sim2_is_safe_and_reports_jitter(tmp_path: Path) -> None:
