@@ -500,7 +500,9 @@ def _why_lockstep(sc: dict[str, Any], r: dict[str, Any], target: float, cores: i
     return s
 
 
-def _why_realtime(r: dict[str, Any], p99_max: float, cores: int, lock: dict[str, Any] | None = None) -> str:
+def _why_realtime(r: dict[str, Any], p99_max: float, cores: int, lock: dict[str, Any] | None = None,
+                  normal: dict[str, Any] | None = None) -> str:  # fmt: skip
+    """``r``: the closest run; ``normal``: the same state exchange on the normal scheduler."""
     n = r["vessels"]
     j = r["period_jitter_ms"] or {}
     agent, plant = _role(r, "agent") or 0.0, _role(r, "plant") or 0.0
@@ -508,8 +510,8 @@ def _why_realtime(r: dict[str, Any], p99_max: float, cores: int, lock: dict[str,
     period_ms = 1e3 / _rate(r)
     busy = r["cores_busy"]
     s = (
-        f"**Real time, {n} vessels (p99 {_f(j.get('p99'))} ms against ≤ {p99_max:g} ms, {j.get('missed_deadlines')} missed "
-        f"deadlines).** Every plant ticks at the same instant (one common start), so each control period's work arrives "
+        f"**Real time, {n} vessels (closest: {_exchange(r)}, p99 {_f(j.get('p99'))} ms against ≤ {p99_max:g} ms, "
+        f"{j.get('missed_deadlines')} missed deadlines).** Every plant ticks at the same instant (one common start), so each control period's work arrives "
         f"as one burst: {n} agents × {_f(agent)} µs and {n} plants × {_f(plant)} µs of CPU per period (measured "
         f"while stepping) take at least {_f(burst_ms)} ms of wall time on {cores} cores, and the agent that the scheduler "
         f"runs last in a period sends its command up to that much late. "
@@ -522,6 +524,13 @@ def _why_realtime(r: dict[str, Any], p99_max: float, cores: int, lock: dict[str,
         )
     else:
         s += f"The fleet used {_f(busy)} of {cores} cores on average; the burst, not the average load, sets the tail. "
+    if r.get("sched", "normal").startswith("fifo") and normal is not None and normal.get("period_jitter_ms"):
+        nj = normal["period_jitter_ms"]
+        s += (
+            f"Under SCHED_FIFO an agent, once woken, runs its tick to the end, so the order within a burst changes less "
+            f"from one period to the next than under the normal scheduler's time slices (same exchange, normal "
+            f"scheduler: p99 {_f(nj.get('p99'))} ms, {nj.get('missed_deadlines')} missed). "
+        )
     demand = lock["fleet_cpu_us_per_tick"] * 1e-6 * _rate(lock) if lock and lock.get("fleet_cpu_us_per_tick") else None
     if demand is not None and demand > cores:
         s += (
@@ -843,13 +852,15 @@ def render_scale(sc: dict[str, Any], ls: dict[str, Any] | None, cores: int) -> l
         if r is not None and best < target:  # the analysis is of the peer mesh (the default)
             why.append(_why_lockstep(sc, r, target, cores))
     for n, p99, nomiss in TARGET_REALTIME:
-        r = _pick(rt, n)
+        # The analysis is of the configuration that came closest (lowest p99).
+        tried = [x for x in rt if x["vessels"] == n and x.get("period_jitter_ms")]
+        r = min(tried, key=lambda x: x["period_jitter_ms"]["p99"]) if tried else None
         met = any(x.get("period_jitter_ms") and x["period_jitter_ms"]["p99"] <= p99 and not x["lost_vessels"]
                   and not (nomiss and x["period_jitter_ms"]["missed_deadlines"]) for x in rt if x["vessels"] == n)  # fmt: skip
         if r is not None and r.get("period_jitter_ms") and not met:
             j = r["period_jitter_ms"]
             if j["p99"] > p99 or (nomiss and j["missed_deadlines"]):
-                why.append(_why_realtime(r, p99, cores, _pick(lock, n)))
+                why.append(_why_realtime(r, p99, cores, _pick(lock, n), _pick(rt, n, r.get("zenoh", "peer mesh"))))
     if why:
         lines += ["### Why the missed targets are missed", ""]
         for w in why:
