@@ -38,7 +38,8 @@ from typing import Any
 import zenoh
 
 from protocols import payloads, zenoh_keys
-from sitl_plant.procinfo import RtPriorityError, apply_rt_priority, cpu_seconds, end_rt_priority, peak_rss_kib, sched_policy
+from sitl_plant.procinfo import (RtPriorityError, apply_rt_priority, cpu_seconds, end_rt_priority, peak_rss_kib, profiled,
+                                 sched_policy)  # fmt: skip
 
 log = logging.getLogger("usv-hub")
 
@@ -248,7 +249,8 @@ def main(argv: list[str] | None = None) -> int:
             hub.wake()
 
         threading.Thread(target=heartbeat, name="hub-heartbeat", daemon=True).start()
-        hub.serve(stop, deadline)
+        with profiled("hub"):
+            hub.serve(stop, deadline)
         end_rt_priority()  # closing is no deadline work
         hub.close()
     with hub.lock:
