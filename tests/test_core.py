@@ -430,6 +430,34 @@ def test_filter_step_response_critically_damped():
     assert resp[-1] == pytest.approx(1.0, abs=1e-3)
 
 
+def test_a_gap_of_ticks_coasts_the_heading_filter(cfg1):
+    """A real-time agent with no state for two ticks calls the law with elapsed_s = 3 dt: the
+    heading filter coasts over the missed time with ψ_id held, which is, by the semigroup
+    property of exp(A t), what three steps with the same inputs give. elapsed_s = dt (or none)
+    is the plain step, bit for bit."""
+    state = one_vessel_state(x=10.0, y=20.0, psi=0.3, u=5.0)
+    x_h = _target_at(state[0, :2], 1.2)
+    own, zero = np.array([0]), np.zeros(3)
+    # Started towards another target: the filter is in its transient towards the new ψ_id.
+    _, _, f1 = control_step(cfg1, state, own, _target_at(state[0, :2], 0.2), zero, FilterState.initial(1))
+    _, _, f1 = control_step(cfg1, state, own, x_h, zero, f1)
+    tau_a, _, fa = control_step(cfg1, state, own, x_h, zero, f1)
+    tau_b, _, fb = control_step(cfg1, state, own, x_h, zero, f1, elapsed_s=cfg1.dt)
+    assert np.array_equal(tau_a, tau_b) and all(np.array_equal(getattr(fa, k), getattr(fb, k)) for k in ("psi_a", "psi_a_dot", "u_d_dot"))
+    f3 = f1
+    for _ in range(3):
+        _, internals3, f3 = control_step(cfg1, state, own, x_h, zero, f3)
+    _, internals_gap, fg = control_step(cfg1, state, own, x_h, zero, f1, elapsed_s=3 * cfg1.dt)
+    np.testing.assert_allclose(fg.psi_a, f3.psi_a, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(fg.psi_a_dot, f3.psi_a_dot, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(internals_gap.s1, internals3.s1, rtol=0, atol=1e-9)
+    assert not np.allclose(fa.psi_a, f3.psi_a, rtol=0, atol=1e-9)  # the gap does matter here
+    with pytest.raises(ValueError, match="at least one period"):
+        control_step(cfg1, state, own, x_h, zero, f1, elapsed_s=0.5 * cfg1.dt)
+    with pytest.raises(ValueError, match="at least one period"):
+        control_step(cfg1, state, own, x_h, zero, f1, elapsed_s=math.nan)
+
+
 # ----------------------------------------------------------------------------------------------
 # 8. angles
 

@@ -585,6 +585,10 @@ def _lossy_run(out: Path, loss: str, delay: str, *args: str) -> dict:
     for p in summary["processes"]:
         if p["role"] == "plant":
             assert p["counters"]["failsafe_events"] == 0  # never 0.5 s without a command
+        if p["role"] == "agent":
+            # A dropped state is a tick without a state: the law's filters coasted over it.
+            ticks = round(summary["sim_time_s"] / 0.02)
+            assert 0.04 * ticks < p["counters"]["ticks_skipped"] < 0.2 * ticks, (p["vessel_id"], p["counters"])
     return summary
 
 

@@ -616,6 +616,7 @@ def test_a_whole_fleet_runs_through_the_authenticated_router(tmp_path: Path, exc
         assert c["ticks"] == 301 and c["zenoh_received"] > 0 and c["orders_applied"] >= 1, (p["vessel_id"], c)
         assert c["zenoh_malformed"] == 0 and c["orders_rejected"] == 0 and c["vessels_lost"] == 0, (p["vessel_id"], c)
         assert c["hub_fallbacks"] == 0 and c["batches_received"] == (301 if exchange == "hub" else 0), (p["vessel_id"], c)
+        assert c["ticks_skipped"] == 0, (p["vessel_id"], c)  # lockstep: every tick has its state
     if exchange == "hub":
         # The hub left after every vessel (its token going could overtake its last batch, and an
         # agent would fall back to the mesh at the last tick: seen once in CI before the hub lingered).

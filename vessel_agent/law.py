@@ -203,6 +203,7 @@ def control_step(
     filt: FilterState,
     *,
     pair_search: str = "auto",
+    elapsed_s: float | None = None,
 ) -> tuple[np.ndarray, Internals, FilterState]:
     """One control tick for the own vessels.
 
@@ -214,8 +215,20 @@ def control_step(
     potential only visits vessels within R_r (``pair_search``, see
     :func:`~vessel_agent.potentials.pair_gradient`: ``"auto"`` keeps small swarms on the dense
     sum, bit for bit), so one vessel's cost stays flat as n grows.
+
+    ``elapsed_s``: the time since the state of the step that returned ``filt`` (default: one
+    period). A real-time agent that had no state for some ticks (dropped, or overtaken by a newer
+    one) passes the real gap: the heading filter first coasts over the ticks it missed with ψ_id
+    held (exactly, as the plant coasted on the held command), and the surge feed-forward's
+    difference spans the whole gap instead of one period.
     """
     g, opt, hull = cfg.gains, cfg.options, cfg.hull
+    gap = cfg.dt if elapsed_s is None else float(elapsed_s)
+    if not (math.isfinite(gap) and gap >= cfg.dt * (1.0 - 1e-9)):
+        raise ValueError(f"elapsed_s must be at least one period ({cfg.dt} s), got {elapsed_s!r}")
+    if gap > cfg.dt and filt.started.any():
+        coast = _filter_transition(g.zeta, g.omega, gap - cfg.dt) @ np.stack([filt.psi_a - filt.psi_id, filt.psi_a_dot])
+        filt = FilterState(filt.psi_id, coast[0] + filt.psi_id, coast[1], filt.u_d, filt.u_d_dot, filt.started)
     states = np.asarray(states, dtype=float)
     own = np.asarray(own, dtype=int)
     n = states.shape[0]
@@ -318,8 +331,8 @@ def control_step(
     s2 = (u - surge_d) if opt.surge_target == "signed" else (speed - surge_d)
     if opt.speed_feedforward:
         # Trap 11: feed forward m₁₁·u̇_d, estimated by a first-order filtered difference.
-        raw = np.where(started, (surge_d - filt.u_d) / cfg.dt, 0.0)
-        alpha = cfg.dt / (g.speed_ff_tau_s + cfg.dt)
+        raw = np.where(started, (surge_d - filt.u_d) / gap, 0.0)
+        alpha = gap / (g.speed_ff_tau_s + gap)
         u_d_dot = np.where(started, filt.u_d_dot + alpha * (raw - filt.u_d_dot), 0.0)
     else:
         u_d_dot = np.zeros_like(u)

@@ -86,6 +86,7 @@ class AgentCounters:
     plant_restarts: int = 0  # ODOMETRY with a new reset counter: the plant restarted
     batches_received: int = 0  # STATES batches from the state hub
     hub_fallbacks: int = 0  # the state hub went: fell back to the peer mesh
+    ticks_skipped: int = 0  # real time: ticks with no state from the plant (dropped or overtaken); the filters coast over them
     clipped_commands: int = 0
 
 
@@ -516,7 +517,13 @@ class Agent:
         assert orders is not None
         t = tick * cfg.dt
         x_h, x_h_dot = orders.orders.target(t)
-        tau, internals, self.filt = control_step(cfg, states, np.array([own_idx]), x_h, x_h_dot, self.filt)
+        # Real time: ticks without a state (dropped, or overtaken by a newer one) are time the
+        # law's filters must still account for. Lockstep handles every tick: always one period.
+        gap = tick - self.last_tick if self.last_tick >= 0 else 1
+        if gap > 1:
+            self.counters.ticks_skipped += gap - 1
+        tau, internals, self.filt = control_step(cfg, states, np.array([own_idx]), x_h, x_h_dot, self.filt,
+                                                 elapsed_s=gap * cfg.dt if gap > 1 else None)  # fmt: skip
         data, clipped = pm.actuator_controls(self.mav, rep.time_usec, tau[0], lockstep=self.lockstep)
         self.counters.clipped_commands += int(clipped)
         self._send(data)
