@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import json
 import socket
+import threading
 
 import zenoh
 
@@ -56,3 +57,28 @@ def session_config(
     if connect is not None:
         cfg.insert_json5("connect/endpoints", json.dumps(connect))
     return cfg
+
+
+class LocalWaker:
+    """Wakes a loop blocked in a Zenoh channel's ``recv()``, from any thread: an empty sample
+    put on ``key`` (a key that channel subscribes to) for this session only. After ``close()``
+    it puts nothing: a put while the session closes fails the close ("Already borrowed")."""
+
+    def __init__(self, session: zenoh.Session, key: str) -> None:
+        self.session = session
+        self.key = key  # may change (an agent's fallback from the hub to the mesh)
+        self._lock = threading.Lock()
+        self.closed = threading.Event()
+
+    def wake(self) -> None:
+        with self._lock:
+            if self.closed.is_set():
+                return
+            try:
+                self.session.put(self.key, b"", allowed_destination=zenoh.Locality.SESSION_LOCAL)
+            except Exception:  # noqa: BLE001 - best effort
+                pass
+
+    def close(self) -> None:
+        with self._lock:
+            self.closed.set()

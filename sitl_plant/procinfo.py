@@ -61,24 +61,32 @@ class RtPriorityError(RuntimeError):
     """A real-time priority that is out of range or that this process may not take."""
 
 
-def check_rt_priority(prio: int) -> None:
-    """Raise RtPriorityError if ``prio`` is out of range or this user may not use SCHED_FIFO at
-    ``prio + 1``; a probe on this process, which keeps its own policy."""
+def _set_fifo(prio: int, level: int) -> None:
+    """This thread to SCHED_FIFO at ``level`` (``prio`` checked in range first, and named in the
+    error); RtPriorityError if that is not possible here."""
     if not (isinstance(prio, int) and RT_PRIORITY_MIN <= prio <= RT_PRIORITY_MAX):
         raise RtPriorityError(f"real-time priority must be an integer in [{RT_PRIORITY_MIN}, {RT_PRIORITY_MAX}], got {prio!r}")
     if not hasattr(os, "sched_setscheduler"):
         raise RtPriorityError("real-time priority: this platform has no SCHED_FIFO (Linux only)")
-    policy, param = os.sched_getscheduler(0), os.sched_getparam(0)
     try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio + 1))
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(level))
     except PermissionError as exc:
         raise RtPriorityError(
             f"real-time priority {prio}: SCHED_FIFO not permitted ({exc.strerror}); it needs root, CAP_SYS_NICE, "
-            f"or an rtprio limit of at least {prio + 1} (/etc/security/limits.conf)"
+            f"or an rtprio limit of at least {level} (/etc/security/limits.conf)"
         ) from None
+
+
+def check_rt_priority(prio: int) -> None:
+    """Raise RtPriorityError if ``prio`` is out of range or this user may not use SCHED_FIFO at
+    ``prio + 1``; a probe on this process, which keeps its own policy."""
+    policy, param = (os.sched_getscheduler(0), os.sched_getparam(0)) if hasattr(os, "sched_getscheduler") else (None, None)
+    try:
+        _set_fifo(prio, prio + 1)
     finally:
-        with contextlib.suppress(OSError):
-            os.sched_setscheduler(0, policy, param)
+        if policy is not None:
+            with contextlib.suppress(OSError):
+                os.sched_setscheduler(0, policy, param)
 
 
 def apply_rt_priority(boost: int = 0) -> int | None:
@@ -92,8 +100,7 @@ def apply_rt_priority(boost: int = 0) -> int | None:
         prio = int(raw)
     except ValueError:
         raise RtPriorityError(f"{RT_PRIORITY_ENV}={raw!r}: not an integer") from None
-    check_rt_priority(prio)
-    os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio + boost))
+    _set_fifo(prio, prio + boost)
     return prio + boost
 
 
@@ -104,7 +111,8 @@ def end_rt_priority() -> None:
     """The deadline work is over: every thread of this process back to SCHED_OTHER. Teardown
     (closing a Zenoh session takes tens of ms of CPU) must not hold the processes that are still
     running off a core: SCHED_FIFO has no time slice among equals, and an agent building its report
-    (~10 ms of CPU) at SCHED_FIFO held the last tick of the fleet's slower vessels 10-25 ms late. sched_policy() still reports the run's policy."""
+    (~10 ms of CPU) at SCHED_FIFO held the last tick of the fleet's slower vessels 10-25 ms late.
+    sched_policy() still reports the run's policy."""
     global _run_policy
     if _run_policy is not None:
         return  # once is enough

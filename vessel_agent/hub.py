@@ -21,7 +21,8 @@ It exits once every vessel has left (after the run's last batch, or earlier), at
 ``LINGER_S`` after the last batch is out, or on SIGTERM/SIGINT, and prints one ``REPORT`` JSON
 line. It does not leave with its last batch: its liveliness token's going can overtake that batch
 on the way (declarations and data travel apart, and through a router they can reorder), and an
-agent that saw the hub go before its last batch would fall back to the mesh for nothing. Exit codes: 0 done, 2 bad arguments, 3 no orders or no peer.
+agent that saw the hub go before its last batch would fall back to the mesh for nothing.
+Exit codes: 0 done, 2 bad arguments, 3 no orders or no peer.
 """
 
 from __future__ import annotations
@@ -38,6 +39,7 @@ from typing import Any
 import zenoh
 
 from protocols import payloads, zenoh_keys
+from protocols.zenoh_config import LocalWaker, session_config
 from sitl_plant.procinfo import (RtPriorityError, apply_rt_priority, cpu_seconds, end_rt_priority, peak_rss_kib, profiled,
                                  sched_policy)  # fmt: skip
 
@@ -64,8 +66,8 @@ class Hub:
         self.counters = {"states_received": 0, "states_malformed": 0, "states_late": 0, "batches": 0,
                          "partial_batches": 0, "vessels_left": 0}  # fmt: skip
         self._decl: list[Any] = []
-        self._wake_lock = threading.Lock()
-        self._closing = False
+        # Wakes serve()'s recv(): vessel 0 is no vessel, so the key is on the channel and no state.
+        self.waker = LocalWaker(session, zenoh_keys.state(fleet, 0))
 
     def declare(self, expected: set[int]) -> None:
         s, f = self.session, self.fleet
@@ -77,17 +79,6 @@ class Hub:
         self.sub = s.declare_subscriber(zenoh_keys.state(f), zenoh.handlers.FifoChannel(1 << 16))
         self._decl.append(self.sub)
         self._decl.append(s.liveliness().declare_token(zenoh_keys.hub_alive(f)))
-
-    def wake(self) -> None:
-        """Wake the main thread blocked on the state channel: an empty sample, to this session only
-        (vessel 0 is no vessel). Never once close() has begun (a put would fail the close)."""
-        with self._wake_lock:
-            if self._closing:
-                return
-            try:
-                self.session.put(zenoh_keys.state(self.fleet, 0), b"", allowed_destination=zenoh.Locality.SESSION_LOCAL)
-            except Exception:  # noqa: BLE001 - best effort
-                pass
 
     def serve(self, stop: threading.Event, deadline: float) -> None:
         """Until the last batch is out, every vessel has left, or ``stop``: pull states, batch."""
@@ -138,7 +129,7 @@ class Hub:
                 log.info("vessel %d left; batches no longer wait for it", vid)
                 if not self.live and not self.awaited:
                     self.done.set()
-        self.wake()
+        self.waker.wake()
 
     def give_up_awaited(self) -> None:
         """The start barrier is over: batches wait only for vessels that joined."""
@@ -168,8 +159,7 @@ class Hub:
                     self.done.set()
 
     def close(self) -> None:
-        with self._wake_lock:
-            self._closing = True
+        self.waker.close()
         for d in reversed(self._decl):
             try:
                 d.undeclare()
@@ -211,7 +201,6 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO, format="%(asctime)s usv-hub %(levelname)s %(message)s")
     from fleet_gcs.scenario import ScenarioError, load_scenario
     from protocols import mavlink as pm
-    from protocols.zenoh_config import session_config
 
     try:
         scn = load_scenario(args.scenario)
@@ -245,8 +234,8 @@ def main(argv: list[str] | None = None) -> int:
         log.info("serving fleet %r: %d vessels expected, %s", args.fleet, len(expected), "lockstep" if args.lockstep else "real time")
         def heartbeat() -> None:
             while not (stop.wait(1.0) or hub.done.is_set()):
-                hub.wake()
-            hub.wake()
+                hub.waker.wake()
+            hub.waker.wake()
 
         threading.Thread(target=heartbeat, name="hub-heartbeat", daemon=True).start()
         with profiled("hub"):

@@ -120,6 +120,13 @@ def _filter_transition(zeta: float, omega: float, dt: float) -> np.ndarray:
     return out
 
 
+def _hold_filter(g: Gains, psi_id: np.ndarray, psi_a: np.ndarray, psi_a_dot: np.ndarray,
+                 t: float) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+    """(ψ^α, ψ̇^α) after ``t`` seconds of the Eq. 22 filter with its input ψ_id held."""
+    nxt = _filter_transition(g.zeta, g.omega, t) @ np.stack([psi_a - psi_id, psi_a_dot])  # (2, m)
+    return nxt[0] + psi_id, nxt[1]
+
+
 def swarm_stats(positions: np.ndarray) -> tuple[np.ndarray, float]:
     """Eq. 2: centroid (x̄, ȳ) and σ = (1/n²) Σ ‖P_i − P̄‖² [m²]."""
     n = positions.shape[0]
@@ -227,8 +234,8 @@ def control_step(
     if not (math.isfinite(gap) and gap >= cfg.dt * (1.0 - 1e-9)):
         raise ValueError(f"elapsed_s must be at least one period ({cfg.dt} s), got {elapsed_s!r}")
     if gap > cfg.dt and filt.started.any():
-        coast = _filter_transition(g.zeta, g.omega, gap - cfg.dt) @ np.stack([filt.psi_a - filt.psi_id, filt.psi_a_dot])
-        filt = FilterState(filt.psi_id, coast[0] + filt.psi_id, coast[1], filt.u_d, filt.u_d_dot, filt.started)
+        psi_a, psi_a_dot = _hold_filter(g, filt.psi_id, filt.psi_a, filt.psi_a_dot, gap - cfg.dt)
+        filt = FilterState(filt.psi_id, psi_a, psi_a_dot, filt.u_d, filt.u_d_dot, filt.started)
     states = np.asarray(states, dtype=float)
     own = np.asarray(own, dtype=int)
     n = states.shape[0]
@@ -344,13 +351,11 @@ def control_step(
     )
 
     # --- propagate the filter over the period with ψ_id held (exact discretisation) ---
-    Phi = _filter_transition(g.zeta, g.omega, cfg.dt)
-    err = np.stack([psi_a - psi_d, psi_a_dot])  # (2, m)
-    nxt = Phi @ err
+    nxt_psi_a, nxt_psi_a_dot = _hold_filter(g, psi_d, psi_a, psi_a_dot, cfg.dt)
     new = FilterState(
         psi_id=psi_d,
-        psi_a=nxt[0] + psi_d,
-        psi_a_dot=nxt[1],
+        psi_a=nxt_psi_a,
+        psi_a_dot=nxt_psi_a_dot,
         u_d=surge_d,
         u_d_dot=u_d_dot,
         started=np.ones_like(started, dtype=bool),

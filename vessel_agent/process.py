@@ -57,6 +57,7 @@ import zenoh
 
 from protocols import mavlink as pm
 from protocols import payloads, zenoh_keys
+from protocols.zenoh_config import LocalWaker, session_config
 from sitl_plant.procinfo import cpu_seconds, end_rt_priority, peak_rss_kib
 from sitl_plant.server import parse_endpoint
 
@@ -157,10 +158,8 @@ class Agent:
         self.mode = "starting"
         self.mode_running = "lockstep" if lockstep else "realtime"
         self._decl: list[Any] = []
-        self.swarm_sub: Any = None  # the FIFO channel of swarm states (or hub batches)
-        self.wake_key = ""
-        self._closing = threading.Event()
-        self._wake_lock = threading.Lock()
+        self.swarm_sub: Any = None  # the ring channel of swarm states (or hub batches)
+        self.waker = LocalWaker(session, "")  # its key: the channel's (_subscribe_swarm)
 
     # ------------------------------------------------------------------ Zenoh side
 
@@ -183,7 +182,7 @@ class Agent:
         self.counters.batches_received += 1
         self._store_states(msgs)
 
-    # The swarm's states are pulled by the control loop itself from a FIFO channel (no Python
+    # The swarm's states are pulled by the control loop itself from a ring channel (no Python
     # callback thread: one thread hand-off and GIL transfer less per sample). Whatever must wake a
     # loop blocked in ``recv()`` (a vessel left, the hub left, the 1 s heartbeat that lets it see
     # SIGTERM and the wait bound) puts an empty sample on the channel's key, to this session only.
@@ -191,29 +190,18 @@ class Agent:
     def _subscribe_swarm(self) -> None:
         s, f = self.session, self.fleet
         if self.exchange == "hub":
-            key, self.wake_key = zenoh_keys.hub_states(f), zenoh_keys.hub_states(f)
+            key, self.waker.key = zenoh_keys.hub_states(f), zenoh_keys.hub_states(f)
         else:
-            key, self.wake_key = zenoh_keys.state(f), zenoh_keys.state(f, self.vessel_id)
+            key, self.waker.key = zenoh_keys.state(f), zenoh_keys.state(f, self.vessel_id)
         old, self.swarm_sub = self.swarm_sub, s.declare_subscriber(key, zenoh.handlers.RingChannel(SWARM_CHANNEL_CAPACITY))
         if old is not None:
             old.undeclare()
 
-    def _wake(self) -> None:
-        """Wake the control loop if it is blocked on the swarm channel (any thread). Never once
-        close() has begun: a put while the session closes fails the close ("Already borrowed")."""
-        with self._wake_lock:
-            if self._closing.is_set():
-                return
-            try:
-                self.session.put(self.wake_key, b"", allowed_destination=zenoh.Locality.SESSION_LOCAL)
-            except Exception:  # noqa: BLE001 - best effort
-                pass
-
     def _heartbeat(self) -> None:
         # With a wait bound, often enough that a timeout fires within a quarter of the bound.
         period = min(1.0, max(self.wait_bound_s / 4.0, 0.01)) if self.wait_bound_s > 0 else 1.0
-        while not self._closing.wait(period):
-            self._wake()
+        while not self.waker.closed.wait(period):
+            self.waker.wake()
 
     def _drain(self, block: bool) -> None:
         """Handle the swarm samples queued (``block``: wait for at least one first)."""
@@ -248,7 +236,7 @@ class Agent:
                 else:
                     log.warning("the state hub left")
             self.view.cond.notify_all()
-        self._wake()
+        self.waker.wake()
 
     def _fallback_to_mesh(self) -> None:
         """The hub is gone: subscribe to every vessel's state, and fetch the two newest states each
@@ -320,7 +308,7 @@ class Agent:
                     log.warning("vessel %d left the fleet (liveliness lost); carrying on without it", vid)
             self.view.cond.notify_all()
         if self.swarm_sub is not None:
-            self._wake()
+            self.waker.wake()
 
     def _on_status_query(self, query: zenoh.Query) -> None:
         with self.view.cond:
@@ -683,8 +671,7 @@ class Agent:
         }
 
     def close(self) -> None:
-        with self._wake_lock:
-            self._closing.set()
+        self.waker.close()
         if self.swarm_sub is not None:
             try:
                 self.swarm_sub.undeclare()
@@ -746,7 +733,6 @@ def serve(
 ) -> dict[str, Any]:
     from fleet_gcs.engine import law_config  # the scenario format is the supervisor's
     from fleet_gcs.scenario import load_scenario
-    from protocols.zenoh_config import session_config
 
     scn = load_scenario(scenario_path)
     if vessel_id not in scn.vessel_ids:
