@@ -49,16 +49,34 @@ def summary_table(summary: dict[str, Any]) -> str:
         ("obstacle violations [ticks]", summary["obstacle_violations"]),
         ("centroid error RMS [m]", _fmt(summary["centroid_error_rms_m"])),
         ("stalled [s]", _fmt(summary.get("stall_s"), 2)),
+        ("waypoints reached", f"{summary.get('waypoints_reached', '-')} of {len(summary['waypoints'])}"),
     ]
+    plaus = summary.get("plausibility")
+    if plaus:
+        def limit(value: float | None, scale: float) -> str:
+            return "no limit" if value is None else f"limit {value / scale:.4g}"
+
+        rows += [
+            ("peak |τ_u| [kN]", f"{_fmt(plaus['tau_u_peak_n'] / 1e3, 1)} ({limit(plaus['tau_u_limit_n'], 1e3)})"),
+            ("peak |τ_r| [MN·m]", f"{_fmt(plaus['tau_r_peak_nm'] / 1e6, 3)} ({limit(plaus['tau_r_limit_nm'], 1e6)})"),
+            ("peak |u| [m/s]", _fmt(plaus["u_peak_ms"], 2)),
+            ("peak |r| [rad/s]", _fmt(plaus["r_peak_rads"], 3)),
+            ("τ_u / τ_r saturated [% of ticks]",
+             f"{100 * plaus['tau_u_saturated_share']:.1f} / {100 * plaus['tau_r_saturated_share']:.1f}"),
+        ]
     width = max(len(k) for k, _ in rows)
     lines = [f"{k:<{width}}  {v}" for k, v in rows]
     lines.append("")
-    lines.append(f"{'t [s]':>7} {'target x':>9} {'target y':>9} {'σ_d':>5} {'centroid err [m]':>17} {'σ − σ_d':>9} {'settle [s]':>10}")
+    lines.append(
+        f"{'t [s]':>7} {'target x':>9} {'target y':>9} {'σ_d':>5} {'centroid err [m]':>17} {'σ − σ_d':>9} "
+        f"{'settle [s]':>10} {'reached [s]':>11} {'delay [s]':>9}"
+    )
     for wp in summary["waypoints"]:
         tx, ty, sd = wp["target"]
         lines.append(
             f"{wp['time_s']:>7.1f} {tx:>9.1f} {ty:>9.1f} {sd:>5.1f} {wp['centroid_error_m']:>17.3f} "
-            f"{wp['sigma_error']:>9.3f} {_fmt(wp['settling_time_s'], 2):>10}"
+            f"{wp['sigma_error']:>9.3f} {_fmt(wp['settling_time_s'], 2):>10} {_fmt(wp.get('reached_at_s'), 2):>11} "
+            f"{_fmt(wp.get('arrival_delay_s'), 2):>9}"
         )
     return "\n".join(lines)
 
@@ -102,7 +120,7 @@ def parse_viewer(words: list[str] | None) -> tuple[str, str | None]:
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
     try:
-        scn = with_overrides(load_scenario(args.scenario), seed=args.seed, duration_s=args.duration)
+        scn = with_overrides(load_scenario(args.scenario), seed=args.seed, duration_s=args.duration, **_faults(args))
     except (ScenarioError, ValueError) as exc:
         print(f"fleet-gcs: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
@@ -152,7 +170,9 @@ def _cmd_up(args: argparse.Namespace) -> int:
         if endless and not args.realtime:
             raise ValueError("--duration 0 (no fixed end) needs --realtime")
         link_fault = None
-        if args.link_loss is not None or args.link_delay is not None:
+        if not args.realtime and args.link_delay is not None:
+            raise ValueError("--link-delay S is a real-time relay: it needs --realtime (in lockstep: --link-delay-ticks K)")
+        if args.realtime and (args.link_loss is not None or args.link_delay is not None):
             loss, delay = args.link_loss or 0.0, args.link_delay or 0.0
             if not 0.0 <= loss < 1.0:
                 raise ValueError(f"--link-loss must be a probability in [0, 1), got {loss}")
@@ -163,7 +183,8 @@ def _cmd_up(args: argparse.Namespace) -> int:
             raise ValueError(f"--restart-plants must be >= 0, got {args.restart_plants}")
         if args.restart_plants and not args.realtime:
             raise ValueError("--restart-plants needs --realtime (in lockstep the swarm's sim time moves on without a lost vessel)")
-        scn = with_overrides(load_scenario(args.scenario), seed=args.seed, duration_s=None if endless else args.duration)
+        scn = with_overrides(load_scenario(args.scenario), seed=args.seed, duration_s=None if endless else args.duration,
+                             **_faults(args, lockstep=not args.realtime))  # fmt: skip
         check_fleet(args.fleet)
         if args.zenoh_config and not Path(args.zenoh_config).is_file():
             raise ValueError(f"--zenoh-config {args.zenoh_config}: no such file")
@@ -309,6 +330,30 @@ class _Parser(argparse.ArgumentParser):
         self.exit(EXIT_BAD_INPUT, f"{self.prog}: error: {message}\n")
 
 
+def _fault_options(p: argparse.ArgumentParser, *, relay: bool) -> None:
+    """Seeded link faults counted in control ticks (sitl_plant/links.py): `simulate` and `up --lockstep`
+    give the same run. In real time `up` takes --link-loss for its relay instead."""
+    p.add_argument("--link-delay-ticks", type=int, default=None, metavar="K",
+                   help="each command reaches its plant K control ticks after the agent computed it (seeded)")  # fmt: skip
+    p.add_argument("--link-loss", type=float, default=None, metavar="P",
+                   help="each command is lost with probability P, the plant holding the last one (seeded)"
+                        + ("; in real time: the relay drops each agent-plant datagram with probability P" if relay else ""))  # fmt: skip
+    p.add_argument("--swarm-delay-ticks", type=int, default=None, metavar="K",
+                   help="each agent knows its neighbours' states of K control ticks ago, dead-reckoned (seeded)")  # fmt: skip
+    p.add_argument("--swarm-loss", type=float, default=None, metavar="P",
+                   help="each neighbour state is lost to an agent with probability P (it uses the one before; seeded)")  # fmt: skip
+
+
+def _faults(args: argparse.Namespace, *, lockstep: bool = True) -> dict[str, Any]:
+    """The with_overrides() keywords of the fault options (real time: --link-loss is the relay's)."""
+    out: dict[str, Any] = {"swarm_delay_ticks": args.swarm_delay_ticks, "swarm_loss": args.swarm_loss}
+    if lockstep:
+        out.update(link_delay_ticks=args.link_delay_ticks, link_loss=args.link_loss)
+    elif args.link_delay_ticks is not None:
+        raise ValueError("--link-delay-ticks counts control ticks: it needs --lockstep (in real time: --link-delay S, a relay)")
+    return out
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="fleet-gcs", description="Ground-control supervisor for a USV swarm SITL.")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -318,6 +363,7 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--out", required=True, help="output folder for summary.json and trajectory.npz")
     sim.add_argument("--seed", type=int, default=None, help="override the scenario's seed")
     sim.add_argument("--duration", type=float, default=None, help="override the scenario's duration [s]")
+    _fault_options(sim, relay=False)
     sim.add_argument("--viewer", nargs="+", metavar="MODE", default=None,
                      help="live Rerun viewing besides DIR/telemetry.rrd: none (default), spawn, serve, connect URL")  # fmt: skip
     sim.add_argument("--json", action="store_true", help="print the summary as JSON instead of a table")
@@ -352,10 +398,10 @@ def build_parser() -> argparse.ArgumentParser:
     up.add_argument("--hub-zenoh-config", default=None, metavar="FILE",
                     help="the state hub's own Zenoh config (its login on a router with access control, e.g. "
                          "configs/zenoh/hub.json5); default: the --zenoh-config file")  # fmt: skip
-    up.add_argument("--link-loss", type=float, default=None, metavar="P",
-                    help="a bad radio: drop each agent-plant datagram with probability P (a relay per link)")  # fmt: skip
+    _fault_options(up, relay=True)
     up.add_argument("--link-delay", type=float, default=None, metavar="S",
-                    help="... and delay each one uniformly in [0, S] seconds (may reorder)")  # fmt: skip
+                    help="real time: a bad radio, a relay per agent-plant link that delays each datagram uniformly "
+                         "in [0, S] seconds (may reorder) and drops it with --link-loss")  # fmt: skip
     up.add_argument("--restart-plants", type=int, default=0, metavar="N",
                     help="real time: restart a plant that dies mid-run, from its tlog, up to N times each (default 0)")  # fmt: skip
     up.add_argument("--rt-priority", type=int, default=None, metavar="P",

@@ -15,8 +15,10 @@ from typing import Callable
 import numpy as np
 
 from protocols.mavlink import quantize_state
+from sitl_plant.hull import dead_reckon
+from sitl_plant.links import CommandLink, LinkFaults, SwarmLink
 from sitl_plant.plant import Plant
-from vessel_agent.law import FilterState, LawConfig, control_step
+from vessel_agent.law import FilterState, LawConfig, control_step, order_reference
 
 from .scenario import Scenario
 
@@ -32,11 +34,33 @@ def law_config(scn: Scenario) -> LawConfig:
         options=scn.options,
         obstacles=scn.obstacles,
         dt=scn.timing.control_period_s,
+        limits=scn.limits,
+        realistic=scn.realistic,
     )
 
 
-def with_overrides(scn: Scenario, *, seed: int | None = None, duration_s: float | None = None) -> Scenario:
-    """The scenario with the CLI's --seed / --duration applied (validated like the file)."""
+def with_overrides(
+    scn: Scenario,
+    *,
+    seed: int | None = None,
+    duration_s: float | None = None,
+    link_delay_ticks: int | None = None,
+    link_loss: float | None = None,
+    swarm_delay_ticks: int | None = None,
+    swarm_loss: float | None = None,
+) -> Scenario:
+    """The scenario with the CLI's --seed / --duration / link faults applied (validated like the
+    file; a bad value raises ValueError naming the option)."""
+    if link_delay_ticks is not None or link_loss is not None:
+        lf = scn.link_faults
+        delay = lf.delay_ticks if link_delay_ticks is None else link_delay_ticks
+        faults = LinkFaults(delay_ticks=delay, loss=lf.loss if link_loss is None else link_loss, name="link")
+        scn = replace(scn, link_faults=faults)
+    if swarm_delay_ticks is not None or swarm_loss is not None:
+        sf = scn.swarm_faults
+        delay = sf.delay_ticks if swarm_delay_ticks is None else swarm_delay_ticks
+        faults = LinkFaults(delay_ticks=delay, loss=sf.loss if swarm_loss is None else swarm_loss, name="swarm")
+        scn = replace(scn, swarm_faults=faults)
     if seed is not None:
         if not 0 <= seed < 2**32:
             raise ValueError(f"--seed must be in 0 … 2**32 - 1, got {seed}")
@@ -105,28 +129,31 @@ def simulate(
 def _loop(scn, cfg, plant, own, filt, rec, K, dt, progress, wall0, on_ticks):  # type: ignore[no-untyped-def]
     last_report = wall0
     chunk_start = 0
+    ids = scn.vessel_ids
+    n = len(ids)
+    commands = CommandLink(scn.link_faults, scn.seed, ids)
+    swarm = _SwarmViews(scn, cfg) if scn.swarm_faults.active else None
+    reference = order_reference(cfg, scn.orders, 0.0, vessels=n)
     for k in range(K + 1):
         t = k * dt
         state = plant.state
-        x_h, x_h_dot = scn.orders.target(t)
         # The law sees each state as an agent decodes it from ODOMETRY (float32 fields), so this
         # engine and `fleet-gcs up --lockstep` compute the same thing.
         seen = np.array([quantize_state(s) for s in state])
-        tau, internals, filt = control_step(cfg, seen, own, x_h, x_h_dot, filt)
+        if swarm is None:
+            x_h_law, x_h_dot = reference(t, seen[:, :2].mean(axis=0))
+            x_h = reference.target  # the reference itself (the law's may be shifted by its integral action)
+            tau, internals, filt = control_step(cfg, seen, own, x_h_law, x_h_dot, filt, heading_hint=reference.heading)
+            _record(rec, k, internals, slice(None))
+        else:  # every agent has its own view of the swarm: one law (and one reference) per vessel
+            tau, x_h, x_h_dot = swarm.step(k, t, seen, rec)
         rec["t"][k] = t
         rec["state"][k] = state
         rec["tau"][k] = tau
         rec["target"][k] = x_h
         rec["target_dot"][k] = x_h_dot
-        rec["e_h"][k] = internals.e_h[None, :]
-        rec["grad"][k] = internals.grad
-        rec["pdot_d"][k] = internals.pdot_d
-        rec["pair_clamps"][k] = internals.pair_clamps
-        rec["obstacle_clamps"][k] = internals.obstacle_clamps
-        for name in ("theta", "speed", "speed_d", "surge_d", "psi_d", "s1", "s2"):
-            rec[name][k] = getattr(internals, name)
         if k < K:
-            plant.advance(tau, dt)
+            plant.advance(commands.apply(k, tau), dt)
             rec["tau_applied"][k] = plant.applied_tau
             rec["xi"][k] = plant.last_xi
         if on_ticks is not None and (k - chunk_start + 1 >= CHUNK_TICKS or k == K):
@@ -137,3 +164,54 @@ def _loop(scn, cfg, plant, own, filt, rec, K, dt, progress, wall0, on_ticks):  #
             if now - last_report >= 0.5 or k == K:
                 progress(t, now - wall0)
                 last_report = now
+
+
+def _record(rec: dict, k: int, internals, rows) -> None:  # type: ignore[no-untyped-def]
+    rec["e_h"][k, rows] = internals.e_h[None, :]
+    rec["grad"][k, rows] = internals.grad
+    rec["pdot_d"][k, rows] = internals.pdot_d
+    rec["pair_clamps"][k, rows] = internals.pair_clamps
+    rec["obstacle_clamps"][k, rows] = internals.obstacle_clamps
+    for name in ("theta", "speed", "speed_d", "surge_d", "psi_d", "s1", "s2"):
+        rec[name][k, rows] = getattr(internals, name)
+
+
+class _SwarmViews:
+    """The in-process engine with swarm faults: vessel i's law sees what agent i would, its own
+    state fresh and every other one from :class:`SwarmLink` (an older tick, dead-reckoned to
+    now), in id order as an agent's roster is; each vessel has its own reference and filters."""
+
+    def __init__(self, scn: Scenario, cfg: LawConfig) -> None:
+        self.cfg = cfg
+        self.ids = scn.vessel_ids
+        self.link = SwarmLink(scn.swarm_faults, scn.seed)
+        self.order = sorted(range(len(self.ids)), key=lambda i: self.ids[i])  # roster order (by id)
+        self.refs = [order_reference(cfg, scn.orders, 0.0, vessels=len(self.ids)) for _ in self.ids]
+        self.filts = [FilterState.initial(1) for _ in self.ids]
+        self.history: dict[int, np.ndarray] = {}
+
+    def step(self, k: int, t: float, seen: np.ndarray, rec: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        dt = self.cfg.dt
+        self.history[k] = seen
+        for old in [m for m in self.history if m < k - self.link.history_ticks]:
+            del self.history[old]
+        tau = np.zeros((len(self.ids), 2))
+        for i, vid in enumerate(self.ids):
+            rows = []
+            for j in self.order:
+                if j == i:
+                    rows.append(seen[j])
+                    continue
+                m = self.link.source_tick(vid, self.ids[j], k)
+                rows.append(dead_reckon(self.history[m][j], (k - m) * dt) if m < k else self.history[m][j])
+            states = np.array(rows)
+            own = self.order.index(i)
+            ref = self.refs[i]
+            x_h_law, x_h_dot = ref(t, states[:, :2].mean(axis=0))
+            tau_i, internals, self.filts[i] = control_step(
+                self.cfg, states, np.array([own]), x_h_law, x_h_dot, self.filts[i], heading_hint=ref.heading
+            )
+            tau[i] = tau_i[0]
+            _record(rec, k, internals, slice(i, i + 1))
+        first = self.refs[self.order[0]]
+        return tau, first.target, x_h_dot

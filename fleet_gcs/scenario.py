@@ -18,9 +18,11 @@ from typing import Any
 import numpy as np
 
 from sitl_plant.hull import ActuatorLimits, DisturbanceParams, HullError, HullParams
+from sitl_plant.links import LinkFaults
 from vessel_agent.obstacles import Circle, Obstacle, ObstacleError, Polygon, clearance, polygon_problem
 from vessel_agent.orders import OrderError, Orders
-from vessel_agent.params import Gains, LawOptions, ParamError, SafeDistances
+from vessel_agent.envelope import Envelope, EnvelopeError
+from vessel_agent.params import BOOL_OPTIONS, Gains, LawOptions, ParamError, RealisticParams, SafeDistances
 
 
 class ScenarioError(ValueError):
@@ -62,9 +64,13 @@ class Scenario:
     safe: SafeDistances
     law_preset: str
     options: LawOptions
+    realistic: RealisticParams
     vessels: tuple[VesselInit, ...]
     orders: Orders
     obstacles: tuple[Obstacle, ...]
+    # Seeded link faults in control ticks (not in scenario files: set by `simulate` and `up`):
+    link_faults: LinkFaults = LinkFaults(name="link")  # agent → plant commands
+    swarm_faults: LinkFaults = LinkFaults(name="swarm")  # the exchange of swarm states
 
     @property
     def vessel_ids(self) -> tuple[int, ...]:
@@ -212,7 +218,10 @@ def parse_scenario(data: dict[str, Any], *, path: str = "<scenario>") -> Scenari
     rd.keys(
         data,
         "",
-        {"scenario", "timing", "hull", "actuators", "disturbance", "gains", "safety", "law", "vessels", "orders", "obstacles"},
+        {
+            "scenario", "timing", "hull", "actuators", "disturbance", "gains", "safety", "law", "realistic",
+            "vessels", "orders", "obstacles",
+        },
     )
 
     head = rd.table(data, "scenario")
@@ -231,7 +240,10 @@ def parse_scenario(data: dict[str, Any], *, path: str = "<scenario>") -> Scenari
         raise rd.fail("timing.control_rate_hz", rate, "must be between 1 and 10000 Hz")
     step = rd.number(tm, "integration_step_s", "timing", positive=True)
     period = 1.0 / rate
-    sub = round(period / step)
+    ratio = period / step
+    if not math.isfinite(ratio) or ratio > 1e6:  # e.g. a step of 5e-324 s: no whole number of steps to speak of
+        raise rd.fail("timing.integration_step_s", step, f"must divide the control period 1/{rate:g} s into at most 10⁶ whole steps")
+    sub = round(ratio)
     if sub < 1 or abs(sub * step - period) > 1e-9 * period:
         raise rd.fail("timing.integration_step_s", step, f"must divide the control period 1/{rate:g} s into whole steps")
     ticks = duration * rate
@@ -278,19 +290,31 @@ def parse_scenario(data: dict[str, Any], *, path: str = "<scenario>") -> Scenari
     law = rd.table(data, "law", required=False)
     option_names = {f.name for f in fields(LawOptions)}
     rd.keys(law, "law", {"preset"} | option_names)
-    preset = rd.string(law, "preset", "law", default="default")
+    # A scenario that states actuator limits gets the law that respects them, unless it names one.
+    preset = rd.string(law, "preset", "law", default="realistic" if act else "default")
     try:
         options = LawOptions.preset(preset)
         overrides: dict[str, Any] = {}
         for key in option_names & set(law):
-            value = law[key]
-            if key in ("speed_feedforward", "heading_speed_reduction", "pair_damping"):
+            if key in BOOL_OPTIONS:
                 overrides[key] = rd.boolean(law, key, "law", default=False)
             else:
                 overrides[key] = rd.string(law, key, "law")
         options = options.with_overrides(**overrides)
     except ParamError as exc:
         raise ScenarioError(f"{path}: [law] {exc}") from None
+
+    realistic = _from_fields(RealisticParams, rd, rd.table(data, "realistic", required=False), "realistic")
+    if options.realistic:
+        if limits.tau_u_max is None or limits.tau_r_max is None:
+            raise ScenarioError(
+                f"{path}: [law] preset = {preset!r} plans within the actuator limits: [actuators] needs both "
+                "tau_u_max and tau_r_max"
+            )
+        try:
+            Envelope.of(hull, limits, realistic, v_max=gains.v_max, xi_r_max=gains.xi_r_max)
+        except EnvelopeError as exc:
+            raise ScenarioError(f"{path}: [realistic] {exc}") from None
 
     vessels = _vessels(rd, data, safe)
     orders = _orders(rd, data)
@@ -319,6 +343,7 @@ def parse_scenario(data: dict[str, Any], *, path: str = "<scenario>") -> Scenari
         safe=safe,
         law_preset=preset,
         options=options,
+        realistic=realistic,
         vessels=vessels,
         orders=orders,
         obstacles=obstacles,

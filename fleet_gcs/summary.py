@@ -19,6 +19,7 @@ from .scenario import Scenario
 STALL_SPEED = 0.2  # [m/s] centroid speed below which the swarm counts as stalled (trap 16)
 STALL_DISTANCE = 10.0  # [m] …while the centroid is farther than this from the target
 SETTLE_THRESHOLD = 2.0  # [m] centroid error that counts as settled on a waypoint
+REACHED_RADIUS = 3.0  # [m] a waypoint counts as reached once the centroid comes this close (issue 11)
 
 
 def min_pair_distance(positions: np.ndarray) -> np.ndarray:
@@ -52,6 +53,36 @@ def _chattering_index(tau: np.ndarray, dt: float) -> float:
     tv = np.abs(np.diff(tau, axis=0)).sum(axis=0) / (dt * (tau.shape[0] - 1))
     rms = np.sqrt(np.mean(tau * tau, axis=0))
     return float(np.mean(np.where(rms > 0, tv / np.where(rms > 0, rms, 1.0), 0.0)))
+
+
+def plausibility(scn: Scenario, traj: dict[str, np.ndarray], present: np.ndarray) -> dict[str, Any]:
+    """Could a real hull have done this? Peaks of what the hull received and did, and the share
+    of applied ticks with each actuator at its limit (issue 11). Without a limit the share is 0."""
+    state = traj["state"]
+    applied = traj["tau_applied"][:-1] if "tau_applied" in traj else traj["tau"][:-1]
+    commanded = traj["tau"][:-1]
+    live = present[: len(applied)]
+    n_live = max(int(live.sum()), 1)
+
+    def peak(values: np.ndarray, mask: np.ndarray) -> float | None:
+        vals = np.abs(np.where(mask, np.nan_to_num(values), 0.0))
+        return float(vals.max()) if vals.size else None
+
+    out: dict[str, Any] = {
+        "tau_u_peak_n": peak(applied[:, :, 0], live),
+        "tau_r_peak_nm": peak(applied[:, :, 1], live),
+        "u_peak_ms": peak(state[:, :, 3], present),
+        "r_peak_rads": peak(state[:, :, 5], present),
+        "tau_u_limit_n": scn.limits.tau_u_max,
+        "tau_r_limit_nm": scn.limits.tau_r_max,
+    }
+    for name, col, limit in (("tau_u", 0, scn.limits.tau_u_max), ("tau_r", 1, scn.limits.tau_r_max)):
+        if limit is None:
+            out[f"{name}_saturated_share"] = 0.0
+            continue
+        at_limit = (np.abs(np.nan_to_num(commanded[:, :, col])) >= limit * (1.0 - 1e-9)) & live
+        out[f"{name}_saturated_share"] = float(at_limit.sum()) / n_live
+    return out
 
 
 def settling_time(t: np.ndarray, err: np.ndarray, t0: float, t1: float, threshold: float) -> float | None:
@@ -99,6 +130,8 @@ def summarize(
         "scenario": scn.name,
         "scenario_file": scn.path,
         "law_preset": scn.law_preset,
+        "link_faults": scn.link_faults.as_dict() if scn.link_faults.active else None,
+        "swarm_faults": scn.swarm_faults.as_dict() if scn.swarm_faults.active else None,
         "law_options": {f: getattr(scn.options, f) for f in scn.options.__slots__},  # type: ignore[attr-defined]
         "seed": int(seed),
         "vessels": len(scn.vessels),
@@ -134,11 +167,17 @@ def summarize(
 
     waypoints = []
     leg_start = 0.0
-    for tc, tgt in scn.orders.checkpoints(sim_time):
+    starts = scn.orders.leg_starts(sim_time)
+    for (tc, tgt), leg_t0 in zip(scn.orders.checkpoints(sim_time), starts):
         k = int(round(tc / dt))
         if k >= len(t):
             continue
-        settle = settling_time(t, np.hypot(*(centroid - tgt[None, :2]).T), leg_start, tc, SETTLE_THRESHOLD)
+        dist = np.hypot(*(centroid - tgt[None, :2]).T)
+        settle = settling_time(t, dist, leg_start, tc, SETTLE_THRESHOLD)
+        # Late, never unsafe: the first time after the leg starts that the centroid came within
+        # REACHED_RADIUS, whenever that was (also after the checkpoint's time); due at ``tc``.
+        after = np.nonzero((t >= leg_t0 - 1e-9) & (dist < REACHED_RADIUS))[0]
+        reached = float(t[after[0]]) if after.size else None
         waypoints.append(
             {
                 "time_s": float(tc),
@@ -148,11 +187,18 @@ def summarize(
                 "sigma": float(sigma[k]),
                 "sigma_error": float(sigma[k] - tgt[2]),
                 "settling_time_s": settle,
+                "leg_start_s": float(leg_t0),
+                "reached_at_s": reached,
+                "arrival_delay_s": None if reached is None else reached - float(tc),
             }
         )
         leg_start = tc
     out["waypoints"] = waypoints
+    out["waypoints_reached"] = sum(w["reached_at_s"] is not None for w in waypoints)
+    delays = [w["arrival_delay_s"] for w in waypoints if w["arrival_delay_s"] is not None]
+    out["max_arrival_delay_s"] = max(delays) if delays else None
     out["settle_threshold_m"] = SETTLE_THRESHOLD
+    out["reached_radius_m"] = REACHED_RADIUS
     out["centroid_error_rms_m"] = float(np.sqrt(np.mean(cerr * cerr)))
     out["sigma_error_rms"] = float(np.sqrt(np.mean((sigma - target[:, 2]) ** 2)))
 
@@ -172,6 +218,7 @@ def summarize(
         "chattering_u_per_s": _chattering_index(tau[:, :, 0], dt),
         "chattering_r_per_s": _chattering_index(tau[:, :, 1], dt),
     }
+    out["plausibility"] = plausibility(scn, traj, present)
     if "pair_clamps" in traj:
         out["law_pair_clamp_events"] = int(traj["pair_clamps"].sum())
         out["law_obstacle_clamp_events"] = int(traj["obstacle_clamps"].sum())

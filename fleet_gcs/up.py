@@ -350,7 +350,12 @@ class FleetRun:
             pm.create_key_file(str(key_file))
         kargs = ["--key-file", str(key_file)]
         fkargs = ["--fleet-key-file", str(self.out / "fleet.key")]
-        akargs = [*kargs, *fkargs, "--state-exchange", self.state_exchange]
+        akargs = [*kargs, *fkargs, "--state-exchange", self.state_exchange, "--seed", str(self.scn.seed)]
+        sf, lf = self.scn.swarm_faults, self.scn.link_faults
+        if sf.active:  # seeded, in ticks: the agents filter what they use (sitl_plant/links.py)
+            akargs += ["--swarm-delay-ticks", str(sf.delay_ticks), "--swarm-loss", repr(sf.loss)]
+        # Seeded command faults, in ticks: the plants apply them (sitl_plant/links.py).
+        lfargs = ["--link-delay-ticks", str(lf.delay_ticks), "--link-loss", repr(lf.loss)] if lf.active else []
         if self.state_exchange == "hub":
             # Before the agents: they wait for its liveliness token at their start barrier.
             self._spawn("hub", 0, [py, "-m", "vessel_agent.hub", str(self.scenario_file), "--fleet", self.fleet,
@@ -374,7 +379,7 @@ class FleetRun:
             plant = self._spawn("plant", vid, [
                 py, "-m", "sitl_plant", str(self.scenario_file), "--id", str(vid), "--agent", f"127.0.0.1:{port}",
                 "--port-file", str(pf_plant), "--tlog", str(self.out / f"vessel-{vid}.tlog"), "--duration", dur,
-                "--seed", str(self.scn.seed), mode, *kargs,
+                "--seed", str(self.scn.seed), mode, *kargs, *lfargs,
             ])  # fmt: skip
             plant.endpoint = f"udp:127.0.0.1:{_wait_file(pf_plant, plant.proc, deadline)}"
 

@@ -35,6 +35,10 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--port-file", default=None, help="write the bound UDP port to this file")
     ap.add_argument("--tlog", default=None, help="append the MAVLink traffic to this .tlog file")
     ap.add_argument("--key-file", default=None, help="MAVLink 2 signing key (hex, mode 0600): sign and require signatures")
+    ap.add_argument("--link-delay-ticks", type=int, default=0, metavar="K",
+                    help="apply each command K control ticks after it arrived (seeded link model, sitl_plant/links.py)")
+    ap.add_argument("--link-loss", type=float, default=0.0, metavar="P",
+                    help="count each command as lost with probability P (seeded by the scenario's seed; hold the last one)")
     return ap
 
 
@@ -48,7 +52,10 @@ def main(argv: list[str] | None = None) -> int:
         if not getattr(args, name) > 0:
             print(f"sitl-plant: error: --{name} must be > 0, got {getattr(args, name)}", file=sys.stderr)
             return 2
+    from .links import LinkError, LinkFaults
+
     try:
+        link = LinkFaults(delay_ticks=args.link_delay_ticks, loss=args.link_loss, name="link")
         apply_rt_priority(boost=1)  # the fleet's clock: above the agents (up --rt-priority)
         result = serve(
             scenario_path=args.scenario,
@@ -65,8 +72,9 @@ def main(argv: list[str] | None = None) -> int:
             tlog_path=args.tlog,
             key_file=args.key_file,
             resume=args.resume,
+            link=link,
         )
-    except (ScenarioError, ValueError, OSError, RtPriorityError) as exc:
+    except (ScenarioError, ValueError, OSError, RtPriorityError, LinkError) as exc:
         print(f"sitl-plant: error: {exc}", file=sys.stderr)
         return 2
     print(report({**result, "sched": sched_policy()}), flush=True)

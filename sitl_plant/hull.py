@@ -191,3 +191,14 @@ def rk4_step_one(state: list[float], tau: tuple[float, float], xi: list[float], 
     k3 = _derivative_one([a + 0.5 * h * b for a, b in zip(state, k2)], tu, tr, xi, hull)
     k4 = _derivative_one([a + h * b for a, b in zip(state, k3)], tu, tr, xi, hull)
     return [a + (h / 6.0) * (b1 + 2.0 * b2 + 2.0 * b3 + b4) for a, b1, b2, b3, b4 in zip(state, k1, k2, k3, k4)]
+
+
+def dead_reckon(state: np.ndarray, dt: float) -> np.ndarray:
+    """Advance a state's position and heading by ``dt`` at its current velocities (Eq. 1,
+    kinematics only, held ν): how an agent brings a neighbour's older state up to now."""
+    x, y, psi, u, v, r = (float(c) for c in state)
+    out = np.array(state, dtype=float)
+    out[X] = x + (u * math.cos(psi) - v * math.sin(psi)) * dt
+    out[Y] = y + (u * math.sin(psi) + v * math.cos(psi)) * dt
+    out[PSI] = psi + r * dt
+    return out

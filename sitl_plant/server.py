@@ -41,6 +41,7 @@ import numpy as np
 
 from protocols import mavlink as pm
 
+from .links import CommandLink, LinkFaults
 from .plant import Plant
 from .procinfo import cpu_seconds, end_rt_priority, peak_rss_kib
 
@@ -82,10 +83,13 @@ class PlantServer:
     failsafe: bool = False
     reset_counter: int = 0  # ODOMETRY reset_counter: 0 at first start, +1 per restart (resume)
     start_tick: int = 0  # a resumed plant starts at the tick it had reached
+    link: LinkFaults = field(default_factory=LinkFaults)  # seeded delay/loss of the commands, in ticks (sitl_plant/links.py)
+    link_seed: int = 0
     _stop: bool = False
 
     def __post_init__(self) -> None:
         self.mav = pm.new_link(self.vessel_id, pm.PLANT_COMPONENT, key=self.key)
+        self.commands = CommandLink(self.link, self.link_seed, (self.vessel_id,))
         self.steps_per_tick = self.plant.substeps(self.period_s)
         self.tick = self.start_tick
         self._last_heartbeat = -1e9
@@ -186,7 +190,8 @@ class PlantServer:
                     continue
                 self.counters.accepted += 1
                 silent_since = time.monotonic()
-                self.plant.advance(cmd.tau[None, :], self.period_s)
+                # The command arrived; the link model says when (and whether) it counts.
+                self.plant.advance(self.commands.apply(self.tick, cmd.tau[None, :]), self.period_s)
                 self.tick += 1
                 self.send_state()
                 last_send = time.monotonic()
@@ -242,6 +247,8 @@ class PlantServer:
                     print(f"sitl-plant[{self.vessel_id}]: no command for {self.failsafe_s:g} s at tick {self.tick}: failsafe", flush=True)
             else:
                 self.failsafe = False
+                if self.link.active:  # the newest command, through the seeded link model
+                    applied = self.commands.apply(self.tick, applied[None, :])[0]
             self.plant.advance(applied[None, :], self.period_s)
             self.tick += 1
         # The final state, re-sent like lockstep's: on a lossy link a single last datagram may be
@@ -267,6 +274,7 @@ class PlantServer:
             "cpu_s": cpu_seconds(),
             "max_rss_kib": peak_rss_kib(),
             "counters": self.counters.as_dict(),
+            "link_faults": {**self.link.as_dict(), "lost": self.commands.lost} if self.link.active else None,
             "signing": pm.signing_counters(self.mav) if self.key is not None else None,
         }
 
@@ -324,6 +332,7 @@ def serve(
     endless: bool = False,
     key_file: str | None = None,
     resume: str | None = None,
+    link: LinkFaults | None = None,
 ) -> dict[str, object]:
     from fleet_gcs.scenario import load_scenario  # the scenario format is the supervisor's
 
@@ -379,6 +388,8 @@ def serve(
                 key=key,
                 reset_counter=reset_counter,
                 start_tick=start_tick,
+                link=link if link is not None else LinkFaults(),
+                link_seed=scn.seed if seed is None else seed,
             )
             signal.signal(signal.SIGTERM, server.stop)
             signal.signal(signal.SIGINT, server.stop)

@@ -40,6 +40,11 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--port-file", default=None, help="write the bound UDP port to this file")
     ap.add_argument("--key-file", default=None, help="MAVLink 2 signing key (hex, mode 0600) shared with the plant")
     ap.add_argument("--fleet-key-file", default=None, help="the fleet's key (hex, mode 0600): Zenoh payloads are sealed with it")
+    ap.add_argument("--seed", type=int, default=None, help="override the scenario's seed (it seeds the swarm link faults)")
+    ap.add_argument("--swarm-delay-ticks", type=int, default=0, metavar="K",
+                    help="use each neighbour's state of K control ticks ago, dead-reckoned (seeded link model, sitl_plant/links.py)")
+    ap.add_argument("--swarm-loss", type=float, default=0.0, metavar="P",
+                    help="count each neighbour state as lost with probability P (then the newest one before it is used)")
     return ap
 
 
@@ -57,9 +62,11 @@ def main(argv: list[str] | None = None) -> int:
     if not (args.wait_bound >= 0 and math.isfinite(args.wait_bound)):
         print(f"vessel-agent: error: --wait-bound must be >= 0 (0: no bound), got {args.wait_bound}", file=sys.stderr)
         return 2
+    from sitl_plant.links import LinkFaults
     from sitl_plant.procinfo import RtPriorityError, apply_rt_priority, profiled, sched_policy
 
     try:
+        swarm = LinkFaults(delay_ticks=args.swarm_delay_ticks, loss=args.swarm_loss, name="swarm")
         apply_rt_priority()  # before Zenoh starts its threads: they inherit it (up --rt-priority)
         with profiled(f"agent-{args.id}"):
             result = serve(
@@ -67,7 +74,7 @@ def main(argv: list[str] | None = None) -> int:
                 zenoh_config=args.zenoh_config, lockstep=args.lockstep, duration_s=args.duration,
                 wait_bound_s=args.wait_bound, start_timeout_s=args.start_timeout, port_file=args.port_file,
                 key_file=args.key_file, fleet_key_file=args.fleet_key_file, zenoh_mode=args.zenoh_mode,
-                state_exchange=args.state_exchange,
+                state_exchange=args.state_exchange, seed=args.seed, swarm_faults=swarm,
             )  # fmt: skip
     except (ScenarioError, KeyError_, ValueError, DuplicateVessel, RtPriorityError) as exc:
         print(f"vessel-agent: error: {exc}", file=sys.stderr)

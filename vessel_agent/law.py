@@ -17,11 +17,15 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from sitl_plant.hull import PSI, R, U, V, HullParams
+from sitl_plant.hull import PSI, R, U, V, ActuatorLimits, HullParams
 
+from .envelope import Envelope
 from .obstacles import Obstacle, within_reach
-from .params import Gains, LawOptions, SafeDistances
+from .orders import OrderReference, Orders, Pace, straight
+from .routes import plan_route
+from .params import Gains, LawOptions, RealisticParams, SafeDistances
 from .potentials import pair_gradient, ring_gradient_along
+from .realistic import ASTERN_SHARE, bounded_layers, prioritised_sum, safe_commands, saturated, steering
 
 
 def wrap(angle: np.ndarray | float) -> np.ndarray:
@@ -45,10 +49,47 @@ class LawConfig:
     options: LawOptions
     obstacles: tuple[Obstacle, ...]
     dt: float  # control period [s]
+    limits: ActuatorLimits = ActuatorLimits()  # what the hull's actuators give (the realistic layers plan with it)
+    realistic: RealisticParams = RealisticParams()  # tuning of the realistic layers
+    envelope: Envelope | None = field(default=None, init=False, repr=False, compare=False)  # realistic layers only
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.dt) and self.dt > 0):
             raise ValueError(f"dt must be a finite number > 0, got {self.dt!r}")
+        if self.options.realistic:  # raises EnvelopeError on limits that leave nothing to manoeuvre with
+            env = Envelope.of(self.hull, self.limits, self.realistic, v_max=self.gains.v_max, xi_r_max=self.gains.xi_r_max)
+            object.__setattr__(self, "envelope", env)
+
+
+def order_reference(cfg: LawConfig, orders: Orders, t_start: float, *, vessels: int) -> OrderReference:
+    """The reference the law follows for ``orders`` in force from ``t_start``: late orders at a
+    pace the envelope allows, routed around ``cfg.obstacles`` for a swarm of ``vessels``
+    (``options.late_orders``), or on the clock."""
+    if not cfg.options.late_orders:
+        return OrderReference(orders, t_start, dt=cfg.dt, pace=None)
+    p, env = cfg.realistic, cfg.envelope
+    assert env is not None
+    pace = Pace(
+        speed=p.ref_speed_share * env.cruise_speed,
+        accel=p.ref_accel,
+        accept_m=p.accept_m,
+        lag_nominal_m=p.lag_nominal_m,
+        lag_max_m=p.lag_max_m,
+        through_turn=math.radians(p.through_turn_deg),
+    )
+    obstacles = cfg.obstacles
+
+    def router(start: tuple[float, float], goal: tuple[float, float], sigma_d: float) -> tuple[tuple[float, float], ...]:
+        # Clear of every obstacle by the safety margin plus the swarm's RMS radius √(nσ_d) (Eq. 2),
+        # else by half that radius, else by the margin alone (a narrow passage taken in a file).
+        radius = math.sqrt(vessels * sigma_d)
+        margins = (p.margin_m + radius, p.margin_m + 0.5 * radius, p.margin_m)
+        return plan_route(np.array(start), np.array(goal), obstacles, margins)
+
+    return OrderReference(
+        orders, t_start, dt=cfg.dt, pace=pace, router=router if obstacles else straight,
+        integral_rate=p.integral_rate, integral_radius_m=p.integral_radius_m, integral_max_m=p.integral_max_m,
+    )
 
 
 @dataclass(slots=True)
@@ -61,6 +102,9 @@ class FilterState:
     ``u_d``        the last surge-speed target [m/s] (for the trap-11 feed-forward)
     ``u_d_dot``    its filtered derivative [m/s²]
     ``started``    False until the first tick initialises the filters
+
+    The realistic layers (``options.envelope``) keep their heading reference in ``psi_a`` and
+    ``psi_a_dot`` and their speed reference in ``u_d``.
     """
 
     psi_id: np.ndarray
@@ -76,7 +120,8 @@ class FilterState:
         return cls(z.copy(), z.copy(), z.copy(), z.copy(), z.copy(), np.zeros(m, dtype=bool))
 
     def copy(self) -> "FilterState":
-        return FilterState(*(np.array(getattr(self, f)) for f in ("psi_id", "psi_a", "psi_a_dot", "u_d", "u_d_dot", "started")))
+        names = ("psi_id", "psi_a", "psi_a_dot", "u_d", "u_d_dot", "started")
+        return FilterState(*(np.array(getattr(self, f)) for f in names))
 
 
 @dataclass(slots=True)
@@ -211,8 +256,13 @@ def control_step(
     *,
     pair_search: str = "auto",
     elapsed_s: float | None = None,
+    heading_hint: float | None = None,
 ) -> tuple[np.ndarray, Internals, FilterState]:
     """One control tick for the own vessels.
+
+    ``heading_hint``: the direction the swarm's reference is heading [rad]
+    (:attr:`OrderReference.heading`); the realistic layers turn waiting hulls to it. The paper's
+    law ignores it.
 
     ``states`` (n, 6): every roster vessel's [x, y, ψ, u, v, r] as of this tick; ``own`` (m,)
     indices into it; ``x_h``, ``x_h_dot`` (3,): X_h and Ẋ_h. Returns τ (m, 2) = (τ_u [N],
@@ -233,6 +283,8 @@ def control_step(
     gap = cfg.dt if elapsed_s is None else float(elapsed_s)
     if not (math.isfinite(gap) and gap >= cfg.dt * (1.0 - 1e-9)):
         raise ValueError(f"elapsed_s must be at least one period ({cfg.dt} s), got {elapsed_s!r}")
+    if opt.envelope:  # the realistic layers (trap 13): vessel_agent/realistic.py
+        return _realistic_step(cfg, states, own, x_h, x_h_dot, filt, pair_search=pair_search, gap=gap, hint=heading_hint)
     if gap > cfg.dt and filt.started.any():
         psi_a, psi_a_dot = _hold_filter(g, filt.psi_id, filt.psi_a, filt.psi_a_dot, gap - cfg.dt)
         filt = FilterState(filt.psi_id, psi_a, psi_a_dot, filt.u_d, filt.u_d_dot, filt.started)
@@ -308,6 +360,48 @@ def control_step(
     # When V_id ≈ 0 the desired heading is undefined: hold the last one (or the current heading).
     psi_d = np.where(speed_d > g.hold_speed, psi_d, ref)
 
+    tau_u, tau_r, theta, s1, s2, surge_d, new = _paper_layers(cfg, me, psi_d, speed_d, speed, filt, gap)
+    internals = Internals(
+        e_h=e_h,
+        centroid=centroid,
+        sigma=sigma,
+        theta=theta,
+        speed=speed,
+        speed_d=speed_d,
+        surge_d=surge_d,
+        psi_d=psi_d,
+        s1=s1,
+        s2=s2,
+        grad=phi,
+        pdot_d=pdot_d,
+        pair_clamps=pair_clamps,
+        obstacle_clamps=obs_clamps,
+    )
+    return np.stack([tau_u, tau_r], axis=1), internals, new
+
+
+def _paper_layers(
+    cfg: LawConfig,
+    me: np.ndarray,
+    psi_d: np.ndarray,
+    speed_d: np.ndarray,
+    speed: np.ndarray,
+    filt: FilterState,
+    gap: float,
+    *,
+    surge_target: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, FilterState]:
+    """Section 3.3 as the paper gives it: the Eq. 22 heading filter and the sliding-mode yaw
+    moment (Eqs. 25, 34) and surge force (Eqs. 41–42), for desired heading ``psi_d`` and speed
+    ``speed_d``. ``surge_target`` replaces the surge target derived from ``speed_d`` (the
+    realistic planner's own, when its bounded layers are off: an ablation).
+
+    Returns (τ_u, τ_r, θ, S₁, S₂, the surge target, the filter state after the period).
+    """
+    g, opt, hull = cfg.gains, cfg.options, cfg.hull
+    psi, u, v, r = me[:, PSI], me[:, U], me[:, V], me[:, R]
+    started = filt.started
+
     # --- Eq. 22: second-order filter, state explicit ---
     psi_a = np.where(started, filt.psi_a, psi_d)
     psi_a_dot = np.where(started, filt.psi_a_dot, 0.0)
@@ -326,16 +420,19 @@ def control_step(
     )
 
     # --- 3.3 surge force (Eqs. 41–42) ---
-    if opt.surge_target == "signed":
-        # Trap 17: regulate the signed surge speed u → u_d = √(V_id² − v²), so that going
-        # astern is corrected instead of reinforced.
-        surge_d = np.sqrt(np.maximum(speed_d**2 - v**2, 0.0))
+    if surge_target is not None:
+        surge_d = surge_target
     else:
-        surge_d = speed_d
-    if opt.heading_speed_reduction:
-        # Trap 18: an underactuated hull must turn before it can obey a lateral demand.
-        surge_d = surge_d * np.maximum(np.cos(theta), 0.0)
-    s2 = (u - surge_d) if opt.surge_target == "signed" else (speed - surge_d)
+        if opt.surge_target == "signed":
+            # Trap 17: regulate the signed surge speed u → u_d = √(V_id² − v²), so that going
+            # astern is corrected instead of reinforced.
+            surge_d = np.sqrt(np.maximum(speed_d**2 - v**2, 0.0))
+        else:
+            surge_d = speed_d
+        if opt.heading_speed_reduction:
+            # Trap 18: an underactuated hull must turn before it can obey a lateral demand.
+            surge_d = surge_d * np.maximum(np.cos(theta), 0.0)
+    s2 = (u - surge_d) if opt.surge_target == "signed" or surge_target is not None else (speed - surge_d)
     if opt.speed_feedforward:
         # Trap 11: feed forward m₁₁·u̇_d, estimated by a first-order filtered difference.
         raw = np.where(started, (surge_d - filt.u_d) / gap, 0.0)
@@ -360,6 +457,108 @@ def control_step(
         u_d_dot=u_d_dot,
         started=np.ones_like(started, dtype=bool),
     )
+    return tau_u, tau_r, theta, s1, s2, surge_d, new
+
+
+def _realistic_step(
+    cfg: LawConfig,
+    states: np.ndarray,
+    own: np.ndarray,
+    x_h: np.ndarray,
+    x_h_dot: np.ndarray,
+    filt: FilterState,
+    *,
+    pair_search: str,
+    gap: float,
+    hint: float | None,
+) -> tuple[np.ndarray, Internals, FilterState]:
+    """:func:`control_step` with the realistic layers (``options.envelope``; see
+    :mod:`vessel_agent.realistic`). The flocking and potential terms are the paper's (Eqs. 2–14);
+    what changes is how they are combined, kept safe and tracked within the actuator limits."""
+    g, opt, p_real = cfg.gains, cfg.options, cfg.realistic
+    env = cfg.envelope
+    assert env is not None
+    states = np.asarray(states, dtype=float)
+    own = np.asarray(own, dtype=int)
+    n = states.shape[0]
+    positions = states[:, :2]
+    me = states[own]
+    psi, u, v = me[:, PSI], me[:, U], me[:, V]
+    ca, sa = np.cos(states[:, PSI]), np.sin(states[:, PSI])
+    ua, va = states[:, U], states[:, V]
+    vel_all = np.stack([ua * ca - va * sa, ua * sa + va * ca], axis=1)  # earth-frame Ṗ of every vessel
+    vel_own = vel_all[own]
+
+    # --- 3.1 flocking and 3.2 potentials, as in the paper's law ---
+    centroid, sigma = swarm_stats(positions)
+    e_h = np.array([centroid[0] - x_h[0], centroid[1] - x_h[1], sigma - x_h[2]])
+    k_diag = np.array([g.k11, g.k22, g.k33])
+    pair_grad, pair_clamps = pair_gradient(
+        positions, own, cfg.safe.R_r, cfg.safe.r_r, exact=opt.pair_gradient == "exact",
+        clamp=opt.inside_ring == "clamp", velocities=vel_all if opt.pair_damping else None, search=pair_search,
+    )
+    obs_grad, obs_clamps = obstacle_gradient(cfg, positions[own], vel_own)
+    phi = g.k1 * obs_grad + g.k2 * pair_grad
+
+    # --- the three tasks of Ṗ_id = J_s⁺(Ẋ_h − K₁e_h) − k₃φ, split (trap 4: J_s⁺ feedback) ---
+    w = x_h_dot - k_diag * e_h
+    ref_speed = math.hypot(x_h_dot[0], x_h_dot[1])
+    if ref_speed > g.hold_speed:
+        # Across a moving reference's path the centroid error is corrected no faster than the hulls
+        # can turn: at most 1/(2·T_turn), T_turn the time a hull takes to reach its turn rate (a
+        # cross-track gain of 0.25 1/s makes these hulls weave: a heading change of 10° takes them
+        # 6 s). Along the path (the surge's job) K₁ stays.
+        along = x_h_dot[:2] / ref_speed
+        err = e_h[:2]
+        e_along = float(err @ along) * along
+        k_cross = min(g.k11, 1.0 / (2.0 * env.turn_time))
+        w = w.copy()
+        w[:2] = x_h_dot[:2] - g.k11 * e_along - k_cross * (err - e_along)
+    c = sigma_gradient_coefficient(n, opt.sigma_gradient)
+    dev = positions[own] - centroid
+    # Avoidance comes first as the safety layer's hard constraints (below). Of the potentials, the
+    # plan keeps the pair ring as a spacing push bounded at ``spacing_max`` (Eq. 8 grows without
+    # bound as d → r_r; a hull told to move sideways at 10 m/s stops and turns round, for 20 s,
+    # while the barrier already keeps the pair apart). The Eq. 9–13 obstacle field, unbounded
+    # and radial, would make a hull back away from an islet instead of passing it: obstacles are
+    # the safety layer's (``obstacle_potential`` adds the field: an ablation).
+    v_spacing = saturated(-g.k3 * g.k2 * pair_grad, p_real.spacing_max)
+    v_obstacle = -g.k3 * g.k1 * obs_grad if opt.obstacle_potential else np.zeros_like(v_spacing)
+    v_form = (w[2] / (c * n * n * max(sigma, g.sigma_floor))) * dev
+    v_track = np.broadcast_to(w[:2], dev.shape).copy()
+    cap = env.cruise_speed
+    if opt.priorities:
+        v_plan = prioritised_sum([v_obstacle + v_spacing, v_form, v_track], cap)
+    else:  # ablation: the paper's sum (Eq. 17), unbounded potentials included, saturated as a whole
+        v_plan = saturated(-g.k3 * phi + v_form + v_track, cap)
+    v_avoid = v_obstacle + v_spacing
+
+    # --- safety: the course velocity and the surge target that keep every closing speed stoppable ---
+    still = math.hypot(x_h_dot[0], x_h_dot[1]) <= g.hold_speed
+    course, surge_d, relax = safe_commands(cfg, states, own, v_plan, vel_all, pair_search, station_keeping=still)
+
+    # --- Eqs. 20–21: desired speed and heading of the course (trap 10) ---
+    started = filt.started
+    speed_d = np.hypot(course[:, 0], course[:, 1])
+    hint_vec = None if hint is None else np.array([math.cos(hint), math.sin(hint)])
+    psi_d_raw, _ = steering(course, psi, u, v, ASTERN_SHARE * env.cruise_speed, hint=hint_vec, turn_speed=p_real.turn_speed)
+    ref = np.where(started, filt.psi_id, psi)
+    psi_d = ref + wrap(psi_d_raw - ref)
+    psi_d = np.where(speed_d > g.hold_speed, psi_d, ref)
+    speed = np.hypot(u, v)
+
+    if opt.bounded_layers:
+        tau_u, tau_r, s1, s2, nxt_psi, nxt_rate, nxt_u = bounded_layers(cfg, me, psi_d, surge_d, speed_d, filt, gap)
+        new = FilterState(
+            psi_id=psi_d, psi_a=nxt_psi, psi_a_dot=nxt_rate, u_d=nxt_u, u_d_dot=np.zeros_like(u),
+            started=np.ones_like(started, dtype=bool),
+        )
+        theta = wrap(psi - psi_d)
+    else:  # ablation: the paper's sliding-mode layers on the realistic plan (the plant clips them)
+        if gap > cfg.dt and started.any():
+            psi_a, psi_a_dot = _hold_filter(g, filt.psi_id, filt.psi_a, filt.psi_a_dot, gap - cfg.dt)
+            filt = FilterState(filt.psi_id, psi_a, psi_a_dot, filt.u_d, filt.u_d_dot, filt.started)
+        tau_u, tau_r, theta, s1, s2, _, new = _paper_layers(cfg, me, psi_d, speed_d, speed, filt, gap, surge_target=surge_d)
     internals = Internals(
         e_h=e_h,
         centroid=centroid,
@@ -372,8 +571,9 @@ def control_step(
         s1=s1,
         s2=s2,
         grad=phi,
-        pdot_d=pdot_d,
+        pdot_d=course,
         pair_clamps=pair_clamps,
         obstacle_clamps=obs_clamps,
+        extra={"plan": v_plan, "relax": relax, "v_avoid": v_avoid, "v_form": v_form, "v_track": v_track},
     )
     return np.stack([tau_u, tau_r], axis=1), internals, new

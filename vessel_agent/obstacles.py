@@ -224,6 +224,30 @@ def clearance(obstacle: Obstacle, points: np.ndarray) -> np.ndarray:
     return obstacle.nearest(points)[0]
 
 
+def faces_within(obstacle: Obstacle, point: np.ndarray, reach: float) -> tuple[np.ndarray, np.ndarray]:
+    """Distances (k,) and outward unit normals (k, 2) from one point to every face of the obstacle
+    nearer than ``reach``: for a polygon, the nearest point of each of its edges (so that a
+    barrier sees a concave corner's other edge before it becomes the nearest); for a circle, its
+    outline. A point inside the obstacle gets the single nearest face, with a negative distance."""
+    p = np.asarray(point, dtype=float).reshape(1, 2)
+    if isinstance(obstacle, Circle):
+        d, n = obstacle.nearest(p)
+        keep = d < reach
+        return d[keep], n[keep]
+    d0, n0 = obstacle.nearest(p)
+    if d0[0] <= 0.0:
+        return d0, n0
+    a, b = obstacle._verts, obstacle._next
+    ab = b - a
+    ab2 = np.einsum("ij,ij->i", ab, ab)
+    t = np.clip(np.einsum("ij,ij->i", p - a, ab) / np.where(ab2 > 0, ab2, 1.0), 0.0, 1.0)
+    foot = a + t[:, None] * ab
+    rel = p - foot
+    d = np.hypot(rel[:, 0], rel[:, 1])
+    keep = (d < reach) & (d > 1e-12)
+    return d[keep], rel[keep] / d[keep][:, None]
+
+
 def within_reach(obstacle: Obstacle, points: np.ndarray, reach: float) -> np.ndarray:
     """Mask of the points that may lie closer than ``reach`` to the obstacle (a bounding-box test:
     a point outside the box grown by ``reach`` is certainly farther). Lets the law skip far obstacles."""

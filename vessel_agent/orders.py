@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Literal
+from typing import Callable, Literal
 
 import numpy as np
 
@@ -82,6 +82,13 @@ class Orders:
         pos = p0 + vel * (t - t0)
         return np.array([pos[0], pos[1], sigma]), np.array([vel[0], vel[1], 0.0])
 
+    def leg_starts(self, duration_s: float) -> list[float]:
+        """When the leg ending at each of :meth:`checkpoints` starts: a waypoint's own start time;
+        for a track, the time of the point before."""
+        if self.kind == "track":
+            return [t0 for t0, t1 in zip(self.times, self.times[1:]) if t1 <= duration_s + 1e-9]
+        return [t0 for t0 in self.times if t0 < duration_s - 1e-9]
+
     def checkpoints(self, duration_s: float) -> list[tuple[float, np.ndarray]]:
         """Scorecard times and the target each is judged against.
 
@@ -103,3 +110,382 @@ class Orders:
                 if t_end <= duration_s + 1e-9:
                     out.append((t_end, np.array([x, y, self.sigma_d(t_end, left=True)])))
         return out
+
+
+# ----------------------------------------------------------------------------------------------
+# Late orders (the realistic law's ``late_orders``): met late rather than unsafely.
+
+
+@dataclass(frozen=True, slots=True)
+class Pace:
+    """How fast a late-orders reference may move: what the swarm can follow (from the envelope)."""
+
+    speed: float  # cruise speed of the reference [m/s]
+    accel: float  # its acceleration from, and deceleration to, each checkpoint [m/s²]
+    accept_m: float  # a checkpoint counts as reached with the centroid this close [m]
+    lag_nominal_m: float  # full pace while the centroid lags the reference by at most this [m] ...
+    lag_max_m: float  # ... no progress once it lags by this [m]
+    min_speed: float = 0.2  # the profile's floor, so that a checkpoint is reached in finite time [m/s]
+    through_turn: float = 0.0  # a late swarm passes through a waypoint where the route turns by at most this [rad]
+
+    def __post_init__(self) -> None:
+        for name in ("speed", "accel", "accept_m", "lag_nominal_m", "lag_max_m", "min_speed"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise OrderError(f"pace {name} must be a finite number > 0, got {value!r}")
+        if self.lag_max_m <= self.lag_nominal_m:
+            raise OrderError("pace lag_max_m must exceed lag_nominal_m")
+
+    def speed_at(self, s: float, length: float) -> float:
+        """Speed of a trapezoidal profile at ``s`` metres along a leg of ``length`` metres: up at
+        ``accel`` from the leg's start, down at ``accel`` to its end, never above ``speed``."""
+        v0 = self.min_speed * self.min_speed
+        return min(
+            self.speed,
+            math.sqrt(v0 + 2.0 * self.accel * max(s, 0.0)),
+            math.sqrt(v0 + 2.0 * self.accel * max(length - s, 0.0)),
+        )
+
+    def lag_rate(self, lag: float) -> float:
+        """Share of the pace allowed with the centroid ``lag`` metres behind the reference."""
+        return min(max((self.lag_max_m - lag) / (self.lag_max_m - self.lag_nominal_m), 0.0), 1.0)
+
+
+@dataclass(frozen=True, slots=True)
+class Progress:
+    """Where a late-orders reference stands.
+
+    ``ref_t``     the order's own time the reference is at [s]: it never runs ahead of the clock
+                  and falls behind it while the swarm is late (the σ_d schedule follows it too)
+    ``gate``      index of the next checkpoint that must be reached before ``ref_t`` may pass it
+    ``reached``   that checkpoint has been reached (the centroid came within ``accept_m``)
+    ``leg``       waypoints: index of the last waypoint on the route (−1: not started)
+    ``leg_path``  waypoints: the route ahead, from the last checkpoint passed (at the start: where
+                  the swarm was) through every waypoint whose time has come, around the obstacles
+    ``leg_s``     waypoints: how far along the route the reference is [m]
+    ``gate_s``    waypoints: where the pending checkpoint lies on the route [m] (−1: not on it)
+    """
+
+    ref_t: float
+    gate: int
+    reached: bool
+    leg: int = -1
+    leg_path: tuple[tuple[float, float], ...] = ()
+    leg_s: float = 0.0
+    gate_s: float = -1.0
+
+    @classmethod
+    def start(cls, orders: Orders, t: float) -> "Progress":
+        """Progress of orders that come into force at ``t``: checkpoints due before ``t`` are past."""
+        gates = checkpoint_gates(orders)
+        first = next((k for k, (tg, _) in enumerate(gates) if tg >= t - 1e-9), len(gates))
+        if orders.kind == "track" and first > 0 and (len(orders.times) < 2 or t < orders.times[1]):
+            first = 0  # a track that starts now (a command's "from now") still waits at its first point
+        return cls(ref_t=float(t), gate=first, reached=False)
+
+
+def checkpoint_gates(orders: Orders) -> list[tuple[float, tuple[float, float]]]:
+    """The (time, point) pairs the reference may not pass before the centroid reached the point.
+
+    Track: every polyline point at its time (the target waits at A until the swarm is there,
+    then at B, …). Waypoints: each waypoint but the last, at the next one's start time (the
+    swarm moves on to waypoint k + 1 only once it has reached waypoint k).
+    """
+    if orders.kind == "track":
+        return list(zip(orders.times, orders.points))
+    return [(orders.times[k + 1], orders.points[k]) for k in range(len(orders.points) - 1)]
+
+
+Router = Callable[[tuple[float, float], tuple[float, float], float], tuple[tuple[float, float], ...]]
+"""(start, goal, σ_d) → the route between them, start first and goal last."""
+
+
+def straight(start: tuple[float, float], goal: tuple[float, float], sigma_d: float) -> tuple[tuple[float, float], ...]:
+    """The router of open water: the straight line."""
+    return (start, goal)
+
+
+def late_target(
+    orders: Orders,
+    t: float,
+    dt: float,
+    centroid: np.ndarray,
+    progress: Progress,
+    pace: Pace,
+    router: Router = straight,
+) -> tuple[np.ndarray, np.ndarray, Progress]:
+    """(X_h, Ẋ_h, the progress after this tick) for late orders at clock time ``t``.
+
+    Both kinds become a reference that moves at a pace the swarm can follow and waits for it:
+
+    * waypoints: the reference travels along a route (``router``: around the obstacles) from
+      where the swarm is (the first leg) or from the waypoint before, to the waypoint in force,
+      on a speed profile that starts and stops at each end and slows into every bend
+      (:func:`route_speed`), instead of jumping there (a step of 113 m asks the swarm for
+      28 m/s). It moves on to the next waypoint at that waypoint's time, and not before the
+      centroid has reached this one.
+    * track: the order's timeline is followed at ``ref_t``, slowed so that the reference never
+      goes faster than the pace allows along each polyline leg (decelerating into every point).
+
+    Either way the pace is scaled by :meth:`Pace.lag_rate` of the centroid's lag (a target that
+    waits for a swarm that cannot keep up), and the reference never passes a checkpoint the
+    centroid has not reached.
+    """
+    gates = checkpoint_gates(orders)
+    c = (float(centroid[0]), float(centroid[1]))
+    ref_t, gate, reached = progress.ref_t, progress.gate, progress.reached
+
+    def near(k: int) -> bool:
+        return k < len(gates) and math.hypot(c[0] - gates[k][1][0], c[1] - gates[k][1][1]) <= pace.accept_m
+
+    reached = reached or near(gate)
+    if orders.kind == "track":
+        return _late_track(orders, t, dt, c, ref_t, gate, reached, gates, near, pace)
+    return _late_waypoints(orders, t, dt, c, progress, gate, reached, gates, near, pace, router)
+
+
+def route_speed(path: tuple[tuple[float, float], ...], s: float, pace: Pace, *, stop_at: float | None = None) -> float:
+    """Speed of the reference ``s`` metres along ``path``: it starts and ends (or stops at
+    ``stop_at``) at the floor speed, accelerates and decelerates at ``pace.accel``, and passes
+    each bend no faster than pace.speed·cos(turn) (a turn of 90° or more at the floor speed)."""
+    pts = np.asarray(path, dtype=float)
+    seg = np.diff(pts, axis=0)
+    lengths = np.hypot(seg[:, 0], seg[:, 1])
+    at = np.concatenate([[0.0], np.cumsum(lengths)])
+    v0 = pace.min_speed
+    limits = [(0.0, v0), (float(at[-1]) if stop_at is None else float(stop_at), v0)]
+    for k in range(1, len(pts) - 1):
+        a, b = seg[k - 1], seg[k]
+        la, lb = lengths[k - 1], lengths[k]
+        turn_cos = float(a @ b) / (la * lb) if la > 0 and lb > 0 else 1.0
+        limits.append((float(at[k]), max(pace.speed * max(turn_cos, 0.0), v0)))
+    v = pace.speed
+    for where, v_lim in limits:
+        v = min(v, math.sqrt(v_lim * v_lim + 2.0 * pace.accel * abs(where - s)))
+    return v
+
+
+def _point_on(path: tuple[tuple[float, float], ...], s: float) -> tuple[np.ndarray, np.ndarray]:
+    """(point, unit tangent) ``s`` metres along the polyline ``path``."""
+    pts = np.asarray(path, dtype=float)
+    for k in range(len(pts) - 1):
+        d = pts[k + 1] - pts[k]
+        length = float(np.hypot(d[0], d[1]))
+        if length <= 0.0:
+            continue
+        if s <= length or k == len(pts) - 2:
+            f = min(max(s / length, 0.0), 1.0)
+            return pts[k] + f * d, d / length
+        s -= length
+    return pts[-1], np.zeros(2)
+
+
+def _late_track(orders, t, dt, c, ref_t, gate, reached, gates, near, pace):  # type: ignore[no-untyped-def]
+    times, pts = orders.times, orders.points
+    x_now, v_order = orders.target(ref_t, left=_at_gate(gates, gate, ref_t))
+    order_speed = math.hypot(v_order[0], v_order[1])
+    tangent = (v_order[0] / order_speed, v_order[1] / order_speed) if order_speed > 0.0 else (0.0, 0.0)
+    rate = pace.lag_rate(_lag(c, x_now, tangent))
+    if order_speed > 0.0 and times[0] < ref_t < times[-1]:
+        j = min(max(int(np.searchsorted(times, ref_t, side="right")), 1), len(times) - 1)
+        length = math.hypot(pts[j][0] - pts[j - 1][0], pts[j][1] - pts[j - 1][1])
+        s = length * (ref_t - times[j - 1]) / (times[j] - times[j - 1])
+        rate *= min(1.0, pace.speed_at(s, length) / order_speed)
+    elif order_speed > 0.0:  # on a point whose leg starts now: leave it at the profile's floor
+        rate *= min(1.0, pace.min_speed / order_speed)
+    nxt = min(ref_t + rate * dt, max(t, ref_t))  # never ahead of the clock
+    held = False
+    while gate < len(gates) and nxt >= gates[gate][0] - 1e-9:
+        if not reached:  # the reference waits at the checkpoint
+            nxt, held = gates[gate][0], True
+            break
+        gate += 1
+        reached = near(gate)
+    x_h, x_h_dot = orders.target(nxt, left=held)
+    x_h_dot = np.zeros(3) if held else x_h_dot * rate
+    return x_h, x_h_dot, Progress(ref_t=float(nxt), gate=gate, reached=reached)
+
+
+def _lag(centroid: tuple[float, float], ref: np.ndarray, tangent: tuple[float, float]) -> float:
+    """How far the centroid is behind the reference along the direction it moves (its distance,
+    for a reference standing still): a swarm beside the path is not late, only one behind it."""
+    dx, dy = ref[0] - centroid[0], ref[1] - centroid[1]
+    if tangent == (0.0, 0.0):
+        return math.hypot(dx, dy)
+    return max(dx * tangent[0] + dy * tangent[1], 0.0)
+
+
+def _path_length(path: tuple[tuple[float, float], ...]) -> float:
+    pts = np.asarray(path, dtype=float)
+    return float(np.hypot(*np.diff(pts, axis=0).T).sum()) if len(pts) > 1 else 0.0
+
+
+def _late_waypoints(orders, t, dt, c, progress, gate, reached, gates, near, pace, router):  # type: ignore[no-untyped-def]
+    pts, times = orders.points, orders.times
+    leg, path, s, gate_s, ref_t = progress.leg, progress.leg_path, progress.leg_s, progress.gate_s, progress.ref_t
+    if leg < 0:  # the first tick: the route to the waypoint in force starts where the swarm is
+        leg = max(int(np.searchsorted(times, ref_t, side="right")) - 1, 0)
+        path, s = router(c, pts[leg], orders.sigma_d(ref_t)), 0.0
+        gate_s = _path_length(path) if gate == leg else -1.0
+    # A waypoint whose time has come extends the route. A late swarm passes through the waypoint
+    # before it (if it reaches it) when the route bends there by at most pace.through_turn; else
+    # it stops there first (a hull turning a wide corner at speed swings its neighbours wide).
+    while leg + 1 < len(pts) and ref_t >= times[leg + 1] - 1e-9:
+        extra = router(pts[leg], pts[leg + 1], orders.sigma_d(times[leg + 1]))
+        if gate <= leg and _turn(path, extra) > pace.through_turn:
+            break
+        if gate > leg:  # the route restarts from the waypoint it stopped at
+            path, s = (path[-1],), 0.0
+        path = path + extra[1:]
+        leg += 1
+        if gate == leg:
+            gate_s = _path_length(path)
+    # Pass the pending checkpoint once it is reached and the reference has come to it.
+    while gate_s >= 0.0 and reached and s >= gate_s - 1e-9 and gate < len(gates):
+        cut = _point_on(path, gate_s)[0]
+        rest = _split_after(path, gate_s)
+        path, s = ((float(cut[0]), float(cut[1])),) + rest, max(s - gate_s, 0.0)
+        gate += 1
+        reached = near(gate)
+        gate_s = _path_length(path) if gate == leg else -1.0
+    length = _path_length(path)
+    here, along = _point_on(path, s)
+    stop = gate_s if gate_s >= 0.0 and not reached else length  # wait at an unreached checkpoint
+    speed = 0.0
+    if s < stop - 1e-9:
+        speed = route_speed(path, s, pace, stop_at=stop)
+        speed *= pace.lag_rate(_lag(c, here, (float(along[0]), float(along[1]))))
+    new_s = min(s + speed * dt, stop)
+    held = gate_s >= 0.0 and not reached and new_s >= gate_s - 1e-9 and gate_s < length - 1e-9
+    new_t = ref_t if held else min(ref_t + dt, max(t, ref_t))  # the schedule waits with the reference
+    point, tangent = _point_on(path, new_s)
+    x_h = np.array([point[0], point[1], orders.sigma_d(new_t)])
+    x_h_dot = np.array([tangent[0] * speed, tangent[1] * speed, 0.0]) if new_s < stop - 1e-9 else np.zeros(3)
+    return x_h, x_h_dot, Progress(
+        ref_t=float(new_t), gate=gate, reached=reached, leg=leg, leg_path=path, leg_s=new_s, gate_s=gate_s
+    )
+
+
+def _turn(path: tuple[tuple[float, float], ...], extra: tuple[tuple[float, float], ...]) -> float:
+    """The angle [rad] by which ``path`` followed by ``extra`` turns where they meet."""
+    if len(path) < 2 or len(extra) < 2:
+        return 0.0
+    a = np.subtract(path[-1], path[-2])
+    b = np.subtract(extra[1], extra[0])
+    na, nb = float(np.hypot(*a)), float(np.hypot(*b))
+    if na <= 0.0 or nb <= 0.0:
+        return 0.0
+    return math.acos(min(max(float(a @ b) / (na * nb), -1.0), 1.0))
+
+
+def _split_after(path: tuple[tuple[float, float], ...], at: float) -> tuple[tuple[float, float], ...]:
+    """The vertices of ``path`` that lie beyond ``at`` metres along it."""
+    out: list[tuple[float, float]] = []
+    run = 0.0
+    for a, b in zip(path, path[1:]):
+        run += math.hypot(b[0] - a[0], b[1] - a[1])
+        if run > at + 1e-9:
+            out.append(b)
+    return tuple(out) if out else (path[-1],)
+
+
+def _at_gate(gates: list[tuple[float, tuple[float, float]]], gate: int, t: float) -> bool:
+    """True when ``t`` sits exactly on the time of the pending checkpoint (the reference is held
+    there): the target is then the one just before that time (the checkpoint itself)."""
+    return gate < len(gates) and abs(t - gates[gate][0]) <= 1e-9
+
+
+class OrderReference:
+    """X_h and Ẋ_h as the law asks for them, tick by tick: on the clock (:meth:`Orders.target`), or,
+    with a ``pace``, as late orders (:func:`late_target`, which keeps a :class:`Progress`).
+
+    Late orders also hold the centroid on a waypoint against a steady drift (a hull has no sway
+    actuator, and the paper's disturbances have a non-zero mean): within ``integral_radius_m``
+    of a reference that stands still, the centroid error is integrated and the target the law
+    sees is shifted against it by ``integral_rate``·∫e (at most ``integral_max_m``): integral
+    action on the centroid. :attr:`target` is the reference itself, unshifted.
+
+    Shells (the in-process engine, an agent process) hold one per set of orders in force and
+    call it once per control tick with the centroid of the states the law sees; new orders get a
+    new reference, starting at the time they come into force.
+    """
+
+    def __init__(
+        self,
+        orders: Orders,
+        t_start: float,
+        *,
+        dt: float,
+        pace: Pace | None,
+        router: Router = straight,
+        integral_rate: float = 0.0,
+        integral_radius_m: float = 10.0,
+        integral_max_m: float = 5.0,
+    ) -> None:
+        self.orders = orders
+        self.dt = dt
+        self.pace = pace
+        self.router = router
+        self.integral_rate = integral_rate
+        self.integral_radius_m = integral_radius_m
+        self.integral_max_m = integral_max_m
+        self.progress = Progress.start(orders, t_start)
+        self.integral = np.zeros(2)  # ∫(centroid − X_h) dt while holding [m·s]
+        self.target = orders.target(t_start)[0]
+        self._t = t_start
+
+    def __call__(self, t: float, centroid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        self._t = t
+        if self.pace is None:
+            x_h, x_h_dot = self.orders.target(t)
+            self.target = x_h
+            return x_h, x_h_dot
+        x_h, x_h_dot, self.progress = late_target(
+            self.orders, t, self.dt, centroid, self.progress, self.pace, self.router
+        )
+        self.target = x_h
+        if self.integral_rate > 0.0:
+            err = np.asarray(centroid, dtype=float)[:2] - x_h[:2]
+            still = abs(x_h_dot[0]) + abs(x_h_dot[1]) == 0.0
+            if still and float(np.hypot(err[0], err[1])) <= self.integral_radius_m:
+                self.integral = self.integral + err * self.dt
+                limit = self.integral_max_m / self.integral_rate
+                norm = float(np.hypot(self.integral[0], self.integral[1]))
+                if norm > limit:
+                    self.integral = self.integral * (limit / norm)
+            elif not still:
+                self.integral = np.zeros(2)
+            x_h = x_h.copy()
+            x_h[:2] -= self.integral_rate * self.integral
+        return x_h, x_h_dot
+
+    @property
+    def heading(self) -> float | None:
+        """The direction the reference is heading [rad], or None (on the clock, or unknown): the
+        tangent of its route where it stands, or where a stopped reference will go next."""
+        if self.pace is None:
+            return None
+        pr = self.progress
+        if self.orders.kind == "waypoints" and len(pr.leg_path) >= 2:
+            pts = np.asarray(pr.leg_path, dtype=float)
+            _, tangent = _point_on(pr.leg_path, pr.leg_s)
+            if not tangent.any():  # at the end of the route: where the next waypoint lies, else the last leg's way
+                nxt = pr.leg + 1
+                goal = np.asarray(self.orders.points[nxt], dtype=float) if nxt < len(self.orders.points) else None
+                tangent = goal - pts[-1] if goal is not None else pts[-1] - pts[-2]
+            if float(np.hypot(*tangent)) > 1e-9:
+                return math.atan2(float(tangent[1]), float(tangent[0]))
+            return None
+        if self.orders.kind == "track":
+            times, pts = self.orders.times, np.asarray(self.orders.points, dtype=float)
+            if len(pts) < 2:
+                return None
+            j = min(max(int(np.searchsorted(times, pr.ref_t + 1e-9, side="right")), 1), len(pts) - 1)
+            d = pts[j] - pts[j - 1]
+            return math.atan2(float(d[1]), float(d[0])) if float(np.hypot(*d)) > 1e-9 else None
+        return None
+
+    @property
+    def delay_s(self) -> float:
+        """How far the order's timeline is behind the clock of the last call (0 on the clock) [s]."""
+        return max(self._t - self.progress.ref_t, 0.0) if self.pace is not None else 0.0

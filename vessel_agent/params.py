@@ -11,6 +11,13 @@ field of :class:`LawOptions`; the presets name three consistent sets:
 ``default``    ``corrected`` plus J_s⁺ feedback (trap 4), V̇ feed-forward (trap 11), surge
                reduction on large heading error and closing-speed damping of the pair repulsion
                (trap 18): the law that reproduces the paper's reported behaviour.
+``realistic``  ``default``'s upper layers inside the actuator limits (trap 13; not in the paper):
+               motion planning in the hull's feasible envelope with priorities under saturation,
+               a braking-distance safety barrier, bounded sliding-mode layers with anti-windup,
+               and orders met late rather than unsafely (``vessel_agent/realistic.py``). The
+               default for a scenario with an ``[actuators]`` table; needs both limits.
+
+The paper presets never turn on the realistic options: their results stay bit for bit.
 """
 
 from __future__ import annotations
@@ -26,6 +33,7 @@ PairGradient = Literal["per_pair", "exact"]
 Sideslip = Literal["atan2", "atan", "none"]
 SurgeTarget = Literal["signed", "resultant"]
 InsideRing = Literal["clamp", "zero"]
+Safety = Literal["none", "cbf", "orca", "dwa"]
 
 _CHOICES: dict[str, tuple[str, ...]] = {
     "sigma_gradient": ("exact", "paper"),
@@ -35,7 +43,19 @@ _CHOICES: dict[str, tuple[str, ...]] = {
     "sideslip": ("atan2", "atan", "none"),
     "surge_target": ("signed", "resultant"),
     "inside_ring": ("clamp", "zero"),
+    "safety": ("none", "cbf", "orca", "dwa"),
 }
+BOOL_OPTIONS = (
+    "speed_feedforward",
+    "heading_speed_reduction",
+    "pair_damping",
+    "envelope",
+    "priorities",
+    "bounded_layers",
+    "anti_windup",
+    "late_orders",
+    "obstacle_potential",
+)
 
 
 class ParamError(ValueError):
@@ -108,15 +128,30 @@ class LawOptions:
     heading_speed_reduction: bool = True  # trap 18
     inside_ring: InsideRing = "clamp"  # trap 6: repel at r + δ inside r, or Φ = 0 as printed
     pair_damping: bool = True  # trap 18: the Eq. 10–11 closing-speed factor on pair repulsion too
+    # --- the realistic layers (trap 13, not in the paper; vessel_agent/realistic.py) ---
+    envelope: bool = False  # Ṗ_id planned inside the hull's feasible envelope (speed, braking, turn rate)
+    priorities: bool = False  # under saturation: avoidance before formation before tracking
+    safety: Safety = "none"  # the safety layer on the velocity: braking barrier, ORCA or dynamic window
+    bounded_layers: bool = False  # sliding-mode layers on feasible reference models, gains within the limits
+    anti_windup: bool = False  # a saturated actuator holds its reference model back (back-calculation)
+    late_orders: bool = False  # a checkpoint must be reached before the reference moves past it
+    obstacle_potential: bool = True  # the realistic plan adds the Eq. 9–13 obstacle field (else obstacles are the safety layer's)
 
     def __post_init__(self) -> None:
         for name, allowed in _CHOICES.items():
             value = getattr(self, name)
             if value not in allowed:
                 raise ParamError(f"{name} must be one of {', '.join(allowed)}; got {value!r}")
-        for name in ("speed_feedforward", "heading_speed_reduction", "pair_damping"):
+        for name in BOOL_OPTIONS:
             if not isinstance(getattr(self, name), bool):
                 raise ParamError(f"{name} must be true or false, got {getattr(self, name)!r}")
+        if (self.safety != "none" or self.bounded_layers or self.anti_windup) and not self.envelope:
+            raise ParamError("safety, bounded_layers and anti_windup work on the planned envelope: they need envelope = true")
+
+    @property
+    def realistic(self) -> bool:
+        """True when any realistic layer is on: the law then needs both actuator limits."""
+        return self.envelope or self.late_orders
 
     @classmethod
     def preset(cls, name: str) -> "LawOptions":
@@ -135,6 +170,15 @@ class LawOptions:
 
 PRESETS: dict[str, LawOptions] = {
     "default": LawOptions(),
+    "realistic": LawOptions(
+        envelope=True,
+        priorities=True,
+        safety="cbf",
+        bounded_layers=True,
+        anti_windup=True,
+        late_orders=True,
+        obstacle_potential=False,
+    ),
     "corrected": LawOptions(
         feedback="transpose",
         obstacle_damping="eq10",
@@ -155,3 +199,59 @@ PRESETS: dict[str, LawOptions] = {
         pair_damping=False,
     ),
 }
+
+
+@dataclass(frozen=True, slots=True)
+class RealisticParams:
+    """Tuning of the realistic layers (scenario table ``[realistic]``); unused by the paper presets.
+
+    Every number here is a share of what the hull can do or a distance or rate with its unit;
+    the envelope itself (top speed, braking, turn rates) is computed from the hull and the
+    actuator limits (:class:`vessel_agent.envelope.Envelope`).
+    """
+
+    thrust_reserve: float = 0.25  # share of τ_u,max kept for the surge feedback; the reference uses the rest
+    yaw_reserve: float = 0.3  # share of τ_r,max kept for the yaw feedback
+    xi_u_max: float = 0.2  # surge disturbance bound the controller assumes [m/s²]
+    brake_share: float = 0.75  # share of the guaranteed braking deceleration the safety barrier counts on
+    steer_share: float = 0.5  # the velocity-layer barrier plans with this share of the barrier deceleration
+    margin_m: float = 1.0  # distance the barrier keeps beyond r_r and r_o [m]
+    recovery_rate: float = 0.5  # inside the margin: opening speed demanded per metre of intrusion [1/s]
+    reach_m: float = 25.0  # vessels and obstacles nearer than this enter the safety layer [m]
+    lookahead_s: float = 12.0  # the course keeps out of each obstacle's velocity obstacle over this horizon [s]
+    heading_slope: float = 0.5  # λ of the bounded yaw sliding surface [1/s]
+    yaw_bandwidth: float = 1.0  # reaching gain / κ of the yaw layer: its boundary-layer rate [1/s]
+    surge_bandwidth: float = 2.0  # reaching gain / κ of the surge layer [1/s]
+    heading_gain: float = 0.6  # heading reference: desired rate per radian of heading error [1/s]
+    rate_gain: float = 2.0  # heading reference: rate tracking gain [1/s]
+    speed_gain: float = 3.0  # speed reference: speed tracking gain [1/s]
+    turn_rate_gain: float = 1.0  # cap on the planned turn rate, as a multiple of the zero-speed rate
+    turn_speed: float = 1.5  # demands slower than this turn the heading proportionally slower [m/s]
+    spacing_max: float = 1.0  # the plan's pair-spacing push (Eq. 8's ring) is bounded at this [m/s]
+    accept_m: float = 2.5  # late orders: a checkpoint counts as reached within this centroid distance [m]
+    ref_speed_share: float = 0.75  # late orders: the reference cruises at this share of the cruise speed
+    ref_accel: float = 0.5  # late orders: the reference accelerates from and decelerates to each checkpoint at this [m/s²]
+    through_turn_deg: float = 30.0  # late orders: a late swarm passes through a waypoint where its route turns by at most this [°]
+    lag_nominal_m: float = 3.0  # late orders, moving target: full reference speed while the lag is below this [m]
+    lag_max_m: float = 8.0  # ... and the reference waits once the lag reaches this [m]
+    integral_rate: float = 0.06  # late orders: integral action on the centroid at a waypoint [1/s]
+    integral_radius_m: float = 10.0  # ... within this distance of the waypoint [m]
+    integral_max_m: float = 5.0  # ... shifting the target by at most this [m]
+    orca_horizon_s: float = 4.0  # ORCA's time horizon (safety = "orca") [s]
+    dwa_horizon_s: float = 4.0  # the dynamic window's prediction horizon (safety = "dwa") [s]
+
+    def __post_init__(self) -> None:
+        _check_positive(
+            self,
+            (
+                "thrust_reserve", "yaw_reserve", "brake_share", "steer_share", "reach_m", "lookahead_s", "heading_slope",
+                "yaw_bandwidth", "surge_bandwidth", "heading_gain", "rate_gain", "speed_gain", "turn_rate_gain", "turn_speed", "spacing_max",
+                "accept_m", "ref_speed_share", "ref_accel", "lag_nominal_m", "lag_max_m", "orca_horizon_s", "dwa_horizon_s",
+            ),
+        )
+        _check_positive(self, ("xi_u_max", "margin_m", "recovery_rate", "through_turn_deg", "integral_rate", "integral_radius_m", "integral_max_m"), allow_zero=True)
+        for name in ("thrust_reserve", "yaw_reserve", "brake_share", "steer_share"):
+            if getattr(self, name) >= 1.0:
+                raise ParamError(f"{name} must be < 1, got {getattr(self, name)!r}")
+        if self.lag_max_m <= self.lag_nominal_m:
+            raise ParamError(f"lag_max_m must be > lag_nominal_m, got {self.lag_max_m!r} <= {self.lag_nominal_m!r}")

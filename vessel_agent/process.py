@@ -58,10 +58,13 @@ import zenoh
 from protocols import mavlink as pm
 from protocols import payloads, zenoh_keys
 from protocols.zenoh_config import LocalWaker, session_config
+from sitl_plant.hull import dead_reckon
+from sitl_plant.links import LinkFaults, SwarmLink
 from sitl_plant.procinfo import cpu_seconds, end_rt_priority, peak_rss_kib
 from sitl_plant.server import parse_endpoint
 
-from .law import FilterState, LawConfig, control_step
+from .law import FilterState, LawConfig, control_step, order_reference
+from .orders import OrderReference
 
 log = logging.getLogger("vessel-agent")
 
@@ -121,10 +124,13 @@ class Agent:
         key: bytes | None = None,
         fleet_key: bytes | None = None,
         state_exchange: str = "mesh",
+        swarm_link: SwarmLink | None = None,
     ) -> None:
         if state_exchange not in STATE_EXCHANGES:
             raise ValueError(f"state exchange must be one of {STATE_EXCHANGES}, got {state_exchange!r}")
         self.exchange = state_exchange
+        # Seeded swarm link faults (issue 11): which tick of each neighbour's state this agent knows.
+        self.swarm_link = swarm_link if swarm_link is not None and swarm_link.faults.active else None
         self.base_cfg = cfg
         self.cfg = cfg
         self.vessel_id = vessel_id
@@ -141,6 +147,8 @@ class Agent:
         self.fleet_key = fleet_key  # Zenoh payloads are sealed with it: a rogue peer cannot inject
         self.mav = pm.new_link(vessel_id, pm.AGENT_COMPONENT, key=key)
         self.filt = FilterState.initial(1)
+        self.reference: OrderReference | None = None  # what the law follows for the orders in force
+        self.reference_seq: int | None = None  # ... and their seq (new orders: a new reference)
         self.plant_addr: tuple[str, int] | None = None
         self.stop_flag = threading.Event()
         self.token: Any = None
@@ -413,7 +421,8 @@ class Agent:
             self._drain(block=False)
         with view.cond:
             have = dict(view.by_tick.get(tick, {}))
-            for old in [t for t in view.by_tick if t < tick - 1]:
+            keep = self.swarm_link.history_ticks if self.swarm_link is not None else 1
+            for old in [t for t in view.by_tick if t < tick - keep]:
                 del view.by_tick[old]
             others = {}
             stale = 0
@@ -421,6 +430,11 @@ class Agent:
             for vid in view.live:
                 if vid == self.vessel_id:
                     continue
+                if self.swarm_link is not None:
+                    seen = self._through_swarm_link(vid, tick)
+                    if seen is not None:
+                        others[vid] = seen
+                        continue
                 if vid in have:
                     others[vid] = have[vid]
                 elif vid in view.latest:
@@ -435,6 +449,20 @@ class Agent:
         ids = sorted([self.vessel_id, *others])
         states = np.array([own_state if v == self.vessel_id else others[v] for v in ids])
         return states, ids.index(self.vessel_id), len(ids), stale
+
+    def _through_swarm_link(self, vid: int, tick: int) -> np.ndarray | None:
+        """Vessel ``vid``'s state as the seeded swarm link lets this agent know it at ``tick``: the
+        newest state of a tick m ≤ tick − K that was not lost, dead-reckoned to t_tick (the
+        in-process engine does the same: fleet_gcs.engine). None if no such state is held (then
+        the newest one is used, as without faults). Called with ``view.cond`` held."""
+        assert self.swarm_link is not None
+        m = self.swarm_link.source_tick(self.vessel_id, vid, tick)
+        held = [t for t, states in self.view.by_tick.items() if t <= m and vid in states]
+        if not held:
+            return None
+        best = max(held)
+        state = self.view.by_tick[best][vid]
+        return dead_reckon(state, (tick - best) * self.cfg.dt) if best < tick else state
 
     def _wait_tick(self, tick: int, deadline: float) -> bool:
         """Lockstep: wait until every roster member's tick-k state is in. False: the hub is gone
@@ -504,14 +532,20 @@ class Agent:
             cfg = self.cfg
         assert orders is not None
         t = tick * cfg.dt
-        x_h, x_h_dot = orders.orders.target(t)
+        if self.reference is None or self.reference_seq != orders.seq:
+            # New orders come into force now (late orders restart their route from where the swarm is).
+            self.reference = order_reference(cfg, orders.orders, t, vessels=len(states))
+            self.reference_seq = orders.seq
+        x_h, x_h_dot = self.reference(t, states[:, :2].mean(axis=0))
         # Real time: ticks without a state (dropped, or overtaken by a newer one) are time the
         # law's filters must still account for. Lockstep handles every tick: always one period.
         gap = tick - self.last_tick if self.last_tick >= 0 else 1
         if gap > 1:
             self.counters.ticks_skipped += gap - 1
-        tau, internals, self.filt = control_step(cfg, states, np.array([own_idx]), x_h, x_h_dot, self.filt,
-                                                 elapsed_s=gap * cfg.dt if gap > 1 else None)  # fmt: skip
+        tau, internals, self.filt = control_step(
+            cfg, states, np.array([own_idx]), x_h, x_h_dot, self.filt,
+            elapsed_s=gap * cfg.dt if gap > 1 else None, heading_hint=self.reference.heading,
+        )
         data, clipped = pm.actuator_controls(self.mav, rep.time_usec, tau[0], lockstep=self.lockstep)
         self.counters.clipped_commands += int(clipped)
         self._send(data)
@@ -695,16 +729,6 @@ SWARM_CHANNEL_CAPACITY = 1 << 16
 STATE_EXCHANGES = ("mesh", "hub")
 
 
-def dead_reckon(state: np.ndarray, dt: float) -> np.ndarray:
-    """Advance a state's position by ``dt`` at its current earth-frame velocity (Eq. 1, kinematics)."""
-    x, y, psi, u, v, r = state
-    out = np.array(state, dtype=float)
-    out[0] = x + (u * math.cos(psi) - v * math.sin(psi)) * dt
-    out[1] = y + (u * math.sin(psi) + v * math.cos(psi)) * dt
-    out[2] = psi + r * dt
-    return out
-
-
 class DuplicateVessel(RuntimeError):
     pass
 
@@ -730,6 +754,8 @@ def serve(
     fleet_key_file: str | None = None,
     zenoh_mode: str = "peer",
     state_exchange: str = "mesh",
+    seed: int | None = None,
+    swarm_faults: LinkFaults | None = None,
 ) -> dict[str, Any]:
     from fleet_gcs.engine import law_config  # the scenario format is the supervisor's
     from fleet_gcs.scenario import load_scenario
@@ -753,6 +779,7 @@ def serve(
                 cfg=cfg, vessel_id=vessel_id, fleet=fleet, session=session, sock=sock, lockstep=lockstep,
                 duration_s=duration, wait_bound_s=wait_bound_s, start_timeout_s=start_timeout_s, key=key, fleet_key=fleet_key,
                 state_exchange=state_exchange,
+                swarm_link=SwarmLink(swarm_faults, scn.seed if seed is None else seed) if swarm_faults is not None else None,
             )  # fmt: skip
             signal.signal(signal.SIGTERM, lambda *_: agent.stop_flag.set())
             signal.signal(signal.SIGINT, lambda *_: agent.stop_flag.set())
