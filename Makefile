@@ -4,7 +4,7 @@ VENV   ?= .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: setup demo test bench reproduce reliability clean
+.PHONY: setup demo test bench reproduce reliability realtime-check clean
 
 setup: $(STAMP)
 
@@ -29,6 +29,10 @@ reproduce: setup
 
 reliability: setup
 	$(PY) tools/reliability.py --out docs/reliability.md
+
+# Five 180 s real-time runs of the realistic law over a lossy, delayed radio (about 16 minutes).
+realtime-check: setup
+	$(PY) tools/realtime_check.py --out docs/realtime-links.md
 
 clean:
 	rm -rf runs .pytest_cache

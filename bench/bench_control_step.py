@@ -12,12 +12,21 @@ vessels within R_r (issue 6); ``single``/``batched`` at the top of a row are the
 takes by default (``pair_search="auto"``: dense for n <= DENSE_MAX_N, culled above). The dense
 batched step is skipped above ``DENSE_BATCHED_MAX_N`` (O(n²) time and memory).
 
-Every (n, mode, path) point is calibrated to at least ``--min-time`` seconds per round; the
+A third measurement, ``realistic``, times the realistic law (preset "realistic", the realistic
+layers of vessel_agent/realistic.py) beside the default one for n in ``REALISTIC_SIZES``: one
+vessel's step (``own = [i]``) on the same swarm, X_h and own vessel, with the configuration of
+scenarios/realistic_sim2.toml (paper_sim2's hull, safe distances and obstacles plus actuator limits,
+its own gains and the realistic options), and its ratio to the default law's single step (the
+``single`` point of the same n, ``pair_search="auto"``). Its step is also profiled (cProfile) at
+``REALISTIC_PROFILE_SIZES``.
+
+Every point (the realistic ones included) is calibrated to at least ``--min-time`` seconds per round; the
 rounds are interleaved across points (round 1 of every point, then round 2, ...) so slow phases
 of a noisy machine hit all points alike. Ratios and exponents are computed from numbers of this
 one run.
 
-Usage: .venv/bin/python bench/bench_control_step.py [--full] [--min-time S] [--rounds K]
+Usage: .venv/bin/python bench/bench_control_step.py [--full] [--sizes N,...] [--min-time S] [--rounds K]
+       [--no-realistic] [--profile N [--law default|realistic]]
 Prints one JSON document to stdout.
 """
 
@@ -25,6 +34,7 @@ from __future__ import annotations
 
 import argparse
 import cProfile
+import dataclasses
 import io
 import json
 import math
@@ -41,9 +51,15 @@ _util.ensure_project_importable()
 from fleet_gcs.engine import law_config  # noqa: E402
 from fleet_gcs.scenario import load_scenario  # noqa: E402
 from vessel_agent.law import FilterState, LawConfig, control_step  # noqa: E402
+from vessel_agent.obstacles import within_reach  # noqa: E402
 from vessel_agent.potentials import DENSE_MAX_N  # noqa: E402
 
 SCENARIO = _util.SCENARIOS / "paper_sim2.toml"
+REALISTIC_SCENARIO = _util.SCENARIOS / "realistic_sim2.toml"
+REALISTIC_SIZES = (6, 50, 1000)  # the realistic law is timed at these n (those of them in the run's sizes)
+REALISTIC_PROFILE_SIZES = (50, 1000)
+REALISTIC_PROFILE_CALLS = 500  # ~1 ms per step, a few ms under the profiler
+REALISTIC_PROFILE_TOP = 8
 SIZES = (6, 50, 200, 1000)
 FULL_SIZES = (6, 25, 50, 100, 200, 400, 1000, 4000)
 PATHS = ("dense", "culled")
@@ -145,6 +161,103 @@ def build_cases(sizes: tuple[int, ...]) -> tuple[dict[int, Case], dict[str, Any]
     return cases, setup
 
 
+class RealisticCase:
+    """The realistic law's single step on a default :class:`Case`'s swarm: the same states, X_h,
+    Ẋ_h and own vessel, a LawConfig from REALISTIC_SCENARIO, and the route heading the agent
+    passes (``heading_hint``: towards X_h, as the agent's OrderReference.heading would be)."""
+
+    def __init__(self, cfg: LawConfig, base: Case) -> None:
+        self.cfg, self.n, self.base = cfg, base.n, base
+        self.states, self.x_h, self.x_h_dot = base.states, base.x_h, base.x_h_dot
+        self.index, self.own_single = base.index, base.own_single
+        to_target = self.x_h[:2] - self.states[:, :2].mean(axis=0)
+        self.heading_hint = float(math.atan2(to_target[1], to_target[0]))
+        self.filt_single = self._step(FilterState.initial(1), "auto")[2]  # warm-up: ``started`` filters
+        self._check()
+
+    def _step(self, filt: FilterState, path: str):
+        return control_step(
+            self.cfg, self.states, self.own_single, self.x_h, self.x_h_dot, filt,
+            pair_search=path, heading_hint=self.heading_hint,
+        )  # fmt: skip
+
+    def single(self, path: str = "auto"):
+        return self._step(self.filt_single, path)
+
+    def fn(self):
+        return lambda: self.single("auto")
+
+    def _check(self) -> None:
+        """Finite, within the actuator limits, and the same command on both pair paths."""
+        tau, internals, _ = self.single("auto")
+        lim = self.cfg.limits
+        if not np.all(np.isfinite(tau)):
+            raise RuntimeError(f"non-finite realistic output at n={self.n}: {tau}")
+        for path in PATHS:
+            other = self.single(path)[0]
+            if not np.allclose(other, tau, rtol=1e-9, atol=1e-6):
+                raise RuntimeError(f"realistic {path} step disagrees with auto at n={self.n}: {other} vs {tau}")
+        over = [
+            name for name, val, cap in (("tau_u", tau[0, 0], lim.tau_u_max), ("tau_r", tau[0, 1], lim.tau_r_max))
+            if cap is not None and abs(val) > cap * (1.0 + 1e-9)
+        ]  # fmt: skip
+        if over:
+            raise RuntimeError(f"realistic step exceeds the actuator limits ({', '.join(over)}) at n={self.n}: {tau}")
+        self.relax = float(np.asarray(internals.extra["relax"])[0])
+        self.tau = tau[0].tolist()
+
+    def load(self) -> dict[str, Any]:
+        """What the safety layer of this own vessel has to handle (not timed): the roster vessels
+        within the layer's reach and the obstacles whose look-ahead box contains it."""
+        env, p = self.cfg.envelope, self.cfg.realistic
+        assert env is not None
+        pos = self.states[:, :2]
+        d = np.hypot(*(pos - pos[self.index]).T)
+        look = p.reach_m + env.cruise_speed * p.lookahead_s
+        me = pos[self.index : self.index + 1]
+        return {
+            "vessels_within_reach": int(np.count_nonzero(d < p.reach_m)) - 1,
+            "vessels_within_R_r": int(np.count_nonzero(d < self.cfg.safe.R_r)) - 1,
+            "obstacles_within_lookahead": sum(bool(within_reach(o, me, look)[0]) for o in self.cfg.obstacles),
+            "barrier_relaxation": self.relax,
+            "tau": self.tau,
+        }  # fmt: skip
+
+
+def realistic_config() -> tuple[LawConfig, dict[str, Any]]:
+    """The LawConfig of REALISTIC_SCENARIO, and how it differs from SCENARIO's (for the JSON)."""
+    scn, base = load_scenario(REALISTIC_SCENARIO), load_scenario(SCENARIO)
+    cfg, cfg0 = law_config(scn), law_config(base)
+    if not cfg.options.envelope:
+        raise RuntimeError(f"{REALISTIC_SCENARIO.name}: preset {scn.law_preset!r} does not run the realistic layers")
+    sigma_r, sigma_d = float(scn.orders.target(0.0)[0][2]), float(base.orders.target(0.0)[0][2])
+
+    def diff(a: Any, b: Any) -> dict[str, list[Any]]:
+        return {f.name: [getattr(b, f.name), getattr(a, f.name)] for f in dataclasses.fields(a) if getattr(a, f.name) != getattr(b, f.name)}
+
+    env = cfg.envelope
+    assert env is not None
+    info = {
+        "scenario": REALISTIC_SCENARIO.relative_to(_util.REPO_ROOT).as_posix(),
+        "law_preset": scn.law_preset,
+        "obstacles": len(cfg.obstacles),
+        "same_as_default_scenario": {
+            "obstacles": cfg.obstacles == cfg0.obstacles,
+            "hull": cfg.hull == cfg0.hull,
+            "safe_distances": cfg.safe == cfg0.safe,
+            "dt": cfg.dt == cfg0.dt,
+            "sigma_d_at_t0": sigma_r == sigma_d,
+        },
+        "gains_differing": diff(cfg.gains, cfg0.gains),  # name: [default scenario's, realistic's]
+        "options_differing": diff(cfg.options, cfg0.options),
+        "limits": {"tau_u_max": cfg.limits.tau_u_max, "tau_r_max": cfg.limits.tau_r_max},
+        "cruise_speed_ms": env.cruise_speed,
+        "safety_reach_m": cfg.realistic.reach_m,
+        "inputs": "the default law's swarm, X_h, X_h_dot = 0 and own vessel at every n; heading_hint = bearing of X_h",
+    }
+    return cfg, info
+
+
 def _timed(samples: list[float], iters: int, n: int, mode: str) -> dict[str, Any]:
     """Summary of one point; a batched point also per vessel (call time / n)."""
     out: dict[str, Any] = {**_util.summarise(samples), "iters_per_round": iters}
@@ -175,16 +288,31 @@ def _flatness(rows: list[dict[str, Any]]) -> dict[str, Any] | None:
     return out
 
 
-def run(sizes: tuple[int, ...] = SIZES, *, min_time: float = 0.3, rounds: int = 5) -> dict[str, Any]:
+def run(
+    sizes: tuple[int, ...] = SIZES,
+    *,
+    min_time: float = 0.3,
+    rounds: int = 5,
+    realistic: bool = True,
+    realistic_sizes: tuple[int, ...] = REALISTIC_SIZES,
+    realistic_profile_sizes: tuple[int, ...] = REALISTIC_PROFILE_SIZES,
+    realistic_profile_calls: int = REALISTIC_PROFILE_CALLS,
+) -> dict[str, Any]:
     cases, setup = build_cases(sizes)
     points = [
         (n, mode, path) for n in sizes for mode in ("single", "batched") for path in PATHS if cases[n].has(mode, path)
     ]
     fns = {p: cases[p[0]].fn(p[1], p[2]) for p in points}
-    iters = {p: _util.calibrate(fns[p], min_time) for p in points}
-    samples: dict[tuple[int, str, str], list[float]] = {p: [] for p in points}
+    # The realistic law's single step, on the same swarms: extra points in the same interleaved rounds.
+    r_sizes = [n for n in realistic_sizes if n in cases] if realistic else []
+    r_cfg, r_info = realistic_config() if r_sizes else (None, None)
+    r_cases = {n: RealisticCase(r_cfg, cases[n]) for n in r_sizes}
+    r_points = [(n, "realistic", "auto") for n in r_sizes]
+    fns.update({p: r_cases[p[0]].fn() for p in r_points})
+    iters = {p: _util.calibrate(fns[p], min_time) for p in points + r_points}
+    samples: dict[tuple[int, str, str], list[float]] = {p: [] for p in points + r_points}
     for _ in range(rounds):  # interleaved rounds
-        for p in points:
+        for p in points + r_points:
             samples[p].append(_util.timed_round(fns[p], iters[p]))
 
     n0, n1 = sizes[0], sizes[-1]
@@ -244,6 +372,41 @@ def run(sizes: tuple[int, ...] = SIZES, *, min_time: float = 0.3, rounds: int = 
         "n_where_linear_term_equals_intercept": float(a / b) if b > 0 else None,
     }
 
+    realistic_doc = None
+    if r_sizes:
+        by_n = {r["n"]: r for r in rows}
+        r_rows = []
+        for n in r_sizes:
+            d = by_n[n]["single"]  # the default law's single step, pair_search="auto", this run
+            rz = _timed(samples[(n, "realistic", "auto")], iters[(n, "realistic", "auto")], n, "single")
+            r_rows.append(
+                {
+                    "n": n,
+                    "pair_path": by_n[n]["pair_path"],
+                    "default": d,
+                    "realistic": rz,
+                    "ratio_min": rz["min_us"] / d["min_us"],
+                    "ratio_median": rz["median_us"] / d["median_us"],
+                    "safety_load": r_cases[n].load(),
+                }
+            )
+        for row in r_rows:
+            row["realistic_ratio_vs_n0"] = row["realistic"]["min_us"] / r_rows[0]["realistic"]["min_us"]
+        r0, r1 = r_rows[0], r_rows[-1]
+        realistic_doc = {
+            "what": "one vessel's step (own = [n // 2]) of the realistic law beside the default law's, same swarms, same rounds",
+            "setup": r_info,
+            "sizes": r_sizes,
+            "results": r_rows,
+            "exponent_realistic_endpoints_min": (
+                _util.loglog_slope(r0["n"], r0["realistic"]["min_us"], r1["n"], r1["realistic"]["min_us"]) if len(r_rows) > 1 else None
+            ),
+            "profiles": [
+                profile_case(r_cases[n], n, realistic_profile_calls, REALISTIC_PROFILE_TOP, law="realistic")
+                for n in realistic_profile_sizes if n in r_cases
+            ],
+        }
+
     return {
         "benchmark": "control_step",
         "what": "cost of vessel_agent.law.control_step per vessel vs swarm size n, dense and culled pair potential",
@@ -262,12 +425,20 @@ def run(sizes: tuple[int, ...] = SIZES, *, min_time: float = 0.3, rounds: int = 
         "exponent_batched_per_vessel": exponents("batched_per_vessel"),
         "single_linear_fit": linear,
         "flatness": _flatness(rows),
+        "realistic": realistic_doc,
     }
 
 
-def _profiled_single(n: int, calls: int) -> pstats.Stats:
+def _profile_case_for(n: int, law: str = "default") -> "Case | RealisticCase":
     cases, _ = build_cases((n,))
-    case = cases[n]
+    if law == "default":
+        return cases[n]
+    if law == "realistic":
+        return RealisticCase(realistic_config()[0], cases[n])
+    raise ValueError(f"law must be 'default' or 'realistic', got {law!r}")
+
+
+def _profiled(case: "Case | RealisticCase", calls: int) -> pstats.Stats:
     prof = cProfile.Profile()
     prof.enable()
     for _ in range(calls):
@@ -276,14 +447,22 @@ def _profiled_single(n: int, calls: int) -> pstats.Stats:
     return pstats.Stats(prof, stream=io.StringIO())
 
 
-def profile(n: int = 100, calls: int = 2000, top: int = 8) -> dict[str, Any]:
-    """cProfile of the single-vessel step at ``n``: the functions below control_step with the
+def _profiled_single(n: int, calls: int, law: str = "default") -> pstats.Stats:
+    return _profiled(_profile_case_for(n, law), calls)
+
+
+# Entries that are control_step itself: the root, and the realistic layers' body it returns.
+_ROOT_NAMES = ("control_step", "_realistic_step")
+
+
+def profile_case(case: "Case | RealisticCase", n: int, calls: int, top: int, *, law: str = "default") -> dict[str, Any]:
+    """cProfile of ``case``'s single-vessel step: the functions below control_step with the
     largest cumulative time, as shares of control_step's own cumulative time."""
-    stats = _profiled_single(n, calls).stats  # {(file, line, name): (cc, nc, tt, ct, callers)}
+    stats = _profiled(case, calls).stats  # {(file, line, name): (cc, nc, tt, ct, callers)}
     root = next(ct for (f, _, name), (_, _, _, ct, _) in stats.items() if name == "control_step" and f.endswith("law.py"))
     rows = []
     for (f, line, name), (cc, nc, tt, ct, _) in stats.items():
-        if name == "control_step" or f == __file__ or f == "~" and name.startswith("<method 'disable'"):
+        if name in _ROOT_NAMES or f == __file__ or f == "~" and name.startswith("<method 'disable'"):
             continue
         short = f.replace(str(_util.REPO_ROOT) + "/", "")
         if "site-packages/" in short:
@@ -299,6 +478,7 @@ def profile(n: int = 100, calls: int = 2000, top: int = 8) -> dict[str, Any]:
         )
     rows.sort(key=lambda r: r["cumulative_us_per_step"], reverse=True)
     return {
+        "law": law,
         "n": n,
         "calls": calls,
         "control_step_us_per_call_under_profiler": root / calls * 1e6,
@@ -307,9 +487,16 @@ def profile(n: int = 100, calls: int = 2000, top: int = 8) -> dict[str, Any]:
     }
 
 
-def profile_text(n: int = 100, calls: int = 2000, top: int = 15) -> str:
+def profile(n: int = 100, calls: int = 2000, top: int = 8, law: str = "default") -> dict[str, Any]:
+    """cProfile of the single-vessel step at ``n`` (``law``: "default" or "realistic"): the
+    functions below control_step with the largest cumulative time, as shares of control_step's
+    own cumulative time."""
+    return profile_case(_profile_case_for(n, law), n, calls, top, law=law)
+
+
+def profile_text(n: int = 100, calls: int = 2000, top: int = 15, law: str = "default") -> str:
     buf = io.StringIO()
-    stats = _profiled_single(n, calls)
+    stats = _profiled_single(n, calls, law)
     stats.stream = buf
     stats.sort_stats("cumulative").print_stats(top)
     return buf.getvalue()
@@ -322,16 +509,19 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--min-time", type=float, default=0.3, help="seconds per round per point (default 0.3)")
     ap.add_argument("--rounds", type=int, default=5, help="rounds per point (default 5)")
     ap.add_argument("--profile", type=int, metavar="N", help="print a cProfile of the single step at n = N instead")
+    ap.add_argument("--law", choices=("default", "realistic"), default="default", help="the law --profile profiles")
+    ap.add_argument("--no-realistic", action="store_true", help="skip the realistic law's points and profiles")
     args = ap.parse_args(argv)
     if args.rounds < 1 or not args.min_time > 0:
         ap.error("--rounds must be >= 1 and --min-time > 0")
     if args.profile:
-        print(profile_text(args.profile))
+        calls = 2000 if args.law == "default" else REALISTIC_PROFILE_CALLS
+        print(profile_text(args.profile, calls, law=args.law))
         return 0
     sizes = tuple(int(s) for s in args.sizes.split(",")) if args.sizes else (FULL_SIZES if args.full else SIZES)
     if len(sizes) < 2 or list(sizes) != sorted(set(sizes)) or sizes[0] < 1:
         ap.error("--sizes needs at least two distinct increasing sizes >= 1")
-    json.dump(run(sizes, min_time=args.min_time, rounds=args.rounds), sys.stdout, indent=2)
+    json.dump(run(sizes, min_time=args.min_time, rounds=args.rounds, realistic=not args.no_realistic), sys.stdout, indent=2)
     print()
     return 0
 

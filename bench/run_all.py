@@ -226,6 +226,75 @@ def _path_table(cs: dict[str, Any]) -> list[str]:
     return out
 
 
+def _profile_table(prof: dict[str, Any]) -> list[str]:
+    return _table(
+        ["function", "calls / step", "cumulative µs / step", "own µs / step", "share of control_step"],
+        [
+            [f"`{r['function']}`", _f(r["calls_per_step"]), _f(r["cumulative_us_per_step"]), _f(r["own_us_per_step"]),
+             f"{100 * r['share_of_control_step']:.0f} %"]
+            for r in prof["top_by_cumulative"]
+        ],
+    )  # fmt: skip
+
+
+def realistic_section(cs: dict[str, Any]) -> list[str]:
+    """"Realistic vs default law per control step", from bench_control_step's ``realistic`` block
+    (nothing when the run had none)."""
+    rz = cs.get("realistic")
+    if not rz:
+        return []
+    su = rz["setup"]
+    label = {"safe_distances": "safe distances", "sigma_d_at_t0": "σ_d at t = 0"}
+    same = [label.get(k, k) for k, v in su["same_as_default_scenario"].items() if v]
+    differ = [label.get(k, k) for k, v in su["same_as_default_scenario"].items() if not v]
+    gains = ", ".join(f"{k} {v[0]:g} → {v[1]:g}" for k, v in su["gains_differing"].items())
+    lines = [
+        "### Realistic vs default law per control step",
+        "",
+        f"One vessel's step (`own = [n // 2]`, what an agent process runs) of the `{su['law_preset']}` preset "
+        f"(`vessel_agent/realistic.py`), configured from `{su['scenario']}` (actuator limits |τ_u| ≤ "
+        f"{_f(su['limits']['tau_u_max'] / 1e3)} kN, |τ_r| ≤ {_f(su['limits']['tau_r_max'] / 1e6)} MN·m; gains {gains or 'as the default'}; "
+        f"{su['obstacles']} obstacles), on the same swarms, X_h, Ẋ_h = 0 and own vessel as the default law's single step above, "
+        "with the route heading as `heading_hint`. Both are timed in the same interleaved rounds of this run "
+        f"(`pair_search = \"auto\"`). Same as `{cs['setup']['scenario']}`: {', '.join(same)}"
+        + (f"; different: {', '.join(differ)}" if differ else "")
+        + f". Safety reach {_f(su['safety_reach_m'])} m, cruise speed {_f(su['cruise_speed_ms'])} m/s.",
+        "",
+    ]
+    lines += _table(
+        ["n", "default median µs", "default min µs", "realistic median µs", "realistic min µs", "realistic ÷ default (min)",
+         "realistic ÷ default (median)", "realistic ×(n₀)", "vessels within reach"],
+        [
+            [str(r["n"]), _f(r["default"]["median_us"]), _f(r["default"]["min_us"]), _f(r["realistic"]["median_us"]),
+             _f(r["realistic"]["min_us"]), _f(r["ratio_min"]), _f(r["ratio_median"]), _f(r["realistic_ratio_vs_n0"]),
+             str(r["safety_load"]["vessels_within_reach"])]
+            for r in rz["results"]
+        ],
+    )  # fmt: skip
+    rows = rz["results"]
+    lines += [""]
+    if len(rows) > 1 and rz.get("exponent_realistic_endpoints_min") is not None:
+        e = rz["exponent_realistic_endpoints_min"]
+        lines += [
+            f"From n = {rows[0]['n']} to n = {rows[-1]['n']} the realistic step {_trend(e)}, "
+            f"×{_f(rows[-1]['realistic_ratio_vs_n0'])} (the default law's: ×{_f(rows[-1]['default']['min_us'] / rows[0]['default']['min_us'])}); "
+            f"it costs ×{_f(min(r['ratio_min'] for r in rows))}–×{_f(max(r['ratio_min'] for r in rows))} the default law's step. "
+            "Its safety layer loops over the own vessel's neighbours within its reach (the last column: half-planes "
+            "of an exact 2-D QP) and the obstacles within look-ahead, after a screen of the whole roster.",
+            "",
+        ]
+    for prof in rz.get("profiles") or []:
+        lines += [
+            f"Profile of the realistic step at n = {prof['n']} (cProfile, {prof['calls']} calls; "
+            f"{_f(prof['control_step_us_per_call_under_profiler'])} µs per call under the profiler), "
+            f"top {len(prof['top_by_cumulative'])} functions below control_step by cumulative time:",
+            "",
+        ]
+        lines += _profile_table(prof)
+        lines += [""]
+    return lines
+
+
 def render_markdown(doc: dict[str, Any]) -> str:
     m, cs, en, prof = doc["machine"], doc["control_step"], doc["engine"], doc.get("profile")
     meth = cs["method"]
@@ -311,6 +380,7 @@ def render_markdown(doc: dict[str, Any]) -> str:
             ],
         )
         lines += [""]
+    lines += realistic_section(cs)
 
     em = en["method"]
     lines += [

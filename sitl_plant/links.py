@@ -21,6 +21,7 @@ Only the standard library is imported (numpy for the command arrays).
 from __future__ import annotations
 
 import math
+import numbers
 from dataclasses import dataclass
 
 import numpy as np
@@ -62,8 +63,9 @@ class LinkFaults:
     name: str = "link"
 
     def __post_init__(self) -> None:
-        if isinstance(self.delay_ticks, bool) or not isinstance(self.delay_ticks, int):
+        if isinstance(self.delay_ticks, bool) or not isinstance(self.delay_ticks, numbers.Integral):
             raise LinkError(f"--{self.name}-delay-ticks must be a whole number of ticks, got {self.delay_ticks!r}")
+        object.__setattr__(self, "delay_ticks", int(self.delay_ticks))
         if not 0 <= self.delay_ticks <= MAX_DELAY_TICKS:
             raise LinkError(f"--{self.name}-delay-ticks must be in 0 … {MAX_DELAY_TICKS}, got {self.delay_ticks}")
         if isinstance(self.loss, bool) or not isinstance(self.loss, (int, float)) or not math.isfinite(self.loss):
@@ -120,7 +122,9 @@ class SwarmLink:
 
     def source_tick(self, receiver: int, sender: int, tick: int) -> int:
         """The newest tick m ≤ tick − K whose state of ``sender`` reached ``receiver`` (0 at the
-        start: the initial state is known), looking back at most LOOKBACK_TICKS."""
+        start: the initial state is known), looking back at most LOOKBACK_TICKS: the message at
+        that horizon counts as arrived whatever its draw (with loss P, LOOKBACK_TICKS losses in
+        a row have probability P^64)."""
         newest = tick - self.faults.delay_ticks
         if newest <= 0:
             return 0

@@ -122,6 +122,152 @@ def verdict(label: str, s: dict[str, Any]) -> str:
     )
 
 
+# ----------------------------------------------------------------------------------------------
+# Realistic actuators (issue 11): the realistic law against the paper's, its safety-layer
+# candidates, one option at a time, seeds 1-10 and seeded link faults. These runs are long
+# (180 s and 360 s of sim time each), so they run two at a time; each is deterministic.
+
+REAL2 = ROOT / "scenarios" / "realistic_sim2.toml"
+REAL1 = ROOT / "scenarios" / "realistic_sim1.toml"
+SEEDS = tuple(range(1, 11))
+SAFETY_SEEDS = (1, 2, 3)
+SAFETY = (
+    ("cbf", "braking-distance barrier (CBF on the velocity, exact QP; the realistic preset)"),
+    ("orca", "ORCA half-planes (reciprocal velocity obstacles), same solvers"),
+    ("dwa", "dynamic window over reachable (u, r), rolled out 4 s"),
+    ("none", "no safety layer (envelope and priorities only)"),
+)
+REAL_ABLATIONS: list[tuple[dict[str, Any], str]] = [
+    ({"priorities": False}, "no priorities: the paper's sum, saturated as a whole"),
+    ({"bounded_layers": False, "anti_windup": False}, "the paper's sliding-mode layers on the realistic plan (clipped)"),
+    ({"anti_windup": False}, "no anti-windup"),
+    ({"late_orders": False}, "orders on the clock (no late orders: no pace, route or checkpoint wait)"),
+    ({"obstacle_potential": True}, "with the Eq. 9–13 obstacle potential in the plan"),
+]
+FAULTS = (
+    ({"link_delay_ticks": 2, "link_loss": 0.1}, "--link-delay-ticks 2 --link-loss 0.1"),
+    ({"swarm_delay_ticks": 5, "swarm_loss": 0.2}, "--swarm-delay-ticks 5 --swarm-loss 0.2"),
+)
+FAULT_SEEDS = (1, 2, 3)
+
+HEADER_REAL = (
+    "| {label} | min pair d [m] | pair viol. | min obst. clr [m] | obst. viol. | reached | arrival delay per waypoint [s] | "
+    "peak \\|τ_u\\| [kN] | peak \\|τ_r\\| [MN·m] | peak \\|r\\| [rad/s] | τ_u / τ_r saturated [%] | chatter τ_r [1/s] |\n"
+    "|---|---|---|---|---|---|---|---|---|---|---|---|"
+)
+
+
+def real_row(label: str, s: dict[str, Any]) -> str:
+    if s.get("diverged_at_s") is not None:
+        return f"| {label} | diverged at t = {s['diverged_at_s']:.2f} s |" + " |" * 10
+    pl = s["plausibility"]
+    delays = " / ".join(f(w["arrival_delay_s"], 1) for w in s["waypoints"])
+    return (
+        f"| {label} | {f(s['min_pair_distance_m'])} | {s['pair_violations']} | {f(s['min_obstacle_clearance_m'])} | "
+        f"{s['obstacle_violations']} | {s['waypoints_reached']} of {len(s['waypoints'])} | {delays} | "
+        f"{f(pl['tau_u_peak_n'] / 1e3, 0)} | {f(pl['tau_r_peak_nm'] / 1e6, 2)} | {f(pl['r_peak_rads'], 3)} | "
+        f"{100 * pl['tau_u_saturated_share']:.1f} / {100 * pl['tau_r_saturated_share']:.1f} | "
+        f"{f(s['control']['chattering_r_per_s'], 1)} |"
+    )
+
+
+def _run_one(scn: Scenario) -> dict[str, Any]:
+    return run(scn)
+
+
+def run_many(scns: list[Scenario]) -> list[dict[str, Any]]:
+    """The runs, two at a time (the machine has two cores); results in order."""
+    import multiprocessing
+
+    with multiprocessing.get_context("fork").Pool(2) as pool:
+        return pool.map(_run_one, scns, chunksize=1)
+
+
+def realistic_sections(w: Any) -> None:
+    from fleet_gcs.engine import with_overrides
+
+    real2, real1 = load_scenario(REAL2), load_scenario(REAL1)
+    w("## Realistic actuators (trap 13): the realistic law, not in the paper")
+    w("")
+    w(f"`scenarios/realistic_sim2.toml` and `scenarios/realistic_sim1.toml`: the paper's Simulations 2 and 1 with "
+      f"|τ_u| ≤ {real2.limits.tau_u_max / 1e3:g} kN, |τ_r| ≤ {real2.limits.tau_r_max / 1e6:g} MN·m, "
+      f"ξ_r,max = {real2.disturbance.xi_r_max:g} rad/s², v_max = {real2.gains.v_max:g} m/s; the paper's gains, "
+      f"timing, waypoints and track. Their orders are due by t = 60 s and 80 s; these hulls cannot meet them "
+      f"(a 90° turn takes one about 20 s), so the runs last {real2.duration_s:g} s and {real1.duration_s:g} s and the "
+      "realistic law meets them late: 'reached' counts the waypoints the centroid came within 3 m of after their "
+      "leg started, 'arrival delay' is that time minus the time the order gave (negative: early; the last "
+      "waypoint of Simulation 2 is due at the run's end), '–' never. Peaks and saturation are of what the hull "
+      "received (after the plant's limits); 'saturated' is the share of ticks with the command at its limit.")
+    w("")
+    w("### The four laws")
+    w("")
+    for scn in (real2, real1):
+        w(f"{scn.name} ({scn.duration_s:g} s, seed {scn.seed}):")
+        w("")
+        w(HEADER_REAL.format(label="law"))
+        presets = ("literal", "corrected", "default", "realistic")
+        for preset, s in zip(presets, run_many([with_options(scn, p) for p in presets])):
+            w(real_row(preset, s))
+        w("")
+
+    w("### Safety layer: the candidates side by side")
+    w("")
+    w("Each candidate is the realistic law with only its safety layer changed; realistic_sim2, seeds "
+      f"{', '.join(map(str, SAFETY_SEEDS))} (cost per control step: `bench/RESULTS.md`).")
+    w("")
+    w(HEADER_REAL.format(label="safety layer, seed"))
+    jobs = [(key, text, seed) for key, text in SAFETY for seed in SAFETY_SEEDS]
+    scns = [with_overrides(with_options(real2, "realistic", safety=key), seed=seed) for key, _, seed in jobs]
+    for (key, text, seed), s in zip(jobs, run_many(scns)):
+        w(real_row(f"{text}, seed {seed}", s))
+    w("")
+    w("The realistic preset uses `cbf`: the only guarantee that holds with the limits is one on the surge, "
+      "the one input these hulls can change fast (the barrier's deceleration is a share of what the thrust "
+      "can always give, and it is projected on the bearing of each body); the course keeps out of each "
+      "obstacle's velocity obstacle over a look-ahead so that the hull turns early. ORCA on the same solvers is "
+      "also safe here but takes longer; our dynamic window commands turn rates that the bounded heading layer "
+      "only follows with a lag, so its rolled-out arcs are not what the hull does.")
+    w("")
+
+    w("### One option at a time: the realistic law with one of its parts taken out")
+    w("")
+    w(HEADER_REAL.format(label="realistic law except"))
+    variants = [("(none: realistic)", with_options(real2, "realistic"))]
+    variants += [(text, with_options(real2, "realistic", **ov)) for ov, text in REAL_ABLATIONS]
+    for (label, _), s in zip(variants, run_many([v for _, v in variants])):
+        w(real_row(label, s))
+    w("")
+
+    for scn in (real2, real1):
+        w(f"### {scn.name}, seeds {SEEDS[0]}–{SEEDS[-1]}")
+        w("")
+        w(HEADER_REAL.format(label="seed"))
+        results = run_many([with_overrides(scn, seed=seed) for seed in SEEDS])
+        for seed, s in zip(SEEDS, results):
+            w(real_row(str(seed), s))
+        w("")
+        bad = sum(s["pair_violations"] + s["obstacle_violations"] for s in results)
+        missed = sum(len(s["waypoints"]) - s["waypoints_reached"] for s in results)
+        worst = min(s["min_pair_distance_m"] for s in results)
+        w(f"Over the {len(SEEDS)} seeds: {bad} violating ticks, {missed} waypoints never reached, closest pair "
+          f"{worst:.2f} m (r_r = {scn.safe.r_r:g} m).")
+        w("")
+
+    w("### Seeded link faults (`simulate` and `up --lockstep` give the same run)")
+    w("")
+    w("`--link-delay-ticks K --link-loss P`: each command reaches its plant K ticks late or is lost (the plant "
+      "holds the last one); `--swarm-delay-ticks K --swarm-loss P`: each agent knows its neighbours' states of K "
+      "ticks ago, each lost with probability P (then the one before), dead-reckoned to now "
+      "(`sitl_plant/links.py`). realistic_sim2:")
+    w("")
+    w(HEADER_REAL.format(label="faults, seed"))
+    jobs2 = [(kw, text, seed) for kw, text in FAULTS for seed in FAULT_SEEDS]
+    scns = [with_overrides(real2, seed=seed, **kw) for kw, _, seed in jobs2]
+    for (_, text, seed), s in zip(jobs2, run_many(scns)):
+        w(real_row(f"{text}, seed {seed}", s))
+    w("")
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--out", default=str(ROOT / "docs" / "reproduction.md"))
@@ -146,7 +292,7 @@ def main(argv: list[str] | None = None) -> int:
       "(smooth manoeuvring is O(1), a command reversing every tick scores ≈ 2/dt = 100); "
       "'law clamps' counts the ticks × pairs the law saw inside r + δ (trap 6).")
     w("")
-    w("The three laws (see `vessel_agent/params.py`):")
+    w("The laws (see `vessel_agent/params.py`; the realistic one is for actuator limits, below):")
     w("")
     for name, opts in PRESETS.items():
         fields = ", ".join(f"{k} = {getattr(opts, k)}" for k in opts.__slots__)  # type: ignore[attr-defined]
@@ -231,16 +377,7 @@ def main(argv: list[str] | None = None) -> int:
         w(row(label, run(dataclasses.replace(scn2, disturbance=dp))))
     w("")
 
-    real = load_scenario(ROOT / "scenarios" / "realistic_sim2.toml")
-    w("## Realistic actuators (trap 13): `scenarios/realistic_sim2.toml`, not in the paper")
-    w("")
-    w(f"{real.description} |τ_u| ≤ {real.limits.tau_u_max / 1e3:g} kN, |τ_r| ≤ {real.limits.tau_r_max / 1e6:g} MN·m, "
-      f"ξ_r,max = {real.disturbance.xi_r_max:g} rad/s², v_max = {real.gains.v_max:g} m/s; the paper's gains and timing.")
-    w("")
-    w(HEADER)
-    for preset in ("literal", "corrected", "default"):
-        w(row(preset, run(with_options(real, preset))))
-    w("")
+    realistic_sections(w)
 
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text("\n".join(lines) + "\n")

@@ -48,7 +48,7 @@ class Envelope:
         p = self.params
         if self.reach_gain_u <= p.xi_u_max:
             raise EnvelopeError(
-                f"surge reserve {p.thrust_reserve:g} × τ_u,max = {self.reach_gain_u:.3g} m/s² does not exceed the "
+                f"surge reserve {p.thrust_reserve:g} × τ_u,max / m11 = {self.reach_gain_u:.3g} m/s² does not exceed the "
                 f"surge disturbance bound xi_u_max = {p.xi_u_max:g} m/s²: raise thrust_reserve or tau_u_max"
             )
         if self.reach_gain_r <= self.xi_r_max:

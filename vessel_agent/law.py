@@ -497,7 +497,10 @@ def _realistic_step(
         positions, own, cfg.safe.R_r, cfg.safe.r_r, exact=opt.pair_gradient == "exact",
         clamp=opt.inside_ring == "clamp", velocities=vel_all if opt.pair_damping else None, search=pair_search,
     )
-    obs_grad, obs_clamps = obstacle_gradient(cfg, positions[own], vel_own)
+    if opt.obstacle_potential:
+        obs_grad, obs_clamps = obstacle_gradient(cfg, positions[own], vel_own)
+    else:  # obstacles are the safety layer's alone: the field is neither used nor reported
+        obs_grad, obs_clamps = np.zeros_like(pair_grad), np.zeros(own.shape[0], dtype=int)
     phi = g.k1 * obs_grad + g.k2 * pair_grad
 
     # --- the three tasks of Ṗ_id = J_s⁺(Ẋ_h − K₁e_h) − k₃φ, split (trap 4: J_s⁺ feedback) ---

@@ -356,10 +356,14 @@ def _late_waypoints(orders, t, dt, c, progress, gate, reached, gates, near, pace
         speed = route_speed(path, s, pace, stop_at=stop)
         speed *= pace.lag_rate(_lag(c, here, (float(along[0]), float(along[1]))))
     new_s = min(s + speed * dt, stop)
-    held = gate_s >= 0.0 and not reached and new_s >= gate_s - 1e-9 and gate_s < length - 1e-9
-    new_t = ref_t if held else min(ref_t + dt, max(t, ref_t))  # the schedule waits with the reference
+    # The order's timeline runs with the clock, but not past the time of a checkpoint the swarm
+    # has not reached: while it is late, the schedule (σ_d, the next waypoints) waits for it.
+    new_t = min(ref_t + dt, max(t, ref_t))
+    held = False
+    if gate < len(gates) and not reached and new_t >= gates[gate][0] - 1e-9:
+        new_t, held = max(gates[gate][0], ref_t) if ref_t <= gates[gate][0] else ref_t, True
     point, tangent = _point_on(path, new_s)
-    x_h = np.array([point[0], point[1], orders.sigma_d(new_t)])
+    x_h = np.array([point[0], point[1], orders.sigma_d(new_t, left=held)])
     x_h_dot = np.array([tangent[0] * speed, tangent[1] * speed, 0.0]) if new_s < stop - 1e-9 else np.zeros(3)
     return x_h, x_h_dot, Progress(
         ref_t=float(new_t), gate=gate, reached=reached, leg=leg, leg_path=path, leg_s=new_s, gate_s=gate_s

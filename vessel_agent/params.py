@@ -228,7 +228,7 @@ class RealisticParams:
     turn_rate_gain: float = 1.0  # cap on the planned turn rate, as a multiple of the zero-speed rate
     turn_speed: float = 1.5  # demands slower than this turn the heading proportionally slower [m/s]
     spacing_max: float = 1.0  # the plan's pair-spacing push (Eq. 8's ring) is bounded at this [m/s]
-    accept_m: float = 2.5  # late orders: a checkpoint counts as reached within this centroid distance [m]
+    accept_m: float = 2.9  # late orders: a checkpoint counts as reached within this centroid distance [m] (the scorecard: 3 m)
     ref_speed_share: float = 0.75  # late orders: the reference cruises at this share of the cruise speed
     ref_accel: float = 0.5  # late orders: the reference accelerates from and decelerates to each checkpoint at this [m/s²]
     through_turn_deg: float = 30.0  # late orders: a late swarm passes through a waypoint where its route turns by at most this [°]

@@ -374,8 +374,8 @@ def _dynamic_window(
             score = -clearance
         best = int(np.argmin(score))
         surge[k] = U_[best]
-        # The lower layer takes a heading: the one this turn rate reaches in one second.
-        ang = psi + R_[best] * window_s
+        # The lower layer takes a heading: the one this turn rate reaches over the horizon.
+        ang = psi + R_[best] * horizon
         course[k] = max(abs(U_[best]), 1e-3) * np.array([math.cos(ang), math.sin(ang)])
     return course, surge, relax
 

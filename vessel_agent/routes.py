@@ -167,14 +167,30 @@ def shortest_route(start: np.ndarray, goal: np.ndarray, polygons: list[np.ndarra
     return [nodes[i].copy() for i in reversed(path)]
 
 
+# A route at a larger margin is taken unless it is more than this much longer than the shortest
+# route at any smaller margin (going round a long bank instead of through a channel).
+DETOUR_FACTOR = 1.25
+
+
+def route_length(route: tuple[tuple[float, float], ...] | list[np.ndarray]) -> float:
+    pts = np.asarray(route, dtype=float)
+    return float(np.hypot(*np.diff(pts, axis=0).T).sum()) if len(pts) > 1 else 0.0
+
+
 def plan_route(
     start: np.ndarray, goal: np.ndarray, obstacles: tuple[Obstacle, ...], margins: tuple[float, ...]
 ) -> tuple[tuple[float, float], ...]:
-    """The route the centroid follows from ``start`` to ``goal``: for the first of ``margins``
-    (extra distance beyond each obstacle's r_o [m], largest first) at which a route exists, the
-    shortest one; else the straight line (the local layers then handle the obstacles alone)."""
+    """The route the centroid follows from ``start`` to ``goal``, keeping clear of each obstacle by
+    its r_o plus one of ``margins`` [m] (largest first): the route at the largest margin that is at
+    most DETOUR_FACTOR times as long as the shortest route found at any margin (a swarm squeezes
+    through a channel rather than go round a long bank, but keeps its distance when it costs
+    little); the straight line if there is none (the local layers then handle the obstacles)."""
+    found = []
     for margin in margins:
         route = shortest_route(start, goal, [grown(o, o.r_o + margin) for o in obstacles])
         if route is not None:
-            return tuple((float(p[0]), float(p[1])) for p in route)
-    return ((float(start[0]), float(start[1])), (float(goal[0]), float(goal[1])))
+            found.append(tuple((float(p[0]), float(p[1])) for p in route))
+    if not found:
+        return ((float(start[0]), float(start[1])), (float(goal[0]), float(goal[1])))
+    shortest = min(route_length(r) for r in found)
+    return next(r for r in found if route_length(r) <= DETOUR_FACTOR * shortest + 1e-9)

@@ -1,6 +1,6 @@
 """Safety layers of the realistic law: exact small solvers and the constraints they solve.
 
-Two exact solvers, both small enough to check against a general one (``tests/test_safety.py``
+Two exact solvers, both small enough to check against a general one (``tests/test_realistic_core.py``
 compares them with SciPy):
 
 * :func:`closest_in_polygon_disc`: the point nearest to a preferred velocity ``p`` inside the
