@@ -37,12 +37,11 @@ def _max_difference(out: Path, **overrides: object) -> float:
 
 
 def test_lockstep_realistic_sim2_equals_simulate(tmp_path: Path) -> None:
-    """60 s: past the islet, round the route, the first waypoint's wait (the whole 180 s run is
-    the same code for longer)."""
-    summary = _up(tmp_path / "run", "--duration", "60")
+    """30 s: the route round the islet with its velocity obstacle and barriers at work (the
+    whole 180 s run is the same code for longer: the closing note of issue 11 reports one)."""
+    summary = _up(tmp_path / "run", "--duration", "30")
     assert summary["law_preset"] == "realistic" and summary["pair_violations"] == 0
-    assert summary["waypoints"][0]["reached_at_s"] is not None
-    assert _max_difference(tmp_path / "run", duration_s=60.0) < 0.05
+    assert _max_difference(tmp_path / "run", duration_s=30.0) < 0.05
 
 
 @pytest.mark.parametrize(

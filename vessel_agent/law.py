@@ -172,6 +172,14 @@ def _hold_filter(g: Gains, psi_id: np.ndarray, psi_a: np.ndarray, psi_a_dot: np.
     return nxt[0] + psi_id, nxt[1]
 
 
+def _coast_paper_filter(g: Gains, filt: FilterState, gap: float, dt: float) -> FilterState:
+    """The Eq. 22 filter coasted, ψ_id held, over the ticks of a gap longer than one period."""
+    if gap > dt and filt.started.any():
+        psi_a, psi_a_dot = _hold_filter(g, filt.psi_id, filt.psi_a, filt.psi_a_dot, gap - dt)
+        return FilterState(filt.psi_id, psi_a, psi_a_dot, filt.u_d, filt.u_d_dot, filt.started)
+    return filt
+
+
 def swarm_stats(positions: np.ndarray) -> tuple[np.ndarray, float]:
     """Eq. 2: centroid (x̄, ȳ) and σ = (1/n²) Σ ‖P_i − P̄‖² [m²]."""
     n = positions.shape[0]
@@ -285,9 +293,7 @@ def control_step(
         raise ValueError(f"elapsed_s must be at least one period ({cfg.dt} s), got {elapsed_s!r}")
     if opt.envelope:  # the realistic layers (trap 13): vessel_agent/realistic.py
         return _realistic_step(cfg, states, own, x_h, x_h_dot, filt, pair_search=pair_search, gap=gap, hint=heading_hint)
-    if gap > cfg.dt and filt.started.any():
-        psi_a, psi_a_dot = _hold_filter(g, filt.psi_id, filt.psi_a, filt.psi_a_dot, gap - cfg.dt)
-        filt = FilterState(filt.psi_id, psi_a, psi_a_dot, filt.u_d, filt.u_d_dot, filt.started)
+    filt = _coast_paper_filter(g, filt, gap, cfg.dt)
     states = np.asarray(states, dtype=float)
     own = np.asarray(own, dtype=int)
     n = states.shape[0]
@@ -558,9 +564,7 @@ def _realistic_step(
         )
         theta = wrap(psi - psi_d)
     else:  # ablation: the paper's sliding-mode layers on the realistic plan (the plant clips them)
-        if gap > cfg.dt and started.any():
-            psi_a, psi_a_dot = _hold_filter(g, filt.psi_id, filt.psi_a, filt.psi_a_dot, gap - cfg.dt)
-            filt = FilterState(filt.psi_id, psi_a, psi_a_dot, filt.u_d, filt.u_d_dot, filt.started)
+        filt = _coast_paper_filter(g, filt, gap, cfg.dt)
         tau_u, tau_r, theta, s1, s2, _, new = _paper_layers(cfg, me, psi_d, speed_d, speed, filt, gap, surge_target=surge_d)
     internals = Internals(
         e_h=e_h,

@@ -241,6 +241,10 @@ def safe_commands(
         i = int(own[k])
         heading = np.array([math.cos(psi[k]), math.sin(psi[k])])
         (a_c, b_c), (a_s, b_s) = _safety_constraints(cfg, i, positions, vel_all, cols[rows == k], heading)
+        finite = all(np.isfinite(x).all() for x in (a_c, b_c, a_s, b_s, v_nom[k], states[i]))
+        if not finite:
+            relax[k] = math.inf  # a diverged run: nothing to solve (the scorecard reports the divergence)
+            continue
         if a_c.shape[0]:
             course[k], _ = closest_in_polygon_disc(v_nom[k], a_c, b_c, cap)
         nominal = float(steering(course[k : k + 1], psi[k : k + 1], u[k : k + 1], v[k : k + 1], astern_cap, turn[k])[1][0])
