@@ -4,7 +4,7 @@ VENV   ?= .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: setup demo test bench reproduce reliability realtime-check clean
+.PHONY: setup demo test bench reproduce reliability realtime-check screenshots clean
 
 setup: $(STAMP)
 
@@ -33,6 +33,11 @@ reliability: setup
 # Five 180 s real-time runs of the realistic law over a lossy, delayed radio (about 16 minutes).
 realtime-check: setup
 	$(PY) tools/realtime_check.py --out docs/realtime-links.md
+
+# The review as the real Rerun viewer draws it (headless, software Vulkan; installs Debian's
+# mesa-vulkan-drivers if missing): PNGs of the default layout to docs/screenshots (about 5 minutes).
+screenshots: setup
+	$(PY) tools/screenshots.py --out docs/screenshots
 
 clean:
 	rm -rf runs .pytest_cache

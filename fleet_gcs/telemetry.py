@@ -1,20 +1,28 @@
-"""Run telemetry to Rerun, on a ``sim_time`` timeline: the map and the paper's figures.
+"""Run telemetry to Rerun, on a ``sim_time`` timeline: the map and the paper's figures, one for one.
 
-Entities (every run writes them to ``DIR/telemetry.rrd``):
+Entities (every run writes them to ``DIR/telemetry.rrd``; ``map`` is Y up, in metres):
 
-    map/obstacles/<id>/{outline,R,r}     static: each obstacle's outline and its R_o / r_o bands
-    map/waypoints                        static: the ordered points (track or waypoints)
-    map/target                           X_h (x̄_d, ȳ_d) per tick
-    map/vessel/<id>                      position per tick (trail: the map view shows the last 20 s)
-    map/vessel/<id>/heading              heading arrow per tick
-    map/centroid, map/sigma_ring         the centroid and the circle of radius √(nσ) (the RMS radius)
-    vessel/<id>/{theta,psi,psi_d,V,V_d,tau_u,tau_r,S1,S2}   per tick (Figs. 8–10, 13)
-    swarm/{e1,e2,e3,min_pair_distance,min_obstacle_clearance}  per tick (Figs. 6, 7, 12)
+    map                                  view coordinates: X right, Y up (the paper's plots)
+    map/follow                           a frame on the swarm's centroid per tick (the "now" map)
+    map/world/obstacles/<id>/{shore,fill,R_o,r_o}   static: outline, hatching, the bands outside it
+    map/world/orders/{waypoints,track}   static: the ordered points, labelled
+    map/world/start                      static: where each vessel starts
+    map/world/{target,centroid}          X_h and the centroid per tick
+    map/world/sigma_ring                 circle of radius √(nσ) (the RMS radius) at 10 Hz
+    map/world/vessel/<id>                hull marker (length r_r) at the current pose, with its id
+    map/world/trail/<id>                 path segments at 10 Hz (a thin line in both maps)
+    vessel/<id>/{theta,psi,psi_d,V,V_d,r,tau_u_kN,tau_r_MNm,S1,S2}     per tick (Figs. 8–10, 13)
+    swarm/{e1,e2,e3}                     per tick (Figs. 7, 12)
+    swarm/distance_from_<f>/<id>         distance from vessel f to each other vessel (Fig. 6)
+    swarm/min/{pair,obstacle}            closest pair and obstacle clearance, with r_r and r_o
+    limits/{tau_u,tau_r}/{max,min}       the actuator limits, when the scenario states them
 
-The blueprint opens on the map with the error curves, yaw errors, speeds, surge thrust and yaw
-moment beside it, as in the paper's Figs. 5–13. Recording properties: scenario, seed, engine,
-project version. Data is sent in column chunks (``send_columns``) as ticks complete, so a viewer
-attached live (``--viewer spawn|serve|connect URL``) follows the run.
+Every vessel has one colour in every view (``map_geometry.vessel_color``). The blueprint fits a
+1600 × 1000 window with the side panels collapsed: the map following the swarm with 20 s trails
+and the whole-path map (Figs. 5, 11) above, the plots below, their time axes linked. Recording
+properties: scenario, seed, engine, project version. Data is sent in column chunks
+(``send_columns``) as ticks complete, so a viewer attached live (``--viewer spawn|serve|connect
+URL``) follows the run; ``close`` compacts the file (``rerun rrd optimize``).
 """
 
 from __future__ import annotations
@@ -22,6 +30,8 @@ from __future__ import annotations
 import importlib.metadata
 import math
 import os
+import subprocess
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -32,78 +42,106 @@ os.environ.setdefault("RERUN_ANALYTICS", "0")
 import rerun as rr  # noqa: E402
 import rerun.blueprint as rrb  # noqa: E402
 
-from vessel_agent.obstacles import Circle, Obstacle, Polygon  # noqa: E402
+from vessel_agent.obstacles import Circle, Polygon  # noqa: E402
 
+from . import map_geometry as mg  # noqa: E402
 from .scenario import Scenario  # noqa: E402
 
 APPLICATION_ID = "usv-swarm-sitl"
 TIMELINE = "sim_time"
 VIEWER_MODES = ("none", "spawn", "serve", "connect")
 TRAIL_S = 20.0
+SAMPLE_S = 0.1  # trail segments and σ rings: 10 Hz is smooth at any zoom a map is read at
+MAX_LEGEND = 12  # more series than this and the legend would cover the plot
 
 
 class TelemetryError(ValueError):
     """Bad --viewer arguments."""
 
 
-def _circle(cx: float, cy: float, radius: float, n: int = 72) -> np.ndarray:
-    a = np.linspace(0.0, 2.0 * math.pi, n + 1)
-    return np.column_stack([cx + radius * np.cos(a), cy + radius * np.sin(a)])
+def focus_vessel(ids: tuple[int, ...]) -> int:
+    """The vessel of Fig. 6 (distances to every other): the paper's USV 6 is the last of six."""
+    return ids[-1]
 
 
-def offset_outline(vertices: np.ndarray, distance: float, arc_points: int = 8) -> np.ndarray:
-    """The polygon's outline pushed outwards by ``distance`` (edges shifted along their outward
-    normals, joined by arcs at the corners): the curve where the clearance equals ``distance``
-    for convex corners, a close display approximation elsewhere."""
-    v = np.asarray(vertices, dtype=float)
-    area = 0.5 * float(np.sum(v[:, 0] * np.roll(v[:, 1], -1) - np.roll(v[:, 0], -1) * v[:, 1]))
-    sign = 1.0 if area < 0 else -1.0  # outward normal side for this orientation
-    nxt = np.roll(v, -1, axis=0)
-    edge = nxt - v
-    normal = sign * np.column_stack([edge[:, 1], -edge[:, 0]]) / np.hypot(edge[:, 0], edge[:, 1])[:, None]
-    pts = []
-    m = len(v)
-    for i in range(m):
-        prev_n, cur_n = normal[i - 1], normal[i]
-        a0, a1 = math.atan2(prev_n[1], prev_n[0]), math.atan2(cur_n[1], cur_n[0])
-        da = (a1 - a0 + math.pi) % (2 * math.pi) - math.pi
-        for s in np.linspace(0.0, 1.0, arc_points):
-            ang = a0 + s * da
-            pts.append(v[i] + distance * np.array([math.cos(ang), math.sin(ang)]))
-        pts.append(nxt[i] + distance * cur_n)
-    pts.append(pts[0])
-    return np.array(pts)
+def map_ranges(scn: Scenario) -> tuple[list[float], list[float]]:
+    """x and y ranges of the whole-path map: starts, orders and every obstacle's outer band."""
+    pts: list[np.ndarray] = [scn.initial_states()[:, :2], np.array(scn.orders.points)]
+    for obs in scn.obstacles:
+        x0, y0, x1, y1 = obs.bbox
+        pts.append(np.array([[x0 - obs.R_o, y0 - obs.R_o], [x1 + obs.R_o, y1 + obs.R_o]]))
+    return mg.extent(pts)
 
 
-def blueprint(vessel_ids: tuple[int, ...]) -> rrb.Blueprint:
-    first = vessel_ids[0]
+def follow_half_width(scn: Scenario) -> float:
+    """Half the side of the "now" map round the centroid [m]: the swarm at its widest σ_d and
+    the largest obstacle band beside it."""
+    n = len(scn.vessels)
+    spread = 3.0 * math.sqrt(n * max(scn.orders.sigma_values))
+    band = max((o.R_o for o in scn.obstacles), default=0.0)
+    return max(30.0, spread + band)
+
+
+def blueprint(scn: Scenario) -> rrb.Blueprint:
+    ids = scn.vessel_ids
+    first, focus = ids[0], focus_vessel(ids)
     trail = rrb.VisibleTimeRange(
-        TIMELINE,
-        start=rrb.TimeRangeBoundary.cursor_relative(seconds=-TRAIL_S),
-        end=rrb.TimeRangeBoundary.cursor_relative(),
+        TIMELINE, start=rrb.TimeRangeBoundary.cursor_relative(seconds=-TRAIL_S), end=rrb.TimeRangeBoundary.cursor_relative()
+    )
+    whole = rrb.VisibleTimeRange(TIMELINE, start=rrb.TimeRangeBoundary.infinite(), end=rrb.TimeRangeBoundary.cursor_relative())
+    rulers = rrb.Rulers(True, name_x="x [m]", name_y="y [m]")
+    half = follow_half_width(scn)
+    x_range, y_range = map_ranges(scn)
+    now_map = rrb.Spatial2DView(
+        name=f"Now, on the centroid: {TRAIL_S:g} s trails · magenta target · white centroid and σ ring",
+        origin="map/follow",
+        contents=["+ /map/world/**"],
+        visual_bounds=rrb.VisualBounds2D(x_range=[-half, half], y_range=[-half, half]),
+        rulers=rrb.Rulers(True, name_x="x − x̄ [m]", name_y="y − ȳ [m]"),
+        overrides={f"map/world/trail/{vid}": trail for vid in ids},
+    )
+    whole_map = rrb.Spatial2DView(
+        name="Whole path (Figs. 5, 11) · red r_o, orange R_o",
+        origin="map",
+        contents=["+ /map/world/**", "- /map/world/sigma_ring"],
+        visual_bounds=rrb.VisualBounds2D(x_range=x_range, y_range=y_range),
+        rulers=rulers,
+        overrides={f"map/world/trail/{vid}": whole for vid in ids},
+    )
+    # Linked: zoom or pan one plot and all follow. Rerun 0.46 opens a linked axis on the 60 s round
+    # the time cursor and ignores a view range given with it (measured in the viewer).
+    link = rrb.TimeAxis(link=rrb.components.LinkAxis.LinkToGlobal)
+
+    def plot(name: str, contents: list[str], *, show_legend: bool = True, corner: str = "RightTop") -> rrb.TimeSeriesView:
+        legend = rrb.PlotLegend(corner=corner, visible=show_legend and len(ids) <= MAX_LEGEND)
+        return rrb.TimeSeriesView(name=name, origin="/", contents=contents, axis_x=link, plot_legend=legend)
+
+    has_u, has_r = scn.limits.tau_u_max is not None, scn.limits.tau_r_max is not None
+    plots = [
+        plot("e₁, e₂ [m], e₃ [m²] (Figs. 7, 12)", ["+ /swarm/e1", "+ /swarm/e2", "+ /swarm/e3"], corner="RightBottom"),
+        plot("Yaw error θᵢ [rad] (Figs. 8, 13)", [f"+ /vessel/{v}/theta" for v in ids]),
+        plot(f"Surge thrust τ_u [kN], USV {first} (Fig. 9)", [f"+ /vessel/{first}/tau_u_kN"] + (["+ /limits/tau_u/**"] if has_u else []),
+             show_legend=False),
+        plot(f"Yaw moment τ_r [MN·m], USV {first} (Fig. 10)", [f"+ /vessel/{first}/tau_r_MNm"] + (["+ /limits/tau_r/**"] if has_r else []),
+             show_legend=False),
+        plot("Speed V (thick), V_id [m/s]", [f"+ /vessel/{v}/V" for v in ids] + [f"+ /vessel/{v}/V_d" for v in ids], show_legend=False),
+        plot("Heading ψ (thick), ψ_id [rad]", [f"+ /vessel/{v}/psi" for v in ids] + [f"+ /vessel/{v}/psi_d" for v in ids], show_legend=False),
+        plot("Yaw rate r [rad/s]", [f"+ /vessel/{v}/r" for v in ids], show_legend=False),
+        plot("Sliding surfaces S₁ (thick), S₂", [f"+ /vessel/{v}/S1" for v in ids] + [f"+ /vessel/{v}/S2" for v in ids], show_legend=False),
+    ]
+    distances = rrb.Vertical(
+        plot(f"Distance from USV {focus} to each USV [m] (Fig. 6)", [f"+ /swarm/distance_from_{focus}/**"]),
+        plot("Closest pair, obstacle clearance [m]", ["+ /swarm/min/**"]),
     )
     return rrb.Blueprint(
-        rrb.Horizontal(
-            rrb.Spatial2DView(name="Map (Figs. 5, 11)", origin="map", time_ranges=[trail]),
-            rrb.Vertical(
-                rrb.TimeSeriesView(name="e1, e2, e3 (Figs. 7, 12)", origin="swarm", contents=["swarm/e1", "swarm/e2", "swarm/e3"]),
-                rrb.TimeSeriesView(name="Yaw errors θ_i (Figs. 8, 13)", origin="vessel", contents=["vessel/*/theta"]),
-                rrb.TimeSeriesView(
-                    name="Min pair distance, obstacle clearance (Fig. 6)",
-                    origin="swarm",
-                    contents=["swarm/min_pair_distance", "swarm/min_obstacle_clearance"],
-                ),
-            ),
-            rrb.Vertical(
-                rrb.TimeSeriesView(name=f"Surge thrust τ_u, vessel {first} (Fig. 9)", origin=f"vessel/{first}", contents=[f"vessel/{first}/tau_u"]),
-                rrb.TimeSeriesView(name=f"Yaw moment τ_r, vessel {first} (Fig. 10)", origin=f"vessel/{first}", contents=[f"vessel/{first}/tau_r"]),
-                rrb.TimeSeriesView(name="V and V_id", origin="vessel", contents=["vessel/*/V", "vessel/*/V_d"]),
-                rrb.TimeSeriesView(name="ψ and ψ_id", origin="vessel", contents=["vessel/*/psi", "vessel/*/psi_d"]),
-                rrb.TimeSeriesView(name="S1, S2", origin="vessel", contents=["vessel/*/S1", "vessel/*/S2"]),
-            ),
-            column_shares=[3, 2, 2],
+        rrb.Vertical(
+            rrb.Horizontal(now_map, whole_map, distances, column_shares=[3, 3, 2]),
+            rrb.Grid(*plots, grid_columns=4),
+            row_shares=[4, 5],
         ),
-        collapse_panels=False,
+        rrb.BlueprintPanel(state="collapsed"),
+        rrb.SelectionPanel(state="collapsed"),
+        rrb.TimePanel(state="collapsed", timeline=TIMELINE),
     )
 
 
@@ -127,6 +165,9 @@ class RerunTelemetry:
             raise TelemetryError("--viewer connect needs a URL (rerun+http://HOST:PORT/proxy), and only it takes one")
         self.scn = scn
         self.ids = scn.vessel_ids
+        self.colors = {vid: mg.vessel_color(i) for i, vid in enumerate(self.ids)}
+        self.focus = focus_vessel(self.ids)
+        self.rrd_path = Path(rrd_path)
         self.rec = rr.RecordingStream(APPLICATION_ID, recording_id=recording_id)
         sinks: list[Any] = [rr.FileSink(str(rrd_path))]
         self.viewer_uri: str | None = None
@@ -139,7 +180,7 @@ class RerunTelemetry:
             sinks.append(server)
         elif viewer == "connect":
             sinks.append(rr.GrpcSink(url))
-        self.rec.set_sinks(*sinks, default_blueprint=blueprint(self.ids))
+        self.rec.set_sinks(*sinks, default_blueprint=blueprint(scn))
         try:
             version = importlib.metadata.version("usv-swarm-sitl")
         except importlib.metadata.PackageNotFoundError:
@@ -150,21 +191,79 @@ class RerunTelemetry:
         )
         self._static()
         self.sent_until = -1
+        # The last trail point of each vessel and the last σ-ring time, across calls.
+        self._trail_last: dict[int, tuple[float, np.ndarray]] = {}
+        self._ring_last = -math.inf
+
+    def _series(self, path: str, name: str, color: tuple[int, ...], width: float = 1.5) -> None:
+        self.rec.log(path, rr.SeriesLines(colors=[color], names=[name], widths=[width]), static=True)
 
     def _static(self) -> None:
-        rec = self.rec
-        for obs in self.scn.obstacles:
-            base = f"map/obstacles/{obs.id}"
-            for leaf, dist, color in (("outline", 0.0, (90, 90, 90)), ("r", obs.r_o, (220, 60, 60)), ("R", obs.R_o, (240, 170, 60))):
-                rec.log(f"{base}/{leaf}", rr.LineStrips2D([_band(obs, dist)], colors=[color]), static=True)
-        o = self.scn.orders
-        rec.log("map/waypoints", rr.Points2D(np.array(o.points), radii=1.0, colors=[(40, 40, 40)]), static=True)
-        if o.kind == "track":
-            rec.log("map/track", rr.LineStrips2D([np.array(o.points)], colors=[(40, 40, 40)]), static=True)
+        rec, scn = self.rec, self.scn
+        rec.log("map", rr.ViewCoordinates.RIGHT_HAND_Y_UP, static=True)
+        rec.log("map/follow", rr.ViewCoordinates.RIGHT_HAND_Y_UP, static=True)
+        for obs in scn.obstacles:
+            base = f"map/world/obstacles/{obs.id}"
+            land, shore = (150, 130, 95), (215, 190, 140)
+            if isinstance(obs, Circle):
+                radius = max(obs.radius, 1.0)  # a point obstacle (radius 0) still gets a visible dot
+                rec.log(f"{base}/fill", rr.Points2D([[obs.x, obs.y]], radii=[radius], colors=[land + (200,)]), static=True)
+            else:
+                assert isinstance(obs, Polygon)
+                rec.log(f"{base}/fill", rr.LineStrips2D(mg.hatch(obs, 3.0), colors=[land], radii=[-0.5]), static=True)
+            rec.log(f"{base}/shore", rr.LineStrips2D(mg.band(obs, 0.0), colors=[shore], radii=[-1.5],
+                                                     labels=[obs.id], show_labels=True), static=True)  # fmt: skip
+            for leaf, dist, color in (("r_o", obs.r_o, (230, 60, 60)), ("R_o", obs.R_o, (245, 170, 60))):
+                rec.log(f"{base}/{leaf}", rr.LineStrips2D(mg.band(obs, dist), colors=[color], radii=[-1.0]), static=True)
+        o = scn.orders
+        pts = np.array(o.points)
+        if o.kind == "waypoints":
+            labels = [f"WP{k + 1} · {t:g} s" for k, t in enumerate(o.times)]
+        else:
+            labels = [f"{t:g} s" for t in o.times]
+            rec.log("map/world/orders/track", rr.LineStrips2D([pts], colors=[(235, 235, 235)], radii=[-0.75]), static=True)
+        rec.log("map/world/orders/waypoints", rr.Points2D(pts, radii=[-5.0], colors=[(235, 235, 235)], labels=labels,
+                                                          show_labels=True), static=True)  # fmt: skip
+        start = scn.initial_states()[:, :2]
+        rec.log("map/world/start", rr.Points2D(start, radii=[-3.0], colors=[self.colors[v] for v in self.ids]), static=True)
+        rec.log("map/world/target", rr.Points2D.from_fields(radii=[-6.0], colors=[(255, 60, 200)]), static=True)
+        rec.log("map/world/centroid", rr.Points2D.from_fields(radii=[-4.0], colors=[(255, 255, 255)]), static=True)
+        rec.log("map/world/sigma_ring", rr.LineStrips2D.from_fields(colors=[(255, 255, 255, 150)], radii=[-0.75]), static=True)
+        for vid in self.ids:
+            c = self.colors[vid]
+            rec.log(f"map/world/vessel/{vid}", rr.LineStrips2D.from_fields(colors=[c], radii=[-1.5], labels=[str(vid)],
+                                                                         show_labels=True), static=True)  # fmt: skip
+            rec.log(f"map/world/trail/{vid}", rr.LineStrips2D.from_fields(colors=[c], radii=[-0.75]), static=True)
+            base = f"vessel/{vid}"
+            for leaf, name, color, width in (
+                ("theta", f"USV {vid}", c, 1.5), ("r", f"USV {vid}", c, 1.5),
+                ("V", f"V {vid}", c, 2.0), ("V_d", f"V_id {vid}", mg.lighter(c), 1.0),
+                ("psi", f"ψ {vid}", c, 2.0), ("psi_d", f"ψ_id {vid}", mg.lighter(c), 1.0),
+                ("S1", f"S₁ {vid}", c, 2.0), ("S2", f"S₂ {vid}", mg.lighter(c), 1.0),
+                ("tau_u_kN", f"τ_u USV {vid}", c, 1.5), ("tau_r_MNm", f"τ_r USV {vid}", c, 1.5),
+            ):  # fmt: skip
+                self._series(f"{base}/{leaf}", name, color, width)
+            if vid != self.focus:
+                self._series(f"swarm/distance_from_{self.focus}/{vid}", f"to USV {vid}", c)
+        for leaf, name, color in (("e1", "e₁ = x̄ − x̄_d", (230, 80, 80)), ("e2", "e₂ = ȳ − ȳ_d", (90, 140, 240)),
+                                  ("e3", "e₃ = σ − σ_d", (80, 200, 120))):  # fmt: skip
+            self._series(f"swarm/{leaf}", name, color)
+        grey, red = (170, 170, 170), (230, 60, 60)
+        self._series(f"swarm/distance_from_{self.focus}/r_r", f"r_r = {scn.safe.r_r:g} m", red, 1.0)
+        self._series(f"swarm/distance_from_{self.focus}/R_r", f"R_r = {scn.safe.R_r:g} m", grey, 1.0)
+        self._series("swarm/min/pair", "closest pair", (255, 255, 255))
+        self._series("swarm/min/r_r", f"r_r = {scn.safe.r_r:g} m", red, 1.0)
+        if scn.obstacles:
+            self._series("swarm/min/obstacle", "closest obstacle", (245, 170, 60))
+            self._series("swarm/min/r_o", f"r_o = {min(o.r_o for o in scn.obstacles):g} m", (180, 40, 40), 1.0)
+        for name, value, unit in (("tau_u", scn.limits.tau_u_max, 1e3), ("tau_r", scn.limits.tau_r_max, 1e6)):
+            if value is not None:
+                for leaf in ("max", "min"):
+                    self._series(f"limits/{name}/{leaf}", f"{leaf} {value / unit:g}", red, 1.0)
 
     def send_ticks(self, traj: dict[str, np.ndarray], k0: int, k1: int) -> None:
         """Send rows k0…k1 (inclusive) of a trajectory laid out like the engine's; the caller keeps
-        ``sent_until`` (the last tick sent)."""
+        ``sent_until`` (the last tick sent). Calls come in time order."""
         if k1 < k0:
             return
         rec = self.rec
@@ -182,26 +281,27 @@ class RerunTelemetry:
                 rec.send_columns(path, indexes=[rr.TimeColumn(TIMELINE, duration=t[keep])],
                                  columns=rr.Scalars.columns(scalars=values[keep]))  # fmt: skip
 
+        length = self.scn.safe.r_r  # two hull markers overlap only closer than r_r
         for i, vid in enumerate(self.ids):
-            keep = present[:, i] & np.isfinite(state[:, i, 0])
-            if not keep.any():
-                continue
-            ti = [rr.TimeColumn(TIMELINE, duration=t[keep])]
-            p = pos[keep, i]
-            psi = state[keep, i, 2]
-            rec.send_columns(f"map/vessel/{vid}", indexes=ti,
-                             columns=rr.Points2D.columns(positions=p, radii=np.full(len(p), 0.8)).partition([1] * len(p)))  # fmt: skip
-            arrows = 4.0 * np.column_stack([np.cos(psi), np.sin(psi)])
-            rec.send_columns(f"map/vessel/{vid}/heading", indexes=ti,
-                             columns=rr.Arrows2D.columns(origins=p, vectors=arrows).partition([1] * len(p)))  # fmt: skip
+            keep = present[:, i] & np.isfinite(state[:, i, :3]).all(axis=1)
             base = f"vessel/{vid}"
+            if keep.any():
+                p, psi = pos[keep, i], state[keep, i, 2]
+                ti = [rr.TimeColumn(TIMELINE, duration=t[keep])]
+                hulls = mg.hull_markers(p, psi, length)
+                rec.send_columns(f"map/world/vessel/{vid}", indexes=ti,
+                                 columns=rr.LineStrips2D.columns(strips=list(hulls)).partition([1] * len(p)))  # fmt: skip
+                self._send_trail(vid, t[keep], p)
+            else:
+                self._trail_last.pop(vid, None)
             scalars(f"{base}/theta", traj["theta"][sl, i], keep)
             scalars(f"{base}/psi", state[:, i, 2], keep)
             scalars(f"{base}/psi_d", traj["psi_d"][sl, i], keep)
             scalars(f"{base}/V", traj["speed"][sl, i], keep)
             scalars(f"{base}/V_d", traj["speed_d"][sl, i], keep)
-            scalars(f"{base}/tau_u", traj["tau"][sl, i, 0], keep)
-            scalars(f"{base}/tau_r", traj["tau"][sl, i, 1], keep)
+            scalars(f"{base}/r", state[:, i, 5], keep)
+            scalars(f"{base}/tau_u_kN", traj["tau"][sl, i, 0] / 1e3, keep)
+            scalars(f"{base}/tau_r_MNm", traj["tau"][sl, i, 1] / 1e6, keep)
             scalars(f"{base}/S1", traj["s1"][sl, i], keep)
             scalars(f"{base}/S2", traj["s2"][sl, i], keep)
 
@@ -212,22 +312,62 @@ class RerunTelemetry:
         dev = masked - centroid[:, None, :]
         sigma = np.nansum(dev * dev, axis=(1, 2)) / n_present**2
         target = traj["target"][sl]
-        rec.send_columns("map/centroid", indexes=idx,
-                         columns=rr.Points2D.columns(positions=centroid, radii=np.full(K, 1.2)).partition([1] * K))  # fmt: skip
-        rec.send_columns("map/target", indexes=idx,
-                         columns=rr.Points2D.columns(positions=target[:, :2], radii=np.full(K, 1.5)).partition([1] * K))  # fmt: skip
-        rings = [_circle(c[0], c[1], math.sqrt(max(n * s, 0.0)), 48) for c, n, s in zip(centroid, n_present, sigma)]
-        rec.send_columns("map/sigma_ring", indexes=idx, columns=rr.LineStrips2D.columns(strips=rings).partition([1] * K))
+        rec.send_columns("map/follow", indexes=idx, columns=rr.Transform3D.columns(translation=np.column_stack([centroid, np.zeros(K)])))
+        rec.send_columns("map/world/centroid", indexes=idx, columns=rr.Points2D.columns(positions=centroid).partition([1] * K))
+        rec.send_columns("map/world/target", indexes=idx, columns=rr.Points2D.columns(positions=target[:, :2]).partition([1] * K))
+        ring = self._samples(t, self._ring_last)
+        if ring.any():
+            self._ring_last = float(t[ring][-1])
+            rings = [mg.circle(c[0], c[1], math.sqrt(max(n * s, 0.0)), 48) for c, n, s in zip(centroid[ring], n_present[ring], sigma[ring])]
+            rec.send_columns("map/world/sigma_ring", indexes=[rr.TimeColumn(TIMELINE, duration=t[ring])],
+                             columns=rr.LineStrips2D.columns(strips=rings).partition([1] * len(rings)))  # fmt: skip
         scalars("swarm/e1", centroid[:, 0] - target[:, 0])
         scalars("swarm/e2", centroid[:, 1] - target[:, 1])
         scalars("swarm/e3", sigma - target[:, 2])
         from .summary import min_pair_distance, obstacle_clearances
 
+        f = self.ids.index(self.focus)
         with np.errstate(invalid="ignore"):
-            scalars("swarm/min_pair_distance", min_pair_distance(masked))
+            for j, vid in enumerate(self.ids):
+                if vid != self.focus:
+                    scalars(f"swarm/distance_from_{self.focus}/{vid}", np.hypot(*(masked[:, j] - masked[:, f]).T))
+            scalars("swarm/min/pair", min_pair_distance(masked))
             if self.scn.obstacles:
                 clr = obstacle_clearances(self.scn, np.nan_to_num(masked, nan=1e12))
-                scalars("swarm/min_obstacle_clearance", clr.min(axis=(1, 2)))
+                scalars("swarm/min/obstacle", clr.min(axis=(1, 2)))
+        # Reference lines: two points per call are a straight line across it.
+        ends = t[[0, -1]] if K > 1 else t
+        refs = {f"swarm/distance_from_{self.focus}/r_r": self.scn.safe.r_r, f"swarm/distance_from_{self.focus}/R_r": self.scn.safe.R_r,
+                "swarm/min/r_r": self.scn.safe.r_r}  # fmt: skip
+        if self.scn.obstacles:
+            refs["swarm/min/r_o"] = min(o.r_o for o in self.scn.obstacles)
+        for name, value, unit in (("tau_u", self.scn.limits.tau_u_max, 1e3), ("tau_r", self.scn.limits.tau_r_max, 1e6)):
+            if value is not None:
+                refs[f"limits/{name}/max"], refs[f"limits/{name}/min"] = value / unit, -value / unit
+        for path, value in refs.items():
+            rec.send_columns(path, indexes=[rr.TimeColumn(TIMELINE, duration=ends)], columns=rr.Scalars.columns(scalars=np.full(len(ends), value)))
+
+    @staticmethod
+    def _samples(t: np.ndarray, last: float) -> np.ndarray:
+        """Rows of ``t`` that start a new SAMPLE_S period after ``last`` (the previous sample)."""
+        keep = np.zeros(len(t), dtype=bool)
+        for k, tk in enumerate(t):
+            if tk >= last + SAMPLE_S - 1e-9:
+                keep[k], last = True, float(tk)
+        return keep
+
+    def _send_trail(self, vid: int, t: np.ndarray, p: np.ndarray) -> None:
+        """Trail segments, one per SAMPLE_S, each from the previous trail point."""
+        prev = self._trail_last.get(vid)
+        keep = self._samples(t, prev[0] if prev else -math.inf)
+        if not keep.any():
+            return
+        tk, pk = t[keep], p[keep]
+        starts = np.vstack([prev[1][None, :] if prev else pk[:1], pk[:-1]])
+        self._trail_last[vid] = (float(tk[-1]), pk[-1].copy())
+        segments = np.stack([starts, pk], axis=1)
+        self.rec.send_columns(f"map/world/trail/{vid}", indexes=[rr.TimeColumn(TIMELINE, duration=tk)],
+                              columns=rr.LineStrips2D.columns(strips=list(segments)).partition([1] * len(tk)))  # fmt: skip
 
     def sync(self) -> None:
         """Push what has been sent through Rerun's batcher to the file (bounded wait): what a
@@ -240,13 +380,34 @@ class RerunTelemetry:
     def close(self) -> None:
         self.rec.flush()
         self.rec.disconnect()
+        compact(self.rrd_path)
 
 
-def _band(obs: Obstacle, distance: float) -> np.ndarray:
-    if isinstance(obs, Circle):
-        return _circle(obs.x, obs.y, obs.radius + distance)
-    assert isinstance(obs, Polygon)
-    verts = np.array(obs.vertices)
-    if distance == 0.0:
-        return np.vstack([verts, verts[:1]])
-    return offset_outline(verts, distance)
+def optimize(inputs: list[Path], output: Path, timeout_s: float = 300.0) -> str | None:
+    """Rerun's own chunk compaction (``rerun rrd optimize``) of one or more recordings into
+    ``output`` (several files merge into one). Returns None on success, else what went wrong."""
+    cmd = [sys.executable, "-m", "rerun", "rrd", "optimize", *map(str, inputs), "-o", str(output)]
+    try:
+        done = subprocess.run(cmd, capture_output=True, timeout=timeout_s, env={**os.environ, "RERUN_ANALYTICS": "0"})
+    except (OSError, subprocess.SubprocessError) as exc:
+        return str(exc)
+    if done.returncode != 0:
+        return done.stderr.decode(errors="replace")[-500:] or f"exit status {done.returncode}"
+    if not output.exists() or output.stat().st_size == 0:
+        return f"{output} was not written"
+    return None
+
+
+def compact(path: Path) -> bool:
+    """Rewrite ``path`` compacted, atomically: the live run wrote small chunks as ticks came in; a
+    review opens the compacted file. On any failure the original file stays and False is returned."""
+    tmp = path.with_name(path.name + ".optimizing")
+    try:
+        if optimize([path], tmp) is not None:
+            return False
+        os.replace(tmp, path)
+        return True
+    except OSError:
+        return False
+    finally:
+        tmp.unlink(missing_ok=True)

@@ -649,17 +649,13 @@ class FleetRun:
 
     def _merge_recordings(self) -> str | None:
         """After a take-over: every supervisor's .rrd merged into DIR/telemetry.full.rrd (one
-        recording, with the footer a killed supervisor's file lacks), by the Rerun CLI."""
-        rerun = Path(sys.executable).with_name("rerun")
-        parts = [str(self.out / sv["rrd"]) for sv in self._supervisors() if (self.out / sv["rrd"]).exists()]
-        try:
-            done = subprocess.run([str(rerun), "rrd", "merge", *parts, "-o", str(self.out / "telemetry.full.rrd")],
-                                  capture_output=True, timeout=300)  # fmt: skip
-        except (OSError, subprocess.TimeoutExpired) as exc:
-            print(f"fleet-gcs: could not merge the recordings: {exc}", file=sys.stderr)
-            return None
-        if done.returncode != 0:
-            print(f"fleet-gcs: could not merge the recordings: {done.stderr.decode(errors='replace')[-500:]}", file=sys.stderr)
+        recording, compacted, with the footer a killed supervisor's file lacks), by the Rerun CLI."""
+        from .telemetry import optimize
+
+        parts = [self.out / sv["rrd"] for sv in self._supervisors() if (self.out / sv["rrd"]).exists()]
+        problem = optimize(parts, self.out / "telemetry.full.rrd")
+        if problem is not None:
+            print(f"fleet-gcs: could not merge the recordings: {problem}", file=sys.stderr)
             return None
         return "telemetry.full.rrd"
 

@@ -162,8 +162,11 @@ def test_record_attaches_to_a_running_fleet(live_fleet, tmp_path: Path) -> None:
     assert subprocess.run([rerun, "rrd", "verify", str(rrd)], capture_output=True, timeout=60).returncode == 0
     printed = subprocess.run([rerun, "rrd", "print", str(rrd)], capture_output=True, text=True, timeout=60).stdout
     rows = sum(int(line.split(" with ")[1].split()[0]) for line in printed.splitlines()
-               if line.startswith("Chunk(") and line.rstrip().split(" - ")[1] == "/map/vessel/1")  # fmt: skip
+               if line.startswith("Chunk(") and line.rstrip().split(" - ")[1] == "/map/world/vessel/1")  # fmt: skip
     assert rows >= 100  # 3 s at 50 Hz, less the start-up of the recorder's session
+    from fleet_gcs.review import empty_views
+
+    assert empty_views(rrd) == []  # the recorder's file opens on the same filled review
 
 
 def test_a_rogue_peer_cannot_move_the_fleet(live_fleet) -> None:
@@ -268,7 +271,7 @@ def test_kill_9_of_the_supervisor_then_a_new_one_attaches(live_fleet) -> None:
     ticks = _tlog_ticks(out / "vessel-1.tlog", 0.02)
     wanted = max(k for wall, k in ticks if wall <= killed_at - 1.0)
     rows = _rrd_rows(out / "telemetry.rrd")
-    assert rows.get("/map/vessel/1", 0) >= wanted + 1, (rows.get("/map/vessel/1"), wanted)
+    assert rows.get("/map/world/vessel/1", 0) >= wanted + 1, (rows.get("/map/world/vessel/1"), wanted)
     assert max(wall for wall, _ in ticks) > killed_at + 2.0  # the plants ran on, logging
 
     att = subprocess.Popen([*GCS, "attach", str(out), "--quiet"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -304,7 +307,7 @@ def test_kill_9_of_the_supervisor_then_a_new_one_attaches(live_fleet) -> None:
 
     _record_fault("kill -9 of the supervisor; `fleet-gcs attach` takes over (real time)",
                   "test_kill_9_of_the_supervisor_then_a_new_one_attaches", summary, out,
-                  lost=[v["id"] for v in summary["lost_vessels"]], rrd_ticks_before_kill_missing=max(0, wanted + 1 - rows["/map/vessel/1"]))  # fmt: skip
+                  lost=[v["id"] for v in summary["lost_vessels"]], rrd_ticks_before_kill_missing=max(0, wanted + 1 - rows["/map/world/vessel/1"]))  # fmt: skip
     assert summary["outcome"] == "down" and summary["lost_vessels"] == [] and summary["pair_violations"] == 0
     assert summary["telemetry"]["states_backfilled_from_tlogs"] > 100  # the unsupervised seconds, from the tlogs
     with np.load(out / "trajectory.npz") as traj:
@@ -316,6 +319,9 @@ def test_kill_9_of_the_supervisor_then_a_new_one_attaches(live_fleet) -> None:
     assert summary["recordings"] == ["telemetry.rrd", "telemetry.attach-1.rrd", "telemetry.full.rrd"]
     for rrd in ("telemetry.attach-1.rrd", "telemetry.full.rrd"):
         assert subprocess.run([rerun, "rrd", "verify", str(out / rrd)], capture_output=True, timeout=60).returncode == 0, rrd
-    assert _rrd_rows(out / "telemetry.full.rrd")["/map/vessel/1"] > rows["/map/vessel/1"] + 200
+    assert _rrd_rows(out / "telemetry.full.rrd")["/map/world/vessel/1"] > rows["/map/world/vessel/1"] + 200
+    from fleet_gcs.review import empty_views
+
+    assert empty_views(out / "telemetry.full.rrd") == []  # the merged review of both supervisors
     for p in run["processes"]:
         assert not Path(f"/proc/{p['pid']}").exists() or "Z" in Path(f"/proc/{p['pid']}/stat").read_text().split()[2]

@@ -211,16 +211,36 @@ def test_sim2_telemetry_rrd_holds_the_paper_figures(sim2: tuple[dict, dict, Path
     assert verify.returncode == 0, verify.stderr[-2000:]
     rows = _rrd_rows(rrd)
     ticks = len(traj["t"])
+    samples = round(float(traj["t"][-1]) / 0.1) + 1  # trail segments and σ rings at 10 Hz
     for vid in range(1, 7):
-        for leaf in ("", "/heading"):
-            assert rows.get(f"/map/vessel/{vid}{leaf}") == ticks, (vid, leaf)
-        for leaf in ("theta", "psi", "psi_d", "V", "V_d", "tau_u", "tau_r", "S1", "S2"):
-            assert rows.get(f"/vessel/{vid}/{leaf}") == ticks, (vid, leaf)
-    for path in ("/swarm/e1", "/swarm/e2", "/swarm/e3", "/swarm/min_pair_distance", "/swarm/min_obstacle_clearance",
-                 "/map/centroid", "/map/sigma_ring", "/map/target"):  # fmt: skip
-        assert rows.get(path) == ticks, path
+        assert rows.get(f"/map/world/vessel/{vid}") == ticks + 1, vid  # + its static style row
+        assert abs(rows.get(f"/map/world/trail/{vid}", 0) - 1 - samples) <= 1, vid
+        for leaf in ("theta", "psi", "psi_d", "V", "V_d", "r", "tau_u_kN", "tau_r_MNm", "S1", "S2"):
+            assert rows.get(f"/vessel/{vid}/{leaf}") == ticks + 1, (vid, leaf)
+        if vid != 6:  # Fig. 6: distances from USV 6
+            assert rows.get(f"/swarm/distance_from_6/{vid}") == ticks + 1, vid
+    for path in ("/swarm/e1", "/swarm/e2", "/swarm/e3", "/swarm/min/pair", "/swarm/min/obstacle",
+                 "/map/world/centroid", "/map/world/target"):  # fmt: skip
+        assert rows.get(path) == ticks + 1, path
+    assert rows.get("/map/follow") == ticks + 1
+    assert abs(rows.get("/map/world/sigma_ring", 0) - 1 - samples) <= 1
     for obs in ("islet", "north-bank", "south-bank"):
-        for band in ("outline", "R", "r"):
-            assert rows.get(f"/map/obstacles/{obs}/{band}") == 1
+        for band in ("shore", "fill", "R_o", "r_o"):
+            assert rows.get(f"/map/world/obstacles/{obs}/{band}") == 1
     assert rows.get("/__properties/run") == 1
     assert any(k.startswith("/viewport") for k in rows)  # the blueprint travels with the file
+
+
+def test_sim2_review_opens_with_no_empty_view_and_compacted(sim2: tuple[dict, dict, Path]) -> None:
+    """Every view of the stored blueprint matches logged entities by Rerun's own matching (an
+    empty view can never come back), and `rerun rrd stats` finds nothing to compact."""
+    import shutil
+    import subprocess
+
+    from fleet_gcs.review import empty_views, view_queries
+
+    rrd = sim2[2] / "telemetry.rrd"
+    assert len(view_queries(rrd)) == 12 and empty_views(rrd) == []
+    rerun = shutil.which("rerun") or str(Path(sys.executable).with_name("rerun"))
+    stats = subprocess.run([rerun, "rrd", "stats", str(rrd)], capture_output=True, text=True, timeout=120)
+    assert stats.returncode == 0 and "unoptimized" not in stats.stdout + stats.stderr, stats.stdout[-800:]

@@ -1,0 +1,129 @@
+"""The Rerun review: map geometry, colours, and the stored blueprint against the logged entities.
+
+The screenshots themselves (`make screenshots`) need the viewer and a software Vulkan driver and
+take minutes; these tests check, without a viewer, what makes a view empty or a map wrong.
+"""
+
+from __future__ import annotations
+
+import itertools
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from fleet_gcs import map_geometry as mg
+from fleet_gcs.cli import main
+from fleet_gcs.review import empty_views, view_queries
+from fleet_gcs.scenario import load_scenario
+from vessel_agent.obstacles import Circle, Polygon
+
+ROOT = Path(__file__).resolve().parents[1]
+
+BANK = load_scenario(ROOT / "scenarios" / "paper_sim2.toml").obstacles[1]  # the wavy north bank
+L_SHAPE = Polygon("L", ((0, 0), (60, 0), (60, 15), (15, 15), (15, 80), (0, 80)), R_o=10.0, r_o=5.0)
+
+
+@pytest.mark.parametrize("obstacle", [BANK, L_SHAPE, Circle("c", 5.0, 5.0, 3.0, R_o=8.0, r_o=4.0)], ids=lambda o: o.id)
+@pytest.mark.parametrize("share", [0.5, 1.0])
+def test_band_lies_outside_at_its_distance_and_covers_the_whole_curve(obstacle, share: float) -> None:
+    from vessel_agent.obstacles import clearance
+
+    d = share * obstacle.R_o
+    strips = mg.band(obstacle, d)
+    pts = np.vstack(strips)
+    clr = clearance(obstacle, pts)
+    assert np.all(clr > 0) and np.allclose(clr, d, atol=1e-6)  # outside, exactly at d (issue: 98.8 % were inside)
+    # Coverage: every point of a fine grid that lies at clearance d is near a drawn point.
+    x0, y0, x1, y1 = obstacle.bbox
+    gx, gy = np.meshgrid(np.linspace(x0 - d - 1, x1 + d + 1, 400), np.linspace(y0 - d - 1, y1 + d + 1, 400))
+    grid = np.column_stack([gx.ravel(), gy.ravel()])
+    on_curve = grid[np.abs(clearance(obstacle, grid) - d) < 0.05]
+    assert len(on_curve) > 50
+    nearest = np.min(np.linalg.norm(on_curve[:, None, :] - pts[None, ::2, :], axis=2), axis=1)
+    assert nearest.max() < 1.2
+
+
+def test_hatching_lies_inside_the_polygon() -> None:
+    from vessel_agent.obstacles import clearance
+
+    for poly in (BANK, L_SHAPE):
+        lines = mg.hatch(poly, 3.0)
+        assert len(lines) > 5
+        mids = np.array([0.5 * (a + b) for a, b in lines])
+        assert np.all(clearance(poly, mids) < 0)
+
+
+def test_palette_separates_vessels_and_hulls_point_along_the_heading() -> None:
+    colors = [np.array(mg.vessel_color(i), dtype=float) for i in range(50)]
+    assert len({tuple(c) for c in colors}) == 50
+    first = colors[:8]
+    assert min(np.linalg.norm(a - b) for a, b in itertools.combinations(first, 2)) > 60  # eight clearly apart
+    hulls = mg.hull_markers(np.array([[10.0, 20.0]]), np.array([np.pi / 2]), 3.0)
+    assert hulls.shape == (1, 6, 2) and np.allclose(hulls[0, 0], [10.0, 21.5])  # bow 1.5 m ahead, north
+
+
+def test_a_view_matching_nothing_is_reported(tmp_path: Path) -> None:
+    """The check finds the defect the old blueprint had (`vessel/*/theta`: Rerun takes no inner
+    `*`), so a passing check means something."""
+    os.environ.setdefault("RERUN_ANALYTICS", "0")
+    import rerun as rr
+    import rerun.blueprint as rrb
+
+    rec = rr.RecordingStream("usv-test", recording_id="bad-blueprint")
+    rrd = tmp_path / "bad.rrd"
+    bp = rrb.Blueprint(rrb.Horizontal(
+        rrb.TimeSeriesView(name="good", origin="/", contents=["+ /vessel/1/theta"]),
+        rrb.TimeSeriesView(name="bad", origin="vessel", contents=["vessel/*/theta"]),
+    ))  # fmt: skip
+    rec.save(str(rrd), default_blueprint=bp)
+    for k in range(3):
+        rec.set_time("sim_time", duration=0.1 * k)
+        rec.log("vessel/1/theta", rr.Scalars(0.1 * k))
+    rec.flush()
+    rec.disconnect()
+    problems = empty_views(rrd)
+    assert len(problems) == 1 and "'bad'" in problems[0] and "vessel/*/theta" in problems[0]
+
+
+def _colours(rrd: Path) -> dict[str, tuple[int, ...]]:
+    from rerun.chunk import RrdReader
+
+    out = {}
+    for chunk in RrdReader(rrd).stream().to_chunks():
+        if not chunk.is_static:
+            continue
+        batch = chunk.to_record_batch()
+        for column in batch.schema.names:
+            if column.endswith(":colors"):
+                value = batch.column(column).to_pylist()[-1]
+                if value:
+                    out[str(chunk.entity_path)] = value[0]
+    return out
+
+
+@pytest.mark.parametrize("scenario", ["paper_sim1", "realistic_sim2"])
+def test_review_of_other_kinds_has_no_empty_view_and_one_colour_per_vessel(tmp_path: Path, scenario: str) -> None:
+    """A moving-target track (Simulation 1) and a scenario with actuator limits (their lines in
+    Figs. 9, 10): every view filled, and each vessel one colour in the map, its trail and every plot."""
+    out = tmp_path / scenario
+    assert main(["simulate", str(ROOT / "scenarios" / f"{scenario}.toml"), "--out", str(out), "--quiet", "--duration", "3"]) == 0
+    rrd = out / "telemetry.rrd"
+    names = {v.name for v in view_queries(rrd)}
+    assert len(names) == 12 and any("Fig. 6" in n for n in names) and any("Whole path" in n for n in names)
+    assert empty_views(rrd) == []
+    colours = _colours(rrd)
+    scn = load_scenario(ROOT / "scenarios" / f"{scenario}.toml")
+    seen = set()
+    for i, vid in enumerate(scn.vessel_ids):
+        want = mg.vessel_color(i)
+        for path in (f"/map/world/vessel/{vid}", f"/map/world/trail/{vid}", f"/vessel/{vid}/theta", f"/vessel/{vid}/V",
+                     f"/vessel/{vid}/tau_u_kN", f"/vessel/{vid}/r"):  # fmt: skip
+            got = colours[path]
+            assert tuple(int(got) >> s & 0xFF for s in (24, 16, 8)) == want, (path, hex(got), want)
+        seen.add(want)
+    assert len(seen) == len(scn.vessel_ids)
+    if scenario == "realistic_sim2":
+        assert "/limits/tau_u/max" in colours and "/limits/tau_r/min" in colours
+

@@ -1,0 +1,105 @@
+"""Screenshots of the review as the real Rerun viewer draws it: `make screenshots`.
+
+Runs `fleet-gcs simulate` on each scenario below, checks that every view of the recording's
+blueprint matches logged entities (``fleet_gcs.review.empty_views``), then opens the recording
+in the native Rerun viewer of the installed rerun-sdk (headless, software Vulkan: Mesa's
+lavapipe, no GPU and no X server needed), moves the time cursor and lets the viewer save its own
+1600 × 1000 screenshot of the default layout. A view the viewer reports a problem with fails
+the run. Installs Debian's ``mesa-vulkan-drivers`` first if the machine has no Vulkan driver.
+
+    python tools/screenshots.py --out docs/screenshots
+"""
+
+from __future__ import annotations
+
+import argparse
+import glob
+import json
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+# (scenario, times [s]): the paper's figure times (Fig. 5: 35 s and 80 s; Fig. 11: 20, 40, 60 s)
+SHOTS = (
+    ("paper_sim1", (35.0, 80.0)),
+    ("paper_sim2", (20.0, 40.0, 60.0)),
+    ("realistic_sim2", (90.0, 180.0)),
+)
+WINDOW = "1600x1000"
+
+
+def ensure_vulkan() -> None:
+    """Software Vulkan for the headless viewer: Debian's lavapipe, installed if missing."""
+    if glob.glob("/usr/share/vulkan/icd.d/lvp_icd*.json"):
+        return
+    apt = ["apt-get", "install", "-y", "-q", "mesa-vulkan-drivers"]
+    if os.geteuid() != 0:
+        apt = ["sudo", "-n", *apt]
+    print("installing mesa-vulkan-drivers (software Vulkan for the headless viewer)", file=sys.stderr)
+    subprocess.run(apt, check=True, env={**os.environ, "DEBIAN_FRONTEND": "noninteractive"})
+
+
+def simulate(scenario: str, out: Path) -> Path:
+    gcs = Path(sys.executable).with_name("fleet-gcs")
+    subprocess.run([str(gcs), "simulate", str(ROOT / "scenarios" / f"{scenario}.toml"), "--out", str(out), "--quiet"],
+                   check=True, stdout=subprocess.DEVNULL)  # fmt: skip
+    return out / "telemetry.rrd"
+
+
+def shoot(rrd: Path, times: tuple[float, ...], out: Path, stem: str, port: int, settle_s: float) -> list[str]:
+    """Screenshots of ``rrd`` at ``times``; returns the problems the viewer reported."""
+    import rerun as rr
+
+    os.environ.setdefault("WGPU_BACKEND", "vulkan")
+    os.environ["PATH"] = f"{Path(sys.executable).parent}{os.pathsep}{os.environ.get('PATH', '')}"
+    viewer = rr.Viewer.spawn(headless=True, port=port, hide_welcome_screen=True, extra_args=["--window-size", WINDOW])
+    problems: list[str] = []
+    try:
+        viewer.open(str(rrd))
+        for t in times:
+            viewer.set_time("sim_time", duration=t, play_state="paused")
+            time.sleep(settle_s)  # chunks load on demand, and the start-up notices fade
+            path = out / f"{stem}_t{t:03.0f}s.png"
+            viewer.save_screenshot(str(path))
+            print(f"wrote {path.relative_to(ROOT) if path.is_relative_to(ROOT) else path}")
+        for view in viewer.get_state().views:
+            if view.reports:
+                problems.append(f"{stem}: view {view.name!r}: {view.reports}")
+    finally:
+        viewer.quit()
+    return problems
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--out", default=str(ROOT / "docs" / "screenshots"))
+    ap.add_argument("--only", help="one scenario of the list")
+    ap.add_argument("--settle", type=float, default=8.0, help="seconds the viewer gets before each screenshot")
+    args = ap.parse_args()
+    from fleet_gcs.review import empty_views
+
+    ensure_vulkan()
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    problems: list[str] = []
+    with tempfile.TemporaryDirectory(prefix="usv-shots-") as tmp:
+        for k, (scenario, times) in enumerate(SHOTS):
+            if args.only and scenario != args.only:
+                continue
+            rrd = simulate(scenario, Path(tmp) / scenario)
+            problems += [f"{scenario}: {p}" for p in empty_views(rrd)]
+            problems += shoot(rrd, times, out, scenario, 9890 + k, args.settle)
+            shutil.rmtree(Path(tmp) / scenario, ignore_errors=True)
+    print(json.dumps({"problems": problems}, indent=1, ensure_ascii=False))
+    return 1 if problems else 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
