@@ -14,7 +14,7 @@ from typing import Callable
 
 import numpy as np
 
-from protocols.mavlink import quantize_state
+from protocols.mavlink import quantize_command, quantize_state
 from sitl_plant.hull import dead_reckon
 from sitl_plant.links import CommandLink, LinkFaults, SwarmLink
 from sitl_plant.plant import Plant
@@ -76,9 +76,13 @@ def with_overrides(
 
 
 def simulate(
-    scn: Scenario, *, progress: ProgressFn | None = None, on_ticks: TicksFn | None = None
+    scn: Scenario, *, progress: ProgressFn | None = None, on_ticks: TicksFn | None = None, per_vessel: bool = False
 ) -> tuple[dict[str, np.ndarray], float]:
     """Run the scenario; returns the trajectory (ticks 0…K, arrays below) and the wall time.
+
+    ``per_vessel``: one law call per vessel with its own roster view, reference and filters, as
+    each agent process makes it, instead of one call for the whole swarm (always so with swarm
+    faults). Both give the same run to the bit (a test): the choice only costs time.
 
     Every array has the tick as its first axis; per-vessel arrays have the vessel as second axis
     in scenario order. ``tau`` at tick k is the command computed from the tick-k states and held
@@ -121,18 +125,18 @@ def simulate(
     wall0 = time.perf_counter()
     last_report = wall0
     with np.errstate(all="ignore"):  # a diverging run is reported by the summary, not by warnings
-        _loop(scn, cfg, plant, own, filt, rec, K, dt, progress, wall0, on_ticks)
+        _loop(scn, cfg, plant, own, filt, rec, K, dt, progress, wall0, on_ticks, per_vessel)
     wall = time.perf_counter() - wall0
     return rec, wall
 
 
-def _loop(scn, cfg, plant, own, filt, rec, K, dt, progress, wall0, on_ticks):  # type: ignore[no-untyped-def]
+def _loop(scn, cfg, plant, own, filt, rec, K, dt, progress, wall0, on_ticks, per_vessel):  # type: ignore[no-untyped-def]
     last_report = wall0
     chunk_start = 0
     ids = scn.vessel_ids
     n = len(ids)
     commands = CommandLink(scn.link_faults, scn.seed, ids)
-    swarm = _SwarmViews(scn, cfg) if scn.swarm_faults.active else None
+    swarm = _SwarmViews(scn, cfg) if scn.swarm_faults.active or per_vessel else None
     reference = order_reference(cfg, scn.orders, 0.0, vessels=n)
     for k in range(K + 1):
         t = k * dt
@@ -153,7 +157,7 @@ def _loop(scn, cfg, plant, own, filt, rec, K, dt, progress, wall0, on_ticks):  #
         rec["target"][k] = x_h
         rec["target_dot"][k] = x_h_dot
         if k < K:
-            plant.advance(commands.apply(k, tau), dt)
+            plant.advance(commands.apply(k, quantize_command(tau)), dt)  # as the plant decodes it
             rec["tau_applied"][k] = plant.applied_tau
             rec["xi"][k] = plant.last_xi
         if on_ticks is not None and (k - chunk_start + 1 >= CHUNK_TICKS or k == K):

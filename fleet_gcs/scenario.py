@@ -377,7 +377,9 @@ def _vessels(rd: _Reader, data: dict[str, Any], safe: SafeDistances) -> tuple[Ve
                     [float(pos[j][0]), float(pos[j][1])],
                     f"starts {d:.2f} m from vessel {out[i].id}; initial positions must be farther apart than R_r = {safe.R_r:g} m",
                 )
-    return tuple(out)
+    # Kept in id order, the roster order of every agent: the in-process engine then sums over the
+    # swarm in the order the agents do, so `up --lockstep` gives its run to the bit (issue 13).
+    return tuple(sorted(out, key=lambda v: v.id))
 
 
 def _orders(rd: _Reader, data: dict[str, Any]) -> Orders:

@@ -42,6 +42,7 @@ CH_YAW = 2
 N_CHANNELS = 16
 TAU_U_SCALE = 1.0e8  # [N] full scale of channel 0
 TAU_R_SCALE = 1.0e11  # [N·m] full scale of channel 2
+CH_SURGE_TAU, CH_YAW_TAU = 0, 1  # (τ_u, τ_r) columns of a command array
 
 MAV_TYPE = mavlink2.MAV_TYPE_SURFACE_BOAT
 PLANT_COMPONENT = mavlink2.MAV_COMP_ID_USER1  # the simulator component of a vessel's system
@@ -221,6 +222,19 @@ def quantize_state(state: np.ndarray) -> np.ndarray:
     half = 0.5 * psi
     q = [_f32(math.cos(half)), 0.0, 0.0, _f32(math.sin(half))]
     return _state_from_fields(_f32(x), _f32(y), q, _f32(u), _f32(v), _f32(r))
+
+
+def quantize_command(tau: np.ndarray) -> np.ndarray:
+    """Exactly the (τ_u, τ_r) a plant decodes from the HIL_ACTUATOR_CONTROLS that
+    :func:`actuator_controls` encodes for ``tau`` (…, 2): each in channel units clipped to
+    [−1, 1], rounded to float32, scaled back. The in-process engine applies its commands through
+    this, as it reads its states through :func:`quantize_state`, so that it computes what the
+    SITL computes to the bit (issue 13: without it the runs parted by 1 float32 ulp at tick 1)."""
+    t = np.asarray(tau, dtype=float)
+    out = np.empty_like(t)
+    for k, scale in ((CH_SURGE_TAU, TAU_U_SCALE), (CH_YAW_TAU, TAU_R_SCALE)):
+        out[..., k] = np.clip(t[..., k] / scale, -1.0, 1.0).astype(np.float32).astype(float) * scale
+    return out
 
 
 def actuator_controls(

@@ -79,12 +79,19 @@ def order_reference(cfg: LawConfig, orders: Orders, t_start: float, *, vessels: 
     )
     obstacles = cfg.obstacles
 
-    def router(start: tuple[float, float], goal: tuple[float, float], sigma_d: float) -> tuple[tuple[float, float], ...]:
+    @functools.lru_cache(maxsize=256)
+    def planned(start: tuple[float, float], goal: tuple[float, float], sigma_d: float) -> tuple[tuple[float, float], ...]:
         # Clear of every obstacle by the safety margin plus the swarm's RMS radius √(nσ_d) (Eq. 2),
         # else by half that radius, else by the margin alone (a narrow passage taken in a file).
         radius = math.sqrt(vessels * sigma_d)
         margins = (p.margin_m + radius, p.margin_m + 0.5 * radius, p.margin_m)
         return plan_route(np.array(start), np.array(goal), obstacles, margins)
+
+    def router(start: tuple[float, float], goal: tuple[float, float], sigma_d: float) -> tuple[tuple[float, float], ...]:
+        # A route is a pure function of its ends and σ_d: a reference waiting at a checkpoint asks
+        # for the same next leg every tick, and planning it each time took 75 % of a real-time
+        # agent's CPU (six agents could not keep 50 Hz on two cores). Memoised, bit for bit.
+        return planned((float(start[0]), float(start[1])), (float(goal[0]), float(goal[1])), float(sigma_d))
 
     return OrderReference(
         orders, t_start, dt=cfg.dt, pace=pace, router=router if obstacles else straight,
@@ -167,9 +174,16 @@ def _filter_transition(zeta: float, omega: float, dt: float) -> np.ndarray:
 
 def _hold_filter(g: Gains, psi_id: np.ndarray, psi_a: np.ndarray, psi_a_dot: np.ndarray,
                  t: float) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
-    """(ψ^α, ψ̇^α) after ``t`` seconds of the Eq. 22 filter with its input ψ_id held."""
-    nxt = _filter_transition(g.zeta, g.omega, t) @ np.stack([psi_a - psi_id, psi_a_dot])  # (2, m)
-    return nxt[0] + psi_id, nxt[1]
+    """(ψ^α, ψ̇^α) after ``t`` seconds of the Eq. 22 filter with its input ψ_id held.
+
+    The 2 × 2 product is written out element by element, not as a matrix product: BLAS rounds a
+    column of ``T @ X`` differently depending on how many columns X has, so one agent's own
+    vessel (m = 1) and the in-process engine's whole swarm (m = n) drifted apart by rounding,
+    and a chaotic run amplified it to metres (issue 13). Element-wise, every vessel's filter is
+    the same operations whatever m is."""
+    T = _filter_transition(g.zeta, g.omega, t)
+    e, e_dot = psi_a - psi_id, psi_a_dot
+    return T[0, 0] * e + T[0, 1] * e_dot + psi_id, T[1, 0] * e + T[1, 1] * e_dot
 
 
 def _coast_paper_filter(g: Gains, filt: FilterState, gap: float, dt: float) -> FilterState:
