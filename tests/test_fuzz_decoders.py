@@ -1,4 +1,5 @@
-"""Property-based tests: every decoder, driven by 10 000 generated inputs each, either returns a
+"""Property-based tests: every decoder, driven by generated inputs (500 each under `make test`,
+10 000 under `make reliability`: the Hypothesis profiles of conftest.py), either returns a
 valid value or raises its own documented error; nothing else escapes, and a rejected input
 changes no state (issue 5: bad input gets a clear error and changes nothing)."""
 
@@ -9,14 +10,14 @@ import math
 import struct
 
 import numpy as np
-from hypothesis import HealthCheck, given, settings
+from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import ledger
 from protocols import mavlink as pm
 from protocols import payloads as P
 
-FUZZ = settings(max_examples=10_000, deadline=None, suppress_health_check=[HealthCheck.too_slow], database=None)
+FUZZ = settings()  # the loaded profile's: max_examples, no deadline, no database (conftest.py)
 
 
 def _mutations(valid: bytes) -> st.SearchStrategy[bytes]:

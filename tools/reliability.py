@@ -108,7 +108,7 @@ def main() -> int:
         return 1 if failed else 0
     with tempfile.TemporaryDirectory() as tmp:
         ledger = Path(tmp) / "ledger.json"
-        env = dict(os.environ, USV_RELIABILITY_LEDGER=str(ledger))
+        env = dict(os.environ, USV_RELIABILITY_LEDGER=str(ledger), HYPOTHESIS_PROFILE="reliability")  # 10 000 inputs per decoder
         t0 = time.perf_counter()
         run = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", *TESTS], cwd=ROOT, env=env)
         wall = time.perf_counter() - t0
