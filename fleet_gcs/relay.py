@@ -45,7 +45,6 @@ from __future__ import annotations
 
 import argparse
 import heapq
-import json
 import math
 import os
 import random
@@ -56,10 +55,11 @@ import statistics
 import sys
 import time
 from dataclasses import dataclass, field
-from pathlib import Path
 
 from sitl_plant.procinfo import RtPriorityError, apply_rt_priority, cpu_seconds, end_rt_priority, peak_rss_kib, sched_policy
-from sitl_plant.server import parse_endpoint, report
+from protocols.child import report_line as report
+from protocols.child import write_port_file
+from sitl_plant.server import parse_endpoint
 
 PROG = "usv-relay"
 DEFAULT_MAX_PENDING = 1000
@@ -406,9 +406,7 @@ def main(argv: list[str] | None = None) -> int:
         signal.signal(signal.SIGTERM, relay.stop)
         signal.signal(signal.SIGINT, relay.stop)
         if args.port_file:
-            tmp = Path(args.port_file + ".tmp")
-            tmp.write_text(json.dumps({"listen_agent": agent_side.getsockname()[1], "listen_plant": plant_side.getsockname()[1]}))
-            tmp.replace(args.port_file)
+            write_port_file(args.port_file, {"listen_agent": agent_side.getsockname()[1], "listen_plant": plant_side.getsockname()[1]})
         laddr, paddr = agent_side.getsockname(), plant_side.getsockname()
         plant = f"{args.plant[0]}:{args.plant[1]}" if args.plant else "(learned)"
         print(

@@ -10,12 +10,10 @@ Exit codes: 0 stopped, 2 bad arguments or the endpoint cannot be listened on.
 from __future__ import annotations
 
 import argparse
-import json
 import signal
 import sys
 import threading
 import time
-from pathlib import Path
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -25,6 +23,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     import zenoh
 
+    from protocols.child import report_line, write_port_file
     from protocols.zenoh_config import free_tcp_port, session_config
     from sitl_plant.procinfo import RtPriorityError, apply_rt_priority, cpu_seconds, end_rt_priority, peak_rss_kib, sched_policy
 
@@ -48,15 +47,13 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     try:
         if args.port_file:
-            tmp = Path(args.port_file + ".tmp")
-            tmp.write_text(listen)
-            tmp.replace(args.port_file)
+            write_port_file(args.port_file, listen)
         while not stop.wait(0.5):
             pass
     finally:
         end_rt_priority()
         session.close()
-    print("REPORT " + json.dumps({"role": "usv-router", "listen": listen, "wall_s": time.time() - t0,
+    print(report_line({"role": "usv-router", "listen": listen, "wall_s": time.time() - t0,
                                   "cpu_s": cpu_seconds(), "max_rss_kib": peak_rss_kib(), "sched": sched_policy()}), flush=True)  # fmt: skip
     return 0
 

@@ -37,6 +37,7 @@ import zenoh
 
 from protocols import mavlink as pm
 from protocols import payloads, zenoh_keys
+from protocols.child import read_report
 from protocols.zenoh_config import free_tcp_port, session_config
 from sitl_plant import procinfo
 
@@ -196,14 +197,7 @@ def _orders_msg(scn: Scenario, seq: int) -> payloads.OrdersMsg:
     return payloads.OrdersMsg(seq=seq, vessels=scn.vessel_ids, orders=scn.orders, obstacles=scn.obstacles)
 
 
-def _read_report(path: Path) -> dict[str, Any] | None:
-    try:
-        for line in reversed(path.read_text(errors="replace").splitlines()):
-            if line.startswith("REPORT "):
-                return json.loads(line[len("REPORT ") :])
-    except (OSError, json.JSONDecodeError):
-        return None
-    return None
+_read_report = read_report  # a child's last REPORT line (protocols/child.py)
 
 
 def _without_options(args: list[str], *options: str) -> list[str]:

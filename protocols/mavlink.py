@@ -224,6 +224,13 @@ def quantize_state(state: np.ndarray) -> np.ndarray:
     return _state_from_fields(_f32(x), _f32(y), q, _f32(u), _f32(v), _f32(r))
 
 
+def heartbeat(mav: mavlink2.MAVLink) -> bytes:
+    """A HEARTBEAT of this stack's processes: a surface boat, no autopilot of a known kind,
+    active. Plants send one every second; a lockstep agent sends one as a probe of its plant."""
+    msg = mav.heartbeat_encode(MAV_TYPE, mavlink2.MAV_AUTOPILOT_INVALID, 0, 0, mavlink2.MAV_STATE_ACTIVE)
+    return msg.pack(mav)
+
+
 def quantize_command(tau: np.ndarray) -> np.ndarray:
     """Exactly the (τ_u, τ_r) a plant decodes from the HIL_ACTUATOR_CONTROLS that
     :func:`actuator_controls` encodes for ``tau`` (…, 2): each in channel units clipped to

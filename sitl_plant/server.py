@@ -26,7 +26,6 @@ preceded by a big-endian uint64 wall-clock time in µs), readable by pymavlink's
 
 from __future__ import annotations
 
-import json
 import math
 import select
 import signal
@@ -34,12 +33,12 @@ import socket
 import struct
 import time
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import BinaryIO
 
 import numpy as np
 
 from protocols import mavlink as pm
+from protocols.child import report_line, write_port_file
 
 from .links import CommandLink, LinkFaults
 from .plant import Plant
@@ -119,8 +118,7 @@ class PlantServer:
     def _heartbeat(self, now: float) -> None:
         if now - self._last_heartbeat >= HEARTBEAT_PERIOD_S:
             self._last_heartbeat = now
-            msg = self.mav.heartbeat_encode(pm.MAV_TYPE, pm.mavlink2.MAV_AUTOPILOT_INVALID, 0, 0, pm.mavlink2.MAV_STATE_ACTIVE)
-            self._send(msg.pack(self.mav))
+            self._send(pm.heartbeat(self.mav))
 
     def _commands(self, data: bytes) -> list[pm.ActuatorCommand]:
         """Decode one datagram; everything unusable is counted and dropped."""
@@ -369,9 +367,7 @@ def serve(
     try:
         sock.bind(bind_addr)
         if port_file:
-            tmp = Path(port_file + ".tmp")
-            tmp.write_text(str(sock.getsockname()[1]))
-            tmp.replace(port_file)
+            write_port_file(port_file, sock.getsockname()[1])
         tlog = open(tlog_path, "ab", buffering=0) if tlog_path else None
         try:
             server = PlantServer(
@@ -404,6 +400,4 @@ def serve(
         sock.close()
 
 
-def report(result: dict[str, object]) -> str:
-    """The final line a plant prints: ``REPORT`` and its JSON (the supervisor reads it from the log)."""
-    return "REPORT " + json.dumps(result)
+report = report_line  # the final line a plant prints (protocols/child.py)

@@ -1,7 +1,7 @@
 """Numerical checks of the pure cores: agent law (vessel_agent) and plant (sitl_plant).
 
 Every check states its tolerance; random configurations come from numpy's default_rng with fixed
-seeds. Trap numbers refer to shared/notes/paper-traps.md.
+seeds. Trap numbers refer to docs/paper-departures.md.
 """
 
 from __future__ import annotations

@@ -130,3 +130,17 @@ def test_sealed_state_is_checked_against_its_key() -> None:
         P.decode_sealed_state(key, "usv/default/orders", data)
     with pytest.raises(P.PayloadError, match="fleet signature"):
         P.decode_sealed_state(b"x" * 32, "usv/default/vessel/3/state", data)
+
+
+def test_binary_payload_sizes_are_those_protocols_readme_gives() -> None:
+    """protocols/README.md states each binary payload's size; they are what the encoders make."""
+    readme = (Path(__file__).resolve().parents[1] / "protocols" / "README.md").read_text()
+    state = P.encode_state(1, 5, 100, np.zeros(6))
+    tele = P.TelemetryMsg(1, 2, 3, np.zeros(6), np.zeros(2), 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
+                          np.zeros(3), np.zeros(2), np.zeros(2), 0, 0, 6, 0)  # fmt: skip
+    batches = [P.encode_state_batch(5, [P.StateMsg(i + 1, 5, 100, np.zeros(6)) for i in range(n)]) for n in (1, 4)]
+    per_vessel = (len(batches[1]) - len(batches[0])) // 3
+    fixed = len(batches[0]) - per_vessel
+    assert f"STATE (binary, {len(state)} bytes)" in readme
+    assert f"TELEMETRY (binary, {len(P.encode_telemetry(tele))} bytes)" in readme
+    assert f"STATES (binary, {fixed} + {per_vessel}·n bytes)" in readme

@@ -140,15 +140,16 @@ def test_lockstep_sim2_meets_the_safety_assertions(lockstep_sim2) -> None:
 
 def test_lockstep_sim2_matches_simulate(lockstep_sim2) -> None:
     _, _, out = lockstep_sim2
-    # The in-process engine feeds its law the states as ODOMETRY's float32 fields carry them,
-    # so the residual is only floating-point summation order (≈ 2 mm after 60 s, measured).
-    assert _max_position_difference(out, SIM2) < 0.05
+    # The in-process engine reads states and applies commands as the MAVLink float32 fields
+    # carry them, so the runs are equal to the bit; the residual is the float32 recording of
+    # positions (< 1e-4 m). tests/test_lockstep_any.py checks it exactly on generated scenarios.
+    assert _max_position_difference(out, SIM2) < 1e-4
 
 
 def test_lockstep_sim1_matches_simulate(tmp_path: Path) -> None:
     rc, summary = _up(tmp_path / "sim1", SIM1)
     assert rc == 0 and summary["pair_violations"] == 0
-    assert _max_position_difference(tmp_path / "sim1", SIM1) < 0.05
+    assert _max_position_difference(tmp_path / "sim1", SIM1) < 1e-4
 
 
 def test_a_state_hub_gives_the_same_run_and_its_loss_is_survived(lockstep_sim2, tmp_path: Path) -> None:
@@ -211,19 +212,30 @@ def test_rt_priority_is_refused_before_anything_starts(tmp_path: Path) -> None:
         assert not out.exists(), args
 
 
+def test_rt_priority_is_refused_where_sched_fifo_is_not_permitted(tmp_path: Path) -> None:
+    """Without the right to SCHED_FIFO (no CAP_SYS_NICE, RLIMIT_RTPRIO 0: what a normal user has),
+    ``up --rt-priority`` exits 2 with the reason before anything starts."""
+    import shutil
+
+    if not (shutil.which("setpriv") and shutil.which("prlimit")):
+        pytest.skip("needs util-linux's setpriv and prlimit to take the right away")
+    out = tmp_path / "fifo"
+    jail = ["setpriv", "--bounding-set", "-sys_nice", "prlimit", "--rtprio=0"]
+    run = subprocess.run([*jail, *FLEET_GCS, "up", str(SIM2), "--out", str(out), "--quiet", "--realtime", "--rt-priority", "10"],
+                         timeout=60, capture_output=True, text=True)  # fmt: skip
+    assert run.returncode == 2 and "SCHED_FIFO" in run.stderr and not out.exists(), run.stderr[-500:]
+
+
 def test_a_realtime_fleet_under_sched_fifo(tmp_path: Path) -> None:
     """``--rt-priority 10``: every plant runs SCHED_FIFO at 11, every agent and the hub at 10 (each
-    says so in its REPORT line, read from the kernel), and the run is the same safe run. Where this user may not use SCHED_FIFO, ``up`` must refuse with the reason."""
+    says so in its REPORT line, read from the kernel), and the run is the same safe run."""
     from sitl_plant.procinfo import RtPriorityError, check_rt_priority
 
     out = tmp_path / "fifo"
     try:
         check_rt_priority(10)
     except RtPriorityError as exc:
-        run = subprocess.run([*FLEET_GCS, "up", str(SIM2), "--out", str(out), "--quiet", "--realtime", "--rt-priority", "10"],
-                             timeout=60, capture_output=True, text=True)  # fmt: skip
-        assert run.returncode == 2 and str(exc) in run.stderr and not out.exists(), run.stderr[-500:]
-        return
+        pytest.skip(f"this user may not use SCHED_FIFO here: {exc}")
     rc, summary = _up(out, SIM2, "--realtime", "--duration", "10", "--state-exchange", "hub", "--rt-priority", "10")
     assert rc == 0 and summary["outcome"] == "complete" and summary["pair_violations"] == 0, summary.get("outcome")
     assert json.loads((out / "run.json").read_text())["rt_priority"] == 10
@@ -241,10 +253,14 @@ def test_realtime_sim2_is_safe_and_reports_jitter(tmp_path: Path) -> None:
     assert summary["obstacle_violations"] == 0
     for w in summary["waypoints"]:
         assert w["centroid_error_m"] < 3.0 and abs(w["sigma_error"]) <= 1.0, w
-    jitter = summary["period_jitter_ms"]
-    assert 0.0 <= jitter["p50"] <= jitter["p99"] <= jitter["max"]
-    assert isinstance(summary["stale_states_used"], int)
     procs = {(p["role"], p["vessel_id"]): p for p in summary["processes"]}
+    # The scorecard's figures are the agents' own (their REPORT lines), not made up on the way:
+    agents = [p["report"] for p in summary["processes"] if p["role"] == "agent"]
+    jitter = summary["period_jitter_ms"]
+    assert jitter["max"] == max(a["period_jitter"]["max_ms"] for a in agents)
+    assert jitter["missed_deadlines"] == sum(a["period_jitter"].get("missed_deadlines") or 0 for a in agents)
+    with np.load(tmp_path / "rt" / "trajectory.npz") as traj:
+        assert summary["stale_states_used"] == int(traj["stale"].sum())
     hub = procs[("hub", 0)]["report"]["counters"]
     assert procs[("hub", 0)]["exit_code"] == 0 and hub["batches"] >= 2990 and hub["vessels_left"] == 6, hub  # it left last
     for vid in range(1, 7):

@@ -8,7 +8,6 @@ On exit it prints one JSON line with its counters to stdout.
 from __future__ import annotations
 
 import argparse
-import json
 import logging
 import math
 import sys
@@ -63,6 +62,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"vessel-agent: error: --wait-bound must be >= 0 (0: no bound), got {args.wait_bound}", file=sys.stderr)
         return 2
     from sitl_plant.links import LinkFaults
+    from protocols.child import report_line
     from sitl_plant.procinfo import RtPriorityError, apply_rt_priority, profiled, sched_policy
 
     try:
@@ -82,7 +82,7 @@ def main(argv: list[str] | None = None) -> int:
     except StartupError as exc:
         print(f"vessel-agent: error: {exc}", file=sys.stderr)
         return 3
-    print("REPORT " + json.dumps({**result, "sched": sched_policy()}), flush=True)
+    print(report_line({**result, "sched": sched_policy()}), flush=True)
     return 0
 
 

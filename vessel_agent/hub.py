@@ -28,7 +28,6 @@ Exit codes: 0 done, 2 bad arguments, 3 no orders or no peer.
 from __future__ import annotations
 
 import argparse
-import json
 import logging
 import signal
 import sys
@@ -39,6 +38,7 @@ from typing import Any
 import zenoh
 
 from protocols import payloads, zenoh_keys
+from protocols.child import report_line
 from protocols.zenoh_config import LocalWaker, session_config
 from sitl_plant.procinfo import (RtPriorityError, apply_rt_priority, cpu_seconds, end_rt_priority, peak_rss_kib, profiled,
                                  sched_policy)  # fmt: skip
@@ -244,7 +244,7 @@ def main(argv: list[str] | None = None) -> int:
         hub.close()
     with hub.lock:
         counters = dict(hub.counters)
-    print("REPORT " + json.dumps({"role": "usv-hub", "fleet": args.fleet, "next_tick": hub.next_tick, "wall_s": time.time() - t0,
+    print(report_line({"role": "usv-hub", "fleet": args.fleet, "next_tick": hub.next_tick, "wall_s": time.time() - t0,
                                   "counters": counters, "cpu_s": cpu_seconds(), "max_rss_kib": peak_rss_kib(),
                                   "sched": sched_policy()}), flush=True)  # fmt: skip
     return 0

@@ -1,7 +1,7 @@
 """Gains, safe distances and law options of the agent core (frozen, validated on construction).
 
-Every place where the paper cannot be followed literally (``shared/notes/paper-traps.md``) is a
-field of :class:`LawOptions`; the presets name three consistent sets:
+Every place where the paper cannot be followed literally (``docs/paper-departures.md``, cited as
+"trap N") is a field of :class:`LawOptions`; the presets name consistent sets:
 
 ``literal``    the equations as printed (Eq. 5 gradient, Eq. 13 without damping factor, Eq. 17
                through J_sᵀ, Eq. 42 on the resultant speed without feed-forward, arctan sideslip,

@@ -49,7 +49,6 @@ import sys
 import threading
 import time
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -57,6 +56,7 @@ import zenoh
 
 from protocols import mavlink as pm
 from protocols import payloads, zenoh_keys
+from protocols.child import write_port_file
 from protocols.zenoh_config import LocalWaker, session_config
 from sitl_plant.hull import dead_reckon
 from sitl_plant.links import LinkFaults, SwarmLink
@@ -597,8 +597,7 @@ class Agent:
             if self.lockstep and self.plant_addr is not None and now - last_probe > 1.0:
                 # No wall-clock verdict in lockstep: a probe, so a closed port says "refused".
                 last_probe = now
-                self._send(self.mav.heartbeat_encode(pm.MAV_TYPE, pm.mavlink2.MAV_AUTOPILOT_INVALID, 0, 0,
-                                                     pm.mavlink2.MAV_STATE_ACTIVE).pack(self.mav))  # fmt: skip
+                self._send(pm.heartbeat(self.mav))
             silent = (not self.lockstep) and now - last_plant > self.plant_timeout_s
             if self.token is not None and (self.plant_refused or silent):
                 # The plant is gone. Hold, leave the roster so the swarm stops waiting for this
@@ -784,9 +783,7 @@ def serve(
             signal.signal(signal.SIGTERM, lambda *_: agent.stop_flag.set())
             signal.signal(signal.SIGINT, lambda *_: agent.stop_flag.set())
             if port_file:
-                tmp = Path(port_file + ".tmp")
-                tmp.write_text(str(sock.getsockname()[1]))
-                tmp.replace(port_file)
+                write_port_file(port_file, sock.getsockname()[1])
             try:
                 return agent.run()
             finally:

@@ -1,0 +1,56 @@
+"""The contract between the supervisor and the processes it launches (plants, agents, the state
+hub, relays, the Zenoh router): one place for each part of it.
+
+- **Port file**: a child that binds a port writes what it bound to the file the supervisor named
+  (``--port-file``), atomically (a temporary file renamed), so the supervisor never reads half of it.
+- **REPORT line**: a child's last line on stdout is ``REPORT`` and one JSON object (its counters,
+  CPU time, peak memory, scheduling); the supervisor reads it back from the child's log.
+- **Exit codes** of a child: 0 done, 2 bad input (nothing ran), 3 could not start (the fleet or
+  the plant never appeared).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+REPORT_PREFIX = "REPORT "
+EXIT_OK, EXIT_BAD_INPUT, EXIT_STARTUP = 0, 2, 3
+
+
+def write_port_file(path: str | os.PathLike[str], value: int | str | dict[str, Any]) -> None:
+    """Write ``value`` (a port, an endpoint, or a JSON object of several) to ``path`` atomically."""
+    text = json.dumps(value) if isinstance(value, dict) else str(value)
+    tmp = Path(str(path) + ".tmp")
+    tmp.write_text(text)
+    tmp.replace(path)
+
+
+def report_line(report: dict[str, Any]) -> str:
+    """The line a child prints last: ``REPORT {json}``."""
+    return REPORT_PREFIX + json.dumps(report)
+
+
+def parse_report_line(line: str) -> dict[str, Any] | None:
+    """The JSON of a REPORT line, or None for any other line (or a REPORT line cut short)."""
+    if not line.startswith(REPORT_PREFIX):
+        return None
+    try:
+        doc = json.loads(line[len(REPORT_PREFIX) :])
+    except json.JSONDecodeError:
+        return None
+    return doc if isinstance(doc, dict) else None
+
+
+def read_report(log: Path) -> dict[str, Any] | None:
+    """The last REPORT of a child's log, or None if it has none (it has not finished, or died)."""
+    try:
+        lines = log.read_text(errors="replace").splitlines()
+    except OSError:
+        return None
+    for line in reversed(lines):
+        if line.startswith(REPORT_PREFIX):
+            return parse_report_line(line)
+    return None
