@@ -461,7 +461,7 @@ def profile_case(case: "Case | RealisticCase", n: int, calls: int, top: int, *, 
     stats = _profiled(case, calls).stats  # {(file, line, name): (cc, nc, tt, ct, callers)}
     root = next(ct for (f, _, name), (_, _, _, ct, _) in stats.items() if name == "control_step" and f.endswith("law.py"))
     rows = []
-    for (f, line, name), (cc, nc, tt, ct, _) in stats.items():
+    for (f, line, name), (cc, _nc, tt, ct, _) in stats.items():
         if name in _ROOT_NAMES or f == __file__ or f == "~" and name.startswith("<method 'disable'"):
             continue
         short = f.replace(str(_util.REPO_ROOT) + "/", "")

@@ -170,7 +170,7 @@ def growth_sentences(cs: dict[str, Any], prof: dict[str, Any] | None) -> list[st
     segs_b = cs["exponent_batched_per_vessel"]["segments_min"]
     pv = [r["batched_per_vessel"]["min_us"] for r in rows]
     k = min(range(len(pv)), key=pv.__getitem__)
-    head = f"**Batched step (in-process engine), per vessel:** "
+    head = "**Batched step (in-process engine), per vessel:** "
     if 0 < k < len(rows) - 1 and segs_b[0]["exponent"] < -0.15 and seg_b["exponent"] > 0.15:
         b = head + (
             f"U-shaped. It falls while the fixed per-call cost is shared by more vessels (local exponent "

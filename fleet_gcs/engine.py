@@ -123,7 +123,6 @@ def simulate(
         rec[name] = np.zeros((K + 1, n))
 
     wall0 = time.perf_counter()
-    last_report = wall0
     with np.errstate(all="ignore"):  # a diverging run is reported by the summary, not by warnings
         _loop(scn, cfg, plant, own, filt, rec, K, dt, progress, wall0, on_ticks, per_vessel)
     wall = time.perf_counter() - wall0

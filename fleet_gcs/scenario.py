@@ -198,7 +198,6 @@ def _from_fields(cls: type, rd: _Reader, data: dict[str, Any], prefix: str, **nu
 def load_scenario(path: str | Path) -> Scenario:
     """Parse and validate a scenario file; raises :class:`ScenarioError`."""
     path = str(path)
-    rd = _Reader(path)
     try:
         with open(path, "rb") as fh:
             data = tomllib.load(fh)

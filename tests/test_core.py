@@ -767,7 +767,7 @@ def test_yaw_sliding_variable_reaches_boundary_layer_in_finite_time() -> None:
     )
     filt = FilterState.initial(1)
     s1 = []
-    for k in range(150):  # 3 s at 50 Hz
+    for _ in range(150):  # 3 s at 50 Hz
         x_h = np.array([plant.state[0, 0] + 100.0, 0.0, 7.0])
         tau, internals, filt = control_step(cfg, plant.state, np.array([0]), x_h, np.zeros(3), filt)
         s1.append(float(internals.s1[0]))

@@ -209,12 +209,12 @@ def test_closest_in_interval_matches_scipy() -> None:
             feasible += 1
             assert np.all(a * u - c <= 1e-9), (target, a, c, lo, hi, u)
             res = minimize(
-                lambda x: float((x[0] - target) ** 2),
+                lambda x, target=target: float((x[0] - target) ** 2),
                 np.array([0.5 * (lo + hi)]),
-                jac=lambda x: np.array([2.0 * (x[0] - target)]),
+                jac=lambda x, target=target: np.array([2.0 * (x[0] - target)]),
                 method="SLSQP",
                 bounds=[(lo, hi)],
-                constraints=[{"type": "ineq", "fun": lambda x: c - a * x[0], "jac": lambda x: -a[:, None]}],
+                constraints=[{"type": "ineq", "fun": lambda x, a=a, c=c: c - a * x[0], "jac": lambda x, a=a: -a[:, None]}],
                 options={"ftol": 1e-12, "maxiter": 500},
             )
             if not res.success:
@@ -514,7 +514,7 @@ def test_grown_circle_contains_its_offset_and_keeps_its_edges_out() -> None:
         rad = np.concatenate([np.full(1000, c.radius + 0.999 * delta), rng.uniform(0.0, c.radius + 0.999 * delta, 2000)])
         near = np.array([c.x, c.y]) + rad[:, None] * _unit_rows(ang)
         centre = np.array([c.x, c.y])
-        _check_grown(c, delta, near, lambda a, b: _point_segment(centre, a, b) - c.radius)
+        _check_grown(c, delta, near, lambda a, b, centre=centre, c=c: _point_segment(centre, a, b) - c.radius)
     assert len(grown(c, 1.0)) == round(2.0 * math.pi / ARC_STEP)
 
 

@@ -218,7 +218,7 @@ def realistic_sections(w: Any) -> None:
     w(HEADER_REAL.format(label="safety layer, seed"))
     jobs = [(key, text, seed) for key, text in SAFETY for seed in SAFETY_SEEDS]
     scns = [with_overrides(with_options(real2, "realistic", safety=key), seed=seed) for key, _, seed in jobs]
-    for (key, text, seed), s in zip(jobs, run_many(scns)):
+    for (_, text, seed), s in zip(jobs, run_many(scns)):
         w(real_row(f"{text}, seed {seed}", s))
     w("")
     w("The realistic preset uses `cbf`: the only guarantee that holds with the limits is one on the surge, "

@@ -301,7 +301,7 @@ def control_step(
     held (exactly, as the plant coasted on the held command), and the surge feed-forward's
     difference spans the whole gap instead of one period.
     """
-    g, opt, hull = cfg.gains, cfg.options, cfg.hull
+    g, opt = cfg.gains, cfg.options
     gap = cfg.dt if elapsed_s is None else float(elapsed_s)
     if not (math.isfinite(gap) and gap >= cfg.dt * (1.0 - 1e-9)):
         raise ValueError(f"elapsed_s must be at least one period ({cfg.dt} s), got {elapsed_s!r}")
@@ -313,7 +313,7 @@ def control_step(
     n = states.shape[0]
     positions = states[:, :2]
     me = states[own]
-    psi, u, v, r = me[:, PSI], me[:, U], me[:, V], me[:, R]
+    psi, u, v = me[:, PSI], me[:, U], me[:, V]
     cpsi, spsi = np.cos(psi), np.sin(psi)
     vel_own = np.stack([u * cpsi - v * spsi, u * spsi + v * cpsi], axis=1)  # earth-frame Ṗ_i
 
