@@ -30,7 +30,8 @@ import os
 import struct
 import time
 import types
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from typing import Any, Callable
 
 os.environ.setdefault("MAVLINK20", "1")
 
@@ -302,3 +303,36 @@ def parse_datagram(mav: mavlink2.MAVLink, data: bytes) -> tuple[list[object], in
         mav.buf_index = 0
         mav.expected_length = mavlink2.HEADER_LEN_V1 + 2  # as a fresh parser starts
     return msgs, leftover
+
+
+@dataclass
+class DatagramReading:
+    """What one datagram held for a receiver: the decoded messages of the one type it wants,
+    and counts of what it dropped."""
+
+    messages: list[Any]
+    malformed: int = 0  # truncated frame, bad CRC, or a wanted message that failed validation
+    wrong_system: int = 0  # a frame from another system id
+    errors: list[str] = field(default_factory=list)  # why each wanted message was refused
+
+
+def read_datagram(mav: mavlink2.MAVLink, data: bytes, system_id: int, wanted: str, decode: Callable[[object], Any]) -> DatagramReading:
+    """The receive filter of a plant (wanted HIL_ACTUATOR_CONTROLS) and of an agent (ODOMETRY):
+    one datagram parsed on its own (:func:`parse_datagram`), frames of another system id counted
+    and dropped, other message types (heartbeats) ignored, each wanted one validated by
+    ``decode``, whose :class:`MavlinkPayloadError` counts it as malformed."""
+    msgs, leftover = parse_datagram(mav, data)
+    out = DatagramReading(messages=[], malformed=int(leftover > 0))
+    for msg in msgs:
+        kind = msg.get_type()  # type: ignore[attr-defined]
+        if kind == "BAD_DATA":
+            out.malformed += 1
+        elif msg.get_srcSystem() != system_id:  # type: ignore[attr-defined]
+            out.wrong_system += 1
+        elif kind == wanted:
+            try:
+                out.messages.append(decode(msg))
+            except MavlinkPayloadError as exc:
+                out.malformed += 1
+                out.errors.append(str(exc))
+    return out

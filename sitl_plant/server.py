@@ -124,25 +124,10 @@ class PlantServer:
         """Decode one datagram; everything unusable is counted and dropped."""
         self.counters.received += 1
         self._log(data)
-        msgs, leftover = pm.parse_datagram(self.mav, data)
-        if leftover:
-            self.counters.malformed += 1
-        out = []
-        for msg in msgs:
-            kind = msg.get_type()  # type: ignore[attr-defined]
-            if kind == "BAD_DATA":
-                self.counters.malformed += 1
-                continue
-            if msg.get_srcSystem() != self.vessel_id:  # type: ignore[attr-defined]
-                self.counters.wrong_system += 1
-                continue
-            if kind != "HIL_ACTUATOR_CONTROLS":
-                continue  # heartbeats and other traffic from our own agent
-            try:
-                out.append(pm.decode_actuator_controls(msg))
-            except pm.MavlinkPayloadError:
-                self.counters.malformed += 1
-        return out
+        got = pm.read_datagram(self.mav, data, self.vessel_id, "HIL_ACTUATOR_CONTROLS", pm.decode_actuator_controls)
+        self.counters.malformed += got.malformed
+        self.counters.wrong_system += got.wrong_system
+        return got.messages
 
     def _receive(self, timeout: float) -> list[pm.ActuatorCommand]:
         """Wait up to ``timeout`` for one datagram and return the usable commands in it."""

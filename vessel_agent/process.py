@@ -653,33 +653,20 @@ class Agent:
             return None
         except OSError:
             return None
-        rep_out = None
         self.counters.mav_received += 1
-        msgs, leftover = pm.parse_datagram(self.mav, data)
-        self.counters.mav_malformed += int(leftover > 0)
-        for msg in msgs:
-            kind = msg.get_type()  # type: ignore[attr-defined]
-            if kind == "BAD_DATA":
-                self.counters.mav_malformed += 1
-                continue
-            if msg.get_srcSystem() != self.vessel_id:  # type: ignore[attr-defined]
-                self.counters.mav_wrong_system += 1
-                continue
-            if kind != "ODOMETRY":
-                continue
-            try:
-                rep = pm.decode_odometry(msg)
-            except pm.MavlinkPayloadError as exc:
-                self.counters.mav_malformed += 1
-                log.warning("dropped plant state: %s", exc)
-                continue
-            if addr != self.plant_addr:
-                # Connected from now on: only this address is heard, and a closed port is reported.
-                self.sock.connect(addr)
-                self.plant_addr = addr
-            self.plant_refused = False
-            rep_out = rep
-        return rep_out
+        got = pm.read_datagram(self.mav, data, self.vessel_id, "ODOMETRY", pm.decode_odometry)
+        self.counters.mav_malformed += got.malformed
+        self.counters.mav_wrong_system += got.wrong_system
+        for why in got.errors:
+            log.warning("dropped plant state: %s", why)
+        if not got.messages:
+            return None
+        if addr != self.plant_addr:
+            # Connected from now on: only this address is heard, and a closed port is reported.
+            self.sock.connect(addr)
+            self.plant_addr = addr
+        self.plant_refused = False
+        return got.messages[-1]
 
     def report(self) -> dict[str, Any]:
         walls = np.array(self.tick_walls)
