@@ -48,7 +48,7 @@ import _util
 
 _util.ensure_project_importable()
 
-from fleet_gcs.engine import law_config  # noqa: E402
+from vessel_agent.law import law_config  # noqa: E402
 from fleet_gcs.scenario import load_scenario  # noqa: E402
 from vessel_agent.law import FilterState, LawConfig, control_step  # noqa: E402
 from vessel_agent.obstacles import within_reach  # noqa: E402

@@ -41,7 +41,7 @@ def pieces(scenario: Path) -> dict[str, float]:
     """µs per call of each per-tick piece, measured in this process."""
     import dataclasses
 
-    from fleet_gcs.engine import law_config
+    from vessel_agent.law import law_config
     from fleet_gcs.scenario import load_scenario
     from protocols import mavlink as pm
     from protocols import payloads as P

@@ -18,26 +18,13 @@ from protocols.mavlink import quantize_command, quantize_state
 from sitl_plant.hull import dead_reckon
 from sitl_plant.links import CommandLink, LinkFaults, SwarmLink
 from sitl_plant.plant import Plant
-from vessel_agent.law import FilterState, LawConfig, control_step, order_reference
+from vessel_agent.law import FilterState, LawConfig, control_step, law_config, order_reference
 
 from .scenario import Scenario
 
 ProgressFn = Callable[[float, float], None]  # (sim time, wall time)
 TicksFn = Callable[[dict, int, int], None]  # (trajectory so far, first tick, last tick) of a finished chunk
 CHUNK_TICKS = 250  # ticks per telemetry chunk (5 s of sim at 50 Hz)
-
-def law_config(scn: Scenario) -> LawConfig:
-    return LawConfig(
-        hull=scn.hull,
-        gains=scn.gains,
-        safe=scn.safe,
-        options=scn.options,
-        obstacles=scn.obstacles,
-        dt=scn.timing.control_period_s,
-        limits=scn.limits,
-        realistic=scn.realistic,
-    )
-
 
 def with_overrides(
     scn: Scenario,

@@ -13,7 +13,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fleet_gcs.engine import law_config, simulate, with_overrides
+from fleet_gcs.engine import simulate, with_overrides
+from vessel_agent.law import law_config
 from fleet_gcs.scenario import load_scenario
 from sitl_plant.hull import (
     STATE_DIM,
@@ -748,7 +749,7 @@ def test_yaw_sliding_variable_reaches_boundary_layer_in_finite_time() -> None:
     error (S₁(0) = λ₁·θ = 20) enters |S₁| < κ within about 20/k₄ = 1 s."""
     import dataclasses
 
-    from fleet_gcs.engine import law_config
+    from vessel_agent.law import law_config
     from fleet_gcs.scenario import load_scenario
     from sitl_plant.hull import DisturbanceParams
     from sitl_plant.plant import Plant

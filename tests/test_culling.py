@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fleet_gcs.engine import law_config
+from vessel_agent.law import law_config
 from fleet_gcs.scenario import load_scenario
 from vessel_agent.law import FilterState, control_step
 from vessel_agent.params import LawOptions

@@ -235,7 +235,7 @@ def _agent_with_orders():  # type: ignore[no-untyped-def]
     import dataclasses
     from pathlib import Path
 
-    from fleet_gcs.engine import law_config
+    from vessel_agent.law import law_config
     from fleet_gcs.scenario import load_scenario
     from vessel_agent.process import Agent
 

@@ -13,7 +13,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fleet_gcs.engine import law_config, simulate, with_overrides
+from fleet_gcs.engine import simulate, with_overrides
+from vessel_agent.law import law_config
 from fleet_gcs.scenario import ScenarioError, load_scenario, parse_scenario
 from fleet_gcs.summary import summarize
 from vessel_agent.envelope import EnvelopeError

@@ -17,7 +17,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fleet_gcs.engine import law_config, simulate, with_overrides
+from fleet_gcs.engine import simulate, with_overrides
+from vessel_agent.law import law_config
 from fleet_gcs.scenario import load_scenario
 from protocols import mavlink as pm
 from vessel_agent.law import FilterState, control_step

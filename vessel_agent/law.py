@@ -14,6 +14,7 @@ from __future__ import annotations
 import functools
 import math
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -59,6 +60,22 @@ class LawConfig:
         if self.options.realistic:  # raises EnvelopeError on limits that leave nothing to manoeuvre with
             env = Envelope.of(self.hull, self.limits, self.realistic, v_max=self.gains.v_max, xi_r_max=self.gains.xi_r_max)
             object.__setattr__(self, "envelope", env)
+
+
+def law_config(scn: Any) -> LawConfig:
+    """The law's configuration from a loaded scenario (``fleet_gcs.scenario.Scenario``, read by the
+    duck: hull, gains, safe distances, options, obstacles, control period, limits, realistic
+    tuning), the same in the in-process engine and in every agent process."""
+    return LawConfig(
+        hull=scn.hull,
+        gains=scn.gains,
+        safe=scn.safe,
+        options=scn.options,
+        obstacles=scn.obstacles,
+        dt=scn.timing.control_period_s,
+        limits=scn.limits,
+        realistic=scn.realistic,
+    )
 
 
 def order_reference(cfg: LawConfig, orders: Orders, t_start: float, *, vessels: int) -> OrderReference:

@@ -63,7 +63,7 @@ from sitl_plant.links import LinkFaults, SwarmLink
 from sitl_plant.procinfo import cpu_seconds, end_rt_priority, peak_rss_kib
 from sitl_plant.server import parse_endpoint
 
-from .law import FilterState, LawConfig, control_step, order_reference
+from .law import FilterState, LawConfig, control_step, law_config, order_reference
 from .orders import OrderReference
 
 log = logging.getLogger("vessel-agent")
@@ -743,7 +743,6 @@ def serve(
     seed: int | None = None,
     swarm_faults: LinkFaults | None = None,
 ) -> dict[str, Any]:
-    from fleet_gcs.engine import law_config  # the scenario format is the supervisor's
     from fleet_gcs.scenario import load_scenario
 
     scn = load_scenario(scenario_path)
