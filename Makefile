@@ -4,7 +4,7 @@ VENV   ?= .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: setup demo test bench reproduce reliability realtime-check screenshots clean
+.PHONY: setup demo test test-slow test-all bench reproduce reliability realtime-check screenshots clean
 
 setup: $(STAMP)
 
@@ -18,7 +18,16 @@ $(STAMP): pyproject.toml
 demo: setup
 	$(VENV)/bin/fleet-gcs up scenarios/paper_sim2.toml --lockstep --out runs/demo
 
+# The tiers: `make test` (what CI runs, about 5 minutes) leaves out the tests marked slow (long
+# multi-process and real-time runs, about 7 minutes more): `make test-slow` runs those, `make test-all` both.
 test: setup
+	$(PY) -m ruff check .
+	$(PY) -m pytest -q -m "not slow"
+
+test-slow: setup
+	$(PY) -m pytest -q -m slow
+
+test-all: setup
 	$(PY) -m ruff check .
 	$(PY) -m pytest -q
 

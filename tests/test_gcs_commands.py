@@ -252,6 +252,7 @@ def _tlog_ticks(path: Path, dt: float) -> list[tuple[float, int]]:
     return out
 
 
+@pytest.mark.slow
 def test_kill_9_of_the_supervisor_then_a_new_one_attaches(live_fleet) -> None:
     """kill -9 of `fleet-gcs up`: the vessels keep their orders and their distances; the .rrd on
     disk holds every tick up to one second before the kill, the tlogs are whole; `fleet-gcs

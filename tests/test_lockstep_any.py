@@ -58,6 +58,7 @@ def test_lockstep_equals_simulate_on_generated_scenarios(seed: int, tmp_path_fac
     assert _lockstep_against_simulate(scenario, folder / "run") == 0.0
 
 
+@pytest.mark.slow
 def test_lockstep_equals_simulate_with_ten_vessels(tmp_path: Path) -> None:
     """Simulation 2 with four more vessels (ids 7–10: the roster's sorted order, sums over more
     than eight neighbours): parted by 14.9 m before the engine read commands as the plants do."""

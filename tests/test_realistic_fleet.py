@@ -36,6 +36,7 @@ def _max_difference(out: Path, **overrides: object) -> float:
     return float(d.max())
 
 
+@pytest.mark.slow
 def test_lockstep_realistic_sim2_equals_simulate(tmp_path: Path) -> None:
     """30 s: the route round the islet with its velocity obstacle and barriers at work (the
     whole 180 s run is the same code for longer: the closing note of issue 11 reports one)."""

@@ -146,12 +146,14 @@ def test_lockstep_sim2_matches_simulate(lockstep_sim2) -> None:
     assert _max_position_difference(out, SIM2) < 1e-4
 
 
+@pytest.mark.slow
 def test_lockstep_sim1_matches_simulate(tmp_path: Path) -> None:
     rc, summary = _up(tmp_path / "sim1", SIM1)
     assert rc == 0 and summary["pair_violations"] == 0
     assert _max_position_difference(tmp_path / "sim1", SIM1) < 1e-4
 
 
+@pytest.mark.slow
 def test_a_state_hub_gives_the_same_run_and_its_loss_is_survived(lockstep_sim2, tmp_path: Path) -> None:
     """``--state-exchange hub``: one STATES batch per tick instead of n − 1 states per agent. The
     hub is killed (-9) after ~150 ticks; the agents fall back to the peer mesh by themselves. The
@@ -226,6 +228,7 @@ def test_rt_priority_is_refused_where_sched_fifo_is_not_permitted(tmp_path: Path
     assert run.returncode == 2 and "SCHED_FIFO" in run.stderr and not out.exists(), run.stderr[-500:]
 
 
+@pytest.mark.slow
 def test_a_realtime_fleet_under_sched_fifo(tmp_path: Path) -> None:
     """``--rt-priority 10``: every plant runs SCHED_FIFO at 11, every agent and the hub at 10 (each
     says so in its REPORT line, read from the kernel), and the run is the same safe run."""
@@ -245,6 +248,7 @@ def test_a_realtime_fleet_under_sched_fifo(tmp_path: Path) -> None:
     # Its jitter is measured in bench/ (bench_scale.py), not asserted here.
 
 
+@pytest.mark.slow
 def test_realtime_sim2_is_safe_and_reports_jitter(tmp_path: Path) -> None:
     # Through the state hub (the peer mesh runs in real time in the fault and lossy-link tests).
     rc, summary = _up(tmp_path / "rt", SIM2, "--realtime", "--state-exchange", "hub")
@@ -306,7 +310,7 @@ def _kill_mid_run(out: Path, role: str, vessel: int, *args: str) -> tuple[int, d
     return rc, json.loads((out / "summary.json").read_text())
 
 
-@pytest.mark.parametrize("mode", ["--lockstep", "--realtime"])
+@pytest.mark.parametrize("mode", ["--lockstep", pytest.param("--realtime", marks=pytest.mark.slow)])
 def test_kill_9_of_one_agent(tmp_path: Path, mode: str) -> None:
     out = tmp_path / "kill"
     duration = "30" if mode == "--lockstep" else "12"
@@ -384,6 +388,7 @@ def test_up_rejects_bad_input(tmp_path: Path) -> None:
     assert bad.returncode == 2 and "fleet name" in bad.stderr and not (tmp_path / "x").exists()
 
 
+@pytest.mark.slow
 def test_a_fleet_joins_an_existing_zenoh_router(tmp_path: Path) -> None:
     """--connect and --zenoh-config: the multi-machine path, with a Zenoh router on loopback."""
     import zenoh
@@ -476,6 +481,7 @@ def test_spoofed_and_replayed_commands_move_nothing(tmp_path: Path) -> None:
     assert float(d.max()) < 0.05, "a spoofed command moved a vessel"
 
 
+@pytest.mark.slow
 def test_pausing_processes_trips_nothing_in_lockstep(tmp_path: Path) -> None:
     """Lockstep counts sim time only. SIGSTOP the ground station for 6 s of wall time mid-run,
     then one agent for 6 s, then one plant for 4 s: no wait bound, failsafe or roster change
@@ -515,6 +521,7 @@ def test_pausing_processes_trips_nothing_in_lockstep(tmp_path: Path) -> None:
     assert float(np.nanmax(np.where(present, d, np.nan))) < 0.05
 
 
+@pytest.mark.slow
 def test_the_opt_in_wait_bound_carries_on_past_a_hung_agent(tmp_path: Path) -> None:
     """``--wait-bound 0.5``: an agent stopped (SIGSTOP) for 3 s is alive but silent; the others
     wait 0.5 s of wall time per tick for it, then go on with its newest state (counted stale and
@@ -543,6 +550,7 @@ def test_the_opt_in_wait_bound_carries_on_past_a_hung_agent(tmp_path: Path) -> N
     assert procs[("agent", 2)]["counters"]["ticks"] == 501
 
 
+@pytest.mark.slow
 def test_kill_9_of_one_plant(tmp_path: Path) -> None:
     """A dead plant: its agent notices within its bound, holds, leaves the roster and reports;
     the rest of the swarm carries on to the end."""
@@ -559,6 +567,7 @@ def test_kill_9_of_one_plant(tmp_path: Path) -> None:
         assert c["ticks"] == 1001 and c["vessels_lost"] == 1 and c["wait_timeouts"] == 0
 
 
+@pytest.mark.slow
 def test_a_plant_restarted_mid_run_is_followed_by_its_agent(tmp_path: Path) -> None:
     """Real time, --restart-plants 1: kill -9 of plant 4 mid-run; the supervisor restarts it from
     its tlog on the same port (reset counter 1), its agent restarts its filters and rejoins the
@@ -608,6 +617,7 @@ def _lossy_run(out: Path, loss: str, delay: str, *args: str) -> dict:
     return summary
 
 
+@pytest.mark.slow
 def test_lossy_delayed_links_in_real_time(tmp_path: Path) -> None:
     """Real time, every agent-plant link through a relay that drops and delays datagrams (and so
     reorders them). The fleet always completes: nobody is lost, no plant goes 0.5 s without a
