@@ -16,6 +16,8 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from protocols.child import STATE_EXCHANGES
+
 from .engine import simulate, with_overrides
 from .scenario import ScenarioError, load_scenario
 from .summary import summarize
@@ -391,7 +393,7 @@ def build_parser() -> argparse.ArgumentParser:
                          "vessel on a router with access control); default: the --zenoh-config file")  # fmt: skip
     zg.add_argument("--zenoh-router", action="store_true",
                     help="start a Zenoh router for the fleet; every process is its client (no peer mesh)")  # fmt: skip
-    up.add_argument("--state-exchange", choices=("mesh", "hub"), default="mesh",
+    up.add_argument("--state-exchange", choices=STATE_EXCHANGES, default="mesh",
                     help="mesh (default): every agent receives every vessel's state (n(n-1) deliveries a tick); "
                          "hub: a state hub process sends each agent one batch a tick (2n deliveries; the agents "
                          "fall back to the mesh if it dies)")  # fmt: skip

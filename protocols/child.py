@@ -11,6 +11,7 @@ hub, relays, the Zenoh router): one place for each part of it.
 
 from __future__ import annotations
 
+import argparse
 import json
 import os
 from pathlib import Path
@@ -18,6 +19,16 @@ from typing import Any
 
 REPORT_PREFIX = "REPORT "
 EXIT_OK, EXIT_BAD_INPUT, EXIT_STARTUP = 0, 2, 3
+ZENOH_MODES = ("peer", "client")  # a child's Zenoh session: in the peer mesh, or a router's client
+STATE_EXCHANGES = ("mesh", "hub")  # how agents get each other's states (`up --state-exchange`)
+
+
+def add_mode_flags(ap: argparse.ArgumentParser, *, lockstep: str = "lockstep (default)", realtime: str = "real time") -> None:
+    """``--lockstep`` (the default) or ``--realtime``, into ``args.lockstep``: the flags the
+    supervisor passes every child in the same words."""
+    mode = ap.add_mutually_exclusive_group()
+    mode.add_argument("--lockstep", dest="lockstep", action="store_true", default=True, help=lockstep)
+    mode.add_argument("--realtime", dest="lockstep", action="store_false", help=realtime)
 
 
 def write_port_file(path: str | os.PathLike[str], value: int | str | dict[str, Any]) -> None:

@@ -9,6 +9,8 @@ from __future__ import annotations
 import argparse
 import sys
 
+from protocols.child import add_mode_flags
+
 from .procinfo import RtPriorityError, apply_rt_priority, sched_policy
 from .server import report, serve
 
@@ -19,9 +21,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--id", type=int, required=True, help="vessel id in the scenario = MAVLink system id")
     ap.add_argument("--bind", default="127.0.0.1:0", help="UDP HOST:PORT to listen on (port 0: OS-assigned)")
     ap.add_argument("--agent", required=True, help="UDP HOST:PORT of this vessel's agent")
-    mode = ap.add_mutually_exclusive_group()
-    mode.add_argument("--lockstep", dest="lockstep", action="store_true", default=True, help="advance on commands (default)")
-    mode.add_argument("--realtime", dest="lockstep", action="store_false", help="integrate on the wall clock")
+    add_mode_flags(ap, lockstep="advance on commands (default)", realtime="integrate on the wall clock")
     ap.add_argument("--seed", type=int, default=None, help="override the scenario's seed")
     ap.add_argument("--duration", type=float, default=None, help="override the scenario's duration [s]; 0: no fixed end")
     ap.add_argument("--resend", type=float, default=0.2, help="lockstep: re-send the state after this many wall seconds [s]")

@@ -12,6 +12,8 @@ import logging
 import math
 import sys
 
+from protocols.child import STATE_EXCHANGES, ZENOH_MODES, add_mode_flags, report_line
+
 
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="vessel-agent", description="One USV's agent: flocking, APF and sliding-mode control.")
@@ -21,14 +23,12 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--bind", default="127.0.0.1:0", help="UDP HOST:PORT for the plant link (port 0: OS-assigned)")
     ap.add_argument("--connect", action="append", default=None, help="Zenoh endpoint to connect to (repeatable)")
     ap.add_argument("--zenoh-config", default=None, help="Zenoh JSON5 configuration file")
-    ap.add_argument("--zenoh-mode", choices=("peer", "client"), default="peer",
+    ap.add_argument("--zenoh-mode", choices=ZENOH_MODES, default="peer",
                     help="peer (default: a mesh with the other vessels) or client (everything through a router)")  # fmt: skip
-    ap.add_argument("--state-exchange", choices=("mesh", "hub"), default="mesh",
+    ap.add_argument("--state-exchange", choices=STATE_EXCHANGES, default="mesh",
                     help="mesh (default: every agent receives every state) or hub (one batch per tick from the "
                     "fleet's state hub, vessel_agent.hub; falls back to the mesh if the hub goes)")  # fmt: skip
-    mode = ap.add_mutually_exclusive_group()
-    mode.add_argument("--lockstep", dest="lockstep", action="store_true", default=True, help="lockstep (default)")
-    mode.add_argument("--realtime", dest="lockstep", action="store_false", help="real time")
+    add_mode_flags(ap)
     ap.add_argument("--duration", type=float, default=None, help="override the scenario's duration [s]")
     ap.add_argument(
         "--wait-bound", type=float, default=0.0,
@@ -62,7 +62,6 @@ def main(argv: list[str] | None = None) -> int:
         print(f"vessel-agent: error: --wait-bound must be >= 0 (0: no bound), got {args.wait_bound}", file=sys.stderr)
         return 2
     from sitl_plant.links import LinkFaults
-    from protocols.child import report_line
     from sitl_plant.procinfo import RtPriorityError, apply_rt_priority, profiled, sched_policy
 
     try:

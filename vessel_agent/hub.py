@@ -38,7 +38,7 @@ from typing import Any
 import zenoh
 
 from protocols import payloads, zenoh_keys
-from protocols.child import report_line
+from protocols.child import ZENOH_MODES, add_mode_flags, report_line
 from protocols.zenoh_config import LocalWaker, session_config
 from sitl_plant.procinfo import (RtPriorityError, apply_rt_priority, cpu_seconds, end_rt_priority, peak_rss_kib, profiled,
                                  sched_policy)  # fmt: skip
@@ -190,10 +190,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--fleet", default="default", help="fleet name (one Zenoh key chunk)")
     ap.add_argument("--connect", action="append", default=None, help="Zenoh endpoint to connect to (repeatable)")
     ap.add_argument("--zenoh-config", default=None, help="Zenoh JSON5 configuration file")
-    ap.add_argument("--zenoh-mode", choices=("peer", "client"), default="peer")
-    mode = ap.add_mutually_exclusive_group()
-    mode.add_argument("--lockstep", dest="lockstep", action="store_true", default=True, help="lockstep (default)")
-    mode.add_argument("--realtime", dest="lockstep", action="store_false", help="real time")
+    ap.add_argument("--zenoh-mode", choices=ZENOH_MODES, default="peer")
+    add_mode_flags(ap)
     ap.add_argument("--duration", type=float, default=None, help="override the scenario's duration [s]; 0: no fixed end")
     ap.add_argument("--start-timeout", type=float, default=60.0, help="longest wait for orders and roster at start [s]")
     ap.add_argument("--fleet-key-file", default=None, help="the fleet's key (hex, mode 0600)")
