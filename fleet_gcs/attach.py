@@ -30,9 +30,10 @@ from pathlib import Path
 from typing import Any
 
 from protocols import payloads
+from protocols.child import read_report
 
 from .scenario import load_scenario
-from .up import Child, FleetRun, _read_report
+from .up import Child, FleetRun
 
 
 class AttachError(ValueError):
@@ -58,7 +59,7 @@ class AdoptedProcess:
 
     def poll(self) -> int | None:
         if self.returncode is None and not self._alive():
-            self.returncode = 0 if _read_report(self.log_path) is not None else -1
+            self.returncode = 0 if read_report(self.log_path) is not None else -1
         return self.returncode
 
     def wait(self, timeout: float | None = None) -> int:

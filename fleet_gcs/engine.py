@@ -18,7 +18,7 @@ from protocols.mavlink import quantize_command, quantize_state
 from sitl_plant.hull import dead_reckon
 from sitl_plant.links import CommandLink, LinkFaults, SwarmLink
 from sitl_plant.plant import Plant
-from vessel_agent.law import FilterState, LawConfig, control_step, law_config, order_reference
+from vessel_agent.law import SCALAR_INTERNALS, FilterState, LawConfig, control_step, law_config, order_reference
 
 from .scenario import Scenario
 
@@ -106,7 +106,7 @@ def simulate(
         "pair_clamps": np.zeros((K + 1, n), dtype=np.int32),
         "obstacle_clamps": np.zeros((K + 1, n), dtype=np.int32),
     }
-    for name in ("theta", "speed", "speed_d", "surge_d", "psi_d", "s1", "s2"):
+    for name in SCALAR_INTERNALS:
         rec[name] = np.zeros((K + 1, n))
 
     wall0 = time.perf_counter()
@@ -162,7 +162,7 @@ def _record(rec: dict, k: int, internals, rows) -> None:  # type: ignore[no-unty
     rec["pdot_d"][k, rows] = internals.pdot_d
     rec["pair_clamps"][k, rows] = internals.pair_clamps
     rec["obstacle_clamps"][k, rows] = internals.obstacle_clamps
-    for name in ("theta", "speed", "speed_d", "surge_d", "psi_d", "s1", "s2"):
+    for name in SCALAR_INTERNALS:
         rec[name][k, rows] = getattr(internals, name)
 
 

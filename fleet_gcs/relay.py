@@ -57,8 +57,7 @@ import time
 from dataclasses import dataclass, field
 
 from sitl_plant.procinfo import RtPriorityError, apply_rt_priority, cpu_seconds, end_rt_priority, peak_rss_kib, sched_policy
-from protocols.child import report_line as report
-from protocols.child import write_port_file
+from protocols.child import EXIT_BAD_INPUT, EXIT_OK, report_line, write_port_file
 from sitl_plant.server import parse_endpoint
 
 PROG = "usv-relay"
@@ -382,7 +381,7 @@ def main(argv: list[str] | None = None) -> int:
         apply_rt_priority(boost=1)  # the radio's timing, as the plants' (up --rt-priority)
     except RtPriorityError as exc:
         print(f"{PROG}: error: {exc}", file=sys.stderr)
-        return 2
+        return EXIT_BAD_INPUT
 
     socks: list[socket.socket] = []
     wake_r, wake_w = socket.socketpair()
@@ -392,7 +391,7 @@ def main(argv: list[str] | None = None) -> int:
                 socks.append(_open(addr))
             except OSError as exc:
                 print(f"{PROG}: error: argument {flag}: cannot bind {addr[0]}:{addr[1]}: {exc}", file=sys.stderr)
-                return 2
+                return EXIT_BAD_INPUT
         agent_side, plant_side = socks
         relay = Relay(
             agent_side=agent_side, plant_side=plant_side, agent_addr=args.agent, plant_addr=args.plant,
@@ -416,8 +415,8 @@ def main(argv: list[str] | None = None) -> int:
         )
         relay.run(wakeup=wake_r)
         end_rt_priority()
-        print(report({**relay.result(), "sched": sched_policy()}), flush=True)
-        return 0
+        print(report_line({**relay.result(), "sched": sched_policy()}), flush=True)
+        return EXIT_OK
     finally:
         signal.set_wakeup_fd(-1)
         for s in (*socks, wake_r, wake_w):

@@ -23,7 +23,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     import zenoh
 
-    from protocols.child import report_line, write_port_file
+    from protocols.child import EXIT_BAD_INPUT, EXIT_OK, report_line, write_port_file
     from protocols.zenoh_config import free_tcp_port, session_config
     from sitl_plant.procinfo import RtPriorityError, apply_rt_priority, cpu_seconds, end_rt_priority, peak_rss_kib, sched_policy
 
@@ -31,7 +31,7 @@ def main(argv: list[str] | None = None) -> int:
         apply_rt_priority()  # on the fleet's data path, as the hub (up --rt-priority)
     except RtPriorityError as exc:
         print(f"usv-router: error: {exc}", file=sys.stderr)
-        return 2
+        return EXIT_BAD_INPUT
 
     listen = args.listen
     if listen.endswith(":0"):
@@ -44,7 +44,7 @@ def main(argv: list[str] | None = None) -> int:
         session = zenoh.open(session_config(listen=[listen], mode="router"))
     except Exception as exc:  # noqa: BLE001 - zenoh raises its own ZError
         print(f"usv-router: error: cannot listen on {listen}: {exc}", file=sys.stderr)
-        return 2
+        return EXIT_BAD_INPUT
     try:
         if args.port_file:
             write_port_file(args.port_file, listen)
@@ -55,7 +55,7 @@ def main(argv: list[str] | None = None) -> int:
         session.close()
     print(report_line({"role": "usv-router", "listen": listen, "wall_s": time.time() - t0,
                                   "cpu_s": cpu_seconds(), "max_rss_kib": peak_rss_kib(), "sched": sched_policy()}), flush=True)  # fmt: skip
-    return 0
+    return EXIT_OK
 
 
 if __name__ == "__main__":

@@ -38,6 +38,7 @@ import zenoh
 from protocols import mavlink as pm
 from protocols import payloads, zenoh_keys
 from protocols.child import read_report
+from vessel_agent.law import SCALAR_INTERNALS
 from protocols.zenoh_config import free_tcp_port, session_config
 from sitl_plant import procinfo
 
@@ -158,7 +159,7 @@ class Collector:
             "roster": np.zeros((K + 1, n), dtype=np.int32),
             "stale": np.zeros((K + 1, n), dtype=np.int32),
         }
-        for name in ("theta", "speed", "speed_d", "surge_d", "psi_d", "s1", "s2"):
+        for name in SCALAR_INTERNALS:
             rec[name] = np.full((K + 1, n), np.nan)
         with self.lock:
             for i, vid in enumerate(self.ids):
@@ -178,7 +179,7 @@ class Collector:
                     rec["obstacle_clamps"][k, i] = m.obstacle_clamps
                     rec["roster"][k, i] = m.roster
                     rec["stale"][k, i] = m.stale
-                    for name in ("theta", "speed", "speed_d", "surge_d", "psi_d", "s1", "s2"):
+                    for name in SCALAR_INTERNALS:
                         rec[name][k, i] = getattr(m, name)
         # The target the swarm was given (the orders in force at each tick), for the scorecard.
         rec["target"] = np.array([self.orders_at(k0 + j).target(t)[0] for j, t in enumerate(rec["t"])])
@@ -197,7 +198,6 @@ def _orders_msg(scn: Scenario, seq: int) -> payloads.OrdersMsg:
     return payloads.OrdersMsg(seq=seq, vessels=scn.vessel_ids, orders=scn.orders, obstacles=scn.obstacles)
 
 
-_read_report = read_report  # a child's last REPORT line (protocols/child.py)
 
 
 def _without_options(args: list[str], *options: str) -> list[str]:
@@ -412,7 +412,7 @@ class FleetRun:
         down stops its vessels up to ``grace_ticks`` apart)."""
         done = set()
         for c in self.children:
-            rep = _read_report(c.log_path) if c.role == "agent" else None
+            rep = read_report(c.log_path) if c.role == "agent" else None
             if rep and rep.get("last_tick", -1) >= self.scn.ticks - grace_ticks:
                 done.add(c.vessel_id)
         return done
@@ -867,7 +867,7 @@ class FleetRun:
         np.savez_compressed(self.out / "trajectory.npz", vessel_ids=np.array(self.scn.vessel_ids), **traj)
         processes = []
         for c in self.children:
-            rep = _read_report(c.log_path)
+            rep = read_report(c.log_path)
             processes.append({
                 "role": c.role, "vessel_id": c.vessel_id, "pid": c.proc.pid, "exit_code": c.proc.returncode, "restarts": c.restarts,
                 "counters": (rep or {}).get("counters"), "report": rep,

@@ -9,10 +9,10 @@ from __future__ import annotations
 import argparse
 import sys
 
-from protocols.child import add_mode_flags
+from protocols.child import EXIT_BAD_INPUT, EXIT_OK, add_mode_flags, report_line
 
 from .procinfo import RtPriorityError, apply_rt_priority, sched_policy
-from .server import report, serve
+from .server import serve
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -51,7 +51,7 @@ def main(argv: list[str] | None = None) -> int:
     for name in ("resend", "failsafe"):
         if not getattr(args, name) > 0:
             print(f"sitl-plant: error: --{name} must be > 0, got {getattr(args, name)}", file=sys.stderr)
-            return 2
+            return EXIT_BAD_INPUT
     from .links import LinkError, LinkFaults
 
     try:
@@ -76,9 +76,9 @@ def main(argv: list[str] | None = None) -> int:
         )
     except (ScenarioError, ValueError, OSError, RtPriorityError, LinkError) as exc:
         print(f"sitl-plant: error: {exc}", file=sys.stderr)
-        return 2
-    print(report({**result, "sched": sched_policy()}), flush=True)
-    return 0
+        return EXIT_BAD_INPUT
+    print(report_line({**result, "sched": sched_policy()}), flush=True)
+    return EXIT_OK
 
 
 if __name__ == "__main__":

@@ -38,7 +38,7 @@ from typing import BinaryIO
 import numpy as np
 
 from protocols import mavlink as pm
-from protocols.child import report_line, write_port_file
+from protocols.child import write_port_file
 
 from .links import CommandLink, LinkFaults
 from .plant import Plant
@@ -385,4 +385,3 @@ def serve(
         sock.close()
 
 
-report = report_line  # the final line a plant prints (protocols/child.py)

@@ -35,19 +35,22 @@ def scenario_text(seed: int, *, duration_s: float = 4.0, vessels: tuple[int, int
     n = int(rng.integers(vessels[0], vessels[1] + 1))
     cols = math.ceil(math.sqrt(n))
     out = [head, ""]
+    kept: list[tuple[float, float]] = []
     heading = float(rng.uniform(-math.pi, math.pi))
     for i in range(n):
         x = 10.0 * (i % cols) + rng.uniform(-2, 2)
         y = 10.0 * (i // cols) + rng.uniform(-2, 2)
         out += ["[[vessels]]", f"id = {i + 1}", f"x = {x:.3f}", f"y = {y:.3f}", f"psi = {heading + rng.uniform(-0.5, 0.5):.4f}"]
+        kept.append((float(f"{x:.3f}"), float(f"{y:.3f}")))
     centre = np.array([5.0 * cols, 5.0 * cols])
     direction = np.array([math.cos(heading), math.sin(heading)])
     out += ["", "[orders]", 'kind = "waypoints"']
     for j in range(int(rng.integers(1, 4))):
         p = centre + direction * (60.0 + 40.0 * j) + rng.uniform(-20, 20, 2)
+        kept.append((float(f"{p[0]:.3f}"), float(f"{p[1]:.3f}")))
         out += ["[[orders.points]]", f"t = {j * duration_s / 3:.3f}", f"x = {p[0]:.3f}", f"y = {p[1]:.3f}"]
     out += ["[[orders.sigma]]", "t = 0.0", f"sigma_d = {rng.uniform(4.0, 12.0):.3f}"]
-    starts = np.array([[float(line.split("=")[1]) for line in out[i : i + 2]] for i in range(len(out)) if out[i].startswith("x = ")])
+    starts = np.array(kept)  # every vessel start and waypoint, as written
     spread = 5.0 * cols + 5.0
     for k in range(int(rng.integers(0, 4))):
         size, r_o = float(rng.uniform(8, 20)), float(rng.uniform(3.0, 6.0))

@@ -12,7 +12,7 @@ import logging
 import math
 import sys
 
-from protocols.child import STATE_EXCHANGES, ZENOH_MODES, add_mode_flags, report_line
+from protocols.child import EXIT_BAD_INPUT, EXIT_OK, EXIT_STARTUP, STATE_EXCHANGES, ZENOH_MODES, add_mode_flags, report_line
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -57,10 +57,10 @@ def main(argv: list[str] | None = None) -> int:
 
     if not args.start_timeout > 0:
         print(f"vessel-agent: error: --start-timeout must be > 0, got {args.start_timeout}", file=sys.stderr)
-        return 2
+        return EXIT_BAD_INPUT
     if not (args.wait_bound >= 0 and math.isfinite(args.wait_bound)):
         print(f"vessel-agent: error: --wait-bound must be >= 0 (0: no bound), got {args.wait_bound}", file=sys.stderr)
-        return 2
+        return EXIT_BAD_INPUT
     from sitl_plant.links import LinkFaults
     from sitl_plant.procinfo import RtPriorityError, apply_rt_priority, profiled, sched_policy
 
@@ -77,12 +77,12 @@ def main(argv: list[str] | None = None) -> int:
             )  # fmt: skip
     except (ScenarioError, KeyError_, ValueError, DuplicateVessel, RtPriorityError) as exc:
         print(f"vessel-agent: error: {exc}", file=sys.stderr)
-        return 2
+        return EXIT_BAD_INPUT
     except StartupError as exc:
         print(f"vessel-agent: error: {exc}", file=sys.stderr)
-        return 3
+        return EXIT_STARTUP
     print(report_line({**result, "sched": sched_policy()}), flush=True)
-    return 0
+    return EXIT_OK
 
 
 if __name__ == "__main__":

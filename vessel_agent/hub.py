@@ -38,7 +38,7 @@ from typing import Any
 import zenoh
 
 from protocols import payloads, zenoh_keys
-from protocols.child import ZENOH_MODES, add_mode_flags, report_line
+from protocols.child import EXIT_BAD_INPUT, EXIT_OK, EXIT_STARTUP, ZENOH_MODES, add_mode_flags, report_line
 from protocols.zenoh_config import LocalWaker, session_config
 from sitl_plant.procinfo import (RtPriorityError, apply_rt_priority, cpu_seconds, end_rt_priority, peak_rss_kib, profiled,
                                  sched_policy)  # fmt: skip
@@ -210,7 +210,7 @@ def main(argv: list[str] | None = None) -> int:
         apply_rt_priority()  # before Zenoh starts its threads (up --rt-priority)
     except (ScenarioError, zenoh_keys.KeyError_, ValueError, OSError, RtPriorityError) as exc:
         print(f"usv-hub: error: {exc}", file=sys.stderr)
-        return 2
+        return EXIT_BAD_INPUT
     ticks_total = round(duration / scn.timing.control_period_s) if duration > 0 else None
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
@@ -225,9 +225,9 @@ def main(argv: list[str] | None = None) -> int:
             expected = fetch_expected(session, args.fleet, fleet_key, deadline, stop)
         except RuntimeError as exc:
             if stop.is_set():
-                return 0
+                return EXIT_OK
             print(f"usv-hub: error: {exc} within {args.start_timeout:g} s", file=sys.stderr)
-            return 3
+            return EXIT_STARTUP
         hub.declare(expected)
         log.info("serving fleet %r: %d vessels expected, %s", args.fleet, len(expected), "lockstep" if args.lockstep else "real time")
         def heartbeat() -> None:
@@ -245,7 +245,7 @@ def main(argv: list[str] | None = None) -> int:
     print(report_line({"role": "usv-hub", "fleet": args.fleet, "next_tick": hub.next_tick, "wall_s": time.time() - t0,
                                   "counters": counters, "cpu_s": cpu_seconds(), "max_rss_kib": peak_rss_kib(),
                                   "sched": sched_policy()}), flush=True)  # fmt: skip
-    return 0
+    return EXIT_OK
 
 
 if __name__ == "__main__":

@@ -148,6 +148,10 @@ class FilterState:
         return FilterState(*(np.array(getattr(self, f)) for f in names))
 
 
+# The per-own-vessel scalars of Internals, as the engines record them (one array per name).
+SCALAR_INTERNALS = ("theta", "speed", "speed_d", "surge_d", "psi_d", "s1", "s2")
+
+
 @dataclass(slots=True)
 class Internals:
     """What one tick computed, for telemetry (m = own vessels)."""
