@@ -49,9 +49,10 @@ import _util
 _util.ensure_project_importable()
 
 from vessel_agent.law import law_config  # noqa: E402
-from fleet_gcs.scenario import load_scenario  # noqa: E402
-from vessel_agent.law import FilterState, LawConfig, control_step  # noqa: E402
-from vessel_agent.obstacles import within_reach  # noqa: E402
+from protocols.scenario import load_scenario  # noqa: E402
+from vessel_agent.law import control_step  # noqa: E402
+from vessel_agent.law_state import FilterState, LawConfig  # noqa: E402
+from protocols.obstacles import within_reach  # noqa: E402
 from vessel_agent.potentials import DENSE_MAX_N  # noqa: E402
 
 SCENARIO = _util.SCENARIOS / "paper_sim2.toml"

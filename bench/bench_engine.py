@@ -33,9 +33,9 @@ import _util
 _util.ensure_project_importable()
 
 from fleet_gcs.engine import simulate  # noqa: E402
-from fleet_gcs.scenario import Scenario, VesselInit, load_scenario  # noqa: E402
+from protocols.scenario import Scenario, VesselInit, load_scenario  # noqa: E402
 from vessel_agent.law import swarm_stats  # noqa: E402
-from vessel_agent.orders import Orders  # noqa: E402
+from protocols.orders import Orders  # noqa: E402
 from vessel_agent.potentials import neighbour_candidates  # noqa: E402
 
 SCENARIOS = ("paper_sim2", "paper_sim1")

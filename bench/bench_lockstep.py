@@ -42,11 +42,12 @@ def pieces(scenario: Path) -> dict[str, float]:
     import dataclasses
 
     from vessel_agent.law import law_config
-    from fleet_gcs.scenario import load_scenario
+    from protocols.scenario import load_scenario
     from protocols import mavlink as pm
     from protocols import payloads as P
     from sitl_plant.plant import Plant
-    from vessel_agent.law import FilterState, control_step
+    from vessel_agent.law import control_step
+    from vessel_agent.law_state import FilterState
 
     scn = load_scenario(scenario)
     cfg = law_config(scn)
@@ -80,7 +81,7 @@ def pieces(scenario: Path) -> dict[str, float]:
 
 def run(scenario: Path = DEFAULT_SCENARIO, duration_s: float | None = None) -> dict[str, Any]:
     from fleet_gcs.engine import simulate, with_overrides
-    from fleet_gcs.scenario import load_scenario
+    from protocols.scenario import load_scenario
 
     scn = with_overrides(load_scenario(scenario), duration_s=duration_s)
     with tempfile.TemporaryDirectory(prefix="bench-lockstep-") as tmp:

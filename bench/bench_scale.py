@@ -148,7 +148,7 @@ def to_toml(doc: dict[str, Any]) -> str:
 
 def swarm_toml(n: int, duration_s: float, folder: Path) -> Path:
     """``bench_engine.swarm_scenario(n)`` written as a scenario file that `fleet-gcs up` loads."""
-    from fleet_gcs.scenario import load_scenario
+    from protocols.scenario import load_scenario
 
     if not 1 <= n <= 250:
         raise ValueError(f"n = {n}: vessel ids are MAVLink system ids, 1…250")
@@ -364,7 +364,7 @@ def run_up(scenario: Path, n: int, *, realtime: bool, duration_s: float, router:
     """One `fleet-gcs up` run to its end (``hub``: ``--state-exchange hub``; ``rt_priority``:
     ``--rt-priority``, SCHED_FIFO children); what it measured."""
     from fleet_gcs.engine import with_overrides
-    from fleet_gcs.scenario import load_scenario
+    from protocols.scenario import load_scenario
 
     out = tmp / label
     args = ["--realtime" if realtime else "--lockstep", "--duration", repr(duration_s)]
@@ -470,7 +470,7 @@ def run_up(scenario: Path, n: int, *, realtime: bool, duration_s: float, router:
 
 def engine_reference(scenario: Path, duration_s: float) -> dict[str, float]:
     from fleet_gcs.engine import simulate, with_overrides
-    from fleet_gcs.scenario import load_scenario
+    from protocols.scenario import load_scenario
 
     scn = with_overrides(load_scenario(scenario), duration_s=duration_s)
     _, wall = simulate(scn)
@@ -501,7 +501,7 @@ def pieces_summary(scenario: Path) -> dict[str, float]:
 
 def fsync_cost(folder: Path, repeats: int = 20) -> float:
     """Median ms of appending one orders line and fsync-ing it (what the supervisor does per
-    order, `FleetRun._persist_orders`), in the run's own folder."""
+    order, `CommandService.persist`), in the run's own folder."""
     path = folder / "fsync-probe.jsonl"
     line = json.dumps({"tick": 0, "orders": "x" * 600, "before_hold": None}) + "\n"
     times = []
@@ -535,8 +535,9 @@ def fanout(scenario: Path, n: int, *, imports: dict[str, float], tmp: Path, comm
     """A real-time fleet with no fixed end; ``commands`` sigma orders timed from query to reply."""
     import zenoh
 
-    from fleet_gcs.commands import command_payload, fleet_key, resolve_fleet
-    from fleet_gcs.scenario import load_scenario
+    from fleet_gcs.commands import fleet_key, resolve_fleet
+    from protocols.commands import BY_NAME, SetSigma, encode_command
+    from protocols.scenario import load_scenario
     from protocols.zenoh_config import session_config
 
     label = f"fanout-{n}"
@@ -566,7 +567,7 @@ def fanout(scenario: Path, n: int, *, imports: dict[str, float], tmp: Path, comm
             while not (list(session.info.peers_zid()) or list(session.info.routers_zid())) and time.monotonic() < t_peer:
                 time.sleep(0.02)
             while True:  # every vessel alive with a state
-                st, _ = _query(session, fleet, key, command_payload("status"), 5.0)
+                st, _ = _query(session, fleet, key, encode_command(BY_NAME["status"]()), 5.0)
                 if st and st.get("ok") and all(v["alive"] and v["x"] is not None for v in st["vessels"]):
                     break
                 if proc.poll() is not None or time.monotonic() > deadline:
@@ -578,7 +579,7 @@ def fanout(scenario: Path, n: int, *, imports: dict[str, float], tmp: Path, comm
                 if time.perf_counter() - t_cmds > FANOUT_MAX_S:
                     stopped_early = True  # an overloaded fleet: what was measured so far is kept
                     break
-                doc, dt = _query(session, fleet, key, command_payload("sigma", sigma=values[i % 2]), 15.0)
+                doc, dt = _query(session, fleet, key, encode_command(SetSigma(values[i % 2])), 15.0)
                 if i < FANOUT_WARMUP:
                     continue
                 lat.append(dt * 1e3)
@@ -595,7 +596,7 @@ def fanout(scenario: Path, n: int, *, imports: dict[str, float], tmp: Path, comm
                 for _ in range(BASELINE_COMMANDS):
                     if time.perf_counter() - t_base > FANOUT_MAX_S / 4:
                         break
-                    doc, dt = _query(session, fleet, key, command_payload(name), 15.0)
+                    doc, dt = _query(session, fleet, key, encode_command(BY_NAME[name]()), 15.0)
                     if doc is not None and doc.get("ok"):
                         into.append(dt * 1e3)
     finally:
@@ -693,7 +694,7 @@ def run(budget_s: float = BUDGET_S, *, quick: bool = False) -> dict[str, Any]:
         realtime = []
         # The third variant: the state hub with every child SCHED_FIFO (up --rt-priority), where
         # this user may use SCHED_FIFO; else skipped, with the reason.
-        from sitl_plant.procinfo import RtPriorityError, check_rt_priority
+        from protocols.procinfo import RtPriorityError, check_rt_priority
 
         try:
             check_rt_priority(RT_PRIORITY)

@@ -21,7 +21,6 @@ plants' tlogs in the summary.
 
 from __future__ import annotations
 
-import json
 import os
 import signal
 import subprocess
@@ -29,11 +28,12 @@ import time
 from pathlib import Path
 from typing import Any
 
-from protocols import payloads
 from protocols.child import read_report
+from protocols.scenario import load_scenario
 
-from .scenario import load_scenario
-from .up import Child, FleetRun
+from .launcher import Child, FleetOptions
+from .run_folder import FLEET_KEY, RUN_JSON, SCENARIO_TOML, RunFolderError, load_orders, read_run_json
+from .up import FleetRun, Takeover
 
 
 class AttachError(ValueError):
@@ -94,68 +94,35 @@ def _supervisor_alive(pid: int) -> bool:
     return b"fleet" in cmdline and state != "Z"
 
 
-def _load_orders(path: Path) -> tuple[list[tuple[int, payloads.OrdersMsg]], payloads.OrdersMsg | None]:
-    """(history, before_hold) from orders.jsonl; every line must decode."""
-    history: list[tuple[int, payloads.OrdersMsg]] = []
-    before_hold = None
-    try:
-        lines = path.read_text().splitlines()
-    except FileNotFoundError:
-        raise AttachError(f"{path}: no such file (the run's latched orders)") from None
-    for n, line in enumerate(lines, 1):
-        if not line.strip():
-            continue
-        try:
-            doc = json.loads(line)
-            msg = payloads.decode_orders(doc["orders"].encode())
-            before_hold = payloads.decode_orders(doc["before_hold"].encode()) if doc.get("before_hold") else None
-            history.append((int(doc["tick"]), msg))
-        except (ValueError, KeyError, TypeError, AttributeError) as exc:
-            if n == len(lines):
-                break  # a line cut short by the crash: the one before it is in force
-            raise AttachError(f"{path}, line {n}: not an orders record ({exc})") from None
-    if not history:
-        raise AttachError(f"{path}: holds no orders")
-    return history, before_hold
-
-
 def attach(out_dir: Path, *, progress: bool, viewer: str = "none", viewer_url: str | None = None) -> FleetRun:
     """A FleetRun that takes over the fleet of ``out_dir``; raises AttachError (nothing changed)."""
-    path = out_dir / "run.json"
     try:
-        doc = json.loads(path.read_text())
+        doc = read_run_json(out_dir)
+    except RunFolderError as exc:
+        raise AttachError(str(exc)) from None
+    try:
         fleet, mode, zen = doc["fleet"], doc["mode"], doc["zenoh"]
         procs = [(p["role"], int(p["vessel_id"]), int(p["pid"]), Path(p["log"]), p.get("mavlink")) for p in doc["processes"]]
         old_pid = int(doc["supervisor"]["pid"])
         if mode not in ("lockstep", "realtime") or not isinstance(zen.get("endpoints"), list):
             raise ValueError(f"mode {mode!r} / endpoints {zen.get('endpoints')!r}")
-    except FileNotFoundError:
-        raise AttachError(f"{path}: no such file (is DIR the folder of a fleet-gcs up run?)") from None
-    except (json.JSONDecodeError, KeyError, TypeError, ValueError) as exc:
-        raise AttachError(f"{path}: not a run.json written by fleet-gcs up ({exc})") from None
+    except (KeyError, TypeError, ValueError) as exc:
+        raise AttachError(f"{out_dir / RUN_JSON}: not a run.json written by fleet-gcs up ({exc})") from None
     if _supervisor_alive(old_pid):
         raise AttachError(f"the run's supervisor (pid {old_pid}) is still running: use the ground-station commands instead")
-    for name in ("fleet.key", "scenario.toml"):
+    for name in (FLEET_KEY, SCENARIO_TOML):
         if not (out_dir / name).is_file():
             raise AttachError(f"{out_dir / name}: no such file")
-    history, before_hold = _load_orders(out_dir / "orders.jsonl")
+    try:
+        history, before_hold = load_orders(out_dir)
+    except RunFolderError as exc:
+        raise AttachError(str(exc)) from None
     from .engine import with_overrides
 
-    scn = load_scenario(out_dir / "scenario.toml")
+    scn = load_scenario(out_dir / SCENARIO_TOML)
     if not doc.get("endless"):
         scn = with_overrides(scn, duration_s=float(doc["duration_s"]))
-    run = FleetRun(
-        scn, out_dir, lockstep=mode == "lockstep", fleet=fleet, connect=None, zenoh_config=zen.get("config_file"),
-        wait_bound_s=0.0, progress=progress, viewer=viewer, viewer_url=viewer_url, endless=bool(doc.get("endless")),
-        restart_plants=int(doc.get("restart_plants", 0)), rt_priority=doc.get("rt_priority"),
-    )  # fmt: skip
-    run.attached = doc
-    run.recording_id = doc.get("recording_id") or run.recording_id
-    n = len(doc.get("supervisors", [])) or 1
-    run.rrd_path = out_dir / f"telemetry.attach-{n}.rrd"
-    run.orders_msg = history[-1][1]
-    run.before_hold = before_hold
-    run.collector.history = [(k, m.orders) for k, m in history]
+    children = []
     alive = 0
     for role, vid, pid, log_path, endpoint in procs:
         marker = {"agent": "vessel_agent", "plant": "sitl_plant", "relay": "fleet_gcs.relay", "router": "fleet_gcs.router", "hub": "vessel_agent.hub"}.get(role, role)
@@ -165,13 +132,20 @@ def attach(out_dir: Path, *, progress: bool, viewer: str = "none", viewer_url: s
             args = [a.decode() for a in Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0") if a]
         except OSError:
             args = []
-        run.children.append(Child(role, vid, proc, log_path, endpoint=endpoint, args=args))  # type: ignore[arg-type]
+        children.append(Child(role, vid, proc, log_path, endpoint=endpoint, args=args))
     if not alive:
         raise AttachError(f"no process of the run in {out_dir} is still running: nothing to attach to")
-    return run
+    options = FleetOptions(
+        lockstep=mode == "lockstep", fleet=fleet, zenoh_config=zen.get("config_file"), endless=bool(doc.get("endless")),
+        restart_plants=int(doc.get("restart_plants", 0)), rt_priority=doc.get("rt_priority"),
+        state_exchange=zen.get("state_exchange") or "mesh",
+    )  # fmt: skip
+    n = len(doc.get("supervisors", [])) or 1
+    takeover = Takeover(doc, children, history, before_hold, rrd_path=out_dir / f"telemetry.attach-{n}.rrd")
+    return FleetRun(scn, out_dir, options, progress=progress, viewer=viewer, viewer_url=viewer_url, takeover=takeover)
 
 
 def attach_report(run: FleetRun) -> dict[str, Any]:
     """What was taken over, for the console."""
     live = sum(c.proc.poll() is None for c in run.children)
-    return {"fleet": run.fleet, "processes_alive": live, "processes": len(run.children), "orders_seq": run.orders_msg.seq}
+    return {"fleet": run.fleet, "processes_alive": live, "processes": len(run.children), "orders_seq": run.commands.orders_msg.seq}

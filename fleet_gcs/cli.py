@@ -14,15 +14,15 @@ import time
 from pathlib import Path
 from typing import Any, Sequence
 
-import numpy as np
 
 from protocols.child import STATE_EXCHANGES
 
+from .exit_codes import EXIT_BAD_INPUT, EXIT_OK, EXIT_UNSAFE
 from .engine import simulate, with_overrides
-from .scenario import ScenarioError, load_scenario
+from protocols.scenario import ScenarioError, load_scenario
+from .run_folder import json_safe, write_outputs
 from .summary import summarize
 
-EXIT_OK, EXIT_UNSAFE, EXIT_BAD_INPUT = 0, 1, 2
 
 
 def _fmt(value: Any, digits: int = 3) -> str:
@@ -81,25 +81,6 @@ def summary_table(summary: dict[str, Any]) -> str:
             f"{_fmt(wp.get('arrival_delay_s'), 2):>9}"
         )
     return "\n".join(lines)
-
-
-def _json_safe(value: Any) -> Any:
-    """Non-finite floats become null, so summary.json is strict JSON even for a diverged run."""
-    if isinstance(value, float):
-        return value if math.isfinite(value) else None
-    if isinstance(value, dict):
-        return {k: _json_safe(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_json_safe(v) for v in value]
-    return value
-
-
-def write_outputs(out_dir: Path, summary: dict[str, Any], traj: dict[str, np.ndarray], vessel_ids: Sequence[int]) -> None:
-    out_dir.mkdir(parents=True, exist_ok=True)
-    np.savez_compressed(out_dir / "trajectory.npz", vessel_ids=np.array(vessel_ids), **traj)
-    tmp = out_dir / "summary.json.tmp"
-    tmp.write_text(json.dumps(_json_safe(summary), indent=2, allow_nan=False) + "\n")
-    tmp.replace(out_dir / "summary.json")
 
 
 def parse_viewer(words: list[str] | None) -> tuple[str, str | None]:
@@ -163,8 +144,9 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 
 def _cmd_up(args: argparse.Namespace) -> int:
     from protocols.zenoh_keys import KeyError_, check_fleet
-    from sitl_plant.procinfo import RtPriorityError, check_rt_priority
+    from protocols.procinfo import RtPriorityError, check_rt_priority
 
+    from .launcher import FleetOptions
     from .up import FleetRun, run_fleet
 
     try:
@@ -212,17 +194,12 @@ def _cmd_up(args: argparse.Namespace) -> int:
     except (ScenarioError, ValueError, KeyError_, RtPriorityError) as exc:
         print(f"fleet-gcs: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    run = FleetRun(
-        scn,
-        Path(args.out),
+    options = FleetOptions(
         lockstep=not args.realtime,
         fleet=args.fleet,
         connect=args.connect,
         zenoh_config=args.zenoh_config,
         wait_bound_s=args.wait_bound,
-        progress=sys.stderr.isatty() and not args.quiet,
-        viewer=viewer,
-        viewer_url=url,
         endless=endless,
         restart_plants=args.restart_plants,
         vessel_zenoh_config=args.vessel_zenoh_config,
@@ -232,9 +209,10 @@ def _cmd_up(args: argparse.Namespace) -> int:
         hub_zenoh_config=args.hub_zenoh_config,
         rt_priority=args.rt_priority,
     )
+    run = FleetRun(scn, Path(args.out), options, progress=sys.stderr.isatty() and not args.quiet, viewer=viewer, viewer_url=url)
     summary, code = run_fleet(run)
     if args.json:
-        print(json.dumps(_json_safe(summary), indent=2))
+        print(json.dumps(json_safe(summary), indent=2))
     elif not args.quiet:
         print(summary_table(summary))
         if summary.get("lost_vessels"):
@@ -259,7 +237,7 @@ def _cmd_attach(args: argparse.Namespace) -> int:
               f"orders seq {took['orders_seq']} in force; recording to {run.rrd_path}", file=sys.stderr)  # fmt: skip
     summary, code = run_fleet(run)
     if args.json:
-        print(json.dumps(_json_safe(summary), indent=2))
+        print(json.dumps(json_safe(summary), indent=2))
     elif not args.quiet:
         print(summary_table(summary))
         print(f"\noutcome: {summary.get('outcome')}; wrote {args.run}/summary.json, trajectory.npz, {run.rrd_path.name}")
@@ -292,32 +270,32 @@ def _client_options(p: argparse.ArgumentParser) -> None:
 
 
 def _cmd_client(args: argparse.Namespace) -> int:
+    from protocols import commands as P
+
     from . import commands as C
 
-    def payload() -> bytes:
+    def command() -> P.Command:
         name = args.gcs_cmd
         if name == "goto":
-            fields = {"x": C._num(args.x, "X"), "y": C._num(args.y, "Y")}
-            if args.sigma is not None:
-                fields["sigma"] = C._num(args.sigma, "--sigma", positive=True)
-            return C.command_payload("goto", **fields)
+            sigma = None if args.sigma is None else C._num(args.sigma, "--sigma", positive=True)
+            return C.build(P.Goto, C._num(args.x, "X"), C._num(args.y, "Y"), sigma)
         if name == "sigma":
-            return C.command_payload("sigma", sigma=C._num(args.sigma, "S", positive=True))
+            return C.build(P.SetSigma, C._num(args.sigma, "S", positive=True))
         if name == "track":
-            return C.command_payload("track", **C.load_track(args.file))
+            return C.load_track(args.file)
         if name == "obstacle_add_circle":
-            return C.command_payload("obstacle_add", obstacle=C.circle_obstacle(
-                args.id or f"circle-{int(time.time() * 1000) % 100000}", args.x, args.y, args.R_o, args.r_o, args.radius))  # fmt: skip
+            oid = args.id or f"circle-{int(time.time() * 1000) % 100000}"
+            return P.AddObstacle(C.circle_obstacle(oid, args.x, args.y, args.R_o, args.r_o, args.radius))
         if name == "obstacle_add_polygon":
-            return C.command_payload("obstacle_add", obstacle=C.load_polygon(args.file))
+            return P.AddObstacle(C.load_polygon(args.file))
         if name == "obstacle_remove":
-            return C.command_payload("obstacle_remove", id=args.id)
-        return C.command_payload(name)
+            return C.build(P.RemoveObstacle, args.id)
+        return C.build(P.BY_NAME[name])
 
     if not (args.timeout > 0):
         print(f"fleet-gcs: error: --timeout must be > 0, got {args.timeout}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    return C.run_client(args, payload)
+    return C.run_client(args, command)
 
 
 def _cmd_record(args: argparse.Namespace) -> int:
@@ -333,7 +311,7 @@ class _Parser(argparse.ArgumentParser):
 
 
 def _fault_options(p: argparse.ArgumentParser, *, relay: bool) -> None:
-    """Seeded link faults counted in control ticks (sitl_plant/links.py): `simulate` and `up --lockstep`
+    """Seeded link faults counted in control ticks (protocols/links.py): `simulate` and `up --lockstep`
     give the same run. In real time `up` takes --link-loss for its relay instead."""
     p.add_argument("--link-delay-ticks", type=int, default=None, metavar="K",
                    help="each command reaches its plant K control ticks after the agent computed it (seeded)")  # fmt: skip
@@ -479,7 +457,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    from sitl_plant.procinfo import profiled
+    from protocols.procinfo import profiled
 
     with profiled(f"fleet-gcs-{args.command}"):
         return int(args.func(args))

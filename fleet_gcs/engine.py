@@ -15,12 +15,13 @@ from typing import Callable
 import numpy as np
 
 from protocols.mavlink import quantize_command, quantize_state
-from sitl_plant.hull import dead_reckon
-from sitl_plant.links import CommandLink, LinkFaults, SwarmLink
+from protocols.vessel import dead_reckon
+from protocols.links import CommandLink, LinkFaults, SwarmLink
 from sitl_plant.plant import Plant
-from vessel_agent.law import SCALAR_INTERNALS, FilterState, LawConfig, control_step, law_config, order_reference
+from vessel_agent.law import control_step, law_config, order_reference
+from vessel_agent.law_state import SCALAR_INTERNALS, FilterState, LawConfig
 
-from .scenario import Scenario
+from protocols.scenario import Scenario
 
 ProgressFn = Callable[[float, float], None]  # (sim time, wall time)
 TicksFn = Callable[[dict, int, int], None]  # (trajectory so far, first tick, last tick) of a finished chunk

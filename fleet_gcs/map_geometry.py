@@ -11,7 +11,7 @@ import math
 
 import numpy as np
 
-from vessel_agent.obstacles import Circle, Obstacle, Polygon
+from protocols.obstacles import Circle, Obstacle, Polygon
 
 # Okabe & Ito's colour-blind-safe set (its black dropped: the viewer's background is black), then
 # Tableau's strong tones; beyond that, hues spaced by the golden angle.

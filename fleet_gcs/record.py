@@ -15,9 +15,9 @@ from protocols import zenoh_keys
 from protocols.zenoh_config import session_config
 
 from .commands import CommandInputError, resolve_fleet
-from .scenario import ScenarioError, load_scenario
+from protocols.scenario import ScenarioError, load_scenario
 from .telemetry import RerunTelemetry
-from .up import Collector
+from .collector import Collector
 
 
 def record(args: argparse.Namespace) -> int:

@@ -7,8 +7,8 @@ byte for byte (it never parses MAVLink, so MAVLink 2 signing works end to end)::
     agent ◀── sent from LISTEN_AGENT ◀──(lossy, delayed)── LISTEN_PLANT ◀── plant
 
 - ``--listen-agent``: the relay's socket that stands in for the plant. The agent learns its
-  plant's address from the source of the states it receives (vessel_agent/process.py,
-  ``_receive_plant``), and plant→agent datagrams leave the relay from this socket, so the agent
+  plant's address from the source of the states it receives (vessel_agent/plant_link.py,
+  ``PlantLink.receive``), and plant→agent datagrams leave the relay from this socket, so the agent
   answers here without being told anything.
 - ``--listen-plant``: the relay's socket that stands in for the agent: start the plant with
   ``--agent`` set to it. Agent→plant datagrams leave the relay from this socket.
@@ -56,9 +56,8 @@ import sys
 import time
 from dataclasses import dataclass, field
 
-from sitl_plant.procinfo import RtPriorityError, apply_rt_priority, cpu_seconds, end_rt_priority, peak_rss_kib, sched_policy
-from protocols.child import EXIT_BAD_INPUT, EXIT_OK, report_line, write_port_file
-from sitl_plant.server import parse_endpoint
+from protocols.procinfo import RtPriorityError, apply_rt_priority, cpu_seconds, end_rt_priority, peak_rss_kib, sched_policy
+from protocols.child import EXIT_BAD_INPUT, EXIT_OK, parse_endpoint, report_line, write_port_file
 
 PROG = "usv-relay"
 DEFAULT_MAX_PENDING = 1000

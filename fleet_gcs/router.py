@@ -25,7 +25,7 @@ def main(argv: list[str] | None = None) -> int:
 
     from protocols.child import EXIT_BAD_INPUT, EXIT_OK, report_line, write_port_file
     from protocols.zenoh_config import free_tcp_port, session_config
-    from sitl_plant.procinfo import RtPriorityError, apply_rt_priority, cpu_seconds, end_rt_priority, peak_rss_kib, sched_policy
+    from protocols.procinfo import RtPriorityError, apply_rt_priority, cpu_seconds, end_rt_priority, peak_rss_kib, sched_policy
 
     try:
         apply_rt_priority()  # on the fleet's data path, as the hub (up --rt-priority)

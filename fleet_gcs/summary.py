@@ -12,9 +12,9 @@ from typing import Any
 
 import numpy as np
 
-from vessel_agent.obstacles import clearance
+from protocols.obstacles import clearance
 
-from .scenario import Scenario
+from protocols.scenario import Scenario
 
 STALL_SPEED = 0.2  # [m/s] centroid speed below which the swarm counts as stalled (trap 16)
 STALL_DISTANCE = 10.0  # [m] …while the centroid is farther than this from the target

@@ -42,10 +42,10 @@ os.environ.setdefault("RERUN_ANALYTICS", "0")
 import rerun as rr  # noqa: E402
 import rerun.blueprint as rrb  # noqa: E402
 
-from vessel_agent.obstacles import Circle, Polygon  # noqa: E402
+from protocols.obstacles import Circle, Polygon  # noqa: E402
 
 from . import map_geometry as mg  # noqa: E402
-from .scenario import Scenario  # noqa: E402
+from protocols.scenario import Scenario  # noqa: E402
 
 APPLICATION_ID = "usv-swarm-sitl"
 TIMELINE = "sim_time"

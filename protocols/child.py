@@ -65,3 +65,11 @@ def read_report(log: Path) -> dict[str, Any] | None:
         if line.startswith(REPORT_PREFIX):
             return parse_report_line(line)
     return None
+
+
+def parse_endpoint(text: str) -> tuple[str, int]:
+    """A UDP endpoint given on a child's command line, ``HOST:PORT``. Raises ValueError."""
+    host, sep, port = text.rpartition(":")
+    if not sep or not host or not port.isdigit() or not 0 <= int(port) <= 65535:
+        raise ValueError(f"expected HOST:PORT, got {text!r}")
+    return host, int(port)

@@ -31,6 +31,7 @@ import struct
 import time
 import types
 from dataclasses import dataclass, field
+from collections.abc import Iterator
 from typing import Any, Callable
 
 os.environ.setdefault("MAVLINK20", "1")
@@ -336,3 +337,32 @@ def read_datagram(mav: mavlink2.MAVLink, data: bytes, system_id: int, wanted: st
                 out.malformed += 1
                 out.errors.append(str(exc))
     return out
+
+
+# ------------------------------------------------------------------------------------ tlogs
+
+# A plant's tlog (``sitl-plant --tlog``) is MAVProxy's format: each datagram sent or received,
+# preceded by a big-endian uint64 wall-clock time in µs; pymavlink's mavlogdump.py reads it.
+TLOG_STAMP = struct.Struct(">Q")
+
+
+def tlog_record(data: bytes, wall_s: float) -> bytes:
+    """One tlog record: the datagram ``data`` stamped with wall time ``wall_s`` [s since the epoch]."""
+    return TLOG_STAMP.pack(int(wall_s * 1e6)) + data
+
+
+def tlog_states(path: str, vessel_id: int) -> Iterator[tuple[float, StateReport]]:
+    """Every ODOMETRY vessel ``vessel_id``'s plant sent, from a tlog, with its time stamp [s since
+    the epoch]; frames from anyone else and undecodable ones are skipped. Raises OSError."""
+    from pymavlink import mavutil
+
+    log = mavutil.mavlink_connection(path)
+    while (msg := log.recv_match(type="ODOMETRY")) is not None:
+        if msg.get_srcSystem() != vessel_id or msg.get_srcComponent() != PLANT_COMPONENT:
+            continue
+        try:
+            rep = decode_odometry(msg)
+        except MavlinkPayloadError:
+            continue
+        yield float(msg._timestamp), rep
+

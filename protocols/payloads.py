@@ -26,8 +26,8 @@ from typing import Any
 
 import numpy as np
 
-from vessel_agent.obstacles import Circle, Obstacle, ObstacleError, Polygon
-from vessel_agent.orders import OrderError, Orders
+from protocols.obstacles import Circle, Obstacle, ObstacleError, Polygon
+from protocols.orders import OrderError, Orders
 
 MAGIC = b"USV"
 VERSION = 1

@@ -11,7 +11,7 @@ import sys
 
 from protocols.child import EXIT_BAD_INPUT, EXIT_OK, add_mode_flags, report_line
 
-from .procinfo import RtPriorityError, apply_rt_priority, sched_policy
+from protocols.procinfo import RtPriorityError, apply_rt_priority, sched_policy
 from .server import serve
 
 
@@ -36,7 +36,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--tlog", default=None, help="append the MAVLink traffic to this .tlog file")
     ap.add_argument("--key-file", default=None, help="MAVLink 2 signing key (hex, mode 0600): sign and require signatures")
     ap.add_argument("--link-delay-ticks", type=int, default=0, metavar="K",
-                    help="apply each command K control ticks after it arrived (seeded link model, sitl_plant/links.py)")
+                    help="apply each command K control ticks after it arrived (seeded link model, protocols/links.py)")
     ap.add_argument("--link-loss", type=float, default=0.0, metavar="P",
                     help="count each command as lost with probability P (seeded by the scenario's seed; hold the last one)")
     return ap
@@ -44,7 +44,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    from fleet_gcs.scenario import ScenarioError
+    from protocols.scenario import ScenarioError
 
     if args.failsafe is None:
         args.failsafe = 10.0 if args.lockstep else 0.5
@@ -52,7 +52,7 @@ def main(argv: list[str] | None = None) -> int:
         if not getattr(args, name) > 0:
             print(f"sitl-plant: error: --{name} must be > 0, got {getattr(args, name)}", file=sys.stderr)
             return EXIT_BAD_INPUT
-    from .links import LinkError, LinkFaults
+    from protocols.links import LinkError, LinkFaults
 
     try:
         link = LinkFaults(delay_ticks=args.link_delay_ticks, loss=args.link_loss, name="link")

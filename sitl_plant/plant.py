@@ -5,7 +5,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from .hull import STATE_DIM, ActuatorLimits, DisturbanceParams, HeldDisturbance, HullParams, rk4_step, rk4_step_one
+from protocols.vessel import STATE_DIM, ActuatorLimits, DisturbanceParams, HullParams
+
+from .hull import HeldDisturbance, rk4_step, rk4_step_one
 
 
 class Plant:

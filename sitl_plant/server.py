@@ -30,7 +30,6 @@ import math
 import select
 import signal
 import socket
-import struct
 import time
 from dataclasses import dataclass, field
 from typing import BinaryIO
@@ -38,11 +37,11 @@ from typing import BinaryIO
 import numpy as np
 
 from protocols import mavlink as pm
-from protocols.child import write_port_file
+from protocols.child import parse_endpoint, write_port_file
 
-from .links import CommandLink, LinkFaults
+from protocols.links import CommandLink, LinkFaults
 from .plant import Plant
-from .procinfo import cpu_seconds, end_rt_priority, peak_rss_kib
+from protocols.procinfo import cpu_seconds, end_rt_priority, peak_rss_kib
 
 HEARTBEAT_PERIOD_S = 1.0
 FINAL_RESENDS = 3  # after the last tick, the final state is sent this many times (a lost one must not strand the agent)
@@ -82,7 +81,7 @@ class PlantServer:
     failsafe: bool = False
     reset_counter: int = 0  # ODOMETRY reset_counter: 0 at first start, +1 per restart (resume)
     start_tick: int = 0  # a resumed plant starts at the tick it had reached
-    link: LinkFaults = field(default_factory=LinkFaults)  # seeded delay/loss of the commands, in ticks (sitl_plant/links.py)
+    link: LinkFaults = field(default_factory=LinkFaults)  # seeded delay/loss of the commands, in ticks (protocols/links.py)
     link_seed: int = 0
     _stop: bool = False
 
@@ -102,7 +101,7 @@ class PlantServer:
 
     def _log(self, data: bytes) -> None:
         if self.tlog is not None:
-            self.tlog.write(struct.pack(">Q", int(time.time() * 1e6)) + data)
+            self.tlog.write(pm.tlog_record(data, time.time()))
 
     def _send(self, data: bytes) -> None:
         try:
@@ -262,13 +261,6 @@ class PlantServer:
         }
 
 
-def parse_endpoint(text: str) -> tuple[str, int]:
-    host, sep, port = text.rpartition(":")
-    if not sep or not host or not port.isdigit() or not 0 <= int(port) <= 65535:
-        raise ValueError(f"expected HOST:PORT, got {text!r}")
-    return host, int(port)
-
-
 @dataclass(frozen=True)
 class ResumePoint:
     tick: int
@@ -279,21 +271,12 @@ class ResumePoint:
 
 def resume_point(tlog_path: str, vessel_id: int, period_s: float) -> ResumePoint:
     """The last ODOMETRY this plant sent, from its own tlog. Raises ValueError when there is none."""
-    from pymavlink import mavutil
-
+    last: ResumePoint | None = None
     try:
-        log = mavutil.mavlink_connection(tlog_path)
+        for wall_s, rep in pm.tlog_states(tlog_path, vessel_id):
+            last = ResumePoint(round(rep.time_usec / (period_s * 1e6)), rep.state, rep.reset_counter, wall_s)
     except OSError as exc:
         raise ValueError(f"--resume {tlog_path}: {exc.strerror or exc}") from None
-    last: ResumePoint | None = None
-    while (msg := log.recv_match(type="ODOMETRY")) is not None:
-        if msg.get_srcSystem() != vessel_id or msg.get_srcComponent() != pm.PLANT_COMPONENT:
-            continue
-        try:
-            rep = pm.decode_odometry(msg)
-        except pm.MavlinkPayloadError:
-            continue
-        last = ResumePoint(round(rep.time_usec / (period_s * 1e6)), rep.state, rep.reset_counter, float(msg._timestamp))
     if last is None:
         raise ValueError(f"--resume {tlog_path}: no state sent by vessel {vessel_id}'s plant in it")
     return last
@@ -317,7 +300,7 @@ def serve(
     resume: str | None = None,
     link: LinkFaults | None = None,
 ) -> dict[str, object]:
-    from fleet_gcs.scenario import load_scenario  # the scenario format is the supervisor's
+    from protocols.scenario import load_scenario  # the scenario format is the supervisor's
 
     scn = load_scenario(scenario_path)
     ids = scn.vessel_ids

@@ -15,15 +15,9 @@ import pytest
 
 from fleet_gcs.engine import simulate, with_overrides
 from vessel_agent.law import law_config
-from fleet_gcs.scenario import load_scenario
-from sitl_plant.hull import (
-    STATE_DIM,
-    ActuatorLimits,
-    DisturbanceParams,
-    HeldDisturbance,
-    HullParams,
-    hull_derivative,
-)
+from protocols.scenario import load_scenario
+from protocols.vessel import STATE_DIM, ActuatorLimits, DisturbanceParams, HullParams
+from sitl_plant.hull import HeldDisturbance, hull_derivative
 from sitl_plant.plant import Plant
 from vessel_agent.law import (
     FilterState,
@@ -36,7 +30,7 @@ from vessel_agent.law import (
     swarm_stats,
     wrap,
 )
-from vessel_agent.obstacles import Circle, Polygon
+from protocols.obstacles import Circle, Polygon
 from vessel_agent.potentials import (
     CLAMP_FRACTION,
     pair_gradient,
@@ -750,10 +744,11 @@ def test_yaw_sliding_variable_reaches_boundary_layer_in_finite_time() -> None:
     import dataclasses
 
     from vessel_agent.law import law_config
-    from fleet_gcs.scenario import load_scenario
-    from sitl_plant.hull import DisturbanceParams
+    from protocols.scenario import load_scenario
+    from protocols.vessel import DisturbanceParams
     from sitl_plant.plant import Plant
-    from vessel_agent.law import FilterState, control_step
+    from vessel_agent.law import control_step
+    from vessel_agent.law_state import FilterState
 
     scn = load_scenario(Path(__file__).resolve().parents[1] / "scenarios" / "paper_sim1.toml")
     cfg = dataclasses.replace(law_config(scn), obstacles=())

@@ -16,9 +16,10 @@ import numpy as np
 import pytest
 
 from vessel_agent.law import law_config
-from fleet_gcs.scenario import load_scenario
-from vessel_agent.law import FilterState, control_step
-from vessel_agent.params import LawOptions
+from protocols.scenario import load_scenario
+from vessel_agent.law import control_step
+from vessel_agent.law_state import FilterState
+from protocols.params import LawOptions
 from vessel_agent.potentials import (
     DENSE_MAX_N,
     _direct_candidates,

@@ -213,8 +213,7 @@ def test_hostile_field_values_are_rejected(x: float, y: float, controls: list[fl
 @FUZZ
 @given(st.lists(st.integers(0, 50), max_size=4), JSON_VALUES)
 def test_ground_station_commands_never_crash(path: list[int], value: object) -> None:
-    from fleet_gcs.commands import parse_command
-    from fleet_gcs.up import CommandError
+    from protocols.commands import COMMAND_TYPES, CommandError, decode_command
 
     base = {"version": 1, "cmd": "goto", "x": 1.0, "y": 2.0, "sigma": 7.0, "nonce": "0123456789ab", "issued_at": 1.8e9}
     doc = _replace_somewhere(base, path, value)
@@ -223,41 +222,40 @@ def test_ground_station_commands_never_crash(path: list[int], value: object) -> 
     except (ValueError, TypeError):
         return
     try:
-        cmd = parse_command(data)
+        issued = decode_command(data)
     except CommandError:
         ledger.tally("Ground-station command payload", "test_ground_station_commands_never_crash", rejected=True)
         return
     ledger.tally("Ground-station command payload", "test_ground_station_commands_never_crash", rejected=False)
-    assert cmd["cmd"] in ("goto", "sigma", "track", "hold", "resume", "obstacle_add", "obstacle_remove", "obstacle_list", "down", "status")
+    assert isinstance(issued.command, COMMAND_TYPES) and 8 <= len(issued.nonce) <= 64
 
 
-def _agent_with_orders():  # type: ignore[no-untyped-def]
+def _latch_with_orders():  # type: ignore[no-untyped-def]
     import dataclasses
     from pathlib import Path
 
     from vessel_agent.law import law_config
-    from fleet_gcs.scenario import load_scenario
-    from vessel_agent.process import Agent
+    from protocols.scenario import load_scenario
+    from vessel_agent.orders_latch import OrdersLatch
 
     scn = load_scenario(Path(__file__).resolve().parents[1] / "scenarios" / "paper_sim2.toml")
-    agent = Agent(cfg=dataclasses.replace(law_config(scn), obstacles=()), vessel_id=1, fleet="f", session=None,  # type: ignore[arg-type]
-                  sock=None, lockstep=True, duration_s=60.0)  # type: ignore[arg-type]  # fmt: skip
+    latch = OrdersLatch(dataclasses.replace(law_config(scn), obstacles=()), vessel_id=1, fleet="f")
     good = P.encode_orders(P.OrdersMsg(5, scn.vessel_ids, scn.orders, scn.obstacles))
-    assert agent._apply_orders(good, origin="test")[0]
-    return agent
+    assert latch.apply(good, origin="test")[0]
+    return latch
 
 
-_AGENT = None
+_LATCH = None
 
 
 @FUZZ
 @given(st.lists(st.integers(0, 50), max_size=5), JSON_VALUES)
 def test_rejected_orders_change_nothing_in_the_agent(path: list[int], value: object) -> None:
-    global _AGENT
-    if _AGENT is None:
-        _AGENT = _agent_with_orders()
-    agent = _AGENT
-    before_orders, before_cfg = agent.view.orders, agent.cfg
+    global _LATCH
+    if _LATCH is None:
+        _LATCH = _latch_with_orders()
+    latch = _LATCH
+    before_orders, before_cfg = latch.orders, latch.cfg
     doc = _replace_somewhere(_orders_doc(), path, value)
     doc = dict(doc) if isinstance(doc, dict) else doc
     if isinstance(doc, dict):
@@ -266,16 +264,16 @@ def test_rejected_orders_change_nothing_in_the_agent(path: list[int], value: obj
         data = json.dumps(doc).encode()
     except (ValueError, TypeError):
         return
-    ok, seq, reason = agent._apply_orders(data, origin="fuzz")
-    changed = agent.view.orders is not before_orders or agent.cfg is not before_cfg
+    ok, seq, reason = latch.apply(data, origin="fuzz")
+    changed = latch.orders is not before_orders or latch.cfg is not before_cfg
     ledger.tally("ORDERS to a running agent", "test_rejected_orders_change_nothing_in_the_agent",
                  rejected=not ok, state_changed=changed and not ok)  # fmt: skip
-    if agent.view.orders is not before_orders:
+    if latch.orders is not before_orders:
         # Only a valid, newer order may replace the one in force; put the old one back.
-        assert ok and seq == agent.view.orders.seq > before_orders.seq
-        agent.view.orders, agent.cfg = before_orders, before_cfg
+        assert ok and seq == latch.orders.seq > before_orders.seq
+        latch.orders, latch.cfg = before_orders, before_cfg
     else:
-        assert agent.cfg is before_cfg
+        assert latch.cfg is before_cfg
 
 
 @FUZZ
@@ -284,7 +282,7 @@ def test_scenario_loader_never_crashes(path: list[int], value: object) -> None:
     import tomllib
     from pathlib import Path
 
-    from fleet_gcs.scenario import ScenarioError, parse_scenario
+    from protocols.scenario import ScenarioError, parse_scenario
 
     global _SCN_DOC
     if "_SCN_DOC" not in globals():
@@ -344,10 +342,10 @@ def test_ground_station_cli_arguments_never_crash(command: list[str], tokens: li
                 rc = exc.code
     finally:
         C.send = real_send
-    from fleet_gcs.commands import parse_command
+    from protocols.commands import decode_command
 
     if sent:
-        parse_command(sent[0])  # what the CLI sends, the supervisor accepts
+        decode_command(sent[0])  # what the CLI sends, the supervisor accepts
     else:
         assert rc == 2 and "error" in err.getvalue(), (argv, rc, err.getvalue())
     ledger.tally("Ground-station CLI arguments", "test_ground_station_cli_arguments_never_crash", rejected=not sent)

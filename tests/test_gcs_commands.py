@@ -176,11 +176,11 @@ def test_a_rogue_peer_cannot_move_the_fleet(live_fleet) -> None:
     ground station."""
     import zenoh
 
-    from fleet_gcs.commands import command_payload
+    from protocols.commands import Goto, encode_command
     from protocols import payloads as P
     from protocols import zenoh_keys as K
     from protocols.zenoh_config import session_config
-    from vessel_agent.orders import Orders
+    from protocols.orders import Orders
 
     out, _ = live_fleet
     assert ((out / "fleet.key").stat().st_mode & 0o777) == 0o600
@@ -191,7 +191,7 @@ def test_a_rogue_peer_cannot_move_the_fleet(live_fleet) -> None:
     rogue_orders = P.encode_orders(P.OrdersMsg(10_000, (1, 2, 3, 4, 5, 6), Orders("waypoints", (0.0,), ((900.0, 900.0),), (0.0,), (7.0,)), ()))
     # A genuine command exactly as the operator's CLI sends it (sealed with the fleet key); the
     # rogue "captures" these bytes and replays them below.
-    genuine = P.seal(key, command_payload("goto", x=75.0, y=90.0))
+    genuine = P.seal(key, encode_command(Goto(75.0, 90.0)))
     with zenoh.open(session_config(connect=run["zenoh"]["endpoints"])) as rogue:
         sub = rogue.declare_subscriber(K.orders(fleet), lambda s: captured_orders.append(s.payload.to_bytes()))
         time.sleep(1.0)
@@ -217,7 +217,7 @@ def test_a_rogue_peer_cannot_move_the_fleet(live_fleet) -> None:
         assert replies and all(b"replay" in r for r in replies), replies
         # 4. a command without the key
         replies = [P.unseal(key, r.ok.payload.to_bytes())
-                   for r in rogue.get(K.gcs_command(fleet), payload=command_payload("goto", x=900.0, y=900.0), timeout=5.0)
+                   for r in rogue.get(K.gcs_command(fleet), payload=encode_command(Goto(900.0, 900.0)), timeout=5.0)
                    if r.ok is not None]  # fmt: skip
         assert replies and all(b"signature" in r for r in replies), replies
         sub.undeclare()

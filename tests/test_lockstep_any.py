@@ -22,7 +22,7 @@ from hypothesis import strategies as st
 
 import generated
 from fleet_gcs.engine import simulate, with_overrides
-from fleet_gcs.scenario import load_scenario
+from protocols.scenario import load_scenario
 from protocols.mavlink import quantize_state
 
 ROOT = Path(__file__).resolve().parents[1]

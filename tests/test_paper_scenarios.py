@@ -14,8 +14,8 @@ import numpy as np
 import pytest
 
 from fleet_gcs.cli import main
-from fleet_gcs.scenario import load_scenario
-from vessel_agent.obstacles import Circle, Polygon
+from protocols.scenario import load_scenario
+from protocols.obstacles import Circle, Polygon
 
 ROOT = Path(__file__).resolve().parents[1]
 SIM1 = ROOT / "scenarios" / "paper_sim1.toml"

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fleet_gcs.scenario import load_scenario
+from protocols.scenario import load_scenario
 from protocols import payloads as P
 from protocols import zenoh_keys as K
 

@@ -27,8 +27,8 @@ import numpy as np
 import pytest
 from scipy.optimize import linprog, minimize
 
-from sitl_plant.hull import ActuatorLimits, HullParams
-from sitl_plant.links import (
+from protocols.vessel import ActuatorLimits, HullParams
+from protocols.links import (
     LOOKBACK_TICKS,
     MAX_DELAY_TICKS,
     CommandLink,
@@ -37,19 +37,11 @@ from sitl_plant.links import (
     SwarmLink,
     draw,
 )
-from vessel_agent.envelope import Envelope, EnvelopeError
-from vessel_agent.obstacles import Circle, Polygon
-from vessel_agent.orders import (
-    OrderError,
-    OrderReference,
-    Orders,
-    Pace,
-    Progress,
-    checkpoint_gates,
-    late_target,
-    route_speed,
-)
-from vessel_agent.params import RealisticParams
+from protocols.envelope import Envelope, EnvelopeError
+from protocols.obstacles import Circle, Polygon
+from protocols.orders import OrderError, Orders
+from vessel_agent.reference import OrderReference, Pace, Progress, checkpoint_gates, late_target, route_speed
+from protocols.params import RealisticParams
 from vessel_agent.realistic import HEAD_ON_SPEED, pair_gap, prioritised_sum, steering
 from vessel_agent.routes import ARC_STEP, convex_hull, grown, plan_route, shortest_route
 from vessel_agent.safety import (
@@ -339,7 +331,7 @@ def test_orca_moving_neighbour_uses_relative_velocity() -> None:
 
 
 # ----------------------------------------------------------------------------------------------
-# sitl_plant.links
+# protocols.links
 
 
 def test_draw_is_deterministic_in_range_and_roughly_uniform() -> None:
@@ -592,7 +584,7 @@ def test_plan_route_falls_back_to_smaller_margins_then_the_straight_line() -> No
 
 
 # ----------------------------------------------------------------------------------------------
-# vessel_agent.envelope
+# protocols.envelope
 
 
 LIMITS = ActuatorLimits(450e3, 1.5e6)
@@ -773,7 +765,7 @@ def test_steering_astern_and_abeam() -> None:
 
 
 # ----------------------------------------------------------------------------------------------
-# vessel_agent.orders: late orders
+# vessel_agent.reference: late orders
 
 PACE = Pace(speed=4.5, accel=0.5, accept_m=2.5, lag_nominal_m=3.0, lag_max_m=8.0)
 DT = 0.02

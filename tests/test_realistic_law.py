@@ -15,10 +15,10 @@ import pytest
 
 from fleet_gcs.engine import simulate, with_overrides
 from vessel_agent.law import law_config
-from fleet_gcs.scenario import ScenarioError, load_scenario, parse_scenario
+from protocols.scenario import ScenarioError, load_scenario, parse_scenario
 from fleet_gcs.summary import summarize
-from vessel_agent.envelope import EnvelopeError
-from vessel_agent.params import LawOptions
+from protocols.envelope import EnvelopeError
+from protocols.params import LawOptions
 
 ROOT = Path(__file__).resolve().parents[1]
 REAL1 = ROOT / "scenarios" / "realistic_sim1.toml"

@@ -16,8 +16,8 @@ import pytest
 from fleet_gcs import map_geometry as mg
 from fleet_gcs.cli import main
 from fleet_gcs.review import empty_views, view_queries
-from fleet_gcs.scenario import load_scenario
-from vessel_agent.obstacles import Circle, Polygon
+from protocols.scenario import load_scenario
+from protocols.obstacles import Circle, Polygon
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -28,7 +28,7 @@ L_SHAPE = Polygon("L", ((0, 0), (60, 0), (60, 15), (15, 15), (15, 80), (0, 80)),
 @pytest.mark.parametrize("obstacle", [BANK, L_SHAPE, Circle("c", 5.0, 5.0, 3.0, R_o=8.0, r_o=4.0)], ids=lambda o: o.id)
 @pytest.mark.parametrize("share", [0.5, 1.0])
 def test_band_lies_outside_at_its_distance_and_covers_the_whole_curve(obstacle, share: float) -> None:
-    from vessel_agent.obstacles import clearance
+    from protocols.obstacles import clearance
 
     d = share * obstacle.R_o
     strips = mg.band(obstacle, d)
@@ -46,7 +46,7 @@ def test_band_lies_outside_at_its_distance_and_covers_the_whole_curve(obstacle, 
 
 
 def test_hatching_lies_inside_the_polygon() -> None:
-    from vessel_agent.obstacles import clearance
+    from protocols.obstacles import clearance
 
     for poly in (BANK, L_SHAPE):
         lines = mg.hatch(poly, 3.0)

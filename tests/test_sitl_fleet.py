@@ -21,7 +21,7 @@ import ledger
 import pytest
 
 from fleet_gcs.engine import simulate
-from fleet_gcs.scenario import load_scenario
+from protocols.scenario import load_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
 SIM1 = ROOT / "scenarios" / "paper_sim1.toml"
@@ -232,7 +232,7 @@ def test_rt_priority_is_refused_where_sched_fifo_is_not_permitted(tmp_path: Path
 def test_a_realtime_fleet_under_sched_fifo(tmp_path: Path) -> None:
     """``--rt-priority 10``: every plant runs SCHED_FIFO at 11, every agent and the hub at 10 (each
     says so in its REPORT line, read from the kernel), and the run is the same safe run."""
-    from sitl_plant.procinfo import RtPriorityError, check_rt_priority
+    from protocols.procinfo import RtPriorityError, check_rt_priority
 
     out = tmp_path / "fifo"
     try:

@@ -19,9 +19,10 @@ import pytest
 
 from fleet_gcs.engine import simulate, with_overrides
 from vessel_agent.law import law_config
-from fleet_gcs.scenario import load_scenario
+from protocols.scenario import load_scenario
 from protocols import mavlink as pm
-from vessel_agent.law import FilterState, control_step
+from vessel_agent.law import control_step
+from vessel_agent.law_state import FilterState
 
 ROOT = Path(__file__).resolve().parents[1]
 SIM1 = ROOT / "scenarios" / "paper_sim1.toml"

@@ -21,9 +21,9 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 from fleet_gcs.engine import simulate  # noqa: E402
-from fleet_gcs.scenario import Scenario, Timing, load_scenario  # noqa: E402
+from protocols.scenario import Scenario, Timing, load_scenario  # noqa: E402
 from fleet_gcs.summary import summarize  # noqa: E402
-from vessel_agent.params import PRESETS, LawOptions  # noqa: E402
+from protocols.params import PRESETS, LawOptions  # noqa: E402
 
 SIM1 = ROOT / "scenarios" / "paper_sim1.toml"
 SIM2 = ROOT / "scenarios" / "paper_sim2.toml"
@@ -258,7 +258,7 @@ def realistic_sections(w: Any) -> None:
     w("`--link-delay-ticks K --link-loss P`: each command reaches its plant K ticks late or is lost (the plant "
       "holds the last one); `--swarm-delay-ticks K --swarm-loss P`: each agent knows its neighbours' states of K "
       "ticks ago, each lost with probability P (then the one before), dead-reckoned to now "
-      "(`sitl_plant/links.py`). realistic_sim2:")
+      "(`protocols/links.py`). realistic_sim2:")
     w("")
     w(HEADER_REAL.format(label="faults, seed"))
     jobs2 = [(kw, text, seed) for kw, text in FAULTS for seed in FAULT_SEEDS]
@@ -292,7 +292,7 @@ def main(argv: list[str] | None = None) -> int:
       "(smooth manoeuvring is O(1), a command reversing every tick scores ≈ 2/dt = 100); "
       "'law clamps' counts the ticks × pairs the law saw inside r + δ (trap 6).")
     w("")
-    w("The laws (see `vessel_agent/params.py`; the realistic one is for actuator limits, below):")
+    w("The laws (see `protocols/params.py`; the realistic one is for actuator limits, below):")
     w("")
     for name, opts in PRESETS.items():
         fields = ", ".join(f"{k} = {getattr(opts, k)}" for k in opts.__slots__)  # type: ignore[attr-defined]

@@ -41,7 +41,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--fleet-key-file", default=None, help="the fleet's key (hex, mode 0600): Zenoh payloads are sealed with it")
     ap.add_argument("--seed", type=int, default=None, help="override the scenario's seed (it seeds the swarm link faults)")
     ap.add_argument("--swarm-delay-ticks", type=int, default=0, metavar="K",
-                    help="use each neighbour's state of K control ticks ago, dead-reckoned (seeded link model, sitl_plant/links.py)")
+                    help="use each neighbour's state of K control ticks ago, dead-reckoned (seeded link model, protocols/links.py)")
     ap.add_argument("--swarm-loss", type=float, default=0.0, metavar="P",
                     help="count each neighbour state as lost with probability P (then the newest one before it is used)")
     return ap
@@ -50,7 +50,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=logging.INFO, format=f"%(asctime)s vessel-agent[{args.id}] %(levelname)s %(message)s")
-    from fleet_gcs.scenario import ScenarioError
+    from protocols.scenario import ScenarioError
     from protocols.zenoh_keys import KeyError_
 
     from .process import DuplicateVessel, StartupError, serve
@@ -61,8 +61,8 @@ def main(argv: list[str] | None = None) -> int:
     if not (args.wait_bound >= 0 and math.isfinite(args.wait_bound)):
         print(f"vessel-agent: error: --wait-bound must be >= 0 (0: no bound), got {args.wait_bound}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    from sitl_plant.links import LinkFaults
-    from sitl_plant.procinfo import RtPriorityError, apply_rt_priority, profiled, sched_policy
+    from protocols.links import LinkFaults
+    from protocols.procinfo import RtPriorityError, apply_rt_priority, profiled, sched_policy
 
     try:
         swarm = LinkFaults(delay_ticks=args.swarm_delay_ticks, loss=args.swarm_loss, name="swarm")

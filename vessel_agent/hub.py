@@ -15,7 +15,7 @@ for at most ``--start-timeout`` seconds (the agents' own start barrier).
 
 A single point of failure, by design removable: its liveliness token ``usv/<fleet>/hub/alive``
 tells the agents it is there, and when it goes they fall back to the peer mesh by themselves
-(vessel_agent/process.py) and the run goes on. Every payload is sealed with the fleet key.
+(vessel_agent/swarm_exchange.py) and the run goes on. Every payload is sealed with the fleet key.
 
 It exits once every vessel has left (after the run's last batch, or earlier), at most
 ``LINGER_S`` after the last batch is out, or on SIGTERM/SIGINT, and prints one ``REPORT`` JSON
@@ -40,7 +40,7 @@ import zenoh
 from protocols import payloads, zenoh_keys
 from protocols.child import EXIT_BAD_INPUT, EXIT_OK, EXIT_STARTUP, ZENOH_MODES, add_mode_flags, report_line
 from protocols.zenoh_config import LocalWaker, session_config
-from sitl_plant.procinfo import (RtPriorityError, apply_rt_priority, cpu_seconds, end_rt_priority, peak_rss_kib, profiled,
+from protocols.procinfo import (RtPriorityError, apply_rt_priority, cpu_seconds, end_rt_priority, peak_rss_kib, profiled,
                                  sched_policy)  # fmt: skip
 
 log = logging.getLogger("usv-hub")
@@ -197,7 +197,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--fleet-key-file", default=None, help="the fleet's key (hex, mode 0600)")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s usv-hub %(levelname)s %(message)s")
-    from fleet_gcs.scenario import ScenarioError, load_scenario
+    from protocols.scenario import ScenarioError, load_scenario
     from protocols import mavlink as pm
 
     try:

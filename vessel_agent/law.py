@@ -13,20 +13,20 @@ from __future__ import annotations
 
 import functools
 import math
-from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
-from sitl_plant.hull import PSI, R, U, V, ActuatorLimits, HullParams
+from protocols.obstacles import within_reach
+from protocols.orders import Orders
+from protocols.params import Gains
+from protocols.vessel import PSI, R, U, V, earth_velocity
 
-from .envelope import Envelope
-from .obstacles import Obstacle, within_reach
-from .orders import OrderReference, Orders, Pace, straight
-from .routes import plan_route
-from .params import Gains, LawOptions, RealisticParams, SafeDistances
+from .law_state import FilterState, Internals, LawConfig
 from .potentials import pair_gradient, ring_gradient_along
 from .realistic import ASTERN_SHARE, bounded_layers, prioritised_sum, safe_commands, saturated, steering
+from .reference import OrderReference, Pace, straight
+from .routes import plan_route
 
 
 def wrap(angle: np.ndarray | float) -> np.ndarray:
@@ -40,30 +40,8 @@ def sat(s: np.ndarray, kappa: float) -> np.ndarray:
     return np.clip(s / kappa, -1.0, 1.0)
 
 
-@dataclass(frozen=True, slots=True)
-class LawConfig:
-    """Everything the law needs besides states, orders and filter state."""
-
-    hull: HullParams  # the model the controller uses (Eqs. 34, 42)
-    gains: Gains
-    safe: SafeDistances
-    options: LawOptions
-    obstacles: tuple[Obstacle, ...]
-    dt: float  # control period [s]
-    limits: ActuatorLimits = ActuatorLimits()  # what the hull's actuators give (the realistic layers plan with it)
-    realistic: RealisticParams = RealisticParams()  # tuning of the realistic layers
-    envelope: Envelope | None = field(default=None, init=False, repr=False, compare=False)  # realistic layers only
-
-    def __post_init__(self) -> None:
-        if not (math.isfinite(self.dt) and self.dt > 0):
-            raise ValueError(f"dt must be a finite number > 0, got {self.dt!r}")
-        if self.options.realistic:  # raises EnvelopeError on limits that leave nothing to manoeuvre with
-            env = Envelope.of(self.hull, self.limits, self.realistic, v_max=self.gains.v_max, xi_r_max=self.gains.xi_r_max)
-            object.__setattr__(self, "envelope", env)
-
-
 def law_config(scn: Any) -> LawConfig:
-    """The law's configuration from a loaded scenario (``fleet_gcs.scenario.Scenario``, read by the
+    """The law's configuration from a loaded scenario (``protocols.scenario.Scenario``, read by the
     duck: hull, gains, safe distances, options, obstacles, control period, limits, realistic
     tuning), the same in the in-process engine and in every agent process."""
     return LawConfig(
@@ -114,63 +92,6 @@ def order_reference(cfg: LawConfig, orders: Orders, t_start: float, *, vessels: 
         orders, t_start, dt=cfg.dt, pace=pace, router=router if obstacles else straight,
         integral_rate=p.integral_rate, integral_radius_m=p.integral_radius_m, integral_max_m=p.integral_max_m,
     )
-
-
-@dataclass(slots=True)
-class FilterState:
-    """Per-own-vessel memory of the law, passed in and returned (m entries each).
-
-    ``psi_id``     the last desired heading, unwrapped (continuous) [rad]
-    ``psi_a``      ψ^α, the Eq. 22 filter's estimate of ψ_id [rad]
-    ``psi_a_dot``  ψ̇^α [rad/s]
-    ``u_d``        the last surge-speed target [m/s] (for the trap-11 feed-forward)
-    ``u_d_dot``    its filtered derivative [m/s²]
-    ``started``    False until the first tick initialises the filters
-
-    The realistic layers (``options.envelope``) keep their heading reference in ``psi_a`` and
-    ``psi_a_dot`` and their speed reference in ``u_d``.
-    """
-
-    psi_id: np.ndarray
-    psi_a: np.ndarray
-    psi_a_dot: np.ndarray
-    u_d: np.ndarray
-    u_d_dot: np.ndarray
-    started: np.ndarray
-
-    @classmethod
-    def initial(cls, m: int) -> "FilterState":
-        z = np.zeros(m)
-        return cls(z.copy(), z.copy(), z.copy(), z.copy(), z.copy(), np.zeros(m, dtype=bool))
-
-    def copy(self) -> "FilterState":
-        names = ("psi_id", "psi_a", "psi_a_dot", "u_d", "u_d_dot", "started")
-        return FilterState(*(np.array(getattr(self, f)) for f in names))
-
-
-# The per-own-vessel scalars of Internals, as the engines record them (one array per name).
-SCALAR_INTERNALS = ("theta", "speed", "speed_d", "surge_d", "psi_d", "s1", "s2")
-
-
-@dataclass(slots=True)
-class Internals:
-    """What one tick computed, for telemetry (m = own vessels)."""
-
-    e_h: np.ndarray  # (3,) X_s − X_h as this roster sees it
-    centroid: np.ndarray  # (2,)
-    sigma: float  # [m²]
-    theta: np.ndarray  # (m,) ψ − ψ_id wrapped [rad]
-    speed: np.ndarray  # (m,) V = √(u² + v²) [m/s]
-    speed_d: np.ndarray  # (m,) V_id [m/s]
-    surge_d: np.ndarray  # (m,) the surge target the law regulates [m/s]
-    psi_d: np.ndarray  # (m,) ψ_id, unwrapped [rad]
-    s1: np.ndarray  # (m,) S₁ (Eq. 25)
-    s2: np.ndarray  # (m,) S₂ (Eq. 41)
-    grad: np.ndarray  # (m, 2) φ_i, the potential gradient (Eq. 14)
-    pdot_d: np.ndarray  # (m, 2) Ṗ_id after saturation [m/s]
-    pair_clamps: np.ndarray  # (m,) pairs inside r_r + δ this tick (trap 6)
-    obstacle_clamps: np.ndarray  # (m,) obstacles inside r_o + δ this tick
-    extra: dict[str, np.ndarray] = field(default_factory=dict)
 
 
 @functools.lru_cache(maxsize=64)
@@ -335,8 +256,7 @@ def control_step(
     positions = states[:, :2]
     me = states[own]
     psi, u, v = me[:, PSI], me[:, U], me[:, V]
-    cpsi, spsi = np.cos(psi), np.sin(psi)
-    vel_own = np.stack([u * cpsi - v * spsi, u * spsi + v * cpsi], axis=1)  # earth-frame Ṗ_i
+    vel_own = np.stack(earth_velocity(u, v, np.cos(psi), np.sin(psi)), axis=1)  # earth-frame Ṗ_i
 
     # --- 3.1 flocking: X_s, e_h (Eqs. 2–3) ---
     centroid, sigma = swarm_stats(positions)

@@ -3,7 +3,7 @@
 The paper's law asks for whatever the equations give: with its gains and a 120 t hull that is a
 yaw moment of up to 5.6 × 10⁹ N·m, where about 1.5 × 10⁶ N·m is real. Clipping that output
 afterwards leaves a hull that cannot do what its planner assumed, and the swarm collides. This
-module plans only what the hull can do (:mod:`vessel_agent.envelope`), in four steps per tick and
+module plans only what the hull can do (:mod:`protocols.envelope`), in four steps per tick and
 own vessel i:
 
 1. **Velocity tasks with priorities** (Sections 3.1–3.2). The three terms of Ṗ_id = J_s⁺(Ẋ_h −
@@ -40,15 +40,15 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from sitl_plant.hull import PSI, R, U, V
+from protocols.vessel import PSI, R, U, V
 
-from .obstacles import faces_within, within_reach
+from protocols.obstacles import faces_within, within_reach
 from .potentials import neighbour_candidates
 from .safety import allowed_closing_speed, barrier_terms, closest_in_interval, closest_in_polygon_disc, orca_constraints
 
 if TYPE_CHECKING:
-    from .envelope import Envelope
-    from .law import FilterState, LawConfig
+    from protocols.envelope import Envelope
+    from .law_state import FilterState, LawConfig
 
 # Below this surge speed the sideslip angle is computed against it instead (a drifting hull at
 # rest has an undefined, jumping β).

@@ -22,7 +22,7 @@ import math
 
 import numpy as np
 
-from .obstacles import Circle, Obstacle, Polygon
+from protocols.obstacles import Circle, Obstacle, Polygon
 
 # Corner rounding of the offset: arcs are cut into steps of at most this angle [rad].
 ARC_STEP = math.radians(30.0)

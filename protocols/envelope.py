@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sitl_plant.hull import ActuatorLimits, HullParams
+from protocols.vessel import ActuatorLimits, HullParams
 
 from .params import RealisticParams
 

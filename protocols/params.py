@@ -207,7 +207,7 @@ class RealisticParams:
 
     Every number here is a share of what the hull can do or a distance or rate with its unit;
     the envelope itself (top speed, braking, turn rates) is computed from the hull and the
-    actuator limits (:class:`vessel_agent.envelope.Envelope`).
+    actuator limits (:class:`protocols.envelope.Envelope`).
     """
 
     thrust_reserve: float = 0.25  # share of τ_u,max kept for the surge feedback; the reference uses the rest

@@ -17,12 +17,12 @@ from typing import Any
 
 import numpy as np
 
-from sitl_plant.hull import ActuatorLimits, DisturbanceParams, HullError, HullParams
-from sitl_plant.links import LinkFaults
-from vessel_agent.obstacles import Circle, Obstacle, ObstacleError, Polygon, clearance, polygon_problem
-from vessel_agent.orders import OrderError, Orders
-from vessel_agent.envelope import Envelope, EnvelopeError
-from vessel_agent.params import BOOL_OPTIONS, Gains, LawOptions, ParamError, RealisticParams, SafeDistances
+from protocols.vessel import ActuatorLimits, DisturbanceParams, HullError, HullParams
+from protocols.links import LinkFaults
+from protocols.obstacles import Circle, Obstacle, ObstacleError, Polygon, clearance, polygon_problem
+from protocols.orders import OrderError, Orders
+from protocols.envelope import Envelope, EnvelopeError
+from protocols.params import BOOL_OPTIONS, Gains, LawOptions, ParamError, RealisticParams, SafeDistances
 
 
 class ScenarioError(ValueError):

@@ -1,0 +1,257 @@
+"""The supervisor's ground-station command service: the orders in force and how commands change them.
+
+It answers the ``usv/<fleet>/gcs/command`` queryable (typed commands, protocols.commands), latches
+the orders in force (served on the orders queryable to late joiners, appended to orders.jsonl
+before any vessel is told), sends each new order to every vessel's orders queryable and collects
+their acknowledgements, and asks every vessel's status queryable for `status`. A command that is
+not sealed with the fleet key, too old, a replay, or that cannot be carried out is refused with a
+reason, and nothing changes.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import zenoh
+
+from protocols import commands as PC
+from protocols import payloads, zenoh_keys
+from protocols.commands import CommandError
+from protocols.orders import Orders
+from protocols.scenario import Scenario
+
+from .collector import Collector
+from .run_folder import append_orders
+
+COMMAND_MAX_AGE_S = 30.0
+ACK_TIMEOUT_S = 3.0  # how long an order waits for every vessel's acknowledgement
+STATUS_TIMEOUT_S = 2.0
+
+
+def initial_orders(scn: Scenario, seq: int) -> payloads.OrdersMsg:
+    """The scenario's own orders, obstacles and roster as orders message ``seq``."""
+    return payloads.OrdersMsg(seq=seq, vessels=scn.vessel_ids, orders=scn.orders, obstacles=scn.obstacles)
+
+
+class CommandService:
+    """The orders in force and the commands that change them; bound to a Zenoh session by :meth:`bind`."""
+
+    def __init__(self, scn: Scenario, fleet: str, collector: Collector, out_dir: Path, on_down: Callable[[], None]) -> None:
+        self.scn = scn
+        self.fleet = fleet
+        self.collector = collector
+        self.out = out_dir
+        self.on_down = on_down  # `fleet-gcs down`: the run ends
+        self.orders_msg = initial_orders(scn, 1)
+        self.before_hold: payloads.OrdersMsg | None = None  # what `resume` restores
+        self.fleet_key: bytes | None = None
+        self.orders_bytes = b""
+        self.seen_nonces: dict[str, float] = {}
+        self.refused = 0  # commands refused as unsealed, too old or replayed
+        self.lock = threading.Lock()
+        self.session: zenoh.Session | None = None
+        self.orders_pub: Any = None
+
+    def take_over(self, history: list[tuple[int, payloads.OrdersMsg]], before_hold: payloads.OrdersMsg | None) -> None:
+        """`fleet-gcs attach`: the orders another supervisor latched (orders.jsonl) are in force."""
+        self.orders_msg = history[-1][1]
+        self.before_hold = before_hold
+        with self.collector.lock:
+            self.collector.history = [(k, m.orders) for k, m in history]
+
+    def latch(self, msg: payloads.OrdersMsg) -> None:
+        """``msg`` is the orders in force (sealed once, served to every query)."""
+        self.orders_msg, self.orders_bytes = msg, payloads.seal(self.fleet_key, payloads.encode_orders(msg))
+
+    def persist(self, tick: int) -> None:
+        """The orders in force (and what `resume` would restore) on disk in DIR/orders.jsonl, so a
+        supervisor that takes over after a crash (`fleet-gcs attach`) serves the same latched orders."""
+        append_orders(self.out, tick, self.orders_msg, self.before_hold)
+
+    def declare(self, session: zenoh.Session, fleet_key: bytes | None) -> list[Any]:
+        """The orders queryable and publisher and the command queryable on ``session``; returns
+        the declarations to undeclare at the end."""
+        self.session, self.fleet_key = session, fleet_key
+        self.latch(self.orders_msg)
+        f = self.fleet
+        self.orders_pub = session.declare_publisher(zenoh_keys.orders(f))
+        return [
+            session.declare_queryable(zenoh_keys.orders(f), lambda q: q.reply(zenoh_keys.orders(f), self.orders_bytes)),
+            session.declare_queryable(zenoh_keys.gcs_command(f), self._on_query),
+        ]
+
+    def publish(self) -> None:
+        """The orders in force to every subscriber (late joiners and anyone who missed a query)."""
+        self.orders_pub.put(self.orders_bytes)
+
+    # ------------------------------------------------------------------ the queryable
+
+    def _on_query(self, query: zenoh.Query) -> None:
+        payload = query.payload.to_bytes() if query.payload is not None else b""
+        try:
+            payload = payloads.unseal(self.fleet_key, payload)
+        except payloads.PayloadError as exc:
+            # Not from a holder of the fleet key: refused, nothing changes.
+            query.reply(zenoh_keys.gcs_command(self.fleet), payloads.seal(self.fleet_key, json.dumps({"ok": False, "error": str(exc)}).encode()))
+            self.refused += 1
+            return
+        # Orders wait for acknowledgements: do it off the Zenoh callback thread.
+        threading.Thread(target=self._answer, args=(query, payload), daemon=True).start()
+
+    def _answer(self, query: zenoh.Query, payload: bytes) -> None:
+        try:
+            result = self.command(payload)
+        except CommandError as exc:
+            result = {"ok": False, "error": str(exc)}
+        except Exception as exc:  # noqa: BLE001 - a bad command must never take the supervisor down
+            result = {"ok": False, "error": f"internal error: {exc!r}"}
+        query.reply(zenoh_keys.gcs_command(self.fleet), payloads.seal(self.fleet_key, json.dumps(result).encode()))
+
+    # ------------------------------------------------------------------ commands
+
+    def _centroid(self) -> tuple[float, float]:
+        with self.collector.lock:
+            latest = [rows[max(rows)].state[:2] for vid, rows in self.collector.rows.items() if rows]
+        if not latest:
+            raise CommandError("no vessel has reported a state yet")
+        c = np.mean(latest, axis=0)
+        return float(c[0]), float(c[1])
+
+    def command(self, payload: bytes) -> dict[str, Any]:
+        """Validate and carry out one ground-station command (protocols.commands); returns the reply."""
+        issued = PC.decode_command(payload)
+        cmd = issued.command
+        self._check_fresh(issued)
+        if isinstance(cmd, PC.Down):
+            self.on_down()
+            return {"ok": True, "cmd": cmd.NAME}
+        if isinstance(cmd, PC.ListObstacles):
+            return {"ok": True, "cmd": cmd.NAME, "obstacles": [payloads.obstacle_to_json(o) for o in self.orders_msg.obstacles]}
+        if isinstance(cmd, PC.Status):
+            return self._status()
+        with self.lock:
+            tick = self.collector.now_tick()
+            t_now = tick * self.scn.timing.control_period_s
+            cur = self.orders_msg
+            orders, obstacles = cur.orders, cur.obstacles
+            sigma_now = orders.sigma_d(t_now)
+            if isinstance(cmd, PC.Goto):
+                sigma = sigma_now if cmd.sigma is None else cmd.sigma
+                orders = Orders("waypoints", (t_now,), ((cmd.x, cmd.y),), (0.0,), (sigma,))
+            elif isinstance(cmd, PC.SetSigma):
+                orders = dataclasses.replace(orders, sigma_times=(0.0,), sigma_values=(cmd.sigma,))
+            elif isinstance(cmd, PC.Track):
+                times = tuple(t_now + t for t in cmd.times)
+                orders = Orders("track", times, cmd.points, (0.0,), (sigma_now if cmd.sigma is None else cmd.sigma,))
+            elif isinstance(cmd, PC.Hold):
+                self.before_hold = cur
+                cx, cy = self._centroid()
+                orders = Orders("waypoints", (t_now,), ((cx, cy),), (0.0,), (sigma_now,))
+            elif isinstance(cmd, PC.Resume):
+                if self.before_hold is None:
+                    raise CommandError("nothing to resume: the fleet is not holding")
+                orders, obstacles = self.before_hold.orders, self.before_hold.obstacles
+                self.before_hold = None
+            elif isinstance(cmd, PC.AddObstacle):
+                obs = cmd.obstacle
+                if any(o.id == obs.id for o in obstacles):
+                    raise CommandError(f"an obstacle with id {obs.id!r} exists already")
+                obstacles = (*obstacles, obs)
+            elif isinstance(cmd, PC.RemoveObstacle):
+                if not any(o.id == cmd.id for o in obstacles):
+                    raise CommandError(f"no obstacle with id {cmd.id!r}")
+                obstacles = tuple(o for o in obstacles if o.id != cmd.id)
+            new = payloads.OrdersMsg(cur.seq + 1, cur.vessels, orders, obstacles, cur.start_at)
+            return self._send_orders(cmd.NAME, new, tick)
+
+    def _check_fresh(self, cmd: PC.Issued) -> None:
+        """A sealed command is accepted once, and only within COMMAND_MAX_AGE_S of being issued:
+        a captured genuine command replayed later is refused."""
+        now = time.time()
+        for nonce, seen in list(self.seen_nonces.items()):
+            if now - seen > 2 * COMMAND_MAX_AGE_S:
+                del self.seen_nonces[nonce]
+        if abs(now - cmd.issued_at) > COMMAND_MAX_AGE_S:
+            self.refused += 1
+            raise CommandError(f"command issued {now - cmd.issued_at:.0f} s ago: too old (a replay?)")
+        if cmd.nonce in self.seen_nonces:
+            self.refused += 1
+            raise CommandError("command already carried out once (a replay)")
+        self.seen_nonces[cmd.nonce] = now
+
+    def _send_orders(self, name: str, msg: payloads.OrdersMsg, tick: int) -> dict[str, Any]:
+        """Latch the new orders, send them to every vessel's queryable, collect the answers."""
+        self.latch(msg)
+        data = self.orders_bytes
+        self.persist(tick)
+        with self.collector.lock:
+            self.collector.history.append((tick, msg.orders))
+        expected = self.collector.live_vessels()
+        acked, rejected = [], {}
+        assert self.session is not None
+        replies = self.session.get(
+            zenoh_keys.vessel_orders(self.fleet), payload=data, timeout=ACK_TIMEOUT_S,
+            target=zenoh.QueryTarget.ALL, consolidation=zenoh.ConsolidationMode.NONE,
+        )  # fmt: skip
+        for reply in replies:
+            if reply.ok is None:
+                continue
+            try:
+                ans = json.loads(payloads.unseal(self.fleet_key, reply.ok.payload.to_bytes()))
+                vid = int(ans["vessel_id"])
+            except (ValueError, KeyError, TypeError):  # PayloadError is a ValueError: a forged ack
+                continue
+            if ans.get("ok") and ans.get("seq") == msg.seq:
+                acked.append(vid)
+            else:
+                rejected[str(vid)] = ans.get("reason", "rejected")
+        self.publish()  # late joiners and anyone who missed the query
+        missing = sorted(set(expected) - set(acked) - {int(k) for k in rejected})
+        expected_all = sorted(set(self.scn.vessel_ids))
+        dead = sorted(set(expected_all) - set(expected))
+        return {
+            "ok": not missing and not rejected and not dead,
+            "cmd": name,
+            "seq": msg.seq,
+            "acknowledged": sorted(acked),
+            "missing": sorted(set(missing) | set(dead)),
+            "rejected": rejected,
+        }
+
+    def _status(self) -> dict[str, Any]:
+        assert self.session is not None
+        live = set(self.collector.live_vessels())
+        rows = {}
+        for reply in self.session.get(zenoh_keys.status(self.fleet), timeout=STATUS_TIMEOUT_S,
+                                      target=zenoh.QueryTarget.ALL, consolidation=zenoh.ConsolidationMode.NONE):  # fmt: skip
+            if reply.ok is None:
+                continue
+            try:
+                doc = json.loads(payloads.unseal(self.fleet_key, reply.ok.payload.to_bytes()))
+                rows[int(doc["vessel_id"])] = doc
+            except (ValueError, KeyError, TypeError):
+                continue
+        vessels = []
+        for vid in self.scn.vessel_ids:
+            doc = rows.get(vid)
+            st = doc.get("state") if doc else None
+            vessels.append({
+                "id": vid,
+                "alive": vid in live and doc is not None,
+                "x": st[0] if st else None, "y": st[1] if st else None,
+                "speed": math.hypot(st[3], st[4]) if st else None,
+                "heading_deg": math.degrees(math.atan2(math.sin(st[2]), math.cos(st[2]))) if st else None,
+                "state_age_s": doc.get("state_age_s") if doc else None,
+                "mode": doc.get("mode") if doc else "lost",
+                "orders_seq": doc.get("orders_seq") if doc else None,
+            })  # fmt: skip
+        return {"ok": True, "cmd": "status", "fleet": self.fleet, "sim_time_s": self.collector.now_tick() * self.scn.timing.control_period_s,
+                "orders_seq": self.orders_msg.seq, "holding": self.before_hold is not None, "vessels": vessels}  # fmt: skip

@@ -1,0 +1,275 @@
+"""Starting, restarting and stopping a fleet's processes: what `fleet-gcs up` options say about them.
+
+One `vessel-agent` per vessel, then one `sitl-plant` per vessel pointed at its agent's UDP port
+(through a lossy `fleet_gcs.relay` with ``link_fault``), and optionally a state hub
+(`vessel_agent.hub`) and a Zenoh router (`fleet_gcs.router`). Each child writes its port to
+``DIR/ports/<role>-<id>`` (protocols.child) and its log to ``DIR/logs/<role>-<id>.log``; its last
+line there is its REPORT. Shutdown: SIGTERM every child, SIGKILL what is left after a bound, so
+no process is orphaned and no port stays bound.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from protocols import mavlink as pm
+from protocols import procinfo, zenoh_keys
+from protocols.child import STATE_EXCHANGES, read_report
+from protocols.scenario import Scenario
+
+from .run_folder import FLEET_KEY, MAVLINK_KEY, tlog_path
+
+STARTUP_TIMEOUT_S = 60.0
+KILL_GRACE_S = 5.0
+
+
+@dataclass(frozen=True)
+class FleetOptions:
+    """How a fleet's processes are started and linked (the options of `fleet-gcs up`)."""
+
+    lockstep: bool
+    fleet: str = "default"
+    connect: tuple[str, ...] | None = None  # Zenoh endpoints to connect to (None: the supervisor listens)
+    zenoh_config: str | None = None  # the supervisor's Zenoh config file (and every child's, unless below)
+    wait_bound_s: float = 0.0  # lockstep deadlock guard of the agents (0: none)
+    endless: bool = False  # real time with no fixed end: runs until `fleet-gcs down`
+    restart_plants: int = 0  # real time: a plant that dies is restarted this many times
+    vessel_zenoh_config: str | None = None  # a path template with {id}: one config (login) per vessel
+    link_fault: tuple[float, float] | None = None  # (drop probability, max delay [s]): a relay on every agent-plant link
+    zenoh_router: bool = False  # start a router; every session is its client (no peer mesh)
+    state_exchange: str = "mesh"  # hub: a state hub process batches the swarm's states
+    hub_zenoh_config: str | None = None  # the hub's own Zenoh config (its login); default: zenoh_config
+    # Real time: every child runs SCHED_FIFO (plants and relays at rt_priority + 1, agents, the
+    # hub and the router at rt_priority); the supervisor itself stays SCHED_OTHER (nothing of it
+    # is on a deadline, and Rerun's encoding threads must not preempt a control loop).
+    rt_priority: int | None = None
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "fleet", zenoh_keys.check_fleet(self.fleet))
+        if self.state_exchange not in STATE_EXCHANGES:
+            raise ValueError(f"state exchange must be one of {', '.join(STATE_EXCHANGES)}, got {self.state_exchange!r}")
+        if self.connect is not None:
+            object.__setattr__(self, "connect", tuple(self.connect))
+
+    @property
+    def mode(self) -> str:
+        return "lockstep" if self.lockstep else "realtime"
+
+
+@dataclass
+class Child:
+    role: str
+    vessel_id: int
+    proc: Any  # subprocess.Popen, or attach.AdoptedProcess for a process another supervisor started
+    log_path: Path
+    endpoint: str | None = None
+    args: list[str] = field(default_factory=list)
+    restarts: int = 0  # how many times this process has been restarted (its predecessors stay listed)
+    replaced: bool = False  # a dead plant that has been dealt with (restarted, or out of restarts)
+
+    def alive(self) -> bool:
+        return self.proc.poll() is None
+
+    def report(self) -> dict[str, Any] | None:
+        return read_report(self.log_path)
+
+
+def without_options(args: list[str], *options: str) -> list[str]:
+    """``args`` without each of ``options`` and the value that follows it."""
+    out, skip = [], False
+    for a in args:
+        if skip:
+            skip = False
+        elif a in options:
+            skip = True
+        else:
+            out.append(a)
+    return out
+
+
+def wait_file(path: Path, proc: Any, deadline: float) -> str:
+    """The contents of a child's port file, once it exists; RuntimeError if the child exits first."""
+    while time.monotonic() < deadline:
+        if path.exists():
+            return path.read_text().strip()
+        if proc.poll() is not None:
+            raise RuntimeError(f"process exited with code {proc.returncode} before writing {path.name}")
+        time.sleep(0.02)
+    raise TimeoutError(f"{path} did not appear within {STARTUP_TIMEOUT_S:g} s")
+
+
+class Launcher:
+    """The fleet's child processes: started, restarted, watched and stopped."""
+
+    def __init__(self, scn: Scenario, out_dir: Path, options: FleetOptions, scenario_file: Path) -> None:
+        self.scn = scn
+        self.out = out_dir
+        self.options = options
+        self.scenario_file = scenario_file  # the run folder's copy, which every child reads
+        self.children: list[Child] = []
+        self.plant_restarts: list[dict[str, Any]] = []
+
+    def spawn(self, role: str, vid: int, args: list[str], restarts: int = 0) -> Child:
+        suffix = f".{restarts}" if restarts else ""
+        log_path = self.out / "logs" / f"{role}-{vid}{suffix}.log"
+        fh = open(log_path, "wb")
+        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        env.pop(procinfo.RT_PRIORITY_ENV, None)
+        if self.options.rt_priority is not None:
+            env[procinfo.RT_PRIORITY_ENV] = str(self.options.rt_priority)
+        proc = subprocess.Popen(args, stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=env)
+        fh.close()
+        child = Child(role, vid, proc, log_path, args=args, restarts=restarts)
+        self.children.append(child)
+        return child
+
+    def adopt(self, child: Child) -> None:
+        """A process another supervisor started (`fleet-gcs attach`)."""
+        self.children.append(child)
+
+    def of_role(self, role: str) -> list[Child]:
+        return [c for c in self.children if c.role == role]
+
+    def restart_dead_plants(self) -> bool:
+        """Real time, ``restart_plants`` > 0: a plant that died mid-run is started again on its
+        port, from the last state in its tlog (``sitl-plant --resume``); its agent follows it.
+        True when one was restarted (the process list changed)."""
+        restarted = False
+        for c in list(self.children):
+            if c.role != "plant" or c.alive() or c.proc.returncode == 0 or c.replaced:
+                continue
+            c.replaced = True
+            if c.restarts >= self.options.restart_plants or c.endpoint is None or not c.args:
+                continue
+            port = c.endpoint.rsplit(":", 1)[1]
+            args = without_options(c.args, "--bind", "--resume")  # a restart of a restart: set afresh
+            args = [*args, "--bind", f"127.0.0.1:{port}", "--resume", str(tlog_path(self.out, c.vessel_id))]
+            new = self.spawn("plant", c.vessel_id, args, restarts=c.restarts + 1)
+            new.endpoint = c.endpoint
+            self.plant_restarts.append({"vessel_id": c.vessel_id, "exit_code": c.proc.returncode, "wall": time.time()})
+            print(f"fleet-gcs: plant {c.vessel_id} exited with code {c.proc.returncode}: restarted from its tlog "
+                  f"({new.restarts}/{self.options.restart_plants})", file=sys.stderr, flush=True)  # fmt: skip
+            restarted = True
+        return restarted
+
+    def launch(self, zenoh_endpoint: list[str]) -> None:
+        """Every vessel's agent and plant (and the hub and relays the options ask for)."""
+        opts, py = self.options, sys.executable
+        ports = self.out / "ports"
+        ports.mkdir(exist_ok=True)
+        for stale in ports.iterdir():  # a reused run folder: an old port file would be read as new
+            stale.unlink()
+        mode = "--lockstep" if opts.lockstep else "--realtime"
+        dur = "0" if opts.endless else repr(self.scn.duration_s)
+        zargs: list[str] = ["--zenoh-mode", "client"] if opts.zenoh_router else []
+        for ep in zenoh_endpoint:
+            zargs += ["--connect", ep]
+        # One MAVLink 2 signing key per run, readable by this user only.
+        key_file = self.out / MAVLINK_KEY
+        if not key_file.exists():
+            pm.create_key_file(str(key_file))
+        kargs = ["--key-file", str(key_file)]
+        fkargs = ["--fleet-key-file", str(self.out / FLEET_KEY)]
+        akargs = [*kargs, *fkargs, "--state-exchange", opts.state_exchange, "--seed", str(self.scn.seed)]
+        sf, lf = self.scn.swarm_faults, self.scn.link_faults
+        if sf.active:  # seeded, in ticks: the agents filter what they use (protocols/links.py)
+            akargs += ["--swarm-delay-ticks", str(sf.delay_ticks), "--swarm-loss", repr(sf.loss)]
+        # Seeded command faults, in ticks: the plants apply them (protocols/links.py).
+        lfargs = ["--link-delay-ticks", str(lf.delay_ticks), "--link-loss", repr(lf.loss)] if lf.active else []
+        if opts.state_exchange == "hub":
+            # Before the agents: they wait for its liveliness token at their start barrier.
+            hub_conf = opts.hub_zenoh_config or opts.zenoh_config
+            self.spawn("hub", 0, [py, "-m", "vessel_agent.hub", str(self.scenario_file), "--fleet", opts.fleet,
+                                  "--duration", dur, mode, *(["--zenoh-config", hub_conf] if hub_conf else []), *zargs, *fkargs])  # fmt: skip
+        agents = []
+        for vid in self.scn.vessel_ids:
+            pf = ports / f"agent-{vid}"
+            agents.append((vid, pf, self.spawn("agent", vid, [
+                py, "-m", "vessel_agent", str(self.scenario_file), "--id", str(vid), "--fleet", opts.fleet,
+                "--port-file", str(pf), "--duration", dur, mode, "--wait-bound", repr(opts.wait_bound_s),
+                *self._agent_zenoh_config(vid), *zargs, *akargs,
+            ])))  # fmt: skip
+        deadline = time.monotonic() + STARTUP_TIMEOUT_S
+        for vid, pf, child in agents:
+            port = wait_file(pf, child.proc, deadline)
+            child.endpoint = f"udp:127.0.0.1:{port}"
+            if opts.link_fault is not None:
+                port = self._spawn_relay(vid, port, ports, deadline)
+            pf_plant = ports / f"plant-{vid}"
+            plant = self.spawn("plant", vid, [
+                py, "-m", "sitl_plant", str(self.scenario_file), "--id", str(vid), "--agent", f"127.0.0.1:{port}",
+                "--port-file", str(pf_plant), "--tlog", str(tlog_path(self.out, vid)), "--duration", dur,
+                "--seed", str(self.scn.seed), mode, *kargs, *lfargs,
+            ])  # fmt: skip
+            plant.endpoint = f"udp:127.0.0.1:{wait_file(pf_plant, plant.proc, deadline)}"
+
+    def start_router(self) -> str:
+        """``--zenoh-router``: a Zenoh router process (fleet_gcs.router); returns its endpoint."""
+        (self.out / "ports").mkdir(parents=True, exist_ok=True)
+        pf = self.out / "ports" / "router"
+        pf.unlink(missing_ok=True)
+        router = self.spawn("router", 0, [sys.executable, "-m", "fleet_gcs.router", "--port-file", str(pf)])
+        router.endpoint = wait_file(pf, router.proc, time.monotonic() + STARTUP_TIMEOUT_S)
+        return router.endpoint
+
+    def _spawn_relay(self, vid: int, agent_port: int | str, ports: Path, deadline: float) -> int:
+        """A lossy, delayed link between agent ``vid`` and its plant (fleet_gcs.relay); returns
+        the port the plant is to send its states to."""
+        drop, delay = self.options.link_fault  # type: ignore[misc]
+        pf = ports / f"relay-{vid}"
+        relay = self.spawn("relay", vid, [
+            sys.executable, "-m", "fleet_gcs.relay", "--listen-agent", "127.0.0.1:0", "--listen-plant", "127.0.0.1:0",
+            "--agent", f"127.0.0.1:{agent_port}", "--drop", repr(drop), "--delay-max", repr(delay),
+            "--seed", str(self.scn.seed * 1000 + vid), "--port-file", str(pf),
+        ])  # fmt: skip
+        layout = json.loads(wait_file(pf, relay.proc, deadline))
+        relay.endpoint = f"udp:127.0.0.1:{layout['listen_agent']}"
+        return int(layout["listen_plant"])
+
+    def _agent_zenoh_config(self, vid: int) -> list[str]:
+        """The agent's Zenoh config: ``vessel_zenoh_config`` with {id} filled in (one login per
+        vessel on a router with access control), else the supervisor's own file, else none."""
+        if self.options.vessel_zenoh_config:
+            return ["--zenoh-config", self.options.vessel_zenoh_config.replace("{id}", str(vid))]
+        return ["--zenoh-config", self.options.zenoh_config] if self.options.zenoh_config else []
+
+    def finished_agents(self, ticks: int, grace_ticks: int = 0) -> set[int]:
+        """Vessels whose agent ran to the end of the run (its own report says so; a fleet brought
+        down stops its vessels up to ``grace_ticks`` apart)."""
+        done = set()
+        for c in self.of_role("agent"):
+            rep = c.report()
+            if rep and rep.get("last_tick", -1) >= ticks - grace_ticks:
+                done.add(c.vessel_id)
+        return done
+
+    def wait_for_exit(self) -> None:
+        """After a complete run: the plants linger a moment for a lost final datagram, then exit
+        by themselves; routers and relays serve until told to stop."""
+        for c in self.children:
+            if c.role in ("router", "relay"):
+                continue
+            try:
+                c.proc.wait(timeout=KILL_GRACE_S)
+            except subprocess.TimeoutExpired:
+                pass
+
+    def terminate(self) -> None:
+        """SIGTERM every child, SIGKILL what is left after KILL_GRACE_S."""
+        for c in self.children:
+            if c.alive():
+                c.proc.terminate()
+        deadline = time.monotonic() + KILL_GRACE_S
+        for c in self.children:
+            try:
+                c.proc.wait(timeout=max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                c.proc.kill()
+                c.proc.wait()

@@ -1,0 +1,142 @@
+"""What a run leaves in its folder, written and read in one place.
+
+``fleet-gcs simulate --out DIR`` writes ``summary.json`` and ``trajectory.npz``; ``fleet-gcs up
+--out DIR`` also writes ``run.json`` (how to find and take over the running fleet: its Zenoh
+endpoints, processes and supervisors), ``orders.jsonl`` (every order the supervisor latched, so a
+supervisor that takes over serves the same ones), ``scenario.toml`` (the copy the children read),
+``fleet.key`` and ``mavlink.key`` (0600), ``logs/``, ``ports/`` and one ``vessel-<id>.tlog`` per
+plant. JSON is written to a temporary file and renamed, so a reader never sees half a file.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from protocols import mavlink as pm
+from protocols import payloads
+
+RUN_JSON = "run.json"
+SUMMARY_JSON = "summary.json"
+TRAJECTORY_NPZ = "trajectory.npz"
+ORDERS_JSONL = "orders.jsonl"
+SCENARIO_TOML = "scenario.toml"
+FLEET_KEY = "fleet.key"
+MAVLINK_KEY = "mavlink.key"
+
+
+class RunFolderError(ValueError):
+    """A run folder's file that cannot be used; the message names the file and the problem."""
+
+
+def json_safe(value: Any) -> Any:
+    """Non-finite floats become null, so summary.json is strict JSON even for a diverged run."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [json_safe(v) for v in value]
+    return value
+
+
+def write_json(path: Path, doc: Any) -> None:
+    """``doc`` as strict, indented JSON at ``path``, replaced at once (never half written)."""
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(json_safe(doc), indent=2, allow_nan=False) + "\n")
+    tmp.replace(path)
+
+
+def tlog_path(out_dir: Path, vessel_id: int) -> Path:
+    return out_dir / f"vessel-{vessel_id}.tlog"
+
+
+def write_outputs(out_dir: Path, summary: dict[str, Any], traj: dict[str, np.ndarray], vessel_ids: Sequence[int]) -> None:
+    """The scorecard and the trajectory of a run, as every engine writes them."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    np.savez_compressed(out_dir / TRAJECTORY_NPZ, vessel_ids=np.array(vessel_ids), **traj)
+    write_json(out_dir / SUMMARY_JSON, summary)
+
+
+def append_orders(out_dir: Path, tick: int, orders: payloads.OrdersMsg, before_hold: payloads.OrdersMsg | None) -> None:
+    """One line of orders.jsonl: the orders in force from ``tick`` on and what `resume` would
+    restore, on disk (fsync) before any vessel is told."""
+    line = {
+        "tick": tick,
+        "orders": payloads.encode_orders(orders).decode(),
+        "before_hold": None if before_hold is None else payloads.encode_orders(before_hold).decode(),
+    }
+    with open(out_dir / ORDERS_JSONL, "a") as fh:
+        fh.write(json.dumps(line) + "\n")
+        fh.flush()
+        os.fsync(fh.fileno())
+
+
+def load_orders(out_dir: Path) -> tuple[list[tuple[int, payloads.OrdersMsg]], payloads.OrdersMsg | None]:
+    """(history, before_hold) from orders.jsonl; every line must decode except a last one cut
+    short by a crash. Raises RunFolderError."""
+    path = out_dir / ORDERS_JSONL
+    history: list[tuple[int, payloads.OrdersMsg]] = []
+    before_hold = None
+    try:
+        lines = path.read_text().splitlines()
+    except FileNotFoundError:
+        raise RunFolderError(f"{path}: no such file (the run's latched orders)") from None
+    for n, line in enumerate(lines, 1):
+        if not line.strip():
+            continue
+        try:
+            doc = json.loads(line)
+            msg = payloads.decode_orders(doc["orders"].encode())
+            before_hold = payloads.decode_orders(doc["before_hold"].encode()) if doc.get("before_hold") else None
+            history.append((int(doc["tick"]), msg))
+        except (ValueError, KeyError, TypeError, AttributeError) as exc:
+            if n == len(lines):
+                break  # a line cut short by the crash: the one before it is in force
+            raise RunFolderError(f"{path}, line {n}: not an orders record ({exc})") from None
+    if not history:
+        raise RunFolderError(f"{path}: holds no orders")
+    return history, before_hold
+
+
+def read_run_json(out_dir: Path) -> dict[str, Any]:
+    """run.json of a `fleet-gcs up` run, with the keys every reader needs checked. Raises RunFolderError."""
+    path = out_dir / RUN_JSON
+    try:
+        doc = json.loads(path.read_text())
+        if not isinstance(doc, dict):
+            raise TypeError("not a JSON object")
+        doc["fleet"], doc["zenoh"]["endpoints"]  # noqa: B018 - the keys every reader uses
+    except FileNotFoundError:
+        raise RunFolderError(f"{path}: no such file (is it the folder of a fleet-gcs up run?)") from None
+    except (json.JSONDecodeError, KeyError, TypeError) as exc:
+        raise RunFolderError(f"{path}: not a run.json written by fleet-gcs up ({exc})") from None
+    return doc
+
+
+def backfill_from_tlogs(out_dir: Path, vessel_ids: Sequence[int], dt: float, traj: dict[str, np.ndarray], vessels: set[int]) -> int:
+    """Ticks whose telemetry never arrived (the ground station was paused or overloaded) get
+    their state from the plant's .tlog, which records every ODOMETRY it sent; only for
+    ``vessels`` whose agent ran to the end (a lost vessel's record stops where it was lost).
+    Returns how many vessel-ticks were filled."""
+    filled = 0
+    dt_us = dt * 1e6
+    for i, vid in enumerate(vessel_ids):
+        missing = ~traj["present"][:, i]
+        path = tlog_path(out_dir, vid)
+        if vid not in vessels or not missing.any() or not path.exists():
+            continue
+        for _, rep in pm.tlog_states(str(path), vid):
+            k = round(rep.time_usec / dt_us)
+            if 0 <= k < len(missing) and missing[k]:
+                traj["state"][k, i] = rep.state
+                traj["present"][k, i] = True
+                missing[k] = False
+                filled += 1
+    return filled
