@@ -518,14 +518,15 @@ def fsync_cost(folder: Path, repeats: int = 20) -> float:
 
 def _query(session: Any, fleet: str, key: bytes | None, payload: bytes, timeout: float) -> tuple[dict[str, Any] | None, float]:
     from protocols import payloads, zenoh_keys
+    from protocols.commands import CommandError, decode_reply
 
     t0 = time.perf_counter()
     for reply in session.get(zenoh_keys.gcs_command(fleet), payload=payloads.seal(key, payload), timeout=timeout):
         if reply.ok is None:
             continue
         try:
-            doc = json.loads(payloads.unseal(key, reply.ok.payload.to_bytes()))
-        except (payloads.PayloadError, json.JSONDecodeError):
+            doc = decode_reply(payloads.unseal(key, reply.ok.payload.to_bytes()))
+        except (payloads.PayloadError, CommandError):
             continue
         return doc, time.perf_counter() - t0
     return None, time.perf_counter() - t0

@@ -11,7 +11,6 @@ reason, and nothing changes.
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 import threading
 import time
@@ -100,7 +99,7 @@ class CommandService:
             payload = payloads.unseal(self.fleet_key, payload)
         except payloads.PayloadError as exc:
             # Not from a holder of the fleet key: refused, nothing changes.
-            query.reply(zenoh_keys.gcs_command(self.fleet), payloads.seal(self.fleet_key, json.dumps({"ok": False, "error": str(exc)}).encode()))
+            query.reply(zenoh_keys.gcs_command(self.fleet), payloads.seal(self.fleet_key, PC.encode_reply({"ok": False, "error": str(exc)})))
             self.refused += 1
             return
         # Orders wait for acknowledgements: do it off the Zenoh callback thread.
@@ -113,7 +112,11 @@ class CommandService:
             result = {"ok": False, "error": str(exc)}
         except Exception as exc:  # noqa: BLE001 - a bad command must never take the supervisor down
             result = {"ok": False, "error": f"internal error: {exc!r}"}
-        query.reply(zenoh_keys.gcs_command(self.fleet), payloads.seal(self.fleet_key, json.dumps(result).encode()))
+        try:
+            data = PC.encode_reply(result)
+        except (CommandError, ValueError) as exc:  # a NaN in a result: say so rather than send bad JSON
+            data = PC.encode_reply({"ok": False, "error": f"internal error: {exc}"})
+        query.reply(zenoh_keys.gcs_command(self.fleet), payloads.seal(self.fleet_key, data))
 
     # ------------------------------------------------------------------ commands
 
@@ -205,14 +208,13 @@ class CommandService:
             if reply.ok is None:
                 continue
             try:
-                ans = json.loads(payloads.unseal(self.fleet_key, reply.ok.payload.to_bytes()))
-                vid = int(ans["vessel_id"])
-            except (ValueError, KeyError, TypeError):  # PayloadError is a ValueError: a forged ack
+                ack = payloads.decode_order_ack(payloads.unseal(self.fleet_key, reply.ok.payload.to_bytes()))
+            except payloads.PayloadError:  # a forged or malformed ack
                 continue
-            if ans.get("ok") and ans.get("seq") == msg.seq:
-                acked.append(vid)
+            if ack.ok and ack.seq == msg.seq:
+                acked.append(ack.vessel_id)
             else:
-                rejected[str(vid)] = ans.get("reason", "rejected")
+                rejected[str(ack.vessel_id)] = ack.reason or "rejected"
         self.publish()  # late joiners and anyone who missed the query
         missing = sorted(set(expected) - set(acked) - {int(k) for k in rejected})
         expected_all = sorted(set(self.scn.vessel_ids))
@@ -235,23 +237,23 @@ class CommandService:
             if reply.ok is None:
                 continue
             try:
-                doc = json.loads(payloads.unseal(self.fleet_key, reply.ok.payload.to_bytes()))
-                rows[int(doc["vessel_id"])] = doc
-            except (ValueError, KeyError, TypeError):
+                vs = payloads.decode_status(payloads.unseal(self.fleet_key, reply.ok.payload.to_bytes()))
+            except payloads.PayloadError:
                 continue
+            rows[vs.vessel_id] = vs
         vessels = []
         for vid in self.scn.vessel_ids:
-            doc = rows.get(vid)
-            st = doc.get("state") if doc else None
+            vs = rows.get(vid)
+            st = vs.state if vs else None
             vessels.append({
                 "id": vid,
-                "alive": vid in live and doc is not None,
+                "alive": vid in live and vs is not None,
                 "x": st[0] if st else None, "y": st[1] if st else None,
                 "speed": math.hypot(st[3], st[4]) if st else None,
                 "heading_deg": math.degrees(math.atan2(math.sin(st[2]), math.cos(st[2]))) if st else None,
-                "state_age_s": doc.get("state_age_s") if doc else None,
-                "mode": doc.get("mode") if doc else "lost",
-                "orders_seq": doc.get("orders_seq") if doc else None,
+                "state_age_s": vs.state_age_s if vs else None,
+                "mode": vs.mode if vs else "lost",
+                "orders_seq": vs.orders_seq if vs else None,
             })  # fmt: skip
         return {"ok": True, "cmd": "status", "fleet": self.fleet, "sim_time_s": self.collector.now_tick() * self.scn.timing.control_period_s,
                 "orders_seq": self.orders_msg.seq, "holding": self.before_hold is not None, "vessels": vessels}  # fmt: skip

@@ -146,11 +146,11 @@ def send(
         for reply in session.get(zenoh_keys.gcs_command(fleet), payload=payloads.seal(key, payload), timeout=timeout):
             if reply.ok is not None:
                 try:
-                    return json.loads(payloads.unseal(key, reply.ok.payload.to_bytes()))
+                    return C.decode_reply(payloads.unseal(key, reply.ok.payload.to_bytes()))
                 except payloads.PayloadError:
                     continue  # not our ground station's answer
-                except json.JSONDecodeError:
-                    return {"ok": False, "error": "the supervisor's reply is not JSON"}
+                except C.CommandError as exc:
+                    return {"ok": False, "error": str(exc)}
     return None
 
 

@@ -8,8 +8,14 @@ supervisor's ``usv/<fleet>/gcs/command`` queryable as one JSON object, sealed wi
 
 ``nonce`` (8–64 characters) and ``issued_at`` (Unix time) let the supervisor carry out a command
 once and refuse a replay. The fields of each command are those of its class below; obstacles are
-in the orders' obstacle format (:func:`protocols.payloads.obstacle_to_json`). The reply is a JSON
-object with ``ok`` and either ``error`` or the command's result.
+in the orders' obstacle format (:func:`protocols.payloads.obstacle_to_json`).
+
+The reply (:func:`encode_reply`, :func:`decode_reply`) is one JSON object, sealed likewise, with
+``ok`` (bool) and either ``error`` (why nothing was done) or ``cmd`` and the result: for an order,
+``seq``, ``acknowledged`` (vessel ids), ``missing`` (no answer, or lost) and ``rejected`` (id →
+reason), ``ok`` only when every vessel of the fleet acknowledged; for ``status``, ``fleet``,
+``sim_time_s``, ``orders_seq``, ``holding`` and one row per vessel; for ``obstacle_list``,
+``obstacles``.
 
 Every command class checks its fields when it is built, so a command the CLI builds is checked
 exactly as one the supervisor decodes; :func:`decode_command` adds the envelope checks. Bad input
@@ -234,3 +240,25 @@ def decode_command(data: bytes) -> Issued:
         return Issued(_decode_fields(cls, doc), nonce, issued_at)
     except (CommandError, OrderError, payloads.PayloadError, ObstacleError) as exc:
         raise CommandError(f"{name}: {exc}") from None
+
+
+def encode_reply(result: dict[str, Any]) -> bytes:
+    """The supervisor's answer to one command (strict JSON: a diverged run's NaN is refused)."""
+    if not isinstance(result.get("ok"), bool):
+        raise CommandError(f"a reply needs ok = true or false, got {result.get('ok')!r}")
+    return json.dumps(result, allow_nan=False).encode()
+
+
+def decode_reply(data: bytes) -> dict[str, Any]:
+    """A reply as the client reads it: a JSON object with a boolean ``ok`` (and an ``error``
+    string when not ok without a result). Raises CommandError."""
+    try:
+        doc = json.loads(bytes(data).decode("utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError):
+        raise CommandError("the supervisor's reply is not JSON") from None
+    if not isinstance(doc, dict) or not isinstance(doc.get("ok"), bool):
+        raise CommandError("the supervisor's reply is not an object with ok = true or false")
+    if not doc["ok"] and "cmd" not in doc and not isinstance(doc.get("error"), str):
+        raise CommandError("the supervisor refused without saying why")
+    return doc
+

@@ -186,6 +186,118 @@ def decode_recent_states(doc: Any) -> list[StateMsg]:
     return out
 
 
+# ------------------------------------------------------------------------------------ replies (JSON)
+
+
+@dataclass(frozen=True, slots=True)
+class OrderAck:
+    """A vessel's answer to orders sent to its ``usv/<fleet>/vessel/<id>/orders`` queryable."""
+
+    vessel_id: int
+    ok: bool  # the orders (of ``seq``) are in force on this vessel
+    seq: int | None  # the sequence number in force after them
+    reason: str  # "applied", "already in force", "stale seq", or what was wrong
+
+
+def encode_order_ack(ack: OrderAck) -> bytes:
+    doc = {"version": VERSION, "vessel_id": ack.vessel_id, "ok": ack.ok, "seq": ack.seq, "reason": ack.reason}
+    return json.dumps(doc).encode()
+
+
+def _reply_doc(data: bytes, what: str) -> dict[str, Any]:
+    try:
+        doc = json.loads(bytes(data).decode("utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise PayloadError(f"{what} is not UTF-8 JSON: {exc}") from None
+    if not isinstance(doc, dict):
+        raise PayloadError(f"{what} is not a JSON object")
+    vid = doc.get("vessel_id")
+    if not isinstance(vid, int) or isinstance(vid, bool) or not 1 <= vid <= MAX_VESSELS:
+        raise PayloadError(f"{what}: vessel_id must be an integer in 1…{MAX_VESSELS}, got {vid!r}")
+    return doc
+
+
+def _optional_int(doc: dict[str, Any], key: str, what: str) -> int | None:
+    value = doc.get(key)
+    if value is not None and (not isinstance(value, int) or isinstance(value, bool)):
+        raise PayloadError(f"{what}: {key} must be an integer or null, got {value!r}")
+    return value
+
+
+def decode_order_ack(data: bytes) -> OrderAck:
+    doc = _reply_doc(data, "order acknowledgement")
+    ok, reason = doc.get("ok"), doc.get("reason", "")
+    if not isinstance(ok, bool) or not isinstance(reason, str):
+        raise PayloadError(f"order acknowledgement: ok must be true or false and reason a string, got {ok!r}, {reason!r}")
+    return OrderAck(doc["vessel_id"], ok, _optional_int(doc, "seq", "order acknowledgement"), reason)
+
+
+@dataclass(frozen=True, slots=True)
+class VesselStatus:
+    """An agent's answer on its ``usv/<fleet>/vessel/<id>/status`` queryable."""
+
+    vessel_id: int
+    zid: str  # its Zenoh session id
+    started: float  # when the agent started [s since the epoch]
+    mode: str  # "starting", "running", "holding", … (the agent's own word)
+    tick: int  # its last control tick
+    state: tuple[float, ...] | None  # its vessel's newest state [x, y, ψ, u, v, r]
+    state_age_s: float | None  # how old that state was when it answered [s]
+    orders_seq: int | None  # the orders in force on it
+    recent_states: tuple[StateMsg, ...]  # its two newest published states (the hub fallback reads them)
+    roster: tuple[int, ...]  # the vessels it counts as live
+    counters: dict[str, int]
+
+
+def encode_status(st: VesselStatus) -> bytes:
+    doc = {
+        "version": VERSION,
+        "vessel_id": st.vessel_id,
+        "zid": st.zid,
+        "started": st.started,
+        "mode": st.mode,
+        "tick": st.tick,
+        "state": None if st.state is None else [float(c) for c in st.state],
+        "state_age_s": st.state_age_s,
+        "orders_seq": st.orders_seq,
+        "recent_states": [[m.tick, [float(c) for c in m.state]] for m in st.recent_states],
+        "roster": list(st.roster),
+        "counters": dict(st.counters),
+    }
+    return json.dumps(doc).encode()
+
+
+def decode_status(data: bytes) -> VesselStatus:
+    """An agent's status reply, checked: a state as STATE payloads are, every field's type."""
+    what = "status reply"
+    doc = _reply_doc(data, what)
+    vid = doc["vessel_id"]
+    state = doc.get("state")
+    if state is not None:
+        if not (isinstance(state, list) and len(state) == 6):
+            raise PayloadError(f"{what}: state must be 6 numbers or null")
+        arr = np.array(_nums(state, "state"), dtype=float)
+        _check_state(vid, arr)
+        state = tuple(float(c) for c in arr)
+    age = doc.get("state_age_s")
+    if age is not None and (isinstance(age, bool) or not isinstance(age, (int, float)) or not math.isfinite(age)):
+        raise PayloadError(f"{what}: state_age_s must be a finite number or null, got {age!r}")
+    mode, zid, started, tick = doc.get("mode"), doc.get("zid", ""), doc.get("started", 0.0), doc.get("tick", -1)
+    roster, counters = doc.get("roster", []), doc.get("counters", {})
+    if not isinstance(mode, str) or not isinstance(zid, str):
+        raise PayloadError(f"{what}: mode and zid must be strings, got {mode!r}, {zid!r}")
+    if isinstance(started, bool) or not isinstance(started, (int, float)) or isinstance(tick, bool) or not isinstance(tick, int):
+        raise PayloadError(f"{what}: started must be a number and tick an integer, got {started!r}, {tick!r}")
+    if not (isinstance(roster, list) and all(isinstance(v, int) and not isinstance(v, bool) for v in roster)):
+        raise PayloadError(f"{what}: roster must be a list of vessel ids")
+    if not (isinstance(counters, dict) and all(isinstance(v, int) for v in counters.values())):
+        raise PayloadError(f"{what}: counters must map names to integers")
+    return VesselStatus(
+        vid, zid, float(started), mode, tick, state, None if age is None else float(age), _optional_int(doc, "orders_seq", what),
+        tuple(decode_recent_states(doc)), tuple(roster), dict(counters),
+    )  # fmt: skip
+
+
 def encode_telemetry(msg: TelemetryMsg) -> bytes:
     return _TELEMETRY.pack(
         MAGIC, VERSION, b"T", msg.vessel_id, msg.tick, msg.time_usec,

@@ -76,7 +76,7 @@ def test_latch_takes_a_newer_seq_only(base_cfg) -> None:  # type: ignore[no-unty
 def test_latch_with_a_fleet_key_refuses_unsealed_orders_and_answers_a_query(base_cfg) -> None:  # type: ignore[no-untyped-def]
     key = bytes(range(32))
     latch = OrdersLatch(base_cfg, vessel_id=4, fleet=FLEET, fleet_key=key)
-    assert latch.answer(_orders(1))["ok"] is False
+    assert latch.answer(_orders(1)).ok is False
     assert latch.orders is None
     replies: list[tuple[str, bytes]] = []
     query = SimpleNamespace(payload=SimpleNamespace(to_bytes=lambda: P.seal(key, _orders(1))),
@@ -84,8 +84,8 @@ def test_latch_with_a_fleet_key_refuses_unsealed_orders_and_answers_a_query(base
     latch.on_query(query)  # type: ignore[arg-type]
     [(reply_key, sealed)] = replies
     assert reply_key == zenoh_keys.vessel_orders(FLEET, 4)
-    doc = json.loads(P.unseal(key, sealed))  # sealed with the fleet key, or this raises
-    assert doc == {"version": P.VERSION, "vessel_id": 4, "ok": True, "seq": 1, "reason": "applied"}
+    ack = P.decode_order_ack(P.unseal(key, sealed))  # sealed with the fleet key, or this raises
+    assert ack == P.OrderAck(vessel_id=4, ok=True, seq=1, reason="applied")
     assert latch.orders is not None and latch.orders.seq == 1
 
 
@@ -236,14 +236,16 @@ def test_exchange_in_real_time_dead_reckons_a_late_neighbour_and_counts_it_stale
 # ---------------------------------------------------------------------------- the status answer
 
 
-def test_status_doc_is_json_and_carries_every_counter_in_order() -> None:
+def test_status_survives_the_wire_and_carries_every_counter_in_order() -> None:
     counters = AgentCounters(ticks=5, orders_rejected=2)
-    doc = status_doc(
+    status = status_doc(
         vessel_id=2, zid="abc", started=1.0, mode="lockstep", tick=5, state=STATE, state_wall=time.monotonic() - 0.5,
         orders_seq=3, recent=[(4, STATE), (5, STATE)], roster=[1, 2], counters=counters,
     )  # fmt: skip
-    back = json.loads(json.dumps(doc))
-    assert list(back["counters"]) == [f.name for f in dataclasses.fields(AgentCounters)]
-    assert back["counters"]["ticks"] == 5 and back["counters"]["orders_rejected"] == 2
-    assert back["state_age_s"] >= 0.5 and back["orders_seq"] == 3
-    assert [m.tick for m in P.decode_recent_states(back)] == [4, 5]  # what a falling-back agent reads
+    data = P.encode_status(status)
+    back = P.decode_status(data)
+    assert list(json.loads(data)["counters"]) == [f.name for f in dataclasses.fields(AgentCounters)]
+    assert back.counters["ticks"] == 5 and back.counters["orders_rejected"] == 2
+    assert back.state_age_s >= 0.5 and back.orders_seq == 3 and back.state == tuple(STATE) and back.roster == (1, 2)
+    assert [m.tick for m in back.recent_states] == [4, 5]  # what a falling-back agent reads
+    assert np.array_equal(back.recent_states[1].state, STATE)

@@ -349,3 +349,29 @@ def test_ground_station_cli_arguments_never_crash(command: list[str], tokens: li
     else:
         assert rc == 2 and "error" in err.getvalue(), (argv, rc, err.getvalue())
     ledger.tally("Ground-station CLI arguments", "test_ground_station_cli_arguments_never_crash", rejected=not sent)
+
+
+VALID_STATUS = json.dumps({
+    "version": 1, "vessel_id": 3, "zid": "ab12", "started": 1.8e9, "mode": "lockstep", "tick": 40,
+    "state": [1.0, 2.0, 0.5, 3.0, 0.1, -0.01], "state_age_s": 0.01, "orders_seq": 2,
+    "recent_states": [[39, [1.0, 2.0, 0.5, 3.0, 0.1, -0.01]], [40, [1.1, 2.0, 0.5, 3.0, 0.1, -0.01]]],
+    "roster": [1, 2, 3], "counters": {"ticks": 40},
+}).encode()  # fmt: skip
+VALID_ACK = json.dumps({"version": 1, "vessel_id": 3, "ok": True, "seq": 2, "reason": "applied"}).encode()
+
+
+@FUZZ
+@given(st.lists(st.integers(0, 50), max_size=4), JSON_VALUES)
+def test_status_and_ack_replies_never_crash(path: list[int], value: object) -> None:
+    """What the supervisor (status, order acks) and a falling-back agent (status) decode."""
+    for valid, decode, name in ((VALID_STATUS, P.decode_status, "agent status reply"), (VALID_ACK, P.decode_order_ack, "order acknowledgement")):
+        doc = _replace_somewhere(json.loads(valid), path, value)
+        try:
+            data = json.dumps(doc).encode()
+        except (ValueError, TypeError):
+            continue
+        got = _decoded_or_tallied(decode, data, name, "test_status_and_ack_replies_never_crash")
+        if got is not None:
+            assert 1 <= got.vessel_id <= 250
+            if isinstance(got, P.VesselStatus) and got.state is not None:
+                assert all(math.isfinite(c) for c in got.state)

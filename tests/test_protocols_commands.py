@@ -104,3 +104,16 @@ def test_decoded_numbers_are_floats():
 def test_encode_refuses_what_is_not_a_command():
     with pytest.raises(C.CommandError, match="not a command"):
         C.encode_command({"cmd": "goto"})  # type: ignore[arg-type]
+
+
+def test_replies_survive_the_wire_and_a_bad_one_is_named():
+    result = {"ok": True, "cmd": "goto", "seq": 3, "acknowledged": [1, 2], "missing": [], "rejected": {}}
+    assert C.decode_reply(C.encode_reply(result)) == result
+    with pytest.raises(C.CommandError, match="not JSON"):
+        C.decode_reply(b"\xff")
+    with pytest.raises(C.CommandError, match="ok = true or false"):
+        C.decode_reply(b'{"ok": 1}')
+    with pytest.raises(C.CommandError, match="without saying why"):
+        C.decode_reply(b'{"ok": false}')
+    with pytest.raises(ValueError):
+        C.encode_reply({"ok": True, "sim_time_s": float("nan")})

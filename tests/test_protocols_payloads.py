@@ -144,3 +144,51 @@ def test_binary_payload_sizes_are_those_protocols_readme_gives() -> None:
     assert f"STATE (binary, {len(state)} bytes)" in readme
     assert f"TELEMETRY (binary, {len(P.encode_telemetry(tele))} bytes)" in readme
     assert f"STATES (binary, {fixed} + {per_vessel}·n bytes)" in readme
+
+
+# ------------------------------------------------------------------ JSON replies
+
+
+def test_order_acks_and_status_replies_survive_the_wire():
+    ack = P.OrderAck(vessel_id=3, ok=False, seq=None, reason="stale seq")
+    assert P.decode_order_ack(P.encode_order_ack(ack)) == ack
+    st = P.VesselStatus(
+        vessel_id=4, zid="z", started=1.7e9, mode="lockstep", tick=12, state=(1.0, 2.0, 0.5, 3.0, 0.1, -0.01), state_age_s=0.02,
+        orders_seq=2, recent_states=(P.StateMsg(4, 11, 0, np.arange(6.0)),), roster=(1, 4), counters={"ticks": 12},
+    )  # fmt: skip
+    back = P.decode_status(P.encode_status(st))
+    assert back.state == st.state and back.roster == (1, 4) and back.counters == {"ticks": 12} and back.tick == 12
+    assert [m.tick for m in back.recent_states] == [11] and np.array_equal(back.recent_states[0].state, np.arange(6.0))
+
+
+@pytest.mark.parametrize(
+    "data, problem",
+    [
+        (b"\xff", "not UTF-8 JSON"),
+        (b"[]", "not a JSON object"),
+        (b'{"vessel_id": 0, "ok": true, "seq": 1}', "vessel_id must be an integer in 1"),
+        (b'{"vessel_id": 2, "ok": "yes", "seq": 1}', "ok must be true or false"),
+        (b'{"vessel_id": 2, "ok": true, "seq": 1.5, "reason": ""}', "seq must be an integer or null"),
+    ],
+)
+def test_a_malformed_ack_is_refused(data, problem):
+    with pytest.raises(P.PayloadError, match=problem):
+        P.decode_order_ack(data)
+
+
+@pytest.mark.parametrize(
+    "change, problem",
+    [
+        ({"state": [1, 2, 3]}, "state must be 6 numbers"),
+        ({"state": [float("nan")] * 6}, "finite"),
+        ({"state_age_s": "old"}, "state_age_s must be a finite number"),
+        ({"mode": 3}, "mode and zid must be strings"),
+        ({"roster": [1, "2"]}, "roster must be a list of vessel ids"),
+        ({"recent_states": [[1, [0, 0, 0]]]}, "recent state"),
+    ],
+)
+def test_a_malformed_status_is_refused(change, problem):
+    doc = {"version": 1, "vessel_id": 2, "zid": "z", "started": 1.0, "mode": "lockstep", "tick": 3, "state": None,
+           "state_age_s": None, "orders_seq": 1, "recent_states": [], "roster": [2], "counters": {}}  # fmt: skip
+    with pytest.raises(P.PayloadError, match=problem):
+        P.decode_status(json.dumps({**doc, **change}).encode())

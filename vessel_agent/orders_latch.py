@@ -18,10 +18,9 @@ sample's or the query's payload and answer the query.
 from __future__ import annotations
 
 import dataclasses
-import json
 import logging
 import threading
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 from protocols import payloads, zenoh_keys
 
@@ -80,10 +79,10 @@ class OrdersLatch:
         log.info("orders seq %d applied (%s, %d obstacles)", msg.seq, msg.orders.kind, len(msg.obstacles))
         return True, msg.seq, "applied"
 
-    def answer(self, data: bytes, *, origin: str = "order query") -> dict[str, Any]:
+    def answer(self, data: bytes, *, origin: str = "order query") -> payloads.OrderAck:
         """Apply orders sent to this vessel alone, and say what became of them (ack or nack)."""
         ok, seq, reason = self.apply(data, origin=origin)
-        return {"version": payloads.VERSION, "vessel_id": self.vessel_id, "ok": ok, "seq": seq, "reason": reason}
+        return payloads.OrderAck(self.vessel_id, ok, seq, reason)
 
     def in_force(self) -> tuple[payloads.OrdersMsg | None, LawConfig]:
         """The orders in force and the law configuration for them, of one instant."""
@@ -104,5 +103,5 @@ class OrdersLatch:
     def on_query(self, query: zenoh.Query) -> None:
         """A ground-station order addressed to every vessel: apply it and answer (ack or nack)."""
         payload = query.payload.to_bytes() if query.payload is not None else b""
-        doc = self.answer(payload)
-        query.reply(zenoh_keys.vessel_orders(self.fleet, self.vessel_id), payloads.seal(self.fleet_key, json.dumps(doc).encode()))
+        ack = self.answer(payload)
+        query.reply(zenoh_keys.vessel_orders(self.fleet, self.vessel_id), payloads.seal(self.fleet_key, payloads.encode_order_ack(ack)))

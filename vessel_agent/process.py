@@ -38,7 +38,6 @@ The :class:`Agent` runs the tick and composes its parts, each built and testable
 from __future__ import annotations
 
 import dataclasses
-import json
 import logging
 import math
 import signal
@@ -137,7 +136,7 @@ class Agent:
             state=self.last_state, state_wall=self.last_state_wall, orders_seq=seq, recent=self.recent, roster=live,
             counters=self.counters,
         )  # fmt: skip
-        query.reply(zenoh_keys.status(self.fleet, self.vessel_id), payloads.seal(self.fleet_key, json.dumps(doc).encode()))
+        query.reply(zenoh_keys.status(self.fleet, self.vessel_id), payloads.seal(self.fleet_key, payloads.encode_status(doc)))
 
     def declare(self) -> None:
         """Duplicate check, then every declaration of the agent, in this order: the swarm channel,

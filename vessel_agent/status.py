@@ -15,7 +15,6 @@ from __future__ import annotations
 import dataclasses
 import time
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 
@@ -60,20 +59,20 @@ def status_doc(
     recent: list[tuple[int, np.ndarray]],
     roster: list[int],
     counters: AgentCounters,
-) -> dict[str, Any]:
-    """The status queryable's answer (JSON-ready). ``state_wall``: the monotonic time ``state``
-    arrived (its age is reckoned now); ``recent``: the two newest states published (tick, state)."""
-    return {
-        "version": payloads.VERSION,
-        "vessel_id": vessel_id,
-        "zid": zid,
-        "started": started,
-        "mode": mode,
-        "tick": tick,
-        "state": None if state is None else [float(c) for c in state],
-        "state_age_s": None if state_wall is None else time.monotonic() - state_wall,
-        "orders_seq": orders_seq,
-        "recent_states": [[t, [float(c) for c in st]] for t, st in recent],
-        "roster": roster,
-        "counters": dataclasses.asdict(counters),
-    }
+) -> payloads.VesselStatus:
+    """The status queryable's answer (protocols.payloads.encode_status). ``state_wall``: the
+    monotonic time ``state`` arrived (its age is reckoned now); ``recent``: the two newest states
+    published (tick, state)."""
+    return payloads.VesselStatus(
+        vessel_id=vessel_id,
+        zid=zid,
+        started=started,
+        mode=mode,
+        tick=tick,
+        state=None if state is None else tuple(float(c) for c in state),
+        state_age_s=None if state_wall is None else time.monotonic() - state_wall,
+        orders_seq=orders_seq,
+        recent_states=tuple(payloads.StateMsg(vessel_id, t, 0, np.asarray(st, dtype=float)) for t, st in recent),
+        roster=tuple(roster),
+        counters=dataclasses.asdict(counters),
+    )

@@ -29,7 +29,6 @@ wait bound) puts an empty sample on the channel's key, to this session only.
 
 from __future__ import annotations
 
-import json
 import logging
 import math
 import threading
@@ -239,9 +238,8 @@ class SwarmExchange:
             if reply.ok is None:
                 continue
             try:
-                doc = json.loads(payloads.unseal(self.fleet_key, reply.ok.payload.to_bytes()))
-                msgs = payloads.decode_recent_states(doc)
-            except (payloads.PayloadError, ValueError) as exc:
+                msgs = list(payloads.decode_status(payloads.unseal(self.fleet_key, reply.ok.payload.to_bytes())).recent_states)
+            except payloads.PayloadError as exc:
                 self.counters.zenoh_malformed += 1
                 log.warning("dropped a malformed status reply: %s", exc)
                 continue
