@@ -22,6 +22,7 @@ demo: setup
 # multi-process and real-time runs, about 7 minutes more): `make test-slow` runs those, `make test-all` both.
 test: setup
 	$(PY) -m ruff check .
+	$(PY) -m ruff format --check .
 	$(PY) -m pytest -q -m "not slow"
 
 test-slow: setup
@@ -29,6 +30,7 @@ test-slow: setup
 
 test-all: setup
 	$(PY) -m ruff check .
+	$(PY) -m ruff format --check .
 	$(PY) -m pytest -q
 
 bench: setup

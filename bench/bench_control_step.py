@@ -178,9 +178,15 @@ class RealisticCase:
 
     def _step(self, filt: FilterState, path: str):
         return control_step(
-            self.cfg, self.states, self.own_single, self.x_h, self.x_h_dot, filt,
-            pair_search=path, heading_hint=self.heading_hint,
-        )  # fmt: skip
+            self.cfg,
+            self.states,
+            self.own_single,
+            self.x_h,
+            self.x_h_dot,
+            filt,
+            pair_search=path,
+            heading_hint=self.heading_hint,
+        )
 
     def single(self, path: str = "auto"):
         return self._step(self.filt_single, path)
@@ -199,9 +205,10 @@ class RealisticCase:
             if not np.allclose(other, tau, rtol=1e-9, atol=1e-6):
                 raise RuntimeError(f"realistic {path} step disagrees with auto at n={self.n}: {other} vs {tau}")
         over = [
-            name for name, val, cap in (("tau_u", tau[0, 0], lim.tau_u_max), ("tau_r", tau[0, 1], lim.tau_r_max))
+            name
+            for name, val, cap in (("tau_u", tau[0, 0], lim.tau_u_max), ("tau_r", tau[0, 1], lim.tau_r_max))
             if cap is not None and abs(val) > cap * (1.0 + 1e-9)
-        ]  # fmt: skip
+        ]
         if over:
             raise RuntimeError(f"realistic step exceeds the actuator limits ({', '.join(over)}) at n={self.n}: {tau}")
         self.relax = float(np.asarray(internals.extra["relax"])[0])
@@ -222,7 +229,7 @@ class RealisticCase:
             "obstacles_within_lookahead": sum(bool(within_reach(o, me, look)[0]) for o in self.cfg.obstacles),
             "barrier_relaxation": self.relax,
             "tau": self.tau,
-        }  # fmt: skip
+        }
 
 
 def realistic_config() -> tuple[LawConfig, dict[str, Any]]:
@@ -283,9 +290,7 @@ def _flatness(rows: list[dict[str, Any]]) -> dict[str, Any] | None:
             ta = pa["per_vessel"]["min_us"] if key == "batched" else pa["min_us"]
             tb = pb["per_vessel"]["min_us"] if key == "batched" else pb["min_us"]
             out[f"{mode}_{path}"] = tb / ta
-    out["culled_within_target"] = all(
-        out[k] is not None and out[k] <= FLAT_TARGET for k in ("single_culled", "batched_per_vessel_culled")
-    )
+    out["culled_within_target"] = all(out[k] is not None and out[k] <= FLAT_TARGET for k in ("single_culled", "batched_per_vessel_culled"))
     return out
 
 
@@ -300,9 +305,7 @@ def run(
     realistic_profile_calls: int = REALISTIC_PROFILE_CALLS,
 ) -> dict[str, Any]:
     cases, setup = build_cases(sizes)
-    points = [
-        (n, mode, path) for n in sizes for mode in ("single", "batched") for path in PATHS if cases[n].has(mode, path)
-    ]
+    points = [(n, mode, path) for n in sizes for mode in ("single", "batched") for path in PATHS if cases[n].has(mode, path)]
     fns = {p: cases[p[0]].fn(p[1], p[2]) for p in points}
     # The realistic law's single step, on the same swarms: extra points in the same interleaved rounds.
     r_sizes = [n for n in realistic_sizes if n in cases] if realistic else []
@@ -321,10 +324,13 @@ def run(
     for n in sizes:
         auto = "dense" if n <= DENSE_MAX_N else "culled"  # what pair_search="auto" runs
         by_path = {
-            path: {mode: _timed(samples[(n, mode, path)], iters[(n, mode, path)], n, mode)
-                   for mode in ("single", "batched") if (n, mode, path) in samples}
+            path: {
+                mode: _timed(samples[(n, mode, path)], iters[(n, mode, path)], n, mode)
+                for mode in ("single", "batched")
+                if (n, mode, path) in samples
+            }
             for path in PATHS
-        }  # fmt: skip
+        }
         s, b = by_path[auto]["single"], by_path[auto]["batched"]
         rows.append(
             {
@@ -338,7 +344,8 @@ def run(
                 "single_culled_over_dense": by_path["culled"]["single"]["min_us"] / by_path["dense"]["single"]["min_us"],
                 "batched_culled_over_dense": (
                     by_path["culled"]["batched"]["min_us"] / by_path["dense"]["batched"]["min_us"]
-                    if "batched" in by_path["dense"] else None
+                    if "batched" in by_path["dense"]
+                    else None
                 ),
             }
         )
@@ -349,7 +356,7 @@ def run(
         row["batched_per_vessel_over_single"] = row["batched_per_vessel"]["min_us"] / row["single"]["min_us"]
 
     def exponents(key: str) -> dict[str, Any]:
-        get = (lambda r, stat: r[key][stat])
+        get = lambda r, stat: r[key][stat]
         out = {
             "n_range": [n0, n1],
             "endpoints_min": _util.loglog_slope(n0, get(rows[0], "min_us"), n1, get(rows[-1], "min_us")),
@@ -404,7 +411,8 @@ def run(
             ),
             "profiles": [
                 profile_case(r_cases[n], n, realistic_profile_calls, REALISTIC_PROFILE_TOP, law="realistic")
-                for n in realistic_profile_sizes if n in r_cases
+                for n in realistic_profile_sizes
+                if n in r_cases
             ],
         }
 

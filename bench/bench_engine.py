@@ -58,10 +58,7 @@ def swarm_scenario(n: int) -> Scenario:
     centroid, sigma = swarm_stats(pos)
     target = (float(centroid[0] + SWARM_WAYPOINT_OFFSET_M[0]), float(centroid[1] + SWARM_WAYPOINT_OFFSET_M[1]))
     heading = math.atan2(SWARM_WAYPOINT_OFFSET_M[1], SWARM_WAYPOINT_OFFSET_M[0])
-    vessels = tuple(
-        VesselInit(id=k + 1, state=(float(x), float(y), heading, SWARM_SPEED_MS, 0.0, 0.0))
-        for k, (x, y) in enumerate(pos)
-    )
+    vessels = tuple(VesselInit(id=k + 1, state=(float(x), float(y), heading, SWARM_SPEED_MS, 0.0, 0.0)) for k, (x, y) in enumerate(pos))
     orders = Orders(kind="waypoints", times=(0.0,), points=(target,), sigma_times=(0.0,), sigma_values=(sigma,))
     return replace(
         base,
@@ -148,8 +145,13 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=3, help="runs per scenario (default 3)")
     ap.add_argument("--scenario", action="append", help=f"scenario name under scenarios/ (default: {', '.join(SCENARIOS)})")
-    ap.add_argument("--swarm", action="append", type=int, metavar="N",
-                    help=f"a built-in N-vessel swarm (default: {', '.join(map(str, SWARMS))}; 0 for none)")
+    ap.add_argument(
+        "--swarm",
+        action="append",
+        type=int,
+        metavar="N",
+        help=f"a built-in N-vessel swarm (default: {', '.join(map(str, SWARMS))}; 0 for none)",
+    )
     args = ap.parse_args(argv)
     if args.repeats < 1:
         ap.error("--repeats must be >= 1")

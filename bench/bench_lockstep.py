@@ -54,8 +54,15 @@ def pieces(scenario: Path) -> dict[str, float]:
     states = scn.initial_states()
     filt = FilterState.initial(1)
     x_h, x_h_dot = scn.orders.target(0.0)
-    plant = Plant(hull=scn.hull, limits=scn.limits, disturbance=scn.disturbance, seed=1, vessel_ids=(1,),
-                  initial_state=states[:1], step_s=scn.timing.integration_step_s)  # fmt: skip
+    plant = Plant(
+        hull=scn.hull,
+        limits=scn.limits,
+        disturbance=scn.disturbance,
+        seed=1,
+        vessel_ids=(1,),
+        initial_state=states[:1],
+        step_s=scn.timing.integration_step_s,
+    )
     a, b = pm.new_link(1, pm.PLANT_COMPONENT), pm.new_link(1, pm.AGENT_COMPONENT)
     odo = pm.odometry(a, 0, states[0])
     cmd, _ = pm.actuator_controls(b, 0, np.array([1e5, 1e6]), lockstep=True)
@@ -118,7 +125,8 @@ def run(scenario: Path = DEFAULT_SCENARIO, duration_s: float | None = None) -> d
         "inprocess_wall_s": inproc_wall,
         "inprocess_rtf": sim_time / inproc_wall,
         "inprocess_over_lockstep_stepping": (sim_time / inproc_wall) / summary["stepping_real_time_factor"]
-        if summary.get("stepping_real_time_factor") else None,
+        if summary.get("stepping_real_time_factor")
+        else None,
         "cpu_s_by_role": cpu,
         "cpu_us_per_tick_per_process": {role: s / ticks / len(scn.vessels) * 1e6 for role, s in cpu.items()},
         "cpu_cores_busy_while_stepping": (sum(cpu.values()) / stepping) if stepping else None,

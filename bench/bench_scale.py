@@ -359,8 +359,19 @@ def _stats_kib(vals: list[int]) -> dict[str, float] | None:
     return {"max": max(vals), "mean": statistics.fmean(vals), "sum": sum(vals)} if vals else None
 
 
-def run_up(scenario: Path, n: int, *, realtime: bool, duration_s: float, router: bool, imports: dict[str, float],
-           tmp: Path, label: str, hub: bool = False, rt_priority: int | None = None) -> dict[str, Any]:  # fmt: skip
+def run_up(
+    scenario: Path,
+    n: int,
+    *,
+    realtime: bool,
+    duration_s: float,
+    router: bool,
+    imports: dict[str, float],
+    tmp: Path,
+    label: str,
+    hub: bool = False,
+    rt_priority: int | None = None,
+) -> dict[str, Any]:
     """One `fleet-gcs up` run to its end (``hub``: ``--state-exchange hub``; ``rt_priority``:
     ``--rt-priority``, SCHED_FIFO children); what it measured."""
     from fleet_gcs.engine import with_overrides
@@ -428,10 +439,11 @@ def run_up(scenario: Path, n: int, *, realtime: bool, duration_s: float, router:
             "cpu_us_per_tick_whole_run": cpu / ticks / cnt * 1e6 if cpu is not None else None,
             "import_cpu_s": imp,
             "cpu_us_per_tick_whole_run_less_import": max(cpu - cnt * imp, 0.0) / ticks / cnt * 1e6 if cpu is not None else None,
-            "peak_rss_kib": None if peak is None else {"max": peak["max_kib"], "mean": peak["mean_kib"], "sum": peak["sum_kib"],
-                                                       "sampled": peak["count"]},
+            "peak_rss_kib": None
+            if peak is None
+            else {"max": peak["max_kib"], "mean": peak["mean_kib"], "sum": peak["sum_kib"], "sampled": peak["count"]},
             "report_max_rss_kib": _stats_kib(rep_rss.get(role, [])),
-        }  # fmt: skip
+        }
     wcpu_all = sum((win or {}).get("cpu_s_by_role", {}).values()) if win else None
     stepping = s.get("stepping_wall_s")
     return {
@@ -481,9 +493,13 @@ def engine_reference(scenario: Path, duration_s: float) -> dict[str, float]:
 def pieces_summary(scenario: Path) -> dict[str, float]:
     """``bench_lockstep.pieces`` on the scenario, summed per process and tick as run_all does."""
     pc = bench_lockstep.pieces(scenario)
-    agent = (pc["law_one_vessel_us"] + pc["mavlink_odometry_parse_us"] + pc["mavlink_command_pack_us"]
-             + pc["payload_state_encode_decode_us"] * (1 + pc["payload_states_decoded_per_agent_tick"])
-             + pc["payload_telemetry_encode_us"])  # fmt: skip
+    agent = (
+        pc["law_one_vessel_us"]
+        + pc["mavlink_odometry_parse_us"]
+        + pc["mavlink_command_pack_us"]
+        + pc["payload_state_encode_decode_us"] * (1 + pc["payload_states_decoded_per_agent_tick"])
+        + pc["payload_telemetry_encode_us"]
+    )
     plant = pc["plant_period_us"] + pc["mavlink_odometry_pack_us"] + pc["mavlink_command_parse_us"]
     n = int(pc["payload_states_decoded_per_agent_tick"]) + 1
     return {
@@ -562,7 +578,11 @@ def fanout(scenario: Path, n: int, *, imports: dict[str, float], tmp: Path, comm
             time.sleep(0.2)
         fleet, connect, zconf = resolve_fleet(run_dir=str(out), fleet=None, connect=None, zenoh_config=None)
         key = fleet_key(str(out), None)
-        conf = session_config(listen=[], connect=connect, config_file=zconf) if not zconf else session_config(connect=connect, config_file=zconf)
+        conf = (
+            session_config(listen=[], connect=connect, config_file=zconf)
+            if not zconf
+            else session_config(connect=connect, config_file=zconf)
+        )
         with zenoh.open(conf) as session:
             t_peer = time.monotonic() + 5.0
             while not (list(session.info.peers_zid()) or list(session.info.routers_zid())) and time.monotonic() < t_peer:
@@ -609,12 +629,19 @@ def fanout(scenario: Path, n: int, *, imports: dict[str, float], tmp: Path, comm
             _, stderr = proc.communicate()
     s = json.loads((out / "summary.json").read_text()) if (out / "summary.json").exists() else {}
     sup = json.loads(rus.read_text()) if rus.exists() else {}
+
     def stats(xs: list[float]) -> dict[str, float | None]:
         if not xs:
             return {"p50": None, "p99": None, "max": None, "min": None, "mean": None, "count": 0}
         a = np.array(xs)
-        return {"p50": float(np.percentile(a, 50)), "p99": float(np.percentile(a, 99)), "max": float(a.max()),
-                "min": float(a.min()), "mean": float(a.mean()), "count": len(xs)}  # fmt: skip
+        return {
+            "p50": float(np.percentile(a, 50)),
+            "p99": float(np.percentile(a, 99)),
+            "max": float(a.max()),
+            "min": float(a.min()),
+            "mean": float(a.mean()),
+            "count": len(xs),
+        }
 
     return {
         "label": label,
@@ -680,8 +707,17 @@ def run(budget_s: float = BUDGET_S, *, quick: bool = False) -> dict[str, Any]:
             label = f"lockstep-{n}" + ("" if kind == "mesh" else f"-{kind}")
             flag = {"mesh": "", "hub": " --state-exchange hub", "router": " --zenoh-router"}[kind]
             _log(f"{label}: fleet-gcs up --lockstep --duration {dur[n]:g}{flag} ...")
-            r = run_up(files[n], n, realtime=False, duration_s=dur[n], router=kind == "router", hub=kind == "hub",
-                       imports=imports, tmp=tmp, label=label)  # fmt: skip
+            r = run_up(
+                files[n],
+                n,
+                realtime=False,
+                duration_s=dur[n],
+                router=kind == "router",
+                hub=kind == "hub",
+                imports=imports,
+                tmp=tmp,
+                label=label,
+            )
             r.update(engine_reference(files[n], dur[n]))
             r["inprocess_over_lockstep_stepping"] = (r["inprocess_rtf"] / r["rtf_stepping"]) if r["rtf_stepping"] else None
             walls[(n, kind)] = r["total_wall_s"]
@@ -710,8 +746,9 @@ def run(budget_s: float = BUDGET_S, *, quick: bool = False) -> dict[str, Any]:
                 label = f"realtime-{n}" + ("-hub" if hub else "") + (f"-fifo{prio}" if prio is not None else "")
                 flags = (" --state-exchange hub" if hub else "") + (f" --rt-priority {prio}" if prio is not None else "")
                 _log(f"{label}: fleet-gcs up --realtime --duration {d:g}{flags} ...")
-                r = run_up(f, n, realtime=True, duration_s=d, router=False, hub=hub, imports=imports, tmp=tmp, label=label,
-                           rt_priority=prio)  # fmt: skip
+                r = run_up(
+                    f, n, realtime=True, duration_s=d, router=False, hub=hub, imports=imports, tmp=tmp, label=label, rt_priority=prio
+                )
                 realtime.append(r)
                 _log(f"{label}: jitter {r['period_jitter_ms']}")
 
@@ -742,18 +779,23 @@ def run(budget_s: float = BUDGET_S, *, quick: bool = False) -> dict[str, Any]:
         if r["vessels"] not in MEMORY_SIZES or r["zenoh"] != "peer mesh":
             continue
         rr = next((x for x in lockstep if x["vessels"] == r["vessels"] and x["zenoh"] == "router"), None)
-        roles = {k: {"count": v["count"], "peak_rss_kib": v["peak_rss_kib"], "report_max_rss_kib": v["report_max_rss_kib"]}
-                 for k, v in r["roles"].items()}  # fmt: skip
+        roles = {
+            k: {"count": v["count"], "peak_rss_kib": v["peak_rss_kib"], "report_max_rss_kib": v["report_max_rss_kib"]}
+            for k, v in r["roles"].items()
+        }
         router = None if rr is None or "router" not in rr["roles"] else rr["roles"]["router"]
-        memory.append({
-            "vessels": r["vessels"],
-            "source": r["label"],
-            "roles": roles,
-            "router_in_router_run": None if router is None else {"count": router["count"], "peak_rss_kib": router["peak_rss_kib"],
-                                                                 "report_max_rss_kib": router["report_max_rss_kib"]},
-            "total_peak_rss_kib": sum((v["peak_rss_kib"] or {}).get("sum", 0) for v in roles.values()),
-            "total_report_max_rss_kib": sum((v["report_max_rss_kib"] or {}).get("sum", 0) for v in roles.values()),
-        })  # fmt: skip
+        memory.append(
+            {
+                "vessels": r["vessels"],
+                "source": r["label"],
+                "roles": roles,
+                "router_in_router_run": None
+                if router is None
+                else {"count": router["count"], "peak_rss_kib": router["peak_rss_kib"], "report_max_rss_kib": router["report_max_rss_kib"]},
+                "total_peak_rss_kib": sum((v["peak_rss_kib"] or {}).get("sum", 0) for v in roles.values()),
+                "total_report_max_rss_kib": sum((v["report_max_rss_kib"] or {}).get("sum", 0) for v in roles.values()),
+            }
+        )
 
     return {
         "benchmark": "scale",

@@ -65,11 +65,17 @@ def _git() -> str:
     try:
         head = subprocess.run(
             ["git", "-C", str(_util.REPO_ROOT), "rev-parse", "--short", "HEAD"],
-            capture_output=True, text=True, check=True, timeout=10,
+            capture_output=True,
+            text=True,
+            check=True,
+            timeout=10,
         ).stdout.strip()
         dirty = subprocess.run(
             ["git", "--no-optional-locks", "-C", str(_util.REPO_ROOT), "status", "--porcelain", "--untracked-files=no"],
-            capture_output=True, text=True, check=True, timeout=10,
+            capture_output=True,
+            text=True,
+            check=True,
+            timeout=10,
         ).stdout.strip()
     except (OSError, subprocess.SubprocessError):
         return "unknown"
@@ -209,17 +215,32 @@ def growth_sentences(cs: dict[str, Any], prof: dict[str, Any] | None) -> list[st
 
 def _path_table(cs: dict[str, Any]) -> list[str]:
     """Dense against culled pair potential at every n (min times); '–' where not run."""
+
     def pv(r: dict[str, Any], path: str) -> float | None:
         b = r[path].get("batched")
         return b["per_vessel"]["min_us"] if b else None
 
     rows = [
-        [str(r["n"]), _f(r["dense"]["single"]["min_us"]), _f(r["culled"]["single"]["min_us"]), _f(r["single_culled_over_dense"]),
-         _f(pv(r, "dense")), _f(pv(r, "culled")), _f(r["batched_culled_over_dense"])]
+        [
+            str(r["n"]),
+            _f(r["dense"]["single"]["min_us"]),
+            _f(r["culled"]["single"]["min_us"]),
+            _f(r["single_culled_over_dense"]),
+            _f(pv(r, "dense")),
+            _f(pv(r, "culled")),
+            _f(r["batched_culled_over_dense"]),
+        ]
         for r in cs["results"]
-    ]  # fmt: skip
-    header = ["n", "single dense min µs", "single culled min µs", "single culled ÷ dense",
-              "batched/vessel dense min µs", "batched/vessel culled min µs", "batched culled ÷ dense"]  # fmt: skip
+    ]
+    header = [
+        "n",
+        "single dense min µs",
+        "single culled min µs",
+        "single culled ÷ dense",
+        "batched/vessel dense min µs",
+        "batched/vessel culled min µs",
+        "batched culled ÷ dense",
+    ]
     out = ["Dense against culled pair potential:", ""] + _table(header, rows) + [""]
     if any(pv(r, "dense") is None for r in cs["results"]):
         out += [f"Dense batched steps are not run above n = {cs['setup']['dense_batched_max_n']} (O(n²) time and memory).", ""]
@@ -230,15 +251,20 @@ def _profile_table(prof: dict[str, Any]) -> list[str]:
     return _table(
         ["function", "calls / step", "cumulative µs / step", "own µs / step", "share of control_step"],
         [
-            [f"`{r['function']}`", _f(r["calls_per_step"]), _f(r["cumulative_us_per_step"]), _f(r["own_us_per_step"]),
-             f"{100 * r['share_of_control_step']:.0f} %"]
+            [
+                f"`{r['function']}`",
+                _f(r["calls_per_step"]),
+                _f(r["cumulative_us_per_step"]),
+                _f(r["own_us_per_step"]),
+                f"{100 * r['share_of_control_step']:.0f} %",
+            ]
             for r in prof["top_by_cumulative"]
         ],
-    )  # fmt: skip
+    )
 
 
 def realistic_section(cs: dict[str, Any]) -> list[str]:
-    """"Realistic vs default law per control step", from bench_control_step's ``realistic`` block
+    """ "Realistic vs default law per control step", from bench_control_step's ``realistic`` block
     (nothing when the run had none)."""
     rz = cs.get("realistic")
     if not rz:
@@ -256,21 +282,38 @@ def realistic_section(cs: dict[str, Any]) -> list[str]:
         f"{_f(su['limits']['tau_u_max'] / 1e3)} kN, |τ_r| ≤ {_f(su['limits']['tau_r_max'] / 1e6)} MN·m; gains {gains or 'as the default'}; "
         f"{su['obstacles']} obstacles), on the same swarms, X_h, Ẋ_h = 0 and own vessel as the default law's single step above, "
         "with the route heading as `heading_hint`. Both are timed in the same interleaved rounds of this run "
-        f"(`pair_search = \"auto\"`). Same as `{cs['setup']['scenario']}`: {', '.join(same)}"
+        f'(`pair_search = "auto"`). Same as `{cs["setup"]["scenario"]}`: {", ".join(same)}'
         + (f"; different: {', '.join(differ)}" if differ else "")
         + f". Safety reach {_f(su['safety_reach_m'])} m, cruise speed {_f(su['cruise_speed_ms'])} m/s.",
         "",
     ]
     lines += _table(
-        ["n", "default median µs", "default min µs", "realistic median µs", "realistic min µs", "realistic ÷ default (min)",
-         "realistic ÷ default (median)", "realistic ×(n₀)", "vessels within reach"],
         [
-            [str(r["n"]), _f(r["default"]["median_us"]), _f(r["default"]["min_us"]), _f(r["realistic"]["median_us"]),
-             _f(r["realistic"]["min_us"]), _f(r["ratio_min"]), _f(r["ratio_median"]), _f(r["realistic_ratio_vs_n0"]),
-             str(r["safety_load"]["vessels_within_reach"])]
+            "n",
+            "default median µs",
+            "default min µs",
+            "realistic median µs",
+            "realistic min µs",
+            "realistic ÷ default (min)",
+            "realistic ÷ default (median)",
+            "realistic ×(n₀)",
+            "vessels within reach",
+        ],
+        [
+            [
+                str(r["n"]),
+                _f(r["default"]["median_us"]),
+                _f(r["default"]["min_us"]),
+                _f(r["realistic"]["median_us"]),
+                _f(r["realistic"]["min_us"]),
+                _f(r["ratio_min"]),
+                _f(r["ratio_median"]),
+                _f(r["realistic_ratio_vs_n0"]),
+                str(r["safety_load"]["vessels_within_reach"]),
+            ]
             for r in rz["results"]
         ],
-    )  # fmt: skip
+    )
     rows = rz["results"]
     lines += [""]
     if len(rows) > 1 and rz.get("exponent_realistic_endpoints_min") is not None:
@@ -323,14 +366,21 @@ def render_markdown(doc: dict[str, Any]) -> str:
         f"Each point: ≥ {meth['min_time_per_round_s']:g} s per round, {meth['rounds']} interleaved rounds, "
         "median and min of the per-call time; ratios and exponents use the min. "
         "*Single* is one vessel's step (`own = [n // 2]`, an agent process); *batched* is `own = all n` "
-        "(the in-process engine) divided by n. The first table is the law as it runs (`pair_search = \"auto\"`: "
+        '(the in-process engine) divided by n. The first table is the law as it runs (`pair_search = "auto"`: '
         f"the dense pair sum for n ≤ {cs['setup']['dense_max_n']}, culled to the vessels within R_r above); "
         "the second compares the two pair paths at every n.",
         "",
     ]
     header = [
-        "n", "pair path", "single median µs", "single min µs", "single ×(n₀)",
-        "batched call min µs", "batched/vessel median µs", "batched/vessel min µs", "batched/vessel ×(n₀)",
+        "n",
+        "pair path",
+        "single median µs",
+        "single min µs",
+        "single ×(n₀)",
+        "batched call min µs",
+        "batched/vessel median µs",
+        "batched/vessel min µs",
+        "batched/vessel ×(n₀)",
         "batched/vessel ÷ single",
     ]
     rows = [
@@ -356,7 +406,7 @@ def render_markdown(doc: dict[str, Any]) -> str:
     for label, key in (("single step", "exponent_single"), ("batched, per vessel", "exponent_batched_per_vessel")):
         e = cs[key]
         segs = ", ".join(f"{s['n'][0]}→{s['n'][1]}: {_e(s['exponent'])}" for s in e["segments_min"])
-        exp_rows.append([label, f"{e['n_range'][0]}→{e['n_range'][1]}", _e(e['endpoints_min']), _e(e['endpoints_median']), segs])
+        exp_rows.append([label, f"{e['n_range'][0]}→{e['n_range'][1]}", _e(e["endpoints_min"]), _e(e["endpoints_median"]), segs])
     lines += ["Fitted exponents (log-log slope of per-vessel cost between the smallest and largest n):", ""]
     lines += _table(["cost", "n range", "exponent (min)", "exponent (median)", "local exponents (min)"], exp_rows)
     lines += [""]
@@ -374,8 +424,13 @@ def render_markdown(doc: dict[str, Any]) -> str:
         lines += _table(
             ["function", "calls / step", "cumulative µs / step", "own µs / step", "share of control_step"],
             [
-                [f"`{r['function']}`", _f(r["calls_per_step"]), _f(r["cumulative_us_per_step"]), _f(r["own_us_per_step"]),
-                 f"{100 * r['share_of_control_step']:.0f} %"]
+                [
+                    f"`{r['function']}`",
+                    _f(r["calls_per_step"]),
+                    _f(r["cumulative_us_per_step"]),
+                    _f(r["own_us_per_step"]),
+                    f"{100 * r['share_of_control_step']:.0f} %",
+                ]
                 for r in prof["top_by_cumulative"]
             ],
         )
@@ -394,18 +449,43 @@ def render_markdown(doc: dict[str, Any]) -> str:
             f"one waypoint ({en['swarm_setup']['waypoint']}), {_f(en['swarm_setup']['duration_s'])} s of sim time "
             "(issue 6: 1000 vessels at ≥ 1× real time). Pairs < r_r: vessel pairs closer than r_r, summed over "
             "every 10th tick."
-            if "swarm_setup" in en else ""
+            if "swarm_setup" in en
+            else ""
         ),
         "",
     ]
     lines += _table(
-        ["scenario", "vessels", "obstacles", "sim time s", "ticks", "RK4 steps / tick", "wall min s", "wall median s",
-         "RTF (best)", "RTF (median)", "wall µs / tick (best)", "wall µs / tick / vessel", "pairs < r_r"],
         [
-            [r["scenario"], str(r["vessels"]), str(r["obstacles"]), _f(r["sim_time_s"]), str(r["control_ticks"]),
-             str(r["rk4_steps_per_tick"]), _f(r["wall_min_s"]), _f(r["wall_median_s"]), _f(r["rtf_best"]),
-             _f(r["rtf_median"]), _f(r["wall_per_tick_us_best"]), _f(r.get("wall_per_tick_per_vessel_us_best")),
-             str(r.get("pair_violations", "–"))]
+            "scenario",
+            "vessels",
+            "obstacles",
+            "sim time s",
+            "ticks",
+            "RK4 steps / tick",
+            "wall min s",
+            "wall median s",
+            "RTF (best)",
+            "RTF (median)",
+            "wall µs / tick (best)",
+            "wall µs / tick / vessel",
+            "pairs < r_r",
+        ],
+        [
+            [
+                r["scenario"],
+                str(r["vessels"]),
+                str(r["obstacles"]),
+                _f(r["sim_time_s"]),
+                str(r["control_ticks"]),
+                str(r["rk4_steps_per_tick"]),
+                _f(r["wall_min_s"]),
+                _f(r["wall_median_s"]),
+                _f(r["rtf_best"]),
+                _f(r["rtf_median"]),
+                _f(r["wall_per_tick_us_best"]),
+                _f(r.get("wall_per_tick_per_vessel_us_best")),
+                str(r.get("pair_violations", "–")),
+            ]
             for r in en["results"]
         ],
     )
@@ -413,9 +493,13 @@ def render_markdown(doc: dict[str, Any]) -> str:
     ls = doc.get("lockstep")
     if ls:
         pc = ls["pieces_us"]
-        agent_pieces = (pc["law_one_vessel_us"] + pc["mavlink_odometry_parse_us"] + pc["mavlink_command_pack_us"]
-                        + pc["payload_state_encode_decode_us"] * (1 + pc["payload_states_decoded_per_agent_tick"])
-                        + pc["payload_telemetry_encode_us"])  # fmt: skip
+        agent_pieces = (
+            pc["law_one_vessel_us"]
+            + pc["mavlink_odometry_parse_us"]
+            + pc["mavlink_command_pack_us"]
+            + pc["payload_state_encode_decode_us"] * (1 + pc["payload_states_decoded_per_agent_tick"])
+            + pc["payload_telemetry_encode_us"]
+        )
         plant_pieces = pc["plant_period_us"] + pc["mavlink_odometry_pack_us"] + pc["mavlink_command_parse_us"]
         cpt = ls["cpu_us_per_tick_per_process"]
         lines += [
@@ -430,11 +514,21 @@ def render_markdown(doc: dict[str, Any]) -> str:
         lines += _table(
             ["engine", "sim time s", "wall s", "real-time factor"],
             [
-                ["lockstep, whole command (process start-up included)", _f(ls["sim_time_s"]), _f(ls["lockstep_total_wall_s"]), _f(ls["lockstep_rtf_total"])],
-                ["lockstep, stepping (first to last telemetry)", _f(ls["sim_time_s"]), _f(ls["lockstep_stepping_wall_s"]), _f(ls["lockstep_rtf_stepping"])],
+                [
+                    "lockstep, whole command (process start-up included)",
+                    _f(ls["sim_time_s"]),
+                    _f(ls["lockstep_total_wall_s"]),
+                    _f(ls["lockstep_rtf_total"]),
+                ],
+                [
+                    "lockstep, stepping (first to last telemetry)",
+                    _f(ls["sim_time_s"]),
+                    _f(ls["lockstep_stepping_wall_s"]),
+                    _f(ls["lockstep_rtf_stepping"]),
+                ],
                 ["in-process engine", _f(ls["sim_time_s"]), _f(ls["inprocess_wall_s"]), _f(ls["inprocess_rtf"])],
             ],
-        )  # fmt: skip
+        )
         lines += [
             "",
             f"The in-process engine is {_f(ls['inprocess_over_lockstep_stepping'])}× faster than the stepping lockstep. "
@@ -445,13 +539,21 @@ def render_markdown(doc: dict[str, Any]) -> str:
         lines += _table(
             ["process", "CPU µs / tick (measured in the run)", "pieces µs / tick (measured alone)", "pieces"],
             [
-                ["vessel-agent", _f(cpt.get("agent", 0.0)), _f(agent_pieces),
-                 f"law {_f(pc['law_one_vessel_us'])}, MAVLink {_f(pc['mavlink_odometry_parse_us'] + pc['mavlink_command_pack_us'])}, "
-                 f"payloads {_f(pc['payload_state_encode_decode_us'] * (1 + pc['payload_states_decoded_per_agent_tick']) + pc['payload_telemetry_encode_us'])}"],
-                ["sitl-plant", _f(cpt.get("plant", 0.0)), _f(plant_pieces),
-                 f"RK4 {_f(pc['plant_period_us'])}, MAVLink {_f(pc['mavlink_odometry_pack_us'] + pc['mavlink_command_parse_us'])}"],
+                [
+                    "vessel-agent",
+                    _f(cpt.get("agent", 0.0)),
+                    _f(agent_pieces),
+                    f"law {_f(pc['law_one_vessel_us'])}, MAVLink {_f(pc['mavlink_odometry_parse_us'] + pc['mavlink_command_pack_us'])}, "
+                    f"payloads {_f(pc['payload_state_encode_decode_us'] * (1 + pc['payload_states_decoded_per_agent_tick']) + pc['payload_telemetry_encode_us'])}",
+                ],
+                [
+                    "sitl-plant",
+                    _f(cpt.get("plant", 0.0)),
+                    _f(plant_pieces),
+                    f"RK4 {_f(pc['plant_period_us'])}, MAVLink {_f(pc['mavlink_odometry_pack_us'] + pc['mavlink_command_parse_us'])}",
+                ],
             ],
-        )  # fmt: skip
+        )
         lines += [
             "",
             "The gap between the two columns is the cost of being 2N processes on 2 cores: Python start-up "
@@ -570,8 +672,9 @@ def _why_lockstep(sc: dict[str, Any], r: dict[str, Any], target: float, cores: i
     return s
 
 
-def _why_realtime(r: dict[str, Any], p99_max: float, cores: int, lock: dict[str, Any] | None = None,
-                  normal: dict[str, Any] | None = None) -> str:  # fmt: skip
+def _why_realtime(
+    r: dict[str, Any], p99_max: float, cores: int, lock: dict[str, Any] | None = None, normal: dict[str, Any] | None = None
+) -> str:
     """``r``: the closest run; ``normal``: the same state exchange on the normal scheduler."""
     n = r["vessels"]
     j = r["period_jitter_ms"] or {}
@@ -657,8 +760,13 @@ def render_scale(sc: dict[str, Any], ls: dict[str, Any] | None, cores: int) -> l
                 best = max(best, rr["rtf_stepping"] or 0.0)
         if n == 6 and ls:
             extra += f"; 60 s run above {_f(ls['lockstep_rtf_stepping'])}×"
-        trows.append([f"{n} vessels, lockstep ≥ {target:g}× real time (stepping)",
-                      f"peer mesh {_f(r['rtf_stepping'])}× ({_f(r['sim_time_s'])} s sim{extra})", _verdict(best >= target)])  # fmt: skip
+        trows.append(
+            [
+                f"{n} vessels, lockstep ≥ {target:g}× real time (stepping)",
+                f"peer mesh {_f(r['rtf_stepping'])}× ({_f(r['sim_time_s'])} s sim{extra})",
+                _verdict(best >= target),
+            ]
+        )
     for n, p99, nomiss in TARGET_REALTIME:
         got, ok = [], False
         for r in rt:
@@ -666,13 +774,20 @@ def render_scale(sc: dict[str, Any], ls: dict[str, Any] | None, cores: int) -> l
                 continue
             j = r["period_jitter_ms"]
             ok = ok or (j["p99"] <= p99 and (not nomiss or j["missed_deadlines"] == 0) and not r["lost_vessels"])
-            got.append(f"{_exchange(r)}: p99 {_f(j['p99'])} ms, {j['missed_deadlines']} missed"
-                       + (f", {r['lost_vessels']} lost" if r["lost_vessels"] else ""))  # fmt: skip
+            got.append(
+                f"{_exchange(r)}: p99 {_f(j['p99'])} ms, {j['missed_deadlines']} missed"
+                + (f", {r['lost_vessels']} lost" if r["lost_vessels"] else "")
+            )
         if not got:
             trows.append([f"real time, {n} vessels: p99 jitter ≤ {p99:g} ms", "not run", "–"])
             continue
-        trows.append([f"real time, {n} vessels: p99 jitter ≤ {p99:g} ms" + (" and no missed deadline" if nomiss else ""),
-                      "; ".join(got), _verdict(ok)])  # fmt: skip
+        trows.append(
+            [
+                f"real time, {n} vessels: p99 jitter ≤ {p99:g} ms" + (" and no missed deadline" if nomiss else ""),
+                "; ".join(got),
+                _verdict(ok),
+            ]
+        )
     lines += ["### Issue 6 targets", ""] + _table(["target", "measured", "verdict"], trows) + [""]
 
     # (c) lockstep RTF
@@ -685,13 +800,38 @@ def render_scale(sc: dict[str, Any], ls: dict[str, Any] | None, cores: int) -> l
         "",
     ]
     lines += _table(
-        ["n", "Zenoh", "processes", "sim s", "total wall s", "RTF total", "stepping wall s", "RTF stepping",
-         "in-process RTF", "in-process ÷ stepping", "outcome", "pairs < r_r"],
-        [[str(r["vessels"]), r["zenoh"], str(r["processes"]), _f(r["sim_time_s"]), _f(r["total_wall_s"]), _f(r["rtf_total"]),
-          _f(r["stepping_wall_s"]), _f(r["rtf_stepping"]), _f(r["inprocess_rtf"]), _f(r["inprocess_over_lockstep_stepping"]),
-          f"{r['outcome']} ({r['exit_code']})", str(r["pair_violations"])]
-         for r in lock],
-    )  # fmt: skip
+        [
+            "n",
+            "Zenoh",
+            "processes",
+            "sim s",
+            "total wall s",
+            "RTF total",
+            "stepping wall s",
+            "RTF stepping",
+            "in-process RTF",
+            "in-process ÷ stepping",
+            "outcome",
+            "pairs < r_r",
+        ],
+        [
+            [
+                str(r["vessels"]),
+                r["zenoh"],
+                str(r["processes"]),
+                _f(r["sim_time_s"]),
+                _f(r["total_wall_s"]),
+                _f(r["rtf_total"]),
+                _f(r["stepping_wall_s"]),
+                _f(r["rtf_stepping"]),
+                _f(r["inprocess_rtf"]),
+                _f(r["inprocess_over_lockstep_stepping"]),
+                f"{r['outcome']} ({r['exit_code']})",
+                str(r["pair_violations"]),
+            ]
+            for r in lock
+        ],
+    )
     lines += [
         "",
         "Where the time goes, while stepping: each process's CPU time read from /proc every "
@@ -706,19 +846,41 @@ def render_scale(sc: dict[str, Any], ls: dict[str, Any] | None, cores: int) -> l
     rows = []
     for r in lock:
         p = sc["pieces_us"].get(str(r["vessels"]))
-        rows.append([
-            str(r["vessels"]), r["zenoh"], _f(_role(r, "agent")), _f(_role(r, "plant")), _f(_role(r, "supervisor")),
-            _f(_role(r, "router") if "router" in r["roles"] else _role(r, "hub")), _f((r["fleet_cpu_us_per_tick"] or math.nan) / 1e3),
-            _f(r["cores_busy"]), _f(_cpu_cap(r, cores)), _f(_role(r, "agent", "cpu_us_per_tick_whole_run")),
-            _f(p["agent_us_per_tick"]) if p else "–", _f(p["plant_us_per_tick"]) if p else "–",
-            _f(_pieces_cap(p, _rate(r), cores)) if p else "–",
-        ])  # fmt: skip
+        rows.append(
+            [
+                str(r["vessels"]),
+                r["zenoh"],
+                _f(_role(r, "agent")),
+                _f(_role(r, "plant")),
+                _f(_role(r, "supervisor")),
+                _f(_role(r, "router") if "router" in r["roles"] else _role(r, "hub")),
+                _f((r["fleet_cpu_us_per_tick"] or math.nan) / 1e3),
+                _f(r["cores_busy"]),
+                _f(_cpu_cap(r, cores)),
+                _f(_role(r, "agent", "cpu_us_per_tick_whole_run")),
+                _f(p["agent_us_per_tick"]) if p else "–",
+                _f(p["plant_us_per_tick"]) if p else "–",
+                _f(_pieces_cap(p, _rate(r), cores)) if p else "–",
+            ]
+        )
     lines += _table(
-        ["n", "Zenoh", "agent µs / tick", "plant µs / tick", "supervisor µs / tick", "router or hub µs / tick",
-         "fleet CPU ms / tick", "cores busy", "RTF cap from CPU", "agent µs / tick, whole life", "agent pieces µs",
-         "plant pieces µs", "RTF cap from pieces"],
+        [
+            "n",
+            "Zenoh",
+            "agent µs / tick",
+            "plant µs / tick",
+            "supervisor µs / tick",
+            "router or hub µs / tick",
+            "fleet CPU ms / tick",
+            "cores busy",
+            "RTF cap from CPU",
+            "agent µs / tick, whole life",
+            "agent pieces µs",
+            "plant pieces µs",
+            "RTF cap from pieces",
+        ],
         rows,
-    )  # fmt: skip
+    )
     peer = [r for r in lock if r["zenoh"] == "peer mesh"]
     xs, ys = [], []
     for r in peer:
@@ -747,23 +909,38 @@ def render_scale(sc: dict[str, Any], ls: dict[str, Any] | None, cores: int) -> l
     for r in lock:
         s_ = r["vessels"] + 1 + int(r["zenoh"] == "hub")
         design = s_ * (s_ - 1) // 2 if r["zenoh"] in ("peer mesh", "hub") else s_
-        rrows.append([str(r["vessels"]), r["zenoh"], str(s_), str(design), f"{r['tcp_links_max']} ({r['tcp_process_pairs_max']})",
-                      _f(r["rtf_stepping"]), _f(_role(r, "router"))])  # fmt: skip
-    lines += _table(["n", "Zenoh", "sessions", "links by design", "TCP connections measured (process pairs)",
-                     "RTF stepping", "router CPU µs / tick"], rrows)  # fmt: skip
+        rrows.append(
+            [
+                str(r["vessels"]),
+                r["zenoh"],
+                str(s_),
+                str(design),
+                f"{r['tcp_links_max']} ({r['tcp_process_pairs_max']})",
+                _f(r["rtf_stepping"]),
+                _f(_role(r, "router")),
+            ]
+        )
+    lines += _table(
+        ["n", "Zenoh", "sessions", "links by design", "TCP connections measured (process pairs)", "RTF stepping", "router CPU µs / tick"],
+        rrows,
+    )
     hub_cmp = []
     for n in sorted({r["vessels"] for r in lock if r["zenoh"] == "hub"}):
         a, b = _pick(lock, n), _pick(lock, n, "hub")
         if a and b and a["rtf_stepping"] and b["rtf_stepping"]:
-            hub_cmp.append(f"n = {n}: {_f(b['rtf_stepping'])}× against {_f(a['rtf_stepping'])}× (hub ÷ mesh "
-                           f"{_f(b['rtf_stepping'] / a['rtf_stepping'])}; agent {_f(_role(b, 'agent'))} against "
-                           f"{_f(_role(a, 'agent'))} µs of CPU per tick)")  # fmt: skip
+            hub_cmp.append(
+                f"n = {n}: {_f(b['rtf_stepping'])}× against {_f(a['rtf_stepping'])}× (hub ÷ mesh "
+                f"{_f(b['rtf_stepping'] / a['rtf_stepping'])}; agent {_f(_role(b, 'agent'))} against "
+                f"{_f(_role(a, 'agent'))} µs of CPU per tick)"
+            )
     cmp_ = []
     for n in sorted({r["vessels"] for r in lock if r["zenoh"] == "router"}):
         a, b = _pick(lock, n), _pick(lock, n, "router")
         if a and b and a["rtf_stepping"] and b["rtf_stepping"]:
-            cmp_.append(f"n = {n}: router {_f(b['rtf_stepping'])}× against peer mesh {_f(a['rtf_stepping'])}× "
-                        f"(router ÷ peer {_f(b['rtf_stepping'] / a['rtf_stepping'])})")  # fmt: skip
+            cmp_.append(
+                f"n = {n}: router {_f(b['rtf_stepping'])}× against peer mesh {_f(a['rtf_stepping'])}× "
+                f"(router ÷ peer {_f(b['rtf_stepping'] / a['rtf_stepping'])})"
+            )
     lines += [
         "",
         "The default peer mesh connects every Zenoh session (n agents and the supervisor) to every other one by gossip: "
@@ -804,13 +981,42 @@ def render_scale(sc: dict[str, Any], ls: dict[str, Any] | None, cores: int) -> l
         "",
     ]
     lines += _table(
-        ["n", "state exchange, scheduling", "processes", "p50 ms", "p99 ms", "max ms", "missed deadlines", "stale states used", "agent µs / tick",
-         "plant µs / tick", "cores busy", "lost", "pair violations", "outcome"],
-        [[str(r["vessels"]), _exchange(r), str(r["processes"]), _f((r["period_jitter_ms"] or {}).get("p50")), _f((r["period_jitter_ms"] or {}).get("p99")),
-          _f((r["period_jitter_ms"] or {}).get("max")), str((r["period_jitter_ms"] or {}).get("missed_deadlines")),
-          str(r["stale_states_used"]), _f(_role(r, "agent")), _f(_role(r, "plant")),
-          _f(r["cores_busy"]), str(r["lost_vessels"]), str(r.get("pair_violations", "–")), f"{r['outcome']} ({r['exit_code']})"] for r in rt],
-    )  # fmt: skip
+        [
+            "n",
+            "state exchange, scheduling",
+            "processes",
+            "p50 ms",
+            "p99 ms",
+            "max ms",
+            "missed deadlines",
+            "stale states used",
+            "agent µs / tick",
+            "plant µs / tick",
+            "cores busy",
+            "lost",
+            "pair violations",
+            "outcome",
+        ],
+        [
+            [
+                str(r["vessels"]),
+                _exchange(r),
+                str(r["processes"]),
+                _f((r["period_jitter_ms"] or {}).get("p50")),
+                _f((r["period_jitter_ms"] or {}).get("p99")),
+                _f((r["period_jitter_ms"] or {}).get("max")),
+                str((r["period_jitter_ms"] or {}).get("missed_deadlines")),
+                str(r["stale_states_used"]),
+                _f(_role(r, "agent")),
+                _f(_role(r, "plant")),
+                _f(r["cores_busy"]),
+                str(r["lost_vessels"]),
+                str(r.get("pair_violations", "–")),
+                f"{r['outcome']} ({r['exit_code']})",
+            ]
+            for r in rt
+        ],
+    )
     lines += [""]
     for r in rt:
         if r["lost_vessels"]:
@@ -839,13 +1045,36 @@ def render_scale(sc: dict[str, Any], ls: dict[str, Any] | None, cores: int) -> l
             "",
         ]
         lines += _table(
-            ["n", "commands", "p50 ms", "p99 ms", "max ms", "vessels acknowledged", "not ok", "supervisor only p50 ms",
-             "status p50 ms", "fsync ms"],
-            [[str(f["vessels"]), str(f["commands"]), _f(f["latency_ms"]["p50"]), _f(f["latency_ms"]["p99"]), _f(f["latency_ms"]["max"]),
-              f"{f['acknowledged_min']}–{f['acknowledged_max']} of {f['vessels']}" if f["acknowledged_min"] != f["acknowledged_max"]
-              else f"{f['acknowledged_min']} of {f['vessels']}", str(len(f["failures"])),
-              _f(f["supervisor_only_latency_ms"]["p50"]), _f(f["status_latency_ms"]["p50"]), _f(f["fsync_append_ms"])] for f in fan],
-        )  # fmt: skip
+            [
+                "n",
+                "commands",
+                "p50 ms",
+                "p99 ms",
+                "max ms",
+                "vessels acknowledged",
+                "not ok",
+                "supervisor only p50 ms",
+                "status p50 ms",
+                "fsync ms",
+            ],
+            [
+                [
+                    str(f["vessels"]),
+                    str(f["commands"]),
+                    _f(f["latency_ms"]["p50"]),
+                    _f(f["latency_ms"]["p99"]),
+                    _f(f["latency_ms"]["max"]),
+                    f"{f['acknowledged_min']}–{f['acknowledged_max']} of {f['vessels']}"
+                    if f["acknowledged_min"] != f["acknowledged_max"]
+                    else f"{f['acknowledged_min']} of {f['vessels']}",
+                    str(len(f["failures"])),
+                    _f(f["supervisor_only_latency_ms"]["p50"]),
+                    _f(f["status_latency_ms"]["p50"]),
+                    _f(f["fsync_append_ms"]),
+                ]
+                for f in fan
+            ],
+        )
         lines += [""]
         f0 = min(fan, key=lambda f: f["vessels"])
         for f in fan:
@@ -901,17 +1130,54 @@ def render_scale(sc: dict[str, Any], ls: dict[str, Any] | None, cores: int) -> l
                 v = m_["roles"].get(role)
                 if v:
                     pk, rp = v["peak_rss_kib"] or {}, v["report_max_rss_kib"] or {}
-                    mrows.append([str(m_["vessels"]), role, str(v["count"]), _mib(pk.get("max")), _mib(pk.get("mean")),
-                                  _mib(pk.get("sum")), _mib(rp.get("max"))])  # fmt: skip
+                    mrows.append(
+                        [
+                            str(m_["vessels"]),
+                            role,
+                            str(v["count"]),
+                            _mib(pk.get("max")),
+                            _mib(pk.get("mean")),
+                            _mib(pk.get("sum")),
+                            _mib(rp.get("max")),
+                        ]
+                    )
             rt_ = m_.get("router_in_router_run")
             if rt_:
                 pk, rp = rt_["peak_rss_kib"] or {}, rt_["report_max_rss_kib"] or {}
-                mrows.append([str(m_["vessels"]), "router (router run)", str(rt_["count"]), _mib(pk.get("max")), _mib(pk.get("mean")),
-                              _mib(pk.get("sum")), _mib(rp.get("max"))])  # fmt: skip
-            mrows.append([str(m_["vessels"]), "**total (peer mesh)**", str(sum(v["count"] for v in m_["roles"].values())), "", "",
-                          f"**{_mib(m_['total_peak_rss_kib'])}**", ""])  # fmt: skip
-        lines += _table(["n", "role", "processes", "peak RSS MiB (largest)", "peak RSS MiB (mean)", "peak RSS MiB (sum)",
-                         "report max_rss MiB (largest)"], mrows)  # fmt: skip
+                mrows.append(
+                    [
+                        str(m_["vessels"]),
+                        "router (router run)",
+                        str(rt_["count"]),
+                        _mib(pk.get("max")),
+                        _mib(pk.get("mean")),
+                        _mib(pk.get("sum")),
+                        _mib(rp.get("max")),
+                    ]
+                )
+            mrows.append(
+                [
+                    str(m_["vessels"]),
+                    "**total (peer mesh)**",
+                    str(sum(v["count"] for v in m_["roles"].values())),
+                    "",
+                    "",
+                    f"**{_mib(m_['total_peak_rss_kib'])}**",
+                    "",
+                ]
+            )
+        lines += _table(
+            [
+                "n",
+                "role",
+                "processes",
+                "peak RSS MiB (largest)",
+                "peak RSS MiB (mean)",
+                "peak RSS MiB (sum)",
+                "report max_rss MiB (largest)",
+            ],
+            mrows,
+        )
         lines += [""]
 
     # Why
@@ -925,8 +1191,14 @@ def render_scale(sc: dict[str, Any], ls: dict[str, Any] | None, cores: int) -> l
         # The analysis is of the configuration that came closest (lowest p99).
         tried = [x for x in rt if x["vessels"] == n and x.get("period_jitter_ms")]
         r = min(tried, key=lambda x: x["period_jitter_ms"]["p99"]) if tried else None
-        met = any(x.get("period_jitter_ms") and x["period_jitter_ms"]["p99"] <= p99 and not x["lost_vessels"]
-                  and not (nomiss and x["period_jitter_ms"]["missed_deadlines"]) for x in rt if x["vessels"] == n)  # fmt: skip
+        met = any(
+            x.get("period_jitter_ms")
+            and x["period_jitter_ms"]["p99"] <= p99
+            and not x["lost_vessels"]
+            and not (nomiss and x["period_jitter_ms"]["missed_deadlines"])
+            for x in rt
+            if x["vessels"] == n
+        )
         if r is not None and r.get("period_jitter_ms") and not met:
             j = r["period_jitter_ms"]
             if j["p99"] > p99 or (nomiss and j["missed_deadlines"]):
@@ -945,10 +1217,18 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--full", action="store_true", help="more sizes (up to n = 4000) in the control-step benchmark")
     ap.add_argument("--results", default=str(Path(__file__).resolve().parent / "RESULTS.md"), help="Markdown output path")
-    ap.add_argument("--scale-budget", type=float, default=bench_scale.BUDGET_S,
-                    help="seconds for bench_scale.py; its optional runs are skipped past it (default %(default)g)")
-    ap.add_argument("--render-from", metavar="JSON", default=None,
-                    help="only write the Markdown, from the JSON a previous run printed (no benchmark is run)")
+    ap.add_argument(
+        "--scale-budget",
+        type=float,
+        default=bench_scale.BUDGET_S,
+        help="seconds for bench_scale.py; its optional runs are skipped past it (default %(default)g)",
+    )
+    ap.add_argument(
+        "--render-from",
+        metavar="JSON",
+        default=None,
+        help="only write the Markdown, from the JSON a previous run printed (no benchmark is run)",
+    )
     args = ap.parse_args(argv)
 
     out = Path(args.results)
@@ -968,8 +1248,11 @@ def main(argv: list[str] | None = None) -> int:
     en = bench_engine.run()
     print("[bench] multi-process lockstep (fleet-gcs up, 12 processes) ...", file=sys.stderr, flush=True)
     ls = bench_lockstep.run()
-    print("[bench] scale: fleet-gcs up with 6, 12, 24, 50 vessels (lockstep: mesh, hub, router; real time, fan-out) ...",
-          file=sys.stderr, flush=True)
+    print(
+        "[bench] scale: fleet-gcs up with 6, 12, 24, 50 vessels (lockstep: mesh, hub, router; real time, fan-out) ...",
+        file=sys.stderr,
+        flush=True,
+    )
     sc = bench_scale.run(args.scale_budget)
     print(f"[bench] profile (single step, n = {PROFILE_N}) ...", file=sys.stderr, flush=True)
     prof = bench_control_step.profile(PROFILE_N, PROFILE_CALLS, PROFILE_TOP)

@@ -125,7 +125,13 @@ def attach(out_dir: Path, *, progress: bool, viewer: str = "none", viewer_url: s
     children = []
     alive = 0
     for role, vid, pid, log_path, endpoint in procs:
-        marker = {"agent": "vessel_agent", "plant": "sitl_plant", "relay": "fleet_gcs.relay", "router": "fleet_gcs.router", "hub": "vessel_agent.hub"}.get(role, role)
+        marker = {
+            "agent": "vessel_agent",
+            "plant": "sitl_plant",
+            "relay": "fleet_gcs.relay",
+            "router": "fleet_gcs.router",
+            "hub": "vessel_agent.hub",
+        }.get(role, role)
         proc = AdoptedProcess(pid, marker, log_path)
         alive += proc.poll() is None
         try:  # its command line, so that a plant can be restarted as it was started
@@ -136,10 +142,14 @@ def attach(out_dir: Path, *, progress: bool, viewer: str = "none", viewer_url: s
     if not alive:
         raise AttachError(f"no process of the run in {out_dir} is still running: nothing to attach to")
     options = FleetOptions(
-        lockstep=mode == "lockstep", fleet=fleet, zenoh_config=zen.get("config_file"), endless=bool(doc.get("endless")),
-        restart_plants=int(doc.get("restart_plants", 0)), rt_priority=doc.get("rt_priority"),
+        lockstep=mode == "lockstep",
+        fleet=fleet,
+        zenoh_config=zen.get("config_file"),
+        endless=bool(doc.get("endless")),
+        restart_plants=int(doc.get("restart_plants", 0)),
+        rt_priority=doc.get("rt_priority"),
         state_exchange=zen.get("state_exchange") or "mesh",
-    )  # fmt: skip
+    )
     n = len(doc.get("supervisors", [])) or 1
     takeover = Takeover(doc, children, history, before_hold, rrd_path=out_dir / f"telemetry.attach-{n}.rrd")
     return FleetRun(scn, out_dir, options, progress=progress, viewer=viewer, viewer_url=viewer_url, takeover=takeover)

@@ -24,7 +24,6 @@ from .run_folder import json_safe, write_outputs
 from .summary import summarize
 
 
-
 def _fmt(value: Any, digits: int = 3) -> str:
     if value is None:
         return "-"
@@ -55,6 +54,7 @@ def summary_table(summary: dict[str, Any]) -> str:
     ]
     plaus = summary.get("plausibility")
     if plaus:
+
         def limit(value: float | None, scale: float) -> str:
             return "no limit" if value is None else f"limit {value / scale:.4g}"
 
@@ -63,8 +63,10 @@ def summary_table(summary: dict[str, Any]) -> str:
             ("peak |τ_r| [MN·m]", f"{_fmt(plaus['tau_r_peak_nm'] / 1e6, 3)} ({limit(plaus['tau_r_limit_nm'], 1e6)})"),
             ("peak |u| [m/s]", _fmt(plaus["u_peak_ms"], 2)),
             ("peak |r| [rad/s]", _fmt(plaus["r_peak_rads"], 3)),
-            ("τ_u / τ_r saturated [% of ticks]",
-             f"{100 * plaus['tau_u_saturated_share']:.1f} / {100 * plaus['tau_r_saturated_share']:.1f}"),
+            (
+                "τ_u / τ_r saturated [% of ticks]",
+                f"{100 * plaus['tau_u_saturated_share']:.1f} / {100 * plaus['tau_r_saturated_share']:.1f}",
+            ),
         ]
     width = max(len(k) for k, _ in rows)
     lines = [f"{k:<{width}}  {v}" for k, v in rows]
@@ -123,8 +125,12 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 
     def progress(t: float, wall: float) -> None:
         rtf = t / wall if wall > 0 else 0.0
-        print(f"\r  sim {t:7.2f} / {scn.duration_s:.2f} s   {rtf:6.1f}× real time   vessels {len(scn.vessels)}",
-              end="", file=sys.stderr, flush=True)  # fmt: skip
+        print(
+            f"\r  sim {t:7.2f} / {scn.duration_s:.2f} s   {rtf:6.1f}× real time   vessels {len(scn.vessels)}",
+            end="",
+            file=sys.stderr,
+            flush=True,
+        )
 
     traj, wall = simulate(scn, progress=progress if show else None, on_ticks=tele.send_ticks)  # rows = ticks here
     tele.close()
@@ -136,8 +142,10 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         print(json.dumps(summary, indent=2))
     elif not args.quiet:
         print(summary_table(summary))
-        print(f"\nwrote {out_dir / 'summary.json'}, {out_dir / 'trajectory.npz'} and {out_dir / 'telemetry.rrd'}"
-              f" (open it with: rerun {out_dir / 'telemetry.rrd'})")  # fmt: skip
+        print(
+            f"\nwrote {out_dir / 'summary.json'}, {out_dir / 'trajectory.npz'} and {out_dir / 'telemetry.rrd'}"
+            f" (open it with: rerun {out_dir / 'telemetry.rrd'})"
+        )
     unsafe = summary["pair_violations"] > 0 or summary["obstacle_violations"] > 0
     return EXIT_UNSAFE if unsafe else EXIT_OK
 
@@ -167,8 +175,12 @@ def _cmd_up(args: argparse.Namespace) -> int:
             raise ValueError(f"--restart-plants must be >= 0, got {args.restart_plants}")
         if args.restart_plants and not args.realtime:
             raise ValueError("--restart-plants needs --realtime (in lockstep the swarm's sim time moves on without a lost vessel)")
-        scn = with_overrides(load_scenario(args.scenario), seed=args.seed, duration_s=None if endless else args.duration,
-                             **_faults(args, lockstep=not args.realtime))  # fmt: skip
+        scn = with_overrides(
+            load_scenario(args.scenario),
+            seed=args.seed,
+            duration_s=None if endless else args.duration,
+            **_faults(args, lockstep=not args.realtime),
+        )
         check_fleet(args.fleet)
         if args.zenoh_config and not Path(args.zenoh_config).is_file():
             raise ValueError(f"--zenoh-config {args.zenoh_config}: no such file")
@@ -217,7 +229,9 @@ def _cmd_up(args: argparse.Namespace) -> int:
         print(summary_table(summary))
         if summary.get("lost_vessels"):
             print("\nlost vessels: " + ", ".join(f"{v['id']} (after t = {v['last_time_s']:.2f} s)" for v in summary["lost_vessels"]))
-        print(f"\noutcome: {summary.get('outcome')}; wrote {args.out}/summary.json, trajectory.npz, telemetry.rrd, run.json, logs/, vessel-<id>.tlog")
+        print(
+            f"\noutcome: {summary.get('outcome')}; wrote {args.out}/summary.json, trajectory.npz, telemetry.rrd, run.json, logs/, vessel-<id>.tlog"
+        )
     return code
 
 
@@ -233,8 +247,11 @@ def _cmd_attach(args: argparse.Namespace) -> int:
         return EXIT_BAD_INPUT
     if not args.quiet:
         took = attach_report(run)
-        print(f"attached to fleet {took['fleet']!r}: {took['processes_alive']}/{took['processes']} processes alive, "
-              f"orders seq {took['orders_seq']} in force; recording to {run.rrd_path}", file=sys.stderr)  # fmt: skip
+        print(
+            f"attached to fleet {took['fleet']!r}: {took['processes_alive']}/{took['processes']} processes alive, "
+            f"orders seq {took['orders_seq']} in force; recording to {run.rrd_path}",
+            file=sys.stderr,
+        )
     summary, code = run_fleet(run)
     if args.json:
         print(json.dumps(json_safe(summary), indent=2))
@@ -313,15 +330,35 @@ class _Parser(argparse.ArgumentParser):
 def _fault_options(p: argparse.ArgumentParser, *, relay: bool) -> None:
     """Seeded link faults counted in control ticks (protocols/links.py): `simulate` and `up --lockstep`
     give the same run. In real time `up` takes --link-loss for its relay instead."""
-    p.add_argument("--link-delay-ticks", type=int, default=None, metavar="K",
-                   help="each command reaches its plant K control ticks after the agent computed it (seeded)")  # fmt: skip
-    p.add_argument("--link-loss", type=float, default=None, metavar="P",
-                   help="each command is lost with probability P, the plant holding the last one (seeded)"
-                        + ("; in real time: the relay drops each agent-plant datagram with probability P" if relay else ""))  # fmt: skip
-    p.add_argument("--swarm-delay-ticks", type=int, default=None, metavar="K",
-                   help="each agent knows its neighbours' states of K control ticks ago, dead-reckoned (seeded)")  # fmt: skip
-    p.add_argument("--swarm-loss", type=float, default=None, metavar="P",
-                   help="each neighbour state is lost to an agent with probability P (it uses the one before; seeded)")  # fmt: skip
+    p.add_argument(
+        "--link-delay-ticks",
+        type=int,
+        default=None,
+        metavar="K",
+        help="each command reaches its plant K control ticks after the agent computed it (seeded)",
+    )
+    p.add_argument(
+        "--link-loss",
+        type=float,
+        default=None,
+        metavar="P",
+        help="each command is lost with probability P, the plant holding the last one (seeded)"
+        + ("; in real time: the relay drops each agent-plant datagram with probability P" if relay else ""),
+    )
+    p.add_argument(
+        "--swarm-delay-ticks",
+        type=int,
+        default=None,
+        metavar="K",
+        help="each agent knows its neighbours' states of K control ticks ago, dead-reckoned (seeded)",
+    )
+    p.add_argument(
+        "--swarm-loss",
+        type=float,
+        default=None,
+        metavar="P",
+        help="each neighbour state is lost to an agent with probability P (it uses the one before; seeded)",
+    )
 
 
 def _faults(args: argparse.Namespace, *, lockstep: bool = True) -> dict[str, Any]:
@@ -344,8 +381,13 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--seed", type=int, default=None, help="override the scenario's seed")
     sim.add_argument("--duration", type=float, default=None, help="override the scenario's duration [s]")
     _fault_options(sim, relay=False)
-    sim.add_argument("--viewer", nargs="+", metavar="MODE", default=None,
-                     help="live Rerun viewing besides DIR/telemetry.rrd: none (default), spawn, serve, connect URL")  # fmt: skip
+    sim.add_argument(
+        "--viewer",
+        nargs="+",
+        metavar="MODE",
+        default=None,
+        help="live Rerun viewing besides DIR/telemetry.rrd: none (default), spawn, serve, connect URL",
+    )
     sim.add_argument("--json", action="store_true", help="print the summary as JSON instead of a table")
     sim.add_argument("--quiet", action="store_true", help="print nothing on success")
     sim.set_defaults(func=_cmd_simulate)
@@ -357,38 +399,79 @@ def build_parser() -> argparse.ArgumentParser:
     mode.add_argument("--lockstep", action="store_true", default=True, help="deterministic, as fast as possible (default)")
     mode.add_argument("--realtime", action="store_true", help="on the wall clock")
     up.add_argument("--seed", type=int, default=None, help="override the scenario's seed")
-    up.add_argument("--duration", type=float, default=None,
-                    help="override the scenario's duration [s]; 0 with --realtime: no fixed end, until `fleet-gcs down`")  # fmt: skip
+    up.add_argument(
+        "--duration",
+        type=float,
+        default=None,
+        help="override the scenario's duration [s]; 0 with --realtime: no fixed end, until `fleet-gcs down`",
+    )
     up.add_argument("--fleet", default="default", help="fleet name: part of every Zenoh key")
     zg = up.add_mutually_exclusive_group()
     zg.add_argument("--zenoh-config", default=None, help="Zenoh JSON5 config for every process (join an existing network)")
     zg.add_argument("--connect", action="append", default=None, help="Zenoh endpoint to join, e.g. tcp/10.0.0.5:7447 (repeatable)")
-    up.add_argument("--wait-bound", type=float, default=0.0,
-                    help="lockstep: wall-clock guard on an agent's wait for a live but hung vessel [s]; "
-                         "default 0: none (sim time stands still; a dead vessel leaves at once)")  # fmt: skip
-    up.add_argument("--vessel-zenoh-config", default=None, metavar="TEMPLATE",
-                    help="each agent's own Zenoh config, {id} = its vessel id (e.g. vessel-{id}.json5: one login per "
-                         "vessel on a router with access control); default: the --zenoh-config file")  # fmt: skip
-    zg.add_argument("--zenoh-router", action="store_true",
-                    help="start a Zenoh router for the fleet; every process is its client (no peer mesh)")  # fmt: skip
-    up.add_argument("--state-exchange", choices=STATE_EXCHANGES, default="mesh",
-                    help="mesh (default): every agent receives every vessel's state (n(n-1) deliveries a tick); "
-                         "hub: a state hub process sends each agent one batch a tick (2n deliveries; the agents "
-                         "fall back to the mesh if it dies)")  # fmt: skip
-    up.add_argument("--hub-zenoh-config", default=None, metavar="FILE",
-                    help="the state hub's own Zenoh config (its login on a router with access control, e.g. "
-                         "configs/zenoh/hub.json5); default: the --zenoh-config file")  # fmt: skip
+    up.add_argument(
+        "--wait-bound",
+        type=float,
+        default=0.0,
+        help="lockstep: wall-clock guard on an agent's wait for a live but hung vessel [s]; "
+        "default 0: none (sim time stands still; a dead vessel leaves at once)",
+    )
+    up.add_argument(
+        "--vessel-zenoh-config",
+        default=None,
+        metavar="TEMPLATE",
+        help="each agent's own Zenoh config, {id} = its vessel id (e.g. vessel-{id}.json5: one login per "
+        "vessel on a router with access control); default: the --zenoh-config file",
+    )
+    zg.add_argument(
+        "--zenoh-router", action="store_true", help="start a Zenoh router for the fleet; every process is its client (no peer mesh)"
+    )
+    up.add_argument(
+        "--state-exchange",
+        choices=STATE_EXCHANGES,
+        default="mesh",
+        help="mesh (default): every agent receives every vessel's state (n(n-1) deliveries a tick); "
+        "hub: a state hub process sends each agent one batch a tick (2n deliveries; the agents "
+        "fall back to the mesh if it dies)",
+    )
+    up.add_argument(
+        "--hub-zenoh-config",
+        default=None,
+        metavar="FILE",
+        help="the state hub's own Zenoh config (its login on a router with access control, e.g. "
+        "configs/zenoh/hub.json5); default: the --zenoh-config file",
+    )
     _fault_options(up, relay=True)
-    up.add_argument("--link-delay", type=float, default=None, metavar="S",
-                    help="real time: a bad radio, a relay per agent-plant link that delays each datagram uniformly "
-                         "in [0, S] seconds (may reorder) and drops it with --link-loss")  # fmt: skip
-    up.add_argument("--restart-plants", type=int, default=0, metavar="N",
-                    help="real time: restart a plant that dies mid-run, from its tlog, up to N times each (default 0)")  # fmt: skip
-    up.add_argument("--rt-priority", type=int, default=None, metavar="P",
-                    help="real time: run every plant, relay (P + 1), agent and the hub (P) SCHED_FIFO at this "
-                         "priority, 1..98; needs root, CAP_SYS_NICE or an rtprio limit (default: normal scheduling)")  # fmt: skip
-    up.add_argument("--viewer", nargs="+", metavar="MODE", default=None,
-                    help="live Rerun viewing besides DIR/telemetry.rrd: none (default), spawn, serve, connect URL")  # fmt: skip
+    up.add_argument(
+        "--link-delay",
+        type=float,
+        default=None,
+        metavar="S",
+        help="real time: a bad radio, a relay per agent-plant link that delays each datagram uniformly "
+        "in [0, S] seconds (may reorder) and drops it with --link-loss",
+    )
+    up.add_argument(
+        "--restart-plants",
+        type=int,
+        default=0,
+        metavar="N",
+        help="real time: restart a plant that dies mid-run, from its tlog, up to N times each (default 0)",
+    )
+    up.add_argument(
+        "--rt-priority",
+        type=int,
+        default=None,
+        metavar="P",
+        help="real time: run every plant, relay (P + 1), agent and the hub (P) SCHED_FIFO at this "
+        "priority, 1..98; needs root, CAP_SYS_NICE or an rtprio limit (default: normal scheduling)",
+    )
+    up.add_argument(
+        "--viewer",
+        nargs="+",
+        metavar="MODE",
+        default=None,
+        help="live Rerun viewing besides DIR/telemetry.rrd: none (default), spawn, serve, connect URL",
+    )
     up.add_argument("--json", action="store_true", help="print the summary as JSON instead of a table")
     up.add_argument("--quiet", action="store_true", help="print nothing")
     up.set_defaults(func=_cmd_up)
@@ -439,9 +522,12 @@ def build_parser() -> argparse.ArgumentParser:
     rec.add_argument("--duration", type=float, default=None, help="stop after this many wall seconds (default: Ctrl-C)")
     rec.set_defaults(func=_cmd_record)
 
-    att = sub.add_parser("attach", help="take over a running fleet whose supervisor died (kill -9, crash)",
-                         description="A new supervisor for the fleet of a run folder: the same orders, keys and "
-                         "endpoints; records to DIR/telemetry.attach-N.rrd and writes the run's summary at its end.")  # fmt: skip
+    att = sub.add_parser(
+        "attach",
+        help="take over a running fleet whose supervisor died (kill -9, crash)",
+        description="A new supervisor for the fleet of a run folder: the same orders, keys and "
+        "endpoints; records to DIR/telemetry.attach-N.rrd and writes the run's summary at its end.",
+    )
     att.add_argument("run", metavar="DIR", help="the run folder of the fleet (fleet-gcs up --out DIR)")
     att.add_argument("--viewer", nargs="+", metavar="MODE", default=None, help="live Rerun viewing, as for up")
     att.add_argument("--json", action="store_true", help="print the summary as JSON instead of a table")

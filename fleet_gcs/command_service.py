@@ -99,7 +99,9 @@ class CommandService:
             payload = payloads.unseal(self.fleet_key, payload)
         except payloads.PayloadError as exc:
             # Not from a holder of the fleet key: refused, nothing changes.
-            query.reply(zenoh_keys.gcs_command(self.fleet), payloads.seal(self.fleet_key, PC.encode_reply({"ok": False, "error": str(exc)})))
+            query.reply(
+                zenoh_keys.gcs_command(self.fleet), payloads.seal(self.fleet_key, PC.encode_reply({"ok": False, "error": str(exc)}))
+            )
             self.refused += 1
             return
         # Orders wait for acknowledgements: do it off the Zenoh callback thread.
@@ -201,9 +203,12 @@ class CommandService:
         acked, rejected = [], {}
         assert self.session is not None
         replies = self.session.get(
-            zenoh_keys.vessel_orders(self.fleet), payload=data, timeout=ACK_TIMEOUT_S,
-            target=zenoh.QueryTarget.ALL, consolidation=zenoh.ConsolidationMode.NONE,
-        )  # fmt: skip
+            zenoh_keys.vessel_orders(self.fleet),
+            payload=data,
+            timeout=ACK_TIMEOUT_S,
+            target=zenoh.QueryTarget.ALL,
+            consolidation=zenoh.ConsolidationMode.NONE,
+        )
         for reply in replies:
             if reply.ok is None:
                 continue
@@ -232,8 +237,12 @@ class CommandService:
         assert self.session is not None
         live = set(self.collector.live_vessels())
         rows = {}
-        for reply in self.session.get(zenoh_keys.status(self.fleet), timeout=STATUS_TIMEOUT_S,
-                                      target=zenoh.QueryTarget.ALL, consolidation=zenoh.ConsolidationMode.NONE):  # fmt: skip
+        for reply in self.session.get(
+            zenoh_keys.status(self.fleet),
+            timeout=STATUS_TIMEOUT_S,
+            target=zenoh.QueryTarget.ALL,
+            consolidation=zenoh.ConsolidationMode.NONE,
+        ):
             if reply.ok is None:
                 continue
             try:
@@ -245,15 +254,25 @@ class CommandService:
         for vid in self.scn.vessel_ids:
             vs = rows.get(vid)
             st = vs.state if vs else None
-            vessels.append({
-                "id": vid,
-                "alive": vid in live and vs is not None,
-                "x": st[0] if st else None, "y": st[1] if st else None,
-                "speed": math.hypot(st[3], st[4]) if st else None,
-                "heading_deg": math.degrees(math.atan2(math.sin(st[2]), math.cos(st[2]))) if st else None,
-                "state_age_s": vs.state_age_s if vs else None,
-                "mode": vs.mode if vs else "lost",
-                "orders_seq": vs.orders_seq if vs else None,
-            })  # fmt: skip
-        return {"ok": True, "cmd": "status", "fleet": self.fleet, "sim_time_s": self.collector.now_tick() * self.scn.timing.control_period_s,
-                "orders_seq": self.orders_msg.seq, "holding": self.before_hold is not None, "vessels": vessels}  # fmt: skip
+            vessels.append(
+                {
+                    "id": vid,
+                    "alive": vid in live and vs is not None,
+                    "x": st[0] if st else None,
+                    "y": st[1] if st else None,
+                    "speed": math.hypot(st[3], st[4]) if st else None,
+                    "heading_deg": math.degrees(math.atan2(math.sin(st[2]), math.cos(st[2]))) if st else None,
+                    "state_age_s": vs.state_age_s if vs else None,
+                    "mode": vs.mode if vs else "lost",
+                    "orders_seq": vs.orders_seq if vs else None,
+                }
+            )
+        return {
+            "ok": True,
+            "cmd": "status",
+            "fleet": self.fleet,
+            "sim_time_s": self.collector.now_tick() * self.scn.timing.control_period_s,
+            "orders_seq": self.orders_msg.seq,
+            "holding": self.before_hold is not None,
+            "vessels": vessels,
+        }

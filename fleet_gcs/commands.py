@@ -83,8 +83,14 @@ def load_polygon(path: str) -> Polygon:
     if set(doc) - allowed or not {"id", "points", "R_o", "r_o"} <= set(doc):
         raise CommandInputError(f"{path}: needs id, points, R_o, r_o (optional distance, spacing_m); got {sorted(doc)}")
     try:
-        return Polygon(str(doc["id"]), tuple(tuple(map(float, p)) for p in doc["points"]), float(doc["R_o"]), float(doc["r_o"]),
-                       distance=doc.get("distance", "exact"), spacing_m=float(doc.get("spacing_m", 0.5)))  # fmt: skip
+        return Polygon(
+            str(doc["id"]),
+            tuple(tuple(map(float, p)) for p in doc["points"]),
+            float(doc["R_o"]),
+            float(doc["r_o"]),
+            distance=doc.get("distance", "exact"),
+            spacing_m=float(doc.get("spacing_m", 0.5)),
+        )
     except (ObstacleError, TypeError, ValueError) as exc:
         raise CommandInputError(f"{path}: {exc}") from None
 
@@ -109,7 +115,9 @@ def fleet_key(run_dir: str | None, key_file: str | None) -> bytes | None:
         raise CommandInputError(str(exc)) from None
 
 
-def resolve_fleet(*, run_dir: str | None, fleet: str | None, connect: list[str] | None, zenoh_config: str | None) -> tuple[str, list[str] | None, str | None]:
+def resolve_fleet(
+    *, run_dir: str | None, fleet: str | None, connect: list[str] | None, zenoh_config: str | None
+) -> tuple[str, list[str] | None, str | None]:
     """(fleet, connect endpoints, config file) from --run DIR (run.json) or the explicit options."""
     if run_dir:
         try:
@@ -136,8 +144,10 @@ def send(
 
     from protocols.zenoh_config import session_config
 
-    conf = session_config(listen=[], connect=connect, config_file=zenoh_config) if not zenoh_config else session_config(
-        connect=connect, config_file=zenoh_config
+    conf = (
+        session_config(listen=[], connect=connect, config_file=zenoh_config)
+        if not zenoh_config
+        else session_config(connect=connect, config_file=zenoh_config)
     )
     with zenoh.open(conf) as session:
         deadline = time.monotonic() + min(timeout, 5.0)
@@ -163,14 +173,20 @@ def print_reply(reply: dict[str, Any], *, as_json: bool) -> None:
         return
     cmd = reply.get("cmd")
     if cmd == "status":
-        print(f"fleet {reply['fleet']}   sim time {reply['sim_time_s']:.2f} s   orders seq {reply['orders_seq']}"
-              f"{'   HOLDING' if reply.get('holding') else ''}")  # fmt: skip
+        print(
+            f"fleet {reply['fleet']}   sim time {reply['sim_time_s']:.2f} s   orders seq {reply['orders_seq']}"
+            f"{'   HOLDING' if reply.get('holding') else ''}"
+        )
         print(f"{'id':>3} {'alive':>5} {'x [m]':>9} {'y [m]':>9} {'speed [m/s]':>11} {'heading [°]':>11} {'age [s]':>8}  mode")
         for v in reply["vessels"]:
+
             def f(x: Any, d: int = 1) -> str:
                 return "-" if x is None else f"{x:.{d}f}"
-            print(f"{v['id']:>3} {'yes' if v['alive'] else 'NO':>5} {f(v['x']):>9} {f(v['y']):>9} {f(v['speed'], 2):>11} "
-                  f"{f(v['heading_deg']):>11} {f(v['state_age_s'], 2):>8}  {v['mode']}")  # fmt: skip
+
+            print(
+                f"{v['id']:>3} {'yes' if v['alive'] else 'NO':>5} {f(v['x']):>9} {f(v['y']):>9} {f(v['speed'], 2):>11} "
+                f"{f(v['heading_deg']):>11} {f(v['state_age_s'], 2):>8}  {v['mode']}"
+            )
         return
     if cmd == "obstacle_list":
         for o in reply["obstacles"]:

@@ -27,6 +27,7 @@ ProgressFn = Callable[[float, float], None]  # (sim time, wall time)
 TicksFn = Callable[[dict, int, int], None]  # (trajectory so far, first tick, last tick) of a finished chunk
 CHUNK_TICKS = 250  # ticks per telemetry chunk (5 s of sim at 50 Hz)
 
+
 def with_overrides(
     scn: Scenario,
     *,

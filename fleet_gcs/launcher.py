@@ -154,8 +154,12 @@ class Launcher:
             new = self.spawn("plant", c.vessel_id, args, restarts=c.restarts + 1)
             new.endpoint = c.endpoint
             self.plant_restarts.append({"vessel_id": c.vessel_id, "exit_code": c.proc.returncode, "wall": time.time()})
-            print(f"fleet-gcs: plant {c.vessel_id} exited with code {c.proc.returncode}: restarted from its tlog "
-                  f"({new.restarts}/{self.options.restart_plants})", file=sys.stderr, flush=True)  # fmt: skip
+            print(
+                f"fleet-gcs: plant {c.vessel_id} exited with code {c.proc.returncode}: restarted from its tlog "
+                f"({new.restarts}/{self.options.restart_plants})",
+                file=sys.stderr,
+                flush=True,
+            )
             restarted = True
         return restarted
 
@@ -186,11 +190,13 @@ class Launcher:
         if opts.state_exchange == "hub":
             # Before the agents: they wait for its liveliness token at their start barrier.
             hub_conf = opts.hub_zenoh_config or opts.zenoh_config
+            # A command line, option beside value: the formatter would put one token per line.
             self.spawn("hub", 0, [py, "-m", "vessel_agent.hub", str(self.scenario_file), "--fleet", opts.fleet,
                                   "--duration", dur, mode, *(["--zenoh-config", hub_conf] if hub_conf else []), *zargs, *fkargs])  # fmt: skip
         agents = []
         for vid in self.scn.vessel_ids:
             pf = ports / f"agent-{vid}"
+            # A command line, option beside value: the formatter would put one token per line.
             agents.append((vid, pf, self.spawn("agent", vid, [
                 py, "-m", "vessel_agent", str(self.scenario_file), "--id", str(vid), "--fleet", opts.fleet,
                 "--port-file", str(pf), "--duration", dur, mode, "--wait-bound", repr(opts.wait_bound_s),
@@ -203,6 +209,7 @@ class Launcher:
             if opts.link_fault is not None:
                 port = self._spawn_relay(vid, port, ports, deadline)
             pf_plant = ports / f"plant-{vid}"
+            # A command line, option beside value: the formatter would put one token per line.
             plant = self.spawn("plant", vid, [
                 py, "-m", "sitl_plant", str(self.scenario_file), "--id", str(vid), "--agent", f"127.0.0.1:{port}",
                 "--port-file", str(pf_plant), "--tlog", str(tlog_path(self.out, vid)), "--duration", dur,
@@ -224,6 +231,7 @@ class Launcher:
         the port the plant is to send its states to."""
         drop, delay = self.options.link_fault  # type: ignore[misc]
         pf = ports / f"relay-{vid}"
+        # A command line, option beside value: the formatter would put one token per line.
         relay = self.spawn("relay", vid, [
             sys.executable, "-m", "fleet_gcs.relay", "--listen-agent", "127.0.0.1:0", "--listen-plant", "127.0.0.1:0",
             "--agent", f"127.0.0.1:{agent_port}", "--drop", repr(drop), "--delay-max", repr(delay),

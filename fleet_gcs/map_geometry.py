@@ -16,9 +16,19 @@ from protocols.obstacles import Circle, Obstacle, Polygon
 # Okabe & Ito's colour-blind-safe set (its black dropped: the viewer's background is black), then
 # Tableau's strong tones; beyond that, hues spaced by the golden angle.
 _PALETTE = (
-    (230, 159, 0), (86, 180, 233), (0, 158, 115), (240, 228, 66), (0, 114, 178), (213, 94, 0),
-    (204, 121, 167), (255, 255, 255), (148, 103, 189), (140, 86, 75), (188, 189, 34), (23, 190, 207),
-)  # fmt: skip
+    (230, 159, 0),
+    (86, 180, 233),
+    (0, 158, 115),
+    (240, 228, 66),
+    (0, 114, 178),
+    (213, 94, 0),
+    (204, 121, 167),
+    (255, 255, 255),
+    (148, 103, 189),
+    (140, 86, 75),
+    (188, 189, 34),
+    (23, 190, 207),
+)
 
 
 def vessel_color(index: int) -> tuple[int, int, int]:

@@ -44,7 +44,9 @@ def record(args: argparse.Namespace) -> int:
         print(f"fleet-gcs: error: {exc}", file=sys.stderr)
         return 2
     tele = RerunTelemetry(scn, Path(args.out), engine="recorder", seed=scn.seed)
-    conf = session_config(listen=[], connect=connect, config_file=zconf) if not zconf else session_config(connect=connect, config_file=zconf)
+    conf = (
+        session_config(listen=[], connect=connect, config_file=zconf) if not zconf else session_config(connect=connect, config_file=zconf)
+    )
     start = time.monotonic()
     with zenoh.open(conf) as session:
         sub = session.declare_subscriber(zenoh_keys.telemetry(fleet), collector.on_telemetry)

@@ -131,24 +131,59 @@ def build_parser() -> argparse.ArgumentParser:
         prog=PROG,
         description="A lossy, delayed UDP relay between one agent and its plant (a bad radio link); bytes pass unchanged.",
     )
-    ap.add_argument("--listen-agent", type=_listen_endpoint, required=True, metavar="HOST:PORT",
-                    help="UDP socket the agent talks to (the agent's 'plant'; port 0: OS-assigned)")
-    ap.add_argument("--plant", type=_peer_endpoint, default=None, metavar="HOST:PORT",
-                    help="the real plant's UDP address (default: learned from what arrives at --listen-plant)")
-    ap.add_argument("--listen-plant", type=_listen_endpoint, required=True, metavar="HOST:PORT",
-                    help="UDP socket the plant sends its state to (give it to the plant as --agent; port 0: OS-assigned)")
+    ap.add_argument(
+        "--listen-agent",
+        type=_listen_endpoint,
+        required=True,
+        metavar="HOST:PORT",
+        help="UDP socket the agent talks to (the agent's 'plant'; port 0: OS-assigned)",
+    )
+    ap.add_argument(
+        "--plant",
+        type=_peer_endpoint,
+        default=None,
+        metavar="HOST:PORT",
+        help="the real plant's UDP address (default: learned from what arrives at --listen-plant)",
+    )
+    ap.add_argument(
+        "--listen-plant",
+        type=_listen_endpoint,
+        required=True,
+        metavar="HOST:PORT",
+        help="UDP socket the plant sends its state to (give it to the plant as --agent; port 0: OS-assigned)",
+    )
     ap.add_argument("--agent", type=_peer_endpoint, required=True, metavar="HOST:PORT", help="the real agent's UDP address")
-    ap.add_argument("--drop", type=_probability, default=0.0, metavar="P",
-                    help="probability that a datagram is dropped, each direction independently (default 0)")
-    ap.add_argument("--delay-max", type=_seconds, default=0.0, metavar="S",
-                    help="each surviving datagram is delayed uniformly in [0, S] seconds; may reorder (default 0)")
+    ap.add_argument(
+        "--drop",
+        type=_probability,
+        default=0.0,
+        metavar="P",
+        help="probability that a datagram is dropped, each direction independently (default 0)",
+    )
+    ap.add_argument(
+        "--delay-max",
+        type=_seconds,
+        default=0.0,
+        metavar="S",
+        help="each surviving datagram is delayed uniformly in [0, S] seconds; may reorder (default 0)",
+    )
     ap.add_argument("--seed", type=int, default=None, metavar="N", help="random seed (default: random, printed in the report)")
-    ap.add_argument("--duration", type=_seconds, default=None, metavar="S",
-                    help="stop after S wall-clock seconds (default, or 0: until SIGTERM/SIGINT)")
-    ap.add_argument("--max-pending", type=_positive_int, default=DEFAULT_MAX_PENDING, metavar="N",
-                    help=f"most datagrams held per direction; more are discarded as overflow (default {DEFAULT_MAX_PENDING})")
-    ap.add_argument("--port-file", default=None, metavar="PATH",
-                    help='write the bound ports as JSON {"listen_agent": PORT, "listen_plant": PORT} to this file')
+    ap.add_argument(
+        "--duration", type=_seconds, default=None, metavar="S", help="stop after S wall-clock seconds (default, or 0: until SIGTERM/SIGINT)"
+    )
+    ap.add_argument(
+        "--max-pending",
+        type=_positive_int,
+        default=DEFAULT_MAX_PENDING,
+        metavar="N",
+        help=f"most datagrams held per direction; more are discarded as overflow (default {DEFAULT_MAX_PENDING})",
+    )
+    ap.add_argument(
+        "--port-file",
+        default=None,
+        metavar="PATH",
+        help='write the bound ports as JSON {"listen_agent": PORT, "listen_plant": PORT} to this file',
+    )
     return ap
 
 
@@ -239,9 +274,13 @@ class Relay:
 
         def direction(name: str) -> Direction:
             return Direction(
-                name=name, drop=drop, delay_max_s=delay_max_s, max_pending=max_pending,
-                rng=random.Random(f"{seed}/{name}"), sample_rng=random.Random(f"{seed}/{name}/reservoir"),
-            )  # fmt: skip
+                name=name,
+                drop=drop,
+                delay_max_s=delay_max_s,
+                max_pending=max_pending,
+                rng=random.Random(f"{seed}/{name}"),
+                sample_rng=random.Random(f"{seed}/{name}/reservoir"),
+            )
 
         self.a2p = direction("agent_to_plant")
         self.p2a = direction("plant_to_agent")
@@ -393,10 +432,16 @@ def main(argv: list[str] | None = None) -> int:
                 return EXIT_BAD_INPUT
         agent_side, plant_side = socks
         relay = Relay(
-            agent_side=agent_side, plant_side=plant_side, agent_addr=args.agent, plant_addr=args.plant,
-            drop=args.drop, delay_max_s=args.delay_max, seed=seed, max_pending=args.max_pending,
+            agent_side=agent_side,
+            plant_side=plant_side,
+            agent_addr=args.agent,
+            plant_addr=args.plant,
+            drop=args.drop,
+            delay_max_s=args.delay_max,
+            seed=seed,
+            max_pending=args.max_pending,
             duration_s=args.duration,
-        )  # fmt: skip
+        )
         # Signals set the stop flag and, through the wake-up fd, end the select at once.
         for s in (wake_r, wake_w):
             s.setblocking(False)

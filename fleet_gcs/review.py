@@ -15,7 +15,7 @@ from pathlib import Path
 
 os.environ.setdefault("RERUN_ANALYTICS", "0")
 
-from rerun.chunk import RrdReader  # noqa: E402
+from rerun.chunk import RrdReader
 
 
 @dataclass(frozen=True)
@@ -33,8 +33,12 @@ def view_queries(rrd: Path) -> list[ViewQuery]:
     if not blueprints:
         raise ValueError(f"{rrd}: no blueprint in the file")
     fields: dict[str, dict[str, object]] = {}
-    wanted = {"ViewContents:query": "query", "ViewBlueprint:display_name": "name",
-              "ViewBlueprint:space_origin": "origin", "ViewBlueprint:class_identifier": "kind"}  # fmt: skip
+    wanted = {
+        "ViewContents:query": "query",
+        "ViewBlueprint:display_name": "name",
+        "ViewBlueprint:space_origin": "origin",
+        "ViewBlueprint:class_identifier": "kind",
+    }
     for chunk in reader.stream(store=blueprints[0]).to_chunks():
         parts = str(chunk.entity_path).strip("/").split("/")
         if len(parts) < 2 or parts[0] != "view":
@@ -45,6 +49,7 @@ def view_queries(rrd: Path) -> list[ViewQuery]:
                 values = [v for v in batch.column(column).to_pylist() if v is not None]
                 if values:
                     fields.setdefault(parts[1], {})[key] = values[-1]
+
     def one(f: dict[str, object], key: str) -> str:
         v = f.get(key, "")
         return str(v[0] if isinstance(v, list) and v else v or "")
@@ -60,8 +65,11 @@ def _matches(rrd: Path, expression: str, *, temporal: bool) -> int:
     """Entities of the recording (not its properties) that ``expression`` takes in; with
     ``temporal``, only entities with data on a timeline (a plot needs more than a style)."""
     stream = RrdReader(rrd).stream().filter(content=[expression])
-    paths = {str(c.entity_path) for c in stream.to_chunks()
-             if not str(c.entity_path).startswith("/__properties") and (not temporal or not c.is_static)}  # fmt: skip
+    paths = {
+        str(c.entity_path)
+        for c in stream.to_chunks()
+        if not str(c.entity_path).startswith("/__properties") and (not temporal or not c.is_static)
+    }
     return len(paths)
 
 

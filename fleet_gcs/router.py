@@ -53,8 +53,19 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         end_rt_priority()
         session.close()
-    print(report_line({"role": "usv-router", "listen": listen, "wall_s": time.time() - t0,
-                                  "cpu_s": cpu_seconds(), "max_rss_kib": peak_rss_kib(), "sched": sched_policy()}), flush=True)  # fmt: skip
+    print(
+        report_line(
+            {
+                "role": "usv-router",
+                "listen": listen,
+                "wall_s": time.time() - t0,
+                "cpu_s": cpu_seconds(),
+                "max_rss_kib": peak_rss_kib(),
+                "sched": sched_policy(),
+            }
+        ),
+        flush=True,
+    )
     return EXIT_OK
 
 

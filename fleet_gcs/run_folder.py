@@ -112,7 +112,9 @@ def read_run_json(out_dir: Path) -> dict[str, Any]:
         doc = json.loads(path.read_text())
         if not isinstance(doc, dict):
             raise TypeError("not a JSON object")
-        doc["fleet"], doc["zenoh"]["endpoints"]  # noqa: B018 - the keys every reader uses
+        fleet, endpoints = doc["fleet"], doc["zenoh"]["endpoints"]  # what every reader uses
+        if not isinstance(fleet, str) or not isinstance(endpoints, list):
+            raise TypeError(f"fleet must be a string and zenoh.endpoints a list, got {fleet!r}, {endpoints!r}")
     except FileNotFoundError:
         raise RunFolderError(f"{path}: no such file (is it the folder of a fleet-gcs up run?)") from None
     except (json.JSONDecodeError, KeyError, TypeError) as exc:

@@ -224,8 +224,7 @@ def summarize(
         out["law_obstacle_clamp_events"] = int(traj["obstacle_clamps"].sum())
     last = [int(np.nonzero(present[:, i])[0][-1]) if present[:, i].any() else 0 for i in range(state.shape[1])]
     out["final_states"] = {
-        str(vid): dict(zip(("x", "y", "psi", "u", "v", "r"), (float(c) for c in state[last[i], i])))
-        for i, vid in enumerate(scn.vessel_ids)
+        str(vid): dict(zip(("x", "y", "psi", "u", "v", "r"), (float(c) for c in state[last[i], i]))) for i, vid in enumerate(scn.vessel_ids)
     }
     out["lost_vessels"] = [
         {"id": int(vid), "last_tick": last[i], "last_time_s": float(t[last[i]])}

@@ -39,13 +39,13 @@ import numpy as np
 
 os.environ.setdefault("RERUN_ANALYTICS", "0")
 
-import rerun as rr  # noqa: E402
-import rerun.blueprint as rrb  # noqa: E402
+import rerun as rr
+import rerun.blueprint as rrb
 
-from protocols.obstacles import Circle, Polygon  # noqa: E402
+from protocols.obstacles import Circle, Polygon
 
-from . import map_geometry as mg  # noqa: E402
-from protocols.scenario import Scenario  # noqa: E402
+from . import map_geometry as mg
+from protocols.scenario import Scenario
 
 APPLICATION_ID = "usv-swarm-sitl"
 TIMELINE = "sim_time"
@@ -120,12 +120,20 @@ def blueprint(scn: Scenario) -> rrb.Blueprint:
     plots = [
         plot("e₁, e₂ [m], e₃ [m²] (Figs. 7, 12)", ["+ /swarm/e1", "+ /swarm/e2", "+ /swarm/e3"], corner="RightBottom"),
         plot("Yaw error θᵢ [rad] (Figs. 8, 13)", [f"+ /vessel/{v}/theta" for v in ids]),
-        plot(f"Surge thrust τ_u [kN], USV {first} (Fig. 9)", [f"+ /vessel/{first}/tau_u_kN"] + (["+ /limits/tau_u/**"] if has_u else []),
-             show_legend=False),
-        plot(f"Yaw moment τ_r [MN·m], USV {first} (Fig. 10)", [f"+ /vessel/{first}/tau_r_MNm"] + (["+ /limits/tau_r/**"] if has_r else []),
-             show_legend=False),
+        plot(
+            f"Surge thrust τ_u [kN], USV {first} (Fig. 9)",
+            [f"+ /vessel/{first}/tau_u_kN"] + (["+ /limits/tau_u/**"] if has_u else []),
+            show_legend=False,
+        ),
+        plot(
+            f"Yaw moment τ_r [MN·m], USV {first} (Fig. 10)",
+            [f"+ /vessel/{first}/tau_r_MNm"] + (["+ /limits/tau_r/**"] if has_r else []),
+            show_legend=False,
+        ),
         plot("Speed V (thick), V_id [m/s]", [f"+ /vessel/{v}/V" for v in ids] + [f"+ /vessel/{v}/V_d" for v in ids], show_legend=False),
-        plot("Heading ψ (thick), ψ_id [rad]", [f"+ /vessel/{v}/psi" for v in ids] + [f"+ /vessel/{v}/psi_d" for v in ids], show_legend=False),
+        plot(
+            "Heading ψ (thick), ψ_id [rad]", [f"+ /vessel/{v}/psi" for v in ids] + [f"+ /vessel/{v}/psi_d" for v in ids], show_legend=False
+        ),
         plot("Yaw rate r [rad/s]", [f"+ /vessel/{v}/r" for v in ids], show_legend=False),
         plot("Sliding surfaces S₁ (thick), S₂", [f"+ /vessel/{v}/S1" for v in ids] + [f"+ /vessel/{v}/S2" for v in ids], show_legend=False),
     ]
@@ -211,8 +219,11 @@ class RerunTelemetry:
             else:
                 assert isinstance(obs, Polygon)
                 rec.log(f"{base}/fill", rr.LineStrips2D(mg.hatch(obs, 3.0), colors=[land], radii=[-0.5]), static=True)
-            rec.log(f"{base}/shore", rr.LineStrips2D(mg.band(obs, 0.0), colors=[shore], radii=[-1.5],
-                                                     labels=[obs.id], show_labels=True), static=True)  # fmt: skip
+            rec.log(
+                f"{base}/shore",
+                rr.LineStrips2D(mg.band(obs, 0.0), colors=[shore], radii=[-1.5], labels=[obs.id], show_labels=True),
+                static=True,
+            )
             for leaf, dist, color in (("r_o", obs.r_o, (230, 60, 60)), ("R_o", obs.R_o, (245, 170, 60))):
                 rec.log(f"{base}/{leaf}", rr.LineStrips2D(mg.band(obs, dist), colors=[color], radii=[-1.0]), static=True)
         o = scn.orders
@@ -222,8 +233,11 @@ class RerunTelemetry:
         else:
             labels = [f"{t:g} s" for t in o.times]
             rec.log("map/world/orders/track", rr.LineStrips2D([pts], colors=[(235, 235, 235)], radii=[-0.75]), static=True)
-        rec.log("map/world/orders/waypoints", rr.Points2D(pts, radii=[-5.0], colors=[(235, 235, 235)], labels=labels,
-                                                          show_labels=True), static=True)  # fmt: skip
+        rec.log(
+            "map/world/orders/waypoints",
+            rr.Points2D(pts, radii=[-5.0], colors=[(235, 235, 235)], labels=labels, show_labels=True),
+            static=True,
+        )
         start = scn.initial_states()[:, :2]
         rec.log("map/world/start", rr.Points2D(start, radii=[-3.0], colors=[self.colors[v] for v in self.ids]), static=True)
         rec.log("map/world/target", rr.Points2D.from_fields(radii=[-6.0], colors=[(255, 60, 200)]), static=True)
@@ -231,22 +245,33 @@ class RerunTelemetry:
         rec.log("map/world/sigma_ring", rr.LineStrips2D.from_fields(colors=[(255, 255, 255, 150)], radii=[-0.75]), static=True)
         for vid in self.ids:
             c = self.colors[vid]
-            rec.log(f"map/world/vessel/{vid}", rr.LineStrips2D.from_fields(colors=[c], radii=[-1.5], labels=[str(vid)],
-                                                                         show_labels=True), static=True)  # fmt: skip
+            rec.log(
+                f"map/world/vessel/{vid}",
+                rr.LineStrips2D.from_fields(colors=[c], radii=[-1.5], labels=[str(vid)], show_labels=True),
+                static=True,
+            )
             rec.log(f"map/world/trail/{vid}", rr.LineStrips2D.from_fields(colors=[c], radii=[-0.75]), static=True)
             base = f"vessel/{vid}"
             for leaf, name, color, width in (
-                ("theta", f"USV {vid}", c, 1.5), ("r", f"USV {vid}", c, 1.5),
-                ("V", f"V {vid}", c, 2.0), ("V_d", f"V_id {vid}", mg.lighter(c), 1.0),
-                ("psi", f"ψ {vid}", c, 2.0), ("psi_d", f"ψ_id {vid}", mg.lighter(c), 1.0),
-                ("S1", f"S₁ {vid}", c, 2.0), ("S2", f"S₂ {vid}", mg.lighter(c), 1.0),
-                ("tau_u_kN", f"τ_u USV {vid}", c, 1.5), ("tau_r_MNm", f"τ_r USV {vid}", c, 1.5),
-            ):  # fmt: skip
+                ("theta", f"USV {vid}", c, 1.5),
+                ("r", f"USV {vid}", c, 1.5),
+                ("V", f"V {vid}", c, 2.0),
+                ("V_d", f"V_id {vid}", mg.lighter(c), 1.0),
+                ("psi", f"ψ {vid}", c, 2.0),
+                ("psi_d", f"ψ_id {vid}", mg.lighter(c), 1.0),
+                ("S1", f"S₁ {vid}", c, 2.0),
+                ("S2", f"S₂ {vid}", mg.lighter(c), 1.0),
+                ("tau_u_kN", f"τ_u USV {vid}", c, 1.5),
+                ("tau_r_MNm", f"τ_r USV {vid}", c, 1.5),
+            ):
                 self._series(f"{base}/{leaf}", name, color, width)
             if vid != self.focus:
                 self._series(f"swarm/distance_from_{self.focus}/{vid}", f"to USV {vid}", c)
-        for leaf, name, color in (("e1", "e₁ = x̄ − x̄_d", (230, 80, 80)), ("e2", "e₂ = ȳ − ȳ_d", (90, 140, 240)),
-                                  ("e3", "e₃ = σ − σ_d", (80, 200, 120))):  # fmt: skip
+        for leaf, name, color in (
+            ("e1", "e₁ = x̄ − x̄_d", (230, 80, 80)),
+            ("e2", "e₂ = ȳ − ȳ_d", (90, 140, 240)),
+            ("e3", "e₃ = σ − σ_d", (80, 200, 120)),
+        ):
             self._series(f"swarm/{leaf}", name, color)
         grey, red = (170, 170, 170), (230, 60, 60)
         self._series(f"swarm/distance_from_{self.focus}/r_r", f"r_r = {scn.safe.r_r:g} m", red, 1.0)
@@ -278,8 +303,9 @@ class RerunTelemetry:
         def scalars(path: str, values: np.ndarray, keep: np.ndarray | None = None) -> None:
             keep = np.isfinite(values) if keep is None else keep & np.isfinite(values)
             if keep.any():
-                rec.send_columns(path, indexes=[rr.TimeColumn(TIMELINE, duration=t[keep])],
-                                 columns=rr.Scalars.columns(scalars=values[keep]))  # fmt: skip
+                rec.send_columns(
+                    path, indexes=[rr.TimeColumn(TIMELINE, duration=t[keep])], columns=rr.Scalars.columns(scalars=values[keep])
+                )
 
         length = self.scn.safe.r_r  # two hull markers overlap only closer than r_r
         for i, vid in enumerate(self.ids):
@@ -289,8 +315,9 @@ class RerunTelemetry:
                 p, psi = pos[keep, i], state[keep, i, 2]
                 ti = [rr.TimeColumn(TIMELINE, duration=t[keep])]
                 hulls = mg.hull_markers(p, psi, length)
-                rec.send_columns(f"map/world/vessel/{vid}", indexes=ti,
-                                 columns=rr.LineStrips2D.columns(strips=list(hulls)).partition([1] * len(p)))  # fmt: skip
+                rec.send_columns(
+                    f"map/world/vessel/{vid}", indexes=ti, columns=rr.LineStrips2D.columns(strips=list(hulls)).partition([1] * len(p))
+                )
                 self._send_trail(vid, t[keep], p)
             else:
                 self._trail_last.pop(vid, None)
@@ -319,8 +346,11 @@ class RerunTelemetry:
         if ring.any():
             self._ring_last = float(t[ring][-1])
             rings = [mg.circle(c[0], c[1], math.sqrt(max(n * s, 0.0)), 48) for c, n, s in zip(centroid[ring], n_present[ring], sigma[ring])]
-            rec.send_columns("map/world/sigma_ring", indexes=[rr.TimeColumn(TIMELINE, duration=t[ring])],
-                             columns=rr.LineStrips2D.columns(strips=rings).partition([1] * len(rings)))  # fmt: skip
+            rec.send_columns(
+                "map/world/sigma_ring",
+                indexes=[rr.TimeColumn(TIMELINE, duration=t[ring])],
+                columns=rr.LineStrips2D.columns(strips=rings).partition([1] * len(rings)),
+            )
         scalars("swarm/e1", centroid[:, 0] - target[:, 0])
         scalars("swarm/e2", centroid[:, 1] - target[:, 1])
         scalars("swarm/e3", sigma - target[:, 2])
@@ -337,15 +367,20 @@ class RerunTelemetry:
                 scalars("swarm/min/obstacle", clr.min(axis=(1, 2)))
         # Reference lines: two points per call are a straight line across it.
         ends = t[[0, -1]] if K > 1 else t
-        refs = {f"swarm/distance_from_{self.focus}/r_r": self.scn.safe.r_r, f"swarm/distance_from_{self.focus}/R_r": self.scn.safe.R_r,
-                "swarm/min/r_r": self.scn.safe.r_r}  # fmt: skip
+        refs = {
+            f"swarm/distance_from_{self.focus}/r_r": self.scn.safe.r_r,
+            f"swarm/distance_from_{self.focus}/R_r": self.scn.safe.R_r,
+            "swarm/min/r_r": self.scn.safe.r_r,
+        }
         if self.scn.obstacles:
             refs["swarm/min/r_o"] = min(o.r_o for o in self.scn.obstacles)
         for name, value, unit in (("tau_u", self.scn.limits.tau_u_max, 1e3), ("tau_r", self.scn.limits.tau_r_max, 1e6)):
             if value is not None:
                 refs[f"limits/{name}/max"], refs[f"limits/{name}/min"] = value / unit, -value / unit
         for path, value in refs.items():
-            rec.send_columns(path, indexes=[rr.TimeColumn(TIMELINE, duration=ends)], columns=rr.Scalars.columns(scalars=np.full(len(ends), value)))
+            rec.send_columns(
+                path, indexes=[rr.TimeColumn(TIMELINE, duration=ends)], columns=rr.Scalars.columns(scalars=np.full(len(ends), value))
+            )
 
     @staticmethod
     def _samples(t: np.ndarray, last: float) -> np.ndarray:
@@ -366,8 +401,11 @@ class RerunTelemetry:
         starts = np.vstack([prev[1][None, :] if prev else pk[:1], pk[:-1]])
         self._trail_last[vid] = (float(tk[-1]), pk[-1].copy())
         segments = np.stack([starts, pk], axis=1)
-        self.rec.send_columns(f"map/world/trail/{vid}", indexes=[rr.TimeColumn(TIMELINE, duration=tk)],
-                              columns=rr.LineStrips2D.columns(strips=list(segments)).partition([1] * len(tk)))  # fmt: skip
+        self.rec.send_columns(
+            f"map/world/trail/{vid}",
+            indexes=[rr.TimeColumn(TIMELINE, duration=tk)],
+            columns=rr.LineStrips2D.columns(strips=list(segments)).partition([1] * len(tk)),
+        )
 
     def sync(self) -> None:
         """Push what has been sent through Rerun's batcher to the file (bounded wait): what a

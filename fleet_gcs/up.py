@@ -68,8 +68,17 @@ class FleetRun:
     """One run of a fleet: its processes (Launcher), its record (Collector), its orders and
     commands (CommandService) and its Rerun recording; :meth:`run` runs it to the end."""
 
-    def __init__(self, scn: Scenario, out_dir: Path, options: FleetOptions, *, progress: bool, viewer: str = "none",
-                 viewer_url: str | None = None, takeover: Takeover | None = None) -> None:  # fmt: skip
+    def __init__(
+        self,
+        scn: Scenario,
+        out_dir: Path,
+        options: FleetOptions,
+        *,
+        progress: bool,
+        viewer: str = "none",
+        viewer_url: str | None = None,
+        takeover: Takeover | None = None,
+    ) -> None:
         self.scn = scn
         self.out = out_dir
         self.options = options
@@ -130,8 +139,13 @@ class FleetRun:
             "rt_priority": opts.rt_priority,
             "link_fault": None if opts.link_fault is None else {"drop": opts.link_fault[0], "delay_max_s": opts.link_fault[1]},
             "recording_id": self.recording_id,
-            "zenoh": {"endpoints": self.endpoints, "listen": self.listen, "config_file": opts.zenoh_config, "router": self.zenoh_router,
-                      "state_exchange": opts.state_exchange},  # fmt: skip
+            "zenoh": {
+                "endpoints": self.endpoints,
+                "listen": self.listen,
+                "config_file": opts.zenoh_config,
+                "router": self.zenoh_router,
+                "state_exchange": opts.state_exchange,
+            },
             "supervisor": {"pid": os.getpid()},
             "supervisors": supervisors,
             "processes": [
@@ -194,8 +208,9 @@ class FleetRun:
             # Done when every agent has exited, or has left the fleet (an agent whose plant died
             # holds and leaves the roster; it is stopped with the rest at the end).
             live = set(self.collector.live_vessels())
-            if all(not c.alive() or (c.vessel_id not in live and c.vessel_id in self.collector.left) for c in agents) \
-                    and any(not c.alive() for c in agents):
+            if all(not c.alive() or (c.vessel_id not in live and c.vessel_id in self.collector.left) for c in agents) and any(
+                not c.alive() for c in agents
+            ):
                 return "complete"
             now = time.monotonic()
             with self.collector.lock:
@@ -206,15 +221,22 @@ class FleetRun:
                     return "stalled"
                 # Lockstep counts sim time only: a paused or debugged process is waited for.
                 if now - last_stall_note > STALL_TIMEOUT_S:
-                    print(f"fleet-gcs: no progress for {idle:.0f} s of wall time at tick {tick} (lockstep waits; "
-                          "`fleet-gcs down` or Ctrl-C ends the run)", file=sys.stderr, flush=True)  # fmt: skip
+                    print(
+                        f"fleet-gcs: no progress for {idle:.0f} s of wall time at tick {tick} (lockstep waits; "
+                        "`fleet-gcs down` or Ctrl-C ends the run)",
+                        file=sys.stderr,
+                        flush=True,
+                    )
                     last_stall_note = now
             # Rerun's cost is per column chunk (~11 per vessel and flush), not per row: a slow
             # lockstep fleet is flushed in chunks of at least FLUSH_MIN_TICKS (or every 2 s of wall
             # time); real time every 0.5 s, so a supervisor killed -9 loses at most that.
-            if now - last_flush > 0.5 and (not self.lockstep or now - last_flush > 2.0
-                                           or self.telemetry is None
-                                           or self.collector.ready_tick() - self.telemetry.sent_until >= FLUSH_MIN_TICKS):  # fmt: skip
+            if now - last_flush > 0.5 and (
+                not self.lockstep
+                or now - last_flush > 2.0
+                or self.telemetry is None
+                or self.collector.ready_tick() - self.telemetry.sent_until >= FLUSH_MIN_TICKS
+            ):
                 self._flush_telemetry()
                 last_flush = now
             if self.options.restart_plants and self.launcher.restart_dead_plants():
@@ -222,8 +244,13 @@ class FleetRun:
             if self.progress and now - last_print > 0.5:
                 alive = sum(c.alive() for c in agents)
                 sim_t = max(tick, 0) * self.scn.timing.control_period_s
-                print(f"\r  sim {sim_t:7.2f} / {self.scn.duration_s:.2f} s   {sim_t / max(now - t0, 1e-9):6.1f}× real time"
-                      f"   vessels alive {alive}/{len(agents)}", end="", file=sys.stderr, flush=True)  # fmt: skip
+                print(
+                    f"\r  sim {sim_t:7.2f} / {self.scn.duration_s:.2f} s   {sim_t / max(now - t0, 1e-9):6.1f}× real time"
+                    f"   vessels alive {alive}/{len(agents)}",
+                    end="",
+                    file=sys.stderr,
+                    flush=True,
+                )
                 last_print = now
             time.sleep(0.05)
             self._drain_telemetry()
@@ -255,9 +282,14 @@ class FleetRun:
         from .telemetry import RerunTelemetry
 
         self.telemetry = RerunTelemetry(
-            self.scn, self.rrd_path, engine="sitl-" + self.options.mode,
-            seed=self.scn.seed, viewer=self.viewer, url=self.viewer_url, recording_id=self.recording_id,
-        )  # fmt: skip
+            self.scn,
+            self.rrd_path,
+            engine="sitl-" + self.options.mode,
+            seed=self.scn.seed,
+            viewer=self.viewer,
+            url=self.viewer_url,
+            recording_id=self.recording_id,
+        )
         if self.telemetry.viewer_uri and self.progress:
             print(f"Rerun viewer: rerun --connect {self.telemetry.viewer_uri}", file=sys.stderr)
         listen, endpoints = self._endpoints()
@@ -265,8 +297,9 @@ class FleetRun:
             self.scenario_file.write_bytes(Path(self.scn.path).read_bytes())
         self.listen = listen
         connect = endpoints if self.zenoh_router else (list(self.options.connect) if self.options.connect else None)
-        conf = session_config(listen=listen, connect=connect, config_file=self.options.zenoh_config,
-                              mode="client" if self.zenoh_router else "peer")  # fmt: skip
+        conf = session_config(
+            listen=listen, connect=connect, config_file=self.options.zenoh_config, mode="client" if self.zenoh_router else "peer"
+        )
         wall0 = time.perf_counter()
         outcome = "failed to start"
         with zenoh.open(conf) as session:
@@ -318,8 +351,10 @@ class FleetRun:
             self.telemetry.close()
         merged = self._merge_recordings() if self.takeover is not None else None
         traj = self.collector.trajectory(self.scn)
-        reported = {v: bool(traj["present"][:, i].any()) and int(np.nonzero(traj["present"][:, i])[0][-1])
-                    for i, v in enumerate(self.scn.vessel_ids)}  # fmt: skip
+        reported = {
+            v: bool(traj["present"][:, i].any()) and int(np.nonzero(traj["present"][:, i])[0][-1])
+            for i, v in enumerate(self.scn.vessel_ids)
+        }
         grace_ticks = round(2.0 / self.scn.timing.control_period_s) if self.options.endless or outcome == "down" else 0
         finished = self.launcher.finished_agents(self.scn.ticks, grace_ticks)
         backfilled = backfill_from_tlogs(self.out, self.scn.vessel_ids, self.scn.timing.control_period_s, traj, finished)
@@ -327,18 +362,26 @@ class FleetRun:
         processes = []
         for c in self.children:
             rep = c.report()
-            processes.append({
-                "role": c.role, "vessel_id": c.vessel_id, "pid": c.proc.pid, "exit_code": c.proc.returncode, "restarts": c.restarts,
-                "counters": (rep or {}).get("counters"), "report": rep,
-            })  # fmt: skip
+            processes.append(
+                {
+                    "role": c.role,
+                    "vessel_id": c.vessel_id,
+                    "pid": c.proc.pid,
+                    "exit_code": c.proc.returncode,
+                    "restarts": c.restarts,
+                    "counters": (rep or {}).get("counters"),
+                    "report": rep,
+                }
+            )
         # Lost: its agent did not run to the end (it says so in its report), or, without a report,
         # its telemetry and tlog stop before the last tick.
         agent_last = {p["vessel_id"]: (p["report"] or {}).get("last_tick") for p in processes if p["role"] == "agent"}
         present_last = {v: (k if k is not False else -1) for v, k in reported.items()}  # telemetry only
         lost = sorted(
-            v for v in self.scn.vessel_ids
+            v
+            for v in self.scn.vessel_ids
             if max(agent_last.get(v) if agent_last.get(v) is not None else -1, present_last[v]) < self.scn.ticks - grace_ticks
-        )  # fmt: skip
+        )
         agent_reports = [p["report"] for p in processes if p["role"] == "agent" and p["report"]]
         jit = [r["period_jitter"] for r in agent_reports if r.get("period_jitter", {}).get("p50_ms") is not None]
         extra = {
@@ -347,8 +390,11 @@ class FleetRun:
             "outcome": outcome,
             "supervisor_pid": os.getpid(),
             "processes": processes,
-            "telemetry": {"received": self.collector.received, "malformed": self.collector.malformed,
-                          "states_backfilled_from_tlogs": backfilled},  # fmt: skip
+            "telemetry": {
+                "received": self.collector.received,
+                "malformed": self.collector.malformed,
+                "states_backfilled_from_tlogs": backfilled,
+            },
             "commands_refused": self.commands.refused,
             "plant_restarts": self.launcher.plant_restarts,
             "recordings": [sv["rrd"] for sv in self._supervisors()] + ([merged] if merged else []),
@@ -371,8 +417,9 @@ class FleetRun:
             }
         # A fleet brought down mid-run stops its vessels a tick or two apart: not lost.
         grace = 2.0 if self.options.endless or outcome == "down" else 0.0
-        summary = summarize(self.scn, traj, engine="sitl-" + extra["mode"], seed=self.scn.seed, wall_time_s=wall,
-                            extra=extra, lost_grace_s=grace)  # fmt: skip
+        summary = summarize(
+            self.scn, traj, engine="sitl-" + extra["mode"], seed=self.scn.seed, wall_time_s=wall, extra=extra, lost_grace_s=grace
+        )
         write_json(self.out / SUMMARY_JSON, summary)
         if outcome == "down":
             code = EXIT_OK if not summary["lost_vessels"] else EXIT_LOST

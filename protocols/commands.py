@@ -261,4 +261,3 @@ def decode_reply(data: bytes) -> dict[str, Any]:
     if not doc["ok"] and "cmd" not in doc and not isinstance(doc.get("error"), str):
         raise CommandError("the supervisor refused without saying why")
     return doc
-

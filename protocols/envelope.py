@@ -58,9 +58,7 @@ class Envelope:
             )
 
     @classmethod
-    def of(
-        cls, hull: HullParams, limits: ActuatorLimits, params: RealisticParams, *, v_max: float, xi_r_max: float
-    ) -> "Envelope":
+    def of(cls, hull: HullParams, limits: ActuatorLimits, params: RealisticParams, *, v_max: float, xi_r_max: float) -> "Envelope":
         if limits.tau_u_max is None or limits.tau_r_max is None:
             raise EnvelopeError("the realistic layers need both actuator limits ([actuators] tau_u_max and tau_r_max)")
         return cls(hull, float(limits.tau_u_max), float(limits.tau_r_max), params, float(v_max), float(xi_r_max))

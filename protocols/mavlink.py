@@ -36,8 +36,8 @@ from typing import Any, Callable
 
 os.environ.setdefault("MAVLINK20", "1")
 
-import numpy as np  # noqa: E402
-from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402
+import numpy as np
+from pymavlink.dialects.v20 import common as mavlink2
 
 CH_SURGE = 0
 CH_YAW = 2
@@ -246,9 +246,7 @@ def quantize_command(tau: np.ndarray) -> np.ndarray:
     return out
 
 
-def actuator_controls(
-    mav: mavlink2.MAVLink, time_usec: int, tau: np.ndarray, *, lockstep: bool, armed: bool = True
-) -> tuple[bytes, bool]:
+def actuator_controls(mav: mavlink2.MAVLink, time_usec: int, tau: np.ndarray, *, lockstep: bool, armed: bool = True) -> tuple[bytes, bool]:
     """Encode (τ_u, τ_r) as HIL_ACTUATOR_CONTROLS bytes; returns (bytes, clipped)."""
     tau_u, tau_r = float(tau[0]), float(tau[1])
     if not (math.isfinite(tau_u) and math.isfinite(tau_r)):
@@ -270,9 +268,7 @@ def actuator_controls(
 def decode_actuator_controls(msg: object) -> ActuatorCommand:
     """Validate a HIL_ACTUATOR_CONTROLS message and return the command it carries."""
     if getattr(msg, "get_type", lambda: None)() != "HIL_ACTUATOR_CONTROLS":
-        raise MavlinkPayloadError(
-            f"expected HIL_ACTUATOR_CONTROLS, got {getattr(msg, 'get_type', lambda: type(msg).__name__)()}"
-        )
+        raise MavlinkPayloadError(f"expected HIL_ACTUATOR_CONTROLS, got {getattr(msg, 'get_type', lambda: type(msg).__name__)()}")
     controls = [float(c) for c in msg.controls]  # type: ignore[attr-defined]
     for i, c in enumerate(controls):
         if not math.isfinite(c):
@@ -365,4 +361,3 @@ def tlog_states(path: str, vessel_id: int) -> Iterator[tuple[float, StateReport]
         except MavlinkPayloadError:
             continue
         yield float(msg._timestamp), rep
-

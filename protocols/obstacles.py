@@ -141,8 +141,6 @@ def polygon_problem(verts: np.ndarray) -> str | None:
     return None
 
 
-
-
 @dataclass(frozen=True, slots=True)
 class Polygon:
     """An irregular obstacle outline (a simple polygon, either orientation) with its safe band."""
@@ -171,8 +169,10 @@ class Polygon:
         with np.errstate(over="ignore"):  # a tiny spacing overflows to inf: rejected just below
             count = float(np.sum(np.maximum(1.0, np.ceil(lengths / self.spacing_m))))
         if not count <= MAX_OUTLINE_POINTS:
-            raise ObstacleError(f"spacing_m = {self.spacing_m:g} m gives {count:.3g} outline points on a "
-                                f"{float(lengths.sum()):.6g} m outline (at most {MAX_OUTLINE_POINTS})")  # fmt: skip
+            raise ObstacleError(
+                f"spacing_m = {self.spacing_m:g} m gives {count:.3g} outline points on a "
+                f"{float(lengths.sum()):.6g} m outline (at most {MAX_OUTLINE_POINTS})"
+            )
         object.__setattr__(self, "_verts", verts)
         object.__setattr__(self, "_next", nxt)
         samples = []

@@ -244,12 +244,35 @@ class RealisticParams:
         _check_positive(
             self,
             (
-                "thrust_reserve", "yaw_reserve", "brake_share", "steer_share", "reach_m", "lookahead_s", "heading_slope",
-                "yaw_bandwidth", "surge_bandwidth", "heading_gain", "rate_gain", "speed_gain", "turn_rate_gain", "turn_speed", "spacing_max",
-                "accept_m", "ref_speed_share", "ref_accel", "lag_nominal_m", "lag_max_m", "orca_horizon_s", "dwa_horizon_s",
+                "thrust_reserve",
+                "yaw_reserve",
+                "brake_share",
+                "steer_share",
+                "reach_m",
+                "lookahead_s",
+                "heading_slope",
+                "yaw_bandwidth",
+                "surge_bandwidth",
+                "heading_gain",
+                "rate_gain",
+                "speed_gain",
+                "turn_rate_gain",
+                "turn_speed",
+                "spacing_max",
+                "accept_m",
+                "ref_speed_share",
+                "ref_accel",
+                "lag_nominal_m",
+                "lag_max_m",
+                "orca_horizon_s",
+                "dwa_horizon_s",
             ),
         )
-        _check_positive(self, ("xi_u_max", "margin_m", "recovery_rate", "through_turn_deg", "integral_rate", "integral_radius_m", "integral_max_m"), allow_zero=True)
+        _check_positive(
+            self,
+            ("xi_u_max", "margin_m", "recovery_rate", "through_turn_deg", "integral_rate", "integral_radius_m", "integral_max_m"),
+            allow_zero=True,
+        )
         for name in ("thrust_reserve", "yaw_reserve", "brake_share", "steer_share"):
             if getattr(self, name) >= 1.0:
                 raise ParamError(f"{name} must be < 1, got {getattr(self, name)!r}")

@@ -177,8 +177,15 @@ def decode_recent_states(doc: Any) -> list[StateMsg]:
         raise PayloadError("status reply: recent_states must be a list of at most 2 [tick, state] pairs")
     out = []
     for item in recent:
-        if not (isinstance(item, list) and len(item) == 2 and isinstance(item[0], int) and not isinstance(item[0], bool)
-                and item[0] >= 0 and isinstance(item[1], list) and len(item[1]) == 6):  # fmt: skip
+        if not (
+            isinstance(item, list)
+            and len(item) == 2
+            and isinstance(item[0], int)
+            and not isinstance(item[0], bool)
+            and item[0] >= 0
+            and isinstance(item[1], list)
+            and len(item[1]) == 6
+        ):
             raise PayloadError(f"status reply: recent state {item!r} is not [tick >= 0, 6 numbers]")
         state = np.array(_nums(item[1], "recent_states"), dtype=float)
         _check_state(vid, state)
@@ -293,19 +300,45 @@ def decode_status(data: bytes) -> VesselStatus:
     if not (isinstance(counters, dict) and all(isinstance(v, int) for v in counters.values())):
         raise PayloadError(f"{what}: counters must map names to integers")
     return VesselStatus(
-        vid, zid, float(started), mode, tick, state, None if age is None else float(age), _optional_int(doc, "orders_seq", what),
-        tuple(decode_recent_states(doc)), tuple(roster), dict(counters),
-    )  # fmt: skip
+        vid,
+        zid,
+        float(started),
+        mode,
+        tick,
+        state,
+        None if age is None else float(age),
+        _optional_int(doc, "orders_seq", what),
+        tuple(decode_recent_states(doc)),
+        tuple(roster),
+        dict(counters),
+    )
 
 
 def encode_telemetry(msg: TelemetryMsg) -> bytes:
     return _TELEMETRY.pack(
-        MAGIC, VERSION, b"T", msg.vessel_id, msg.tick, msg.time_usec,
-        *map(float, msg.state), *map(float, msg.tau),
-        msg.theta, msg.speed, msg.speed_d, msg.surge_d, msg.psi_d, msg.s1, msg.s2,
-        *map(float, msg.e_h), *map(float, msg.grad), *map(float, msg.pdot_d),
-        min(msg.pair_clamps, 65535), min(msg.obstacle_clamps, 65535), min(msg.roster, 65535), min(msg.stale, 65535),
-    )  # fmt: skip
+        MAGIC,
+        VERSION,
+        b"T",
+        msg.vessel_id,
+        msg.tick,
+        msg.time_usec,
+        *map(float, msg.state),
+        *map(float, msg.tau),
+        msg.theta,
+        msg.speed,
+        msg.speed_d,
+        msg.surge_d,
+        msg.psi_d,
+        msg.s1,
+        msg.s2,
+        *map(float, msg.e_h),
+        *map(float, msg.grad),
+        *map(float, msg.pdot_d),
+        min(msg.pair_clamps, 65535),
+        min(msg.obstacle_clamps, 65535),
+        min(msg.roster, 65535),
+        min(msg.stale, 65535),
+    )
 
 
 def decode_telemetry(data: bytes) -> TelemetryMsg:
@@ -319,12 +352,26 @@ def decode_telemetry(data: bytes) -> TelemetryMsg:
     if not np.all(np.isfinite(floats)):
         raise PayloadError(f"telemetry of vessel {vid} has non-finite values")
     return TelemetryMsg(
-        vessel_id=vid, tick=tick, time_usec=t_us, state=state, tau=floats[6:8],
-        theta=float(floats[8]), speed=float(floats[9]), speed_d=float(floats[10]), surge_d=float(floats[11]),
-        psi_d=float(floats[12]), s1=float(floats[13]), s2=float(floats[14]),
-        e_h=floats[15:18], grad=floats[18:20], pdot_d=floats[20:22],
-        pair_clamps=f[28], obstacle_clamps=f[29], roster=f[30], stale=f[31],
-    )  # fmt: skip
+        vessel_id=vid,
+        tick=tick,
+        time_usec=t_us,
+        state=state,
+        tau=floats[6:8],
+        theta=float(floats[8]),
+        speed=float(floats[9]),
+        speed_d=float(floats[10]),
+        surge_d=float(floats[11]),
+        psi_d=float(floats[12]),
+        s1=float(floats[13]),
+        s2=float(floats[14]),
+        e_h=floats[15:18],
+        grad=floats[18:20],
+        pdot_d=floats[20:22],
+        pair_clamps=f[28],
+        obstacle_clamps=f[29],
+        roster=f[30],
+        stale=f[31],
+    )
 
 
 # ------------------------------------------------------------------------------------ orders
@@ -343,9 +390,14 @@ def obstacle_to_json(obs: Obstacle) -> dict[str, Any]:
     if isinstance(obs, Circle):
         return {"kind": "circle", "id": obs.id, "x": obs.x, "y": obs.y, "radius": obs.radius, "R_o": obs.R_o, "r_o": obs.r_o}
     return {
-        "kind": "polygon", "id": obs.id, "points": [list(p) for p in obs.vertices], "R_o": obs.R_o, "r_o": obs.r_o,
-        "distance": obs.distance, "spacing_m": obs.spacing_m,
-    }  # fmt: skip
+        "kind": "polygon",
+        "id": obs.id,
+        "points": [list(p) for p in obs.vertices],
+        "R_o": obs.R_o,
+        "r_o": obs.r_o,
+        "distance": obs.distance,
+        "spacing_m": obs.spacing_m,
+    }
 
 
 def encode_orders(msg: OrdersMsg) -> bytes:
@@ -413,8 +465,9 @@ def decode_orders(data: bytes) -> OrdersMsg:
         raise PayloadError(f"unsupported orders version {doc.get('version')!r} (this build speaks {VERSION})")
     _keys(doc, "orders message", {"version", "type", "seq", "vessels", "orders", "obstacles", "start_at"})
     start_at = doc["start_at"]
-    if start_at is not None and (isinstance(start_at, bool) or not isinstance(start_at, (int, float))
-                                 or not math.isfinite(start_at) or start_at <= 0):
+    if start_at is not None and (
+        isinstance(start_at, bool) or not isinstance(start_at, (int, float)) or not math.isfinite(start_at) or start_at <= 0
+    ):
         raise PayloadError(f"start_at must be null or a positive Unix time, got {start_at!r}")
     if doc["type"] != "orders":
         raise PayloadError(f"expected type 'orders', got {doc['type']!r}")
@@ -422,8 +475,10 @@ def decode_orders(data: bytes) -> OrdersMsg:
     if isinstance(seq, bool) or not isinstance(seq, int) or seq < 0:
         raise PayloadError(f"seq must be an integer >= 0, got {seq!r}")
     vessels = doc["vessels"]
-    if not isinstance(vessels, list) or not 1 <= len(vessels) <= MAX_VESSELS or not all(
-        isinstance(v, int) and not isinstance(v, bool) and 1 <= v <= MAX_VESSELS for v in vessels
+    if (
+        not isinstance(vessels, list)
+        or not 1 <= len(vessels) <= MAX_VESSELS
+        or not all(isinstance(v, int) and not isinstance(v, bool) and 1 <= v <= MAX_VESSELS for v in vessels)
     ):
         raise PayloadError(f"vessels must be a list of 1…{MAX_VESSELS} ids in 1…{MAX_VESSELS}")
     if len(set(vessels)) != len(vessels):
@@ -458,13 +513,24 @@ def decode_obstacle(ob: Any, where: str = "obstacle") -> Obstacle:
     try:
         if ob.get("kind") == "circle":
             _keys(ob, where, {"kind", "id", "x", "y", "radius", "R_o", "r_o"})
-            return Circle(str(ob["id"]), _num(ob["x"], f"{where}.x"), _num(ob["y"], f"{where}.y"),
-                          _num(ob["radius"], f"{where}.radius"), _num(ob["R_o"], f"{where}.R_o"), _num(ob["r_o"], f"{where}.r_o"))  # fmt: skip
+            return Circle(
+                str(ob["id"]),
+                _num(ob["x"], f"{where}.x"),
+                _num(ob["y"], f"{where}.y"),
+                _num(ob["radius"], f"{where}.radius"),
+                _num(ob["R_o"], f"{where}.R_o"),
+                _num(ob["r_o"], f"{where}.r_o"),
+            )
         if ob.get("kind") == "polygon":
             _keys(ob, where, {"kind", "id", "points", "R_o", "r_o", "distance", "spacing_m"})
-            return Polygon(str(ob["id"]), tuple(_points(ob["points"], f"{where}.points")),
-                           _num(ob["R_o"], f"{where}.R_o"), _num(ob["r_o"], f"{where}.r_o"),
-                           distance=ob["distance"], spacing_m=_num(ob["spacing_m"], f"{where}.spacing_m"))  # fmt: skip
+            return Polygon(
+                str(ob["id"]),
+                tuple(_points(ob["points"], f"{where}.points")),
+                _num(ob["R_o"], f"{where}.R_o"),
+                _num(ob["r_o"], f"{where}.r_o"),
+                distance=ob["distance"],
+                spacing_m=_num(ob["spacing_m"], f"{where}.spacing_m"),
+            )
     except ObstacleError as exc:
         raise PayloadError(f"{where}: {exc}") from None
     raise PayloadError(f"{where}.kind must be 'circle' or 'polygon', got {ob.get('kind')!r}")

@@ -109,9 +109,7 @@ class _Reader:
         for key in data:
             if key not in allowed:
                 full = f"{prefix}.{key}" if prefix else key
-                raise ScenarioError(
-                    f"{self.path}: {full} = {data[key]!r}: unknown key (allowed: {', '.join(sorted(allowed))})"
-                )
+                raise ScenarioError(f"{self.path}: {full} = {data[key]!r}: unknown key (allowed: {', '.join(sorted(allowed))})")
 
     def number(
         self,
@@ -218,8 +216,18 @@ def parse_scenario(data: dict[str, Any], *, path: str = "<scenario>") -> Scenari
         data,
         "",
         {
-            "scenario", "timing", "hull", "actuators", "disturbance", "gains", "safety", "law", "realistic",
-            "vessels", "orders", "obstacles",
+            "scenario",
+            "timing",
+            "hull",
+            "actuators",
+            "disturbance",
+            "gains",
+            "safety",
+            "law",
+            "realistic",
+            "vessels",
+            "orders",
+            "obstacles",
         },
     )
 
@@ -307,8 +315,7 @@ def parse_scenario(data: dict[str, Any], *, path: str = "<scenario>") -> Scenari
     if options.realistic:
         if limits.tau_u_max is None or limits.tau_r_max is None:
             raise ScenarioError(
-                f"{path}: [law] preset = {preset!r} plans within the actuator limits: [actuators] needs both "
-                "tau_u_max and tau_r_max"
+                f"{path}: [law] preset = {preset!r} plans within the actuator limits: [actuators] needs both tau_u_max and tau_r_max"
             )
         try:
             Envelope.of(hull, limits, realistic, v_max=gains.v_max, xi_r_max=gains.xi_r_max)
@@ -364,7 +371,9 @@ def _vessels(rd: _Reader, data: dict[str, Any], safe: SafeDistances) -> tuple[Ve
         if vid in seen:
             raise rd.fail(f"{prefix}.id", vid, "duplicate vessel id")
         seen.add(vid)
-        state = tuple(rd.number(item, key, prefix, default=0.0 if key in "uvr" or key == "psi" else None) for key in ("x", "y", "psi", "u", "v", "r"))
+        state = tuple(
+            rd.number(item, key, prefix, default=0.0 if key in "uvr" or key == "psi" else None) for key in ("x", "y", "psi", "u", "v", "r")
+        )
         out.append(VesselInit(vid, state))  # type: ignore[arg-type]
     pos = np.array([v.state[:2] for v in out])
     for i in range(len(out)):

@@ -26,19 +26,32 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--duration", type=float, default=None, help="override the scenario's duration [s]; 0: no fixed end")
     ap.add_argument("--resend", type=float, default=0.2, help="lockstep: re-send the state after this many wall seconds [s]")
     ap.add_argument(
-        "--failsafe", type=float, default=None,
+        "--failsafe",
+        type=float,
+        default=None,
         help="real time: no command for this long: zero force and moment [s] (default 0.5); "
         "lockstep: a silence this long is only logged (default 10), as no sim time passes",
     )
-    ap.add_argument("--resume", default=None, metavar="TLOG",
-                    help="restart from the last state this plant sent, read from its tlog (reset counter + 1)")  # fmt: skip
+    ap.add_argument(
+        "--resume", default=None, metavar="TLOG", help="restart from the last state this plant sent, read from its tlog (reset counter + 1)"
+    )
     ap.add_argument("--port-file", default=None, help="write the bound UDP port to this file")
     ap.add_argument("--tlog", default=None, help="append the MAVLink traffic to this .tlog file")
     ap.add_argument("--key-file", default=None, help="MAVLink 2 signing key (hex, mode 0600): sign and require signatures")
-    ap.add_argument("--link-delay-ticks", type=int, default=0, metavar="K",
-                    help="apply each command K control ticks after it arrived (seeded link model, protocols/links.py)")
-    ap.add_argument("--link-loss", type=float, default=0.0, metavar="P",
-                    help="count each command as lost with probability P (seeded by the scenario's seed; hold the last one)")
+    ap.add_argument(
+        "--link-delay-ticks",
+        type=int,
+        default=0,
+        metavar="K",
+        help="apply each command K control ticks after it arrived (seeded link model, protocols/links.py)",
+    )
+    ap.add_argument(
+        "--link-loss",
+        type=float,
+        default=0.0,
+        metavar="P",
+        help="count each command as lost with probability P (seeded by the scenario's seed; hold the last one)",
+    )
     return ap
 
 

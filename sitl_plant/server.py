@@ -162,8 +162,11 @@ class PlantServer:
                 # stays where it is: nothing to make safe, and nothing trips. Said once.
                 self.counters.silences += 1
                 silent_since = None
-                print(f"sitl-plant[{self.vessel_id}]: no command for {self.failsafe_s:g} s of wall time at tick {self.tick}: "
-                      "waiting (lockstep: sim time stands still)", flush=True)  # fmt: skip
+                print(
+                    f"sitl-plant[{self.vessel_id}]: no command for {self.failsafe_s:g} s of wall time at tick {self.tick}: "
+                    "waiting (lockstep: sim time stands still)",
+                    flush=True,
+                )
             self._heartbeat(now)
             wait = max(0.0, last_send + self.resend_s - now)
             for cmd in self._receive(min(wait, 0.1)):
@@ -366,5 +369,3 @@ def serve(
                 tlog.close()
     finally:
         sock.close()
-
-

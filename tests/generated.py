@@ -58,12 +58,29 @@ def scenario_text(seed: int, *, duration_s: float = 4.0, vessels: tuple[int, int
         if np.min(np.hypot(*(starts - c).T)) < size + 2.0 * r_o + 5.0:
             continue  # no vessel starts, and no waypoint lies, inside an obstacle's band
         if rng.random() < 0.4:
-            out += ["", "[[obstacles]]", f'id = "circle-{k}"', 'kind = "circle"', f"x = {c[0]:.3f}", f"y = {c[1]:.3f}",
-                    f"radius = {rng.uniform(0.0, 6.0):.3f}", f"R_o = {2 * r_o:.3f}", f"r_o = {r_o:.3f}"]  # fmt: skip
+            out += [
+                "",
+                "[[obstacles]]",
+                f'id = "circle-{k}"',
+                'kind = "circle"',
+                f"x = {c[0]:.3f}",
+                f"y = {c[1]:.3f}",
+                f"radius = {rng.uniform(0.0, 6.0):.3f}",
+                f"R_o = {2 * r_o:.3f}",
+                f"r_o = {r_o:.3f}",
+            ]
         else:
             pts = ", ".join(f"[{x}, {y}]" for x, y in _polygon(rng, float(c[0]), float(c[1]), size))
-            out += ["", "[[obstacles]]", f'id = "polygon-{k}"', 'kind = "polygon"', 'distance = "exact"',
-                    f"R_o = {2 * r_o:.3f}", f"r_o = {r_o:.3f}", f"points = [{pts}]"]  # fmt: skip
+            out += [
+                "",
+                "[[obstacles]]",
+                f'id = "polygon-{k}"',
+                'kind = "polygon"',
+                'distance = "exact"',
+                f"R_o = {2 * r_o:.3f}",
+                f"r_o = {r_o:.3f}",
+                f"points = [{pts}]",
+            ]
     return "\n".join(out) + "\n"
 
 

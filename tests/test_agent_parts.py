@@ -18,6 +18,8 @@ import zenoh
 from protocols import mavlink as pm
 from protocols import payloads as P
 from protocols import zenoh_keys
+from protocols.obstacles import Circle
+from protocols.orders import Orders
 from protocols.scenario import load_scenario
 from vessel_agent.law import law_config
 from vessel_agent.orders_latch import OrdersLatch
@@ -35,13 +37,8 @@ def base_cfg():  # type: ignore[no-untyped-def]
 
 
 def _orders(seq: int, *, obstacle_x: float = 5.0) -> bytes:
-    doc = {
-        "version": 1, "type": "orders", "seq": seq, "vessels": [1, 2], "start_at": None,
-        "orders": {"kind": "waypoints", "times": [0.0, 20.0], "points": [[100.0, 100.0], [200.0, 100.0]],
-                   "sigma_times": [0.0], "sigma_values": [8.0]},
-        "obstacles": [{"kind": "circle", "id": "a", "x": obstacle_x, "y": 5.0, "radius": 0.0, "R_o": 20.0, "r_o": 10.0}],
-    }  # fmt: skip
-    return json.dumps(doc).encode()
+    orders = Orders("waypoints", (0.0, 20.0), ((100.0, 100.0), (200.0, 100.0)), (0.0,), (8.0,))
+    return P.encode_orders(P.OrdersMsg(seq, (1, 2), orders, (Circle("a", obstacle_x, 5.0, 0.0, 20.0, 10.0),)))
 
 
 # ---------------------------------------------------------------------------- the orders latch
@@ -79,8 +76,9 @@ def test_latch_with_a_fleet_key_refuses_unsealed_orders_and_answers_a_query(base
     assert latch.answer(_orders(1)).ok is False
     assert latch.orders is None
     replies: list[tuple[str, bytes]] = []
-    query = SimpleNamespace(payload=SimpleNamespace(to_bytes=lambda: P.seal(key, _orders(1))),
-                            reply=lambda k, data: replies.append((k, data)))  # fmt: skip
+    query = SimpleNamespace(
+        payload=SimpleNamespace(to_bytes=lambda: P.seal(key, _orders(1))), reply=lambda k, data: replies.append((k, data))
+    )
     latch.on_query(query)  # type: ignore[arg-type]
     [(reply_key, sealed)] = replies
     assert reply_key == zenoh_keys.vessel_orders(FLEET, 4)
@@ -193,8 +191,15 @@ def _state(vid: int, tick: int, x: float) -> P.StateMsg:
 
 def test_exchange_rejects_an_unknown_state_exchange() -> None:
     with pytest.raises(ValueError, match="state exchange"):
-        SwarmExchange(session=None, fleet=FLEET, vessel_id=2, dt=0.02, ticks_total=10, lockstep=True,  # type: ignore[arg-type]
-                      state_exchange="carrier pigeon")  # fmt: skip
+        SwarmExchange(
+            session=None,
+            fleet=FLEET,
+            vessel_id=2,
+            dt=0.02,
+            ticks_total=10,
+            lockstep=True,  # type: ignore[arg-type]
+            state_exchange="carrier pigeon",
+        )
 
 
 def test_exchange_roster_follows_liveliness_and_counts_only_unfinished_vessels_lost() -> None:
@@ -239,9 +244,18 @@ def test_exchange_in_real_time_dead_reckons_a_late_neighbour_and_counts_it_stale
 def test_status_survives_the_wire_and_carries_every_counter_in_order() -> None:
     counters = AgentCounters(ticks=5, orders_rejected=2)
     status = status_doc(
-        vessel_id=2, zid="abc", started=1.0, mode="lockstep", tick=5, state=STATE, state_wall=time.monotonic() - 0.5,
-        orders_seq=3, recent=[(4, STATE), (5, STATE)], roster=[1, 2], counters=counters,
-    )  # fmt: skip
+        vessel_id=2,
+        zid="abc",
+        started=1.0,
+        mode="lockstep",
+        tick=5,
+        state=STATE,
+        state_wall=time.monotonic() - 0.5,
+        orders_seq=3,
+        recent=[(4, STATE), (5, STATE)],
+        roster=[1, 2],
+        counters=counters,
+    )
     data = P.encode_status(status)
     back = P.decode_status(data)
     assert list(json.loads(data)["counters"]) == [f.name for f in dataclasses.fields(AgentCounters)]

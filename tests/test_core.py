@@ -86,7 +86,7 @@ def one_vessel_state(x=0.0, y=0.0, psi=0.0, u=0.0, v=0.0, r=0.0) -> np.ndarray:
 def test_sigma_gradient_matches_finite_differences(n, seed):
     rng = np.random.default_rng(seed)
     P = rng.uniform(-30.0, 30.0, size=(n, 2))
-    sigma = lambda Q: swarm_stats(Q)[1]  # noqa: E731
+    sigma = lambda Q: swarm_stats(Q)[1]
     fd = fd_gradient(sigma, P, h=1e-4)
     centroid, _ = swarm_stats(P)
     c_exact = sigma_gradient_coefficient(n, "exact")
@@ -135,9 +135,7 @@ def test_closed_form_pseudo_inverse(mode, n, seed):
     # pinv_rows for a subset of own vessels returns exactly those rows.
     own = np.array([n - 1, 0])
     w = np.array([0.3, -1.2, 2.5])
-    np.testing.assert_allclose(
-        pinv_rows(P, own, w, mode, 1e-9), (Jplus @ w).reshape(n, 2)[own], rtol=1e-12, atol=1e-12
-    )
+    np.testing.assert_allclose(pinv_rows(P, own, w, mode, 1e-9), (Jplus @ w).reshape(n, 2)[own], rtol=1e-12, atol=1e-12)
 
 
 def test_pseudo_inverse_sigma_floor_bounds_it():
@@ -194,8 +192,15 @@ def test_pair_potential_outside_ring_is_zero():
 SQUARE = ((0.0, 0.0), (10.0, 0.0), (10.0, 10.0), (0.0, 10.0))
 # The north bank of paper_sim2: irregular, non-convex.
 BANK = (
-    (130.0, 118.0), (137.0, 115.5), (144.0, 118.5), (151.0, 116.0), (158.0, 119.0),
-    (165.0, 115.0), (175.0, 117.5), (175.0, 160.0), (130.0, 160.0),
+    (130.0, 118.0),
+    (137.0, 115.5),
+    (144.0, 118.5),
+    (151.0, 116.0),
+    (158.0, 119.0),
+    (165.0, 115.0),
+    (175.0, 117.5),
+    (175.0, 160.0),
+    (130.0, 160.0),
 )
 
 
@@ -259,9 +264,7 @@ def test_polygon_exact_distance_hand_computed():
     pts = np.array([[15.0, 5.0], [13.0, 14.0], [5.0, -2.5], [2.0, 5.0], [5.0, 8.0], [-3.0, -4.0]])
     d, normal = sq.nearest(pts)
     np.testing.assert_allclose(d, [5.0, 5.0, 2.5, -2.0, -2.0, 5.0], atol=1e-12)
-    np.testing.assert_allclose(
-        normal, [[1, 0], [0.6, 0.8], [0, -1], [-1, 0], [0, 1], [-0.6, -0.8]], atol=1e-12
-    )
+    np.testing.assert_allclose(normal, [[1, 0], [0.6, 0.8], [0, -1], [-1, 0], [0, 1], [-0.6, -0.8]], atol=1e-12)
     np.testing.assert_allclose(sq.exact_clearance(pts), d, atol=1e-12)
 
 
@@ -384,7 +387,7 @@ def _expm_taylor(M: np.ndarray) -> np.ndarray:
 
 
 def _rk4_filter(zeta: float, omega: float, dt: float, x0: np.ndarray, steps: int) -> np.ndarray:
-    A = np.array([[0.0, 1.0], [-omega**2, -2 * zeta * omega]])
+    A = np.array([[0.0, 1.0], [-(omega**2), -2 * zeta * omega]])
     h = dt / steps
     x = x0.copy()
     for _ in range(steps):
@@ -399,7 +402,7 @@ def _rk4_filter(zeta: float, omega: float, dt: float, x0: np.ndarray, steps: int
 @pytest.mark.parametrize("zeta", [1.0, 0.5, 2.0, 0.9999999, 1.0000001])
 @pytest.mark.parametrize("omega, dt", [(5.0, 0.02), (5.0, 0.3), (1.3, 1.0)])
 def test_filter_transition_is_matrix_exponential(zeta, omega, dt):
-    A = np.array([[0.0, 1.0], [-omega**2, -2 * zeta * omega]])
+    A = np.array([[0.0, 1.0], [-(omega**2), -2 * zeta * omega]])
     Phi = _filter_transition(zeta, omega, dt)
     np.testing.assert_allclose(Phi, _expm_taylor(A * dt), rtol=1e-10, atol=1e-12)
     for x0 in (np.array([1.0, 0.0]), np.array([0.0, 1.0])):
@@ -671,9 +674,7 @@ def test_held_disturbance_bounds_and_mean():
 
 
 def test_plant_vessel_trajectory_independent_of_batch():
-    init = np.array(
-        [[0.0, 0.0, 0.1, 2.0, 0.0, 0.0], [30.0, 5.0, -1.0, 1.0, 0.2, 0.01], [60.0, 0.0, 2.0, 0.0, 0.0, 0.0]]
-    )
+    init = np.array([[0.0, 0.0, 0.1, 2.0, 0.0, 0.0], [30.0, 5.0, -1.0, 1.0, 0.2, 0.01], [60.0, 0.0, 2.0, 0.0, 0.0, 0.0]])
     tau = np.array([[1e5, 2e5], [2e5, -3e5], [5e4, 0.0]])
     common = dict(hull=HullParams(), limits=ActuatorLimits(), disturbance=DisturbanceParams(), seed=4, step_s=0.005)
     batch = Plant(vessel_ids=(1, 2, 3), initial_state=init, **common)

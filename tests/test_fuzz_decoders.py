@@ -88,15 +88,31 @@ def test_decode_state_batch_never_crashes(data: bytes) -> None:
 
 
 @FUZZ
-@given(st.one_of(
-    st.none(), st.integers(), st.text(max_size=4), st.lists(st.integers(), max_size=3),
-    st.fixed_dictionaries({"vessel_id": st.integers(-1, 300), "recent_states": st.lists(
-        st.lists(st.one_of(st.integers(-2, 10), st.lists(st.floats(allow_nan=True, allow_infinity=True), max_size=7)),
-                 min_size=2, max_size=2), max_size=3)}),
-))  # fmt: skip
+@given(
+    st.one_of(
+        st.none(),
+        st.integers(),
+        st.text(max_size=4),
+        st.lists(st.integers(), max_size=3),
+        st.fixed_dictionaries(
+            {
+                "vessel_id": st.integers(-1, 300),
+                "recent_states": st.lists(
+                    st.lists(
+                        st.one_of(st.integers(-2, 10), st.lists(st.floats(allow_nan=True, allow_infinity=True), max_size=7)),
+                        min_size=2,
+                        max_size=2,
+                    ),
+                    max_size=3,
+                ),
+            }
+        ),
+    )
+)
 def test_decode_recent_states_never_crashes(doc: object) -> None:
-    msgs = _decoded_or_tallied(P.decode_recent_states, doc, "agent status: recent states (hub fallback)",
-                               "test_decode_recent_states_never_crashes")  # fmt: skip
+    msgs = _decoded_or_tallied(
+        P.decode_recent_states, doc, "agent status: recent states (hub fallback)", "test_decode_recent_states_never_crashes"
+    )
     if msgs is None:
         return
     assert len(msgs) <= 2 and all(1 <= m.vessel_id <= 250 and m.tick >= 0 and np.all(np.isfinite(m.state)) for m in msgs)
@@ -104,17 +120,35 @@ def test_decode_recent_states_never_crashes(doc: object) -> None:
 
 def _orders_doc() -> dict:
     return {
-        "version": 1, "type": "orders", "seq": 3, "vessels": [1, 2], "start_at": None,
-        "orders": {"kind": "waypoints", "times": [0.0, 20.0], "points": [[100.0, 100.0], [200.0, 100.0]],
-                   "sigma_times": [0.0], "sigma_values": [8.0]},
-        "obstacles": [{"kind": "circle", "id": "a", "x": 5.0, "y": 5.0, "radius": 0.0, "R_o": 20.0, "r_o": 10.0},
-                      {"kind": "polygon", "id": "b", "points": [[0, 0], [10, 0], [10, 10]], "R_o": 10.0, "r_o": 5.0,
-                       "distance": "exact", "spacing_m": 0.5}],
-    }  # fmt: skip
+        "version": 1,
+        "type": "orders",
+        "seq": 3,
+        "vessels": [1, 2],
+        "start_at": None,
+        "orders": {
+            "kind": "waypoints",
+            "times": [0.0, 20.0],
+            "points": [[100.0, 100.0], [200.0, 100.0]],
+            "sigma_times": [0.0],
+            "sigma_values": [8.0],
+        },
+        "obstacles": [
+            {"kind": "circle", "id": "a", "x": 5.0, "y": 5.0, "radius": 0.0, "R_o": 20.0, "r_o": 10.0},
+            {
+                "kind": "polygon",
+                "id": "b",
+                "points": [[0, 0], [10, 0], [10, 10]],
+                "R_o": 10.0,
+                "r_o": 5.0,
+                "distance": "exact",
+                "spacing_m": 0.5,
+            },
+        ],
+    }
 
 
 JSON_VALUES = st.recursive(
-    st.none() | st.booleans() | st.integers(-10**12, 10**12) | st.floats(allow_nan=True, allow_infinity=True) | st.text(max_size=8),
+    st.none() | st.booleans() | st.integers(-(10**12), 10**12) | st.floats(allow_nan=True, allow_infinity=True) | st.text(max_size=8),
     lambda inner: st.lists(inner, max_size=4) | st.dictionaries(st.text(max_size=8), inner, max_size=4),
     max_leaves=12,
 )
@@ -174,14 +208,18 @@ def test_mavlink_datagrams_never_crash_the_decoders(data: bytes) -> None:
             pass
     # The parser is left clean for the next datagram: a valid one still decodes.
     clean = [m.get_type() for m in pm.parse_datagram(rx, VALID_ODOMETRY)[0]] == ["ODOMETRY"]
-    ledger.tally("MAVLink datagram", "test_mavlink_datagrams_never_crash_the_decoders",
-                 rejected=usable < 2 or leftover > 0, state_changed=not clean)  # fmt: skip
+    ledger.tally(
+        "MAVLink datagram", "test_mavlink_datagrams_never_crash_the_decoders", rejected=usable < 2 or leftover > 0, state_changed=not clean
+    )
     assert clean
 
 
 @FUZZ
-@given(st.floats(allow_nan=True, allow_infinity=True), st.floats(allow_nan=True, allow_infinity=True),
-       st.lists(st.floats(allow_nan=True, allow_infinity=True), min_size=16, max_size=16))  # fmt: skip
+@given(
+    st.floats(allow_nan=True, allow_infinity=True),
+    st.floats(allow_nan=True, allow_infinity=True),
+    st.lists(st.floats(allow_nan=True, allow_infinity=True), min_size=16, max_size=16),
+)
 def test_hostile_field_values_are_rejected(x: float, y: float, controls: list[float]) -> None:
     tx = pm.new_link(4, pm.PLANT_COMPONENT)
     try:
@@ -266,8 +304,9 @@ def test_rejected_orders_change_nothing_in_the_agent(path: list[int], value: obj
         return
     ok, seq, reason = latch.apply(data, origin="fuzz")
     changed = latch.orders is not before_orders or latch.cfg is not before_cfg
-    ledger.tally("ORDERS to a running agent", "test_rejected_orders_change_nothing_in_the_agent",
-                 rejected=not ok, state_changed=changed and not ok)  # fmt: skip
+    ledger.tally(
+        "ORDERS to a running agent", "test_rejected_orders_change_nothing_in_the_agent", rejected=not ok, state_changed=changed and not ok
+    )
     if latch.orders is not before_orders:
         # Only a valid, newer order may replace the one in force; put the old one back.
         assert ok and seq == latch.orders.seq > before_orders.seq
@@ -300,7 +339,7 @@ def test_scenario_loader_never_crashes(path: list[int], value: object) -> None:
 
 TOKENS = st.one_of(
     st.floats(allow_nan=True, allow_infinity=True).map(repr),
-    st.integers(-10**9, 10**9).map(str),
+    st.integers(-(10**9), 10**9).map(str),
     st.sampled_from(["--sigma", "--radius", "--id", "--timeout", "--json", "--fleet", "nan", "-inf", "1e309", "", "-", "--"]),
     st.text(max_size=10),
 )
@@ -351,12 +390,22 @@ def test_ground_station_cli_arguments_never_crash(command: list[str], tokens: li
     ledger.tally("Ground-station CLI arguments", "test_ground_station_cli_arguments_never_crash", rejected=not sent)
 
 
-VALID_STATUS = json.dumps({
-    "version": 1, "vessel_id": 3, "zid": "ab12", "started": 1.8e9, "mode": "lockstep", "tick": 40,
-    "state": [1.0, 2.0, 0.5, 3.0, 0.1, -0.01], "state_age_s": 0.01, "orders_seq": 2,
-    "recent_states": [[39, [1.0, 2.0, 0.5, 3.0, 0.1, -0.01]], [40, [1.1, 2.0, 0.5, 3.0, 0.1, -0.01]]],
-    "roster": [1, 2, 3], "counters": {"ticks": 40},
-}).encode()  # fmt: skip
+VALID_STATUS = json.dumps(
+    {
+        "version": 1,
+        "vessel_id": 3,
+        "zid": "ab12",
+        "started": 1.8e9,
+        "mode": "lockstep",
+        "tick": 40,
+        "state": [1.0, 2.0, 0.5, 3.0, 0.1, -0.01],
+        "state_age_s": 0.01,
+        "orders_seq": 2,
+        "recent_states": [[39, [1.0, 2.0, 0.5, 3.0, 0.1, -0.01]], [40, [1.1, 2.0, 0.5, 3.0, 0.1, -0.01]]],
+        "roster": [1, 2, 3],
+        "counters": {"ticks": 40},
+    }
+).encode()
 VALID_ACK = json.dumps({"version": 1, "vessel_id": 3, "ok": True, "seq": 2, "reason": "applied"}).encode()
 
 
@@ -364,7 +413,10 @@ VALID_ACK = json.dumps({"version": 1, "vessel_id": 3, "ok": True, "seq": 2, "rea
 @given(st.lists(st.integers(0, 50), max_size=4), JSON_VALUES)
 def test_status_and_ack_replies_never_crash(path: list[int], value: object) -> None:
     """What the supervisor (status, order acks) and a falling-back agent (status) decode."""
-    for valid, decode, name in ((VALID_STATUS, P.decode_status, "agent status reply"), (VALID_ACK, P.decode_order_ack, "order acknowledgement")):
+    for valid, decode, name in (
+        (VALID_STATUS, P.decode_status, "agent status reply"),
+        (VALID_ACK, P.decode_order_ack, "order acknowledgement"),
+    ):
         doc = _replace_somewhere(json.loads(valid), path, value)
         try:
             data = json.dumps(doc).encode()

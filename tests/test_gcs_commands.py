@@ -53,10 +53,12 @@ def wait_until(fn, deadline_s: float, what: str):  # type: ignore[no-untyped-def
 @pytest.fixture()
 def live_fleet(tmp_path: Path):
     out = tmp_path / "live"
+    # A command line, option beside value: the formatter would put one token per line.
     proc = subprocess.Popen([*GCS, "up", str(SIM1), "--out", str(out), "--realtime", "--duration", "0", "--quiet"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
     try:
         wait_until(lambda: ((out / "run.json").exists(), None), 60, "run.json")
+        # A command line, option beside value: the formatter would put one token per line.
         wait_until(lambda: (gcs("status", "--run", str(out), "--json")[0] == 0 and
                             all(v["alive"] and v["x"] is not None
                                 for v in json.loads(gcs("status", "--run", str(out), "--json")[1])["vessels"]), None),
@@ -161,8 +163,11 @@ def test_record_attaches_to_a_running_fleet(live_fleet, tmp_path: Path) -> None:
     rerun = shutil.which("rerun") or str(Path(sys.executable).with_name("rerun"))
     assert subprocess.run([rerun, "rrd", "verify", str(rrd)], capture_output=True, timeout=60).returncode == 0
     printed = subprocess.run([rerun, "rrd", "print", str(rrd)], capture_output=True, text=True, timeout=60).stdout
-    rows = sum(int(line.split(" with ")[1].split()[0]) for line in printed.splitlines()
-               if line.startswith("Chunk(") and line.rstrip().split(" - ")[1] == "/map/world/vessel/1")  # fmt: skip
+    rows = sum(
+        int(line.split(" with ")[1].split()[0])
+        for line in printed.splitlines()
+        if line.startswith("Chunk(") and line.rstrip().split(" - ")[1] == "/map/world/vessel/1"
+    )
     assert rows >= 100  # 3 s at 50 Hz, less the start-up of the recorder's session
     from fleet_gcs.review import empty_views
 
@@ -188,15 +193,20 @@ def test_a_rogue_peer_cannot_move_the_fleet(live_fleet) -> None:
     fleet = run["fleet"]
     captured_orders: list[bytes] = []
     key = _key(out)
-    rogue_orders = P.encode_orders(P.OrdersMsg(10_000, (1, 2, 3, 4, 5, 6), Orders("waypoints", (0.0,), ((900.0, 900.0),), (0.0,), (7.0,)), ()))
+    rogue_orders = P.encode_orders(
+        P.OrdersMsg(10_000, (1, 2, 3, 4, 5, 6), Orders("waypoints", (0.0,), ((900.0, 900.0),), (0.0,), (7.0,)), ())
+    )
     # A genuine command exactly as the operator's CLI sends it (sealed with the fleet key); the
     # rogue "captures" these bytes and replays them below.
     genuine = P.seal(key, encode_command(Goto(75.0, 90.0)))
     with zenoh.open(session_config(connect=run["zenoh"]["endpoints"])) as rogue:
         sub = rogue.declare_subscriber(K.orders(fleet), lambda s: captured_orders.append(s.payload.to_bytes()))
         time.sleep(1.0)
-        answers = [P.unseal(key, r.ok.payload.to_bytes()) for r in rogue.get(K.gcs_command(fleet), payload=genuine, timeout=10.0)
-                   if r.ok is not None]  # fmt: skip
+        answers = [
+            P.unseal(key, r.ok.payload.to_bytes())
+            for r in rogue.get(K.gcs_command(fleet), payload=genuine, timeout=10.0)
+            if r.ok is not None
+        ]
         assert answers and json.loads(answers[0])["ok"], answers
         seq = status(out)["orders_seq"]
         deadline = time.monotonic() + 5
@@ -212,19 +222,29 @@ def test_a_rogue_peer_cannot_move_the_fleet(live_fleet) -> None:
         rogue.put(K.state(fleet, 3), P.encode_state(3, 10**6, 0, np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.0])))
         # 3. replays of the captured genuine order and command
         rogue.put(K.orders(fleet), captured_orders[-1])
-        replies = [P.unseal(key, r.ok.payload.to_bytes()) for r in rogue.get(K.gcs_command(fleet), payload=genuine, timeout=5.0)
-                   if r.ok is not None]  # fmt: skip
+        replies = [
+            P.unseal(key, r.ok.payload.to_bytes())
+            for r in rogue.get(K.gcs_command(fleet), payload=genuine, timeout=5.0)
+            if r.ok is not None
+        ]
         assert replies and all(b"replay" in r for r in replies), replies
         # 4. a command without the key
-        replies = [P.unseal(key, r.ok.payload.to_bytes())
-                   for r in rogue.get(K.gcs_command(fleet), payload=encode_command(Goto(900.0, 900.0)), timeout=5.0)
-                   if r.ok is not None]  # fmt: skip
+        replies = [
+            P.unseal(key, r.ok.payload.to_bytes())
+            for r in rogue.get(K.gcs_command(fleet), payload=encode_command(Goto(900.0, 900.0)), timeout=5.0)
+            if r.ok is not None
+        ]
         assert replies and all(b"signature" in r for r in replies), replies
         sub.undeclare()
     st = status(out)
     moved = int(st["orders_seq"] != seq or any(v["orders_seq"] != seq for v in st["vessels"]))
-    ledger.tally_many("Rogue Zenoh peer: forged order, forged state, replayed order and command, unkeyed command (live)",
-                      "test_a_rogue_peer_cannot_move_the_fleet", tried=6, rejected=6 - moved, state_changes=moved)  # fmt: skip
+    ledger.tally_many(
+        "Rogue Zenoh peer: forged order, forged state, replayed order and command, unkeyed command (live)",
+        "test_a_rogue_peer_cannot_move_the_fleet",
+        tried=6,
+        rejected=6 - moved,
+        state_changes=moved,
+    )
     assert st["orders_seq"] == seq  # nothing the rogue sent became an order
     assert all(v["orders_seq"] == seq for v in st["vessels"])
 
@@ -277,6 +297,7 @@ def test_kill_9_of_the_supervisor_then_a_new_one_attaches(live_fleet) -> None:
 
     att = subprocess.Popen([*GCS, "attach", str(out), "--quiet"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
+
         def answers() -> tuple[bool, object]:
             rc, text, _ = gcs("status", "--run", str(out), "--json")
             alive = [v["alive"] for v in json.loads(text)["vessels"]] if rc == 0 else None
@@ -306,9 +327,14 @@ def test_kill_9_of_the_supervisor_then_a_new_one_attaches(live_fleet) -> None:
     summary = json.loads((out / "summary.json").read_text())
     from test_sitl_fleet import _record_fault
 
-    _record_fault("kill -9 of the supervisor; `fleet-gcs attach` takes over (real time)",
-                  "test_kill_9_of_the_supervisor_then_a_new_one_attaches", summary, out,
-                  lost=[v["id"] for v in summary["lost_vessels"]], rrd_ticks_before_kill_missing=max(0, wanted + 1 - rows["/map/world/vessel/1"]))  # fmt: skip
+    _record_fault(
+        "kill -9 of the supervisor; `fleet-gcs attach` takes over (real time)",
+        "test_kill_9_of_the_supervisor_then_a_new_one_attaches",
+        summary,
+        out,
+        lost=[v["id"] for v in summary["lost_vessels"]],
+        rrd_ticks_before_kill_missing=max(0, wanted + 1 - rows["/map/world/vessel/1"]),
+    )
     assert summary["outcome"] == "down" and summary["lost_vessels"] == [] and summary["pair_violations"] == 0
     assert summary["telemetry"]["states_backfilled_from_tlogs"] > 100  # the unsupervised seconds, from the tlogs
     with np.load(out / "trajectory.npz") as traj:

@@ -38,6 +38,7 @@ def _as_read(states: np.ndarray) -> np.ndarray:
 def _lockstep_against_simulate(scenario: Path, out: Path) -> float:
     """Runs both engines; returns the largest difference [m] between the positions the processes
     recorded and the in-process run's, after both are read as an agent reads them."""
+    # A command line, option beside value: the formatter would put one token per line.
     run = subprocess.run([*FLEET_GCS, "up", str(scenario), "--out", str(out), "--quiet", "--lockstep"],
                          capture_output=True, text=True, timeout=600)  # fmt: skip
     assert (out / "summary.json").exists(), run.stderr[-3000:]
@@ -63,8 +64,10 @@ def test_lockstep_equals_simulate_with_ten_vessels(tmp_path: Path) -> None:
     """Simulation 2 with four more vessels (ids 7–10: the roster's sorted order, sums over more
     than eight neighbours): parted by 14.9 m before the engine read commands as the plants do."""
     text = (ROOT / "scenarios" / "paper_sim2.toml").read_text()
-    extra = "".join(f"[[vessels]]\nid = {7 + k}\nx = {x}\ny = {y}\npsi = 0.7854\n"
-                    for k, (x, y) in enumerate([(10.0, 35.0), (20.0, 35.0), (30.0, 35.0), (40.0, 20.0)]))  # fmt: skip
+    extra = "".join(
+        f"[[vessels]]\nid = {7 + k}\nx = {x}\ny = {y}\npsi = 0.7854\n"
+        for k, (x, y) in enumerate([(10.0, 35.0), (20.0, 35.0), (30.0, 35.0), (40.0, 20.0)])
+    )
     text = text.replace("[orders]", extra + "\n[orders]", 1).replace("duration_s = 60.0", "duration_s = 30.0")
     scenario = tmp_path / "sim2_n10.toml"
     scenario.write_text(text)
@@ -87,7 +90,7 @@ def test_vessels_are_kept_in_id_order(tmp_path: Path) -> None:
     text = (ROOT / "scenarios" / "paper_sim2.toml").read_text()
     head, rest = text.split("[[vessels]]", 1)
     blocks = ["[[vessels]]" + b for b in ("[[vessels]]" + rest).split("[[vessels]]")[1:]]
-    tail = blocks[-1][blocks[-1].index("[orders]"):]
+    tail = blocks[-1][blocks[-1].index("[orders]") :]
     blocks[-1] = blocks[-1][: blocks[-1].index("[orders]")]
     shuffled = tmp_path / "shuffled.toml"
     shuffled.write_text(head + "".join(reversed(blocks)) + "\n" + tail)

@@ -219,8 +219,15 @@ def test_sim2_telemetry_rrd_holds_the_paper_figures(sim2: tuple[dict, dict, Path
             assert rows.get(f"/vessel/{vid}/{leaf}") == ticks + 1, (vid, leaf)
         if vid != 6:  # Fig. 6: distances from USV 6
             assert rows.get(f"/swarm/distance_from_6/{vid}") == ticks + 1, vid
-    for path in ("/swarm/e1", "/swarm/e2", "/swarm/e3", "/swarm/min/pair", "/swarm/min/obstacle",
-                 "/map/world/centroid", "/map/world/target"):  # fmt: skip
+    for path in (
+        "/swarm/e1",
+        "/swarm/e2",
+        "/swarm/e3",
+        "/swarm/min/pair",
+        "/swarm/min/obstacle",
+        "/map/world/centroid",
+        "/map/world/target",
+    ):
         assert rows.get(path) == ticks + 1, path
     assert rows.get("/map/follow") == ticks + 1
     assert abs(rows.get("/map/world/sigma_ring", 0) - 1 - samples) <= 1

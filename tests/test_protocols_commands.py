@@ -40,7 +40,18 @@ def test_the_wire_format_is_what_the_readme_says():
 
 
 def test_every_wire_name_has_one_type():
-    assert set(C.COMMANDS) == {"goto", "sigma", "track", "hold", "resume", "obstacle_add", "obstacle_remove", "obstacle_list", "status", "down"}
+    assert set(C.COMMANDS) == {
+        "goto",
+        "sigma",
+        "track",
+        "hold",
+        "resume",
+        "obstacle_add",
+        "obstacle_remove",
+        "obstacle_list",
+        "status",
+        "down",
+    }
     assert all(C.BY_NAME[cls.NAME] is cls for cls in C.COMMAND_TYPES)
 
 

@@ -55,11 +55,44 @@ def test_state_round_trip_and_rejections() -> None:
 
 
 def test_telemetry_round_trip() -> None:
-    m = P.TelemetryMsg(3, 9, 180_000, np.arange(6.0), np.array([1e6, -2e8]), 0.1, 2.0, 3.0, 2.9, 1.2, 0.01, -0.02,
-                       np.array([1.0, 2.0, 0.5]), np.array([0.3, -0.4]), np.array([5.0, 6.0]), 1, 0, 6, 2)  # fmt: skip
+    m = P.TelemetryMsg(
+        3,
+        9,
+        180_000,
+        np.arange(6.0),
+        np.array([1e6, -2e8]),
+        0.1,
+        2.0,
+        3.0,
+        2.9,
+        1.2,
+        0.01,
+        -0.02,
+        np.array([1.0, 2.0, 0.5]),
+        np.array([0.3, -0.4]),
+        np.array([5.0, 6.0]),
+        1,
+        0,
+        6,
+        2,
+    )
     d = P.decode_telemetry(P.encode_telemetry(m))
-    for f in ("vessel_id", "tick", "time_usec", "theta", "speed", "speed_d", "surge_d", "psi_d", "s1", "s2",
-              "pair_clamps", "obstacle_clamps", "roster", "stale"):  # fmt: skip
+    for f in (
+        "vessel_id",
+        "tick",
+        "time_usec",
+        "theta",
+        "speed",
+        "speed_d",
+        "surge_d",
+        "psi_d",
+        "s1",
+        "s2",
+        "pair_clamps",
+        "obstacle_clamps",
+        "roster",
+        "stale",
+    ):
         assert getattr(d, f) == getattr(m, f), f
     for f in ("state", "tau", "e_h", "grad", "pdot_d"):
         assert np.array_equal(getattr(d, f), getattr(m, f)), f
@@ -136,8 +169,9 @@ def test_binary_payload_sizes_are_those_protocols_readme_gives() -> None:
     """protocols/README.md states each binary payload's size; they are what the encoders make."""
     readme = (Path(__file__).resolve().parents[1] / "protocols" / "README.md").read_text()
     state = P.encode_state(1, 5, 100, np.zeros(6))
-    tele = P.TelemetryMsg(1, 2, 3, np.zeros(6), np.zeros(2), 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
-                          np.zeros(3), np.zeros(2), np.zeros(2), 0, 0, 6, 0)  # fmt: skip
+    tele = P.TelemetryMsg(
+        1, 2, 3, np.zeros(6), np.zeros(2), 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, np.zeros(3), np.zeros(2), np.zeros(2), 0, 0, 6, 0
+    )
     batches = [P.encode_state_batch(5, [P.StateMsg(i + 1, 5, 100, np.zeros(6)) for i in range(n)]) for n in (1, 4)]
     per_vessel = (len(batches[1]) - len(batches[0])) // 3
     fixed = len(batches[0]) - per_vessel
@@ -153,9 +187,18 @@ def test_order_acks_and_status_replies_survive_the_wire():
     ack = P.OrderAck(vessel_id=3, ok=False, seq=None, reason="stale seq")
     assert P.decode_order_ack(P.encode_order_ack(ack)) == ack
     st = P.VesselStatus(
-        vessel_id=4, zid="z", started=1.7e9, mode="lockstep", tick=12, state=(1.0, 2.0, 0.5, 3.0, 0.1, -0.01), state_age_s=0.02,
-        orders_seq=2, recent_states=(P.StateMsg(4, 11, 0, np.arange(6.0)),), roster=(1, 4), counters={"ticks": 12},
-    )  # fmt: skip
+        vessel_id=4,
+        zid="z",
+        started=1.7e9,
+        mode="lockstep",
+        tick=12,
+        state=(1.0, 2.0, 0.5, 3.0, 0.1, -0.01),
+        state_age_s=0.02,
+        orders_seq=2,
+        recent_states=(P.StateMsg(4, 11, 0, np.arange(6.0)),),
+        roster=(1, 4),
+        counters={"ticks": 12},
+    )
     back = P.decode_status(P.encode_status(st))
     assert back.state == st.state and back.roster == (1, 4) and back.counters == {"ticks": 12} and back.tick == 12
     assert [m.tick for m in back.recent_states] == [11] and np.array_equal(back.recent_states[0].state, np.arange(6.0))
@@ -188,7 +231,19 @@ def test_a_malformed_ack_is_refused(data, problem):
     ],
 )
 def test_a_malformed_status_is_refused(change, problem):
-    doc = {"version": 1, "vessel_id": 2, "zid": "z", "started": 1.0, "mode": "lockstep", "tick": 3, "state": None,
-           "state_age_s": None, "orders_seq": 1, "recent_states": [], "roster": [2], "counters": {}}  # fmt: skip
+    doc = {
+        "version": 1,
+        "vessel_id": 2,
+        "zid": "z",
+        "started": 1.0,
+        "mode": "lockstep",
+        "tick": 3,
+        "state": None,
+        "state_age_s": None,
+        "orders_seq": 1,
+        "recent_states": [],
+        "roster": [2],
+        "counters": {},
+    }
     with pytest.raises(P.PayloadError, match=problem):
         P.decode_status(json.dumps({**doc, **change}).encode())

@@ -325,7 +325,9 @@ def test_orca_moving_neighbour_uses_relative_velocity() -> None:
     # Both at 3 m/s head-on, 10 m apart: relative velocity (6, 0.2), i.e. the same cone test as a
     # static obstacle approached at (6, 0.2). The own half-plane must forbid the current velocity.
     v_own = np.array([3.0, 0.1])
-    a, b = orca_constraints(np.zeros(2), v_own, np.array([[10.0, 0.0]]), np.array([[-3.0, -0.1]]), np.array([2.0]), np.array([0.5]), 4.0, 0.1)
+    a, b = orca_constraints(
+        np.zeros(2), v_own, np.array([[10.0, 0.0]]), np.array([[-3.0, -0.1]]), np.array([2.0]), np.array([0.5]), 4.0, 0.1
+    )
     assert float(a[0] @ v_own) > b[0]
     assert float(a[0] @ np.array([0.0, 3.0])) < b[0]  # turning away (relative (3, 3.1), outside the cone)
 
@@ -524,7 +526,9 @@ def test_grown_polygon_contains_its_offset_and_keeps_its_edges_out() -> None:
         t = rng.uniform(0.0, 1.0, 4000)[:, None]
         outline = v[edge] + t * (nxt[edge] - v[edge])
         r = np.concatenate([np.full(2000, 0.999 * delta), rng.uniform(0.0, 0.999 * delta, 2000)])
-        near = np.vstack([outline + r[:, None] * _unit_rows(rng.uniform(0.0, 2.0 * math.pi, 4000)), v + 0.999 * delta * _unit_rows(np.full(len(v), 0.3))])
+        near = np.vstack(
+            [outline + r[:, None] * _unit_rows(rng.uniform(0.0, 2.0 * math.pi, 4000)), v + 0.999 * delta * _unit_rows(np.full(len(v), 0.3))]
+        )
 
         def dist(a: np.ndarray, b: np.ndarray) -> float:
             return min(_segment_segment(a, b, q1, q2) for q1, q2 in zip(hull, hull_next))

@@ -20,6 +20,7 @@ FLEET_GCS = [sys.executable, "-m", "fleet_gcs.cli"]
 
 
 def _up(out: Path, *args: str) -> dict:
+    # A command line, option beside value: the formatter would put one token per line.
     run = subprocess.run([*FLEET_GCS, "up", str(REAL2), "--out", str(out), "--quiet", "--lockstep", *args],
                          timeout=600, capture_output=True, text=True)  # fmt: skip
     assert (out / "summary.json").exists(), run.stderr[-3000:]
@@ -48,10 +49,12 @@ def test_lockstep_realistic_sim2_equals_simulate(tmp_path: Path) -> None:
 @pytest.mark.parametrize(
     "flags, overrides",
     [
-        (["--link-delay-ticks", "2", "--link-loss", "0.1", "--swarm-delay-ticks", "5", "--swarm-loss", "0.2"],
-         {"link_delay_ticks": 2, "link_loss": 0.1, "swarm_delay_ticks": 5, "swarm_loss": 0.2}),
+        (
+            ["--link-delay-ticks", "2", "--link-loss", "0.1", "--swarm-delay-ticks", "5", "--swarm-loss", "0.2"],
+            {"link_delay_ticks": 2, "link_loss": 0.1, "swarm_delay_ticks": 5, "swarm_loss": 0.2},
+        ),
     ],
-)  # fmt: skip
+)
 def test_lockstep_with_seeded_link_faults_equals_simulate(tmp_path: Path, flags: list[str], overrides: dict) -> None:
     summary = _up(tmp_path / "run", "--duration", "20", *flags)
     assert summary["link_faults"] == {"delay_ticks": 2, "loss": 0.1}
@@ -63,6 +66,7 @@ def test_lockstep_with_seeded_link_faults_equals_simulate(tmp_path: Path, flags:
 
 
 def test_tick_faults_need_lockstep_in_real_time(tmp_path: Path) -> None:
+    # A command line, option beside value: the formatter would put one token per line.
     run = subprocess.run([*FLEET_GCS, "up", str(REAL2), "--out", str(tmp_path / "x"), "--realtime", "--link-delay-ticks", "2"],
                          timeout=60, capture_output=True, text=True)  # fmt: skip
     assert run.returncode == 2 and "--lockstep" in run.stderr

@@ -139,7 +139,10 @@ def test_seeded_link_faults_change_the_run_and_repeat_exactly(faults: dict) -> N
     assert not np.array_equal(a["state"], ref["state"])
     s = summarize(scn, a, engine="inprocess", seed=scn.seed, wall_time_s=1.0)
     key = "link_faults" if "link_loss" in faults else "swarm_faults"
-    assert s[key] == {"delay_ticks": next(v for k, v in faults.items() if "delay" in k), "loss": next(v for k, v in faults.items() if "loss" in k)}
+    assert s[key] == {
+        "delay_ticks": next(v for k, v in faults.items() if "delay" in k),
+        "loss": next(v for k, v in faults.items() if "loss" in k),
+    }
 
 
 def test_link_delay_holds_the_command_for_the_delayed_ticks() -> None:

@@ -64,6 +64,7 @@ def plant_sock():
 def _start_relay(tmp_path: Path, agent_port: int, plant_port: int | None, *extra: str) -> tuple[subprocess.Popen, int, int]:
     """Start the relay on OS-assigned ports; returns (process, listen-agent port, listen-plant port)."""
     pf = tmp_path / f"relay-{len(list(tmp_path.glob('relay-*')))}.ports"
+    # A command line, option beside value: the formatter would put one token per line.
     args = [sys.executable, "-m", "fleet_gcs.relay", "--listen-agent", "127.0.0.1:0", "--listen-plant", "127.0.0.1:0",
             "--agent", f"127.0.0.1:{agent_port}", "--port-file", str(pf), *extra]  # fmt: skip
     if plant_port is not None:
@@ -98,9 +99,10 @@ def _stop(proc: subprocess.Popen, sig: int = signal.SIGTERM) -> tuple[dict, floa
 def _check_accounting(rep: dict) -> None:
     for name in DIRECTIONS:
         c = rep["counters"][name]
-        assert c["received"] == (
-            c["forwarded"] + c["dropped"] + c["overflow"] + c["no_route"] + c["send_errors"] + c["pending_at_exit"]
-        ), (name, c)
+        assert c["received"] == (c["forwarded"] + c["dropped"] + c["overflow"] + c["no_route"] + c["send_errors"] + c["pending_at_exit"]), (
+            name,
+            c,
+        )
 
 
 def _recv(sock: socket.socket, timeout: float = 2.0) -> tuple[bytes, tuple[str, int]]:
@@ -217,9 +219,7 @@ def test_lossy_delayed_link_statistics(tmp_path: Path, agent_sock: socket.socket
 
 def test_same_seed_same_losses(tmp_path: Path, agent_sock: socket.socket, plant_sock: socket.socket) -> None:
     def run() -> list[int]:
-        proc, la, _ = _start_relay(
-            tmp_path, agent_sock.getsockname()[1], plant_sock.getsockname()[1], "--drop", "0.5", "--seed", "11"
-        )
+        proc, la, _ = _start_relay(tmp_path, agent_sock.getsockname()[1], plant_sock.getsockname()[1], "--drop", "0.5", "--seed", "11")
         try:
             for i in range(300):
                 agent_sock.sendto(struct.pack(">I", i), ("127.0.0.1", la))
@@ -243,6 +243,7 @@ def test_signed_mavlink_through_the_relay_to_a_real_plant(tmp_path: Path, agent_
     key = pm.create_key_file(str(key_file))
     relay, la, lp = _start_relay(tmp_path, agent_sock.getsockname()[1], None, "--drop", "0.1", "--delay-max", "0.005", "--seed", "3")
     ticks = 20
+    # A command line, option beside value: the formatter would put one token per line.
     plant = subprocess.Popen(
         [sys.executable, "-m", "sitl_plant", str(SIM1), "--id", "1", "--agent", f"127.0.0.1:{lp}",
          "--duration", str(ticks * 0.02), "--resend", "0.05", "--key-file", str(key_file)],
@@ -286,10 +287,9 @@ def test_signed_mavlink_through_the_relay_to_a_real_plant(tmp_path: Path, agent_
 
 
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
-def test_signal_gives_a_consistent_report(
-    tmp_path: Path, agent_sock: socket.socket, plant_sock: socket.socket, sig: int
-) -> None:
+def test_signal_gives_a_consistent_report(tmp_path: Path, agent_sock: socket.socket, plant_sock: socket.socket, sig: int) -> None:
     # Long delays and a small queue: at the signal some datagrams are still held, some overflowed.
+    # A command line, option beside value: the formatter would put one token per line.
     proc, la, lp = _start_relay(
         tmp_path, agent_sock.getsockname()[1], plant_sock.getsockname()[1],
         "--drop", "0.3", "--delay-max", "0.5", "--max-pending", "50", "--seed", "5",
@@ -316,6 +316,7 @@ def test_signal_gives_a_consistent_report(
 
 
 def test_duration_ends_the_relay_on_its_own(tmp_path: Path, agent_sock: socket.socket) -> None:
+    # A command line, option beside value: the formatter would put one token per line.
     run = subprocess.run(
         [sys.executable, "-m", "fleet_gcs.relay", "--listen-agent", "127.0.0.1:0", "--listen-plant", "127.0.0.1:0",
          "--agent", f"127.0.0.1:{agent_sock.getsockname()[1]}", "--duration", "0.3"],

@@ -73,10 +73,12 @@ def test_a_view_matching_nothing_is_reported(tmp_path: Path) -> None:
 
     rec = rr.RecordingStream("usv-test", recording_id="bad-blueprint")
     rrd = tmp_path / "bad.rrd"
-    bp = rrb.Blueprint(rrb.Horizontal(
-        rrb.TimeSeriesView(name="good", origin="/", contents=["+ /vessel/1/theta"]),
-        rrb.TimeSeriesView(name="bad", origin="vessel", contents=["vessel/*/theta"]),
-    ))  # fmt: skip
+    bp = rrb.Blueprint(
+        rrb.Horizontal(
+            rrb.TimeSeriesView(name="good", origin="/", contents=["+ /vessel/1/theta"]),
+            rrb.TimeSeriesView(name="bad", origin="vessel", contents=["vessel/*/theta"]),
+        )
+    )
     rec.save(str(rrd), default_blueprint=bp)
     for k in range(3):
         rec.set_time("sim_time", duration=0.1 * k)
@@ -118,12 +120,17 @@ def test_review_of_other_kinds_has_no_empty_view_and_one_colour_per_vessel(tmp_p
     seen = set()
     for i, vid in enumerate(scn.vessel_ids):
         want = mg.vessel_color(i)
-        for path in (f"/map/world/vessel/{vid}", f"/map/world/trail/{vid}", f"/vessel/{vid}/theta", f"/vessel/{vid}/V",
-                     f"/vessel/{vid}/tau_u_kN", f"/vessel/{vid}/r"):  # fmt: skip
+        for path in (
+            f"/map/world/vessel/{vid}",
+            f"/map/world/trail/{vid}",
+            f"/vessel/{vid}/theta",
+            f"/vessel/{vid}/V",
+            f"/vessel/{vid}/tau_u_kN",
+            f"/vessel/{vid}/r",
+        ):
             got = colours[path]
             assert tuple(int(got) >> s & 0xFF for s in (24, 16, 8)) == want, (path, hex(got), want)
         seen.add(want)
     assert len(seen) == len(scn.vessel_ids)
     if scenario == "realistic_sim2":
         assert "/limits/tau_u/max" in colours and "/limits/tau_r/min" in colours
-

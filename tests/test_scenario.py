@@ -127,8 +127,21 @@ def test_toml_writer_round_trips(tmp_path):
     path.write_text(dumps(sim2_data()))
     a, b = load_scenario(SIM2), load_scenario(path)
     assert b.path == str(path)
-    for name in ("seed", "duration_s", "timing", "hull", "limits", "disturbance", "gains", "safe", "options",
-                 "vessels", "orders", "obstacles", "law_preset"):
+    for name in (
+        "seed",
+        "duration_s",
+        "timing",
+        "hull",
+        "limits",
+        "disturbance",
+        "gains",
+        "safe",
+        "options",
+        "vessels",
+        "orders",
+        "obstacles",
+        "law_preset",
+    ):
         assert getattr(a, name) == getattr(b, name), name
 
 

@@ -30,6 +30,7 @@ FLEET_GCS = [sys.executable, "-m", "fleet_gcs.cli"]
 
 
 def _up(out: Path, scenario: Path, *args: str, timeout: float = 300.0) -> tuple[int, dict]:
+    # A command line, option beside value: the formatter would put one token per line.
     run = subprocess.run([*FLEET_GCS, "up", str(scenario), "--out", str(out), "--quiet", *args], timeout=timeout,
                          capture_output=True, text=True)  # fmt: skip
     assert (out / "summary.json").exists(), run.stderr[-3000:]
@@ -37,6 +38,7 @@ def _up(out: Path, scenario: Path, *args: str, timeout: float = 300.0) -> tuple[
 
 
 def _start(out: Path, scenario: Path, *args: str) -> subprocess.Popen:
+    # A command line, option beside value: the formatter would put one token per line.
     return subprocess.Popen([*FLEET_GCS, "up", str(scenario), "--out", str(out), "--quiet", *args],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
 
@@ -69,8 +71,15 @@ def _telemetry_lost(summary: dict, out: Path) -> int:
 
 
 def _record_fault(name: str, test: str, summary: dict, out: Path, **extra: object) -> None:
-    ledger.fault(name, test, outcome=summary["outcome"], pair_violations=summary["pair_violations"],
-                 min_pair_distance_m=summary["min_pair_distance_m"], telemetry_lost=_telemetry_lost(summary, out), **extra)  # fmt: skip
+    ledger.fault(
+        name,
+        test,
+        outcome=summary["outcome"],
+        pair_violations=summary["pair_violations"],
+        min_pair_distance_m=summary["min_pair_distance_m"],
+        telemetry_lost=_telemetry_lost(summary, out),
+        **extra,
+    )
 
 
 def _pids(out: Path) -> list[int]:
@@ -171,8 +180,13 @@ def test_a_state_hub_gives_the_same_run_and_its_loss_is_survived(lockstep_sim2, 
         if proc.poll() is None:
             proc.kill()
     summary = json.loads((out / "summary.json").read_text())
-    _record_fault("kill -9 of the state hub (lockstep)", "test_a_state_hub_gives_the_same_run_and_its_loss_is_survived",
-                  summary, out, lost=[v["id"] for v in summary["lost_vessels"]])  # fmt: skip
+    _record_fault(
+        "kill -9 of the state hub (lockstep)",
+        "test_a_state_hub_gives_the_same_run_and_its_loss_is_survived",
+        summary,
+        out,
+        lost=[v["id"] for v in summary["lost_vessels"]],
+    )
     assert summary["outcome"] == "complete" and not summary["lost_vessels"]
     procs = {(p["role"], p["vessel_id"]): p for p in summary["processes"]}
     assert procs[("hub", 0)]["exit_code"] == -signal.SIGKILL
@@ -208,6 +222,7 @@ def test_rt_priority_is_refused_before_anything_starts(tmp_path: Path) -> None:
     ]
     for i, (args, message) in enumerate(cases):
         out = tmp_path / f"bad{i}"
+        # A command line, option beside value: the formatter would put one token per line.
         run = subprocess.run([*FLEET_GCS, "up", str(SIM2), "--out", str(out), "--quiet", *args], timeout=60,
                              capture_output=True, text=True)  # fmt: skip
         assert run.returncode == 2 and message in run.stderr, (args, run.returncode, run.stderr[-500:])
@@ -223,6 +238,7 @@ def test_rt_priority_is_refused_where_sched_fifo_is_not_permitted(tmp_path: Path
         pytest.skip("needs util-linux's setpriv and prlimit to take the right away")
     out = tmp_path / "fifo"
     jail = ["setpriv", "--bounding-set", "-sys_nice", "prlimit", "--rtprio=0"]
+    # A command line, option beside value: the formatter would put one token per line.
     run = subprocess.run([*jail, *FLEET_GCS, "up", str(SIM2), "--out", str(out), "--quiet", "--realtime", "--rt-priority", "10"],
                          timeout=60, capture_output=True, text=True)  # fmt: skip
     assert run.returncode == 2 and "SCHED_FIFO" in run.stderr and not out.exists(), run.stderr[-500:]
@@ -243,8 +259,11 @@ def test_a_realtime_fleet_under_sched_fifo(tmp_path: Path) -> None:
     assert rc == 0 and summary["outcome"] == "complete" and summary["pair_violations"] == 0, summary.get("outcome")
     assert json.loads((out / "run.json").read_text())["rt_priority"] == 10
     sched = {(p["role"], p["vessel_id"]): (p["report"] or {}).get("sched") for p in summary["processes"]}
-    assert sched == {("hub", 0): "fifo:10", **{("plant", v): "fifo:11" for v in range(1, 7)},
-                     **{("agent", v): "fifo:10" for v in range(1, 7)}}, sched  # fmt: skip
+    assert sched == {
+        ("hub", 0): "fifo:10",
+        **{("plant", v): "fifo:11" for v in range(1, 7)},
+        **{("agent", v): "fifo:10" for v in range(1, 7)},
+    }, sched
     # Its jitter is measured in bench/ (bench_scale.py), not asserted here.
 
 
@@ -315,8 +334,9 @@ def test_kill_9_of_one_agent(tmp_path: Path, mode: str) -> None:
     out = tmp_path / "kill"
     duration = "30" if mode == "--lockstep" else "12"
     rc, summary = _kill_mid_run(out, "agent", 3, mode, "--duration", duration)
-    _record_fault(f"kill -9 of an agent ({mode[2:]})", "test_kill_9_of_one_agent", summary, out,
-                  lost=[v["id"] for v in summary["lost_vessels"]])  # fmt: skip
+    _record_fault(
+        f"kill -9 of an agent ({mode[2:]})", "test_kill_9_of_one_agent", summary, out, lost=[v["id"] for v in summary["lost_vessels"]]
+    )
     assert rc == 3 and summary["outcome"] == "complete"
     assert [v["id"] for v in summary["lost_vessels"]] == [3]
     assert summary["vessels_left_fleet"] == [3]
@@ -374,7 +394,9 @@ def test_duplicate_vessel_id_is_refused(tmp_path: Path) -> None:
         run = json.loads((out / "run.json").read_text())
         dup = subprocess.run(
             [sys.executable, "-m", "vessel_agent", str(SIM2), "--id", "4", "--connect", run["zenoh"]["endpoints"][0]],
-            capture_output=True, text=True, timeout=60,
+            capture_output=True,
+            text=True,
+            timeout=60,
         )
         assert dup.returncode == 2 and "already live" in dup.stderr
     finally:
@@ -383,6 +405,7 @@ def test_duplicate_vessel_id_is_refused(tmp_path: Path) -> None:
 
 
 def test_up_rejects_bad_input(tmp_path: Path) -> None:
+    # A command line, option beside value: the formatter would put one token per line.
     bad = subprocess.run([*FLEET_GCS, "up", str(SIM2), "--out", str(tmp_path / "x"), "--fleet", "no/slash"],
                          capture_output=True, text=True, timeout=60)  # fmt: skip
     assert bad.returncode == 2 and "fleet name" in bad.stderr and not (tmp_path / "x").exists()
@@ -475,9 +498,13 @@ def test_spoofed_and_replayed_commands_move_nothing(tmp_path: Path) -> None:
         d = np.hypot(*(got["state"][:, :, :2] - ref["state"][:, :, :2]).transpose(2, 0, 1))
     # Tried: what reached the plant besides its agent's 600 commands; rejected: what it refused.
     arrived = rep["counters"]["received"] - rep["counters"]["accepted"] - rep["counters"]["stale"]
-    ledger.tally_many("Spoofed, wrongly signed and replayed MAVLink commands to a plant (live)",
-                      "test_spoofed_and_replayed_commands_move_nothing", tried=arrived,
-                      rejected=rep["counters"]["malformed"], state_changes=int(float(d.max()) >= 0.05))  # fmt: skip
+    ledger.tally_many(
+        "Spoofed, wrongly signed and replayed MAVLink commands to a plant (live)",
+        "test_spoofed_and_replayed_commands_move_nothing",
+        tried=arrived,
+        rejected=rep["counters"]["malformed"],
+        state_changes=int(float(d.max()) >= 0.05),
+    )
     assert float(d.max()) < 0.05, "a spoofed command moved a vessel"
 
 
@@ -504,9 +531,13 @@ def test_pausing_processes_trips_nothing_in_lockstep(tmp_path: Path) -> None:
         if proc.poll() is None:
             proc.kill()
     summary = json.loads((out / "summary.json").read_text())
-    _record_fault("SIGSTOP of the supervisor 6 s, an agent 6 s, a plant 4 s (lockstep)",
-                  "test_pausing_processes_trips_nothing_in_lockstep", summary, out,
-                  lost=[v["id"] for v in summary["lost_vessels"]])  # fmt: skip
+    _record_fault(
+        "SIGSTOP of the supervisor 6 s, an agent 6 s, a plant 4 s (lockstep)",
+        "test_pausing_processes_trips_nothing_in_lockstep",
+        summary,
+        out,
+        lost=[v["id"] for v in summary["lost_vessels"]],
+    )
     assert rc == 0 and summary["outcome"] == "complete" and summary["lost_vessels"] == []
     for p in summary["processes"]:
         c = p["counters"]
@@ -555,8 +586,13 @@ def test_kill_9_of_one_plant(tmp_path: Path) -> None:
     """A dead plant: its agent notices within its bound, holds, leaves the roster and reports;
     the rest of the swarm carries on to the end."""
     rc, summary = _kill_mid_run(tmp_path / "killplant", "plant", 4, "--duration", "20")
-    _record_fault("kill -9 of a plant (lockstep)", "test_kill_9_of_one_plant", summary, tmp_path / "killplant",
-                  lost=[v["id"] for v in summary["lost_vessels"]])  # fmt: skip
+    _record_fault(
+        "kill -9 of a plant (lockstep)",
+        "test_kill_9_of_one_plant",
+        summary,
+        tmp_path / "killplant",
+        lost=[v["id"] for v in summary["lost_vessels"]],
+    )
     assert rc == 3 and summary["outcome"] == "complete"
     assert [v["id"] for v in summary["lost_vessels"]] == [4]
     procs = {(p["role"], p["vessel_id"]): p for p in summary["processes"]}
@@ -574,8 +610,13 @@ def test_a_plant_restarted_mid_run_is_followed_by_its_agent(tmp_path: Path) -> N
     roster, and the run completes with no vessel lost and no pair violation."""
     out = tmp_path / "restart"
     rc, summary = _kill_mid_run(out, "plant", 4, "--realtime", "--duration", "16", "--restart-plants", "1")
-    _record_fault("kill -9 of a plant, restarted from its tlog (real time)", "test_a_plant_restarted_mid_run_is_followed_by_its_agent",
-                  summary, out, lost=[v["id"] for v in summary["lost_vessels"]])  # fmt: skip
+    _record_fault(
+        "kill -9 of a plant, restarted from its tlog (real time)",
+        "test_a_plant_restarted_mid_run_is_followed_by_its_agent",
+        summary,
+        out,
+        lost=[v["id"] for v in summary["lost_vessels"]],
+    )
     procs = [p for p in summary["processes"] if p["vessel_id"] == 4]
     plants = sorted((p for p in procs if p["role"] == "plant"), key=lambda p: p["restarts"])
     assert [p["restarts"] for p in plants] == [0, 1] and plants[0]["exit_code"] == -signal.SIGKILL
@@ -603,9 +644,14 @@ def _lossy_run(out: Path, loss: str, delay: str, *args: str) -> dict:
             # Half the datagrams wait at most half the bound (plus scheduling); the relay's own
             # tests check its delays closely.
             assert c["delay_p50_ms"] <= float(delay) * 1e3 / 2 + 5.0, (way, c)
-    _record_fault(f"lossy MAVLink links: {float(loss):.0%} drop, delay ≤ {float(delay) * 1e3:.0f} ms each way "
-                  f"(real time, Simulation 2, {summary['sim_time_s']:.0f} s)", "test_lossy_delayed_links_in_real_time",
-                  summary, out, lost=[v["id"] for v in summary["lost_vessels"]])  # fmt: skip
+    _record_fault(
+        f"lossy MAVLink links: {float(loss):.0%} drop, delay ≤ {float(delay) * 1e3:.0f} ms each way "
+        f"(real time, Simulation 2, {summary['sim_time_s']:.0f} s)",
+        "test_lossy_delayed_links_in_real_time",
+        summary,
+        out,
+        lost=[v["id"] for v in summary["lost_vessels"]],
+    )
     assert summary["outcome"] == "complete" and summary["lost_vessels"] == [] and rc in (0, 1)
     for p in summary["processes"]:
         if p["role"] == "plant":

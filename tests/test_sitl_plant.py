@@ -49,8 +49,21 @@ def agent_socket():
 def _start_plant(tmp_path: Path, agent_port: int, *extra: str) -> tuple[subprocess.Popen, int]:
     port_file = tmp_path / "plant.port"
     proc = subprocess.Popen(
-        [sys.executable, "-m", "sitl_plant", str(SIM1), "--id", "1", "--agent", f"127.0.0.1:{agent_port}",
-         "--port-file", str(port_file), "--tlog", str(tmp_path / "vessel-1.tlog"), *extra],
+        [
+            sys.executable,
+            "-m",
+            "sitl_plant",
+            str(SIM1),
+            "--id",
+            "1",
+            "--agent",
+            f"127.0.0.1:{agent_port}",
+            "--port-file",
+            str(port_file),
+            "--tlog",
+            str(tmp_path / "vessel-1.tlog"),
+            *extra,
+        ],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
@@ -152,11 +165,15 @@ def test_lockstep_plant_resends_until_the_agent_answers(tmp_path: Path, agent_so
 def test_plant_rejects_bad_arguments(tmp_path: Path) -> None:
     run = subprocess.run(
         [sys.executable, "-m", "sitl_plant", str(SIM1), "--id", "42", "--agent", "127.0.0.1:9"],
-        capture_output=True, text=True, timeout=30,
+        capture_output=True,
+        text=True,
+        timeout=30,
     )
     assert run.returncode == 2 and "vessel id 42" in run.stderr
     run = subprocess.run(
         [sys.executable, "-m", "sitl_plant", str(SIM1), "--id", "1", "--agent", "nowhere"],
-        capture_output=True, text=True, timeout=30,
+        capture_output=True,
+        text=True,
+        timeout=30,
     )
     assert run.returncode == 2 and "HOST:PORT" in run.stderr

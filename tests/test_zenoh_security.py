@@ -104,9 +104,14 @@ class Router:
             path.write_text(_substitute(base, "tcp/0.0.0.0:7447", f"tcp/127.0.0.1:{self.port}"))
             self.log = folder / "router.log"
             with open(self.log, "wb") as log:
-                self.proc = subprocess.Popen([sys.executable, "-c", _ROUTER_MAIN, str(path)], stdin=subprocess.PIPE,
-                                             stdout=subprocess.PIPE, stderr=log, text=True,
-                                             env=dict(os.environ, RUST_LOG=ACL_LOG))  # fmt: skip
+                self.proc = subprocess.Popen(
+                    [sys.executable, "-c", _ROUTER_MAIN, str(path)],
+                    stdin=subprocess.PIPE,
+                    stdout=subprocess.PIPE,
+                    stderr=log,
+                    text=True,
+                    env=dict(os.environ, RUST_LOG=ACL_LOG),
+                )
             assert self.proc.stdout is not None
             ready, _, _ = select.select([self.proc.stdout], [], [], STARTUP_TIMEOUT_S)
             if ready and self.proc.stdout.readline().startswith("ready"):
@@ -181,8 +186,7 @@ def acl_decisions(log: str) -> list[dict[str, str]]:
         if not body.startswith("Using cached result") and precomputing.get(thread, 0) > 0:
             precomputing[thread] -= 1
             continue
-        out.append({"user": users.get(d["zid"], d["zid"]), "verdict": d["verdict"], "message": d["message"], "key": d["key"],
-                    "line": line})  # fmt: skip
+        out.append({"user": users.get(d["zid"], d["zid"]), "verdict": d["verdict"], "message": d["message"], "key": d["key"], "line": line})
     return out
 
 
@@ -231,8 +235,7 @@ def _deliver(session: zenoh.Session, key: str, payload: bytes, *inboxes: Inbox) 
 def _replies(session: zenoh.Session, key: str, *, payload: bytes | None = None, timeout: float = 1.0) -> list[bytes]:
     """Every reply, from every matching queryable (no consolidation: two replies on one key are
     both kept)."""
-    replies = session.get(key, payload=payload, timeout=timeout, target=zenoh.QueryTarget.ALL,
-                          consolidation=zenoh.ConsolidationMode.NONE)  # fmt: skip
+    replies = session.get(key, payload=payload, timeout=timeout, target=zenoh.QueryTarget.ALL, consolidation=zenoh.ConsolidationMode.NONE)
     return [r.ok.payload.to_bytes() for r in replies if r.ok is not None]
 
 
@@ -350,8 +353,9 @@ def test_fleet_protocol_roles_allowed(router: Router, sessions: list[zenoh.Sessi
     [("vessel-1", "wrong-password", False), ("mallory", "EXAMPLE-ONLY-replace-me-vessel-1-password", False), (None, None, True)],
     ids=["wrong-password", "unknown-user", "no-credentials"],
 )
-def test_unauthorised_client_cannot_open(router: Router, sessions: list[zenoh.Session], user: str | None, password: str | None,
-                                         strip_credentials: bool) -> None:  # fmt: skip
+def test_unauthorised_client_cannot_open(
+    router: Router, sessions: list[zenoh.Session], user: str | None, password: str | None, strip_credentials: bool
+) -> None:
     """In client mode (the shipped configs) the router refuses the transport and ``zenoh.open``
     raises; the same config with the right credentials opens (control)."""
     conf = router.client_config("vessel-1.json5", user=user, password=password)
@@ -553,8 +557,12 @@ def test_a_whole_fleet_runs_through_the_authenticated_router(tmp_path: Path, exc
     for i in VESSEL_IDS:
         router.client_file(f"vessel-{i}.json5", name=f"vessel-{i}.json5")
     fleet_gcs = [sys.executable, "-m", "fleet_gcs.cli"]
-    hub_args = [] if exchange == "mesh" else [
-        "--state-exchange", "hub", "--hub-zenoh-config", str(router.client_file("hub.json5", name="hub.json5"))]
+    hub_args = (
+        []
+        if exchange == "mesh"
+        else ["--state-exchange", "hub", "--hub-zenoh-config", str(router.client_file("hub.json5", name="hub.json5"))]
+    )
+    # A command line, option beside value: the formatter would put one token per line.
     up = subprocess.Popen(
         [*fleet_gcs, "up", str(ROOT / "scenarios" / "paper_sim1.toml"), "--lockstep", "--duration", "6", "--out", str(out),
          "--quiet", "--zenoh-config", str(gcs_file), "--vessel-zenoh-config", str(router.folder / "vessel-{id}.json5"), *hub_args],
@@ -572,6 +580,7 @@ def test_a_whole_fleet_runs_through_the_authenticated_router(tmp_path: Path, exc
             if p["role"] == "agent":
                 argv = Path(f"/proc/{p['pid']}/cmdline").read_bytes().decode().split("\0")
                 logins[p["vessel_id"]] = argv[argv.index("--zenoh-config") + 1]
+        # A command line, option beside value: the formatter would put one token per line.
         status = subprocess.run([*fleet_gcs, "status", "--run", str(out), "--json", "--timeout", "10"], cwd=ROOT,
                                 stdin=subprocess.DEVNULL, capture_output=True, text=True, timeout=30)  # fmt: skip
         _stdout, stderr = up.communicate(timeout=max(1.0, deadline - time.monotonic()))
@@ -580,10 +589,10 @@ def test_a_whole_fleet_runs_through_the_authenticated_router(tmp_path: Path, exc
         # Control: a vessel user's forged orders, after the run: the router's log does show a drop.
         with zenoh.open(router.client_config("vessel-1.json5")) as rogue:
             control = time.monotonic() + ROUTE_TIMEOUT_S
-            while not acl_drops(router.log.read_text(errors="replace")[len(fleet_log):]) and time.monotonic() < control:
+            while not acl_drops(router.log.read_text(errors="replace")[len(fleet_log) :]) and time.monotonic() < control:
                 rogue.put(zenoh_keys.orders(FLEET), b"forged-orders")
                 time.sleep(0.1)
-        control_drops = acl_drops(router.log.read_text(errors="replace")[len(fleet_log):])
+        control_drops = acl_drops(router.log.read_text(errors="replace")[len(fleet_log) :])
     finally:
         if not ok:  # stop the supervisor (it stops its children), then whatever it left behind
             if up.poll() is None:

@@ -28,6 +28,7 @@ FLEET_GCS = [sys.executable, "-m", "fleet_gcs.cli"]
 
 def one_run(scenario: Path, out: Path, loss: float, delay: float, seed: int) -> dict[str, Any]:
     t0 = time.monotonic()
+    # A command line, option beside value: the formatter would put one token per line.
     proc = subprocess.run(
         [*FLEET_GCS, "up", str(scenario), "--out", str(out), "--quiet", "--realtime", "--seed", str(seed),
          "--link-loss", repr(loss), "--link-delay", repr(delay)],

@@ -189,15 +189,17 @@ def realistic_sections(w: Any) -> None:
     real2, real1 = load_scenario(REAL2), load_scenario(REAL1)
     w("## Realistic actuators (trap 13): the realistic law, not in the paper")
     w("")
-    w(f"`scenarios/realistic_sim2.toml` and `scenarios/realistic_sim1.toml`: the paper's Simulations 2 and 1 with "
-      f"|τ_u| ≤ {real2.limits.tau_u_max / 1e3:g} kN, |τ_r| ≤ {real2.limits.tau_r_max / 1e6:g} MN·m, "
-      f"ξ_r,max = {real2.disturbance.xi_r_max:g} rad/s², v_max = {real2.gains.v_max:g} m/s; the paper's gains, "
-      f"timing, waypoints and track. Their orders are due by t = 60 s and 80 s; these hulls cannot meet them "
-      f"(a 90° turn takes one about 20 s), so the runs last {real2.duration_s:g} s and {real1.duration_s:g} s and the "
-      "realistic law meets them late: 'reached' counts the waypoints the centroid came within 3 m of after their "
-      "leg started, 'arrival delay' is that time minus the time the order gave (negative: early; the last "
-      "waypoint of Simulation 2 is due at the run's end), '–' never. Peaks and saturation are of what the hull "
-      "received (after the plant's limits); 'saturated' is the share of ticks with the command at its limit.")
+    w(
+        f"`scenarios/realistic_sim2.toml` and `scenarios/realistic_sim1.toml`: the paper's Simulations 2 and 1 with "
+        f"|τ_u| ≤ {real2.limits.tau_u_max / 1e3:g} kN, |τ_r| ≤ {real2.limits.tau_r_max / 1e6:g} MN·m, "
+        f"ξ_r,max = {real2.disturbance.xi_r_max:g} rad/s², v_max = {real2.gains.v_max:g} m/s; the paper's gains, "
+        f"timing, waypoints and track. Their orders are due by t = 60 s and 80 s; these hulls cannot meet them "
+        f"(a 90° turn takes one about 20 s), so the runs last {real2.duration_s:g} s and {real1.duration_s:g} s and the "
+        "realistic law meets them late: 'reached' counts the waypoints the centroid came within 3 m of after their "
+        "leg started, 'arrival delay' is that time minus the time the order gave (negative: early; the last "
+        "waypoint of Simulation 2 is due at the run's end), '–' never. Peaks and saturation are of what the hull "
+        "received (after the plant's limits); 'saturated' is the share of ticks with the command at its limit."
+    )
     w("")
     w("### The four laws")
     w("")
@@ -212,8 +214,10 @@ def realistic_sections(w: Any) -> None:
 
     w("### Safety layer: the candidates side by side")
     w("")
-    w("Each candidate is the realistic law with only its safety layer changed; realistic_sim2, seeds "
-      f"{', '.join(map(str, SAFETY_SEEDS))} (cost per control step: `bench/RESULTS.md`).")
+    w(
+        "Each candidate is the realistic law with only its safety layer changed; realistic_sim2, seeds "
+        f"{', '.join(map(str, SAFETY_SEEDS))} (cost per control step: `bench/RESULTS.md`)."
+    )
     w("")
     w(HEADER_REAL.format(label="safety layer, seed"))
     jobs = [(key, text, seed) for key, text in SAFETY for seed in SAFETY_SEEDS]
@@ -221,12 +225,14 @@ def realistic_sections(w: Any) -> None:
     for (_, text, seed), s in zip(jobs, run_many(scns)):
         w(real_row(f"{text}, seed {seed}", s))
     w("")
-    w("The realistic preset uses `cbf`: the only guarantee that holds with the limits is one on the surge, "
-      "the one input these hulls can change fast (the barrier's deceleration is a share of what the thrust "
-      "can always give, and it is projected on the bearing of each body); the course keeps out of each "
-      "obstacle's velocity obstacle over a look-ahead so that the hull turns early. ORCA on the same solvers is "
-      "also safe here but takes longer; our dynamic window commands turn rates that the bounded heading layer "
-      "only follows with a lag, so its rolled-out arcs are not what the hull does.")
+    w(
+        "The realistic preset uses `cbf`: the only guarantee that holds with the limits is one on the surge, "
+        "the one input these hulls can change fast (the barrier's deceleration is a share of what the thrust "
+        "can always give, and it is projected on the bearing of each body); the course keeps out of each "
+        "obstacle's velocity obstacle over a look-ahead so that the hull turns early. ORCA on the same solvers is "
+        "also safe here but takes longer; our dynamic window commands turn rates that the bounded heading layer "
+        "only follows with a lag, so its rolled-out arcs are not what the hull does."
+    )
     w("")
 
     w("### One option at a time: the realistic law with one of its parts taken out")
@@ -249,16 +255,20 @@ def realistic_sections(w: Any) -> None:
         bad = sum(s["pair_violations"] + s["obstacle_violations"] for s in results)
         missed = sum(len(s["waypoints"]) - s["waypoints_reached"] for s in results)
         worst = min(s["min_pair_distance_m"] for s in results)
-        w(f"Over the {len(SEEDS)} seeds: {bad} violating ticks, {missed} waypoints never reached, closest pair "
-          f"{worst:.2f} m (r_r = {scn.safe.r_r:g} m).")
+        w(
+            f"Over the {len(SEEDS)} seeds: {bad} violating ticks, {missed} waypoints never reached, closest pair "
+            f"{worst:.2f} m (r_r = {scn.safe.r_r:g} m)."
+        )
         w("")
 
     w("### Seeded link faults (`simulate` and `up --lockstep` give the same run)")
     w("")
-    w("`--link-delay-ticks K --link-loss P`: each command reaches its plant K ticks late or is lost (the plant "
-      "holds the last one); `--swarm-delay-ticks K --swarm-loss P`: each agent knows its neighbours' states of K "
-      "ticks ago, each lost with probability P (then the one before), dead-reckoned to now "
-      "(`protocols/links.py`). realistic_sim2:")
+    w(
+        "`--link-delay-ticks K --link-loss P`: each command reaches its plant K ticks late or is lost (the plant "
+        "holds the last one); `--swarm-delay-ticks K --swarm-loss P`: each agent knows its neighbours' states of K "
+        "ticks ago, each lost with probability P (then the one before), dead-reckoned to now "
+        "(`protocols/links.py`). realistic_sim2:"
+    )
     w("")
     w(HEADER_REAL.format(label="faults, seed"))
     jobs2 = [(kw, text, seed) for kw, text in FAULTS for seed in FAULT_SEEDS]
@@ -278,19 +288,23 @@ def main(argv: list[str] | None = None) -> int:
     w = lines.append
     w("# Reproduction of the paper's simulations")
     w("")
-    w("Generated by `make reproduce` (`tools/reproduce.py`) with the in-process engine "
-      "(`fleet-gcs simulate`); do not edit by hand. The runs are deterministic: rerunning gives the same numbers.")
+    w(
+        "Generated by `make reproduce` (`tools/reproduce.py`) with the in-process engine "
+        "(`fleet-gcs simulate`); do not edit by hand. The runs are deterministic: rerunning gives the same numbers."
+    )
     w("")
-    w("Scenarios: `scenarios/paper_sim1.toml` and `scenarios/paper_sim2.toml`, the paper's gains, "
-      "disturbances as held accelerations (trap 5), 50 Hz control, RK4 at 5 ms. "
-      "Metrics are those of `summary.json`: pair distances and clearances at the control ticks; "
-      "checkpoints are t = 20, 35, 50, 65, 80 s against the target (Simulation 1) and the end of each "
-      "leg, t = 20, 40, 60 s, against that leg's waypoint (Simulation 2); σ in m² (trap 3); "
-      "'settled pair d' is the median of the per-tick minimum pair distance over the second half of the run; "
-      "'settle' is the time from the leg's start after which the centroid stays within 2 m of the checkpoint "
-      "target (– if never); 'chatter' is the total variation of τ_r per second divided by its RMS "
-      "(smooth manoeuvring is O(1), a command reversing every tick scores ≈ 2/dt = 100); "
-      "'law clamps' counts the ticks × pairs the law saw inside r + δ (trap 6).")
+    w(
+        "Scenarios: `scenarios/paper_sim1.toml` and `scenarios/paper_sim2.toml`, the paper's gains, "
+        "disturbances as held accelerations (trap 5), 50 Hz control, RK4 at 5 ms. "
+        "Metrics are those of `summary.json`: pair distances and clearances at the control ticks; "
+        "checkpoints are t = 20, 35, 50, 65, 80 s against the target (Simulation 1) and the end of each "
+        "leg, t = 20, 40, 60 s, against that leg's waypoint (Simulation 2); σ in m² (trap 3); "
+        "'settled pair d' is the median of the per-tick minimum pair distance over the second half of the run; "
+        "'settle' is the time from the leg's start after which the centroid stays within 2 m of the checkpoint "
+        "target (– if never); 'chatter' is the total variation of τ_r per second divided by its RMS "
+        "(smooth manoeuvring is O(1), a command reversing every tick scores ≈ 2/dt = 100); "
+        "'law clamps' counts the ticks × pairs the law saw inside r + δ (trap 6)."
+    )
     w("")
     w("The laws (see `protocols/params.py`; the realistic one is for actuator limits, below):")
     w("")
@@ -327,8 +341,10 @@ def main(argv: list[str] | None = None) -> int:
 
     w("## Control rate (trap 14), Simulation 2, default law")
     w("")
-    w("Inside the boundary layer S₁ and S₂ decay at about (k₄ + ξ_r,max)/κ ≈ k₅/κ = 40 1/s; a controller "
-      "holding its output for dt is stable only while 40·dt < 2 and smooth only while it is well below 1.")
+    w(
+        "Inside the boundary layer S₁ and S₂ decay at about (k₄ + ξ_r,max)/κ ≈ k₅/κ = 40 1/s; a controller "
+        "holding its output for dt is stable only while 40·dt < 2 and smooth only while it is well below 1."
+    )
     w("")
     w(HEADER.replace("| law |", "| control rate |"))
     scn2 = sims["paper_sim2"]
@@ -340,13 +356,18 @@ def main(argv: list[str] | None = None) -> int:
     w("")
     ref = by_rate[max(RATES_HZ)]["control"]["chattering_r_per_s"]
     smooth = [
-        hz for hz, s in sorted(by_rate.items())
-        if s.get("diverged_at_s") is None and s["pair_violations"] == 0 and s["obstacle_violations"] == 0
+        hz
+        for hz, s in sorted(by_rate.items())
+        if s.get("diverged_at_s") is None
+        and s["pair_violations"] == 0
+        and s["obstacle_violations"] == 0
         and s["control"]["chattering_r_per_s"] <= 1.5 * ref
     ]
     if smooth:
-        w(f"Lowest rate tested that stays smooth (no violation, τ_r chatter ≤ 1.5 × the {max(RATES_HZ):g} Hz value "
-          f"of {ref:.1f} 1/s): **{smooth[0]:.4g} Hz**. The scenarios run at {scn2.timing.control_rate_hz:g} Hz.")
+        w(
+            f"Lowest rate tested that stays smooth (no violation, τ_r chatter ≤ 1.5 × the {max(RATES_HZ):g} Hz value "
+            f"of {ref:.1f} 1/s): **{smooth[0]:.4g} Hz**. The scenarios run at {scn2.timing.control_rate_hz:g} Hz."
+        )
     else:
         w("No tested rate stays smooth by that criterion.")
     w("")
@@ -357,8 +378,7 @@ def main(argv: list[str] | None = None) -> int:
     w(row("exact distance to segments (default)", run(scn2)))
     for spacing in (0.5, 2.0, 5.0):
         obs = tuple(
-            dataclasses.replace(o, distance="discretised", spacing_m=spacing) if hasattr(o, "vertices") else o
-            for o in scn2.obstacles
+            dataclasses.replace(o, distance="discretised", spacing_m=spacing) if hasattr(o, "vertices") else o for o in scn2.obstacles
         )
         w(row(f"discretised, {spacing:g} m spacing", run(dataclasses.replace(scn2, obstacles=obs))))
     w("")

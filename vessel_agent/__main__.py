@@ -23,27 +23,47 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--bind", default="127.0.0.1:0", help="UDP HOST:PORT for the plant link (port 0: OS-assigned)")
     ap.add_argument("--connect", action="append", default=None, help="Zenoh endpoint to connect to (repeatable)")
     ap.add_argument("--zenoh-config", default=None, help="Zenoh JSON5 configuration file")
-    ap.add_argument("--zenoh-mode", choices=ZENOH_MODES, default="peer",
-                    help="peer (default: a mesh with the other vessels) or client (everything through a router)")  # fmt: skip
-    ap.add_argument("--state-exchange", choices=STATE_EXCHANGES, default="mesh",
-                    help="mesh (default: every agent receives every state) or hub (one batch per tick from the "
-                    "fleet's state hub, vessel_agent.hub; falls back to the mesh if the hub goes)")  # fmt: skip
+    ap.add_argument(
+        "--zenoh-mode",
+        choices=ZENOH_MODES,
+        default="peer",
+        help="peer (default: a mesh with the other vessels) or client (everything through a router)",
+    )
+    ap.add_argument(
+        "--state-exchange",
+        choices=STATE_EXCHANGES,
+        default="mesh",
+        help="mesh (default: every agent receives every state) or hub (one batch per tick from the "
+        "fleet's state hub, vessel_agent.hub; falls back to the mesh if the hub goes)",
+    )
     add_mode_flags(ap)
     ap.add_argument("--duration", type=float, default=None, help="override the scenario's duration [s]")
     ap.add_argument(
-        "--wait-bound", type=float, default=0.0,
+        "--wait-bound",
+        type=float,
+        default=0.0,
         help="lockstep: wall-clock guard on the wait for a live but hung vessel's state [s] (default 0: none; "
         "a dead vessel leaves the roster at once)",
-    )  # fmt: skip
+    )
     ap.add_argument("--start-timeout", type=float, default=60.0, help="longest wait for orders and roster at start [s]")
     ap.add_argument("--port-file", default=None, help="write the bound UDP port to this file")
     ap.add_argument("--key-file", default=None, help="MAVLink 2 signing key (hex, mode 0600) shared with the plant")
     ap.add_argument("--fleet-key-file", default=None, help="the fleet's key (hex, mode 0600): Zenoh payloads are sealed with it")
     ap.add_argument("--seed", type=int, default=None, help="override the scenario's seed (it seeds the swarm link faults)")
-    ap.add_argument("--swarm-delay-ticks", type=int, default=0, metavar="K",
-                    help="use each neighbour's state of K control ticks ago, dead-reckoned (seeded link model, protocols/links.py)")
-    ap.add_argument("--swarm-loss", type=float, default=0.0, metavar="P",
-                    help="count each neighbour state as lost with probability P (then the newest one before it is used)")
+    ap.add_argument(
+        "--swarm-delay-ticks",
+        type=int,
+        default=0,
+        metavar="K",
+        help="use each neighbour's state of K control ticks ago, dead-reckoned (seeded link model, protocols/links.py)",
+    )
+    ap.add_argument(
+        "--swarm-loss",
+        type=float,
+        default=0.0,
+        metavar="P",
+        help="count each neighbour state as lost with probability P (then the newest one before it is used)",
+    )
     return ap
 
 
@@ -69,12 +89,24 @@ def main(argv: list[str] | None = None) -> int:
         apply_rt_priority()  # before Zenoh starts its threads: they inherit it (up --rt-priority)
         with profiled(f"agent-{args.id}"):
             result = serve(
-                scenario_path=args.scenario, vessel_id=args.id, fleet=args.fleet, bind=args.bind, connect=args.connect,
-                zenoh_config=args.zenoh_config, lockstep=args.lockstep, duration_s=args.duration,
-                wait_bound_s=args.wait_bound, start_timeout_s=args.start_timeout, port_file=args.port_file,
-                key_file=args.key_file, fleet_key_file=args.fleet_key_file, zenoh_mode=args.zenoh_mode,
-                state_exchange=args.state_exchange, seed=args.seed, swarm_faults=swarm,
-            )  # fmt: skip
+                scenario_path=args.scenario,
+                vessel_id=args.id,
+                fleet=args.fleet,
+                bind=args.bind,
+                connect=args.connect,
+                zenoh_config=args.zenoh_config,
+                lockstep=args.lockstep,
+                duration_s=args.duration,
+                wait_bound_s=args.wait_bound,
+                start_timeout_s=args.start_timeout,
+                port_file=args.port_file,
+                key_file=args.key_file,
+                fleet_key_file=args.fleet_key_file,
+                zenoh_mode=args.zenoh_mode,
+                state_exchange=args.state_exchange,
+                seed=args.seed,
+                swarm_faults=swarm,
+            )
     except (ScenarioError, KeyError_, ValueError, DuplicateVessel, RtPriorityError) as exc:
         print(f"vessel-agent: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT

@@ -40,8 +40,7 @@ import zenoh
 from protocols import payloads, zenoh_keys
 from protocols.child import EXIT_BAD_INPUT, EXIT_OK, EXIT_STARTUP, ZENOH_MODES, add_mode_flags, report_line
 from protocols.zenoh_config import LocalWaker, session_config
-from protocols.procinfo import (RtPriorityError, apply_rt_priority, cpu_seconds, end_rt_priority, peak_rss_kib, profiled,
-                                 sched_policy)  # fmt: skip
+from protocols.procinfo import RtPriorityError, apply_rt_priority, cpu_seconds, end_rt_priority, peak_rss_kib, profiled, sched_policy
 
 log = logging.getLogger("usv-hub")
 
@@ -49,8 +48,7 @@ LINGER_S = 5.0  # after the last batch, the longest wait for the vessels to leav
 
 
 class Hub:
-    def __init__(self, *, session: zenoh.Session, fleet: str, fleet_key: bytes | None, lockstep: bool,
-                 ticks_total: int | None) -> None:  # fmt: skip
+    def __init__(self, *, session: zenoh.Session, fleet: str, fleet_key: bytes | None, lockstep: bool, ticks_total: int | None) -> None:
         self.session = session
         self.fleet = fleet
         self.fleet_key = fleet_key
@@ -63,8 +61,14 @@ class Hub:
         self.next_tick = 0  # lowest tick whose batch is not out yet
         self.done = threading.Event()
         self.last_out_at: float | None = None  # monotonic time the run's last batch went out
-        self.counters = {"states_received": 0, "states_malformed": 0, "states_late": 0, "batches": 0,
-                         "partial_batches": 0, "vessels_left": 0}  # fmt: skip
+        self.counters = {
+            "states_received": 0,
+            "states_malformed": 0,
+            "states_late": 0,
+            "batches": 0,
+            "partial_batches": 0,
+            "vessels_left": 0,
+        }
         self._decl: list[Any] = []
         # Wakes serve()'s recv(): vessel 0 is no vessel, so the key is on the channel and no state.
         self.waker = LocalWaker(session, zenoh_keys.state(fleet, 0))
@@ -167,8 +171,7 @@ class Hub:
                 pass
 
 
-def fetch_expected(session: zenoh.Session, fleet: str, fleet_key: bytes | None, deadline: float,
-                   stop: threading.Event) -> set[int]:  # fmt: skip
+def fetch_expected(session: zenoh.Session, fleet: str, fleet_key: bytes | None, deadline: float, stop: threading.Event) -> set[int]:
     """The orders' expected roster (the supervisor's latched orders queryable)."""
     while not stop.is_set():
         for reply in session.get(zenoh_keys.orders(fleet), timeout=1.0):
@@ -218,8 +221,7 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.time()
     conf = session_config(connect=args.connect, config_file=args.zenoh_config, mode=args.zenoh_mode)
     with zenoh.open(conf) as session:
-        hub = Hub(session=session, fleet=args.fleet, fleet_key=fleet_key, lockstep=args.lockstep,
-                  ticks_total=ticks_total)  # fmt: skip
+        hub = Hub(session=session, fleet=args.fleet, fleet_key=fleet_key, lockstep=args.lockstep, ticks_total=ticks_total)
         deadline = time.monotonic() + args.start_timeout
         try:
             expected = fetch_expected(session, args.fleet, fleet_key, deadline, stop)
@@ -230,6 +232,7 @@ def main(argv: list[str] | None = None) -> int:
             return EXIT_STARTUP
         hub.declare(expected)
         log.info("serving fleet %r: %d vessels expected, %s", args.fleet, len(expected), "lockstep" if args.lockstep else "real time")
+
         def heartbeat() -> None:
             while not (stop.wait(1.0) or hub.done.is_set()):
                 hub.waker.wake()
@@ -242,9 +245,21 @@ def main(argv: list[str] | None = None) -> int:
         hub.close()
     with hub.lock:
         counters = dict(hub.counters)
-    print(report_line({"role": "usv-hub", "fleet": args.fleet, "next_tick": hub.next_tick, "wall_s": time.time() - t0,
-                                  "counters": counters, "cpu_s": cpu_seconds(), "max_rss_kib": peak_rss_kib(),
-                                  "sched": sched_policy()}), flush=True)  # fmt: skip
+    print(
+        report_line(
+            {
+                "role": "usv-hub",
+                "fleet": args.fleet,
+                "next_tick": hub.next_tick,
+                "wall_s": time.time() - t0,
+                "counters": counters,
+                "cpu_s": cpu_seconds(),
+                "max_rss_kib": peak_rss_kib(),
+                "sched": sched_policy(),
+            }
+        ),
+        flush=True,
+    )
     return EXIT_OK
 
 

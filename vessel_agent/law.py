@@ -89,8 +89,14 @@ def order_reference(cfg: LawConfig, orders: Orders, t_start: float, *, vessels: 
         return planned((float(start[0]), float(start[1])), (float(goal[0]), float(goal[1])), float(sigma_d))
 
     return OrderReference(
-        orders, t_start, dt=cfg.dt, pace=pace, router=router if obstacles else straight,
-        integral_rate=p.integral_rate, integral_radius_m=p.integral_radius_m, integral_max_m=p.integral_max_m,
+        orders,
+        t_start,
+        dt=cfg.dt,
+        pace=pace,
+        router=router if obstacles else straight,
+        integral_rate=p.integral_rate,
+        integral_radius_m=p.integral_radius_m,
+        integral_max_m=p.integral_max_m,
     )
 
 
@@ -114,8 +120,7 @@ def _filter_transition(zeta: float, omega: float, dt: float) -> np.ndarray:
     return out
 
 
-def _hold_filter(g: Gains, psi_id: np.ndarray, psi_a: np.ndarray, psi_a_dot: np.ndarray,
-                 t: float) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+def _hold_filter(g: Gains, psi_id: np.ndarray, psi_a: np.ndarray, psi_a_dot: np.ndarray, t: float) -> tuple[np.ndarray, np.ndarray]:
     """(ψ^α, ψ̇^α) after ``t`` seconds of the Eq. 22 filter with its input ψ_id held.
 
     The 2 × 2 product is written out element by element, not as a matrix product: BLAS rounds a
@@ -182,9 +187,7 @@ def pinv_rows(
     return w[None, :2] + (w[2] / (c * n * n * max(sigma, sigma_floor))) * dev
 
 
-def obstacle_gradient(
-    cfg: LawConfig, p_own: np.ndarray, vel_own: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
+def obstacle_gradient(cfg: LawConfig, p_own: np.ndarray, vel_own: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Σ_j ∂Φ_oj/∂P_i (m, 2) with the damping factor of Eq. 10–11 (trap 8), and clamp counts."""
     grad = np.zeros_like(p_own)
     clamps = np.zeros(p_own.shape[0], dtype=int)
@@ -285,17 +288,13 @@ def control_step(
     # --- 3.2.3 desired velocity Ṗ_id ---
     if opt.feedback == "pinv":
         # Trap 4: Ṗ_d = J_s⁺(Ẋ_h − K₁e_h) − k₃φ gives ė_h = −K₁e_h, independent of n.
-        pdot_d = pinv_rows(
-            positions, own, x_h_dot - k_diag * e_h, opt.sigma_gradient, g.sigma_floor, (centroid, sigma)
-        ) - g.k3 * phi
+        pdot_d = pinv_rows(positions, own, x_h_dot - k_diag * e_h, opt.sigma_gradient, g.sigma_floor, (centroid, sigma)) - g.k3 * phi
     else:
         # Eq. 17 as printed: Ṗ_d = −(J_sᵀK₁e_h + k₃φ) + J_s⁺Ẋ_h.
         c = sigma_gradient_coefficient(n, opt.sigma_gradient)
         dev = positions[own] - centroid
         jt_ke = np.array([g.k11 * e_h[0], g.k22 * e_h[1]])[None, :] / n + g.k33 * e_h[2] * c * dev
-        pdot_d = -(jt_ke + g.k3 * phi) + pinv_rows(
-            positions, own, x_h_dot, opt.sigma_gradient, g.sigma_floor, (centroid, sigma)
-        )
+        pdot_d = -(jt_ke + g.k3 * phi) + pinv_rows(positions, own, x_h_dot, opt.sigma_gradient, g.sigma_floor, (centroid, sigma))
     # Trap 12: the APF gradient is unbounded as d → r, so ‖Ṗ_id‖ is saturated at v_max.
     speed_raw = np.hypot(pdot_d[:, 0], pdot_d[:, 1])
     scale = np.where(speed_raw > g.v_max, g.v_max / np.maximum(speed_raw, 1e-300), 1.0)
@@ -402,10 +401,7 @@ def _paper_layers(
     else:
         u_d_dot = np.zeros_like(u)
     tau_u = hull.m11 * (
-        -(hull.m22 / hull.m11) * v * r
-        + (hull.d_u + hull.d_uu * np.abs(u)) * u / hull.m11
-        - g.k5 * sat(s2, g.kappa)
-        + u_d_dot
+        -(hull.m22 / hull.m11) * v * r + (hull.d_u + hull.d_uu * np.abs(u)) * u / hull.m11 - g.k5 * sat(s2, g.kappa) + u_d_dot
     )
 
     # --- propagate the filter over the period with ψ_id held (exact discretisation) ---
@@ -455,8 +451,14 @@ def _realistic_step(
     e_h = np.array([centroid[0] - x_h[0], centroid[1] - x_h[1], sigma - x_h[2]])
     k_diag = np.array([g.k11, g.k22, g.k33])
     pair_grad, pair_clamps = pair_gradient(
-        positions, own, cfg.safe.R_r, cfg.safe.r_r, exact=opt.pair_gradient == "exact",
-        clamp=opt.inside_ring == "clamp", velocities=vel_all if opt.pair_damping else None, search=pair_search,
+        positions,
+        own,
+        cfg.safe.R_r,
+        cfg.safe.r_r,
+        exact=opt.pair_gradient == "exact",
+        clamp=opt.inside_ring == "clamp",
+        velocities=vel_all if opt.pair_damping else None,
+        search=pair_search,
     )
     if opt.obstacle_potential:
         obs_grad, obs_clamps = obstacle_gradient(cfg, positions[own], vel_own)
@@ -514,7 +516,11 @@ def _realistic_step(
     if opt.bounded_layers:
         tau_u, tau_r, s1, s2, nxt_psi, nxt_rate, nxt_u = bounded_layers(cfg, me, psi_d, surge_d, speed_d, filt, gap)
         new = FilterState(
-            psi_id=psi_d, psi_a=nxt_psi, psi_a_dot=nxt_rate, u_d=nxt_u, u_d_dot=np.zeros_like(u),
+            psi_id=psi_d,
+            psi_a=nxt_psi,
+            psi_a_dot=nxt_rate,
+            u_d=nxt_u,
+            u_d_dot=np.zeros_like(u),
             started=np.ones_like(started, dtype=bool),
         )
         theta = wrap(psi - psi_d)

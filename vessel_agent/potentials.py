@@ -42,9 +42,7 @@ def ring_coefficient(d: np.ndarray, R: float, r: float, *, clamp: bool = True) -
     return np.where(active, coef, 0.0) * d_c, (d <= r + CLAMP_FRACTION * (R - r))
 
 
-def ring_gradient_along(
-    d: np.ndarray, unit: np.ndarray, R: float, r: float, *, clamp: bool = True
-) -> tuple[np.ndarray, np.ndarray]:
+def ring_gradient_along(d: np.ndarray, unit: np.ndarray, R: float, r: float, *, clamp: bool = True) -> tuple[np.ndarray, np.ndarray]:
     """∇Φ (k, 2) given distances (k,) and the unit vectors (k, 2) from O to P; and the clamp flags."""
     mag, clamped = ring_coefficient(d, R, r, clamp=clamp)
     return mag[:, None] * unit, clamped

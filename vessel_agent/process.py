@@ -103,13 +103,24 @@ class Agent:
         self.mode = "starting"
         self.mode_running = "lockstep" if lockstep else "realtime"
         self.swarm = SwarmExchange(
-            session=session, fleet=fleet, vessel_id=vessel_id, dt=cfg.dt, ticks_total=self.ticks_total, lockstep=lockstep,
-            wait_bound_s=wait_bound_s, fleet_key=fleet_key, state_exchange=state_exchange, swarm_link=swarm_link,
-            stop_flag=self.stop_flag, counters=self.counters, run_finished=lambda: self.mode == "finished",
-        )  # fmt: skip
+            session=session,
+            fleet=fleet,
+            vessel_id=vessel_id,
+            dt=cfg.dt,
+            ticks_total=self.ticks_total,
+            lockstep=lockstep,
+            wait_bound_s=wait_bound_s,
+            fleet_key=fleet_key,
+            state_exchange=state_exchange,
+            swarm_link=swarm_link,
+            stop_flag=self.stop_flag,
+            counters=self.counters,
+            run_finished=lambda: self.mode == "finished",
+        )
         # One lock for what the Zenoh callbacks collect: the latch shares the swarm view's.
-        self.latch = OrdersLatch(cfg, vessel_id=vessel_id, fleet=fleet, fleet_key=fleet_key, counters=self.counters,
-                                 cond=self.swarm.view.cond)  # fmt: skip
+        self.latch = OrdersLatch(
+            cfg, vessel_id=vessel_id, fleet=fleet, fleet_key=fleet_key, counters=self.counters, cond=self.swarm.view.cond
+        )
         self.plant = PlantLink(sock, vessel_id=vessel_id, lockstep=lockstep, key=key, counters=self.counters)
         self.filt = FilterState.initial(1)
         self.reference: OrderReference | None = None  # what the law follows for the orders in force
@@ -132,10 +143,18 @@ class Agent:
             live = sorted(self.swarm.view.live)
             seq = self.latch.orders.seq if self.latch.orders else None
         doc = status_doc(
-            vessel_id=self.vessel_id, zid=str(self.session.zid()), started=self.started_wall, mode=self.mode, tick=self.last_tick,
-            state=self.last_state, state_wall=self.last_state_wall, orders_seq=seq, recent=self.recent, roster=live,
+            vessel_id=self.vessel_id,
+            zid=str(self.session.zid()),
+            started=self.started_wall,
+            mode=self.mode,
+            tick=self.last_tick,
+            state=self.last_state,
+            state_wall=self.last_state_wall,
+            orders_seq=seq,
+            recent=self.recent,
+            roster=live,
             counters=self.counters,
-        )  # fmt: skip
+        )
         query.reply(zenoh_keys.status(self.fleet, self.vessel_id), payloads.seal(self.fleet_key, payloads.encode_status(doc)))
 
     def declare(self) -> None:
@@ -154,9 +173,7 @@ class Agent:
             existing = [r for r in s.liveliness().get(zenoh_keys.alive(f, self.vessel_id), timeout=1.0) if r.ok]
             existing += [r for r in s.get(zenoh_keys.status(f, self.vessel_id), timeout=1.0) if r.ok]
             if existing:
-                raise DuplicateVessel(
-                    f"vessel id {self.vessel_id} is already live in fleet {f!r}: refusing to merge two vessels"
-                )
+                raise DuplicateVessel(f"vessel id {self.vessel_id} is already live in fleet {f!r}: refusing to merge two vessels")
         self.swarm.subscribe()
         if self.swarm.exchange == "hub":
             self._decl.append(s.liveliness().declare_subscriber(zenoh_keys.hub_alive(f), self.swarm.on_hub_liveliness, history=True))
@@ -168,9 +185,7 @@ class Agent:
         # Telemetry never holds the swarm back: if the ground station stalls (paused, overloaded,
         # dead) samples are dropped at the congested link instead of blocking the control loop.
         # Swarm states block (CongestionControl.BLOCK): lockstep needs every one of them.
-        self.telemetry_pub = s.declare_publisher(
-            zenoh_keys.telemetry(f, self.vessel_id), congestion_control=zenoh.CongestionControl.DROP
-        )
+        self.telemetry_pub = s.declare_publisher(zenoh_keys.telemetry(f, self.vessel_id), congestion_control=zenoh.CongestionControl.DROP)
         self.swarm.join()
 
     def fetch_orders(self) -> None:
@@ -232,8 +247,14 @@ class Agent:
         if gap > 1:
             self.counters.ticks_skipped += gap - 1
         tau, internals, self.filt = control_step(
-            cfg, states, np.array([own_idx]), x_h, x_h_dot, self.filt,
-            elapsed_s=gap * cfg.dt if gap > 1 else None, heading_hint=self.reference.heading,
+            cfg,
+            states,
+            np.array([own_idx]),
+            x_h,
+            x_h_dot,
+            self.filt,
+            elapsed_s=gap * cfg.dt if gap > 1 else None,
+            heading_hint=self.reference.heading,
         )
         data, clipped = self.plant.encode_command(rep.time_usec, tau[0])
         self.counters.clipped_commands += int(clipped)
@@ -241,18 +262,34 @@ class Agent:
         self.last_cmd, self.last_tick, self.last_tau = data, tick, tau[0]
         self.counters.ticks += 1
         self.tick_walls.append(time.monotonic())
-        self.telemetry_pub.put(payloads.seal(self.fleet_key,
-            payloads.encode_telemetry(
-                payloads.TelemetryMsg(
-                    vessel_id=self.vessel_id, tick=tick, time_usec=rep.time_usec, state=rep.state, tau=tau[0],
-                    theta=float(internals.theta[0]), speed=float(internals.speed[0]), speed_d=float(internals.speed_d[0]),
-                    surge_d=float(internals.surge_d[0]), psi_d=float(internals.psi_d[0]), s1=float(internals.s1[0]),
-                    s2=float(internals.s2[0]), e_h=internals.e_h, grad=internals.grad[0], pdot_d=internals.pdot_d[0],
-                    pair_clamps=int(internals.pair_clamps[0]), obstacle_clamps=int(internals.obstacle_clamps[0]),
-                    roster=roster, stale=stale,
-                )
-            ))
-        )  # fmt: skip
+        self.telemetry_pub.put(
+            payloads.seal(
+                self.fleet_key,
+                payloads.encode_telemetry(
+                    payloads.TelemetryMsg(
+                        vessel_id=self.vessel_id,
+                        tick=tick,
+                        time_usec=rep.time_usec,
+                        state=rep.state,
+                        tau=tau[0],
+                        theta=float(internals.theta[0]),
+                        speed=float(internals.speed[0]),
+                        speed_d=float(internals.speed_d[0]),
+                        surge_d=float(internals.surge_d[0]),
+                        psi_d=float(internals.psi_d[0]),
+                        s1=float(internals.s1[0]),
+                        s2=float(internals.s2[0]),
+                        e_h=internals.e_h,
+                        grad=internals.grad[0],
+                        pdot_d=internals.pdot_d[0],
+                        pair_clamps=int(internals.pair_clamps[0]),
+                        obstacle_clamps=int(internals.obstacle_clamps[0]),
+                        roster=roster,
+                        stale=stale,
+                    )
+                ),
+            )
+        )
         self.counters.zenoh_sent += 1
         return tick >= self.ticks_total
 
@@ -331,8 +368,12 @@ class Agent:
             gaps = np.diff(walls)
             dev = np.abs(gaps - self.dt) * 1e3
             # A missed deadline: a control period with no command at all (a gap of 1.5 periods or more).
-            jitter = {"p50_ms": float(np.percentile(dev, 50)), "p99_ms": float(np.percentile(dev, 99)), "max_ms": float(dev.max()),
-                      "missed_deadlines": int((gaps >= 1.5 * self.dt).sum())}  # fmt: skip
+            jitter = {
+                "p50_ms": float(np.percentile(dev, 50)),
+                "p99_ms": float(np.percentile(dev, 99)),
+                "max_ms": float(dev.max()),
+                "missed_deadlines": int((gaps >= 1.5 * self.dt).sum()),
+            }
         return {
             "role": "vessel-agent",
             "vessel_id": self.vessel_id,
@@ -401,11 +442,20 @@ def serve(
         conf = session_config(connect=connect, config_file=zenoh_config, mode=zenoh_mode)
         with zenoh.open(conf) as session:
             agent = Agent(
-                cfg=cfg, vessel_id=vessel_id, fleet=fleet, session=session, sock=sock, lockstep=lockstep,
-                duration_s=duration, wait_bound_s=wait_bound_s, start_timeout_s=start_timeout_s, key=key, fleet_key=fleet_key,
+                cfg=cfg,
+                vessel_id=vessel_id,
+                fleet=fleet,
+                session=session,
+                sock=sock,
+                lockstep=lockstep,
+                duration_s=duration,
+                wait_bound_s=wait_bound_s,
+                start_timeout_s=start_timeout_s,
+                key=key,
+                fleet_key=fleet_key,
                 state_exchange=state_exchange,
                 swarm_link=SwarmLink(swarm_faults, scn.seed if seed is None else seed) if swarm_faults is not None else None,
-            )  # fmt: skip
+            )
             signal.signal(signal.SIGTERM, lambda *_: agent.stop_flag.set())
             signal.signal(signal.SIGINT, lambda *_: agent.stop_flag.set())
             if port_file:

@@ -351,10 +351,16 @@ def _dynamic_window(
         with np.errstate(divide="ignore", invalid="ignore"):
             straight = np.abs(R_) < 1e-6
             rr = np.where(straight, 1.0, R_)[:, None]
-            dx = np.where(straight[:, None], (U_[:, None] * np.cos(psi) - v * np.sin(psi)) * ts[None, :],
-                          (U_[:, None] * (np.sin(heading) - math.sin(psi)) + v * (np.cos(heading) - math.cos(psi))) / rr)
-            dy = np.where(straight[:, None], (U_[:, None] * np.sin(psi) + v * np.cos(psi)) * ts[None, :],
-                          (-U_[:, None] * (np.cos(heading) - math.cos(psi)) + v * (np.sin(heading) - math.sin(psi))) / rr)
+            dx = np.where(
+                straight[:, None],
+                (U_[:, None] * np.cos(psi) - v * np.sin(psi)) * ts[None, :],
+                (U_[:, None] * (np.sin(heading) - math.sin(psi)) + v * (np.cos(heading) - math.cos(psi))) / rr,
+            )
+            dy = np.where(
+                straight[:, None],
+                (U_[:, None] * np.sin(psi) + v * np.cos(psi)) * ts[None, :],
+                (-U_[:, None] * (np.cos(heading) - math.cos(psi)) + v * (np.sin(heading) - math.sin(psi))) / rr,
+            )
         px, py = x + dx, y + dy  # (C, S)
         clearance = np.full(U_.shape, np.inf)
         others = [j for j in range(positions.shape[0]) if j != i and np.hypot(*(positions[j] - positions[i])) < p.reach_m]
@@ -447,11 +453,7 @@ def bounded_layers(
     udot_ref = np.clip(p.speed_gain * (surge_d - u_ref), lo_u, hi_u)
     k_u = env.reach_gain_u
     s2 = u - u_ref
-    tau_u = (
-        hull.m11 * (udot_ref - k_u * _sat(s2 / (k_u / p.surge_bandwidth)))
-        + (hull.d_u + hull.d_uu * np.abs(u)) * u
-        - hull.m22 * v * r
-    )
+    tau_u = hull.m11 * (udot_ref - k_u * _sat(s2 / (k_u / p.surge_bandwidth))) + (hull.d_u + hull.d_uu * np.abs(u)) * u - hull.m22 * v * r
     if opt.anti_windup:
         excess = tau_u - np.clip(tau_u, -env.tau_u_max, env.tau_u_max)
         reserve = (env.tau_u_max - env.force_ref) / hull.m11

@@ -17,7 +17,6 @@ import numpy as np
 from protocols.orders import OrderError, Orders
 
 
-
 @dataclass(frozen=True, slots=True)
 class Pace:
     """How fast a late-orders reference may move: what the swarm can follow (from the envelope)."""
@@ -267,9 +266,7 @@ def _late_waypoints(orders, t, dt, c, progress, gate, reached, gates, near, pace
     point, tangent = _point_on(path, new_s)
     x_h = np.array([point[0], point[1], orders.sigma_d(new_t, left=held)])
     x_h_dot = np.array([tangent[0] * speed, tangent[1] * speed, 0.0]) if new_s < stop - 1e-9 else np.zeros(3)
-    return x_h, x_h_dot, Progress(
-        ref_t=float(new_t), gate=gate, reached=reached, leg=leg, leg_path=path, leg_s=new_s, gate_s=gate_s
-    )
+    return x_h, x_h_dot, Progress(ref_t=float(new_t), gate=gate, reached=reached, leg=leg, leg_path=path, leg_s=new_s, gate_s=gate_s)
 
 
 def _turn(path: tuple[tuple[float, float], ...], extra: tuple[tuple[float, float], ...]) -> float:
@@ -346,9 +343,7 @@ class OrderReference:
             x_h, x_h_dot = self.orders.target(t)
             self.target = x_h
             return x_h, x_h_dot
-        x_h, x_h_dot, self.progress = late_target(
-            self.orders, t, self.dt, centroid, self.progress, self.pace, self.router
-        )
+        x_h, x_h_dot, self.progress = late_target(self.orders, t, self.dt, centroid, self.progress, self.pace, self.router)
         self.target = x_h
         if self.integral_rate > 0.0:
             err = np.asarray(centroid, dtype=float)[:2] - x_h[:2]

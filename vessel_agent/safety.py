@@ -77,9 +77,7 @@ def _feasible_2d(p: np.ndarray, a: np.ndarray, b: np.ndarray, radius: float) -> 
     return v
 
 
-def closest_in_polygon_disc(
-    p: np.ndarray, a: np.ndarray, b: np.ndarray, radius: float
-) -> tuple[np.ndarray, float]:
+def closest_in_polygon_disc(p: np.ndarray, a: np.ndarray, b: np.ndarray, radius: float) -> tuple[np.ndarray, float]:
     """Nearest point to ``p`` (2,) with a·v ≤ b (``a`` (k, 2) unit rows, ``b`` (k,)) and |v| ≤ radius.
 
     Returns (v, δ): δ = 0 when the constraints are feasible; otherwise δ > 0 is the smallest
@@ -126,9 +124,7 @@ def _interval(a: np.ndarray, c: np.ndarray, lo: float, hi: float) -> tuple[float
     return lo, hi
 
 
-def closest_in_interval(
-    target: float, a: np.ndarray, c: np.ndarray, lo: float, hi: float
-) -> tuple[float, float]:
+def closest_in_interval(target: float, a: np.ndarray, c: np.ndarray, lo: float, hi: float) -> tuple[float, float]:
     """Nearest u to ``target`` with a·u ≤ c (elementwise) and lo ≤ u ≤ hi (lo ≤ hi required).
 
     Returns (u, δ) as :func:`closest_in_polygon_disc` does: δ > 0 is the smallest uniform

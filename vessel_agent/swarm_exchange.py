@@ -135,9 +135,10 @@ class SwarmExchange:
         # Not to itself (REMOTE): its own state never comes back through its own channel.
         # Swarm states block (CongestionControl.BLOCK): lockstep needs every one of them.
         self.state_pub = self.session.declare_publisher(
-            zenoh_keys.state(self.fleet, self.vessel_id), congestion_control=zenoh.CongestionControl.BLOCK,
+            zenoh_keys.state(self.fleet, self.vessel_id),
+            congestion_control=zenoh.CongestionControl.BLOCK,
             allowed_destination=zenoh.Locality.REMOTE,
-        )  # fmt: skip
+        )
 
     def join(self) -> None:
         """Declare this vessel's liveliness token: the swarm waits for its states."""
