@@ -16,7 +16,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 demo: setup
-	$(VENV)/bin/fleet-gcs up scenarios/paper_sim2.toml --lockstep --out runs/demo
+	$(VENV)/bin/fleet-gcs up scenarios/paper_sim2.toml --lockstep --out runs/demo --overwrite
 
 # The tiers: `make test` (what CI runs, about 5 minutes) leaves out the tests marked slow (long
 # multi-process and real-time runs, about 7 minutes more): `make test-slow` runs those, `make test-all` both.

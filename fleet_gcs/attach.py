@@ -120,8 +120,13 @@ def attach(out_dir: Path, *, progress: bool, viewer: str = "none", viewer_url: s
     from .engine import with_overrides
 
     scn = load_scenario(out_dir / SCENARIO_TOML)
-    if not doc.get("endless"):
-        scn = with_overrides(scn, duration_s=float(doc["duration_s"]))
+    # The run's own seed and duration (`up --seed/--duration` overrode the file's), not the file's.
+    seed = doc.get("seed")
+    scn = with_overrides(
+        scn,
+        seed=int(seed) if isinstance(seed, int) and not isinstance(seed, bool) else None,
+        duration_s=None if doc.get("endless") else float(doc["duration_s"]),
+    )
     children = []
     alive = 0
     for role, vid, pid, log_path, endpoint in procs:
@@ -152,7 +157,12 @@ def attach(out_dir: Path, *, progress: bool, viewer: str = "none", viewer_url: s
     )
     n = len(doc.get("supervisors", [])) or 1
     takeover = Takeover(doc, children, history, before_hold, rrd_path=out_dir / f"telemetry.attach-{n}.rrd")
-    return FleetRun(scn, out_dir, options, progress=progress, viewer=viewer, viewer_url=viewer_url, takeover=takeover)
+    run = FleetRun(scn, out_dir, options, progress=progress, viewer=viewer, viewer_url=viewer_url, takeover=takeover)
+    try:
+        run.claim_folder()  # one supervisor at a time: a second `attach` is refused here
+    except RunFolderError as exc:
+        raise AttachError(str(exc)) from None
+    return run
 
 
 def attach_report(run: FleetRun) -> dict[str, Any]:

@@ -20,7 +20,7 @@ from protocols.child import STATE_EXCHANGES
 from .exit_codes import EXIT_BAD_INPUT, EXIT_OK, EXIT_UNSAFE
 from .engine import simulate, with_overrides
 from protocols.scenario import ScenarioError, load_scenario
-from .run_folder import json_safe, write_outputs
+from .run_folder import RunFolderError, json_safe, write_outputs
 from .summary import summarize
 
 
@@ -151,6 +151,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 
 
 def _cmd_up(args: argparse.Namespace) -> int:
+    from protocols.zenoh_config import check_endpoint
     from protocols.zenoh_keys import KeyError_, check_fleet
     from protocols.procinfo import RtPriorityError, check_rt_priority
 
@@ -182,6 +183,8 @@ def _cmd_up(args: argparse.Namespace) -> int:
             **_faults(args, lockstep=not args.realtime),
         )
         check_fleet(args.fleet)
+        for ep in args.connect or []:
+            check_endpoint(ep)
         if args.zenoh_config and not Path(args.zenoh_config).is_file():
             raise ValueError(f"--zenoh-config {args.zenoh_config}: no such file")
         if args.vessel_zenoh_config:
@@ -222,6 +225,11 @@ def _cmd_up(args: argparse.Namespace) -> int:
         rt_priority=args.rt_priority,
     )
     run = FleetRun(scn, Path(args.out), options, progress=sys.stderr.isatty() and not args.quiet, viewer=viewer, viewer_url=url)
+    try:
+        run.claim_folder(overwrite=args.overwrite)
+    except RunFolderError as exc:
+        print(f"fleet-gcs: error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
     summary, code = run_fleet(run)
     if args.json:
         print(json.dumps(json_safe(summary), indent=2))
@@ -309,8 +317,8 @@ def _cmd_client(args: argparse.Namespace) -> int:
             return C.build(P.RemoveObstacle, args.id)
         return C.build(P.BY_NAME[name])
 
-    if not (args.timeout > 0):
-        print(f"fleet-gcs: error: --timeout must be > 0, got {args.timeout}", file=sys.stderr)
+    if not (0 < args.timeout <= 3600):
+        print(f"fleet-gcs: error: --timeout must be > 0 and at most 3600 s, got {args.timeout}", file=sys.stderr)
         return EXIT_BAD_INPUT
     return C.run_client(args, command)
 
@@ -395,6 +403,11 @@ def build_parser() -> argparse.ArgumentParser:
     up = sub.add_parser("up", help="launch the fleet as separate plant and agent processes (MAVLink + Zenoh)")
     up.add_argument("scenario", help="scenario TOML file (see scenarios/)")
     up.add_argument("--out", required=True, help="run folder: run.json, summary.json, trajectory.npz, logs/, *.tlog")
+    up.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="clear a --out folder that holds another (finished) run; a live run's folder is always refused",
+    )
     mode = up.add_mutually_exclusive_group()
     mode.add_argument("--lockstep", action="store_true", default=True, help="deterministic, as fast as possible (default)")
     mode.add_argument("--realtime", action="store_true", help="on the wall clock")
@@ -545,8 +558,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     from protocols.procinfo import profiled
 
-    with profiled(f"fleet-gcs-{args.command}"):
-        return int(args.func(args))
+    try:
+        with profiled(f"fleet-gcs-{args.command}"):
+            return int(args.func(args))
+    except KeyboardInterrupt:  # Ctrl-C before a command installed its own handler (e.g. while importing)
+        print("fleet-gcs: interrupted", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

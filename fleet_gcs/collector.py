@@ -12,6 +12,7 @@ import numpy as np
 import zenoh
 
 from protocols import payloads, zenoh_keys
+from protocols.obstacles import Obstacle
 from protocols.orders import Orders
 from protocols.scenario import Scenario
 from vessel_agent.law_state import SCALAR_INTERNALS
@@ -34,6 +35,7 @@ class Collector:
     first_rx: float | None = None
     max_tick: int = -1
     history: list[tuple[int, Orders]] = field(default_factory=list)  # (from tick, orders)
+    obstacle_history: list[tuple[int, tuple[Obstacle, ...]]] = field(default_factory=list)  # (from tick, obstacles in force)
     key: bytes | None = None  # the fleet key: telemetry not sealed with it is dropped
 
     def on_telemetry(self, sample: zenoh.Sample) -> None:
@@ -82,6 +84,16 @@ class Collector:
             if k <= tick:
                 current = o
         return current
+
+    def obstacles_in_force(self, ticks: int) -> list[tuple[Obstacle, int, int]]:
+        """(obstacle, first tick, end tick) for every obstacle and the ticks 0…``ticks`` it was in
+        force: the scenario's, and those added or removed at run time."""
+        spans = []
+        hist = self.obstacle_history
+        for i, (k0, obstacles) in enumerate(hist):
+            k1 = hist[i + 1][0] if i + 1 < len(hist) else ticks + 1
+            spans += [(obs, k0, k1) for obs in obstacles]
+        return spans
 
     def ready_tick(self) -> int:
         """The newest tick for which every vessel still reporting has sent its telemetry."""

@@ -65,6 +65,7 @@ class CommandService:
         self.before_hold = before_hold
         with self.collector.lock:
             self.collector.history = [(k, m.orders) for k, m in history]
+            self.collector.obstacle_history = [(k, m.obstacles) for k, m in history]
 
     def latch(self, msg: payloads.OrdersMsg) -> None:
         """``msg`` is the orders in force (sealed once, served to every query)."""
@@ -145,7 +146,8 @@ class CommandService:
         with self.lock:
             tick = self.collector.now_tick()
             t_now = tick * self.scn.timing.control_period_s
-            cur = self.orders_msg
+            cur, prev_hold = self.orders_msg, self.before_hold
+            before_hold = prev_hold
             orders, obstacles = cur.orders, cur.obstacles
             sigma_now = orders.sigma_d(t_now)
             if isinstance(cmd, PC.Goto):
@@ -157,14 +159,15 @@ class CommandService:
                 times = tuple(t_now + t for t in cmd.times)
                 orders = Orders("track", times, cmd.points, (0.0,), (sigma_now if cmd.sigma is None else cmd.sigma,))
             elif isinstance(cmd, PC.Hold):
-                self.before_hold = cur
+                # Idempotent: a second hold keeps the mission of before the first to resume to.
+                before_hold = cur if before_hold is None else before_hold
                 cx, cy = self._centroid()
                 orders = Orders("waypoints", (t_now,), ((cx, cy),), (0.0,), (sigma_now,))
             elif isinstance(cmd, PC.Resume):
-                if self.before_hold is None:
+                if before_hold is None:
                     raise CommandError("nothing to resume: the fleet is not holding")
-                orders, obstacles = self.before_hold.orders, self.before_hold.obstacles
-                self.before_hold = None
+                orders, obstacles = before_hold.orders, before_hold.obstacles
+                before_hold = None
             elif isinstance(cmd, PC.AddObstacle):
                 obs = cmd.obstacle
                 if any(o.id == obs.id for o in obstacles):
@@ -175,7 +178,20 @@ class CommandService:
                     raise CommandError(f"no obstacle with id {cmd.id!r}")
                 obstacles = tuple(o for o in obstacles if o.id != cmd.id)
             new = payloads.OrdersMsg(cur.seq + 1, cur.vessels, orders, obstacles, cur.start_at)
-            return self._send_orders(cmd.NAME, new, tick)
+            try:  # what every vessel's decoder would say, before anything changes
+                payloads.decode_orders(payloads.encode_orders(new))
+            except payloads.PayloadError as exc:
+                raise CommandError(f"{cmd.NAME}: the vessels would refuse these orders: {exc}") from None
+            self.before_hold = before_hold
+            result = self._send_orders(cmd.NAME, new, tick)
+            if result["rejected"]:
+                # Some vessel refused: the orders of before are put back in force, on every vessel
+                # (under a new sequence number: the ones that accepted have moved on).
+                self.before_hold = prev_hold
+                back = dataclasses.replace(cur, seq=new.seq + 1)
+                again = self._send_orders(cmd.NAME, back, tick)
+                result["restored"] = {k: again[k] for k in ("seq", "acknowledged", "missing", "rejected")}
+            return result
 
     def _check_fresh(self, cmd: PC.Issued) -> None:
         """A sealed command is accepted once, and only within COMMAND_MAX_AGE_S of being issued:
@@ -199,6 +215,7 @@ class CommandService:
         self.persist(tick)
         with self.collector.lock:
             self.collector.history.append((tick, msg.orders))
+            self.collector.obstacle_history.append((tick, msg.obstacles))
         expected = self.collector.live_vessels()
         acked, rejected = [], {}
         assert self.session is not None

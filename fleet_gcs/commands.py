@@ -18,6 +18,7 @@ from typing import Any
 from protocols import commands as C
 from protocols import payloads, zenoh_keys
 from protocols.obstacles import Circle, ObstacleError, Polygon
+from protocols.zenoh_config import check_endpoint
 
 from .exit_codes import EXIT_BAD_INPUT, EXIT_NO_FLEET, EXIT_NOT_ACKED, EXIT_OK
 from .run_folder import FLEET_KEY, RUN_JSON, RunFolderError, read_run_json
@@ -131,6 +132,11 @@ def resolve_fleet(
         except (KeyError, TypeError, AttributeError) as exc:
             raise CommandInputError(f"{Path(run_dir) / RUN_JSON}: not a run.json written by fleet-gcs up ({exc})") from None
     fleet = zenoh_keys.check_fleet(fleet or "default")
+    for ep in connect or []:
+        try:
+            check_endpoint(ep)
+        except ValueError as exc:
+            raise CommandInputError(str(exc)) from None
     if not connect and not zenoh_config:
         raise CommandInputError("say where the fleet is: --run DIR, --connect ENDPOINT or --zenoh-config FILE")
     return fleet, connect, zenoh_config
@@ -207,6 +213,9 @@ def print_reply(reply: dict[str, Any], *, as_json: bool) -> None:
         print(f"NOT acknowledged (no answer): vessels {reply['missing']}")
     for vid, why in (reply.get("rejected") or {}).items():
         print(f"REJECTED by vessel {vid}: {why}")
+    if reply.get("restored"):
+        back = reply["restored"]
+        print(f"the orders of before are back in force: seq {back['seq']}, acknowledged by {len(back['acknowledged'])} vessel(s)")
 
 
 def run_client(args: Any, command_fn: Any) -> int:

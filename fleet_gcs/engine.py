@@ -8,6 +8,7 @@ state as of the same tick.
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import replace
 from typing import Callable
@@ -21,7 +22,7 @@ from sitl_plant.plant import Plant
 from vessel_agent.law import control_step, law_config, order_reference
 from vessel_agent.law_state import SCALAR_INTERNALS, FilterState, LawConfig
 
-from protocols.scenario import Scenario
+from protocols.scenario import MAX_DURATION_S, Scenario
 
 ProgressFn = Callable[[float, float], None]  # (sim time, wall time)
 TicksFn = Callable[[dict, int, int], None]  # (trajectory so far, first tick, last tick) of a finished chunk
@@ -55,6 +56,8 @@ def with_overrides(
             raise ValueError(f"--seed must be in 0 … 2**32 - 1, got {seed}")
         scn = replace(scn, seed=seed)
     if duration_s is not None:
+        if not (math.isfinite(duration_s) and duration_s <= MAX_DURATION_S):
+            raise ValueError(f"--duration must be at most {MAX_DURATION_S:g} s (0 with --realtime: no fixed end), got {duration_s}")
         ticks = duration_s * scn.timing.control_rate_hz
         if not (duration_s > 0 and round(ticks) >= 1 and abs(ticks - round(ticks)) <= 1e-9 * max(1.0, ticks)):
             raise ValueError(

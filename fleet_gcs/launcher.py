@@ -261,11 +261,12 @@ class Launcher:
     def wait_for_exit(self) -> None:
         """After a complete run: the plants linger a moment for a lost final datagram, then exit
         by themselves; routers and relays serve until told to stop."""
+        deadline = time.monotonic() + KILL_GRACE_S  # one deadline for all, not one per child
         for c in self.children:
             if c.role in ("router", "relay"):
                 continue
             try:
-                c.proc.wait(timeout=KILL_GRACE_S)
+                c.proc.wait(timeout=max(0.0, deadline - time.monotonic()))
             except subprocess.TimeoutExpired:
                 pass
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 import signal
 import sys
 import threading
@@ -28,6 +29,12 @@ def record(args: argparse.Namespace) -> int:
         scn = load_scenario(Path(args.run) / "scenario.toml")
         if args.duration is not None and not args.duration > 0:
             raise CommandInputError(f"--duration must be > 0, got {args.duration}")
+        out = Path(args.out)
+        if out.exists() or out.is_symlink():
+            # Never into a file that exists: it may be the live run's own recording.
+            raise CommandInputError(f"{out}: exists (record writes a new file; choose another name)")
+        if not out.parent.is_dir() or not os.access(out.parent, os.W_OK):
+            raise CommandInputError(f"{out}: its folder {out.parent} does not exist or cannot be written")
     except (CommandInputError, ScenarioError, zenoh_keys.KeyError_) as exc:
         print(f"fleet-gcs: error: {exc}", file=sys.stderr)
         return 2

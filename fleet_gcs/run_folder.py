@@ -10,9 +10,11 @@ plant. JSON is written to a temporary file and renamed, so a reader never sees h
 
 from __future__ import annotations
 
+import fcntl
 import json
 import math
 import os
+import shutil
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -29,10 +31,59 @@ ORDERS_JSONL = "orders.jsonl"
 SCENARIO_TOML = "scenario.toml"
 FLEET_KEY = "fleet.key"
 MAVLINK_KEY = "mavlink.key"
+LOCK = "supervisor.lock"  # held (flock) by the one supervisor of the run; holds its pid
 
 
 class RunFolderError(ValueError):
     """A run folder's file that cannot be used; the message names the file and the problem."""
+
+
+def claim(out_dir: Path, *, overwrite: bool = False, takeover: bool = False) -> int:
+    """Make ``out_dir`` this supervisor's run folder, and return the descriptor of its lock
+    (keep it open: the kernel releases the lock when the process ends, even by kill -9).
+
+    Refused (RunFolderError, nothing changed) when another live supervisor holds the folder, when
+    it is not a directory or cannot be written, or, unless ``overwrite`` (which clears it) or
+    ``takeover`` (`fleet-gcs attach`), when it holds files of another run."""
+    if str(out_dir) in ("", "."):
+        raise RunFolderError("--out must name a run folder (not the current directory)")
+    if out_dir.exists() and not out_dir.is_dir():
+        raise RunFolderError(f"--out {out_dir}: exists and is not a folder")
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+        created = not (out_dir / LOCK).exists()
+        fd = os.open(out_dir / LOCK, os.O_RDWR | os.O_CREAT, 0o644)
+    except OSError as exc:
+        raise RunFolderError(f"--out {out_dir}: cannot be written ({exc.strerror or exc})") from None
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        holder = os.read(fd, 64).decode(errors="replace").strip() or "unknown"
+        os.close(fd)
+        raise RunFolderError(
+            f"{out_dir} is the folder of a running fleet (its supervisor, pid {holder}, holds it): "
+            "command it with `fleet-gcs status|down --run`, or choose another --out"
+        ) from None
+    try:
+        if not takeover:
+            others = sorted(p.name for p in out_dir.iterdir() if p.name != LOCK)
+            if others and not overwrite:
+                shown = ", ".join(others[:5]) + (", …" if len(others) > 5 else "")
+                raise RunFolderError(f"{out_dir} holds another run ({shown}): give --overwrite to clear it, or choose another --out")
+            for name in others:  # --overwrite: nothing of the old run may mix into the new one
+                path = out_dir / name
+                shutil.rmtree(path) if path.is_dir() and not path.is_symlink() else path.unlink()
+        os.ftruncate(fd, 0)
+        os.write(fd, f"{os.getpid()}\n".encode())
+    except OSError as exc:
+        os.close(fd)
+        raise RunFolderError(f"--out {out_dir}: cannot be written ({exc.strerror or exc})") from None
+    except RunFolderError:
+        os.close(fd)
+        if created:
+            (out_dir / LOCK).unlink(missing_ok=True)  # a refused folder is left as it was
+        raise
+    return fd
 
 
 def json_safe(value: Any) -> Any:
@@ -117,7 +168,9 @@ def read_run_json(out_dir: Path) -> dict[str, Any]:
             raise TypeError(f"fleet must be a string and zenoh.endpoints a list, got {fleet!r}, {endpoints!r}")
     except FileNotFoundError:
         raise RunFolderError(f"{path}: no such file (is it the folder of a fleet-gcs up run?)") from None
-    except (json.JSONDecodeError, KeyError, TypeError) as exc:
+    except OSError as exc:  # a directory, unreadable, …
+        raise RunFolderError(f"{path}: cannot be read ({exc.strerror or exc})") from None
+    except (UnicodeDecodeError, json.JSONDecodeError, KeyError, TypeError) as exc:
         raise RunFolderError(f"{path}: not a run.json written by fleet-gcs up ({exc})") from None
     return doc
 

@@ -8,11 +8,12 @@ the control ticks (the instants the law sees).
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
 
-from protocols.obstacles import clearance
+from protocols.obstacles import Obstacle, clearance
 
 from protocols.scenario import Scenario
 
@@ -105,7 +106,11 @@ def summarize(
     wall_time_s: float,
     extra: dict[str, Any] | None = None,
     lost_grace_s: float = 0.0,
+    obstacles_in_force: Sequence[tuple[Obstacle, int, int]] | None = None,
 ) -> dict[str, Any]:
+    """The scorecard. ``obstacles_in_force``: (obstacle, first row, end row) for each obstacle and
+    the rows of ``traj`` it was in force (obstacles added or removed at run time); by default
+    the scenario's obstacles over the whole run."""
     t = traj["t"]
     state = traj["state"]
     # ``present`` (K, n): the vessel was in the fleet at that tick (a multi-process run loses a
@@ -144,16 +149,30 @@ def summarize(
         # The value the minimum pair distance settles at: its median over the second half of the run.
         "pair_distance_settled_m": float(np.median(dmin[len(dmin) // 2 :])) if math.isfinite(dmin.min()) else None,
     }
-    if scn.obstacles:
-        with np.errstate(invalid="ignore"):
-            clr = obstacle_clearances(scn, np.nan_to_num(pos, nan=1e12))  # absent vessels are far away
-        r_o = np.array([o.r_o for o in scn.obstacles])
-        out["min_obstacle_clearance_m"] = float(clr.min())
-        out["obstacle_violations"] = int(np.count_nonzero((clr < r_o[None, None, :]).any(axis=(1, 2))))
-        out["min_obstacle_clearance_by_obstacle_m"] = {o.id: float(clr[:, :, j].min()) for j, o in enumerate(scn.obstacles)}
-        out["obstacle_violations_by_obstacle"] = {
-            o.id: int(np.count_nonzero((clr[:, :, j] < o.r_o).any(axis=1))) for j, o in enumerate(scn.obstacles)
-        }
+    spans = list(obstacles_in_force) if obstacles_in_force is not None else [(o, 0, len(t)) for o in scn.obstacles]
+    if spans:
+        K, n = present.shape
+        valid = present & np.isfinite(pos).all(axis=2)  # a diverged state is scored as a collision above, not here
+        flat = np.where(valid[:, :, None], pos, 0.0).reshape(-1, 2)
+        violated = np.zeros(K, dtype=bool)
+        by_min: dict[str, float] = {}
+        by_ticks: dict[str, np.ndarray] = {}
+        for obs, k0, k1 in spans:
+            in_force = np.zeros(K, dtype=bool)
+            in_force[max(k0, 0) : max(k1, 0)] = True
+            with np.errstate(invalid="ignore"):
+                clr = clearance(obs, flat).reshape(K, n)
+            # Only present vessels, only while the obstacle was in force, count.
+            clr = np.where(valid & in_force[:, None], clr, np.inf)
+            hit = (clr < obs.r_o).any(axis=1)
+            violated |= hit
+            by_min[obs.id] = min(by_min.get(obs.id, np.inf), float(clr.min()))
+            by_ticks[obs.id] = by_ticks.get(obs.id, np.zeros(K, dtype=bool)) | hit
+        low = min(by_min.values())
+        out["min_obstacle_clearance_m"] = low if math.isfinite(low) else None  # None: no vessel ever near one in force
+        out["obstacle_violations"] = int(np.count_nonzero(violated))
+        out["min_obstacle_clearance_by_obstacle_m"] = {k: (v if math.isfinite(v) else None) for k, v in by_min.items()}
+        out["obstacle_violations_by_obstacle"] = {k: int(np.count_nonzero(v)) for k, v in by_ticks.items()}
     else:
         out["min_obstacle_clearance_m"] = None
         out["obstacle_violations"] = 0

@@ -41,15 +41,20 @@ from .exit_codes import EXIT_INTERRUPTED, EXIT_LOST, EXIT_OK, EXIT_UNSAFE
 from .collector import Collector
 from .command_service import CommandService, initial_orders
 from .launcher import STARTUP_TIMEOUT_S, Child, FleetOptions, Launcher
-from .run_folder import FLEET_KEY, RUN_JSON, SCENARIO_TOML, SUMMARY_JSON, TRAJECTORY_NPZ, backfill_from_tlogs, write_json
+from .run_folder import FLEET_KEY, RUN_JSON, SCENARIO_TOML, SUMMARY_JSON, TRAJECTORY_NPZ, backfill_from_tlogs, claim, write_json
 from .summary import summarize
 
+ALL_HOLDING_S = 2.0  # every agent out of the roster for this long before the end: the run cannot advance
 STALL_TIMEOUT_S = 30.0  # real time: no telemetry at all for this long ends the run as stalled (lockstep: a note)
 REALTIME_START_DELAY_S = 1.5  # between the last process being up and the common real-time start
 # Samples queued between two drains of the monitor loop; a ring, so a slow supervisor drops the
 # oldest telemetry and never holds Zenoh's threads (the agents publish it with DROP anyway).
 TELEMETRY_CHANNEL_CAPACITY = 1 << 16
 FLUSH_MIN_TICKS = 100  # lockstep: rows per Rerun flush (2 s of sim time at 50 Hz)
+# A run that ends early is scored over its planned duration (the vessels that stopped are lost)
+# while that is at most this many vessel-ticks (about 0.2 kB each in the record); a longer plan
+# is cut to what ran.
+RECORD_MAX_ROWS = 2_000_000
 
 
 @dataclass
@@ -95,6 +100,7 @@ class FleetRun:
         self.launcher = Launcher(scn, out_dir, options, self.scenario_file)
         self.collector = Collector(scn.vessel_ids, scn.ticks, scn.timing.control_period_s)
         self.collector.history.append((0, scn.orders))
+        self.collector.obstacle_history.append((0, scn.obstacles))
         self.commands = CommandService(scn, self.fleet, self.collector, out_dir, self._on_down)
         self.takeover = takeover
         self.recording_id = str(uuid.uuid4())  # every supervisor of this run records into one recording
@@ -109,6 +115,11 @@ class FleetRun:
                 self.launcher.adopt(child)
         self.listen: list[str] | None = None
         self.endpoints: list[str] = []
+        self.folder_lock: int | None = None
+
+    def claim_folder(self, *, overwrite: bool = False) -> None:
+        """Own the run folder for the life of this process (run_folder.claim); raises RunFolderError."""
+        self.folder_lock = claim(self.out, overwrite=overwrite, takeover=self.takeover is not None)
 
     @property
     def children(self) -> list[Child]:
@@ -204,14 +215,23 @@ class FleetRun:
         K = self.scn.ticks
         last_print = last_flush = last_stall_note = 0.0
         t0 = time.monotonic()
+        all_holding_since: float | None = None
         while not self.stop.is_set():
             # Done when every agent has exited, or has left the fleet (an agent whose plant died
             # holds and leaves the roster; it is stopped with the rest at the end).
             live = set(self.collector.live_vessels())
-            if all(not c.alive() or (c.vessel_id not in live and c.vessel_id in self.collector.left) for c in agents) and any(
-                not c.alive() for c in agents
-            ):
-                return "complete"
+            if agents and all(not c.alive() or (c.vessel_id not in live and c.vessel_id in self.collector.left) for c in agents):
+                if any(not c.alive() for c in agents):
+                    return "complete"
+                # Every agent is out of the roster and still running. At the end of a run that is
+                # a moment (they are writing their reports); before the end, every one of them
+                # holds without its plant, and nothing can advance any more.
+                if self.collector.now_tick() < K - 1:
+                    all_holding_since = all_holding_since or time.monotonic()
+                    if time.monotonic() - all_holding_since > ALL_HOLDING_S:
+                        return "no vessel left in the fleet"
+            else:
+                all_holding_since = None
             now = time.monotonic()
             with self.collector.lock:
                 idle = now - self.collector.last_rx
@@ -273,6 +293,8 @@ class FleetRun:
         return [f"tcp/127.0.0.1:{port}"], [f"tcp/127.0.0.1:{port}"]
 
     def run(self) -> tuple[dict[str, Any], int]:
+        if self.folder_lock is None:
+            self.claim_folder()
         (self.out / "logs").mkdir(parents=True, exist_ok=True)
         # The fleet key seals every Zenoh payload (orders, states, telemetry, commands): a peer
         # without it can neither command nor impersonate a vessel. 0600, in the run folder.
@@ -341,8 +363,14 @@ class FleetRun:
         return self._finish(outcome, wall)
 
     def _finish(self, outcome: str, wall: float) -> tuple[dict[str, Any], int]:
-        if self.options.endless:
-            # No fixed end: the run is as long as the fleet ran.
+        if outcome == "complete" and self.collector.received == 0:
+            outcome = "nothing ran: no vessel reported a single tick"  # every agent exited without running
+        planned_rows = (self.collector.ticks + 1) * len(self.scn.vessel_ids)
+        if self.options.endless or (
+            outcome != "complete" and self.collector.max_tick < self.collector.ticks and planned_rows > RECORD_MAX_ROWS
+        ):
+            # No fixed end, or ended early with a plan too long to hold: the run is as long as the
+            # fleet ran, so the record's memory is what ran, never what --duration planned.
             K = max(self.collector.max_tick, 1)
             self.collector.ticks = K
             self.scn = dataclasses.replace(self.scn, duration_s=K * self.scn.timing.control_period_s)
@@ -418,16 +446,24 @@ class FleetRun:
         # A fleet brought down mid-run stops its vessels a tick or two apart: not lost.
         grace = 2.0 if self.options.endless or outcome == "down" else 0.0
         summary = summarize(
-            self.scn, traj, engine="sitl-" + extra["mode"], seed=self.scn.seed, wall_time_s=wall, extra=extra, lost_grace_s=grace
+            self.scn,
+            traj,
+            engine="sitl-" + extra["mode"],
+            seed=self.scn.seed,
+            wall_time_s=wall,
+            extra=extra,
+            lost_grace_s=grace,
+            obstacles_in_force=self.collector.obstacles_in_force(self.collector.ticks),
         )
         write_json(self.out / SUMMARY_JSON, summary)
-        if outcome == "down":
-            code = EXIT_OK if not summary["lost_vessels"] else EXIT_LOST
+        unsafe = bool(summary["pair_violations"] or summary["obstacle_violations"])
+        if outcome == "down":  # brought down by the operator: still judged on what happened
+            code = EXIT_LOST if summary["lost_vessels"] else EXIT_UNSAFE if unsafe else EXIT_OK
         elif self.interrupted or outcome == "interrupted":
             code = EXIT_INTERRUPTED
         elif outcome != "complete" or summary["lost_vessels"] or lost:
             code = EXIT_LOST
-        elif summary["pair_violations"] or summary["obstacle_violations"]:
+        elif unsafe:
             code = EXIT_UNSAFE
         else:
             code = EXIT_OK

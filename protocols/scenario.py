@@ -25,6 +25,11 @@ from protocols.envelope import Envelope, EnvelopeError
 from protocols.params import BOOL_OPTIONS, Gains, LawOptions, ParamError, RealisticParams, SafeDistances
 
 
+# The longest run a scenario (or --duration) may ask for: 10⁷ s, about 116 days. Longer is a typo,
+# and `up --duration 0` runs with no fixed end anyway.
+MAX_DURATION_S = 1.0e7
+
+
 class ScenarioError(ValueError):
     """A scenario file that cannot be used; ``str()`` names the file, the key and the value."""
 
@@ -239,6 +244,8 @@ def parse_scenario(data: dict[str, Any], *, path: str = "<scenario>") -> Scenari
     if not 0 <= seed < 2**32:
         raise rd.fail("scenario.seed", seed, "must be in 0 … 2³² − 1")
     duration = rd.number(head, "duration_s", "scenario", positive=True)
+    if duration > MAX_DURATION_S:
+        raise rd.fail("scenario.duration_s", duration, f"must be at most {MAX_DURATION_S:g} s")
 
     tm = rd.table(data, "timing")
     rd.keys(tm, "timing", {"control_rate_hz", "integration_step_s"})

@@ -33,6 +33,23 @@ def free_tcp_port(host: str = "127.0.0.1") -> int:
 MODES = ("peer", "client", "router")
 
 
+ENDPOINT_PROTOCOLS = ("tcp", "udp", "tls", "quic", "ws", "unixsock-stream")
+
+
+def check_endpoint(text: str) -> str:
+    """A Zenoh locator as a user gives one (``tcp/127.0.0.1:7447``); ValueError naming what is wrong."""
+    proto, sep, rest = str(text).partition("/")
+    if not sep or proto not in ENDPOINT_PROTOCOLS or not rest:
+        raise ValueError(
+            f"Zenoh endpoint {text!r}: expected PROTOCOL/ADDRESS such as tcp/127.0.0.1:7447 (protocols: {', '.join(ENDPOINT_PROTOCOLS)})"
+        )
+    if proto != "unixsock-stream":
+        host, sep, port = rest.split("#", 1)[0].rpartition(":")
+        if not sep or not host or not port.isdigit() or not 0 < int(port) <= 65535:
+            raise ValueError(f"Zenoh endpoint {text!r}: expected HOST:PORT after {proto}/, with a port in 1…65535")
+    return text
+
+
 def session_config(
     *,
     listen: list[str] | None = None,

@@ -54,7 +54,8 @@ def wait_until(fn, deadline_s: float, what: str):  # type: ignore[no-untyped-def
 def live_fleet(tmp_path: Path):
     out = tmp_path / "live"
     # A command line, option beside value: the formatter would put one token per line.
-    proc = subprocess.Popen([*GCS, "up", str(SIM1), "--out", str(out), "--realtime", "--duration", "0", "--quiet"],
+    # --seed 5, not the file's 1: a supervisor that takes over must keep the run's seed.
+    proc = subprocess.Popen([*GCS, "up", str(SIM1), "--out", str(out), "--realtime", "--duration", "0", "--quiet", "--seed", "5"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
     try:
         wait_until(lambda: ((out / "run.json").exists(), None), 60, "run.json")
@@ -97,11 +98,23 @@ def test_goto_status_hold_down(live_fleet) -> None:
     assert rc == 1 and "no obstacle" in text
     assert status(out)["orders_seq"] == seq
 
+    # Orders the vessels would refuse (a track point beyond the coordinate bound once the
+    # supervisor adds its clock) are refused whole: the orders in force stay, and later orders
+    # are still taken (they used to be refused by every vessel from then on).
+    track = out.parent / "far.toml"
+    track.write_text("[[points]]\nt = 0.0\nx = 70.0\ny = 95.0\n[[points]]\nt = 1.0e7\nx = 80.0\ny = 95.0\n")
+    rc, text, _ = gcs("track", str(track), "--run", str(out))
+    assert rc == 1 and "refused" in text and "would refuse" in text, text
+    assert status(out)["orders_seq"] == seq
+
     rc, text, _ = gcs("sigma", "7", "--run", str(out))
-    assert rc == 0
+    assert rc == 0 and "acknowledged by 6" in text, text
+    mission = json.loads((out / "orders.jsonl").read_text().splitlines()[-1])["orders"]
     rc, text, _ = gcs("hold", "--run", str(out))
     assert rc == 0 and "acknowledged by 6" in text
     assert status(out)["holding"] is True
+    rc, text, _ = gcs("hold", "--run", str(out))  # a second hold: still the same mission to resume to
+    assert rc == 0 and "acknowledged by 6" in text
 
     def stopped():
         c, _, speed = swarm(status(out))
@@ -114,6 +127,14 @@ def test_goto_status_hold_down(live_fleet) -> None:
 
     rc, text, _ = gcs("resume", "--run", str(out))
     assert rc == 0
+    resumed = json.loads((out / "orders.jsonl").read_text().splitlines()[-1])["orders"]
+
+    def mission_of(orders_json: str) -> tuple:
+        doc = json.loads(orders_json)
+        return doc["orders"], doc["obstacles"]
+
+    assert mission_of(resumed) == mission_of(mission)  # the goto of before the first hold, not the first hold point
+    assert status(out)["holding"] is False
 
     pids = [p["pid"] for p in json.loads((out / "run.json").read_text())["processes"]]
     rc, text, _ = gcs("down", "--run", str(out))
@@ -157,6 +178,16 @@ def test_record_attaches_to_a_running_fleet(live_fleet, tmp_path: Path) -> None:
     import shutil
 
     out, _ = live_fleet
+    # The live run's own recording is refused, untouched (it used to be overwritten, exit 0).
+    live_rrd = (out / "telemetry.rrd").stat().st_size
+    rc, _, err = gcs("record", str(out / "telemetry.rrd"), "--run", str(out), "--duration", "1")
+    assert rc == 2 and "exists" in err and "Traceback" not in err, err
+    assert (out / "telemetry.rrd").stat().st_size >= live_rrd
+    rc, _, err = gcs("record", str(tmp_path / "no-such-dir" / "x.rrd"), "--run", str(out), "--duration", "1")
+    assert rc == 2 and "cannot be written" in err, err
+    # Nor does a second supervisor take over a run whose supervisor is alive.
+    rc, _, err = gcs("attach", str(out), "--quiet")
+    assert rc == 2 and "still running" in err, err
     rrd = tmp_path / "attached.rrd"
     rc, text, err = gcs("record", str(rrd), "--run", str(out), "--duration", "3")
     assert rc == 0, err
@@ -336,6 +367,7 @@ def test_kill_9_of_the_supervisor_then_a_new_one_attaches(live_fleet) -> None:
         rrd_ticks_before_kill_missing=max(0, wanted + 1 - rows["/map/world/vessel/1"]),
     )
     assert summary["outcome"] == "down" and summary["lost_vessels"] == [] and summary["pair_violations"] == 0
+    assert summary["seed"] == 5 and json.loads((out / "run.json").read_text())["seed"] == 5  # not relabelled to the file's 1
     assert summary["telemetry"]["states_backfilled_from_tlogs"] > 100  # the unsupervised seconds, from the tlogs
     with np.load(out / "trajectory.npz") as traj:
         assert traj["present"][: len(traj["present"]) - 100].all()  # no hole in the record (the last 2 s may stop ragged)
@@ -352,3 +384,25 @@ def test_kill_9_of_the_supervisor_then_a_new_one_attaches(live_fleet) -> None:
     assert empty_views(out / "telemetry.full.rrd") == []  # the merged review of both supervisors
     for p in run["processes"]:
         assert not Path(f"/proc/{p['pid']}").exists() or "Z" in Path(f"/proc/{p['pid']}/stat").read_text().split()[2]
+
+
+def test_bad_client_input_is_one_line_and_exit_2(tmp_path: Path) -> None:
+    """No fleet needed: each is refused before anything is contacted or started."""
+    as_dir = tmp_path / "dir-run"
+    (as_dir / "run.json").mkdir(parents=True)
+    binary = tmp_path / "binary-run"
+    binary.mkdir()
+    (binary / "run.json").write_bytes(b"\xff\xfe\x00garbage")
+    cases = [
+        (["status", "--connect", "garbage"], "Zenoh endpoint 'garbage'"),
+        (["goto", "1", "2", "--connect", "tcp/127.0.0.1:notaport"], "HOST:PORT"),
+        (["status", "--connect", "tcp/127.0.0.1:7447", "--timeout", "inf"], "--timeout must be > 0 and at most"),
+        (["status", "--run", str(as_dir)], "cannot be read"),
+        (["status", "--run", str(binary)], "not a run.json"),
+        (["up", str(SIM1), "--out", str(tmp_path / "u"), "--connect", "garbage"], "Zenoh endpoint"),
+    ]
+    for args, problem in cases:
+        rc, out, err = gcs(*args)
+        assert rc == 2 and problem in err and "Traceback" not in err, (args, rc, err)
+        assert len(err.strip().splitlines()) == 1, err
+    assert not (tmp_path / "u").exists()

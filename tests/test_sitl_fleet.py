@@ -362,7 +362,9 @@ def test_kill_9_of_one_agent(tmp_path: Path, mode: str) -> None:
 
 def test_sigint_leaves_no_process_and_no_port(tmp_path: Path) -> None:
     out = tmp_path / "int"
-    proc = _start(out, SIM2)
+    # 10⁶ s planned: the record is as long as what ran (it used to be allocated for the plan:
+    # 5·10⁷ ticks, tens of GB, at the first Ctrl-C).
+    proc = _start(out, SIM2, "--duration", "1e6")
     try:
         _wait_ticks(out, 1, 100, proc)
         pids = _pids(out)
@@ -376,6 +378,14 @@ def test_sigint_leaves_no_process_and_no_port(tmp_path: Path) -> None:
     assert not [pid for pid in pids if _alive(pid)]
     summary = json.loads((out / "summary.json").read_text())
     assert summary["outcome"] == "interrupted"
+    with np.load(out / "trajectory.npz") as traj:
+        assert 50 <= len(traj["t"]) < 100_000, len(traj["t"])  # about the 100 ticks that ran
+    # The folder now holds a finished run: a new one is refused unless told to clear it, and the
+    # refusal changes nothing there.
+    tlog = (out / "vessel-1.tlog").read_bytes()
+    again = subprocess.run([*FLEET_GCS, "up", str(SIM2), "--out", str(out), "--quiet"], capture_output=True, text=True, timeout=60)
+    assert again.returncode == 2 and "--overwrite" in again.stderr and "Traceback" not in again.stderr, again.stderr
+    assert (out / "vessel-1.tlog").read_bytes() == tlog and (out / "summary.json").exists()
     for p in run["processes"]:
         port = int(p["mavlink"].rsplit(":", 1)[1])
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
@@ -399,6 +409,12 @@ def test_duplicate_vessel_id_is_refused(tmp_path: Path) -> None:
             timeout=60,
         )
         assert dup.returncode == 2 and "already live" in dup.stderr
+        # A second supervisor into the live run's folder: refused at once, naming the one there
+        # (it used to read the same port files and deadlock at tick -1).
+        t0 = time.monotonic()
+        second = subprocess.run([*FLEET_GCS, "up", str(SIM2), "--out", str(out), "--quiet"], capture_output=True, text=True, timeout=60)
+        assert second.returncode == 2 and f"pid {proc.pid}" in second.stderr and time.monotonic() - t0 < 5.0, second.stderr
+        assert "Traceback" not in second.stderr
     finally:
         proc.send_signal(signal.SIGINT)
         proc.wait(timeout=60)
@@ -409,6 +425,20 @@ def test_up_rejects_bad_input(tmp_path: Path) -> None:
     bad = subprocess.run([*FLEET_GCS, "up", str(SIM2), "--out", str(tmp_path / "x"), "--fleet", "no/slash"],
                          capture_output=True, text=True, timeout=60)  # fmt: skip
     assert bad.returncode == 2 and "fleet name" in bad.stderr and not (tmp_path / "x").exists()
+    a_file = tmp_path / "a-file"
+    a_file.write_text("not a folder")
+    for args, problem in [
+        (["--out", str(a_file)], "is not a folder"),
+        (["--out", ""], "must name a run folder"),
+        (["--out", str(tmp_path / "y"), "--duration", "inf"], "--duration must be at most"),
+        (["--out", str(tmp_path / "y"), "--duration", "1e12"], "--duration must be at most"),
+    ]:
+        run = subprocess.run([*FLEET_GCS, "up", str(SIM2), "--quiet", *args], capture_output=True, text=True, timeout=60, cwd=tmp_path)
+        assert run.returncode == 2 and problem in run.stderr and "Traceback" not in run.stderr, (args, run.stderr)
+        assert len(run.stderr.strip().splitlines()) == 1, run.stderr  # one line saying what is wrong
+    assert (
+        a_file.read_text() == "not a folder" and not (tmp_path / "y").exists() and sorted(p.name for p in tmp_path.iterdir()) == ["a-file"]
+    )
 
 
 @pytest.mark.slow
@@ -601,6 +631,30 @@ def test_kill_9_of_one_plant(tmp_path: Path) -> None:
     for vid in (1, 2, 3, 5, 6):
         c = procs[("agent", vid)]["counters"]
         assert c["ticks"] == 1001 and c["vessels_lost"] == 1 and c["wait_timeouts"] == 0
+
+
+@pytest.mark.slow
+def test_a_lockstep_run_whose_plants_all_die_ends(tmp_path: Path) -> None:
+    """kill -9 of every plant: nothing can advance any more. The run used to wait for ever; it
+    ends with exit 3 and a summary naming every vessel lost, and leaves no process behind."""
+    out = tmp_path / "allplants"
+    proc = _start(out, SIM2, "--duration", "60")
+    try:
+        _wait_ticks(out, 1, 150, proc)
+        run = json.loads((out / "run.json").read_text())
+        for p in run["processes"]:
+            if p["role"] == "plant":
+                os.kill(p["pid"], signal.SIGKILL)
+        t0 = time.monotonic()
+        rc = proc.wait(timeout=60)
+        ended_in = time.monotonic() - t0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    summary = json.loads((out / "summary.json").read_text())
+    assert rc == 3 and summary["outcome"] == "no vessel left in the fleet" and ended_in < 30, (rc, summary["outcome"], ended_in)
+    assert sorted(v["id"] for v in summary["lost_vessels"]) == [1, 2, 3, 4, 5, 6]
+    assert not [pid for pid in _pids(out) if _alive(pid)]
 
 
 @pytest.mark.slow

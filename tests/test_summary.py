@@ -1,0 +1,57 @@
+"""The scorecard (fleet_gcs/summary.py) on the obstacles that were in force, and on a run where nothing ran."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from fleet_gcs.engine import simulate, with_overrides
+from fleet_gcs.summary import summarize
+from protocols.obstacles import Circle
+from protocols.scenario import load_scenario
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def short_run():  # type: ignore[no-untyped-def]
+    scn = with_overrides(load_scenario(ROOT / "scenarios" / "paper_sim2.toml"), duration_s=2.0)
+    traj, _ = simulate(scn)
+    return scn, traj
+
+
+def _summary(scn, traj, **kw):  # type: ignore[no-untyped-def]
+    return summarize(scn, traj, engine="test", seed=scn.seed, wall_time_s=1.0, **kw)
+
+
+def test_by_default_the_scenarios_obstacles_over_the_whole_run(short_run) -> None:  # type: ignore[no-untyped-def]
+    scn, traj = short_run
+    default = _summary(scn, traj)
+    spans = [(o, 0, len(traj["t"])) for o in scn.obstacles]
+    assert _summary(scn, traj, obstacles_in_force=spans) == default
+    assert default["obstacle_violations"] == 0 and default["min_obstacle_clearance_m"] > 0
+
+
+def test_an_obstacle_added_at_run_time_is_scored_from_when_it_was_in_force(short_run) -> None:  # type: ignore[no-untyped-def]
+    scn, traj = short_run
+    K = len(traj["t"])
+    x, y = traj["state"][60, 0, :2]
+    late = Circle("added-late", float(x), float(y), 0.0, 2000.0, 1000.0)  # r_o = 1 km: every vessel is inside it
+    spans = [*[(o, 0, K) for o in scn.obstacles], (late, 40, K)]
+    got = _summary(scn, traj, obstacles_in_force=spans)
+    assert got["obstacle_violations"] == K - 40  # the rows it was in force, not before
+    assert got["obstacle_violations_by_obstacle"]["added-late"] == K - 40
+    assert got["min_obstacle_clearance_by_obstacle_m"]["added-late"] < 1.0
+    removed = _summary(scn, traj, obstacles_in_force=[*spans[:-1], (late, 10, 20)])  # in force for ten rows only
+    assert removed["obstacle_violations"] == 10
+
+
+def test_a_run_where_nothing_ran_claims_no_clearance(short_run) -> None:  # type: ignore[no-untyped-def]
+    scn, traj = short_run
+    empty = dict(traj, present=np.zeros(traj["state"].shape[:2], dtype=bool))
+    got = _summary(scn, empty)
+    # It used to report the clearance of vessels parked at 10¹² m: 1.4·10¹² m.
+    assert got["min_obstacle_clearance_m"] is None and got["obstacle_violations"] == 0
+    assert got["min_pair_distance_m"] is None
