@@ -301,6 +301,8 @@ class RunSampler(threading.Thread):
                     run = json.loads((self.out / "run.json").read_text())
                 except (OSError, json.JSONDecodeError):
                     continue
+                if run.get("phase") != "running":  # written from the first child on: wait for all
+                    continue
                 self.t_runjson = time.perf_counter()
                 self.role = {self.sup: "supervisor", **{p["pid"]: p["role"] for p in run["processes"]}}
             now = time.perf_counter()
@@ -553,6 +555,7 @@ def fanout(scenario: Path, n: int, *, imports: dict[str, float], tmp: Path, comm
     import zenoh
 
     from fleet_gcs.commands import fleet_key, resolve_fleet
+    from fleet_gcs.run_folder import run_is_up
     from protocols.commands import BY_NAME, SetSigma, encode_command
     from protocols.scenario import load_scenario
     from protocols.zenoh_config import session_config
@@ -572,7 +575,7 @@ def fanout(scenario: Path, n: int, *, imports: dict[str, float], tmp: Path, comm
     ready_s = None
     try:
         deadline = time.monotonic() + 120.0
-        while not (out / "run.json").exists():
+        while not run_is_up(out):
             if proc.poll() is not None or time.monotonic() > deadline:
                 raise RuntimeError(f"{label}: no run.json (exit {proc.poll()})")
             time.sleep(0.2)

@@ -85,6 +85,37 @@ class AdoptedProcess:
         self._signal(signal.SIGKILL)
 
 
+# What a child's /proc cmdline holds, by role: a pid is taken for a run's process only while it does.
+ROLE_MARKERS = {
+    "agent": "vessel_agent",
+    "plant": "sitl_plant",
+    "relay": "fleet_gcs.relay",
+    "router": "fleet_gcs.router",
+    "hub": "vessel_agent.hub",
+}
+
+
+def stop_unsupervised(out_dir: Path, grace_s: float = 5.0) -> tuple[int, int]:
+    """`fleet-gcs down --run DIR` when no supervisor holds DIR (it died, even during start-up):
+    SIGTERM every process of run.json still running, SIGKILL what is left after ``grace_s``.
+    Returns (stopped, already gone). Raises RunFolderError."""
+    doc = read_run_json(out_dir)
+    try:
+        procs = [AdoptedProcess(int(p["pid"]), ROLE_MARKERS.get(p["role"], p["role"]), Path(p["log"])) for p in doc.get("processes", [])]
+    except (KeyError, TypeError, ValueError) as exc:
+        raise RunFolderError(f"{out_dir / RUN_JSON}: not a run.json written by fleet-gcs up ({exc})") from None
+    running = [p for p in procs if p.poll() is None]
+    for p in running:
+        p.terminate()
+    deadline = time.monotonic() + grace_s
+    for p in running:
+        try:
+            p.wait(timeout=max(0.0, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            p.kill()
+    return len(running), len(procs) - len(running)
+
+
 def _supervisor_alive(pid: int) -> bool:
     try:
         cmdline = Path(f"/proc/{pid}/cmdline").read_bytes()
@@ -130,14 +161,7 @@ def attach(out_dir: Path, *, progress: bool, viewer: str = "none", viewer_url: s
     children = []
     alive = 0
     for role, vid, pid, log_path, endpoint in procs:
-        marker = {
-            "agent": "vessel_agent",
-            "plant": "sitl_plant",
-            "relay": "fleet_gcs.relay",
-            "router": "fleet_gcs.router",
-            "hub": "vessel_agent.hub",
-        }.get(role, role)
-        proc = AdoptedProcess(pid, marker, log_path)
+        proc = AdoptedProcess(pid, ROLE_MARKERS.get(role, role), log_path)
         alive += proc.poll() is None
         try:  # its command line, so that a plant can be restarted as it was started
             args = [a.decode() for a in Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0") if a]

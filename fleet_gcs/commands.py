@@ -21,7 +21,7 @@ from protocols.obstacles import Circle, ObstacleError, Polygon
 from protocols.zenoh_config import check_endpoint
 
 from .exit_codes import EXIT_BAD_INPUT, EXIT_NO_FLEET, EXIT_NOT_ACKED, EXIT_OK
-from .run_folder import FLEET_KEY, RUN_JSON, RunFolderError, read_run_json
+from .run_folder import FLEET_KEY, RUN_JSON, RunFolderError, lock_holder, read_run_json
 
 REPLY_TIMEOUT_S = 15.0
 
@@ -228,9 +228,22 @@ def run_client(args: Any, command_fn: Any) -> int:
     except (CommandInputError, C.CommandError, zenoh_keys.KeyError_) as exc:
         print(f"fleet-gcs: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
+    issued = C.decode_command(payload).command
+    if isinstance(issued, C.Down) and args.run and (Path(args.run) / RUN_JSON).exists() and lock_holder(Path(args.run)) is None:
+        # No supervisor holds the run (it died, even during start-up): stop its processes here.
+        from .attach import stop_unsupervised
+
+        try:
+            stopped, gone = stop_unsupervised(Path(args.run))
+        except RunFolderError as exc:
+            print(f"fleet-gcs: error: {exc}", file=sys.stderr)
+            return EXIT_BAD_INPUT
+        print(f"no supervisor is running the fleet: stopped its {stopped} running process(es) ({gone} had already ended)")
+        return EXIT_OK
     reply = send(fleet, connect, zconf, payload, args.timeout, key)
     if reply is None:
-        print(f"fleet-gcs: error: no ground station of fleet {fleet!r} answered within {args.timeout:g} s", file=sys.stderr)
+        hint = f" (if its supervisor died, `fleet-gcs attach {args.run}` takes the fleet over)" if args.run else ""
+        print(f"fleet-gcs: error: no ground station of fleet {fleet!r} answered within {args.timeout:g} s{hint}", file=sys.stderr)
         return EXIT_NO_FLEET
     print_reply(reply, as_json=args.json)
     return EXIT_OK if reply.get("ok") else EXIT_NOT_ACKED

@@ -15,13 +15,14 @@ import os
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from protocols import mavlink as pm
 from protocols import procinfo, zenoh_keys
-from protocols.child import STATE_EXCHANGES, read_report
+from protocols.child import STATE_EXCHANGES, SUPERVISOR_PID_ENV, read_report
 from protocols.scenario import Scenario
 
 from .run_folder import FLEET_KEY, MAVLINK_KEY, tlog_path
@@ -115,12 +116,15 @@ class Launcher:
         self.scenario_file = scenario_file  # the run folder's copy, which every child reads
         self.children: list[Child] = []
         self.plant_restarts: list[dict[str, Any]] = []
+        # Called after each child starts: the supervisor rewrites run.json, so that a process it
+        # started is findable (`fleet-gcs down --run`) even if it dies the next instant.
+        self.on_spawn: Callable[[], None] | None = None
 
     def spawn(self, role: str, vid: int, args: list[str], restarts: int = 0) -> Child:
         suffix = f".{restarts}" if restarts else ""
         log_path = self.out / "logs" / f"{role}-{vid}{suffix}.log"
         fh = open(log_path, "wb")
-        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        env = dict(os.environ, PYTHONUNBUFFERED="1", **{SUPERVISOR_PID_ENV: str(os.getpid())})
         env.pop(procinfo.RT_PRIORITY_ENV, None)
         if self.options.rt_priority is not None:
             env[procinfo.RT_PRIORITY_ENV] = str(self.options.rt_priority)
@@ -128,6 +132,8 @@ class Launcher:
         fh.close()
         child = Child(role, vid, proc, log_path, args=args, restarts=restarts)
         self.children.append(child)
+        if self.on_spawn is not None:
+            self.on_spawn()
         return child
 
     def adopt(self, child: Child) -> None:

@@ -86,6 +86,21 @@ def claim(out_dir: Path, *, overwrite: bool = False, takeover: bool = False) -> 
     return fd
 
 
+def lock_holder(out_dir: Path) -> str | None:
+    """The pid (as written) of the supervisor that holds ``out_dir`` now, or None when none does."""
+    try:
+        fd = os.open(out_dir / LOCK, os.O_RDONLY)
+    except OSError:
+        return None
+    try:
+        fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
+    except BlockingIOError:
+        return os.read(fd, 64).decode(errors="replace").strip() or "unknown"
+    finally:
+        os.close(fd)
+    return None
+
+
 def json_safe(value: Any) -> Any:
     """Non-finite floats become null, so summary.json is strict JSON even for a diverged run."""
     if isinstance(value, float):
@@ -154,6 +169,14 @@ def load_orders(out_dir: Path) -> tuple[list[tuple[int, payloads.OrdersMsg]], pa
     if not history:
         raise RunFolderError(f"{path}: holds no orders")
     return history, before_hold
+
+
+def run_is_up(out_dir: Path) -> bool:
+    """run.json says every child of the run has started (``phase`` running)."""
+    try:
+        return json.loads((out_dir / RUN_JSON).read_text()).get("phase") == "running"
+    except (OSError, ValueError, AttributeError):
+        return False
 
 
 def read_run_json(out_dir: Path) -> dict[str, Any]:

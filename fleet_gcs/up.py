@@ -116,6 +116,7 @@ class FleetRun:
         self.listen: list[str] | None = None
         self.endpoints: list[str] = []
         self.folder_lock: int | None = None
+        self.phase = "running" if takeover is not None else "starting"
 
     def claim_folder(self, *, overwrite: bool = False) -> None:
         """Own the run folder for the life of this process (run_folder.claim); raises RunFolderError."""
@@ -140,6 +141,7 @@ class FleetRun:
         supervisors.append({"pid": os.getpid(), "started": time.time(), "rrd": self.rrd_path.name})
         doc = {
             "fleet": self.fleet,
+            "phase": self.phase,  # "starting" while the children are started, then "running"
             "mode": opts.mode,
             "scenario": self.scn.name,
             "scenario_file": self.scn.path,
@@ -259,8 +261,8 @@ class FleetRun:
             ):
                 self._flush_telemetry()
                 last_flush = now
-            if self.options.restart_plants and self.launcher.restart_dead_plants():
-                self._write_run_json()
+            if self.options.restart_plants:
+                self.launcher.restart_dead_plants()  # run.json follows each new process (on_spawn)
             if self.progress and now - last_print > 0.5:
                 alive = sum(c.alive() for c in agents)
                 sim_t = max(tick, 0) * self.scn.timing.control_period_s
@@ -314,10 +316,15 @@ class FleetRun:
         )
         if self.telemetry.viewer_uri and self.progress:
             print(f"Rerun viewer: rerun --connect {self.telemetry.viewer_uri}", file=sys.stderr)
+        # run.json before the first child, and again after each (Launcher.on_spawn): whatever
+        # happens to this process, `fleet-gcs down --run DIR` finds every child it started.
+        self.launcher.on_spawn = self._write_run_json
+        if self.takeover is None:
+            self._write_run_json()
         listen, endpoints = self._endpoints()
         if self.takeover is None:
             self.scenario_file.write_bytes(Path(self.scn.path).read_bytes())
-        self.listen = listen
+        self.listen, self.endpoints = listen, endpoints
         connect = endpoints if self.zenoh_router else (list(self.options.connect) if self.options.connect else None)
         conf = session_config(
             listen=listen, connect=connect, config_file=self.options.zenoh_config, mode="client" if self.zenoh_router else "peer"
@@ -338,6 +345,7 @@ class FleetRun:
                 self.endpoints = endpoints
                 if self.takeover is None:
                     self.launcher.launch(endpoints)
+                    self.phase = "running"
                     self._write_run_json()
                     if not self.lockstep:
                         # One start instant for the whole fleet, a moment after every process is up.

@@ -7,6 +7,9 @@ hub, relays, the Zenoh router): one place for each part of it.
   CPU time, peak memory, scheduling); the supervisor reads it back from the child's log.
 - **Exit codes** of a child: 0 done, 2 bad input (nothing ran), 3 could not start (the fleet or
   the plant never appeared).
+- **Orphaned during start-up**: a child whose supervisor dies before the run has begun stops by
+  itself (:class:`OrphanWatch`); once the run has begun it runs on, so that `fleet-gcs attach`
+  can take the fleet over.
 """
 
 from __future__ import annotations
@@ -14,6 +17,10 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import signal
+import sys
+import threading
+import time
 from pathlib import Path
 from typing import Any
 
@@ -73,3 +80,38 @@ def parse_endpoint(text: str) -> tuple[str, int]:
     if not sep or not host or not port.isdigit() or not 0 <= int(port) <= 65535:
         raise ValueError(f"expected HOST:PORT, got {text!r}")
     return host, int(port)
+
+
+SUPERVISOR_PID_ENV = "USV_SUPERVISOR_PID"  # set by the supervisor for every child it starts
+
+
+class OrphanWatch:
+    """Stops this process if its parent (the supervisor) dies before :meth:`started` is called.
+
+    A daemon thread checks every ``period_s`` whether the process has been reparented (the kernel
+    gives an orphan a new parent); if so it sends the process SIGTERM, its own orderly stop, and
+    ends it outright ``grace_s`` later if that did not. Nothing of a run has begun yet, so there
+    is nothing to keep: a lockstep plant would otherwise wait on its port for ever.
+    """
+
+    def __init__(self, role: str, *, period_s: float = 0.2, grace_s: float = 3.0) -> None:
+        self.role = role
+        # The supervisor names itself (a child may get here only after it died: imports take a
+        # while); a process started by hand watches the parent it has.
+        named = os.environ.get(SUPERVISOR_PID_ENV, "")
+        self.parent = int(named) if named.isdigit() else os.getppid()
+        self.period_s, self.grace_s = period_s, grace_s
+        self._started = threading.Event()
+        threading.Thread(target=self._watch, name="orphan-watch", daemon=True).start()
+
+    def started(self) -> None:
+        """The run has begun: from now on this process outlives its supervisor."""
+        self._started.set()
+
+    def _watch(self) -> None:
+        while not self._started.wait(self.period_s):
+            if os.getppid() != self.parent:
+                print(f"{self.role}: the supervisor (pid {self.parent}) died during start-up: stopping", file=sys.stderr, flush=True)
+                os.kill(os.getpid(), signal.SIGTERM)
+                time.sleep(self.grace_s)
+                os._exit(EXIT_STARTUP)

@@ -31,13 +31,14 @@ import select
 import signal
 import socket
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import BinaryIO
 
 import numpy as np
 
 from protocols import mavlink as pm
-from protocols.child import parse_endpoint, write_port_file
+from protocols.child import OrphanWatch, parse_endpoint, write_port_file
 
 from protocols.links import CommandLink, LinkFaults
 from .plant import Plant
@@ -83,6 +84,7 @@ class PlantServer:
     start_tick: int = 0  # a resumed plant starts at the tick it had reached
     link: LinkFaults = field(default_factory=LinkFaults)  # seeded delay/loss of the commands, in ticks (protocols/links.py)
     link_seed: int = 0
+    on_first_command: Callable[[], None] | None = None  # called once, when the first command is applied
     _stop: bool = False
 
     def __post_init__(self) -> None:
@@ -98,6 +100,11 @@ class PlantServer:
 
     def stop(self, *_: object) -> None:
         self._stop = True
+
+    def _first_command(self) -> None:
+        if self.on_first_command is not None:
+            hook, self.on_first_command = self.on_first_command, None
+            hook()
 
     def _log(self, data: bytes) -> None:
         if self.tlog is not None:
@@ -174,6 +181,7 @@ class PlantServer:
                     self.counters.stale += 1
                     continue
                 self.counters.accepted += 1
+                self._first_command()
                 silent_since = time.monotonic()
                 # The command arrived; the link model says when (and whether) it counts.
                 self.plant.advance(self.commands.apply(self.tick, cmd.tau[None, :]), self.period_s)
@@ -198,6 +206,7 @@ class PlantServer:
                 if cmd.time_usec == self.time_usec:
                     tau, last_stamp = cmd.tau, cmd.time_usec
                     self.counters.accepted += 1
+                    self._first_command()
         if tau is None:
             return
         last_cmd_wall = time.monotonic()
@@ -360,6 +369,7 @@ def serve(
             )
             signal.signal(signal.SIGTERM, server.stop)
             signal.signal(signal.SIGINT, server.stop)
+            server.on_first_command = OrphanWatch(f"sitl-plant[{vessel_id}]").started  # the run has begun
             result = server.run()
             end_rt_priority()
             result["final_state"] = [float(c) for c in plant.state[0]]

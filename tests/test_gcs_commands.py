@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 import ledger
+from fleet_gcs.run_folder import run_is_up
 
 ROOT = Path(__file__).resolve().parents[1]
 SIM1 = ROOT / "scenarios" / "paper_sim1.toml"
@@ -58,7 +59,7 @@ def live_fleet(tmp_path: Path):
     proc = subprocess.Popen([*GCS, "up", str(SIM1), "--out", str(out), "--realtime", "--duration", "0", "--quiet", "--seed", "5"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
     try:
-        wait_until(lambda: ((out / "run.json").exists(), None), 60, "run.json")
+        wait_until(lambda: (run_is_up(out), None), 60, "run.json: every process up")
         # A command line, option beside value: the formatter would put one token per line.
         wait_until(lambda: (gcs("status", "--run", str(out), "--json")[0] == 0 and
                             all(v["alive"] and v["x"] is not None

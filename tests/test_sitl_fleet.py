@@ -292,6 +292,7 @@ def test_realtime_sim2_is_safe_and_reports_jitter(tmp_path: Path) -> None:
     assert rc == 0
 
 
+@pytest.mark.slow
 def test_two_fleets_on_one_machine_do_not_interfere(tmp_path: Path) -> None:
     a = _start(tmp_path / "a", SIM1, "--fleet", "alpha", "--duration", "4")
     b = _start(tmp_path / "b", SIM1, "--fleet", "bravo", "--duration", "4")
@@ -329,7 +330,8 @@ def _kill_mid_run(out: Path, role: str, vessel: int, *args: str) -> tuple[int, d
     return rc, json.loads((out / "summary.json").read_text())
 
 
-@pytest.mark.parametrize("mode", ["--lockstep", pytest.param("--realtime", marks=pytest.mark.slow)])
+@pytest.mark.slow
+@pytest.mark.parametrize("mode", ["--lockstep", "--realtime"])
 def test_kill_9_of_one_agent(tmp_path: Path, mode: str) -> None:
     out = tmp_path / "kill"
     duration = "30" if mode == "--lockstep" else "12"
@@ -730,3 +732,57 @@ def test_lossy_delayed_links_in_real_time(tmp_path: Path) -> None:
     tolerated = _lossy_run(tmp_path / "lossy0", "0.1", "0", "--duration", "30")
     assert tolerated["min_pair_distance_m"] > 2.5 and tolerated["obstacle_violations"] == 0, tolerated["pair_violations"]
     _lossy_run(tmp_path / "lossy20", "0.1", "0.02")
+
+
+def _run_processes(out: Path) -> list[int]:
+    """Every live process whose command line names the run folder (each child reads
+    DIR/scenario.toml): found without trusting run.json."""
+    found = []
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit() or int(entry.name) == os.getpid():
+            continue
+        try:
+            cmdline = (entry / "cmdline").read_bytes()
+            state = (entry / "stat").read_text().rsplit(")", 1)[1].split()[0]
+        except OSError:
+            continue
+        if str(out).encode() in cmdline and state != "Z":
+            found.append(int(entry.name))
+    return found
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("after_s", [0.3, 0.9, 1.5, 2.0])
+def test_kill_9_of_up_during_start_up_leaves_nothing_running(tmp_path: Path, after_s: float) -> None:
+    """A supervisor killed while it starts its children: they notice (protocols.child.OrphanWatch)
+    and stop; a lockstep plant used to wait on its port for ever."""
+    out = tmp_path / "startup"
+    proc = _start(out, SIM2, "--duration", "60")
+    time.sleep(after_s)
+    proc.kill()
+    proc.wait(timeout=10)
+    deadline = time.monotonic() + 10.0
+    while _run_processes(out) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    assert _run_processes(out) == [], f"still running 10 s after kill -9 at {after_s} s"
+
+
+@pytest.mark.slow
+def test_down_stops_a_fleet_whose_supervisor_died(tmp_path: Path) -> None:
+    """kill -9 of `up` mid-run: the children run on (attach could take over); `down --run DIR`
+    with no supervisor alive stops them itself (it used to exit 3 and leave all twelve)."""
+    out = tmp_path / "orphans"
+    proc = _start(out, SIM2, "--realtime", "--duration", "0")
+    try:
+        _wait_ticks(out, 1, 100, proc)
+        time.sleep(5.0)  # (a real-time plant sends states while it waits for the common start)
+        proc.kill()
+        proc.wait(timeout=10)
+        time.sleep(1.0)
+        assert len(_run_processes(out)) == 12  # the fleet carries on unsupervised
+        down = subprocess.run([*FLEET_GCS, "down", "--run", str(out)], capture_output=True, text=True, timeout=60)
+        assert down.returncode == 0 and "no supervisor" in down.stdout, down.stdout + down.stderr
+        assert _run_processes(out) == []
+    finally:
+        for pid in _run_processes(out):
+            os.kill(pid, signal.SIGKILL)

@@ -43,6 +43,7 @@ from pathlib import Path
 import pytest
 import zenoh
 
+from fleet_gcs.run_folder import run_is_up
 from protocols import payloads, zenoh_keys
 from protocols.zenoh_config import session_config
 
@@ -571,7 +572,7 @@ def test_a_whole_fleet_runs_through_the_authenticated_router(tmp_path: Path, exc
     ok = False
     try:
         deadline = time.monotonic() + UP_TIMEOUT_S
-        while not (out / "run.json").exists():  # written once every agent and plant is up
+        while not run_is_up(out):  # every agent and plant is up
             assert up.poll() is None, f"fleet-gcs up exited with {up.returncode} before run.json: {up.communicate()[1][-3000:]}"
             assert time.monotonic() < deadline, "run.json never appeared"
             time.sleep(0.05)

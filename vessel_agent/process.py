@@ -45,6 +45,7 @@ import socket
 import sys
 import threading
 import time
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -52,7 +53,7 @@ import zenoh
 
 from protocols import mavlink as pm
 from protocols import payloads, zenoh_keys
-from protocols.child import parse_endpoint, write_port_file
+from protocols.child import OrphanWatch, parse_endpoint, write_port_file
 from protocols.zenoh_config import session_config
 from protocols.links import LinkFaults, SwarmLink
 from protocols.procinfo import cpu_seconds, end_rt_priority, peak_rss_kib
@@ -135,6 +136,7 @@ class Agent:
         self.last_cmd: bytes | None = None
         self.last_tau: np.ndarray | None = None
         self._decl: list[Any] = []
+        self.on_started: Callable[[], None] | None = None  # called once, with the first command sent
 
     # ------------------------------------------------------------------ Zenoh side
 
@@ -259,6 +261,11 @@ class Agent:
         data, clipped = self.plant.encode_command(rep.time_usec, tau[0])
         self.counters.clipped_commands += int(clipped)
         self.plant.send(data)
+        if self.on_started is not None:
+            # The first command: the whole fleet is up (in lockstep it waited for every vessel's
+            # first state; in real time for the common start). From now on it outlives its supervisor.
+            hook, self.on_started = self.on_started, None
+            hook()
         self.last_cmd, self.last_tick, self.last_tau = data, tick, tau[0]
         self.counters.ticks += 1
         self.tick_walls.append(time.monotonic())
@@ -426,6 +433,7 @@ def serve(
 ) -> dict[str, Any]:
     from protocols.scenario import load_scenario
 
+    watch = OrphanWatch(f"vessel-agent[{vessel_id}]")  # a supervisor that dies during start-up takes us along
     scn = load_scenario(scenario_path)
     if vessel_id not in scn.vessel_ids:
         raise ValueError(f"vessel id {vessel_id} is not in {scenario_path} (ids: {list(scn.vessel_ids)})")
@@ -456,6 +464,7 @@ def serve(
                 state_exchange=state_exchange,
                 swarm_link=SwarmLink(swarm_faults, scn.seed if seed is None else seed) if swarm_faults is not None else None,
             )
+            agent.on_started = watch.started
             signal.signal(signal.SIGTERM, lambda *_: agent.stop_flag.set())
             signal.signal(signal.SIGINT, lambda *_: agent.stop_flag.set())
             if port_file:
