@@ -28,6 +28,7 @@ TESTS = [
     "tests/test_sitl_fleet.py::test_kill_9_of_one_plant",
     "tests/test_sitl_fleet.py::test_a_plant_restarted_mid_run_is_followed_by_its_agent",
     "tests/test_sitl_fleet.py::test_pausing_processes_trips_nothing_in_lockstep",
+    "tests/test_sitl_fleet.py::test_a_state_hub_gives_the_same_run_and_its_loss_is_survived",
     "tests/test_sitl_fleet.py::test_lossy_delayed_links_in_real_time",
     "tests/test_sitl_fleet.py::test_spoofed_and_replayed_commands_move_nothing",
     "tests/test_gcs_commands.py::test_a_rogue_peer_cannot_move_the_fleet",
