@@ -224,11 +224,10 @@ def run_client(args: Any, command_fn: Any) -> int:
         fleet, connect, zconf = resolve_fleet(run_dir=args.run, fleet=args.fleet, connect=args.connect, zenoh_config=args.zenoh_config)
         key = fleet_key(args.run, args.fleet_key_file)
         payload = C.encode_command(command_fn())
-        C.decode_command(payload)  # the supervisor's own checks, run here first: a command it would refuse is not sent
+        issued = C.decode_command(payload).command  # the supervisor's own checks, run here first: a command it would refuse is not sent
     except (CommandInputError, C.CommandError, zenoh_keys.KeyError_) as exc:
         print(f"fleet-gcs: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    issued = C.decode_command(payload).command
     if isinstance(issued, C.Down) and args.run and (Path(args.run) / RUN_JSON).exists() and lock_holder(Path(args.run)) is None:
         # No supervisor holds the run (it died, even during start-up): stop its processes here.
         from .attach import stop_unsupervised

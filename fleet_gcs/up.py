@@ -41,7 +41,7 @@ from .exit_codes import EXIT_INTERRUPTED, EXIT_LOST, EXIT_OK, EXIT_UNSAFE
 from .collector import Collector
 from .command_service import CommandService, initial_orders
 from .launcher import STARTUP_TIMEOUT_S, Child, FleetOptions, Launcher
-from .run_folder import FLEET_KEY, RUN_JSON, SCENARIO_TOML, SUMMARY_JSON, TRAJECTORY_NPZ, backfill_from_tlogs, claim, write_json
+from .run_folder import FLEET_KEY, RUN_JSON, SCENARIO_TOML, backfill_from_tlogs, claim, write_json, write_outputs
 from .summary import summarize
 
 ALL_HOLDING_S = 2.0  # every agent out of the roster for this long before the end: the run cannot advance
@@ -394,7 +394,6 @@ class FleetRun:
         grace_ticks = round(2.0 / self.scn.timing.control_period_s) if self.options.endless or outcome == "down" else 0
         finished = self.launcher.finished_agents(self.scn.ticks, grace_ticks)
         backfilled = backfill_from_tlogs(self.out, self.scn.vessel_ids, self.scn.timing.control_period_s, traj, finished)
-        np.savez_compressed(self.out / TRAJECTORY_NPZ, vessel_ids=np.array(self.scn.vessel_ids), **traj)
         processes = []
         for c in self.children:
             rep = c.report()
@@ -463,7 +462,7 @@ class FleetRun:
             lost_grace_s=grace,
             obstacles_in_force=self.collector.obstacles_in_force(self.collector.ticks),
         )
-        write_json(self.out / SUMMARY_JSON, summary)
+        write_outputs(self.out, summary, traj, self.scn.vessel_ids)  # the same files as `simulate` writes
         unsafe = bool(summary["pair_violations"] or summary["obstacle_violations"])
         if outcome == "down":  # brought down by the operator: still judged on what happened
             code = EXIT_LOST if summary["lost_vessels"] else EXIT_UNSAFE if unsafe else EXIT_OK

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 
 import pytest
 
@@ -76,7 +77,7 @@ def test_fresh_nonces_and_the_time_of_issue():
     ],
 )
 def test_a_bad_command_cannot_be_built(make, problem):
-    with pytest.raises(C.CommandError, match=problem.replace("[", r"\[").replace("]", r"\]")):
+    with pytest.raises(C.CommandError, match=re.escape(problem)):
         make()
 
 
@@ -102,7 +103,7 @@ def _wire(**doc):
     ],
 )
 def test_a_bad_payload_is_refused_with_its_reason(data, problem):
-    with pytest.raises(C.CommandError, match=problem.replace("[", r"\[")):
+    with pytest.raises(C.CommandError, match=re.escape(problem)):
         C.decode_command(data)
 
 
