@@ -100,6 +100,12 @@ def parse_viewer(words: list[str] | None) -> tuple[str, str | None]:
         return mode, rest[0]
     if rest:
         raise ValueError(f"--viewer {mode} takes no URL, got {' '.join(rest)!r}")
+    if mode == "spawn":
+        from .telemetry import spawn_problem
+
+        problem = spawn_problem()
+        if problem:
+            raise ValueError(f"--viewer spawn: {problem}")
     return mode, None
 
 

@@ -1,12 +1,17 @@
 """The supervisor's record of a running fleet, filled by Zenoh callbacks: every vessel's telemetry
 by tick, who joined and left (liveliness), and the orders in force from which tick on; read out as
-arrays shaped like the in-process engine's trajectory."""
+arrays shaped like the in-process engine's trajectory.
+
+Memory is bounded by what has not been archived yet: :meth:`Collector.archive` hands completed
+ticks to the run folder (fleet_gcs.trajectory_store) and forgets them; telemetry that arrives for
+a tick already archived is counted (``late``) and dropped."""
 
 from __future__ import annotations
 
 import threading
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 import zenoh
@@ -16,6 +21,28 @@ from protocols.obstacles import Obstacle
 from protocols.orders import Orders
 from protocols.scenario import Scenario
 from vessel_agent.law_state import SCALAR_INTERNALS
+
+from .trajectory_store import part_ticks, write_part
+
+
+def vessel_layout(n: int) -> dict[str, tuple[tuple[int, ...], type, float | int | bool]]:
+    """The columns of a trajectory that come from the vessels' telemetry: name → (shape of one
+    tick's row, dtype, value where a vessel did not report)."""
+    layout: dict[str, tuple[tuple[int, ...], type, float | int | bool]] = {
+        "present": ((n,), bool, False),
+        "state": ((n, 6), np.float64, np.nan),
+        "tau": ((n, 2), np.float64, np.nan),
+        "e_h": ((n, 3), np.float64, np.nan),
+        "grad": ((n, 2), np.float64, np.nan),
+        "pdot_d": ((n, 2), np.float64, np.nan),
+        "pair_clamps": ((n,), np.int32, 0),
+        "obstacle_clamps": ((n,), np.int32, 0),
+        "roster": ((n,), np.int32, 0),
+        "stale": ((n,), np.int32, 0),
+    }
+    for name in SCALAR_INTERNALS:
+        layout[name] = ((n,), np.float64, np.nan)
+    return layout
 
 
 @dataclass
@@ -37,6 +64,9 @@ class Collector:
     history: list[tuple[int, Orders]] = field(default_factory=list)  # (from tick, orders)
     obstacle_history: list[tuple[int, tuple[Obstacle, ...]]] = field(default_factory=list)  # (from tick, obstacles in force)
     key: bytes | None = None  # the fleet key: telemetry not sealed with it is dropped
+    latest: dict[int, payloads.TelemetryMsg] = field(default_factory=dict)  # each vessel's newest
+    archived_until: int = -1  # ticks up to this one are on disk (archive) and no longer held
+    late: int = 0  # telemetry for a tick already archived: counted and dropped
 
     def on_telemetry(self, sample: zenoh.Sample) -> None:
         try:
@@ -47,13 +77,23 @@ class Collector:
             with self.lock:
                 self.malformed += 1
             return
+        self.add(msg)
+
+    def add(self, msg: payloads.TelemetryMsg) -> None:
+        """One vessel's telemetry of one tick (already checked)."""
         with self.lock:
             self.received += 1
-            self.rows.setdefault(msg.vessel_id, {})[msg.tick] = msg
             self.last_rx = time.monotonic()
             if self.first_rx is None:
                 self.first_rx = self.last_rx
             self.max_tick = max(self.max_tick, msg.tick)
+            if msg.tick <= self.archived_until:
+                self.late += 1
+                return
+            self.rows.setdefault(msg.vessel_id, {})[msg.tick] = msg
+            newest = self.latest.get(msg.vessel_id)
+            if newest is None or msg.tick >= newest.tick:
+                self.latest[msg.vessel_id] = msg
 
     def on_liveliness(self, sample: zenoh.Sample) -> None:
         try:
@@ -98,7 +138,7 @@ class Collector:
     def ready_tick(self) -> int:
         """The newest tick for which every vessel still reporting has sent its telemetry."""
         with self.lock:
-            tops = [max(r) for r in self.rows.values() if r]
+            tops = [m.tick for m in self.latest.values()]
         if not tops:
             return -1
         newest = max(tops)
@@ -107,27 +147,44 @@ class Collector:
         live = [t for t in tops if t >= newest - lag]
         return min(live) if live else newest
 
-    def trajectory(self, scn: Scenario, k0: int = 0, k1: int | None = None) -> dict[str, np.ndarray]:
-        """Ticks k0…k1 as arrays shaped like the in-process engine's (row 0 is tick k0);
-        ``present`` marks the rows that have telemetry."""
-        n, dt = len(self.ids), scn.timing.control_period_s
-        k1 = self.ticks if k1 is None else k1
-        K = k1 - k0  # rows 0…K
-        rec: dict[str, np.ndarray] = {
-            "t": (k0 + np.arange(K + 1)) * dt,
-            "present": np.zeros((K + 1, n), dtype=bool),
-            "state": np.full((K + 1, n, 6), np.nan),
-            "tau": np.full((K + 1, n, 2), np.nan),
-            "e_h": np.full((K + 1, n, 3), np.nan),
-            "grad": np.full((K + 1, n, 2), np.nan),
-            "pdot_d": np.full((K + 1, n, 2), np.nan),
-            "pair_clamps": np.zeros((K + 1, n), dtype=np.int32),
-            "obstacle_clamps": np.zeros((K + 1, n), dtype=np.int32),
-            "roster": np.zeros((K + 1, n), dtype=np.int32),
-            "stale": np.zeros((K + 1, n), dtype=np.int32),
-        }
-        for name in SCALAR_INTERNALS:
-            rec[name] = np.full((K + 1, n), np.nan)
+    def first_held_tick(self) -> int | None:
+        """The oldest tick the collector still holds telemetry of (None when it holds none)."""
+        with self.lock:
+            firsts = [min(r) for r in self.rows.values() if r]
+        return min(firsts) if firsts else None
+
+    def archive(self, out_dir: Path, scn: Scenario, k1: int) -> int:
+        """Ticks up to ``k1`` on disk as parts of the run's record, then forgotten; returns how
+        many ticks were written. Raises OSError (a full disk among others): nothing is forgotten."""
+        first = self.first_held_tick()
+        if first is None:
+            return 0
+        k0 = max(self.archived_until + 1, first)
+        step = part_ticks(len(self.ids))
+        written = 0
+        for a in range(k0, k1 + 1, step):
+            b = min(a + step - 1, k1)
+            write_part(out_dir, a, self.vessel_columns(a, b))
+            with self.lock:
+                for rows in self.rows.values():
+                    for k in [k for k in rows if k <= b]:
+                        del rows[k]
+                self.archived_until = b
+            written += b - a + 1
+        return written
+
+    def forget(self, k1: int) -> None:
+        """Drop the telemetry of ticks up to ``k1`` (a recorder that has sent them on)."""
+        with self.lock:
+            for rows in self.rows.values():
+                for k in [k for k in rows if k <= k1]:
+                    del rows[k]
+            self.archived_until = max(self.archived_until, k1)
+
+    def vessel_columns(self, k0: int, k1: int) -> dict[str, np.ndarray]:
+        """Ticks k0…k1 of the vessels' own columns (vessel_layout; row 0 is tick k0)."""
+        n, K = len(self.ids), k1 - k0  # rows 0…K
+        rec = {name: np.full((K + 1, *shape), fill, dtype=dtype) for name, (shape, dtype, fill) in vessel_layout(n).items()}
         with self.lock:
             for i, vid in enumerate(self.ids):
                 rows = self.rows.get(vid, {})
@@ -148,8 +205,23 @@ class Collector:
                     rec["stale"][k, i] = m.stale
                     for name in SCALAR_INTERNALS:
                         rec[name][k, i] = getattr(m, name)
-        # The target the swarm was given (the orders in force at each tick), for the scorecard.
-        rec["target"] = np.array([self.orders_at(k0 + j).target(t)[0] for j, t in enumerate(rec["t"])])
-        # A vessel's commanded τ is what its plant applied (the paper's scenarios have no limits).
-        rec["tau_applied"] = np.nan_to_num(scn.limits.apply(np.nan_to_num(rec["tau"])))
+        return rec
+
+    def derived_columns(self, scn: Scenario, k0: int, k1: int, cols: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """The columns of ticks k0…k1-1 computed from the vessels' (``cols``): time, the target
+        the swarm was given (the orders in force at each tick, for the scorecard) and the τ each
+        plant applied (the command within the scenario's actuator limits)."""
+        t = np.arange(k0, k1) * scn.timing.control_period_s
+        return {
+            "t": t,
+            "target": np.array([self.orders_at(k0 + j).target(tj)[0] for j, tj in enumerate(t)]).reshape(-1, 3),
+            "tau_applied": np.nan_to_num(scn.limits.apply(np.nan_to_num(cols["tau"]))),
+        }
+
+    def trajectory(self, scn: Scenario, k0: int = 0, k1: int | None = None) -> dict[str, np.ndarray]:
+        """Ticks k0…k1 as arrays shaped like the in-process engine's (row 0 is tick k0);
+        ``present`` marks the rows that have telemetry."""
+        k1 = self.ticks if k1 is None else k1
+        rec = self.vessel_columns(k0, k1)
+        rec.update(self.derived_columns(scn, k0, k1 + 1, rec))
         return rec

@@ -125,7 +125,7 @@ class CommandService:
 
     def _centroid(self) -> tuple[float, float]:
         with self.collector.lock:
-            latest = [rows[max(rows)].state[:2] for vid, rows in self.collector.rows.items() if rows]
+            latest = [m.state[:2] for m in self.collector.latest.values()]
         if not latest:
             raise CommandError("no vessel has reported a state yet")
         c = np.mean(latest, axis=0)

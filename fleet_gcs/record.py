@@ -77,3 +77,4 @@ def _flush(collector: Collector, tele: RerunTelemetry, scn, *, final: bool) -> N
     if k1 >= k0:
         tele.send_ticks(collector.trajectory(scn, k0, k1), 0, k1 - k0)
         tele.sent_until = k1
+        collector.forget(k1)  # in the recording now: memory stays bounded however long it records

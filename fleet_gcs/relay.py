@@ -54,10 +54,11 @@ import socket
 import statistics
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from protocols.procinfo import RtPriorityError, apply_rt_priority, cpu_seconds, end_rt_priority, peak_rss_kib, sched_policy
-from protocols.child import EXIT_BAD_INPUT, EXIT_OK, parse_endpoint, report_line, write_port_file
+from protocols.child import EXIT_BAD_INPUT, EXIT_OK, OrphanWatch, parse_endpoint, report_line, write_port_file
 
 PROG = "usv-relay"
 DEFAULT_MAX_PENDING = 1000
@@ -65,6 +66,7 @@ RESERVOIR_SIZE = 65536
 RECV_BUFFER_BYTES = 4 * 1024 * 1024  # asked for; the kernel caps it at net.core.rmem_max
 MAX_BATCH = 256  # datagrams read from one socket before the heap is served again
 MAX_DATAGRAM = 65535
+RELAY_IDLE_S = 3.0  # orphaned, with no datagram for this long: the run it served is over
 ACCOUNTING = "received = forwarded + dropped + overflow + no_route + send_errors + pending_at_exit"
 
 Addr = tuple[str, int]
@@ -289,6 +291,8 @@ class Relay:
         self.seq = 0
         self._stop = False
         self.started = time.monotonic()
+        self.last_rx = self.started  # monotonic time of the last datagram from either side
+        self.on_first_from_agent: Callable[[], None] | None = None  # the run has begun (OrphanWatch)
 
     def stop(self, *_: object) -> None:
         self._stop = True
@@ -305,6 +309,10 @@ class Relay:
             except OSError:
                 return  # e.g. an ICMP error reported on the socket: nothing to forward
             now = time.monotonic()
+            self.last_rx = now
+            if from_agent and self.on_first_from_agent is not None:
+                self.on_first_from_agent()
+                self.on_first_from_agent = None
             d.received += 1
             d.bytes_received += len(data)
             if from_agent:
@@ -448,6 +456,10 @@ def main(argv: list[str] | None = None) -> int:
         signal.set_wakeup_fd(wake_w.fileno(), warn_on_full_buffer=False)
         signal.signal(signal.SIGTERM, relay.stop)
         signal.signal(signal.SIGINT, relay.stop)
+        # Stopped with a supervisor that dies during start-up; once the agent has spoken, it serves
+        # the link while the run goes on and stops when orphaned and the link is quiet.
+        watch = OrphanWatch(PROG, idle=lambda: time.monotonic() - relay.last_rx, idle_s=RELAY_IDLE_S)
+        relay.on_first_from_agent = watch.started
         if args.port_file:
             write_port_file(args.port_file, {"listen_agent": agent_side.getsockname()[1], "listen_plant": plant_side.getsockname()[1]})
         laddr, paddr = agent_side.getsockname(), plant_side.getsockname()

@@ -5,7 +5,7 @@
 endpoints, processes and supervisors), ``orders.jsonl`` (every order the supervisor latched, so a
 supervisor that takes over serves the same ones), ``scenario.toml`` (the copy the children read),
 ``fleet.key`` and ``mavlink.key`` (0600), ``logs/``, ``ports/`` and one ``vessel-<id>.tlog`` per
-plant. JSON is written to a temporary file and renamed, so a reader never sees half a file.
+plant; while it runs, ``record/`` holds the trajectory in parts (fleet_gcs.trajectory_store). JSON is written to a temporary file and renamed, so a reader never sees half a file.
 """
 
 from __future__ import annotations
@@ -21,8 +21,9 @@ from typing import Any
 
 import numpy as np
 
-from protocols import mavlink as pm
 from protocols import payloads
+
+from .trajectory_store import DiskStore, write_npz
 
 RUN_JSON = "run.json"
 SUMMARY_JSON = "summary.json"
@@ -130,6 +131,13 @@ def write_outputs(out_dir: Path, summary: dict[str, Any], traj: dict[str, np.nda
     write_json(out_dir / SUMMARY_JSON, summary)
 
 
+def write_stored_outputs(out_dir: Path, summary: dict[str, Any], store: DiskStore, names: list[str], vessel_ids: Sequence[int]) -> None:
+    """:func:`write_outputs` for a trajectory on disk (a `fleet-gcs up` run), streamed a window at
+    a time. The scorecard first: it is small, and on a full disk the one file worth having."""
+    write_json(out_dir / SUMMARY_JSON, summary)
+    write_npz(out_dir / TRAJECTORY_NPZ, store, names, {"vessel_ids": np.array(vessel_ids)})
+
+
 def append_orders(out_dir: Path, tick: int, orders: payloads.OrdersMsg, before_hold: payloads.OrdersMsg | None) -> None:
     """One line of orders.jsonl: the orders in force from ``tick`` on and what `resume` would
     restore, on disk (fsync) before any vessel is told."""
@@ -196,25 +204,3 @@ def read_run_json(out_dir: Path) -> dict[str, Any]:
     except (UnicodeDecodeError, json.JSONDecodeError, KeyError, TypeError) as exc:
         raise RunFolderError(f"{path}: not a run.json written by fleet-gcs up ({exc})") from None
     return doc
-
-
-def backfill_from_tlogs(out_dir: Path, vessel_ids: Sequence[int], dt: float, traj: dict[str, np.ndarray], vessels: set[int]) -> int:
-    """Ticks whose telemetry never arrived (the ground station was paused or overloaded) get
-    their state from the plant's .tlog, which records every ODOMETRY it sent; only for
-    ``vessels`` whose agent ran to the end (a lost vessel's record stops where it was lost).
-    Returns how many vessel-ticks were filled."""
-    filled = 0
-    dt_us = dt * 1e6
-    for i, vid in enumerate(vessel_ids):
-        missing = ~traj["present"][:, i]
-        path = tlog_path(out_dir, vid)
-        if vid not in vessels or not missing.any() or not path.exists():
-            continue
-        for _, rep in pm.tlog_states(str(path), vid):
-            k = round(rep.time_usec / dt_us)
-            if 0 <= k < len(missing) and missing[k]:
-                traj["state"][k, i] = rep.state
-                traj["present"][k, i] = True
-                missing[k] = False
-                filled += 1
-    return filled

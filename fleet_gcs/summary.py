@@ -8,14 +8,16 @@ the control ticks (the instants the law sees).
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
-from typing import Any
+from collections.abc import Iterator, Sequence
+from typing import Any, Protocol
 
 import numpy as np
 
 from protocols.obstacles import Obstacle, clearance
 
 from protocols.scenario import Scenario
+
+from .trajectory_store import MemStore
 
 STALL_SPEED = 0.2  # [m/s] centroid speed below which the swarm counts as stalled (trap 16)
 STALL_DISTANCE = 10.0  # [m] …while the centroid is farther than this from the target
@@ -45,61 +47,66 @@ def obstacle_clearances(scn: Scenario, positions: np.ndarray) -> np.ndarray:
     return np.stack(cols, axis=2) if cols else np.zeros((K, n, 0))
 
 
-def _chattering_index(tau: np.ndarray, dt: float) -> float:
-    """Total variation of a command per second divided by its RMS [1/s], mean over vessels.
+class TrajectoryStore(Protocol):
+    """Where the scorecard reads a trajectory from, a window of ticks at a time: the arrays of an
+    in-process run (``trajectory_store.MemStore``), or a long run's record on disk
+    (``trajectory_store.DiskStore``), so scoring a run of days needs memory for one window, not
+    for the run."""
 
-    A smooth command that follows the manoeuvres scores O(1); a command that reverses every
-    tick scores about 2/dt.
-    """
-    tv = np.abs(np.diff(tau, axis=0)).sum(axis=0) / (dt * (tau.shape[0] - 1))
-    rms = np.sqrt(np.mean(tau * tau, axis=0))
-    return float(np.mean(np.where(rms > 0, tv / np.where(rms > 0, rms, 1.0), 0.0)))
+    rows: int  # ticks 0…rows-1
+    window: int  # ticks per read
+
+    def __contains__(self, name: object) -> bool: ...
+    def read(self, name: str, k0: int, k1: int) -> np.ndarray: ...  # rows k0…k1-1
+    def scratch(self, name: str, row_shape: tuple[int, ...]) -> None: ...  # a float64 column of its own
+    def write(self, name: str, k0: int, values: np.ndarray) -> None: ...  # into a scratch column
 
 
-def plausibility(scn: Scenario, traj: dict[str, np.ndarray], present: np.ndarray) -> dict[str, Any]:
-    """Could a real hull have done this? Peaks of what the hull received and did, and the share
-    of applied ticks with each actuator at its limit (issue 11). Without a limit the share is 0."""
-    state = traj["state"]
-    applied = traj["tau_applied"][:-1] if "tau_applied" in traj else traj["tau"][:-1]
-    commanded = traj["tau"][:-1]
-    live = present[: len(applied)]
-    n_live = max(int(live.sum()), 1)
+def _windows(store: TrajectoryStore, k0: int = 0, k1: int | None = None) -> Iterator[tuple[int, int]]:
+    k1 = store.rows if k1 is None else k1
+    for a in range(k0, k1, store.window):
+        yield a, min(a + store.window, k1)
 
-    def peak(values: np.ndarray, mask: np.ndarray) -> float | None:
-        vals = np.abs(np.where(mask, np.nan_to_num(values), 0.0))
-        return float(vals.max()) if vals.size else None
 
-    out: dict[str, Any] = {
-        "tau_u_peak_n": peak(applied[:, :, 0], live),
-        "tau_r_peak_nm": peak(applied[:, :, 1], live),
-        "u_peak_ms": peak(state[:, :, 3], present),
-        "r_peak_rads": peak(state[:, :, 5], present),
-        "tau_u_limit_n": scn.limits.tau_u_max,
-        "tau_r_limit_nm": scn.limits.tau_r_max,
-    }
-    for name, col, limit in (("tau_u", 0, scn.limits.tau_u_max), ("tau_r", 1, scn.limits.tau_r_max)):
-        if limit is None:
-            out[f"{name}_saturated_share"] = 0.0
+def _present(store: TrajectoryStore, a: int, b: int, n: int) -> np.ndarray:
+    # ``present`` (K, n): the vessel was in the fleet at that tick (a multi-process run loses a
+    # vessel whose agent dies). Absent rows are NaN in the trajectory and left out of every metric.
+    return store.read("present", a, b).astype(bool) if "present" in store else np.ones((b - a, n), dtype=bool)
+
+
+def _settling_time(store: TrajectoryStore, dist_of: Any, t0: float, t1: float, threshold: float) -> float | None:
+    """First time in [t0, t1] after which the distance stays below ``threshold`` until t1 (from t0)."""
+    first_t = last_above_t = None
+    last = math.inf
+    after_last_above = False
+    for a, b in _windows(store):
+        t = store.read("t", a, b)
+        sel = (t >= t0 - 1e-9) & (t <= t1 + 1e-9)
+        if not sel.any():
             continue
-        at_limit = (np.abs(np.nan_to_num(commanded[:, :, col])) >= limit * (1.0 - 1e-9)) & live
-        out[f"{name}_saturated_share"] = float(at_limit.sum()) / n_live
-    return out
-
-
-def settling_time(t: np.ndarray, err: np.ndarray, t0: float, t1: float, threshold: float) -> float | None:
-    """First time in [t0, t1] after which ``err`` stays below ``threshold`` until t1 (from t0)."""
-    sel = (t >= t0 - 1e-9) & (t <= t1 + 1e-9)
-    tt, ee = t[sel], err[sel]
-    if len(ee) == 0 or ee[-1] >= threshold:
+        tt, ee = t[sel], dist_of(a, b)[sel]
+        first_t = float(tt[0]) if first_t is None else first_t
+        above = np.nonzero(ee >= threshold)[0]
+        if len(above):
+            last_above_t, after_last_above = None, True
+            if above[-1] + 1 < len(tt):
+                last_above_t, after_last_above = float(tt[above[-1] + 1]), False
+        elif after_last_above:
+            last_above_t, after_last_above = float(tt[0]), False
+        last = float(ee[-1])
+    if first_t is None or last >= threshold:
         return None
-    above = np.nonzero(ee >= threshold)[0]
-    first = 0 if len(above) == 0 else above[-1] + 1
-    return float(tt[first] - t0)
+    return (first_t if last_above_t is None else last_above_t) - t0
 
 
-def summarize(
+def summarize(scn: Scenario, traj: dict[str, np.ndarray], **kw: Any) -> dict[str, Any]:
+    """The scorecard of a trajectory held in memory (the keywords of :func:`score`)."""
+    return score(scn, MemStore(len(traj["t"]), arrays=traj), **kw)
+
+
+def score(
     scn: Scenario,
-    traj: dict[str, np.ndarray],
+    store: TrajectoryStore,
     *,
     engine: str,
     seed: int,
@@ -108,26 +115,116 @@ def summarize(
     lost_grace_s: float = 0.0,
     obstacles_in_force: Sequence[tuple[Obstacle, int, int]] | None = None,
 ) -> dict[str, Any]:
-    """The scorecard. ``obstacles_in_force``: (obstacle, first row, end row) for each obstacle and
-    the rows of ``traj`` it was in force (obstacles added or removed at run time); by default
-    the scenario's obstacles over the whole run."""
-    t = traj["t"]
-    state = traj["state"]
-    # ``present`` (K, n): the vessel was in the fleet at that tick (a multi-process run loses a
-    # vessel whose agent dies). Absent rows are NaN in the trajectory and left out of every metric.
-    present = traj.get("present")
-    present = np.ones(state.shape[:2], dtype=bool) if present is None else present.astype(bool)
-    pos = np.where(present[:, :, None], state[:, :, :2], np.nan)
+    """The scorecard, read a window of ticks at a time (one window for a run held in memory,
+    with the same numbers as a single pass over the arrays). ``obstacles_in_force``: (obstacle,
+    first row, end row) for each obstacle and the rows it was in force (obstacles added or
+    removed at run time); by default the scenario's obstacles over the whole run."""
+    K = store.rows
+    n = len(scn.vessel_ids)
     dt = scn.timing.control_period_s
-    sim_time = float(t[-1] - t[0])
-    # A run that blew up (e.g. a control rate too low for the boundary layer, trap 14) is
-    # reported as diverged at the first tick with a non-finite or absurd state of a present vessel.
-    with np.errstate(invalid="ignore"):
-        bad = ((~np.isfinite(state).all(axis=2) | (np.abs(state[:, :, :2]) > 1e7).any(axis=2)) & present).any(axis=1)
-    diverged_at = float(t[np.argmax(bad)]) if bad.any() else None
-    with np.errstate(invalid="ignore"):
-        dmin = min_pair_distance(np.where(bad[:, None, None], 0.0, pos))  # a diverged tick counts as a collision
+    t_first, t_last = float(store.read("t", 0, 1)[0]), float(store.read("t", K - 1, K)[0])
+    sim_time = t_last - t_first
     r_r = scn.safe.r_r
+    spans = list(obstacles_in_force) if obstacles_in_force is not None else [(o, 0, K) for o in scn.obstacles]
+    has_applied = "tau_applied" in store
+    control_rows = K - 1 if has_applied else K  # the effort of a tick is applied until the next one
+    applied_name = "tau_applied" if has_applied else "tau"
+    for name, shape in (("dmin", ()), ("centroid", (2,)), ("sigma", ()), ("cerr", ())):
+        store.scratch(name, shape)
+
+    diverged_at = None
+    dmin_low, pair_violations = math.inf, 0
+    violated = 0
+    by_min: dict[str, float] = {}
+    by_ticks: dict[str, int] = {}
+    cerr_sq = sig_sq = 0.0
+    eff_sq = [0.0, 0.0]
+    eff_max = [0.0, 0.0]
+    tv = np.zeros((2, n))
+    sq = np.zeros((2, n))
+    prev_tau: np.ndarray | None = None
+    peaks: dict[str, float | None] = {"tau_u": None, "tau_r": None, "u": None, "r": None}
+    saturated = [0, 0]
+    n_live = 0
+    clamps = [0, 0]
+    last_present = np.full(n, -1)
+    for a, b in _windows(store):
+        t = store.read("t", a, b)
+        state = store.read("state", a, b)
+        present = _present(store, a, b, n)
+        pos = np.where(present[:, :, None], state[:, :, :2], np.nan)
+        # A run that blew up (e.g. a control rate too low for the boundary layer, trap 14) is
+        # reported as diverged at the first tick with a non-finite or absurd state of a present vessel.
+        with np.errstate(invalid="ignore"):
+            bad = ((~np.isfinite(state).all(axis=2) | (np.abs(state[:, :, :2]) > 1e7).any(axis=2)) & present).any(axis=1)
+        if diverged_at is None and bad.any():
+            diverged_at = float(t[np.argmax(bad)])
+        with np.errstate(invalid="ignore"):
+            dmin = min_pair_distance(np.where(bad[:, None, None], 0.0, pos))  # a diverged tick counts as a collision
+        store.write("dmin", a, dmin)
+        dmin_low = min(dmin_low, float(dmin.min()))
+        pair_violations += int(np.count_nonzero(dmin < r_r))
+
+        if spans:
+            valid = present & np.isfinite(pos).all(axis=2)  # a diverged state is scored as a collision above, not here
+            flat = np.where(valid[:, :, None], pos, 0.0).reshape(-1, 2)
+            hit_any = np.zeros(b - a, dtype=bool)
+            hit_by: dict[str, np.ndarray] = {}
+            ks = np.arange(a, b)
+            for obs, k0, k1 in spans:
+                in_force = (ks >= max(k0, 0)) & (ks < max(k1, 0))
+                with np.errstate(invalid="ignore"):
+                    clr = clearance(obs, flat).reshape(b - a, n)
+                # Only present vessels, only while the obstacle was in force, count.
+                clr = np.where(valid & in_force[:, None], clr, np.inf)
+                hit = (clr < obs.r_o).any(axis=1)
+                hit_any |= hit
+                by_min[obs.id] = min(by_min.get(obs.id, np.inf), float(clr.min()))
+                hit_by[obs.id] = hit_by.get(obs.id, np.zeros(b - a, dtype=bool)) | hit
+            violated += int(np.count_nonzero(hit_any))
+            for oid, hit in hit_by.items():
+                by_ticks[oid] = by_ticks.get(oid, 0) + int(np.count_nonzero(hit))
+
+        n_present = np.maximum(present.sum(axis=1), 1)
+        centroid = np.nansum(pos, axis=1) / n_present[:, None]
+        dev = pos - centroid[:, None, :]
+        sigma = np.nansum(dev * dev, axis=(1, 2)) / n_present**2
+        target = store.read("target", a, b)
+        cerr = np.hypot(*(centroid - target[:, :2]).T)
+        store.write("centroid", a, centroid)
+        store.write("sigma", a, sigma)
+        store.write("cerr", a, cerr)
+        cerr_sq += float(np.sum(cerr * cerr))
+        sig_sq += float(np.sum((sigma - target[:, 2]) ** 2))
+
+        # Control effort is what the hull received (after actuator limits), over the applied ticks.
+        c1 = min(b, control_rows)
+        if c1 > a:
+            live = present[: c1 - a]
+            tau = np.where(live[:, :, None], np.nan_to_num(store.read(applied_name, a, c1)), 0.0)
+            for j in (0, 1):
+                eff_sq[j] += float(np.sum(tau[:, :, j] ** 2))
+                eff_max[j] = max(eff_max[j], float(np.abs(tau[:, :, j]).max()))
+                col = tau[:, :, j] if prev_tau is None else np.concatenate([prev_tau[None, :, j], tau[:, :, j]])
+                tv[j] += np.abs(np.diff(col, axis=0)).sum(axis=0)
+                sq[j] += np.sum(tau[:, :, j] * tau[:, :, j], axis=0)
+            prev_tau = tau[-1]
+            # Could a real hull have done this? Peaks of what the hull received and did, and the
+            # share of applied ticks with each actuator at its limit (issue 11).
+            applied = store.read(applied_name, a, c1)
+            commanded = store.read("tau", a, c1)
+            n_live += int(live.sum())
+            for j, (key, limit) in enumerate((("tau_u", scn.limits.tau_u_max), ("tau_r", scn.limits.tau_r_max))):
+                peaks[key] = _peak(peaks[key], applied[:, :, j], live)
+                if limit is not None:
+                    saturated[j] += int(((np.abs(np.nan_to_num(commanded[:, :, j])) >= limit * (1.0 - 1e-9)) & live).sum())
+        peaks["u"] = _peak(peaks["u"], state[:, :, 3], present)
+        peaks["r"] = _peak(peaks["r"], state[:, :, 5], present)
+        if "pair_clamps" in store:
+            clamps[0] += int(store.read("pair_clamps", a, b).sum())
+            clamps[1] += int(store.read("obstacle_clamps", a, b).sum())
+        rows_present = present.any(axis=0)
+        last_present = np.where(rows_present, a + (b - a - 1) - np.argmax(present[::-1], axis=0), last_present)
 
     out: dict[str, Any] = {
         "engine": engine,
@@ -144,67 +241,51 @@ def summarize(
         "sim_time_s": sim_time,
         "wall_time_s": float(wall_time_s),
         "real_time_factor": float(sim_time / wall_time_s) if wall_time_s > 0 else None,
-        "min_pair_distance_m": float(dmin.min()) if math.isfinite(dmin.min()) else None,
-        "pair_violations": int(np.count_nonzero(dmin < r_r)),
+        "min_pair_distance_m": dmin_low if math.isfinite(dmin_low) else None,
+        "pair_violations": pair_violations,
         # The value the minimum pair distance settles at: its median over the second half of the run.
-        "pair_distance_settled_m": float(np.median(dmin[len(dmin) // 2 :])) if math.isfinite(dmin.min()) else None,
+        "pair_distance_settled_m": _settled_median(store, K) if math.isfinite(dmin_low) else None,
     }
-    spans = list(obstacles_in_force) if obstacles_in_force is not None else [(o, 0, len(t)) for o in scn.obstacles]
     if spans:
-        K, n = present.shape
-        valid = present & np.isfinite(pos).all(axis=2)  # a diverged state is scored as a collision above, not here
-        flat = np.where(valid[:, :, None], pos, 0.0).reshape(-1, 2)
-        violated = np.zeros(K, dtype=bool)
-        by_min: dict[str, float] = {}
-        by_ticks: dict[str, np.ndarray] = {}
-        for obs, k0, k1 in spans:
-            in_force = np.zeros(K, dtype=bool)
-            in_force[max(k0, 0) : max(k1, 0)] = True
-            with np.errstate(invalid="ignore"):
-                clr = clearance(obs, flat).reshape(K, n)
-            # Only present vessels, only while the obstacle was in force, count.
-            clr = np.where(valid & in_force[:, None], clr, np.inf)
-            hit = (clr < obs.r_o).any(axis=1)
-            violated |= hit
-            by_min[obs.id] = min(by_min.get(obs.id, np.inf), float(clr.min()))
-            by_ticks[obs.id] = by_ticks.get(obs.id, np.zeros(K, dtype=bool)) | hit
         low = min(by_min.values())
         out["min_obstacle_clearance_m"] = low if math.isfinite(low) else None  # None: no vessel ever near one in force
-        out["obstacle_violations"] = int(np.count_nonzero(violated))
+        out["obstacle_violations"] = violated
         out["min_obstacle_clearance_by_obstacle_m"] = {k: (v if math.isfinite(v) else None) for k, v in by_min.items()}
-        out["obstacle_violations_by_obstacle"] = {k: int(np.count_nonzero(v)) for k, v in by_ticks.items()}
+        out["obstacle_violations_by_obstacle"] = by_ticks
     else:
         out["min_obstacle_clearance_m"] = None
         out["obstacle_violations"] = 0
-
-    n_present = np.maximum(present.sum(axis=1), 1)
-    centroid = np.nansum(pos, axis=1) / n_present[:, None]
-    dev = pos - centroid[:, None, :]
-    sigma = np.nansum(dev * dev, axis=(1, 2)) / n_present**2
-    target = traj["target"]
-    cerr = np.hypot(*(centroid - target[:, :2]).T)
 
     waypoints = []
     leg_start = 0.0
     starts = scn.orders.leg_starts(sim_time)
     for (tc, tgt), leg_t0 in zip(scn.orders.checkpoints(sim_time), starts):
         k = int(round(tc / dt))
-        if k >= len(t):
+        if k >= K:
             continue
-        dist = np.hypot(*(centroid - tgt[None, :2]).T)
-        settle = settling_time(t, dist, leg_start, tc, SETTLE_THRESHOLD)
+
+        def dist_of(a: int, b: int, tgt: np.ndarray = tgt) -> np.ndarray:
+            return np.hypot(*(store.read("centroid", a, b) - tgt[None, :2]).T)
+
+        settle = _settling_time(store, dist_of, leg_start, tc, SETTLE_THRESHOLD)
         # Late, never unsafe: the first time after the leg starts that the centroid came within
         # REACHED_RADIUS, whenever that was (also after the checkpoint's time); due at ``tc``.
-        after = np.nonzero((t >= leg_t0 - 1e-9) & (dist < REACHED_RADIUS))[0]
-        reached = float(t[after[0]]) if after.size else None
+        reached = None
+        for a, b in _windows(store):
+            t = store.read("t", a, b)
+            after = np.nonzero((t >= leg_t0 - 1e-9) & (dist_of(a, b) < REACHED_RADIUS))[0]
+            if after.size:
+                reached = float(t[after[0]])
+                break
+        c_k, s_k = store.read("centroid", k, k + 1)[0], float(store.read("sigma", k, k + 1)[0])
         waypoints.append(
             {
                 "time_s": float(tc),
                 "target": [float(tgt[0]), float(tgt[1]), float(tgt[2])],
-                "centroid": [float(centroid[k, 0]), float(centroid[k, 1])],
-                "centroid_error_m": float(np.hypot(*(centroid[k] - tgt[:2]))),
-                "sigma": float(sigma[k]),
-                "sigma_error": float(sigma[k] - tgt[2]),
+                "centroid": [float(c_k[0]), float(c_k[1])],
+                "centroid_error_m": float(np.hypot(*(c_k - tgt[:2]))),
+                "sigma": s_k,
+                "sigma_error": float(s_k - tgt[2]),
                 "settling_time_s": settle,
                 "leg_start_s": float(leg_t0),
                 "reached_at_s": reached,
@@ -218,38 +299,78 @@ def summarize(
     out["max_arrival_delay_s"] = max(delays) if delays else None
     out["settle_threshold_m"] = SETTLE_THRESHOLD
     out["reached_radius_m"] = REACHED_RADIUS
-    out["centroid_error_rms_m"] = float(np.sqrt(np.mean(cerr * cerr)))
-    out["sigma_error_rms"] = float(np.sqrt(np.mean((sigma - target[:, 2]) ** 2)))
+    out["centroid_error_rms_m"] = float(np.sqrt(cerr_sq / K))
+    out["sigma_error_rms"] = float(np.sqrt(sig_sq / K))
 
     # Trap 16: a stall is a slow centroid while far from the goal (reported, not fixed).
-    cspeed = np.hypot(*np.gradient(centroid, dt, axis=0).T)
-    stalled = (cspeed < STALL_SPEED) & (cerr > STALL_DISTANCE) & (t > 2.0)
-    out["stall_s"] = float(np.count_nonzero(stalled) * dt)
+    stalled = 0
+    for a, b in _windows(store):
+        lo, hi = max(a - 1, 0), min(b + 1, K)  # one tick either side: the central difference
+        cspeed = np.hypot(*np.gradient(store.read("centroid", lo, hi), dt, axis=0).T)[a - lo : a - lo + b - a]
+        t = store.read("t", a, b)
+        stalled += int(np.count_nonzero((cspeed < STALL_SPEED) & (store.read("cerr", a, b) > STALL_DISTANCE) & (t > 2.0)))
+    out["stall_s"] = float(stalled * dt)
 
-    # Control effort is what the hull received (after actuator limits), over the applied ticks.
-    tau = traj["tau_applied"][:-1] if "tau_applied" in traj else traj["tau"]
-    tau = np.where(present[: len(tau), :, None], np.nan_to_num(tau), 0.0)
+    rms = np.sqrt(sq / max(control_rows, 1))
+    chatter = tv / (dt * (control_rows - 1)) if control_rows > 1 else np.zeros_like(tv)
+    index = np.where(rms > 0, chatter / np.where(rms > 0, rms, 1.0), 0.0)
+    n_eff = max(control_rows * n, 1)
     out["control"] = {
-        "tau_u_rms_n": float(np.sqrt(np.mean(tau[:, :, 0] ** 2))),
-        "tau_r_rms_nm": float(np.sqrt(np.mean(tau[:, :, 1] ** 2))),
-        "tau_u_max_abs_n": float(np.abs(tau[:, :, 0]).max()),
-        "tau_r_max_abs_nm": float(np.abs(tau[:, :, 1]).max()),
-        "chattering_u_per_s": _chattering_index(tau[:, :, 0], dt),
-        "chattering_r_per_s": _chattering_index(tau[:, :, 1], dt),
+        "tau_u_rms_n": float(np.sqrt(eff_sq[0] / n_eff)),
+        "tau_r_rms_nm": float(np.sqrt(eff_sq[1] / n_eff)),
+        "tau_u_max_abs_n": eff_max[0],
+        "tau_r_max_abs_nm": eff_max[1],
+        "chattering_u_per_s": float(np.mean(index[0])),
+        "chattering_r_per_s": float(np.mean(index[1])),
     }
-    out["plausibility"] = plausibility(scn, traj, present)
-    if "pair_clamps" in traj:
-        out["law_pair_clamp_events"] = int(traj["pair_clamps"].sum())
-        out["law_obstacle_clamp_events"] = int(traj["obstacle_clamps"].sum())
-    last = [int(np.nonzero(present[:, i])[0][-1]) if present[:, i].any() else 0 for i in range(state.shape[1])]
+    plaus: dict[str, Any] = {
+        "tau_u_peak_n": peaks["tau_u"],
+        "tau_r_peak_nm": peaks["tau_r"],
+        "u_peak_ms": peaks["u"],
+        "r_peak_rads": peaks["r"],
+        "tau_u_limit_n": scn.limits.tau_u_max,
+        "tau_r_limit_nm": scn.limits.tau_r_max,
+    }
+    for j, (name, limit) in enumerate((("tau_u", scn.limits.tau_u_max), ("tau_r", scn.limits.tau_r_max))):
+        plaus[f"{name}_saturated_share"] = 0.0 if limit is None else float(saturated[j]) / max(n_live, 1)
+    out["plausibility"] = plaus
+    if "pair_clamps" in store:
+        out["law_pair_clamp_events"] = clamps[0]
+        out["law_obstacle_clamp_events"] = clamps[1]
+    last = [int(k) if k >= 0 else 0 for k in last_present]
     out["final_states"] = {
-        str(vid): dict(zip(("x", "y", "psi", "u", "v", "r"), (float(c) for c in state[last[i], i]))) for i, vid in enumerate(scn.vessel_ids)
+        str(vid): dict(zip(("x", "y", "psi", "u", "v", "r"), (float(c) for c in store.read("state", last[i], last[i] + 1)[0, i])))
+        for i, vid in enumerate(scn.vessel_ids)
     }
     out["lost_vessels"] = [
-        {"id": int(vid), "last_tick": last[i], "last_time_s": float(t[last[i]])}
+        {"id": int(vid), "last_tick": last[i], "last_time_s": float(store.read("t", last[i], last[i] + 1)[0])}
         for i, vid in enumerate(scn.vessel_ids)
-        if not present[max(0, len(t) - 1 - round(lost_grace_s / dt)) :, i].any()
+        if last_present[i] < max(0, K - 1 - round(lost_grace_s / dt))
     ]
     if extra:
         out.update(extra)
     return out
+
+
+def _peak(current: float | None, values: np.ndarray, mask: np.ndarray) -> float | None:
+    """The larger of ``current`` and the largest |value| where ``mask`` (None while nothing was seen)."""
+    if not values.size:
+        return current
+    peak = float(np.abs(np.where(mask, np.nan_to_num(values), 0.0)).max())
+    return peak if current is None else max(current, peak)
+
+
+MEDIAN_MAX_SAMPLES = 1 << 22  # a longer half-run is sampled evenly (every s-th tick) for the median
+
+
+def _settled_median(store: TrajectoryStore, K: int) -> float:
+    """Median of the minimum pair distance over the second half of the run (exact up to
+    MEDIAN_MAX_SAMPLES ticks, evenly sampled beyond: memory stays bounded for a run of days)."""
+    h = K // 2
+    stride = max(1, -(-(K - h) // MEDIAN_MAX_SAMPLES))
+    parts = []
+    for a, b in _windows(store, h, K):
+        first = a + (-(a - h)) % stride  # the next sampled tick at or after a
+        if first < b:
+            parts.append(store.read("dmin", first, b)[::stride])
+    return float(np.median(np.concatenate(parts)))

@@ -30,6 +30,7 @@ from __future__ import annotations
 import importlib.metadata
 import math
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -153,6 +154,28 @@ def blueprint(scn: Scenario) -> rrb.Blueprint:
     )
 
 
+SINK_DIED = "shut down prematurely"  # what rerun-sdk 0.46 raises once its file writer has failed
+
+
+def viewer_executable() -> str | None:
+    """The Rerun viewer: the one installed beside this Python (rerun-sdk's), else on PATH."""
+    beside = Path(sys.executable).with_name("rerun")
+    return str(beside) if beside.exists() else shutil.which("rerun")
+
+
+def spawn_problem() -> str | None:
+    """Why ``--viewer spawn`` cannot open a viewer here (None when it can): no viewer executable,
+    or no display for its window (the viewer would start, fail and leave the run unwatched)."""
+    if viewer_executable() is None:
+        return "no Rerun viewer (`rerun`) beside this Python or on PATH; install rerun-sdk, or open DIR/telemetry.rrd later"
+    if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY") or os.environ.get("WAYLAND_SOCKET")):
+        return (
+            "no display (neither DISPLAY nor WAYLAND_DISPLAY is set); use --viewer serve and `rerun --connect` "
+            "from a machine with one, or open DIR/telemetry.rrd later"
+        )
+    return None
+
+
 class RerunTelemetry:
     """One run's recording: a file sink always, plus an optional live viewer."""
 
@@ -180,7 +203,10 @@ class RerunTelemetry:
         sinks: list[Any] = [rr.FileSink(str(rrd_path))]
         self.viewer_uri: str | None = None
         if viewer == "spawn":
-            self.rec.spawn(connect=False)
+            try:  # the venv's viewer, also when the venv is not on PATH
+                rr.spawn(connect=False, executable_path=viewer_executable(), recording=self.rec)
+            except RuntimeError as exc:
+                raise TelemetryError(f"--viewer spawn: {str(exc).splitlines()[0]}") from None
             sinks.append(rr.GrpcSink())
         elif viewer == "serve":
             server = rr.GrpcServerSink(bind_ip="127.0.0.1")
@@ -199,6 +225,7 @@ class RerunTelemetry:
         )
         self._static()
         self.sent_until = -1
+        self.failed: str | None = None  # why the file sink died (sync, close), if it did
         # The last trail point of each vessel and the last σ-ring time, across calls.
         self._trail_last: dict[int, tuple[float, np.ndarray]] = {}
         self._ring_last = -math.inf
@@ -409,15 +436,22 @@ class RerunTelemetry:
 
     def sync(self) -> None:
         """Push what has been sent through Rerun's batcher to the file (bounded wait): what a
-        crash of this process would otherwise lose."""
+        crash of this process would otherwise lose. A file sink that died (its writes failed:
+        a full disk) is noted in :attr:`failed`; a slow disk is not an error."""
         try:
             self.rec.flush(timeout_sec=1.0)
-        except Exception:  # noqa: BLE001 - a slow disk must not take the supervisor down
-            pass
+        except Exception as exc:  # noqa: BLE001 - a slow disk must not take the supervisor down
+            if SINK_DIED in str(exc):
+                self.failed = f"Rerun could not write {self.rrd_path.name}: {exc}"
 
     def close(self) -> None:
-        self.rec.flush()
-        self.rec.disconnect()
+        """Flush, close and compact the recording; on a dead file sink, only note it (``failed``)."""
+        try:
+            self.rec.flush()
+            self.rec.disconnect()
+        except RuntimeError as exc:
+            self.failed = f"Rerun could not write {self.rrd_path.name}: {exc}"
+            return
         compact(self.rrd_path)
 
 

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import shutil
 import signal
 import sys
 import threading
@@ -38,11 +39,12 @@ from protocols.scenario import Scenario
 from protocols.zenoh_config import free_tcp_port, session_config
 
 from .exit_codes import EXIT_INTERRUPTED, EXIT_LOST, EXIT_OK, EXIT_UNSAFE
-from .collector import Collector
+from .collector import Collector, vessel_layout
 from .command_service import CommandService, initial_orders
 from .launcher import STARTUP_TIMEOUT_S, Child, FleetOptions, Launcher
-from .run_folder import FLEET_KEY, RUN_JSON, SCENARIO_TOML, backfill_from_tlogs, claim, write_json, write_outputs
-from .summary import summarize
+from .run_folder import FLEET_KEY, RUN_JSON, SCENARIO_TOML, SUMMARY_JSON, claim, tlog_path, write_json, write_stored_outputs
+from .summary import score
+from .trajectory_store import RECORD_DIR, DiskStore, Store, assemble, backfill_from_tlogs, part_ticks, release, reserve
 
 ALL_HOLDING_S = 2.0  # every agent out of the roster for this long before the end: the run cannot advance
 STALL_TIMEOUT_S = 30.0  # real time: no telemetry at all for this long ends the run as stalled (lockstep: a note)
@@ -50,10 +52,13 @@ REALTIME_START_DELAY_S = 1.5  # between the last process being up and the common
 # Samples queued between two drains of the monitor loop; a ring, so a slow supervisor drops the
 # oldest telemetry and never holds Zenoh's threads (the agents publish it with DROP anyway).
 TELEMETRY_CHANNEL_CAPACITY = 1 << 16
+# Completed ticks go to the record on disk a part at a time (trajectory_store.part_ticks), and at
+# least this often: a supervisor killed -9 loses no more telemetry than that (the tlogs keep the states).
+ARCHIVE_PERIOD_S = 10.0
 FLUSH_MIN_TICKS = 100  # lockstep: rows per Rerun flush (2 s of sim time at 50 Hz)
 # A run that ends early is scored over its planned duration (the vessels that stopped are lost)
-# while that is at most this many vessel-ticks (about 0.2 kB each in the record); a longer plan
-# is cut to what ran.
+# while that is at most this many vessel-ticks (about 0.2 kB each in the record on disk); a longer
+# plan is cut to what ran, so a Ctrl-C'd `--duration 1e6` does not lay out 58 GB of empty rows.
 RECORD_MAX_ROWS = 2_000_000
 
 
@@ -117,6 +122,8 @@ class FleetRun:
         self.endpoints: list[str] = []
         self.folder_lock: int | None = None
         self.phase = "running" if takeover is not None else "starting"
+        self.disk_error: str | None = None  # a write to the run folder failed: the run ends
+        self.archived_at = time.monotonic()  # when completed ticks last went to the record on disk
 
     def claim_folder(self, *, overwrite: bool = False) -> None:
         """Own the run folder for the life of this process (run_folder.claim); raises RunFolderError."""
@@ -191,23 +198,51 @@ class FleetRun:
             self.collector.on_telemetry(sample)
 
     def _flush_telemetry(self, final: bool = False) -> None:
-        """Send the ticks every reporting vessel has completed since the last flush to Rerun."""
-        if self.telemetry is None:
-            return
+        """Send the ticks every reporting vessel has completed since the last flush to Rerun,
+        then hand what is in the recording to the run's record on disk (:meth:`_archive`)."""
         last = self.collector.ticks if not self.options.endless else self.collector.max_tick
         k1 = last if final else min(self.collector.ready_tick(), last)
-        k0 = self.telemetry.sent_until + 1
-        if self.takeover is not None and self.telemetry.sent_until < 0:
-            with self.collector.lock:
-                firsts = [min(r) for r in self.collector.rows.values() if r]
-            if not firsts:
-                return
-            k0 = min(firsts)  # a supervisor that took over records from what it has seen
-        if k1 >= k0:
-            self.telemetry.send_ticks(self.collector.trajectory(self.scn, k0, k1), 0, k1 - k0)
-            self.telemetry.sent_until = k1
-            if not final:
-                self.telemetry.sync()  # on disk now: a supervisor killed -9 loses at most a flush period
+        if self.telemetry is not None:
+            k0 = self.telemetry.sent_until + 1
+            if self.takeover is not None and self.telemetry.sent_until < 0:
+                first = self.collector.first_held_tick()
+                if first is None:
+                    return
+                k0 = first  # a supervisor that took over records from what it has seen
+            if k1 >= k0:
+                self.telemetry.send_ticks(self.collector.trajectory(self.scn, k0, k1), 0, k1 - k0)
+                self.telemetry.sent_until = k1
+                if not final:
+                    self.telemetry.sync()  # on disk now: a supervisor killed -9 loses at most a flush period
+                    if self.telemetry.failed:
+                        self._disk_failed(OSError(self.telemetry.failed))
+            k1 = min(k1, self.telemetry.sent_until)
+        self._archive(k1, final)
+
+    def _archive(self, k1: int, final: bool) -> None:
+        """Completed ticks up to ``k1`` to the run's record on disk, a part at a time (at the end,
+        whatever is held): the supervisor's memory does not grow with the run's length."""
+        c = self.collector
+        now = time.monotonic()
+        if final:
+            with c.lock:
+                k1 = max(c.max_tick, c.archived_until)
+        elif k1 <= c.archived_until or (
+            k1 - c.archived_until < part_ticks(len(self.scn.vessel_ids)) and now - self.archived_at < ARCHIVE_PERIOD_S
+        ):
+            return
+        self.archived_at = now
+        try:
+            c.archive(self.out, self.scn, k1)
+        except OSError as exc:
+            self._disk_failed(exc)
+
+    def _disk_failed(self, exc: OSError) -> None:
+        """A write to the run folder failed (a full disk, most often): end the run, saying so once."""
+        if self.disk_error is None:
+            self.disk_error = f"{exc.strerror or exc} ({getattr(exc, 'filename', None) or self.out})"
+            print(f"fleet-gcs: error: cannot write the run folder: {self.disk_error}; ending the run", file=sys.stderr, flush=True)
+        self.stop.set()
 
     # ------------------------------------------------------------------ the run
 
@@ -278,6 +313,8 @@ class FleetRun:
             self._drain_telemetry()
             if tick >= K and all(not c.alive() for c in agents):
                 return "complete"
+        if self.disk_error is not None:
+            return f"disk error: {self.disk_error}"
         return "down" if self.down_requested else "interrupted"
 
     def _endpoints(self) -> tuple[list[str] | None, list[str]]:
@@ -298,6 +335,7 @@ class FleetRun:
         if self.folder_lock is None:
             self.claim_folder()
         (self.out / "logs").mkdir(parents=True, exist_ok=True)
+        reserve(self.out)  # room for the summary if the disk fills up during the run
         # The fleet key seals every Zenoh payload (orders, states, telemetry, commands): a peer
         # without it can neither command nor impersonate a vessel. 0600, in the run folder.
         fleet_key_file = self.out / FLEET_KEY
@@ -385,15 +423,22 @@ class FleetRun:
         self._flush_telemetry(final=True)
         if self.telemetry is not None:
             self.telemetry.close()
+            if self.telemetry.failed and self.disk_error is None:
+                print(f"fleet-gcs: error: {self.telemetry.failed}", file=sys.stderr)
         merged = self._merge_recordings() if self.takeover is not None else None
-        traj = self.collector.trajectory(self.scn)
-        reported = {
-            v: bool(traj["present"][:, i].any()) and int(np.nonzero(traj["present"][:, i])[0][-1])
-            for i, v in enumerate(self.scn.vessel_ids)
-        }
         grace_ticks = round(2.0 / self.scn.timing.control_period_s) if self.options.endless or outcome == "down" else 0
         finished = self.launcher.finished_agents(self.scn.ticks, grace_ticks)
-        backfilled = backfill_from_tlogs(self.out, self.scn.vessel_ids, self.scn.timing.control_period_s, traj, finished)
+        try:
+            store, reported, stale, backfilled = self._lay_out_record(finished, in_memory=False)
+        except OSError as exc:
+            # A full disk: the record is laid out in memory instead (it holds at most
+            # RECORD_MAX_ROWS vessel-ticks here), with the room set aside at the start freed.
+            self._disk_failed(exc)
+            shutil.rmtree(self.out / RECORD_DIR / "store", ignore_errors=True)
+            release(self.out)
+            if (self.collector.ticks + 1) * len(self.scn.vessel_ids) > RECORD_MAX_ROWS:
+                return self._finish_without_record(outcome, exc)
+            store, reported, stale, backfilled = self._lay_out_record(finished, in_memory=True)
         processes = []
         for c in self.children:
             rep = c.report()
@@ -411,7 +456,7 @@ class FleetRun:
         # Lost: its agent did not run to the end (it says so in its report), or, without a report,
         # its telemetry and tlog stop before the last tick.
         agent_last = {p["vessel_id"]: (p["report"] or {}).get("last_tick") for p in processes if p["role"] == "agent"}
-        present_last = {v: (k if k is not False else -1) for v, k in reported.items()}  # telemetry only
+        present_last = dict(zip(self.scn.vessel_ids, reported))  # telemetry only (-1: never reported)
         lost = sorted(
             v
             for v in self.scn.vessel_ids
@@ -429,12 +474,13 @@ class FleetRun:
                 "received": self.collector.received,
                 "malformed": self.collector.malformed,
                 "states_backfilled_from_tlogs": backfilled,
+                "late_dropped": self.collector.late,
             },
             "commands_refused": self.commands.refused,
             "plant_restarts": self.launcher.plant_restarts,
             "recordings": [sv["rrd"] for sv in self._supervisors()] + ([merged] if merged else []),
             "vessels_left_fleet": lost,
-            "stale_states_used": int(traj["stale"].sum()),
+            "stale_states_used": stale,
         }
         c = self.collector
         if c.first_rx is not None and c.max_tick > 0 and c.last_rx > c.first_rx:
@@ -452,19 +498,24 @@ class FleetRun:
             }
         # A fleet brought down mid-run stops its vessels a tick or two apart: not lost.
         grace = 2.0 if self.options.endless or outcome == "down" else 0.0
-        summary = summarize(
-            self.scn,
-            traj,
-            engine="sitl-" + extra["mode"],
-            seed=self.scn.seed,
-            wall_time_s=wall,
-            extra=extra,
-            lost_grace_s=grace,
-            obstacles_in_force=self.collector.obstacles_in_force(self.collector.ticks),
-        )
-        write_outputs(self.out, summary, traj, self.scn.vessel_ids)  # the same files as `simulate` writes
+        try:
+            summary = score(
+                self.scn,
+                store,
+                engine="sitl-" + extra["mode"],
+                seed=self.scn.seed,
+                wall_time_s=wall,
+                extra=extra,
+                lost_grace_s=grace,
+                obstacles_in_force=self.collector.obstacles_in_force(self.collector.ticks),
+            )
+        except OSError as exc:  # the disk store's scratch columns
+            return self._finish_without_record(outcome, exc, extra)
+        self._write_outputs(summary, store)
         unsafe = bool(summary["pair_violations"] or summary["obstacle_violations"])
-        if outcome == "down":  # brought down by the operator: still judged on what happened
+        if self.disk_error is not None:
+            code = EXIT_LOST  # the run did not complete as planned, or its record is incomplete
+        elif outcome == "down":  # brought down by the operator: still judged on what happened
             code = EXIT_LOST if summary["lost_vessels"] else EXIT_UNSAFE if unsafe else EXIT_OK
         elif self.interrupted or outcome == "interrupted":
             code = EXIT_INTERRUPTED
@@ -475,6 +526,80 @@ class FleetRun:
         else:
             code = EXIT_OK
         return summary, code
+
+    def _lay_out_record(self, finished: set[int], *, in_memory: bool) -> tuple[Store, list[int], int, int]:
+        """The run's record as one store: every part on disk, what the collector still holds
+        (the parts a full disk refused), and the tlogs' states where telemetry is missing.
+        Returns (store, last tick each vessel reported, stale states used, states from tlogs)."""
+        n = len(self.scn.vessel_ids)
+        first = self.collector.first_held_tick()
+        held = [] if first is None else [(first, self.collector.vessel_columns(first, max(self.collector.max_tick, first)))]
+        store, _ = assemble(
+            self.out,
+            self.scn.ticks + 1,
+            n,
+            vessel_layout(n),
+            lambda a, b, cols: self.collector.derived_columns(self.scn, a, b, cols),
+            held=held,
+            in_memory=in_memory,
+        )
+        reported, stale = last_reported(store)  # telemetry only, before the tlogs fill gaps
+        tlogs = {v: tlog_path(self.out, v) for v in self.scn.vessel_ids}
+        backfilled = backfill_from_tlogs(store, tlogs, list(self.scn.vessel_ids), self.scn.timing.control_period_s, finished)
+        return store, reported, stale, backfilled
+
+    def _write_outputs(self, summary: dict[str, Any], store: Store) -> None:
+        """summary.json and trajectory.npz, the files `simulate` writes; then the parts and the store
+        go. On a full disk the room set aside is freed for the summary, and the parts stay."""
+        try:
+            write_stored_outputs(self.out, summary, store, list(vessel_layout(1)) + ["t", "target", "tau_applied"], self.scn.vessel_ids)
+        except OSError as exc:
+            self._disk_failed(exc)
+            if isinstance(store, DiskStore):
+                store.remove()
+            release(self.out)
+            summary["record_error"] = self.disk_error
+            try:
+                write_json(self.out / SUMMARY_JSON, summary)
+                print(
+                    f"fleet-gcs: the summary is written; trajectory.npz is not (its parts stay in {self.out / RECORD_DIR})", file=sys.stderr
+                )
+            except OSError as again:
+                print(f"fleet-gcs: error: no summary either: {again.strerror or again}", file=sys.stderr)
+            return
+        shutil.rmtree(self.out / RECORD_DIR, ignore_errors=True)
+
+    def _finish_without_record(self, outcome: str, exc: OSError, extra: dict[str, Any] | None = None) -> tuple[dict[str, Any], int]:
+        """The run folder could not take the record (a full disk): say what was lost, keep the
+        parts already on disk (`fleet-gcs attach` or a second try once there is room can still
+        score them) and write the shortest summary that fits, if any does."""
+        problem = f"{exc.strerror or exc} ({getattr(exc, 'filename', None) or self.out})"
+        print(f"fleet-gcs: error: cannot write the run's record: {problem}; its parts stay in {self.out / RECORD_DIR}", file=sys.stderr)
+        summary = {
+            "scenario": self.scn.name,
+            "engine": "sitl-" + self.options.mode,
+            "seed": self.scn.seed,
+            "outcome": outcome,
+            "record_error": problem,
+            "sim_time_s": self.collector.max_tick * self.scn.timing.control_period_s,
+            **({k: extra[k] for k in ("processes", "telemetry", "vessels_left_fleet") if k in extra} if extra else {}),
+        }
+        try:
+            write_json(self.out / SUMMARY_JSON, summary)
+        except OSError as again:
+            print(f"fleet-gcs: error: no summary either: {again.strerror or again}", file=sys.stderr)
+        return summary, EXIT_LOST
+
+
+def last_reported(store: Store) -> tuple[list[int], int]:
+    """(the last tick each vessel has a row at, -1 for none; how many stale states the law used)."""
+    last = np.full(store.fields["present"][0][0], -1)
+    stale = 0
+    for a, b in store.windows():
+        present = store.read("present", a, b)
+        last = np.where(present.any(axis=0), a + (b - a - 1) - np.argmax(present[::-1], axis=0), last)
+        stale += int(store.read("stale", a, b).sum())
+    return [int(k) for k in last], stale
 
 
 def run_fleet(run: FleetRun) -> tuple[dict[str, Any], int]:

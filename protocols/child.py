@@ -22,6 +22,7 @@ import sys
 import threading
 import time
 from pathlib import Path
+from collections.abc import Callable
 from typing import Any
 
 REPORT_PREFIX = "REPORT "
@@ -92,15 +93,29 @@ class OrphanWatch:
     gives an orphan a new parent); if so it sends the process SIGTERM, its own orderly stop, and
     ends it outright ``grace_s`` later if that did not. Nothing of a run has begun yet, so there
     is nothing to keep: a lockstep plant would otherwise wait on its port for ever.
+
+    A process that serves the run rather than being part of it (the state hub, a link relay,
+    the Zenoh router) passes ``idle``: seconds since it last served anything. Once the run has
+    begun it outlives its supervisor while the run goes on, and stops when orphaned and idle for
+    ``idle_s`` (the vessels it served have finished): nothing of a run stays behind it.
     """
 
-    def __init__(self, role: str, *, period_s: float = 0.2, grace_s: float = 3.0) -> None:
+    def __init__(
+        self,
+        role: str,
+        *,
+        period_s: float = 0.2,
+        grace_s: float = 3.0,
+        idle: Callable[[], float] | None = None,
+        idle_s: float = 10.0,
+    ) -> None:
         self.role = role
         # The supervisor names itself (a child may get here only after it died: imports take a
         # while); a process started by hand watches the parent it has.
         named = os.environ.get(SUPERVISOR_PID_ENV, "")
         self.parent = int(named) if named.isdigit() else os.getppid()
         self.period_s, self.grace_s = period_s, grace_s
+        self.idle, self.idle_s = idle, idle_s
         self._started = threading.Event()
         threading.Thread(target=self._watch, name="orphan-watch", daemon=True).start()
 
@@ -108,10 +123,22 @@ class OrphanWatch:
         """The run has begun: from now on this process outlives its supervisor."""
         self._started.set()
 
+    def orphaned(self) -> bool:
+        return os.getppid() != self.parent
+
+    def _stop(self, why: str) -> None:
+        print(f"{self.role}: the supervisor (pid {self.parent}) {why}: stopping", file=sys.stderr, flush=True)
+        os.kill(os.getpid(), signal.SIGTERM)
+        time.sleep(self.grace_s)
+        os._exit(EXIT_STARTUP)
+
     def _watch(self) -> None:
         while not self._started.wait(self.period_s):
-            if os.getppid() != self.parent:
-                print(f"{self.role}: the supervisor (pid {self.parent}) died during start-up: stopping", file=sys.stderr, flush=True)
-                os.kill(os.getpid(), signal.SIGTERM)
-                time.sleep(self.grace_s)
-                os._exit(EXIT_STARTUP)
+            if self.orphaned():
+                self._stop("died during start-up")
+        if self.idle is None:
+            return
+        while True:
+            time.sleep(max(self.period_s, 1.0))
+            if self.orphaned() and self.idle() > self.idle_s:
+                self._stop(f"is gone and nothing has used this process for {self.idle_s:g} s")

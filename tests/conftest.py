@@ -31,3 +31,24 @@ def pytest_runtest_logreport(report: pytest.TestReport) -> None:
 def pytest_sessionfinish(session: pytest.Session, exitstatus: int) -> None:
     if ledger.enabled():
         ledger.write(_outcomes)
+
+
+@pytest.fixture(autouse=True)
+def _no_process_outlives_its_test(request: pytest.FixtureRequest):  # type: ignore[no-untyped-def]
+    """After each test that has a tmp_path, SIGKILL every process whose command line names it: a
+    fleet left behind by a failed test (its supervisor killed, its children running on, as they
+    are built to) would otherwise load the machine for every later test."""
+    if "tmp_path" not in request.fixturenames:
+        yield
+        return
+    mark = str(request.getfixturevalue("tmp_path")).encode()  # set up before this fixture: torn down after
+    yield
+    for entry in os.listdir("/proc"):
+        if not entry.isdigit() or int(entry) == os.getpid():
+            continue
+        try:
+            with open(f"/proc/{entry}/cmdline", "rb") as fh:
+                if mark in fh.read():
+                    os.kill(int(entry), 9)
+        except OSError:
+            continue

@@ -434,8 +434,12 @@ def test_up_rejects_bad_input(tmp_path: Path) -> None:
         (["--out", ""], "must name a run folder"),
         (["--out", str(tmp_path / "y"), "--duration", "inf"], "--duration must be at most"),
         (["--out", str(tmp_path / "y"), "--duration", "1e12"], "--duration must be at most"),
+        # No display for its window: the viewer used to start, fail and leave the run unwatched.
+        (["--out", str(tmp_path / "y"), "--viewer", "spawn"], "--viewer spawn: no display"),
     ]:
-        run = subprocess.run([*FLEET_GCS, "up", str(SIM2), "--quiet", *args], capture_output=True, text=True, timeout=60, cwd=tmp_path)
+        headless = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY", "WAYLAND_SOCKET")}
+        run = subprocess.run([*FLEET_GCS, "up", str(SIM2), "--quiet", *args], capture_output=True, text=True, timeout=60, cwd=tmp_path,
+                             env=headless)  # fmt: skip
         assert run.returncode == 2 and problem in run.stderr and "Traceback" not in run.stderr, (args, run.stderr)
         assert len(run.stderr.strip().splitlines()) == 1, run.stderr  # one line saying what is wrong
     assert (
@@ -756,15 +760,60 @@ def _run_processes(out: Path) -> list[int]:
 def test_kill_9_of_up_during_start_up_leaves_nothing_running(tmp_path: Path, after_s: float) -> None:
     """A supervisor killed while it starts its children: they notice (protocols.child.OrphanWatch)
     and stop; a lockstep plant used to wait on its port for ever."""
-    out = tmp_path / "startup"
-    proc = _start(out, SIM2, "--duration", "60")
+    _kill_during_start_up(tmp_path / "startup", after_s, "--duration", "60")
+
+
+def _kill_during_start_up(out: Path, after_s: float, *args: str) -> None:
+    proc = _start(out, SIM2, *args)
     time.sleep(after_s)
     proc.kill()
     proc.wait(timeout=10)
     deadline = time.monotonic() + 10.0
     while _run_processes(out) and time.monotonic() < deadline:
         time.sleep(0.2)
-    assert _run_processes(out) == [], f"still running 10 s after kill -9 at {after_s} s"
+    left = []
+    for pid in _run_processes(out):
+        try:
+            left.append((pid, Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")[2][:40]))
+        except (OSError, IndexError):
+            pass
+    assert left == [], f"still running 10 s after kill -9 at {after_s} s: {left}"
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("after_s", [0.5, 1.5, 2.5, 3.5])
+def test_kill_9_of_up_during_start_up_leaves_no_hub_router_or_relay(tmp_path: Path, after_s: float) -> None:
+    """The same with every process that serves the run (a Zenoh router, the state hub, a lossy
+    relay per link): they stop too, in start-up at once, later once orphaned and idle."""
+    _kill_during_start_up(tmp_path / "startup", after_s, "--realtime", "--duration", "60", "--zenoh-router",
+                          "--state-exchange", "hub", "--link-loss", "0.01", "--link-delay", "0.005")  # fmt: skip
+
+
+@pytest.mark.slow
+def test_hub_router_and_relays_of_an_unsupervised_run_stop_when_it_ends(tmp_path: Path) -> None:
+    """kill -9 of `up` mid-run: the fleet finishes its 8 s without it, and then the processes
+    that served it stop by themselves (orphaned and idle), leaving nothing of the run."""
+    out = tmp_path / "served"
+    proc = _start(out, SIM2, "--realtime", "--duration", "8", "--zenoh-router", "--state-exchange", "hub",
+                  "--link-loss", "0.01", "--link-delay", "0.005")  # fmt: skip
+    try:
+        _wait_ticks(out, 1, 50, proc)
+        time.sleep(3.0)  # past the common start (a real-time plant sends states while it waits for it)
+        proc.kill()
+        proc.wait(timeout=10)
+        roles = {p["role"] for p in json.loads((out / "run.json").read_text())["processes"]}
+        assert {"router", "hub", "relay", "agent", "plant"} <= roles, roles
+        time.sleep(1.0)
+        assert len(_run_processes(out)) > 12  # the run goes on unsupervised
+        deadline = time.monotonic() + 30.0  # 8 s of run, then a few seconds of idleness
+        while _run_processes(out) and time.monotonic() < deadline:
+            time.sleep(0.5)
+        assert _run_processes(out) == []
+        logs = " ".join(p.read_text(errors="replace") for p in (out / "logs").glob("*.log"))
+        assert "nothing has used this process" in logs
+    finally:
+        for pid in _run_processes(out):
+            os.kill(pid, signal.SIGKILL)
 
 
 @pytest.mark.slow
@@ -786,3 +835,89 @@ def test_down_stops_a_fleet_whose_supervisor_died(tmp_path: Path) -> None:
     finally:
         for pid in _run_processes(out):
             os.kill(pid, signal.SIGKILL)
+
+
+def test_ctrl_c_while_fleet_gcs_loads_is_one_line(tmp_path: Path) -> None:
+    """SIGINT while the console script loads numpy, Zenoh and Rerun (the first 0.4 s): one line
+    and exit 130 (it used to print a traceback). Each interrupt is sent once the library's shared
+    object shows in the process's memory map, so it lands inside that import however loaded the
+    machine is. (Python's own start-up before it reaches the script is not ours to guard.)"""
+    script = str(Path(sys.executable).with_name("fleet-gcs"))
+    for library in ("_multiarray_umath", "zenoh", "rerun_bindings"):
+        proc = subprocess.Popen([script, "up", str(SIM2), "--out", str(tmp_path / f"run-{library}"), "--quiet"],
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
+        deadline = time.monotonic() + 30.0
+        while time.monotonic() < deadline:
+            try:
+                if library in Path(f"/proc/{proc.pid}/maps").read_text():
+                    break
+            except OSError:
+                pass
+            time.sleep(0.002)
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=60)
+        assert proc.returncode == 130, (library, proc.returncode, err)
+        assert "Traceback" not in err and err.strip().splitlines()[-1] == "fleet-gcs: interrupted", (library, err)
+
+
+def _vm_kib(pid: int, field: str) -> int:
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith(field + ":"):
+            return int(line.split()[1])
+    raise KeyError(field)
+
+
+@pytest.mark.slow
+def test_a_planned_million_seconds_stopped_after_a_minute_stays_small(tmp_path: Path) -> None:
+    """Issue 14's measure: `up S --realtime --duration 1e6`, SIGINT after 60 s. The supervisor's
+    peak memory stays under 500 MB (it used to reach 24 GB and be killed), the summary is
+    written and it exits 130. Completed ticks went to the run folder's record in parts while it
+    ran (tests/test_trajectory_store.py shows the collector forgets what it wrote)."""
+    out = tmp_path / "long"
+    proc = _start(out, SIM2, "--realtime", "--duration", "1e6")
+    try:
+        _wait_ticks(out, 1, 50, proc)
+        time.sleep(60.0)
+        peak = _vm_kib(proc.pid, "VmHWM")
+        assert list((out / "record").glob("part-*.npz")), "no part of the record on disk after a minute"
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        for pid in _run_processes(out):  # a failed test leaves no fleet behind
+            os.kill(pid, signal.SIGKILL)
+    assert proc.returncode == 130, err[-2000:]
+    assert peak < 500 * 1024, peak
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["outcome"] == "interrupted" and summary["sim_time_s"] > 50.0
+    assert not (out / "record").exists()  # laid into trajectory.npz, then removed
+    tele = summary["telemetry"]
+    with np.load(out / "trajectory.npz") as traj:
+        # Every sample taken in is in the record, across the parts' seams, except those that came
+        # after their tick had gone to disk (counted). An interrupted run fills no gap from the tlogs.
+        assert int(traj["present"].sum()) == tele["received"] - tele["late_dropped"], tele
+    assert tele["late_dropped"] < 0.02 * tele["received"], tele
+
+
+def test_a_full_disk_ends_the_run_with_a_message_and_a_summary(tmp_path: Path) -> None:
+    """The run folder on a 12 MB file system that fills up mid-run: the supervisor says so in one
+    line, ends the run (exit 3) and still writes summary.json, from the room it set aside at the
+    start; nothing of the run keeps running. It used to raise "File-writer thread shut down
+    prematurely" at Ctrl-C: rc 1, no summary."""
+    small = tmp_path / "small"
+    small.mkdir()
+    mounted = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=12m", "tmpfs", str(small)], capture_output=True, text=True)
+    if mounted.returncode != 0:
+        pytest.skip(f"cannot mount a small file system here (needs root): {mounted.stderr.strip()}")
+    out = small / "run"
+    try:
+        run = subprocess.run([*FLEET_GCS, "up", str(SIM2), "--out", str(out), "--quiet", "--duration", "120"],
+                             capture_output=True, text=True, timeout=300)  # fmt: skip
+        assert run.returncode == 3, run.stderr[-3000:]
+        assert "Traceback" not in run.stderr and "cannot write the run folder" in run.stderr, run.stderr[-3000:]
+        summary = json.loads((out / "summary.json").read_text())
+        assert summary["outcome"].startswith("disk error") and summary["telemetry"]["received"] > 0
+        assert _run_processes(out) == []
+    finally:
+        subprocess.run(["umount", "-l", str(small)], capture_output=True)

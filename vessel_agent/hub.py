@@ -38,7 +38,7 @@ from typing import Any
 import zenoh
 
 from protocols import payloads, zenoh_keys
-from protocols.child import EXIT_BAD_INPUT, EXIT_OK, EXIT_STARTUP, ZENOH_MODES, add_mode_flags, report_line
+from protocols.child import EXIT_BAD_INPUT, EXIT_OK, EXIT_STARTUP, ZENOH_MODES, OrphanWatch, add_mode_flags, report_line
 from protocols.zenoh_config import LocalWaker, session_config
 from protocols.procinfo import RtPriorityError, apply_rt_priority, cpu_seconds, end_rt_priority, peak_rss_kib, profiled, sched_policy
 
@@ -61,6 +61,7 @@ class Hub:
         self.next_tick = 0  # lowest tick whose batch is not out yet
         self.done = threading.Event()
         self.last_out_at: float | None = None  # monotonic time the run's last batch went out
+        self.last_in_at = time.monotonic()  # monotonic time of the last state received (or the start)
         self.counters = {
             "states_received": 0,
             "states_malformed": 0,
@@ -113,6 +114,7 @@ class Hub:
             return
         with self.lock:
             self.counters["states_received"] += 1
+            self.last_in_at = time.monotonic()
             if msg.tick < self.next_tick:
                 self.counters["states_late"] += 1  # its tick's batch is out (real time): the next one carries it
                 return
@@ -222,6 +224,8 @@ def main(argv: list[str] | None = None) -> int:
     conf = session_config(connect=args.connect, config_file=args.zenoh_config, mode=args.zenoh_mode)
     with zenoh.open(conf) as session:
         hub = Hub(session=session, fleet=args.fleet, fleet_key=fleet_key, lockstep=args.lockstep, ticks_total=ticks_total)
+        # Stopped with a supervisor that dies during start-up; after that, once orphaned and idle.
+        watch = OrphanWatch("usv-hub", idle=lambda: time.monotonic() - hub.last_in_at)
         deadline = time.monotonic() + args.start_timeout
         try:
             expected = fetch_expected(session, args.fleet, fleet_key, deadline, stop)
@@ -231,6 +235,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"usv-hub: error: {exc} within {args.start_timeout:g} s", file=sys.stderr)
             return EXIT_STARTUP
         hub.declare(expected)
+        watch.started()  # the supervisor answered: the run is on
         log.info("serving fleet %r: %d vessels expected, %s", args.fleet, len(expected), "lockstep" if args.lockstep else "real time")
 
         def heartbeat() -> None:
