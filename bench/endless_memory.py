@@ -3,12 +3,17 @@ for days.)
 
     .venv/bin/python bench/endless_memory.py [--seconds 240] [--commit REV] [--scenario FILE]
 
-Runs ``fleet-gcs up SCENARIO --lockstep --duration 0`` (endless, as fast as the machine steps it)
-for ``--seconds`` of wall time, samples the supervisor's resident memory (VmRSS) every 2 s, then
+Runs ``fleet-gcs up SCENARIO --realtime --duration 0`` (no fixed end: real time only) for
+``--seconds`` of wall time, samples the supervisor's resident memory (VmRSS) every 2 s, then
 stops it with SIGINT. ``--commit`` runs another commit instead, from a temporary git worktree, so
 the same script measures before and after a change. Prints JSON: the samples, the vessel-ticks
 run, and the growth of VmRSS from the first quarter of the run to its end per 100 000
-vessel-ticks (with every tick's telemetry held in memory, about 90 MB).
+vessel-ticks.
+
+``--rerun-only`` measures the recording alone, in this process: RerunTelemetry (the supervisor's
+Rerun file sink) fed ``--vessel-ticks`` of a short in-process run's ticks, 25 ticks a flush, as
+the supervisor feeds it, with the same growth figure. It tells the SDK's share of the growth
+apart from the supervisor's own.
 """
 
 from __future__ import annotations
@@ -27,14 +32,17 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def _kib(pid: int, field: str) -> int:
-    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-        if line.startswith(field + ":"):
-            return int(line.split()[1])
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith(field + ":"):
+                return int(line.split()[1])
+    except OSError:
+        pass
     return 0
 
 
 def measure(tree: Path, scenario: str, seconds: float, out: Path) -> dict[str, object]:
-    cmd = [sys.executable, "-m", "fleet_gcs.cli", "up", scenario, "--lockstep", "--duration", "0", "--out", str(out), "--quiet"]
+    cmd = [sys.executable, "-m", "fleet_gcs.cli", "up", scenario, "--realtime", "--duration", "0", "--out", str(out), "--quiet"]
     proc = subprocess.Popen(cmd, cwd=tree, env=dict(os.environ, PYTHONPATH=str(tree)), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     samples: list[tuple[float, int]] = []
     t0 = time.monotonic()
@@ -42,6 +50,8 @@ def measure(tree: Path, scenario: str, seconds: float, out: Path) -> dict[str, o
         while time.monotonic() - t0 < seconds and proc.poll() is None:
             time.sleep(2.0)
             samples.append((round(time.monotonic() - t0, 1), _kib(proc.pid, "VmRSS")))
+        if proc.poll() is not None:
+            raise RuntimeError(f"fleet-gcs up ended by itself (exit {proc.returncode}): {proc.stderr.read().decode()[-500:]}")
         peak = _kib(proc.pid, "VmHWM")
         proc.send_signal(signal.SIGINT)
         _, err = proc.communicate(timeout=600)
@@ -63,12 +73,49 @@ def measure(tree: Path, scenario: str, seconds: float, out: Path) -> dict[str, o
     }
 
 
+def rerun_only(vessel_ticks: int) -> dict[str, object]:
+    sys.path.insert(0, str(ROOT))
+    import numpy as np
+
+    from fleet_gcs.engine import simulate, with_overrides
+    from fleet_gcs.telemetry import RerunTelemetry
+    from protocols.scenario import load_scenario
+
+    scn = with_overrides(load_scenario(ROOT / "scenarios" / "paper_sim2.toml"), duration_s=1.0)
+    traj, _ = simulate(scn)
+    traj = dict(traj, present=np.ones(traj["state"].shape[:2], dtype=bool))
+    n = len(scn.vessel_ids)
+    with tempfile.TemporaryDirectory(prefix="endless-memory-rrd-") as tmp:
+        tele = RerunTelemetry(scn, Path(tmp) / "telemetry.rrd", engine="bench", seed=scn.seed)
+        samples, k = [], 0
+        while k * n < vessel_ticks:
+            chunk = {name: v[:25].copy() for name, v in traj.items()}
+            chunk["t"] = (k + np.arange(25)) * scn.timing.control_period_s
+            tele.send_ticks(chunk, 0, 24)
+            tele.sync()
+            k += 25
+            if not samples or k * n - samples[-1][0] >= vessel_ticks // 20:
+                samples.append((k * n, _kib(os.getpid(), "VmRSS")))
+        tele.close()
+    quarter = samples[len(samples) // 4]
+    return {
+        "vessel_ticks": k * n,
+        "rss_kib_samples": samples,
+        "growth_mib_per_100k_vessel_ticks": (samples[-1][1] - quarter[1]) / 1024 / max((samples[-1][0] - quarter[0]) / 1e5, 1e-9),
+    }
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n", 1)[0])
     ap.add_argument("--seconds", type=float, default=240.0)
+    ap.add_argument("--rerun-only", action="store_true", help="the Rerun recording alone, in this process")
+    ap.add_argument("--vessel-ticks", type=int, default=60_000, help="with --rerun-only: how much to record")
     ap.add_argument("--commit", default=None, help="measure this commit (a temporary git worktree) instead of the working tree")
     ap.add_argument("--scenario", default="scenarios/paper_sim2.toml")
     args = ap.parse_args()
+    if args.rerun_only:
+        print(json.dumps({"rerun_only": True, **rerun_only(args.vessel_ticks)}, indent=1))
+        return 0
     with tempfile.TemporaryDirectory(prefix="endless-memory-") as tmp:
         tree = ROOT
         if args.commit:

@@ -32,7 +32,7 @@ from protocols.child import read_report
 from protocols.scenario import load_scenario
 
 from .launcher import Child, FleetOptions
-from .run_folder import FLEET_KEY, RUN_JSON, SCENARIO_TOML, RunFolderError, load_orders, read_run_json
+from .run_folder import FLEET_KEY, RUN_JSON, SCENARIO_TOML, SUMMARY_JSON, RunFolderError, load_orders, read_run_json
 from .up import FleetRun, Takeover
 
 
@@ -168,8 +168,10 @@ def attach(out_dir: Path, *, progress: bool, viewer: str = "none", viewer_url: s
         except OSError:
             args = []
         children.append(Child(role, vid, proc, log_path, endpoint=endpoint, args=args))
-    if not alive:
-        raise AttachError(f"no process of the run in {out_dir} is still running: nothing to attach to")
+    if not alive and (out_dir / SUMMARY_JSON).exists():
+        raise AttachError(f"no process of the run in {out_dir} is still running and it is scored: see `fleet-gcs report {out_dir}`")
+    # With none alive, the fleet finished the run unsupervised: attach scores it from the parts
+    # of the record the dead supervisor wrote and the plants' tlogs (FleetRun.run: scored only).
     options = FleetOptions(
         lockstep=mode == "lockstep",
         fleet=fleet,
@@ -192,4 +194,10 @@ def attach(out_dir: Path, *, progress: bool, viewer: str = "none", viewer_url: s
 def attach_report(run: FleetRun) -> dict[str, Any]:
     """What was taken over, for the console."""
     live = sum(c.proc.poll() is None for c in run.children)
-    return {"fleet": run.fleet, "processes_alive": live, "processes": len(run.children), "orders_seq": run.commands.orders_msg.seq}
+    return {
+        "finished": live == 0,
+        "fleet": run.fleet,
+        "processes_alive": live,
+        "processes": len(run.children),
+        "orders_seq": run.commands.orders_msg.seq,
+    }

@@ -261,17 +261,21 @@ def _cmd_attach(args: argparse.Namespace) -> int:
         return EXIT_BAD_INPUT
     if not args.quiet:
         took = attach_report(run)
-        print(
-            f"attached to fleet {took['fleet']!r}: {took['processes_alive']}/{took['processes']} processes alive, "
-            f"orders seq {took['orders_seq']} in force; recording to {run.rrd_path}",
-            file=sys.stderr,
-        )
+        if took["finished"]:
+            print(f"fleet {took['fleet']!r} finished its run unsupervised: scoring it from its record and tlogs", file=sys.stderr)
+        else:
+            print(
+                f"attached to fleet {took['fleet']!r}: {took['processes_alive']}/{took['processes']} processes alive, "
+                f"orders seq {took['orders_seq']} in force; recording to {run.rrd_path}",
+                file=sys.stderr,
+            )
     summary, code = run_fleet(run)
     if args.json:
         print(json.dumps(json_safe(summary), indent=2))
     elif not args.quiet:
         print(summary_table(summary))
-        print(f"\noutcome: {summary.get('outcome')}; wrote {args.run}/summary.json, trajectory.npz, {run.rrd_path.name}")
+        wrote = ", ".join(["summary.json", "trajectory.npz", *summary.get("recordings", [])[-1:]])
+        print(f"\noutcome: {summary.get('outcome')}; wrote {args.run}/{wrote}")
     return code
 
 

@@ -49,12 +49,17 @@ from .trajectory_store import RECORD_DIR, DiskStore, Store, assemble, backfill_f
 ALL_HOLDING_S = 2.0  # every agent out of the roster for this long before the end: the run cannot advance
 STALL_TIMEOUT_S = 30.0  # real time: no telemetry at all for this long ends the run as stalled (lockstep: a note)
 REALTIME_START_DELAY_S = 1.5  # between the last process being up and the common real-time start
+# Real time: this long after the run's planned end (its common start + duration, by the wall
+# clock) the run is over, whoever is still running: an agent that far behind real time (an
+# overloaded machine) is stopped with the rest instead of working off its backlog.
+REALTIME_END_GRACE_S = 2.0
 # Samples queued between two drains of the monitor loop; a ring, so a slow supervisor drops the
 # oldest telemetry and never holds Zenoh's threads (the agents publish it with DROP anyway).
 TELEMETRY_CHANNEL_CAPACITY = 1 << 16
 # Completed ticks go to the record on disk a part at a time (trajectory_store.part_ticks), and at
 # least this often: a supervisor killed -9 loses no more telemetry than that (the tlogs keep the states).
 ARCHIVE_PERIOD_S = 10.0
+DRAIN_BUDGET_S = 0.25  # the monitor loop's longest turn at handing telemetry to the collector
 FLUSH_MIN_TICKS = 100  # lockstep: rows per Rerun flush (2 s of sim time at 50 Hz)
 # A run that ends early is scored over its planned duration (the vessels that stopped are lost)
 # while that is at most this many vessel-ticks (about 0.2 kB each in the record on disk); a longer
@@ -124,6 +129,8 @@ class FleetRun:
         self.phase = "running" if takeover is not None else "starting"
         self.disk_error: str | None = None  # a write to the run folder failed: the run ends
         self.archived_at = time.monotonic()  # when completed ticks last went to the record on disk
+        self.unsupervised_end = False  # attach found the run over: its fleet finished without a supervisor
+        self.ended_by_clock = False  # real time: the run's time ran out with agents still behind
 
     def claim_folder(self, *, overwrite: bool = False) -> None:
         """Own the run folder for the life of this process (run_folder.claim); raises RunFolderError."""
@@ -140,7 +147,9 @@ class FleetRun:
     # ------------------------------------------------------------------ the run folder
 
     def _supervisors(self) -> list[dict[str, Any]]:
-        return [*(self.takeover.run_json.get("supervisors", []) if self.takeover else []), {"rrd": self.rrd_path.name}]
+        """Every supervisor of the run with its recording (this one's only if it records)."""
+        mine = [] if self.unsupervised_end else [{"rrd": self.rrd_path.name}]
+        return [*(self.takeover.run_json.get("supervisors", []) if self.takeover else []), *mine]
 
     def _write_run_json(self) -> None:
         opts = self.options
@@ -189,13 +198,18 @@ class FleetRun:
 
     # ------------------------------------------------------------------ telemetry
 
-    def _drain_telemetry(self) -> None:
-        """Hand every telemetry sample queued on the channel to the collector."""
+    def _drain_telemetry(self, budget_s: float | None = DRAIN_BUDGET_S) -> None:
+        """Hand the telemetry samples queued on the channel to the collector, for at most
+        ``budget_s`` (None: until it is empty): an overloaded supervisor still gets round its
+        loop (the run's clock, commands, Ctrl-C) while the fleet keeps publishing."""
         sub = self.telemetry_sub
         if sub is None:
             return
+        until = None if budget_s is None else time.monotonic() + budget_s
         while (sample := sub.try_recv()) is not None:
             self.collector.on_telemetry(sample)
+            if until is not None and time.monotonic() > until:
+                return
 
     def _flush_telemetry(self, final: bool = False) -> None:
         """Send the ticks every reporting vessel has completed since the last flush to Rerun,
@@ -313,9 +327,21 @@ class FleetRun:
             self._drain_telemetry()
             if tick >= K and all(not c.alive() for c in agents):
                 return "complete"
+            if self._past_realtime_end():
+                late = sorted(c.vessel_id for c in agents if c.alive())
+                print(f"fleet-gcs: the run's time is over; vessels {late} are behind real time and are stopped", file=sys.stderr)
+                self.ended_by_clock = True
+                return "complete"
         if self.disk_error is not None:
             return f"disk error: {self.disk_error}"
         return "down" if self.down_requested else "interrupted"
+
+    def _past_realtime_end(self) -> bool:
+        """Real time with a fixed duration: the wall clock is past the run's end and its grace."""
+        start = self.commands.orders_msg.start_at
+        if self.lockstep or self.options.endless or start is None:
+            return False
+        return time.time() > start + self.scn.duration_s + REALTIME_END_GRACE_S
 
     def _endpoints(self) -> tuple[list[str] | None, list[str]]:
         """(listen, endpoints): where the supervisor's session listens and where the children connect."""
@@ -334,6 +360,11 @@ class FleetRun:
     def run(self) -> tuple[dict[str, Any], int]:
         if self.folder_lock is None:
             self.claim_folder()
+        if self.takeover is not None and not any(c.alive() for c in self.children):
+            # `attach` of a run its fleet finished unsupervised: nothing to command or record,
+            # only the scorecard to write, from the dead supervisor's parts and the tlogs.
+            self.unsupervised_end = True
+            return self._finish("complete", 0.0)
         (self.out / "logs").mkdir(parents=True, exist_ok=True)
         reserve(self.out)  # room for the summary if the disk fills up during the run
         # The fleet key seals every Zenoh payload (orders, states, telemetry, commands): a peer
@@ -400,16 +431,16 @@ class FleetRun:
                 if self.progress:
                     print(file=sys.stderr)
                 wall = time.perf_counter() - wall0
-                if outcome == "complete":
+                if outcome == "complete" and not self.ended_by_clock:
                     self.launcher.wait_for_exit()
                 self.launcher.terminate()
-                self._drain_telemetry()
+                self._drain_telemetry(budget_s=None)  # what the fleet sent before it stopped
                 for d in decl:
                     d.undeclare()
         return self._finish(outcome, wall)
 
     def _finish(self, outcome: str, wall: float) -> tuple[dict[str, Any], int]:
-        if outcome == "complete" and self.collector.received == 0:
+        if outcome == "complete" and self.collector.received == 0 and not self.unsupervised_end:
             outcome = "nothing ran: no vessel reported a single tick"  # every agent exited without running
         planned_rows = (self.collector.ticks + 1) * len(self.scn.vessel_ids)
         if self.options.endless or (
@@ -479,6 +510,7 @@ class FleetRun:
             "commands_refused": self.commands.refused,
             "plant_restarts": self.launcher.plant_restarts,
             "recordings": [sv["rrd"] for sv in self._supervisors()] + ([merged] if merged else []),
+            "scored_after_the_run": self.unsupervised_end,  # by `attach`: the fleet finished unsupervised
             "vessels_left_fleet": lost,
             "stale_states_used": stale,
         }

@@ -817,6 +817,65 @@ def test_hub_router_and_relays_of_an_unsupervised_run_stop_when_it_ends(tmp_path
 
 
 @pytest.mark.slow
+def test_a_lockstep_fleet_that_finished_unsupervised_is_scored_by_attach(tmp_path: Path) -> None:
+    """kill -9 of `up` mid-run in lockstep: the children finish the run; `attach` then writes the
+    summary from the parts of the record the dead supervisor wrote and the plants' tlogs (it used
+    to refuse, and no summary or trajectory was ever written). The states of every tick are
+    there, and the scorecard equals the in-process run's on the pair distances."""
+    out = tmp_path / "dead"
+    proc = _start(out, SIM2, "--duration", "40")
+    try:
+        _wait_ticks(out, 1, 1200, proc)  # past the first part (a part every 10 s of wall time at most)
+        proc.kill()
+        proc.wait(timeout=10)
+        deadline = time.monotonic() + 120.0
+        while _run_processes(out) and time.monotonic() < deadline:
+            time.sleep(0.5)
+        assert _run_processes(out) == [], "the fleet did not finish its run unsupervised"
+        assert not (out / "summary.json").exists() and list((out / "record").glob("part-*.npz"))
+        att = subprocess.run([*FLEET_GCS, "attach", str(out)], capture_output=True, text=True, timeout=300)
+        assert att.returncode == 0, att.stdout[-2000:] + att.stderr[-2000:]
+        assert "finished its run unsupervised" in att.stderr
+    finally:
+        for pid in _run_processes(out):
+            os.kill(pid, signal.SIGKILL)
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["outcome"] == "complete" and summary["scored_after_the_run"] and summary["lost_vessels"] == []
+    assert summary["telemetry"]["states_backfilled_from_tlogs"] > 1000  # the ticks after the kill
+    with np.load(out / "trajectory.npz") as traj:
+        assert traj["present"].all() and len(traj["t"]) == 2001
+    from fleet_gcs.engine import with_overrides
+    from fleet_gcs.summary import summarize
+
+    scn = with_overrides(load_scenario(SIM2), duration_s=40.0)
+    reference = summarize(scn, simulate(scn)[0], engine="inprocess", seed=scn.seed, wall_time_s=1.0)
+    assert summary["min_pair_distance_m"] == pytest.approx(reference["min_pair_distance_m"], abs=1e-3)
+    assert summary["pair_violations"] == reference["pair_violations"]
+    again = subprocess.run([*FLEET_GCS, "attach", str(out)], capture_output=True, text=True, timeout=60)
+    assert again.returncode == 2 and "fleet-gcs report" in again.stderr  # scored once, then `report`
+
+
+@pytest.mark.slow
+def test_a_40_vessel_real_time_run_exits_soon_after_its_end(tmp_path: Path) -> None:
+    """Issue 14: 40 vessels (81 processes) in real time for 10 s on two cores cannot keep real
+    time; the run still ends by the clock (its common start + 10 s + 2 s) and `up` exits within
+    20 s of the planned end (it took 196 s, then 27-34 s). Agents still behind are stopped."""
+    sys.path.insert(0, str(ROOT / "bench"))
+    from bench_scale import swarm_toml
+
+    scenario = swarm_toml(40, 10.0, tmp_path)
+    out = tmp_path / "forty"
+    run = subprocess.run([*FLEET_GCS, "up", str(scenario), "--realtime", "--out", str(out), "--quiet"],
+                         capture_output=True, text=True, timeout=600)  # fmt: skip
+    ended = time.time()
+    start_at = json.loads(json.loads((out / "orders.jsonl").read_text().splitlines()[-1])["orders"])["start_at"]
+    assert ended - (start_at + 10.0) < 20.0, (ended - (start_at + 10.0), run.stderr[-2000:])
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["outcome"] == "complete" and run.returncode in (0, 1, 3), run.stderr[-2000:]
+    assert _run_processes(out) == []
+
+
+@pytest.mark.slow
 def test_down_stops_a_fleet_whose_supervisor_died(tmp_path: Path) -> None:
     """kill -9 of `up` mid-run: the children run on (attach could take over); `down --run DIR`
     with no supervisor alive stops them itself (it used to exit 3 and leave all twelve)."""
