@@ -109,12 +109,20 @@ def parse_viewer(words: list[str] | None) -> tuple[str, str | None]:
     return mode, None
 
 
+def _warn(scn: Any, quiet: bool) -> None:
+    """Orders the swarm can carry out only late (protocols.feasibility), on stderr."""
+    if not quiet:
+        for warning in scn.warnings:
+            print(f"fleet-gcs: warning: {warning}", file=sys.stderr)
+
+
 def _cmd_simulate(args: argparse.Namespace) -> int:
     try:
         scn = with_overrides(load_scenario(args.scenario), seed=args.seed, duration_s=args.duration, **_faults(args))
     except (ScenarioError, ValueError) as exc:
         print(f"fleet-gcs: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
+    _warn(scn, args.quiet)
     out_dir = Path(args.out)
     show = sys.stderr.isatty() and not args.quiet
     try:
@@ -231,6 +239,7 @@ def _cmd_up(args: argparse.Namespace) -> int:
         rt_priority=args.rt_priority,
     )
     run = FleetRun(scn, Path(args.out), options, progress=sys.stderr.isatty() and not args.quiet, viewer=viewer, viewer_url=url)
+    _warn(scn, args.quiet)
     try:
         run.claim_folder(overwrite=args.overwrite)
     except RunFolderError as exc:

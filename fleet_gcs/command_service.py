@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 import zenoh
 
+from protocols.feasibility import InfeasibleOrder, check_orders
 from protocols import commands as PC
 from protocols import payloads, zenoh_keys
 from protocols.commands import CommandError
@@ -38,6 +39,10 @@ STATUS_TIMEOUT_S = 2.0
 def initial_orders(scn: Scenario, seq: int) -> payloads.OrdersMsg:
     """The scenario's own orders, obstacles and roster as orders message ``seq``."""
     return payloads.OrdersMsg(seq=seq, vessels=scn.vessel_ids, orders=scn.orders, obstacles=scn.obstacles)
+
+
+class InfeasibleCommand(CommandError):
+    """An order no swarm can carry out (protocols.feasibility): refused as bad input."""
 
 
 class CommandService:
@@ -113,6 +118,8 @@ class CommandService:
             result = self.command(payload)
         except CommandError as exc:
             result = {"ok": False, "error": str(exc)}
+            if isinstance(exc, InfeasibleCommand):
+                result["infeasible"] = True  # bad input: the client exits 2
         except Exception as exc:  # noqa: BLE001 - a bad command must never take the supervisor down
             result = {"ok": False, "error": f"internal error: {exc!r}"}
         try:
@@ -178,12 +185,22 @@ class CommandService:
                     raise CommandError(f"no obstacle with id {cmd.id!r}")
                 obstacles = tuple(o for o in obstacles if o.id != cmd.id)
             new = payloads.OrdersMsg(cur.seq + 1, cur.vessels, orders, obstacles, cur.start_at)
+            warnings: list[str] = []
+            if isinstance(cmd, (PC.Goto, PC.SetSigma, PC.Track)):
+                try:  # an order no swarm can carry out: refused, naming the obstacle or bound
+                    warnings = check_orders(
+                        orders, obstacles, n_vessels=len(self.scn.vessels), r_r=self.scn.safe.r_r, v_max=self.scn.gains.v_max, what=cmd.NAME
+                    )
+                except InfeasibleOrder as exc:
+                    raise InfeasibleCommand(str(exc)) from None
             try:  # what every vessel's decoder would say, before anything changes
                 payloads.decode_orders(payloads.encode_orders(new))
             except payloads.PayloadError as exc:
                 raise CommandError(f"{cmd.NAME}: the vessels would refuse these orders: {exc}") from None
             self.before_hold = before_hold
             result = self._send_orders(cmd.NAME, new, tick)
+            if warnings:
+                result["warnings"] = warnings
             if result["rejected"]:
                 # Some vessel refused: the orders of before are put back in force, on every vessel
                 # (under a new sequence number: the ones that accepted have moved on).

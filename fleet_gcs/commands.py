@@ -245,4 +245,6 @@ def run_client(args: Any, command_fn: Any) -> int:
         print(f"fleet-gcs: error: no ground station of fleet {fleet!r} answered within {args.timeout:g} s{hint}", file=sys.stderr)
         return EXIT_NO_FLEET
     print_reply(reply, as_json=args.json)
+    if reply.get("infeasible"):
+        return EXIT_BAD_INPUT  # an order no swarm can carry out: changed nothing
     return EXIT_OK if reply.get("ok") else EXIT_NOT_ACKED

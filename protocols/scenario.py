@@ -19,6 +19,7 @@ import numpy as np
 
 from protocols.vessel import ActuatorLimits, DisturbanceParams, HullError, HullParams
 from protocols.links import LinkFaults
+from protocols.feasibility import InfeasibleOrder, check_orders
 from protocols.obstacles import Circle, Obstacle, ObstacleError, Polygon, clearance, polygon_problem
 from protocols.orders import OrderError, Orders
 from protocols.envelope import Envelope, EnvelopeError
@@ -76,6 +77,7 @@ class Scenario:
     # Seeded link faults in control ticks (not in scenario files: set by `simulate` and `up`):
     link_faults: LinkFaults = LinkFaults(name="link")  # agent → plant commands
     swarm_faults: LinkFaults = LinkFaults(name="swarm")  # the exchange of swarm states
+    warnings: tuple[str, ...] = ()  # what the orders can reach only late (protocols.feasibility)
 
     @property
     def vessel_ids(self) -> tuple[int, ...]:
@@ -342,6 +344,11 @@ def parse_scenario(data: dict[str, Any], *, path: str = "<scenario>") -> Scenari
                     f"starts {clr:.2f} m from obstacle {obs.id!r}, inside its r_o = {obs.r_o:g} m",
                 )
 
+    try:  # an order no swarm can carry out is refused here, not flown into
+        warnings = check_orders(orders, obstacles, n_vessels=len(vessels), r_r=safe.r_r, v_max=gains.v_max, what=f"{path}: [orders]")
+    except InfeasibleOrder as exc:
+        raise ScenarioError(str(exc)) from None
+
     return Scenario(
         name=name,
         description=description,
@@ -360,6 +367,7 @@ def parse_scenario(data: dict[str, Any], *, path: str = "<scenario>") -> Scenari
         vessels=vessels,
         orders=orders,
         obstacles=obstacles,
+        warnings=tuple(warnings),
     )
 
 

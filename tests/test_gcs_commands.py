@@ -98,6 +98,19 @@ def test_goto_status_hold_down(live_fleet) -> None:
     rc, text, _ = gcs("obstacle", "remove", "nothing-here", "--run", str(out))
     assert rc == 1 and "no obstacle" in text
     assert status(out)["orders_seq"] == seq
+    # An order no swarm can carry out (issue 15): a goto inside an obstacle's r_o band, and a σ_d
+    # below what six vessels kept r_r apart can reach, are bad input (exit 2) and change nothing.
+    rc, text, _ = gcs("obstacle", "add", "circle", "150", "150", "10", "5", "--radius", "3", "--id", "buoy", "--run", str(out))
+    assert rc == 0, text
+    seq = status(out)["orders_seq"]
+    rc, text, _ = gcs("goto", "150", "152", "--run", str(out))
+    assert rc == 2 and "'buoy'" in text and "r_o = 5" in text, text
+    rc, text, _ = gcs("sigma", "0.5", "--run", str(out))
+    assert rc == 2 and "below 0.625" in text, text
+    assert status(out)["orders_seq"] == seq
+    rc, text, _ = gcs("obstacle", "remove", "buoy", "--run", str(out))
+    assert rc == 0, text
+    seq = status(out)["orders_seq"]
 
     # Orders the vessels would refuse (a track point beyond the coordinate bound once the
     # supervisor adds its clock) are refused whole: the orders in force stay, and later orders
