@@ -15,12 +15,10 @@ from __future__ import annotations
 import os
 import shutil
 import zipfile
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
 
 import numpy as np
-
-from protocols import mavlink as pm
 
 RECORD_DIR = "record"
 PART_ROWS = 20_000  # vessel-ticks per part: about 4 MB on disk, a few tens of MB of telemetry in memory
@@ -186,7 +184,7 @@ def assemble(
     layout: dict[str, tuple[tuple[int, ...], type, float | int | bool]],
     derive: Callable[[int, int, dict[str, np.ndarray]], dict[str, np.ndarray]],
     *,
-    held: list[tuple[int, dict[str, np.ndarray]]] = (),  # type: ignore[assignment]
+    held: Sequence[tuple[int, dict[str, np.ndarray]]] = (),
     in_memory: bool = False,
 ) -> tuple[Store, int]:
     """Every part of the run folder laid into a store of ``rows`` ticks (a later part's present
@@ -231,6 +229,8 @@ def backfill_from_tlogs(store: Store, tlogs: dict[int, Path], vessel_ids: list[i
     their state from the plant's .tlog, which records every ODOMETRY it sent; only for
     ``vessels`` whose agent ran to the end (a lost vessel's record stops where it was lost).
     A window of ticks at a time. Returns how many vessel-ticks were filled."""
+    from protocols import mavlink as pm  # pymavlink: loaded only where tlogs are read
+
     filled = 0
     dt_us = dt * 1e6
     for i, vid in enumerate(vessel_ids):
