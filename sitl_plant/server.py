@@ -30,6 +30,7 @@ import math
 import select
 import signal
 import socket
+import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -60,6 +61,7 @@ class PlantCounters:
     failsafe_ticks: int = 0  # real time: ticks integrated with the zero-force failsafe
     failsafe_events: int = 0  # real time: times the agent fell silent for longer than the failsafe bound
     silences: int = 0  # lockstep: times the agent fell silent for longer than failsafe_s of wall time (logged only)
+    tlog_lost: int = 0  # datagrams not logged: the tlog could not be written (a full disk), logging stopped
 
     def as_dict(self) -> dict[str, int]:
         return dict(self.__dict__)
@@ -76,6 +78,7 @@ class PlantServer:
     resend_s: float = 0.2
     failsafe_s: float = 0.5
     duration_s: float | None = None
+    tlog_failed: bool = False  # the tlog could not be written: no more logging
     tlog: BinaryIO | None = None
     counters: PlantCounters = field(default_factory=PlantCounters)
     key: bytes | None = None  # MAVLink 2 signing key: unsigned or badly signed commands are refused
@@ -107,8 +110,25 @@ class PlantServer:
             hook()
 
     def _log(self, data: bytes) -> None:
+        """Into the tlog. A tlog that cannot be written (a full disk) is closed and the plant
+        simulates on: its vessel must not stop on the water for its black box."""
+        if self.tlog_failed:
+            self.counters.tlog_lost += 1
+            return
         if self.tlog is not None:
-            self.tlog.write(pm.tlog_record(data, time.time()))
+            try:
+                self.tlog.write(pm.tlog_record(data, time.time()))
+            except OSError as exc:
+                self.tlog_failed = True
+                self.counters.tlog_lost += 1
+                try:
+                    print(
+                        f"sitl-plant[{self.vessel_id}]: cannot write the tlog ({exc.strerror or exc}): simulating on without it",
+                        file=sys.stderr,
+                        flush=True,
+                    )
+                except OSError:
+                    pass  # the log is on the same full disk
 
     def _send(self, data: bytes) -> None:
         try:

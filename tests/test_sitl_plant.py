@@ -177,3 +177,34 @@ def test_plant_rejects_bad_arguments(tmp_path: Path) -> None:
         timeout=30,
     )
     assert run.returncode == 2 and "HOST:PORT" in run.stderr
+
+
+def test_a_plant_whose_tlog_cannot_be_written_simulates_on(tmp_path: Path, agent_socket: socket.socket) -> None:
+    """The tlog on /dev/full (every write: No space left on device): the plant says so once,
+    stops logging, counts what it could not log and steps on; it used to die, and a lockstep
+    run with it."""
+    proc, plant_port = _start_plant(tmp_path, agent_socket.getsockname()[1], "--duration", "1.0", "--tlog", "/dev/full")
+    mav = pm.new_link(1, pm.AGENT_COMPONENT)
+    seen: set[int] = set()
+    deadline = time.monotonic() + 60.0
+    try:
+        while len(seen) <= 50 and time.monotonic() < deadline:
+            try:
+                data, _ = agent_socket.recvfrom(65535)
+            except socket.timeout:
+                continue
+            for msg in pm.parse_datagram(mav, data)[0]:
+                if msg.get_type() == "ODOMETRY":
+                    rep = pm.decode_odometry(msg)
+                    seen.add(round(rep.time_usec / 20_000))
+                    cmd, _ = pm.actuator_controls(mav, rep.time_usec, np.array([100.0, 0.0]), lockstep=True)
+                    agent_socket.sendto(cmd, ("127.0.0.1", plant_port))
+        out, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, err[-2000:]
+    assert seen >= set(range(51)), sorted(set(range(51)) - seen)[:10]
+    assert err.count("cannot write the tlog") == 1 and "Traceback" not in err, err[-2000:]
+    counters = json.loads(out.strip().splitlines()[-1].removeprefix("REPORT "))["counters"]
+    assert counters["tlog_lost"] > 100
