@@ -154,6 +154,7 @@ def blueprint(scn: Scenario) -> rrb.Blueprint:
     )
 
 
+CLOSE_FLUSH_S = 30.0  # the longest wait for the recording's last flush at the end of a run
 SINK_DIED = "shut down prematurely"  # what rerun-sdk 0.46 raises once its file writer has failed
 
 
@@ -445,13 +446,14 @@ class RerunTelemetry:
                 self.failed = f"Rerun could not write {self.rrd_path.name}: {exc}"
 
     def close(self) -> None:
-        """Flush, close and compact the recording; on a dead file sink, only note it (``failed``)."""
+        """Flush, close and compact the recording; on a dead or stuck file sink (a full disk:
+        the SDK's flush can wait for ever), only note it (``failed``) after CLOSE_FLUSH_S."""
         try:
-            self.rec.flush()
-            self.rec.disconnect()
-        except RuntimeError as exc:
-            self.failed = f"Rerun could not write {self.rrd_path.name}: {exc}"
+            self.rec.flush(timeout_sec=CLOSE_FLUSH_S)
+        except Exception as exc:  # noqa: BLE001 - rerun-sdk raises a bare RuntimeError on a dead sink or a timeout
+            self.failed = f"Rerun could not write {self.rrd_path.name}: {str(exc).splitlines()[0] if str(exc) else exc!r}"
             return
+        self.rec.disconnect()
         compact(self.rrd_path)
 
 
