@@ -165,11 +165,7 @@ class Collector:
         for a in range(k0, k1 + 1, step):
             b = min(a + step - 1, k1)
             write_part(out_dir, a, self.vessel_columns(a, b))
-            with self.lock:
-                for rows in self.rows.values():
-                    for k in [k for k in rows if k <= b]:
-                        del rows[k]
-                self.archived_until = b
+            self.forget(b)
             written += b - a + 1
         return written
 
