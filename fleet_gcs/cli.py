@@ -18,10 +18,8 @@ from typing import Any, Sequence
 from protocols.child import STATE_EXCHANGES
 
 from .exit_codes import EXIT_BAD_INPUT, EXIT_OK, EXIT_UNSAFE
-from .engine import simulate, with_overrides
 from protocols.scenario import ScenarioError, load_scenario
-from .run_folder import RunFolderError, json_safe, write_outputs
-from .summary import summarize
+from .run_folder import RunFolderError, json_safe, lock_holder, write_outputs
 
 
 def _fmt(value: Any, digits: int = 3) -> str:
@@ -117,6 +115,9 @@ def _warn(scn: Any, quiet: bool) -> None:
 
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
+    from .engine import simulate, with_overrides
+    from .summary import summarize
+
     try:
         scn = with_overrides(load_scenario(args.scenario), seed=args.seed, duration_s=args.duration, **_faults(args))
     except (ScenarioError, ValueError) as exc:
@@ -165,10 +166,18 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 
 
 def _cmd_up(args: argparse.Namespace) -> int:
+    # A folder another supervisor holds is refused before anything heavy loads (Rerun, Zenoh and
+    # the law take seconds of CPU on a machine the running fleet keeps busy). Read-only: the
+    # claim below is what decides, under its lock.
+    holder = lock_holder(Path(args.out)) if args.out not in ("", ".") else None
+    if holder is not None:
+        print(f"fleet-gcs: error: {RunFolderError.held(Path(args.out), holder)}", file=sys.stderr)
+        return EXIT_BAD_INPUT
     from protocols.zenoh_config import check_endpoint
     from protocols.zenoh_keys import KeyError_, check_fleet
     from protocols.procinfo import RtPriorityError, check_rt_priority
 
+    from .engine import with_overrides
     from .launcher import FleetOptions
     from .up import FleetRun, run_fleet
 

@@ -38,6 +38,14 @@ LOCK = "supervisor.lock"  # held (flock) by the one supervisor of the run; holds
 class RunFolderError(ValueError):
     """A run folder's file that cannot be used; the message names the file and the problem."""
 
+    @classmethod
+    def held(cls, out_dir: Path, holder: str) -> RunFolderError:
+        """The refusal of a folder that another live supervisor (pid ``holder``) holds."""
+        return cls(
+            f"{out_dir} is the folder of a running fleet (its supervisor, pid {holder}, holds it): "
+            "command it with `fleet-gcs status|down --run`, or choose another --out"
+        )
+
 
 def claim(out_dir: Path, *, overwrite: bool = False, takeover: bool = False) -> int:
     """Make ``out_dir`` this supervisor's run folder, and return the descriptor of its lock
@@ -61,10 +69,7 @@ def claim(out_dir: Path, *, overwrite: bool = False, takeover: bool = False) -> 
     except BlockingIOError:
         holder = os.read(fd, 64).decode(errors="replace").strip() or "unknown"
         os.close(fd)
-        raise RunFolderError(
-            f"{out_dir} is the folder of a running fleet (its supervisor, pid {holder}, holds it): "
-            "command it with `fleet-gcs status|down --run`, or choose another --out"
-        ) from None
+        raise RunFolderError.held(out_dir, holder) from None
     try:
         if not takeover:
             others = sorted(p.name for p in out_dir.iterdir() if p.name != LOCK)

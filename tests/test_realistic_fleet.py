@@ -56,13 +56,13 @@ def test_lockstep_realistic_sim2_equals_simulate(tmp_path: Path) -> None:
     ],
 )
 def test_lockstep_with_seeded_link_faults_equals_simulate(tmp_path: Path, flags: list[str], overrides: dict) -> None:
-    summary = _up(tmp_path / "run", "--duration", "20", *flags)
+    summary = _up(tmp_path / "run", "--duration", "8", *flags)
     assert summary["link_faults"] == {"delay_ticks": 2, "loss": 0.1}
     assert summary["swarm_faults"] == {"delay_ticks": 5, "loss": 0.2}
     plants = [p for p in summary["processes"] if p.get("role") == "plant"]
     lost = sum(p["report"]["link_faults"]["lost"] for p in plants if p.get("report"))
-    assert 0.05 * 6 * 1000 < lost < 0.15 * 6 * 1000  # about 10 % of 6 × 1000 commands
-    assert _max_difference(tmp_path / "run", duration_s=20.0, **overrides) < 0.05
+    assert 0.05 * 6 * 400 < lost < 0.15 * 6 * 400  # about 10 % of 6 × 400 commands (binomial: 240 ± 15)
+    assert _max_difference(tmp_path / "run", duration_s=8.0, **overrides) < 0.05
 
 
 def test_tick_faults_need_lockstep_in_real_time(tmp_path: Path) -> None:

@@ -33,6 +33,7 @@ def real2() -> tuple[dict, dict]:
     return traj, summarize(scn, traj, engine="inprocess", seed=scn.seed, wall_time_s=wall)
 
 
+@pytest.mark.slow  # the whole 180 s run in process: 95 s on a slow day (make test-slow)
 def test_realistic_sim2_is_safe_within_the_limits_and_reaches_every_waypoint(real2) -> None:
     traj, s = real2
     assert s["law_preset"] == "realistic"
@@ -47,6 +48,7 @@ def test_realistic_sim2_is_safe_within_the_limits_and_reaches_every_waypoint(rea
     assert pl["r_peak_rads"] < 0.2  # the paper's law spins these hulls at up to 8.8 rad/s
 
 
+@pytest.mark.slow  # the whole 180 s run in process: 95 s on a slow day (make test-slow)
 def test_realistic_sim2_is_late_not_unsafe(real2) -> None:
     _, s = real2
     first, second = s["waypoints"][0], s["waypoints"][1]
@@ -56,6 +58,7 @@ def test_realistic_sim2_is_late_not_unsafe(real2) -> None:
     assert s["waypoints_reached"] == 3 and s["max_arrival_delay_s"] == max(w["arrival_delay_s"] for w in s["waypoints"])
 
 
+@pytest.mark.slow  # the whole 180 s run in process: 95 s on a slow day (make test-slow)
 def test_realistic_sim2_goes_round_the_islet_and_through_the_channel(real2) -> None:
     traj, _ = real2
     x, y = traj["state"][:, :, 0], traj["state"][:, :, 1]
