@@ -19,7 +19,8 @@ from protocols.mavlink import quantize_command, quantize_state
 from protocols.vessel import dead_reckon
 from protocols.links import CommandLink, LinkFaults, SwarmLink
 from sitl_plant.plant import Plant
-from vessel_agent.law import control_step, law_config, order_reference
+from protocols.contacts import contacts_at
+from vessel_agent.law import contact_bodies, control_step, law_config, order_reference
 from vessel_agent.law_state import SCALAR_INTERNALS, FilterState, LawConfig
 
 from protocols.scenario import MAX_DURATION_S, Scenario
@@ -138,7 +139,8 @@ def _loop(scn, cfg, plant, own, filt, rec, K, dt, progress, wall0, on_ticks, per
         if swarm is None:
             x_h_law, x_h_dot = reference(t, seen[:, :2].mean(axis=0))
             x_h = reference.target  # the reference itself (the law's may be shifted by its integral action)
-            tau, internals, filt = control_step(cfg, seen, own, x_h_law, x_h_dot, filt, heading_hint=reference.heading)
+            moving = contact_bodies(contacts_at(scn.contacts, t)) if scn.contacts else ()
+            tau, internals, filt = control_step(cfg, seen, own, x_h_law, x_h_dot, filt, heading_hint=reference.heading, contacts=moving)
             _record(rec, k, internals, slice(None))
         else:  # every agent has its own view of the swarm: one law (and one reference) per vessel
             tau, x_h, x_h_dot = swarm.step(k, t, seen, rec)
@@ -184,6 +186,7 @@ class _SwarmViews:
         self.refs = [order_reference(cfg, scn.orders, 0.0, vessels=len(self.ids)) for _ in self.ids]
         self.filts = [FilterState.initial(1) for _ in self.ids]
         self.history: dict[int, np.ndarray] = {}
+        self.tracks = scn.contacts
 
     def step(self, k: int, t: float, seen: np.ndarray, rec: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         dt = self.cfg.dt
@@ -191,6 +194,7 @@ class _SwarmViews:
         for old in [m for m in self.history if m < k - self.link.history_ticks]:
             del self.history[old]
         tau = np.zeros((len(self.ids), 2))
+        moving = contact_bodies(contacts_at(self.tracks, t)) if self.tracks else ()
         for i, vid in enumerate(self.ids):
             rows = []
             for j in self.order:
@@ -204,7 +208,7 @@ class _SwarmViews:
             ref = self.refs[i]
             x_h_law, x_h_dot = ref(t, states[:, :2].mean(axis=0))
             tau_i, internals, self.filts[i] = control_step(
-                self.cfg, states, np.array([own]), x_h_law, x_h_dot, self.filts[i], heading_hint=ref.heading
+                self.cfg, states, np.array([own]), x_h_law, x_h_dot, self.filts[i], heading_hint=ref.heading, contacts=moving
             )
             tau[i] = tau_i[0]
             _record(rec, k, internals, slice(i, i + 1))

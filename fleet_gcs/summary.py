@@ -13,6 +13,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from protocols.contacts import hull_clearance
 from protocols.obstacles import Obstacle, clearance
 
 from protocols.scenario import Scenario
@@ -137,6 +138,9 @@ def score(
     violated = 0
     by_min: dict[str, float] = {}
     by_ticks: dict[str, int] = {}
+    contact_hit = 0
+    contact_min: dict[str, float] = {tr.id: math.inf for tr in scn.contacts}
+    contact_ticks: dict[str, int] = {tr.id: 0 for tr in scn.contacts}
     cerr_sq = sig_sq = 0.0
     eff_sq = [0.0, 0.0]
     eff_max = [0.0, 0.0]
@@ -184,6 +188,21 @@ def score(
             violated += int(np.count_nonzero(hit_any))
             for oid, hit in hit_by.items():
                 by_ticks[oid] = by_ticks.get(oid, 0) + int(np.count_nonzero(hit))
+
+        if scn.contacts:
+            # Every hull on the water counts, the scenario's traffic at its true scripted place.
+            valid = present & np.isfinite(pos).all(axis=2)
+            hit_any = np.zeros(b - a, dtype=bool)
+            for tr in scn.contacts:
+                where = tr.positions(t)
+                with np.errstate(invalid="ignore"):
+                    clr = hull_clearance(where[:, :2], where[:, 2], tr.length, tr.beam, np.where(valid[:, :, None], pos, 0.0))
+                clr = np.where(valid & np.isfinite(clr), clr, np.inf)
+                hit = (clr < tr.r_o).any(axis=1)
+                hit_any |= hit
+                contact_min[tr.id] = min(contact_min[tr.id], float(clr.min()))
+                contact_ticks[tr.id] += int(np.count_nonzero(hit))
+            contact_hit += int(np.count_nonzero(hit_any))
 
         n_present = np.maximum(present.sum(axis=1), 1)
         centroid = np.nansum(pos, axis=1) / n_present[:, None]
@@ -255,6 +274,14 @@ def score(
     else:
         out["min_obstacle_clearance_m"] = None
         out["obstacle_violations"] = 0
+    # Contacts (hulls that are not the swarm's): the closest any vessel came to any hull's outline,
+    # and the ticks with a vessel inside a contact's r_o (None and 0: no contact in the run).
+    low = min(contact_min.values(), default=math.inf)
+    out["min_contact_clearance_m"] = low if math.isfinite(low) else None
+    out["contact_violations"] = contact_hit
+    if scn.contacts:
+        out["min_contact_clearance_by_contact_m"] = {k: (v if math.isfinite(v) else None) for k, v in contact_min.items()}
+        out["contact_violations_by_contact"] = contact_ticks
 
     waypoints = []
     leg_start = 0.0

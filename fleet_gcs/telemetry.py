@@ -5,6 +5,8 @@ Entities (every run writes them to ``DIR/telemetry.rrd``; ``map`` is Y up, in me
     map                                  view coordinates: X right, Y up (the paper's plots)
     map/follow                           a frame on the swarm's centroid per tick (the "now" map)
     map/world/obstacles/<id>/{shore,fill,R_o,r_o}   static: outline, hatching, the bands outside it
+    map/world/contacts/<id>/{hull,r_o}   a contact's hull (labelled) and its r_o band at 10 Hz
+    map/world/contacts/<id>/track        static: a scripted ship's track over the run
     map/world/orders/{waypoints,track}   static: the ordered points, labelled
     map/world/start                      static: where each vessel starts
     map/world/{target,centroid}          X_h and the centroid per tick
@@ -14,7 +16,7 @@ Entities (every run writes them to ``DIR/telemetry.rrd``; ``map`` is Y up, in me
     vessel/<id>/{theta,psi,psi_d,V,V_d,r,tau_u_kN,tau_r_MNm,S1,S2}     per tick (Figs. 8–10, 13)
     swarm/{e1,e2,e3}                     per tick (Figs. 7, 12)
     swarm/distance_from_<f>/<id>         distance from vessel f to each other vessel (Fig. 6)
-    swarm/min/{pair,obstacle}            closest pair and obstacle clearance, with r_r and r_o
+    swarm/min/{pair,obstacle,contact}    closest pair, obstacle and contact clearance, with r_r and r_o
     limits/{tau_u,tau_r}/{max,min}       the actuator limits, when the scenario states them
 
 Every vessel has one colour in every view (``map_geometry.vessel_color``). The blueprint fits a
@@ -34,7 +36,7 @@ import shutil
 import subprocess
 import sys
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 
@@ -43,6 +45,7 @@ os.environ.setdefault("RERUN_ANALYTICS", "0")
 import rerun as rr
 import rerun.blueprint as rrb
 
+from protocols.contacts import hull_clearance
 from protocols.obstacles import Circle, Polygon
 
 from . import map_geometry as mg
@@ -52,6 +55,7 @@ APPLICATION_ID = "usv-swarm-sitl"
 TIMELINE = "sim_time"
 VIEWER_MODES = ("none", "spawn", "serve", "connect")
 TRAIL_S = 20.0
+CONTACT_COLOR = (200, 120, 255)  # contacts (ships that are not the swarm's): violet, no vessel has it
 SAMPLE_S = 0.1  # trail segments and σ rings: 10 Hz is smooth at any zoom a map is read at
 MAX_LEGEND = 12  # more series than this and the legend would cover the plot
 
@@ -71,7 +75,16 @@ def map_ranges(scn: Scenario) -> tuple[list[float], list[float]]:
     for obs in scn.obstacles:
         x0, y0, x1, y1 = obs.bbox
         pts.append(np.array([[x0 - obs.R_o, y0 - obs.R_o], [x1 + obs.R_o, y1 + obs.R_o]]))
+    for path in _contact_paths(scn):
+        pts.append(path)
     return mg.extent(pts)
+
+
+def _contact_paths(scn: Scenario) -> list[np.ndarray]:
+    """Each scripted ship's track over the run, sampled every second (its points in the world)."""
+    times = np.arange(0.0, scn.duration_s + 1.0, 1.0)
+    paths = [tr.positions(times)[:, :2] for tr in scn.contacts]
+    return [p[np.isfinite(p).all(axis=1)] for p in paths]
 
 
 def follow_half_width(scn: Scenario) -> float:
@@ -309,6 +322,18 @@ class RerunTelemetry:
         if scn.obstacles:
             self._series("swarm/min/obstacle", "closest obstacle", (245, 170, 60))
             self._series("swarm/min/r_o", f"r_o = {min(o.r_o for o in scn.obstacles):g} m", (180, 40, 40), 1.0)
+        if scn.contacts:
+            self._series("swarm/min/contact", "closest contact", CONTACT_COLOR)
+            self._series("swarm/min/r_c", f"contact r_o = {min(c.r_o for c in scn.contacts):g} m", (180, 40, 140), 1.0)
+        for tr, path in zip(scn.contacts, _contact_paths(scn)):
+            base = f"map/world/contacts/{tr.id}"
+            rec.log(f"{base}/track", rr.LineStrips2D([path], colors=[CONTACT_COLOR + (120,)], radii=[-0.75]), static=True)
+            rec.log(
+                f"{base}/hull",
+                rr.LineStrips2D.from_fields(colors=[CONTACT_COLOR], radii=[-1.5], labels=[tr.id], show_labels=True),
+                static=True,
+            )
+            rec.log(f"{base}/r_o", rr.LineStrips2D.from_fields(colors=[(230, 60, 60)], radii=[-1.0]), static=True)
         for name, value, unit in (("tau_u", scn.limits.tau_u_max, 1e3), ("tau_r", scn.limits.tau_r_max, 1e6)):
             if value is not None:
                 for leaf in ("max", "min"):
@@ -379,6 +404,8 @@ class RerunTelemetry:
                 indexes=[rr.TimeColumn(TIMELINE, duration=t[ring])],
                 columns=rr.LineStrips2D.columns(strips=rings).partition([1] * len(rings)),
             )
+        if self.scn.contacts:
+            self._send_contacts(t, ring, masked, scalars)
         scalars("swarm/e1", centroid[:, 0] - target[:, 0])
         scalars("swarm/e2", centroid[:, 1] - target[:, 1])
         scalars("swarm/e3", sigma - target[:, 2])
@@ -402,6 +429,8 @@ class RerunTelemetry:
         }
         if self.scn.obstacles:
             refs["swarm/min/r_o"] = min(o.r_o for o in self.scn.obstacles)
+        if self.scn.contacts:
+            refs["swarm/min/r_c"] = min(c.r_o for c in self.scn.contacts)
         for name, value, unit in (("tau_u", self.scn.limits.tau_u_max, 1e3), ("tau_r", self.scn.limits.tau_r_max, 1e6)):
             if value is not None:
                 refs[f"limits/{name}/max"], refs[f"limits/{name}/min"] = value / unit, -value / unit
@@ -409,6 +438,31 @@ class RerunTelemetry:
             rec.send_columns(
                 path, indexes=[rr.TimeColumn(TIMELINE, duration=ends)], columns=rr.Scalars.columns(scalars=np.full(len(ends), value))
             )
+
+    def _send_contacts(self, t: np.ndarray, ring: np.ndarray, masked: np.ndarray, scalars: Callable[..., None]) -> None:
+        """Each scripted ship's hull and r_o band at the ring's 10 Hz, and the closest any vessel
+        came to any hull per tick."""
+        closest = np.full(len(t), np.inf)
+        for tr in self.scn.contacts:
+            where = tr.positions(t)
+            with np.errstate(invalid="ignore"):
+                clr = hull_clearance(where[:, :2], where[:, 2], tr.length, tr.beam, np.nan_to_num(masked, nan=1e12))
+            closest = np.fmin(closest, np.nanmin(np.where(np.isfinite(clr), clr, np.inf), axis=1))
+            keep = ring & np.isfinite(where).all(axis=1)
+            if not keep.any():
+                continue
+            states = [tr.state_at(float(tk)) for tk in t[keep]]
+            hulls = [np.vstack([c.corners(), c.corners()[:1]]) for c in states if c is not None]
+            bands = [mg.band(c.outline(), tr.r_o) for c in states if c is not None]
+            ti = [rr.TimeColumn(TIMELINE, duration=t[keep])]
+            base = f"map/world/contacts/{tr.id}"
+            self.rec.send_columns(f"{base}/hull", indexes=ti, columns=rr.LineStrips2D.columns(strips=hulls).partition([1] * len(hulls)))
+            self.rec.send_columns(
+                f"{base}/r_o",
+                indexes=ti,
+                columns=rr.LineStrips2D.columns(strips=[s for b in bands for s in b]).partition([len(b) for b in bands]),
+            )
+        scalars("swarm/min/contact", np.where(np.isfinite(closest), closest, np.nan))
 
     @staticmethod
     def _samples(t: np.ndarray, last: float) -> np.ndarray:

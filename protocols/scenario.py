@@ -20,6 +20,7 @@ import numpy as np
 from protocols.vessel import ActuatorLimits, DisturbanceParams, HullError, HullParams
 from protocols.links import LinkFaults
 from protocols.feasibility import InfeasibleOrder, check_orders
+from protocols.contacts import ContactError, TrafficTrack
 from protocols.obstacles import Circle, Obstacle, ObstacleError, Polygon, clearance, polygon_problem
 from protocols.orders import OrderError, Orders
 from protocols.envelope import Envelope, EnvelopeError
@@ -74,6 +75,7 @@ class Scenario:
     vessels: tuple[VesselInit, ...]
     orders: Orders
     obstacles: tuple[Obstacle, ...]
+    contacts: tuple[TrafficTrack, ...] = ()  # scripted traffic ships (protocols.contacts)
     # Seeded link faults in control ticks (not in scenario files: set by `simulate` and `up`):
     link_faults: LinkFaults = LinkFaults(name="link")  # agent → plant commands
     swarm_faults: LinkFaults = LinkFaults(name="swarm")  # the exchange of swarm states
@@ -235,6 +237,7 @@ def parse_scenario(data: dict[str, Any], *, path: str = "<scenario>") -> Scenari
             "vessels",
             "orders",
             "obstacles",
+            "contacts",
         },
     )
 
@@ -334,6 +337,7 @@ def parse_scenario(data: dict[str, Any], *, path: str = "<scenario>") -> Scenari
     vessels = _vessels(rd, data, safe)
     orders = _orders(rd, data)
     obstacles = _obstacles(rd, data)
+    contacts = _contacts(rd, data, safe, {o.id for o in obstacles})
     for k, ves in enumerate(vessels):
         for obs in obstacles:
             clr = float(clearance(obs, np.array([ves.state[:2]]))[0])
@@ -367,6 +371,7 @@ def parse_scenario(data: dict[str, Any], *, path: str = "<scenario>") -> Scenari
         vessels=vessels,
         orders=orders,
         obstacles=obstacles,
+        contacts=contacts,
         warnings=tuple(warnings),
     )
 
@@ -435,6 +440,54 @@ def _orders(rd: _Reader, data: dict[str, Any]) -> Orders:
         return Orders(kind, tuple(times), tuple(points), tuple(st), tuple(sv))  # type: ignore[arg-type]
     except OrderError as exc:
         raise ScenarioError(f"{rd.path}: [orders] {exc}") from None
+
+
+def _contacts(rd: _Reader, data: dict[str, Any], safe: SafeDistances, taken: set[str]) -> tuple[TrafficTrack, ...]:
+    """``[[contacts]]``: traffic ships, each either a track of points ``[[t, x, y], ...]`` (``extends``:
+    on along the last leg after it) or a start ``x, y`` at ``t0`` with ``course_deg`` and ``speed``;
+    ``length`` and ``beam``; the clearance ``r_o`` (default: the pair distance r_r) and the band
+    ``R_o`` (default R_r)."""
+    out: list[TrafficTrack] = []
+    ids = set(taken)
+    for k, item in enumerate(rd.array_of_tables(data, "contacts", "")):
+        prefix = f"contacts[{k}]"
+        cid = rd.string(item, "id", prefix, default=f"ship-{k + 1}")
+        if cid in ids:
+            raise rd.fail(f"{prefix}.id", cid, "duplicate id (obstacles and contacts share one name space)")
+        ids.add(cid)
+        hull = dict(
+            length=rd.number(item, "length", prefix, positive=True),
+            beam=rd.number(item, "beam", prefix, positive=True),
+            r_o=rd.number(item, "r_o", prefix, default=safe.r_r, positive=True),
+            R_o=rd.number(item, "R_o", prefix, default=safe.R_r, positive=True),
+        )
+        try:
+            if "points" in item:
+                rd.keys(item, prefix, {"id", "length", "beam", "r_o", "R_o", "points", "extends"})
+                raw = item["points"]
+                if not isinstance(raw, list) or not all(
+                    isinstance(p, list) and len(p) == 3 and all(isinstance(c, (int, float)) and not isinstance(c, bool) for c in p)
+                    for p in raw
+                ):
+                    raise rd.fail(f"{prefix}.points", raw, "expected a list of [t, x, y] number triples")
+                pts = tuple((float(p[0]), float(p[1]), float(p[2])) for p in raw)
+                out.append(TrafficTrack(cid, points=pts, extends=rd.boolean(item, "extends", prefix, default=False), **hull))
+            else:
+                rd.keys(item, prefix, {"id", "length", "beam", "r_o", "R_o", "x", "y", "course_deg", "speed", "t0"})
+                out.append(
+                    TrafficTrack.straight(
+                        cid,
+                        x=rd.number(item, "x", prefix),
+                        y=rd.number(item, "y", prefix),
+                        course=math.radians(rd.number(item, "course_deg", prefix)),
+                        speed=rd.number(item, "speed", prefix, nonnegative=True),
+                        t0=rd.number(item, "t0", prefix, default=0.0),
+                        **hull,
+                    )
+                )
+        except ContactError as exc:
+            raise ScenarioError(f"{rd.path}: {prefix}: {exc}") from None
+    return tuple(out)
 
 
 def _obstacles(rd: _Reader, data: dict[str, Any]) -> tuple[Obstacle, ...]:

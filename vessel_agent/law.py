@@ -13,10 +13,11 @@ from __future__ import annotations
 
 import functools
 import math
-from typing import Any
+from typing import Any, Sequence
 
 import numpy as np
 
+from protocols.contacts import Contact
 from protocols.obstacles import within_reach
 from protocols.orders import Orders
 from protocols.params import Gains
@@ -24,7 +25,7 @@ from protocols.vessel import PSI, R, U, V, earth_velocity
 
 from .law_state import FilterState, Internals, LawConfig
 from .potentials import pair_gradient, ring_gradient_along
-from .realistic import ASTERN_SHARE, bounded_layers, prioritised_sum, safe_commands, saturated, steering
+from .realistic import ASTERN_SHARE, Body, bodies, bounded_layers, prioritised_sum, safe_commands, saturated, steering
 from .reference import OrderReference, Pace, straight
 from .routes import plan_route
 
@@ -187,19 +188,27 @@ def pinv_rows(
     return w[None, :2] + (w[2] / (c * n * n * max(sigma, sigma_floor))) * dev
 
 
-def obstacle_gradient(cfg: LawConfig, p_own: np.ndarray, vel_own: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Σ_j ∂Φ_oj/∂P_i (m, 2) with the damping factor of Eq. 10–11 (trap 8), and clamp counts."""
+def contact_bodies(contacts: Sequence[Contact]) -> tuple[Body, ...]:
+    """Contacts (as of the tick) as the law's moving bodies: each hull's outline and velocity."""
+    return tuple((c.outline(), c.velocity) for c in contacts)
+
+
+def obstacle_gradient(
+    cfg: LawConfig, p_own: np.ndarray, vel_own: np.ndarray, moving: tuple[Body, ...] = ()
+) -> tuple[np.ndarray, np.ndarray]:
+    """Σ_j ∂Φ_oj/∂P_i (m, 2) with the damping factor of Eq. 10–11 (trap 8), and clamp counts.
+    ``moving``: contacts, whose ring moves with them (the damping takes the relative speed)."""
     grad = np.zeros_like(p_own)
     clamps = np.zeros(p_own.shape[0], dtype=int)
     mode = cfg.options.obstacle_damping
-    for obs in cfg.obstacles:
+    for obs, vel in bodies(cfg.obstacles, moving):
         near = within_reach(obs, p_own, obs.R_o)  # the ring is zero beyond R_o: skip far obstacles
         if not near.any():
             continue
         idx = np.nonzero(near)[0]
         d, normal = obs.nearest(p_own[idx])
-        # ḋ: rate of change of the distance (negative when closing); the obstacle is static.
-        d_dot = np.einsum("ij,ij->i", normal, vel_own[idx])
+        # ḋ: rate of change of the distance (negative when closing), relative to the body.
+        d_dot = np.einsum("ij,ij->i", normal, vel_own[idx] - vel[None, :])
         closing = np.maximum(0.0, -d_dot)
         if mode == "eq10":  # Eq. 10–11 carried into the gradient: 0.5 + atan(−ḋ) when closing
             factor = 0.5 + np.arctan(closing)
@@ -224,8 +233,12 @@ def control_step(
     pair_search: str = "auto",
     elapsed_s: float | None = None,
     heading_hint: float | None = None,
+    contacts: tuple[Body, ...] = (),
 ) -> tuple[np.ndarray, Internals, FilterState]:
     """One control tick for the own vessels.
+
+    ``contacts``: hulls that are not the roster's, as of this tick (:func:`contact_bodies`):
+    avoided as moving obstacles by the obstacle field and the safety layer.
 
     ``heading_hint``: the direction the swarm's reference is heading [rad]
     (:attr:`OrderReference.heading`); the realistic layers turn waiting hulls to it. The paper's
@@ -251,7 +264,7 @@ def control_step(
     if not (math.isfinite(gap) and gap >= cfg.dt * (1.0 - 1e-9)):
         raise ValueError(f"elapsed_s must be at least one period ({cfg.dt} s), got {elapsed_s!r}")
     if opt.envelope:  # the realistic layers (trap 13): vessel_agent/realistic.py
-        return _realistic_step(cfg, states, own, x_h, x_h_dot, filt, pair_search=pair_search, gap=gap, hint=heading_hint)
+        return _realistic_step(cfg, states, own, x_h, x_h_dot, filt, pair_search=pair_search, gap=gap, hint=heading_hint, moving=contacts)
     filt = _coast_paper_filter(g, filt, gap, cfg.dt)
     states = np.asarray(states, dtype=float)
     own = np.asarray(own, dtype=int)
@@ -282,7 +295,7 @@ def control_step(
         velocities=vel_all,
         search=pair_search,
     )
-    obs_grad, obs_clamps = obstacle_gradient(cfg, positions[own], vel_own)
+    obs_grad, obs_clamps = obstacle_gradient(cfg, positions[own], vel_own, contacts)
     phi = g.k1 * obs_grad + g.k2 * pair_grad
 
     # --- 3.2.3 desired velocity Ṗ_id ---
@@ -428,6 +441,7 @@ def _realistic_step(
     pair_search: str,
     gap: float,
     hint: float | None,
+    moving: tuple[Body, ...] = (),
 ) -> tuple[np.ndarray, Internals, FilterState]:
     """:func:`control_step` with the realistic layers (``options.envelope``; see
     :mod:`vessel_agent.realistic`). The flocking and potential terms are the paper's (Eqs. 2–14);
@@ -461,7 +475,7 @@ def _realistic_step(
         search=pair_search,
     )
     if opt.obstacle_potential:
-        obs_grad, obs_clamps = obstacle_gradient(cfg, positions[own], vel_own)
+        obs_grad, obs_clamps = obstacle_gradient(cfg, positions[own], vel_own, moving)
     else:  # obstacles are the safety layer's alone: the field is neither used nor reported
         obs_grad, obs_clamps = np.zeros_like(pair_grad), np.zeros(own.shape[0], dtype=int)
     phi = g.k1 * obs_grad + g.k2 * pair_grad
@@ -501,7 +515,7 @@ def _realistic_step(
 
     # --- safety: the course velocity and the surge target that keep every closing speed stoppable ---
     still = math.hypot(x_h_dot[0], x_h_dot[1]) <= g.hold_speed
-    course, surge_d, relax = safe_commands(cfg, states, own, v_plan, vel_all, pair_search, station_keeping=still)
+    course, surge_d, relax = safe_commands(cfg, states, own, v_plan, vel_all, pair_search, station_keeping=still, moving=moving)
 
     # --- Eqs. 20–21: desired speed and heading of the course (trap 10) ---
     started = filt.started

@@ -55,10 +55,11 @@ from protocols import mavlink as pm
 from protocols import payloads, zenoh_keys
 from protocols.child import OrphanWatch, parse_endpoint, write_port_file
 from protocols.zenoh_config import session_config
+from protocols.contacts import TrafficTrack, contacts_at
 from protocols.links import LinkFaults, SwarmLink
 from protocols.procinfo import cpu_seconds, end_rt_priority, peak_rss_kib
 
-from .law import control_step, law_config, order_reference
+from .law import contact_bodies, control_step, law_config, order_reference
 from .law_state import FilterState, LawConfig
 from .orders_latch import OrdersLatch
 from .plant_link import PlantLink
@@ -89,6 +90,7 @@ class Agent:
         fleet_key: bytes | None = None,
         state_exchange: str = "mesh",
         swarm_link: SwarmLink | None = None,
+        traffic: tuple[TrafficTrack, ...] = (),
     ) -> None:
         self.dt = cfg.dt  # the control period (orders change the law's obstacles, never its period)
         self.vessel_id = vessel_id
@@ -98,6 +100,9 @@ class Agent:
         self.ticks_total = round(duration_s / cfg.dt) if duration_s > 0 else sys.maxsize  # 0: no fixed end
         self.start_timeout_s = start_timeout_s
         self.counters = AgentCounters()  # shared by the parts
+        # The scenario's scripted ships, known to every agent as a published schedule is (the same
+        # states at the same tick as the in-process engine's, so lockstep equals simulate).
+        self.traffic = traffic
         self.stop_flag = threading.Event()
         self.key = key
         self.fleet_key = fleet_key  # Zenoh payloads are sealed with it: a rogue peer cannot inject
@@ -257,6 +262,7 @@ class Agent:
             self.filt,
             elapsed_s=gap * cfg.dt if gap > 1 else None,
             heading_hint=self.reference.heading,
+            contacts=contact_bodies(contacts_at(self.traffic, t)) if self.traffic else (),
         )
         data, clipped = self.plant.encode_command(rep.time_usec, tau[0])
         self.counters.clipped_commands += int(clipped)
@@ -463,6 +469,7 @@ def serve(
                 fleet_key=fleet_key,
                 state_exchange=state_exchange,
                 swarm_link=SwarmLink(swarm_faults, scn.seed if seed is None else seed) if swarm_faults is not None else None,
+                traffic=scn.contacts,
             )
             agent.on_started = watch.started
             signal.signal(signal.SIGTERM, lambda *_: agent.stop_flag.set())

@@ -42,13 +42,25 @@ import numpy as np
 
 from protocols.vessel import PSI, R, U, V
 
-from protocols.obstacles import faces_within, within_reach
+from protocols.obstacles import Obstacle, faces_within, within_reach
 from .potentials import neighbour_candidates
 from .safety import allowed_closing_speed, barrier_terms, closest_in_interval, closest_in_polygon_disc, orca_constraints
 
 if TYPE_CHECKING:
     from protocols.envelope import Envelope
     from .law_state import FilterState, LawConfig
+
+# A body the law keeps clear of: an obstacle's outline and its velocity over ground [m/s] (zero
+# for a fixed obstacle; a contact's for a moving one, vessel_agent.law.contact_bodies).
+Body = tuple[Obstacle, np.ndarray]
+_STILL = np.zeros(2)
+_STILL.flags.writeable = False
+
+
+def bodies(static: tuple[Obstacle, ...], moving: tuple[Body, ...] = ()) -> list[Body]:
+    """The fixed obstacles (at rest) and the moving bodies, in that order."""
+    return [(o, _STILL) for o in static] + list(moving)
+
 
 # Below this surge speed the sideslip angle is computed against it instead (a drifting hull at
 # rest has an undefined, jumping β).
@@ -123,6 +135,7 @@ def _safety_constraints(
     vel_all: np.ndarray,
     neighbours: np.ndarray,
     heading: np.ndarray,
+    moving: tuple[Body, ...] = (),
 ) -> tuple[tuple[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]:
     """Own vessel ``i``'s half-planes a·v ≤ b: (for the course, for the surge guarantee).
 
@@ -133,6 +146,10 @@ def _safety_constraints(
     over the look-ahead horizon (a cone of half-angle asin(R/d): courses that would graze it
     turn early, each vessel to the side it is on, so a swarm splits around an islet instead of
     piling up in front of it). ``orca``: ORCA's half-planes for both.
+
+    ``moving``: contacts (hulls that are not the swarm's) as (outline, velocity): obstacles that
+    move and do not cooperate, so the whole relative closing speed is ours to stop, and their
+    velocity obstacle is taken at their velocity.
     """
     env = cfg.envelope
     assert env is not None
@@ -162,30 +179,32 @@ def _safety_constraints(
             surge_b.append(allowed_closing_speed(h_eff, decel * np.abs(a @ heading), p.recovery_rate))
     here = p_own[None, :]
     look = p.reach_m + env.cruise_speed * p.lookahead_s
-    for obs in cfg.obstacles:
-        if not within_reach(obs, here, look)[0]:
+    for obs, vel in bodies(cfg.obstacles, moving):
+        speed = math.hypot(vel[0], vel[1])
+        if not within_reach(obs, here, look + speed * p.lookahead_s)[0]:
             continue
         d, normal = obs.nearest(here)
         d0, n0 = float(d[0]), normal[0]
         point = p_own - d0 * n0 if d0 > 0.0 else p_own + n0  # the nearest outline point (inside: push out)
         radius = np.array([obs.r_o + p.margin_m])
         if orca:
-            a, b = orca_constraints(p_own, v_own, point[None, :], np.zeros((1, 2)), radius, np.ones(1), p.orca_horizon_s, cfg.dt)
+            a, b = orca_constraints(p_own, v_own, point[None, :], vel[None, :], radius, np.ones(1), p.orca_horizon_s, cfg.dt)
             course_a.append(a), course_b.append(b), surge_a.append(a), surge_b.append(b)
             continue
         if d0 - obs.r_o - p.margin_m > 0.0:
             # Look ahead: leave the obstacle's velocity obstacle over the horizon (whole share).
-            a, b = orca_constraints(p_own, v_own, point[None, :], np.zeros((1, 2)), radius, np.ones(1), p.lookahead_s, cfg.dt)
+            a, b = orca_constraints(p_own, v_own, point[None, :], vel[None, :], radius, np.ones(1), p.lookahead_s, cfg.dt)
             course_a.append(a), course_b.append(b)
-        dist, normal = faces_within(obs, p_own, p.reach_m + obs.r_o)
+        dist, normal = faces_within(obs, p_own, p.reach_m + obs.r_o + speed * p.lookahead_s)
         if dist.size == 0:
             continue
         toward = -normal  # against each face's outward normal; the whole closing speed is ours
         h = dist - obs.r_o - p.margin_m
+        carried = toward @ vel  # a moving body's own speed towards us is closing speed we must make up
         course_a.append(toward)
-        course_b.append(allowed_closing_speed(h, decel * p.steer_share, p.recovery_rate))
+        course_b.append(allowed_closing_speed(h, decel * p.steer_share, p.recovery_rate) + carried)
         surge_a.append(toward)
-        surge_b.append(allowed_closing_speed(h, decel * np.abs(toward @ heading), p.recovery_rate))
+        surge_b.append(allowed_closing_speed(h, decel * np.abs(toward @ heading), p.recovery_rate) + carried)
 
     def stack(a: list[np.ndarray], b: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
         return (np.concatenate(a), np.concatenate(b)) if a else (np.zeros((0, 2)), np.zeros(0))
@@ -210,6 +229,7 @@ def safe_commands(
     pair_search: str,
     *,
     station_keeping: bool = False,
+    moving: tuple[Body, ...] = (),
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The safety layer: (the course velocity (m, 2), the surge speed target (m,), the barrier's
     relaxation δ per own vessel (m,): > 0 when the constraints could not all be met).
@@ -232,7 +252,7 @@ def safe_commands(
     if opt.safety == "none":
         return course, surge, relax
     if opt.safety == "dwa":
-        return _dynamic_window(cfg, states, own, v_nom, vel_all)
+        return _dynamic_window(cfg, states, own, v_nom, vel_all, moving)
     if positions.shape[0] > 1:
         rows, cols = neighbour_candidates(positions, own, p.reach_m)
     else:
@@ -240,7 +260,7 @@ def safe_commands(
     for k in range(m):
         i = int(own[k])
         heading = np.array([math.cos(psi[k]), math.sin(psi[k])])
-        (a_c, b_c), (a_s, b_s) = _safety_constraints(cfg, i, positions, vel_all, cols[rows == k], heading)
+        (a_c, b_c), (a_s, b_s) = _safety_constraints(cfg, i, positions, vel_all, cols[rows == k], heading, moving)
         finite = all(np.isfinite(x).all() for x in (a_c, b_c, a_s, b_s, v_nom[k], states[i]))
         if not finite:
             relax[k] = math.inf  # a diverged run: nothing to solve (the scorecard reports the divergence)
@@ -315,7 +335,7 @@ def steering(
 
 
 def _dynamic_window(
-    cfg: "LawConfig", states: np.ndarray, own: np.ndarray, v_nom: np.ndarray, vel_all: np.ndarray
+    cfg: "LawConfig", states: np.ndarray, own: np.ndarray, v_nom: np.ndarray, vel_all: np.ndarray, moving: tuple[Body, ...] = ()
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Dynamic window (Fox, Burgard & Thrun 1997) over (surge speed, turn rate) pairs reachable
     within one second, rolled out for the horizon at constant speed and rate against the
@@ -369,10 +389,12 @@ def _dynamic_window(
             oy = positions[j, 1] + vel_all[j, 1] * ts[None, :]
             d = np.hypot(px - ox, py - oy).min(axis=1) - (cfg.safe.r_r + p.margin_m)
             clearance = np.minimum(clearance, d)
-        for obs in cfg.obstacles:
-            if not within_reach(obs, positions[i : i + 1], p.reach_m + cap * horizon)[0]:
+        for obs, vel in bodies(cfg.obstacles, moving):
+            if not within_reach(obs, positions[i : i + 1], p.reach_m + (cap + math.hypot(vel[0], vel[1])) * horizon)[0]:
                 continue
-            d, _ = obs.nearest(np.stack([px.ravel(), py.ravel()], axis=1))
+            # In the body's own frame: a moving one stands still and our rollout moves by −vel·t.
+            qx, qy = px - vel[0] * ts[None, :], py - vel[1] * ts[None, :]
+            d, _ = obs.nearest(np.stack([qx.ravel(), qy.ravel()], axis=1))
             clearance = np.minimum(clearance, d.reshape(px.shape).min(axis=1) - (obs.r_o + p.margin_m))
         end_vel = np.stack([U_ * np.cos(heading[:, -1]), U_ * np.sin(heading[:, -1])], axis=1)
         miss = np.hypot(*(end_vel - v_nom[k][None, :]).T)

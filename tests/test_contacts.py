@@ -1,0 +1,215 @@
+"""Contacts (issue 15): hulls that are not the swarm's, avoided as moving obstacles and scored."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from fleet_gcs import engine
+from fleet_gcs.engine import simulate, with_overrides
+from fleet_gcs.summary import summarize
+from protocols.contacts import Contact, ContactError, TrafficTrack, contacts_at, hull_clearance
+from protocols.scenario import ScenarioError, load_scenario
+
+ROOT = Path(__file__).resolve().parents[1]
+CROSSING = ROOT / "scenarios" / "traffic_crossing.toml"
+SIM2 = ROOT / "scenarios" / "paper_sim2.toml"
+
+
+def _ship(**kw: object) -> Contact:
+    base: dict = dict(id="ship", kind="traffic", length=60.0, beam=12.0, x=100.0, y=-40.0, course=math.pi / 2, speed=6.0, t=10.0)
+    base.update(kw)
+    return Contact(**base)
+
+
+def test_a_contact_is_dead_reckoned_and_grows_uncertain() -> None:
+    c = _ship()
+    later = c.at(12.5)
+    assert (later.x, later.y, later.t) == pytest.approx((100.0, -25.0, 12.5))
+    assert later.uncertainty == pytest.approx(2.5)
+    assert c.at(9.0) is c  # a state from the future is taken as it is
+    # The law keeps clear of the outline by r_o plus the uncertainty.
+    assert later.outline().r_o == pytest.approx(c.r_o + 2.5)
+    assert later.outline().R_o - later.outline().r_o == pytest.approx(c.R_o - c.r_o)
+
+
+def test_the_hull_clearance_is_the_rectangle_outline() -> None:
+    rng = np.random.default_rng(3)
+    c = _ship(course=0.7, heading=1.1)
+    pts = np.array([c.x, c.y]) + rng.uniform(-60, 60, size=(400, 2))
+    exact = c.outline().exact_clearance(pts)
+    assert np.allclose(c.clearance(pts), exact, atol=1e-9)
+    assert (exact < 0).any() and (exact > 0).any()
+    # Many ticks at once, and NaN where the hull is out of the world.
+    got = hull_clearance(np.array([[c.x, c.y], [np.nan, np.nan]]), np.array([1.1, 0.0]), 60.0, 12.0, np.stack([pts, pts]))
+    assert np.allclose(got[0], exact) and np.isnan(got[1]).all()
+
+
+@pytest.mark.parametrize(
+    "kw, match",
+    [
+        ({"kind": "buoy"}, "kind must be one of"),
+        ({"length": 0.0}, "length must be in"),
+        ({"beam": 80.0}, "beam 80 m exceeds its length"),
+        ({"speed": float("nan")}, "speed must be a finite number"),
+        ({"speed": 31.0}, "speed must be in"),
+        ({"x": 2e6}, "x must be in"),
+        ({"r_o": 6.0}, "r_o .* must be below R_o"),
+        ({"id": ""}, "contact id must be"),
+        ({"id": "a\nb"}, "contact id must be"),
+    ],
+)
+def test_bad_contacts_are_refused_by_name(kw: dict, match: str) -> None:
+    with pytest.raises(ContactError, match=match):
+        _ship(**kw)
+
+
+def test_a_track_is_followed_leg_by_leg() -> None:
+    tr = TrafficTrack("t", 20.0, 5.0, ((10.0, 0.0, 0.0), (20.0, 50.0, 0.0), (30.0, 50.0, 50.0)))
+    assert tr.state_at(0.0).speed == 0.0 and (tr.state_at(0.0).x, tr.state_at(0.0).y) == (0.0, 0.0)  # waits for its time
+    mid = tr.state_at(15.0)
+    assert (mid.x, mid.y, mid.speed, mid.course) == pytest.approx((25.0, 0.0, 5.0, 0.0))
+    turn = tr.state_at(25.0)
+    assert (turn.x, turn.y, turn.course) == pytest.approx((50.0, 25.0, math.pi / 2))
+    end = tr.state_at(99.0)
+    assert (end.x, end.y, end.speed) == pytest.approx((50.0, 50.0, 0.0))  # waits at its last point
+    on = TrafficTrack.straight("s", 20.0, 5.0, 0.0, 0.0, math.pi / 2, 2.0, t0=5.0)
+    assert (on.state_at(105.0).y, on.state_at(105.0).speed) == pytest.approx((200.0, 2.0))  # holds on along its course
+    # Out of the world: gone, not an error (an endless run outlives a straight-line ship).
+    assert on.state_at(1e6) is None and contacts_at((tr, on), 1e6) == (tr.state_at(1e6),)
+    assert np.isnan(on.positions(np.array([1e6]))).all()
+
+
+@pytest.mark.parametrize(
+    "points, match",
+    [
+        (((0.0, 0.0, 0.0),), "at least two points"),
+        (((0.0, 0.0, 0.0), (0.0, 1.0, 0.0)), "times must increase"),
+        (((0.0, 0.0, 0.0), (1.0, 100.0, 0.0)), "needs 100 m/s"),
+    ],
+)
+def test_bad_tracks_are_refused(points: tuple, match: str) -> None:
+    with pytest.raises(ContactError, match=match):
+        TrafficTrack("t", 20.0, 5.0, points)
+
+
+def _with_contacts(text: str) -> str:
+    return SIM2.read_text() + "\n" + text
+
+
+@pytest.mark.parametrize(
+    "extra, match",
+    [
+        ('[[contacts]]\nid = "islet"\nlength = 20.0\nbeam = 5.0\nx = 0.0\ny = 0.0\ncourse_deg = 0.0\nspeed = 1.0\n', "duplicate id"),
+        ("[[contacts]]\nlength = 20.0\nbeam = 5.0\nx = 0.0\ny = 0.0\ncourse_deg = 0.0\nspeed = 1.0\ncolour = 1\n", "colour"),
+        ("[[contacts]]\nlength = 20.0\nbeam = 5.0\npoints = [[0.0, 1.0]]\n", r"contacts\[0\].points"),
+        ("[[contacts]]\nlength = 20.0\nbeam = 5.0\npoints = [[0.0, 0.0, 0.0], [1.0, 90.0, 0.0]]\n", "needs 90 m/s"),
+        ("[[contacts]]\nbeam = 5.0\nx = 0.0\ny = 0.0\ncourse_deg = 0.0\nspeed = 1.0\n", r"contacts\[0\].length is missing"),
+        ("[[contacts]]\nlength = 20.0\nbeam = 5.0\nx = 0.0\ny = 0.0\ncourse_deg = 0.0\nspeed = -1.0\n", "must be >= 0"),
+    ],
+)
+def test_bad_contacts_in_a_scenario_name_the_entry(tmp_path: Path, extra: str, match: str) -> None:
+    path = tmp_path / "bad.toml"
+    path.write_text(_with_contacts(extra))
+    with pytest.raises(ScenarioError, match=match):
+        load_scenario(path)
+
+
+def test_the_crossing_scenario_reads_its_ship() -> None:
+    scn = load_scenario(CROSSING)
+    (ship,) = scn.contacts
+    assert (ship.length, ship.beam, ship.r_o, ship.R_o) == (60.0, 12.0, scn.safe.r_r, scn.safe.R_r)
+    state = ship.state_at(25.0)
+    assert (state.x, state.y, state.speed) == pytest.approx((110.0, 0.0, 6.0))
+    assert scn.limits.tau_r_max is not None  # realistic actuator limits
+    # A scenario without contacts scores none.
+    s = _score(*_short(load_scenario(SIM2), 0.2))
+    assert s["min_contact_clearance_m"] is None and s["contact_violations"] == 0
+
+
+def _short(scn, duration_s: float):  # type: ignore[no-untyped-def]
+    scn = with_overrides(scn, duration_s=duration_s)
+    traj, wall = simulate(scn)
+    return scn, traj
+
+
+def _score(scn, traj) -> dict:  # type: ignore[no-untyped-def]
+    return summarize(scn, traj, engine="inprocess", seed=scn.seed, wall_time_s=1.0)
+
+
+def test_the_swarm_gives_way_to_the_crossing_ship() -> None:
+    """The ship's hull crosses the swarm's line from t = 18 s to 32 s; 40 s covers the encounter
+    (the whole run, every waypoint reached, is the slow test below)."""
+    scn, traj = _short(load_scenario(CROSSING), 40.0)
+    s = _score(scn, traj)
+    assert s["contact_violations"] == 0 and s["min_contact_clearance_m"] > scn.contacts[0].r_o, s["min_contact_clearance_m"]
+    assert s["pair_violations"] == 0 and s["obstacle_violations"] == 0
+    # It met the ship: the closest approach is within the band where the ship was avoided.
+    assert s["min_contact_clearance_m"] < 3.0 * scn.contacts[0].R_o
+
+
+@pytest.mark.slow
+def test_traffic_crossing_is_safe_and_every_waypoint_is_reached(monkeypatch: pytest.MonkeyPatch) -> None:
+    scn = load_scenario(CROSSING)
+    traj, wall = simulate(scn)
+    s = _score(scn, traj)
+    assert s["contact_violations"] == 0 and s["pair_violations"] == 0 and s["obstacle_violations"] == 0
+    assert all(w["reached_at_s"] is not None for w in s["waypoints"]), s["waypoints"]
+    # The same run with a law blind to the ship goes through its hull: the test can fail.
+    monkeypatch.setattr(engine, "contact_bodies", lambda contacts: ())
+    blind, _ = simulate(with_overrides(scn, duration_s=40.0))
+    b = _score(with_overrides(scn, duration_s=40.0), blind)
+    assert b["contact_violations"] > 100 and b["min_contact_clearance_m"] < 0.0
+
+
+def test_a_contact_moves_the_law_as_an_obstacle_would() -> None:
+    """One tick of each law: a ship closing on a vessel from the side changes its command, and
+    the ship's velocity matters (the same hull at rest asks less)."""
+    from vessel_agent.law import contact_bodies, control_step, law_config
+    from vessel_agent.law_state import FilterState
+
+    for path in (SIM2, CROSSING):
+        scn = load_scenario(path)
+        cfg = law_config(scn)
+        states = scn.initial_states()
+        own = np.arange(len(states))
+        x_h = np.array([*states[:, :2].mean(axis=0), 8.0])
+        args = (cfg, states, own, x_h, np.zeros(3), FilterState.initial(len(states)))
+        v1 = states[0, :2]
+        closing = _ship(x=float(v1[0]), y=float(v1[1]) - 4.5 - 0.5 * 12.0, course=math.pi / 2, speed=6.0, heading=0.0, t=0.0)
+        still = dataclasses.replace(closing, speed=0.0)
+        free = control_step(*args)
+        near = control_step(*args, contacts=contact_bodies([closing]))
+        rest = control_step(*args, contacts=contact_bodies([still]))
+
+        def same(a, b) -> bool:  # type: ignore[no-untyped-def]
+            # The command, and the potential's gradient (the paper's saturated command can hide it).
+            return np.allclose(a[0][0], b[0][0], rtol=1e-12) and np.allclose(a[1].grad[0], b[1].grad[0], rtol=1e-12)
+
+        assert not same(free, near), path.name
+        assert not same(near, rest), path.name
+
+
+@pytest.mark.slow
+def test_lockstep_traffic_crossing_equals_simulate(tmp_path: Path) -> None:
+    """Every agent knows the scripted ship from the scenario: the multi-process run is the
+    in-process one (to the float32 recording of positions)."""
+    import json
+    import subprocess
+    import sys
+
+    out = tmp_path / "run"
+    run = subprocess.run([sys.executable, "-m", "fleet_gcs.cli", "up", str(CROSSING), "--out", str(out), "--quiet", "--duration", "30"],
+                         capture_output=True, text=True, timeout=600)  # fmt: skip
+    assert run.returncode == 0, run.stderr[-2000:]
+    scn = with_overrides(load_scenario(CROSSING), duration_s=30.0)
+    ref, _ = simulate(scn)
+    with np.load(out / "trajectory.npz") as got:
+        assert got["present"].all()
+        assert np.hypot(*(got["state"][:, :, :2] - ref["state"][:, :, :2]).transpose(2, 0, 1)).max() < 1e-4
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["contact_violations"] == 0 and summary["min_contact_clearance_m"] > 3.0
