@@ -75,8 +75,14 @@ def map_ranges(scn: Scenario) -> tuple[list[float], list[float]]:
     for obs in scn.obstacles:
         x0, y0, x1, y1 = obs.bbox
         pts.append(np.array([[x0 - obs.R_o, y0 - obs.R_o], [x1 + obs.R_o, y1 + obs.R_o]]))
-    for path in _contact_paths(scn):
-        pts.append(path)
+    # A ship's track is shown where it crosses the swarm's part of the world, not the whole way
+    # it sails on (a straight-line ship would squeeze the swarm into a corner of the map).
+    (x0, x1), (y0, y1) = mg.extent(pts)
+    for tr, path in zip(scn.contacts, _contact_paths(scn)):
+        pad = tr.length + tr.R_o
+        near = (path[:, 0] > x0 - pad) & (path[:, 0] < x1 + pad) & (path[:, 1] > y0 - pad) & (path[:, 1] < y1 + pad)
+        if near.any():
+            pts.append(path[near])
     return mg.extent(pts)
 
 
@@ -153,7 +159,7 @@ def blueprint(scn: Scenario) -> rrb.Blueprint:
     ]
     distances = rrb.Vertical(
         plot(f"Distance from USV {focus} to each USV [m] (Fig. 6)", [f"+ /swarm/distance_from_{focus}/**"]),
-        plot("Closest pair, obstacle clearance [m]", ["+ /swarm/min/**"]),
+        plot("Closest pair, obstacle, contact [m]" if scn.contacts else "Closest pair, obstacle clearance [m]", ["+ /swarm/min/**"]),
     )
     return rrb.Blueprint(
         rrb.Vertical(
