@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import sys
 import time
 from pathlib import Path
@@ -583,15 +584,23 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    from protocols.procinfo import profiled
-
     try:
+        args = build_parser().parse_args(argv)
+        from protocols.procinfo import profiled
+
         with profiled(f"fleet-gcs-{args.command}"):
-            return int(args.func(args))
+            code = int(args.func(args))
     except KeyboardInterrupt:  # Ctrl-C before a command installed its own handler (e.g. while importing)
         print("fleet-gcs: interrupted", file=sys.stderr)
         return 130
+    telemetry = sys.modules.get("fleet_gcs.telemetry")
+    if telemetry is not None and telemetry.stuck_sinks():
+        # A Rerun file sink that cannot finish (a full disk) would hold the interpreter's exit
+        # for ever (rerun-sdk disconnects it with no timeout): everything else is written.
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
+    return code
 
 
 if __name__ == "__main__":

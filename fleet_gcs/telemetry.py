@@ -173,6 +173,15 @@ def blueprint(scn: Scenario) -> rrb.Blueprint:
     )
 
 
+# Recording streams whose file sink could not finish (a full disk): never destroyed (see close).
+_STUCK: list[Any] = []
+
+
+def stuck_sinks() -> bool:
+    """Whether a recording's file sink is stuck: then the process must end with ``os._exit``."""
+    return bool(_STUCK)
+
+
 CLOSE_FLUSH_S = 30.0  # the longest wait for the recording's last flush at the end of a run
 SINK_DIED = "shut down prematurely"  # what rerun-sdk 0.46 raises once its file writer has failed
 
@@ -512,6 +521,13 @@ class RerunTelemetry:
             self.rec.flush(timeout_sec=CLOSE_FLUSH_S)
         except Exception as exc:  # noqa: BLE001 - rerun-sdk raises a bare RuntimeError on a dead sink or a timeout
             self.failed = f"Rerun could not write {self.rrd_path.name}: {str(exc).splitlines()[0] if str(exc) else exc!r}"
+            # The SDK's own exit hook flushes every recording again, and the stream's destructor
+            # disconnects its sink, both with no timeout: on this sink each waits for ever and the
+            # process never exits (seen on a full disk). What could be written has been: the hook
+            # goes, the stream is kept from its destructor, and the command ends the process
+            # without Python's finalisation (``stuck_sinks``, fleet_gcs.cli.main).
+            rr.unregister_shutdown()
+            _STUCK.append(self.rec)
             return
         self.rec.disconnect()
         compact(self.rrd_path)
