@@ -30,6 +30,8 @@ def vessel_layout(n: int) -> dict[str, tuple[tuple[int, ...], type, float | int 
     tick's row, dtype, value where a vessel did not report)."""
     layout: dict[str, tuple[tuple[int, ...], type, float | int | bool]] = {
         "present": ((n,), bool, False),
+        # The hull's state from its plant's tlog after its agent was gone (a contact, not in the swarm).
+        "adrift": ((n,), bool, False),
         "state": ((n, 6), np.float64, np.nan),
         "tau": ((n, 2), np.float64, np.nan),
         "e_h": ((n, 3), np.float64, np.nan),

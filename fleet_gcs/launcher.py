@@ -219,7 +219,7 @@ class Launcher:
             plant = self.spawn("plant", vid, [
                 py, "-m", "sitl_plant", str(self.scenario_file), "--id", str(vid), "--agent", f"127.0.0.1:{port}",
                 "--port-file", str(pf_plant), "--tlog", str(tlog_path(self.out, vid)), "--duration", dur,
-                "--seed", str(self.scn.seed), mode, *kargs, *lfargs,
+                "--seed", str(self.scn.seed), mode, *kargs, *lfargs, *self._plant_zenoh(vid, zenoh_endpoint),
             ])  # fmt: skip
             plant.endpoint = f"udp:127.0.0.1:{wait_file(pf_plant, plant.proc, deadline)}"
 
@@ -246,6 +246,14 @@ class Launcher:
         layout = json.loads(wait_file(pf, relay.proc, deadline))
         relay.endpoint = f"udp:127.0.0.1:{layout['listen_agent']}"
         return int(layout["listen_plant"])
+
+    def _plant_zenoh(self, vid: int, zenoh_endpoint: list[str]) -> list[str]:
+        """Where the plant publishes its hull's contact reports: a Zenoh client of the ground
+        station's endpoints (or the router), with the vessel's own login and the fleet key."""
+        out = ["--fleet", self.options.fleet, "--fleet-key-file", str(self.out / FLEET_KEY), *self._agent_zenoh_config(vid)]
+        for ep in zenoh_endpoint:
+            out += ["--connect", ep]
+        return out
 
     def _agent_zenoh_config(self, vid: int) -> list[str]:
         """The agent's Zenoh config: ``vessel_zenoh_config`` with {id} filled in (one login per

@@ -13,7 +13,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from protocols.contacts import hull_clearance
+from protocols.contacts import POINT_HULL_M, hull_clearance
 from protocols.obstacles import Obstacle, clearance
 
 from protocols.scenario import Scenario
@@ -189,20 +189,34 @@ def score(
             for oid, hit in hit_by.items():
                 by_ticks[oid] = by_ticks.get(oid, 0) + int(np.count_nonzero(hit))
 
+        window_hit = np.zeros(b - a, dtype=bool)  # a vessel inside some contact's r_o
         if scn.contacts:
             # Every hull on the water counts, the scenario's traffic at its true scripted place.
             valid = present & np.isfinite(pos).all(axis=2)
-            hit_any = np.zeros(b - a, dtype=bool)
             for tr in scn.contacts:
                 where = tr.positions(t)
                 with np.errstate(invalid="ignore"):
                     clr = hull_clearance(where[:, :2], where[:, 2], tr.length, tr.beam, np.where(valid[:, :, None], pos, 0.0))
                 clr = np.where(valid & np.isfinite(clr), clr, np.inf)
                 hit = (clr < tr.r_o).any(axis=1)
-                hit_any |= hit
+                window_hit |= hit
                 contact_min[tr.id] = min(contact_min[tr.id], float(clr.min()))
                 contact_ticks[tr.id] += int(np.count_nonzero(hit))
-            contact_hit += int(np.count_nonzero(hit_any))
+        if "adrift" in store:
+            # Lost vessels' hulls after the loss (adrift): kept clear of by r_r, like any pair.
+            adrift = store.read("adrift", a, b)
+            valid = present & np.isfinite(pos).all(axis=2)
+            for j in np.nonzero(adrift.any(axis=0))[0]:
+                hull = np.where(adrift[:, j, None], state[:, j, :2], np.nan)
+                with np.errstate(invalid="ignore"):
+                    clr = np.hypot(*(pos - hull[:, None, :]).transpose(2, 0, 1)) - 0.5 * POINT_HULL_M
+                clr = np.where(valid & np.isfinite(clr), clr, np.inf)
+                name = f"vessel-{scn.vessel_ids[j]}"
+                hit = (clr < r_r).any(axis=1)
+                window_hit |= hit
+                contact_min[name] = min(contact_min.get(name, np.inf), float(clr.min()))
+                contact_ticks[name] = contact_ticks.get(name, 0) + int(np.count_nonzero(hit))
+        contact_hit += int(np.count_nonzero(window_hit))
 
         n_present = np.maximum(present.sum(axis=1), 1)
         centroid = np.nansum(pos, axis=1) / n_present[:, None]
@@ -279,7 +293,7 @@ def score(
     low = min(contact_min.values(), default=math.inf)
     out["min_contact_clearance_m"] = low if math.isfinite(low) else None
     out["contact_violations"] = contact_hit
-    if scn.contacts:
+    if contact_min:
         out["min_contact_clearance_by_contact_m"] = {k: (v if math.isfinite(v) else None) for k, v in contact_min.items()}
         out["contact_violations_by_contact"] = contact_ticks
 

@@ -264,6 +264,42 @@ def backfill_from_tlogs(store: Store, tlogs: dict[int, Path], vessel_ids: list[i
     return filled
 
 
+def backfill_adrift(store: Store, tlogs: dict[int, Path], vessel_ids: list[int], dt: float, lost: dict[int, int]) -> int:
+    """The hulls of lost vessels after they were lost: ``lost`` maps a vessel to the last tick it
+    reported; every state its plant's tlog holds for a later tick goes into ``state`` marked
+    ``adrift`` (a hull on the water that the swarm must avoid, not a member of it). Returns how
+    many vessel-ticks were filled."""
+    from protocols import mavlink as pm
+
+    filled = 0
+    dt_us = dt * 1e6
+    for i, vid in enumerate(vessel_ids):
+        path = tlogs.get(vid)
+        if vid not in lost or path is None or not path.exists():
+            continue
+        pending: list[tuple[int, np.ndarray]] = []
+
+        def apply(pending: list[tuple[int, np.ndarray]], i: int = i) -> int:
+            a, b = min(k for k, _ in pending), max(k for k, _ in pending) + 1
+            adrift, state = store.read("adrift", a, b), store.read("state", a, b)
+            for k, s in pending:
+                state[k - a, i], adrift[k - a, i] = s, True
+            store.write("adrift", a, adrift)
+            store.write("state", a, state)
+            return len({k for k, _ in pending})
+
+        for _, rep in pm.tlog_states(str(path), vid):
+            k = round(rep.time_usec / dt_us)
+            if lost[vid] < k < store.rows:
+                pending.append((k, rep.state))
+            if len(pending) >= store.window:
+                filled += apply(pending)
+                pending = []
+        if pending:
+            filled += apply(pending)
+    return filled
+
+
 def write_npz(path: Path, store: Store, names: list[str], extra: dict[str, np.ndarray]) -> None:
     """``names`` of the store (and the small arrays ``extra``) as a compressed .npz, the format
     ``np.savez_compressed`` writes, streamed a window at a time. Written to a temporary name and

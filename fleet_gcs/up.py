@@ -44,7 +44,7 @@ from .command_service import CommandService, initial_orders
 from .launcher import STARTUP_TIMEOUT_S, Child, FleetOptions, Launcher
 from .run_folder import FLEET_KEY, RUN_JSON, SCENARIO_TOML, SUMMARY_JSON, claim, tlog_path, write_json, write_stored_outputs
 from .summary import score
-from .trajectory_store import RECORD_DIR, DiskStore, Store, assemble, backfill_from_tlogs, part_ticks, release, reserve
+from .trajectory_store import RECORD_DIR, DiskStore, Store, assemble, backfill_adrift, backfill_from_tlogs, part_ticks, release, reserve
 
 ALL_HOLDING_S = 2.0  # every agent out of the roster for this long before the end: the run cannot advance
 STALL_TIMEOUT_S = 30.0  # real time: no telemetry at all for this long ends the run as stalled (lockstep: a note)
@@ -126,6 +126,7 @@ class FleetRun:
         self.listen: list[str] | None = None
         self.endpoints: list[str] = []
         self.folder_lock: int | None = None
+        self.adrift_ticks = 0
         self.phase = "running" if takeover is not None else "starting"
         self.disk_error: str | None = None  # a write to the run folder failed: the run ends
         self.archived_at = time.monotonic()  # when completed ticks last went to the record on disk
@@ -505,6 +506,7 @@ class FleetRun:
                 "received": self.collector.received,
                 "malformed": self.collector.malformed,
                 "states_backfilled_from_tlogs": backfilled,
+                "adrift_states_from_tlogs": self.adrift_ticks,  # lost vessels' hulls after the loss
                 "late_dropped": self.collector.late,
             },
             "commands_refused": self.commands.refused,
@@ -577,7 +579,10 @@ class FleetRun:
         )
         reported, stale = last_reported(store)  # telemetry only, before the tlogs fill gaps
         tlogs = {v: tlog_path(self.out, v) for v in self.scn.vessel_ids}
-        backfilled = backfill_from_tlogs(store, tlogs, list(self.scn.vessel_ids), self.scn.timing.control_period_s, finished)
+        ids, dt = list(self.scn.vessel_ids), self.scn.timing.control_period_s
+        backfilled = backfill_from_tlogs(store, tlogs, ids, dt, finished)
+        # A lost vessel's hull stays on the water: its plant's track after the loss, marked adrift.
+        self.adrift_ticks = backfill_adrift(store, tlogs, ids, dt, {v: k for v, k in zip(ids, reported) if v not in finished and k >= 0})
         return store, reported, stale, backfilled
 
     def _write_outputs(self, summary: dict[str, Any], store: Store) -> None:
@@ -641,6 +646,10 @@ def run_fleet(run: FleetRun) -> tuple[dict[str, Any], int]:
         run.interrupted = True
         run.stop.set()
 
+    from .interrupt import interrupted
+
+    if interrupted():  # Ctrl-C while the command loaded, swallowed by a library: nothing starts
+        raise KeyboardInterrupt
     old = {s: signal.signal(s, _stop) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
         return run.run()

@@ -74,8 +74,8 @@ class Contact:
             raise ContactError(f"contact id must be 1-64 printable characters, got {self.id!r}")
         if self.kind not in KINDS:
             raise ContactError(f"contact {self.id}: kind must be one of {', '.join(KINDS)}, got {self.kind!r}")
-        _number(f"contact {self.id}: length", self.length, 0.1, MAX_HULL_M)
-        _number(f"contact {self.id}: beam", self.beam, 0.1, MAX_HULL_M)
+        _number(f"contact {self.id}: length", self.length, POINT_HULL_M, MAX_HULL_M)
+        _number(f"contact {self.id}: beam", self.beam, POINT_HULL_M, MAX_HULL_M)
         if self.beam > self.length:
             raise ContactError(f"contact {self.id}: beam {self.beam:g} m exceeds its length {self.length:g} m")
         for name in ("x", "y"):
@@ -223,3 +223,28 @@ def hull_clearance(centre: np.ndarray, heading: np.ndarray, length: float, beam:
     dx, dy = along - 0.5 * length, across - 0.5 * beam
     outside = np.hypot(np.maximum(dx, 0.0), np.maximum(dy, 0.0))
     return np.where((dx > 0.0) | (dy > 0.0), outside, np.maximum(dx, dy))
+
+
+# A swarm vessel seen as a contact is a point hull (the pair distance r_r is measured between
+# positions, and a lost vessel is kept clear of by the same r_r).
+POINT_HULL_M = 0.01
+
+
+def vessel_contact(vessel_id: int, time_usec: int, state: np.ndarray, *, r_o: float, R_o: float) -> Contact:
+    """A swarm vessel's hull as a contact, from its plant's report (x, y, ψ, u, v, r at ``time_usec``)."""
+    x, y, psi, u, v = (float(c) for c in state[:5])
+    vx, vy = u * math.cos(psi) - v * math.sin(psi), u * math.sin(psi) + v * math.cos(psi)
+    return Contact(
+        f"vessel-{vessel_id}",
+        "vessel",
+        POINT_HULL_M,
+        POINT_HULL_M,
+        x,
+        y,
+        math.atan2(vy, vx),
+        min(math.hypot(vx, vy), MAX_SPEED),
+        time_usec / 1e6,
+        heading=math.remainder(psi, 2 * math.pi),
+        r_o=r_o,
+        R_o=R_o,
+    )

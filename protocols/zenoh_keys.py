@@ -4,6 +4,8 @@ or network without crosstalk.
     usv/<fleet>/vessel/<id>/state       agent → swarm    the vessel's state at tick k (binary, STATE)
     usv/<fleet>/vessel/<id>/telemetry   agent → gcs      state, command and law internals at tick k
     usv/<fleet>/vessel/<id>/alive       liveliness token of the vessel's agent (presence, roster)
+    usv/<fleet>/vessel/<id>/contact     plant → all      the hull's state at a low rate (STATE), as AIS
+                                        would report it: a vessel whose agent is gone stays a contact
     usv/<fleet>/vessel/<id>/status      queryable: the agent's status (JSON)
     usv/<fleet>/vessel/<id>/orders      queryable: apply these ORDERS and answer an ack (JSON)
     usv/<fleet>/orders                  gcs → swarm      orders (JSON, versioned, sequence-numbered);
@@ -44,6 +46,10 @@ def state(fleet: str, vessel_id: int | str = "*") -> str:
 
 def telemetry(fleet: str, vessel_id: int | str = "*") -> str:
     return vessel(fleet, vessel_id, "telemetry")
+
+
+def contact(fleet: str, vessel_id: int | str = "*") -> str:
+    return vessel(fleet, vessel_id, "contact")
 
 
 def alive(fleet: str, vessel_id: int | str = "*") -> str:

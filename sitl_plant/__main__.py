@@ -38,6 +38,15 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--port-file", default=None, help="write the bound UDP port to this file")
     ap.add_argument("--tlog", default=None, help="append the MAVLink traffic to this .tlog file")
     ap.add_argument("--key-file", default=None, help="MAVLink 2 signing key (hex, mode 0600): sign and require signatures")
+    ap.add_argument("--fleet", default="default", help="fleet name of the contact reports (one Zenoh key chunk)")
+    ap.add_argument(
+        "--connect",
+        action="append",
+        default=None,
+        help="Zenoh endpoint (repeatable): publish the hull's contact reports there, as a Zenoh client (none: no reports)",
+    )
+    ap.add_argument("--zenoh-config", default=None, help="Zenoh JSON5 configuration file for the contact reports")
+    ap.add_argument("--fleet-key-file", default=None, help="the fleet's key (hex, mode 0600): contact reports are sealed with it")
     ap.add_argument(
         "--link-delay-ticks",
         type=int,
@@ -86,6 +95,10 @@ def main(argv: list[str] | None = None) -> int:
             key_file=args.key_file,
             resume=args.resume,
             link=link,
+            fleet=args.fleet,
+            connect=args.connect,
+            zenoh_config=args.zenoh_config,
+            fleet_key_file=args.fleet_key_file,
         )
     except (ScenarioError, ValueError, OSError, RtPriorityError, LinkError) as exc:
         print(f"sitl-plant: error: {exc}", file=sys.stderr)

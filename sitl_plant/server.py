@@ -9,7 +9,12 @@ of wall time, so either side may start first or restart; after the last tick the
 re-sent ``FINAL_RESENDS`` times before the plant exits. Re-sending is a liveness retransmit,
 not a failsafe: in lockstep no failsafe and no timeout runs, because sim time stands still
 while nobody answers (a paused or debugged agent costs wall time only). A silence longer than
-``failsafe_s`` of wall time is logged once, and nothing else happens.
+``failsafe_s`` of wall time is logged once, and nothing else happens. Once its agent is gone
+for good (its liveliness token went: sitl_plant/beacon.py) the hull is adrift: it steps on with
+zero force and moment on the fleet's clock, so it does not stop in sim time.
+
+Contact reports: with a Zenoh endpoint the plant publishes its hull's state at a low rate, which
+keeps a vessel whose agent died visible to the swarm as a contact (beacon.py).
 
 Real time: the plant holds t = 0 until the first command, then integrates on the wall clock,
 sends its state every control period, holds the newest command, and applies the failsafe (zero
@@ -42,6 +47,7 @@ from protocols import mavlink as pm
 from protocols.child import OrphanWatch, parse_endpoint, write_port_file
 
 from protocols.links import CommandLink, LinkFaults
+from .beacon import REPORT_PERIOD_S, REPORT_TICKS, ContactBeacon
 from .plant import Plant
 from protocols.procinfo import cpu_seconds, end_rt_priority, peak_rss_kib
 
@@ -88,7 +94,10 @@ class PlantServer:
     link: LinkFaults = field(default_factory=LinkFaults)  # seeded delay/loss of the commands, in ticks (protocols/links.py)
     link_seed: int = 0
     on_first_command: Callable[[], None] | None = None  # called once, when the first command is applied
+    beacon: ContactBeacon | None = None  # contact reports over Zenoh, and the agent's presence (sitl_plant/beacon.py)
+    adrift_ticks: int = 0  # lockstep: ticks stepped with zero force on the fleet's clock, the agent gone
     _stop: bool = False
+    _last_report: float = -1e9
 
     def __post_init__(self) -> None:
         self.mav = pm.new_link(self.vessel_id, pm.PLANT_COMPONENT, key=self.key)
@@ -134,12 +143,38 @@ class PlantServer:
         try:
             self.sock.sendto(data, self.agent_addr)
             self.counters.sent += 1
-            self._log(data)
         except OSError:
-            pass  # the agent is not there (yet): lockstep re-sends, real time sends the next tick
+            pass  # the agent is not there (yet, or any more): lockstep re-sends, real time sends the next tick
+        self._log(data)  # sent or not, it is the hull's state: the tlog is its black box
 
     def send_state(self) -> None:
         self._send(pm.odometry(self.mav, self.time_usec, self.plant.state[0], self.reset_counter))
+
+    def _report(self, now: float) -> None:
+        """A contact report: lockstep every REPORT_TICKS ticks, real time every REPORT_PERIOD_S."""
+        if self.beacon is None:
+            return
+        due = self.tick % REPORT_TICKS == 0 if self.lockstep else now - self._last_report >= REPORT_PERIOD_S
+        if due:
+            self._last_report = now
+            self.beacon.report(self.tick, self.time_usec, self.plant.state[0])
+
+    def _adrift(self) -> bool:
+        """Lockstep, the agent gone: step with zero force and moment up to the fleet's tick (the
+        hull drifts on in sim time instead of standing still). True while adrift."""
+        if self.beacon is None or not self.beacon.agent_gone.is_set():
+            return False
+        if self.adrift_ticks == 0 and not self.beacon.clock_changed.is_set():
+            self.beacon.follow_fleet_clock()
+        while self.tick < self.beacon.fleet_tick and not self._done() and not self._stop:
+            if self.adrift_ticks == 0:
+                print(f"sitl-plant[{self.vessel_id}]: the agent is gone at tick {self.tick}: adrift on the fleet's clock", flush=True)
+            self.plant.advance(np.zeros((1, 2)), self.period_s)
+            self.tick += 1
+            self.adrift_ticks += 1
+            self.send_state()  # into the tlog: the hull's track after its agent (trajectory.npz keeps it)
+            self._report(time.monotonic())
+        return True
 
     def _heartbeat(self, now: float) -> None:
         if now - self._last_heartbeat >= HEARTBEAT_PERIOD_S:
@@ -196,6 +231,8 @@ class PlantServer:
                 )
             self._heartbeat(now)
             wait = max(0.0, last_send + self.resend_s - now)
+            if self._adrift():
+                wait = min(wait, 0.01)  # follow the fleet's clock closely
             for cmd in self._receive(min(wait, 0.1)):
                 if cmd.time_usec != self.time_usec or self._done():
                     self.counters.stale += 1
@@ -208,6 +245,7 @@ class PlantServer:
                 self.tick += 1
                 self.send_state()
                 last_send = time.monotonic()
+                self._report(last_send)
 
     def run_realtime(self) -> None:
         # Hold at t = 0, re-sending the state, until the agent's first command: the wall clock
@@ -265,6 +303,7 @@ class PlantServer:
                     applied = self.commands.apply(self.tick, applied[None, :])[0]
             self.plant.advance(applied[None, :], self.period_s)
             self.tick += 1
+            self._report(time.monotonic())
         # The final state, re-sent like lockstep's: on a lossy link a single last datagram may be
         # lost, and the agent would never learn that the run reached its end.
         for k in range(FINAL_RESENDS if not self._stop else 1):
@@ -288,6 +327,9 @@ class PlantServer:
             "cpu_s": cpu_seconds(),
             "max_rss_kib": peak_rss_kib(),
             "counters": self.counters.as_dict(),
+            "contact_reports": self.beacon.reports if self.beacon is not None else None,
+            "agent_gone": self.beacon.agent_gone.is_set() if self.beacon is not None else None,
+            "adrift_ticks": self.adrift_ticks,
             "link_faults": {**self.link.as_dict(), "lost": self.commands.lost} if self.link.active else None,
             "signing": pm.signing_counters(self.mav) if self.key is not None else None,
         }
@@ -331,6 +373,10 @@ def serve(
     key_file: str | None = None,
     resume: str | None = None,
     link: LinkFaults | None = None,
+    fleet: str = "default",
+    connect: list[str] | None = None,
+    zenoh_config: str | None = None,
+    fleet_key_file: str | None = None,
 ) -> dict[str, object]:
     from protocols.scenario import load_scenario  # the scenario format is the supervisor's
 
@@ -369,6 +415,17 @@ def serve(
         if port_file:
             write_port_file(port_file, sock.getsockname()[1])
         tlog = open(tlog_path, "ab", buffering=0) if tlog_path else None
+        beacon = None
+        if connect or zenoh_config:
+            fleet_key = pm.read_key_file(fleet_key_file) if fleet_key_file else None
+            try:
+                beacon = ContactBeacon(
+                    fleet=fleet, vessel_id=vessel_id, connect=connect or [], zenoh_config=zenoh_config, fleet_key=fleet_key
+                )
+            except Exception as exc:  # noqa: BLE001 - zenoh raises bare ZError: the hull is simulated all the same
+                print(
+                    f"sitl-plant[{vessel_id}]: no contact reports (Zenoh: {exc}): simulating on without them", file=sys.stderr, flush=True
+                )
         try:
             server = PlantServer(
                 plant=plant,
@@ -386,6 +443,7 @@ def serve(
                 start_tick=start_tick,
                 link=link if link is not None else LinkFaults(),
                 link_seed=scn.seed if seed is None else seed,
+                beacon=beacon,
             )
             signal.signal(signal.SIGTERM, server.stop)
             signal.signal(signal.SIGINT, server.stop)
@@ -395,6 +453,8 @@ def serve(
             result["final_state"] = [float(c) for c in plant.state[0]]
             return result
         finally:
+            if beacon is not None:
+                beacon.close()
             if tlog is not None:
                 tlog.close()
     finally:

@@ -315,11 +315,11 @@ def _max_position_difference_short(out: Path) -> float:
         return float(np.hypot(*(got["state"][:, :, :2] - ref["state"][:, :, :2]).transpose(2, 0, 1)).max())
 
 
-def _kill_mid_run(out: Path, role: str, vessel: int, *args: str) -> tuple[int, dict]:
-    """Start a fleet, kill -9 one of its processes after ~150 ticks, wait for the end."""
+def _kill_mid_run(out: Path, role: str, vessel: int, *args: str, after_ticks: int = 150) -> tuple[int, dict]:
+    """Start a fleet, kill -9 one of its processes after ``after_ticks`` ticks, wait for the end."""
     proc = _start(out, SIM2, *args)
     try:
-        _wait_ticks(out, vessel, 150, proc)
+        _wait_ticks(out, vessel, after_ticks, proc)
         run = json.loads((out / "run.json").read_text())
         victim = next(p["pid"] for p in run["processes"] if p["role"] == role and p["vessel_id"] == vessel)
         os.kill(victim, signal.SIGKILL)
@@ -333,9 +333,11 @@ def _kill_mid_run(out: Path, role: str, vessel: int, *args: str) -> tuple[int, d
 @pytest.mark.slow
 @pytest.mark.parametrize("mode", ["--lockstep", "--realtime"])
 def test_kill_9_of_one_agent(tmp_path: Path, mode: str) -> None:
+    """Issue 15: a vessel whose agent died is a hull adrift, and the others keep r_r from it. Killed
+    at t = 20 s of Simulation 2 (it used to drift into the survivors' way unseen: 1.25 m in
+    lockstep, 2.59 m in real time, with 0 violations reported)."""
     out = tmp_path / "kill"
-    duration = "30" if mode == "--lockstep" else "12"
-    rc, summary = _kill_mid_run(out, "agent", 3, mode, "--duration", duration)
+    rc, summary = _kill_mid_run(out, "agent", 3, mode, "--duration", "40", after_ticks=1000)
     _record_fault(
         f"kill -9 of an agent ({mode[2:]})", "test_kill_9_of_one_agent", summary, out, lost=[v["id"] for v in summary["lost_vessels"]]
     )
@@ -350,16 +352,26 @@ def test_kill_9_of_one_agent(tmp_path: Path, mode: str) -> None:
         assert c["vessels_lost"] == 1
         assert c["wait_timeouts"] == 0  # no wall-clock wait: liveliness said at once that it was gone
     plant3 = procs[("plant", 3)]["report"]
+    assert plant3["agent_gone"] is True and plant3["contact_reports"] > 0
     if mode == "--realtime":
         assert plant3["failsafe"] is True and plant3["counters"]["failsafe_events"] >= 1
         assert plant3["counters"]["failsafe_ticks"] > 0
     else:
-        # Lockstep: the hull waits where it was (no sim time passes); no failsafe trips.
-        assert plant3["failsafe"] is False and plant3["counters"]["failsafe_events"] == 0
-        assert 100 < plant3["counters"]["accepted"] < 1500
+        # Lockstep: the hull drifts on in sim time, with zero force and moment, on the fleet's clock.
+        assert plant3["failsafe"] is False and plant3["adrift_ticks"] > 500
+        assert plant3["sim_time_s"] == pytest.approx(40.0)
     with np.load(out / "trajectory.npz") as traj:
-        present = traj["present"]
+        present, adrift, state = traj["present"], traj["adrift"], traj["state"]
     assert present[:, [0, 1, 3, 4, 5]].all() and not present[-1, 2]
+    assert adrift[-1, 2] and not adrift[:, [0, 1, 3, 4, 5]].any()  # its hull is on record to the end
+    assert not (present & adrift).any()
+    # Measured from trajectory.npz: the survivors against the drifting hull.
+    hull = np.where(adrift[:, 2, None], state[:, 2, :2], np.nan)
+    d = np.hypot(*(state[:, [0, 1, 3, 4, 5], :2] - hull[:, None, :]).transpose(2, 0, 1))
+    closest = float(np.nanmin(d))
+    assert closest >= 3.0, closest
+    assert summary["min_contact_clearance_by_contact_m"]["vessel-3"] == pytest.approx(closest - 0.005, abs=1e-6)
+    assert summary["contact_violations"] == 0
 
 
 def test_sigint_leaves_no_process_and_no_port(tmp_path: Path) -> None:

@@ -208,3 +208,61 @@ def test_a_plant_whose_tlog_cannot_be_written_simulates_on(tmp_path: Path, agent
     assert err.count("cannot write the tlog") == 1 and "Traceback" not in err, err[-2000:]
     counters = json.loads(out.strip().splitlines()[-1].removeprefix("REPORT "))["counters"]
     assert counters["tlog_lost"] > 100
+
+
+def test_a_lockstep_plant_whose_agent_is_gone_drifts_on_the_fleets_clock(tmp_path: Path, agent_socket: socket.socket) -> None:
+    """Issue 15: the plant reports its hull over Zenoh whatever its agent does; once the agent's
+    liveliness token goes, it steps on with zero force up to the tick the other vessels publish
+    (it used to stand still in sim time). Real plant, real Zenoh session, real MAVLink."""
+    import zenoh
+
+    from protocols import payloads
+    from protocols import zenoh_keys as K
+    from protocols.zenoh_config import free_tcp_port, session_config
+
+    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+    session = zenoh.open(session_config(listen=[endpoint]))
+    try:
+        reports: list[payloads.StateMsg] = []
+        sub = session.declare_subscriber(
+            K.contact("default", 1), lambda s: reports.append(payloads.decode_sealed_state(None, str(s.key_expr), bytes(s.payload)))
+        )
+        token = session.liveliness().declare_token(K.alive("default", 1))  # "the agent" of vessel 1
+        proc, plant_port = _start_plant(tmp_path, agent_socket.getsockname()[1], "--duration", "2", "--connect", endpoint)
+        mav = pm.new_link(1, pm.AGENT_COMPONENT)
+        tick = -1
+        deadline = time.monotonic() + 30.0
+        while tick < 20 and time.monotonic() < deadline:  # drive 20 ticks with a push ahead
+            try:
+                data, _ = agent_socket.recvfrom(65535)
+            except socket.timeout:
+                continue
+            for msg in pm.parse_datagram(mav, data)[0]:
+                if msg.get_type() == "ODOMETRY":
+                    rep = pm.decode_odometry(msg)
+                    tick = round(rep.time_usec / 20_000)
+                    if tick < 20:
+                        cmd, _ = pm.actuator_controls(mav, rep.time_usec, np.array([2e5, 0.0]), lockstep=True)
+                        agent_socket.sendto(cmd, ("127.0.0.1", plant_port))
+        assert tick == 20
+        token.undeclare()  # the agent dies
+        pub = session.declare_publisher(K.state("default", 2))
+        for _ in range(40):  # vessel 2 is at tick 60 of the fleet's clock
+            pub.put(payloads.encode_state(2, 60, 1_200_000, np.zeros(6)))
+            time.sleep(0.05)
+            if reports and reports[-1].tick >= 60:
+                break
+        pub.put(payloads.encode_state(2, 100, 2_000_000, np.zeros(6)))  # ... and at the run's end
+        out, err = proc.communicate(timeout=30)
+        sub.undeclare()
+    finally:
+        session.close()
+    assert proc.returncode == 0, err
+    result = json.loads(out.strip().splitlines()[-1].removeprefix("REPORT "))
+    assert result["agent_gone"] is True and result["counters"]["accepted"] == 20
+    assert result["adrift_ticks"] == 80 and result["sim_time_s"] == pytest.approx(2.0)
+    ticks = [r.tick for r in reports]
+    assert ticks == sorted(ticks) and 60 in ticks and all(t % 5 == 0 for t in ticks)
+    # Adrift, the hull moves on in sim time (it coasts, and the disturbances push it).
+    where = {r.tick: r.state[:2] for r in reports}
+    assert np.hypot(*(where[100] - where[20])) > 0.1

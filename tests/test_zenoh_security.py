@@ -651,7 +651,9 @@ def test_a_whole_fleet_runs_through_the_authenticated_router(tmp_path: Path, exc
         assert hub_puts == {zenoh_keys.hub_states(FLEET): 301}, hub_puts
     for i in VESSEL_IDS:
         puts = collections.Counter(d["key"] for d in decisions if d["user"] == f"vessel-{i}" and d["message"] == "Put (ingress)")
-        assert puts == {zenoh_keys.state(FLEET, i): 301, zenoh_keys.telemetry(FLEET, i): 301}, (i, puts)
+        # The agent's state and telemetry every tick; its plant's contact report every 5th (300 / 5),
+        # under the vessel's own login.
+        assert puts == {zenoh_keys.state(FLEET, i): 301, zenoh_keys.telemetry(FLEET, i): 301, zenoh_keys.contact(FLEET, i): 60}, (i, puts)
     assert {d["key"] for d in decisions if d["user"] == "gcs" and d["message"] == "Put (ingress)"} == {zenoh_keys.orders(FLEET)}
     assert control_drops, "the router's log shows no drop of the forged orders: is Zenoh's ACL log format still the same?"
     assert all("Put (ingress)" in d and d.endswith(zenoh_keys.orders(FLEET)) for d in control_drops), control_drops[:3]

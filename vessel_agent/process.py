@@ -59,6 +59,7 @@ from protocols.contacts import TrafficTrack, contacts_at
 from protocols.links import LinkFaults, SwarmLink
 from protocols.procinfo import cpu_seconds, end_rt_priority, peak_rss_kib
 
+from .hull_reports import HullReports
 from .law import contact_bodies, control_step, law_config, order_reference
 from .law_state import FilterState, LawConfig
 from .orders_latch import OrdersLatch
@@ -106,6 +107,8 @@ class Agent:
         self.stop_flag = threading.Event()
         self.key = key
         self.fleet_key = fleet_key  # Zenoh payloads are sealed with it: a rogue peer cannot inject
+        # The plants' reports of their hulls: a vessel that left the roster is still avoided.
+        self.hulls = HullReports(vessel_id, fleet_key, r_o=cfg.safe.r_r, R_o=cfg.safe.R_r)
         self.mode = "starting"
         self.mode_running = "lockstep" if lockstep else "realtime"
         self.swarm = SwarmExchange(
@@ -185,6 +188,7 @@ class Agent:
         if self.swarm.exchange == "hub":
             self._decl.append(s.liveliness().declare_subscriber(zenoh_keys.hub_alive(f), self.swarm.on_hub_liveliness, history=True))
         self._decl.append(s.declare_subscriber(zenoh_keys.orders(f), self.latch.on_sample))
+        self._decl.append(s.declare_subscriber(zenoh_keys.contact(f), self.hulls.on_sample))
         self._decl.append(s.liveliness().declare_subscriber(zenoh_keys.alive(f), self.swarm.on_liveliness, history=True))
         self._decl.append(s.declare_queryable(zenoh_keys.status(f, self.vessel_id), self._on_status_query))
         self._decl.append(s.declare_queryable(zenoh_keys.vessel_orders(f, self.vessel_id), self.latch.on_query))
@@ -194,6 +198,15 @@ class Agent:
         # Swarm states block (CongestionControl.BLOCK): lockstep needs every one of them.
         self.telemetry_pub = s.declare_publisher(zenoh_keys.telemetry(f, self.vessel_id), congestion_control=zenoh.CongestionControl.DROP)
         self.swarm.join()
+
+    def _contacts(self, t: float) -> tuple:
+        """The hulls to avoid that are not the roster's at time ``t``: the scenario's ships, and
+        every vessel that left the roster (its agent is gone) as its plant last reported it."""
+        with self.swarm.view.cond:
+            roster = {self.vessel_id, *self.swarm.view.live}
+        hulls = (*contacts_at(self.traffic, t), *self.hulls.lost_hulls(roster, t))
+        self.counters.contacts = len(hulls)
+        return contact_bodies(hulls) if hulls else ()
 
     def fetch_orders(self) -> None:
         """Latched orders: ask the supervisor's queryable until it answers (bounded)."""
@@ -262,7 +275,7 @@ class Agent:
             self.filt,
             elapsed_s=gap * cfg.dt if gap > 1 else None,
             heading_hint=self.reference.heading,
-            contacts=contact_bodies(contacts_at(self.traffic, t)) if self.traffic else (),
+            contacts=self._contacts(t),
         )
         data, clipped = self.plant.encode_command(rep.time_usec, tau[0])
         self.counters.clipped_commands += int(clipped)

@@ -43,6 +43,7 @@ class AgentCounters:
     batches_received: int = 0  # STATES batches from the state hub
     hub_fallbacks: int = 0  # the state hub went: fell back to the peer mesh
     ticks_skipped: int = 0  # real time: ticks with no state from the plant (dropped or overtaken); the filters coast over them
+    contacts: int = 0  # hulls avoided at the last tick that are not the roster's (ships, vessels whose agent is gone)
     clipped_commands: int = 0
 
 

@@ -1,0 +1,44 @@
+"""The swarm's hulls as their plants report them (``usv/<fleet>/vessel/<id>/contact``, see
+sitl_plant/beacon.py): a vessel that has left the roster (its agent died) is still a hull on the
+water, and the law avoids it as a contact, dead-reckoned from its latest report (its position
+uncertain by protocols.contacts.UNCERTAINTY_RATE per second of the report's age)."""
+
+from __future__ import annotations
+
+import threading
+from typing import Any
+
+from protocols import payloads
+from protocols.contacts import Contact, vessel_contact
+
+
+class HullReports:
+    """Latest contact report per vessel, filled by a Zenoh callback."""
+
+    def __init__(self, vessel_id: int, fleet_key: bytes | None, *, r_o: float, R_o: float) -> None:
+        self.vessel_id = vessel_id
+        self.fleet_key = fleet_key
+        self.r_o, self.R_o = r_o, R_o
+        self.latest: dict[int, payloads.StateMsg] = {}
+        self.malformed = 0
+        self._lock = threading.Lock()
+
+    def on_sample(self, sample: Any) -> None:
+        try:
+            msg = payloads.decode_sealed_state(self.fleet_key, str(sample.key_expr), bytes(sample.payload))
+        except payloads.PayloadError:
+            self.malformed += 1
+            return
+        with self._lock:
+            old = self.latest.get(msg.vessel_id)
+            if old is None or msg.time_usec >= old.time_usec:
+                self.latest[msg.vessel_id] = msg
+
+    def lost_hulls(self, roster: set[int], t: float) -> tuple[Contact, ...]:
+        """The hulls of vessels not in ``roster`` (nor this one), as contacts at time ``t``."""
+        with self._lock:
+            msgs = [m for v, m in self.latest.items() if v not in roster and v != self.vessel_id]
+        out = []
+        for m in sorted(msgs, key=lambda m: m.vessel_id):
+            out.append(vessel_contact(m.vessel_id, m.time_usec, m.state, r_o=self.r_o, R_o=self.R_o).at(t))
+        return tuple(out)
