@@ -21,12 +21,15 @@ from typing import Any
 import numpy as np
 import zenoh
 
+from protocols.contacts import contacts_at
 from protocols.feasibility import InfeasibleOrder, check_orders
 from protocols import commands as PC
 from protocols import payloads, zenoh_keys
 from protocols.commands import CommandError
 from protocols.orders import Orders
 from protocols.scenario import Scenario
+
+from vessel_agent.hull_reports import HullReports
 
 from .collector import Collector
 from .run_folder import append_orders
@@ -61,6 +64,7 @@ class CommandService:
         self.seen_nonces: dict[str, float] = {}
         self.refused = 0  # commands refused as unsealed, too old or replayed
         self.lock = threading.Lock()
+        self.hulls: HullReports | None = None
         self.session: zenoh.Session | None = None
         self.orders_pub: Any = None
 
@@ -88,10 +92,34 @@ class CommandService:
         self.latch(self.orders_msg)
         f = self.fleet
         self.orders_pub = session.declare_publisher(zenoh_keys.orders(f))
+        # The plants' hull reports: `status` lists the vessels that left the roster as contacts.
+        self.hulls = HullReports(0, fleet_key, r_o=self.scn.safe.r_r, R_o=self.scn.safe.R_r)
         return [
             session.declare_queryable(zenoh_keys.orders(f), lambda q: q.reply(zenoh_keys.orders(f), self.orders_bytes)),
             session.declare_queryable(zenoh_keys.gcs_command(f), self._on_query),
+            session.declare_subscriber(zenoh_keys.contact(f), self.hulls.on_sample),
         ]
+
+    def _contacts(self, live: set[int], t: float) -> list[dict[str, Any]]:
+        """The hulls on the water that are not the swarm's at sim time ``t``: the scenario's ships
+        and every vessel that left the roster (as its plant last reported it; ``age_s`` since)."""
+        out = []
+        hulls = self.hulls.lost(live, t) if self.hulls is not None else []
+        for c, age in [(c, None) for c in contacts_at(self.scn.contacts, t)] + hulls:
+            out.append(
+                {
+                    "id": c.id,
+                    "kind": c.kind,
+                    "x": c.x,
+                    "y": c.y,
+                    "speed": c.speed,
+                    "course_deg": math.degrees(math.atan2(math.sin(c.course), math.cos(c.course))),
+                    "length_m": c.length,
+                    "beam_m": c.beam,
+                    "age_s": age,  # of the plant's last report (a scripted ship: None, its track is known)
+                }
+            )
+        return out
 
     def publish(self) -> None:
         """The orders in force to every subscriber (late joiners and anyone who missed a query)."""
@@ -309,4 +337,5 @@ class CommandService:
             "orders_seq": self.orders_msg.seq,
             "holding": self.before_hold is not None,
             "vessels": vessels,
+            "contacts": self._contacts(live, self.collector.now_tick() * self.scn.timing.control_period_s),
         }

@@ -193,6 +193,17 @@ def print_reply(reply: dict[str, Any], *, as_json: bool) -> None:
                 f"{v['id']:>3} {'yes' if v['alive'] else 'NO':>5} {f(v['x']):>9} {f(v['y']):>9} {f(v['speed'], 2):>11} "
                 f"{f(v['heading_deg']):>11} {f(v['state_age_s'], 2):>8}  {v['mode']}"
             )
+        if reply.get("contacts"):
+            print("contacts (hulls that are not the swarm's):")
+            print(
+                f"{'id':>12} {'kind':>8} {'x [m]':>9} {'y [m]':>9} {'speed [m/s]':>11} {'course [°]':>10} {'size [m]':>11} {'age [s]':>8}"
+            )
+            for c in reply["contacts"]:
+                size = f"{c['length_m']:g} x {c['beam_m']:g}"
+                print(
+                    f"{c['id']:>12} {c['kind']:>8} {c['x']:>9.1f} {c['y']:>9.1f} {c['speed']:>11.2f} {c['course_deg']:>10.1f} "
+                    f"{size:>11} {'-' if c['age_s'] is None else format(c['age_s'], '.2f'):>8}"
+                )
         return
     if cmd == "obstacle_list":
         for o in reply["obstacles"]:

@@ -7,6 +7,7 @@ Entities (every run writes them to ``DIR/telemetry.rrd``; ``map`` is Y up, in me
     map/world/obstacles/<id>/{shore,fill,R_o,r_o}   static: outline, hatching, the bands outside it
     map/world/contacts/<id>/{hull,r_o}   a contact's hull (labelled) and its r_o band at 10 Hz
     map/world/contacts/<id>/track        static: a scripted ship's track over the run
+    map/world/contacts/vessel-<id>/{hull,r_o}   a vessel that left the roster, adrift, as its plant reports it
     map/world/orders/{waypoints,track}   static: the ordered points, labelled
     map/world/start                      static: where each vessel starts
     map/world/{target,centroid}          X_h and the centroid per tick
@@ -45,7 +46,7 @@ os.environ.setdefault("RERUN_ANALYTICS", "0")
 import rerun as rr
 import rerun.blueprint as rrb
 
-from protocols.contacts import hull_clearance
+from protocols.contacts import Contact, hull_clearance
 from protocols.obstacles import Circle, Polygon
 
 from . import map_geometry as mg
@@ -258,6 +259,7 @@ class RerunTelemetry:
         # The last trail point of each vessel and the last σ-ring time, across calls.
         self._trail_last: dict[int, tuple[float, np.ndarray]] = {}
         self._ring_last = -math.inf
+        self._lost_shown: set[str] = set()
 
     def _series(self, path: str, name: str, color: tuple[int, ...], width: float = 1.5) -> None:
         self.rec.log(path, rr.SeriesLines(colors=[color], names=[name], widths=[width]), static=True)
@@ -478,6 +480,23 @@ class RerunTelemetry:
                 columns=rr.LineStrips2D.columns(strips=[s for b in bands for s in b]).partition([len(b) for b in bands]),
             )
         scalars("swarm/min/contact", np.where(np.isfinite(closest), closest, np.nan))
+
+    def send_lost_hulls(self, t: float, hulls: list[Contact]) -> None:
+        """Vessels that left the roster, as their plants report them at sim time ``t``: a hull
+        marker in the contact colour, labelled, with its r_o ring (they stay on the map, adrift)."""
+        idx = [rr.TimeColumn(TIMELINE, duration=[t])]
+        for c in hulls:
+            base = f"map/world/contacts/{c.id}"
+            if c.id not in self._lost_shown:
+                self._lost_shown.add(c.id)
+                style = rr.LineStrips2D.from_fields(colors=[CONTACT_COLOR], radii=[-1.5], labels=[c.id], show_labels=True)
+                self.rec.log(f"{base}/hull", style, static=True)
+                self.rec.log(f"{base}/r_o", rr.LineStrips2D.from_fields(colors=[(230, 60, 60)], radii=[-1.0]), static=True)
+            psi = c.course if c.heading is None else c.heading
+            marker = mg.hull_markers(np.array([[c.x, c.y]]), np.array([psi]), self.scn.safe.r_r)[0]
+            self.rec.send_columns(f"{base}/hull", indexes=idx, columns=rr.LineStrips2D.columns(strips=[marker]).partition([1]))
+            ring = mg.circle(c.x, c.y, c.r_o, 48)
+            self.rec.send_columns(f"{base}/r_o", indexes=idx, columns=rr.LineStrips2D.columns(strips=[ring]).partition([1]))
 
     @staticmethod
     def _samples(t: np.ndarray, last: float) -> np.ndarray:

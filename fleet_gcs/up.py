@@ -227,6 +227,10 @@ class FleetRun:
             if k1 >= k0:
                 self.telemetry.send_ticks(self.collector.trajectory(self.scn, k0, k1), 0, k1 - k0)
                 self.telemetry.sent_until = k1
+                hulls = self.commands.hulls
+                if hulls is not None and hulls.latest and not final:  # at the end every agent has left
+                    t1 = k1 * self.scn.timing.control_period_s
+                    self.telemetry.send_lost_hulls(t1, hulls.lost_hulls(set(self.collector.live_vessels()), t1))
                 if not final:
                     self.telemetry.sync()  # on disk now: a supervisor killed -9 loses at most a flush period
                     if self.telemetry.failed:

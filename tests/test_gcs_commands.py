@@ -174,6 +174,15 @@ def test_an_order_while_a_vessel_is_dead_names_it(live_fleet) -> None:
     rc, out_json, _ = gcs("sigma", "8", "--run", str(out), "--json")
     reply = json.loads(out_json)
     assert rc == 1 and reply["missing"] == [5] and reply["acknowledged"] == [1, 2, 3, 4, 6]
+    # Its hull is still on the water (issue 15): its plant reports it, drifting, and `status`
+    # lists it as a contact with the age of the last report (2 Hz: well under a second old).
+    st = status(out)
+    (contact,) = st["contacts"]
+    assert contact["id"] == "vessel-5" and contact["kind"] == "vessel" and 0.0 <= contact["age_s"] < 1.5, contact
+    five = next(v for v in st["vessels"] if v["id"] == 5)
+    assert five["x"] is None  # no agent answers for it: the contact is where it is
+    rc, text, _ = gcs("status", "--run", str(out))
+    assert rc == 0 and "vessel-5" in text and "contacts" in text, text
 
 
 def test_commands_without_a_fleet_fail_clearly(tmp_path: Path) -> None:

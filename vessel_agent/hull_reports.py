@@ -36,9 +36,14 @@ class HullReports:
 
     def lost_hulls(self, roster: set[int], t: float) -> tuple[Contact, ...]:
         """The hulls of vessels not in ``roster`` (nor this one), as contacts at time ``t``."""
+        return tuple(c for c, _ in self.lost(roster, t))
+
+    def lost(self, roster: set[int], t: float) -> list[tuple[Contact, float]]:
+        """(contact at time ``t``, age of its report [s]) for each vessel not in ``roster``."""
         with self._lock:
             msgs = [m for v, m in self.latest.items() if v not in roster and v != self.vessel_id]
         out = []
         for m in sorted(msgs, key=lambda m: m.vessel_id):
-            out.append(vessel_contact(m.vessel_id, m.time_usec, m.state, r_o=self.r_o, R_o=self.R_o).at(t))
-        return tuple(out)
+            c = vessel_contact(m.vessel_id, m.time_usec, m.state, r_o=self.r_o, R_o=self.R_o)
+            out.append((c.at(t), max(0.0, t - c.t)))
+        return out
