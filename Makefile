@@ -18,8 +18,9 @@ $(STAMP): pyproject.toml
 demo: setup
 	$(VENV)/bin/fleet-gcs up scenarios/paper_sim2.toml --lockstep --out runs/demo --overwrite
 
-# The tiers: `make test` (what CI runs, about 5 minutes) leaves out the tests marked slow (long
-# multi-process and real-time runs, about 7 minutes more): `make test-slow` runs those, `make test-all` both.
+# The tiers: `make test` (what CI runs: 9 minutes here on 2026-12-17, over the 5 we aim at) leaves out
+# the tests marked slow (long multi-process and real-time runs, about 15 minutes more): `make test-slow`
+# runs those, `make test-all` both.
 test: setup
 	$(PY) -m ruff check .
 	$(PY) -m ruff format --check .
