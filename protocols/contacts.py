@@ -33,6 +33,9 @@ MAX_COORD = 1.0e6  # |x|, |y| of a contact [m]
 # (a hull that was doing a few m/s may have turned or stopped since).
 UNCERTAINTY_RATE = 1.0
 MAX_UNCERTAINTY_M = 200.0
+# A state is dead-reckoned for at most this long [s]; an older one (its source went quiet: a plant
+# that died too) is kept where that put it, its uncertainty growing, until the operator clears it.
+DEAD_RECKON_MAX_S = 2.0
 
 
 class ContactError(ValueError):
@@ -96,16 +99,18 @@ class Contact:
         return self.speed * np.array([math.cos(self.course), math.sin(self.course)])
 
     def at(self, t: float) -> Contact:
-        """Dead-reckoned to ``t``: straight on at course and speed, the uncertainty grown by
-        UNCERTAINTY_RATE per second of age (a state from the future is taken as it is)."""
+        """Dead-reckoned to ``t``: straight on at course and speed for at most DEAD_RECKON_MAX_S,
+        then held there; the uncertainty grown by UNCERTAINTY_RATE per second of age all along
+        (a state from the future is taken as it is)."""
         age = max(0.0, float(t) - self.t)
         if age == 0.0:
             return self
         vx, vy = self.velocity
+        run = min(age, DEAD_RECKON_MAX_S)
         return replace(
             self,
-            x=self.x + vx * age,
-            y=self.y + vy * age,
+            x=self.x + vx * run,
+            y=self.y + vy * run,
             t=float(t),
             uncertainty=min(MAX_UNCERTAINTY_M, self.uncertainty + UNCERTAINTY_RATE * age),
         )

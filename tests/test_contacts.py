@@ -28,12 +28,17 @@ def _ship(**kw: object) -> Contact:
 
 def test_a_contact_is_dead_reckoned_and_grows_uncertain() -> None:
     c = _ship()
-    later = c.at(12.5)
-    assert (later.x, later.y, later.t) == pytest.approx((100.0, -25.0, 12.5))
-    assert later.uncertainty == pytest.approx(2.5)
+    later = c.at(11.5)
+    assert (later.x, later.y, later.t) == pytest.approx((100.0, -31.0, 11.5))
+    assert later.uncertainty == pytest.approx(1.5)
     assert c.at(9.0) is c  # a state from the future is taken as it is
+    # A report whose source went quiet (a plant that died too) is not reckoned on for ever: it
+    # stays where 2 s of its course put it, more and more uncertain.
+    stale = c.at(70.0)
+    assert (stale.x, stale.y, stale.uncertainty) == pytest.approx((100.0, -28.0, 60.0))
+    assert c.at(1e6).uncertainty == 200.0
     # The law keeps clear of the outline by r_o plus the uncertainty.
-    assert later.outline().r_o == pytest.approx(c.r_o + 2.5)
+    assert later.outline().r_o == pytest.approx(c.r_o + 1.5)
     assert later.outline().R_o - later.outline().r_o == pytest.approx(c.R_o - c.r_o)
 
 
