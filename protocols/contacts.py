@@ -132,6 +132,7 @@ class Contact:
             tuple((float(p[0]), float(p[1])) for p in self.corners()),
             R_o=r_o + (self.R_o - self.r_o),
             r_o=r_o,
+            checked=False,  # a rectangle of positive sides is always a simple polygon
         )
 
     def clearance(self, points: np.ndarray) -> np.ndarray:

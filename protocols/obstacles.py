@@ -151,13 +151,16 @@ class Polygon:
     r_o: float
     distance: DistanceMode = "exact"
     spacing_m: float = 0.5  # outline point spacing for ``discretised`` (trap 9: well below r_o)
+    # False only for outlines that are simple by construction (a contact's hull rectangle, built
+    # every tick): the simplicity check is O(k²) and most of the cost of a small polygon.
+    checked: bool = field(default=True, repr=False, compare=False)
     _verts: np.ndarray = field(init=False, repr=False, compare=False)
     _next: np.ndarray = field(init=False, repr=False, compare=False)
     _samples: np.ndarray = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         verts = np.array(self.vertices, dtype=float)
-        problem = polygon_problem(verts)
+        problem = polygon_problem(verts) if self.checked else None
         if problem:
             raise ObstacleError(problem)
         _check_band(self.R_o, self.r_o)
