@@ -586,7 +586,10 @@ class FleetRun:
         ids, dt = list(self.scn.vessel_ids), self.scn.timing.control_period_s
         backfilled = backfill_from_tlogs(store, tlogs, ids, dt, finished)
         # A lost vessel's hull stays on the water: its plant's track after the loss, marked adrift.
-        self.adrift_ticks = backfill_adrift(store, tlogs, ids, dt, {v: k for v, k in zip(ids, reported) if v not in finished and k >= 0})
+        # Lost: its agent died (it left no report); one that stopped in order is not adrift.
+        died = {c.vessel_id for c in self.launcher.of_role("agent") if c.report() is None}
+        lost = {v: k for v, k in zip(ids, reported) if v not in finished and v in died and k >= 0}
+        self.adrift_ticks = backfill_adrift(store, tlogs, ids, dt, lost)
         return store, reported, stale, backfilled
 
     def _write_outputs(self, summary: dict[str, Any], store: Store) -> None:

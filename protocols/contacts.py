@@ -155,6 +155,7 @@ class TrafficTrack:
     r_o: float = 3.0
     R_o: float = 6.0
     extends: bool = False
+    course: float = 0.0  # [rad] the heading of a ship whose track has no length (it never moves)
 
     def __post_init__(self) -> None:
         if len(self.points) < 2:
@@ -181,7 +182,19 @@ class TrafficTrack:
         _number(f"contact {id}: speed", speed, 0.0, MAX_SPEED)
         _number(f"contact {id}: course", course, -4 * math.pi, 4 * math.pi)
         leg = ((t0, x, y), (t0 + 1.0, x + speed * math.cos(course), y + speed * math.sin(course)))
-        return cls(id, length, beam, leg, extends=True, **band)
+        return cls(id, length, beam, leg, extends=True, course=course, **band)
+
+    def _course(self, k: int) -> float:
+        """The direction of leg k (points k − 1 → k); on a leg where the ship waits (no length),
+        the direction of the nearest leg before it that has one, else after it, else
+        ``course``: a ship that stops does not swing round."""
+        pts = self.points
+        order = [*range(k, 0, -1), *range(k + 1, len(pts))]
+        for j in order:
+            dx, dy = pts[j][1] - pts[j - 1][1], pts[j][2] - pts[j - 1][2]
+            if dx != 0.0 or dy != 0.0:
+                return math.atan2(dy, dx)
+        return self.course
 
     def state_at(self, t: float) -> Contact | None:
         """The ship's exact state at ``t`` (its contact report as the truth gives it), or None
@@ -191,7 +204,7 @@ class TrafficTrack:
         while k < len(pts) - 1 and t > pts[k][0]:
             k += 1
         (t0, x0, y0), (t1, x1, y1) = pts[k - 1], pts[k]
-        course = math.atan2(y1 - y0, x1 - x0)
+        course = self._course(k)
         last = self.extends and k == len(pts) - 1
         s = max((t - t0) / (t1 - t0), 0.0) if last else min(max((t - t0) / (t1 - t0), 0.0), 1.0)
         moving = t0 <= t and (t < t1 or last)

@@ -67,7 +67,8 @@ class ContactBeacon:
 
         if sample.kind == zenoh.SampleKind.PUT:
             self.agent_seen = True
-        elif self.agent_seen and not self.agent_gone.is_set():
+            self.agent_gone.clear()  # back (its token flapped, or the session reconnected)
+        elif self.agent_seen:
             self.agent_gone.set()
 
     def follow_fleet_clock(self) -> None:

@@ -52,6 +52,9 @@ from .plant import Plant
 from protocols.procinfo import cpu_seconds, end_rt_priority, peak_rss_kib
 
 HEARTBEAT_PERIOD_S = 1.0
+# Lockstep: a plant whose agent's token went steps adrift only after this long without a command
+# (a token that flaps while its agent still commands must not make the plant step on its own).
+ADRIFT_AFTER_S = 1.0
 FINAL_RESENDS = 3  # after the last tick, the final state is sent this many times (a lost one must not strand the agent)
 
 
@@ -98,6 +101,7 @@ class PlantServer:
     adrift_ticks: int = 0  # lockstep: ticks stepped with zero force on the fleet's clock, the agent gone
     _stop: bool = False
     _last_report: float = -1e9
+    _last_accept: float = -1e9  # wall time of the last command accepted
 
     def __post_init__(self) -> None:
         self.mav = pm.new_link(self.vessel_id, pm.PLANT_COMPONENT, key=self.key)
@@ -162,8 +166,10 @@ class PlantServer:
     def _adrift(self) -> bool:
         """Lockstep, the agent gone: step with zero force and moment up to the fleet's tick (the
         hull drifts on in sim time instead of standing still). True while adrift."""
-        if self.beacon is None or not self.beacon.agent_gone.is_set():
+        if self.beacon is None or not self.beacon.agent_gone.is_set() or self._done():
             return False
+        if self.adrift_ticks == 0 and time.monotonic() - self._last_accept < ADRIFT_AFTER_S:
+            return False  # its token went, but it was commanding a moment ago: not gone yet
         if self.adrift_ticks == 0 and not self.beacon.clock_changed.is_set():
             self.beacon.follow_fleet_clock()
         while self.tick < self.beacon.fleet_tick and not self._done() and not self._stop:
@@ -239,7 +245,7 @@ class PlantServer:
                     continue
                 self.counters.accepted += 1
                 self._first_command()
-                silent_since = time.monotonic()
+                silent_since = self._last_accept = time.monotonic()
                 # The command arrived; the link model says when (and whether) it counts.
                 self.plant.advance(self.commands.apply(self.tick, cmd.tau[None, :]), self.period_s)
                 self.tick += 1

@@ -218,3 +218,30 @@ def test_lockstep_traffic_crossing_equals_simulate(tmp_path: Path) -> None:
         assert np.hypot(*(got["state"][:, :, :2] - ref["state"][:, :, :2]).transpose(2, 0, 1)).max() < 1e-4
     summary = json.loads((out / "summary.json").read_text())
     assert summary["contact_violations"] == 0 and summary["min_contact_clearance_m"] > 3.0
+
+
+def test_a_ship_that_stops_keeps_its_heading() -> None:
+    """A wait on the track (a leg of no length) or a ship that never moves keeps the direction
+    it had: its 200 m hull does not swing round when it stops (review finding)."""
+    tr = TrafficTrack("t", 200.0, 30.0, ((0.0, 0.0, 0.0), (10.0, 0.0, 50.0), (20.0, 0.0, 50.0), (30.0, 50.0, 50.0)))
+    assert tr.state_at(15.0).course == pytest.approx(math.pi / 2)  # waiting: still heading east
+    assert tr.state_at(25.0).course == pytest.approx(0.0)
+    moored = TrafficTrack.straight("m", 200.0, 30.0, 0.0, 0.0, math.pi / 2, 0.0)
+    assert moored.state_at(50.0).course == pytest.approx(math.pi / 2) and moored.state_at(50.0).speed == 0.0
+
+
+def test_a_report_that_cannot_be_a_contact_is_counted_not_raised() -> None:
+    """A hull report beyond what a contact may be (here past 10⁶ m) is skipped and counted: it
+    must never crash an agent's control loop or the supervisor's status (review finding)."""
+    from types import SimpleNamespace
+
+    from protocols import payloads
+    from protocols import zenoh_keys as K
+    from vessel_agent.hull_reports import HullReports
+
+    reports = HullReports(1, None, r_o=3.0, R_o=6.0)
+    for vid, x in ((2, 2.0e6), (3, 10.0)):
+        data = payloads.encode_state(vid, 5, 100_000, np.array([x, 0.0, 0.0, 1.0, 0.0, 0.0]))
+        reports.on_sample(SimpleNamespace(key_expr=K.contact("default", vid), payload=data))
+    hulls = reports.lost_hulls({1}, 0.2)
+    assert [c.id for c in hulls] == ["vessel-3"] and reports.unusable == 1

@@ -9,7 +9,7 @@ import threading
 from typing import Any
 
 from protocols import payloads
-from protocols.contacts import Contact, vessel_contact
+from protocols.contacts import Contact, ContactError, vessel_contact
 
 
 class HullReports:
@@ -21,6 +21,7 @@ class HullReports:
         self.r_o, self.R_o = r_o, R_o
         self.latest: dict[int, payloads.StateMsg] = {}
         self.malformed = 0
+        self.unusable = 0  # reports that decode but cannot be a contact
         self._lock = threading.Lock()
 
     def on_sample(self, sample: Any) -> None:
@@ -44,6 +45,11 @@ class HullReports:
             msgs = [m for v, m in self.latest.items() if v not in roster and v != self.vessel_id]
         out = []
         for m in sorted(msgs, key=lambda m: m.vessel_id):
-            c = vessel_contact(m.vessel_id, m.time_usec, m.state, r_o=self.r_o, R_o=self.R_o)
-            out.append((c.at(t), max(0.0, t - c.t)))
+            try:
+                c = vessel_contact(m.vessel_id, m.time_usec, m.state, r_o=self.r_o, R_o=self.R_o)
+                out.append((c.at(t), max(0.0, t - c.t)))
+            except ContactError:
+                # Beyond what a contact may be (a hull past 10⁶ m, say): counted, never a crash
+                # of the control loop or of `status`.
+                self.unusable += 1
         return out

@@ -202,8 +202,8 @@ class Agent:
     def _contacts(self, t: float) -> tuple:
         """The hulls to avoid that are not the roster's at time ``t``: the scenario's ships, and
         every vessel that left the roster (its agent is gone) as its plant last reported it."""
-        with self.swarm.view.cond:
-            roster = {self.vessel_id, *self.swarm.view.live}
+        # The roster of this tick's states: a vessel is either a neighbour or a contact, never both.
+        roster = set(self.swarm.last_roster)
         hulls = (*contacts_at(self.traffic, t), *self.hulls.lost_hulls(roster, t))
         self.counters.contacts = len(hulls)
         return contact_bodies(hulls) if hulls else ()

@@ -113,6 +113,7 @@ class SwarmExchange:
         self.counters = counters if counters is not None else AgentCounters()
         self.run_finished = run_finished if run_finished is not None else (lambda: False)  # the hub may leave after it
         self.view = SwarmView()
+        self.last_roster: frozenset[int] = frozenset({vessel_id})  # set by roster_states
         self.swarm_sub: Any = None  # the ring channel of swarm states (or hub batches)
         self.waker = LocalWaker(session, "")  # its key: the channel's (subscribe)
         self.state_pub: Any = None
@@ -326,6 +327,7 @@ class SwarmExchange:
                     if self.lockstep or now - wall > 2.0 * self.dt:
                         stale += 1
         ids = sorted([self.vessel_id, *others])
+        self.last_roster = frozenset(ids)  # what the law sees as the swarm this tick (the rest are contacts)
         states = np.array([own_state if v == self.vessel_id else others[v] for v in ids])
         return states, ids.index(self.vessel_id), len(ids), stale
 
