@@ -15,7 +15,7 @@ from __future__ import annotations
 import os
 import shutil
 import zipfile
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -224,43 +224,45 @@ def assemble(
     return store, filled
 
 
+def _tlog_batches(store: Store, path: Path, vid: int, dt: float, after: int) -> Iterator[list[tuple[int, np.ndarray]]]:
+    """The states vessel ``vid``'s plant logged for ticks after ``after`` within the store, as
+    (tick, state), in batches of at most a store window."""
+    from protocols import mavlink as pm  # pymavlink: loaded only where tlogs are read
+
+    pending: list[tuple[int, np.ndarray]] = []
+    for _, rep in pm.tlog_states(str(path), vid):
+        k = round(rep.time_usec / (dt * 1e6))
+        if after < k < store.rows:
+            pending.append((k, rep.state))
+        if len(pending) >= store.window:
+            yield pending
+            pending = []
+    if pending:
+        yield pending
+
+
 def backfill_from_tlogs(store: Store, tlogs: dict[int, Path], vessel_ids: list[int], dt: float, vessels: set[int]) -> int:
     """Ticks whose telemetry never arrived (the ground station was paused or overloaded) get
     their state from the plant's .tlog, which records every ODOMETRY it sent; only for
     ``vessels`` whose agent ran to the end (a lost vessel's record stops where it was lost).
     A window of ticks at a time. Returns how many vessel-ticks were filled."""
-    from protocols import mavlink as pm  # pymavlink: loaded only where tlogs are read
-
     filled = 0
-    dt_us = dt * 1e6
     for i, vid in enumerate(vessel_ids):
         path = tlogs.get(vid)
         if vid not in vessels or path is None or not path.exists():
             continue
-        pending: list[tuple[int, np.ndarray]] = []
-
-        def apply(pending: list[tuple[int, np.ndarray]], i: int = i) -> int:
+        for pending in _tlog_batches(store, path, vid, dt, -1):
             a, b = min(k for k, _ in pending), max(k for k, _ in pending) + 1
             present, state = store.read("present", a, b), store.read("state", a, b)
             n = 0
-            for k, s in pending:
+            for k, st in pending:
                 if not present[k - a, i]:
-                    state[k - a, i], present[k - a, i] = s, True
+                    state[k - a, i], present[k - a, i] = st, True
                     n += 1
             if n:
                 store.write("present", a, present)
                 store.write("state", a, state)
-            return n
-
-        for _, rep in pm.tlog_states(str(path), vid):
-            k = round(rep.time_usec / dt_us)
-            if 0 <= k < store.rows:
-                pending.append((k, rep.state))
-            if len(pending) >= store.window:
-                filled += apply(pending)
-                pending = []
-        if pending:
-            filled += apply(pending)
+            filled += n
     return filled
 
 
@@ -269,34 +271,19 @@ def backfill_adrift(store: Store, tlogs: dict[int, Path], vessel_ids: list[int],
     reported; every state its plant's tlog holds for a later tick goes into ``state`` marked
     ``adrift`` (a hull on the water that the swarm must avoid, not a member of it). Returns how
     many vessel-ticks were filled."""
-    from protocols import mavlink as pm
-
     filled = 0
-    dt_us = dt * 1e6
     for i, vid in enumerate(vessel_ids):
         path = tlogs.get(vid)
         if vid not in lost or path is None or not path.exists():
             continue
-        pending: list[tuple[int, np.ndarray]] = []
-
-        def apply(pending: list[tuple[int, np.ndarray]], i: int = i) -> int:
+        for pending in _tlog_batches(store, path, vid, dt, lost[vid]):
             a, b = min(k for k, _ in pending), max(k for k, _ in pending) + 1
             adrift, state = store.read("adrift", a, b), store.read("state", a, b)
-            for k, s in pending:
-                state[k - a, i], adrift[k - a, i] = s, True
+            for k, st in pending:
+                state[k - a, i], adrift[k - a, i] = st, True
             store.write("adrift", a, adrift)
             store.write("state", a, state)
-            return len({k for k, _ in pending})
-
-        for _, rep in pm.tlog_states(str(path), vid):
-            k = round(rep.time_usec / dt_us)
-            if lost[vid] < k < store.rows:
-                pending.append((k, rep.state))
-            if len(pending) >= store.window:
-                filled += apply(pending)
-                pending = []
-        if pending:
-            filled += apply(pending)
+            filled += len({k for k, _ in pending})
     return filled
 
 

@@ -135,12 +135,6 @@ class Contact:
             checked=False,  # a rectangle of positive sides is always a simple polygon
         )
 
-    def clearance(self, points: np.ndarray) -> np.ndarray:
-        """Signed distance [m] from each point (k, 2) to the hull's true outline (no uncertainty)."""
-        pts = np.asarray(points, dtype=float).reshape(1, -1, 2)
-        h = self.course if self.heading is None else self.heading
-        return hull_clearance(np.array([[self.x, self.y]]), np.array([h]), self.length, self.beam, pts)[0]
-
 
 @dataclass(frozen=True, slots=True)
 class TrafficTrack:
@@ -196,15 +190,13 @@ class TrafficTrack:
                 return math.atan2(dy, dx)
         return self.course
 
-    def state_at(self, t: float) -> Contact | None:
-        """The ship's exact state at ``t`` (its contact report as the truth gives it), or None
-        once it has sailed beyond MAX_COORD (out of the world)."""
+    def _pose(self, t: float) -> tuple[float, float, float, float] | None:
+        """(x, y, course, speed) at ``t``, or None once the ship is beyond MAX_COORD."""
         pts = self.points
         k = 1
         while k < len(pts) - 1 and t > pts[k][0]:
             k += 1
         (t0, x0, y0), (t1, x1, y1) = pts[k - 1], pts[k]
-        course = self._course(k)
         last = self.extends and k == len(pts) - 1
         s = max((t - t0) / (t1 - t0), 0.0) if last else min(max((t - t0) / (t1 - t0), 0.0), 1.0)
         moving = t0 <= t and (t < t1 or last)
@@ -212,16 +204,25 @@ class TrafficTrack:
         x, y = x0 + s * (x1 - x0), y0 + s * (y1 - y0)
         if not (abs(x) <= MAX_COORD and abs(y) <= MAX_COORD):
             return None
+        return x, y, self._course(k), speed
+
+    def state_at(self, t: float) -> Contact | None:
+        """The ship's exact state at ``t`` (its contact report as the truth gives it), or None
+        once it has sailed beyond MAX_COORD (out of the world)."""
+        pose = self._pose(t)
+        if pose is None:
+            return None
+        x, y, course, speed = pose
         return Contact(self.id, "traffic", self.length, self.beam, x, y, course, speed, float(t), r_o=self.r_o, R_o=self.R_o)
 
     def positions(self, times: np.ndarray) -> np.ndarray:
         """(k, 3): x, y and heading at each of ``times``, NaN where the ship is out of the world
-        (for the scorecard and the review)."""
+        (for the scorecard and the review; no Contact is built per tick)."""
         out = np.full((len(times), 3), np.nan)
         for i, t in enumerate(np.asarray(times, dtype=float)):
-            c = self.state_at(float(t))
-            if c is not None:
-                out[i] = (c.x, c.y, c.course)
+            pose = self._pose(float(t))
+            if pose is not None:
+                out[i] = pose[:3]
         return out
 
 

@@ -51,7 +51,6 @@ class ContactBeacon:
         self.agent_gone = threading.Event()
         self.fleet_tick = -1  # the highest tick any vessel published a state for (once the agent is gone)
         self.reports = 0
-        self.clock_changed = threading.Event()
         self._clock: Any = None
         self._lock = threading.Lock()
         # A configuration file (a vessel's login on a router with access control) says where to
@@ -84,7 +83,6 @@ class ContactBeacon:
             return
         if msg.vessel_id != self.vessel_id and msg.tick > self.fleet_tick:
             self.fleet_tick = msg.tick
-            self.clock_changed.set()
 
     def report(self, tick: int, time_usec: int, state: np.ndarray) -> None:
         """One contact report: the hull's state as of ``tick`` (sealed with the fleet key)."""

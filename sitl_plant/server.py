@@ -170,8 +170,7 @@ class PlantServer:
             return False
         if self.adrift_ticks == 0 and time.monotonic() - self._last_accept < ADRIFT_AFTER_S:
             return False  # its token went, but it was commanding a moment ago: not gone yet
-        if self.adrift_ticks == 0 and not self.beacon.clock_changed.is_set():
-            self.beacon.follow_fleet_clock()
+        self.beacon.follow_fleet_clock()  # once: later calls find the subscriber there
         while self.tick < self.beacon.fleet_tick and not self._done() and not self._stop:
             if self.adrift_ticks == 0:
                 print(f"sitl-plant[{self.vessel_id}]: the agent is gone at tick {self.tick}: adrift on the fleet's clock", flush=True)

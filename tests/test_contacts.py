@@ -47,7 +47,7 @@ def test_the_hull_clearance_is_the_rectangle_outline() -> None:
     c = _ship(course=0.7, heading=1.1)
     pts = np.array([c.x, c.y]) + rng.uniform(-60, 60, size=(400, 2))
     exact = c.outline().exact_clearance(pts)
-    assert np.allclose(c.clearance(pts), exact, atol=1e-9)
+    assert np.allclose(hull_clearance(np.array([[c.x, c.y]]), np.array([1.1]), 60.0, 12.0, pts[None])[0], exact, atol=1e-9)
     assert (exact < 0).any() and (exact > 0).any()
     # Many ticks at once, and NaN where the hull is out of the world.
     got = hull_clearance(np.array([[c.x, c.y], [np.nan, np.nan]]), np.array([1.1, 0.0]), 60.0, 12.0, np.stack([pts, pts]))

@@ -12,6 +12,7 @@ import socket
 import subprocess
 import sys
 import time
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import numpy as np
@@ -70,6 +71,19 @@ def _start_plant(tmp_path: Path, agent_port: int, *extra: str) -> tuple[subproce
     )
     port = int(_wait_for(port_file, time.monotonic() + 20.0))
     return proc, port
+
+
+def _odometry(sock: socket.socket, mav: object, until: Callable[[], bool], timeout_s: float = 60.0) -> Iterator[pm.StateReport]:
+    """Every ODOMETRY the plant sends to ``sock`` until ``until()`` holds (or the timeout)."""
+    deadline = time.monotonic() + timeout_s
+    while not until() and time.monotonic() < deadline:
+        try:
+            data, _ = sock.recvfrom(65535)
+        except socket.timeout:
+            continue
+        for msg in pm.parse_datagram(mav, data)[0]:
+            if msg.get_type() == "ODOMETRY":
+                yield pm.decode_odometry(msg)
 
 
 def test_lockstep_plant_matches_in_process_engine(tmp_path: Path, agent_socket: socket.socket) -> None:
@@ -186,19 +200,11 @@ def test_a_plant_whose_tlog_cannot_be_written_simulates_on(tmp_path: Path, agent
     proc, plant_port = _start_plant(tmp_path, agent_socket.getsockname()[1], "--duration", "1.0", "--tlog", "/dev/full")
     mav = pm.new_link(1, pm.AGENT_COMPONENT)
     seen: set[int] = set()
-    deadline = time.monotonic() + 60.0
     try:
-        while len(seen) <= 50 and time.monotonic() < deadline:
-            try:
-                data, _ = agent_socket.recvfrom(65535)
-            except socket.timeout:
-                continue
-            for msg in pm.parse_datagram(mav, data)[0]:
-                if msg.get_type() == "ODOMETRY":
-                    rep = pm.decode_odometry(msg)
-                    seen.add(round(rep.time_usec / 20_000))
-                    cmd, _ = pm.actuator_controls(mav, rep.time_usec, np.array([100.0, 0.0]), lockstep=True)
-                    agent_socket.sendto(cmd, ("127.0.0.1", plant_port))
+        for rep in _odometry(agent_socket, mav, lambda: len(seen) > 50):
+            seen.add(round(rep.time_usec / 20_000))
+            cmd, _ = pm.actuator_controls(mav, rep.time_usec, np.array([100.0, 0.0]), lockstep=True)
+            agent_socket.sendto(cmd, ("127.0.0.1", plant_port))
         out, err = proc.communicate(timeout=30)
     finally:
         if proc.poll() is None:
@@ -231,19 +237,12 @@ def test_a_lockstep_plant_whose_agent_is_gone_drifts_on_the_fleets_clock(tmp_pat
         proc, plant_port = _start_plant(tmp_path, agent_socket.getsockname()[1], "--duration", "2", "--connect", endpoint)
         mav = pm.new_link(1, pm.AGENT_COMPONENT)
         tick = -1
-        deadline = time.monotonic() + 30.0
-        while tick < 20 and time.monotonic() < deadline:  # drive 20 ticks with a push ahead
-            try:
-                data, _ = agent_socket.recvfrom(65535)
-            except socket.timeout:
-                continue
-            for msg in pm.parse_datagram(mav, data)[0]:
-                if msg.get_type() == "ODOMETRY":
-                    rep = pm.decode_odometry(msg)
-                    tick = round(rep.time_usec / 20_000)
-                    if tick < 20:
-                        cmd, _ = pm.actuator_controls(mav, rep.time_usec, np.array([2e5, 0.0]), lockstep=True)
-                        agent_socket.sendto(cmd, ("127.0.0.1", plant_port))
+        for rep in _odometry(agent_socket, mav, lambda: False, timeout_s=30.0):  # drive 20 ticks with a push ahead
+            tick = round(rep.time_usec / 20_000)
+            if tick >= 20:
+                break
+            cmd, _ = pm.actuator_controls(mav, rep.time_usec, np.array([2e5, 0.0]), lockstep=True)
+            agent_socket.sendto(cmd, ("127.0.0.1", plant_port))
         assert tick == 20
         token.undeclare()  # the agent dies
         pub = session.declare_publisher(K.state("default", 2))
