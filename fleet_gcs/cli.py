@@ -48,7 +48,7 @@ def summary_table(summary: dict[str, Any]) -> str:
         ("min obstacle clearance [m]", _fmt(summary["min_obstacle_clearance_m"])),
         ("obstacle violations [ticks]", summary["obstacle_violations"]),
         ("centroid error RMS [m]", _fmt(summary["centroid_error_rms_m"])),
-        ("stalled [s]", _fmt(summary.get("stall_s"), 2)),
+        ("stalled [s]", _fmt(summary.get("stalled_s"), 2)),
         ("waypoints reached", f"{summary.get('waypoints_reached', '-')} of {len(summary['waypoints'])}"),
     ]
     plaus = summary.get("plausibility")
@@ -148,7 +148,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
             flush=True,
         )
 
-    traj, wall = simulate(scn, progress=progress if show else None, on_ticks=tele.send_ticks)  # rows = ticks here
+    traj, wall = simulate(scn, progress=progress if show else None, on_ticks=tele.send_ticks, on_route=tele.send_route)  # rows = ticks
     tele.close()
     if show:
         print(file=sys.stderr)
@@ -344,6 +344,10 @@ def _cmd_client(args: argparse.Namespace) -> int:
             return P.AddObstacle(C.load_polygon(args.file))
         if name == "obstacle_remove":
             return C.build(P.RemoveObstacle, args.id)
+        if name == "contact_add":
+            return P.AddContact(C.straight_ship(args))
+        if name == "contact_remove":
+            return C.build(P.RemoveContact, args.id)
         return C.build(P.BY_NAME[name])
 
     if not (0 < args.timeout <= 3600):
@@ -356,6 +360,17 @@ def _cmd_record(args: argparse.Namespace) -> int:
     from .record import record
 
     return record(args)
+
+
+def _by_id(sub: Any, noun: str, remove_help: str, list_help: str) -> None:
+    """``<noun> remove ID`` and ``<noun> list``: client commands ``<noun>_remove``, ``<noun>_list``."""
+    rm = sub.add_parser("remove", help=remove_help)
+    rm.add_argument("id", metavar="ID")
+    _client_options(rm)
+    rm.set_defaults(func=_cmd_client, gcs_cmd=f"{noun}_remove")
+    ls = sub.add_parser("list", help=list_help)
+    _client_options(ls)
+    ls.set_defaults(func=_cmd_client, gcs_cmd=f"{noun}_list")
 
 
 class _Parser(argparse.ArgumentParser):
@@ -551,13 +566,27 @@ def build_parser() -> argparse.ArgumentParser:
     poly.add_argument("file", metavar="FILE")
     _client_options(poly)
     poly.set_defaults(func=_cmd_client, gcs_cmd="obstacle_add_polygon")
-    rm = obs.add_parser("remove", help="remove an obstacle by id")
-    rm.add_argument("id", metavar="ID")
-    _client_options(rm)
-    rm.set_defaults(func=_cmd_client, gcs_cmd="obstacle_remove")
-    ls = obs.add_parser("list", help="list the obstacles in force")
-    _client_options(ls)
-    ls.set_defaults(func=_cmd_client, gcs_cmd="obstacle_list")
+    _by_id(obs, "obstacle", "remove an obstacle by id", "list the obstacles in force")
+    co = sub.add_parser("contact", help="add, remove or list contacts (ships that are not the swarm's, lost vessels' hulls)")
+    cos = co.add_subparsers(dest="contact_cmd", required=True, parser_class=_Parser)
+    cadd = cos.add_parser("add", help="a ship from now on, at X Y on a straight course: every vessel avoids it")
+    cadd.add_argument("id", metavar="ID", help="its id (not vessel-<n>, not an obstacle's or another contact's)")
+    cadd.add_argument("x", type=float, metavar="X")
+    cadd.add_argument("y", type=float, metavar="Y")
+    cadd.add_argument("--course", type=float, default=0.0, help="course [° from x (north) towards y (east)], default 0")
+    cadd.add_argument("--speed", type=float, default=0.0, help="speed [m/s], default 0 (a ship at anchor)")
+    cadd.add_argument("--length", type=float, default=20.0, help="hull length [m], default 20")
+    cadd.add_argument("--beam", type=float, default=5.0, help="hull beam [m], default 5")
+    cadd.add_argument("--r-o", type=float, default=None, dest="r_o", help="distance every vessel keeps from its hull [m] (default: r_r)")
+    cadd.add_argument("--R-o", type=float, default=None, dest="R_o", help="where its repulsion starts [m] (default: R_r)")
+    _client_options(cadd)
+    cadd.set_defaults(func=_cmd_client, gcs_cmd="contact_add")
+    _by_id(
+        cos,
+        "contact",
+        "remove a ship, or clear a lost vessel's hull (vessel-<id>) once its plant is gone",
+        "the contacts now: scripted ships and lost vessels' hulls, with the age of each report",
+    )
     rec = sub.add_parser("record", help="attach a Rerun recorder to a running fleet")
     rec.add_argument("out", metavar="OUT.rrd")
     _client_options(rec)

@@ -17,6 +17,7 @@ import numpy as np
 import zenoh
 
 from protocols import payloads, zenoh_keys
+from protocols.contacts import TrafficTrack
 from protocols.obstacles import Obstacle
 from protocols.orders import Orders
 from protocols.scenario import Scenario
@@ -65,6 +66,7 @@ class Collector:
     max_tick: int = -1
     history: list[tuple[int, Orders]] = field(default_factory=list)  # (from tick, orders)
     obstacle_history: list[tuple[int, tuple[Obstacle, ...]]] = field(default_factory=list)  # (from tick, obstacles in force)
+    contact_history: list[tuple[int, tuple[TrafficTrack, ...]]] = field(default_factory=list)  # (from tick, scripted ships in force)
     key: bytes | None = None  # the fleet key: telemetry not sealed with it is dropped
     latest: dict[int, payloads.TelemetryMsg] = field(default_factory=dict)  # each vessel's newest
     archived_until: int = -1  # ticks up to this one are on disk (archive) and no longer held
@@ -135,6 +137,22 @@ class Collector:
         for i, (k0, obstacles) in enumerate(hist):
             k1 = hist[i + 1][0] if i + 1 < len(hist) else ticks + 1
             spans += [(obs, k0, k1) for obs in obstacles]
+        return spans
+
+    def contacts_in_force(self, ticks: int) -> list[tuple[TrafficTrack, int, int]]:
+        """(ship, first tick, end tick) for every scripted ship and the ticks 0…``ticks`` it was in
+        force: the scenario's, and those added or removed at run time (one span per ship while
+        it stays in force)."""
+        spans: list[tuple[TrafficTrack, int, int]] = []
+        hist = self.contact_history
+        for i, (k0, tracks) in enumerate(hist):
+            k1 = hist[i + 1][0] if i + 1 < len(hist) else ticks + 1
+            for tr in tracks:
+                last = next((j for j in range(len(spans) - 1, -1, -1) if spans[j][0] == tr), None)
+                if last is not None and spans[last][2] == k0:
+                    spans[last] = (tr, spans[last][1], k1)  # in force on: one span
+                else:
+                    spans.append((tr, k0, k1))
         return spans
 
     def ready_tick(self) -> int:
@@ -223,3 +241,37 @@ class Collector:
         rec = self.vessel_columns(k0, k1)
         rec.update(self.derived_columns(scn, k0, k1 + 1, rec))
         return rec
+
+
+class RouteBoard:
+    """The newest route of each vessel (``usv/<fleet>/vessel/<id>/route``), filled by a Zenoh
+    callback; :meth:`take_new` hands each new one to the review once."""
+
+    def __init__(self, ids: tuple[int, ...], key: bytes | None) -> None:
+        self.ids, self.key = set(ids), key
+        self.latest: dict[int, payloads.RouteMsg] = {}
+        self.malformed = 0
+        self._new: dict[int, payloads.RouteMsg] = {}
+        self._lock = threading.Lock()
+
+    def on_sample(self, sample: zenoh.Sample) -> None:
+        try:
+            msg = payloads.decode_route(payloads.unseal(self.key, sample.payload.to_bytes()))
+            if zenoh_keys.vessel_id_of(str(sample.key_expr)) != msg.vessel_id or msg.vessel_id not in self.ids:
+                raise payloads.PayloadError("a route from a vessel that is not in this fleet's key")
+        except (payloads.PayloadError, zenoh_keys.KeyError_):
+            with self._lock:
+                self.malformed += 1
+            return
+        with self._lock:
+            old = self.latest.get(msg.vessel_id)
+            if old is not None and (msg.seq, msg.tick) < (old.seq, old.tick):
+                return  # an older one, overtaken on the way
+            self.latest[msg.vessel_id] = msg
+            if old is None or old.points != msg.points:
+                self._new[msg.vessel_id] = msg
+
+    def take_new(self) -> list[payloads.RouteMsg]:
+        with self._lock:
+            out, self._new = sorted(self._new.values(), key=lambda m: m.vessel_id), {}
+        return out

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 import threading
 import time
 from collections.abc import Callable
@@ -21,7 +22,7 @@ from typing import Any
 import numpy as np
 import zenoh
 
-from protocols.contacts import contacts_at
+from protocols.contacts import ContactError, TrafficTrack, contacts_at
 from protocols.feasibility import InfeasibleOrder, check_orders
 from protocols import commands as PC
 from protocols import payloads, zenoh_keys
@@ -35,13 +36,15 @@ from .collector import Collector
 from .run_folder import append_orders
 
 COMMAND_MAX_AGE_S = 30.0
+CLEAR_AFTER_S = 3.0  # a lost vessel's hull may be cleared once its plant has not reported it for this long
+VESSEL_CONTACT = re.compile(r"^vessel-([1-9][0-9]{0,2})$")
 ACK_TIMEOUT_S = 3.0  # how long an order waits for every vessel's acknowledgement
 STATUS_TIMEOUT_S = 2.0
 
 
 def initial_orders(scn: Scenario, seq: int) -> payloads.OrdersMsg:
-    """The scenario's own orders, obstacles and roster as orders message ``seq``."""
-    return payloads.OrdersMsg(seq=seq, vessels=scn.vessel_ids, orders=scn.orders, obstacles=scn.obstacles)
+    """The scenario's own orders, obstacles, scripted ships and roster as orders message ``seq``."""
+    return payloads.OrdersMsg(seq=seq, vessels=scn.vessel_ids, orders=scn.orders, obstacles=scn.obstacles, contacts=scn.contacts)
 
 
 class InfeasibleCommand(CommandError):
@@ -75,6 +78,7 @@ class CommandService:
         with self.collector.lock:
             self.collector.history = [(k, m.orders) for k, m in history]
             self.collector.obstacle_history = [(k, m.obstacles) for k, m in history]
+            self.collector.contact_history = [(k, m.contacts) for k, m in history]
 
     def latch(self, msg: payloads.OrdersMsg) -> None:
         """``msg`` is the orders in force (sealed once, served to every query)."""
@@ -104,8 +108,8 @@ class CommandService:
         """The hulls on the water that are not the swarm's at sim time ``t``: the scenario's ships
         and every vessel that left the roster (as its plant last reported it; ``age_s`` since)."""
         out = []
-        hulls = self.hulls.lost(live, t) if self.hulls is not None else []
-        for c, age in [(c, None) for c in contacts_at(self.scn.contacts, t)] + hulls:
+        hulls = self.hulls.lost(live, t, cleared=self.orders_msg.cleared) if self.hulls is not None else []
+        for c, age in [(c, None) for c in contacts_at(self.orders_msg.contacts, t)] + hulls:
             out.append(
                 {
                     "id": c.id,
@@ -178,12 +182,15 @@ class CommandService:
             return {"ok": True, "cmd": cmd.NAME, "obstacles": [payloads.obstacle_to_json(o) for o in self.orders_msg.obstacles]}
         if isinstance(cmd, PC.Status):
             return self._status()
+        if isinstance(cmd, PC.ListContacts):
+            t = self.collector.now_tick() * self.scn.timing.control_period_s
+            return {"ok": True, "cmd": cmd.NAME, "sim_time_s": t, "contacts": self._contacts(set(self.collector.live_vessels()), t)}
         with self.lock:
             tick = self.collector.now_tick()
             t_now = tick * self.scn.timing.control_period_s
             cur, prev_hold = self.orders_msg, self.before_hold
             before_hold = prev_hold
-            orders, obstacles = cur.orders, cur.obstacles
+            orders, obstacles, contacts, cleared = cur.orders, cur.obstacles, cur.contacts, cur.cleared
             sigma_now = orders.sigma_d(t_now)
             if isinstance(cmd, PC.Goto):
                 sigma = sigma_now if cmd.sigma is None else cmd.sigma
@@ -212,7 +219,14 @@ class CommandService:
                 if not any(o.id == cmd.id for o in obstacles):
                     raise CommandError(f"no obstacle with id {cmd.id!r}")
                 obstacles = tuple(o for o in obstacles if o.id != cmd.id)
-            new = payloads.OrdersMsg(cur.seq + 1, cur.vessels, orders, obstacles, cur.start_at)
+            elif isinstance(cmd, PC.AddContact):
+                contacts = (*contacts, self._placed(cmd.track, t_now, contacts, obstacles))
+            elif isinstance(cmd, PC.RemoveContact):
+                if any(c.id == cmd.id for c in contacts):
+                    contacts = tuple(c for c in contacts if c.id != cmd.id)
+                else:
+                    cleared = self._cleared(cmd.id, cleared, t_now)
+            new = payloads.OrdersMsg(cur.seq + 1, cur.vessels, orders, obstacles, cur.start_at, contacts, cleared)
             warnings: list[str] = []
             if isinstance(cmd, (PC.Goto, PC.SetSigma, PC.Track)):
                 try:  # an order no swarm can carry out: refused, naming the obstacle or bound
@@ -238,6 +252,39 @@ class CommandService:
                 result["restored"] = {k: again[k] for k in ("seq", "acknowledged", "missing", "rejected")}
             return result
 
+    def _placed(self, track: TrafficTrack, t_now: float, contacts: tuple[TrafficTrack, ...], obstacles: tuple) -> TrafficTrack:
+        """A ship of ``contact add``, its track's times moved to start now; its id must be new."""
+        taken = {c.id for c in contacts} | {o.id for o in obstacles}
+        if track.id in taken:
+            raise CommandError(f"contact_add: the id {track.id!r} is taken (by a contact or an obstacle)")
+        if VESSEL_CONTACT.match(track.id):
+            raise CommandError(f"contact_add: {track.id!r} names a vessel of the swarm (vessel-<id> is a lost vessel's hull)")
+        try:
+            return dataclasses.replace(track, points=tuple((t + t_now, x, y) for t, x, y in track.points))
+        except ContactError as exc:
+            raise CommandError(f"contact_add: {exc}") from None
+
+    def _cleared(self, cid: str, cleared: tuple[tuple[int, int], ...], t_now: float) -> tuple[tuple[int, int], ...]:
+        """``contact remove vessel-<id>``: the lost vessel's hull reports so far are cleared, once its
+        plant has stopped reporting (a hull still reported is on the water: refused)."""
+        m = VESSEL_CONTACT.match(cid)
+        if m is None:
+            raise CommandError(f"contact_remove: no contact with id {cid!r}")
+        vid = int(m.group(1))
+        live = set(self.collector.live_vessels())
+        lost = {c.id: (c, age) for c, age in (self.hulls.lost(live, t_now, cleared=cleared) if self.hulls is not None else [])}
+        if vid in live or cid not in lost:
+            raise CommandError(f"contact_remove: {cid} is not a lost vessel's hull (it is in the swarm, unknown, or cleared already)")
+        _, age = lost[cid]
+        if age < CLEAR_AFTER_S:
+            raise CommandError(
+                f"contact_remove: {cid}'s plant reported its hull {age:.1f} s ago: it is on the water, adrift (wait "
+                f"{CLEAR_AFTER_S:g} s without a report)"
+            )
+        assert self.hulls is not None
+        report = self.hulls.latest[vid]
+        return (*tuple(c for c in cleared if c[0] != vid), (vid, int(report.time_usec)))
+
     def _check_fresh(self, cmd: PC.Issued) -> None:
         """A sealed command is accepted once, and only within COMMAND_MAX_AGE_S of being issued:
         a captured genuine command replayed later is refused."""
@@ -261,6 +308,7 @@ class CommandService:
         with self.collector.lock:
             self.collector.history.append((tick, msg.orders))
             self.collector.obstacle_history.append((tick, msg.obstacles))
+            self.collector.contact_history.append((tick, msg.contacts))
         expected = self.collector.live_vessels()
         acked, rejected = [], {}
         assert self.session is not None

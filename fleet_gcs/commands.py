@@ -9,6 +9,7 @@ has acknowledged it, or names the ones that did not (missing, rejected, lost) an
 from __future__ import annotations
 
 import json
+import math
 import sys
 import time
 import tomllib
@@ -17,11 +18,12 @@ from typing import Any
 
 from protocols import commands as C
 from protocols import payloads, zenoh_keys
+from protocols.contacts import ContactError, TrafficTrack
 from protocols.obstacles import Circle, ObstacleError, Polygon
 from protocols.zenoh_config import check_endpoint
 
 from .exit_codes import EXIT_BAD_INPUT, EXIT_NO_FLEET, EXIT_NOT_ACKED, EXIT_OK
-from .run_folder import FLEET_KEY, RUN_JSON, RunFolderError, lock_holder, read_run_json
+from .run_folder import FLEET_KEY, RUN_JSON, SCENARIO_TOML, RunFolderError, lock_holder, read_run_json
 
 REPLY_TIMEOUT_S = 15.0
 
@@ -100,6 +102,39 @@ def circle_obstacle(oid: str, x: float, y: float, R_o: float, r_o: float, radius
     try:
         return Circle(oid, x, y, radius, R_o, r_o)
     except ObstacleError as exc:
+        raise CommandInputError(str(exc)) from None
+
+
+def straight_ship(args: Any) -> TrafficTrack:
+    """`contact add`: a ship at (X, Y) from now on, on a straight course. Without --r-o / --R-o its
+    band is the swarm's own r_r / R_r, as the scenario's ships get (the supervisor does not know
+    the scenario here: the run folder's copy is read when --run names one, else 3 m and 6 m)."""
+    r_o, R_o = args.r_o, args.R_o
+    if (r_o is None or R_o is None) and args.run:
+        try:
+            from protocols.scenario import load_scenario
+
+            scn = load_scenario(Path(args.run) / SCENARIO_TOML)
+            r_o = scn.safe.r_r if r_o is None else r_o
+            R_o = scn.safe.R_r if R_o is None else R_o
+        except Exception:  # noqa: BLE001 - no copy in the folder (or unreadable): the defaults below
+            pass
+    band = {
+        "r_o": 3.0 if r_o is None else _num(r_o, "--r-o", positive=True),
+        "R_o": 6.0 if R_o is None else _num(R_o, "--R-o", positive=True),
+    }
+    try:
+        return TrafficTrack.straight(
+            args.id,
+            _num(args.length, "--length", positive=True),
+            _num(args.beam, "--beam", positive=True),
+            _num(args.x, "X"),
+            _num(args.y, "Y"),
+            math.radians(_num(args.course, "--course")),
+            _num(args.speed, "--speed"),
+            **band,
+        )
+    except ContactError as exc:
         raise CommandInputError(str(exc)) from None
 
 
@@ -213,6 +248,16 @@ def print_reply(reply: dict[str, Any], *, as_json: bool) -> None:
                 print(f"{o['id']}: polygon of {len(o['points'])} points, R_o {o['R_o']:g} m, r_o {o['r_o']:g} m")
         if not reply["obstacles"]:
             print("no obstacles")
+        return
+    if cmd == "contact_list":
+        rows = reply["contacts"]
+        print(f"contacts at sim time {reply['sim_time_s']:.2f} s:" if rows else f"no contacts at sim time {reply['sim_time_s']:.2f} s")
+        for c in rows:
+            age = "scripted" if c["age_s"] is None else f"reported {c['age_s']:.1f} s ago"
+            print(
+                f"{c['id']}: {c['kind']} {c['length_m']:g} x {c['beam_m']:g} m at ({c['x']:.1f}, {c['y']:.1f}), "
+                f"{c['speed']:.2f} m/s on {c['course_deg']:.0f}°, {age}"
+            )
         return
     if cmd == "down":
         print("fleet going down")

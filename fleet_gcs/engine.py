@@ -27,6 +27,7 @@ from protocols.scenario import MAX_DURATION_S, Scenario
 
 ProgressFn = Callable[[float, float], None]  # (sim time, wall time)
 TicksFn = Callable[[dict, int, int], None]  # (trajectory so far, first tick, last tick) of a finished chunk
+RouteFn = Callable[[float, "int | None", tuple], None]  # (sim time, vessel id or None for the swarm's one reference, route)
 CHUNK_TICKS = 250  # ticks per telemetry chunk (5 s of sim at 50 Hz)
 
 
@@ -69,7 +70,12 @@ def with_overrides(
 
 
 def simulate(
-    scn: Scenario, *, progress: ProgressFn | None = None, on_ticks: TicksFn | None = None, per_vessel: bool = False
+    scn: Scenario,
+    *,
+    progress: ProgressFn | None = None,
+    on_ticks: TicksFn | None = None,
+    per_vessel: bool = False,
+    on_route: RouteFn | None = None,
 ) -> tuple[dict[str, np.ndarray], float]:
     """Run the scenario; returns the trajectory (ticks 0…K, arrays below) and the wall time.
 
@@ -117,12 +123,12 @@ def simulate(
 
     wall0 = time.perf_counter()
     with np.errstate(all="ignore"):  # a diverging run is reported by the summary, not by warnings
-        _loop(scn, cfg, plant, own, filt, rec, K, dt, progress, wall0, on_ticks, per_vessel)
+        _loop(scn, cfg, plant, own, filt, rec, K, dt, progress, wall0, on_ticks, per_vessel, on_route)
     wall = time.perf_counter() - wall0
     return rec, wall
 
 
-def _loop(scn, cfg, plant, own, filt, rec, K, dt, progress, wall0, on_ticks, per_vessel):  # type: ignore[no-untyped-def]
+def _loop(scn, cfg, plant, own, filt, rec, K, dt, progress, wall0, on_ticks, per_vessel, on_route):  # type: ignore[no-untyped-def]
     last_report = wall0
     chunk_start = 0
     ids = scn.vessel_ids
@@ -130,6 +136,7 @@ def _loop(scn, cfg, plant, own, filt, rec, K, dt, progress, wall0, on_ticks, per
     commands = CommandLink(scn.link_faults, scn.seed, ids)
     swarm = _SwarmViews(scn, cfg) if scn.swarm_faults.active or per_vessel else None
     reference = order_reference(cfg, scn.orders, 0.0, vessels=n)
+    last_route = None
     for k in range(K + 1):
         t = k * dt
         state = plant.state
@@ -138,12 +145,18 @@ def _loop(scn, cfg, plant, own, filt, rec, K, dt, progress, wall0, on_ticks, per
         seen = np.array([quantize_state(s) for s in state])
         if swarm is None:
             x_h_law, x_h_dot = reference(t, seen[:, :2].mean(axis=0))
+            if on_route is not None and reference.route is not None and reference.route is not last_route:
+                last_route = reference.route
+                on_route(t, None, last_route)
             x_h = reference.target  # the reference itself (the law's may be shifted by its integral action)
             moving = contact_bodies(contacts_at(scn.contacts, t)) if scn.contacts else ()
             tau, internals, filt = control_step(cfg, seen, own, x_h_law, x_h_dot, filt, heading_hint=reference.heading, contacts=moving)
             _record(rec, k, internals, slice(None))
         else:  # every agent has its own view of the swarm: one law (and one reference) per vessel
             tau, x_h, x_h_dot = swarm.step(k, t, seen, rec)
+            if on_route is not None:
+                for vid, route in swarm.new_routes():
+                    on_route(t, vid, route)
         rec["t"][k] = t
         rec["state"][k] = state
         rec["tau"][k] = tau
@@ -187,6 +200,7 @@ class _SwarmViews:
         self.filts = [FilterState.initial(1) for _ in self.ids]
         self.history: dict[int, np.ndarray] = {}
         self.tracks = scn.contacts
+        self.sent: dict[int, tuple] = {}  # the route of each vessel last handed on
 
     def step(self, k: int, t: float, seen: np.ndarray, rec: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         dt = self.cfg.dt
@@ -214,3 +228,12 @@ class _SwarmViews:
             _record(rec, k, internals, slice(i, i + 1))
         first = self.refs[self.order[0]]
         return tau, first.target, x_h_dot
+
+    def new_routes(self) -> list[tuple[int, tuple]]:
+        """(vessel id, route) for each vessel whose reference's route changed since the last call."""
+        out = []
+        for vid, ref in zip(self.ids, self.refs):
+            if ref.route is not None and ref.route is not self.sent.get(vid):
+                self.sent[vid] = ref.route
+                out.append((vid, ref.route))
+        return out

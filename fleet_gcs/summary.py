@@ -13,15 +13,17 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from protocols.contacts import POINT_HULL_M, hull_clearance
+from protocols.contacts import POINT_HULL_M, TrafficTrack, hull_clearance
 from protocols.obstacles import Obstacle, clearance
 
 from protocols.scenario import Scenario
 
 from .trajectory_store import MemStore
 
-STALL_SPEED = 0.2  # [m/s] centroid speed below which the swarm counts as stalled (trap 16)
-STALL_DISTANCE = 10.0  # [m] …while the centroid is farther than this from the target
+STALL_WINDOW_S = 5.0  # [s] a stall: over this much sim time the centroid advanced ...
+STALL_ADVANCE_M = 2.0  # [m] ... less than this towards the goal in force ...
+STALL_NEAR_M = 3.0  # [m] ... while that goal is farther than this (issue 15)
+MAX_STALL_EVENTS = 100  # summary.json lists at most this many stall events (stalled_s counts them all)
 SETTLE_THRESHOLD = 2.0  # [m] centroid error that counts as settled on a waypoint
 REACHED_RADIUS = 3.0  # [m] a waypoint counts as reached once the centroid comes this close (issue 11)
 
@@ -115,11 +117,13 @@ def score(
     extra: dict[str, Any] | None = None,
     lost_grace_s: float = 0.0,
     obstacles_in_force: Sequence[tuple[Obstacle, int, int]] | None = None,
+    contacts_in_force: Sequence[tuple[TrafficTrack, int, int]] | None = None,
 ) -> dict[str, Any]:
     """The scorecard, read a window of ticks at a time (one window for a run held in memory,
     with the same numbers as a single pass over the arrays). ``obstacles_in_force``: (obstacle,
     first row, end row) for each obstacle and the rows it was in force (obstacles added or
-    removed at run time); by default the scenario's obstacles over the whole run."""
+    removed at run time); by default the scenario's obstacles over the whole run.
+    ``contacts_in_force``: likewise for scripted ships (``fleet-gcs contact add|remove``)."""
     K = store.rows
     n = len(scn.vessel_ids)
     dt = scn.timing.control_period_s
@@ -139,8 +143,9 @@ def score(
     by_min: dict[str, float] = {}
     by_ticks: dict[str, int] = {}
     contact_hit = 0
-    contact_min: dict[str, float] = {tr.id: math.inf for tr in scn.contacts}
-    contact_ticks: dict[str, int] = {tr.id: 0 for tr in scn.contacts}
+    ships = list(contacts_in_force) if contacts_in_force is not None else [(tr, 0, K) for tr in scn.contacts]
+    contact_min: dict[str, float] = {tr.id: math.inf for tr, _, _ in ships}
+    contact_ticks: dict[str, int] = {tr.id: 0 for tr, _, _ in ships}
     cerr_sq = sig_sq = 0.0
     eff_sq = [0.0, 0.0]
     eff_max = [0.0, 0.0]
@@ -190,14 +195,18 @@ def score(
                 by_ticks[oid] = by_ticks.get(oid, 0) + int(np.count_nonzero(hit))
 
         window_hit = np.zeros(b - a, dtype=bool)  # a vessel inside some contact's r_o
-        if scn.contacts:
-            # Every hull on the water counts, the scenario's traffic at its true scripted place.
+        if ships:
+            # Every hull on the water counts, each ship at its true scripted place while in force.
             valid = present & np.isfinite(pos).all(axis=2)
-            for tr in scn.contacts:
+            ks = np.arange(a, b)
+            for tr, k0, k1 in ships:
+                in_force = (ks >= max(k0, 0)) & (ks < max(k1, 0))
+                if not in_force.any():
+                    continue
                 where = tr.positions(t)
                 with np.errstate(invalid="ignore"):
                     clr = hull_clearance(where[:, :2], where[:, 2], tr.length, tr.beam, np.where(valid[:, :, None], pos, 0.0))
-                clr = np.where(valid & np.isfinite(clr), clr, np.inf)
+                clr = np.where(valid & in_force[:, None] & np.isfinite(clr), clr, np.inf)
                 hit = (clr < tr.r_o).any(axis=1)
                 window_hit |= hit
                 contact_min[tr.id] = min(contact_min[tr.id], float(clr.min()))
@@ -343,14 +352,7 @@ def score(
     out["centroid_error_rms_m"] = float(np.sqrt(cerr_sq / K))
     out["sigma_error_rms"] = float(np.sqrt(sig_sq / K))
 
-    # Trap 16: a stall is a slow centroid while far from the goal (reported, not fixed).
-    stalled = 0
-    for a, b in _windows(store):
-        lo, hi = max(a - 1, 0), min(b + 1, K)  # one tick either side: the central difference
-        cspeed = np.hypot(*np.gradient(store.read("centroid", lo, hi), dt, axis=0).T)[a - lo : a - lo + b - a]
-        t = store.read("t", a, b)
-        stalled += int(np.count_nonzero((cspeed < STALL_SPEED) & (store.read("cerr", a, b) > STALL_DISTANCE) & (t > 2.0)))
-    out["stall_s"] = float(stalled * dt)
+    out["stalled_s"], out["stall_events"] = _stalls(scn, store, waypoints, dt, K)
 
     rms = np.sqrt(sq / max(control_rows, 1))
     chatter = tv / (dt * (control_rows - 1)) if control_rows > 1 else np.zeros_like(tv)
@@ -391,6 +393,80 @@ def score(
     if extra:
         out.update(extra)
     return out
+
+
+def _goals(scn: Scenario, waypoints: list[dict[str, Any]], t: np.ndarray) -> np.ndarray:
+    """(k, 2) the goal in force at each time ``t``: for waypoints, the first one whose leg has
+    started and that the centroid has not reached yet (a late swarm is still going to it), NaN
+    while every started one has been reached (holding station is not a stall); for a track, its
+    target on the clock."""
+    orders = scn.orders
+    if orders.kind == "track":
+        return np.array([orders.target(float(tk))[0][:2] for tk in t]).reshape(-1, 2)
+    goals = np.full((len(t), 2), np.nan)
+    pending = np.ones(len(t), dtype=bool)
+    for w in waypoints:
+        started = t >= w["leg_start_s"] - 1e-9
+        unreached = np.ones(len(t), dtype=bool) if w["reached_at_s"] is None else t < w["reached_at_s"]
+        take = pending & started & unreached
+        goals[take] = w["target"][:2]
+        pending &= ~take
+    return goals
+
+
+def _stalls(
+    scn: Scenario, store: TrajectoryStore, waypoints: list[dict[str, Any]], dt: float, K: int
+) -> tuple[float, list[dict[str, Any]]]:
+    """Issue 15's stall: a tick at which the centroid advanced less than STALL_ADVANCE_M towards
+    the goal in force over the last STALL_WINDOW_S, while that goal is farther than STALL_NEAR_M.
+    Displacement, not speed: hulls spinning in place keep the centroid's speed up, not its
+    progress. Returns (stalled sim time [s], the stall events: maximal runs of stalled ticks)."""
+    W = max(int(round(STALL_WINDOW_S / dt)), 1)
+    stalled = 0
+    events: list[dict[str, Any]] = []
+    run_start: int | None = None
+    goal_at_start: np.ndarray | None = None
+
+    def close(k_end: int) -> None:
+        nonlocal run_start
+        if run_start is not None and len(events) < MAX_STALL_EVENTS:
+            t0 = float(store.read("t", run_start, run_start + 1)[0])
+            t1 = float(store.read("t", k_end - 1, k_end)[0]) + dt
+            c0 = store.read("centroid", run_start, run_start + 1)[0]
+            events.append(
+                {
+                    "start_s": t0,
+                    "end_s": t1,
+                    "duration_s": t1 - t0,
+                    "centroid": [float(c0[0]), float(c0[1])],
+                    "goal": [float(goal_at_start[0]), float(goal_at_start[1])] if goal_at_start is not None else None,
+                }
+            )
+        run_start = None
+
+    for a, b in _windows(store):
+        lo = max(a - W, 0)
+        cen = store.read("centroid", lo, b)
+        t = store.read("t", a, b)
+        here = cen[a - lo :]
+        ks = np.arange(a, b)
+        back = cen[np.maximum(ks - W, 0) - lo]
+        goals = _goals(scn, waypoints, t)
+        to_goal = goals - back
+        dist_back = np.hypot(to_goal[:, 0], to_goal[:, 1])
+        with np.errstate(invalid="ignore", divide="ignore"):
+            advance = np.einsum("ij,ij->i", here - back, to_goal) / dist_back
+        with np.errstate(invalid="ignore"):
+            far = np.hypot(*(goals - here).T) > STALL_NEAR_M
+            flag = (ks >= W) & far & np.isfinite(advance) & (advance < STALL_ADVANCE_M)
+        stalled += int(np.count_nonzero(flag))
+        for i in range(b - a):
+            if flag[i] and run_start is None:
+                run_start, goal_at_start = a + i, goals[i]
+            elif not flag[i] and run_start is not None:
+                close(a + i)
+    close(K)
+    return float(stalled * dt), events
 
 
 def _peak(current: float | None, values: np.ndarray, mask: np.ndarray) -> float | None:

@@ -46,7 +46,7 @@ os.environ.setdefault("RERUN_ANALYTICS", "0")
 import rerun as rr
 import rerun.blueprint as rrb
 
-from protocols.contacts import Contact, hull_clearance
+from protocols.contacts import Contact, TrafficTrack, hull_clearance
 from protocols.obstacles import Circle, Polygon
 
 from . import map_geometry as mg
@@ -57,6 +57,7 @@ TIMELINE = "sim_time"
 VIEWER_MODES = ("none", "spawn", "serve", "connect")
 TRAIL_S = 20.0
 CONTACT_COLOR = (200, 120, 255)  # contacts (ships that are not the swarm's): violet, no vessel has it
+ROUTE_COLOR = (120, 235, 235)  # the route round the obstacles that the reference follows: pale cyan
 SAMPLE_S = 0.1  # trail segments and σ rings: 10 Hz is smooth at any zoom a map is read at
 MAX_LEGEND = 12  # more series than this and the legend would cover the plot
 
@@ -260,6 +261,8 @@ class RerunTelemetry:
         self._trail_last: dict[int, tuple[float, np.ndarray]] = {}
         self._ring_last = -math.inf
         self._lost_shown: set[str] = set()
+        self._routes_shown: set[str] = set()
+        self.ships: list[tuple[TrafficTrack, float]] = [(tr, 0.0) for tr in scn.contacts]  # (ship, in force from [s])
 
     def _series(self, path: str, name: str, color: tuple[int, ...], width: float = 1.5) -> None:
         self.rec.log(path, rr.SeriesLines(colors=[color], names=[name], widths=[width]), static=True)
@@ -342,15 +345,8 @@ class RerunTelemetry:
         if scn.contacts:
             self._series("swarm/min/contact", "closest contact", CONTACT_COLOR)
             self._series("swarm/min/r_c", f"contact r_o = {min(c.r_o for c in scn.contacts):g} m", (180, 40, 140), 1.0)
-        for tr, path in zip(scn.contacts, _contact_paths(scn)):
-            base = f"map/world/contacts/{tr.id}"
-            rec.log(f"{base}/track", rr.LineStrips2D([path], colors=[CONTACT_COLOR + (120,)], radii=[-0.75]), static=True)
-            rec.log(
-                f"{base}/hull",
-                rr.LineStrips2D.from_fields(colors=[CONTACT_COLOR], radii=[-1.5], labels=[tr.id], show_labels=True),
-                static=True,
-            )
-            rec.log(f"{base}/r_o", rr.LineStrips2D.from_fields(colors=[(230, 60, 60)], radii=[-1.0]), static=True)
+        for tr in scn.contacts:
+            self._style_ship(tr, np.arange(0.0, scn.duration_s + 1.0, 1.0))
         for name, value, unit in (("tau_u", scn.limits.tau_u_max, 1e3), ("tau_r", scn.limits.tau_r_max, 1e6)):
             if value is not None:
                 for leaf in ("max", "min"):
@@ -421,7 +417,7 @@ class RerunTelemetry:
                 indexes=[rr.TimeColumn(TIMELINE, duration=t[ring])],
                 columns=rr.LineStrips2D.columns(strips=rings).partition([1] * len(rings)),
             )
-        if self.scn.contacts:
+        if self.ships:
             self._send_contacts(t, ring, masked, scalars)
         scalars("swarm/e1", centroid[:, 0] - target[:, 0])
         scalars("swarm/e2", centroid[:, 1] - target[:, 1])
@@ -446,8 +442,8 @@ class RerunTelemetry:
         }
         if self.scn.obstacles:
             refs["swarm/min/r_o"] = min(o.r_o for o in self.scn.obstacles)
-        if self.scn.contacts:
-            refs["swarm/min/r_c"] = min(c.r_o for c in self.scn.contacts)
+        if self.ships:
+            refs["swarm/min/r_c"] = min(c.r_o for c, _ in self.ships)
         for name, value, unit in (("tau_u", self.scn.limits.tau_u_max, 1e3), ("tau_r", self.scn.limits.tau_r_max, 1e6)):
             if value is not None:
                 refs[f"limits/{name}/max"], refs[f"limits/{name}/min"] = value / unit, -value / unit
@@ -460,8 +456,9 @@ class RerunTelemetry:
         """Each scripted ship's hull and r_o band at the ring's 10 Hz, and the closest any vessel
         came to any hull per tick."""
         closest = np.full(len(t), np.inf)
-        for tr in self.scn.contacts:
+        for tr, t_from in self.ships:
             where = tr.positions(t)
+            where[t < t_from - 1e-9] = np.nan  # a ship added at run time is not on the map before
             with np.errstate(invalid="ignore"):
                 clr = hull_clearance(where[:, :2], where[:, 2], tr.length, tr.beam, np.nan_to_num(masked, nan=1e12))
             closest = np.fmin(closest, np.nanmin(np.where(np.isfinite(clr), clr, np.inf), axis=1))
@@ -481,10 +478,59 @@ class RerunTelemetry:
             )
         scalars("swarm/min/contact", np.where(np.isfinite(closest), closest, np.nan))
 
+    def set_ships(self, t: float, tracks: tuple[TrafficTrack, ...]) -> None:
+        """The scripted ships in force from sim time ``t`` (``fleet-gcs contact add|remove``): a new
+        one gets its hull, band and track styled, a removed one is cleared from the map."""
+        now = {tr.id for tr in tracks}
+        for tr, _ in self.ships:
+            if tr.id not in now:
+                self.rec.set_time(TIMELINE, duration=t)
+                self.rec.log(f"map/world/contacts/{tr.id}", rr.Clear(recursive=True))
+        known = {tr.id: (tr, t0) for tr, t0 in self.ships}
+        ships = []
+        for tr in tracks:
+            if tr.id in known and known[tr.id][0] == tr:
+                ships.append(known[tr.id])
+                continue
+            if not self.ships and tr.id not in known:
+                self._series("swarm/min/contact", "closest contact", CONTACT_COLOR)
+                self._series("swarm/min/r_c", f"contact r_o = {tr.r_o:g} m", (180, 40, 140), 1.0)
+            self._style_ship(tr, np.arange(t, max(self.scn.duration_s, t) + 1.0, 1.0))
+            ships.append((tr, t))
+        self.ships = ships
+
+    def _style_ship(self, tr: TrafficTrack, times: np.ndarray) -> None:
+        path = tr.positions(times)[:, :2]
+        path = path[np.isfinite(path).all(axis=1)]
+        base = f"map/world/contacts/{tr.id}"
+        self.rec.log(f"{base}/track", rr.LineStrips2D([path], colors=[CONTACT_COLOR + (120,)], radii=[-0.75]), static=True)
+        self.rec.log(
+            f"{base}/hull", rr.LineStrips2D.from_fields(colors=[CONTACT_COLOR], radii=[-1.5], labels=[tr.id], show_labels=True), static=True
+        )
+        self.rec.log(f"{base}/r_o", rr.LineStrips2D.from_fields(colors=[(230, 60, 60)], radii=[-1.0]), static=True)
+
+    def send_route(self, t: float, vessel_id: int | None, points: tuple[tuple[float, float], ...]) -> None:
+        """The route a reference follows round the obstacles, from sim time ``t`` on: that of
+        vessel ``vessel_id``'s agent, or (None) the in-process engine's one reference."""
+        path = f"map/world/route/{'swarm' if vessel_id is None else vessel_id}"
+        if path not in self._routes_shown:
+            self._routes_shown.add(path)
+            label = "route" if vessel_id is None else f"route {vessel_id}"
+            self.rec.log(
+                path, rr.LineStrips2D.from_fields(colors=[ROUTE_COLOR], radii=[-1.0], labels=[label], show_labels=False), static=True
+            )
+        idx = [rr.TimeColumn(TIMELINE, duration=[t])]
+        strip = np.asarray(points, dtype=float).reshape(-1, 2)
+        self.rec.send_columns(path, indexes=idx, columns=rr.LineStrips2D.columns(strips=[strip]).partition([1]))
+
     def send_lost_hulls(self, t: float, hulls: list[Contact]) -> None:
         """Vessels that left the roster, as their plants report them at sim time ``t``: a hull
         marker in the contact colour, labelled, with its r_o ring (they stay on the map, adrift)."""
         idx = [rr.TimeColumn(TIMELINE, duration=[t])]
+        for gone in sorted(self._lost_shown - {c.id for c in hulls}):  # back in the roster, or cleared by the operator
+            self._lost_shown.discard(gone)
+            self.rec.set_time(TIMELINE, duration=t)
+            self.rec.log(f"map/world/contacts/{gone}", rr.Clear(recursive=True))
         for c in hulls:
             base = f"map/world/contacts/{c.id}"
             if c.id not in self._lost_shown:

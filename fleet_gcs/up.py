@@ -39,7 +39,7 @@ from protocols.scenario import Scenario
 from protocols.zenoh_config import free_tcp_port, session_config
 
 from .exit_codes import EXIT_INTERRUPTED, EXIT_LOST, EXIT_OK, EXIT_UNSAFE
-from .collector import Collector, vessel_layout
+from .collector import Collector, RouteBoard, vessel_layout
 from .command_service import CommandService, initial_orders
 from .launcher import STARTUP_TIMEOUT_S, Child, FleetOptions, Launcher
 from .run_folder import FLEET_KEY, RUN_JSON, SCENARIO_TOML, SUMMARY_JSON, claim, tlog_path, write_json, write_stored_outputs
@@ -111,6 +111,7 @@ class FleetRun:
         self.collector = Collector(scn.vessel_ids, scn.ticks, scn.timing.control_period_s)
         self.collector.history.append((0, scn.orders))
         self.collector.obstacle_history.append((0, scn.obstacles))
+        self.collector.contact_history.append((0, scn.contacts))
         self.commands = CommandService(scn, self.fleet, self.collector, out_dir, self._on_down)
         self.takeover = takeover
         self.recording_id = str(uuid.uuid4())  # every supervisor of this run records into one recording
@@ -127,6 +128,7 @@ class FleetRun:
         self.endpoints: list[str] = []
         self.folder_lock: int | None = None
         self.adrift_ticks = 0
+        self.routes = RouteBoard(self.scn.vessel_ids, None)  # the fleet key is set with the collector's
         self.phase = "running" if takeover is not None else "starting"
         self.disk_error: str | None = None  # a write to the run folder failed: the run ends
         self.archived_at = time.monotonic()  # when completed ticks last went to the record on disk
@@ -228,9 +230,14 @@ class FleetRun:
                 self.telemetry.send_ticks(self.collector.trajectory(self.scn, k0, k1), 0, k1 - k0)
                 self.telemetry.sent_until = k1
                 hulls = self.commands.hulls
+                in_force = self.commands.orders_msg
+                t1 = k1 * self.scn.timing.control_period_s
+                if in_force.contacts != tuple(tr for tr, _ in self.telemetry.ships):
+                    self.telemetry.set_ships(t1, in_force.contacts)  # `contact add|remove` since the last flush
                 if hulls is not None and hulls.latest and not final:  # at the end every agent has left
-                    t1 = k1 * self.scn.timing.control_period_s
-                    self.telemetry.send_lost_hulls(t1, hulls.lost_hulls(set(self.collector.live_vessels()), t1))
+                    self.telemetry.send_lost_hulls(t1, hulls.lost_hulls(set(self.collector.live_vessels()), t1, in_force.cleared))
+                for route in self.routes.take_new():
+                    self.telemetry.send_route(route.tick * self.scn.timing.control_period_s, route.vessel_id, route.points)
                 if not final:
                     self.telemetry.sync()  # on disk now: a supervisor killed -9 loses at most a flush period
                     if self.telemetry.failed:
@@ -376,7 +383,7 @@ class FleetRun:
         # without it can neither command nor impersonate a vessel. 0600, in the run folder.
         fleet_key_file = self.out / FLEET_KEY
         fleet_key = pm.read_key_file(str(fleet_key_file)) if fleet_key_file.exists() else pm.create_key_file(str(fleet_key_file))
-        self.collector.key = fleet_key
+        self.collector.key = self.routes.key = fleet_key
         from .telemetry import RerunTelemetry
 
         self.telemetry = RerunTelemetry(
@@ -412,6 +419,7 @@ class FleetRun:
             self.telemetry_sub = session.declare_subscriber(zenoh_keys.telemetry(f), zenoh.handlers.RingChannel(TELEMETRY_CHANNEL_CAPACITY))
             decl += [
                 self.telemetry_sub,
+                session.declare_subscriber(zenoh_keys.route(f), self.routes.on_sample),
                 session.liveliness().declare_subscriber(zenoh_keys.alive(f), self.collector.on_liveliness, history=True),
                 session.liveliness().declare_token(zenoh_keys.gcs_alive(f)),
             ]
@@ -546,6 +554,7 @@ class FleetRun:
                 extra=extra,
                 lost_grace_s=grace,
                 obstacles_in_force=self.collector.obstacles_in_force(self.collector.ticks),
+                contacts_in_force=self.collector.contacts_in_force(self.collector.ticks),
             )
         except OSError as exc:  # the disk store's scratch columns
             return self._finish_without_record(outcome, exc, extra)

@@ -8,14 +8,16 @@ supervisor's ``usv/<fleet>/gcs/command`` queryable as one JSON object, sealed wi
 
 ``nonce`` (8–64 characters) and ``issued_at`` (Unix time) let the supervisor carry out a command
 once and refuse a replay. The fields of each command are those of its class below; obstacles are
-in the orders' obstacle format (:func:`protocols.payloads.obstacle_to_json`).
+in the orders' obstacle format (:func:`protocols.payloads.obstacle_to_json`), scripted ships in
+the orders' contact format (:func:`protocols.payloads.track_to_json`, times from when the
+supervisor carries the command out).
 
 The reply (:func:`encode_reply`, :func:`decode_reply`) is one JSON object, sealed likewise, with
 ``ok`` (bool) and either ``error`` (why nothing was done) or ``cmd`` and the result: for an order,
 ``seq``, ``acknowledged`` (vessel ids), ``missing`` (no answer, or lost) and ``rejected`` (id →
 reason), ``ok`` only when every vessel of the fleet acknowledged; for ``status``, ``fleet``,
 ``sim_time_s``, ``orders_seq``, ``holding`` and one row per vessel; for ``obstacle_list``,
-``obstacles``.
+``obstacles``; for ``contact_list``, ``contacts`` (the ships in force and the lost vessels' hulls).
 
 Every command class checks its fields when it is built, so a command the CLI builds is checked
 exactly as one the supervisor decodes; :func:`decode_command` adds the envelope checks. Bad input
@@ -32,6 +34,7 @@ from dataclasses import dataclass
 from typing import Any, ClassVar, Union
 
 from protocols import payloads
+from protocols.contacts import ContactError, TrafficTrack
 from protocols.obstacles import Obstacle, ObstacleError
 from protocols.orders import OrderError, Orders
 
@@ -139,6 +142,33 @@ class ListObstacles:
 
 
 @dataclass(frozen=True, slots=True)
+class AddContact:
+    """A ship that is not the swarm's, from now on (its track's times count from when the
+    supervisor carries the command out): every vessel avoids it as a contact."""
+
+    NAME: ClassVar[str] = "contact_add"
+    track: TrafficTrack
+
+
+@dataclass(frozen=True, slots=True)
+class RemoveContact:
+    """Remove a ship added or scripted, or clear the hull of a lost vessel (``vessel-<id>``) whose
+    plant is gone too: its last report is no longer avoided."""
+
+    NAME: ClassVar[str] = "contact_remove"
+    id: str
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.id, str) or not 1 <= len(self.id) <= 64:
+            raise CommandError("contact remove needs an id (1–64 characters)")
+
+
+@dataclass(frozen=True, slots=True)
+class ListContacts:
+    NAME: ClassVar[str] = "contact_list"
+
+
+@dataclass(frozen=True, slots=True)
 class Status:
     NAME: ClassVar[str] = "status"
 
@@ -150,12 +180,28 @@ class Down:
     NAME: ClassVar[str] = "down"
 
 
-Command = Union[Goto, SetSigma, Track, Hold, Resume, AddObstacle, RemoveObstacle, ListObstacles, Status, Down]
-COMMAND_TYPES: tuple[type, ...] = (Goto, SetSigma, Track, Hold, Resume, AddObstacle, RemoveObstacle, ListObstacles, Status, Down)
+Command = Union[
+    Goto, SetSigma, Track, Hold, Resume, AddObstacle, RemoveObstacle, ListObstacles, AddContact, RemoveContact, ListContacts, Status, Down
+]
+COMMAND_TYPES: tuple[type, ...] = (
+    Goto,
+    SetSigma,
+    Track,
+    Hold,
+    Resume,
+    AddObstacle,
+    RemoveObstacle,
+    ListObstacles,
+    AddContact,
+    RemoveContact,
+    ListContacts,
+    Status,
+    Down,
+)
 BY_NAME: dict[str, type] = {cls.NAME: cls for cls in COMMAND_TYPES}
 COMMANDS = tuple(BY_NAME)  # the wire names
 # Commands that change the orders in force (answered when every vessel has acknowledged them).
-ORDER_COMMANDS: tuple[type, ...] = (Goto, SetSigma, Track, Hold, Resume, AddObstacle, RemoveObstacle)
+ORDER_COMMANDS: tuple[type, ...] = (Goto, SetSigma, Track, Hold, Resume, AddObstacle, RemoveObstacle, AddContact, RemoveContact)
 
 
 @dataclass(frozen=True, slots=True)
@@ -188,8 +234,10 @@ def _fields(command: Command) -> dict[str, Any]:
         return out if command.sigma is None else {**out, "sigma": command.sigma}
     if isinstance(command, AddObstacle):
         return {"obstacle": payloads.obstacle_to_json(command.obstacle)}
-    if isinstance(command, RemoveObstacle):
+    if isinstance(command, (RemoveObstacle, RemoveContact)):
         return {"id": command.id}
+    if isinstance(command, AddContact):
+        return {"contact": payloads.track_to_json(command.track)}
     return {}
 
 
@@ -220,6 +268,10 @@ def _decode_fields(cls: type, doc: dict[str, Any]) -> Command:
         return AddObstacle(payloads.decode_obstacle(doc.get("obstacle")))
     if cls is RemoveObstacle:
         return RemoveObstacle(doc.get("id"))  # type: ignore[arg-type]
+    if cls is AddContact:
+        return AddContact(payloads.decode_track(doc.get("contact")))
+    if cls is RemoveContact:
+        return RemoveContact(doc.get("id"))  # type: ignore[arg-type]
     return cls()
 
 
@@ -238,7 +290,7 @@ def decode_command(data: bytes) -> Issued:
     try:
         nonce, issued_at = doc.get("nonce"), _check_envelope(doc.get("nonce"), doc.get("issued_at"))
         return Issued(_decode_fields(cls, doc), nonce, issued_at)
-    except (CommandError, OrderError, payloads.PayloadError, ObstacleError) as exc:
+    except (CommandError, OrderError, payloads.PayloadError, ObstacleError, ContactError) as exc:
         raise CommandError(f"{name}: {exc}") from None
 
 

@@ -10,14 +10,19 @@ Every place where the paper cannot be followed literally (``docs/paper-departure
                obstacle gradient, signed surge target, atan2 sideslip) but still Eq. 17's J_sᵀ.
 ``default``    ``corrected`` plus J_s⁺ feedback (trap 4), V̇ feed-forward (trap 11), surge
                reduction on large heading error and closing-speed damping of the pair repulsion
-               (trap 18): the law that reproduces the paper's reported behaviour.
+               (trap 18): the law that reproduces the paper's reported behaviour. It also routes
+               (``routes``, the mission layer; not in the paper): in a scenario with obstacles
+               its waypoints are reached along a route around them, at a pace, the reference
+               waiting for the swarm (late orders). The paper's own scenario files turn it off.
 ``realistic``  ``default``'s upper layers inside the actuator limits (trap 13; not in the paper):
                motion planning in the hull's feasible envelope with priorities under saturation,
                a braking-distance safety barrier, bounded sliding-mode layers with anti-windup,
                and orders met late rather than unsafely (``vessel_agent/realistic.py``). The
                default for a scenario with an ``[actuators]`` table; needs both limits.
 
-The paper presets never turn on the realistic options: their results stay bit for bit.
+The paper presets never turn on the realistic options: their results stay bit for bit (the
+paper's scenario files set ``routes = false``; without obstacles a route is the straight line
+and the option changes nothing).
 """
 
 from __future__ import annotations
@@ -55,6 +60,7 @@ BOOL_OPTIONS = (
     "anti_windup",
     "late_orders",
     "obstacle_potential",
+    "routes",
 )
 
 
@@ -136,6 +142,8 @@ class LawOptions:
     anti_windup: bool = False  # a saturated actuator holds its reference model back (back-calculation)
     late_orders: bool = False  # a checkpoint must be reached before the reference moves past it
     obstacle_potential: bool = True  # the realistic plan adds the Eq. 9–13 obstacle field (else obstacles are the safety layer's)
+    # --- the mission layer (not in the paper; vessel_agent/routes.py) ---
+    routes: bool = True  # waypoints are reached along a route around the obstacles, at a pace, waiting for the swarm
 
     def __post_init__(self) -> None:
         for name, allowed in _CHOICES.items():
@@ -180,6 +188,7 @@ PRESETS: dict[str, LawOptions] = {
         obstacle_potential=False,
     ),
     "corrected": LawOptions(
+        routes=False,
         feedback="transpose",
         obstacle_damping="eq10",
         speed_feedforward=False,
@@ -187,6 +196,7 @@ PRESETS: dict[str, LawOptions] = {
         pair_damping=False,
     ),
     "literal": LawOptions(
+        routes=False,
         sigma_gradient="paper",
         feedback="transpose",
         obstacle_damping="eq13",

@@ -11,7 +11,13 @@ TELEMETRY  'T'  the STATE fields, then τ_u, τ_r, θ, V, V_id, u_d, ψ_id, S₁
                 roster size u16, stale states used u16
 
 JSON (rare): ORDERS ``{"version": 1, "type": "orders", "seq", "vessels", "orders", "obstacles",
-"start_at"}``; ``start_at`` (Unix time or null) is when a real-time fleet starts, all at once.
+"start_at", "contacts", "cleared"}``; ``start_at`` (Unix time or null) is when a real-time fleet
+starts, all at once; ``contacts`` the scripted ships in force, ``cleared`` the lost vessels whose
+hull reports the operator cleared ([vessel id, up to time_usec]).
+ROUTE ``{"version": 1, "type": "route", "vessel_id", "tick", "seq", "points", "replans"}``: the
+route an agent's reference follows (from the last checkpoint passed, around the obstacles) for the
+orders of sequence ``seq``, sent when it changes; ``replans`` counts the routes planned afresh on
+a stall.
 """
 
 from __future__ import annotations
@@ -26,6 +32,7 @@ from typing import Any
 
 import numpy as np
 
+from protocols.contacts import ContactError, TrafficTrack
 from protocols.obstacles import Circle, Obstacle, ObstacleError, Polygon
 from protocols.orders import OrderError, Orders
 
@@ -384,6 +391,8 @@ class OrdersMsg:
     orders: Orders
     obstacles: tuple[Obstacle, ...]
     start_at: float | None = None  # real time: the wall-clock instant (Unix s) every vessel starts
+    contacts: tuple[TrafficTrack, ...] = ()  # scripted ships in force (the scenario's, and those added since)
+    cleared: tuple[tuple[int, int], ...] = ()  # (vessel id, time_usec): its hull reports up to then cleared by the operator
 
 
 def obstacle_to_json(obs: Obstacle) -> dict[str, Any]:
@@ -398,6 +407,51 @@ def obstacle_to_json(obs: Obstacle) -> dict[str, Any]:
         "distance": obs.distance,
         "spacing_m": obs.spacing_m,
     }
+
+
+def track_to_json(track: TrafficTrack) -> dict[str, Any]:
+    return {
+        "id": track.id,
+        "length": track.length,
+        "beam": track.beam,
+        "points": [list(p) for p in track.points],
+        "r_o": track.r_o,
+        "R_o": track.R_o,
+        "extends": track.extends,
+        "course": track.course,
+    }
+
+
+def decode_track(doc: Any, where: str = "contact") -> TrafficTrack:
+    """One scripted ship from its JSON form (as in ORDERS); raises PayloadError naming ``where``."""
+    if not isinstance(doc, dict):
+        raise PayloadError(f"{where} must be an object")
+    _keys(doc, where, {"id", "length", "beam", "points", "r_o", "R_o", "extends", "course"})
+    cid, extends, raw = doc["id"], doc["extends"], doc["points"]
+    if not isinstance(cid, str) or not 1 <= len(cid) <= 64:
+        raise PayloadError(f"{where}.id must be a string of 1…64 characters, got {cid!r}")
+    if not isinstance(extends, bool):
+        raise PayloadError(f"{where}.extends must be true or false, got {extends!r}")
+    if not isinstance(raw, list) or not 2 <= len(raw) <= MAX_ORDER_POINTS:
+        raise PayloadError(f"{where}.points must be a list of 2…{MAX_ORDER_POINTS} [t, x, y] triples")
+    points = []
+    for i, p in enumerate(raw):
+        if not isinstance(p, list) or len(p) != 3:
+            raise PayloadError(f"{where}.points[{i}] must be a [t, x, y] triple, got {p!r}")
+        points.append(tuple(_num(v, f"{where}.points[{i}][{j}]") for j, v in enumerate(p)))
+    try:
+        return TrafficTrack(
+            cid,
+            _num(doc["length"], f"{where}.length"),
+            _num(doc["beam"], f"{where}.beam"),
+            tuple(points),  # type: ignore[arg-type]
+            r_o=_num(doc["r_o"], f"{where}.r_o"),
+            R_o=_num(doc["R_o"], f"{where}.R_o"),
+            extends=extends,
+            course=_num(doc["course"], f"{where}.course"),
+        )
+    except ContactError as exc:
+        raise PayloadError(f"{where}: {exc}") from None
 
 
 def encode_orders(msg: OrdersMsg) -> bytes:
@@ -416,6 +470,8 @@ def encode_orders(msg: OrdersMsg) -> bytes:
         },
         "obstacles": [obstacle_to_json(ob) for ob in msg.obstacles],
         "start_at": msg.start_at,
+        "contacts": [track_to_json(tr) for tr in msg.contacts],
+        "cleared": [[vid, t_us] for vid, t_us in msg.cleared],
     }
     return json.dumps(doc, allow_nan=False, separators=(",", ":")).encode()
 
@@ -454,16 +510,22 @@ def _keys(doc: dict[str, Any], where: str, allowed: set[str]) -> None:
         raise PayloadError(f"{where} has unknown fields {sorted(extra)}")
 
 
-def decode_orders(data: bytes) -> OrdersMsg:
+def _json_message(data: bytes, noun: str, fields: set[str]) -> dict[str, Any]:
+    """A versioned JSON message (orders, route) with exactly ``fields``; raises PayloadError."""
     try:
         doc = json.loads(bytes(data).decode("utf-8"))
     except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise PayloadError(f"orders are not valid UTF-8 JSON: {exc}") from None
+        raise PayloadError(f"the {noun} payload is not valid UTF-8 JSON: {exc}") from None
     if not isinstance(doc, dict):
-        raise PayloadError("orders must be a JSON object")
+        raise PayloadError(f"the {noun} payload must be a JSON object")
     if doc.get("version") != VERSION:
-        raise PayloadError(f"unsupported orders version {doc.get('version')!r} (this build speaks {VERSION})")
-    _keys(doc, "orders message", {"version", "type", "seq", "vessels", "orders", "obstacles", "start_at"})
+        raise PayloadError(f"unsupported {noun} version {doc.get('version')!r} (this build speaks {VERSION})")
+    _keys(doc, f"{noun} message", fields)
+    return doc
+
+
+def decode_orders(data: bytes) -> OrdersMsg:
+    doc = _json_message(data, "orders", {"version", "type", "seq", "vessels", "orders", "obstacles", "start_at", "contacts", "cleared"})
     start_at = doc["start_at"]
     if start_at is not None and (
         isinstance(start_at, bool) or not isinstance(start_at, (int, float)) or not math.isfinite(start_at) or start_at <= 0
@@ -503,7 +565,27 @@ def decode_orders(data: bytes) -> OrdersMsg:
         raise PayloadError("obstacles must be a list of at most 1000 obstacles")
     for i, ob in enumerate(raw):
         obstacles.append(decode_obstacle(ob, f"obstacles[{i}]"))
-    return OrdersMsg(seq, tuple(vessels), orders, tuple(obstacles), None if start_at is None else float(start_at))
+    raw = doc["contacts"]
+    if not isinstance(raw, list) or len(raw) > 1000:
+        raise PayloadError("contacts must be a list of at most 1000 scripted ships")
+    contacts = tuple(decode_track(tr, f"contacts[{i}]") for i, tr in enumerate(raw))
+    if len({c.id for c in contacts}) != len(contacts):
+        raise PayloadError("contacts has duplicate ids")
+    raw = doc["cleared"]
+    if not isinstance(raw, list) or len(raw) > MAX_VESSELS:
+        raise PayloadError(f"cleared must be a list of at most {MAX_VESSELS} [vessel id, time_usec] pairs")
+    cleared = []
+    for i, item in enumerate(raw):
+        if (
+            not isinstance(item, list)
+            or len(item) != 2
+            or not all(isinstance(v, int) and not isinstance(v, bool) for v in item)
+            or not 1 <= item[0] <= MAX_VESSELS
+            or not 0 <= item[1] < 2**64
+        ):
+            raise PayloadError(f"cleared[{i}] must be [vessel id 1…{MAX_VESSELS}, time_usec >= 0], got {item!r}")
+        cleared.append((item[0], item[1]))
+    return OrdersMsg(seq, tuple(vessels), orders, tuple(obstacles), None if start_at is None else float(start_at), contacts, tuple(cleared))
 
 
 def decode_obstacle(ob: Any, where: str = "obstacle") -> Obstacle:
@@ -534,6 +616,56 @@ def decode_obstacle(ob: Any, where: str = "obstacle") -> Obstacle:
     except ObstacleError as exc:
         raise PayloadError(f"{where}: {exc}") from None
     raise PayloadError(f"{where}.kind must be 'circle' or 'polygon', got {ob.get('kind')!r}")
+
+
+# ------------------------------------------------------------------------------------ route
+
+MAX_ROUTE_POINTS = 1000
+
+
+@dataclass(frozen=True, slots=True)
+class RouteMsg:
+    vessel_id: int
+    tick: int
+    seq: int  # the orders the route is for
+    points: tuple[tuple[float, float], ...]  # at least two
+    replans: int = 0
+
+
+def encode_route(msg: RouteMsg) -> bytes:
+    doc = {
+        "version": VERSION,
+        "type": "route",
+        "vessel_id": msg.vessel_id,
+        "tick": msg.tick,
+        "seq": msg.seq,
+        "points": [list(p) for p in msg.points],
+        "replans": msg.replans,
+    }
+    return json.dumps(doc, allow_nan=False, separators=(",", ":")).encode()
+
+
+def _count(doc: dict[str, Any], name: str, low: int, high: int) -> int:
+    value = doc[name]
+    if isinstance(value, bool) or not isinstance(value, int) or not low <= value <= high:
+        raise PayloadError(f"{name} must be an integer in {low}…{high}, got {value!r}")
+    return value
+
+
+def decode_route(data: bytes) -> RouteMsg:
+    doc = _json_message(data, "route", {"version", "type", "vessel_id", "tick", "seq", "points", "replans"})
+    if doc["type"] != "route":
+        raise PayloadError(f"expected type 'route', got {doc['type']!r}")
+    raw = doc["points"]
+    if not isinstance(raw, list) or not 2 <= len(raw) <= MAX_ROUTE_POINTS:
+        raise PayloadError(f"route points must be a list of 2…{MAX_ROUTE_POINTS} [x, y] pairs")
+    return RouteMsg(
+        _count(doc, "vessel_id", 1, MAX_VESSELS),
+        _count(doc, "tick", 0, 2**32 - 1),
+        _count(doc, "seq", 0, 2**63 - 1),
+        tuple(_points(raw, "route.points")),
+        _count(doc, "replans", 0, 2**32 - 1),
+    )
 
 
 # ------------------------------------------------------------------------------------ fleet key

@@ -6,6 +6,7 @@ or network without crosstalk.
     usv/<fleet>/vessel/<id>/alive       liveliness token of the vessel's agent (presence, roster)
     usv/<fleet>/vessel/<id>/contact     plant → all      the hull's state at a low rate (STATE), as AIS
                                         would report it: a vessel whose agent is gone stays a contact
+    usv/<fleet>/vessel/<id>/route       agent → gcs      the route its reference follows (ROUTE), on change
     usv/<fleet>/vessel/<id>/status      queryable: the agent's status (JSON)
     usv/<fleet>/vessel/<id>/orders      queryable: apply these ORDERS and answer an ack (JSON)
     usv/<fleet>/orders                  gcs → swarm      orders (JSON, versioned, sequence-numbered);
@@ -50,6 +51,10 @@ def telemetry(fleet: str, vessel_id: int | str = "*") -> str:
 
 def contact(fleet: str, vessel_id: int | str = "*") -> str:
     return vessel(fleet, vessel_id, "contact")
+
+
+def route(fleet: str, vessel_id: int | str = "*") -> str:
+    return vessel(fleet, vessel_id, "route")
 
 
 def alive(fleet: str, vessel_id: int | str = "*") -> str:

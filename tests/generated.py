@@ -31,6 +31,7 @@ def scenario_text(seed: int, *, duration_s: float = 4.0, vessels: tuple[int, int
     template = TEMPLATE.read_text()
     head = template[: template.index("[[vessels]]")]
     head = head.replace('name = "paper_sim2"', f'name = "generated_{seed}"')
+    head = head.replace("routes = false", "routes = true")  # the paper's file turns routes off; a generated one routes
     head = "\n".join(f"duration_s = {duration_s}" if line.startswith("duration_s") else line for line in head.splitlines())
     n = int(rng.integers(vessels[0], vessels[1] + 1))
     cols = math.ceil(math.sqrt(n))

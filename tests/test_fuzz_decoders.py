@@ -144,6 +144,19 @@ def _orders_doc() -> dict:
                 "spacing_m": 0.5,
             },
         ],
+        "contacts": [
+            {
+                "id": "ship",
+                "length": 60.0,
+                "beam": 12.0,
+                "points": [[0.0, -100.0, 50.0], [40.0, 100.0, 50.0]],
+                "r_o": 3.0,
+                "R_o": 6.0,
+                "extends": False,
+                "course": 0.0,
+            }
+        ],
+        "cleared": [[3, 1000000]],
     }
 
 
@@ -427,3 +440,22 @@ def test_status_and_ack_replies_never_crash(path: list[int], value: object) -> N
             assert 1 <= got.vessel_id <= 250
             if isinstance(got, P.VesselStatus) and got.state is not None:
                 assert all(math.isfinite(c) for c in got.state)
+
+
+VALID_ROUTE = P.encode_route(P.RouteMsg(2, 40, 1, ((20.0, 0.0), (62.0, -45.0), (170.0, 0.0)), 0))
+
+
+@FUZZ
+@given(st.lists(st.integers(0, 50), max_size=4), JSON_VALUES, st.booleans())
+def test_decode_route_never_crashes(path: list[int], value: object, raw: bool) -> None:
+    """What the supervisor decodes from each agent's route key (issue 15: the route in the review)."""
+    doc = _replace_somewhere(json.loads(VALID_ROUTE), path, value)
+    try:
+        data = json.dumps(doc).encode() if not raw else VALID_ROUTE[: max(1, len(path) * 9)]
+    except (ValueError, TypeError):
+        return
+    msg = _decoded_or_tallied(P.decode_route, data, "Zenoh ROUTE payload", "test_decode_route_never_crashes")
+    if msg is None:
+        return
+    assert 1 <= msg.vessel_id <= 250 and len(msg.points) >= 2
+    assert all(math.isfinite(c) and abs(c) <= P.MAX_COORD for p in msg.points for c in p)

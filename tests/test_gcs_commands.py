@@ -150,6 +150,35 @@ def test_goto_status_hold_down(live_fleet) -> None:
     assert mission_of(resumed) == mission_of(mission)  # the goto of before the first hold, not the first hold point
     assert status(out)["holding"] is False
 
+    # Contacts on a live fleet (issue 15): a ship added from now on, listed with the hulls, in
+    # every vessel's orders; bad ids refused; removed again. Scored and drawn from when it was added.
+    c, _, _ = swarm(status(out))
+    far = [str(round(c[0] + 300.0, 1)), str(round(c[1], 1))]
+    rc, text, _ = gcs(
+        "contact", "add", "tanker", *far, "--course", "90", "--speed", "2", "--length", "30", "--beam", "6", "--run", str(out)
+    )
+    assert rc == 0 and "acknowledged by 6" in text, text
+    seq = status(out)["orders_seq"]
+    for bad, why in (("tanker", "taken"), ("vessel-2", "names a vessel")):
+        rc, text, _ = gcs("contact", "add", bad, "0", "0", "--run", str(out))
+        assert rc == 1 and why in text, text
+    rc, text, _ = gcs("contact", "remove", "vessel-3", "--run", str(out))
+    assert rc == 1 and "not a lost vessel's hull" in text, text
+    rc, _, err = gcs("contact", "add", "fast", "0", "0", "--speed", "1e9", "--run", str(out))
+    assert rc == 2 and "speed" in err, err
+    assert status(out)["orders_seq"] == seq  # nothing of that changed the orders
+    rc, text, _ = gcs("contact", "list", "--run", str(out), "--json")
+    (ship,) = json.loads(text)["contacts"]
+    assert ship["id"] == "tanker" and ship["kind"] == "traffic" and ship["age_s"] is None
+    assert abs(ship["x"] - float(far[0])) < 1.0 and ship["y"] > float(far[1]) and abs(ship["speed"] - 2.0) < 1e-9
+    orders_doc = json.loads(json.loads((out / "orders.jsonl").read_text().splitlines()[-1])["orders"])
+    assert [tr["id"] for tr in orders_doc["contacts"]] == ["tanker"]
+    time.sleep(1.0)
+    rc, text, _ = gcs("contact", "remove", "tanker", "--run", str(out))
+    assert rc == 0 and "acknowledged by 6" in text, text
+    rc, text, _ = gcs("contact", "list", "--run", str(out))
+    assert rc == 0 and "no contacts" in text, text
+
     pids = [p["pid"] for p in json.loads((out / "run.json").read_text())["processes"]]
     rc, text, _ = gcs("down", "--run", str(out))
     assert rc == 0
@@ -160,6 +189,10 @@ def test_goto_status_hold_down(live_fleet) -> None:
     summary = json.loads((out / "summary.json").read_text())
     assert summary["outcome"] == "down" and summary["lost_vessels"] == []
     assert summary["pair_violations"] == 0
+    assert summary["min_contact_clearance_by_contact_m"]["tanker"] > 250.0 and summary["contact_violations"] == 0
+    from fleet_gcs.review import _matches
+
+    assert _matches(out / "telemetry.rrd", "/map/world/contacts/tanker/hull", temporal=True) == 1
 
 
 def test_an_order_while_a_vessel_is_dead_names_it(live_fleet) -> None:

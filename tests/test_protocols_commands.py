@@ -7,6 +7,8 @@ import re
 
 import pytest
 
+from protocols.contacts import TrafficTrack
+
 from protocols import commands as C
 from protocols.obstacles import Circle, Polygon
 
@@ -22,6 +24,9 @@ EVERY_COMMAND = [
     C.AddObstacle(Polygon("pier", ((0.0, 0.0), (10.0, 0.0), (10.0, 5.0)), 6.0, 2.0)),
     C.RemoveObstacle("buoy"),
     C.ListObstacles(),
+    C.AddContact(TrafficTrack.straight("tug", 20.0, 5.0, 10.0, -40.0, 1.2, 3.0)),
+    C.RemoveContact("vessel-3"),
+    C.ListContacts(),
     C.Status(),
     C.Down(),
 ]
@@ -50,6 +55,9 @@ def test_every_wire_name_has_one_type():
         "obstacle_add",
         "obstacle_remove",
         "obstacle_list",
+        "contact_add",
+        "contact_remove",
+        "contact_list",
         "status",
         "down",
     }

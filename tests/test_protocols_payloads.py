@@ -247,3 +247,43 @@ def test_a_malformed_status_is_refused(change, problem):
     }
     with pytest.raises(P.PayloadError, match=problem):
         P.decode_status(json.dumps({**doc, **change}).encode())
+
+
+def test_route_round_trip_and_rejections() -> None:
+    msg = P.RouteMsg(3, 120, 2, ((20.0, 0.0), (62.5, -45.25), (170.0, 0.0)), 1)
+    assert P.decode_route(P.encode_route(msg)) == msg
+    doc = json.loads(P.encode_route(msg))
+    for field, value, match in (
+        ("points", [[1.0, 2.0]], "2…1000"),
+        ("points", [[1.0, float("nan")], [0.0, 0.0]], "finite"),
+        ("vessel_id", 0, "vessel_id"),
+        ("seq", -1, "seq"),
+        ("type", "orders", "expected type 'route'"),
+    ):
+        bad = dict(doc, **{field: value})
+        with pytest.raises(P.PayloadError, match=match):
+            P.decode_route(json.dumps(bad).encode())
+    with pytest.raises(P.PayloadError, match="unknown fields"):
+        P.decode_route(json.dumps(dict(doc, extra=1)).encode())
+
+
+def test_orders_carry_contacts_and_cleared_hulls() -> None:
+    from protocols.contacts import TrafficTrack
+
+    scn = load_scenario(Path(__file__).resolve().parents[1] / "scenarios" / "traffic_crossing.toml")
+    ship = TrafficTrack.straight("tug", 20.0, 5.0, 10.0, -40.0, 1.2, 3.0, t0=12.5, r_o=3.0, R_o=6.0)
+    msg = P.OrdersMsg(4, scn.vessel_ids, scn.orders, scn.obstacles, None, (*scn.contacts, ship), ((3, 20_000_000),))
+    back = P.decode_orders(P.encode_orders(msg))
+    assert back == msg and back.contacts[-1].state_at(20.0) == ship.state_at(20.0)
+    doc = json.loads(P.encode_orders(msg))
+    for mutate, match in (
+        (lambda d: d["contacts"].append(dict(d["contacts"][0])), "duplicate ids"),
+        (lambda d: d["contacts"][0].update(points=[[0.0, 0.0, 0.0]]), "2…"),
+        (lambda d: d["contacts"][0].update(length=-1.0), "length"),
+        (lambda d: d["cleared"].append([0, 5]), "cleared"),
+        (lambda d: d.pop("cleared"), "missing"),
+    ):
+        bad = json.loads(json.dumps(doc))
+        mutate(bad)
+        with pytest.raises(P.PayloadError, match=match):
+            P.decode_orders(json.dumps(bad).encode())

@@ -69,9 +69,11 @@ def test_realistic_sim2_goes_round_the_islet_and_through_the_channel(real2) -> N
 
 
 def test_the_paper_law_with_the_same_limits_is_unsafe() -> None:
-    """What the realistic law fixes (issue 11: 113 pair-violation ticks, 1319 inside r_o)."""
+    """What the realistic law fixes (issue 11: 113 pair-violation ticks, 1319 inside r_o): the
+    paper's law as the paper has it (no mission-layer route: ``routes`` off)."""
     scn = load_scenario(REAL2)
-    scn = dataclasses.replace(with_overrides(scn, duration_s=60.0), options=LawOptions.preset("default"), law_preset="default")
+    paper = LawOptions.preset("default").with_overrides(routes=False)
+    scn = dataclasses.replace(with_overrides(scn, duration_s=60.0), options=paper, law_preset="default")
     traj, wall = simulate(scn)
     s = summarize(scn, traj, engine="inprocess", seed=scn.seed, wall_time_s=wall)
     assert s["pair_violations"] > 0 and s["obstacle_violations"] > 0

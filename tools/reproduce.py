@@ -58,7 +58,9 @@ def run(scn: Scenario) -> dict[str, Any]:
 
 
 def with_options(scn: Scenario, preset: str, **overrides: Any) -> Scenario:
-    opts = LawOptions.preset(preset).with_overrides(**overrides)
+    # A scenario that turns routes off (the paper's files) keeps them off under every preset.
+    base = LawOptions.preset(preset)
+    opts = base.with_overrides(**({"routes": base.routes and scn.options.routes} | overrides))
     return dataclasses.replace(scn, options=opts, law_preset=preset)
 
 
@@ -100,7 +102,7 @@ def row(label: str, s: dict[str, Any]) -> str:
         f"| {label} | {f(s['min_pair_distance_m'])} | {s['pair_violations']} | {f(s['pair_distance_settled_m'])} | "
         f"{f(s['min_obstacle_clearance_m'])} | {s['obstacle_violations']} | {errs} | {sig} | {settle} | "
         f"{f(c['tau_u_rms_n'] / 1e3, 0)} | {f(c['tau_r_rms_nm'] / 1e6, 1)} | {f(c['chattering_r_per_s'], 1)} | "
-        f"{clamps} | {f(s['stall_s'], 1)} |"
+        f"{clamps} | {f(s['stalled_s'], 1)} |"
     )
 
 
@@ -141,7 +143,7 @@ REAL_ABLATIONS: list[tuple[dict[str, Any], str]] = [
     ({"priorities": False}, "no priorities: the paper's sum, saturated as a whole"),
     ({"bounded_layers": False, "anti_windup": False}, "the paper's sliding-mode layers on the realistic plan (clipped)"),
     ({"anti_windup": False}, "no anti-windup"),
-    ({"late_orders": False}, "orders on the clock (no late orders: no pace, route or checkpoint wait)"),
+    ({"late_orders": False, "routes": False}, "orders on the clock (no late orders: no pace, route or checkpoint wait)"),
     ({"obstacle_potential": True}, "with the Eq. 9–13 obstacle potential in the plan"),
 ]
 FAULTS = (

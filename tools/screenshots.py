@@ -32,6 +32,7 @@ SHOTS = (
     ("paper_sim2", (20.0, 40.0, 60.0)),
     ("realistic_sim2", (90.0, 180.0)),
     ("traffic_crossing", (24.0, 30.0)),
+    ("u_bay", (40.0, 75.0)),
 )
 WINDOW = "1600x1000"
 

@@ -35,14 +35,17 @@ class HullReports:
             if old is None or msg.time_usec >= old.time_usec:
                 self.latest[msg.vessel_id] = msg
 
-    def lost_hulls(self, roster: set[int], t: float) -> tuple[Contact, ...]:
+    def lost_hulls(self, roster: set[int], t: float, cleared: tuple[tuple[int, int], ...] = ()) -> tuple[Contact, ...]:
         """The hulls of vessels not in ``roster`` (nor this one), as contacts at time ``t``."""
-        return tuple(c for c, _ in self.lost(roster, t))
+        return tuple(c for c, _ in self.lost(roster, t, cleared=cleared))
 
-    def lost(self, roster: set[int], t: float) -> list[tuple[Contact, float]]:
-        """(contact at time ``t``, age of its report [s]) for each vessel not in ``roster``."""
+    def lost(self, roster: set[int], t: float, *, cleared: tuple[tuple[int, int], ...] = ()) -> list[tuple[Contact, float]]:
+        """(contact at time ``t``, age of its report [s]) for each vessel not in ``roster``, but
+        not from a report the operator ``cleared`` ((vessel id, up to time_usec): its plant had
+        stopped; a newer report puts the hull back)."""
+        until = dict(cleared)
         with self._lock:
-            msgs = [m for v, m in self.latest.items() if v not in roster and v != self.vessel_id]
+            msgs = [m for v, m in self.latest.items() if v not in roster and v != self.vessel_id and m.time_usec > until.get(v, -1)]
         out = []
         for m in sorted(msgs, key=lambda m: m.vessel_id):
             try:

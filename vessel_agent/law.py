@@ -59,14 +59,20 @@ def law_config(scn: Any) -> LawConfig:
 
 def order_reference(cfg: LawConfig, orders: Orders, t_start: float, *, vessels: int) -> OrderReference:
     """The reference the law follows for ``orders`` in force from ``t_start``: late orders at a
-    pace the envelope allows, routed around ``cfg.obstacles`` for a swarm of ``vessels``
-    (``options.late_orders``), or on the clock."""
-    if not cfg.options.late_orders:
+    pace the swarm can follow, routed around ``cfg.obstacles`` for a swarm of ``vessels``
+    (``options.late_orders``, or ``options.routes`` in a scenario with obstacles), or on the clock.
+
+    A route needs a reference that waits for the swarm (a swarm sent round a bay must not be
+    asked for the far side before it has cleared the near one), so the paper's law with routes
+    follows its orders late too, at a pace set by v_max instead of the envelope's cruise speed."""
+    opt = cfg.options
+    routed = opt.routes and bool(cfg.obstacles)
+    if not (opt.late_orders or routed):
         return OrderReference(orders, t_start, dt=cfg.dt, pace=None)
     p, env = cfg.realistic, cfg.envelope
-    assert env is not None
+    cruise = env.cruise_speed if env is not None else cfg.gains.v_max
     pace = Pace(
-        speed=p.ref_speed_share * env.cruise_speed,
+        speed=p.ref_speed_share * cruise,
         accel=p.ref_accel,
         accept_m=p.accept_m,
         lag_nominal_m=p.lag_nominal_m,
@@ -77,11 +83,12 @@ def order_reference(cfg: LawConfig, orders: Orders, t_start: float, *, vessels: 
 
     @functools.lru_cache(maxsize=256)
     def planned(start: tuple[float, float], goal: tuple[float, float], sigma_d: float) -> tuple[tuple[float, float], ...]:
-        # Clear of every obstacle by the safety margin plus the swarm's RMS radius √(nσ_d) (Eq. 2),
-        # else by half that radius, else by the margin alone (a narrow passage taken in a file).
+        # Clear of every obstacle by the safety margin plus twice the swarm's RMS radius √(nσ_d)
+        # (Eq. 2: its outer hulls, which a turn swings wider still), else by that radius, else by
+        # half of it, else by the margin alone (a narrow passage taken in a file).
         radius = math.sqrt(vessels * sigma_d)
-        margins = (p.margin_m + radius, p.margin_m + 0.5 * radius, p.margin_m)
-        return plan_route(np.array(start), np.array(goal), obstacles, margins)
+        margins = (p.margin_m + 2.0 * radius, p.margin_m + radius, p.margin_m + 0.5 * radius, p.margin_m)
+        return plan_route(np.array(start), np.array(goal), obstacles, margins, in_file=1)
 
     def router(start: tuple[float, float], goal: tuple[float, float], sigma_d: float) -> tuple[tuple[float, float], ...]:
         # A route is a pure function of its ends and σ_d: a reference waiting at a checkpoint asks
@@ -94,7 +101,7 @@ def order_reference(cfg: LawConfig, orders: Orders, t_start: float, *, vessels: 
         t_start,
         dt=cfg.dt,
         pace=pace,
-        router=router if obstacles else straight,
+        router=router if routed else straight,
         integral_rate=p.integral_rate,
         integral_radius_m=p.integral_radius_m,
         integral_max_m=p.integral_max_m,

@@ -55,7 +55,7 @@ from protocols import mavlink as pm
 from protocols import payloads, zenoh_keys
 from protocols.child import OrphanWatch, parse_endpoint, write_port_file
 from protocols.zenoh_config import session_config
-from protocols.contacts import TrafficTrack, contacts_at
+from protocols.contacts import contacts_at
 from protocols.links import LinkFaults, SwarmLink
 from protocols.procinfo import cpu_seconds, end_rt_priority, peak_rss_kib
 
@@ -69,6 +69,8 @@ from .status import AgentCounters, status_doc
 from .swarm_exchange import SwarmExchange
 
 log = logging.getLogger("vessel-agent")
+
+ROUTE_RESEND_S = 5.0  # [s of sim time] an unchanged route is published again this often
 
 
 class Agent:
@@ -91,7 +93,6 @@ class Agent:
         fleet_key: bytes | None = None,
         state_exchange: str = "mesh",
         swarm_link: SwarmLink | None = None,
-        traffic: tuple[TrafficTrack, ...] = (),
     ) -> None:
         self.dt = cfg.dt  # the control period (orders change the law's obstacles, never its period)
         self.vessel_id = vessel_id
@@ -103,7 +104,6 @@ class Agent:
         self.counters = AgentCounters()  # shared by the parts
         # The scenario's scripted ships, known to every agent as a published schedule is (the same
         # states at the same tick as the in-process engine's, so lockstep equals simulate).
-        self.traffic = traffic
         self.stop_flag = threading.Event()
         self.key = key
         self.fleet_key = fleet_key  # Zenoh payloads are sealed with it: a rogue peer cannot inject
@@ -145,6 +145,8 @@ class Agent:
         self.last_tau: np.ndarray | None = None
         self._decl: list[Any] = []
         self.on_started: Callable[[], None] | None = None  # called once, with the first command sent
+        self._route_sent: tuple[tuple[float, float], ...] | None = None  # the route last published ...
+        self._route_tick = -1  # ... at this tick
 
     # ------------------------------------------------------------------ Zenoh side
 
@@ -166,6 +168,20 @@ class Agent:
             counters=self.counters,
         )
         query.reply(zenoh_keys.status(self.fleet, self.vessel_id), payloads.seal(self.fleet_key, payloads.encode_status(doc)))
+
+    def _send_route(self, tick: int, seq: int, dt: float) -> None:
+        """The reference's route, when it changed (new orders, a leg added, a checkpoint passed, a
+        re-plan) and every ROUTE_RESEND_S of sim time (a supervisor that attached later sees it)."""
+        ref = self.reference
+        route = ref.route if ref is not None else None
+        if route is None:
+            return
+        every = max(int(round(ROUTE_RESEND_S / dt)), 1)
+        if route is self._route_sent and tick - self._route_tick < every:
+            return
+        self._route_sent, self._route_tick = route, tick
+        msg = payloads.RouteMsg(self.vessel_id, tick, seq, route, ref.replans)
+        self.route_pub.put(payloads.seal(self.fleet_key, payloads.encode_route(msg)))
 
     def declare(self) -> None:
         """Duplicate check, then every declaration of the agent, in this order: the swarm channel,
@@ -197,14 +213,16 @@ class Agent:
         # dead) samples are dropped at the congested link instead of blocking the control loop.
         # Swarm states block (CongestionControl.BLOCK): lockstep needs every one of them.
         self.telemetry_pub = s.declare_publisher(zenoh_keys.telemetry(f, self.vessel_id), congestion_control=zenoh.CongestionControl.DROP)
+        self.route_pub = s.declare_publisher(zenoh_keys.route(f, self.vessel_id), congestion_control=zenoh.CongestionControl.DROP)
         self.swarm.join()
 
-    def _contacts(self, t: float) -> tuple:
-        """The hulls to avoid that are not the roster's at time ``t``: the scenario's ships, and
-        every vessel that left the roster (its agent is gone) as its plant last reported it."""
+    def _contacts(self, t: float, orders: payloads.OrdersMsg) -> tuple:
+        """The hulls to avoid that are not the roster's at time ``t``: the scripted ships of the
+        orders in force (the scenario's and those added since), and every vessel that left the
+        roster (its agent is gone) as its plant last reported it, unless the operator cleared it."""
         # The roster of this tick's states: a vessel is either a neighbour or a contact, never both.
         roster = set(self.swarm.last_roster)
-        hulls = (*contacts_at(self.traffic, t), *self.hulls.lost_hulls(roster, t))
+        hulls = (*contacts_at(orders.contacts, t), *self.hulls.lost_hulls(roster, t, orders.cleared))
         self.counters.contacts = len(hulls)
         return contact_bodies(hulls) if hulls else ()
 
@@ -261,6 +279,7 @@ class Agent:
             self.reference = order_reference(cfg, orders.orders, t, vessels=len(states))
             self.reference_seq = orders.seq
         x_h, x_h_dot = self.reference(t, states[:, :2].mean(axis=0))
+        self._send_route(tick, orders.seq, cfg.dt)
         # Real time: ticks without a state (dropped, or overtaken by a newer one) are time the
         # law's filters must still account for. Lockstep handles every tick: always one period.
         gap = tick - self.last_tick if self.last_tick >= 0 else 1
@@ -275,7 +294,7 @@ class Agent:
             self.filt,
             elapsed_s=gap * cfg.dt if gap > 1 else None,
             heading_hint=self.reference.heading,
-            contacts=self._contacts(t),
+            contacts=self._contacts(t, orders),
         )
         data, clipped = self.plant.encode_command(rep.time_usec, tau[0])
         self.counters.clipped_commands += int(clipped)
@@ -482,7 +501,6 @@ def serve(
                 fleet_key=fleet_key,
                 state_exchange=state_exchange,
                 swarm_link=SwarmLink(swarm_faults, scn.seed if seed is None else seed) if swarm_faults is not None else None,
-                traffic=scn.contacts,
             )
             agent.on_started = watch.started
             signal.signal(signal.SIGTERM, lambda *_: agent.stop_flag.set())

@@ -9,7 +9,8 @@ has reached it, and routes around obstacles on the way.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from collections import deque
+from dataclasses import dataclass, replace
 from typing import Callable
 
 import numpy as np
@@ -95,6 +96,50 @@ def checkpoint_gates(orders: Orders) -> list[tuple[float, tuple[float, float]]]:
     if orders.kind == "track":
         return list(zip(orders.times, orders.points))
     return [(orders.times[k + 1], orders.points[k]) for k in range(len(orders.points) - 1)]
+
+
+# A stall (issue 15, as the scorecard counts it): over STALL_WINDOW_S the centroid advanced less
+# than STALL_ADVANCE_M towards the goal while that goal is farther than STALL_NEAR_M.
+STALL_WINDOW_S = 5.0
+STALL_ADVANCE_M = 2.0
+STALL_NEAR_M = 3.0
+
+
+def advance_towards(before: np.ndarray, now: np.ndarray, goal: np.ndarray) -> float:
+    """How far [m] the move ``before`` → ``now`` went towards ``goal`` (along the line from
+    ``before`` to it; the whole move when ``before`` is on the goal)."""
+    to_goal = np.asarray(goal, dtype=float)[:2] - np.asarray(before, dtype=float)[:2]
+    move = np.asarray(now, dtype=float)[:2] - np.asarray(before, dtype=float)[:2]
+    dist = float(np.hypot(to_goal[0], to_goal[1]))
+    return float(move @ to_goal) / dist if dist > 0.0 else float(np.hypot(move[0], move[1]))
+
+
+def replanned(progress: Progress, centroid: tuple[float, float], router: "Router", sigma_d: float) -> Progress:
+    """Waypoint progress with the route to its next goal (the pending checkpoint on the route,
+    else the route's end) planned afresh from where the swarm is; the route beyond that goal is kept."""
+    path, gate_s = progress.leg_path, progress.gate_s
+    if len(path) < 1:
+        return progress
+    if gate_s >= 0.0:
+        goal = _point_on(path, gate_s)[0]
+        rest = _split_after(path, gate_s) if gate_s < _path_length(path) - 1e-9 else ()
+    else:
+        goal, rest = np.asarray(path[-1], dtype=float), ()
+    head = router(centroid, (float(goal[0]), float(goal[1])), sigma_d)
+    new_gate = _path_length(head) if gate_s >= 0.0 else -1.0
+    return replace(progress, leg_path=tuple(head) + tuple(rest), leg_s=0.0, gate_s=new_gate)
+
+
+def _bends_before(progress: Progress) -> bool:
+    """Whether the route bends (goes round something) before its pending checkpoint, else its end."""
+    path, gate_s = progress.leg_path, progress.gate_s
+    stop = gate_s if gate_s >= 0.0 else _path_length(path)
+    run = 0.0
+    for a, b in zip(path[:-2], path[1:-1]):
+        run += math.hypot(b[0] - a[0], b[1] - a[1])
+        if run < stop - 1e-9:
+            return True
+    return False
 
 
 Router = Callable[[tuple[float, float], tuple[float, float], float], tuple[tuple[float, float], ...]]
@@ -336,6 +381,21 @@ class OrderReference:
         self.integral = np.zeros(2)  # ∫(centroid − X_h) dt while holding [m·s]
         self.target = orders.target(t_start)[0]
         self._t = t_start
+        self.replans = 0  # routes planned afresh on a stall
+        self._history: deque[tuple[float, float]] = deque(maxlen=max(int(round(STALL_WINDOW_S / dt)), 1) + 1)
+
+    def _stalled(self, centroid: np.ndarray) -> bool:
+        """True when the centroid advanced less than STALL_ADVANCE_M towards the reference's goal
+        over the last STALL_WINDOW_S, that goal farther than STALL_NEAR_M away."""
+        c = (float(centroid[0]), float(centroid[1]))
+        self._history.append(c)
+        pr = self.progress
+        if len(self._history) < (self._history.maxlen or 0) or len(pr.leg_path) < 2:
+            return False
+        goal = _point_on(pr.leg_path, pr.gate_s)[0] if pr.gate_s >= 0.0 else np.asarray(pr.leg_path[-1])
+        if math.hypot(c[0] - goal[0], c[1] - goal[1]) <= STALL_NEAR_M:
+            return False
+        return advance_towards(np.asarray(self._history[0]), np.asarray(c), goal) < STALL_ADVANCE_M
 
     def __call__(self, t: float, centroid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         self._t = t
@@ -344,6 +404,19 @@ class OrderReference:
             self.target = x_h
             return x_h, x_h_dot
         x_h, x_h_dot, self.progress = late_target(self.orders, t, self.dt, centroid, self.progress, self.pace, self.router)
+        if self.orders.kind == "waypoints" and self.router is not straight and self._stalled(centroid):
+            # On a stall, re-plan from where the swarm is, if an obstacle lies between it and its
+            # goal (the new route bends): a route planned from where the swarm was (before it
+            # was pushed off it) starts afresh. A stall in open water (a swarm slow to turn
+            # back onto a waypoint it overshot) keeps its reference: restarting that at the
+            # centroid would only slow the approach down. Checked once per stall window.
+            self._history.clear()
+            c = (float(centroid[0]), float(centroid[1]))
+            fresh = replanned(self.progress, c, self.router, self.orders.sigma_d(self.progress.ref_t))
+            if fresh is not self.progress and _bends_before(fresh):
+                self.progress = fresh
+                self.replans += 1
+                x_h, x_h_dot, self.progress = late_target(self.orders, t, self.dt, centroid, self.progress, self.pace, self.router)
         self.target = x_h
         if self.integral_rate > 0.0:
             err = np.asarray(centroid, dtype=float)[:2] - x_h[:2]
@@ -359,6 +432,15 @@ class OrderReference:
             x_h = x_h.copy()
             x_h[:2] -= self.integral_rate * self.integral
         return x_h, x_h_dot
+
+    @property
+    def route(self) -> tuple[tuple[float, float], ...] | None:
+        """The route the reference follows for waypoint orders (from the last checkpoint passed,
+        through every waypoint whose time has come; the same object until it changes), or None
+        (on the clock, a track, or before the first call)."""
+        if self.pace is None or self.orders.kind != "waypoints" or len(self.progress.leg_path) < 2:
+            return None
+        return self.progress.leg_path
 
     @property
     def heading(self) -> float | None:

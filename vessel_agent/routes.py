@@ -170,6 +170,11 @@ def shortest_route(start: np.ndarray, goal: np.ndarray, polygons: list[np.ndarra
 # A route at a larger margin is taken unless it is more than this much longer than the shortest
 # route at any smaller margin (going round a long bank instead of through a channel).
 DETOUR_FACTOR = 1.25
+# ... but a passage the swarm can only take in file (at the last margins) is taken only when
+# every wider route is more than this much longer: vessels meeting in a gap one hull wide, some
+# through and pulled back to the centroid, the others pulled in, hold each other there for good
+# (a chain of islets 20 m apart stalled a six-vessel swarm for 80 s; round the chain is 1.4x).
+FILE_DETOUR_FACTOR = 2.0
 
 
 def route_length(route: tuple[tuple[float, float], ...] | list[np.ndarray]) -> float:
@@ -178,19 +183,25 @@ def route_length(route: tuple[tuple[float, float], ...] | list[np.ndarray]) -> f
 
 
 def plan_route(
-    start: np.ndarray, goal: np.ndarray, obstacles: tuple[Obstacle, ...], margins: tuple[float, ...]
+    start: np.ndarray, goal: np.ndarray, obstacles: tuple[Obstacle, ...], margins: tuple[float, ...], *, in_file: int = 0
 ) -> tuple[tuple[float, float], ...]:
     """The route the centroid follows from ``start`` to ``goal``, keeping clear of each obstacle by
     its r_o plus one of ``margins`` [m] (largest first): the route at the largest margin that is at
     most DETOUR_FACTOR times as long as the shortest route found at any margin (a swarm squeezes
     through a channel rather than go round a long bank, but keeps its distance when it costs
-    little); the straight line if there is none (the local layers then handle the obstacles)."""
-    found = []
-    for margin in margins:
+    little); the straight line if there is none (the local layers then handle the obstacles).
+    The last ``in_file`` margins are passages the swarm takes only in file: a route that needs
+    one is left out while a wider one at most FILE_DETOUR_FACTOR times as long exists."""
+    found: list[tuple[int, tuple[tuple[float, float], ...]]] = []
+    for level, margin in enumerate(margins):
         route = shortest_route(start, goal, [grown(o, o.r_o + margin) for o in obstacles])
         if route is not None:
-            found.append(tuple((float(p[0]), float(p[1])) for p in route))
+            found.append((level, tuple((float(p[0]), float(p[1])) for p in route)))
     if not found:
         return ((float(start[0]), float(start[1])), (float(goal[0]), float(goal[1])))
-    shortest = min(route_length(r) for r in found)
-    return next(r for r in found if route_length(r) <= DETOUR_FACTOR * shortest + 1e-9)
+    routes = [r for _, r in found]
+    wide = [r for level, r in found if level < len(margins) - in_file]
+    if wide and min(route_length(r) for r in wide) <= FILE_DETOUR_FACTOR * min(route_length(r) for r in routes) + 1e-9:
+        routes = wide
+    shortest = min(route_length(r) for r in routes)
+    return next(r for r in routes if route_length(r) <= DETOUR_FACTOR * shortest + 1e-9)
