@@ -92,6 +92,7 @@ ROLE_MARKERS = {
     "relay": "fleet_gcs.relay",
     "router": "fleet_gcs.router",
     "hub": "vessel_agent.hub",
+    "traffic": "sitl_plant.traffic",
 }
 
 

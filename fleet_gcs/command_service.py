@@ -30,7 +30,7 @@ from protocols.commands import CommandError
 from protocols.orders import Orders
 from protocols.scenario import Scenario
 
-from vessel_agent.hull_reports import HullReports
+from vessel_agent.hull_reports import HullReports, ShipReports
 
 from .collector import Collector
 from .run_folder import append_orders
@@ -68,6 +68,7 @@ class CommandService:
         self.refused = 0  # commands refused as unsealed, too old or replayed
         self.lock = threading.Lock()
         self.hulls: HullReports | None = None
+        self.ships: ShipReports | None = None
         self.session: zenoh.Session | None = None
         self.orders_pub: Any = None
 
@@ -98,7 +99,9 @@ class CommandService:
         self.orders_pub = session.declare_publisher(zenoh_keys.orders(f))
         # The plants' hull reports: `status` lists the vessels that left the roster as contacts.
         self.hulls = HullReports(0, fleet_key, r_o=self.scn.safe.r_r, R_o=self.scn.safe.R_r)
+        self.ships = ShipReports(fleet_key)
         return [
+            session.declare_subscriber(zenoh_keys.traffic(f), self.ships.on_sample),
             session.declare_queryable(zenoh_keys.orders(f), lambda q: q.reply(zenoh_keys.orders(f), self.orders_bytes)),
             session.declare_queryable(zenoh_keys.gcs_command(f), self._on_query),
             session.declare_subscriber(zenoh_keys.contact(f), self.hulls.on_sample),
@@ -109,7 +112,12 @@ class CommandService:
         and every vessel that left the roster (as its plant last reported it; ``age_s`` since)."""
         out = []
         hulls = self.hulls.lost(live, t, cleared=self.orders_msg.cleared) if self.hulls is not None else []
-        for c, age in [(c, None) for c in contacts_at(self.orders_msg.contacts, t)] + hulls:
+        scripted = self.orders_msg.contacts
+        heard = {c.id: age for c, age in self.ships.reported(t)} if self.ships is not None else {}
+        # A scripted ship's age is that of the traffic process's last report of it (None: not heard).
+        rows = [(c, heard.get(c.id)) for c in contacts_at(scripted, t)]
+        rows += self.ships.reported(t, unless={c.id for c in scripted}) if self.ships is not None else []
+        for c, age in rows + hulls:
             out.append(
                 {
                     "id": c.id,
@@ -120,7 +128,7 @@ class CommandService:
                     "course_deg": math.degrees(math.atan2(math.sin(c.course), math.cos(c.course))),
                     "length_m": c.length,
                     "beam_m": c.beam,
-                    "age_s": age,  # of the plant's last report (a scripted ship: None, its track is known)
+                    "age_s": age,  # of the last report of it (a plant's, or the traffic process's; None: none heard)
                 }
             )
         return out

@@ -1,8 +1,9 @@
 """Starting, restarting and stopping a fleet's processes: what `fleet-gcs up` options say about them.
 
 One `vessel-agent` per vessel, then one `sitl-plant` per vessel pointed at its agent's UDP port
-(through a lossy `fleet_gcs.relay` with ``link_fault``), and optionally a state hub
-(`vessel_agent.hub`) and a Zenoh router (`fleet_gcs.router`). Each child writes its port to
+(through a lossy `fleet_gcs.relay` with ``link_fault``), optionally a state hub
+(`vessel_agent.hub`) and a Zenoh router (`fleet_gcs.router`), and, for a scenario with scripted
+ships, the traffic process that reports them (`sitl_plant.traffic`). Each child writes its port to
 ``DIR/ports/<role>-<id>`` (protocols.child) and its log to ``DIR/logs/<role>-<id>.log``; its last
 line there is its REPORT. Shutdown: SIGTERM every child, SIGKILL what is left after a bound, so
 no process is orphaned and no port stays bound.
@@ -222,6 +223,15 @@ class Launcher:
                 "--seed", str(self.scn.seed), mode, *kargs, *lfargs, *self._plant_zenoh(vid, zenoh_endpoint),
             ])  # fmt: skip
             plant.endpoint = f"udp:127.0.0.1:{wait_file(pf_plant, plant.proc, deadline)}"
+        if self.scn.contacts:
+            # The scripted ships report themselves (sitl_plant/traffic.py), as a Zenoh client with
+            # the ground station's login (the agents follow them by the orders' schedule).
+            tz = ["--zenoh-config", opts.zenoh_config] if opts.zenoh_config else []
+            for ep in zenoh_endpoint:
+                tz += ["--connect", ep]
+            # A command line, option beside value: the formatter would put one token per line.
+            self.spawn("traffic", 0, [py, "-m", "sitl_plant.traffic", "--fleet", opts.fleet, *fkargs, mode,
+                                      "--control-period", repr(self.scn.timing.control_period_s), "--duration", dur, *tz])  # fmt: skip
 
     def start_router(self) -> str:
         """``--zenoh-router``: a Zenoh router process (fleet_gcs.router); returns its endpoint."""
@@ -277,7 +287,7 @@ class Launcher:
         by themselves; routers and relays serve until told to stop."""
         deadline = time.monotonic() + KILL_GRACE_S  # one deadline for all, not one per child
         for c in self.children:
-            if c.role in ("router", "relay"):
+            if c.role in ("router", "relay", "traffic"):
                 continue
             try:
                 c.proc.wait(timeout=max(0.0, deadline - time.monotonic()))

@@ -14,6 +14,10 @@ JSON (rare): ORDERS ``{"version": 1, "type": "orders", "seq", "vessels", "orders
 "start_at", "contacts", "cleared"}``; ``start_at`` (Unix time or null) is when a real-time fleet
 starts, all at once; ``contacts`` the scripted ships in force, ``cleared`` the lost vessels whose
 hull reports the operator cleared ([vessel id, up to time_usec]).
+CONTACT ``{"version": 1, "type": "contact", "id", "kind", "length", "beam", "x", "y", "course",
+"speed", "r_o", "R_o", "time_usec"}``: a ship's report as AIS or a radar would give it (the
+traffic process, sitl_plant/traffic.py, for the scripted ships; anything else on the fleet's
+network may report ships the same way).
 ROUTE ``{"version": 1, "type": "route", "vessel_id", "tick", "seq", "points", "replans"}``: the
 route an agent's reference follows (from the last checkpoint passed, around the obstacles) for the
 orders of sequence ``seq``, sent when it changes; ``replans`` counts the routes planned afresh on
@@ -32,7 +36,7 @@ from typing import Any
 
 import numpy as np
 
-from protocols.contacts import ContactError, TrafficTrack
+from protocols.contacts import Contact, ContactError, TrafficTrack
 from protocols.obstacles import Circle, Obstacle, ObstacleError, Polygon
 from protocols.orders import OrderError, Orders
 
@@ -666,6 +670,57 @@ def decode_route(data: bytes) -> RouteMsg:
         tuple(_points(raw, "route.points")),
         _count(doc, "replans", 0, 2**32 - 1),
     )
+
+
+# ------------------------------------------------------------------------------------ contact report
+
+_CONTACT_FIELDS = {"version", "type", "id", "kind", "length", "beam", "x", "y", "course", "speed", "r_o", "R_o", "time_usec"}
+
+
+def encode_contact_report(contact: Contact, time_usec: int) -> bytes:
+    doc = {
+        "version": VERSION,
+        "type": "contact",
+        "id": contact.id,
+        "kind": contact.kind,
+        "length": contact.length,
+        "beam": contact.beam,
+        "x": contact.x,
+        "y": contact.y,
+        "course": contact.course,
+        "speed": contact.speed,
+        "r_o": contact.r_o,
+        "R_o": contact.R_o,
+        "time_usec": int(time_usec),
+    }
+    return json.dumps(doc, allow_nan=False, separators=(",", ":")).encode()
+
+
+def decode_contact_report(data: bytes) -> tuple[Contact, int]:
+    """(the contact as of its report, the report's time_usec); raises PayloadError."""
+    doc = _json_message(data, "contact report", _CONTACT_FIELDS)
+    if doc["type"] != "contact":
+        raise PayloadError(f"expected type 'contact', got {doc['type']!r}")
+    t_us = _count(doc, "time_usec", 0, 2**63 - 1)
+    if not isinstance(doc["id"], str) or not isinstance(doc["kind"], str):
+        raise PayloadError("contact report id and kind must be strings")
+    try:
+        c = Contact(
+            doc["id"],
+            doc["kind"],
+            _num(doc["length"], "length"),
+            _num(doc["beam"], "beam"),
+            _num(doc["x"], "x"),
+            _num(doc["y"], "y"),
+            _num(doc["course"], "course"),
+            _num(doc["speed"], "speed"),
+            t_us / 1e6,
+            r_o=_num(doc["r_o"], "r_o"),
+            R_o=_num(doc["R_o"], "R_o"),
+        )
+    except ContactError as exc:
+        raise PayloadError(f"contact report: {exc}") from None
+    return c, t_us
 
 
 # ------------------------------------------------------------------------------------ fleet key

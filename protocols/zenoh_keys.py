@@ -9,6 +9,7 @@ or network without crosstalk.
     usv/<fleet>/vessel/<id>/route       agent → gcs      the route its reference follows (ROUTE), on change
     usv/<fleet>/vessel/<id>/status      queryable: the agent's status (JSON)
     usv/<fleet>/vessel/<id>/orders      queryable: apply these ORDERS and answer an ack (JSON)
+    usv/<fleet>/traffic/<id>/contact    traffic → all    a ship's report (CONTACT JSON), as AIS would give it
     usv/<fleet>/orders                  gcs → swarm      orders (JSON, versioned, sequence-numbered);
                                         also a queryable answering the current orders (latched)
     usv/<fleet>/hub/states              hub → agents     every vessel's state at tick k (STATES), when
@@ -67,6 +68,13 @@ def status(fleet: str, vessel_id: int | str = "*") -> str:
 
 def vessel_orders(fleet: str, vessel_id: int | str = "*") -> str:
     return vessel(fleet, vessel_id, "orders")
+
+
+def traffic(fleet: str, contact_id: str = "*") -> str:
+    """Where a ship that is not the swarm's is reported (``contact_id``: one key chunk)."""
+    if contact_id != "*" and not _FLEET_RE.match(contact_id):
+        raise KeyError_(f"a contact id in a key must be 1–63 letters, digits, '_' or '-', got {contact_id!r}")
+    return f"{PREFIX}/{check_fleet(fleet)}/traffic/{contact_id}/contact"
 
 
 def gcs_command(fleet: str) -> str:

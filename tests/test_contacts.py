@@ -245,3 +245,66 @@ def test_a_report_that_cannot_be_a_contact_is_counted_not_raised() -> None:
         reports.on_sample(SimpleNamespace(key_expr=K.contact("default", vid), payload=data))
     hulls = reports.lost_hulls({1}, 0.2)
     assert [c.id for c in hulls] == ["vessel-3"] and reports.unusable == 1
+
+
+def test_the_ships_report_themselves_from_their_own_process(tmp_path: Path) -> None:
+    """A real-time fleet with a scripted ship runs a traffic process (sitl_plant/traffic.py) that
+    reports it as AIS would: `contact list` gives the ship the age of its last report, and the
+    process ends with the run (exit 0, its REPORT line counted the reports)."""
+    import json
+    import subprocess
+    import sys
+    import time
+
+    from fleet_gcs.run_folder import run_is_up
+
+    out = tmp_path / "tc"
+    gcs = [sys.executable, "-m", "fleet_gcs.cli"]
+    # A command line, option beside value: the formatter would put one token per line.
+    proc = subprocess.Popen([*gcs, "up", str(CROSSING), "--out", str(out), "--realtime", "--duration", "8", "--quiet"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
+    try:
+        end = time.monotonic() + 60
+        while not run_is_up(out) and time.monotonic() < end:
+            time.sleep(0.2)
+        roles = [p["role"] for p in json.loads((out / "run.json").read_text())["processes"]]
+        assert roles.count("traffic") == 1 and roles.count("agent") == 6
+        heard = None
+        while heard is None and time.monotonic() < end:
+            run = subprocess.run([*gcs, "contact", "list", "--run", str(out), "--json"], capture_output=True, text=True, timeout=30)
+            rows = json.loads(run.stdout)["contacts"] if run.returncode == 0 else []
+            heard = next((c for c in rows if c["id"] == "ship" and c["age_s"] is not None), None)
+            time.sleep(0.3)
+        assert heard is not None and heard["kind"] == "traffic" and 0.0 <= heard["age_s"] < 2.0, heard
+        assert heard["length_m"] == 60.0 and heard["beam_m"] == 12.0 and abs(heard["speed"] - 6.0) < 1e-6
+        proc.wait(timeout=90)  # (the run's own verdict is other tests' business: real time on a busy machine)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    summary = json.loads((out / "summary.json").read_text())
+    (traffic,) = [p for p in summary["processes"] if p["role"] == "traffic"]
+    assert traffic["exit_code"] == 0 and traffic["report"]["reports"] > 0
+
+
+def test_ship_reports_keep_the_newest_and_leave_the_scripted_ones_to_the_schedule() -> None:
+    from types import SimpleNamespace
+
+    from protocols import payloads
+    from vessel_agent.hull_reports import ShipReports
+
+    key = b"k" * 32
+    board = ShipReports(key)
+    tug = TrafficTrack.straight("tug", 20.0, 5.0, 0.0, 0.0, 0.0, 2.0)
+
+    def sample(cid: str, t: float, under: str | None = None) -> SimpleNamespace:
+        data = payloads.seal(key, payloads.encode_contact_report(tug.state_at(t), round(t * 1e6)))
+        return SimpleNamespace(key_expr=f"usv/f/traffic/{under or cid}/contact", payload=data)
+
+    board.on_sample(sample("tug", 4.0))
+    board.on_sample(sample("tug", 2.0))  # older, overtaken on the way: ignored
+    board.on_sample(sample("tug", 5.0, under="other"))  # under another ship's key: refused
+    board.on_sample(SimpleNamespace(key_expr="usv/f/traffic/tug/contact", payload=b"not sealed"))
+    assert board.malformed == 2
+    ((c, age),) = board.reported(6.0)
+    assert c.id == "tug" and age == pytest.approx(2.0) and c.x == pytest.approx(12.0)  # dead-reckoned from x = 8 at t = 4
+    assert board.reported(6.0, unless={"tug"}) == []  # scripted: the orders' schedule is used instead

@@ -459,3 +459,24 @@ def test_decode_route_never_crashes(path: list[int], value: object, raw: bool) -
         return
     assert 1 <= msg.vessel_id <= 250 and len(msg.points) >= 2
     assert all(math.isfinite(c) and abs(c) <= P.MAX_COORD for p in msg.points for c in p)
+
+
+VALID_CONTACT = P.encode_contact_report(
+    __import__("protocols.contacts", fromlist=["TrafficTrack"]).TrafficTrack.straight("tug", 20.0, 5.0, 0.0, 0.0, 0.5, 2.0).state_at(3.0),
+    3_000_000,
+)
+
+
+@FUZZ
+@given(st.lists(st.integers(0, 50), max_size=4), JSON_VALUES)
+def test_decode_contact_report_never_crashes(path: list[int], value: object) -> None:
+    """What every agent and the supervisor decode from the traffic keys."""
+    doc = _replace_somewhere(json.loads(VALID_CONTACT), path, value)
+    try:
+        data = json.dumps(doc).encode()
+    except (ValueError, TypeError):
+        return
+    got = _decoded_or_tallied(P.decode_contact_report, data, "Zenoh CONTACT report", "test_decode_contact_report_never_crashes")
+    if got is not None:
+        contact, t_us = got
+        assert t_us >= 0 and math.isfinite(contact.x) and contact.length > 0

@@ -224,15 +224,19 @@ def realistic_sections(w: Any) -> None:
     w(HEADER_REAL.format(label="safety layer, seed"))
     jobs = [(key, text, seed) for key, text in SAFETY for seed in SAFETY_SEEDS]
     scns = [with_overrides(with_options(real2, "realistic", safety=key), seed=seed) for key, _, seed in jobs]
-    for (_, text, seed), s in zip(jobs, run_many(scns)):
+    unsafe: dict[str, int] = {}
+    for (key, text, seed), s in zip(jobs, run_many(scns)):
         w(real_row(f"{text}, seed {seed}", s))
+        unsafe[key] = unsafe.get(key, 0) + int(bool(s["pair_violations"] or s["obstacle_violations"]))
     w("")
+    orca = unsafe.get("orca", 0)
+    orca_text = "also safe here but takes longer" if orca == 0 else f"unsafe in {orca} of {len(SAFETY_SEEDS)} seeds here and takes longer"
     w(
         "The realistic preset uses `cbf`: the only guarantee that holds with the limits is one on the surge, "
         "the one input these hulls can change fast (the barrier's deceleration is a share of what the thrust "
         "can always give, and it is projected on the bearing of each body); the course keeps out of each "
         "obstacle's velocity obstacle over a look-ahead so that the hull turns early. ORCA on the same solvers is "
-        "also safe here but takes longer; our dynamic window commands turn rates that the bounded heading layer "
+        f"{orca_text}; our dynamic window commands turn rates that the bounded heading layer "
         "only follows with a lag, so its rolled-out arcs are not what the hull does."
     )
     w("")

@@ -56,3 +56,40 @@ class HullReports:
                 # of the control loop or of `status`.
                 self.unusable += 1
         return out
+
+
+class ShipReports:
+    """Latest report per ship on ``usv/<fleet>/traffic/<id>/contact`` (the traffic process's, or
+    anyone's on the fleet's network holding its key), filled by a Zenoh callback."""
+
+    def __init__(self, fleet_key: bytes | None) -> None:
+        self.fleet_key = fleet_key
+        self.latest: dict[str, tuple[Contact, int]] = {}
+        self.malformed = 0
+        self._lock = threading.Lock()
+
+    def on_sample(self, sample: Any) -> None:
+        try:
+            contact, t_us = payloads.decode_contact_report(payloads.unseal(self.fleet_key, bytes(sample.payload)))
+            if str(sample.key_expr).split("/")[-2:-1] != [contact.id]:
+                raise payloads.PayloadError("a report under another ship's key")
+        except payloads.PayloadError:
+            self.malformed += 1
+            return
+        with self._lock:
+            old = self.latest.get(contact.id)
+            if old is None or t_us >= old[1]:
+                self.latest[contact.id] = (contact, t_us)
+
+    def reported(self, t: float, *, unless: set[str] = frozenset()) -> list[tuple[Contact, float]]:  # type: ignore[assignment]
+        """(contact dead-reckoned to time ``t``, age of its report [s]) for each ship reported,
+        but those named in ``unless`` (the ships the orders script)."""
+        with self._lock:
+            items = sorted((k, v) for k, v in self.latest.items() if k not in unless)
+        out = []
+        for _, (c, _t_us) in items:
+            try:
+                out.append((c.at(t), max(0.0, t - c.t)))
+            except ContactError:
+                self.malformed += 1
+        return out

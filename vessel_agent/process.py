@@ -59,7 +59,7 @@ from protocols.contacts import contacts_at
 from protocols.links import LinkFaults, SwarmLink
 from protocols.procinfo import cpu_seconds, end_rt_priority, peak_rss_kib
 
-from .hull_reports import HullReports
+from .hull_reports import HullReports, ShipReports
 from .law import contact_bodies, control_step, law_config, order_reference
 from .law_state import FilterState, LawConfig
 from .orders_latch import OrdersLatch
@@ -109,6 +109,7 @@ class Agent:
         self.fleet_key = fleet_key  # Zenoh payloads are sealed with it: a rogue peer cannot inject
         # The plants' reports of their hulls: a vessel that left the roster is still avoided.
         self.hulls = HullReports(vessel_id, fleet_key, r_o=cfg.safe.r_r, R_o=cfg.safe.R_r)
+        self.ships = ShipReports(fleet_key)  # ships reported on the traffic keys (those not scripted are avoided too)
         self.mode = "starting"
         self.mode_running = "lockstep" if lockstep else "realtime"
         self.swarm = SwarmExchange(
@@ -205,6 +206,7 @@ class Agent:
             self._decl.append(s.liveliness().declare_subscriber(zenoh_keys.hub_alive(f), self.swarm.on_hub_liveliness, history=True))
         self._decl.append(s.declare_subscriber(zenoh_keys.orders(f), self.latch.on_sample))
         self._decl.append(s.declare_subscriber(zenoh_keys.contact(f), self.hulls.on_sample))
+        self._decl.append(s.declare_subscriber(zenoh_keys.traffic(f), self.ships.on_sample))
         self._decl.append(s.liveliness().declare_subscriber(zenoh_keys.alive(f), self.swarm.on_liveliness, history=True))
         self._decl.append(s.declare_queryable(zenoh_keys.status(f, self.vessel_id), self._on_status_query))
         self._decl.append(s.declare_queryable(zenoh_keys.vessel_orders(f, self.vessel_id), self.latch.on_query))
@@ -218,11 +220,15 @@ class Agent:
 
     def _contacts(self, t: float, orders: payloads.OrdersMsg) -> tuple:
         """The hulls to avoid that are not the roster's at time ``t``: the scripted ships of the
-        orders in force (the scenario's and those added since), and every vessel that left the
-        roster (its agent is gone) as its plant last reported it, unless the operator cleared it."""
+        orders in force (the scenario's and those added since), the ships reported on the traffic
+        keys that the orders do not script (dead-reckoned from their report), and every vessel that
+        left the roster (its agent is gone) as its plant last reported it, unless the operator
+        cleared it."""
         # The roster of this tick's states: a vessel is either a neighbour or a contact, never both.
         roster = set(self.swarm.last_roster)
-        hulls = (*contacts_at(orders.contacts, t), *self.hulls.lost_hulls(roster, t, orders.cleared))
+        scripted = {c.id for c in orders.contacts}
+        reported = tuple(c for c, _ in self.ships.reported(t, unless=scripted)) if self.ships.latest else ()
+        hulls = (*contacts_at(orders.contacts, t), *reported, *self.hulls.lost_hulls(roster, t, orders.cleared))
         self.counters.contacts = len(hulls)
         return contact_bodies(hulls) if hulls else ()
 
