@@ -21,6 +21,7 @@ from protocols.vessel import ActuatorLimits, DisturbanceParams, HullError, HullP
 from protocols.links import LinkFaults
 from protocols.feasibility import InfeasibleOrder, check_orders
 from protocols.contacts import ContactError, TrafficTrack
+from protocols.geodetic import DEFAULT_ORIGIN, GeodeticError, Origin
 from protocols.obstacles import Circle, Obstacle, ObstacleError, Polygon, clearance, polygon_problem
 from protocols.orders import OrderError, Orders
 from protocols.envelope import Envelope, EnvelopeError
@@ -80,6 +81,7 @@ class Scenario:
     link_faults: LinkFaults = LinkFaults(name="link")  # agent → plant commands
     swarm_faults: LinkFaults = LinkFaults(name="swarm")  # the exchange of swarm states
     warnings: tuple[str, ...] = ()  # what the orders can reach only late (protocols.feasibility)
+    geodetic: Origin = DEFAULT_ORIGIN  # where the local frame's origin is on WGS-84 ([geodetic])
 
     @property
     def vessel_ids(self) -> tuple[int, ...]:
@@ -238,6 +240,7 @@ def parse_scenario(data: dict[str, Any], *, path: str = "<scenario>") -> Scenari
             "orders",
             "obstacles",
             "contacts",
+            "geodetic",
         },
     )
 
@@ -373,7 +376,22 @@ def parse_scenario(data: dict[str, Any], *, path: str = "<scenario>") -> Scenari
         obstacles=obstacles,
         contacts=contacts,
         warnings=tuple(warnings),
+        geodetic=_geodetic(rd, data),
     )
+
+
+def _geodetic(rd: _Reader, data: dict[str, Any]) -> Origin:
+    """``[geodetic] lat, lon [, alt]``: the local frame's origin on WGS-84 (default: DEFAULT_ORIGIN)."""
+    table = rd.table(data, "geodetic", required=False)
+    if not table:
+        return DEFAULT_ORIGIN
+    rd.keys(table, "geodetic", {"lat", "lon", "alt"})
+    try:
+        return Origin(
+            rd.number(table, "lat", "geodetic"), rd.number(table, "lon", "geodetic"), rd.number(table, "alt", "geodetic", default=0.0)
+        )
+    except GeodeticError as exc:
+        raise ScenarioError(f"{rd.path}: [geodetic] {exc}") from None
 
 
 def _vessels(rd: _Reader, data: dict[str, Any], safe: SafeDistances) -> tuple[VesselInit, ...]:
