@@ -169,6 +169,10 @@ def main(argv: list[str] | None = None) -> int:
             s.undeclare()
     doc = {"role": "traffic", "reports": traffic.sent, "malformed": traffic.malformed, "unreportable_ids": sorted(traffic.skipped_ids)}
     print(report_line(doc), flush=True)
+    # Done: the supervisor's SIGTERM at the run's end may still come, while the interpreter shuts
+    # down with its default handlers back (it then killed this process, exit -15, after a clean end).
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, signal.SIG_IGN)
     return code
 
 
