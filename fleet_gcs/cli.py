@@ -230,6 +230,7 @@ def _cmd_up(args: argparse.Namespace) -> int:
         if not (args.wait_bound >= 0 and math.isfinite(args.wait_bound)):
             raise ValueError(f"--wait-bound must be >= 0 (0: no bound), got {args.wait_bound}")
         viewer, url = parse_viewer(args.viewer)
+        mavlink_out = _mavlink_links(args)
     except (ScenarioError, ValueError, KeyError_, RtPriorityError) as exc:
         print(f"fleet-gcs: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
@@ -247,6 +248,9 @@ def _cmd_up(args: argparse.Namespace) -> int:
         state_exchange=args.state_exchange,
         hub_zenoh_config=args.hub_zenoh_config,
         rt_priority=args.rt_priority,
+        mavlink_out=mavlink_out,
+        mavlink_per_vessel=args.mavlink_per_vessel if args.mavlink_per_vessel is None or args.mavlink_per_vessel != "none" else "",
+        mavlink_passphrase_file=args.mavlink_passphrase_file,
     )
     run = FleetRun(scn, Path(args.out), options, progress=sys.stderr.isatty() and not args.quiet, viewer=viewer, viewer_url=url)
     _warn(scn, args.quiet)
@@ -333,6 +337,15 @@ def _cmd_client(args: argparse.Namespace) -> int:
         if name == "goto":
             sigma = None if args.sigma is None else C._num(args.sigma, "--sigma", positive=True)
             return C.build(P.Goto, C._num(args.x, "X"), C._num(args.y, "Y"), sigma)
+        if name == "waypoints":
+            vals = [C._num(v, "X Y") for v in args.coords]
+            if len(vals) % 2:
+                raise C.CommandInputError(f"waypoints takes X Y pairs, got {len(vals)} numbers")
+            pts = tuple(zip(vals[0::2], vals[1::2]))
+            holds = (C._num(args.hold, "--hold"),) * len(pts) if args.hold else ()
+            speed = None if args.speed is None else C._num(args.speed, "--speed", positive=True)
+            sigma = None if args.sigma is None else C._num(args.sigma, "--sigma", positive=True)
+            return C.build(P.Waypoints, pts, holds, speed, sigma)
         if name == "sigma":
             return C.build(P.SetSigma, C._num(args.sigma, "S", positive=True))
         if name == "track":
@@ -354,6 +367,28 @@ def _cmd_client(args: argparse.Namespace) -> int:
         print(f"fleet-gcs: error: --timeout must be > 0 and at most 3600 s, got {args.timeout}", file=sys.stderr)
         return EXIT_BAD_INPUT
     return C.run_client(args, command)
+
+
+def _mavlink_links(args: argparse.Namespace) -> tuple[str, ...] | None:
+    """--mavlink-out (None: the mode's default; "none": no GCS link) and the other GCS-link options, checked."""
+    from protocols.mavlink_gcs import parse_endpoint, passphrase_key
+
+    out = None
+    if args.mavlink_out is not None:
+        out = () if args.mavlink_out == ["none"] else tuple(str(parse_endpoint(e)) for e in args.mavlink_out)
+    if args.mavlink_per_vessel not in (None, "none"):
+        ep = parse_endpoint(args.mavlink_per_vessel)
+        if ep.kind != "udpout":
+            raise ValueError(f"--mavlink-per-vessel takes udpout:HOST:BASE_PORT, got {args.mavlink_per_vessel!r}")
+    if args.mavlink_passphrase_file:
+        path = Path(args.mavlink_passphrase_file)
+        if not path.is_file():
+            raise ValueError(f"--mavlink-passphrase-file {path}: no such file")
+        if path.stat().st_mode & 0o077:
+            raise ValueError(f"--mavlink-passphrase-file {path}: must not be readable by group or others (chmod 600)")
+        lines = path.read_text().splitlines()
+        passphrase_key(lines[0] if lines else "")
+    return out
 
 
 def _cmd_record(args: argparse.Namespace) -> int:
@@ -483,6 +518,27 @@ def build_parser() -> argparse.ArgumentParser:
     zg.add_argument(
         "--zenoh-router", action="store_true", help="start a Zenoh router for the fleet; every process is its client (no peer mesh)"
     )
+    ml = up.add_argument_group("MAVLink ground stations (the GCS link: every vessel as a MAVLink vehicle)")
+    ml.add_argument(
+        "--mavlink-out",
+        action="append",
+        default=None,
+        metavar="ENDPOINT",
+        help="udpout:HOST:PORT, udpin:HOST:PORT or tcpin:HOST:PORT carrying every vessel (repeatable); "
+        "default in real time udpout:127.0.0.1:14550 (QGroundControl's port), none in lockstep; 'none': no GCS link",
+    )
+    ml.add_argument(
+        "--mavlink-per-vessel",
+        default=None,
+        metavar="udpout:HOST:BASE",
+        help="vessel i (0-based) alone on BASE + i, as PX4 SITL for MAVSDK; default in real time udpout:127.0.0.1:14540; 'none': off",
+    )
+    ml.add_argument(
+        "--mavlink-passphrase-file",
+        default=None,
+        metavar="FILE",
+        help="sign the GCS link with SHA-256 of this file's first line, as MAVProxy's `signing key PASSPHRASE` (mode 600)",
+    )
     up.add_argument(
         "--state-exchange",
         choices=STATE_EXCHANGES,
@@ -544,6 +600,11 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("x", type=float, metavar="X")
     g.add_argument("y", type=float, metavar="Y")
     g.add_argument("--sigma", type=float, default=None, help="new σ_d [m²]")
+    wp = client("waypoints", "a mission: visit X1 Y1, X2 Y2, … in turn (each waypoint once the one before could be reached)")
+    wp.add_argument("coords", nargs="+", type=float, metavar="X Y")
+    wp.add_argument("--speed", type=float, default=None, help="the pace the waypoints are timed for [m/s] (default: a share of v_max)")
+    wp.add_argument("--hold", type=float, default=0.0, help="time held at each waypoint [s]")
+    wp.add_argument("--sigma", type=float, default=None, help="new σ_d [m²]")
     sg = client("sigma", "set the desired distance variance σ_d [m²]")
     sg.add_argument("sigma", type=float, metavar="S")
     tr = client("track", "follow a moving target: a TOML polyline ([[points]] t, x, y; t in s from now)")

@@ -208,6 +208,10 @@ class CommandService:
             elif isinstance(cmd, PC.Track):
                 times = tuple(t_now + t for t in cmd.times)
                 orders = Orders("track", times, cmd.points, (0.0,), (sigma_now if cmd.sigma is None else cmd.sigma,))
+            elif isinstance(cmd, PC.Waypoints):
+                orders = Orders(
+                    "waypoints", self._mission_times(cmd, t_now), cmd.points, (0.0,), (sigma_now if cmd.sigma is None else cmd.sigma,)
+                )
             elif isinstance(cmd, PC.Hold):
                 # Idempotent: a second hold keeps the mission of before the first to resume to.
                 before_hold = cur if before_hold is None else before_hold
@@ -236,7 +240,7 @@ class CommandService:
                     cleared = self._cleared(cmd.id, cleared, t_now)
             new = payloads.OrdersMsg(cur.seq + 1, cur.vessels, orders, obstacles, cur.start_at, contacts, cleared)
             warnings: list[str] = []
-            if isinstance(cmd, (PC.Goto, PC.SetSigma, PC.Track)):
+            if isinstance(cmd, (PC.Goto, PC.SetSigma, PC.Track, PC.Waypoints)):
                 try:  # an order no swarm can carry out: refused, naming the obstacle or bound
                     warnings = check_orders(
                         orders, obstacles, n_vessels=len(self.scn.vessels), r_r=self.scn.safe.r_r, v_max=self.scn.gains.v_max, what=cmd.NAME
@@ -259,6 +263,19 @@ class CommandService:
                 again = self._send_orders(cmd.NAME, back, tick)
                 result["restored"] = {k: again[k] for k in ("seq", "acknowledged", "missing", "rejected")}
             return result
+
+    def _mission_times(self, cmd: PC.Waypoints, t_now: float) -> tuple[float, ...]:
+        """When each waypoint of a mission becomes X_h: the first now, each next once the one
+        before could be reached at the mission's speed (default: the late-orders reference's
+        pace) and held for its hold time (at least one control period apart)."""
+        speed = cmd.speed or self.scn.realistic.ref_speed_share * self.scn.gains.v_max
+        dt = self.scn.timing.control_period_s
+        times = [t_now]
+        for k in range(1, len(cmd.points)):
+            (x0, y0), (x1, y1) = cmd.points[k - 1], cmd.points[k]
+            hold = cmd.holds[k - 1] if cmd.holds else 0.0
+            times.append(times[-1] + max(dt, hold + math.hypot(x1 - x0, y1 - y0) / speed))
+        return tuple(times)
 
     def _placed(self, track: TrafficTrack, t_now: float, contacts: tuple[TrafficTrack, ...], obstacles: tuple) -> TrafficTrack:
         """A ship of ``contact add``, its track's times moved to start now; its id must be new."""

@@ -194,14 +194,19 @@ def send(
         deadline = time.monotonic() + min(timeout, 5.0)
         while not (list(session.info.peers_zid()) or list(session.info.routers_zid())) and time.monotonic() < deadline:
             time.sleep(0.02)
-        for reply in session.get(zenoh_keys.gcs_command(fleet), payload=payloads.seal(key, payload), timeout=timeout):
-            if reply.ok is not None:
-                try:
-                    return C.decode_reply(payloads.unseal(key, reply.ok.payload.to_bytes()))
-                except payloads.PayloadError:
-                    continue  # not our ground station's answer
-                except C.CommandError as exc:
-                    return {"ok": False, "error": str(exc)}
+        return ask(session, fleet, payload, timeout, key)
+
+
+def ask(session: Any, fleet: str, payload: bytes, timeout: float, key: bytes | None = None) -> dict[str, Any] | None:
+    """Send one command over an open Zenoh session (the CLI's, the MAVLink gateway's); its reply or None."""
+    for reply in session.get(zenoh_keys.gcs_command(fleet), payload=payloads.seal(key, payload), timeout=timeout):
+        if reply.ok is not None:
+            try:
+                return C.decode_reply(payloads.unseal(key, reply.ok.payload.to_bytes()))
+            except payloads.PayloadError:
+                continue  # not our ground station's answer
+            except C.CommandError as exc:
+                return {"ok": False, "error": str(exc)}
     return None
 
 

@@ -52,6 +52,12 @@ class FleetOptions:
     # hub and the router at rt_priority); the supervisor itself stays SCHED_OTHER (nothing of it
     # is on a deadline, and Rerun's encoding threads must not preempt a control loop).
     rt_priority: int | None = None
+    # The MAVLink GCS link (fleet_gcs.mavlink_gateway): endpoints carrying every vessel, and a
+    # udpout base for one port per vessel (MAVSDK's 14540 + i). None: the mode's default (real
+    # time: udpout:127.0.0.1:14550 and 14540 + i; lockstep: none); () / "": none.
+    mavlink_out: tuple[str, ...] | None = None
+    mavlink_per_vessel: str | None = None
+    mavlink_passphrase_file: str | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "fleet", zenoh_keys.check_fleet(self.fleet))
@@ -63,6 +69,18 @@ class FleetOptions:
     @property
     def mode(self) -> str:
         return "lockstep" if self.lockstep else "realtime"
+
+    def gcs_links(self) -> tuple[tuple[str, ...], str]:
+        """(endpoints for every vessel, per-vessel udpout base or "") of the MAVLink GCS link."""
+        from protocols.mavlink_gcs import API_PORT_BASE, GCS_DEFAULT
+
+        out = self.mavlink_out if self.mavlink_out is not None else (() if self.lockstep else (GCS_DEFAULT,))
+        per = (
+            self.mavlink_per_vessel
+            if self.mavlink_per_vessel is not None
+            else ("" if self.lockstep else f"udpout:127.0.0.1:{API_PORT_BASE}")
+        )
+        return tuple(out), per
 
 
 @dataclass
@@ -179,6 +197,7 @@ class Launcher:
             stale.unlink()
         mode = "--lockstep" if opts.lockstep else "--realtime"
         dur = "0" if opts.endless else repr(self.scn.duration_s)
+        epoch = repr(time.time())  # lockstep: every tlog's time is this + sim time
         zargs: list[str] = ["--zenoh-mode", "client"] if opts.zenoh_router else []
         for ep in zenoh_endpoint:
             zargs += ["--connect", ep]
@@ -220,7 +239,7 @@ class Launcher:
             plant = self.spawn("plant", vid, [
                 py, "-m", "sitl_plant", str(self.scenario_file), "--id", str(vid), "--agent", f"127.0.0.1:{port}",
                 "--port-file", str(pf_plant), "--tlog", str(tlog_path(self.out, vid)), "--duration", dur,
-                "--seed", str(self.scn.seed), mode, *kargs, *lfargs, *self._plant_zenoh(vid, zenoh_endpoint),
+                "--seed", str(self.scn.seed), mode, "--tlog-epoch", epoch, *kargs, *lfargs, *self._plant_zenoh(vid, zenoh_endpoint),
             ])  # fmt: skip
             plant.endpoint = f"udp:127.0.0.1:{wait_file(pf_plant, plant.proc, deadline)}"
         if self.scn.contacts:
@@ -232,6 +251,24 @@ class Launcher:
             # A command line, option beside value: the formatter would put one token per line.
             self.spawn("traffic", 0, [py, "-m", "sitl_plant.traffic", "--fleet", opts.fleet, *fkargs, mode,
                                       "--control-period", repr(self.scn.timing.control_period_s), "--duration", dur, *tz])  # fmt: skip
+
+        out, per = opts.gcs_links()
+        if out or per:
+            # The fleet as MAVLink vehicles for ground stations (fleet_gcs/mavlink_gateway.py): a
+            # Zenoh client with the ground station's login, like the CLI, whose commands it sends.
+            gz = ["--zenoh-config", opts.zenoh_config] if opts.zenoh_config else []
+            for ep in zenoh_endpoint:
+                gz += ["--connect", ep]
+            for ep in out:
+                gz += ["--out", ep]
+            if per:
+                gz += ["--per-vessel", per]
+            if opts.mavlink_passphrase_file:
+                gz += ["--passphrase-file", opts.mavlink_passphrase_file]
+            # A command line, option beside value: the formatter would put one token per line.
+            self.spawn("gcs_link", 0, [py, "-m", "fleet_gcs.mavlink_gateway", str(self.scenario_file), "--fleet", opts.fleet, *fkargs,
+                                       mode, "--duration", dur, "--tlog", str(self.out / "gcs.tlog"), "--epoch", epoch,
+                                       *gz])  # fmt: skip
 
     def start_router(self) -> str:
         """``--zenoh-router``: a Zenoh router process (fleet_gcs.router); returns its endpoint."""
@@ -287,7 +324,7 @@ class Launcher:
         by themselves; routers and relays serve until told to stop."""
         deadline = time.monotonic() + KILL_GRACE_S  # one deadline for all, not one per child
         for c in self.children:
-            if c.role in ("router", "relay", "traffic"):
+            if c.role in ("router", "relay", "traffic", "gcs_link"):
                 continue
             try:
                 c.proc.wait(timeout=max(0.0, deadline - time.monotonic()))

@@ -109,6 +109,37 @@ class Track:
 
 
 @dataclass(frozen=True, slots=True)
+class Waypoints:
+    """Visit ``points`` [m] in turn (a mission): each becomes the swarm's waypoint once the one
+    before could have been reached at ``speed`` [m/s] (default: the late-orders reference's pace,
+    a share of v_max) and held for its ``holds`` [s]; ``sigma`` [m²] replaces σ_d if given."""
+
+    NAME: ClassVar[str] = "waypoints"
+    points: tuple[tuple[float, float], ...]
+    holds: tuple[float, ...] = ()
+    speed: float | None = None
+    sigma: float | None = None
+    MAX_POINTS: ClassVar[int] = 500
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.points, tuple) or not 1 <= len(self.points) <= self.MAX_POINTS:
+            raise CommandError(f"waypoints needs 1…{self.MAX_POINTS} points")
+        if not all(isinstance(p, tuple) and len(p) == 2 for p in self.points):
+            raise CommandError("points must be [x, y] pairs")
+        points = tuple((number(p[0], f"points[{i}].x"), number(p[1], f"points[{i}].y")) for i, p in enumerate(self.points))
+        holds = tuple(number(h, f"holds[{i}]") for i, h in enumerate(self.holds))
+        if holds and len(holds) != len(points):
+            raise CommandError(f"holds must give one time per point ({len(points)}), got {len(holds)}")
+        if any(h < 0 for h in holds):
+            raise CommandError("holds must be >= 0 s")
+        object.__setattr__(self, "points", points)
+        object.__setattr__(self, "holds", holds)
+        if self.speed is not None:
+            object.__setattr__(self, "speed", number(self.speed, "speed", positive=True))
+        _sigma(self, self.sigma)
+
+
+@dataclass(frozen=True, slots=True)
 class Hold:
     """Hold station at the swarm's centroid; ``Resume`` restores the orders in force before."""
 
@@ -181,12 +212,26 @@ class Down:
 
 
 Command = Union[
-    Goto, SetSigma, Track, Hold, Resume, AddObstacle, RemoveObstacle, ListObstacles, AddContact, RemoveContact, ListContacts, Status, Down
+    Goto,
+    SetSigma,
+    Track,
+    Waypoints,
+    Hold,
+    Resume,
+    AddObstacle,
+    RemoveObstacle,
+    ListObstacles,
+    AddContact,
+    RemoveContact,
+    ListContacts,
+    Status,
+    Down,
 ]
 COMMAND_TYPES: tuple[type, ...] = (
     Goto,
     SetSigma,
     Track,
+    Waypoints,
     Hold,
     Resume,
     AddObstacle,
@@ -201,7 +246,7 @@ COMMAND_TYPES: tuple[type, ...] = (
 BY_NAME: dict[str, type] = {cls.NAME: cls for cls in COMMAND_TYPES}
 COMMANDS = tuple(BY_NAME)  # the wire names
 # Commands that change the orders in force (answered when every vessel has acknowledged them).
-ORDER_COMMANDS: tuple[type, ...] = (Goto, SetSigma, Track, Hold, Resume, AddObstacle, RemoveObstacle, AddContact, RemoveContact)
+ORDER_COMMANDS: tuple[type, ...] = (Goto, SetSigma, Track, Waypoints, Hold, Resume, AddObstacle, RemoveObstacle, AddContact, RemoveContact)
 
 
 @dataclass(frozen=True, slots=True)
@@ -232,6 +277,9 @@ def _fields(command: Command) -> dict[str, Any]:
     if isinstance(command, Track):
         out: dict[str, Any] = {"times": list(command.times), "points": [list(p) for p in command.points]}
         return out if command.sigma is None else {**out, "sigma": command.sigma}
+    if isinstance(command, Waypoints):
+        out = {"points": [list(p) for p in command.points], "holds": list(command.holds)}
+        return {**out, **{k: v for k, v in (("speed", command.speed), ("sigma", command.sigma)) if v is not None}}
     if isinstance(command, AddObstacle):
         return {"obstacle": payloads.obstacle_to_json(command.obstacle)}
     if isinstance(command, (RemoveObstacle, RemoveContact)):
@@ -264,6 +312,13 @@ def _decode_fields(cls: type, doc: dict[str, Any]) -> Command:
         if not isinstance(times, list):
             raise CommandError("times must be a list of numbers")
         return Track(tuple(times), points, doc.get("sigma"))  # type: ignore[arg-type]
+    if cls is Waypoints:
+        raw, holds = doc.get("points"), doc.get("holds", [])
+        if not isinstance(raw, list) or not all(isinstance(p, list) and len(p) == 2 for p in raw):
+            raise CommandError("points must be a list of [x, y] pairs")
+        if not isinstance(holds, list):
+            raise CommandError("holds must be a list of numbers")
+        return Waypoints(tuple(tuple(p) for p in raw), tuple(holds), doc.get("speed"), doc.get("sigma"))  # type: ignore[arg-type]
     if cls is AddObstacle:
         return AddObstacle(payloads.decode_obstacle(doc.get("obstacle")))
     if cls is RemoveObstacle:

@@ -36,7 +36,10 @@ def build_parser() -> argparse.ArgumentParser:
         "--resume", default=None, metavar="TLOG", help="restart from the last state this plant sent, read from its tlog (reset counter + 1)"
     )
     ap.add_argument("--port-file", default=None, help="write the bound UDP port to this file")
-    ap.add_argument("--tlog", default=None, help="append the MAVLink traffic to this .tlog file")
+    ap.add_argument("--tlog", default=None, help="append the MAVLink traffic to this .tlog file (strangers' datagrams: *.foreign.tlog)")
+    ap.add_argument(
+        "--tlog-epoch", type=float, default=None, help="lockstep: tlog time = this + sim time [s since the epoch] (default: the start)"
+    )
     ap.add_argument("--key-file", default=None, help="MAVLink 2 signing key (hex, mode 0600): sign and require signatures")
     ap.add_argument("--fleet", default="default", help="fleet name of the contact reports (one Zenoh key chunk)")
     ap.add_argument(
@@ -92,6 +95,7 @@ def main(argv: list[str] | None = None) -> int:
             failsafe_s=args.failsafe,
             port_file=args.port_file,
             tlog_path=args.tlog,
+            tlog_epoch=args.tlog_epoch,
             key_file=args.key_file,
             resume=args.resume,
             link=link,

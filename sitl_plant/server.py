@@ -37,6 +37,7 @@ import signal
 import socket
 import sys
 import time
+from pathlib import Path
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import BinaryIO
@@ -71,6 +72,7 @@ class PlantCounters:
     failsafe_events: int = 0  # real time: times the agent fell silent for longer than the failsafe bound
     silences: int = 0  # lockstep: times the agent fell silent for longer than failsafe_s of wall time (logged only)
     tlog_lost: int = 0  # datagrams not logged: the tlog could not be written (a full disk), logging stopped
+    foreign: int = 0  # datagrams from an address that is not the agent's: dropped unread, logged apart
 
     def as_dict(self) -> dict[str, int]:
         return dict(self.__dict__)
@@ -89,6 +91,10 @@ class PlantServer:
     duration_s: float | None = None
     tlog_failed: bool = False  # the tlog could not be written: no more logging
     tlog: BinaryIO | None = None
+    foreign_log: BinaryIO | None = None  # the datagrams of strangers (not the agent's address), as a tlog of their own
+    # Lockstep: the tlog's time stamps are this epoch + sim time (a tlog of the run as simulated,
+    # not of how fast the machine ran it); real time: wall time. None: the plant's start.
+    tlog_epoch: float | None = None
     counters: PlantCounters = field(default_factory=PlantCounters)
     key: bytes | None = None  # MAVLink 2 signing key: unsigned or badly signed commands are refused
     failsafe: bool = False
@@ -109,6 +115,17 @@ class PlantServer:
         self.steps_per_tick = self.plant.substeps(self.period_s)
         self.tick = self.start_tick
         self._last_heartbeat = -1e9
+        if self.tlog_epoch is None:
+            self.tlog_epoch = time.time() - self.tick * self.period_s
+        host, port = self.agent_addr
+        try:
+            self._agent_peer = (socket.gethostbyname(host), port)
+        except OSError:
+            self._agent_peer = (host, port)
+
+    def _stamp(self) -> float:
+        """The tlog time of now: epoch + sim time in lockstep, wall time in real time."""
+        return self.tlog_epoch + self.tick * self.period_s if self.lockstep else time.time()  # type: ignore[operator]
 
     @property
     def time_usec(self) -> int:
@@ -130,7 +147,7 @@ class PlantServer:
             return
         if self.tlog is not None:
             try:
-                self.tlog.write(pm.tlog_record(data, time.time()))
+                self.tlog.write(pm.tlog_record(data, self._stamp()))
             except OSError as exc:
                 self.tlog_failed = True
                 self.counters.tlog_lost += 1
@@ -201,8 +218,18 @@ class PlantServer:
         if not readable:
             return []
         try:
-            data, _addr = self.sock.recvfrom(65535)
+            data, addr = self.sock.recvfrom(65535)
         except OSError:
+            return []
+        if (addr[0], addr[1]) != self._agent_peer:
+            # Not the agent (a ground station probing the port, a stray sender): counted, kept
+            # apart in its own tlog, and never read as the vessel's traffic.
+            self.counters.foreign += 1
+            if self.foreign_log is not None:
+                try:
+                    self.foreign_log.write(pm.tlog_record(data, time.time()))
+                except OSError:
+                    self.foreign_log = None
             return []
         return self._commands(data)
 
@@ -382,6 +409,7 @@ def serve(
     connect: list[str] | None = None,
     zenoh_config: str | None = None,
     fleet_key_file: str | None = None,
+    tlog_epoch: float | None = None,
 ) -> dict[str, object]:
     from protocols.scenario import load_scenario  # the scenario format is the supervisor's
 
@@ -420,6 +448,7 @@ def serve(
         if port_file:
             write_port_file(port_file, sock.getsockname()[1])
         tlog = open(tlog_path, "ab", buffering=0) if tlog_path else None
+        foreign = open(str(Path(tlog_path).with_suffix("")) + ".foreign.tlog", "ab", buffering=0) if tlog_path else None
         beacon = None
         if connect or zenoh_config:
             fleet_key = pm.read_key_file(fleet_key_file) if fleet_key_file else None
@@ -443,6 +472,8 @@ def serve(
                 failsafe_s=failsafe_s,
                 duration_s=None if endless else (scn.duration_s if duration_s is None else duration_s),
                 tlog=tlog,
+                foreign_log=foreign,
+                tlog_epoch=tlog_epoch,
                 key=key,
                 reset_counter=reset_counter,
                 start_tick=start_tick,
@@ -460,7 +491,8 @@ def serve(
         finally:
             if beacon is not None:
                 beacon.close()
-            if tlog is not None:
-                tlog.close()
+            for fh in (tlog, foreign):
+                if fh is not None:
+                    fh.close()
     finally:
         sock.close()

@@ -480,3 +480,62 @@ def test_decode_contact_report_never_crashes(path: list[int], value: object) -> 
     if got is not None:
         contact, t_us = got
         assert t_us >= 0 and math.isfinite(contact.x) and contact.length > 0
+
+
+_gcs = pm.new_link(255, 190)
+VALID_GCS = b"".join(
+    [
+        _gcs.command_long_encode(2, 1, 512, 0, 33, 0, 0, 0, 0, 0, 0).pack(_gcs),
+        _gcs.command_int_encode(2, 1, 6, 192, 0, 0, -1, 0, 0, 0, 634410000, 103910000, 0).pack(_gcs),
+        _gcs.mission_item_int_encode(2, 1, 1, 6, 16, 0, 1, 0, 0, 0, 0, 634410000, 103910000, 0, 0).pack(_gcs),
+        _gcs.param_set_encode(2, 1, b"SWM_SIGMA_D", 9.0, 9).pack(_gcs),
+        _gcs.set_position_target_global_int_encode(0, 2, 1, 6, 0, 634410000, 103910000, 0, 0, 0, 0, 0, 0, 0, 0, 0).pack(_gcs),
+    ]
+)
+
+
+@FUZZ
+@given(_mutations(VALID_GCS), st.floats(allow_nan=True, allow_infinity=True), st.integers(-(2**31), 2**31 - 1))
+def test_ground_station_mavlink_never_crashes_the_gateways_decoder(data: bytes, value: float, coord: int) -> None:
+    """What a ground station sends (mutated datagrams, and hostile values in the fields the
+    gateway reads) decodes to a checked Request, to None (not read), or raises MavlinkPayloadError."""
+    from protocols import mavlink_gcs as G
+
+    rx = pm.new_link(2, 1)
+    msgs, _ = pm.parse_datagram(rx, data)
+    try:
+        hostile = [
+            _gcs.command_int_encode(2, 1, 6, 192, 0, 0, value, 0, 0, 0, coord, coord, value).pack(_gcs),
+            _gcs.mission_item_int_encode(2, 1, 1, 6, 16, 0, 1, value, 0, 0, 0, coord, coord, value, 0).pack(_gcs),
+            _gcs.param_set_encode(2, 1, b"SWM_SIGMA_D", value, 9).pack(_gcs),
+            _gcs.command_long_encode(2, 1, 176, 0, value, value, 0, 0, value, value, 0).pack(_gcs),
+        ]
+    except (struct.error, OverflowError):
+        hostile = []
+    for frame in hostile:
+        msgs += pm.parse_datagram(rx, frame)[0]
+    refused = 0
+    for msg in msgs:
+        if msg.get_type() == "BAD_DATA":
+            refused += 1
+            continue
+        try:
+            req = G.decode_request(msg)
+        except pm.MavlinkPayloadError as exc:
+            assert str(exc)  # says what was wrong
+            refused += 1
+            continue
+        if req is None:
+            continue
+        for key in ("lat", "lon"):
+            if key in req.fields and req.kind != "MISSION_ITEM_INT":
+                assert math.isfinite(req.fields[key])
+        if req.kind == "SET_POSITION_TARGET_GLOBAL_INT" or (req.kind == "COMMAND_INT" and (req.fields["lat"], req.fields["lon"]) != (0, 0)):
+            assert -90 <= req.fields["lat"] <= 90 and -180 <= req.fields["lon"] <= 180
+        if req.kind == "PARAM_SET":
+            assert math.isfinite(req.fields["value"])
+        if "params" in req.fields:
+            assert not any(math.isinf(p) for p in req.fields["params"])
+    ledger.tally(
+        "Ground-station MAVLink (GCS link)", "test_ground_station_mavlink_never_crashes_the_gateways_decoder", rejected=refused > 0
+    )

@@ -24,6 +24,8 @@ EVERY_COMMAND = [
     C.AddObstacle(Polygon("pier", ((0.0, 0.0), (10.0, 0.0), (10.0, 5.0)), 6.0, 2.0)),
     C.RemoveObstacle("buoy"),
     C.ListObstacles(),
+    C.Waypoints(((10.0, 20.0), (30.0, 40.0)), (0.0, 2.0), 1.5, 8.0),
+    C.Waypoints(((10.0, 20.0),)),
     C.AddContact(TrafficTrack.straight("tug", 20.0, 5.0, 10.0, -40.0, 1.2, 3.0)),
     C.RemoveContact("vessel-3"),
     C.ListContacts(),
@@ -48,6 +50,7 @@ def test_the_wire_format_is_what_the_readme_says():
 def test_every_wire_name_has_one_type():
     assert set(C.COMMANDS) == {
         "goto",
+        "waypoints",
         "sigma",
         "track",
         "hold",

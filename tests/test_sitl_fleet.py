@@ -537,20 +537,23 @@ def test_spoofed_and_replayed_commands_move_nothing(tmp_path: Path) -> None:
     rep = next(p["report"] for p in summary["processes"] if p["role"] == "plant" and p["vessel_id"] == 2)
     sig = rep["signing"]
     # Every spoofed frame that reached the plant was refused and counted (a flood can also
-    # overflow the socket's receive buffer, so not all 1800 necessarily arrive).
-    assert sig["badsig"] >= 300  # wrong key and replays (old timestamps)
-    assert rep["counters"]["malformed"] >= sent // 2
-    assert sig["goodsig"] >= rep["counters"]["accepted"] == 600
+    # overflow the socket's receive buffer, so not all 1800 necessarily arrive). From another
+    # address than its agent's, it is a foreign datagram: counted, kept in vessel-2.foreign.tlog,
+    # never read as a command (issue 16); from the agent's own address (a spoofed source) the
+    # signature check refuses it (tests/test_protocols_mavlink.py).
+    assert rep["counters"]["foreign"] >= sent // 2
+    assert (out / "vessel-2.foreign.tlog").stat().st_size >= rep["counters"]["foreign"] * 8
+    assert sig["badsig"] == 0 and sig["goodsig"] >= rep["counters"]["accepted"] == 600
     ref, _ = simulate(with_overrides(load_scenario(SIM2), duration_s=12.0))
     with np.load(out / "trajectory.npz") as got:
         d = np.hypot(*(got["state"][:, :, :2] - ref["state"][:, :, :2]).transpose(2, 0, 1))
     # Tried: what reached the plant besides its agent's 600 commands; rejected: what it refused.
-    arrived = rep["counters"]["received"] - rep["counters"]["accepted"] - rep["counters"]["stale"]
+    arrived = rep["counters"]["foreign"] + rep["counters"]["received"] - rep["counters"]["accepted"] - rep["counters"]["stale"]
     ledger.tally_many(
         "Spoofed, wrongly signed and replayed MAVLink commands to a plant (live)",
         "test_spoofed_and_replayed_commands_move_nothing",
         tried=arrived,
-        rejected=rep["counters"]["malformed"],
+        rejected=rep["counters"]["foreign"] + rep["counters"]["malformed"],
         state_changes=int(float(d.max()) >= 0.05),
     )
     assert float(d.max()) < 0.05, "a spoofed command moved a vessel"

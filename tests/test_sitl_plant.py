@@ -90,9 +90,11 @@ def test_lockstep_plant_matches_in_process_engine(tmp_path: Path, agent_socket: 
     scn = with_overrides(dataclasses.replace(load_scenario(SIM1), vessels=load_scenario(SIM1).vessels[:1]), duration_s=DURATION)
     reference, _ = simulate(scn)
     cfg = law_config(scn)
-    proc, plant_port = _start_plant(tmp_path, agent_socket.getsockname()[1], "--duration", str(DURATION))
+    epoch = 1_700_000_000.0
+    proc, plant_port = _start_plant(tmp_path, agent_socket.getsockname()[1], "--duration", str(DURATION), "--tlog-epoch", repr(epoch))
     mav = pm.new_link(1, pm.AGENT_COMPONENT)
     spoof = pm.new_link(9, pm.AGENT_COMPONENT)
+    stranger = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)  # another address: a ground station probing the port
     filt = FilterState.initial(1)
     states: dict[int, np.ndarray] = {}
     last_cmd: bytes | None = None
@@ -118,17 +120,25 @@ def test_lockstep_plant_matches_in_process_engine(tmp_path: Path, agent_socket: 
                     agent_socket.sendto(last_cmd, ("127.0.0.1", plant_port))
                     bad, _ = pm.actuator_controls(spoof, rep.time_usec, np.array([1e6, 0.0]), lockstep=True)
                     agent_socket.sendto(bad, ("127.0.0.1", plant_port))
+                    # A well-formed command for this vessel, from a stranger's address: not applied.
+                    foreign, _ = pm.actuator_controls(
+                        pm.new_link(1, pm.AGENT_COMPONENT), rep.time_usec, np.array([1e6, 0.0]), lockstep=True
+                    )
+                    stranger.sendto(foreign, ("127.0.0.1", plant_port))
                 x_h, x_h_dot = scn.orders.target(k * cfg.dt)
                 tau, _, filt = control_step(cfg, rep.state[None, :], np.array([0]), x_h, x_h_dot, filt)
                 last_cmd, _ = pm.actuator_controls(mav, rep.time_usec, tau[0], lockstep=True)
                 agent_socket.sendto(last_cmd, ("127.0.0.1", plant_port))
         out, err = proc.communicate(timeout=30)
     finally:
+        stranger.close()
         if proc.poll() is None:
             proc.kill()
     assert proc.returncode == 0, err
     result = json.loads(out.strip().splitlines()[-1].removeprefix("REPORT "))
     counters = result["counters"]
+    assert counters["foreign"] == 1
+    assert (tmp_path / "vessel-1.foreign.tlog").stat().st_size == 8 + len(foreign)  # kept apart, as it came
     assert sorted(states) == list(range(ticks + 1))
     assert counters["accepted"] == ticks  # one period per accepted command, never twice
     assert counters["stale"] >= 1
@@ -147,6 +157,8 @@ def test_lockstep_plant_matches_in_process_engine(tmp_path: Path, agent_socket: 
     kinds: dict[str, int] = {}
     while (msg := log.recv_match()) is not None:
         kinds[msg.get_type()] = kinds.get(msg.get_type(), 0) + 1
+        if msg.get_type() == "ODOMETRY":  # lockstep: the tlog's clock is the epoch + sim time, not the wall
+            assert float(msg._timestamp) == pytest.approx(epoch + msg.time_usec * 1e-6, abs=2e-6)
     assert kinds.get("ODOMETRY", 0) >= ticks + 1
     assert kinds.get("HIL_ACTUATOR_CONTROLS", 0) >= ticks
     assert kinds.get("HEARTBEAT", 0) >= 1

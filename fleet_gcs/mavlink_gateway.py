@@ -1,0 +1,947 @@
+"""`usv-mavlink-gateway`: the fleet as MAVLink vehicles for standard ground stations (issue 16).
+
+Run as ``python -m fleet_gcs.mavlink_gateway SCENARIO …`` (``fleet-gcs up`` starts one, in real
+time by default towards ``udpout:127.0.0.1:14550``, QGroundControl's port, and towards
+``udpout:127.0.0.1:14540 + i`` for vessel i (0-based), MAVSDK's ports, as PX4 multi-vehicle SITL).
+
+One process for the whole fleet, as mavlink-router is for several PX4 instances: every vessel is
+its own MAVLink system (system id = vessel id, component 1) on every endpoint, all from one socket
+per endpoint, so a ground station that answers "the last address it heard from" (MAVProxy,
+pymavlink's udpin) reaches every vessel. It is a Zenoh client of the fleet like the ground-station
+CLI: it reads the vessels' states and the orders, and it carries out what a ground station asks by
+sending the CLI's own commands (`protocols.commands`) to the supervisor, which validates them as
+it does the CLI's; the reply decides the COMMAND_ACK / MISSION_ACK, and a refusal is also said in a
+STATUSTEXT. The mapping is in `protocols/mavlink_gcs.py` and `protocols/README.md`.
+
+Commands to any vessel are commands to the swarm: its orders are one. Modes: HOLD (the CLI's
+``hold``), GUIDED (a goto: DO_REPOSITION, SET_POSITION_TARGET_GLOBAL_INT; entering it holds
+station until a target comes), AUTO (the mission: uploaded with the MISSION protocol, item 0 the
+home as in ArduPilot, NAV_WAYPOINT items, sent as the CLI's ``waypoints`` when AUTO starts or, in
+AUTO, when uploaded). Parameters: ``SWM_SIGMA_D`` (σ_d, settable) and read-only facts.
+
+It stops on SIGTERM or SIGINT, at the end of a run of fixed duration, or once orphaned and idle.
+On exit it prints one line ``REPORT {json}`` (frames out and in per endpoint, commands by result,
+malformed and foreign datagrams, signing counters).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import queue
+import select
+import signal
+import socket
+import sys
+import threading
+import time
+from collections import Counter
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+from protocols import commands as PC
+from protocols import mavlink as pm
+from protocols import mavlink_gcs as G
+from protocols import payloads
+from protocols import zenoh_keys as K
+from protocols.child import EXIT_BAD_INPUT, EXIT_OK, EXIT_STARTUP, OrphanWatch, add_mode_flags, report_line
+from protocols.feasibility import InfeasibleOrder, check_orders
+from protocols.geodetic import from_wgs84, to_wgs84
+from protocols.orders import OrderError, Orders
+from protocols.scenario import Scenario, ScenarioError, load_scenario
+
+PROG = "usv-mavlink-gateway"
+mav2 = G.mavlink2
+LOST_S = 3.0  # a vessel without a state this long is not reported (its heartbeat stops)
+PEER_EXPIRY_S = 30.0  # a udpin / tcpin ground station silent this long is forgotten
+MAX_PEERS = 16
+COMMAND_TIMEOUT_S = 15.0
+MISSION_RETRY_S = 1.0
+MISSION_RETRIES = 5
+PARAMS_RO = ("SWM_N", "SWM_V_MAX", "SWM_R_R", "SYSID_THISMAV")
+MISSION_TYPE = mav2.MAV_MISSION_TYPE_MISSION
+
+
+class Tlog:
+    """A tlog as a ground station writes it (MAVProxy's format): each frame sent or received,
+    after a big-endian uint64 time [µs]: wall time in real time, the run's epoch + sim time in
+    lockstep. Foreign datagrams go to a file of their own."""
+
+    def __init__(self, path: Path | None) -> None:
+        self.fh = open(path, "ab") if path else None
+        self.foreign = open(path.with_suffix(".foreign.tlog"), "ab") if path else None
+
+    def write(self, data: bytes, stamp_s: float, *, foreign: bool = False) -> None:
+        fh = self.foreign if foreign else self.fh
+        if fh is not None:
+            fh.write(pm.tlog_record(data, stamp_s))
+
+    def close(self) -> None:
+        for fh in (self.fh, self.foreign):
+            if fh is not None:
+                fh.close()
+
+
+@dataclass
+class Peer:
+    addr: Any
+    seen: float
+    conn: socket.socket | None = None  # tcpin
+    parser: Any = None  # tcpin: a stream parser of its own
+
+
+@dataclass
+class Link:
+    """One endpoint: its socket(s), ground stations, per-vessel encoders and stream rates."""
+
+    index: int
+    endpoint: G.Endpoint
+    vessels: frozenset[int] | None  # None: every vessel
+    key: bytes | None
+    sock: socket.socket | None = None
+    peers: dict[Any, Peer] = field(default_factory=dict)
+    encoders: dict[int, Any] = field(default_factory=dict)
+    decoder: Any = None
+    intervals: dict[tuple[int, str], float] = field(default_factory=dict)  # (vessel, stream) → s (≤ 0: off)
+    due: dict[tuple[int, str], float] = field(default_factory=dict)
+    counts: Counter = field(default_factory=Counter)
+    signing_gone: Counter = field(default_factory=Counter)  # the signing counters of closed TCP connections
+
+    def open(self) -> None:
+        ep = self.endpoint
+        self.decoder = pm.new_link(255, 0, key=self.key, link_id=self.index)
+        if ep.kind == "tcpin":
+            self.sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+            self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            self.sock.bind((ep.host, ep.port))
+            self.sock.listen(MAX_PEERS)
+        else:
+            self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            if ep.kind == "udpin":
+                self.sock.bind((ep.host, ep.port))
+            else:
+                addr = (socket.gethostbyname(ep.host), ep.port)
+                self.peers[addr] = Peer(addr, time.monotonic())
+        self.sock.setblocking(False)
+
+    def carries(self, vid: int) -> bool:
+        return self.vessels is None or vid in self.vessels
+
+    def encoder(self, vid: int) -> Any:
+        if vid not in self.encoders:
+            self.encoders[vid] = pm.new_link(vid, G.COMPONENT, key=self.key, link_id=self.index)
+        return self.encoders[vid]
+
+    def send(self, frames: list[bytes]) -> None:
+        now = time.monotonic()
+        for peer in list(self.peers.values()):
+            if self.endpoint.kind != "udpout" and now - peer.seen > PEER_EXPIRY_S:
+                self.drop(peer)
+                continue
+            for data in frames:
+                try:
+                    if peer.conn is not None:
+                        peer.conn.sendall(data)
+                    else:
+                        self.sock.sendto(data, peer.addr)  # type: ignore[union-attr]
+                    self.counts["frames_out"] += 1
+                except BlockingIOError:
+                    self.counts["send_dropped"] += 1
+                except OSError:
+                    self.counts["send_errors"] += 1  # nobody listening (ICMP refused): normal for udpout
+                    if peer.conn is not None:
+                        self.drop(peer)
+                        break
+
+    def drop(self, peer: Peer) -> None:
+        self.peers.pop(peer.addr, None)
+        if peer.conn is not None:
+            peer.conn.close()
+        if peer.parser is not None and self.key is not None:
+            self.signing_gone.update(pm.signing_counters(peer.parser))
+
+    def signing(self) -> dict[str, int] | None:
+        """The signing counters of this endpoint: its datagram parser's and every TCP connection's (gone ones too)."""
+        if self.key is None:
+            return None
+        total = Counter(pm.signing_counters(self.decoder)) + self.signing_gone
+        for peer in self.peers.values():
+            if peer.parser is not None:
+                total.update(pm.signing_counters(peer.parser))
+        return {k: total.get(k, 0) for k in ("goodsig", "badsig", "unsigned_accepted", "refused")}
+
+    def close(self) -> None:
+        for peer in list(self.peers.values()):
+            if peer.conn is not None:
+                peer.conn.close()
+        if self.sock is not None:
+            self.sock.close()
+
+
+@dataclass
+class Transfer:
+    """A mission upload in progress from one ground station to one vessel."""
+
+    link: Link
+    peer: Any
+    source: tuple[int, int]
+    vessel: int
+    count: int
+    items: list[G.MissionItem | None]
+    next_seq: int = 0
+    asked: float = 0.0
+    tries: int = 0
+    as_int: bool = True
+
+
+class Gateway:
+    def __init__(
+        self, scn: Scenario, fleet: str, key: bytes | None, links: list[Link], *, lockstep: bool, epoch: float, tlog: Tlog
+    ) -> None:
+        self.scn, self.fleet, self.key, self.links = scn, fleet, key, links
+        self.lockstep, self.epoch, self.tlog = lockstep, epoch, tlog
+        self.origin = scn.geodetic
+        self.dt = scn.timing.control_period_s
+        self.lock = threading.RLock()  # the Zenoh callbacks', the worker's and the loop's shared state
+        self.states: dict[int, tuple[int, int, Any, float]] = {}  # id → (tick, time_usec, state, received [monotonic])
+        self.orders: payloads.OrdersMsg | None = None
+        self.holding = False
+        self.our_seq = -1  # the orders seq our last command produced (its mode is the one we set)
+        self.mode = "AUTO"
+        self.mission: list[G.MissionItem] = []  # without item 0 (home)
+        self.mission_seq = -1  # the orders seq that runs the stored mission (-1: none)
+        self.mission_start = 1  # the mission item the running mission started from
+        self.resume_from = 1  # where AUTO starts the stored mission (after HOLD: the item it left)
+        self.transfers: dict[tuple[int, Any, int], Transfer] = {}
+        self.homes = {v.id: to_wgs84(self.origin, float(v.state[0]), float(v.state[1])) for v in scn.vessels}
+        self.jobs: queue.Queue[Callable[[], None] | None] = queue.Queue()
+        self.session: Any = None
+        self.counts: Counter = Counter()
+        self.moved = time.monotonic()
+        self._mission_from_orders(scn.orders)
+
+    # ------------------------------------------------------------------ the fleet (Zenoh side)
+
+    def on_state(self, sample: Any) -> None:
+        try:
+            msg = payloads.decode_sealed_state(self.key, str(sample.key_expr), bytes(sample.payload))
+        except payloads.PayloadError:
+            self.counts["malformed_states"] += 1
+            return
+        with self.lock:
+            old = self.states.get(msg.vessel_id)
+            if old is None or msg.tick > old[0]:
+                self.states[msg.vessel_id] = (msg.tick, msg.time_usec, msg.state, time.monotonic())
+                self.moved = time.monotonic()
+
+    def on_orders(self, data: bytes) -> None:
+        try:
+            msg = payloads.decode_orders(payloads.unseal(self.key, data))
+        except payloads.PayloadError:
+            self.counts["malformed_orders"] += 1
+            return
+        with self.lock:
+            if self.orders is not None and msg.seq <= self.orders.seq:
+                return
+            first = self.orders is None
+            self.orders = msg
+            if first:
+                self.mission_seq = msg.seq  # the scenario's mission (or the one in force when we joined)
+                self._mission_from_orders(msg.orders)
+            if msg.seq != self.our_seq:
+                self.mode = self._mode_of(msg.orders)
+                if not first:
+                    self.jobs.put(self._refresh_holding)  # someone else (the CLI) changed the orders
+
+    def _mode_of(self, orders: Orders) -> str:
+        return "AUTO" if orders.kind == "track" or len(orders.points) > 1 else "GUIDED"
+
+    def _refresh_holding(self) -> None:
+        reply = self._ask(PC.Status())
+        with self.lock:
+            seq = self.orders.seq if self.orders is not None else None
+            # Still someone else's orders (ours, which arrive before their reply, set their own mode).
+            if reply and reply.get("ok") and reply.get("holding") and reply.get("orders_seq") == seq and seq != self.our_seq:
+                self.mode = "HOLD"
+
+    def _mission_from_orders(self, orders: Orders) -> None:
+        self.mission = [self._item(i + 1, x, y) for i, (x, y) in enumerate(orders.points)]
+
+    def _item(self, seq: int, x: float, y: float, hold: float = 0.0) -> G.MissionItem:
+        lat, lon, _ = to_wgs84(self.origin, x, y)
+        return G.MissionItem(seq, mav2.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, mav2.MAV_CMD_NAV_WAYPOINT, (hold, 0.0, 0.0, 0.0), lat, lon, 0.0)
+
+    def sim_time(self) -> float:
+        with self.lock:
+            return max((s[1] for s in self.states.values()), default=0) * 1e-6
+
+    def stamp(self) -> float:
+        return self.epoch + self.sim_time() if self.lockstep else time.time()
+
+    # ------------------------------------------------------------------ what the links report
+
+    def view(self, vid: int) -> G.VesselView | None:
+        with self.lock:
+            st = self.states.get(vid)
+            if st is None or time.monotonic() - st[3] > LOST_S:
+                return None
+            tick, tus, s, _ = st
+            x, y, psi, u, v, r = (float(c) for c in s)
+            lat, lon, alt = to_wgs84(self.origin, x, y)
+            vn, ve = u * math.cos(psi) - v * math.sin(psi), u * math.sin(psi) + v * math.cos(psi)
+            return G.VesselView(vid, tus // 1000, lat, lon, alt, vn, ve, psi, r, u, self.mode, self.homes.get(vid, (lat, lon, alt)),
+                                (self.origin.lat, self.origin.lon, self.origin.alt), self._mission_current(tus * 1e-6),
+                                len(self.mission) + 1, self._swarm(tus * 1e-6))  # fmt: skip
+
+    def _mission_current(self, t: float) -> int:
+        if self.orders is None or self.orders.seq != self.mission_seq or self.orders.orders.kind != "waypoints":
+            return 0
+        started = sum(1 for tk in self.orders.orders.times if tk <= t)
+        return self.mission_start + max(0, started - 1)
+
+    def _swarm(self, t: float) -> dict[str, float]:
+        now = time.monotonic()
+        live = [s[2] for s in self.states.values() if now - s[3] <= LOST_S]
+        out: dict[str, float] = {"SWM_N": float(len(live))}
+        if live:
+            cx = sum(float(s[0]) for s in live) / len(live)
+            cy = sum(float(s[1]) for s in live) / len(live)
+            out |= {
+                "SWM_CX": cx,
+                "SWM_CY": cy,
+                "SWM_SIGMA": sum((float(s[0]) - cx) ** 2 + (float(s[1]) - cy) ** 2 for s in live) / len(live),
+            }
+        if self.orders is not None:
+            out |= {"SWM_SIG_D": self.orders.orders.sigma_d(t), "SWM_SEQ": float(self.orders.seq)}
+        return out
+
+    def emit_streams(self) -> None:
+        wall = time.monotonic()
+        for vid in self.scn.vessel_ids:
+            with self.lock:
+                st = self.states.get(vid)
+            if st is None or wall - st[3] > LOST_S:
+                continue
+            t = st[1] * 1e-6
+            view: G.VesselView | None = None
+            for link in self.links:
+                if not link.carries(vid) or not link.peers:
+                    continue
+                for name, rate in G.STREAMS.items():
+                    interval = link.intervals.get((vid, name), 1.0 / rate)
+                    now = wall if name == "HEARTBEAT" else t  # presence on the wall clock, data on sim time
+                    due = link.due.get((vid, name), -math.inf)
+                    if interval <= 0 or now + 1e-9 < due:
+                        continue
+                    link.due[(vid, name)] = now + interval if now - due > interval else due + interval
+                    view = view or self.view(vid)
+                    if view is not None:
+                        self.send(link, vid, G.stream(link.encoder(vid), name, view))
+
+    def send(self, link: Link, vid: int, frames: list[bytes]) -> None:
+        with self.lock:
+            link.send(frames)
+            if link.index == 0:
+                stamp = self.stamp()
+                for data in frames:
+                    self.tlog.write(data, stamp)
+
+    def say(self, link: Link, vid: int, text: str, severity: int = mav2.MAV_SEVERITY_WARNING) -> None:
+        self.counts["statustext"] += 1
+        self.send(link, vid, G.statustext(link.encoder(vid), text, severity=severity))
+
+    # ------------------------------------------------------------------ what the links receive
+
+    def receive(self, link: Link, data: bytes, addr: Any, peer: Peer | None = None) -> None:
+        if link.endpoint.kind == "udpout" and addr not in link.peers:
+            link.counts["foreign_datagrams"] += 1
+            self.tlog.write(data, self.stamp(), foreign=True)
+            return
+        if peer is not None and peer.parser is not None:
+            msgs = list(peer.parser.parse_buffer(data) or [])
+        else:
+            msgs, leftover = pm.parse_datagram(link.decoder, data)
+            link.counts["truncated"] += int(leftover > 0)
+        good = False
+        for msg in msgs:
+            if msg.get_type() == "BAD_DATA":
+                link.counts["malformed"] += 1
+                continue
+            good = True
+            link.counts["frames_in"] += 1
+            self.tlog.write(msg.get_msgbuf(), self.stamp())
+            try:
+                req = G.decode_request(msg)
+            except pm.MavlinkPayloadError as exc:
+                link.counts["refused"] += 1
+                self._refuse_malformed(link, msg, str(exc))
+                continue
+            if req is not None:
+                self.handle(link, addr, req)
+        if good and link.endpoint.kind == "udpin":
+            if addr in link.peers:
+                link.peers[addr].seen = time.monotonic()
+            elif len(link.peers) < MAX_PEERS:
+                link.peers[addr] = Peer(addr, time.monotonic())
+        elif good and peer is not None:
+            peer.seen = time.monotonic()
+
+    def _refuse_malformed(self, link: Link, msg: Any, why: str) -> None:
+        target = int(getattr(msg, "target_system", 0))
+        vid = target if target in self.scn.vessel_ids else self.scn.vessel_ids[0]
+        src = (msg.get_srcSystem(), msg.get_srcComponent())
+        if msg.get_type() in ("COMMAND_LONG", "COMMAND_INT"):
+            self.send(link, vid, [G.command_ack(link.encoder(vid), int(msg.command), mav2.MAV_RESULT_DENIED, src)])
+        elif msg.get_type().startswith("MISSION_ITEM"):
+            self.send(link, vid, [G.mission_ack(link.encoder(vid), mav2.MAV_MISSION_INVALID, src)])
+        self.say(link, vid, why)
+
+    def _targets(self, req: G.Request) -> list[int]:
+        if req.target == 0:
+            return [self.scn.vessel_ids[0]]  # a broadcast is answered once, by the first vessel
+        if req.target in self.scn.vessel_ids and req.target_component in (0, G.COMPONENT):
+            return [req.target]
+        return []
+
+    def handle(self, link: Link, addr: Any, req: G.Request) -> None:
+        self.counts[f"in_{req.kind}"] += 1
+        if req.kind in ("HEARTBEAT", "REQUEST_DATA_STREAM"):
+            return
+        targets = [v for v in self._targets(req) if link.carries(v)]
+        if not targets:
+            self.counts["not_ours"] += 1
+            return
+        vid = targets[0]
+        k = req.kind
+        if k in ("COMMAND_LONG", "COMMAND_INT"):
+            self.command(link, vid, req)
+        elif k == "SET_MODE":
+            self.set_mode(link, vid, req.source, mav2.MAV_CMD_DO_SET_MODE, req.fields["custom_mode"], ack_as=11)
+        elif k == "SET_POSITION_TARGET_GLOBAL_INT":
+            self.goto(link, vid, req.source, None, req.fields["lat"], req.fields["lon"])
+        elif k.startswith("MISSION_"):
+            self.mission_message(link, addr, vid, req)
+        elif k.startswith("PARAM_"):
+            self.param_message(link, vid, req)
+        elif k == "FILE_TRANSFER_PROTOCOL":
+            self.send(link, vid, [G.ftp_reply(link.encoder(vid), req)])
+
+    # ------------------------------------------------------------------ commands
+
+    def _ask(self, cmd: PC.Command) -> dict[str, Any] | None:
+        from .commands import ask
+
+        try:
+            return ask(self.session, self.fleet, PC.encode_command(cmd), COMMAND_TIMEOUT_S, self.key)
+        except Exception as exc:  # noqa: BLE001 - zenoh raises its own ZError (a session closing under us at the end of a run)
+            return {"ok": False, "error": f"the ground station could not be reached: {exc}"}
+
+    def _apply(self, link: Link, vid: int, cmd: PC.Command, done: Callable[[bool, str], None], mode: str | None = None) -> None:
+        """Send ``cmd`` to the supervisor from the worker; ``done(ok, why)`` with its verdict."""
+
+        def job() -> None:
+            reply = self._ask(cmd)
+            ok = bool(reply and reply.get("ok"))
+            why = "no answer from the fleet's supervisor" if reply is None else str(reply.get("error") or "")
+            if reply and not ok and not why:
+                why = f"not every vessel acknowledged (missing {reply.get('missing')}, rejected {reply.get('rejected')})"
+            with self.lock:
+                if ok and reply is not None and "seq" in reply:
+                    self.our_seq = int(reply["seq"])
+                    if mode is not None:
+                        self.mode = mode
+            self.counts["commands_ok" if ok else "commands_refused"] += 1
+            if not ok:
+                self.say(link, vid, f"{cmd.NAME}: {why}"[:200])
+            done(ok, why)
+
+        self.jobs.put(job)
+
+    def _ack(self, link: Link, vid: int, command: int, source: tuple[int, int]) -> Callable[[bool, str], None]:
+        def done(ok: bool, _why: str) -> None:
+            result = mav2.MAV_RESULT_ACCEPTED if ok else mav2.MAV_RESULT_DENIED
+            self.counts[_result_name(result)] += 1
+            self.send(link, vid, [G.command_ack(link.encoder(vid), command, result, source)])
+
+        return done
+
+    def _ack_now(self, link: Link, vid: int, command: int, source: tuple[int, int], result: int, why: str = "") -> None:
+        self.counts[_result_name(result)] += 1
+        self.send(link, vid, [G.command_ack(link.encoder(vid), command, result, source)])
+        if why:
+            self.say(link, vid, why)
+
+    def command(self, link: Link, vid: int, req: G.Request) -> None:
+        cmd, p, src = req.fields["command"], req.fields["params"], req.source
+        if cmd == mav2.MAV_CMD_DO_SET_MODE:
+            self.set_mode(link, vid, src, cmd, p[1])
+        elif cmd == mav2.MAV_CMD_DO_REPOSITION:
+            lat, lon = (req.fields["lat"], req.fields["lon"]) if req.kind == "COMMAND_INT" else (p[4], p[5])
+            if not (math.isfinite(lat) and math.isfinite(lon)) or not (-90 <= lat <= 90 and -180 <= lon <= 180):
+                self._ack_now(link, vid, cmd, src, mav2.MAV_RESULT_DENIED, f"DO_REPOSITION: no valid latitude/longitude ({lat}, {lon})")
+                return
+            self.goto(link, vid, src, cmd, lat, lon)
+        elif cmd in (mav2.MAV_CMD_REQUEST_MESSAGE, mav2.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES):
+            mid = mav2.MAVLINK_MSG_ID_AUTOPILOT_VERSION if cmd == mav2.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES else p[0]
+            name = G.MSG_NAMES.get(int(mid)) if math.isfinite(mid) else None
+            v = self.view(vid)
+            if name is None or v is None:
+                why = f"message {mid:g} cannot be sent" if v is not None else f"vessel {vid} has no state"
+                self._ack_now(link, vid, cmd, src, mav2.MAV_RESULT_DENIED, f"REQUEST_MESSAGE: {why}")
+                return
+            self._ack_now(link, vid, cmd, src, mav2.MAV_RESULT_ACCEPTED)
+            self.send(link, vid, G.stream(link.encoder(vid), name, v))
+        elif cmd == mav2.MAV_CMD_GET_HOME_POSITION:
+            v = self.view(vid)
+            if v is None:
+                self._ack_now(link, vid, cmd, src, mav2.MAV_RESULT_DENIED, f"GET_HOME_POSITION: vessel {vid} has no state")
+                return
+            self._ack_now(link, vid, cmd, src, mav2.MAV_RESULT_ACCEPTED)
+            self.send(link, vid, G.stream(link.encoder(vid), "HOME_POSITION", v))
+        elif cmd == mav2.MAV_CMD_SET_MESSAGE_INTERVAL:
+            name = G.MSG_NAMES.get(int(p[0])) if math.isfinite(p[0]) else None
+            if name not in G.STREAMS or not math.isfinite(p[1]):
+                self._ack_now(link, vid, cmd, src, mav2.MAV_RESULT_DENIED, f"SET_MESSAGE_INTERVAL: message {p[0]:g} is not streamed")
+                return
+            interval = 1.0 / G.STREAMS[name] if p[1] == 0 else (-1.0 if p[1] < 0 else max(0.01, p[1] * 1e-6))
+            with self.lock:
+                link.intervals[(vid, name)] = interval
+            self._ack_now(link, vid, cmd, src, mav2.MAV_RESULT_ACCEPTED)
+        elif cmd == mav2.MAV_CMD_COMPONENT_ARM_DISARM:
+            if p[0] == 1:
+                self._ack_now(link, vid, cmd, src, mav2.MAV_RESULT_ACCEPTED)
+            else:
+                why = "the vessels stay armed while the fleet runs: HOLD stops the swarm, `fleet-gcs down` ends the run"
+                self._ack_now(link, vid, cmd, src, mav2.MAV_RESULT_DENIED, why)
+        elif cmd == mav2.MAV_CMD_MISSION_START:
+            self.set_mode(link, vid, src, cmd, G.MODES["AUTO"])
+        else:
+            self._ack_now(link, vid, cmd, src, mav2.MAV_RESULT_UNSUPPORTED, f"command {cmd} is not supported")
+
+    def set_mode(self, link: Link, vid: int, src: tuple[int, int], command: int, custom: float, ack_as: int | None = None) -> None:
+        ack_cmd = command if ack_as is None else ack_as
+        name = G.MODE_NAMES.get(int(custom)) if math.isfinite(custom) else None
+        if name is None:
+            known = {v: k for k, v in G.ROVER_MODE_NUMBERS.items()}.get(int(custom) if math.isfinite(custom) else -1, str(custom))
+            self._ack_now(link, vid, ack_cmd, src, mav2.MAV_RESULT_UNSUPPORTED, f"mode {known} is not supported: HOLD, GUIDED or AUTO")
+            return
+        with self.lock:
+            current, holding_seq = self.mode, self.orders.seq if self.orders else -1
+        if name == current and (name != "AUTO" or self.mission_seq == holding_seq or not self.mission):
+            self._ack_now(link, vid, ack_cmd, src, mav2.MAV_RESULT_ACCEPTED)
+            return
+        if name in ("HOLD", "GUIDED"):
+            if current == "AUTO":  # AUTO later resumes from the item in force now, as ArduPilot does
+                with self.lock:
+                    self.resume_from = max(1, self._mission_current(self.sim_time()))
+            self._apply(link, vid, PC.Hold(), self._ack(link, vid, ack_cmd, src), mode=name)
+            return
+        self.start_mission(link, vid, self.resume_from, self._ack(link, vid, ack_cmd, src))
+
+    def start_mission(self, link: Link, vid: int, first: int, done: Callable[[bool, str], None]) -> None:
+        with self.lock:
+            items = [it for it in self.mission if it.seq >= first]
+        if not items:
+            self.say(link, vid, "AUTO: no mission to run (upload one first)")
+            done(False, "no mission")
+            return
+        try:
+            cmd = self._waypoints(items)
+        except (PC.CommandError, ValueError) as exc:
+            self.say(link, vid, f"AUTO: {exc}")
+            done(False, str(exc))
+            return
+
+        def started(ok: bool, why: str) -> None:
+            if ok:
+                with self.lock:
+                    self.mission_seq, self.mission_start = self.our_seq, first
+            done(ok, why)
+
+        self._apply(link, vid, cmd, started, mode="AUTO")
+
+    def _waypoints(self, items: list[G.MissionItem]) -> PC.Waypoints:
+        pts = []
+        for it in items:
+            x, y, _ = from_wgs84(self.origin, it.lat, it.lon)
+            pts.append((x, y))
+        return PC.Waypoints(tuple(pts), tuple(max(0.0, it.params[0]) for it in items))
+
+    def goto(self, link: Link, vid: int, src: tuple[int, int], command: int | None, lat: float, lon: float) -> None:
+        x, y, _ = from_wgs84(self.origin, lat, lon)
+        try:
+            cmd = PC.Goto(x, y)
+        except PC.CommandError as exc:
+            if command is not None:
+                self._ack_now(link, vid, command, src, mav2.MAV_RESULT_DENIED)
+            self.say(link, vid, f"goto: {exc}")
+            return
+        done = self._ack(link, vid, command, src) if command is not None else (lambda ok, why: None)
+        self._apply(link, vid, cmd, done, mode="GUIDED")
+
+    # ------------------------------------------------------------------ the mission protocol
+
+    def mission_message(self, link: Link, addr: Any, vid: int, req: G.Request) -> None:
+        k, f, src = req.kind, req.fields, req.source
+        enc = link.encoder(vid)
+        if f.get("mission_type", 0) != MISSION_TYPE and k != "MISSION_SET_CURRENT":
+            if k in ("MISSION_REQUEST_LIST",):
+                self.send(link, vid, [G.mission_count(enc, 0, src)])  # no fence, no rally points
+            elif k != "MISSION_ACK":
+                self.send(link, vid, [G.mission_ack(enc, mav2.MAV_MISSION_UNSUPPORTED, src, f["mission_type"])])
+            return
+        if k == "MISSION_REQUEST_LIST":
+            with self.lock:
+                n = len(self.mission) + 1
+            self.send(link, vid, [G.mission_count(enc, n, src)])
+        elif k in ("MISSION_REQUEST", "MISSION_REQUEST_INT"):
+            with self.lock:
+                items = [self._home_item(vid), *self.mission]
+            seq = f["seq"]
+            if not 0 <= seq < len(items):
+                self.send(link, vid, [G.mission_ack(enc, mav2.MAV_MISSION_INVALID_SEQUENCE, src)])
+                return
+            make = G.mission_item_int if k == "MISSION_REQUEST_INT" else G.mission_item
+            self.send(link, vid, [make(enc, items[seq], self._mission_current(self.sim_time()), src)])
+        elif k == "MISSION_COUNT":
+            n = f["count"]
+            if n == 0:
+                self.clear_mission(link, vid, src)
+                return
+            if n > PC.Waypoints.MAX_POINTS + 1:
+                self.send(link, vid, [G.mission_ack(enc, mav2.MAV_MISSION_NO_SPACE, src)])
+                self.say(link, vid, f"mission: {n} items, at most {PC.Waypoints.MAX_POINTS + 1}")
+                return
+            tr = Transfer(link, addr, src, vid, n, [None] * n)
+            self.transfers[(link.index, addr, vid)] = tr
+            self._ask_item(tr)
+        elif k in ("MISSION_ITEM", "MISSION_ITEM_INT"):
+            tr = self.transfers.get((link.index, addr, vid))
+            if tr is None:
+                return  # an item we did not ask for (a late retry): dropped, as ArduPilot does
+            if f["seq"] != tr.next_seq:
+                return
+            tr.items[f["seq"]] = G.MissionItem(f["seq"], f["frame"], f["command"], f["params"], f["lat"], f["lon"], f["alt"])
+            tr.next_seq += 1
+            tr.tries = 0
+            if tr.next_seq < tr.count:
+                self._ask_item(tr)
+            else:
+                del self.transfers[(link.index, addr, vid)]
+                self.finish_upload(tr)
+        elif k == "MISSION_CLEAR_ALL":
+            self.clear_mission(link, vid, src)
+        elif k == "MISSION_SET_CURRENT":
+            seq = f["seq"]
+            with self.lock:
+                n = len(self.mission)
+            if not 1 <= seq <= n:
+                self.say(link, vid, f"mission: no item {seq} to make current (items 1…{n})")
+                return
+            if self.mode == "AUTO":
+                self.start_mission(
+                    link, vid, seq, lambda ok, why: self.send(link, vid, [G.mission_current(enc, seq, n + 1)]) if ok else None
+                )
+            else:
+                with self.lock:
+                    self.resume_from = seq
+                self.send(link, vid, [G.mission_current(enc, seq, n + 1)])
+
+    def _home_item(self, vid: int) -> G.MissionItem:
+        lat, lon, alt = self.homes[vid]
+        return G.MissionItem(0, mav2.MAV_FRAME_GLOBAL, mav2.MAV_CMD_NAV_WAYPOINT, (0.0, 0.0, 0.0, 0.0), lat, lon, alt)
+
+    def _ask_item(self, tr: Transfer) -> None:
+        tr.asked = time.monotonic()
+        self.send(tr.link, tr.vessel, [G.mission_request(tr.link.encoder(tr.vessel), tr.next_seq, tr.source, as_int=tr.as_int)])
+
+    def retry_transfers(self) -> None:
+        now = time.monotonic()
+        for key, tr in list(self.transfers.items()):
+            if now - tr.asked < MISSION_RETRY_S:
+                continue
+            tr.tries += 1
+            if tr.tries > MISSION_RETRIES:
+                del self.transfers[key]
+                self.send(tr.link, tr.vessel, [G.mission_ack(tr.link.encoder(tr.vessel), mav2.MAV_MISSION_OPERATION_CANCELLED, tr.source)])
+                self.say(tr.link, tr.vessel, f"mission upload abandoned: no item {tr.next_seq} after {MISSION_RETRIES} requests")
+            else:
+                self._ask_item(tr)
+
+    def finish_upload(self, tr: Transfer) -> None:
+        link, vid, src = tr.link, tr.vessel, tr.source
+        enc = link.encoder(vid)
+        items = [it for it in tr.items if it is not None]
+        bad = [it for it in items[1:] if it.command != mav2.MAV_CMD_NAV_WAYPOINT or it.frame not in G.GLOBAL_FRAMES]
+        if bad:
+            self.send(link, vid, [G.mission_ack(enc, mav2.MAV_MISSION_UNSUPPORTED, src)])
+            self.say(link, vid, f"mission refused: item {bad[0].seq} is command {bad[0].command} in frame {bad[0].frame}; "
+                                "only NAV_WAYPOINT (16) in a global frame")  # fmt: skip
+            return
+        mission = items[1:]
+        if not mission:
+            self.clear_mission(link, vid, src)
+            return
+        try:
+            cmd = self._waypoints(mission)
+            with self.lock:
+                om = self.orders
+            if om is not None:  # the supervisor's own feasibility check, against the obstacles in force
+                t0 = om.start_at or 0.0
+                check_orders(Orders("waypoints", tuple(float(i) for i in range(len(cmd.points))), cmd.points, (0.0,),
+                                    (om.orders.sigma_d(t0),)), om.obstacles, n_vessels=len(self.scn.vessels), r_r=self.scn.safe.r_r,
+                             v_max=self.scn.gains.v_max, what="mission")  # fmt: skip
+        except (PC.CommandError, InfeasibleOrder, OrderError, ValueError) as exc:
+            self.send(link, vid, [G.mission_ack(enc, mav2.MAV_MISSION_INVALID, src)])
+            self.say(link, vid, f"mission refused: {exc}"[:200])
+            return
+        if self.mode != "AUTO":
+            with self.lock:
+                self.mission, self.resume_from, self.mission_seq = mission, 1, -1
+            self.send(link, vid, [G.mission_ack(enc, mav2.MAV_MISSION_ACCEPTED, src)])
+            self.counts["missions_stored"] += 1
+            return
+
+        previous = self.mission
+
+        def applied(ok: bool, why: str) -> None:
+            with self.lock:
+                if not ok:
+                    self.mission = previous
+            result = mav2.MAV_MISSION_ACCEPTED if ok else mav2.MAV_MISSION_DENIED
+            self.send(link, vid, [G.mission_ack(enc, result, src)])
+
+        with self.lock:
+            self.mission = mission
+        self.start_mission(link, vid, 1, applied)
+
+    def clear_mission(self, link: Link, vid: int, src: tuple[int, int]) -> None:
+        enc = link.encoder(vid)
+        if self.mode == "AUTO" and self.mission_seq >= 0 and self.orders is not None and self.orders.seq == self.mission_seq:
+            # ArduPilot stops a running mission that is cleared: the swarm holds where it is.
+            self._apply(link, vid, PC.Hold(), lambda ok, why: None, mode="HOLD")
+        with self.lock:
+            self.mission, self.resume_from, self.mission_seq = [], 1, -1
+        self.send(link, vid, [G.mission_ack(enc, mav2.MAV_MISSION_ACCEPTED, src)])
+
+    # ------------------------------------------------------------------ parameters
+
+    def params(self, vid: int) -> list[tuple[str, float]]:
+        t = self.sim_time()
+        with self.lock:
+            sigma = self.orders.orders.sigma_d(t) if self.orders else self.scn.orders.sigma_d(t)
+        return [("SWM_SIGMA_D", sigma), ("SWM_N", float(len(self.scn.vessels))), ("SWM_V_MAX", self.scn.gains.v_max),
+                ("SWM_R_R", self.scn.safe.r_r), ("SYSID_THISMAV", float(vid))]  # fmt: skip
+
+    def param_message(self, link: Link, vid: int, req: G.Request) -> None:
+        enc = link.encoder(vid)
+        table = self.params(vid)
+        names = [n for n, _ in table]
+        if req.kind == "PARAM_REQUEST_LIST":
+            self.send(link, vid, [G.param_value(enc, n, v, len(table), i) for i, (n, v) in enumerate(table)])
+            return
+        name = req.fields["name"]
+        if req.kind == "PARAM_REQUEST_READ" and req.fields["index"] >= 0:
+            i = req.fields["index"]
+            if i >= len(table):
+                self.say(link, vid, f"no parameter with index {i}")
+                return
+            name = names[i]
+        if name not in names:
+            self.say(link, vid, f"no parameter {name!r} (known: {', '.join(names)})")
+            return
+        i = names.index(name)
+        if req.kind == "PARAM_REQUEST_READ":
+            self.send(link, vid, [G.param_value(enc, name, table[i][1], len(table), i)])
+            return
+        if name != "SWM_SIGMA_D":
+            self.say(link, vid, f"{name} is read-only")
+            self.send(link, vid, [G.param_value(enc, name, table[i][1], len(table), i)])
+            return
+        try:
+            cmd = PC.SetSigma(req.fields["value"])
+        except PC.CommandError as exc:
+            self.say(link, vid, f"SWM_SIGMA_D: {exc}")
+            self.send(link, vid, [G.param_value(enc, name, table[i][1], len(table), i)])
+            return
+
+        def done(ok: bool, why: str) -> None:
+            # PARAM_VALUE with the value in force afterwards: the new one, or the old on a refusal.
+            value = req.fields["value"] if ok else table[i][1]
+            self.send(link, vid, [G.param_value(enc, name, value, len(table), i)])
+
+        self._apply(link, vid, cmd, done)
+
+    # ------------------------------------------------------------------ the loop
+
+    def worker(self) -> None:
+        while (job := self.jobs.get()) is not None:
+            try:
+                job()
+            except Exception as exc:  # noqa: BLE001 - a job must never take the gateway down
+                self.counts["job_errors"] += 1
+                print(f"{PROG}: job failed: {exc!r}", file=sys.stderr, flush=True)
+
+    def poll(self, timeout: float) -> None:
+        socks: dict[Any, tuple[Link, Peer | None]] = {}
+        for link in self.links:
+            socks[link.sock] = (link, None)
+            for peer in link.peers.values():
+                if peer.conn is not None:
+                    socks[peer.conn] = (link, peer)
+        ready, _, _ = select.select(list(socks), [], [], timeout)
+        for s in ready:
+            link, peer = socks[s]
+            try:
+                if link.endpoint.kind == "tcpin" and peer is None:
+                    conn, addr = s.accept()
+                    conn.setblocking(False)
+                    if len(link.peers) >= MAX_PEERS:
+                        conn.close()
+                        continue
+                    link.peers[addr] = Peer(addr, time.monotonic(), conn, pm.new_link(255, 0, key=link.key, link_id=link.index))
+                    continue
+                if peer is not None:
+                    data = s.recv(65536)
+                    if not data:
+                        link.drop(peer)
+                        continue
+                    self.receive(link, data, peer.addr, peer)
+                else:
+                    data, addr = s.recvfrom(65536)
+                    self.receive(link, data, addr)
+            except (BlockingIOError, InterruptedError):
+                continue
+            except ConnectionRefusedError:
+                link.counts["refused_by_peer"] += 1  # ICMP port unreachable on a udpout socket: nobody listens yet
+            except OSError:
+                link.counts["receive_errors"] += 1
+                if peer is not None:
+                    link.drop(peer)
+
+    def report(self) -> dict[str, Any]:
+        links = []
+        for link in self.links:
+            signing = link.signing()
+            links.append({"endpoint": str(link.endpoint), "vessels": sorted(link.vessels) if link.vessels else "all",
+                          "peers": len(link.peers), **dict(link.counts), "signing": signing})  # fmt: skip
+        return {"role": "gcs_link", "links": links, **dict(self.counts)}
+
+
+def _result_name(result: int) -> str:
+    """The REPORT counter of a COMMAND_ACK result: ack_ACCEPTED, ack_DENIED, …"""
+    entry = mav2.enums["MAV_RESULT"].get(result)
+    return "ack_" + (entry.name.removeprefix("MAV_RESULT_") if entry is not None else str(result))
+
+
+def _vessel_links(spec: str, scn: Scenario) -> list[tuple[G.Endpoint, frozenset[int]]]:
+    """``udpout:HOST:BASE``: vessel i (0-based, in the scenario's order) on BASE + i."""
+    ep = G.parse_endpoint(spec)
+    if ep.kind != "udpout":
+        raise ValueError(f"--per-vessel takes udpout:HOST:BASE_PORT, got {spec!r}")
+    if ep.port + len(scn.vessels) - 1 > 65535:
+        raise ValueError(f"--per-vessel {spec}: ports up to {ep.port + len(scn.vessels) - 1} do not exist")
+    return [(G.Endpoint("udpout", ep.host, ep.port + i), frozenset({vid})) for i, vid in enumerate(scn.vessel_ids)]
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog=PROG, description=__doc__.splitlines()[0])
+    ap.add_argument("scenario")
+    ap.add_argument("--fleet", default="default")
+    ap.add_argument("--connect", action="append", default=None, help="Zenoh endpoint of the fleet (repeatable)")
+    ap.add_argument("--zenoh-config", default=None, help="Zenoh JSON5 config (a login on a router with access control)")
+    ap.add_argument("--fleet-key-file", default=None)
+    ap.add_argument(
+        "--out", action="append", default=[], metavar="ENDPOINT", help="udpout|udpin|tcpin:HOST:PORT, every vessel (repeatable)"
+    )
+    ap.add_argument("--per-vessel", default=None, metavar="udpout:HOST:BASE", help="vessel i (0-based) alone on BASE + i")
+    ap.add_argument("--passphrase-file", default=None, help="sign the GCS links with SHA-256 of this file's first line (as MAVProxy)")
+    ap.add_argument("--tlog", default=None, help="record the first endpoint's traffic here (foreign datagrams: *.foreign.tlog)")
+    ap.add_argument("--epoch", type=float, default=None, help="lockstep: tlog time = EPOCH + sim time [s since the epoch]")
+    ap.add_argument("--duration", type=float, default=0.0, help="sim time after which it stops [s] (0: none)")
+    add_mode_flags(ap)
+    args = ap.parse_args(argv)
+    try:
+        fleet = K.check_fleet(args.fleet)
+        scn = load_scenario(args.scenario)
+        specs = [(G.parse_endpoint(e), None) for e in args.out]
+        if args.per_vessel:
+            specs += _vessel_links(args.per_vessel, scn)
+        if not specs:
+            raise ValueError("no endpoint: give --out and/or --per-vessel")
+        key = None
+        if args.fleet_key_file:
+            key = pm.read_key_file(args.fleet_key_file)
+        sign = None
+        if args.passphrase_file:
+            st = Path(args.passphrase_file).stat()
+            if st.st_mode & 0o077:
+                raise ValueError(f"{args.passphrase_file}: a passphrase file must not be readable by group or others")
+            sign = G.passphrase_key(
+                Path(args.passphrase_file).read_text().splitlines()[0] if Path(args.passphrase_file).read_text() else ""
+            )
+        links = [Link(i, ep, vessels, sign) for i, (ep, vessels) in enumerate(specs)]
+        for link in links:
+            link.open()
+    except (K.KeyError_, ScenarioError, ValueError, OSError) as exc:
+        print(f"{PROG}: error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+
+    import zenoh
+
+    from protocols.zenoh_config import session_config
+
+    tlog = Tlog(Path(args.tlog) if args.tlog else None)
+    gw = Gateway(scn, fleet, key, links, lockstep=args.lockstep, epoch=args.epoch or time.time(), tlog=tlog)
+    stop = threading.Event()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, lambda *_: stop.set())
+    watch = OrphanWatch("gcs_link", idle=lambda: time.monotonic() - gw.moved)
+    conf = session_config(
+        connect=args.connect or None, config_file=args.zenoh_config, mode="client", listen=None if args.zenoh_config else []
+    )
+    code = EXIT_OK
+    worker = threading.Thread(target=gw.worker, name="gcs-commands", daemon=True)
+    with zenoh.open(conf) as session:
+        gw.session = session
+        # The states into a ring the loop drains: only the newest matter, and a Python callback per
+        # sample would queue up behind the loop (the GIL) and report ever older states.
+        states = session.declare_subscriber(K.state(fleet), zenoh.handlers.RingChannel(8 * len(scn.vessels)))
+        subs = [session.declare_subscriber(K.orders(fleet), lambda s: gw.on_orders(s.payload.to_bytes())), states]
+        deadline = time.monotonic() + 30.0
+        while gw.orders is None and not stop.is_set():
+            for reply in session.get(K.orders(fleet), timeout=1.0):
+                if reply.ok is not None:
+                    gw.on_orders(reply.ok.payload.to_bytes())
+            if gw.orders is None and time.monotonic() > deadline:
+                print(f"{PROG}: error: no orders from fleet {fleet!r} within 30 s", file=sys.stderr)
+                code = EXIT_STARTUP
+                break
+            time.sleep(0.1)
+        watch.started()
+        worker.start()
+        print(f"{PROG}: serving {', '.join(str(link.endpoint) for link in links)}", file=sys.stderr, flush=True)
+        while code == EXIT_OK and not stop.is_set():
+            while (sample := states.try_recv()) is not None:
+                gw.on_state(sample)
+            gw.poll(0.01)
+            gw.emit_streams()
+            gw.retry_transfers()
+            if args.duration > 0.0 and gw.sim_time() >= args.duration:
+                break
+        gw.jobs.put(None)
+        worker.join(timeout=COMMAND_TIMEOUT_S + 1)
+        for s in subs:
+            s.undeclare()
+    for link in links:
+        link.close()
+    tlog.close()
+    print(report_line(gw.report()), flush=True)
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, signal.SIG_IGN)
+    return code
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,550 @@
+"""The MAVLink GCS link (issue 16): every vessel seen and steered by standard ground-station tools.
+
+One real-time fleet of Simulation 1 (6 vessels) with the gateway on four endpoints: a signed
+``udpout`` for a pymavlink ground station, a signed ``udpout`` for MAVProxy, a signed ``tcpin``,
+and one unsigned ``udpout`` port per vessel (14540 + i style) for MAVSDK. Then, in this order: a
+pymavlink listener, the parameter and mission protocols with refused input, MAVSDK
+(tools/mavsdk_probe.py), MAVProxy (the real one, scripted by tools/mavproxy_drive.py), and
+mavtogpx on the recorded GCS tlog after the run.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink import mavutil
+
+from fleet_gcs.run_folder import run_is_up
+from protocols import commands as PC
+from protocols import mavlink as pm
+from protocols import mavlink_gcs as G
+from protocols.geodetic import DEFAULT_ORIGIN, from_wgs84, to_wgs84
+
+ROOT = Path(__file__).resolve().parents[1]
+SIM1 = ROOT / "scenarios" / "paper_sim1.toml"
+GCS = [sys.executable, "-m", "fleet_gcs.cli"]
+BIN = Path(sys.executable).parent
+PASSPHRASE = "a ground station's passphrase"
+mav = mavutil.mavlink
+
+
+# ---------------------------------------------------------------------------------- unit level
+
+
+def test_endpoints_and_passphrases_are_checked() -> None:
+    assert G.parse_endpoint("udpout:127.0.0.1:14550") == G.Endpoint("udpout", "127.0.0.1", 14550)
+    assert str(G.parse_endpoint("tcpin:0.0.0.0:5760")) == "tcpin:0.0.0.0:5760"
+    for bad, why in (("udp:1.2.3.4:5", "KIND"), ("udpout::5", "no host"), ("udpin:h:0", "1…65535"), ("udpin:h:x", "1…65535")):
+        with pytest.raises(ValueError, match=why):
+            G.parse_endpoint(bad)
+    # MAVProxy's `signing key PASSPHRASE`: SHA-256 of the passphrase is the 32-byte key.
+    import hashlib
+
+    assert G.passphrase_key("abc") == hashlib.sha256(b"abc").digest()
+    with pytest.raises(ValueError, match="empty"):
+        G.passphrase_key("  ")
+
+
+def test_the_waypoints_command_round_trips_and_refuses_bad_input() -> None:
+    cmd = PC.Waypoints(((1.0, 2.0), (3.0, 4.0)), (0.0, 5.0), 2.5, 9.0)
+    back = PC.decode_command(PC.encode_command(cmd)).command
+    assert back == cmd
+    for args, why in (
+        (((),), "1…500"),
+        ((((1.0, math.nan),),), "finite"),
+        ((((1.0, 2.0),), (1.0, 2.0)), "one time per point"),
+        ((((1.0, 2.0),), (-1.0,)), ">= 0"),
+        ((((1.0, 2.0),), (), 0.0), "speed must be > 0"),
+    ):
+        with pytest.raises(PC.CommandError, match=why):
+            PC.Waypoints(*args)
+
+
+def test_ground_station_messages_are_decoded_or_refused_by_name() -> None:
+    tx = pm.new_link(255, 190)
+    rx = pm.new_link(1, 1)
+
+    def one(data: bytes) -> object:
+        (msg,), _ = pm.parse_datagram(rx, data)
+        return msg
+
+    req = G.decode_request(one(tx.command_int_encode(2, 1, 6, 192, 0, 0, -1, 0, 0, 0, 634410000, 103910000, 0).pack(tx)))
+    assert req is not None and req.kind == "COMMAND_INT" and req.target == 2
+    assert abs(req.fields["lat"] - 63.441) < 1e-9 and abs(req.fields["lon"] - 10.391) < 1e-9
+    with pytest.raises(pm.MavlinkPayloadError, match="latitude"):
+        G.decode_request(one(tx.command_int_encode(2, 1, 6, 192, 0, 0, -1, 0, 0, 0, 950000000, 0, 0).pack(tx)))
+    with pytest.raises(pm.MavlinkPayloadError, match="param2 is infinite"):
+        G.decode_request(one(tx.command_long_encode(2, 1, 176, 0, 1, math.inf, 0, 0, 0, 0, 0).pack(tx)))
+    with pytest.raises(pm.MavlinkPayloadError, match="not finite"):
+        G.decode_request(one(tx.param_set_encode(2, 1, b"SWM_SIGMA_D", math.nan, 9).pack(tx)))
+    with pytest.raises(pm.MavlinkPayloadError, match="global frame"):
+        G.decode_request(
+            one(tx.set_position_target_global_int_encode(0, 2, 1, 1, 0, 634410000, 103910000, 0, 0, 0, 0, 0, 0, 0, 0, 0).pack(tx))
+        )
+    assert G.decode_request(one(tx.system_time_encode(1, 2).pack(tx))) is None  # not read: ignored
+
+
+def test_the_local_frame_maps_to_wgs84_on_the_wire() -> None:
+    """GLOBAL_POSITION_INT of a vessel at (x, y) north/east of the origin carries lat/lon that map back to (x, y) within 1 cm."""
+    tx, rx = pm.new_link(3, G.COMPONENT), pm.new_link(255, 190)
+    lat, lon, alt = to_wgs84(DEFAULT_ORIGIN, 120.0, -45.0)
+    v = G.VesselView(3, 1000, lat, lon, alt, 1.0, 0.0, math.radians(100.0), 0.0, 1.0, "AUTO", (lat, lon, alt), (63.44, 10.39, 0.0), 1, 3)
+    (hb,), _ = pm.parse_datagram(rx, G.stream(tx, "HEARTBEAT", v)[0])
+    assert (hb.type, hb.autopilot, hb.custom_mode) == (mav.MAV_TYPE_SURFACE_BOAT, mav.MAV_AUTOPILOT_ARDUPILOTMEGA, G.MODES["AUTO"])
+    assert hb.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED and hb.get_srcComponent() == mav.MAV_COMP_ID_AUTOPILOT1
+    (gp,), _ = pm.parse_datagram(rx, G.stream(tx, "GLOBAL_POSITION_INT", v)[0])
+    x, y, _ = from_wgs84(DEFAULT_ORIGIN, gp.lat * 1e-7, gp.lon * 1e-7)
+    assert abs(x - 120.0) < 0.01 and abs(y + 45.0) < 0.01 and gp.hdg == 10000
+
+
+# ------------------------------------------------------------------------------ a live fleet
+
+
+def free_port(kind: int = socket.SOCK_DGRAM, count: int = 1) -> int:
+    """A base port whose ``count`` successors are free for UDP (and TCP) now."""
+    for _ in range(200):
+        s = socket.socket(socket.AF_INET, kind)
+        s.bind(("127.0.0.1", 0))
+        base = s.getsockname()[1]
+        s.close()
+        if base + count >= 65535:
+            continue
+        try:
+            for p in range(base, base + count):
+                for k in (socket.SOCK_DGRAM, socket.SOCK_STREAM):
+                    t = socket.socket(socket.AF_INET, k)
+                    t.bind(("127.0.0.1", p))
+                    t.close()
+            return base
+        except OSError:
+            continue
+    raise RuntimeError("no free ports")
+
+
+def gcs(*args: str, timeout: float = 60.0) -> tuple[int, str, str]:
+    run = subprocess.run([*GCS, *args], capture_output=True, text=True, timeout=timeout)
+    return run.returncode, run.stdout, run.stderr
+
+
+def status(run_dir: Path) -> dict:
+    rc, out, err = gcs("status", "--run", str(run_dir), "--json")
+    assert rc == 0, err
+    return json.loads(out)
+
+
+def wait_until(fn, deadline_s: float, what: str):  # type: ignore[no-untyped-def]
+    end = time.monotonic() + deadline_s
+    last = None
+    while time.monotonic() < end:
+        ok, last = fn()
+        if ok:
+            return last
+        time.sleep(0.5)
+    raise AssertionError(f"{what} did not happen within {deadline_s:g} s (last: {last})")
+
+
+@pytest.fixture(scope="module")
+def fleet(tmp_path_factory: pytest.TempPathFactory):
+    tmp = tmp_path_factory.mktemp("gcs_link")
+    out = tmp / "run"
+    secret = tmp / "passphrase"
+    secret.write_text(PASSPHRASE + "\n")
+    secret.chmod(0o600)
+    ports = {"pymavlink": free_port(), "mavproxy": free_port(), "tcp": free_port(socket.SOCK_STREAM), "per_vessel": free_port(count=6)}
+    # A command line, option beside value: the formatter would put one token per line.
+    proc = subprocess.Popen([*GCS, "up", str(SIM1), "--out", str(out), "--realtime", "--duration", "0", "--quiet",
+                             "--mavlink-out", f"udpout:127.0.0.1:{ports['pymavlink']}", "--mavlink-out", f"udpout:127.0.0.1:{ports['mavproxy']}",
+                             "--mavlink-out", f"tcpin:127.0.0.1:{ports['tcp']}", "--mavlink-per-vessel", f"udpout:127.0.0.1:{ports['per_vessel']}",
+                             "--mavlink-passphrase-file", str(secret)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
+    try:
+        wait_until(lambda: (run_is_up(out), None), 60, "run.json: every process up")
+        yield {"out": out, "proc": proc, "ports": ports}
+    finally:
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGINT)
+            try:
+                proc.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+
+
+class Station:
+    """A pymavlink ground station: listens where the gateway sends, signs what it sends."""
+
+    def __init__(self, url: str, *, sign: bool = True, sysid: int = 255) -> None:
+        self.m = mavutil.mavlink_connection(url, source_system=sysid, source_component=190)
+        if sign:
+            self.m.setup_signing(G.passphrase_key(PASSPHRASE), sign_outgoing=True)
+        self.texts: list[str] = []
+
+    def recv(self, types: list[str], timeout: float, cond=lambda m: True):  # type: ignore[no-untyped-def]
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            msg = self.m.recv_match(blocking=True, timeout=0.2)
+            if msg is None:
+                continue
+            if msg.get_type() == "STATUSTEXT":
+                self.texts.append(msg.text)
+            if msg.get_type() in types and cond(msg):
+                return msg
+        return None
+
+    def close(self) -> None:
+        self.m.close()
+
+
+def test_a_pymavlink_station_sees_every_vessel_and_is_answered(fleet) -> None:
+    st = Station(f"udpin:127.0.0.1:{fleet['ports']['pymavlink']}")
+    try:
+        t0, beats, first, last = time.monotonic(), {}, {}, {}
+        while time.monotonic() - t0 < 10.0 and not (len(beats) == 6 and all(len(first.get(v, ())) for v in beats)):
+            msg = st.recv(["HEARTBEAT", "GLOBAL_POSITION_INT"], 0.5)
+            if msg is None:
+                continue
+            sid = msg.get_srcSystem()
+            if msg.get_type() == "HEARTBEAT":
+                assert msg.get_srcComponent() == mav.MAV_COMP_ID_AUTOPILOT1
+                assert (msg.type, msg.autopilot) == (mav.MAV_TYPE_SURFACE_BOAT, mav.MAV_AUTOPILOT_ARDUPILOTMEGA)
+                beats[sid] = msg
+            else:
+                first.setdefault(sid, (msg.lat, msg.lon, time.monotonic()))
+        assert sorted(beats) == [1, 2, 3, 4, 5, 6], f"heartbeats within 10 s from {sorted(beats)}"
+        # GLOBAL_POSITION_INT moves as the vessel does, and where the vessel is (coarsely here: the
+        # status call takes a second; the GCS tlog test below checks every point on the trajectory).
+        st.close()
+        time.sleep(3.0)
+        st = Station(f"udpin:127.0.0.1:{fleet['ports']['pymavlink']}")  # a fresh socket: no backlog
+        while (msg := st.recv(["GLOBAL_POSITION_INT"], 2.0)) is not None and len(last) < 6:
+            last.setdefault(msg.get_srcSystem(), (msg.lat, msg.lon))
+        rows = {v["id"]: v for v in status(fleet["out"])["vessels"]}
+        for sid in range(1, 7):
+            (la0, lo0, _), (la1, lo1) = first[sid], last[sid]
+            x0, y0, _ = from_wgs84(DEFAULT_ORIGIN, la0 * 1e-7, lo0 * 1e-7)
+            x1, y1, _ = from_wgs84(DEFAULT_ORIGIN, la1 * 1e-7, lo1 * 1e-7)
+            assert math.hypot(x1 - x0, y1 - y0) > 0.2, f"vessel {sid} did not move on the wire"
+            assert math.hypot(x1 - rows[sid]["x"], y1 - rows[sid]["y"]) < 15.0, (sid, (x1, y1), rows[sid])
+        # A REQUEST_MESSAGE is acknowledged and answered.
+        st.m.mav.command_long_send(4, 1, mav.MAV_CMD_REQUEST_MESSAGE, 0, mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION, 0, 0, 0, 0, 0, 0)
+        ack = st.recv(["COMMAND_ACK"], 5.0, lambda m: m.command == mav.MAV_CMD_REQUEST_MESSAGE and m.get_srcSystem() == 4)
+        assert ack is not None and ack.result == mav.MAV_RESULT_ACCEPTED
+        assert st.recv(["AUTOPILOT_VERSION"], 3.0, lambda m: m.get_srcSystem() == 4) is not None
+        # SET_MESSAGE_INTERVAL: ATTITUDE of vessel 4 off on this endpoint, then back to its default.
+        st.m.mav.command_long_send(4, 1, mav.MAV_CMD_SET_MESSAGE_INTERVAL, 0, mav.MAVLINK_MSG_ID_ATTITUDE, -1, 0, 0, 0, 0, 0)
+        ack = st.recv(["COMMAND_ACK"], 5.0, lambda m: m.command == mav.MAV_CMD_SET_MESSAGE_INTERVAL)
+        assert ack is not None and ack.result == mav.MAV_RESULT_ACCEPTED
+        st.recv(["NONE"], 0.5)  # what was on its way
+        assert st.recv(["ATTITUDE"], 2.0, lambda m: m.get_srcSystem() == 4) is None
+        assert st.recv(["ATTITUDE"], 2.0, lambda m: m.get_srcSystem() == 3) is not None
+        st.m.mav.command_long_send(4, 1, mav.MAV_CMD_SET_MESSAGE_INTERVAL, 0, mav.MAVLINK_MSG_ID_ATTITUDE, 0, 0, 0, 0, 0, 0)
+        assert st.recv(["ATTITUDE"], 3.0, lambda m: m.get_srcSystem() == 4) is not None
+        # An unknown command: UNSUPPORTED and a STATUSTEXT, never silence.
+        st.m.mav.command_long_send(4, 1, 31999, 0, 0, 0, 0, 0, 0, 0, 0)
+        ack = st.recv(["COMMAND_ACK"], 5.0, lambda m: m.command == 31999)
+        assert ack is not None and ack.result == mav.MAV_RESULT_UNSUPPORTED
+    finally:
+        st.close()
+
+
+def test_unsigned_commands_are_refused_on_a_signed_link(fleet) -> None:
+    """The TCP endpoint is signed: an unsigned COMMAND_LONG gets no answer and is counted; a signed one is acknowledged."""
+    bad = Station(f"tcp:127.0.0.1:{fleet['ports']['tcp']}", sign=False)
+    try:
+        assert bad.recv(["HEARTBEAT"], 10.0) is not None  # heartbeats are seen (signed frames parse unchecked here)
+        bad.m.mav.command_long_send(2, 1, mav.MAV_CMD_REQUEST_MESSAGE, 0, mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION, 0, 0, 0, 0, 0, 0)
+        assert bad.recv(["COMMAND_ACK"], 3.0) is None
+    finally:
+        bad.close()
+    good = Station(f"tcp:127.0.0.1:{fleet['ports']['tcp']}")
+    try:
+        good.m.mav.command_long_send(2, 1, mav.MAV_CMD_REQUEST_MESSAGE, 0, mav.MAVLINK_MSG_ID_HOME_POSITION, 0, 0, 0, 0, 0, 0)
+        ack = good.recv(["COMMAND_ACK"], 5.0, lambda m: m.command == mav.MAV_CMD_REQUEST_MESSAGE)
+        assert ack is not None and ack.result == mav.MAV_RESULT_ACCEPTED
+        home = good.recv(["HOME_POSITION"], 3.0, lambda m: m.get_srcSystem() == 2)
+        assert home is not None
+    finally:
+        good.close()
+
+
+def _orders_seq(out: Path) -> int:
+    return int(status(out)["orders_seq"])
+
+
+def test_parameters_and_missions_refuse_bad_input_and_change_nothing(fleet) -> None:
+    out = fleet["out"]
+    st = Station(f"udpin:127.0.0.1:{fleet['ports']['pymavlink']}")
+    try:
+        assert st.recv(["HEARTBEAT"], 10.0) is not None
+        st.m.mav.param_request_list_send(1, 1)
+        names = set()
+        while (p := st.recv(["PARAM_VALUE"], 2.0, lambda m: m.get_srcSystem() == 1)) is not None:
+            names.add(p.param_id)
+            if len(names) == p.param_count:
+                break
+        assert {"SWM_SIGMA_D", "SWM_N", "SYSID_THISMAV"} <= names, names
+        seq = _orders_seq(out)
+        # σ_d below what six vessels r_r apart can reach: refused by the supervisor, the old value stays.
+        st.m.mav.param_set_send(1, 1, b"SWM_SIGMA_D", 0.1, mav.MAV_PARAM_TYPE_REAL32)
+        p = st.recv(["PARAM_VALUE"], 20.0, lambda m: m.param_id == "SWM_SIGMA_D")
+        assert p is not None and p.param_value > 0.1 + 1e-6
+        assert st.recv(["STATUSTEXT"], 3.0) is not None or st.texts, "no STATUSTEXT for a refused σ_d"
+        assert any("below" in t or "sigma" in t for t in st.texts), st.texts
+        st.m.mav.param_set_send(1, 1, b"SWM_N", 9.0, mav.MAV_PARAM_TYPE_REAL32)
+        assert st.recv(["PARAM_VALUE"], 5.0, lambda m: m.param_id == "SWM_N" and m.param_value == 6.0) is not None
+        assert any("read-only" in t for t in st.texts) or st.recv(["STATUSTEXT"], 3.0, lambda m: "read-only" in m.text) is not None
+        # A mission with an item the swarm cannot fly (a loiter): refused whole.
+        lat, lon, _ = to_wgs84(DEFAULT_ORIGIN, 60.0, 60.0)
+        st.m.mav.mission_count_send(1, 1, 2, 0)
+        items = [(mav.MAV_CMD_NAV_WAYPOINT, 0), (mav.MAV_CMD_NAV_LOITER_UNLIM, 1)]
+        while (
+            req := st.recv(["MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK"], 5.0)
+        ) is not None and req.get_type() != "MISSION_ACK":
+            cmd, _ = items[req.seq]
+            st.m.mav.mission_item_int_send(1, 1, req.seq, mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, cmd, 0, 1, 0, 0, 0, 0,
+                                           int(lat * 1e7), int(lon * 1e7), 0, 0)  # fmt: skip
+        assert req is not None and req.get_type() == "MISSION_ACK" and req.type == mav.MAV_MISSION_UNSUPPORTED
+        assert _orders_seq(out) == seq
+        # σ_d = 9 through PARAM_SET: carried out by every vessel.
+        st.m.mav.param_set_send(1, 1, b"SWM_SIGMA_D", 9.0, mav.MAV_PARAM_TYPE_REAL32)
+        p = st.recv(["PARAM_VALUE"], 20.0, lambda m: m.param_id == "SWM_SIGMA_D" and abs(m.param_value - 9.0) < 1e-6)
+        assert p is not None, st.texts
+        assert _orders_seq(out) == seq + 1
+        # DO_REPOSITION (COMMAND_INT, lat/lon ·1e7): the swarm's goto, and the vessels show GUIDED.
+        lat, lon, _ = to_wgs84(DEFAULT_ORIGIN, 150.0, 160.0)
+        st.m.mav.command_int_send(3, 1, mav.MAV_FRAME_GLOBAL_INT, mav.MAV_CMD_DO_REPOSITION, 0, 0, -1, 0, 0, 0,
+                                  int(round(lat * 1e7)), int(round(lon * 1e7)), 0)  # fmt: skip
+        ack = st.recv(["COMMAND_ACK"], 20.0, lambda m: m.command == mav.MAV_CMD_DO_REPOSITION)
+        assert ack is not None and ack.result == mav.MAV_RESULT_ACCEPTED, st.texts
+        hb = st.recv(["HEARTBEAT"], 3.0, lambda m: m.get_srcSystem() == 3 and m.custom_mode == G.MODES["GUIDED"])
+        assert hb is not None
+        last = json.loads(json.loads((out / "orders.jsonl").read_text().splitlines()[-1])["orders"])["orders"]
+        assert last["kind"] == "waypoints" and np.allclose(last["points"], [[150.0, 160.0]], atol=0.02), last
+        # SET_POSITION_TARGET_GLOBAL_INT (no ACK in the protocol): the same goto.
+        lat, lon, _ = to_wgs84(DEFAULT_ORIGIN, 140.0, 170.0)
+        st.m.mav.set_position_target_global_int_send(0, 3, 1, mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, 0b110111111000,
+                                                     int(round(lat * 1e7)), int(round(lon * 1e7)), 0, 0, 0, 0, 0, 0, 0, 0, 0)  # fmt: skip
+
+        def last_goto():  # type: ignore[no-untyped-def]
+            o = json.loads(json.loads((out / "orders.jsonl").read_text().splitlines()[-1])["orders"])["orders"]
+            return o["kind"] == "waypoints" and np.allclose(o["points"], [[140.0, 170.0]], atol=0.02), o
+
+        wait_until(last_goto, 20, "a goto from SET_POSITION_TARGET_GLOBAL_INT")
+        # A latitude beyond the pole: DENIED, said why, nothing sent.
+        seq = _orders_seq(out)
+        st.m.mav.command_int_send(3, 1, mav.MAV_FRAME_GLOBAL_INT, mav.MAV_CMD_DO_REPOSITION, 0, 0, -1, 0, 0, 0, 950000000, 0, 0)
+        ack = st.recv(["COMMAND_ACK"], 5.0, lambda m: m.command == mav.MAV_CMD_DO_REPOSITION)
+        assert ack is not None and ack.result == mav.MAV_RESULT_DENIED
+        assert any("latitude" in t for t in st.texts) or st.recv(["STATUSTEXT"], 3.0, lambda m: "latitude" in m.text) is not None
+        assert _orders_seq(out) == seq
+    finally:
+        st.close()
+
+
+def _mission_file(path: Path, points: list[tuple[float, float]]) -> Path:
+    lines = ["QGC WPL 110"]
+    lat0, lon0, _ = to_wgs84(DEFAULT_ORIGIN, 0.0, 0.0)
+    lines.append(f"0\t1\t0\t16\t0\t0\t0\t0\t{lat0:.8f}\t{lon0:.8f}\t0\t1")
+    for i, (x, y) in enumerate(points, 1):
+        lat, lon, _ = to_wgs84(DEFAULT_ORIGIN, x, y)
+        lines.append(f"{i}\t0\t3\t16\t0\t0\t0\t0\t{lat:.8f}\t{lon:.8f}\t0\t1")
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def _centroid(out: Path) -> np.ndarray:
+    return np.mean([[v["x"], v["y"]] for v in status(out)["vessels"] if v["alive"]], axis=0)
+
+
+def test_mavsdk_reads_a_vessels_position_and_heading(fleet) -> None:
+    idx = 2  # vessel 3: the per-vessel port base + 2
+    port = fleet["ports"]["per_vessel"] + idx
+    # A command line, option beside value: the formatter would put one token per line.
+    run = subprocess.run([sys.executable, str(ROOT / "tools" / "mavsdk_probe.py"), "--url", f"udpin://127.0.0.1:{port}",
+                          "--timeout", "30", "--samples", "3"], capture_output=True, text=True, timeout=60)  # fmt: skip
+    rep = json.loads(run.stdout.strip().splitlines()[-1])
+    assert rep["ok"], (rep, run.stderr[-2000:])
+    assert rep.get("system_id") in (None, 3), rep
+    # Coarsely here (the swarm runs at up to v_max while `status` takes a second); the samples are
+    # checked against the vessel's trajectory at their own time once the run is over (below).
+    row = next(v for v in status(fleet["out"])["vessels"] if v["id"] == 3)
+    s = rep["samples"][-1]
+    x, y, _ = from_wgs84(DEFAULT_ORIGIN, s["lat"], s["lon"])
+    assert math.hypot(x - row["x"], y - row["y"]) < 30.0, (x, y, row)
+    fleet["mavsdk"] = rep
+
+
+def test_mavproxy_sees_the_fleet_uploads_a_mission_and_holds(fleet, tmp_path: Path) -> None:
+    out = fleet["out"]
+    # Behind the swarm (Simulation 1's target runs north-east from (20, 20)): the centroid comes
+    # closer to the first waypoint only if the swarm follows the mission.
+    points = [(30.0, 30.0), (60.0, 30.0)]
+    mission = _mission_file(tmp_path / "mission.waypoints", points)
+    before = float(np.hypot(*(_centroid(out) - points[0])))
+    # A command line, option beside value: the formatter would put one token per line.
+    run = subprocess.run([sys.executable, str(ROOT / "tools" / "mavproxy_drive.py"), "--port", str(fleet["ports"]["mavproxy"]),
+                          "--vehicles", "6", "--mission", str(mission), "--target", "2", "--timeout", "100", "--dwell", "15",
+                          "--readback", "--mavproxy", str(BIN / "mavproxy.py"), "--passphrase", PASSPHRASE],
+                         capture_output=True, text=True, timeout=150)  # fmt: skip
+    rep = json.loads(run.stdout.strip().splitlines()[-1])
+    assert rep["ok"], rep
+    assert sorted(int(s) for s in rep["detected"]) == [1, 2, 3, 4, 5, 6], rep["detected"]
+    rows = {v["id"]: v for v in status(out)["vessels"]}
+    for sid, (lat, lon) in rep["positions"].items():
+        x, y, _ = from_wgs84(DEFAULT_ORIGIN, lat, lon)
+        assert -50 < x < 400 and -50 < y < 400 and rows[int(sid)]["alive"], (sid, x, y)
+    assert rep["upload_ok"], rep["log_tail"]
+    assert "Got MISSION_ACK: TYPE_MISSION: ACCEPTED" in rep["acks"], rep["acks"]
+    assert rep["acks"].count("Got COMMAND_ACK: DO_SET_MODE: ACCEPTED") == 2, rep["acks"]
+    assert rep["modes_seen"][-2:] == ["AUTO", "HOLD"], rep["modes_seen"]
+    # The swarm followed the mission while in AUTO: the orders were its waypoints (1e-7° of
+    # MAVProxy's truncation apart), the centroid came towards the first; HOLD holds the fleet.
+    orders = [json.loads(json.loads(line)["orders"])["orders"] for line in (out / "orders.jsonl").read_text().splitlines()]
+    missions = [o for o in orders if o["kind"] == "waypoints" and len(o["points"]) == 2]
+    assert missions, "no order with the mission's two waypoints"
+    got = np.array(missions[-1]["points"])
+    assert np.allclose(got, points, atol=0.05), got
+    after = float(np.hypot(*(_centroid(out) - points[0])))
+    assert after < before - 5.0, (before, after)
+    assert status(out)["holding"], "HOLD did not put the fleet on hold"
+
+
+def test_mavtogpx_gives_each_vessels_track_from_the_gcs_tlog(fleet, tmp_path: Path) -> None:
+    out, proc = fleet["out"], fleet["proc"]
+    rc, _, err = gcs("down", "--run", str(out))
+    assert rc == 0, err
+    proc.wait(timeout=60)
+    rep = [
+        json.loads(line.split(" ", 1)[1])
+        for line in (out / "logs" / "gcs_link-0.log").read_text().splitlines()
+        if line.startswith("REPORT ")
+    ]
+    assert rep, "the gateway wrote no REPORT"
+    tcp = next(link for link in rep[0]["links"] if link["endpoint"].startswith("tcpin"))
+    assert tcp["signing"]["refused"] + tcp["signing"]["badsig"] >= 1, tcp  # the unsigned command, counted
+    traj = np.load(out / "trajectory.npz")
+    tlog = tmp_path / "gcs.tlog"
+    shutil.copy(out / "gcs.tlog", tlog)
+    # A command line, option beside value: the formatter would put one token per line.
+    run = subprocess.run([sys.executable, str(BIN / "mavtogpx.py"), "--type", "GLOBAL_POSITION_INT", "--condition",
+                          "GLOBAL_POSITION_INT.get_srcSystem()==5", str(tlog)], capture_output=True, text=True, timeout=120)  # fmt: skip
+    assert run.returncode == 0, run.stderr
+    import re
+
+    pts = [(float(a), float(b)) for a, b in re.findall(r'<trkpt lat="([-0-9.]+)" lon="([-0-9.]+)"', Path(str(tlog) + ".gpx").read_text())]
+    assert len(pts) > 50, len(pts)
+    xy = np.array([from_wgs84(DEFAULT_ORIGIN, la, lo)[:2] for la, lo in pts])
+    col = list(traj["vessel_ids"]).index(5)
+    track = traj["state"][traj["present"][:, col], col, :2]
+    # Every point of the GPX track lies on the vessel's recorded trajectory (float32 on the
+    # wire, 1e-7° in GLOBAL_POSITION_INT, and the 50 Hz sampling of the trajectory).
+    d = np.min(np.linalg.norm(xy[:, None, :] - track[None, :, :], axis=2), axis=1)
+    assert np.max(d) < 0.5, float(np.max(d))
+    # What MAVSDK read of vessel 3 is where vessel 3 was at that time, heading included (real
+    # time: sim time = wall time - the orders' start instant; ±0.25 s for the link's latency).
+    start_at = json.loads(json.loads((out / "orders.jsonl").read_text().splitlines()[0])["orders"])["start_at"]
+    col = list(traj["vessel_ids"]).index(3)
+    for s in fleet["mavsdk"]["samples"]:
+        near = np.abs(traj["t"] - (s["t"] - start_at)) < 0.25
+        assert near.any(), (s, start_at)
+        x, y, _ = from_wgs84(DEFAULT_ORIGIN, s["lat"], s["lon"])
+        states = traj["state"][near, col]
+        assert np.min(np.hypot(states[:, 0] - x, states[:, 1] - y)) < 1.0, (s, states[:, :2])
+        dh = (s["heading_deg"] - np.degrees(states[:, 2]) + 180.0) % 360.0 - 180.0
+        assert np.min(np.abs(dh)) < 3.0, (s["heading_deg"], np.degrees(states[:, 2]))
+
+
+def test_mission_download_set_current_and_clear_in_process(tmp_path: Path) -> None:
+    """The gateway's mission protocol on a real udpin socket, without a fleet: a pymavlink ground
+    station downloads the stored mission (home + the scenario's points), makes item 2 current and
+    clears it; a malformed MISSION_COUNT target is not ours and changes nothing."""
+    from fleet_gcs.mavlink_gateway import Gateway, Link, Tlog
+    from protocols.scenario import load_scenario
+
+    scn = load_scenario(SIM1)
+    port = free_port()
+    link = Link(0, G.parse_endpoint(f"udpin:127.0.0.1:{port}"), None, None)
+    link.open()
+    gw = Gateway(scn, "t", None, [link], lockstep=True, epoch=1.7e9, tlog=Tlog(tmp_path / "gcs.tlog"))
+    gw.mode = "HOLD"  # not running the mission: nothing here needs the supervisor
+    st = Station(f"udpout:127.0.0.1:{port}", sign=False)
+
+    def pump(until, timeout: float = 5.0):  # type: ignore[no-untyped-def]
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            gw.poll(0.01)
+            gw.retry_transfers()
+            msg = st.m.recv_match(blocking=False)
+            if msg is not None and until(msg):
+                return msg
+        return None
+
+    try:
+        st.m.mav.heartbeat_send(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+        st.m.mav.mission_request_list_send(1, 1, 0)
+        count = pump(lambda m: m.get_type() == "MISSION_COUNT")
+        assert count is not None and count.count == len(scn.orders.points) + 1
+        items = []
+        for seq in range(count.count):
+            st.m.mav.mission_request_int_send(1, 1, seq, 0)
+            items.append(pump(lambda m, s=seq: m.get_type() == "MISSION_ITEM_INT" and m.seq == s))
+        assert all(it is not None for it in items)
+        home = from_wgs84(DEFAULT_ORIGIN, items[0].x * 1e-7, items[0].y * 1e-7)
+        assert np.allclose(home[:2], scn.vessels[0].state[:2], atol=0.02)
+        for it, (x, y) in zip(items[1:], scn.orders.points):
+            assert it.command == mav.MAV_CMD_NAV_WAYPOINT
+            assert np.allclose(from_wgs84(DEFAULT_ORIGIN, it.x * 1e-7, it.y * 1e-7)[:2], (x, y), atol=0.02)
+        st.m.mav.mission_request_int_send(1, 1, 99, 0)
+        ack = pump(lambda m: m.get_type() == "MISSION_ACK")
+        assert ack is not None and ack.type == mav.MAV_MISSION_INVALID_SEQUENCE
+        st.m.mav.mission_set_current_send(1, 1, 2)
+        cur = pump(lambda m: m.get_type() == "MISSION_CURRENT")
+        assert cur is not None and cur.seq == 2 and gw.resume_from == 2
+        st.m.mav.mission_count_send(77, 1, 3, 0)  # for a system that is not a vessel: ignored
+        assert pump(lambda m: m.get_type() == "MISSION_REQUEST_INT", 1.0) is None and gw.transfers == {}
+        st.m.mav.mission_clear_all_send(1, 1, 0)
+        ack = pump(lambda m: m.get_type() == "MISSION_ACK")
+        assert ack is not None and ack.type == mav.MAV_MISSION_ACCEPTED and gw.mission == []
+        st.m.mav.mission_request_list_send(1, 1, 0)
+        count = pump(lambda m: m.get_type() == "MISSION_COUNT")
+        assert count is not None and count.count == 1  # the home alone
+    finally:
+        st.close()
+        link.close()
+        gw.tlog.close()
+
+
+def test_lockstep_gcs_tlog_runs_on_sim_time(tmp_path: Path) -> None:
+    """In lockstep the GCS link is off unless asked for; asked for, its tlog's clock is the run's
+    epoch + sim time (10 s of sim time span 10 s of tlog, however fast the machine ran them)."""
+    out = tmp_path / "ls"
+    port = free_port()
+    # A command line, option beside value: the formatter would put one token per line.
+    rc, _, err = gcs("up", str(SIM1), "--out", str(out), "--lockstep", "--duration", "10", "--quiet",
+                     "--mavlink-out", f"udpout:127.0.0.1:{port}", "--mavlink-per-vessel", "none", timeout=180)  # fmt: skip
+    assert rc == 0, err[-2000:]
+    log = mavutil.mavlink_connection(str(out / "gcs.tlog"))
+    rows = []
+    while (m := log.recv_match(type="GLOBAL_POSITION_INT")) is not None:
+        rows.append((float(m._timestamp), m.time_boot_ms * 1e-3))
+    assert len(rows) > 100, len(rows)
+    stamps, sim = np.array(rows).T
+    offset = stamps - sim  # the epoch: one constant for the whole log
+    assert np.ptp(offset) < 0.05, np.ptp(offset)
+    assert sim.max() > 8.0 and np.ptp(stamps) == pytest.approx(np.ptp(sim), abs=0.05)
+    # The plants' tlogs share that epoch.
+    plant = mavutil.mavlink_connection(str(out / "vessel-1.tlog"))
+    m = plant.recv_match(type="ODOMETRY")
+    assert m is not None and float(m._timestamp) - m.time_usec * 1e-6 == pytest.approx(float(np.median(offset)), abs=0.05)
