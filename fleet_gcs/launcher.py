@@ -266,9 +266,16 @@ class Launcher:
             if opts.mavlink_passphrase_file:
                 gz += ["--passphrase-file", opts.mavlink_passphrase_file]
             # A command line, option beside value: the formatter would put one token per line.
-            self.spawn("gcs_link", 0, [py, "-m", "fleet_gcs.mavlink_gateway", str(self.scenario_file), "--fleet", opts.fleet, *fkargs,
-                                       mode, "--duration", dur, "--tlog", str(self.out / "gcs.tlog"), "--epoch", epoch,
-                                       *gz])  # fmt: skip
+            pf = ports / "gcs_link"
+            gw = self.spawn("gcs_link", 0, [py, "-m", "fleet_gcs.mavlink_gateway", str(self.scenario_file), "--fleet", opts.fleet,
+                                            *fkargs, mode, "--duration", dur, "--tlog", str(self.out / "gcs.tlog"), "--epoch", epoch,
+                                            "--port-file", str(pf), *gz])  # fmt: skip
+            try:  # an endpoint that cannot be opened (a port in use) fails the start, with the gateway's reason
+                gw.endpoint = ", ".join(out + ((per + "+i",) if per else ()))
+                wait_file(pf, gw.proc, time.monotonic() + STARTUP_TIMEOUT_S)
+            except RuntimeError as exc:
+                why = gw.log_path.read_text(errors="replace").strip().splitlines()[-1:] if gw.log_path.exists() else []
+                raise RuntimeError(f"the MAVLink GCS link did not start: {'; '.join(why) or exc}") from None
 
     def start_router(self) -> str:
         """``--zenoh-router``: a Zenoh router process (fleet_gcs.router); returns its endpoint."""

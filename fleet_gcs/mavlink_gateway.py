@@ -45,7 +45,7 @@ from protocols import mavlink as pm
 from protocols import mavlink_gcs as G
 from protocols import payloads
 from protocols import zenoh_keys as K
-from protocols.child import EXIT_BAD_INPUT, EXIT_OK, EXIT_STARTUP, OrphanWatch, add_mode_flags, report_line
+from protocols.child import EXIT_BAD_INPUT, EXIT_OK, EXIT_STARTUP, OrphanWatch, add_mode_flags, report_line, write_port_file
 from protocols.feasibility import InfeasibleOrder, check_orders
 from protocols.geodetic import from_wgs84, to_wgs84
 from protocols.orders import OrderError, Orders
@@ -860,6 +860,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--tlog", default=None, help="record the first endpoint's traffic here (foreign datagrams: *.foreign.tlog)")
     ap.add_argument("--epoch", type=float, default=None, help="lockstep: tlog time = EPOCH + sim time [s since the epoch]")
     ap.add_argument("--duration", type=float, default=0.0, help="sim time after which it stops [s] (0: none)")
+    ap.add_argument("--port-file", default=None, help="written once every endpoint is open (JSON: endpoint → bound port)")
     add_mode_flags(ap)
     args = ap.parse_args(argv)
     try:
@@ -883,7 +884,12 @@ def main(argv: list[str] | None = None) -> int:
             )
         links = [Link(i, ep, vessels, sign) for i, (ep, vessels) in enumerate(specs)]
         for link in links:
-            link.open()
+            try:
+                link.open()
+            except OSError as exc:
+                raise OSError(f"cannot open {link.endpoint}: {exc.strerror or exc}") from None
+        if args.port_file:
+            write_port_file(args.port_file, {str(link.endpoint): link.sock.getsockname()[1] for link in links})  # type: ignore[union-attr]
     except (K.KeyError_, ScenarioError, ValueError, OSError) as exc:
         print(f"{PROG}: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT

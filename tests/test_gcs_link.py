@@ -531,6 +531,13 @@ def test_lockstep_gcs_tlog_runs_on_sim_time(tmp_path: Path) -> None:
     epoch + sim time (10 s of sim time span 10 s of tlog, however fast the machine ran them)."""
     out = tmp_path / "ls"
     port = free_port()
+    # An endpoint that cannot be opened fails the start and says why.
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as taken:
+        taken.bind(("127.0.0.1", 0))
+        # A command line, option beside value: the formatter would put one token per line.
+        rc, _, err = gcs("up", str(SIM1), "--out", str(tmp_path / "taken"), "--lockstep", "--duration", "2", "--quiet",
+                         "--mavlink-out", f"udpin:127.0.0.1:{taken.getsockname()[1]}", timeout=120)  # fmt: skip
+    assert rc != 0 and "the MAVLink GCS link did not start" in err and "Address already in use" in err, err[-1000:]
     # A command line, option beside value: the formatter would put one token per line.
     rc, _, err = gcs("up", str(SIM1), "--out", str(out), "--lockstep", "--duration", "10", "--quiet",
                      "--mavlink-out", f"udpout:127.0.0.1:{port}", "--mavlink-per-vessel", "none", timeout=180)  # fmt: skip
