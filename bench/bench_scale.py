@@ -373,6 +373,7 @@ def run_up(
     label: str,
     hub: bool = False,
     rt_priority: int | None = None,
+    extra: tuple[str, ...] = (),
 ) -> dict[str, Any]:
     """One `fleet-gcs up` run to its end (``hub``: ``--state-exchange hub``; ``rt_priority``:
     ``--rt-priority``, SCHED_FIFO children); what it measured."""
@@ -387,6 +388,7 @@ def run_up(
         args += ["--state-exchange", "hub"]
     if rt_priority is not None:
         args += ["--rt-priority", str(rt_priority)]
+    args += list(extra)
     t0 = time.perf_counter()
     proc, rus = _popen_up(scenario, out, args)
     sampler = RunSampler(out, proc.pid)

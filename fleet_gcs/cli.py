@@ -251,6 +251,7 @@ def _cmd_up(args: argparse.Namespace) -> int:
         mavlink_out=mavlink_out,
         mavlink_per_vessel=args.mavlink_per_vessel if args.mavlink_per_vessel is None or args.mavlink_per_vessel != "none" else "",
         mavlink_passphrase_file=args.mavlink_passphrase_file,
+        transport_floor=args.transport_floor,
     )
     run = FleetRun(scn, Path(args.out), options, progress=sys.stderr.isatty() and not args.quiet, viewer=viewer, viewer_url=url)
     _warn(scn, args.quiet)
@@ -518,6 +519,9 @@ def build_parser() -> argparse.ArgumentParser:
     zg.add_argument(
         "--zenoh-router", action="store_true", help="start a Zenoh router for the fleet; every process is its client (no peer mesh)"
     )
+    up.add_argument(
+        "--transport-floor", action="store_true", help=argparse.SUPPRESS
+    )  # benchmarks: no-op law and hull (bench/bench_floor.py)
     ml = up.add_argument_group("MAVLink ground stations (the GCS link: every vessel as a MAVLink vehicle)")
     ml.add_argument(
         "--mavlink-out",

@@ -58,6 +58,9 @@ class FleetOptions:
     mavlink_out: tuple[str, ...] | None = None
     mavlink_per_vessel: str | None = None
     mavlink_passphrase_file: str | None = None
+    # Benchmarks only (bench/bench_floor.py): agents with a no-op law and plants with a no-op hull,
+    # the same processes, messages and keys: the transport's own real-time factor.
+    transport_floor: bool = False
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "fleet", zenoh_keys.check_fleet(self.fleet))
@@ -208,6 +211,8 @@ class Launcher:
         kargs = ["--key-file", str(key_file)]
         fkargs = ["--fleet-key-file", str(self.out / FLEET_KEY)]
         akargs = [*kargs, *fkargs, "--state-exchange", opts.state_exchange, "--seed", str(self.scn.seed)]
+        floor = ["--transport-floor"] if opts.transport_floor else []
+        akargs += floor
         sf, lf = self.scn.swarm_faults, self.scn.link_faults
         if sf.active:  # seeded, in ticks: the agents filter what they use (protocols/links.py)
             akargs += ["--swarm-delay-ticks", str(sf.delay_ticks), "--swarm-loss", repr(sf.loss)]
@@ -239,7 +244,7 @@ class Launcher:
             plant = self.spawn("plant", vid, [
                 py, "-m", "sitl_plant", str(self.scenario_file), "--id", str(vid), "--agent", f"127.0.0.1:{port}",
                 "--port-file", str(pf_plant), "--tlog", str(tlog_path(self.out, vid)), "--duration", dur,
-                "--seed", str(self.scn.seed), mode, "--tlog-epoch", epoch, *kargs, *lfargs, *self._plant_zenoh(vid, zenoh_endpoint),
+                "--seed", str(self.scn.seed), mode, "--tlog-epoch", epoch, *kargs, *lfargs, *floor, *self._plant_zenoh(vid, zenoh_endpoint),
             ])  # fmt: skip
             plant.endpoint = f"udp:127.0.0.1:{wait_file(pf_plant, plant.proc, deadline)}"
         if self.scn.contacts:

@@ -40,6 +40,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument(
         "--tlog-epoch", type=float, default=None, help="lockstep: tlog time = this + sim time [s since the epoch] (default: the start)"
     )
+    ap.add_argument("--transport-floor", action="store_true", help=argparse.SUPPRESS)  # benchmarks: a no-op hull (bench/bench_floor.py)
     ap.add_argument("--key-file", default=None, help="MAVLink 2 signing key (hex, mode 0600): sign and require signatures")
     ap.add_argument("--fleet", default="default", help="fleet name of the contact reports (one Zenoh key chunk)")
     ap.add_argument(
@@ -96,6 +97,7 @@ def main(argv: list[str] | None = None) -> int:
             port_file=args.port_file,
             tlog_path=args.tlog,
             tlog_epoch=args.tlog_epoch,
+            transport_floor=args.transport_floor,
             key_file=args.key_file,
             resume=args.resume,
             link=link,

@@ -95,6 +95,7 @@ class PlantServer:
     # Lockstep: the tlog's time stamps are this epoch + sim time (a tlog of the run as simulated,
     # not of how fast the machine ran it); real time: wall time. None: the plant's start.
     tlog_epoch: float | None = None
+    transport_floor: bool = False  # benchmarks only: the hull is a no-op (the state never changes), the messages are the same
     counters: PlantCounters = field(default_factory=PlantCounters)
     key: bytes | None = None  # MAVLink 2 signing key: unsigned or badly signed commands are refused
     failsafe: bool = False
@@ -273,7 +274,8 @@ class PlantServer:
                 self._first_command()
                 silent_since = self._last_accept = time.monotonic()
                 # The command arrived; the link model says when (and whether) it counts.
-                self.plant.advance(self.commands.apply(self.tick, cmd.tau[None, :]), self.period_s)
+                if not self.transport_floor:
+                    self.plant.advance(self.commands.apply(self.tick, cmd.tau[None, :]), self.period_s)
                 self.tick += 1
                 self.send_state()
                 last_send = time.monotonic()
@@ -410,6 +412,7 @@ def serve(
     zenoh_config: str | None = None,
     fleet_key_file: str | None = None,
     tlog_epoch: float | None = None,
+    transport_floor: bool = False,
 ) -> dict[str, object]:
     from protocols.scenario import load_scenario  # the scenario format is the supervisor's
 
@@ -474,6 +477,7 @@ def serve(
                 tlog=tlog,
                 foreign_log=foreign,
                 tlog_epoch=tlog_epoch,
+                transport_floor=transport_floor,
                 key=key,
                 reset_counter=reset_counter,
                 start_tick=start_tick,

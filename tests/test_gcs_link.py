@@ -417,6 +417,7 @@ def test_mavproxy_sees_the_fleet_uploads_a_mission_and_holds(fleet, tmp_path: Pa
     got = np.array(missions[-1]["points"])
     assert np.allclose(got, points, atol=0.05), got
     after = float(np.hypot(*(_centroid(out) - points[0])))
+    print(f"MAVProxy: centroid to the first waypoint {before:.1f} m before the upload, {after:.1f} m after AUTO and HOLD")
     assert after < before - 5.0, (before, after)
     assert status(out)["holding"], "HOLD did not put the fleet on hold"
 
@@ -452,6 +453,7 @@ def test_mavtogpx_gives_each_vessels_track_from_the_gcs_tlog(fleet, tmp_path: Pa
     # wire, 1e-7° in GLOBAL_POSITION_INT, and the 50 Hz sampling of the trajectory).
     d = np.min(np.linalg.norm(xy[:, None, :] - track[None, :, :], axis=2), axis=1)
     assert np.max(d) < 0.5, float(np.max(d))
+    print(f"mavtogpx: {len(pts)} points of vessel 5, at most {np.max(d):.3f} m from its trajectory")
     # What MAVSDK read of vessel 3 is where vessel 3 was at that time, heading included (real
     # time: sim time = wall time - the orders' start instant; ±0.25 s for the link's latency).
     start_at = json.loads(json.loads((out / "orders.jsonl").read_text().splitlines()[0])["orders"])["start_at"]
@@ -463,6 +465,7 @@ def test_mavtogpx_gives_each_vessels_track_from_the_gcs_tlog(fleet, tmp_path: Pa
         states = traj["state"][near, col]
         assert np.min(np.hypot(states[:, 0] - x, states[:, 1] - y)) < 1.0, (s, states[:, :2])
         dh = (s["heading_deg"] - np.degrees(states[:, 2]) + 180.0) % 360.0 - 180.0
+        print(f"MAVSDK sample: {np.min(np.hypot(states[:, 0] - x, states[:, 1] - y)):.3f} m, {np.min(np.abs(dh)):.2f}° from the trajectory")
         assert np.min(np.abs(dh)) < 3.0, (s["heading_deg"], np.degrees(states[:, 2]))
 
 

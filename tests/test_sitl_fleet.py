@@ -995,3 +995,17 @@ def test_a_full_disk_ends_the_run_with_a_message_and_a_summary(tmp_path: Path) -
         assert _run_processes(out) == []
     finally:
         subprocess.run(["umount", "-l", str(small)], capture_output=True)
+
+
+@pytest.mark.slow
+def test_the_transport_floor_runs_the_same_processes_with_nothing_to_compute(tmp_path: Path) -> None:
+    """`up --lockstep --transport-floor` (bench/bench_floor.py): every process and tick of a run,
+    zero commands, hulls that never move; the same messages (every plant accepts a command a tick)."""
+    rc, summary = _up(tmp_path / "floor", SIM2, "--lockstep", "--duration", "2", "--transport-floor")
+    assert rc == 0 and summary["outcome"] == "complete"
+    plants = [p for p in summary["processes"] if p["role"] == "plant"]
+    assert len(plants) == 6 and all(p["counters"]["accepted"] == 100 for p in plants)
+    with np.load(tmp_path / "floor" / "trajectory.npz") as traj:
+        assert traj["present"].all()
+        assert np.array_equal(traj["state"][-1], traj["state"][0])  # no hull moved
+        assert not traj["tau"].any()  # no law commanded

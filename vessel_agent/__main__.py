@@ -45,6 +45,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="lockstep: wall-clock guard on the wait for a live but hung vessel's state [s] (default 0: none; "
         "a dead vessel leaves the roster at once)",
     )
+    ap.add_argument("--transport-floor", action="store_true", help=argparse.SUPPRESS)  # benchmarks: a no-op law (bench/bench_floor.py)
     ap.add_argument("--start-timeout", type=float, default=60.0, help="longest wait for orders and roster at start [s]")
     ap.add_argument("--port-file", default=None, help="write the bound UDP port to this file")
     ap.add_argument("--key-file", default=None, help="MAVLink 2 signing key (hex, mode 0600) shared with the plant")
@@ -106,6 +107,7 @@ def main(argv: list[str] | None = None) -> int:
                 state_exchange=args.state_exchange,
                 seed=args.seed,
                 swarm_faults=swarm,
+                transport_floor=args.transport_floor,
             )
     except (ScenarioError, KeyError_, ValueError, DuplicateVessel, RtPriorityError) as exc:
         print(f"vessel-agent: error: {exc}", file=sys.stderr)

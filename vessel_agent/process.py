@@ -61,7 +61,7 @@ from protocols.procinfo import cpu_seconds, end_rt_priority, peak_rss_kib
 
 from .hull_reports import HullReports, ShipReports
 from .law import contact_bodies, control_step, law_config, order_reference
-from .law_state import FilterState, LawConfig
+from .law_state import FilterState, Internals, LawConfig
 from .orders_latch import OrdersLatch
 from .plant_link import PlantLink
 from .reference import OrderReference
@@ -71,6 +71,12 @@ from .swarm_exchange import SwarmExchange
 log = logging.getLogger("vessel-agent")
 
 ROUTE_RESEND_S = 5.0  # [s of sim time] an unchanged route is published again this often
+
+
+def _floor_internals() -> Internals:
+    """The internals of a no-op law (the transport floor): zeros, shaped as one own vessel's."""
+    z1 = np.zeros(1)
+    return Internals(np.zeros(3), np.zeros(2), 0.0, z1, z1, z1, z1, z1, z1, z1, np.zeros((1, 2)), np.zeros((1, 2)), z1, z1)
 
 
 class Agent:
@@ -93,8 +99,12 @@ class Agent:
         fleet_key: bytes | None = None,
         state_exchange: str = "mesh",
         swarm_link: SwarmLink | None = None,
+        transport_floor: bool = False,
     ) -> None:
         self.dt = cfg.dt  # the control period (orders change the law's obstacles, never its period)
+        # Benchmarks only (bench/bench_floor.py): the law is a no-op (zero command, zero internals),
+        # every message still goes where and when it goes: what the transport alone costs.
+        self.transport_floor = transport_floor
         self.vessel_id = vessel_id
         self.fleet = fleet
         self.session = session
@@ -243,6 +253,8 @@ class Agent:
                 if time.monotonic() > deadline:
                     raise StartupError(f"no orders from the ground station within {self.start_timeout_s:g} s")
                 time.sleep(0.1)
+        if self.latch.orders is None:  # told to stop (the supervisor gave up on the start) before any came
+            raise StartupError("stopped before the ground station's orders came")
 
     def wait_for_roster(self) -> None:
         """Start barrier: every vessel of the fleet's expected roster is live (bounded)."""
@@ -250,6 +262,32 @@ class Agent:
         self.swarm.wait_for_roster(set(self.latch.orders.vessels), self.start_timeout_s)
 
     # ------------------------------------------------------------------ control side
+
+    def _law(self, tick: int, t: float, states: np.ndarray, own_idx: int, orders: Any, cfg: LawConfig) -> tuple[np.ndarray, Internals]:
+        """One tick of the paper's upper layers for this vessel: the reference, then the law."""
+        if self.reference is None or self.reference_seq != orders.seq:
+            # New orders come into force now (late orders restart their route from where the swarm is).
+            self.reference = order_reference(cfg, orders.orders, t, vessels=len(states))
+            self.reference_seq = orders.seq
+        x_h, x_h_dot = self.reference(t, states[:, :2].mean(axis=0))
+        self._send_route(tick, orders.seq, cfg.dt)
+        # Real time: ticks without a state (dropped, or overtaken by a newer one) are time the
+        # law's filters must still account for. Lockstep handles every tick: always one period.
+        gap = tick - self.last_tick if self.last_tick >= 0 else 1
+        if gap > 1:
+            self.counters.ticks_skipped += gap - 1
+        tau, internals, self.filt = control_step(
+            cfg,
+            states,
+            np.array([own_idx]),
+            x_h,
+            x_h_dot,
+            self.filt,
+            elapsed_s=gap * cfg.dt if gap > 1 else None,
+            heading_hint=self.reference.heading,
+            contacts=self._contacts(t, orders),
+        )
+        return tau, internals
 
     def on_plant_state(self, rep: pm.StateReport) -> bool:
         """Handle one plant state; returns True when the run is complete."""
@@ -280,28 +318,10 @@ class Agent:
         orders, cfg = self.latch.in_force()
         assert orders is not None
         t = tick * cfg.dt
-        if self.reference is None or self.reference_seq != orders.seq:
-            # New orders come into force now (late orders restart their route from where the swarm is).
-            self.reference = order_reference(cfg, orders.orders, t, vessels=len(states))
-            self.reference_seq = orders.seq
-        x_h, x_h_dot = self.reference(t, states[:, :2].mean(axis=0))
-        self._send_route(tick, orders.seq, cfg.dt)
-        # Real time: ticks without a state (dropped, or overtaken by a newer one) are time the
-        # law's filters must still account for. Lockstep handles every tick: always one period.
-        gap = tick - self.last_tick if self.last_tick >= 0 else 1
-        if gap > 1:
-            self.counters.ticks_skipped += gap - 1
-        tau, internals, self.filt = control_step(
-            cfg,
-            states,
-            np.array([own_idx]),
-            x_h,
-            x_h_dot,
-            self.filt,
-            elapsed_s=gap * cfg.dt if gap > 1 else None,
-            heading_hint=self.reference.heading,
-            contacts=self._contacts(t, orders),
-        )
+        if self.transport_floor:
+            tau, internals = np.zeros((1, 2)), _floor_internals()
+        else:
+            tau, internals = self._law(tick, t, states, own_idx, orders, cfg)
         data, clipped = self.plant.encode_command(rep.time_usec, tau[0])
         self.counters.clipped_commands += int(clipped)
         self.plant.send(data)
@@ -474,6 +494,7 @@ def serve(
     state_exchange: str = "mesh",
     seed: int | None = None,
     swarm_faults: LinkFaults | None = None,
+    transport_floor: bool = False,
 ) -> dict[str, Any]:
     from protocols.scenario import load_scenario
 
@@ -507,6 +528,7 @@ def serve(
                 fleet_key=fleet_key,
                 state_exchange=state_exchange,
                 swarm_link=SwarmLink(swarm_faults, scn.seed if seed is None else seed) if swarm_faults is not None else None,
+                transport_floor=transport_floor,
             )
             agent.on_started = watch.started
             signal.signal(signal.SIGTERM, lambda *_: agent.stop_flag.set())
