@@ -26,11 +26,11 @@ a stall.
 
 from __future__ import annotations
 
-import hashlib
 import hmac
 import json
 import math
 import struct
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -103,12 +103,14 @@ def _check_header(data: bytes, kind: bytes, size: int) -> None:
         raise PayloadError(f"{kind.decode()} payload must be {size} bytes, got {len(data)}")
 
 
-def _check_state(vessel_id: int, state: np.ndarray) -> None:
+def _check_state(vessel_id: int, state: Sequence[float]) -> None:
+    # Plain floats, not numpy: this runs for every state every agent receives (n - 1 a tick), and
+    # numpy's reductions cost more than the whole decode on six numbers (bench/bench_floor.py).
     if not 1 <= vessel_id <= MAX_VESSELS:
         raise PayloadError(f"vessel_id {vessel_id} out of range 1…{MAX_VESSELS}")
-    if not np.all(np.isfinite(state)):
+    if not all(map(math.isfinite, state)):
         raise PayloadError(f"state of vessel {vessel_id} is not finite")
-    if np.any(np.abs(state[:2]) > MAX_COORD):
+    if abs(state[0]) > MAX_COORD or abs(state[1]) > MAX_COORD:
         raise PayloadError(f"position of vessel {vessel_id} is absurd ({state[0]:.3g}, {state[1]:.3g})")
 
 
@@ -121,9 +123,8 @@ def decode_state(data: bytes) -> StateMsg:
     _check_header(data, b"S", _STATE.size)
     fields = _STATE.unpack(data)
     vid, tick, t_us = fields[3:6]
-    state = np.array(fields[6:12])
-    _check_state(vid, state)
-    return StateMsg(vid, tick, t_us, state)
+    _check_state(vid, fields[6:12])
+    return StateMsg(vid, tick, t_us, np.array(fields[6:12]))
 
 
 def decode_sealed_state(key: bytes | None, key_expr: str, data: bytes) -> StateMsg:
@@ -732,7 +733,7 @@ def seal(key: bytes | None, data: bytes) -> bytes:
     """Append the fleet key's HMAC-SHA256 tag (nothing without a key: an open fleet)."""
     if key is None:
         return data
-    return data + hmac.new(key, data, hashlib.sha256).digest()[:TAG_BYTES]
+    return data + hmac.digest(key, data, "sha256")[:TAG_BYTES]
 
 
 def unseal(key: bytes | None, data: bytes) -> bytes:
@@ -743,6 +744,6 @@ def unseal(key: bytes | None, data: bytes) -> bytes:
     if len(data) < TAG_BYTES:
         raise PayloadError("payload has no fleet signature")
     body, tag = data[:-TAG_BYTES], data[-TAG_BYTES:]
-    if not hmac.compare_digest(hmac.new(key, body, hashlib.sha256).digest()[:TAG_BYTES], tag):
+    if not hmac.compare_digest(hmac.digest(key, body, "sha256")[:TAG_BYTES], tag):
         raise PayloadError("bad fleet signature (not from this fleet's key)")
     return body
