@@ -241,6 +241,15 @@ def _tlog_batches(store: Store, path: Path, vid: int, dt: float, after: int) -> 
         yield pending
 
 
+def _first_missing(store: Store, col: int) -> int | None:
+    """The first tick whose state of vessel column ``col`` is not present (None: none is missing)."""
+    for a, b in store.windows():
+        gaps = np.flatnonzero(~store.read("present", a, b)[:, col])
+        if gaps.size:
+            return a + int(gaps[0])
+    return None
+
+
 def backfill_from_tlogs(store: Store, tlogs: dict[int, Path], vessel_ids: list[int], dt: float, vessels: set[int]) -> int:
     """Ticks whose telemetry never arrived (the ground station was paused or overloaded) get
     their state from the plant's .tlog, which records every ODOMETRY it sent; only for
@@ -251,7 +260,10 @@ def backfill_from_tlogs(store: Store, tlogs: dict[int, Path], vessel_ids: list[i
         path = tlogs.get(vid)
         if vid not in vessels or path is None or not path.exists():
             continue
-        for pending in _tlog_batches(store, path, vid, dt, -1):
+        first = _first_missing(store, i)
+        if first is None:
+            continue  # every tick arrived: its tlog is not read (pymavlink reads 3000 states a second)
+        for pending in _tlog_batches(store, path, vid, dt, first - 1):
             a, b = min(k for k, _ in pending), max(k for k, _ in pending) + 1
             present, state = store.read("present", a, b), store.read("state", a, b)
             n = 0
