@@ -401,8 +401,9 @@ def _goals(scn: Scenario, waypoints: list[dict[str, Any]], t: np.ndarray) -> np.
     while every started one has been reached (holding station is not a stall); for a track, its
     target on the clock."""
     orders = scn.orders
-    if orders.kind == "track":
-        return np.array([orders.target(float(tk))[0][:2] for tk in t]).reshape(-1, 2)
+    if orders.kind == "track":  # piecewise linear on the clock, held at both ends: Orders.target's X_h
+        xs, ys = zip(*orders.points)
+        return np.column_stack([np.interp(t, orders.times, xs), np.interp(t, orders.times, ys)]).reshape(-1, 2)
     goals = np.full((len(t), 2), np.nan)
     pending = np.ones(len(t), dtype=bool)
     for w in waypoints:
@@ -460,11 +461,14 @@ def _stalls(
             far = np.hypot(*(goals - here).T) > STALL_NEAR_M
             flag = (ks >= W) & far & np.isfinite(advance) & (advance < STALL_ADVANCE_M)
         stalled += int(np.count_nonzero(flag))
-        for i in range(b - a):
-            if flag[i] and run_start is None:
-                run_start, goal_at_start = a + i, goals[i]
-            elif not flag[i] and run_start is not None:
-                close(a + i)
+        # Where a run of stalled ticks starts (+1) or ends (-1), the window's first tick compared
+        # with the run carried over from the window before.
+        change = np.diff(np.concatenate(([int(run_start is not None)], flag.astype(np.int8))))
+        for i in np.flatnonzero(change):
+            if change[i] > 0:
+                run_start, goal_at_start = a + int(i), goals[i]
+            else:
+                close(a + int(i))
     close(K)
     return float(stalled * dt), events
 

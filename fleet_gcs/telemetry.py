@@ -88,11 +88,16 @@ def map_ranges(scn: Scenario) -> tuple[list[float], list[float]]:
     return mg.extent(pts)
 
 
+def ship_path(tr: TrafficTrack, t0: float, t1: float) -> np.ndarray:
+    """A ship's track from sim time ``t0`` to ``t1``, sampled every second (its points in the
+    world where it is defined): the one sampler of the map's ship tracks and its ranges."""
+    path = tr.positions(np.arange(t0, max(t1, t0) + 1.0, 1.0))[:, :2]
+    return path[np.isfinite(path).all(axis=1)]
+
+
 def _contact_paths(scn: Scenario) -> list[np.ndarray]:
-    """Each scripted ship's track over the run, sampled every second (its points in the world)."""
-    times = np.arange(0.0, scn.duration_s + 1.0, 1.0)
-    paths = [tr.positions(times)[:, :2] for tr in scn.contacts]
-    return [p[np.isfinite(p).all(axis=1)] for p in paths]
+    """Each scripted ship's track over the run."""
+    return [ship_path(tr, 0.0, scn.duration_s) for tr in scn.contacts]
 
 
 def follow_half_width(scn: Scenario) -> float:
@@ -346,7 +351,7 @@ class RerunTelemetry:
             self._series("swarm/min/contact", "closest contact", CONTACT_COLOR)
             self._series("swarm/min/r_c", f"contact r_o = {min(c.r_o for c in scn.contacts):g} m", (180, 40, 140), 1.0)
         for tr in scn.contacts:
-            self._style_ship(tr, np.arange(0.0, scn.duration_s + 1.0, 1.0))
+            self._style_ship(tr, ship_path(tr, 0.0, scn.duration_s))
         for name, value, unit in (("tau_u", scn.limits.tau_u_max, 1e3), ("tau_r", scn.limits.tau_r_max, 1e6)):
             if value is not None:
                 for leaf in ("max", "min"):
@@ -495,13 +500,11 @@ class RerunTelemetry:
             if not self.ships and tr.id not in known:
                 self._series("swarm/min/contact", "closest contact", CONTACT_COLOR)
                 self._series("swarm/min/r_c", f"contact r_o = {tr.r_o:g} m", (180, 40, 140), 1.0)
-            self._style_ship(tr, np.arange(t, max(self.scn.duration_s, t) + 1.0, 1.0))
+            self._style_ship(tr, ship_path(tr, t, self.scn.duration_s))
             ships.append((tr, t))
         self.ships = ships
 
-    def _style_ship(self, tr: TrafficTrack, times: np.ndarray) -> None:
-        path = tr.positions(times)[:, :2]
-        path = path[np.isfinite(path).all(axis=1)]
+    def _style_ship(self, tr: TrafficTrack, path: np.ndarray) -> None:
         base = f"map/world/contacts/{tr.id}"
         self.rec.log(f"{base}/track", rr.LineStrips2D([path], colors=[CONTACT_COLOR + (120,)], radii=[-0.75]), static=True)
         self.rec.log(

@@ -113,6 +113,35 @@ def test_a_spinning_swarm_stalls_and_a_moving_one_does_not() -> None:
     assert _score(scn, moving)["stalled_s"] == 0.0 and _score(scn, moving)["stall_events"] == []
 
 
+@pytest.mark.parametrize("window", [1, 37, 10_000])
+def test_stall_events_split_by_motion_are_the_same_in_any_window(window: int) -> None:
+    """Spinning 0–12 s, sailing for the goal 12–18 s, spinning again to 30 s: two stall events
+    (from 5 s until the sail has made 2 m, and from 22.33 s, once the last 5 s hold less than 2 m
+    of it), the same whatever store window the scorecard reads in (a run that crosses a window
+    boundary is one event)."""
+    from fleet_gcs.summary import score
+    from fleet_gcs.trajectory_store import MemStore
+
+    scn, traj = _spin_run(moving=False)
+    scn = with_overrides(scn, duration_s=30.0)
+    K = scn.ticks + 1
+    t = np.arange(K) * scn.timing.control_period_s
+    traj = {k: (np.resize(v, (K, *v.shape[1:])) if isinstance(v, np.ndarray) and v.shape[:1] == (601,) else v) for k, v in traj.items()}
+    traj["t"] = t
+    base = traj["state"][0, :, :2] - np.array([1.0, 0.0])
+    state = np.repeat(traj["state"][:1], K, axis=0)
+    sail = np.clip(t - 12.0, 0.0, 6.0) * 3.0  # 18 m towards the goal at 3 m/s
+    state[:, :, :2] = base[None] + np.stack([np.cos(6.0 * t) + sail, np.sin(6.0 * t)], axis=1)[:, None, :]
+    traj["state"] = state
+    got = score(scn, MemStore(K, window, traj), engine="test", seed=scn.seed, wall_time_s=1.0)
+    starts = [e["start_s"] for e in got["stall_events"]]
+    assert starts == pytest.approx([5.0, 22.33], abs=0.1), got["stall_events"]
+    assert got["stall_events"][0]["end_s"] == pytest.approx(12.5, abs=0.6)
+    assert got["stall_events"][1]["end_s"] == pytest.approx(30.0 + scn.timing.control_period_s, abs=0.05)
+    one = summarize(scn, traj, engine="test", seed=scn.seed, wall_time_s=1.0)
+    assert got["stall_events"] == one["stall_events"] and got["stalled_s"] == one["stalled_s"]
+
+
 def test_advance_is_measured_towards_the_goal() -> None:
     assert advance_towards(np.array([0.0, 0.0]), np.array([3.0, 4.0]), np.array([10.0, 0.0])) == pytest.approx(3.0)
     assert advance_towards(np.array([0.0, 0.0]), np.array([0.0, 5.0]), np.array([10.0, 0.0])) == pytest.approx(0.0)
