@@ -231,6 +231,9 @@ def _cmd_up(args: argparse.Namespace) -> int:
             raise ValueError(f"--wait-bound must be >= 0 (0: no bound), got {args.wait_bound}")
         viewer, url = parse_viewer(args.viewer)
         mavlink_out = _mavlink_links(args)
+        from .join import parse_vessels
+
+        vessels = parse_vessels(args.vessels, scn) if args.vessels is not None else None
     except (ScenarioError, ValueError, KeyError_, RtPriorityError) as exc:
         print(f"fleet-gcs: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
@@ -252,6 +255,7 @@ def _cmd_up(args: argparse.Namespace) -> int:
         mavlink_per_vessel=args.mavlink_per_vessel if args.mavlink_per_vessel is None or args.mavlink_per_vessel != "none" else "",
         mavlink_passphrase_file=args.mavlink_passphrase_file,
         transport_floor=args.transport_floor,
+        vessels=vessels,
     )
     run = FleetRun(scn, Path(args.out), options, progress=sys.stderr.isatty() and not args.quiet, viewer=viewer, viewer_url=url)
     _warn(scn, args.quiet)
@@ -392,6 +396,12 @@ def _mavlink_links(args: argparse.Namespace) -> tuple[str, ...] | None:
     return out
 
 
+def _cmd_join(args: argparse.Namespace) -> int:
+    from .join import cmd_join
+
+    return cmd_join(args)
+
+
 def _cmd_record(args: argparse.Namespace) -> int:
     from .record import record
 
@@ -518,6 +528,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     zg.add_argument(
         "--zenoh-router", action="store_true", help="start a Zenoh router for the fleet; every process is its client (no peer mesh)"
+    )
+    up.add_argument(
+        "--vessels",
+        default=None,
+        metavar="IDS",
+        help="start only these vessels here (1-12,15): the others join from other hosts with `fleet-gcs join`",
     )
     up.add_argument(
         "--transport-floor", action="store_true", help=argparse.SUPPRESS
@@ -652,6 +668,26 @@ def build_parser() -> argparse.ArgumentParser:
         "remove a ship, or clear a lost vessel's hull (vessel-<id>) once its plant is gone",
         "the contacts now: scripted ships and lost vessels' hulls, with the age of each report",
     )
+    jn = sub.add_parser(
+        "join",
+        help="start a share of a fleet's vessels on this host (the fleet's supervisor runs `up --vessels` elsewhere)",
+        description="Start the agents and plants of --vessels here, joined to the fleet at --connect; "
+        "this host supervises and stops only what it started (its logs and tlogs in --out).",
+    )
+    jn.add_argument("scenario", metavar="SCENARIO", help="the same scenario file as the supervisor's")
+    jn.add_argument("--vessels", required=True, metavar="IDS", help="the vessel ids this host runs (13-24)")
+    jn.add_argument("--out", required=True, metavar="DIR", help="this host's run folder (logs, tlogs, host.json)")
+    jn.add_argument("--connect", action="append", default=None, metavar="ENDPOINT", help="the fleet's Zenoh endpoint (repeatable)")
+    jn.add_argument("--zenoh-config", default=None, help="Zenoh JSON5 configuration (a login on a router with access control)")
+    jn.add_argument("--fleet", default="default", help="fleet name (the supervisor's)")
+    jn.add_argument("--fleet-key-file", required=True, help="the fleet's key (the supervisor's DIR/fleet.key, copied here, mode 600)")
+    jn.add_argument("--seed", type=int, default=None, help="the supervisor's --seed, if it gave one")
+    jn.add_argument("--duration", type=float, default=None, help="the supervisor's --duration, if it gave one (0: no fixed end)")
+    jn.add_argument("--realtime", action="store_true", help="the fleet runs in real time (default: lockstep)")
+    jn.add_argument("--state-exchange", choices=STATE_EXCHANGES, default="mesh", help="the supervisor's --state-exchange")
+    jn.add_argument("--overwrite", action="store_true", help="clear DIR if it holds an earlier run")
+    jn.add_argument("--json", action="store_true", help="print the result as JSON")
+    jn.set_defaults(func=_cmd_join)
     rec = sub.add_parser("record", help="attach a Rerun recorder to a running fleet")
     rec.add_argument("out", metavar="OUT.rrd")
     _client_options(rec)

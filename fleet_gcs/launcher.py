@@ -61,6 +61,12 @@ class FleetOptions:
     # Benchmarks only (bench/bench_floor.py): agents with a no-op law and plants with a no-op hull,
     # the same processes, messages and keys: the transport's own real-time factor.
     transport_floor: bool = False
+    # The vessels whose agent and plant this host starts (None: all of the scenario's). The others
+    # join the same fleet from other hosts (`fleet-gcs join`); the supervisor runs the whole fleet.
+    vessels: tuple[int, ...] | None = None
+    # The supervisor's host also starts the fleet's helpers: the state hub, the traffic process,
+    # the MAVLink GCS link. A host that joins (`fleet-gcs join`) starts only its vessels.
+    ground_station: bool = True
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "fleet", zenoh_keys.check_fleet(self.fleet))
@@ -72,6 +78,10 @@ class FleetOptions:
     @property
     def mode(self) -> str:
         return "lockstep" if self.lockstep else "realtime"
+
+    def local(self, vessel_ids: tuple[int, ...]) -> tuple[int, ...]:
+        """Of ``vessel_ids``, those started on this host."""
+        return vessel_ids if self.vessels is None else tuple(v for v in vessel_ids if v in self.vessels)
 
     def gcs_links(self) -> tuple[tuple[str, ...], str]:
         """(endpoints for every vessel, per-vessel udpout base or "") of the MAVLink GCS link."""
@@ -218,14 +228,14 @@ class Launcher:
             akargs += ["--swarm-delay-ticks", str(sf.delay_ticks), "--swarm-loss", repr(sf.loss)]
         # Seeded command faults, in ticks: the plants apply them (protocols/links.py).
         lfargs = ["--link-delay-ticks", str(lf.delay_ticks), "--link-loss", repr(lf.loss)] if lf.active else []
-        if opts.state_exchange == "hub":
+        if opts.state_exchange == "hub" and opts.ground_station:
             # Before the agents: they wait for its liveliness token at their start barrier.
             hub_conf = opts.hub_zenoh_config or opts.zenoh_config
             # A command line, option beside value: the formatter would put one token per line.
             self.spawn("hub", 0, [py, "-m", "vessel_agent.hub", str(self.scenario_file), "--fleet", opts.fleet,
                                   "--duration", dur, mode, *(["--zenoh-config", hub_conf] if hub_conf else []), *zargs, *fkargs])  # fmt: skip
         agents = []
-        for vid in self.scn.vessel_ids:
+        for vid in opts.local(self.scn.vessel_ids):
             pf = ports / f"agent-{vid}"
             # A command line, option beside value: the formatter would put one token per line.
             agents.append((vid, pf, self.spawn("agent", vid, [
@@ -247,7 +257,7 @@ class Launcher:
                 "--seed", str(self.scn.seed), mode, "--tlog-epoch", epoch, *kargs, *lfargs, *floor, *self._plant_zenoh(vid, zenoh_endpoint),
             ])  # fmt: skip
             plant.endpoint = f"udp:127.0.0.1:{wait_file(pf_plant, plant.proc, deadline)}"
-        if self.scn.contacts:
+        if self.scn.contacts and opts.ground_station:
             # The scripted ships report themselves (sitl_plant/traffic.py), as a Zenoh client with
             # the ground station's login (the agents follow them by the orders' schedule).
             tz = ["--zenoh-config", opts.zenoh_config] if opts.zenoh_config else []
@@ -257,7 +267,7 @@ class Launcher:
             self.spawn("traffic", 0, [py, "-m", "sitl_plant.traffic", "--fleet", opts.fleet, *fkargs, mode,
                                       "--control-period", repr(self.scn.timing.control_period_s), "--duration", dur, *tz])  # fmt: skip
 
-        out, per = opts.gcs_links()
+        out, per = opts.gcs_links() if opts.ground_station else ((), "")
         if out or per:
             # The fleet as MAVLink vehicles for ground stations (fleet_gcs/mavlink_gateway.py): a
             # Zenoh client with the ground station's login, like the CLI, whose commands it sends.

@@ -275,6 +275,7 @@ class FleetRun:
     def _monitor(self) -> str:
         """Until every agent has exited; returns how the run ended."""
         agents = self.launcher.of_role("agent")
+        remote = set(self.scn.vessel_ids) - {c.vessel_id for c in agents}  # started by other hosts (`fleet-gcs join`)
         K = self.scn.ticks
         last_print = last_flush = last_stall_note = 0.0
         t0 = time.monotonic()
@@ -283,7 +284,13 @@ class FleetRun:
             # Done when every agent has exited, or has left the fleet (an agent whose plant died
             # holds and leaves the roster; it is stopped with the rest at the end).
             live = set(self.collector.live_vessels())
-            if agents and all(not c.alive() or (c.vessel_id not in live and c.vessel_id in self.collector.left) for c in agents):
+            if remote and not agents and self._remote_done(remote, K):
+                return "complete"  # a supervisor with no vessel of its own: the others' hosts ran them to the end
+            if (
+                agents
+                and all(not c.alive() or (c.vessel_id not in live and c.vessel_id in self.collector.left) for c in agents)
+                and (not remote or self._remote_done(remote, K))
+            ):
                 if any(not c.alive() for c in agents):
                     return "complete"
                 # Every agent is out of the roster and still running. At the end of a run that is
@@ -337,7 +344,7 @@ class FleetRun:
                 last_print = now
             time.sleep(0.05)
             self._drain_telemetry()
-            if tick >= K and all(not c.alive() for c in agents):
+            if tick >= K and all(not c.alive() for c in agents) and (not remote or self._remote_done(remote, K)):
                 return "complete"
             if self._past_realtime_end():
                 late = sorted(c.vessel_id for c in agents if c.alive())
@@ -347,6 +354,13 @@ class FleetRun:
         if self.disk_error is not None:
             return f"disk error: {self.disk_error}"
         return "down" if self.down_requested else "interrupted"
+
+    def _remote_done(self, remote: set[int], K: int) -> bool:
+        """Every vessel another host runs has reported its last tick, or has left the fleet."""
+        with self.collector.lock:
+            newest = {v: m.tick for v, m in self.collector.latest.items()}
+        live = set(self.collector.live_vessels())
+        return all(newest.get(v, -1) >= K or (v not in live and v in self.collector.left) for v in remote)
 
     def _past_realtime_end(self) -> bool:
         """Real time with a fixed duration: the wall clock is past the run's end and its grace."""

@@ -1009,3 +1009,42 @@ def test_the_transport_floor_runs_the_same_processes_with_nothing_to_compute(tmp
         assert traj["present"].all()
         assert np.array_equal(traj["state"][-1], traj["state"][0])  # no hull moved
         assert not traj["tau"].any()  # no law commanded
+
+
+def test_a_fleet_split_over_two_hosts_runs_as_on_one(tmp_path: Path) -> None:
+    """`up --vessels 1-3` (the supervisor, three vessels) and `join --vessels 4-6` (another
+    "host": its own processes, run folder, MAVLink key and supervision), on loopback: one fleet,
+    the same lockstep trajectory as the in-process engine's (which equals a one-host run), scored
+    and recorded by the supervisor; each host reports its own processes."""
+    sup_out, host_out = tmp_path / "sup", tmp_path / "host"
+    sup = _start(sup_out, SIM1, "--lockstep", "--duration", "6", "--vessels", "1-3")
+    try:
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and not ((sup_out / "run.json").exists() and "endpoints" in (sup_out / "run.json").read_text()):
+            time.sleep(0.1)
+        endpoint = json.loads((sup_out / "run.json").read_text())["zenoh"]["endpoints"][0]
+        # A command line, option beside value: the formatter would put one token per line.
+        join = subprocess.run([*FLEET_GCS, "join", str(SIM1), "--vessels", "4-6", "--connect", endpoint, "--duration", "6",
+                               "--fleet-key-file", str(sup_out / "fleet.key"), "--out", str(host_out)],
+                              capture_output=True, text=True, timeout=180)  # fmt: skip
+        assert join.returncode == 0, join.stderr[-3000:]
+        assert sup.wait(timeout=120) == 0
+    finally:
+        if sup.poll() is None:
+            sup.kill()
+    summary = json.loads((sup_out / "summary.json").read_text())
+    assert summary["outcome"] == "complete" and summary["vessels_left_fleet"] == [] and summary["pair_violations"] == 0
+    assert sorted(p["vessel_id"] for p in summary["processes"] if p["role"] == "agent") == [1, 2, 3]
+    host = json.loads((host_out / "host.json").read_text())
+    assert host["exit_code"] == 0 and sorted((p["role"], p["vessel_id"]) for p in host["processes"]) == sorted(
+        [("agent", i) for i in (4, 5, 6)] + [("plant", i) for i in (4, 5, 6)]
+    )
+    assert all(p["exit_code"] == 0 for p in host["processes"])
+    assert sorted(x.name for x in host_out.glob("vessel-?.tlog")) == ["vessel-4.tlog", "vessel-5.tlog", "vessel-6.tlog"]
+    from fleet_gcs.engine import with_overrides
+
+    ref, _ = simulate(with_overrides(load_scenario(SIM1), duration_s=6.0))
+    with np.load(sup_out / "trajectory.npz") as got:
+        assert got["present"].all()
+        d = np.hypot(*(got["state"][:, :, :2] - ref["state"][:, :, :2]).transpose(2, 0, 1))
+    assert float(d.max()) < 0.05, float(d.max())

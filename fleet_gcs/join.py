@@ -1,0 +1,136 @@
+"""`fleet-gcs join`: start a share of a fleet's vessels on this host, in a fleet supervised elsewhere.
+
+The supervisor runs with ``fleet-gcs up … --vessels 1-12`` (its own host starts those) and every
+other host runs ``fleet-gcs join SCENARIO --vessels 13-24 --connect ENDPOINT --fleet-key-file
+KEY --out DIR`` with the same scenario, seed, duration and mode. Each vessel's agent and plant
+then run on the host that started them. They talk MAVLink over loopback there, and Zenoh to the
+rest of the fleet through ``--connect`` (the supervisor's endpoint, or this host's router joined
+to the others). The orders, the start barrier, the lockstep clock, the telemetry, the recording
+and the scorecard are the supervisor's, as on one host.
+
+This host supervises only what it started: it waits for its agents to end (or SIGINT / SIGTERM)
+and stops its processes. Its run folder ``DIR`` holds what they write on this host: ``logs/``, the
+plants' tlogs, this host's MAVLink signing key (agent and plant links never leave the host) and
+``host.json`` (every process, its exit code and report). Exit codes: 0 every agent ended
+normally, 1 some did not, 2 bad input, 3 a process failed to start.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import signal
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+from protocols.child import EXIT_BAD_INPUT, EXIT_OK, EXIT_STARTUP
+from protocols.scenario import Scenario
+
+from .exit_codes import EXIT_NOT_ACKED
+from .launcher import FleetOptions, Launcher
+from .run_folder import FLEET_KEY, RunFolderError, claim, write_json
+
+HOST_JSON = "host.json"
+
+
+def parse_vessels(text: str, scn: Scenario) -> tuple[int, ...]:
+    """``1-12``, ``3,5,7-9``: vessel ids of the scenario; ValueError names what is wrong."""
+    ids: list[int] = []
+    for part in str(text).split(","):
+        lo, sep, hi = part.strip().partition("-")
+        if not lo.isdigit() or (sep and not hi.isdigit()):
+            raise ValueError(f"--vessels takes ids and ranges like 1-12,15, got {text!r}")
+        a, b = int(lo), int(hi) if sep else int(lo)
+        if b < a:
+            raise ValueError(f"--vessels {text}: the range {part} runs backwards")
+        ids += range(a, b + 1)
+    unknown = sorted(set(ids) - set(scn.vessel_ids))
+    if unknown:
+        raise ValueError(f"--vessels {text}: {unknown} are not vessels of {scn.path} (ids: {list(scn.vessel_ids)})")
+    if len(set(ids)) != len(ids):
+        raise ValueError(f"--vessels {text}: an id is given twice")
+    return tuple(sorted(ids))
+
+
+def join(scn: Scenario, out: Path, options: FleetOptions, fleet_key_file: Path, endpoints: list[str], *, overwrite: bool) -> int:
+    """Start ``options.vessels`` of ``scn`` into the fleet at ``endpoints``; wait; stop; the exit code."""
+    try:
+        lock = claim(out, overwrite=overwrite)
+    except RunFolderError as exc:
+        print(f"fleet-gcs: error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    (out / "logs").mkdir(parents=True, exist_ok=True)
+    scenario_file = out / "scenario.toml"
+    scenario_file.write_bytes(Path(scn.path).read_bytes())
+    shutil.copyfile(fleet_key_file, out / FLEET_KEY)
+    (out / FLEET_KEY).chmod(0o600)
+    launcher = Launcher(scn, out, options, scenario_file)
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    started = time.time()
+    code = EXIT_OK
+    try:
+        launcher.launch(endpoints)
+        print(f"fleet-gcs join: vessels {list(options.vessels or ())} started, joining {', '.join(endpoints)}", file=sys.stderr, flush=True)
+        agents = launcher.of_role("agent")
+        while not stop.is_set() and any(c.alive() for c in agents):
+            stop.wait(0.2)
+        if not stop.is_set():
+            launcher.wait_for_exit()
+    except (RuntimeError, TimeoutError, OSError) as exc:
+        print(f"fleet-gcs: error: {exc}", file=sys.stderr)
+        code = EXIT_STARTUP
+    finally:
+        launcher.terminate()
+    processes: list[dict[str, Any]] = []
+    for c in launcher.children:
+        processes.append(
+            {"role": c.role, "vessel_id": c.vessel_id, "pid": c.proc.pid, "exit_code": c.proc.returncode, "report": c.report()}
+        )
+    if code == EXIT_OK and any(p["role"] == "agent" and p["exit_code"] != 0 for p in processes):
+        code = EXIT_NOT_ACKED
+    write_json(out / HOST_JSON, {"fleet": options.fleet, "vessels": list(options.vessels or ()), "endpoints": endpoints,
+                                 "started": started, "ended": time.time(), "exit_code": code, "processes": processes})  # fmt: skip
+    del lock
+    return code
+
+
+def cmd_join(args: Any) -> int:
+    """The `fleet-gcs join` command line, checked, then :func:`join`."""
+    from protocols import zenoh_keys
+    from protocols.mavlink import read_key_file
+    from protocols.scenario import ScenarioError, load_scenario
+
+    from .engine import with_overrides
+
+    try:
+        scn = load_scenario(args.scenario)
+        if args.seed is not None or args.duration is not None:
+            scn = with_overrides(scn, seed=args.seed, duration_s=args.duration if args.duration else None)
+        vessels = parse_vessels(args.vessels, scn)
+        fleet = zenoh_keys.check_fleet(args.fleet)
+        read_key_file(args.fleet_key_file)  # 64 hex digits, mode 0600: checked before anything starts
+        if not args.connect and not args.zenoh_config:
+            raise ValueError("say where the fleet is: --connect ENDPOINT (the supervisor's, or this host's router) or --zenoh-config FILE")
+    except (ScenarioError, ValueError, OSError, zenoh_keys.KeyError_) as exc:
+        print(f"fleet-gcs: error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    options = FleetOptions(
+        lockstep=not args.realtime,
+        fleet=fleet,
+        connect=tuple(args.connect or ()),
+        zenoh_config=args.zenoh_config,
+        endless=args.duration == 0,
+        vessels=vessels,
+        ground_station=False,
+        mavlink_out=(),
+        mavlink_per_vessel="",
+        state_exchange=args.state_exchange,
+    )
+    code = join(scn, Path(args.out), options, Path(args.fleet_key_file), list(args.connect or ()), overwrite=args.overwrite)
+    print(json.dumps({"host": HOST_JSON, "exit_code": code}) if args.json else f"fleet-gcs join: done (exit {code})")
+    return code
