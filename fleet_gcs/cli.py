@@ -234,6 +234,8 @@ def _cmd_up(args: argparse.Namespace) -> int:
         from .join import parse_vessels
 
         vessels = parse_vessels(args.vessels, scn) if args.vessels is not None else None
+        if args.router_listen and not args.zenoh_router:
+            raise ValueError("--router-listen needs --zenoh-router")
     except (ScenarioError, ValueError, KeyError_, RtPriorityError) as exc:
         print(f"fleet-gcs: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
@@ -256,6 +258,7 @@ def _cmd_up(args: argparse.Namespace) -> int:
         mavlink_passphrase_file=args.mavlink_passphrase_file,
         transport_floor=args.transport_floor,
         vessels=vessels,
+        router_listen=args.router_listen,
     )
     run = FleetRun(scn, Path(args.out), options, progress=sys.stderr.isatty() and not args.quiet, viewer=viewer, viewer_url=url)
     _warn(scn, args.quiet)
@@ -530,6 +533,12 @@ def build_parser() -> argparse.ArgumentParser:
         "--zenoh-router", action="store_true", help="start a Zenoh router for the fleet; every process is its client (no peer mesh)"
     )
     up.add_argument(
+        "--router-listen",
+        default=None,
+        metavar="ENDPOINT",
+        help="with --zenoh-router: where it listens (tcp/ADDR:PORT, for other hosts' routers to join; default loopback)",
+    )
+    up.add_argument(
         "--vessels",
         default=None,
         metavar="IDS",
@@ -685,6 +694,11 @@ def build_parser() -> argparse.ArgumentParser:
     jn.add_argument("--duration", type=float, default=None, help="the supervisor's --duration, if it gave one (0: no fixed end)")
     jn.add_argument("--realtime", action="store_true", help="the fleet runs in real time (default: lockstep)")
     jn.add_argument("--state-exchange", choices=STATE_EXCHANGES, default="mesh", help="the supervisor's --state-exchange")
+    jn.add_argument(
+        "--zenoh-router", action="store_true", help="a router of this host's own, joined to --router-connect; its processes are its clients"
+    )
+    jn.add_argument("--router-listen", default=None, metavar="ENDPOINT", help="where this host's router listens (default: loopback)")
+    jn.add_argument("--router-connect", action="append", default=None, metavar="ENDPOINT", help="another host's router (repeatable)")
     jn.add_argument("--overwrite", action="store_true", help="clear DIR if it holds an earlier run")
     jn.add_argument("--json", action="store_true", help="print the result as JSON")
     jn.set_defaults(func=_cmd_join)

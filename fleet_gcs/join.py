@@ -37,7 +37,10 @@ HOST_JSON = "host.json"
 
 
 def parse_vessels(text: str, scn: Scenario) -> tuple[int, ...]:
-    """``1-12``, ``3,5,7-9``: vessel ids of the scenario; ValueError names what is wrong."""
+    """``1-12``, ``3,5,7-9``: vessel ids of the scenario (``none``: no vessel, a supervisor's host
+    that only supervises); ValueError names what is wrong."""
+    if str(text).strip() == "none":
+        return ()
     ids: list[int] = []
     for part in str(text).split(","):
         lo, sep, hi = part.strip().partition("-")
@@ -74,6 +77,8 @@ def join(scn: Scenario, out: Path, options: FleetOptions, fleet_key_file: Path, 
     started = time.time()
     code = EXIT_OK
     try:
+        if options.zenoh_router:  # this host's own router, joined to the others': its processes are its clients
+            endpoints = [launcher.start_router()]
         launcher.launch(endpoints)
         print(f"fleet-gcs join: vessels {list(options.vessels or ())} started, joining {', '.join(endpoints)}", file=sys.stderr, flush=True)
         agents = launcher.of_role("agent")
@@ -114,8 +119,13 @@ def cmd_join(args: Any) -> int:
         vessels = parse_vessels(args.vessels, scn)
         fleet = zenoh_keys.check_fleet(args.fleet)
         read_key_file(args.fleet_key_file)  # 64 hex digits, mode 0600: checked before anything starts
-        if not args.connect and not args.zenoh_config:
-            raise ValueError("say where the fleet is: --connect ENDPOINT (the supervisor's, or this host's router) or --zenoh-config FILE")
+        if not args.connect and not args.zenoh_config and not args.router_connect:
+            raise ValueError(
+                "say where the fleet is: --connect ENDPOINT (the supervisor's), --zenoh-router --router-connect ENDPOINT "
+                "(another host's router), or --zenoh-config FILE"
+            )
+        if (args.router_connect or args.router_listen) and not args.zenoh_router:
+            raise ValueError("--router-connect and --router-listen need --zenoh-router")
     except (ScenarioError, ValueError, OSError, zenoh_keys.KeyError_) as exc:
         print(f"fleet-gcs: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
@@ -130,6 +140,9 @@ def cmd_join(args: Any) -> int:
         mavlink_out=(),
         mavlink_per_vessel="",
         state_exchange=args.state_exchange,
+        zenoh_router=args.zenoh_router,
+        router_listen=args.router_listen,
+        router_connect=tuple(args.router_connect or ()),
     )
     code = join(scn, Path(args.out), options, Path(args.fleet_key_file), list(args.connect or ()), overwrite=args.overwrite)
     print(json.dumps({"host": HOST_JSON, "exit_code": code}) if args.json else f"fleet-gcs join: done (exit {code})")

@@ -67,6 +67,10 @@ class FleetOptions:
     # The supervisor's host also starts the fleet's helpers: the state hub, the traffic process,
     # the MAVLink GCS link. A host that joins (`fleet-gcs join`) starts only its vessels.
     ground_station: bool = True
+    # --zenoh-router: where this host's router listens (None: loopback, a free port) and the other
+    # hosts' routers it connects to (a fleet over several hosts: one router per host, joined).
+    router_listen: str | None = None
+    router_connect: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "fleet", zenoh_keys.check_fleet(self.fleet))
@@ -297,7 +301,10 @@ class Launcher:
         (self.out / "ports").mkdir(parents=True, exist_ok=True)
         pf = self.out / "ports" / "router"
         pf.unlink(missing_ok=True)
-        router = self.spawn("router", 0, [sys.executable, "-m", "fleet_gcs.router", "--port-file", str(pf)])
+        args = ["--listen", self.options.router_listen] if self.options.router_listen else []
+        for ep in self.options.router_connect:
+            args += ["--connect", ep]
+        router = self.spawn("router", 0, [sys.executable, "-m", "fleet_gcs.router", "--port-file", str(pf), *args])
         router.endpoint = wait_file(pf, router.proc, time.monotonic() + STARTUP_TIMEOUT_S)
         return router.endpoint
 

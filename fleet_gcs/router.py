@@ -42,6 +42,12 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="usv-router", description="A Zenoh router for one USV fleet.")
     ap.add_argument("--listen", default="tcp/127.0.0.1:0", help="Zenoh endpoint to listen on (port 0: OS-assigned)")
     ap.add_argument("--port-file", default=None, help="write the endpoint actually listened on to this file")
+    ap.add_argument(
+        "--connect",
+        action="append",
+        default=None,
+        help="another host's router of the same fleet (repeatable: `fleet-gcs join --zenoh-router`)",
+    )
     args = ap.parse_args(argv)
     import zenoh
 
@@ -63,7 +69,7 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGINT, lambda *_: stop.set())
     t0 = time.time()
     try:
-        session = zenoh.open(session_config(listen=[listen], mode="router"))
+        session = zenoh.open(session_config(listen=[listen], connect=args.connect or None, mode="router"))
     except Exception as exc:  # noqa: BLE001 - zenoh raises its own ZError
         print(f"usv-router: error: cannot listen on {listen}: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
