@@ -355,6 +355,19 @@ class FleetRun:
             return f"disk error: {self.disk_error}"
         return "down" if self.down_requested else "interrupted"
 
+    def _wait_for_other_hosts(self) -> None:
+        """Real time: the vessels other hosts start (`fleet-gcs join`) are live before the common
+        start instant is set, or the start fails naming them (lockstep waits at its own barrier)."""
+        remote = set(self.scn.vessel_ids) - {c.vessel_id for c in self.launcher.of_role("agent")}
+        deadline = time.monotonic() + STARTUP_TIMEOUT_S
+        while remote - set(self.collector.live_vessels()):
+            if time.monotonic() > deadline:
+                missing = sorted(remote - set(self.collector.live_vessels()))
+                raise RuntimeError(f"vessels {missing} did not join from their hosts within {STARTUP_TIMEOUT_S:g} s")
+            if self.stop.is_set():
+                raise RuntimeError("interrupted while waiting for the other hosts' vessels")
+            time.sleep(0.1)
+
     def _remote_done(self, remote: set[int], K: int) -> bool:
         """Every vessel another host runs has reported its last tick, or has left the fleet."""
         with self.collector.lock:
@@ -444,6 +457,7 @@ class FleetRun:
                     self.phase = "running"
                     self._write_run_json()
                     if not self.lockstep:
+                        self._wait_for_other_hosts()
                         # One start instant for the whole fleet, a moment after every process is up.
                         self.commands.latch(dataclasses.replace(initial_orders(self.scn, 2), start_at=time.time() + REALTIME_START_DELAY_S))
                     self.commands.persist(0)

@@ -10,6 +10,8 @@ iproute2).
 from __future__ import annotations
 
 import json
+import os
+import signal
 import subprocess
 import sys
 import time
@@ -84,3 +86,93 @@ def test_a_lockstep_fleet_over_three_hosts_runs_as_on_one(tmp_path: Path) -> Non
 def test_the_suite_says_whether_it_could_make_hosts() -> None:
     """Not a skip hidden in a summary line: what this machine allows is printed with the results."""
     print(f"network namespaces: {'available' if WHY_NOT is None else 'not available: ' + WHY_NOT}")
+
+
+def _swarm_scenario(n: int, duration_s: float, folder: Path) -> Path:
+    """bench_scale's generated n-vessel swarm (paper_sim2's hull and gains, a 15 m grid, one waypoint)."""
+    sys.path.insert(0, str(ROOT / "bench"))
+    import bench_scale
+
+    return bench_scale.swarm_toml(n, duration_s, folder)
+
+
+def _realtime_over_two_hosts(tmp_path: Path, n: int, duration: float, *, kill_b_at: float | None = None) -> tuple[dict, dict, dict]:
+    """Host s: the supervisor and a WAN proxy (20 ms each way, 5 % of chunks lost: held one
+    RTO); hosts a and b: half the vessels each, their routers joined to s's through the proxy."""
+    scenario = _swarm_scenario(n, duration, tmp_path)
+    half = n // 2
+    with netns_hosts.Hosts(["s", "a", "b"]) as hosts:
+        s_addr = hosts.addr("s")
+        router, wan = f"tcp/{s_addr}:7447", f"tcp/{s_addr}:7448"
+        proxy = hosts.popen("s", [sys.executable, str(ROOT / "tools" / "wan_proxy.py"), "--listen", f"{s_addr}:7448",
+                                  "--to", f"{s_addr}:7447", "--delay", "0.02", "--loss", "0.05"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
+        sup_out = tmp_path / "s"
+        # A command line, option beside value: the formatter would put one token per line.
+        sup = hosts.popen("s", [*GCS, "up", str(scenario), "--realtime", "--duration", repr(duration), "--vessels", "none",
+                                "--zenoh-router", "--router-listen", router, "--out", str(sup_out), "--quiet", "--mavlink-out", "none"],
+                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
+        _wait_run_json(sup_out, sup)
+        joins = {}
+        for host, ids in (("a", f"1-{half}"), ("b", f"{half + 1}-{n}")):
+            # A command line, option beside value: the formatter would put one token per line.
+            joins[host] = hosts.popen(host, [*GCS, "join", str(scenario), "--vessels", ids, "--duration", repr(duration), "--realtime",
+                                             "--zenoh-router", "--router-connect", wan, "--fleet-key-file", str(sup_out / "fleet.key"),
+                                             "--out", str(tmp_path / host)],
+                                      stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
+        if kill_b_at is not None:
+            # kill -9 of every process of host b, once the fleet has run kill_b_at s of its time.
+            end = time.monotonic() + 120
+            while time.monotonic() < end and not (sup_out / "orders.jsonl").exists():
+                time.sleep(0.2)
+            start_at = json.loads(json.loads((sup_out / "orders.jsonl").read_text().splitlines()[-1])["orders"])["start_at"]
+            time.sleep(max(0.0, start_at + kill_b_at - time.time()))
+            for pid in subprocess.run(["ip", "netns", "pids", hosts.ns["b"]], capture_output=True, text=True).stdout.split():
+                try:
+                    os.kill(int(pid), signal.SIGKILL)
+                except ProcessLookupError:
+                    pass
+        results = {}
+        for host, proc in joins.items():
+            _, err = proc.communicate(timeout=240)
+            results[host] = (proc.returncode, err)
+        _, err = sup.communicate(timeout=120)
+        assert (tmp_path / "s" / "summary.json").exists(), err[-3000:]
+        proxy.send_signal(signal.SIGTERM)
+        pout, _ = proxy.communicate(timeout=20)
+    wan_rep = json.loads(pout.strip().splitlines()[-1].removeprefix("REPORT "))
+    return json.loads((sup_out / "summary.json").read_text()), results, wan_rep
+
+
+@pytest.mark.slow
+@needs_netns
+def test_a_realtime_fleet_over_a_lossy_delayed_wan_is_safe(tmp_path: Path) -> None:
+    summary, results, wan = _realtime_over_two_hosts(tmp_path, 12, 20.0)
+    for host, (code, err) in results.items():
+        assert code == 0, (host, err[-3000:])
+    assert summary["outcome"] == "complete" and summary["vessels_left_fleet"] == [], summary["outcome"]
+    assert summary["pair_violations"] == 0, summary["min_pair_distance_m"]
+    assert wan["forward"]["held"] > 0 and wan["back"]["held"] > 0  # the loss did happen, both ways
+    for host, ids in (("a", list(range(1, 7))), ("b", list(range(7, 13)))):
+        rep = json.loads((tmp_path / host / "host.json").read_text())
+        assert sorted(p["vessel_id"] for p in rep["processes"] if p["role"] == "agent") == ids  # each host names its processes
+    print(f"WAN: {wan['forward']['chunks'] + wan['back']['chunks']} chunks, {wan['forward']['held'] + wan['back']['held']} held; "
+          f"closest pair {summary['min_pair_distance_m']:.2f} m")  # fmt: skip
+
+
+@pytest.mark.slow
+@needs_netns
+def test_kill_9_of_a_whole_host_leaves_the_rest_of_the_fleet_running(tmp_path: Path) -> None:
+    summary, results, _ = _realtime_over_two_hosts(tmp_path, 12, 25.0, kill_b_at=8.0)
+    assert results["a"][0] == 0, results["a"][1][-3000:]
+    assert summary["outcome"] == "complete"
+    assert sorted(summary["vessels_left_fleet"]) == list(range(7, 13)), summary["vessels_left_fleet"]
+    assert all(7.5 <= v["last_time_s"] <= 9.0 for v in summary["lost_vessels"]), summary["lost_vessels"]
+    # Host a's vessels ran to the end, recorded at every tick after the loss.
+    rep = json.loads((tmp_path / "a" / "host.json").read_text())
+    assert all(p["exit_code"] == 0 for p in rep["processes"] if p["role"] == "agent")
+    with np.load(tmp_path / "s" / "trajectory.npz") as traj:
+        assert traj["present"][-1, :6].all() and not traj["present"][-1, 6:].any()
+    # Not asserted: the paper's law (this generated swarm's) re-forming six vessels after losing
+    # six came within 2.4 m of r_r = 3 m in one run (40 ticks); printed for the record.
+    print(f"after the loss: {summary['pair_violations']} pair-violation ticks, closest pair {summary['min_pair_distance_m']:.2f} m")
