@@ -45,20 +45,23 @@ def _wait_run_json(out: Path, proc: subprocess.Popen, deadline_s: float = 60.0) 
 
 
 @needs_netns
-def test_a_lockstep_fleet_over_three_hosts_runs_as_on_one(tmp_path: Path) -> None:
-    duration = "6"
+@pytest.mark.parametrize("n", [6, pytest.param(24, marks=pytest.mark.slow)])
+def test_a_lockstep_fleet_over_three_hosts_runs_as_on_one(tmp_path: Path, n: int) -> None:
+    duration = "6" if n == 6 else "4"
+    scenario = SIM1 if n == 6 else _swarm_scenario(n, float(duration), tmp_path)
+    shares = (("a", f"1-{n // 2}"), ("b", f"{n // 2 + 1}-{n}"))
     with netns_hosts.Hosts(["s", "a", "b"]) as hosts:
         router = f"tcp/{hosts.addr('s')}:7447"
         sup_out = tmp_path / "s"
         # A command line, option beside value: the formatter would put one token per line.
-        sup = hosts.popen("s", [*GCS, "up", str(SIM1), "--lockstep", "--duration", duration, "--vessels", "none", "--zenoh-router",
+        sup = hosts.popen("s", [*GCS, "up", str(scenario), "--lockstep", "--duration", duration, "--vessels", "none", "--zenoh-router",
                                 "--router-listen", router, "--out", str(sup_out), "--quiet"],
                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
         _wait_run_json(sup_out, sup)
         joins = {}
-        for host, ids in (("a", "1-3"), ("b", "4-6")):
+        for host, ids in shares:
             # A command line, option beside value: the formatter would put one token per line.
-            joins[host] = hosts.popen(host, [*GCS, "join", str(SIM1), "--vessels", ids, "--duration", duration, "--zenoh-router",
+            joins[host] = hosts.popen(host, [*GCS, "join", str(scenario), "--vessels", ids, "--duration", duration, "--zenoh-router",
                                              "--router-connect", router, "--fleet-key-file", str(sup_out / "fleet.key"),
                                              "--out", str(tmp_path / host)],
                                       stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
@@ -70,17 +73,18 @@ def test_a_lockstep_fleet_over_three_hosts_runs_as_on_one(tmp_path: Path) -> Non
     summary = json.loads((sup_out / "summary.json").read_text())
     assert summary["outcome"] == "complete" and summary["vessels_left_fleet"] == [] and summary["pair_violations"] == 0
     assert {p["role"] for p in summary["processes"]} == {"router"}  # host s started no vessel
-    for host, ids in (("a", [1, 2, 3]), ("b", [4, 5, 6])):
+    for host, ids in (("a", list(range(1, n // 2 + 1))), ("b", list(range(n // 2 + 1, n + 1)))):
         rep = json.loads((tmp_path / host / "host.json").read_text())
         assert rep["exit_code"] == 0 and rep["vessels"] == ids
         assert sorted((p["role"], p["vessel_id"]) for p in rep["processes"]) == sorted(
             [("router", 0)] + [("agent", i) for i in ids] + [("plant", i) for i in ids]
         )
-    ref, _ = simulate(with_overrides(load_scenario(SIM1), duration_s=float(duration)))
+    ref, _ = simulate(with_overrides(load_scenario(scenario), duration_s=float(duration)))
     with np.load(sup_out / "trajectory.npz") as got:
         assert got["present"].all()
         d = np.hypot(*(got["state"][:, :, :2] - ref["state"][:, :, :2]).transpose(2, 0, 1))
     assert float(d.max()) < 0.05, float(d.max())
+    print(f"{n} vessels over hosts a and b, supervisor on s: at most {float(d.max()):.2e} m from the in-process engine")
 
 
 def test_the_suite_says_whether_it_could_make_hosts() -> None:
