@@ -27,15 +27,19 @@ def unavailable() -> str | None:
         return "no `ip` command (iproute2)"
     if os.geteuid() != 0:
         return "not root: network namespaces need CAP_SYS_ADMIN"
+    # What Hosts does, once, in a namespace of its own: a bridge and a veth pair into it.
     probe = f"usvprobe{os.getpid() % 100000}"
+    steps = [("netns", "add", probe), ("-n", probe, "link", "add", "pbr0", "type", "bridge"),
+             ("-n", probe, "link", "add", "pv0", "type", "veth", "peer", "name", "pv1"),
+             ("-n", probe, "link", "set", "pv1", "master", "pbr0")]  # fmt: skip
     try:
-        _ip("netns", "add", probe)
-    except (subprocess.CalledProcessError, OSError) as exc:
-        return f"`ip netns add` failed: {getattr(exc, 'stderr', '') or exc}".strip()
-    try:
-        _ip("netns", "del", probe)
-    except (subprocess.CalledProcessError, OSError):
-        pass
+        for step in steps:
+            try:
+                _ip(*step)
+            except (subprocess.CalledProcessError, OSError) as exc:
+                return f"`ip {' '.join(step)}` failed: {(getattr(exc, 'stderr', '') or str(exc)).strip()}"
+    finally:
+        subprocess.run(["ip", "netns", "del", probe], capture_output=True)
     return None
 
 
