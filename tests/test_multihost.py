@@ -4,7 +4,7 @@ Host s runs the supervisor alone (``up --vessels none --zenoh-router --router-li
 bridge address), hosts a and b run their share of the vessels (``join --zenoh-router
 --router-connect`` s's router): three routers, one per host, joined; every process a client of
 its own host's router. Skipped, saying why, where namespaces cannot be made (not root, no
-iproute2).
+iproute2): `make test` runs pytest with ``-rs``, so the reason is printed in its summary.
 """
 
 from __future__ import annotations
@@ -100,10 +100,13 @@ def _swarm_scenario(n: int, duration_s: float, folder: Path) -> Path:
     return bench_scale.swarm_toml(n, duration_s, folder)
 
 
-def _realtime_over_two_hosts(tmp_path: Path, n: int, duration: float, *, kill_b_at: float | None = None) -> tuple[dict, dict, dict]:
+def _realtime_over_two_hosts(
+    tmp_path: Path, n: int, duration: float, *, kill_b_at: float | None = None, scenario: Path | None = None
+) -> tuple[dict, dict, dict]:
     """Host s: the supervisor and a WAN proxy (20 ms each way, 5 % of chunks lost: held one
-    RTO); hosts a and b: half the vessels each, their routers joined to s's through the proxy."""
-    scenario = _swarm_scenario(n, duration, tmp_path)
+    RTO); hosts a and b: half the vessels each, their routers joined to s's through the proxy.
+    ``scenario``: a file of n vessels with ids 1…n (default: bench_scale's generated swarm)."""
+    scenario = scenario or _swarm_scenario(n, duration, tmp_path)
     half = n // 2
     with netns_hosts.Hosts(["s", "a", "b"]) as hosts:
         s_addr = hosts.addr("s")
