@@ -688,6 +688,9 @@ def build_parser() -> argparse.ArgumentParser:
     jn.add_argument("--out", required=True, metavar="DIR", help="this host's run folder (logs, tlogs, host.json)")
     jn.add_argument("--connect", action="append", default=None, metavar="ENDPOINT", help="the fleet's Zenoh endpoint (repeatable)")
     jn.add_argument("--zenoh-config", default=None, help="Zenoh JSON5 configuration (a login on a router with access control)")
+    jn.add_argument(
+        "--vessel-zenoh-config", default=None, metavar="TEMPLATE", help="each agent's own Zenoh config, {id} = its vessel id (its login)"
+    )
     jn.add_argument("--fleet", default="default", help="fleet name (the supervisor's)")
     jn.add_argument("--fleet-key-file", required=True, help="the fleet's key (the supervisor's DIR/fleet.key, copied here, mode 600)")
     jn.add_argument("--seed", type=int, default=None, help="the supervisor's --seed, if it gave one")

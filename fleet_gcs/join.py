@@ -119,11 +119,16 @@ def cmd_join(args: Any) -> int:
         vessels = parse_vessels(args.vessels, scn)
         fleet = zenoh_keys.check_fleet(args.fleet)
         read_key_file(args.fleet_key_file)  # 64 hex digits, mode 0600: checked before anything starts
-        if not args.connect and not args.zenoh_config and not args.router_connect:
+        if not args.connect and not args.zenoh_config and not args.router_connect and not args.vessel_zenoh_config:
             raise ValueError(
                 "say where the fleet is: --connect ENDPOINT (the supervisor's), --zenoh-router --router-connect ENDPOINT "
-                "(another host's router), or --zenoh-config FILE"
+                "(another host's router), or --zenoh-config / --vessel-zenoh-config FILE (logins on the fleet's router)"
             )
+        if args.vessel_zenoh_config:
+            for vid in vessels:
+                path = args.vessel_zenoh_config.replace("{id}", str(vid))
+                if not Path(path).is_file():
+                    raise ValueError(f"--vessel-zenoh-config {args.vessel_zenoh_config}: no file {path} for vessel {vid}")
         if (args.router_connect or args.router_listen) and not args.zenoh_router:
             raise ValueError("--router-connect and --router-listen need --zenoh-router")
     except (ScenarioError, ValueError, OSError, zenoh_keys.KeyError_) as exc:
@@ -140,6 +145,7 @@ def cmd_join(args: Any) -> int:
         mavlink_out=(),
         mavlink_per_vessel="",
         state_exchange=args.state_exchange,
+        vessel_zenoh_config=args.vessel_zenoh_config,
         zenoh_router=args.zenoh_router,
         router_listen=args.router_listen,
         router_connect=tuple(args.router_connect or ()),

@@ -183,3 +183,65 @@ def test_kill_9_of_a_whole_host_leaves_the_rest_of_the_fleet_running(tmp_path: P
     # Not asserted: the paper's law (this generated swarm's) re-forming six vessels after losing
     # six came within 2.4 m of r_r = 3 m in one run (40 ticks); printed for the record.
     print(f"after the loss: {summary['pair_violations']} pair-violation ticks, closest pair {summary['min_pair_distance_m']:.2f} m")
+
+
+_ROUTER_MAIN = """
+import sys, zenoh
+session = zenoh.open(zenoh.Config.from_file(sys.argv[1]))
+print("ready", flush=True)
+sys.stdin.read()
+session.close()
+"""
+
+
+@needs_netns
+def test_the_fleets_logins_and_acl_work_across_hosts(tmp_path: Path) -> None:
+    """The shipped router config (user/password authentication, the fleet's ACL, deny by
+    default) on host s; the supervisor logs in from s as `gcs`, the vessels of hosts a and b each
+    as their own `vessel-<id>` over the bridge: the lockstep run completes as on one host."""
+    configs = ROOT / "configs" / "zenoh"
+    cred = tmp_path / "credentials.txt"
+    cred.write_text((configs / "credentials.txt").read_text())
+    cred.chmod(0o600)
+    with netns_hosts.Hosts(["s", "a", "b"]) as hosts:
+        router_ep = f"tcp/{hosts.addr('s')}:7447"
+        conf = (configs / "router.json5").read_text().replace('"configs/zenoh/credentials.txt"', json.dumps(str(cred)))
+        (tmp_path / "router.json5").write_text(conf)
+        router = hosts.popen("s", [sys.executable, "-c", _ROUTER_MAIN, str(tmp_path / "router.json5")], stdin=subprocess.PIPE,
+                             stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)  # fmt: skip
+        assert router.stdout is not None and router.stdout.readline().startswith("ready")
+        for name in ["gcs", *(f"vessel-{i}" for i in range(1, 7))]:
+            text = (configs / f"{name}.json5").read_text()
+            assert "tcp/127.0.0.1:7447" in text, f"the shipped {name}.json5 no longer connects to the router's example endpoint"
+            path = tmp_path / f"{name}.json5"
+            path.write_text(text.replace("tcp/127.0.0.1:7447", router_ep))
+            path.chmod(0o600)
+        sup_out = tmp_path / "s"
+        # A command line, option beside value: the formatter would put one token per line.
+        sup = hosts.popen("s", [*GCS, "up", str(SIM1), "--lockstep", "--duration", "6", "--vessels", "none", "--zenoh-config",
+                                str(tmp_path / "gcs.json5"), "--out", str(sup_out), "--quiet"],
+                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
+        deadline = time.monotonic() + 60
+        while not (sup_out / "fleet.key").exists():
+            assert sup.poll() is None and time.monotonic() < deadline, sup.stderr.read()[-2000:] if sup.stderr else ""
+            time.sleep(0.1)
+        joins = {}
+        for host, ids in (("a", "1-3"), ("b", "4-6")):
+            # A command line, option beside value: the formatter would put one token per line.
+            joins[host] = hosts.popen(host, [*GCS, "join", str(SIM1), "--vessels", ids, "--duration", "6",
+                                             "--vessel-zenoh-config", str(tmp_path / "vessel-{id}.json5"),
+                                             "--fleet-key-file", str(sup_out / "fleet.key"), "--out", str(tmp_path / host)],
+                                      stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
+        for host, proc in joins.items():
+            _, err = proc.communicate(timeout=180)
+            assert proc.returncode == 0, (host, err[-3000:])
+        _, err = sup.communicate(timeout=120)
+        assert sup.returncode == 0, err[-3000:]
+        router.communicate("", timeout=20)
+    summary = json.loads((sup_out / "summary.json").read_text())
+    assert summary["outcome"] == "complete" and summary["vessels_left_fleet"] == [] and summary["pair_violations"] == 0
+    ref, _ = simulate(with_overrides(load_scenario(SIM1), duration_s=6.0))
+    with np.load(sup_out / "trajectory.npz") as got:
+        assert got["present"].all()
+        d = np.hypot(*(got["state"][:, :, :2] - ref["state"][:, :, :2]).transpose(2, 0, 1))
+    assert float(d.max()) < 0.05, float(d.max())
