@@ -34,6 +34,7 @@ from .launcher import FleetOptions, Launcher
 from .run_folder import FLEET_KEY, RunFolderError, claim, write_json
 
 HOST_JSON = "host.json"
+REALTIME_END_GRACE_S = 5.0  # real time: how long an agent may run on after every plant of this host has ended
 
 
 def parse_vessels(text: str, scn: Scenario) -> tuple[int, ...]:
@@ -81,9 +82,19 @@ def join(scn: Scenario, out: Path, options: FleetOptions, fleet_key_file: Path, 
             endpoints = [launcher.start_router()]
         launcher.launch(endpoints)
         print(f"fleet-gcs join: vessels {list(options.vessels or ())} started, joining {', '.join(endpoints)}", file=sys.stderr, flush=True)
-        agents = launcher.of_role("agent")
+        agents, plants = launcher.of_role("agent"), launcher.of_role("plant")
+        plants_done: float | None = None
         while not stop.is_set() and any(c.alive() for c in agents):
             stop.wait(0.2)
+            # Real time with a fixed end: the plants end by the clock. An agent that fell so far
+            # behind that it is still running well after its plant is stopped, as the
+            # supervisor stops one past the run's end (a host must never outlive its run).
+            if not options.lockstep and not options.endless and plants and not any(c.alive() for c in plants):
+                plants_done = plants_done or time.monotonic()
+                if time.monotonic() - plants_done > REALTIME_END_GRACE_S:
+                    late = sorted(c.vessel_id for c in agents if c.alive())
+                    print(f"fleet-gcs join: the run's time is over; vessels {late} are behind real time and are stopped", file=sys.stderr)
+                    break
         if not stop.is_set():
             launcher.wait_for_exit()
     except (RuntimeError, TimeoutError, OSError) as exc:

@@ -48,7 +48,8 @@ from .trajectory_store import RECORD_DIR, DiskStore, Store, assemble, backfill_a
 
 ALL_HOLDING_S = 2.0  # every agent out of the roster for this long before the end: the run cannot advance
 STALL_TIMEOUT_S = 30.0  # real time: no telemetry at all for this long ends the run as stalled (lockstep: a note)
-REALTIME_START_DELAY_S = 1.5  # between the last process being up and the common real-time start
+REALTIME_START_DELAY_S = 1.5
+REMOTE_LEFT_GRACE_S = 2.0  # another host's vessel that left: its delayed last telemetry is waited for this long  # between the last process being up and the common real-time start
 # Real time: this long after the run's planned end (its common start + duration, by the wall
 # clock) the run is over, whoever is still running: an agent that far behind real time (an
 # overloaded machine) is stopped with the rest instead of working off its backlog.
@@ -372,8 +373,11 @@ class FleetRun:
         """Every vessel another host runs has reported its last tick, or has left the fleet."""
         with self.collector.lock:
             newest = {v: m.tick for v, m in self.collector.latest.items()}
-        live = set(self.collector.live_vessels())
-        return all(newest.get(v, -1) >= K or (v not in live and v in self.collector.left) for v in remote)
+            left = dict(self.collector.left)
+        live, now = set(self.collector.live_vessels()), time.monotonic()
+        # A vessel that left counts as done once its last telemetry has had time to arrive: over a
+        # slow link between hosts its liveliness token can go before its last samples come.
+        return all(newest.get(v, -1) >= K or (v not in live and v in left and now - left[v] > REMOTE_LEFT_GRACE_S) for v in remote)
 
     def _past_realtime_end(self) -> bool:
         """Real time with a fixed duration: the wall clock is past the run's end and its grace."""

@@ -180,8 +180,8 @@ def test_kill_9_of_a_whole_host_leaves_the_rest_of_the_fleet_running(tmp_path: P
     assert all(p["exit_code"] == 0 for p in rep["processes"] if p["role"] == "agent")
     with np.load(tmp_path / "s" / "trajectory.npz") as traj:
         assert traj["present"][-1, :6].all() and not traj["present"][-1, 6:].any()
-    # Not asserted: the paper's law (this generated swarm's) re-forming six vessels after losing
-    # six came within 2.4 m of r_r = 3 m in one run (40 ticks); printed for the record.
+    # Not asserted: the survivors' distances after the loss (each lost hull's keep-out grows 1 m/s
+    # with the age of its last report and squeezes them: 0.14 m in one run). Printed for the record.
     print(f"after the loss: {summary['pair_violations']} pair-violation ticks, closest pair {summary['min_pair_distance_m']:.2f} m")
 
 
