@@ -219,6 +219,7 @@ class Gateway:
         self.session: Any = None
         self.counts: Counter = Counter()
         self.moved = time.monotonic()
+        self.newest_usec = 0  # the newest state's sim time [µs]: the fleet's clock (every tlog record reads it)
         self._mission_from_orders(scn.orders)
 
     # ------------------------------------------------------------------ the fleet (Zenoh side)
@@ -234,6 +235,7 @@ class Gateway:
             if old is None or msg.tick > old[0]:
                 self.states[msg.vessel_id] = (msg.tick, msg.time_usec, msg.state, time.monotonic())
                 self.moved = time.monotonic()
+                self.newest_usec = max(self.newest_usec, msg.time_usec)
 
     def on_orders(self, data: bytes) -> None:
         try:
@@ -273,15 +275,15 @@ class Gateway:
         return G.MissionItem(seq, mav2.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, mav2.MAV_CMD_NAV_WAYPOINT, (hold, 0.0, 0.0, 0.0), lat, lon, 0.0)
 
     def sim_time(self) -> float:
-        with self.lock:
-            return max((s[1] for s in self.states.values()), default=0) * 1e-6
+        return self.newest_usec * 1e-6
 
     def stamp(self) -> float:
         return self.epoch + self.sim_time() if self.lockstep else time.time()
 
     # ------------------------------------------------------------------ what the links report
 
-    def view(self, vid: int) -> G.VesselView | None:
+    def view(self, vid: int, swarm: dict[str, float] | None = None) -> G.VesselView | None:
+        """Vessel ``vid`` as the link reports it (``swarm``: the swarm's values, if already computed this round)."""
         with self.lock:
             st = self.states.get(vid)
             if st is None or time.monotonic() - st[3] > LOST_S:
@@ -292,7 +294,7 @@ class Gateway:
             vn, ve = u * math.cos(psi) - v * math.sin(psi), u * math.sin(psi) + v * math.cos(psi)
             return G.VesselView(vid, tus // 1000, lat, lon, alt, vn, ve, psi, r, u, self.mode, self.homes.get(vid, (lat, lon, alt)),
                                 (self.origin.lat, self.origin.lon, self.origin.alt), self._mission_current(tus * 1e-6),
-                                len(self.mission) + 1, self._swarm(tus * 1e-6))  # fmt: skip
+                                len(self.mission) + 1, self._swarm(tus * 1e-6) if swarm is None else swarm)  # fmt: skip
 
     def _mission_current(self, t: float) -> int:
         if self.orders is None or self.orders.seq != self.mission_seq or self.orders.orders.kind != "waypoints":
@@ -318,6 +320,7 @@ class Gateway:
 
     def emit_streams(self) -> None:
         wall = time.monotonic()
+        swarm: dict[str, float] | None = None  # once a round, not once a vessel: it sums over the fleet
         for vid in self.scn.vessel_ids:
             with self.lock:
                 st = self.states.get(vid)
@@ -335,7 +338,10 @@ class Gateway:
                     if interval <= 0 or now + 1e-9 < due:
                         continue
                     link.due[(vid, name)] = now + interval if now - due > interval else due + interval
-                    view = view or self.view(vid)
+                    if view is None:
+                        with self.lock:
+                            swarm = self._swarm(t) if swarm is None else swarm
+                        view = self.view(vid, swarm)
                     if view is not None:
                         self.send(link, vid, G.stream(link.encoder(vid), name, view))
 

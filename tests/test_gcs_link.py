@@ -28,6 +28,7 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil
 
 from fleet_gcs.run_folder import run_is_up
+from test_gcs_commands import gcs, status, wait_until  # the live-fleet helpers of the CLI's tests
 from protocols import commands as PC
 from protocols import mavlink as pm
 from protocols import mavlink_gcs as G
@@ -132,28 +133,6 @@ def free_port(kind: int = socket.SOCK_DGRAM, count: int = 1) -> int:
         except OSError:
             continue
     raise RuntimeError("no free ports")
-
-
-def gcs(*args: str, timeout: float = 60.0) -> tuple[int, str, str]:
-    run = subprocess.run([*GCS, *args], capture_output=True, text=True, timeout=timeout)
-    return run.returncode, run.stdout, run.stderr
-
-
-def status(run_dir: Path) -> dict:
-    rc, out, err = gcs("status", "--run", str(run_dir), "--json")
-    assert rc == 0, err
-    return json.loads(out)
-
-
-def wait_until(fn, deadline_s: float, what: str):  # type: ignore[no-untyped-def]
-    end = time.monotonic() + deadline_s
-    last = None
-    while time.monotonic() < end:
-        ok, last = fn()
-        if ok:
-            return last
-        time.sleep(0.5)
-    raise AssertionError(f"{what} did not happen within {deadline_s:g} s (last: {last})")
 
 
 @pytest.fixture(scope="module")

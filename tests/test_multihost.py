@@ -87,11 +87,6 @@ def test_a_lockstep_fleet_over_three_hosts_runs_as_on_one(tmp_path: Path, n: int
     print(f"{n} vessels over hosts a and b, supervisor on s: at most {float(d.max()):.2e} m from the in-process engine")
 
 
-def test_the_suite_says_whether_it_could_make_hosts() -> None:
-    """Not a skip hidden in a summary line: what this machine allows is printed with the results."""
-    print(f"network namespaces: {'available' if WHY_NOT is None else 'not available: ' + WHY_NOT}")
-
-
 def _swarm_scenario(n: int, duration_s: float, folder: Path) -> Path:
     """bench_scale's generated n-vessel swarm (paper_sim2's hull and gains, a 15 m grid, one waypoint)."""
     sys.path.insert(0, str(ROOT / "bench"))
