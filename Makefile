@@ -18,7 +18,7 @@ $(STAMP): pyproject.toml
 demo: setup
 	$(VENV)/bin/fleet-gcs up scenarios/paper_sim2.toml --lockstep --out runs/demo --overwrite
 
-# The tiers: `make test` (what CI runs: 7 min 46 s of tests, 8 min 34 s with the set-up, on a fresh
+# The tiers: `make test` (what CI runs: 7 min 55 s of tests, 8 min 44 s with the set-up, on a fresh
 # clone on 2026-12-17: over the 5 we aim at) leaves out
 # the tests marked slow (long multi-process and real-time runs, about 15 minutes more): `make test-slow`
 # runs those, `make test-all` both.
