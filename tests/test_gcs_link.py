@@ -170,6 +170,19 @@ class Station:
             self.m.setup_signing(G.passphrase_key(PASSPHRASE), sign_outgoing=True)
         self.texts: list[str] = []
 
+    @property
+    def mav(self):  # type: ignore[no-untyped-def]
+        """The sender, after the socket's backlog is read: a station that paused (a wait on the run
+        folder) has a receive buffer full of streams, and the kernel would drop the very answer to
+        what is sent now."""
+        self.drain()
+        return self.m.mav
+
+    def drain(self) -> None:
+        while (msg := self.m.recv_match(blocking=False)) is not None:
+            if msg.get_type() == "STATUSTEXT":
+                self.texts.append(msg.text)
+
     def recv(self, types: list[str], timeout: float, cond=lambda m: True):  # type: ignore[no-untyped-def]
         end = time.monotonic() + timeout
         while time.monotonic() < end:
@@ -217,21 +230,21 @@ def test_a_pymavlink_station_sees_every_vessel_and_is_answered(fleet) -> None:
             assert math.hypot(x1 - x0, y1 - y0) > 0.2, f"vessel {sid} did not move on the wire"
             assert math.hypot(x1 - rows[sid]["x"], y1 - rows[sid]["y"]) < 15.0, (sid, (x1, y1), rows[sid])
         # A REQUEST_MESSAGE is acknowledged and answered.
-        st.m.mav.command_long_send(4, 1, mav.MAV_CMD_REQUEST_MESSAGE, 0, mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION, 0, 0, 0, 0, 0, 0)
+        st.mav.command_long_send(4, 1, mav.MAV_CMD_REQUEST_MESSAGE, 0, mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION, 0, 0, 0, 0, 0, 0)
         ack = st.recv(["COMMAND_ACK"], 5.0, lambda m: m.command == mav.MAV_CMD_REQUEST_MESSAGE and m.get_srcSystem() == 4)
         assert ack is not None and ack.result == mav.MAV_RESULT_ACCEPTED
         assert st.recv(["AUTOPILOT_VERSION"], 3.0, lambda m: m.get_srcSystem() == 4) is not None
         # SET_MESSAGE_INTERVAL: ATTITUDE of vessel 4 off on this endpoint, then back to its default.
-        st.m.mav.command_long_send(4, 1, mav.MAV_CMD_SET_MESSAGE_INTERVAL, 0, mav.MAVLINK_MSG_ID_ATTITUDE, -1, 0, 0, 0, 0, 0)
+        st.mav.command_long_send(4, 1, mav.MAV_CMD_SET_MESSAGE_INTERVAL, 0, mav.MAVLINK_MSG_ID_ATTITUDE, -1, 0, 0, 0, 0, 0)
         ack = st.recv(["COMMAND_ACK"], 5.0, lambda m: m.command == mav.MAV_CMD_SET_MESSAGE_INTERVAL)
         assert ack is not None and ack.result == mav.MAV_RESULT_ACCEPTED
         st.recv(["NONE"], 0.5)  # what was on its way
         assert st.recv(["ATTITUDE"], 2.0, lambda m: m.get_srcSystem() == 4) is None
         assert st.recv(["ATTITUDE"], 2.0, lambda m: m.get_srcSystem() == 3) is not None
-        st.m.mav.command_long_send(4, 1, mav.MAV_CMD_SET_MESSAGE_INTERVAL, 0, mav.MAVLINK_MSG_ID_ATTITUDE, 0, 0, 0, 0, 0, 0)
+        st.mav.command_long_send(4, 1, mav.MAV_CMD_SET_MESSAGE_INTERVAL, 0, mav.MAVLINK_MSG_ID_ATTITUDE, 0, 0, 0, 0, 0, 0)
         assert st.recv(["ATTITUDE"], 3.0, lambda m: m.get_srcSystem() == 4) is not None
         # An unknown command: UNSUPPORTED and a STATUSTEXT, never silence.
-        st.m.mav.command_long_send(4, 1, 31999, 0, 0, 0, 0, 0, 0, 0, 0)
+        st.mav.command_long_send(4, 1, 31999, 0, 0, 0, 0, 0, 0, 0, 0)
         ack = st.recv(["COMMAND_ACK"], 5.0, lambda m: m.command == 31999)
         assert ack is not None and ack.result == mav.MAV_RESULT_UNSUPPORTED
     finally:
@@ -243,13 +256,13 @@ def test_unsigned_commands_are_refused_on_a_signed_link(fleet) -> None:
     bad = Station(f"tcp:127.0.0.1:{fleet['ports']['tcp']}", sign=False)
     try:
         assert bad.recv(["HEARTBEAT"], 10.0) is not None  # heartbeats are seen (signed frames parse unchecked here)
-        bad.m.mav.command_long_send(2, 1, mav.MAV_CMD_REQUEST_MESSAGE, 0, mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION, 0, 0, 0, 0, 0, 0)
+        bad.mav.command_long_send(2, 1, mav.MAV_CMD_REQUEST_MESSAGE, 0, mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION, 0, 0, 0, 0, 0, 0)
         assert bad.recv(["COMMAND_ACK"], 3.0) is None
     finally:
         bad.close()
     good = Station(f"tcp:127.0.0.1:{fleet['ports']['tcp']}")
     try:
-        good.m.mav.command_long_send(2, 1, mav.MAV_CMD_REQUEST_MESSAGE, 0, mav.MAVLINK_MSG_ID_HOME_POSITION, 0, 0, 0, 0, 0, 0)
+        good.mav.command_long_send(2, 1, mav.MAV_CMD_REQUEST_MESSAGE, 0, mav.MAVLINK_MSG_ID_HOME_POSITION, 0, 0, 0, 0, 0, 0)
         ack = good.recv(["COMMAND_ACK"], 5.0, lambda m: m.command == mav.MAV_CMD_REQUEST_MESSAGE)
         assert ack is not None and ack.result == mav.MAV_RESULT_ACCEPTED
         home = good.recv(["HOME_POSITION"], 3.0, lambda m: m.get_srcSystem() == 2)
@@ -267,7 +280,7 @@ def test_parameters_and_missions_refuse_bad_input_and_change_nothing(fleet) -> N
     st = Station(f"udpin:127.0.0.1:{fleet['ports']['pymavlink']}")
     try:
         assert st.recv(["HEARTBEAT"], 10.0) is not None
-        st.m.mav.param_request_list_send(1, 1)
+        st.mav.param_request_list_send(1, 1)
         names = set()
         while (p := st.recv(["PARAM_VALUE"], 2.0, lambda m: m.get_srcSystem() == 1)) is not None:
             names.add(p.param_id)
@@ -276,34 +289,34 @@ def test_parameters_and_missions_refuse_bad_input_and_change_nothing(fleet) -> N
         assert {"SWM_SIGMA_D", "SWM_N", "SYSID_THISMAV"} <= names, names
         seq = _orders_seq(out)
         # σ_d below what six vessels r_r apart can reach: refused by the supervisor, the old value stays.
-        st.m.mav.param_set_send(1, 1, b"SWM_SIGMA_D", 0.1, mav.MAV_PARAM_TYPE_REAL32)
+        st.mav.param_set_send(1, 1, b"SWM_SIGMA_D", 0.1, mav.MAV_PARAM_TYPE_REAL32)
         p = st.recv(["PARAM_VALUE"], 20.0, lambda m: m.param_id == "SWM_SIGMA_D")
         assert p is not None and p.param_value > 0.1 + 1e-6
         assert st.recv(["STATUSTEXT"], 3.0) is not None or st.texts, "no STATUSTEXT for a refused σ_d"
         assert any("below" in t or "sigma" in t for t in st.texts), st.texts
-        st.m.mav.param_set_send(1, 1, b"SWM_N", 9.0, mav.MAV_PARAM_TYPE_REAL32)
+        st.mav.param_set_send(1, 1, b"SWM_N", 9.0, mav.MAV_PARAM_TYPE_REAL32)
         assert st.recv(["PARAM_VALUE"], 5.0, lambda m: m.param_id == "SWM_N" and m.param_value == 6.0) is not None
         assert any("read-only" in t for t in st.texts) or st.recv(["STATUSTEXT"], 3.0, lambda m: "read-only" in m.text) is not None
         # A mission with an item the swarm cannot fly (a loiter): refused whole.
         lat, lon, _ = to_wgs84(DEFAULT_ORIGIN, 60.0, 60.0)
-        st.m.mav.mission_count_send(1, 1, 2, 0)
+        st.mav.mission_count_send(1, 1, 2, 0)
         items = [(mav.MAV_CMD_NAV_WAYPOINT, 0), (mav.MAV_CMD_NAV_LOITER_UNLIM, 1)]
         while (
             req := st.recv(["MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK"], 5.0)
         ) is not None and req.get_type() != "MISSION_ACK":
             cmd, _ = items[req.seq]
-            st.m.mav.mission_item_int_send(1, 1, req.seq, mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, cmd, 0, 1, 0, 0, 0, 0,
+            st.mav.mission_item_int_send(1, 1, req.seq, mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, cmd, 0, 1, 0, 0, 0, 0,
                                            int(lat * 1e7), int(lon * 1e7), 0, 0)  # fmt: skip
         assert req is not None and req.get_type() == "MISSION_ACK" and req.type == mav.MAV_MISSION_UNSUPPORTED
         assert _orders_seq(out) == seq
         # σ_d = 9 through PARAM_SET: carried out by every vessel.
-        st.m.mav.param_set_send(1, 1, b"SWM_SIGMA_D", 9.0, mav.MAV_PARAM_TYPE_REAL32)
+        st.mav.param_set_send(1, 1, b"SWM_SIGMA_D", 9.0, mav.MAV_PARAM_TYPE_REAL32)
         p = st.recv(["PARAM_VALUE"], 20.0, lambda m: m.param_id == "SWM_SIGMA_D" and abs(m.param_value - 9.0) < 1e-6)
         assert p is not None, st.texts
         assert _orders_seq(out) == seq + 1
         # DO_REPOSITION (COMMAND_INT, lat/lon ·1e7): the swarm's goto, and the vessels show GUIDED.
         lat, lon, _ = to_wgs84(DEFAULT_ORIGIN, 150.0, 160.0)
-        st.m.mav.command_int_send(3, 1, mav.MAV_FRAME_GLOBAL_INT, mav.MAV_CMD_DO_REPOSITION, 0, 0, -1, 0, 0, 0,
+        st.mav.command_int_send(3, 1, mav.MAV_FRAME_GLOBAL_INT, mav.MAV_CMD_DO_REPOSITION, 0, 0, -1, 0, 0, 0,
                                   int(round(lat * 1e7)), int(round(lon * 1e7)), 0)  # fmt: skip
         ack = st.recv(["COMMAND_ACK"], 20.0, lambda m: m.command == mav.MAV_CMD_DO_REPOSITION)
         assert ack is not None and ack.result == mav.MAV_RESULT_ACCEPTED, st.texts
@@ -313,7 +326,7 @@ def test_parameters_and_missions_refuse_bad_input_and_change_nothing(fleet) -> N
         assert last["kind"] == "waypoints" and np.allclose(last["points"], [[150.0, 160.0]], atol=0.02), last
         # SET_POSITION_TARGET_GLOBAL_INT (no ACK in the protocol): the same goto.
         lat, lon, _ = to_wgs84(DEFAULT_ORIGIN, 140.0, 170.0)
-        st.m.mav.set_position_target_global_int_send(0, 3, 1, mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, 0b110111111000,
+        st.mav.set_position_target_global_int_send(0, 3, 1, mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, 0b110111111000,
                                                      int(round(lat * 1e7)), int(round(lon * 1e7)), 0, 0, 0, 0, 0, 0, 0, 0, 0)  # fmt: skip
 
         def last_goto():  # type: ignore[no-untyped-def]
@@ -323,7 +336,7 @@ def test_parameters_and_missions_refuse_bad_input_and_change_nothing(fleet) -> N
         wait_until(last_goto, 20, "a goto from SET_POSITION_TARGET_GLOBAL_INT")
         # A latitude beyond the pole: DENIED, said why, nothing sent.
         seq = _orders_seq(out)
-        st.m.mav.command_int_send(3, 1, mav.MAV_FRAME_GLOBAL_INT, mav.MAV_CMD_DO_REPOSITION, 0, 0, -1, 0, 0, 0, 950000000, 0, 0)
+        st.mav.command_int_send(3, 1, mav.MAV_FRAME_GLOBAL_INT, mav.MAV_CMD_DO_REPOSITION, 0, 0, -1, 0, 0, 0, 950000000, 0, 0)
         ack = st.recv(["COMMAND_ACK"], 5.0, lambda m: m.command == mav.MAV_CMD_DO_REPOSITION)
         assert ack is not None and ack.result == mav.MAV_RESULT_DENIED
         assert any("latitude" in t for t in st.texts) or st.recv(["STATUSTEXT"], 3.0, lambda m: "latitude" in m.text) is not None
@@ -474,13 +487,13 @@ def test_mission_download_set_current_and_clear_in_process(tmp_path: Path) -> No
         return None
 
     try:
-        st.m.mav.heartbeat_send(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, 0)
-        st.m.mav.mission_request_list_send(1, 1, 0)
+        st.mav.heartbeat_send(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+        st.mav.mission_request_list_send(1, 1, 0)
         count = pump(lambda m: m.get_type() == "MISSION_COUNT")
         assert count is not None and count.count == len(scn.orders.points) + 1
         items = []
         for seq in range(count.count):
-            st.m.mav.mission_request_int_send(1, 1, seq, 0)
+            st.mav.mission_request_int_send(1, 1, seq, 0)
             items.append(pump(lambda m, s=seq: m.get_type() == "MISSION_ITEM_INT" and m.seq == s))
         assert all(it is not None for it in items)
         home = from_wgs84(DEFAULT_ORIGIN, items[0].x * 1e-7, items[0].y * 1e-7)
@@ -488,18 +501,18 @@ def test_mission_download_set_current_and_clear_in_process(tmp_path: Path) -> No
         for it, (x, y) in zip(items[1:], scn.orders.points):
             assert it.command == mav.MAV_CMD_NAV_WAYPOINT
             assert np.allclose(from_wgs84(DEFAULT_ORIGIN, it.x * 1e-7, it.y * 1e-7)[:2], (x, y), atol=0.02)
-        st.m.mav.mission_request_int_send(1, 1, 99, 0)
+        st.mav.mission_request_int_send(1, 1, 99, 0)
         ack = pump(lambda m: m.get_type() == "MISSION_ACK")
         assert ack is not None and ack.type == mav.MAV_MISSION_INVALID_SEQUENCE
-        st.m.mav.mission_set_current_send(1, 1, 2)
+        st.mav.mission_set_current_send(1, 1, 2)
         cur = pump(lambda m: m.get_type() == "MISSION_CURRENT")
         assert cur is not None and cur.seq == 2 and gw.resume_from == 2
-        st.m.mav.mission_count_send(77, 1, 3, 0)  # for a system that is not a vessel: ignored
+        st.mav.mission_count_send(77, 1, 3, 0)  # for a system that is not a vessel: ignored
         assert pump(lambda m: m.get_type() == "MISSION_REQUEST_INT", 1.0) is None and gw.transfers == {}
-        st.m.mav.mission_clear_all_send(1, 1, 0)
+        st.mav.mission_clear_all_send(1, 1, 0)
         ack = pump(lambda m: m.get_type() == "MISSION_ACK")
         assert ack is not None and ack.type == mav.MAV_MISSION_ACCEPTED and gw.mission == []
-        st.m.mav.mission_request_list_send(1, 1, 0)
+        st.mav.mission_request_list_send(1, 1, 0)
         count = pump(lambda m: m.get_type() == "MISSION_COUNT")
         assert count is not None and count.count == 1  # the home alone
     finally:
