@@ -9,8 +9,9 @@ state (position, course over ground, speed over ground) as of some time, which a
   drifting, and it must be avoided like any other ship.
 
 The law sees a contact as a moving obstacle (:func:`Contact.outline` at the time of the tick, and
-its velocity): its hull as an oriented rectangle, kept clear of by ``r_o`` (grown by the state's
-uncertainty) with the obstacle field's band up to ``R_o``. The state is dead-reckoned from its
+its velocity): its hull as an oriented rectangle, kept clear of by ``r_o`` with the obstacle
+field's band up to ``R_o``, both grown by the state's uncertainty for a ship, only ``R_o`` for a
+lost swarm hull (:meth:`Contact.outline` says why). The state is dead-reckoned from its
 time to the tick's (:meth:`Contact.at`), and its uncertainty grows while it is not refreshed.
 
 Only numpy and the standard library are imported.
@@ -125,12 +126,19 @@ class Contact:
         return np.array([c + a * fwd + b * side, c - a * fwd + b * side, c - a * fwd - b * side, c + a * fwd - b * side])
 
     def outline(self) -> Polygon:
-        """The hull as a polygon obstacle, its clearance ``r_o`` grown by the uncertainty."""
-        r_o = self.r_o + self.uncertainty
+        """The hull as a polygon obstacle. A ship's clearance ``r_o`` is grown by the uncertainty
+        (it is powered: it may hold its course, and is kept out of where it may be). A lost swarm
+        hull's uncertainty widens only the obstacle band ``R_o``: the hull is unpowered (its agent
+        gone, the plant's failsafe at zero force and moment, or its host down) and only drifts, and
+        hard keep-outs grown around several such hulls at once squeeze the survivors into each
+        other (kill -9 of a host's six vessels: 0.14 m between two survivors, against r_r = 3 m).
+        The measured hulls keep the hard clearances; the uncertain region repels softly."""
+        grow = self.uncertainty
+        r_o = self.r_o + (0.0 if self.kind == "vessel" else grow)
         return Polygon(
             f"contact:{self.id}",
             tuple((float(p[0]), float(p[1])) for p in self.corners()),
-            R_o=r_o + (self.R_o - self.r_o),
+            R_o=self.R_o + grow,
             r_o=r_o,
             checked=False,  # a rectangle of positive sides is always a simple polygon
         )

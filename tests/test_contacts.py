@@ -12,7 +12,7 @@ import pytest
 from fleet_gcs import engine
 from fleet_gcs.engine import simulate, with_overrides
 from fleet_gcs.summary import summarize
-from protocols.contacts import Contact, ContactError, TrafficTrack, contacts_at, hull_clearance
+from protocols.contacts import Contact, ContactError, TrafficTrack, contacts_at, hull_clearance, vessel_contact
 from protocols.scenario import ScenarioError, load_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -40,6 +40,10 @@ def test_a_contact_is_dead_reckoned_and_grows_uncertain() -> None:
     # The law keeps clear of the outline by r_o plus the uncertainty.
     assert later.outline().r_o == pytest.approx(c.r_o + 1.5)
     assert later.outline().R_o - later.outline().r_o == pytest.approx(c.R_o - c.r_o)
+    # A lost swarm hull (unpowered, drifting): the uncertainty widens the band, not the keep-out.
+    hull = vessel_contact(4, 10_000_000, np.array([100.0, -30.0, 0.5, 1.0, 0.0, 0.0]), r_o=3.0, R_o=6.0).at(17.0)
+    assert hull.uncertainty == pytest.approx(7.0)
+    assert (hull.outline().r_o, hull.outline().R_o) == pytest.approx((3.0, 13.0))
 
 
 def test_the_hull_clearance_is_the_rectangle_outline() -> None:

@@ -175,9 +175,10 @@ def test_kill_9_of_a_whole_host_leaves_the_rest_of_the_fleet_running(tmp_path: P
     assert all(p["exit_code"] == 0 for p in rep["processes"] if p["role"] == "agent")
     with np.load(tmp_path / "s" / "trajectory.npz") as traj:
         assert traj["present"][-1, :6].all() and not traj["present"][-1, 6:].any()
-    # Not asserted: the survivors' distances after the loss (each lost hull's keep-out grows 1 m/s
-    # with the age of its last report and squeezes them: 0.14 m in one run). Printed for the record.
+    # The survivors keep r_r (each lost hull's uncertainty, 1 m/s of its last report's age, used
+    # to grow its hard keep-out and squeezed them: 0.14 m in one run; it now widens its band).
     print(f"after the loss: {summary['pair_violations']} pair-violation ticks, closest pair {summary['min_pair_distance_m']:.2f} m")
+    assert summary["pair_violations"] == 0 and summary["min_pair_distance_m"] >= 3.0
 
 
 _ROUTER_MAIN = """

@@ -374,6 +374,43 @@ def test_kill_9_of_one_agent(tmp_path: Path, mode: str) -> None:
     assert summary["contact_violations"] == 0
 
 
+@pytest.mark.slow
+def test_kill_9_of_half_the_fleet_leaves_the_survivors_apart(tmp_path: Path) -> None:
+    """Issue 17: six of twelve vessels lost at once, agents and plants (a host going down), in
+    lockstep at t ≈ 8 s. Their hulls stay contacts with no new report, their uncertainty growing
+    1 m/s; grown into six hard keep-outs inside the formation they squeezed the survivors into
+    each other (0.14 m in the multi-host run). The uncertainty now widens only their band."""
+    sys.path.insert(0, str(ROOT / "bench"))
+    import bench_scale
+
+    scenario = bench_scale.swarm_toml(12, 25.0, tmp_path)
+    out = tmp_path / "run"
+    proc = _start(out, scenario, "--lockstep")
+    try:
+        _wait_ticks(out, 1, 400, proc)
+        run = json.loads((out / "run.json").read_text())
+        for p in run["processes"]:
+            if p["role"] in ("agent", "plant") and p["vessel_id"] is not None and p["vessel_id"] > 6:
+                os.kill(p["pid"], signal.SIGKILL)
+        proc.wait(timeout=300)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["outcome"] == "complete", summary["outcome"]
+    assert sorted(v["id"] for v in summary["lost_vessels"]) == list(range(7, 13))
+    with np.load(out / "trajectory.npz") as traj:
+        present, state, t = traj["present"], traj["state"], traj["t"]
+    assert present[-1, :6].all() and t[-1] == pytest.approx(25.0, abs=0.05)
+    pos = state[:, :6, :2]
+    d = np.hypot(*(pos[:, :, None, :] - pos[:, None, :, :]).transpose(3, 0, 1, 2))
+    d[:, np.arange(6), np.arange(6)] = np.inf
+    closest = float(d.min())
+    print(f"survivors' closest pair {closest:.2f} m, {summary['pair_violations']} pair-violation ticks")
+    assert closest >= 3.0, closest
+    assert summary["pair_violations"] == 0
+
+
 def test_sigint_leaves_no_process_and_no_port(tmp_path: Path) -> None:
     out = tmp_path / "int"
     # 10⁶ s planned: the record is as long as what ran (it used to be allocated for the plan:
