@@ -248,6 +248,7 @@ class Launcher:
                 *self._agent_zenoh_config(vid), *zargs, *akargs,
             ])))  # fmt: skip
         deadline = time.monotonic() + STARTUP_TIMEOUT_S
+        plants = []
         for vid, pf, child in agents:
             port = wait_file(pf, child.proc, deadline)
             child.endpoint = f"udp:127.0.0.1:{port}"
@@ -260,6 +261,10 @@ class Launcher:
                 "--port-file", str(pf_plant), "--tlog", str(tlog_path(self.out, vid)), "--duration", dur,
                 "--seed", str(self.scn.seed), mode, "--tlog-epoch", epoch, *kargs, *lfargs, *floor, *self._plant_zenoh(vid, zenoh_endpoint),
             ])  # fmt: skip
+            plants.append((pf_plant, plant))
+        # The plants start side by side (one after another, each waiting for its port file, a
+        # fleet of 50 took 12 s more to start).
+        for pf_plant, plant in plants:
             plant.endpoint = f"udp:127.0.0.1:{wait_file(pf_plant, plant.proc, deadline)}"
         if self.scn.contacts and opts.ground_station:
             # The scripted ships report themselves (sitl_plant/traffic.py), as a Zenoh client with

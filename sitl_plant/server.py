@@ -244,6 +244,8 @@ class PlantServer:
         silent_since: float | None = time.monotonic()
         while not self._stop:
             now = time.monotonic()
+            if self._done() and self.beacon is not None and self.beacon.agent_gone.is_set():
+                break  # the agent has the final state and has left: nothing to re-send it for
             if now - last_send >= self.resend_s:
                 if self._done():
                     if finals >= FINAL_RESENDS:
