@@ -18,14 +18,16 @@ $(STAMP): pyproject.toml
 demo: setup
 	$(VENV)/bin/fleet-gcs up scenarios/paper_sim2.toml --lockstep --out runs/demo --overwrite
 
-# The tiers: `make test` (what CI runs: 7 min 55 s of tests, 8 min 44 s with the set-up, on a fresh
-# clone on 2026-12-17: over the 5 we aim at) leaves out
-# the tests marked slow (long multi-process and real-time runs, about 15 minutes more): `make test-slow`
-# runs those, `make test-all` both.
+# The tiers: `make test` (what CI runs) leaves out the tests marked slow (long multi-process and
+# real-time runs, about 15 minutes more): `make test-slow` runs those, `make test-all` both.
+# make test runs two test files at a time (pytest-xdist, one file per worker: a file's fleets and
+# fixtures stay together), then the tests marked realtime alone: a real-time fleet beside another
+# run would miss its deadlines.
 test: setup
 	$(PY) -m ruff check .
 	$(PY) -m ruff format --check .
-	$(PY) -m pytest -q -rs -m "not slow"
+	$(PY) -m pytest -q -rs -m "not slow and not realtime" -n 2 --dist loadfile
+	$(PY) -m pytest -q -rs -m "not slow and realtime"
 
 test-slow: setup
 	$(PY) -m pytest -q -m slow

@@ -251,6 +251,7 @@ def test_a_report_that_cannot_be_a_contact_is_counted_not_raised() -> None:
     assert [c.id for c in hulls] == ["vessel-3"] and reports.unusable == 1
 
 
+@pytest.mark.realtime
 def test_the_ships_report_themselves_from_their_own_process(tmp_path: Path) -> None:
     """A real-time fleet with a scripted ship runs a traffic process (sitl_plant/traffic.py) that
     reports it as AIS would: `contact list` gives the ship the age of its last report, and the

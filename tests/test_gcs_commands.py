@@ -75,6 +75,7 @@ def live_fleet(tmp_path: Path):
                 proc.kill()
 
 
+@pytest.mark.realtime
 def test_goto_status_hold_down(live_fleet) -> None:
     out, proc = live_fleet
     st = status(out)
@@ -200,6 +201,7 @@ def test_goto_status_hold_down(live_fleet) -> None:
     assert _matches(out / "telemetry.rrd", "/map/world/contacts/tanker/hull", temporal=True) == 1
 
 
+@pytest.mark.realtime
 def test_an_order_while_a_vessel_is_dead_names_it(live_fleet) -> None:
     out, _ = live_fleet
     run = json.loads((out / "run.json").read_text())
@@ -235,6 +237,8 @@ def test_commands_without_a_fleet_fail_clearly(tmp_path: Path) -> None:
     assert rc == 2 and "increasing" in err
 
 
+@pytest.mark.slow
+@pytest.mark.realtime
 def test_record_attaches_to_a_running_fleet(live_fleet, tmp_path: Path) -> None:
     import shutil
 
@@ -266,6 +270,7 @@ def test_record_attaches_to_a_running_fleet(live_fleet, tmp_path: Path) -> None:
     assert empty_views(rrd) == []  # the recorder's file opens on the same filled review
 
 
+@pytest.mark.realtime
 def test_a_rogue_peer_cannot_move_the_fleet(live_fleet) -> None:
     """Every Zenoh payload is sealed with the fleet key (DIR/fleet.key, 0600): a rogue peer on the
     same network publishes forged orders and states, queries the vessels with orders of its own,
@@ -365,6 +370,7 @@ def _tlog_ticks(path: Path, dt: float) -> list[tuple[float, int]]:
 
 
 @pytest.mark.slow
+@pytest.mark.realtime
 def test_kill_9_of_the_supervisor_then_a_new_one_attaches(live_fleet) -> None:
     """kill -9 of `fleet-gcs up`: the vessels keep their orders and their distances; the .rrd on
     disk holds every tick up to one second before the kill, the tlogs are whole; `fleet-gcs

@@ -199,6 +199,7 @@ class Station:
         self.m.close()
 
 
+@pytest.mark.realtime
 def test_a_pymavlink_station_sees_every_vessel_and_is_answered(fleet) -> None:
     st = Station(f"udpin:127.0.0.1:{fleet['ports']['pymavlink']}")
     try:
@@ -251,6 +252,7 @@ def test_a_pymavlink_station_sees_every_vessel_and_is_answered(fleet) -> None:
         st.close()
 
 
+@pytest.mark.realtime
 def test_unsigned_commands_are_refused_on_a_signed_link(fleet) -> None:
     """The TCP endpoint is signed: an unsigned COMMAND_LONG gets no answer and is counted; a signed one is acknowledged."""
     bad = Station(f"tcp:127.0.0.1:{fleet['ports']['tcp']}", sign=False)
@@ -275,6 +277,7 @@ def _orders_seq(out: Path) -> int:
     return int(status(out)["orders_seq"])
 
 
+@pytest.mark.realtime
 def test_parameters_and_missions_refuse_bad_input_and_change_nothing(fleet) -> None:
     out = fleet["out"]
     st = Station(f"udpin:127.0.0.1:{fleet['ports']['pymavlink']}")
@@ -360,6 +363,7 @@ def _centroid(out: Path) -> np.ndarray:
     return np.mean([[v["x"], v["y"]] for v in status(out)["vessels"] if v["alive"]], axis=0)
 
 
+@pytest.mark.realtime
 def test_mavsdk_reads_a_vessels_position_and_heading(fleet) -> None:
     idx = 2  # vessel 3: the per-vessel port base + 2
     port = fleet["ports"]["per_vessel"] + idx
@@ -378,6 +382,7 @@ def test_mavsdk_reads_a_vessels_position_and_heading(fleet) -> None:
     fleet["mavsdk"] = rep
 
 
+@pytest.mark.realtime
 def test_mavproxy_sees_the_fleet_uploads_a_mission_and_holds(fleet, tmp_path: Path) -> None:
     out = fleet["out"]
     # Behind the swarm (Simulation 1's target runs north-east from (20, 20)): the centroid comes
@@ -387,7 +392,7 @@ def test_mavproxy_sees_the_fleet_uploads_a_mission_and_holds(fleet, tmp_path: Pa
     before = float(np.hypot(*(_centroid(out) - points[0])))
     # A command line, option beside value: the formatter would put one token per line.
     run = subprocess.run([sys.executable, str(ROOT / "tools" / "mavproxy_drive.py"), "--port", str(fleet["ports"]["mavproxy"]),
-                          "--vehicles", "6", "--mission", str(mission), "--target", "2", "--timeout", "100", "--dwell", "15",
+                          "--vehicles", "6", "--mission", str(mission), "--target", "2", "--timeout", "100", "--dwell", "6",
                           "--readback", "--mavproxy", str(BIN / "mavproxy.py"), "--passphrase", PASSPHRASE],
                          capture_output=True, text=True, timeout=150)  # fmt: skip
     rep = json.loads(run.stdout.strip().splitlines()[-1])
@@ -414,6 +419,7 @@ def test_mavproxy_sees_the_fleet_uploads_a_mission_and_holds(fleet, tmp_path: Pa
     assert status(out)["holding"], "HOLD did not put the fleet on hold"
 
 
+@pytest.mark.realtime
 def test_mavtogpx_gives_each_vessels_track_from_the_gcs_tlog(fleet, tmp_path: Path) -> None:
     out, proc = fleet["out"], fleet["proc"]
     rc, _, err = gcs("down", "--run", str(out))

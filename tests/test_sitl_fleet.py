@@ -1048,6 +1048,7 @@ def test_the_transport_floor_runs_the_same_processes_with_nothing_to_compute(tmp
         assert not traj["tau"].any()  # no law commanded
 
 
+@pytest.mark.slow  # make test runs the split over network-namespace hosts (tests/test_multihost.py)
 def test_a_fleet_split_over_two_hosts_runs_as_on_one(tmp_path: Path) -> None:
     """`up --vessels 1-3` (the supervisor, three vessels) and `join --vessels 4-6` (another
     "host": its own processes, run folder, MAVLink key and supervision), on loopback: one fleet,

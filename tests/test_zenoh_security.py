@@ -537,7 +537,7 @@ def _kill_leftovers(out: Path) -> list[int]:
     return killed
 
 
-@pytest.mark.parametrize("exchange", ["mesh", "hub"])
+@pytest.mark.parametrize("exchange", ["mesh", pytest.param("hub", marks=pytest.mark.slow)])  # the hub through it: slow tier
 def test_a_whole_fleet_runs_through_the_authenticated_router(tmp_path: Path, exchange: str) -> None:
     """`fleet-gcs up` of Simulation 1 (six vessels, lockstep, 6 s) through the shipped router
     config with authentication and the ACL on: the supervisor logs in as `gcs`
