@@ -94,6 +94,49 @@ def markdown(doc: dict[str, Any]) -> str:
     return "\n".join(out)
 
 
+def render(doc: dict[str, Any]) -> list[str]:
+    """The section of bench/RESULTS.md (bench/run_all.py): the table and what it says."""
+    rows = [r for r in doc["rows"] if r["stack_pct_of_floor"] is not None]
+    lines = [
+        "### The transport floor (`bench/bench_floor.py`, issue 17)",
+        "",
+        "`up --lockstep --transport-floor` runs the same processes (n plants, n agents, the supervisor), with the same "
+        "datagrams, keys, payloads, barriers and recording as the stack. The agents' law and the plants' hull are no-ops "
+        "(zero command, a hull that never moves). The floor and the stack run interleaved in this bench; stepping "
+        "real-time factors come from summary.json, CPU per tick per process of each role is sampled from /proc over the "
+        f"stepping window. `bench_floor.py` took {doc['wall_s']:.0f} s.",
+        "",
+        markdown(doc),
+        "",
+    ]
+    if not rows:
+        return lines
+    small, big = rows[0], rows[-1]
+    rest = [r["stack_pct_of_floor"] for r in rows[1:]]
+    said = (
+        f"- **At {small['vessels']} vessels the stack reaches {small['stack_pct_of_floor']:.0f} % of the floor** "
+        f"({small['stack_rtf']:.3g}× against {small['floor_rtf']:.3g}×; the issue asks for 50 %)"
+    )
+    said += f"; at {rows[1]['vessels']}–{big['vessels']} vessels {min(rest):.0f}–{max(rest):.0f} %." if rest else "."
+    lines.append(said)
+    a0, a1 = small["cpu_us_per_tick"]["agent"]["floor"], big["cpu_us_per_tick"]["agent"]["floor"]
+    if a0 and a1 and big["vessels"] > small["vessels"]:
+        slope = (a1 - a0) / (big["vessels"] - small["vessels"])
+        lines.append(
+            f"- **What is left is per-message Python.** An agent with nothing to compute spends {a0 / 1000:.2g} ms of CPU per "
+            f"tick at {small['vessels']} vessels and {a1 / 1000:.2g} ms at {big['vessels']} (about {slope:.0f} µs per further "
+            "vessel a tick): the receive path of n − 1 STATE samples (Zenoh's channel, decode, HMAC, the roster's lockstep wait)."
+        )
+    s0, s1 = small["cpu_us_per_tick"]["supervisor"], big["cpu_us_per_tick"]["supervisor"]
+    if s0["floor"] and s1["floor"]:
+        lines.append(
+            f"- **The supervisor's telemetry path** (n TELEMETRY samples a tick, decoded and recorded to Rerun) costs "
+            f"{s0['floor'] / 1000:.2g} ms of CPU per tick at {small['vessels']} vessels and {s1['floor'] / 1000:.3g} ms at "
+            f"{big['vessels']} in the floor run."
+        )
+    return [*lines, ""]
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--ns", default="6,12,24,50", help="comma-separated fleet sizes")

@@ -28,8 +28,10 @@ _util.ensure_project_importable()
 
 import numpy as np  # noqa: E402
 
+import bench_contacts  # noqa: E402
 import bench_control_step  # noqa: E402
 import bench_engine  # noqa: E402
+import bench_floor  # noqa: E402
 import bench_lockstep  # noqa: E402
 import bench_scale  # noqa: E402
 
@@ -566,6 +568,17 @@ def render_markdown(doc: dict[str, Any]) -> str:
     sc = doc.get("scale")
     if sc:
         lines += render_scale(sc, ls, int(m.get("usable_cpus") or m.get("logical_cpus") or 1))
+    if doc.get("floor"):
+        lines += bench_floor.render(doc["floor"])
+    if doc.get("contacts"):
+        lines += bench_contacts.render(doc["contacts"])
+    lines += [
+        "### Measured apart",
+        "",
+        "The memory of a run with no fixed end (`bench/endless_memory.py`, minutes of real time per commit) is in "
+        "[`ENDLESS.md`](ENDLESS.md), with the commands that produced it.",
+        "",
+    ]
     return "\n".join(lines)
 
 
@@ -1254,6 +1267,10 @@ def main(argv: list[str] | None = None) -> int:
         flush=True,
     )
     sc = bench_scale.run(args.scale_budget)
+    print("[bench] transport floor: up --lockstep --transport-floor against the stack, n = 6, 12, 24, 50 ...", file=sys.stderr, flush=True)
+    fl = bench_floor.run()
+    print("[bench] contacts in the control step ...", file=sys.stderr, flush=True)
+    ct = bench_contacts.run()
     print(f"[bench] profile (single step, n = {PROFILE_N}) ...", file=sys.stderr, flush=True)
     prof = bench_control_step.profile(PROFILE_N, PROFILE_CALLS, PROFILE_TOP)
     doc = {
@@ -1266,6 +1283,8 @@ def main(argv: list[str] | None = None) -> int:
         "lockstep": ls,
         "profile": prof,
         "scale": sc,
+        "floor": fl,
+        "contacts": ct,
     }
     json.dump(doc, sys.stdout, indent=2)
     print()
