@@ -21,6 +21,7 @@ from __future__ import annotations
 import dataclasses
 import os
 import shutil
+import socket
 import signal
 import sys
 import threading
@@ -545,7 +546,9 @@ class FleetRun:
             "fleet": self.fleet,
             "outcome": outcome,
             "supervisor_pid": os.getpid(),
-            "processes": processes,
+            "host": socket.gethostname(),
+            "processes": processes,  # this host's; another host's are in its `fleet-gcs join` run folder's host.json
+            "vessels_on_other_hosts": sorted(set(self.scn.vessel_ids) - {c.vessel_id for c in self.launcher.of_role("agent")}),
             "telemetry": {
                 "received": self.collector.received,
                 "malformed": self.collector.malformed,

@@ -73,6 +73,7 @@ def test_a_lockstep_fleet_over_three_hosts_runs_as_on_one(tmp_path: Path, n: int
     summary = json.loads((sup_out / "summary.json").read_text())
     assert summary["outcome"] == "complete" and summary["vessels_left_fleet"] == [] and summary["pair_violations"] == 0
     assert {p["role"] for p in summary["processes"]} == {"router"}  # host s started no vessel
+    assert summary["vessels_on_other_hosts"] == list(range(1, n + 1))
     for host, ids in (("a", list(range(1, n // 2 + 1))), ("b", list(range(n // 2 + 1, n + 1)))):
         rep = json.loads((tmp_path / host / "host.json").read_text())
         assert rep["exit_code"] == 0 and rep["vessels"] == ids
@@ -174,11 +175,18 @@ def test_kill_9_of_a_whole_host_leaves_the_rest_of_the_fleet_running(tmp_path: P
     rep = json.loads((tmp_path / "a" / "host.json").read_text())
     assert all(p["exit_code"] == 0 for p in rep["processes"] if p["role"] == "agent")
     with np.load(tmp_path / "s" / "trajectory.npz") as traj:
-        assert traj["present"][-1, :6].all() and not traj["present"][-1, 6:].any()
-    # The survivors keep r_r (each lost hull's uncertainty, 1 m/s of its last report's age, used
-    # to grow its hard keep-out and squeezed them: 0.14 m in one run; it now widens its band).
-    print(f"after the loss: {summary['pair_violations']} pair-violation ticks, closest pair {summary['min_pair_distance_m']:.2f} m")
-    assert summary["pair_violations"] == 0 and summary["min_pair_distance_m"] >= 3.0
+        present, state, t = traj["present"], traj["state"], traj["t"]
+    assert present[-1, :6].all() and not present[-1, 6:].any()
+    # The survivors keep r_r after the loss (each lost hull's uncertainty, 1 m/s of its last
+    # report's age, used to grow its hard keep-out and squeezed them: 0.14 m in one run; it now
+    # widens its band). Before the loss the run is the WAN test's (its own test asserts it).
+    after = t >= 8.0
+    pos = state[after][:, :6, :2]
+    d = np.hypot(*(pos[:, :, None, :] - pos[:, None, :, :]).transpose(3, 0, 1, 2))
+    d[:, np.arange(6), np.arange(6)] = np.inf
+    print(f"whole run: {summary['pair_violations']} pair-violation ticks, closest pair {summary['min_pair_distance_m']:.2f} m; "
+          f"survivors after the loss: closest {float(d.min()):.2f} m")  # fmt: skip
+    assert float(d.min()) >= 3.0
 
 
 _ROUTER_MAIN = """
