@@ -1034,7 +1034,7 @@ def render_scale(sc: dict[str, Any], ls: dict[str, Any] | None, cores: int) -> l
     for r in rt:
         if r["lost_vessels"]:
             lines += [
-                f"With n = {r['vessels']}, {r['lost_vessels']} vessels were counted lost (exit code {r['exit_code']}) although "
+                f"With n = {r['vessels']} ({_exchange(r)}), {r['lost_vessels']} vessels were counted lost (exit code {r['exit_code']}) although "
                 "no process failed: an agent that cannot keep up takes only its plant's newest state (periods in between "
                 "are skipped: the missed deadlines) and falls behind the plant's wall clock; when the plants' "
                 f"{st['realtime_duration_s']:g} s end and their ports close, those agents have not reached the last tick. "
