@@ -146,20 +146,21 @@ def to_toml(doc: dict[str, Any]) -> str:
     return "\n".join(out).lstrip("\n") + "\n"
 
 
-def swarm_toml(n: int, duration_s: float, folder: Path) -> Path:
-    """``bench_engine.swarm_scenario(n)`` written as a scenario file that `fleet-gcs up` loads."""
+def swarm_toml(n: int, duration_s: float, folder: Path, base_file: Path = BASE) -> Path:
+    """``bench_engine.swarm_scenario(n)`` written as a scenario file that `fleet-gcs up` loads,
+    with the timing, hull, actuators, disturbance, gains, safety and law of ``base_file``."""
     from protocols.scenario import load_scenario
 
     if not 1 <= n <= 250:
         raise ValueError(f"n = {n}: vessel ids are MAVLink system ids, 1…250")
     scn = bench_engine.swarm_scenario(n)  # checks spacing > R_r
-    with open(BASE, "rb") as fh:
+    with open(base_file, "rb") as fh:
         base = tomllib.load(fh)
     doc: dict[str, Any] = {
         "scenario": {
             "name": f"swarm_{n}",
             "description": f"{n} vessels on a {bench_engine.SWARM_SPACING_M:g} m grid to one waypoint, "
-            f"paper_sim2's hull, gains and timing (written by bench/bench_scale.py)",
+            f"{Path(base_file).stem}'s hull, gains and timing (written by bench/bench_scale.py)",
             "seed": int(base["scenario"]["seed"]),
             "duration_s": float(duration_s),
         }
