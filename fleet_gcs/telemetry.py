@@ -371,8 +371,14 @@ class RerunTelemetry:
         present = traj["present"][sl] if "present" in traj else np.ones(state.shape[:2], dtype=bool)
         pos = state[:, :, :2]
 
-        def scalars(path: str, values: np.ndarray, keep: np.ndarray | None = None) -> None:
-            keep = np.isfinite(values) if keep is None else keep & np.isfinite(values)
+        def scalars(path: str, values: np.ndarray, keep: np.ndarray | None = None, times: list[Any] | None = None) -> None:
+            """One series over the rows ``keep`` (all: None) whose values are finite; ``times``:
+            the time column of ``keep``, used when every value is finite."""
+            finite = np.isfinite(values)
+            if times is not None and keep is not None and finite.all():
+                rec.send_columns(path, indexes=times, columns=rr.Scalars.columns(scalars=values if keep.all() else values[keep]))
+                return
+            keep = finite if keep is None else keep & finite
             if keep.any():
                 rec.send_columns(
                     path, indexes=[rr.TimeColumn(TIMELINE, duration=t[keep])], columns=rr.Scalars.columns(scalars=values[keep])
@@ -382,9 +388,10 @@ class RerunTelemetry:
         for i, vid in enumerate(self.ids):
             keep = present[:, i] & np.isfinite(state[:, i, :3]).all(axis=1)
             base = f"vessel/{vid}"
+            ti = None
             if keep.any():
                 p, psi = pos[keep, i], state[keep, i, 2]
-                ti = [rr.TimeColumn(TIMELINE, duration=t[keep])]
+                ti = idx if keep.all() else [rr.TimeColumn(TIMELINE, duration=t[keep])]
                 hulls = mg.hull_markers(p, psi, length)
                 rec.send_columns(
                     f"map/world/vessel/{vid}", indexes=ti, columns=rr.LineStrips2D.columns(strips=list(hulls)).partition([1] * len(p))
@@ -392,16 +399,21 @@ class RerunTelemetry:
                 self._send_trail(vid, t[keep], p)
             else:
                 self._trail_last.pop(vid, None)
-            scalars(f"{base}/theta", traj["theta"][sl, i], keep)
-            scalars(f"{base}/psi", state[:, i, 2], keep)
-            scalars(f"{base}/psi_d", traj["psi_d"][sl, i], keep)
-            scalars(f"{base}/V", traj["speed"][sl, i], keep)
-            scalars(f"{base}/V_d", traj["speed_d"][sl, i], keep)
-            scalars(f"{base}/r", state[:, i, 5], keep)
-            scalars(f"{base}/tau_u_kN", traj["tau"][sl, i, 0] / 1e3, keep)
-            scalars(f"{base}/tau_r_MNm", traj["tau"][sl, i, 1] / 1e6, keep)
-            scalars(f"{base}/S1", traj["s1"][sl, i], keep)
-            scalars(f"{base}/S2", traj["s2"][sl, i], keep)
+            # The kept rows' time column is shared by every series whose kept values are all
+            # finite (the usual case: building one per series was a tenth of a flush's cost).
+            for leaf, values in (
+                ("theta", traj["theta"][sl, i]),
+                ("psi", state[:, i, 2]),
+                ("psi_d", traj["psi_d"][sl, i]),
+                ("V", traj["speed"][sl, i]),
+                ("V_d", traj["speed_d"][sl, i]),
+                ("r", state[:, i, 5]),
+                ("tau_u_kN", traj["tau"][sl, i, 0] / 1e3),
+                ("tau_r_MNm", traj["tau"][sl, i, 1] / 1e6),
+                ("S1", traj["s1"][sl, i]),
+                ("S2", traj["s2"][sl, i]),
+            ):
+                scalars(f"{base}/{leaf}", values, keep, ti)
 
         # Swarm quantities from the positions of the vessels present at each tick.
         masked = np.where(present[:, :, None], pos, np.nan)

@@ -63,6 +63,11 @@ TELEMETRY_CHANNEL_CAPACITY = 1 << 16
 ARCHIVE_PERIOD_S = 10.0
 DRAIN_BUDGET_S = 0.25  # the monitor loop's longest turn at handing telemetry to the collector
 FLUSH_MIN_TICKS = 100  # lockstep: rows per Rerun flush (2 s of sim time at 50 Hz)
+# Lockstep, a fleet too slow to fill FLUSH_MIN_TICKS in 2 s of wall time: flushed once it has
+# this many vessel-ticks, at the latest after FLUSH_MAX_WAIT_S (Rerun's cost is per call, about 12
+# per vessel and flush: 50 vessels flushed every 2 s at 0.06x sent 6 ticks a call).
+FLUSH_MIN_ROWS = 600
+FLUSH_MAX_WAIT_S = 10.0
 # A run that ends early is scored over its planned duration (the vessels that stopped are lost)
 # while that is at most this many vessel-ticks (about 0.2 kB each in the record on disk); a longer
 # plan is cut to what ran, so a Ctrl-C'd `--duration 1e6` does not lay out 58 GB of empty rows.
@@ -320,14 +325,17 @@ class FleetRun:
                         flush=True,
                     )
                     last_stall_note = now
-            # Rerun's cost is per column chunk (~11 per vessel and flush), not per row: a slow
-            # lockstep fleet is flushed in chunks of at least FLUSH_MIN_TICKS (or every 2 s of wall
-            # time); real time every 0.5 s, so a supervisor killed -9 loses at most that.
+            # Rerun's cost is per column chunk (~12 per vessel and flush), not per row: a lockstep
+            # fleet is flushed in chunks of at least FLUSH_MIN_TICKS, or after 2 s of wall time
+            # once FLUSH_MIN_ROWS vessel-ticks are in, or after FLUSH_MAX_WAIT_S; real time every
+            # 0.5 s, so a supervisor killed -9 loses at most that.
+            ready = self.collector.ready_tick() - self.telemetry.sent_until if self.telemetry is not None else 0
             if now - last_flush > 0.5 and (
                 not self.lockstep
-                or now - last_flush > 2.0
                 or self.telemetry is None
-                or self.collector.ready_tick() - self.telemetry.sent_until >= FLUSH_MIN_TICKS
+                or ready >= FLUSH_MIN_TICKS
+                or (now - last_flush > 2.0 and ready * len(self.scn.vessel_ids) >= FLUSH_MIN_ROWS)
+                or now - last_flush > FLUSH_MAX_WAIT_S
             ):
                 self._flush_telemetry()
                 last_flush = now
