@@ -939,7 +939,10 @@ def test_down_stops_a_fleet_whose_supervisor_died(tmp_path: Path) -> None:
         proc.kill()
         proc.wait(timeout=10)
         time.sleep(1.0)
-        assert len(_run_processes(out)) == 12  # the fleet carries on unsupervised
+        # The fleet carries on unsupervised: six agents, six plants and the MAVLink GCS link.
+        roles = sorted(p["role"] for p in json.loads((out / "run.json").read_text())["processes"])
+        assert roles == ["agent"] * 6 + ["gcs_link"] + ["plant"] * 6
+        assert len(_run_processes(out)) == 13
         down = subprocess.run([*FLEET_GCS, "down", "--run", str(out)], capture_output=True, text=True, timeout=60)
         assert down.returncode == 0 and "no supervisor" in down.stdout, down.stdout + down.stderr
         assert _run_processes(out) == []
