@@ -262,8 +262,8 @@ class Launcher:
                 "--seed", str(self.scn.seed), mode, "--tlog-epoch", epoch, *kargs, *lfargs, *floor, *self._plant_zenoh(vid, zenoh_endpoint),
             ])  # fmt: skip
             plants.append((pf_plant, plant))
-        # The plants start side by side (one after another, each waiting for its port file, a
-        # fleet of 50 took 12 s more to start).
+        # The plants start side by side, then their port files are waited for (one after another,
+        # each plant's start-up, about 0.25 s here, added up over the fleet).
         for pf_plant, plant in plants:
             plant.endpoint = f"udp:127.0.0.1:{wait_file(pf_plant, plant.proc, deadline)}"
         if self.scn.contacts and opts.ground_station:

@@ -376,7 +376,7 @@ class RerunTelemetry:
             the time column of ``keep``, used when every value is finite."""
             finite = np.isfinite(values)
             if times is not None and keep is not None and finite.all():
-                rec.send_columns(path, indexes=times, columns=rr.Scalars.columns(scalars=values if keep.all() else values[keep]))
+                rec.send_columns(path, indexes=times, columns=rr.Scalars.columns(scalars=values[keep]))
                 return
             keep = finite if keep is None else keep & finite
             if keep.any():

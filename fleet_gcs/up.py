@@ -49,8 +49,8 @@ from .trajectory_store import RECORD_DIR, DiskStore, Store, assemble, backfill_a
 
 ALL_HOLDING_S = 2.0  # every agent out of the roster for this long before the end: the run cannot advance
 STALL_TIMEOUT_S = 30.0  # real time: no telemetry at all for this long ends the run as stalled (lockstep: a note)
-REALTIME_START_DELAY_S = 1.5
-REMOTE_LEFT_GRACE_S = 2.0  # another host's vessel that left: its delayed last telemetry is waited for this long  # between the last process being up and the common real-time start
+REALTIME_START_DELAY_S = 1.5  # between the last process being up and the common real-time start
+REMOTE_LEFT_GRACE_S = 2.0  # another host's vessel that left: its delayed last telemetry is waited for this long
 # Real time: this long after the run's planned end (its common start + duration, by the wall
 # clock) the run is over, whoever is still running: an agent that far behind real time (an
 # overloaded machine) is stopped with the rest instead of working off its backlog.
@@ -282,7 +282,7 @@ class FleetRun:
     def _monitor(self) -> str:
         """Until every agent has exited; returns how the run ended."""
         agents = self.launcher.of_role("agent")
-        remote = set(self.scn.vessel_ids) - {c.vessel_id for c in agents}  # started by other hosts (`fleet-gcs join`)
+        remote = self._remote_vessels()
         K = self.scn.ticks
         last_print = last_flush = last_stall_note = 0.0
         t0 = time.monotonic()
@@ -329,14 +329,7 @@ class FleetRun:
             # fleet is flushed in chunks of at least FLUSH_MIN_TICKS, or after 2 s of wall time
             # once FLUSH_MIN_ROWS vessel-ticks are in, or after FLUSH_MAX_WAIT_S; real time every
             # 0.5 s, so a supervisor killed -9 loses at most that.
-            ready = self.collector.ready_tick() - self.telemetry.sent_until if self.telemetry is not None else 0
-            if now - last_flush > 0.5 and (
-                not self.lockstep
-                or self.telemetry is None
-                or ready >= FLUSH_MIN_TICKS
-                or (now - last_flush > 2.0 and ready * len(self.scn.vessel_ids) >= FLUSH_MIN_ROWS)
-                or now - last_flush > FLUSH_MAX_WAIT_S
-            ):
+            if now - last_flush > 0.5 and (not self.lockstep or self.telemetry is None or self._lockstep_flush_due(now - last_flush)):
                 self._flush_telemetry()
                 last_flush = now
             if self.options.restart_plants:
@@ -365,10 +358,25 @@ class FleetRun:
             return f"disk error: {self.disk_error}"
         return "down" if self.down_requested else "interrupted"
 
+    def _lockstep_flush_due(self, since_flush: float) -> bool:
+        """Lockstep: FLUSH_MIN_TICKS ticks are ready, or FLUSH_MIN_ROWS vessel-ticks after 2 s, or
+        anything after FLUSH_MAX_WAIT_S of wall time since the last flush."""
+        assert self.telemetry is not None
+        ready = self.collector.ready_tick() - self.telemetry.sent_until
+        return (
+            ready >= FLUSH_MIN_TICKS
+            or (since_flush > 2.0 and ready * len(self.scn.vessel_ids) >= FLUSH_MIN_ROWS)
+            or since_flush > FLUSH_MAX_WAIT_S
+        )
+
+    def _remote_vessels(self) -> set[int]:
+        """The vessels other hosts start (`fleet-gcs join`): those this host starts no agent for."""
+        return set(self.scn.vessel_ids) - {c.vessel_id for c in self.launcher.of_role("agent")}
+
     def _wait_for_other_hosts(self) -> None:
         """Real time: the vessels other hosts start (`fleet-gcs join`) are live before the common
         start instant is set, or the start fails naming them (lockstep waits at its own barrier)."""
-        remote = set(self.scn.vessel_ids) - {c.vessel_id for c in self.launcher.of_role("agent")}
+        remote = self._remote_vessels()
         deadline = time.monotonic() + STARTUP_TIMEOUT_S
         while remote - set(self.collector.live_vessels()):
             if time.monotonic() > deadline:
@@ -556,7 +564,7 @@ class FleetRun:
             "supervisor_pid": os.getpid(),
             "host": socket.gethostname(),
             "processes": processes,  # this host's; another host's are in its `fleet-gcs join` run folder's host.json
-            "vessels_on_other_hosts": sorted(set(self.scn.vessel_ids) - {c.vessel_id for c in self.launcher.of_role("agent")}),
+            "vessels_on_other_hosts": sorted(self._remote_vessels()),
             "telemetry": {
                 "received": self.collector.received,
                 "malformed": self.collector.malformed,

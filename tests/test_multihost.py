@@ -65,11 +65,7 @@ def test_a_lockstep_fleet_over_three_hosts_runs_as_on_one(tmp_path: Path, n: int
                                              "--router-connect", router, "--fleet-key-file", str(sup_out / "fleet.key"),
                                              "--out", str(tmp_path / host)],
                                       stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
-        for host, proc in joins.items():
-            _, err = proc.communicate(timeout=180)
-            assert proc.returncode == 0, (host, err[-3000:])
-        _, err = sup.communicate(timeout=120)
-        assert sup.returncode == 0, err[-3000:]
+        _wait_ok(joins, sup)
     summary = json.loads((sup_out / "summary.json").read_text())
     assert summary["outcome"] == "complete" and summary["vessels_left_fleet"] == [] and summary["pair_violations"] == 0
     assert {p["role"] for p in summary["processes"]} == {"router"}  # host s started no vessel
@@ -86,6 +82,15 @@ def test_a_lockstep_fleet_over_three_hosts_runs_as_on_one(tmp_path: Path, n: int
         d = np.hypot(*(got["state"][:, :, :2] - ref["state"][:, :, :2]).transpose(2, 0, 1))
     assert float(d.max()) < 0.05, float(d.max())
     print(f"{n} vessels over hosts a and b, supervisor on s: at most {float(d.max()):.2e} m from the in-process engine")
+
+
+def _wait_ok(joins: dict[str, subprocess.Popen], sup: subprocess.Popen) -> None:
+    """Every joined host's `fleet-gcs join`, then the supervisor, ended with exit code 0."""
+    for host, proc in joins.items():
+        _, err = proc.communicate(timeout=180)
+        assert proc.returncode == 0, (host, err[-3000:])
+    _, err = sup.communicate(timeout=120)
+    assert sup.returncode == 0, err[-3000:]
 
 
 def _swarm_scenario(n: int, duration_s: float, folder: Path) -> Path:
@@ -240,11 +245,7 @@ def test_the_fleets_logins_and_acl_work_across_hosts(tmp_path: Path) -> None:
                                              "--vessel-zenoh-config", str(tmp_path / "vessel-{id}.json5"),
                                              "--fleet-key-file", str(sup_out / "fleet.key"), "--out", str(tmp_path / host)],
                                       stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
-        for host, proc in joins.items():
-            _, err = proc.communicate(timeout=180)
-            assert proc.returncode == 0, (host, err[-3000:])
-        _, err = sup.communicate(timeout=120)
-        assert sup.returncode == 0, err[-3000:]
+        _wait_ok(joins, sup)
         router.communicate("", timeout=20)
     summary = json.loads((sup_out / "summary.json").read_text())
     assert summary["outcome"] == "complete" and summary["vessels_left_fleet"] == [] and summary["pair_violations"] == 0
