@@ -208,18 +208,20 @@ class FleetRun:
 
     # ------------------------------------------------------------------ telemetry
 
-    def _drain_telemetry(self, budget_s: float | None = DRAIN_BUDGET_S) -> None:
+    def _drain_telemetry(self, budget_s: float | None = DRAIN_BUDGET_S) -> bool:
         """Hand the telemetry samples queued on the channel to the collector, for at most
         ``budget_s`` (None: until it is empty): an overloaded supervisor still gets round its
-        loop (the run's clock, commands, Ctrl-C) while the fleet keeps publishing."""
+        loop (the run's clock, commands, Ctrl-C) while the fleet keeps publishing. True: the
+        channel is empty (the collector is as far as the fleet's telemetry has come)."""
         sub = self.telemetry_sub
         if sub is None:
-            return
+            return True
         until = None if budget_s is None else time.monotonic() + budget_s
         while (sample := sub.try_recv()) is not None:
             self.collector.on_telemetry(sample)
             if until is not None and time.monotonic() > until:
-                return
+                return False
+        return True
 
     def _flush_telemetry(self, final: bool = False) -> None:
         """Send the ticks every reporting vessel has completed since the last flush to Rerun,
@@ -287,6 +289,7 @@ class FleetRun:
         last_print = last_flush = last_stall_note = 0.0
         t0 = time.monotonic()
         all_holding_since: float | None = None
+        caught_up = False  # the telemetry channel was empty at the last drain
         while not self.stop.is_set():
             # Done when every agent has exited, or has left the fleet (an agent whose plant died
             # holds and leaves the roster; it is stopped with the rest at the end).
@@ -302,8 +305,12 @@ class FleetRun:
                     return "complete"
                 # Every agent is out of the roster and still running. At the end of a run that is
                 # a moment (they are writing their reports); before the end, every one of them
-                # holds without its plant, and nothing can advance any more.
-                if self.collector.now_tick() < K - 1:
+                # holds without its plant, and nothing can advance any more. Judged on the
+                # telemetry drained to the end: a supervisor behind the fleet (a 50-vessel lockstep
+                # run) has the last ticks still queued when the agents leave.
+                if not caught_up or self.collector.now_tick() >= K - 1:
+                    all_holding_since = None
+                else:
                     all_holding_since = all_holding_since or time.monotonic()
                     if time.monotonic() - all_holding_since > ALL_HOLDING_S:
                         return "no vessel left in the fleet"
@@ -346,7 +353,7 @@ class FleetRun:
                 )
                 last_print = now
             time.sleep(0.05)
-            self._drain_telemetry()
+            caught_up = self._drain_telemetry()
             if tick >= K and all(not c.alive() for c in agents) and (not remote or self._remote_done(remote, K)):
                 return "complete"
             if self._past_realtime_end():
