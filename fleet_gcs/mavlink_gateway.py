@@ -931,12 +931,18 @@ def main(argv: list[str] | None = None) -> int:
                 code = EXIT_STARTUP
                 break
             time.sleep(0.1)
-        watch.started()
         worker.start()
         print(f"{PROG}: serving {', '.join(str(link.endpoint) for link in links)}", file=sys.stderr, flush=True)
+        started = False
         while code == EXIT_OK and not stop.is_set():
             while (sample := states.try_recv()) is not None:
                 gw.on_state(sample)
+            if not started and gw.states:
+                # The run is on once a vessel steps: from then on the gateway outlives its
+                # supervisor while the fleet moves. A supervisor killed before that (the fleet
+                # never started) takes it along at once, as the hub and the relays.
+                watch.started()
+                started = True
             gw.poll(0.01)
             gw.emit_streams()
             gw.retry_transfers()

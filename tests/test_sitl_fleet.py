@@ -261,6 +261,7 @@ def test_a_realtime_fleet_under_sched_fifo(tmp_path: Path) -> None:
     sched = {(p["role"], p["vessel_id"]): (p["report"] or {}).get("sched") for p in summary["processes"]}
     assert sched == {
         ("hub", 0): "fifo:10",
+        ("gcs_link", 0): None,  # the MAVLink GCS link is no deadline work: SCHED_OTHER, and its report says nothing of it
         **{("plant", v): "fifo:11" for v in range(1, 7)},
         **{("agent", v): "fifo:10" for v in range(1, 7)},
     }, sched
