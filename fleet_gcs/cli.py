@@ -573,8 +573,8 @@ def build_parser() -> argparse.ArgumentParser:
         choices=STATE_EXCHANGES,
         default="mesh",
         help="mesh (default): every agent receives every vessel's state (n(n-1) deliveries a tick); "
-        "hub: a state hub process sends each agent one batch a tick (2n deliveries; the agents "
-        "fall back to the mesh if it dies)",
+        "hub: a state hub process on each host with vessels sends that host's agents one batch a tick "
+        "(2n deliveries on one host; the agents fall back to the mesh if their hub dies)",
     )
     up.add_argument(
         "--hub-zenoh-config",
@@ -696,7 +696,13 @@ def build_parser() -> argparse.ArgumentParser:
     jn.add_argument("--seed", type=int, default=None, help="the supervisor's --seed, if it gave one")
     jn.add_argument("--duration", type=float, default=None, help="the supervisor's --duration, if it gave one (0: no fixed end)")
     jn.add_argument("--realtime", action="store_true", help="the fleet runs in real time (default: lockstep)")
-    jn.add_argument("--state-exchange", choices=STATE_EXCHANGES, default="mesh", help="the supervisor's --state-exchange")
+    jn.add_argument(
+        "--state-exchange",
+        choices=STATE_EXCHANGES,
+        default="mesh",
+        help="the supervisor's --state-exchange (hub: this host starts its own)",
+    )
+    jn.add_argument("--hub-zenoh-config", default=None, metavar="FILE", help="this host's state hub's Zenoh config (its login)")
     jn.add_argument(
         "--zenoh-router", action="store_true", help="a router of this host's own, joined to --router-connect; its processes are its clients"
     )

@@ -140,6 +140,11 @@ def cmd_join(args: Any) -> int:
                 path = args.vessel_zenoh_config.replace("{id}", str(vid))
                 if not Path(path).is_file():
                     raise ValueError(f"--vessel-zenoh-config {args.vessel_zenoh_config}: no file {path} for vessel {vid}")
+        if args.hub_zenoh_config:
+            if args.state_exchange != "hub":
+                raise ValueError("--hub-zenoh-config needs --state-exchange hub")
+            if not Path(args.hub_zenoh_config).is_file():
+                raise ValueError(f"--hub-zenoh-config {args.hub_zenoh_config}: no such file")
         if (args.router_connect or args.router_listen) and not args.zenoh_router:
             raise ValueError("--router-connect and --router-listen need --zenoh-router")
     except (ScenarioError, ValueError, OSError, zenoh_keys.KeyError_) as exc:
@@ -156,6 +161,7 @@ def cmd_join(args: Any) -> int:
         mavlink_out=(),
         mavlink_per_vessel="",
         state_exchange=args.state_exchange,
+        hub_zenoh_config=args.hub_zenoh_config,
         vessel_zenoh_config=args.vessel_zenoh_config,
         zenoh_router=args.zenoh_router,
         router_listen=args.router_listen,

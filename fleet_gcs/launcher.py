@@ -64,8 +64,9 @@ class FleetOptions:
     # The vessels whose agent and plant this host starts (None: all of the scenario's). The others
     # join the same fleet from other hosts (`fleet-gcs join`); the supervisor runs the whole fleet.
     vessels: tuple[int, ...] | None = None
-    # The supervisor's host also starts the fleet's helpers: the state hub, the traffic process,
-    # the MAVLink GCS link. A host that joins (`fleet-gcs join`) starts only its vessels.
+    # The supervisor's host also starts the fleet's helpers: the traffic process and the MAVLink
+    # GCS link. A host that joins (`fleet-gcs join`) starts only its vessels (and, with the hub
+    # exchange, its own state hub for them, as every host with vessels does).
     ground_station: bool = True
     # --zenoh-router: where this host's router listens (None: loopback, a free port) and the other
     # hosts' routers it connects to (a fleet over several hosts: one router per host, joined).
@@ -232,14 +233,19 @@ class Launcher:
             akargs += ["--swarm-delay-ticks", str(sf.delay_ticks), "--swarm-loss", repr(sf.loss)]
         # Seeded command faults, in ticks: the plants apply them (protocols/links.py).
         lfargs = ["--link-delay-ticks", str(lf.delay_ticks), "--link-loss", repr(lf.loss)] if lf.active else []
-        if opts.state_exchange == "hub" and opts.ground_station:
-            # Before the agents: they wait for its liveliness token at their start barrier.
+        local = opts.local(self.scn.vessel_ids)
+        if opts.state_exchange == "hub" and local:
+            # One hub per host, for this host's agents (vessel_agent/hub.py); before the agents:
+            # they wait for its liveliness token at their start barrier.
             hub_conf = opts.hub_zenoh_config or opts.zenoh_config
+            serves = ",".join(map(str, local))
+            akargs += ["--hub", zenoh_keys.hub_name(local)]
             # A command line, option beside value: the formatter would put one token per line.
             self.spawn("hub", 0, [py, "-m", "vessel_agent.hub", str(self.scenario_file), "--fleet", opts.fleet,
-                                  "--duration", dur, mode, *(["--zenoh-config", hub_conf] if hub_conf else []), *zargs, *fkargs])  # fmt: skip
+                                  "--duration", dur, mode, "--serves", serves,
+                                  *(["--zenoh-config", hub_conf] if hub_conf else []), *zargs, *fkargs])  # fmt: skip
         agents = []
-        for vid in opts.local(self.scn.vessel_ids):
+        for vid in local:
             pf = ports / f"agent-{vid}"
             # A command line, option beside value: the formatter would put one token per line.
             agents.append((vid, pf, self.spawn("agent", vid, [

@@ -12,9 +12,11 @@ or network without crosstalk.
     usv/<fleet>/traffic/<id>/contact    traffic → all    a ship's report (CONTACT JSON), as AIS would give it
     usv/<fleet>/orders                  gcs → swarm      orders (JSON, versioned, sequence-numbered);
                                         also a queryable answering the current orders (latched)
-    usv/<fleet>/hub/states              hub → agents     every vessel's state at tick k (STATES), when
-                                        the fleet runs with a state hub (``up --state-exchange hub``)
-    usv/<fleet>/hub/alive               liveliness token of the state hub
+    usv/<fleet>/hub/<hub>/states        hub → agents     every vessel's state at tick k (STATES), when
+                                        the fleet runs with state hubs (``up --state-exchange hub``):
+                                        one hub per host, named after its vessels (:func:`hub_name`),
+                                        for that host's agents
+    usv/<fleet>/hub/<hub>/alive         liveliness token of that state hub
     usv/<fleet>/gcs/alive               liveliness token of the ground station
     usv/<fleet>/gcs/command             queryable of the supervisor: ground-station commands (JSON)
 """
@@ -22,6 +24,7 @@ or network without crosstalk.
 from __future__ import annotations
 
 import re
+from collections.abc import Iterable
 
 PREFIX = "usv"
 _FLEET_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_-]{0,62}$")
@@ -85,12 +88,28 @@ def orders(fleet: str) -> str:
     return f"{PREFIX}/{check_fleet(fleet)}/orders"
 
 
-def hub_states(fleet: str) -> str:
-    return f"{PREFIX}/{check_fleet(fleet)}/hub/states"
+def hub_name(vessel_ids: Iterable[int]) -> str:
+    """The key chunk of the state hub that serves a host's agents: ``v`` and the lowest id of the
+    vessels that host starts. Hosts start disjoint shares of a fleet, so no two hubs share a name,
+    and every process of a host derives it from the share alone (no name to configure)."""
+    ids = list(vessel_ids)
+    if not ids:
+        raise KeyError_("a state hub serves at least one vessel")
+    return f"v{min(ids)}"
 
 
-def hub_alive(fleet: str) -> str:
-    return f"{PREFIX}/{check_fleet(fleet)}/hub/alive"
+def check_hub(hub: str) -> str:
+    if hub != "*" and not (isinstance(hub, str) and _FLEET_RE.match(hub)):
+        raise KeyError_(f"a state hub's name must be one key chunk of letters, digits, '_' or '-', got {hub!r}")
+    return hub
+
+
+def hub_states(fleet: str, hub: str = "*") -> str:
+    return f"{PREFIX}/{check_fleet(fleet)}/hub/{check_hub(hub)}/states"
+
+
+def hub_alive(fleet: str, hub: str = "*") -> str:
+    return f"{PREFIX}/{check_fleet(fleet)}/hub/{check_hub(hub)}/alive"
 
 
 def gcs_alive(fleet: str) -> str:

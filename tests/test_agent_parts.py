@@ -1,6 +1,7 @@
 """The vessel agent's parts built on their own (vessel_agent/process.py composes them): the orders
 latch with no Zenoh and no socket, the plant link over a real UDP socket pair on 127.0.0.1, the
-swarm exchange's state store and roster with no session, and the status answer."""
+swarm exchange's state store and roster with no session, a host's state hub with no session, and
+the status answer."""
 
 from __future__ import annotations
 
@@ -25,6 +26,7 @@ from vessel_agent.law import law_config
 from vessel_agent.orders_latch import OrdersLatch
 from vessel_agent.plant_link import PLANT_TIMEOUT_S, PlantLink
 from vessel_agent.status import AgentCounters, status_doc
+from vessel_agent.hub import Hub
 from vessel_agent.swarm_exchange import SwarmExchange
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -236,6 +238,76 @@ def test_exchange_in_real_time_dead_reckons_a_late_neighbour_and_counts_it_stale
     states, own_idx, roster, stale = ex.roster_states(13, np.zeros(6))
     assert (own_idx, roster, stale) == (1, 2, 1)
     assert states[0, 0] == pytest.approx(2.0 * 3 * 0.02)  # three periods at 2 m/s, heading 0
+
+
+# ---------------------------------------------------------------------------- a host's state hub
+
+
+class _Published:
+    """Stands in for the hub's publisher: the batches it put, decoded."""
+
+    def __init__(self) -> None:
+        self.batches: list[tuple[int, dict[int, int]]] = []  # (batch tick, {vessel: its state's tick})
+
+    def put(self, payload: bytes) -> None:
+        tick, msgs = P.decode_state_batch(P.unseal(None, payload))
+        self.batches.append((tick, {m.vessel_id: m.tick for m in msgs}))
+
+
+def _hub(*, lockstep: bool, live: set[int], serves: frozenset[int] | None) -> tuple[Hub, _Published]:
+    hub = Hub(session=None, fleet=FLEET, fleet_key=None, lockstep=lockstep, ticks_total=None, name="v1", serves=serves)  # type: ignore[arg-type]
+    hub.pub = out = _Published()
+    hub.live = set(live)
+    return hub, out
+
+
+def _hub_takes(hub: Hub, *states: tuple[int, int]) -> None:
+    for vid, tick in states:
+        hub.take(_state(vid, tick, float(vid)))
+    with hub.lock:
+        hub._flush()
+
+
+def test_a_real_time_hub_batches_its_hosts_vessels_and_carries_the_others_late_states() -> None:
+    # Vessels 1 and 2 on this host, 3 on another: its states come a link's delay late.
+    hub, out = _hub(lockstep=False, live={1, 2, 3}, serves=frozenset({1, 2}))
+    _hub_takes(hub, (1, 0), (2, 0))
+    assert out.batches == [(0, {1: 0, 2: 0})]  # not held back for vessel 3
+    _hub_takes(hub, (3, 0), (1, 1))
+    assert out.batches[1:] == []  # tick 1 waits for vessel 2; vessel 3's late state is kept
+    _hub_takes(hub, (3, 1), (2, 1))
+    assert out.batches[1:] == [(1, {1: 1, 2: 1, 3: 1})]  # its newer state came in time: the late one is not sent
+    _hub_takes(hub, (1, 2), (2, 2), (3, 1))  # a duplicate of an old one: nothing carried
+    _hub_takes(hub, (3, 2), (3, 3), (1, 3), (2, 3))
+    assert out.batches[2:] == [(2, {1: 2, 2: 2}), (3, {1: 3, 2: 3, 3: 3})]
+    _hub_takes(hub, (1, 4), (2, 4))
+    assert out.batches[4] == (4, {1: 4, 2: 4})
+    _hub_takes(hub, (3, 4), (1, 5), (2, 5))
+    assert out.batches[5] == (5, {1: 5, 2: 5, 3: 4}), out.batches[5]  # carried: the agents dead-reckon it
+    assert hub.counters["states_late"] == 4 and hub.counters["states_carried"] == 1
+
+
+def test_a_lockstep_hub_waits_for_every_live_vessel_wherever_it_runs() -> None:
+    hub, out = _hub(lockstep=True, live={1, 2, 3}, serves=frozenset({1, 2}))
+    _hub_takes(hub, (1, 0), (2, 0), (1, 1), (2, 1))
+    assert out.batches == []  # vessel 3 (another host) is live: its tick-0 state is waited for
+    _hub_takes(hub, (3, 0))
+    assert out.batches == [(0, {1: 0, 2: 0, 3: 0})]
+    with hub.lock:
+        hub.live.discard(3)  # it left the fleet: no longer waited for
+        hub._flush()
+    assert out.batches[1:] == [(1, {1: 1, 2: 1})] and hub.counters["partial_batches"] == 0
+
+
+def test_hub_names_follow_the_hosts_share() -> None:
+    assert zenoh_keys.hub_name([13, 14, 24]) == "v13" and zenoh_keys.hub_name(range(1, 7)) == "v1"
+    assert zenoh_keys.hub_states(FLEET, "v13") == f"usv/{FLEET}/hub/v13/states"
+    assert zenoh_keys.hub_alive(FLEET) == f"usv/{FLEET}/hub/*/alive"
+    for bad in ("", "a/b", "v*", "$x"):
+        with pytest.raises(zenoh_keys.KeyError_):
+            zenoh_keys.hub_states(FLEET, bad)
+    with pytest.raises(zenoh_keys.KeyError_):
+        zenoh_keys.hub_name([])
 
 
 # ---------------------------------------------------------------------------- the status answer

@@ -45,8 +45,10 @@ def _wait_run_json(out: Path, proc: subprocess.Popen, deadline_s: float = 60.0) 
 
 
 @needs_netns
-@pytest.mark.parametrize("n", [6, pytest.param(24, marks=pytest.mark.slow)])
-def test_a_lockstep_fleet_over_three_hosts_runs_as_on_one(tmp_path: Path, n: int) -> None:
+@pytest.mark.parametrize(("n", "exchange"), [(6, "hub"), pytest.param(24, "mesh", marks=pytest.mark.slow)])
+def test_a_lockstep_fleet_over_three_hosts_runs_as_on_one(tmp_path: Path, n: int, exchange: str) -> None:
+    """With ``hub``, hosts a and b each run a state hub for their agents, batching every vessel's
+    state (the other host's too) at every tick: the same trajectory as the peer mesh's."""
     duration = "6" if n == 6 else "4"
     scenario = SIM1 if n == 6 else _swarm_scenario(n, float(duration), tmp_path)
     shares = (("a", f"1-{n // 2}"), ("b", f"{n // 2 + 1}-{n}"))
@@ -55,7 +57,7 @@ def test_a_lockstep_fleet_over_three_hosts_runs_as_on_one(tmp_path: Path, n: int
         sup_out = tmp_path / "s"
         # A command line, option beside value: the formatter would put one token per line.
         sup = hosts.popen("s", [*GCS, "up", str(scenario), "--lockstep", "--duration", duration, "--vessels", "none", "--zenoh-router",
-                                "--router-listen", router, "--out", str(sup_out), "--quiet"],
+                                "--router-listen", router, "--out", str(sup_out), "--quiet", "--state-exchange", exchange],
                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
         _wait_run_json(sup_out, sup)
         joins = {}
@@ -63,7 +65,7 @@ def test_a_lockstep_fleet_over_three_hosts_runs_as_on_one(tmp_path: Path, n: int
             # A command line, option beside value: the formatter would put one token per line.
             joins[host] = hosts.popen(host, [*GCS, "join", str(scenario), "--vessels", ids, "--duration", duration, "--zenoh-router",
                                              "--router-connect", router, "--fleet-key-file", str(sup_out / "fleet.key"),
-                                             "--out", str(tmp_path / host)],
+                                             "--out", str(tmp_path / host), "--state-exchange", exchange],
                                       stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
         _wait_ok(joins, sup)
     summary = json.loads((sup_out / "summary.json").read_text())
@@ -73,9 +75,15 @@ def test_a_lockstep_fleet_over_three_hosts_runs_as_on_one(tmp_path: Path, n: int
     for host, ids in (("a", list(range(1, n // 2 + 1))), ("b", list(range(n // 2 + 1, n + 1)))):
         rep = json.loads((tmp_path / host / "host.json").read_text())
         assert rep["exit_code"] == 0 and rep["vessels"] == ids
+        hub = [("hub", 0)] if exchange == "hub" else []
         assert sorted((p["role"], p["vessel_id"]) for p in rep["processes"]) == sorted(
-            [("router", 0)] + [("agent", i) for i in ids] + [("plant", i) for i in ids]
+            [("router", 0), *hub] + [("agent", i) for i in ids] + [("plant", i) for i in ids]
         )
+        if exchange == "hub":
+            agents = [p["report"]["counters"] for p in rep["processes"] if p["role"] == "agent"]
+            assert all(c["hub_fallbacks"] == 0 and c["batches_received"] > 0 for c in agents), agents
+            (hub_rep,) = [p["report"] for p in rep["processes"] if p["role"] == "hub"]
+            assert hub_rep["hub"] == f"v{ids[0]}" and hub_rep["counters"]["states_received"] >= n * 300, hub_rep
     ref, _ = simulate(with_overrides(load_scenario(scenario), duration_s=float(duration)))
     with np.load(sup_out / "trajectory.npz") as got:
         assert got["present"].all()
@@ -102,10 +110,11 @@ def _swarm_scenario(n: int, duration_s: float, folder: Path) -> Path:
 
 
 def _realtime_over_two_hosts(
-    tmp_path: Path, n: int, duration: float, *, kill_b_at: float | None = None, scenario: Path | None = None
+    tmp_path: Path, n: int, duration: float, *, kill_b_at: float | None = None, scenario: Path | None = None, exchange: str = "hub"
 ) -> tuple[dict, dict, dict]:
     """Host s: the supervisor and a WAN proxy (20 ms each way, 5 % of chunks lost: held one
-    RTO); hosts a and b: half the vessels each, their routers joined to s's through the proxy.
+    RTO); hosts a and b: half the vessels each, their routers joined to s's through the proxy,
+    and with ``exchange`` "hub" a state hub each for their agents.
     ``scenario``: a file of n vessels with ids 1…n (default: bench_scale's generated swarm)."""
     scenario = scenario or _swarm_scenario(n, duration, tmp_path)
     half = n // 2
@@ -118,7 +127,8 @@ def _realtime_over_two_hosts(
         sup_out = tmp_path / "s"
         # A command line, option beside value: the formatter would put one token per line.
         sup = hosts.popen("s", [*GCS, "up", str(scenario), "--realtime", "--duration", repr(duration), "--vessels", "none",
-                                "--zenoh-router", "--router-listen", router, "--out", str(sup_out), "--quiet", "--mavlink-out", "none"],
+                                "--zenoh-router", "--router-listen", router, "--out", str(sup_out), "--quiet", "--mavlink-out", "none",
+                                "--state-exchange", exchange],
                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
         _wait_run_json(sup_out, sup)
         joins = {}
@@ -126,7 +136,7 @@ def _realtime_over_two_hosts(
             # A command line, option beside value: the formatter would put one token per line.
             joins[host] = hosts.popen(host, [*GCS, "join", str(scenario), "--vessels", ids, "--duration", repr(duration), "--realtime",
                                              "--zenoh-router", "--router-connect", wan, "--fleet-key-file", str(sup_out / "fleet.key"),
-                                             "--out", str(tmp_path / host)],
+                                             "--out", str(tmp_path / host), "--state-exchange", exchange],
                                       stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
         if kill_b_at is not None:
             # kill -9 of every process of host b, once the fleet has run kill_b_at s of its time.

@@ -648,7 +648,7 @@ def test_a_whole_fleet_runs_through_the_authenticated_router(tmp_path: Path, exc
     assert {d["user"] for d in decisions} == {"gcs", *hub_user, *(f"vessel-{i}" for i in VESSEL_IDS)}
     if exchange == "hub":
         hub_puts = collections.Counter(d["key"] for d in decisions if d["user"] == "hub" and d["message"] == "Put (ingress)")
-        assert hub_puts == {zenoh_keys.hub_states(FLEET): 301}, hub_puts
+        assert hub_puts == {zenoh_keys.hub_states(FLEET, zenoh_keys.hub_name(VESSEL_IDS)): 301}, hub_puts
     for i in VESSEL_IDS:
         puts = collections.Counter(d["key"] for d in decisions if d["user"] == f"vessel-{i}" and d["message"] == "Put (ingress)")
         # The agent's state and telemetry every tick; its plant's contact report every 5th (300 / 5),

@@ -33,8 +33,15 @@ def build_parser() -> argparse.ArgumentParser:
         "--state-exchange",
         choices=STATE_EXCHANGES,
         default="mesh",
-        help="mesh (default: every agent receives every state) or hub (one batch per tick from the "
-        "fleet's state hub, vessel_agent.hub; falls back to the mesh if the hub goes)",
+        help="mesh (default: every agent receives every state) or hub (one batch per tick from its "
+        "host's state hub, vessel_agent.hub; falls back to the mesh if the hub goes)",
+    )
+    ap.add_argument(
+        "--hub",
+        default=None,
+        metavar="NAME",
+        help="with --state-exchange hub: the name of this host's hub, v<lowest vessel id of the host> "
+        "(default: the hub of the whole fleet, v<the scenario's lowest id>)",
     )
     add_mode_flags(ap)
     ap.add_argument("--duration", type=float, default=None, help="override the scenario's duration [s]")
@@ -105,6 +112,7 @@ def main(argv: list[str] | None = None) -> int:
                 fleet_key_file=args.fleet_key_file,
                 zenoh_mode=args.zenoh_mode,
                 state_exchange=args.state_exchange,
+                hub=args.hub,
                 seed=args.seed,
                 swarm_faults=swarm,
                 transport_floor=args.transport_floor,

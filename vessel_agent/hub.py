@@ -1,21 +1,32 @@
-"""`python -m vessel_agent.hub`: the swarm's state hub (``fleet-gcs up --state-exchange hub``).
+"""`python -m vessel_agent.hub`: a state hub of a USV fleet (``fleet-gcs up --state-exchange hub``).
 
 Why: the law needs the whole swarm's centroid and distance variance σ, so in the peer-to-peer
 exchange every agent receives every other vessel's state, n(n − 1) Zenoh deliveries per tick,
 and a delivery into a Python process costs far more than the 68 bytes it carries (bench/RESULTS.md).
-With the hub, each agent's STATE goes to the hub alone (n deliveries); the hub publishes one
-STATES batch per tick with every vessel's state (n deliveries, one per agent). The states are the
-very same float64 values, so a lockstep run gives the same trajectory bit for bit either way.
+With a hub, the hub takes every vessel's STATE (n deliveries) and publishes one STATES batch per
+tick for its agents (one delivery each). The states are the very same float64 values, so a
+lockstep run gives the same trajectory bit for bit either way.
 
-Lockstep: the batch for tick k goes out once every live vessel's tick-k state is in; a vessel
-that leaves (its liveliness token goes) is waited for no longer. Real time: also when a state of a
-later tick arrives (a vessel late by a period is left out of that batch; its agent's neighbours
-dead-reckon its newest state, as in the mesh). At start it waits for the orders' expected roster,
-for at most ``--start-timeout`` seconds (the agents' own start barrier).
+One hub per host. Each host that starts vessels (`fleet-gcs up`, `fleet-gcs join`) starts a hub
+for its own agents, named after its share (``usv/<fleet>/hub/v<lowest id>/…``,
+protocols/zenoh_keys.hub_name). Every state then crosses the link between two hosts once, to the
+other host's hub (and its router), and each agent takes one batch a tick from its own host. One
+hub for a fleet over several hosts would carry every state over the WAN twice (agent → hub →
+agent), and the hub's host would pay every delivery.
 
-A single point of failure, by design removable: its liveliness token ``usv/<fleet>/hub/alive``
-tells the agents it is there, and when it goes they fall back to the peer mesh by themselves
-(vessel_agent/swarm_exchange.py) and the run goes on. Every payload is sealed with the fleet key.
+Lockstep: the batch for tick k goes out once every live vessel's tick-k state is in, wherever the
+vessel runs; a vessel that leaves (its liveliness token goes) is waited for no longer. Real time:
+once the tick-k states of this host's live vessels (``--serves``) are in, or when a state of a
+later tick arrives. A batch carries, beside the tick-k states, each vessel's newest state that no
+batch has carried yet (a vessel on another host, late by the link's delay, or one late by a
+period): the agents dead-reckon it to t_k as they do in the mesh, and no state is dropped for
+being late. At start it waits for the orders' expected roster, for at most ``--start-timeout``
+seconds (the agents' own start barrier).
+
+A single point of failure of its host, by design removable: its liveliness token
+``usv/<fleet>/hub/<hub>/alive`` tells its agents it is there, and when it goes they fall back to
+the peer mesh by themselves (vessel_agent/swarm_exchange.py) and the run goes on; the other
+hosts' hubs keep serving theirs. Every payload is sealed with the fleet key.
 
 It exits once every vessel has left (after the run's last batch, or earlier), at most
 ``LINGER_S`` after the last batch is out, or on SIGTERM/SIGINT, and prints one ``REPORT`` JSON
@@ -33,6 +44,7 @@ import signal
 import sys
 import threading
 import time
+from collections.abc import Callable
 from typing import Any
 
 import zenoh
@@ -48,14 +60,30 @@ LINGER_S = 5.0  # after the last batch, the longest wait for the vessels to leav
 
 
 class Hub:
-    def __init__(self, *, session: zenoh.Session, fleet: str, fleet_key: bytes | None, lockstep: bool, ticks_total: int | None) -> None:
+    def __init__(
+        self,
+        *,
+        session: zenoh.Session,
+        fleet: str,
+        fleet_key: bytes | None,
+        lockstep: bool,
+        ticks_total: int | None,
+        name: str = "v1",
+        serves: frozenset[int] | None = None,
+    ) -> None:
         self.session = session
         self.fleet = fleet
+        self.name = zenoh_keys.check_hub(name)
+        self.serves = serves  # real time: the vessels of this host, whose tick-k states a batch waits for (None: all)
         self.fleet_key = fleet_key
         self.lockstep = lockstep
         self.ticks_total = ticks_total  # None: no fixed end
         self.lock = threading.Lock()
         self.pending: dict[int, dict[int, payloads.StateMsg]] = {}
+        # Real time: each vessel's newest state that came after its tick's batch, for the next batch,
+        # and the tick of the newest state of each vessel a batch has carried.
+        self.carry: dict[int, payloads.StateMsg] = {}
+        self.sent: dict[int, int] = {}
         self.live: set[int] = set()
         self.awaited: set[int] = set()  # the expected roster not yet seen live (start)
         self.next_tick = 0  # lowest tick whose batch is not out yet
@@ -66,11 +94,14 @@ class Hub:
             "states_received": 0,
             "states_malformed": 0,
             "states_late": 0,
+            "states_carried": 0,
             "batches": 0,
             "partial_batches": 0,
             "vessels_left": 0,
         }
         self._decl: list[Any] = []
+        # Called once, with the first state: from then on the hub outlives its supervisor (OrphanWatch).
+        self.on_first_state: Callable[[], None] | None = None
         # Wakes serve()'s recv(): vessel 0 is no vessel, so the key is on the channel and no state.
         self.waker = LocalWaker(session, zenoh_keys.state(fleet, 0))
 
@@ -78,12 +109,12 @@ class Hub:
         s, f = self.session, self.fleet
         with self.lock:
             self.awaited = set(expected)
-        self.pub = s.declare_publisher(zenoh_keys.hub_states(f), congestion_control=zenoh.CongestionControl.BLOCK)
+        self.pub = s.declare_publisher(zenoh_keys.hub_states(f, self.name), congestion_control=zenoh.CongestionControl.BLOCK)
         self._decl.append(s.liveliness().declare_subscriber(zenoh_keys.alive(f), self._on_liveliness, history=True))
         # Pulled by the main thread (serve): no Python callback thread per state.
         self.sub = s.declare_subscriber(zenoh_keys.state(f), zenoh.handlers.FifoChannel(1 << 16))
         self._decl.append(self.sub)
-        self._decl.append(s.liveliness().declare_token(zenoh_keys.hub_alive(f)))
+        self._decl.append(s.liveliness().declare_token(zenoh_keys.hub_alive(f, self.name)))
 
     def serve(self, stop: threading.Event, deadline: float) -> None:
         """Until the last batch is out, every vessel has left, or ``stop``: pull states, batch."""
@@ -112,11 +143,23 @@ class Hub:
                 self.counters["states_malformed"] += 1
             log.warning("dropped a malformed state on %s: %s", sample.key_expr, exc)
             return
+        self.take(msg)
+        if self.on_first_state is not None:
+            hook, self.on_first_state = self.on_first_state, None
+            hook()
+
+    def take(self, msg: payloads.StateMsg) -> None:
+        """One vessel's state, for the batch of its tick (or, late, for the next batch)."""
         with self.lock:
             self.counters["states_received"] += 1
             self.last_in_at = time.monotonic()
             if msg.tick < self.next_tick:
-                self.counters["states_late"] += 1  # its tick's batch is out (real time): the next one carries it
+                # Its tick's batch is out (real time): the next batch carries it, unless a newer one is held.
+                self.counters["states_late"] += 1
+                held = self.carry.get(msg.vessel_id)
+                newest = max(self.sent.get(msg.vessel_id, -1), -1 if held is None else held.tick)
+                if msg.tick > newest:
+                    self.carry[msg.vessel_id] = msg
                 return
             self.pending.setdefault(msg.tick, {})[msg.vessel_id] = msg
 
@@ -145,19 +188,33 @@ class Hub:
             self.awaited.clear()
             self._flush()
 
+    def _waited_for(self) -> set[int]:
+        """The vessels whose tick-k state a batch waits for: every live (or awaited) one in
+        lockstep; in real time those of this host (the others' come a link's delay later)."""
+        roster = self.live | self.awaited
+        return roster if self.lockstep or self.serves is None else roster & self.serves
+
     def _flush(self) -> None:
         """Publish every batch that is due, oldest first (under the lock)."""
         while self.pending:
             k = min(self.pending)
             have = self.pending[k]
-            complete = (self.live | self.awaited) <= have.keys()
+            complete = self._waited_for() <= have.keys()
             if not (complete or (not self.lockstep and max(self.pending) > k)):
                 return
             del self.pending[k]
             self.next_tick = k + 1
-            self.pub.put(payloads.seal(self.fleet_key, payloads.encode_state_batch(k, list(have.values()))))
+            msgs = list(have.values())
+            for vid in list(self.carry):
+                late = self.carry.pop(vid)
+                if vid not in have:  # a vessel with a tick-k state needs no older one
+                    msgs.append(late)
+                    self.counters["states_carried"] += 1
+            if not self.lockstep:
+                self.sent.update((m.vessel_id, m.tick) for m in msgs)
+            self.pub.put(payloads.seal(self.fleet_key, payloads.encode_state_batch(k, msgs)))
             self.counters["batches"] += 1
-            self.counters["partial_batches"] += int(not complete)
+            self.counters["partial_batches"] += int(not (self.live | self.awaited) <= have.keys())
             if self.ticks_total is not None and k >= self.ticks_total and self.last_out_at is None:
                 # The last batch: stay until the vessels have left (or LINGER_S), see the docstring.
                 self.last_out_at = time.monotonic()
@@ -189,6 +246,18 @@ def fetch_expected(session: zenoh.Session, fleet: str, fleet_key: bytes | None, 
     raise RuntimeError("no orders from the ground station")
 
 
+def _parse_ids(text: str, scenario_ids: tuple[int, ...]) -> list[int]:
+    """``--serves``: comma-separated vessel ids, each one of the scenario's."""
+    try:
+        ids = [int(part) for part in text.split(",")]
+    except ValueError:
+        raise ValueError(f"--serves takes comma-separated vessel ids, got {text!r}") from None
+    unknown = sorted(set(ids) - set(scenario_ids))
+    if unknown or not ids:
+        raise ValueError(f"--serves: {unknown or text!r} not among the scenario's vessel ids {list(scenario_ids)}")
+    return ids
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="usv-hub", description="The state hub of one USV fleet.")
     ap.add_argument("scenario", help="scenario TOML (timing: control period and duration)")
@@ -200,6 +269,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--duration", type=float, default=None, help="override the scenario's duration [s]; 0: no fixed end")
     ap.add_argument("--start-timeout", type=float, default=60.0, help="longest wait for orders and roster at start [s]")
     ap.add_argument("--fleet-key-file", default=None, help="the fleet's key (hex, mode 0600)")
+    ap.add_argument(
+        "--serves",
+        default=None,
+        metavar="IDS",
+        help="the vessel ids of this host, comma-separated (default: every vessel): the hub is named after them "
+        "(v<lowest id>), and a real-time batch waits only for their states",
+    )
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s usv-hub %(levelname)s %(message)s")
     from protocols.scenario import ScenarioError, load_scenario
@@ -212,6 +288,8 @@ def main(argv: list[str] | None = None) -> int:
         if not (duration >= 0 and args.start_timeout > 0):
             raise ValueError(f"--duration must be >= 0 and --start-timeout > 0, got {duration}, {args.start_timeout}")
         fleet_key = pm.read_key_file(args.fleet_key_file) if args.fleet_key_file else None
+        serves = frozenset(_parse_ids(args.serves, scn.vessel_ids)) if args.serves is not None else None
+        name = zenoh_keys.hub_name(scn.vessel_ids if serves is None else serves)
         apply_rt_priority()  # before Zenoh starts its threads (up --rt-priority)
     except (ScenarioError, zenoh_keys.KeyError_, ValueError, OSError, RtPriorityError) as exc:
         print(f"usv-hub: error: {exc}", file=sys.stderr)
@@ -223,7 +301,15 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.time()
     conf = session_config(connect=args.connect, config_file=args.zenoh_config, mode=args.zenoh_mode)
     with zenoh.open(conf) as session:
-        hub = Hub(session=session, fleet=args.fleet, fleet_key=fleet_key, lockstep=args.lockstep, ticks_total=ticks_total)
+        hub = Hub(
+            session=session,
+            fleet=args.fleet,
+            fleet_key=fleet_key,
+            lockstep=args.lockstep,
+            ticks_total=ticks_total,
+            name=name,
+            serves=serves,
+        )
         # Stopped with a supervisor that dies during start-up; after that, once orphaned and idle.
         watch = OrphanWatch("usv-hub", idle=lambda: time.monotonic() - hub.last_in_at)
         deadline = time.monotonic() + args.start_timeout
@@ -234,9 +320,16 @@ def main(argv: list[str] | None = None) -> int:
                 return EXIT_OK
             print(f"usv-hub: error: {exc} within {args.start_timeout:g} s", file=sys.stderr)
             return EXIT_STARTUP
+        hub.on_first_state = watch.started  # the run is on once a vessel steps, as for the agents and relays
         hub.declare(expected)
-        watch.started()  # the supervisor answered: the run is on
-        log.info("serving fleet %r: %d vessels expected, %s", args.fleet, len(expected), "lockstep" if args.lockstep else "real time")
+        log.info(
+            "hub %s of fleet %r: %d vessels expected, %s, for the agents of %s",
+            name,
+            args.fleet,
+            len(expected),
+            "lockstep" if args.lockstep else "real time",
+            "every vessel" if serves is None else f"vessels {sorted(serves)}",
+        )
 
         def heartbeat() -> None:
             while not (stop.wait(1.0) or hub.done.is_set()):
@@ -255,6 +348,7 @@ def main(argv: list[str] | None = None) -> int:
             {
                 "role": "usv-hub",
                 "fleet": args.fleet,
+                "hub": name,
                 "next_tick": hub.next_tick,
                 "wall_s": time.time() - t0,
                 "counters": counters,

@@ -98,6 +98,7 @@ class Agent:
         key: bytes | None = None,
         fleet_key: bytes | None = None,
         state_exchange: str = "mesh",
+        hub: str = "v1",
         swarm_link: SwarmLink | None = None,
         transport_floor: bool = False,
     ) -> None:
@@ -132,6 +133,7 @@ class Agent:
             wait_bound_s=wait_bound_s,
             fleet_key=fleet_key,
             state_exchange=state_exchange,
+            hub=hub,
             swarm_link=swarm_link,
             stop_flag=self.stop_flag,
             counters=self.counters,
@@ -213,7 +215,9 @@ class Agent:
                 raise DuplicateVessel(f"vessel id {self.vessel_id} is already live in fleet {f!r}: refusing to merge two vessels")
         self.swarm.subscribe()
         if self.swarm.exchange == "hub":
-            self._decl.append(s.liveliness().declare_subscriber(zenoh_keys.hub_alive(f), self.swarm.on_hub_liveliness, history=True))
+            self._decl.append(
+                s.liveliness().declare_subscriber(zenoh_keys.hub_alive(f, self.swarm.hub), self.swarm.on_hub_liveliness, history=True)
+            )
         self._decl.append(s.declare_subscriber(zenoh_keys.orders(f), self.latch.on_sample))
         self._decl.append(s.declare_subscriber(zenoh_keys.contact(f), self.hulls.on_sample))
         self._decl.append(s.declare_subscriber(zenoh_keys.traffic(f), self.ships.on_sample))
@@ -492,6 +496,7 @@ def serve(
     fleet_key_file: str | None = None,
     zenoh_mode: str = "peer",
     state_exchange: str = "mesh",
+    hub: str | None = None,
     seed: int | None = None,
     swarm_faults: LinkFaults | None = None,
     transport_floor: bool = False,
@@ -527,6 +532,7 @@ def serve(
                 key=key,
                 fleet_key=fleet_key,
                 state_exchange=state_exchange,
+                hub=zenoh_keys.hub_name(scn.vessel_ids) if hub is None else zenoh_keys.check_hub(hub),
                 swarm_link=SwarmLink(swarm_faults, scn.seed if seed is None else seed) if swarm_faults is not None else None,
                 transport_floor=transport_floor,
             )

@@ -1,9 +1,9 @@
 """A vessel agent's exchange of states with the swarm over Zenoh, and the roster it follows.
 
 The state exchange. By default a peer mesh: each agent subscribes to every vessel's state key
-(n − 1 deliveries per agent and tick). With a state hub (``--state-exchange hub``,
-vessel_agent/hub.py) it receives one STATES batch per tick instead; while the hub's liveliness
-token is there. If the hub goes, the agent falls back to the mesh by itself: it subscribes to the
+(n − 1 deliveries per agent and tick). With state hubs (``--state-exchange hub``,
+vessel_agent/hub.py) it receives one STATES batch per tick from its own host's hub instead, while
+that hub's liveliness token is there. If the hub goes, the agent falls back to the mesh by itself: it subscribes to the
 state keys and asks every agent's status queryable for its two newest states, so a lockstep tick
 whose states went out before the fallback is not waited for in vain.
 
@@ -91,6 +91,7 @@ class SwarmExchange:
         wait_bound_s: float = 0.0,
         fleet_key: bytes | None = None,
         state_exchange: str = "mesh",
+        hub: str = "v1",
         swarm_link: SwarmLink | None = None,
         stop_flag: threading.Event | None = None,
         counters: AgentCounters | None = None,
@@ -99,6 +100,7 @@ class SwarmExchange:
         if state_exchange not in STATE_EXCHANGES:
             raise ValueError(f"state exchange must be one of {STATE_EXCHANGES}, got {state_exchange!r}")
         self.exchange = state_exchange
+        self.hub = zenoh_keys.check_hub(hub)  # the name of this host's state hub (with the hub exchange)
         # Seeded swarm link faults (issue 11): which tick of each neighbour's state this agent knows.
         self.swarm_link = swarm_link if swarm_link is not None and swarm_link.faults.active else None
         self.session = session
@@ -125,7 +127,7 @@ class SwarmExchange:
         """(Re)declare the swarm channel: every vessel's state (mesh), or the hub's batches."""
         s, f = self.session, self.fleet
         if self.exchange == "hub":
-            key, self.waker.key = zenoh_keys.hub_states(f), zenoh_keys.hub_states(f)
+            key = self.waker.key = zenoh_keys.hub_states(f, self.hub)
         else:
             key, self.waker.key = zenoh_keys.state(f), zenoh_keys.state(f, self.vessel_id)
         old, self.swarm_sub = self.swarm_sub, s.declare_subscriber(key, zenoh.handlers.RingChannel(SWARM_CHANNEL_CAPACITY))
