@@ -218,10 +218,12 @@ session.close()
 
 
 @needs_netns
-def test_the_fleets_logins_and_acl_work_across_hosts(tmp_path: Path) -> None:
+@pytest.mark.parametrize("exchange", ["mesh", "hub"])
+def test_the_fleets_logins_and_acl_work_across_hosts(tmp_path: Path, exchange: str) -> None:
     """The shipped router config (user/password authentication, the fleet's ACL, deny by
     default) on host s; the supervisor logs in from s as `gcs`, the vessels of hosts a and b each
-    as their own `vessel-<id>` over the bridge: the lockstep run completes as on one host."""
+    as their own `vessel-<id>` over the bridge (and with ``hub`` the state hubs of a and b both as
+    `hub`): the lockstep run completes as on one host."""
     configs = ROOT / "configs" / "zenoh"
     cred = tmp_path / "credentials.txt"
     cred.write_text((configs / "credentials.txt").read_text())
@@ -233,7 +235,7 @@ def test_the_fleets_logins_and_acl_work_across_hosts(tmp_path: Path) -> None:
         router = hosts.popen("s", [sys.executable, "-c", _ROUTER_MAIN, str(tmp_path / "router.json5")], stdin=subprocess.PIPE,
                              stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)  # fmt: skip
         assert router.stdout is not None and router.stdout.readline().startswith("ready")
-        for name in ["gcs", *(f"vessel-{i}" for i in range(1, 7))]:
+        for name in ["gcs", "hub", *(f"vessel-{i}" for i in range(1, 7))]:
             text = (configs / f"{name}.json5").read_text()
             assert "tcp/127.0.0.1:7447" in text, f"the shipped {name}.json5 no longer connects to the router's example endpoint"
             path = tmp_path / f"{name}.json5"
@@ -249,14 +251,21 @@ def test_the_fleets_logins_and_acl_work_across_hosts(tmp_path: Path) -> None:
             assert sup.poll() is None and time.monotonic() < deadline, sup.stderr.read()[-2000:] if sup.stderr else ""
             time.sleep(0.1)
         joins = {}
+        hub_args = ["--state-exchange", "hub", "--hub-zenoh-config", str(tmp_path / "hub.json5")] if exchange == "hub" else []
         for host, ids in (("a", "1-3"), ("b", "4-6")):
             # A command line, option beside value: the formatter would put one token per line.
             joins[host] = hosts.popen(host, [*GCS, "join", str(SIM1), "--vessels", ids, "--duration", "6",
                                              "--vessel-zenoh-config", str(tmp_path / "vessel-{id}.json5"),
-                                             "--fleet-key-file", str(sup_out / "fleet.key"), "--out", str(tmp_path / host)],
+                                             "--fleet-key-file", str(sup_out / "fleet.key"), "--out", str(tmp_path / host),
+                                             *hub_args],
                                       stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
         _wait_ok(joins, sup)
         router.communicate("", timeout=20)
+    if exchange == "hub":
+        for host in ("a", "b"):
+            rep = json.loads((tmp_path / host / "host.json").read_text())
+            counters = [p["report"]["counters"] for p in rep["processes"] if p["role"] == "agent"]
+            assert all(c["hub_fallbacks"] == 0 and c["batches_received"] == 301 for c in counters), (host, counters)
     summary = json.loads((sup_out / "summary.json").read_text())
     assert summary["outcome"] == "complete" and summary["vessels_left_fleet"] == [] and summary["pair_violations"] == 0
     ref, _ = simulate(with_overrides(load_scenario(SIM1), duration_s=6.0))
