@@ -218,8 +218,12 @@ def _cmd_up(args: argparse.Namespace) -> int:
                 path = args.vessel_zenoh_config.replace("{id}", str(vid))
                 if not Path(path).is_file():
                     raise ValueError(f"--vessel-zenoh-config {args.vessel_zenoh_config}: no file {path} for vessel {vid}")
+        from .join import parse_vessels, state_exchange_for
+
+        vessels = parse_vessels(args.vessels, scn) if args.vessels is not None else None
+        exchange = state_exchange_for(args.state_exchange, vessels, scn)
         if args.hub_zenoh_config:
-            if args.state_exchange != "hub":
+            if exchange != "hub":
                 raise ValueError("--hub-zenoh-config needs --state-exchange hub")
             if not Path(args.hub_zenoh_config).is_file():
                 raise ValueError(f"--hub-zenoh-config {args.hub_zenoh_config}: no such file")
@@ -231,9 +235,6 @@ def _cmd_up(args: argparse.Namespace) -> int:
             raise ValueError(f"--wait-bound must be >= 0 (0: no bound), got {args.wait_bound}")
         viewer, url = parse_viewer(args.viewer)
         mavlink_out = _mavlink_links(args)
-        from .join import parse_vessels
-
-        vessels = parse_vessels(args.vessels, scn) if args.vessels is not None else None
         if args.router_listen and not args.zenoh_router:
             raise ValueError("--router-listen needs --zenoh-router")
     except (ScenarioError, ValueError, KeyError_, RtPriorityError) as exc:
@@ -250,7 +251,7 @@ def _cmd_up(args: argparse.Namespace) -> int:
         vessel_zenoh_config=args.vessel_zenoh_config,
         link_fault=link_fault,
         zenoh_router=args.zenoh_router,
-        state_exchange=args.state_exchange,
+        state_exchange=exchange,
         hub_zenoh_config=args.hub_zenoh_config,
         rt_priority=args.rt_priority,
         mavlink_out=mavlink_out,
@@ -570,11 +571,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     up.add_argument(
         "--state-exchange",
-        choices=STATE_EXCHANGES,
-        default="mesh",
-        help="mesh (default): every agent receives every vessel's state (n(n-1) deliveries a tick); "
+        choices=("auto", *STATE_EXCHANGES),
+        default="auto",
+        help="mesh: every agent receives every vessel's state (n(n-1) deliveries a tick); "
         "hub: a state hub process on each host with vessels sends that host's agents one batch a tick "
-        "(2n deliveries on one host; the agents fall back to the mesh if their hub dies)",
+        "(2n deliveries on one host; the agents fall back to the mesh if their hub dies); "
+        "auto (default): hub with --vessels fewer than all (a fleet over several hosts), else mesh",
     )
     up.add_argument(
         "--hub-zenoh-config",
@@ -698,9 +700,9 @@ def build_parser() -> argparse.ArgumentParser:
     jn.add_argument("--realtime", action="store_true", help="the fleet runs in real time (default: lockstep)")
     jn.add_argument(
         "--state-exchange",
-        choices=STATE_EXCHANGES,
-        default="mesh",
-        help="the supervisor's --state-exchange (hub: this host starts its own)",
+        choices=("auto", *STATE_EXCHANGES),
+        default="auto",
+        help="this host's agents: hub (auto, the default: a state hub of this host's own) or mesh",
     )
     jn.add_argument("--hub-zenoh-config", default=None, metavar="FILE", help="this host's state hub's Zenoh config (its login)")
     jn.add_argument(

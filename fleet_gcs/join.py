@@ -37,6 +37,17 @@ HOST_JSON = "host.json"
 REALTIME_END_GRACE_S = 5.0  # real time: how long an agent may run on after every plant of this host has ended
 
 
+def state_exchange_for(choice: str, vessels: tuple[int, ...] | None, scn: Scenario) -> str:
+    """``--state-exchange``: ``auto`` (the default) is ``hub`` on a host that runs a share of a
+    fleet split over hosts (``join``, ``up --vessels`` with fewer than all), else ``mesh``. Over
+    several hosts the peer mesh carries every state to every agent across the link between them;
+    a hub per host takes each state once (24 vessels over a 20 ms, 5 % loss WAN: 300 and 368
+    ticks under r_r with the mesh, none with the hub; README, One fleet over several hosts)."""
+    if choice != "auto":
+        return choice
+    return "hub" if vessels is not None and set(vessels) != set(scn.vessel_ids) else "mesh"
+
+
 def parse_vessels(text: str, scn: Scenario) -> tuple[int, ...]:
     """``1-12``, ``3,5,7-9``: vessel ids of the scenario (``none``: no vessel, a supervisor's host
     that only supervises); ValueError names what is wrong."""
@@ -128,6 +139,9 @@ def cmd_join(args: Any) -> int:
         if args.seed is not None or args.duration is not None:
             scn = with_overrides(scn, seed=args.seed, duration_s=args.duration if args.duration else None)
         vessels = parse_vessels(args.vessels, scn)
+        # A joined host always runs a share of the fleet (the supervisor's host holds the rest,
+        # or supervises only): auto is the hub, even when it runs every vessel.
+        exchange = "hub" if args.state_exchange == "auto" else args.state_exchange
         fleet = zenoh_keys.check_fleet(args.fleet)
         read_key_file(args.fleet_key_file)  # 64 hex digits, mode 0600: checked before anything starts
         if not args.connect and not args.zenoh_config and not args.router_connect and not args.vessel_zenoh_config:
@@ -141,7 +155,7 @@ def cmd_join(args: Any) -> int:
                 if not Path(path).is_file():
                     raise ValueError(f"--vessel-zenoh-config {args.vessel_zenoh_config}: no file {path} for vessel {vid}")
         if args.hub_zenoh_config:
-            if args.state_exchange != "hub":
+            if exchange != "hub":
                 raise ValueError("--hub-zenoh-config needs --state-exchange hub")
             if not Path(args.hub_zenoh_config).is_file():
                 raise ValueError(f"--hub-zenoh-config {args.hub_zenoh_config}: no such file")
@@ -160,7 +174,7 @@ def cmd_join(args: Any) -> int:
         ground_station=False,
         mavlink_out=(),
         mavlink_per_vessel="",
-        state_exchange=args.state_exchange,
+        state_exchange=exchange,
         hub_zenoh_config=args.hub_zenoh_config,
         vessel_zenoh_config=args.vessel_zenoh_config,
         zenoh_router=args.zenoh_router,

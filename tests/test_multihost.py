@@ -31,6 +31,17 @@ WHY_NOT = netns_hosts.unavailable()
 needs_netns = pytest.mark.skipif(WHY_NOT is not None, reason=f"cannot make network namespaces here: {WHY_NOT}")
 
 
+def test_the_state_exchange_defaults_to_a_hub_per_host_only_for_a_split_fleet() -> None:
+    from fleet_gcs.join import state_exchange_for
+
+    scn = load_scenario(SIM1)  # vessels 1-6
+    assert state_exchange_for("auto", None, scn) == "mesh"  # one host runs the whole fleet
+    assert state_exchange_for("auto", (1, 2, 3, 4, 5, 6), scn) == "mesh"
+    assert state_exchange_for("auto", (1, 2, 3), scn) == "hub"  # a share: the others join from elsewhere
+    assert state_exchange_for("auto", (), scn) == "hub"  # a supervisor's host of its own (it starts no hub: no vessel)
+    assert state_exchange_for("mesh", (1, 2, 3), scn) == "mesh" and state_exchange_for("hub", None, scn) == "hub"
+
+
 def _wait_run_json(out: Path, proc: subprocess.Popen, deadline_s: float = 60.0) -> dict:
     end = time.monotonic() + deadline_s
     while time.monotonic() < end:
@@ -251,7 +262,11 @@ def test_the_fleets_logins_and_acl_work_across_hosts(tmp_path: Path, exchange: s
             assert sup.poll() is None and time.monotonic() < deadline, sup.stderr.read()[-2000:] if sup.stderr else ""
             time.sleep(0.1)
         joins = {}
-        hub_args = ["--state-exchange", "hub", "--hub-zenoh-config", str(tmp_path / "hub.json5")] if exchange == "hub" else []
+        hub_args = (
+            ["--state-exchange", "hub", "--hub-zenoh-config", str(tmp_path / "hub.json5")]
+            if exchange == "hub"
+            else ["--state-exchange", "mesh"]
+        )
         for host, ids in (("a", "1-3"), ("b", "4-6")):
             # A command line, option beside value: the formatter would put one token per line.
             joins[host] = hosts.popen(host, [*GCS, "join", str(SIM1), "--vessels", ids, "--duration", "6",

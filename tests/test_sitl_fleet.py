@@ -1077,9 +1077,11 @@ def test_a_fleet_split_over_two_hosts_runs_as_on_one(tmp_path: Path) -> None:
     summary = json.loads((sup_out / "summary.json").read_text())
     assert summary["outcome"] == "complete" and summary["vessels_left_fleet"] == [] and summary["pair_violations"] == 0
     assert sorted(p["vessel_id"] for p in summary["processes"] if p["role"] == "agent") == [1, 2, 3]
+    # By default a split fleet runs a state hub per host (--state-exchange auto).
+    assert [p["report"]["hub"] for p in summary["processes"] if p["role"] == "hub"] == ["v1"]
     host = json.loads((host_out / "host.json").read_text())
     assert host["exit_code"] == 0 and sorted((p["role"], p["vessel_id"]) for p in host["processes"]) == sorted(
-        [("agent", i) for i in (4, 5, 6)] + [("plant", i) for i in (4, 5, 6)]
+        [("hub", 0)] + [("agent", i) for i in (4, 5, 6)] + [("plant", i) for i in (4, 5, 6)]
     )
     assert all(p["exit_code"] == 0 for p in host["processes"])
     assert sorted(x.name for x in host_out.glob("vessel-?.tlog")) == ["vessel-4.tlog", "vessel-5.tlog", "vessel-6.tlog"]
