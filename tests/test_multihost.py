@@ -121,11 +121,19 @@ def _swarm_scenario(n: int, duration_s: float, folder: Path) -> Path:
 
 
 def _realtime_over_two_hosts(
-    tmp_path: Path, n: int, duration: float, *, kill_b_at: float | None = None, scenario: Path | None = None, exchange: str = "hub"
+    tmp_path: Path,
+    n: int,
+    duration: float,
+    *,
+    kill_b_at: float | None = None,
+    scenario: Path | None = None,
+    exchange: str = "hub",
+    kill_only: str | None = None,
 ) -> tuple[dict, dict, dict]:
     """Host s: the supervisor and a WAN proxy (20 ms each way, 5 % of chunks lost: held one
     RTO); hosts a and b: half the vessels each, their routers joined to s's through the proxy,
-    and with ``exchange`` "hub" a state hub each for their agents.
+    and with ``exchange`` "hub" a state hub each for their agents. ``kill_b_at``: kill -9 of host
+    b's processes at that time of the run (``kill_only``: of those whose command line holds it).
     ``scenario``: a file of n vessels with ids 1…n (default: bench_scale's generated swarm)."""
     scenario = scenario or _swarm_scenario(n, duration, tmp_path)
     half = n // 2
@@ -157,6 +165,8 @@ def _realtime_over_two_hosts(
             start_at = json.loads(json.loads((sup_out / "orders.jsonl").read_text().splitlines()[-1])["orders"])["start_at"]
             time.sleep(max(0.0, start_at + kill_b_at - time.time()))
             for pid in subprocess.run(["ip", "netns", "pids", hosts.ns["b"]], capture_output=True, text=True).stdout.split():
+                if kill_only is not None and kill_only.encode() not in Path(f"/proc/{pid}/cmdline").read_bytes():
+                    continue
                 try:
                     os.kill(int(pid), signal.SIGKILL)
                 except ProcessLookupError:
@@ -217,6 +227,27 @@ def test_kill_9_of_a_whole_host_leaves_the_rest_of_the_fleet_running(tmp_path: P
     d[:, np.arange(6), np.arange(6)] = np.inf
     print(f"whole run: {summary['pair_violations']} pair-violation ticks, closest pair {summary['min_pair_distance_m']:.2f} m; "
           f"survivors after the loss: closest {float(d.min()):.2f} m")  # fmt: skip
+
+
+@pytest.mark.slow
+@needs_netns
+def test_kill_9_of_one_hosts_hub_leaves_the_mesh_to_that_hosts_agents_only(tmp_path: Path) -> None:
+    """Host b's state hub killed at 8 s of a real-time run over the WAN: b's agents fall back to
+    the peer mesh (once each), a's keep their own hub's batches to the end; nobody is lost."""
+    summary, results, _ = _realtime_over_two_hosts(tmp_path, 12, 20.0, kill_b_at=8.0, kill_only="vessel_agent.hub")
+    for host, (code, err) in results.items():
+        assert code == 0, (host, err[-3000:])
+    assert summary["outcome"] == "complete" and summary["vessels_left_fleet"] == [] and summary["pair_violations"] == 0
+    for host, first, fallbacks in (("a", 1, 0), ("b", 7, 1)):
+        rep = json.loads((tmp_path / host / "host.json").read_text())
+        agents = {p["vessel_id"]: p["report"] for p in rep["processes"] if p["role"] == "agent"}
+        assert sorted(agents) == list(range(first, first + 6))
+        assert all(r["last_tick"] == 1000 and r["counters"]["hub_fallbacks"] == fallbacks for r in agents.values()), (host, agents)
+        (hub,) = [p for p in rep["processes"] if p["role"] == "hub"]
+        assert hub["exit_code"] == (0 if host == "a" else -signal.SIGKILL)
+        if host == "b":  # batches until the kill, then the mesh
+            assert all(300 < r["counters"]["batches_received"] < 600 for r in agents.values()), agents
+    print(f"closest pair {summary['min_pair_distance_m']:.2f} m")
 
 
 _ROUTER_MAIN = """
