@@ -599,9 +599,10 @@ def test_spoofed_and_replayed_commands_move_nothing(tmp_path: Path) -> None:
 
 @pytest.mark.slow
 def test_pausing_processes_trips_nothing_in_lockstep(tmp_path: Path) -> None:
-    """Lockstep counts sim time only. SIGSTOP the ground station for 6 s of wall time mid-run,
-    then one agent for 6 s, then one plant for 4 s: no wait bound, failsafe or roster change
-    fires, and the run equals the in-process one."""
+    """Lockstep counts sim time only. SIGSTOP one agent for 6 s of wall time mid-run, then one
+    plant for 4 s, then the ground station for 6 s: no wait bound, failsafe or roster change
+    fires, and the run equals the in-process one. (The fleet steps on while the ground station is
+    stopped: on a fast day it finishes within those 6 s, so the ground station goes last.)"""
     from fleet_gcs.engine import with_overrides
 
     out = tmp_path / "pause"
@@ -610,7 +611,7 @@ def test_pausing_processes_trips_nothing_in_lockstep(tmp_path: Path) -> None:
         _wait_ticks(out, 1, 150, proc)
         run = json.loads((out / "run.json").read_text())
         pid = {(p["role"], p["vessel_id"]): p["pid"] for p in run["processes"]}
-        for tick, target, pause in ((150, proc.pid, 6.0), (350, pid[("agent", 2)], 6.0), (550, pid[("plant", 5)], 4.0)):
+        for tick, target, pause in ((150, pid[("agent", 2)], 6.0), (350, pid[("plant", 5)], 4.0), (550, proc.pid, 6.0)):
             _wait_ticks(out, 1, tick, proc)
             os.kill(target, signal.SIGSTOP)
             time.sleep(pause)
@@ -876,9 +877,16 @@ def test_a_lockstep_fleet_that_finished_unsupervised_is_scored_by_attach(tmp_pat
     to refuse, and no summary or trajectory was ever written). The states of every tick are
     there, and the scorecard equals the in-process run's on the pair distances."""
     out = tmp_path / "dead"
-    proc = _start(out, SIM2, "--duration", "40")
+    # 80 s of sim time: on a fast day (4.5x) the first part, at 10 s of wall time, still leaves
+    # a third of the run to the unsupervised fleet.
+    proc = _start(out, SIM2, "--duration", "80")
     try:
-        _wait_ticks(out, 1, 1200, proc)  # past the first part (a part every 10 s of wall time at most)
+        _wait_ticks(out, 1, 1200, proc)
+        # Past the first part (a part every 10 s of wall time at most): on a fast day 1200 ticks
+        # take less than that.
+        end = time.monotonic() + 60.0
+        while not list((out / "record").glob("part-*.npz")) and time.monotonic() < end and proc.poll() is None:
+            time.sleep(0.1)
         proc.kill()
         proc.wait(timeout=10)
         deadline = time.monotonic() + 120.0
@@ -896,11 +904,11 @@ def test_a_lockstep_fleet_that_finished_unsupervised_is_scored_by_attach(tmp_pat
     assert summary["outcome"] == "complete" and summary["scored_after_the_run"] and summary["lost_vessels"] == []
     assert summary["telemetry"]["states_backfilled_from_tlogs"] > 1000  # the ticks after the kill
     with np.load(out / "trajectory.npz") as traj:
-        assert traj["present"].all() and len(traj["t"]) == 2001
+        assert traj["present"].all() and len(traj["t"]) == 4001
     from fleet_gcs.engine import with_overrides
     from fleet_gcs.summary import summarize
 
-    scn = with_overrides(load_scenario(SIM2), duration_s=40.0)
+    scn = with_overrides(load_scenario(SIM2), duration_s=80.0)
     reference = summarize(scn, simulate(scn)[0], engine="inprocess", seed=scn.seed, wall_time_s=1.0)
     assert summary["min_pair_distance_m"] == pytest.approx(reference["min_pair_distance_m"], abs=1e-3)
     assert summary["pair_violations"] == reference["pair_violations"]
