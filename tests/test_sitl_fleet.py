@@ -316,9 +316,9 @@ def _max_position_difference_short(out: Path) -> float:
         return float(np.hypot(*(got["state"][:, :, :2] - ref["state"][:, :, :2]).transpose(2, 0, 1)).max())
 
 
-def _kill_mid_run(out: Path, role: str, vessel: int, *args: str, after_ticks: int = 150) -> tuple[int, dict]:
+def _kill_mid_run(out: Path, role: str, vessel: int, *args: str, after_ticks: int = 150, scenario: Path = SIM2) -> tuple[int, dict]:
     """Start a fleet, kill -9 one of its processes after ``after_ticks`` ticks, wait for the end."""
-    proc = _start(out, SIM2, *args)
+    proc = _start(out, scenario, *args)
     try:
         _wait_ticks(out, vessel, after_ticks, proc)
         run = json.loads((out / "run.json").read_text())
@@ -329,6 +329,34 @@ def _kill_mid_run(out: Path, role: str, vessel: int, *args: str, after_ticks: in
         if proc.poll() is None:
             proc.kill()
     return rc, json.loads((out / "summary.json").read_text())
+
+
+def _closest_to_the_drifting_hull(out: Path, lost: int) -> float:
+    """From trajectory.npz: the survivors' closest approach to vessel ``lost``'s hull adrift."""
+    with np.load(out / "trajectory.npz") as traj:
+        adrift, state = traj["adrift"], traj["state"]
+    others = [i for i in range(state.shape[1]) if i != lost - 1]
+    hull = np.where(adrift[:, lost - 1, None], state[:, lost - 1, :2], np.nan)
+    d = np.hypot(*(state[:, others, :2] - hull[:, None, :]).transpose(2, 0, 1))
+    return float(np.nanmin(d))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("after_ticks", [300, 600])
+def test_kill_9_of_one_agent_with_the_realistic_law(tmp_path: Path, after_ticks: int) -> None:
+    """The same loss with bounded actuators and the realistic law's safety layer
+    (scenarios/realistic_sim2.toml), in lockstep while the swarm is under way: the survivors keep
+    r_r from the hull adrift. With the paper's law a hull lost at 12 m/s mid-manoeuvre is not kept
+    clear of (0.42-1.87 m for kills at 20.2-20.6 s: test_kill_9_of_one_agent below)."""
+    out = tmp_path / "kill"
+    rc, summary = _kill_mid_run(
+        out, "agent", 3, "--lockstep", "--duration", "40", after_ticks=after_ticks, scenario=ROOT / "scenarios" / "realistic_sim2.toml"
+    )
+    assert rc == 3 and summary["outcome"] == "complete" and [v["id"] for v in summary["lost_vessels"]] == [3]
+    closest = _closest_to_the_drifting_hull(out, 3)
+    print(f"kill after {after_ticks} ticks: closest approach to the drifting hull {closest:.2f} m")
+    assert closest >= 3.0, closest
+    assert summary["contact_violations"] == 0 and summary["pair_violations"] == 0
 
 
 @pytest.mark.slow
@@ -362,14 +390,12 @@ def test_kill_9_of_one_agent(tmp_path: Path, mode: str) -> None:
         assert plant3["failsafe"] is False and plant3["adrift_ticks"] > 500
         assert plant3["sim_time_s"] == pytest.approx(40.0)
     with np.load(out / "trajectory.npz") as traj:
-        present, adrift, state = traj["present"], traj["adrift"], traj["state"]
+        present, adrift = traj["present"], traj["adrift"]
     assert present[:, [0, 1, 3, 4, 5]].all() and not present[-1, 2]
     assert adrift[-1, 2] and not adrift[:, [0, 1, 3, 4, 5]].any()  # its hull is on record to the end
     assert not (present & adrift).any()
     # Measured from trajectory.npz: the survivors against the drifting hull.
-    hull = np.where(adrift[:, 2, None], state[:, 2, :2], np.nan)
-    d = np.hypot(*(state[:, [0, 1, 3, 4, 5], :2] - hull[:, None, :]).transpose(2, 0, 1))
-    closest = float(np.nanmin(d))
+    closest = _closest_to_the_drifting_hull(out, 3)
     assert closest >= 3.0, closest
     assert summary["min_contact_clearance_by_contact_m"]["vessel-3"] == pytest.approx(closest - 0.005, abs=1e-6)
     assert summary["contact_violations"] == 0
