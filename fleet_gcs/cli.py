@@ -224,7 +224,8 @@ def _cmd_up(args: argparse.Namespace) -> int:
         exchange = state_exchange_for(args.state_exchange, vessels, scn)
         if args.hub_zenoh_config:
             if exchange != "hub":
-                raise ValueError("--hub-zenoh-config needs --state-exchange hub")
+                why = " (auto chose the mesh: this host runs the whole fleet)" if args.state_exchange == "auto" else ""
+                raise ValueError(f"--hub-zenoh-config needs --state-exchange hub{why}")
             if not Path(args.hub_zenoh_config).is_file():
                 raise ValueError(f"--hub-zenoh-config {args.hub_zenoh_config}: no such file")
         if args.rt_priority is not None:

@@ -512,6 +512,9 @@ def test_up_rejects_bad_input(tmp_path: Path) -> None:
         (["--out", str(tmp_path / "y"), "--duration", "1e12"], "--duration must be at most"),
         # No display for its window: the viewer used to start, fail and leave the run unwatched.
         (["--out", str(tmp_path / "y"), "--viewer", "spawn"], "--viewer spawn: no display"),
+        # A hub's login with no hub: the whole fleet on one host is the mesh by default.
+        (["--out", str(tmp_path / "y"), "--hub-zenoh-config", str(ROOT / "configs" / "zenoh" / "hub.json5")], "auto chose the mesh"),
+        (["--out", str(tmp_path / "y"), "--vessels", "1-3,9"], "[9] are not vessels of"),
     ]:
         headless = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY", "WAYLAND_SOCKET")}
         run = subprocess.run([*FLEET_GCS, "up", str(SIM2), "--quiet", *args], capture_output=True, text=True, timeout=60, cwd=tmp_path,
