@@ -221,7 +221,9 @@ def _cmd_up(args: argparse.Namespace) -> int:
         from .join import parse_vessels, state_exchange_for
 
         vessels = parse_vessels(args.vessels, scn) if args.vessels is not None else None
-        exchange = state_exchange_for(args.state_exchange, vessels, scn)
+        exchange = state_exchange_for(
+            args.state_exchange, vessels, scn, hub_login_missing=bool(args.vessel_zenoh_config and not args.hub_zenoh_config)
+        )
         if args.hub_zenoh_config:
             if exchange != "hub":
                 why = " (auto chose the mesh: this host runs the whole fleet)" if args.state_exchange == "auto" else ""

@@ -37,15 +37,22 @@ HOST_JSON = "host.json"
 REALTIME_END_GRACE_S = 5.0  # real time: how long an agent may run on after every plant of this host has ended
 
 
-def state_exchange_for(choice: str, vessels: tuple[int, ...] | None, scn: Scenario) -> str:
+def state_exchange_for(
+    choice: str, vessels: tuple[int, ...] | None, scn: Scenario, *, split: bool = False, hub_login_missing: bool = False
+) -> str:
     """``--state-exchange``: ``auto`` (the default) is ``hub`` on a host that runs a share of a
-    fleet split over hosts (``join``, ``up --vessels`` with fewer than all), else ``mesh``. Over
-    several hosts the peer mesh carries every state to every agent across the link between them;
-    a hub per host takes each state once (24 vessels over a 20 ms, 5 % loss WAN: 300 and 368
-    ticks under r_r with the mesh, none with the hub; README, One fleet over several hosts)."""
+    fleet split over hosts (``split``: ``join``; or ``up --vessels`` with fewer than all), else
+    ``mesh``. Over several hosts the peer mesh carries every state to every agent across the links
+    between them; a hub per host takes each state once per host (24 vessels over a 20 ms, 5 % loss
+    WAN: 300 and 368 ticks under r_r with the mesh, none with the hub; README, One fleet over
+    several hosts). ``hub_login_missing``: the vessels log in one by one (``--vessel-zenoh-config``)
+    and no login names the hub (``--hub-zenoh-config``): on a router with access control a hub
+    without its own login may not publish, and its agents would wait out their start barrier, so
+    auto keeps the mesh."""
     if choice != "auto":
         return choice
-    return "hub" if vessels is not None and set(vessels) != set(scn.vessel_ids) else "mesh"
+    share = split or (vessels is not None and set(vessels) != set(scn.vessel_ids))
+    return "hub" if share and not hub_login_missing else "mesh"
 
 
 def parse_vessels(text: str, scn: Scenario) -> tuple[int, ...]:
@@ -141,7 +148,9 @@ def cmd_join(args: Any) -> int:
         vessels = parse_vessels(args.vessels, scn)
         # A joined host always runs a share of the fleet (the supervisor's host holds the rest,
         # or supervises only): auto is the hub, even when it runs every vessel.
-        exchange = "hub" if args.state_exchange == "auto" else args.state_exchange
+        exchange = state_exchange_for(
+            args.state_exchange, vessels, scn, split=True, hub_login_missing=bool(args.vessel_zenoh_config and not args.hub_zenoh_config)
+        )
         fleet = zenoh_keys.check_fleet(args.fleet)
         read_key_file(args.fleet_key_file)  # 64 hex digits, mode 0600: checked before anything starts
         if not args.connect and not args.zenoh_config and not args.router_connect and not args.vessel_zenoh_config:

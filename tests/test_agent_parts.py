@@ -287,6 +287,26 @@ def test_a_real_time_hub_batches_its_hosts_vessels_and_carries_the_others_late_s
     assert hub.counters["states_late"] == 4 and hub.counters["states_carried"] == 1
 
 
+def test_another_hosts_later_tick_does_not_send_a_real_time_batch_early() -> None:
+    # Vessel 3's host runs a period ahead: its tick-2 state is in before this host's tick-1 ones.
+    hub, out = _hub(lockstep=False, live={1, 2, 3}, serves=frozenset({1, 2}))
+    _hub_takes(hub, (1, 0), (2, 0), (3, 2), (1, 1))
+    assert out.batches == [(0, {1: 0, 2: 0})]  # tick 1 still waits for vessel 2
+    _hub_takes(hub, (2, 1))
+    assert out.batches[1:] == [(1, {1: 1, 2: 1})]
+    _hub_takes(hub, (1, 2), (2, 2))
+    assert out.batches[2:] == [(2, {1: 2, 2: 2, 3: 2})]
+
+
+def test_a_hub_leaves_once_every_vessel_it_serves_has_left() -> None:
+    hub, _ = _hub(lockstep=False, live={1, 2, 3}, serves=frozenset({1, 2}))
+    hub._on_liveliness(_alive(1, zenoh.SampleKind.DELETE))  # type: ignore[arg-type]
+    hub._on_liveliness(_alive(3, zenoh.SampleKind.DELETE))  # type: ignore[arg-type]  # another host's
+    assert not hub.done.is_set()
+    hub._on_liveliness(_alive(2, zenoh.SampleKind.DELETE))  # type: ignore[arg-type]
+    assert hub.done.is_set() and hub.counters["vessels_left"] == 3
+
+
 def test_a_lockstep_hub_waits_for_every_live_vessel_wherever_it_runs() -> None:
     hub, out = _hub(lockstep=True, live={1, 2, 3}, serves=frozenset({1, 2}))
     _hub_takes(hub, (1, 0), (2, 0), (1, 1), (2, 1))

@@ -40,6 +40,9 @@ def test_the_state_exchange_defaults_to_a_hub_per_host_only_for_a_split_fleet() 
     assert state_exchange_for("auto", (1, 2, 3), scn) == "hub"  # a share: the others join from elsewhere
     assert state_exchange_for("auto", (), scn) == "hub"  # a supervisor's host of its own (it starts no hub: no vessel)
     assert state_exchange_for("mesh", (1, 2, 3), scn) == "mesh" and state_exchange_for("hub", None, scn) == "hub"
+    assert state_exchange_for("auto", (1, 2, 3, 4, 5, 6), scn, split=True) == "hub"  # `join` of every vessel
+    # Per-vessel logins and none for the hub: a hub could not publish on a router with an ACL.
+    assert state_exchange_for("auto", (1, 2, 3), scn, split=True, hub_login_missing=True) == "mesh"
 
 
 def _wait_run_json(out: Path, proc: subprocess.Popen, deadline_s: float = 60.0) -> dict:

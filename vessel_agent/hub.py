@@ -9,18 +9,19 @@ lockstep run gives the same trajectory bit for bit either way.
 
 One hub per host. Each host that starts vessels (`fleet-gcs up`, `fleet-gcs join`) starts a hub
 for its own agents, named after its share (``usv/<fleet>/hub/v<lowest id>/…``,
-protocols/zenoh_keys.hub_name). Every state then crosses the link between two hosts once, to the
-other host's hub (and its router), and each agent takes one batch a tick from its own host. One
-hub for a fleet over several hosts would carry every state over the WAN twice (agent → hub →
-agent), and the hub's host would pay every delivery.
+protocols/zenoh_keys.hub_name). Every state then crosses to each other host once, to that host's
+hub (and its router), and each agent takes one batch a tick from its own host. One hub for a
+fleet over several hosts would carry every state over the WAN twice (agent → hub → agent), and
+the hub's host would pay every delivery. It leaves once every vessel it serves has left.
 
 Lockstep: the batch for tick k goes out once every live vessel's tick-k state is in, wherever the
 vessel runs; a vessel that leaves (its liveliness token goes) is waited for no longer. Real time:
 once the tick-k states of this host's live vessels (``--serves``) are in, or when a state of a
-later tick arrives. A batch carries, beside the tick-k states, each vessel's newest state that no
-batch has carried yet (a vessel on another host, late by the link's delay, or one late by a
-period): the agents dead-reckon it to t_k as they do in the mesh, and no state is dropped for
-being late. At start it waits for the orders' expected roster, for at most ``--start-timeout``
+later tick arrives from one of them (another host's clock says nothing of this host's). A batch
+carries, beside the tick-k states, each vessel's newest state that no batch has carried yet (a
+vessel on another host, late by the link's delay, or one late by a period): the agents
+dead-reckon it to t_k as they do in the mesh, and no state is dropped for being late. Such a
+state waits at the hub for this host's next batch, up to a period. At start it waits for the orders' expected roster, for at most ``--start-timeout``
 seconds (the agents' own start barrier).
 
 A single point of failure of its host, by design removable: its liveliness token
@@ -84,6 +85,7 @@ class Hub:
         # and the tick of the newest state of each vessel a batch has carried.
         self.carry: dict[int, payloads.StateMsg] = {}
         self.sent: dict[int, int] = {}
+        self.newest_own = -1  # the newest tick of a state from the vessels it serves (real time)
         self.live: set[int] = set()
         self.awaited: set[int] = set()  # the expected roster not yet seen live (start)
         self.next_tick = 0  # lowest tick whose batch is not out yet
@@ -154,14 +156,19 @@ class Hub:
             self.counters["states_received"] += 1
             self.last_in_at = time.monotonic()
             if msg.tick < self.next_tick:
-                # Its tick's batch is out (real time): the next batch carries it, unless a newer one is held.
+                # Its tick's batch is out (real time): the next batch carries it, unless a newer one
+                # is held. (Lockstep: only a vessel that joined late can be behind; its own tick is gone.)
                 self.counters["states_late"] += 1
+                if self.lockstep:
+                    return
                 held = self.carry.get(msg.vessel_id)
                 newest = max(self.sent.get(msg.vessel_id, -1), -1 if held is None else held.tick)
                 if msg.tick > newest:
                     self.carry[msg.vessel_id] = msg
                 return
             self.pending.setdefault(msg.tick, {})[msg.vessel_id] = msg
+            if self.serves is None or msg.vessel_id in self.serves:
+                self.newest_own = max(self.newest_own, msg.tick)
 
     def _on_liveliness(self, sample: zenoh.Sample) -> None:
         try:
@@ -176,7 +183,8 @@ class Hub:
                 self.live.discard(vid)
                 self.counters["vessels_left"] += 1
                 log.info("vessel %d left; batches no longer wait for it", vid)
-                if not self.live and not self.awaited:
+                mine = self.live | self.awaited if self.serves is None else (self.live | self.awaited) & self.serves
+                if not mine:  # every vessel it serves has left: nobody reads its batches
                     self.done.set()
         self.waker.wake()
 
@@ -200,7 +208,9 @@ class Hub:
             k = min(self.pending)
             have = self.pending[k]
             complete = self._waited_for() <= have.keys()
-            if not (complete or (not self.lockstep and max(self.pending) > k)):
+            # Real time: a later tick of this host's own vessels is in, so tick k's stragglers are
+            # late (another host's later tick says nothing of this host's clock).
+            if not (complete or (not self.lockstep and self.newest_own > k)):
                 return
             del self.pending[k]
             self.next_tick = k + 1
@@ -214,7 +224,7 @@ class Hub:
                 self.sent.update((m.vessel_id, m.tick) for m in msgs)
             self.pub.put(payloads.seal(self.fleet_key, payloads.encode_state_batch(k, msgs)))
             self.counters["batches"] += 1
-            self.counters["partial_batches"] += int(not (self.live | self.awaited) <= have.keys())
+            self.counters["partial_batches"] += int(not complete)
             if self.ticks_total is not None and k >= self.ticks_total and self.last_out_at is None:
                 # The last batch: stay until the vessels have left (or LINGER_S), see the docstring.
                 self.last_out_at = time.monotonic()
