@@ -839,16 +839,30 @@ def _run_processes(out: Path) -> list[int]:
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("after_s", [0.3, 0.9, 1.5, 2.0])
-def test_kill_9_of_up_during_start_up_leaves_nothing_running(tmp_path: Path, after_s: float) -> None:
+@pytest.mark.parametrize("after", [0.3, ("agent", 1), ("agent", 6), ("plant", 3)])
+def test_kill_9_of_up_during_start_up_leaves_nothing_running(tmp_path: Path, after: float | tuple[str, int]) -> None:
     """A supervisor killed while it starts its children: they notice (protocols.child.OrphanWatch)
-    and stop; a lockstep plant used to wait on its port for ever."""
-    _kill_during_start_up(tmp_path / "startup", after_s, "--duration", "60")
+    and stop; a lockstep plant used to wait on its port for ever. Killed 0.3 s in, or once run.json
+    lists that many processes of a role (a fixed delay of 2 s fell after the fleet's start on a
+    fast day, and a fleet that has started runs on without its supervisor, by design)."""
+    _kill_during_start_up(tmp_path / "startup", after, "--duration", "60")
 
 
-def _kill_during_start_up(out: Path, after_s: float, *args: str) -> None:
+def _kill_during_start_up(out: Path, after: float | tuple[str, int], *args: str) -> None:
     proc = _start(out, SIM2, *args)
-    time.sleep(after_s)
+    if isinstance(after, tuple):
+        role, count = after
+        end = time.monotonic() + 60.0
+        while time.monotonic() < end and proc.poll() is None:
+            try:
+                listed = json.loads((out / "run.json").read_text())["processes"]
+            except (OSError, ValueError, KeyError):
+                listed = []
+            if sum(p["role"] == role for p in listed) >= count:
+                break
+            time.sleep(0.01)
+    else:
+        time.sleep(after)
     proc.kill()
     proc.wait(timeout=10)
     deadline = time.monotonic() + 10.0
@@ -860,7 +874,7 @@ def _kill_during_start_up(out: Path, after_s: float, *args: str) -> None:
             left.append((pid, Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")[2][:40]))
         except (OSError, IndexError):
             pass
-    assert left == [], f"still running 10 s after kill -9 at {after_s} s: {left}"
+    assert left == [], f"still running 10 s after kill -9 at {after}: {left}"
 
 
 @pytest.mark.slow
