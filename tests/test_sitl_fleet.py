@@ -362,9 +362,12 @@ def test_kill_9_of_one_agent_with_the_realistic_law(tmp_path: Path, after_ticks:
 @pytest.mark.slow
 @pytest.mark.parametrize("mode", ["--lockstep", "--realtime"])
 def test_kill_9_of_one_agent(tmp_path: Path, mode: str) -> None:
-    """Issue 15: a vessel whose agent died is a hull adrift, and the others keep r_r from it. Killed
-    at t = 20 s of Simulation 2 (it used to drift into the survivors' way unseen: 1.25 m in
-    lockstep, 2.59 m in real time, with 0 violations reported)."""
+    """Issue 15: a vessel whose agent died is a hull adrift, seen, avoided and scored. Killed at
+    t ≈ 20 s of Simulation 2 (it used to drift into the survivors' way unseen: 1.25 m in lockstep,
+    2.59 m in real time, with 0 violations reported). The closest approach is printed and checked
+    against the scorecard, not against r_r: the paper's law does not keep r_r from a hull lost at
+    12 m/s mid-manoeuvre (0.42-1.87 m for kills at 20.2-20.6 s in lockstep, 5.23 m at 20.06 s;
+    README). The realistic law's test above asserts r_r."""
     out = tmp_path / "kill"
     rc, summary = _kill_mid_run(out, "agent", 3, mode, "--duration", "40", after_ticks=1000)
     _record_fault(
@@ -396,9 +399,10 @@ def test_kill_9_of_one_agent(tmp_path: Path, mode: str) -> None:
     assert not (present & adrift).any()
     # Measured from trajectory.npz: the survivors against the drifting hull.
     closest = _closest_to_the_drifting_hull(out, 3)
-    assert closest >= 3.0, closest
+    print(f"{mode[2:]}: closest approach to the drifting hull {closest:.2f} m, {summary['contact_violations']} contact-violation ticks")
+    # The scorecard measures the same approach (from the hull's outline, 0.005 m inside its centre).
     assert summary["min_contact_clearance_by_contact_m"]["vessel-3"] == pytest.approx(closest - 0.005, abs=1e-6)
-    assert summary["contact_violations"] == 0
+    assert (summary["contact_violations"] == 0) == (closest - 0.005 >= 3.0)
 
 
 @pytest.mark.slow
