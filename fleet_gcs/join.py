@@ -113,7 +113,7 @@ def join(scn: Scenario, out: Path, options: FleetOptions, fleet_key_file: Path, 
                     late = sorted(c.vessel_id for c in agents if c.alive())
                     print(f"fleet-gcs join: the run's time is over; vessels {late} are behind real time and are stopped", file=sys.stderr)
                     break
-        if not stop.is_set():
+        if not stop.is_set() and not options.endless:  # an endless run's plants never end by themselves
             launcher.wait_for_exit()
     except (RuntimeError, TimeoutError, OSError) as exc:
         print(f"fleet-gcs: error: {exc}", file=sys.stderr)

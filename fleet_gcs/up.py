@@ -365,6 +365,15 @@ class FleetRun:
             return f"disk error: {self.disk_error}"
         return "down" if self.down_requested else "interrupted"
 
+    def _announce_end(self, session: zenoh.Session, key: bytes, outcome: str) -> None:
+        """Tell every agent that the run is over (RUN_END): those of the other hosts (`fleet-gcs
+        join`) are no children of this process, and an endless fleet's would otherwise run on after
+        `fleet-gcs down`. This host's own children are stopped by signal as well."""
+        try:
+            session.put(zenoh_keys.gcs_ended(self.fleet), payloads.seal(key, payloads.encode_run_end(outcome, time.time())))
+        except Exception as exc:  # noqa: BLE001 - zenoh raises its own ZError; the local stop goes on
+            print(f"fleet-gcs: could not announce the run's end to the fleet: {exc}", file=sys.stderr)
+
     def _lockstep_flush_due(self, since_flush: float) -> bool:
         """Lockstep: FLUSH_MIN_TICKS ticks are ready, or FLUSH_MIN_ROWS vessel-ticks after 2 s, or
         anything after FLUSH_MAX_WAIT_S of wall time since the last flush."""
@@ -500,6 +509,7 @@ class FleetRun:
                 if self.progress:
                     print(file=sys.stderr)
                 wall = time.perf_counter() - wall0
+                self._announce_end(session, fleet_key, outcome)
                 if outcome == "complete" and not self.ended_by_clock:
                     self.launcher.wait_for_exit()
                 self.launcher.terminate()

@@ -724,6 +724,33 @@ def decode_contact_report(data: bytes) -> tuple[Contact, int]:
     return c, t_us
 
 
+# ------------------------------------------------------------------------------------ run end
+
+MAX_OUTCOME_CHARS = 500
+
+
+def encode_run_end(outcome: str, at: float) -> bytes:
+    """RUN_END: the supervisor ended the run (``outcome``, as summary.json says it; ``at``: when,
+    s since the epoch). Every agent of every host stops on it (a fleet over several hosts)."""
+    return json.dumps({"version": VERSION, "outcome": str(outcome)[:MAX_OUTCOME_CHARS], "at": float(at)}).encode()
+
+
+def decode_run_end(data: bytes) -> tuple[str, float]:
+    """(outcome, at) of a RUN_END; PayloadError says what is wrong."""
+    try:
+        doc = json.loads(bytes(data).decode("utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise PayloadError(f"run end is not UTF-8 JSON: {exc}") from None
+    if not isinstance(doc, dict) or doc.get("version") != VERSION:
+        raise PayloadError(f"run end must be a JSON object of version {VERSION}")
+    outcome, at = doc.get("outcome"), doc.get("at")
+    if not isinstance(outcome, str) or not 0 < len(outcome) <= MAX_OUTCOME_CHARS:
+        raise PayloadError(f"run end: outcome must be a string of 1…{MAX_OUTCOME_CHARS} characters, got {outcome!r}")
+    if isinstance(at, bool) or not isinstance(at, (int, float)) or not math.isfinite(at):
+        raise PayloadError(f"run end: at must be a finite number, got {at!r}")
+    return outcome, float(at)
+
+
 # ------------------------------------------------------------------------------------ fleet key
 
 TAG_BYTES = 16  # HMAC-SHA256 truncated to 128 bits

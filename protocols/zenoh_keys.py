@@ -18,6 +18,8 @@ or network without crosstalk.
                                         for that host's agents
     usv/<fleet>/hub/<hub>/alive         liveliness token of that state hub
     usv/<fleet>/gcs/alive               liveliness token of the ground station
+    usv/<fleet>/gcs/ended               gcs → agents     the supervisor ended the run (RUN_END JSON): every
+                                        host's agents stop, not only the supervisor's children
     usv/<fleet>/gcs/command             queryable of the supervisor: ground-station commands (JSON)
 """
 
@@ -114,6 +116,10 @@ def hub_alive(fleet: str, hub: str = "*") -> str:
 
 def gcs_alive(fleet: str) -> str:
     return f"{PREFIX}/{check_fleet(fleet)}/gcs/alive"
+
+
+def gcs_ended(fleet: str) -> str:
+    return f"{PREFIX}/{check_fleet(fleet)}/gcs/ended"
 
 
 def vessel_id_of(key: str) -> int:

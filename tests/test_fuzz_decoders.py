@@ -442,6 +442,24 @@ def test_status_and_ack_replies_never_crash(path: list[int], value: object) -> N
                 assert all(math.isfinite(c) for c in got.state)
 
 
+VALID_RUN_END = P.encode_run_end("down", 1.7e9)
+
+
+@FUZZ
+@given(st.lists(st.integers(0, 50), max_size=4), JSON_VALUES, st.booleans())
+def test_decode_run_end_never_crashes(path: list[int], value: object, raw: bool) -> None:
+    """What every agent decodes from the supervisor's run-end key (a fleet over several hosts)."""
+    doc = _replace_somewhere(json.loads(VALID_RUN_END), path, value)
+    try:
+        data = json.dumps(doc).encode() if not raw else VALID_RUN_END[: max(1, len(path) * 9)]
+    except (ValueError, TypeError):
+        return
+    got = _decoded_or_tallied(P.decode_run_end, data, "Zenoh RUN_END payload", "test_decode_run_end_never_crashes")
+    if got is not None:
+        outcome, at = got
+        assert isinstance(outcome, str) and 0 < len(outcome) <= P.MAX_OUTCOME_CHARS and math.isfinite(at)
+
+
 VALID_ROUTE = P.encode_route(P.RouteMsg(2, 40, 1, ((20.0, 0.0), (62.0, -45.0), (170.0, 0.0)), 0))
 
 

@@ -1107,6 +1107,43 @@ def test_the_transport_floor_runs_the_same_processes_with_nothing_to_compute(tmp
         assert not traj["tau"].any()  # no law commanded
 
 
+@pytest.mark.slow
+def test_down_of_an_endless_split_fleet_stops_the_joined_host_too(tmp_path: Path) -> None:
+    """An endless real-time fleet over two "hosts" on loopback: `fleet-gcs down` stops the
+    supervisor's children by signal and the joined host's through the run-end message
+    (usv/<fleet>/gcs/ended). The joined host's agents used to run on with nobody to stop them."""
+    sup_out, host_out = tmp_path / "sup", tmp_path / "host"
+    sup = _start(sup_out, SIM1, "--realtime", "--duration", "0", "--vessels", "1-3", "--mavlink-out", "none")
+    join = None
+    try:
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and not ((sup_out / "run.json").exists() and "endpoints" in (sup_out / "run.json").read_text()):
+            time.sleep(0.1)
+        endpoint = json.loads((sup_out / "run.json").read_text())["zenoh"]["endpoints"][0]
+        # A command line, option beside value: the formatter would put one token per line.
+        join = subprocess.Popen([*FLEET_GCS, "join", str(SIM1), "--vessels", "4-6", "--connect", endpoint, "--duration", "0", "--realtime",
+                                 "--fleet-key-file", str(sup_out / "fleet.key"), "--out", str(host_out)],
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
+        _wait_ticks(host_out, 4, 200, join)
+        down = subprocess.run([*FLEET_GCS, "down", "--run", str(sup_out)], capture_output=True, text=True, timeout=60)
+        assert down.returncode == 0, down.stderr
+        t_down = time.monotonic()
+        join.wait(timeout=30)
+        ended_in = time.monotonic() - t_down
+        assert sup.wait(timeout=60) == 0
+    finally:
+        for p in (sup, join):
+            if p is not None and p.poll() is None:
+                p.kill()
+    assert join.returncode == 0 and ended_in < 15.0, (join.returncode, ended_in)
+    assert json.loads((sup_out / "summary.json").read_text())["outcome"] == "down"
+    host = json.loads((host_out / "host.json").read_text())
+    assert all(p["exit_code"] == 0 for p in host["processes"]), host["processes"]
+    for vid in (4, 5, 6):
+        assert "the ground station ended the run (down)" in (host_out / "logs" / f"agent-{vid}.log").read_text()
+    print(f"the joined host ended {ended_in:.1f} s after `fleet-gcs down`")
+
+
 @pytest.mark.slow  # make test runs the split over network-namespace hosts (tests/test_multihost.py)
 def test_a_fleet_split_over_two_hosts_runs_as_on_one(tmp_path: Path) -> None:
     """`up --vessels 1-3` (the supervisor, three vessels) and `join --vessels 4-6` (another

@@ -654,6 +654,8 @@ def test_a_whole_fleet_runs_through_the_authenticated_router(tmp_path: Path, exc
         # The agent's state and telemetry every tick; its plant's contact report every 5th (300 / 5),
         # under the vessel's own login.
         assert puts == {zenoh_keys.state(FLEET, i): 301, zenoh_keys.telemetry(FLEET, i): 301, zenoh_keys.contact(FLEET, i): 60}, (i, puts)
-    assert {d["key"] for d in decisions if d["user"] == "gcs" and d["message"] == "Put (ingress)"} == {zenoh_keys.orders(FLEET)}
+    # The orders, and at the end the run's end (every host's agents stop on it).
+    gcs_puts = {d["key"] for d in decisions if d["user"] == "gcs" and d["message"] == "Put (ingress)"}
+    assert gcs_puts == {zenoh_keys.orders(FLEET), zenoh_keys.gcs_ended(FLEET)}, gcs_puts
     assert control_drops, "the router's log shows no drop of the forged orders: is Zenoh's ACL log format still the same?"
     assert all("Put (ingress)" in d and d.endswith(zenoh_keys.orders(FLEET)) for d in control_drops), control_drops[:3]

@@ -163,6 +163,20 @@ class Agent:
 
     # ------------------------------------------------------------------ Zenoh side
 
+    def _on_run_end(self, sample: zenoh.Sample) -> None:
+        """The supervisor ended the run (fleet-gcs down, Ctrl-C, its clock, a fault): stop, as on
+        SIGTERM. On another host than the supervisor's nothing else would tell this agent."""
+        try:
+            outcome, _ = payloads.decode_run_end(payloads.unseal(self.fleet_key, sample.payload.to_bytes()))
+        except payloads.PayloadError as exc:
+            self.counters.zenoh_malformed += 1
+            log.warning("dropped a malformed run end: %s", exc)
+            return
+        if not self.stop_flag.is_set():
+            log.info("the ground station ended the run (%s): stopping", outcome)
+        self.stop_flag.set()
+        self.swarm.waker.wake()
+
     def _on_status_query(self, query: zenoh.Query) -> None:
         with self.swarm.view.cond:  # (the latch's lock too: roster and orders of one instant)
             live = sorted(self.swarm.view.live)
@@ -219,6 +233,7 @@ class Agent:
                 s.liveliness().declare_subscriber(zenoh_keys.hub_alive(f, self.swarm.hub), self.swarm.on_hub_liveliness, history=True)
             )
         self._decl.append(s.declare_subscriber(zenoh_keys.orders(f), self.latch.on_sample))
+        self._decl.append(s.declare_subscriber(zenoh_keys.gcs_ended(f), self._on_run_end))
         self._decl.append(s.declare_subscriber(zenoh_keys.contact(f), self.hulls.on_sample))
         self._decl.append(s.declare_subscriber(zenoh_keys.traffic(f), self.ships.on_sample))
         self._decl.append(s.liveliness().declare_subscriber(zenoh_keys.alive(f), self.swarm.on_liveliness, history=True))
