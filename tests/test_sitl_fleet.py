@@ -1107,6 +1107,21 @@ def test_the_transport_floor_runs_the_same_processes_with_nothing_to_compute(tmp
         assert not traj["tau"].any()  # no law commanded
 
 
+def _zenoh_endpoint(out: Path, proc: subprocess.Popen, deadline_s: float = 60.0) -> str:
+    """The supervisor's Zenoh endpoint from run.json (written before the first child, with the
+    endpoints only once the supervisor's session is open)."""
+    end = time.monotonic() + deadline_s
+    while time.monotonic() < end and proc.poll() is None:
+        try:
+            endpoints = json.loads((out / "run.json").read_text())["zenoh"]["endpoints"]
+        except (OSError, ValueError, KeyError):
+            endpoints = []
+        if endpoints:
+            return str(endpoints[0])
+        time.sleep(0.1)
+    raise AssertionError(f"no Zenoh endpoint in {out / 'run.json'} (supervisor exit code {proc.poll()})")
+
+
 @pytest.mark.slow
 def test_down_of_an_endless_split_fleet_stops_the_joined_host_too(tmp_path: Path) -> None:
     """An endless real-time fleet over two "hosts" on loopback: `fleet-gcs down` stops the
@@ -1116,10 +1131,7 @@ def test_down_of_an_endless_split_fleet_stops_the_joined_host_too(tmp_path: Path
     sup = _start(sup_out, SIM1, "--realtime", "--duration", "0", "--vessels", "1-3", "--mavlink-out", "none")
     join = None
     try:
-        deadline = time.monotonic() + 60
-        while time.monotonic() < deadline and not ((sup_out / "run.json").exists() and "endpoints" in (sup_out / "run.json").read_text()):
-            time.sleep(0.1)
-        endpoint = json.loads((sup_out / "run.json").read_text())["zenoh"]["endpoints"][0]
+        endpoint = _zenoh_endpoint(sup_out, sup)
         # A command line, option beside value: the formatter would put one token per line.
         join = subprocess.Popen([*FLEET_GCS, "join", str(SIM1), "--vessels", "4-6", "--connect", endpoint, "--duration", "0", "--realtime",
                                  "--fleet-key-file", str(sup_out / "fleet.key"), "--out", str(host_out)],
@@ -1153,10 +1165,7 @@ def test_a_fleet_split_over_two_hosts_runs_as_on_one(tmp_path: Path) -> None:
     sup_out, host_out = tmp_path / "sup", tmp_path / "host"
     sup = _start(sup_out, SIM1, "--lockstep", "--duration", "6", "--vessels", "1-3")
     try:
-        deadline = time.monotonic() + 60
-        while time.monotonic() < deadline and not ((sup_out / "run.json").exists() and "endpoints" in (sup_out / "run.json").read_text()):
-            time.sleep(0.1)
-        endpoint = json.loads((sup_out / "run.json").read_text())["zenoh"]["endpoints"][0]
+        endpoint = _zenoh_endpoint(sup_out, sup)
         # A command line, option beside value: the formatter would put one token per line.
         join = subprocess.run([*FLEET_GCS, "join", str(SIM1), "--vessels", "4-6", "--connect", endpoint, "--duration", "6",
                                "--fleet-key-file", str(sup_out / "fleet.key"), "--out", str(host_out)],
