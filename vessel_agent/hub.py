@@ -12,7 +12,7 @@ for its own agents, named after its share (``usv/<fleet>/hub/v<lowest id>/…``,
 protocols/zenoh_keys.hub_name). Every state then crosses to each other host once, to that host's
 hub (and its router), and each agent takes one batch a tick from its own host. One hub for a
 fleet over several hosts would carry every state over the WAN twice (agent → hub → agent), and
-the hub's host would pay every delivery. It leaves once every vessel it serves has left.
+the hub's host would pay every delivery.
 
 Lockstep: the batch for tick k goes out once every live vessel's tick-k state is in, wherever the
 vessel runs; a vessel that leaves (its liveliness token goes) is waited for no longer. Real time:
@@ -21,15 +21,15 @@ later tick arrives from one of them (another host's clock says nothing of this h
 carries, beside the tick-k states, each vessel's newest state that no batch has carried yet (a
 vessel on another host, late by the link's delay, or one late by a period): the agents
 dead-reckon it to t_k as they do in the mesh, and no state is dropped for being late. Such a
-state waits at the hub for this host's next batch, up to a period. At start it waits for the orders' expected roster, for at most ``--start-timeout``
-seconds (the agents' own start barrier).
+state waits at the hub for this host's next batch, up to a period. At start it waits for the
+orders' expected roster, for at most ``--start-timeout`` seconds (the agents' own start barrier).
 
 A single point of failure of its host, by design removable: its liveliness token
 ``usv/<fleet>/hub/<hub>/alive`` tells its agents it is there, and when it goes they fall back to
 the peer mesh by themselves (vessel_agent/swarm_exchange.py) and the run goes on; the other
 hosts' hubs keep serving theirs. Every payload is sealed with the fleet key.
 
-It exits once every vessel has left (after the run's last batch, or earlier), at most
+It exits once every vessel it serves has left (after the run's last batch, or earlier), at most
 ``LINGER_S`` after the last batch is out, or on SIGTERM/SIGINT, and prints one ``REPORT`` JSON
 line. It does not leave with its last batch: its liveliness token's going can overtake that batch
 on the way (declarations and data travel apart, and through a router they can reorder), and an
@@ -183,8 +183,7 @@ class Hub:
                 self.live.discard(vid)
                 self.counters["vessels_left"] += 1
                 log.info("vessel %d left; batches no longer wait for it", vid)
-                mine = self.live | self.awaited if self.serves is None else (self.live | self.awaited) & self.serves
-                if not mine:  # every vessel it serves has left: nobody reads its batches
+                if not self._served():  # every vessel it serves has left: nobody reads its batches
                     self.done.set()
         self.waker.wake()
 
@@ -196,11 +195,15 @@ class Hub:
             self.awaited.clear()
             self._flush()
 
+    def _served(self) -> set[int]:
+        """The live (or awaited) vessels of this host (every one without ``serves``)."""
+        roster = self.live | self.awaited
+        return roster if self.serves is None else roster & self.serves
+
     def _waited_for(self) -> set[int]:
         """The vessels whose tick-k state a batch waits for: every live (or awaited) one in
         lockstep; in real time those of this host (the others' come a link's delay later)."""
-        roster = self.live | self.awaited
-        return roster if self.lockstep or self.serves is None else roster & self.serves
+        return self.live | self.awaited if self.lockstep else self._served()
 
     def _flush(self) -> None:
         """Publish every batch that is due, oldest first (under the lock)."""

@@ -547,7 +547,7 @@ def serve(
                 key=key,
                 fleet_key=fleet_key,
                 state_exchange=state_exchange,
-                hub=zenoh_keys.hub_name(scn.vessel_ids) if hub is None else zenoh_keys.check_hub(hub),
+                hub=zenoh_keys.hub_name(scn.vessel_ids) if hub is None else hub,  # checked by SwarmExchange
                 swarm_link=SwarmLink(swarm_faults, scn.seed if seed is None else seed) if swarm_faults is not None else None,
                 transport_floor=transport_floor,
             )

@@ -3,9 +3,10 @@
 The state exchange. By default a peer mesh: each agent subscribes to every vessel's state key
 (n − 1 deliveries per agent and tick). With state hubs (``--state-exchange hub``,
 vessel_agent/hub.py) it receives one STATES batch per tick from its own host's hub instead, while
-that hub's liveliness token is there. If the hub goes, the agent falls back to the mesh by itself: it subscribes to the
-state keys and asks every agent's status queryable for its two newest states, so a lockstep tick
-whose states went out before the fallback is not waited for in vain.
+that hub's liveliness token is there. If the hub goes, the agent falls back to the mesh by
+itself: it subscribes to the state keys and asks every agent's status queryable for its two
+newest states, so a lockstep tick whose states went out before the fallback is not waited for
+in vain.
 
 The roster: the fleet's live vessels, from liveliness (``usv/<fleet>/vessel/<id>/alive``). A
 vessel that dies leaves it (its Zenoh session closes, so its liveliness token goes at once; log
