@@ -11,6 +11,7 @@ import json
 import math
 import os
 import sys
+import signal
 import time
 from pathlib import Path
 from typing import Any, Sequence
@@ -748,9 +749,16 @@ def main(argv: Sequence[str] | None = None) -> int:
 
         with profiled(f"fleet-gcs-{args.command}"):
             code = int(args.func(args))
+            sys.stdout.flush()  # here, where a reader that has gone is caught below
     except KeyboardInterrupt:  # Ctrl-C before a command installed its own handler (e.g. while importing)
         print("fleet-gcs: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:
+        # The reader of our output has gone (`fleet-gcs status | head -3`): quiet, as a Unix tool
+        # ends on SIGPIPE, and stdout pointed at /dev/null so the interpreter's exit flush cannot fail.
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        return 128 + signal.SIGPIPE
     telemetry = sys.modules.get("fleet_gcs.telemetry")
     if telemetry is not None and telemetry.stuck_sinks():
         # A Rerun file sink that cannot finish (a full disk) would hold the interpreter's exit

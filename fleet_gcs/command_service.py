@@ -62,6 +62,9 @@ class CommandService:
         self.on_down = on_down  # `fleet-gcs down`: the run ends
         self.orders_msg = initial_orders(scn, 1)
         self.before_hold: payloads.OrdersMsg | None = None  # what `resume` restores
+        # Whether the orders in force are a hold's (σ_d, obstacle and contact edits keep it; a goto,
+        # track or mission after a hold ends it, while `resume` can still restore before_hold).
+        self.held = False
         self.fleet_key: bytes | None = None
         self.orders_bytes = b""
         self.seen_nonces: dict[str, float] = {}
@@ -76,6 +79,7 @@ class CommandService:
         """`fleet-gcs attach`: the orders another supervisor latched (orders.jsonl) are in force."""
         self.orders_msg = history[-1][1]
         self.before_hold = before_hold
+        self.held = before_hold is not None  # orders.jsonl does not say whether a goto followed the hold
         with self.collector.lock:
             self.collector.history = [(k, m.orders) for k, m in history]
             self.collector.obstacle_history = [(k, m.obstacles) for k, m in history]
@@ -252,13 +256,18 @@ class CommandService:
             except payloads.PayloadError as exc:
                 raise CommandError(f"{cmd.NAME}: the vessels would refuse these orders: {exc}") from None
             self.before_hold = before_hold
+            prev_held = self.held
+            if isinstance(cmd, PC.Hold):
+                self.held = True
+            elif isinstance(cmd, (PC.Goto, PC.Track, PC.Waypoints, PC.Resume)):
+                self.held = False
             result = self._send_orders(cmd.NAME, new, tick)
             if warnings:
                 result["warnings"] = warnings
             if result["rejected"]:
                 # Some vessel refused: the orders of before are put back in force, on every vessel
                 # (under a new sequence number: the ones that accepted have moved on).
-                self.before_hold = prev_hold
+                self.before_hold, self.held = prev_hold, prev_held
                 back = dataclasses.replace(cur, seq=new.seq + 1)
                 again = self._send_orders(cmd.NAME, back, tick)
                 result["restored"] = {k: again[k] for k in ("seq", "acknowledged", "missing", "rejected")}
@@ -408,7 +417,8 @@ class CommandService:
             "fleet": self.fleet,
             "sim_time_s": self.collector.now_tick() * self.scn.timing.control_period_s,
             "orders_seq": self.orders_msg.seq,
-            "holding": self.before_hold is not None,
+            "holding": self.before_hold is not None and self.held,  # on hold now
+            "resumable": self.before_hold is not None,  # `resume` restores the orders of before the hold
             "vessels": vessels,
             "contacts": self._contacts(live, self.collector.now_tick() * self.scn.timing.control_period_s),
         }

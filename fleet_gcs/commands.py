@@ -221,7 +221,7 @@ def print_reply(reply: dict[str, Any], *, as_json: bool) -> None:
     if cmd == "status":
         print(
             f"fleet {reply['fleet']}   sim time {reply['sim_time_s']:.2f} s   orders seq {reply['orders_seq']}"
-            f"{'   HOLDING' if reply.get('holding') else ''}"
+            f"{'   HOLDING' if reply.get('holding') else '   (resume restores the orders of before the hold)' if reply.get('resumable') else ''}"
         )
         print(f"{'id':>3} {'alive':>5} {'x [m]':>9} {'y [m]':>9} {'speed [m/s]':>11} {'heading [°]':>11} {'age [s]':>8}  mode")
         for v in reply["vessels"]:

@@ -14,7 +14,7 @@ it does the CLI's; the reply decides the COMMAND_ACK / MISSION_ACK, and a refusa
 STATUSTEXT. The mapping is in `protocols/mavlink_gcs.py` and `protocols/README.md`.
 
 Commands to any vessel are commands to the swarm: its orders are one. Modes: HOLD (the CLI's
-``hold``), GUIDED (a goto: DO_REPOSITION, SET_POSITION_TARGET_GLOBAL_INT; entering it holds
+``hold``), GUIDED (a goto: DO_REPOSITION, SET_POSITION_TARGET_GLOBAL_INT or _LOCAL_NED; entering it holds
 station until a target comes), AUTO (the mission: uploaded with the MISSION protocol, item 0 the
 home as in ArduPilot, NAV_WAYPOINT items, sent as the CLI's ``waypoints`` when AUTO starts or, in
 AUTO, when uploaded). Parameters: ``SWM_SIGMA_D`` (σ_d, settable) and read-only facts.
@@ -61,6 +61,7 @@ MISSION_RETRY_S = 1.0
 MISSION_RETRIES = 5
 PARAMS_RO = ("SWM_N", "SWM_V_MAX", "SWM_R_R", "SYSID_THISMAV")
 MISSION_TYPE = mav2.MAV_MISSION_TYPE_MISSION
+UNSUPPORTED_REPEAT_S = 5.0
 
 
 class Tlog:
@@ -214,6 +215,7 @@ class Gateway:
         self.mission_start = 1  # the mission item the running mission started from
         self.resume_from = 1  # where AUTO starts the stored mission (after HOLD: the item it left)
         self.transfers: dict[tuple[int, Any, int], Transfer] = {}
+        self.unsupported_said: dict[tuple[int, int, str], float] = {}  # (link, vessel, message) → when last said
         self.homes = {v.id: to_wgs84(self.origin, float(v.state[0]), float(v.state[1])) for v in scn.vessels}
         self.jobs: queue.Queue[Callable[[], None] | None] = queue.Queue()
         self.session: Any = None
@@ -292,7 +294,7 @@ class Gateway:
             x, y, psi, u, v, r = (float(c) for c in s)
             lat, lon, alt = to_wgs84(self.origin, x, y)
             vn, ve = u * math.cos(psi) - v * math.sin(psi), u * math.sin(psi) + v * math.cos(psi)
-            return G.VesselView(vid, tus // 1000, lat, lon, alt, vn, ve, psi, r, u, self.mode, self.homes.get(vid, (lat, lon, alt)),
+            return G.VesselView(vid, tus // 1000, lat, lon, alt, x, y, vn, ve, psi, r, u, self.mode, self.homes.get(vid, (lat, lon, alt)),
                                 (self.origin.lat, self.origin.lon, self.origin.alt), self._mission_current(tus * 1e-6),
                                 len(self.mission) + 1, self._swarm(tus * 1e-6) if swarm is None else swarm)  # fmt: skip
 
@@ -403,22 +405,23 @@ class Gateway:
             self.send(link, vid, [G.mission_ack(link.encoder(vid), mav2.MAV_MISSION_INVALID, src)])
         self.say(link, vid, why)
 
-    def _targets(self, req: G.Request) -> list[int]:
+    def _target(self, link: Link, req: G.Request) -> int | None:
+        """The vessel that answers ``req`` on ``link``: a broadcast is answered once, by the first
+        vessel the link carries."""
         if req.target == 0:
-            return [self.scn.vessel_ids[0]]  # a broadcast is answered once, by the first vessel
-        if req.target in self.scn.vessel_ids and req.target_component in (0, G.COMPONENT):
-            return [req.target]
-        return []
+            return next((v for v in self.scn.vessel_ids if link.carries(v)), None)
+        if req.target in self.scn.vessel_ids and req.target_component in (0, G.COMPONENT) and link.carries(req.target):
+            return req.target
+        return None
 
     def handle(self, link: Link, addr: Any, req: G.Request) -> None:
         self.counts[f"in_{req.kind}"] += 1
         if req.kind in ("HEARTBEAT", "REQUEST_DATA_STREAM"):
             return
-        targets = [v for v in self._targets(req) if link.carries(v)]
-        if not targets:
+        vid = self._target(link, req)
+        if vid is None:
             self.counts["not_ours"] += 1
             return
-        vid = targets[0]
         k = req.kind
         if k in ("COMMAND_LONG", "COMMAND_INT"):
             self.command(link, vid, req)
@@ -426,6 +429,13 @@ class Gateway:
             self.set_mode(link, vid, req.source, mav2.MAV_CMD_DO_SET_MODE, req.fields["custom_mode"], ack_as=11)
         elif k == "SET_POSITION_TARGET_GLOBAL_INT":
             self.goto(link, vid, req.source, None, req.fields["lat"], req.fields["lon"])
+        elif k == "SET_POSITION_TARGET_LOCAL_NED":
+            self.goto_local(link, vid, req.fields)
+        elif k == "TIMESYNC":
+            if req.fields["tc1"] == 0:  # a request (a reply to one of ours would carry tc1; we send none)
+                self.send(link, vid, [G.timesync(link.encoder(vid), time.time_ns(), req.fields["ts1"])])
+        elif k in G.NOT_SUPPORTED:
+            self.say_unsupported(link, vid, k, req.fields["why"])
         elif k.startswith("MISSION_"):
             self.mission_message(link, addr, vid, req)
         elif k.startswith("PARAM_"):
@@ -522,6 +532,16 @@ class Gateway:
                 self._ack_now(link, vid, cmd, src, mav2.MAV_RESULT_DENIED, why)
         elif cmd == mav2.MAV_CMD_MISSION_START:
             self.set_mode(link, vid, src, cmd, G.MODES["AUTO"])
+        elif cmd == mav2.MAV_CMD_DO_SET_MISSION_CURRENT:  # what MAVProxy's `wp set N` sends
+            if not math.isfinite(p[0]) or p[0] != int(p[0]):
+                self._ack_now(link, vid, cmd, src, mav2.MAV_RESULT_DENIED, f"DO_SET_MISSION_CURRENT: no item {p[0]:g}")
+                return
+            self.set_current(link, vid, int(p[0]), self._ack(link, vid, cmd, src))
+        elif cmd == mav2.MAV_CMD_DO_PAUSE_CONTINUE:  # pause: HOLD; continue: AUTO from the item in force
+            if p[0] not in (0.0, 1.0):
+                self._ack_now(link, vid, cmd, src, mav2.MAV_RESULT_DENIED, f"DO_PAUSE_CONTINUE: param1 {p[0]:g} is neither 0 nor 1")
+                return
+            self.set_mode(link, vid, src, cmd, G.MODES["AUTO" if p[0] == 1.0 else "HOLD"])
         else:
             self._ack_now(link, vid, cmd, src, mav2.MAV_RESULT_UNSUPPORTED, f"command {cmd} is not supported")
 
@@ -576,6 +596,11 @@ class Gateway:
 
     def goto(self, link: Link, vid: int, src: tuple[int, int], command: int | None, lat: float, lon: float) -> None:
         x, y, _ = from_wgs84(self.origin, lat, lon)
+        self.goto_xy(link, vid, src, command, x, y)
+
+    def goto_xy(self, link: Link, vid: int, src: tuple[int, int], command: int | None, x: float, y: float) -> None:
+        """The swarm's goto to (x, y) of the local frame [m]; ``command``: what to acknowledge (None: a
+        message with no ACK, where only a refusal is said, in a STATUSTEXT)."""
         try:
             cmd = PC.Goto(x, y)
         except PC.CommandError as exc:
@@ -585,6 +610,34 @@ class Gateway:
             return
         done = self._ack(link, vid, command, src) if command is not None else (lambda ok, why: None)
         self._apply(link, vid, cmd, done, mode="GUIDED")
+
+    def goto_local(self, link: Link, vid: int, f: dict[str, Any]) -> None:
+        """SET_POSITION_TARGET_LOCAL_NED: LOCAL_NED is a point of the scenario's frame; the offset
+        frames are from where vessel ``vid`` is (LOCAL_OFFSET_NED north/east, BODY_OFFSET_NED along
+        its heading and to its right)."""
+        frame = G.LOCAL_FRAMES[f["frame"]]
+        x, y = f["x"], f["y"]
+        if frame != "local":
+            with self.lock:
+                st = self.states.get(vid)
+            if st is None:
+                self.say(link, vid, f"goto: vessel {vid} has no state to offset the target from")
+                return
+            px, py, psi = (float(c) for c in st[2][:3])
+            if frame == "body":
+                x, y = x * math.cos(psi) - y * math.sin(psi), x * math.sin(psi) + y * math.cos(psi)
+            x, y = px + x, py + y
+        self.goto_xy(link, vid, (0, 0), None, x, y)
+
+    def say_unsupported(self, link: Link, vid: int, kind: str, why: str) -> None:
+        """A STATUSTEXT for a message the swarm cannot take, at most once per UNSUPPORTED_REPEAT_S per
+        link, vessel and message (stick and RC inputs come at 10 Hz and more)."""
+        self.counts["unsupported_messages"] += 1
+        now = time.monotonic()
+        key = (link.index, vid, kind)
+        if now - self.unsupported_said.get(key, -math.inf) >= UNSUPPORTED_REPEAT_S:
+            self.unsupported_said[key] = now
+            self.say(link, vid, f"{kind} is not supported: {why}")
 
     # ------------------------------------------------------------------ the mission protocol
 
@@ -639,20 +692,30 @@ class Gateway:
         elif k == "MISSION_CLEAR_ALL":
             self.clear_mission(link, vid, src)
         elif k == "MISSION_SET_CURRENT":
-            seq = f["seq"]
-            with self.lock:
-                n = len(self.mission)
-            if not 1 <= seq <= n:
-                self.say(link, vid, f"mission: no item {seq} to make current (items 1…{n})")
-                return
-            if self.mode == "AUTO":
-                self.start_mission(
-                    link, vid, seq, lambda ok, why: self.send(link, vid, [G.mission_current(enc, seq, n + 1)]) if ok else None
-                )
-            else:
-                with self.lock:
-                    self.resume_from = seq
+            self.set_current(link, vid, f["seq"], lambda ok, why: None)
+
+    def set_current(self, link: Link, vid: int, seq: int, done: Callable[[bool, str], None]) -> None:
+        """Mission item ``seq`` current: in AUTO the mission restarts from it, otherwise AUTO will
+        start from it. A MISSION_CURRENT says the item in force; ``done(ok, why)`` the verdict."""
+        enc = link.encoder(vid)
+        with self.lock:
+            n = len(self.mission)
+        if not 1 <= seq <= n:
+            self.say(link, vid, f"mission: no item {seq} to make current (items 1…{n})")
+            done(False, "no such item")
+            return
+
+        def current(ok: bool, why: str) -> None:
+            if ok:
                 self.send(link, vid, [G.mission_current(enc, seq, n + 1)])
+            done(ok, why)
+
+        if self.mode == "AUTO":
+            self.start_mission(link, vid, seq, current)
+        else:
+            with self.lock:
+                self.resume_from = seq
+            current(True, "")
 
     def _home_item(self, vid: int) -> G.MissionItem:
         lat, lon, alt = self.homes[vid]

@@ -49,6 +49,7 @@ STREAMS: dict[str, float] = {
     "SYS_STATUS": 1.0,
     "GPS_RAW_INT": 1.0,
     "GLOBAL_POSITION_INT": 5.0,
+    "LOCAL_POSITION_NED": 5.0,
     "ATTITUDE": 10.0,
     "VFR_HUD": 4.0,
     "HOME_POSITION": 0.5,
@@ -59,13 +60,14 @@ STREAMS: dict[str, float] = {
 MSG_IDS: dict[str, int] = {name: getattr(mavlink2, f"MAVLINK_MSG_ID_{name}") for name in (*STREAMS, "AUTOPILOT_VERSION")}
 MSG_NAMES = {v: k for k, v in MSG_IDS.items()}
 # MAV_PROTOCOL_CAPABILITY bits the gateway has: MISSION_INT, COMMAND_INT, PARAM_FLOAT,
-# SET_POSITION_TARGET_GLOBAL_INT, MAVLINK2, MISSION_FLOAT.
+# SET_POSITION_TARGET_GLOBAL_INT, SET_POSITION_TARGET_LOCAL_NED, MAVLINK2, MISSION_FLOAT.
 CAPABILITIES = (
     mavlink2.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT
     | mavlink2.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
     | mavlink2.MAV_PROTOCOL_CAPABILITY_MISSION_INT
     | mavlink2.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
     | mavlink2.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT
+    | mavlink2.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
     | mavlink2.MAV_PROTOCOL_CAPABILITY_MAVLINK2
 )
 GLOBAL_FRAMES = frozenset(
@@ -76,6 +78,17 @@ GLOBAL_FRAMES = frozenset(
         mavlink2.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
     }
 )
+# SET_POSITION_TARGET_LOCAL_NED frames the gateway takes, read as ArduPilot Rover reads them: the
+# local frame itself (x north, y east from the GPS_GLOBAL_ORIGIN it reports), an offset in it from
+# the addressed vessel, and an offset along that vessel's own axes (x forward, y right): BODY_NED,
+# which MAVProxy's `position` sends, BODY_OFFSET_NED and BODY_FRD.
+LOCAL_FRAMES = {
+    mavlink2.MAV_FRAME_LOCAL_NED: "local",
+    mavlink2.MAV_FRAME_LOCAL_OFFSET_NED: "offset",
+    mavlink2.MAV_FRAME_BODY_NED: "body",
+    mavlink2.MAV_FRAME_BODY_OFFSET_NED: "body",
+    mavlink2.MAV_FRAME_BODY_FRD: "body",
+}
 ENDPOINT_KINDS = ("udpout", "udpin", "tcpin")
 
 
@@ -125,6 +138,8 @@ class VesselView:
     lat: float  # [deg]
     lon: float  # [deg]
     alt: float  # [m] above the ellipsoid (the sea surface at the origin's altitude)
+    x: float  # [m] north of the local frame's origin (the scenario's frame)
+    y: float  # [m] east
     vn: float  # [m/s] north
     ve: float  # [m/s] east
     yaw: float  # [rad] heading ψ, (−π, π]
@@ -171,6 +186,8 @@ def stream(mav: mavlink2.MAVLink, name: str, v: VesselView) -> list[bytes]:
     elif name == "GLOBAL_POSITION_INT":
         msg = mav.global_position_int_encode(v.time_boot_ms, _deg7(v.lat), _deg7(v.lon), int(round(v.alt * 1000)), 0,
                                              int(round(v.vn * 100)), int(round(v.ve * 100)), 0, _cdeg(v.yaw))  # fmt: skip
+    elif name == "LOCAL_POSITION_NED":
+        msg = mav.local_position_ned_encode(v.time_boot_ms, v.x, v.y, 0.0, v.vn, v.ve, 0.0)
     elif name == "ATTITUDE":
         msg = mav.attitude_encode(v.time_boot_ms, 0.0, 0.0, v.yaw, 0.0, 0.0, v.yaw_rate)
     elif name == "VFR_HUD":
@@ -197,6 +214,11 @@ def stream(mav: mavlink2.MAVLink, name: str, v: VesselView) -> list[bytes]:
 
 def command_ack(mav: mavlink2.MAVLink, command: int, result: int, target: tuple[int, int]) -> bytes:
     return mav.command_ack_encode(command, result, 0, 0, target[0], target[1]).pack(mav)
+
+
+def timesync(mav: mavlink2.MAVLink, tc1_ns: int, ts1: int) -> bytes:
+    """The answer to a ground station's TIMESYNC request (its ts1 echoed, our clock in tc1), as ArduPilot."""
+    return mav.timesync_encode(tc1_ns, ts1).pack(mav)
 
 
 def statustext(mav: mavlink2.MAVLink, text: str, *, severity: int = mavlink2.MAV_SEVERITY_WARNING) -> list[bytes]:
@@ -304,6 +326,9 @@ def _latlon(kind: str, lat: float, lon: float) -> tuple[float, float]:
     return lat, lon
 
 
+LOCAL_LIMIT_M = 1e6  # a local position target further out than this is no target on this frame
+
+
 def _no_inf(kind: str, values: tuple[float, ...]) -> tuple[float, ...]:
     # NaN is a legal command parameter ("no change" / "default"), ±inf is not.
     for i, p in enumerate(values, 1):
@@ -325,6 +350,8 @@ HANDLED = frozenset(
         "COMMAND_INT",
         "SET_MODE",
         "SET_POSITION_TARGET_GLOBAL_INT",
+        "SET_POSITION_TARGET_LOCAL_NED",
+        "TIMESYNC",
         "MISSION_COUNT",
         "MISSION_ITEM",
         "MISSION_ITEM_INT",
@@ -341,6 +368,18 @@ HANDLED = frozenset(
         "FILE_TRANSFER_PROTOCOL",
     }
 )
+# Messages that would steer or configure a vehicle and that a swarm cannot take: read only to say
+# so (a STATUSTEXT, since they have no ACK), never silently dropped.
+NOT_SUPPORTED = {
+    "MANUAL_CONTROL": "a swarm takes no stick input: HOLD, GUIDED (a goto) or AUTO (a mission)",
+    "RC_CHANNELS_OVERRIDE": "a swarm takes no RC input: HOLD, GUIDED (a goto) or AUTO (a mission)",
+    "SET_ATTITUDE_TARGET": "the swarm's law sets every hull's heading: send a position target",
+    "SET_ACTUATOR_CONTROL_TARGET": "the swarm's law sets every hull's force and moment: send a position target",
+    "MISSION_WRITE_PARTIAL_LIST": "partial mission writes are not supported: upload the whole mission",
+    "SET_HOME_POSITION": "a vessel's home is where the scenario starts it",
+    "SET_GPS_GLOBAL_ORIGIN": "the local frame's origin is the scenario's [geodetic] table",
+    "PARAM_EXT_SET": "extended parameters are not supported: PARAM_SET",
+}
 FTP_NAK, FTP_ACK = 129, 128
 FTP_ERR_UNKNOWN_COMMAND, FTP_ERR_FILE_NOT_FOUND = 7, 10
 FTP_TERMINATE, FTP_RESET, FTP_OPEN_RO = 1, 2, 4
@@ -350,7 +389,7 @@ def decode_request(msg: Any) -> Request | None:
     """A ground station's message, checked; None for one the gateway does not read. Raises
     MavlinkPayloadError naming the field of a message it reads but cannot use."""
     kind = msg.get_type()
-    if kind not in HANDLED:
+    if kind not in HANDLED and kind not in NOT_SUPPORTED:
         return None
     source = (int(msg.get_srcSystem()), int(msg.get_srcComponent()))
     if kind == "HEARTBEAT":
@@ -379,6 +418,22 @@ def decode_request(msg: Any) -> Request | None:
             raise MavlinkPayloadError(f"{kind}.coordinate_frame {f['frame']} is not a global frame")
         if f["type_mask"] & 0b11 == 0b11:
             raise MavlinkPayloadError(f"{kind}.type_mask ignores the position: only position targets are supported")
+    elif kind == "SET_POSITION_TARGET_LOCAL_NED":
+        f = {"frame": int(msg.coordinate_frame), "type_mask": int(msg.type_mask)}
+        if f["frame"] not in LOCAL_FRAMES:
+            raise MavlinkPayloadError(
+                f"{kind}.coordinate_frame {f['frame']} is not supported: LOCAL_NED (1), LOCAL_OFFSET_NED (7), BODY_NED (8), "
+                "BODY_OFFSET_NED (9) or BODY_FRD (12)"
+            )
+        if f["type_mask"] & 0b11 == 0b11:
+            raise MavlinkPayloadError(f"{kind}.type_mask ignores the position: only position targets are supported")
+        f |= _finite(msg, kind, ("x", "y"))
+        if max(abs(f["x"]), abs(f["y"])) > LOCAL_LIMIT_M:
+            raise MavlinkPayloadError(f"{kind}: x/y ({f['x']:.1f}, {f['y']:.1f}) m are beyond {LOCAL_LIMIT_M:.0e} m of the frame")
+    elif kind == "TIMESYNC":
+        f = {"tc1": int(msg.tc1), "ts1": int(msg.ts1)}
+    elif kind in NOT_SUPPORTED:
+        f = {"why": NOT_SUPPORTED[kind]}
     elif kind in ("MISSION_ITEM", "MISSION_ITEM_INT"):
         vals = _finite(msg, kind, ("param1", "param2", "param3", "param4", "z"))
         scale = 1e-7 if kind == "MISSION_ITEM_INT" else 1.0

@@ -508,6 +508,9 @@ VALID_GCS = b"".join(
         _gcs.mission_item_int_encode(2, 1, 1, 6, 16, 0, 1, 0, 0, 0, 0, 634410000, 103910000, 0, 0).pack(_gcs),
         _gcs.param_set_encode(2, 1, b"SWM_SIGMA_D", 9.0, 9).pack(_gcs),
         _gcs.set_position_target_global_int_encode(0, 2, 1, 6, 0, 634410000, 103910000, 0, 0, 0, 0, 0, 0, 0, 0, 0).pack(_gcs),
+        _gcs.set_position_target_local_ned_encode(0, 2, 1, 8, 0b110111111000, 40.0, -5.0, 0, 0, 0, 0, 0, 0, 0, 0, 0).pack(_gcs),
+        _gcs.manual_control_encode(2, 500, 0, 0, 0, 0).pack(_gcs),
+        _gcs.timesync_encode(0, 123456789).pack(_gcs),
     ]
 )
 
@@ -527,6 +530,7 @@ def test_ground_station_mavlink_never_crashes_the_gateways_decoder(data: bytes, 
             _gcs.mission_item_int_encode(2, 1, 1, 6, 16, 0, 1, value, 0, 0, 0, coord, coord, value, 0).pack(_gcs),
             _gcs.param_set_encode(2, 1, b"SWM_SIGMA_D", value, 9).pack(_gcs),
             _gcs.command_long_encode(2, 1, 176, 0, value, value, 0, 0, value, value, 0).pack(_gcs),
+            _gcs.set_position_target_local_ned_encode(0, 2, 1, coord & 0xFF, 0, value, value, 0, 0, 0, 0, 0, 0, 0, 0, 0).pack(_gcs),
         ]
     except (struct.error, OverflowError):
         hostile = []
@@ -552,6 +556,8 @@ def test_ground_station_mavlink_never_crashes_the_gateways_decoder(data: bytes, 
             assert -90 <= req.fields["lat"] <= 90 and -180 <= req.fields["lon"] <= 180
         if req.kind == "PARAM_SET":
             assert math.isfinite(req.fields["value"])
+        if req.kind == "SET_POSITION_TARGET_LOCAL_NED":
+            assert req.fields["frame"] in G.LOCAL_FRAMES and max(abs(req.fields["x"]), abs(req.fields["y"])) <= G.LOCAL_LIMIT_M
         if "params" in req.fields:
             assert not any(math.isinf(p) for p in req.fields["params"])
     ledger.tally(

@@ -133,8 +133,12 @@ def test_goto_status_hold_down(live_fleet) -> None:
     rc, text, _ = gcs("hold", "--run", str(out))
     assert rc == 0 and "acknowledged by 6" in text
     assert status(out)["holding"] is True
+    rc, text, _ = gcs("sigma", "8", "--run", str(out))  # an edit while holding: still on hold
+    assert rc == 0 and status(out)["holding"] is True
+    rc, text, _ = gcs("goto", "75", "95", "--run", str(out))  # a goto after the hold: no longer holding, still resumable
+    assert rc == 0 and (status(out)["holding"], status(out)["resumable"]) == (False, True)
     rc, text, _ = gcs("hold", "--run", str(out))  # a second hold: still the same mission to resume to
-    assert rc == 0 and "acknowledged by 6" in text
+    assert rc == 0 and "acknowledged by 6" in text and status(out)["holding"] is True
 
     def stopped():
         c, _, speed = swarm(status(out))
@@ -154,7 +158,7 @@ def test_goto_status_hold_down(live_fleet) -> None:
         return doc["orders"], doc["obstacles"]
 
     assert mission_of(resumed) == mission_of(mission)  # the goto of before the first hold, not the first hold point
-    assert status(out)["holding"] is False
+    assert (status(out)["holding"], status(out)["resumable"]) == (False, False)
 
     # Contacts on a live fleet (issue 15): a ship added from now on, listed with the hulls, in
     # every vessel's orders; bad ids refused; removed again. Scored and drawn from when it was added.

@@ -96,19 +96,39 @@ def test_ground_station_messages_are_decoded_or_refused_by_name() -> None:
             one(tx.set_position_target_global_int_encode(0, 2, 1, 1, 0, 634410000, 103910000, 0, 0, 0, 0, 0, 0, 0, 0, 0).pack(tx))
         )
     assert G.decode_request(one(tx.system_time_encode(1, 2).pack(tx))) is None  # not read: ignored
+    # SET_POSITION_TARGET_LOCAL_NED: the local frame and the two offset frames; others refused by name.
+    req = G.decode_request(
+        one(tx.set_position_target_local_ned_encode(0, 2, 1, 1, 0b110111111000, 40.0, -5.0, 0, 0, 0, 0, 0, 0, 0, 0, 0).pack(tx))
+    )
+    assert req is not None and (req.fields["frame"], req.fields["x"], req.fields["y"]) == (mav.MAV_FRAME_LOCAL_NED, 40.0, -5.0)
+    with pytest.raises(pm.MavlinkPayloadError, match="coordinate_frame 4 is not supported"):
+        G.decode_request(one(tx.set_position_target_local_ned_encode(0, 2, 1, 4, 0, 1, 1, 0, 0, 0, 0, 0, 0, 0, 0, 0).pack(tx)))
+    with pytest.raises(pm.MavlinkPayloadError, match="x is not finite"):
+        G.decode_request(one(tx.set_position_target_local_ned_encode(0, 2, 1, 1, 0, math.nan, 1, 0, 0, 0, 0, 0, 0, 0, 0, 0).pack(tx)))
+    with pytest.raises(pm.MavlinkPayloadError, match="beyond"):
+        G.decode_request(one(tx.set_position_target_local_ned_encode(0, 2, 1, 7, 0, 3e7, 1, 0, 0, 0, 0, 0, 0, 0, 0, 0).pack(tx)))
+    with pytest.raises(pm.MavlinkPayloadError, match="ignores the position"):
+        G.decode_request(one(tx.set_position_target_local_ned_encode(0, 2, 1, 1, 0b111, 1, 1, 0, 0, 0, 0, 0, 0, 0, 0, 0).pack(tx)))
+    # Stick input has no ACK: it is read only to be refused in words.
+    req = G.decode_request(one(tx.manual_control_encode(2, 500, 0, 0, 0, 0).pack(tx)))
+    assert req is not None and req.kind == "MANUAL_CONTROL" and "stick" in req.fields["why"]
 
 
 def test_the_local_frame_maps_to_wgs84_on_the_wire() -> None:
     """GLOBAL_POSITION_INT of a vessel at (x, y) north/east of the origin carries lat/lon that map back to (x, y) within 1 cm."""
     tx, rx = pm.new_link(3, G.COMPONENT), pm.new_link(255, 190)
     lat, lon, alt = to_wgs84(DEFAULT_ORIGIN, 120.0, -45.0)
-    v = G.VesselView(3, 1000, lat, lon, alt, 1.0, 0.0, math.radians(100.0), 0.0, 1.0, "AUTO", (lat, lon, alt), (63.44, 10.39, 0.0), 1, 3)
+    v = G.VesselView(
+        3, 1000, lat, lon, alt, 120.0, -45.0, 1.0, 0.0, math.radians(100.0), 0.0, 1.0, "AUTO", (lat, lon, alt), (63.44, 10.39, 0.0), 1, 3
+    )
     (hb,), _ = pm.parse_datagram(rx, G.stream(tx, "HEARTBEAT", v)[0])
     assert (hb.type, hb.autopilot, hb.custom_mode) == (mav.MAV_TYPE_SURFACE_BOAT, mav.MAV_AUTOPILOT_ARDUPILOTMEGA, G.MODES["AUTO"])
     assert hb.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED and hb.get_srcComponent() == mav.MAV_COMP_ID_AUTOPILOT1
     (gp,), _ = pm.parse_datagram(rx, G.stream(tx, "GLOBAL_POSITION_INT", v)[0])
     x, y, _ = from_wgs84(DEFAULT_ORIGIN, gp.lat * 1e-7, gp.lon * 1e-7)
     assert abs(x - 120.0) < 0.01 and abs(y + 45.0) < 0.01 and gp.hdg == 10000
+    (lp,), _ = pm.parse_datagram(rx, G.stream(tx, "LOCAL_POSITION_NED", v)[0])  # the scenario's own frame, as PX4 and ArduPilot send it
+    assert (lp.x, lp.y, lp.z, lp.vx, lp.vy) == (120.0, -45.0, 0.0, 1.0, 0.0)
 
 
 # ------------------------------------------------------------------------------ a live fleet
@@ -337,6 +357,24 @@ def test_parameters_and_missions_refuse_bad_input_and_change_nothing(fleet) -> N
             return o["kind"] == "waypoints" and np.allclose(o["points"], [[140.0, 170.0]], atol=0.02), o
 
         wait_until(last_goto, 20, "a goto from SET_POSITION_TARGET_GLOBAL_INT")
+        # SET_POSITION_TARGET_LOCAL_NED: the scenario's own frame (x north, y east) ...
+        st.mav.set_position_target_local_ned_send(0, 3, 1, mav.MAV_FRAME_LOCAL_NED, 0b110111111000, 130.0, 150.0, 0, 0, 0, 0, 0, 0, 0, 0, 0)
+
+        def last_point():  # type: ignore[no-untyped-def]
+            o = json.loads(json.loads((out / "orders.jsonl").read_text().splitlines()[-1])["orders"])["orders"]
+            return o["points"][-1] if o["kind"] == "waypoints" and len(o["points"]) == 1 else None
+
+        wait_until(lambda: (last_point() is not None and np.allclose(last_point(), [130.0, 150.0], atol=1e-6), last_point()), 20,
+                   "a goto from SET_POSITION_TARGET_LOCAL_NED")  # fmt: skip
+        # ... and an offset from the addressed vessel (north 20 m, east -10 m of vessel 3).
+        here = {v["id"]: v for v in status(out)["vessels"]}[3]
+        st.mav.set_position_target_local_ned_send(
+            0, 3, 1, mav.MAV_FRAME_LOCAL_OFFSET_NED, 0b110111111000, 20.0, -10.0, 0, 0, 0, 0, 0, 0, 0, 0, 0
+        )
+        wait_until(lambda: (not np.allclose(last_point(), [130.0, 150.0]), last_point()), 20, "a goto from LOCAL_OFFSET_NED")
+        off = np.array(last_point()) - [here["x"], here["y"]]
+        print(f"LOCAL_OFFSET_NED (20, -10) m from vessel 3: the goto is {off.round(2).tolist()} m from where status put it")
+        assert np.hypot(*(off - [20.0, -10.0])) < 5.0, off  # the vessel moved on between the status call and the target
         # A latitude beyond the pole: DENIED, said why, nothing sent.
         seq = _orders_seq(out)
         st.mav.command_int_send(3, 1, mav.MAV_FRAME_GLOBAL_INT, mav.MAV_CMD_DO_REPOSITION, 0, 0, -1, 0, 0, 0, 950000000, 0, 0)
@@ -469,8 +507,10 @@ def test_mavtogpx_gives_each_vessels_track_from_the_gcs_tlog(fleet, tmp_path: Pa
 
 def test_mission_download_set_current_and_clear_in_process(tmp_path: Path) -> None:
     """The gateway's mission protocol on a real udpin socket, without a fleet: a pymavlink ground
-    station downloads the stored mission (home + the scenario's points), makes item 2 current and
-    clears it; a malformed MISSION_COUNT target is not ours and changes nothing."""
+    station downloads the stored mission (home + the scenario's points), makes item 2 current (the
+    message) and item 3 (the command) and clears it; a malformed MISSION_COUNT target is not ours and
+    changes nothing; what the swarm cannot take (stick input, an ENU target, a bad pause) is
+    refused in words; TIMESYNC is answered."""
     from fleet_gcs.mavlink_gateway import Gateway, Link, Tlog
     from protocols.scenario import load_scenario
 
@@ -515,6 +555,32 @@ def test_mission_download_set_current_and_clear_in_process(tmp_path: Path) -> No
         assert cur is not None and cur.seq == 2 and gw.resume_from == 2
         st.mav.mission_count_send(77, 1, 3, 0)  # for a system that is not a vessel: ignored
         assert pump(lambda m: m.get_type() == "MISSION_REQUEST_INT", 1.0) is None and gw.transfers == {}
+        # MAVProxy's `wp set N` is the command DO_SET_MISSION_CURRENT: acknowledged, item 3 current.
+        st.mav.command_long_send(1, 1, mav.MAV_CMD_DO_SET_MISSION_CURRENT, 0, 3, 0, 0, 0, 0, 0, 0)
+        ack = pump(lambda m: m.get_type() == "COMMAND_ACK")
+        assert ack is not None and ack.result == mav.MAV_RESULT_ACCEPTED and gw.resume_from == 3
+        st.mav.command_long_send(1, 1, mav.MAV_CMD_DO_SET_MISSION_CURRENT, 0, 99, 0, 0, 0, 0, 0, 0)
+        ack = pump(lambda m: m.get_type() == "COMMAND_ACK")
+        assert ack is not None and ack.result == mav.MAV_RESULT_DENIED and gw.resume_from == 3
+        st.mav.command_long_send(1, 1, mav.MAV_CMD_DO_PAUSE_CONTINUE, 0, 2, 0, 0, 0, 0, 0, 0)
+        ack = pump(lambda m: m.get_type() == "COMMAND_ACK")
+        assert ack is not None and ack.result == mav.MAV_RESULT_DENIED
+        # Stick input: said once in words (it has no ACK), not again at its 10 Hz; nothing changes.
+        texts = []
+        for _ in range(5):
+            st.mav.manual_control_send(1, 500, 0, 0, 0, 0)
+            msg = pump(lambda m: m.get_type() == "STATUSTEXT", 0.3)
+            texts += [msg.text] if msg is not None else []
+        assert len(texts) == 1 and "MANUAL_CONTROL is not supported" in texts[0], texts
+        assert gw.mode == "HOLD" and gw.jobs.empty()
+        # A local position target in a frame the gateway does not take: refused by name.
+        st.mav.set_position_target_local_ned_send(0, 1, 1, mav.MAV_FRAME_LOCAL_ENU, 0b110111111000, 5, 5, 0, 0, 0, 0, 0, 0, 0, 0, 0)
+        msg = pump(lambda m: m.get_type() == "STATUSTEXT")
+        assert msg is not None and "coordinate_frame 4" in msg.text and gw.jobs.empty()
+        # TIMESYNC is answered, as MAVSDK and MAVROS expect: our clock, their stamp back.
+        st.mav.timesync_send(0, 123456789)
+        ts = pump(lambda m: m.get_type() == "TIMESYNC")
+        assert ts is not None and ts.ts1 == 123456789 and abs(ts.tc1 * 1e-9 - time.time()) < 5.0
         st.mav.mission_clear_all_send(1, 1, 0)
         ack = pump(lambda m: m.get_type() == "MISSION_ACK")
         assert ack is not None and ack.type == mav.MAV_MISSION_ACCEPTED and gw.mission == []

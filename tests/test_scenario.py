@@ -11,6 +11,8 @@ import json
 import math
 import re
 import tomllib
+import subprocess
+import sys
 from pathlib import Path
 from typing import Any, Callable
 
@@ -434,6 +436,17 @@ def test_cli_short_run_writes_outputs(tmp_path, capsys):
     capsys.readouterr()
     assert main(["report", str(out)]) == 0
     assert "paper_sim2" in capsys.readouterr().out
+
+
+def test_a_reader_that_goes_away_ends_the_cli_quietly(tmp_path):
+    """`fleet-gcs report DIR | head -0`: the reader has closed the pipe before the CLI writes; it
+    ends as a Unix tool does on SIGPIPE (exit 141), with no traceback."""
+    out = tmp_path / "o"
+    assert main(["simulate", str(SIM2), "--out", str(out), "--duration", "0.1", "--quiet"]) == 0
+    proc = subprocess.Popen([sys.executable, "-m", "fleet_gcs.cli", "report", str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    proc.stdout.close()  # before the CLI has loaded (0.4 s): its first write meets a closed pipe
+    err = proc.stderr.read().decode()
+    assert proc.wait(timeout=60) == 141 and "Traceback" not in err and not err.strip(), err
 
 
 def test_cli_report_missing_dir_exits_2(tmp_path, capsys):
