@@ -62,6 +62,8 @@ MISSION_RETRIES = 5
 PARAMS_RO = ("SWM_N", "SWM_V_MAX", "SWM_R_R", "SYSID_THISMAV")
 MISSION_TYPE = mav2.MAV_MISSION_TYPE_MISSION
 UNSUPPORTED_REPEAT_S = 5.0
+IN_PROGRESS_AFTER_S = 0.25  # a verdict slower than this is announced as MAV_RESULT_IN_PROGRESS ...
+IN_PROGRESS_EVERY_S = 1.0  # ... and again this often until it comes
 
 
 class Tlog:
@@ -180,6 +182,17 @@ class Link:
             self.sock.close()
 
 
+@dataclass(eq=False)
+class PendingAck:
+    """A command whose COMMAND_ACK waits for the supervisor's verdict."""
+
+    link: Link
+    vid: int
+    command: int
+    source: tuple[int, int]
+    due: float  # when the next IN_PROGRESS is sent [monotonic]
+
+
 @dataclass
 class Transfer:
     """A mission upload in progress from one ground station to one vessel."""
@@ -216,6 +229,7 @@ class Gateway:
         self.resume_from = 1  # where AUTO starts the stored mission (after HOLD: the item it left)
         self.transfers: dict[tuple[int, Any, int], Transfer] = {}
         self.unsupported_said: dict[tuple[int, int, str], float] = {}  # (link, vessel, message) → when last said
+        self.pending_acks: list[PendingAck] = []
         self.homes = {v.id: to_wgs84(self.origin, float(v.state[0]), float(v.state[1])) for v in scn.vessels}
         self.jobs: queue.Queue[Callable[[], None] | None] = queue.Queue()
         self.session: Any = None
@@ -475,12 +489,35 @@ class Gateway:
         self.jobs.put(job)
 
     def _ack(self, link: Link, vid: int, command: int, source: tuple[int, int]) -> Callable[[bool, str], None]:
+        """The final COMMAND_ACK of a command the supervisor decides, as ``done(ok, why)``. Until it
+        comes, the station hears MAV_RESULT_IN_PROGRESS (`progress_acks`), so a client with a short
+        command timeout (MAVSDK's is 0.5 s) waits for the verdict instead of giving up."""
+        pending = PendingAck(link, vid, command, source, time.monotonic() + IN_PROGRESS_AFTER_S)
+        with self.lock:
+            self.pending_acks.append(pending)
+
         def done(ok: bool, _why: str) -> None:
+            with self.lock:
+                if pending in self.pending_acks:
+                    self.pending_acks.remove(pending)
             result = mav2.MAV_RESULT_ACCEPTED if ok else mav2.MAV_RESULT_DENIED
             self.counts[_result_name(result)] += 1
             self.send(link, vid, [G.command_ack(link.encoder(vid), command, result, source)])
 
         return done
+
+    def progress_acks(self) -> None:
+        """MAV_RESULT_IN_PROGRESS for every command still waiting for the supervisor: first
+        IN_PROGRESS_AFTER_S after it came (a quick verdict is one ACK, as ArduPilot sends), then
+        every IN_PROGRESS_EVERY_S (MAVSDK waits 3 s after each one)."""
+        now = time.monotonic()
+        with self.lock:
+            due = [p for p in self.pending_acks if p.due <= now]
+            for p in due:
+                p.due = now + IN_PROGRESS_EVERY_S
+        for p in due:
+            self.counts["ack_IN_PROGRESS"] += 1
+            self.send(p.link, p.vid, [G.command_ack(p.link.encoder(p.vid), p.command, mav2.MAV_RESULT_IN_PROGRESS, p.source, 255)])
 
     def _ack_now(self, link: Link, vid: int, command: int, source: tuple[int, int], result: int, why: str = "") -> None:
         self.counts[_result_name(result)] += 1
@@ -951,7 +988,9 @@ def main(argv: list[str] | None = None) -> int:
             sign = G.passphrase_key(
                 Path(args.passphrase_file).read_text().splitlines()[0] if Path(args.passphrase_file).read_text() else ""
             )
-        links = [Link(i, ep, vessels, sign) for i, (ep, vessels) in enumerate(specs)]
+        # The passphrase signs the --out endpoints only: the per-vessel ports are MAVSDK's and
+        # MAVROS's, which cannot sign (a signed port would refuse every command they send).
+        links = [Link(i, ep, vessels, sign if vessels is None else None) for i, (ep, vessels) in enumerate(specs)]
         for link in links:
             try:
                 link.open()
@@ -1009,6 +1048,7 @@ def main(argv: list[str] | None = None) -> int:
             gw.poll(0.01)
             gw.emit_streams()
             gw.retry_transfers()
+            gw.progress_acks()
             if args.duration > 0.0 and gw.sim_time() >= args.duration:
                 break
         gw.jobs.put(None)

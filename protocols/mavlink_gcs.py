@@ -212,8 +212,9 @@ def stream(mav: mavlink2.MAVLink, name: str, v: VesselView) -> list[bytes]:
     return [msg.pack(mav)]
 
 
-def command_ack(mav: mavlink2.MAVLink, command: int, result: int, target: tuple[int, int]) -> bytes:
-    return mav.command_ack_encode(command, result, 0, 0, target[0], target[1]).pack(mav)
+def command_ack(mav: mavlink2.MAVLink, command: int, result: int, target: tuple[int, int], progress: int = 0) -> bytes:
+    """COMMAND_ACK; ``progress`` [%] matters with MAV_RESULT_IN_PROGRESS only (255: not known)."""
+    return mav.command_ack_encode(command, result, progress, 0, target[0], target[1]).pack(mav)
 
 
 def timesync(mav: mavlink2.MAVLink, tc1_ns: int, ts1: int) -> bytes:

@@ -189,6 +189,7 @@ class Station:
         if sign:
             self.m.setup_signing(G.passphrase_key(PASSPHRASE), sign_outgoing=True)
         self.texts: list[str] = []
+        self.in_progress = 0  # COMMAND_ACKs with MAV_RESULT_IN_PROGRESS seen
 
     @property
     def mav(self):  # type: ignore[no-untyped-def]
@@ -211,6 +212,9 @@ class Station:
                 continue
             if msg.get_type() == "STATUSTEXT":
                 self.texts.append(msg.text)
+            if msg.get_type() == "COMMAND_ACK" and msg.result == mav.MAV_RESULT_IN_PROGRESS:
+                self.in_progress += 1
+                continue  # the verdict follows (a command the supervisor decides, answered late)
             if msg.get_type() in types and cond(msg):
                 return msg
         return None
@@ -407,9 +411,12 @@ def test_mavsdk_reads_a_vessels_position_and_heading(fleet) -> None:
     port = fleet["ports"]["per_vessel"] + idx
     # A command line, option beside value: the formatter would put one token per line.
     run = subprocess.run([sys.executable, str(ROOT / "tools" / "mavsdk_probe.py"), "--url", f"udpin://127.0.0.1:{port}",
-                          "--timeout", "30", "--samples", "3"], capture_output=True, text=True, timeout=60)  # fmt: skip
+                          "--timeout", "30", "--samples", "3", "--hold"], capture_output=True, text=True, timeout=60)  # fmt: skip
     rep = json.loads(run.stdout.strip().splitlines()[-1])
     assert rep["ok"], (rep, run.stderr[-2000:])
+    # MAVSDK's Action.hold(): acknowledged, the vessel shows HOLD, and the fleet holds.
+    assert rep["hold"] == {"result": "SUCCESS", "flight_mode": "HOLD"}, rep["hold"]
+    assert status(fleet["out"])["holding"], "MAVSDK's hold did not put the fleet on hold"
     assert rep.get("system_id") in (None, 3), rep
     # Coarsely here (the swarm runs at up to v_max while `status` takes a second); the samples are
     # checked against the vessel's trajectory at their own time once the run is over (below).
@@ -471,6 +478,9 @@ def test_mavtogpx_gives_each_vessels_track_from_the_gcs_tlog(fleet, tmp_path: Pa
     assert rep, "the gateway wrote no REPORT"
     tcp = next(link for link in rep[0]["links"] if link["endpoint"].startswith("tcpin"))
     assert tcp["signing"]["refused"] + tcp["signing"]["badsig"] >= 1, tcp  # the unsigned command, counted
+    # The per-vessel ports are unsigned (MAVSDK cannot sign): MAVSDK's commands were taken, none refused.
+    mavsdk_port = next(link for link in rep[0]["links"] if link["vessels"] == [3])
+    assert mavsdk_port["frames_in"] > 0 and mavsdk_port["signing"] is None and not mavsdk_port.get("refused"), mavsdk_port
     traj = np.load(out / "trajectory.npz")
     tlog = tmp_path / "gcs.tlog"
     shutil.copy(out / "gcs.tlog", tlog)
@@ -503,6 +513,13 @@ def test_mavtogpx_gives_each_vessels_track_from_the_gcs_tlog(fleet, tmp_path: Pa
         dh = (s["heading_deg"] - np.degrees(states[:, 2]) + 180.0) % 360.0 - 180.0
         print(f"MAVSDK sample: {np.min(np.hypot(states[:, 0] - x, states[:, 1] - y)):.3f} m, {np.min(np.abs(dh)):.2f}° from the trajectory")
         assert np.min(np.abs(dh)) < 3.0, (s["heading_deg"], np.degrees(states[:, 2]))
+    # Its local-frame position (LOCAL_POSITION_NED) is the scenario's own x north, y east.
+    ned = fleet["mavsdk"]["ned"]
+    near = np.abs(traj["t"] - (ned["t"] - start_at)) < 0.5
+    states = traj["state"][near, col]
+    d_ned = float(np.min(np.hypot(states[:, 0] - ned["north_m"], states[:, 1] - ned["east_m"])))
+    print(f"MAVSDK position_velocity_ned: {d_ned:.3f} m from the trajectory")
+    assert d_ned < 1.5, (ned, states[:, :2])
 
 
 def test_mission_download_set_current_and_clear_in_process(tmp_path: Path) -> None:
@@ -527,6 +544,7 @@ def test_mission_download_set_current_and_clear_in_process(tmp_path: Path) -> No
         while time.monotonic() < end:
             gw.poll(0.01)
             gw.retry_transfers()
+            gw.progress_acks()
             msg = st.m.recv_match(blocking=False)
             if msg is not None and until(msg):
                 return msg
@@ -577,6 +595,29 @@ def test_mission_download_set_current_and_clear_in_process(tmp_path: Path) -> No
         st.mav.set_position_target_local_ned_send(0, 1, 1, mav.MAV_FRAME_LOCAL_ENU, 0b110111111000, 5, 5, 0, 0, 0, 0, 0, 0, 0, 0, 0)
         msg = pump(lambda m: m.get_type() == "STATUSTEXT")
         assert msg is not None and "coordinate_frame 4" in msg.text and gw.jobs.empty()
+        # A verdict the supervisor is slow to give: MAV_RESULT_IN_PROGRESS after 0.25 s and every
+        # second, then the verdict (MAVSDK would give up after 0.5 s otherwise).
+        import threading
+
+        gw._ask = lambda cmd: (time.sleep(1.7), {"ok": True, "seq": 7})[1]  # type: ignore[method-assign]
+        worker = threading.Thread(target=gw.worker, daemon=True)
+        worker.start()
+        st.mav.command_long_send(1, 1, mav.MAV_CMD_DO_SET_MODE, 0, 1, G.MODES["GUIDED"], 0, 0, 0, 0, 0)
+        acks = []
+
+        def ack_seen(m):  # type: ignore[no-untyped-def]
+            if m.get_type() == "COMMAND_ACK":
+                acks.append((m.result, time.monotonic()))
+            return m.get_type() == "COMMAND_ACK" and m.result != mav.MAV_RESULT_IN_PROGRESS
+
+        t0 = time.monotonic()
+        pump(ack_seen, 5.0)
+        results = [r for r, _ in acks]
+        assert results[-1] == mav.MAV_RESULT_ACCEPTED and results[:-1] == [mav.MAV_RESULT_IN_PROGRESS] * 2, results
+        assert 0.2 < acks[0][1] - t0 < 0.6 and gw.mode == "GUIDED", (acks, t0)
+        gw.jobs.put(None)
+        worker.join(timeout=5)
+        gw.mode = "HOLD"
         # TIMESYNC is answered, as MAVSDK and MAVROS expect: our clock, their stamp back.
         st.mav.timesync_send(0, 123456789)
         ts = pump(lambda m: m.get_type() == "TIMESYNC")

@@ -372,8 +372,9 @@ def set_mode(mp: MAVProxy, mode: str, deadline: float) -> str | None:
         before = len(mp.modes)
     mark = mp.send(f"mode {mode}")
     got = mp.expect([COMMAND_ACK, NO_MODE], mark, deadline)
-    while got is not None and got[0] == 0 and got[1].group(1) != "DO_SET_MODE":
-        got = mp.expect([COMMAND_ACK, NO_MODE], got[2] + 1, deadline)  # an ack of some other command
+    while got is not None and got[0] == 0 and (got[1].group(1) != "DO_SET_MODE" or got[1].group(2) == "IN_PROGRESS"):
+        # an ack of some other command, or word that the verdict is coming
+        got = mp.expect([COMMAND_ACK, NO_MODE], got[2] + 1, deadline)
     if got is None:
         return f"no COMMAND_ACK for 'mode {mode}'"
     if got[0] == 1:

@@ -4,11 +4,13 @@
 
 Our tests run this in a separate venv (one with `mavsdk` installed, which the fleet itself does not depend on)
 to check the fleet's MAVLink GCS link against a real ground station: it connects as a ground station, waits for
-a system with an autopilot, reads --samples position updates (with the latest heading and attitude yaw) and prints
-exactly one JSON line on stdout:
+a system with an autopilot, reads --samples position updates (with the latest heading and attitude yaw) and the
+local-frame position, with --hold commands HOLD (MAVSDK's Action.hold) and waits for the vehicle to show it, and
+prints exactly one JSON line on stdout:
 
     {"ok": true, "system_id": 3, "autopilot": "ARDUPILOT", "samples": [{"lat": .., "lon": .., "rel_alt_m": ..,
-     "abs_alt_m": .., "heading_deg": .., "yaw_deg": .., "t": <wall clock>}, ...], "mavsdk_version": "4.1.0"}
+     "abs_alt_m": .., "heading_deg": .., "yaw_deg": .., "t": <wall clock>}, ...], "ned": {"north_m": ..,
+     "east_m": .., "t": ..}, "hold": {"result": "SUCCESS", "flight_mode": "HOLD"}, "mavsdk_version": "4.1.0"}
 
 or {"ok": false, "error": "..."} with exit code 1. A watchdog ends the process at --timeout whatever MAVSDK is
 doing, so it never hangs past it. MAVSDK's own log goes to stderr. Only mavsdk and the standard library.
@@ -49,8 +51,9 @@ def number(x: float) -> float | None:
     return None if x is None or math.isnan(x) else x
 
 
-def probe(url: str, wait_s: float, n_samples: int) -> dict[str, Any]:
-    """Connect, wait up to wait_s (in all) for the autopilot and the samples, clean up; the result to print."""
+def probe(url: str, wait_s: float, n_samples: int, hold: bool = False) -> dict[str, Any]:
+    """Connect, wait up to wait_s (in all) for the autopilot and the samples (then, with ``hold``,
+    command HOLD and wait for the vehicle to show it), clean up; the result to print."""
     deadline = time.monotonic() + wait_s
     import mavsdk
     from mavsdk import ComponentType, Configuration, ConnectionResult, Mavsdk, log_subscribe
@@ -114,13 +117,28 @@ def probe(url: str, wait_s: float, n_samples: int) -> dict[str, Any]:
             got, updates = list(samples), dict(seen)
         if len(got) < n_samples:
             return {"ok": False, "error": f"{len(got)} of {n_samples} samples within {wait_s:g} s (updates received: {updates})"}
-        return {
+        ned = telemetry.position_velocity_ned()  # LOCAL_POSITION_NED: the vehicle's local frame
+        out: dict[str, Any] = {
             "ok": True,
             "system_id": system.get_system_id(),
             "autopilot": system.autopilot_type().name,
             "samples": got,
+            "ned": {"north_m": number(ned.position.north_m), "east_m": number(ned.position.east_m), "t": time.time()},
             "mavsdk_version": mavsdk.__version__,
         }
+        if hold:
+            from mavsdk.plugins.action import Action
+
+            result = Action(system).hold()  # a blocking call: MAVSDK waits for the COMMAND_ACK
+            mode = telemetry.flight_mode()
+            while mode.name != "HOLD" and time.monotonic() < deadline:
+                time.sleep(0.1)
+                mode = telemetry.flight_mode()
+            out["hold"] = {"result": getattr(result, "name", str(result)), "flight_mode": mode.name}
+            out["ok"] = out["hold"]["result"] == "SUCCESS" and mode.name == "HOLD"
+            if not out["ok"]:
+                out["error"] = f"hold: {out['hold']}"
+        return out
     finally:
         sdk.destroy()  # also unsubscribes and destroys the system and its plugins
         config.destroy()
@@ -131,13 +149,14 @@ def main() -> int:
     ap.add_argument("--url", default="udpin://0.0.0.0:14541", help="MAVSDK connection url (default: %(default)s)")
     ap.add_argument("--timeout", type=float, default=20.0, help="hard deadline for the whole probe, s (default: %(default)s)")
     ap.add_argument("--samples", type=int, default=5, help="position samples to read (default: %(default)s)")
+    ap.add_argument("--hold", action="store_true", help="then command HOLD (Action.hold) and wait for the vehicle to show it")
     args = ap.parse_args()
     timer = threading.Timer(args.timeout, watchdog, args=(args.timeout,))
     timer.daemon = True
     timer.start()
     try:
         # The waits end a little before the hard deadline, leaving MAVSDK time to shut down and a failure its own words.
-        result = probe(args.url, args.timeout - min(2.0, args.timeout / 4), max(1, args.samples))
+        result = probe(args.url, args.timeout - min(2.0, args.timeout / 4), max(1, args.samples), args.hold)
     except Exception as exc:  # noqa: BLE001 - any failure (no mavsdk, a bad url, a ctypes error) is reported as the JSON line
         result = {"ok": False, "error": f"{type(exc).__name__}: {exc}"}
     code = emit(result)
