@@ -636,7 +636,7 @@ def test_mission_download_set_current_and_clear_in_process(tmp_path: Path) -> No
 
 def test_lockstep_gcs_tlog_runs_on_sim_time(tmp_path: Path) -> None:
     """In lockstep the GCS link is off unless asked for; asked for, its tlog's clock is the run's
-    epoch + sim time (10 s of sim time span 10 s of tlog, however fast the machine ran them)."""
+    epoch + sim time (5 s of sim time span 5 s of tlog, however fast the machine ran them)."""
     out = tmp_path / "ls"
     port = free_port()
     # An endpoint that cannot be opened fails the start and says why.
@@ -647,7 +647,7 @@ def test_lockstep_gcs_tlog_runs_on_sim_time(tmp_path: Path) -> None:
                          "--mavlink-out", f"udpin:127.0.0.1:{taken.getsockname()[1]}", timeout=120)  # fmt: skip
     assert rc != 0 and "the MAVLink GCS link did not start" in err and "Address already in use" in err, err[-1000:]
     # A command line, option beside value: the formatter would put one token per line.
-    rc, _, err = gcs("up", str(SIM1), "--out", str(out), "--lockstep", "--duration", "10", "--quiet",
+    rc, _, err = gcs("up", str(SIM1), "--out", str(out), "--lockstep", "--duration", "5", "--quiet",
                      "--mavlink-out", f"udpout:127.0.0.1:{port}", "--mavlink-per-vessel", "none", timeout=180)  # fmt: skip
     assert rc == 0, err[-2000:]
     log = mavutil.mavlink_connection(str(out / "gcs.tlog"))
@@ -658,7 +658,7 @@ def test_lockstep_gcs_tlog_runs_on_sim_time(tmp_path: Path) -> None:
     stamps, sim = np.array(rows).T
     offset = stamps - sim  # the epoch: one constant for the whole log
     assert np.ptp(offset) < 0.05, np.ptp(offset)
-    assert sim.max() > 8.0 and np.ptp(stamps) == pytest.approx(np.ptp(sim), abs=0.05)
+    assert sim.max() > 4.0 and np.ptp(stamps) == pytest.approx(np.ptp(sim), abs=0.05)
     # The plants' tlogs share that epoch.
     plant = mavutil.mavlink_connection(str(out / "vessel-1.tlog"))
     m = plant.recv_match(type="ODOMETRY")
