@@ -30,6 +30,7 @@ from .run_folder import FLEET_KEY, MAVLINK_KEY, tlog_path
 
 STARTUP_TIMEOUT_S = 60.0
 KILL_GRACE_S = 5.0
+GCS_LINK_RESTARTS = 5  # a MAVLink GCS link that keeps dying is given up on (the fleet runs on without it)
 
 
 @dataclass(frozen=True)
@@ -203,6 +204,30 @@ class Launcher:
                 file=sys.stderr,
                 flush=True,
             )
+            restarted = True
+        return restarted
+
+    def restart_dead_gcs_link(self) -> bool:
+        """A MAVLink GCS link that died mid-run is started again with the same endpoints (its tlog
+        appended to), at most GCS_LINK_RESTARTS times: no vessel depends on it, but without it every
+        vehicle would vanish from the ground stations. It rebuilds what it serves from the fleet's
+        orders and states. True when it was restarted (the process list changed)."""
+        restarted = False
+        for c in list(self.children):
+            if c.role != "gcs_link" or c.alive() or c.proc.returncode == 0 or c.replaced:
+                continue
+            c.replaced = True
+            if c.restarts >= GCS_LINK_RESTARTS or not c.args:
+                why = f"after {c.restarts} restarts" if c.args else "it was adopted, and its command line is not known"
+                print(f"fleet-gcs: the MAVLink GCS link exited with code {c.proc.returncode}: not restarted ({why})",
+                      file=sys.stderr, flush=True)  # fmt: skip
+                continue
+            if "--port-file" in c.args:  # the new process writes it once its endpoints are open
+                Path(c.args[c.args.index("--port-file") + 1]).unlink(missing_ok=True)
+            new = self.spawn("gcs_link", 0, c.args, restarts=c.restarts + 1)
+            new.endpoint = c.endpoint
+            print(f"fleet-gcs: the MAVLink GCS link exited with code {c.proc.returncode}: restarted "
+                  f"({new.restarts}/{GCS_LINK_RESTARTS})", file=sys.stderr, flush=True)  # fmt: skip
             restarted = True
         return restarted
 

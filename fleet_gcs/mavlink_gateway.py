@@ -649,9 +649,9 @@ class Gateway:
         self._apply(link, vid, cmd, done, mode="GUIDED")
 
     def goto_local(self, link: Link, vid: int, f: dict[str, Any]) -> None:
-        """SET_POSITION_TARGET_LOCAL_NED: LOCAL_NED is a point of the scenario's frame; the offset
-        frames are from where vessel ``vid`` is (LOCAL_OFFSET_NED north/east, BODY_OFFSET_NED along
-        its heading and to its right)."""
+        """SET_POSITION_TARGET_LOCAL_NED: LOCAL_NED is a point of the scenario's frame; the other
+        frames are offsets from where vessel ``vid`` is (LOCAL_OFFSET_NED north/east; BODY_NED,
+        BODY_OFFSET_NED and BODY_FRD forward along its heading and to its right, as ArduPilot Rover)."""
         frame = G.LOCAL_FRAMES[f["frame"]]
         x, y = f["x"], f["y"]
         if frame != "local":

@@ -320,13 +320,17 @@ class FleetRun:
             with self.collector.lock:
                 idle = now - self.collector.last_rx
                 tick = self.collector.max_tick
+                newest = {vid: m.tick for vid, m in self.collector.latest.items()}
             if idle > STALL_TIMEOUT_S and now - t0 > STARTUP_TIMEOUT_S and not self.options.endless:
                 if not self.lockstep:
                     return "stalled"
                 # Lockstep counts sim time only: a paused or debugged process is waited for.
                 if now - last_stall_note > STALL_TIMEOUT_S:
+                    low = min(newest.values(), default=tick)
+                    behind = sorted(v for v, k in newest.items() if k == low)
+                    where = f"vessels {behind} at tick {low}, the others at {tick}" if low < tick else f"every vessel at tick {tick}"
                     print(
-                        f"fleet-gcs: no progress for {idle:.0f} s of wall time at tick {tick} (lockstep waits; "
+                        f"fleet-gcs: no progress for {idle:.0f} s of wall time: {where} (lockstep waits; "
                         "`fleet-gcs down` or Ctrl-C ends the run)",
                         file=sys.stderr,
                         flush=True,
@@ -341,6 +345,7 @@ class FleetRun:
                 last_flush = now
             if self.options.restart_plants:
                 self.launcher.restart_dead_plants()  # run.json follows each new process (on_spawn)
+            self.launcher.restart_dead_gcs_link()
             if self.progress and now - last_print > 0.5:
                 alive = sum(c.alive() for c in agents)
                 sim_t = max(tick, 0) * self.scn.timing.control_period_s

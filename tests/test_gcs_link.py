@@ -663,3 +663,51 @@ def test_lockstep_gcs_tlog_runs_on_sim_time(tmp_path: Path) -> None:
     plant = mavutil.mavlink_connection(str(out / "vessel-1.tlog"))
     m = plant.recv_match(type="ODOMETRY")
     assert m is not None and float(m._timestamp) - m.time_usec * 1e-6 == pytest.approx(float(np.median(offset)), abs=0.05)
+
+
+@pytest.mark.realtime
+def test_a_gcs_link_killed_mid_run_comes_back(tmp_path: Path) -> None:
+    """kill -9 of the MAVLink gateway of a real-time fleet: the supervisor starts it again on the
+    same endpoints; a ground station sees every vessel again, the fleet never stopped, and the
+    GCS tlog goes on in the same file."""
+    out, port = tmp_path / "run", free_port()
+    # A command line, option beside value: the formatter would put one token per line.
+    proc = subprocess.Popen([*GCS, "up", str(SIM1), "--out", str(out), "--realtime", "--duration", "0", "--quiet",
+                             "--mavlink-out", f"udpout:127.0.0.1:{port}", "--mavlink-per-vessel", "none"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
+    st = None
+    try:
+        wait_until(lambda: (run_is_up(out), None), 60, "run.json: every process up")
+
+        def links() -> list[dict]:
+            return [p for p in json.loads((out / "run.json").read_text())["processes"] if p["role"] == "gcs_link"]
+
+        st = Station(f"udpin:127.0.0.1:{port}", sign=False)
+        assert st.recv(["HEARTBEAT"], 10.0) is not None
+        (first,) = links()
+        size_before = (out / "gcs.tlog").stat().st_size
+        os.kill(first["pid"], signal.SIGKILL)
+        t_kill = time.monotonic()
+        wait_until(lambda: (len(links()) == 2, links()), 20, "a second gcs_link in run.json")
+        st.close()
+        st = Station(f"udpin:127.0.0.1:{port}", sign=False)
+        beats: set[int] = set()
+        while len(beats) < 6 and time.monotonic() - t_kill < 30.0:
+            if (msg := st.recv(["HEARTBEAT"], 1.0)) is not None:
+                beats.add(msg.get_srcSystem())
+        back = time.monotonic() - t_kill
+        print(f"gcs_link kill -9: every vessel's HEARTBEAT back {back:.1f} s after the kill")
+        assert beats == {1, 2, 3, 4, 5, 6}, beats
+        assert proc.poll() is None and all(v["alive"] for v in status(out)["vessels"])
+        assert (out / "gcs.tlog").stat().st_size > size_before  # appended to, not started afresh
+        assert (out / "logs" / "gcs_link-0.1.log").exists()
+    finally:
+        if st is not None:
+            st.close()
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGINT)
+            try:
+                proc.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+    assert "the MAVLink GCS link exited with code -9: restarted (1/5)" in proc.stderr.read()
