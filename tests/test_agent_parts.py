@@ -26,6 +26,8 @@ from vessel_agent.law import law_config
 from vessel_agent.orders_latch import OrdersLatch
 from vessel_agent.plant_link import PLANT_TIMEOUT_S, PlantLink
 from vessel_agent.status import AgentCounters, status_doc
+from vessel_agent import hub as hub_module
+from vessel_agent import swarm_exchange as swarm_exchange_module
 from vessel_agent.hub import Hub
 from vessel_agent.swarm_exchange import SwarmExchange
 
@@ -317,6 +319,72 @@ def test_a_lockstep_hub_waits_for_every_live_vessel_wherever_it_runs() -> None:
         hub.live.discard(3)  # it left the fleet: no longer waited for
         hub._flush()
     assert out.batches[1:] == [(1, {1: 1, 2: 1})] and hub.counters["partial_batches"] == 0
+
+
+def test_a_lockstep_hub_sends_its_last_batch_again_when_the_next_tick_stalls() -> None:
+    """A batch lost on its way to some agents would hold them, and so the whole lockstep fleet, for
+    ever: once the next tick's states have stalled RESEND_AFTER_S, the last batch goes again."""
+    hub, out = _hub(lockstep=True, live={1, 2}, serves=None)
+    _hub_takes(hub, (1, 0), (2, 0), (1, 1))  # vessel 2 lost batch 0: it sends no tick-1 state
+    with hub.lock:
+        hub._resend_if_stalled()
+    assert out.batches == [(0, {1: 0, 2: 0})]  # not yet
+    hub.last_batch_at -= hub_module.RESEND_AFTER_S
+    with hub.lock:
+        hub._resend_if_stalled()
+        hub._resend_if_stalled()  # at most one copy per RESEND_AFTER_S
+    assert out.batches == [(0, {1: 0, 2: 0})] * 2 and hub.counters["batches_resent"] == 1
+    _hub_takes(hub, (2, 1))
+    assert out.batches[2:] == [(1, {1: 1, 2: 1})]
+    rt, rt_out = _hub(lockstep=False, live={1, 2}, serves=None)  # real time: a late state is carried, nothing resent
+    _hub_takes(rt, (1, 0), (2, 0))
+    rt.last_batch_at -= 10 * hub_module.RESEND_AFTER_S
+    with rt.lock:
+        rt._resend_if_stalled()
+    assert len(rt_out.batches) == 1 and rt.counters["batches_resent"] == 0
+
+
+class _Sent:
+    """Stands in for an agent's state publisher: the payloads it put."""
+
+    def __init__(self) -> None:
+        self.puts: list[bytes] = []
+
+    def put(self, payload: bytes) -> None:
+        self.puts.append(payload)
+
+
+class _QuietChannel:
+    """A swarm channel on which nothing comes: recv() waits a little and returns a wake-up."""
+
+    def try_recv(self) -> None:
+        return None
+
+    def recv(self) -> None:
+        time.sleep(0.02)
+        return None
+
+
+def test_a_stalled_lockstep_tick_resends_the_vessels_own_states_and_a_resent_batch_is_counted_apart(monkeypatch) -> None:
+    monkeypatch.setattr(swarm_exchange_module, "RESEND_AFTER_S", 0.1)
+    ex = _exchange(lockstep=True)
+    ex.swarm_sub = _QuietChannel()
+    ex.state_pub = sent = _Sent()
+    for vid in (1, 2, 3):
+        ex.on_liveliness(_alive(vid, zenoh.SampleKind.PUT))  # type: ignore[arg-type]
+    for tick in (5, 6, 7):
+        ex.publish_state(tick, tick * 20_000, np.zeros(6))
+    assert len(sent.puts) == 3
+    assert ex._wait_tick(7, time.monotonic() + 0.35)  # vessels 1 and 3 never send: the wait bound ends it
+    resent = [P.decode_state(P.unseal(None, d)).tick for d in sent.puts[3:]]
+    assert resent[:4] == [6, 7, 6, 7] and ex.counters.states_resent == len(resent), resent  # the last two, each time
+    # A batch of a tick already received is the hub's copy: counted apart, its states kept.
+    for tick in (7, 7, 6):
+        ex.on_batch(
+            SimpleNamespace(payload=SimpleNamespace(to_bytes=lambda t=tick: P.seal(None, P.encode_state_batch(t, [_state(1, t, 1.0)]))))
+        )  # type: ignore[arg-type]
+    assert (ex.counters.batches_received, ex.counters.batches_resent) == (1, 2)
+    assert 1 in ex.view.by_tick[7]
 
 
 def test_hub_names_follow_the_hosts_share() -> None:

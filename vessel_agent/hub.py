@@ -57,6 +57,7 @@ from protocols.procinfo import RtPriorityError, apply_rt_priority, cpu_seconds, 
 
 log = logging.getLogger("usv-hub")
 
+RESEND_AFTER_S = 2.0  # lockstep: the last batch again when the next tick's states stall this long [s wall]
 LINGER_S = 5.0  # after the last batch, the longest wait for the vessels to leave first
 
 
@@ -92,6 +93,8 @@ class Hub:
         self.done = threading.Event()
         self.last_out_at: float | None = None  # monotonic time the run's last batch went out
         self.last_in_at = time.monotonic()  # monotonic time of the last state received (or the start)
+        self.last_batch: bytes | None = None  # the last batch as sent (lockstep: sent again when the next tick stalls)
+        self.last_batch_at = 0.0
         self.counters = {
             "states_received": 0,
             "states_malformed": 0,
@@ -99,6 +102,7 @@ class Hub:
             "states_carried": 0,
             "batches": 0,
             "partial_batches": 0,
+            "batches_resent": 0,
             "vessels_left": 0,
         }
         self._decl: list[Any] = []
@@ -129,6 +133,7 @@ class Hub:
                 sample = self.sub.try_recv()
             with self.lock:
                 self._flush()
+                self._resend_if_stalled()
             if barrier and time.monotonic() > deadline:
                 barrier = False
                 self.give_up_awaited()
@@ -225,7 +230,9 @@ class Hub:
                     self.counters["states_carried"] += 1
             if not self.lockstep:
                 self.sent.update((m.vessel_id, m.tick) for m in msgs)
-            self.pub.put(payloads.seal(self.fleet_key, payloads.encode_state_batch(k, msgs)))
+            self.last_batch = payloads.seal(self.fleet_key, payloads.encode_state_batch(k, msgs))
+            self.last_batch_at = time.monotonic()
+            self.pub.put(self.last_batch)
             self.counters["batches"] += 1
             self.counters["partial_batches"] += int(not complete)
             if self.ticks_total is not None and k >= self.ticks_total and self.last_out_at is None:
@@ -233,6 +240,23 @@ class Hub:
                 self.last_out_at = time.monotonic()
                 if not self.live:
                     self.done.set()
+
+    def _resend_if_stalled(self) -> None:
+        """Lockstep: the next tick's states have not all come RESEND_AFTER_S after the last batch
+        went out: that batch again (under the lock). A vessel that lost it waits for it and so
+        sends nothing new; one that has it counts the copy and changes nothing."""
+        if not self.lockstep or self.last_batch is None or self.last_out_at is not None:
+            return
+        now = time.monotonic()
+        if now - self.last_batch_at < RESEND_AFTER_S:
+            return
+        if not self.counters["batches_resent"]:
+            have = self.pending.get(self.next_tick, {})
+            log.warning("tick %d: no state from %s %.1f s after the last batch; sending it again", self.next_tick,
+                        sorted(self._waited_for() - have.keys())[:8], RESEND_AFTER_S)  # fmt: skip
+        self.pub.put(self.last_batch)
+        self.last_batch_at = now
+        self.counters["batches_resent"] += 1
 
     def close(self) -> None:
         self.waker.close()

@@ -42,6 +42,8 @@ class AgentCounters:
     plant_restarts: int = 0  # ODOMETRY with a new reset counter: the plant restarted
     batches_received: int = 0  # STATES batches from the state hub
     hub_fallbacks: int = 0  # the state hub went: fell back to the peer mesh
+    batches_resent: int = 0  # hub batches of a tick already received (the hub resent it: a tick stalled)
+    states_resent: int = 0  # lockstep: own states sent again, a tick having stalled RESEND_AFTER_S
     ticks_skipped: int = 0  # real time: ticks with no state from the plant (dropped or overtaken); the filters coast over them
     contacts: int = 0  # hulls avoided at the last tick that are not the roster's (ships, vessels whose agent is gone)
     clipped_commands: int = 0

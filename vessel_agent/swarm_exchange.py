@@ -51,6 +51,10 @@ from .status import AgentCounters
 log = logging.getLogger("vessel-agent")
 
 MAX_EXTRAPOLATION_TICKS = 5
+# Lockstep: a tick whose states have not all come this long [s wall] resends this vessel's own
+# (and the hub its last batch). No tick of a live fleet waits this long but on a lost sample or an
+# overloaded machine, where a copy costs one datagram a second.
+RESEND_AFTER_S = 2.0
 # Samples queued for the control loop. A ring: when full (a loop that is not stepping: its plant
 # is lost) the oldest go, and Zenoh's threads are never held back. Stepping, the loop drains it
 # every tick, far below this.
@@ -121,6 +125,9 @@ class SwarmExchange:
         self.waker = LocalWaker(session, "")  # its key: the channel's (subscribe)
         self.state_pub: Any = None
         self.token: Any = None  # this vessel's liveliness token: it is in the roster
+        self.own_sent: list[bytes] = []  # this vessel's last two states as sent (lockstep: resent when a tick stalls)
+        self.newest_batch_tick = -1  # the newest tick of a hub batch received (an older one is a resend)
+        self.ticks_waited = 0  # lockstep ticks whose states all came
 
     # ------------------------------------------------------------------ declarations
 
@@ -154,8 +161,18 @@ class SwarmExchange:
         self.token = None
 
     def publish_state(self, tick: int, time_usec: int, state: np.ndarray) -> None:
-        self.state_pub.put(payloads.seal(self.fleet_key, payloads.encode_state(self.vessel_id, tick, time_usec, state)))
+        data = payloads.seal(self.fleet_key, payloads.encode_state(self.vessel_id, tick, time_usec, state))
+        self.state_pub.put(data)
         self.counters.zenoh_sent += 1
+        self.own_sent = [*self.own_sent[-1:], data]
+
+    def resend_states(self) -> None:
+        """Lockstep, a tick that stalls: this vessel's last two states again. A peer one tick behind
+        may have lost the older, the hub or a peer at this tick the newer; a copy of one already
+        held changes nothing (states are keyed by vessel and tick)."""
+        for data in self.own_sent:
+            self.state_pub.put(data)
+            self.counters.states_resent += 1
 
     def close(self) -> None:
         """The waker, the swarm channel and the token (best effort, on the way out)."""
@@ -182,12 +199,16 @@ class SwarmExchange:
 
     def on_batch(self, sample: zenoh.Sample) -> None:
         try:
-            _tick, msgs = payloads.decode_state_batch(payloads.unseal(self.fleet_key, sample.payload.to_bytes()))
+            tick, msgs = payloads.decode_state_batch(payloads.unseal(self.fleet_key, sample.payload.to_bytes()))
         except payloads.PayloadError as exc:
             self.counters.zenoh_malformed += 1
             log.warning("dropped a malformed state batch: %s", exc)
             return
-        self.counters.batches_received += 1
+        if tick <= self.newest_batch_tick:
+            self.counters.batches_resent += 1  # the hub sent a batch again (a tick stalled): held already, or now
+        else:
+            self.newest_batch_tick = tick
+            self.counters.batches_received += 1
         self.store_states(msgs)
 
     def heartbeat(self) -> None:
@@ -353,16 +374,28 @@ class SwarmExchange:
         (fall back, then wait again)."""
         view = self.view
         self.drain(block=False)
+        resend_at = time.monotonic() + RESEND_AFTER_S
         while True:
             with view.cond:
                 have = view.by_tick.get(tick, {})
                 missing = [v for v in view.live if v != self.vessel_id and v not in have]
                 if not missing or self.stop_flag.is_set():
+                    self.ticks_waited += 1
                     return True
                 if self.exchange == "hub" and view.hub_lost:
                     return False
-            if time.monotonic() >= deadline:
+            now = time.monotonic()
+            if now >= deadline:
                 self.counters.wait_timeouts += 1
                 log.warning("tick %d: no state from %s within %.1f s; using their newest", tick, missing, self.wait_bound_s)
                 return True
+            if now >= resend_at:
+                # A state or a batch can be lost between live sessions (a link closed and opened
+                # again under load): without a copy every vessel would wait for ever. The hub
+                # resends its last batch as well (vessel_agent/hub.py).
+                if not self.counters.states_resent:  # said once (the first tick: the others may still be starting)
+                    log.log(logging.WARNING if self.ticks_waited else logging.INFO, "tick %d: waiting %.1f s for %s; sending this "
+                            "vessel's states again", tick, RESEND_AFTER_S, missing[:8])  # fmt: skip
+                self.resend_states()
+                resend_at = now + RESEND_AFTER_S
             self.drain(block=True)  # a state, a batch or a wake-up (at least one a second)
