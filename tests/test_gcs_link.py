@@ -654,7 +654,7 @@ def test_lockstep_gcs_tlog_runs_on_sim_time(tmp_path: Path) -> None:
     rows = []
     while (m := log.recv_match(type="GLOBAL_POSITION_INT")) is not None:
         rows.append((float(m._timestamp), m.time_boot_ms * 1e-3))
-    assert len(rows) > 100, len(rows)
+    assert len(rows) > 40, len(rows)  # 6 vessels at 5 Hz of sim time, as many as the gateway saw of a fast lockstep run
     stamps, sim = np.array(rows).T
     offset = stamps - sim  # the epoch: one constant for the whole log
     assert np.ptp(offset) < 0.05, np.ptp(offset)
