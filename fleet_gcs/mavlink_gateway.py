@@ -996,8 +996,6 @@ def main(argv: list[str] | None = None) -> int:
                 link.open()
             except OSError as exc:
                 raise OSError(f"cannot open {link.endpoint}: {exc.strerror or exc}") from None
-        if args.port_file:
-            write_port_file(args.port_file, {str(link.endpoint): link.sock.getsockname()[1] for link in links})  # type: ignore[union-attr]
     except (K.KeyError_, ScenarioError, ValueError, OSError) as exc:
         print(f"{PROG}: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
@@ -1023,20 +1021,35 @@ def main(argv: list[str] | None = None) -> int:
         # sample would queue up behind the loop (the GIL) and report ever older states.
         states = session.declare_subscriber(K.state(fleet), zenoh.handlers.RingChannel(8 * len(scn.vessels)))
         subs = [session.declare_subscriber(K.orders(fleet), lambda s: gw.on_orders(s.payload.to_bytes())), states]
-        deadline = time.monotonic() + 30.0
-        while gw.orders is None and not stop.is_set():
-            for reply in session.get(K.orders(fleet), timeout=1.0):
-                if reply.ok is not None:
-                    gw.on_orders(reply.ok.payload.to_bytes())
-            if gw.orders is None and time.monotonic() > deadline:
-                print(f"{PROG}: error: no orders from fleet {fleet!r} within 30 s", file=sys.stderr)
-                code = EXIT_STARTUP
-                break
-            time.sleep(0.1)
+        if args.port_file:
+            # Once the endpoints are open and the states subscribed: the supervisor starts the fleet
+            # after it, so a ground station (and gcs.tlog) has the run from its first tick.
+            write_port_file(args.port_file, {str(link.endpoint): link.sock.getsockname()[1] for link in links})  # type: ignore[union-attr]
+        no_orders = threading.Event()
+
+        def ask_orders() -> None:
+            # Beside the loop, not before it: the fleet steps as soon as its orders are out, and
+            # the loop must take its states from the first tick on (in lockstep, 1-2 s of sim time
+            # went by while the gateway still waited for the orders' queryable).
+            deadline = time.monotonic() + 30.0
+            while gw.orders is None and not stop.is_set():
+                for reply in session.get(K.orders(fleet), timeout=1.0):
+                    if reply.ok is not None:
+                        gw.on_orders(reply.ok.payload.to_bytes())
+                if gw.orders is None and time.monotonic() > deadline:
+                    print(f"{PROG}: error: no orders from fleet {fleet!r} within 30 s", file=sys.stderr)
+                    no_orders.set()
+                    return
+                time.sleep(0.1)
+
+        threading.Thread(target=ask_orders, name="gcs-orders", daemon=True).start()
         worker.start()
         print(f"{PROG}: serving {', '.join(str(link.endpoint) for link in links)}", file=sys.stderr, flush=True)
         started = False
-        while code == EXIT_OK and not stop.is_set():
+        while not stop.is_set():
+            if no_orders.is_set():
+                code = EXIT_STARTUP
+                break
             while (sample := states.try_recv()) is not None:
                 gw.on_state(sample)
             if not started and gw.states:

@@ -654,7 +654,9 @@ def test_lockstep_gcs_tlog_runs_on_sim_time(tmp_path: Path) -> None:
     rows = []
     while (m := log.recv_match(type="GLOBAL_POSITION_INT")) is not None:
         rows.append((float(m._timestamp), m.time_boot_ms * 1e-3))
-    assert len(rows) > 40, len(rows)  # 6 vessels at 5 Hz of sim time, as many as the gateway saw of a fast lockstep run
+    # 6 vessels at 5 Hz of sim time from when the gateway's subscription reached the agents (1.5 s
+    # of sim time in, in a lockstep run twice as fast as real time: Zenoh's routing, not the gateway).
+    assert len(rows) > 60, len(rows)
     stamps, sim = np.array(rows).T
     offset = stamps - sim  # the epoch: one constant for the whole log
     assert np.ptp(offset) < 0.05, np.ptp(offset)
