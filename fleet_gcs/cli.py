@@ -261,6 +261,7 @@ def _cmd_up(args: argparse.Namespace) -> int:
         mavlink_out=mavlink_out,
         mavlink_per_vessel=args.mavlink_per_vessel if args.mavlink_per_vessel is None or args.mavlink_per_vessel != "none" else "",
         mavlink_passphrase_file=args.mavlink_passphrase_file,
+        mavlink_per_vessel_commands=args.mavlink_per_vessel_commands,
         transport_floor=args.transport_floor,
         vessels=vessels,
         router_listen=args.router_listen,
@@ -571,7 +572,14 @@ def build_parser() -> argparse.ArgumentParser:
         "--mavlink-passphrase-file",
         default=None,
         metavar="FILE",
-        help="sign the GCS link with SHA-256 of this file's first line, as MAVProxy's `signing key PASSPHRASE` (mode 600)",
+        help="sign the GCS link with SHA-256 of this file's first line, as MAVProxy's `signing key PASSPHRASE` (mode 600); "
+        "the per-vessel ports stay unsigned (MAVSDK cannot sign) and then only report, unless --mavlink-per-vessel-commands",
+    )
+    ml.add_argument(
+        "--mavlink-per-vessel-commands",
+        action="store_true",
+        help="with --mavlink-passphrase-file: take commands on the unsigned per-vessel ports too (anyone who can send "
+        "to them can then steer the swarm)",
     )
     up.add_argument(
         "--state-exchange",

@@ -59,6 +59,7 @@ class FleetOptions:
     mavlink_out: tuple[str, ...] | None = None
     mavlink_per_vessel: str | None = None
     mavlink_passphrase_file: str | None = None
+    mavlink_per_vessel_commands: bool = False  # with a passphrase: commands on the unsigned per-vessel ports too
     # Benchmarks only (bench/bench_floor.py): agents with a no-op law and plants with a no-op hull,
     # the same processes, messages and keys: the transport's own real-time factor.
     transport_floor: bool = False
@@ -112,6 +113,7 @@ class Child:
     args: list[str] = field(default_factory=list)
     restarts: int = 0  # how many times this process has been restarted (its predecessors stay listed)
     replaced: bool = False  # a dead plant that has been dealt with (restarted, or out of restarts)
+    adopted: bool = False  # started by another supervisor (`fleet-gcs attach`): its command line is not ours to rerun
 
     def alive(self) -> bool:
         return self.proc.poll() is None
@@ -176,6 +178,7 @@ class Launcher:
 
     def adopt(self, child: Child) -> None:
         """A process another supervisor started (`fleet-gcs attach`)."""
+        child.adopted = True
         self.children.append(child)
 
     def of_role(self, role: str) -> list[Child]:
@@ -217,8 +220,8 @@ class Launcher:
             if c.role != "gcs_link" or c.alive() or c.proc.returncode == 0 or c.replaced:
                 continue
             c.replaced = True
-            if c.restarts >= GCS_LINK_RESTARTS or not c.args:
-                why = f"after {c.restarts} restarts" if c.args else "it was adopted, and its command line is not known"
+            if c.restarts >= GCS_LINK_RESTARTS or c.adopted or not c.args:
+                why = f"after {c.restarts} restarts" if not c.adopted and c.args else "another supervisor started it"
                 print(f"fleet-gcs: the MAVLink GCS link exited with code {c.proc.returncode}: not restarted ({why})",
                       file=sys.stderr, flush=True)  # fmt: skip
                 continue
@@ -320,6 +323,8 @@ class Launcher:
                 gz += ["--per-vessel", per]
             if opts.mavlink_passphrase_file:
                 gz += ["--passphrase-file", opts.mavlink_passphrase_file]
+            if opts.mavlink_per_vessel_commands:
+                gz += ["--per-vessel-commands"]
             # A command line, option beside value: the formatter would put one token per line.
             pf = ports / "gcs_link"
             gw = self.spawn("gcs_link", 0, [py, "-m", "fleet_gcs.mavlink_gateway", str(self.scenario_file), "--fleet", opts.fleet,

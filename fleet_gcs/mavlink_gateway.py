@@ -102,6 +102,7 @@ class Link:
     endpoint: G.Endpoint
     vessels: frozenset[int] | None  # None: every vessel
     key: bytes | None
+    commands: bool = True  # False: a report-only endpoint (an unsigned per-vessel port of a signed fleet)
     sock: socket.socket | None = None
     peers: dict[Any, Peer] = field(default_factory=dict)
     encoders: dict[int, Any] = field(default_factory=dict)
@@ -230,6 +231,8 @@ class Gateway:
         self.transfers: dict[tuple[int, Any, int], Transfer] = {}
         self.unsupported_said: dict[tuple[int, int, str], float] = {}  # (link, vessel, message) → when last said
         self.pending_acks: list[PendingAck] = []
+        # The last job queued when it is a streamed target not yet run: a newer target replaces it.
+        self.streamed_slot: list[tuple[Link, int, PC.Command]] | None = None
         self.homes = {v.id: to_wgs84(self.origin, float(v.state[0]), float(v.state[1])) for v in scn.vessels}
         self.jobs: queue.Queue[Callable[[], None] | None] = queue.Queue()
         self.session: Any = None
@@ -437,6 +440,14 @@ class Gateway:
             self.counts["not_ours"] += 1
             return
         k = req.kind
+        if not link.commands and not _reads_only(req):
+            link.counts["refused_unsigned"] += 1
+            if k in ("COMMAND_LONG", "COMMAND_INT"):
+                self._ack_now(link, vid, req.fields["command"], req.source, mav2.MAV_RESULT_DENIED)
+            elif k in ("MISSION_COUNT", "MISSION_CLEAR_ALL"):
+                self.send(link, vid, [G.mission_ack(link.encoder(vid), mav2.MAV_MISSION_DENIED, req.source)])
+            self.say_limited(link, vid, k, f"{k} refused: this unsigned port only reports; command on the signed link")
+            return
         if k in ("COMMAND_LONG", "COMMAND_INT"):
             self.command(link, vid, req)
         elif k == "SET_MODE":
@@ -447,8 +458,12 @@ class Gateway:
             self.goto_local(link, vid, req.fields)
         elif k == "TIMESYNC":
             if req.fields["tc1"] == 0:  # a request (a reply to one of ours would carry tc1; we send none)
-                self.send(link, vid, [G.timesync(link.encoder(vid), time.time_ns(), req.fields["ts1"])])
+                # Our clock is the one of time_boot_ms (sim time), as an autopilot answers with its
+                # boot time; never 0, which would read as a request.
+                self.send(link, vid, [G.timesync(link.encoder(vid), max(1, self.newest_usec * 1000), req.fields["ts1"])])
         elif k in G.NOT_SUPPORTED:
+            if k == "MISSION_WRITE_PARTIAL_LIST":  # the mission protocol's own answer, besides the words
+                self.send(link, vid, [G.mission_ack(link.encoder(vid), mav2.MAV_MISSION_UNSUPPORTED, req.source)])
             self.say_unsupported(link, vid, k, req.fields["why"])
         elif k.startswith("MISSION_"):
             self.mission_message(link, addr, vid, req)
@@ -469,8 +484,35 @@ class Gateway:
 
     def _apply(self, link: Link, vid: int, cmd: PC.Command, done: Callable[[bool, str], None], mode: str | None = None) -> None:
         """Send ``cmd`` to the supervisor from the worker; ``done(ok, why)`` with its verdict."""
+        with self.lock:
+            self.streamed_slot = None  # a streamed target after this one must not be taken before it
+            self.jobs.put(lambda: self._run(link, vid, cmd, done, mode))
 
-        def job() -> None:
+    def _apply_streamed(self, link: Link, vid: int, cmd: PC.Command) -> None:
+        """A target from a message with no ACK (SET_POSITION_TARGET_*, which MAVROS and companion
+        computers stream at 10-50 Hz): only the newest one not yet sent waits, so the queue of
+        supervisor commands cannot grow without end."""
+        with self.lock:
+            slot = self.streamed_slot  # the last job queued, if it is a streamed target not yet run
+            if slot is not None:
+                slot[0] = (link, vid, cmd)
+                self.counts["targets_coalesced"] += 1
+                return
+            slot = self.streamed_slot = [(link, vid, cmd)]
+
+            def job() -> None:
+                with self.lock:
+                    if self.streamed_slot is slot:
+                        self.streamed_slot = None
+                    ln, v, c = slot[0]
+                self._run(ln, v, c, lambda ok, why: None, "GUIDED")
+
+            self.jobs.put(job)
+
+    def _run(self, link: Link, vid: int, cmd: PC.Command, done: Callable[[bool, str], None], mode: str | None) -> None:
+        """In the worker: ``cmd`` to the supervisor, then ``done(ok, why)`` with its verdict."""
+        ok, why = False, "the gateway failed to carry it out"
+        try:
             reply = self._ask(cmd)
             ok = bool(reply and reply.get("ok"))
             why = "no answer from the fleet's supervisor" if reply is None else str(reply.get("error") or "")
@@ -484,9 +526,8 @@ class Gateway:
             self.counts["commands_ok" if ok else "commands_refused"] += 1
             if not ok:
                 self.say(link, vid, f"{cmd.NAME}: {why}"[:200])
-            done(ok, why)
-
-        self.jobs.put(job)
+        finally:
+            done(ok, why)  # whatever happened above: a pending ACK must end (IN_PROGRESS would go on for ever)
 
     def _ack(self, link: Link, vid: int, command: int, source: tuple[int, int]) -> Callable[[bool, str], None]:
         """The final COMMAND_ACK of a command the supervisor decides, as ``done(ok, why)``. Until it
@@ -497,12 +538,12 @@ class Gateway:
             self.pending_acks.append(pending)
 
         def done(ok: bool, _why: str) -> None:
+            result = mav2.MAV_RESULT_ACCEPTED if ok else mav2.MAV_RESULT_DENIED
             with self.lock:
                 if pending in self.pending_acks:
                     self.pending_acks.remove(pending)
-            result = mav2.MAV_RESULT_ACCEPTED if ok else mav2.MAV_RESULT_DENIED
-            self.counts[_result_name(result)] += 1
-            self.send(link, vid, [G.command_ack(link.encoder(vid), command, result, source)])
+                self.counts[_result_name(result)] += 1
+                self.send(link, vid, [G.command_ack(link.encoder(vid), command, result, source)])
 
         return done
 
@@ -511,13 +552,11 @@ class Gateway:
         IN_PROGRESS_AFTER_S after it came (a quick verdict is one ACK, as ArduPilot sends), then
         every IN_PROGRESS_EVERY_S (MAVSDK waits 3 s after each one)."""
         now = time.monotonic()
-        with self.lock:
-            due = [p for p in self.pending_acks if p.due <= now]
-            for p in due:
+        with self.lock:  # held through the send: the verdict (done(), the worker) cannot slip in before it
+            for p in [p for p in self.pending_acks if p.due <= now]:
                 p.due = now + IN_PROGRESS_EVERY_S
-        for p in due:
-            self.counts["ack_IN_PROGRESS"] += 1
-            self.send(p.link, p.vid, [G.command_ack(p.link.encoder(p.vid), p.command, mav2.MAV_RESULT_IN_PROGRESS, p.source, 255)])
+                self.counts["ack_IN_PROGRESS"] += 1
+                self.send(p.link, p.vid, [G.command_ack(p.link.encoder(p.vid), p.command, mav2.MAV_RESULT_IN_PROGRESS, p.source, 255)])
 
     def _ack_now(self, link: Link, vid: int, command: int, source: tuple[int, int], result: int, why: str = "") -> None:
         self.counts[_result_name(result)] += 1
@@ -645,8 +684,10 @@ class Gateway:
                 self._ack_now(link, vid, command, src, mav2.MAV_RESULT_DENIED)
             self.say(link, vid, f"goto: {exc}")
             return
-        done = self._ack(link, vid, command, src) if command is not None else (lambda ok, why: None)
-        self._apply(link, vid, cmd, done, mode="GUIDED")
+        if command is None:
+            self._apply_streamed(link, vid, cmd)
+        else:
+            self._apply(link, vid, cmd, self._ack(link, vid, command, src), mode="GUIDED")
 
     def goto_local(self, link: Link, vid: int, f: dict[str, Any]) -> None:
         """SET_POSITION_TARGET_LOCAL_NED: LOCAL_NED is a point of the scenario's frame; the other
@@ -670,11 +711,15 @@ class Gateway:
         """A STATUSTEXT for a message the swarm cannot take, at most once per UNSUPPORTED_REPEAT_S per
         link, vessel and message (stick and RC inputs come at 10 Hz and more)."""
         self.counts["unsupported_messages"] += 1
+        self.say_limited(link, vid, kind, f"{kind} is not supported: {why}")
+
+    def say_limited(self, link: Link, vid: int, kind: str, text: str) -> None:
+        """``text`` in a STATUSTEXT, at most once per UNSUPPORTED_REPEAT_S per link, vessel and message kind."""
         now = time.monotonic()
         key = (link.index, vid, kind)
         if now - self.unsupported_said.get(key, -math.inf) >= UNSUPPORTED_REPEAT_S:
             self.unsupported_said[key] = now
-            self.say(link, vid, f"{kind} is not supported: {why}")
+            self.say(link, vid, text)
 
     # ------------------------------------------------------------------ the mission protocol
 
@@ -931,8 +976,29 @@ class Gateway:
         for link in self.links:
             signing = link.signing()
             links.append({"endpoint": str(link.endpoint), "vessels": sorted(link.vessels) if link.vessels else "all",
-                          "peers": len(link.peers), **dict(link.counts), "signing": signing})  # fmt: skip
+                          "peers": len(link.peers), "commands": link.commands, **dict(link.counts), "signing": signing})  # fmt: skip
         return {"role": "gcs_link", "links": links, **dict(self.counts)}
+
+
+READ_COMMANDS = frozenset(
+    {
+        mav2.MAV_CMD_REQUEST_MESSAGE,
+        mav2.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES,
+        mav2.MAV_CMD_GET_HOME_POSITION,
+        mav2.MAV_CMD_SET_MESSAGE_INTERVAL,  # this endpoint's own streams
+    }
+)
+READ_MESSAGES = frozenset(
+    {"TIMESYNC", "PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "MISSION_REQUEST_LIST", "MISSION_REQUEST", "MISSION_REQUEST_INT", "MISSION_ACK",
+     "FILE_TRANSFER_PROTOCOL"}
+)  # fmt: skip
+
+
+def _reads_only(req: G.Request) -> bool:
+    """Whether ``req`` only reads (what a report-only endpoint still answers)."""
+    if req.kind in ("COMMAND_LONG", "COMMAND_INT"):
+        return req.fields["command"] in READ_COMMANDS
+    return req.kind in READ_MESSAGES
 
 
 def _result_name(result: int) -> str:
@@ -962,6 +1028,9 @@ def main(argv: list[str] | None = None) -> int:
         "--out", action="append", default=[], metavar="ENDPOINT", help="udpout|udpin|tcpin:HOST:PORT, every vessel (repeatable)"
     )
     ap.add_argument("--per-vessel", default=None, metavar="udpout:HOST:BASE", help="vessel i (0-based) alone on BASE + i")
+    ap.add_argument(
+        "--per-vessel-commands", action="store_true", help="with --passphrase-file: the unsigned per-vessel ports take commands too"
+    )
     ap.add_argument("--passphrase-file", default=None, help="sign the GCS links with SHA-256 of this file's first line (as MAVProxy)")
     ap.add_argument("--tlog", default=None, help="record the first endpoint's traffic here (foreign datagrams: *.foreign.tlog)")
     ap.add_argument("--epoch", type=float, default=None, help="lockstep: tlog time = EPOCH + sim time [s since the epoch]")
@@ -989,8 +1058,12 @@ def main(argv: list[str] | None = None) -> int:
                 Path(args.passphrase_file).read_text().splitlines()[0] if Path(args.passphrase_file).read_text() else ""
             )
         # The passphrase signs the --out endpoints only: the per-vessel ports are MAVSDK's and
-        # MAVROS's, which cannot sign (a signed port would refuse every command they send).
-        links = [Link(i, ep, vessels, sign if vessels is None else None) for i, (ep, vessels) in enumerate(specs)]
+        # MAVROS's, which cannot sign. Unsigned, they then only report (and answer reads), unless
+        # --per-vessel-commands: otherwise anyone who can send to them would steer the swarm.
+        links = [
+            Link(i, ep, vessels, sign if vessels is None else None, commands=vessels is None or sign is None or args.per_vessel_commands)
+            for i, (ep, vessels) in enumerate(specs)
+        ]
         for link in links:
             try:
                 link.open()

@@ -370,7 +370,8 @@ HANDLED = frozenset(
     }
 )
 # Messages that would steer or configure a vehicle and that a swarm cannot take: read only to say
-# so (a STATUSTEXT, since they have no ACK), never silently dropped.
+# so in a STATUSTEXT (most have no ACK; MISSION_WRITE_PARTIAL_LIST also gets MISSION_ACK
+# UNSUPPORTED), never silently dropped.
 NOT_SUPPORTED = {
     "MANUAL_CONTROL": "a swarm takes no stick input: HOLD, GUIDED (a goto) or AUTO (a mission)",
     "RC_CHANNELS_OVERRIDE": "a swarm takes no RC input: HOLD, GUIDED (a goto) or AUTO (a mission)",
@@ -395,7 +396,7 @@ def decode_request(msg: Any) -> Request | None:
     source = (int(msg.get_srcSystem()), int(msg.get_srcComponent()))
     if kind == "HEARTBEAT":
         return Request(kind, 0, 0, source, {"type": int(msg.type)})
-    target = int(getattr(msg, "target_system", 0))
+    target = int(getattr(msg, "target_system", getattr(msg, "target", 0)))  # MANUAL_CONTROL names it `target`
     tcomp = int(getattr(msg, "target_component", 0))
     f: dict[str, Any] = {}
     if kind == "COMMAND_LONG":

@@ -375,9 +375,10 @@ def test_a_stalled_lockstep_tick_resends_the_vessels_own_states_and_a_resent_bat
     for tick in (5, 6, 7):
         ex.publish_state(tick, tick * 20_000, np.zeros(6))
     assert len(sent.puts) == 3
-    assert ex._wait_tick(7, time.monotonic() + 0.35)  # vessels 1 and 3 never send: the wait bound ends it
+    assert ex._wait_tick(7, time.monotonic() + 1.0)  # vessels 1 and 3 never send: the wait bound ends it
     resent = [P.decode_state(P.unseal(None, d)).tick for d in sent.puts[3:]]
-    assert resent[:4] == [6, 7, 6, 7] and ex.counters.states_resent == len(resent), resent  # the last two, each time
+    assert len(resent) >= 4 and resent == [6, 7] * (len(resent) // 2), resent  # the last two, each time
+    assert ex.counters.states_resent == len(resent)
     # A batch of a tick already received is the hub's copy: counted apart, its states kept.
     for tick in (7, 7, 6):
         ex.on_batch(

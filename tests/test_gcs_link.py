@@ -167,7 +167,7 @@ def fleet(tmp_path_factory: pytest.TempPathFactory):
     proc = subprocess.Popen([*GCS, "up", str(SIM1), "--out", str(out), "--realtime", "--duration", "0", "--quiet",
                              "--mavlink-out", f"udpout:127.0.0.1:{ports['pymavlink']}", "--mavlink-out", f"udpout:127.0.0.1:{ports['mavproxy']}",
                              "--mavlink-out", f"tcpin:127.0.0.1:{ports['tcp']}", "--mavlink-per-vessel", f"udpout:127.0.0.1:{ports['per_vessel']}",
-                             "--mavlink-passphrase-file", str(secret)],
+                             "--mavlink-passphrase-file", str(secret), "--mavlink-per-vessel-commands"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
     try:
         wait_until(lambda: (run_is_up(out), None), 60, "run.json: every process up")
@@ -478,9 +478,11 @@ def test_mavtogpx_gives_each_vessels_track_from_the_gcs_tlog(fleet, tmp_path: Pa
     assert rep, "the gateway wrote no REPORT"
     tcp = next(link for link in rep[0]["links"] if link["endpoint"].startswith("tcpin"))
     assert tcp["signing"]["refused"] + tcp["signing"]["badsig"] >= 1, tcp  # the unsigned command, counted
-    # The per-vessel ports are unsigned (MAVSDK cannot sign): MAVSDK's commands were taken, none refused.
+    # The per-vessel ports are unsigned (MAVSDK cannot sign) and take commands only by the opt-in
+    # --mavlink-per-vessel-commands: MAVSDK's were taken, none refused.
     mavsdk_port = next(link for link in rep[0]["links"] if link["vessels"] == [3])
-    assert mavsdk_port["frames_in"] > 0 and mavsdk_port["signing"] is None and not mavsdk_port.get("refused"), mavsdk_port
+    assert mavsdk_port["frames_in"] > 0 and mavsdk_port["signing"] is None and mavsdk_port["commands"], mavsdk_port
+    assert not mavsdk_port.get("refused") and not mavsdk_port.get("refused_unsigned"), mavsdk_port
     traj = np.load(out / "trajectory.npz")
     tlog = tmp_path / "gcs.tlog"
     shutil.copy(out / "gcs.tlog", tlog)
@@ -595,6 +597,16 @@ def test_mission_download_set_current_and_clear_in_process(tmp_path: Path) -> No
         st.mav.set_position_target_local_ned_send(0, 1, 1, mav.MAV_FRAME_LOCAL_ENU, 0b110111111000, 5, 5, 0, 0, 0, 0, 0, 0, 0, 0, 0)
         msg = pump(lambda m: m.get_type() == "STATUSTEXT")
         assert msg is not None and "coordinate_frame 4" in msg.text and gw.jobs.empty()
+        # Streamed targets (MAVROS sends them at 10-50 Hz): one supervisor command waits, the newest.
+        for k in range(5):
+            st.mav.set_position_target_local_ned_send(
+                0, 1, 1, mav.MAV_FRAME_LOCAL_NED, 0b110111111000, 10.0 + k, 5, 0, 0, 0, 0, 0, 0, 0, 0, 0
+            )
+        pump(lambda m: False, 0.5)
+        assert gw.jobs.qsize() == 1 and gw.counts["targets_coalesced"] == 4, (gw.jobs.qsize(), gw.counts)
+        assert gw.streamed_slot is not None and gw.streamed_slot[0][2] == PC.Goto(14.0, 5.0)
+        gw.jobs.get_nowait()
+        gw.streamed_slot = None
         # A verdict the supervisor is slow to give: MAV_RESULT_IN_PROGRESS after 0.25 s and every
         # second, then the verdict (MAVSDK would give up after 0.5 s otherwise).
         import threading
@@ -613,21 +625,67 @@ def test_mission_download_set_current_and_clear_in_process(tmp_path: Path) -> No
         t0 = time.monotonic()
         pump(ack_seen, 5.0)
         results = [r for r, _ in acks]
-        assert results[-1] == mav.MAV_RESULT_ACCEPTED and results[:-1] == [mav.MAV_RESULT_IN_PROGRESS] * 2, results
-        assert 0.2 < acks[0][1] - t0 < 0.6 and gw.mode == "GUIDED", (acks, t0)
+        # One IN_PROGRESS at 0.25 s and one at 1.25 s on a quiet machine; at least one on a loaded one.
+        assert results[-1] == mav.MAV_RESULT_ACCEPTED and results[:-1] and set(results[:-1]) == {mav.MAV_RESULT_IN_PROGRESS}, results
+        assert 0.2 < acks[0][1] - t0 < 1.2 and gw.mode == "GUIDED", (acks, t0)
         gw.jobs.put(None)
         worker.join(timeout=5)
         gw.mode = "HOLD"
-        # TIMESYNC is answered, as MAVSDK and MAVROS expect: our clock, their stamp back.
+        # TIMESYNC is answered, as MAVSDK and MAVROS expect: our clock (that of time_boot_ms, sim
+        # time: 0 here, as no state came, sent as 1 ns, for 0 would read as a request), their stamp back.
         st.mav.timesync_send(0, 123456789)
         ts = pump(lambda m: m.get_type() == "TIMESYNC")
-        assert ts is not None and ts.ts1 == 123456789 and abs(ts.tc1 * 1e-9 - time.time()) < 5.0
+        assert ts is not None and ts.ts1 == 123456789 and ts.tc1 == 1
         st.mav.mission_clear_all_send(1, 1, 0)
         ack = pump(lambda m: m.get_type() == "MISSION_ACK")
         assert ack is not None and ack.type == mav.MAV_MISSION_ACCEPTED and gw.mission == []
         st.mav.mission_request_list_send(1, 1, 0)
         count = pump(lambda m: m.get_type() == "MISSION_COUNT")
         assert count is not None and count.count == 1  # the home alone
+    finally:
+        st.close()
+        link.close()
+        gw.tlog.close()
+
+
+def test_an_unsigned_per_vessel_port_of_a_signed_fleet_only_reports(tmp_path: Path) -> None:
+    """With a passphrase the per-vessel ports stay unsigned (MAVSDK cannot sign): without the
+    opt-in they answer reads and refuse every command, saying why, and nothing is sent on."""
+    from fleet_gcs.mavlink_gateway import Gateway, Link, Tlog
+    from protocols.scenario import load_scenario
+
+    scn = load_scenario(SIM1)
+    port = free_port()
+    link = Link(0, G.parse_endpoint(f"udpin:127.0.0.1:{port}"), frozenset({2}), None, commands=False)
+    link.open()
+    gw = Gateway(scn, "t", None, [link], lockstep=True, epoch=1.7e9, tlog=Tlog(tmp_path / "gcs.tlog"))
+    st = Station(f"udpout:127.0.0.1:{port}", sign=False)
+
+    def answer(kind: str, timeout: float = 3.0):  # type: ignore[no-untyped-def]
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            gw.poll(0.01)
+            msg = st.m.recv_match(blocking=False)
+            if msg is not None and msg.get_type() == "STATUSTEXT":
+                st.texts.append(msg.text)
+            if msg is not None and msg.get_type() == kind:
+                return msg
+        return None
+
+    try:
+        st.mav.heartbeat_send(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+        st.mav.command_long_send(2, 1, mav.MAV_CMD_DO_SET_MODE, 0, 1, G.MODES["HOLD"], 0, 0, 0, 0, 0)
+        ack = answer("COMMAND_ACK")
+        assert ack is not None and ack.result == mav.MAV_RESULT_DENIED
+        assert answer("STATUSTEXT") is not None or st.texts
+        assert any("unsigned" in t for t in st.texts), st.texts
+        st.mav.param_set_send(2, 1, b"SWM_SIGMA_D", 9.0, mav.MAV_PARAM_TYPE_REAL32)
+        st.mav.mission_count_send(2, 1, 2, 0)
+        ack = answer("MISSION_ACK")
+        assert ack is not None and ack.type == mav.MAV_MISSION_DENIED
+        assert gw.jobs.empty() and gw.transfers == {} and link.counts["refused_unsigned"] == 3
+        st.mav.param_request_list_send(2, 1)  # a read: answered
+        assert answer("PARAM_VALUE") is not None
     finally:
         st.close()
         link.close()

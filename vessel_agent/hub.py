@@ -159,7 +159,9 @@ class Hub:
         """One vessel's state, for the batch of its tick (or, late, for the next batch)."""
         with self.lock:
             self.counters["states_received"] += 1
-            self.last_in_at = time.monotonic()
+            copy = self.lockstep and (msg.tick < self.next_tick or msg.vessel_id in self.pending.get(msg.tick, {}))
+            if not copy:  # a lockstep copy (a stalled tick's resend) is no sign of a fleet that moves
+                self.last_in_at = time.monotonic()
             if msg.tick < self.next_tick:
                 # Its tick's batch is out (real time): the next batch carries it, unless a newer one
                 # is held. (Lockstep: only a vessel that joined late can be behind; its own tick is gone.)
