@@ -10,8 +10,8 @@ import argparse
 import json
 import math
 import os
-import sys
 import signal
+import sys
 import time
 from pathlib import Path
 from typing import Any, Sequence

@@ -184,15 +184,20 @@ class Launcher:
     def of_role(self, role: str) -> list[Child]:
         return [c for c in self.children if c.role == role]
 
+    def _newly_dead(self, role: str) -> list[Child]:
+        """The children of ``role`` that died (exit code not 0) and were not dealt with yet; each
+        is marked dealt with (``replaced``), whatever the caller then does."""
+        dead = [c for c in self.children if c.role == role and not c.alive() and c.proc.returncode != 0 and not c.replaced]
+        for c in dead:
+            c.replaced = True
+        return dead
+
     def restart_dead_plants(self) -> bool:
         """Real time, ``restart_plants`` > 0: a plant that died mid-run is started again on its
         port, from the last state in its tlog (``sitl-plant --resume``); its agent follows it.
         True when one was restarted (the process list changed)."""
         restarted = False
-        for c in list(self.children):
-            if c.role != "plant" or c.alive() or c.proc.returncode == 0 or c.replaced:
-                continue
-            c.replaced = True
+        for c in self._newly_dead("plant"):
             if c.restarts >= self.options.restart_plants or c.endpoint is None or not c.args:
                 continue
             port = c.endpoint.rsplit(":", 1)[1]
@@ -216,10 +221,7 @@ class Launcher:
         vehicle would vanish from the ground stations. It rebuilds what it serves from the fleet's
         orders and states. True when it was restarted (the process list changed)."""
         restarted = False
-        for c in list(self.children):
-            if c.role != "gcs_link" or c.alive() or c.proc.returncode == 0 or c.replaced:
-                continue
-            c.replaced = True
+        for c in self._newly_dead("gcs_link"):
             if c.restarts >= GCS_LINK_RESTARTS or c.adopted or not c.args:
                 why = f"after {c.restarts} restarts" if not c.adopted and c.args else "another supervisor started it"
                 print(f"fleet-gcs: the MAVLink GCS link exited with code {c.proc.returncode}: not restarted ({why})",

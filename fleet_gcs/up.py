@@ -320,12 +320,13 @@ class FleetRun:
             with self.collector.lock:
                 idle = now - self.collector.last_rx
                 tick = self.collector.max_tick
-                newest = {vid: m.tick for vid, m in self.collector.latest.items()}
             if idle > STALL_TIMEOUT_S and now - t0 > STARTUP_TIMEOUT_S and not self.options.endless:
                 if not self.lockstep:
                     return "stalled"
                 # Lockstep counts sim time only: a paused or debugged process is waited for.
                 if now - last_stall_note > STALL_TIMEOUT_S:
+                    with self.collector.lock:
+                        newest = {vid: m.tick for vid, m in self.collector.latest.items()}
                     low = min(newest.values(), default=tick)
                     behind = sorted(v for v, k in newest.items() if k == low)
                     where = f"vessels {behind} at tick {low}, the others at {tick}" if low < tick else f"every vessel at tick {tick}"

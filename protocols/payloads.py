@@ -142,6 +142,12 @@ def decode_sealed_state(key: bytes | None, key_expr: str, data: bytes) -> StateM
     return msg
 
 
+# Lockstep: a tick whose states have not all come this long [s wall] makes each agent put its last
+# two STATEs again and a hub its last STATES batch (protocols/README.md, "Lockstep copies"). No tick
+# of a live fleet waits this long but on a lost sample or an overloaded machine.
+LOCKSTEP_RESEND_S = 2.0
+
+
 def encode_state_batch(tick: int, msgs: list[StateMsg]) -> bytes:
     """STATES: the hub's batch for ``tick``, in vessel id order."""
     parts = [_BATCH_HEAD.pack(MAGIC, VERSION, b"B", tick, len(msgs))]

@@ -40,6 +40,16 @@ def swarm(st: dict) -> tuple[np.ndarray, float, float]:
     return c, sigma, speed
 
 
+def interrupt(proc: subprocess.Popen) -> None:
+    """Ctrl-C to a supervisor that still runs (it stops its fleet), SIGKILL if it has not ended in 30 s."""
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+
+
 def wait_until(fn, deadline_s: float, what: str):  # type: ignore[no-untyped-def]
     end = time.monotonic() + deadline_s
     last = None
@@ -67,12 +77,7 @@ def live_fleet(tmp_path: Path):
                    60, "six live vessels with states")  # fmt: skip
         yield out, proc
     finally:
-        if proc.poll() is None:
-            proc.send_signal(signal.SIGINT)
-            try:
-                proc.wait(timeout=30)
-            except subprocess.TimeoutExpired:
-                proc.kill()
+        interrupt(proc)
 
 
 @pytest.mark.realtime

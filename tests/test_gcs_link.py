@@ -28,7 +28,7 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil
 
 from fleet_gcs.run_folder import run_is_up
-from test_gcs_commands import gcs, status, wait_until  # the live-fleet helpers of the CLI's tests
+from test_gcs_commands import gcs, interrupt, status, wait_until  # the live-fleet helpers of the CLI's tests
 from protocols import commands as PC
 from protocols import mavlink as pm
 from protocols import mavlink_gcs as G
@@ -173,12 +173,7 @@ def fleet(tmp_path_factory: pytest.TempPathFactory):
         wait_until(lambda: (run_is_up(out), None), 60, "run.json: every process up")
         yield {"out": out, "proc": proc, "ports": ports}
     finally:
-        if proc.poll() is None:
-            proc.send_signal(signal.SIGINT)
-            try:
-                proc.wait(timeout=30)
-            except subprocess.TimeoutExpired:
-                proc.kill()
+        interrupt(proc)
 
 
 class Station:
@@ -524,6 +519,22 @@ def test_mavtogpx_gives_each_vessels_track_from_the_gcs_tlog(fleet, tmp_path: Pa
     assert d_ned < 1.5, (ned, states[:, :2])
 
 
+def _pump(gw, st: "Station", until, timeout: float):  # type: ignore[no-untyped-def]
+    """Run an in-process gateway's loop until the station receives a message ``until`` takes (or
+    None at ``timeout``); the STATUSTEXTs on the way are kept in ``st.texts``."""
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        gw.poll(0.01)
+        gw.retry_transfers()
+        gw.progress_acks()
+        msg = st.m.recv_match(blocking=False)
+        if msg is not None and msg.get_type() == "STATUSTEXT":
+            st.texts.append(msg.text)
+        if msg is not None and until(msg):
+            return msg
+    return None
+
+
 def test_mission_download_set_current_and_clear_in_process(tmp_path: Path) -> None:
     """The gateway's mission protocol on a real udpin socket, without a fleet: a pymavlink ground
     station downloads the stored mission (home + the scenario's points), makes item 2 current (the
@@ -542,15 +553,7 @@ def test_mission_download_set_current_and_clear_in_process(tmp_path: Path) -> No
     st = Station(f"udpout:127.0.0.1:{port}", sign=False)
 
     def pump(until, timeout: float = 5.0):  # type: ignore[no-untyped-def]
-        end = time.monotonic() + timeout
-        while time.monotonic() < end:
-            gw.poll(0.01)
-            gw.retry_transfers()
-            gw.progress_acks()
-            msg = st.m.recv_match(blocking=False)
-            if msg is not None and until(msg):
-                return msg
-        return None
+        return _pump(gw, st, until, timeout)
 
     try:
         st.mav.heartbeat_send(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, 0)
@@ -662,15 +665,7 @@ def test_an_unsigned_per_vessel_port_of_a_signed_fleet_only_reports(tmp_path: Pa
     st = Station(f"udpout:127.0.0.1:{port}", sign=False)
 
     def answer(kind: str, timeout: float = 3.0):  # type: ignore[no-untyped-def]
-        end = time.monotonic() + timeout
-        while time.monotonic() < end:
-            gw.poll(0.01)
-            msg = st.m.recv_match(blocking=False)
-            if msg is not None and msg.get_type() == "STATUSTEXT":
-                st.texts.append(msg.text)
-            if msg is not None and msg.get_type() == kind:
-                return msg
-        return None
+        return _pump(gw, st, lambda m: m.get_type() == kind, timeout)
 
     try:
         st.mav.heartbeat_send(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, 0)
@@ -764,10 +759,5 @@ def test_a_gcs_link_killed_mid_run_comes_back(tmp_path: Path) -> None:
     finally:
         if st is not None:
             st.close()
-        if proc.poll() is None:
-            proc.send_signal(signal.SIGINT)
-            try:
-                proc.wait(timeout=30)
-            except subprocess.TimeoutExpired:
-                proc.kill()
+        interrupt(proc)
     assert "the MAVLink GCS link exited with code -9: restarted (1/5)" in proc.stderr.read()

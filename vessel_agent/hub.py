@@ -57,7 +57,7 @@ from protocols.procinfo import RtPriorityError, apply_rt_priority, cpu_seconds, 
 
 log = logging.getLogger("usv-hub")
 
-RESEND_AFTER_S = 2.0  # lockstep: the last batch again when the next tick's states stall this long [s wall]
+RESEND_AFTER_S = payloads.LOCKSTEP_RESEND_S  # lockstep: the last batch again when the next tick's states stall this long
 LINGER_S = 5.0  # after the last batch, the longest wait for the vessels to leave first
 
 

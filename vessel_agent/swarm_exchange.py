@@ -34,6 +34,7 @@ import logging
 import math
 import threading
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -51,10 +52,7 @@ from .status import AgentCounters
 log = logging.getLogger("vessel-agent")
 
 MAX_EXTRAPOLATION_TICKS = 5
-# Lockstep: a tick whose states have not all come this long [s wall] resends this vessel's own
-# (and the hub its last batch). No tick of a live fleet waits this long but on a lost sample or an
-# overloaded machine, where a copy costs one datagram a second.
-RESEND_AFTER_S = 2.0
+RESEND_AFTER_S = payloads.LOCKSTEP_RESEND_S  # lockstep: this vessel's last states again after a stall this long
 # Samples queued for the control loop. A ring: when full (a loop that is not stepping: its plant
 # is lost) the oldest go, and Zenoh's threads are never held back. Stepping, the loop drains it
 # every tick, far below this.
@@ -125,7 +123,7 @@ class SwarmExchange:
         self.waker = LocalWaker(session, "")  # its key: the channel's (subscribe)
         self.state_pub: Any = None
         self.token: Any = None  # this vessel's liveliness token: it is in the roster
-        self.own_sent: list[bytes] = []  # this vessel's last two states as sent (lockstep: resent when a tick stalls)
+        self.own_sent: deque[bytes] = deque(maxlen=2)  # this vessel's last two states as sent (lockstep: resent when a tick stalls)
         self.newest_batch_tick = -1  # the newest tick of a hub batch received (an older one is a resend)
         self.ticks_waited = 0  # lockstep ticks whose states all came
 
@@ -164,7 +162,7 @@ class SwarmExchange:
         data = payloads.seal(self.fleet_key, payloads.encode_state(self.vessel_id, tick, time_usec, state))
         self.state_pub.put(data)
         self.counters.zenoh_sent += 1
-        self.own_sent = [*self.own_sent[-1:], data]
+        self.own_sent.append(data)
 
     def resend_states(self) -> None:
         """Lockstep, a tick that stalls: this vessel's last two states again. A peer one tick behind
