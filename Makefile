@@ -4,7 +4,7 @@ VENV   ?= .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: setup demo test test-slow test-all bench reproduce reliability realtime-check screenshots clean
+.PHONY: setup demo test test-slow test-all bench reproduce encounters reliability realtime-check screenshots clean
 
 setup: $(STAMP)
 
@@ -43,6 +43,11 @@ bench: setup
 
 reproduce: setup
 	$(PY) tools/reproduce.py --out docs/reproduction.md
+
+# The swarm against generated traffic of every COLREGs class (one to three ships, rule-ignoring),
+# scored per ship: CPA, tier, the class assigned, the rules complied with (docs/encounters.md).
+encounters: setup
+	$(PY) tools/encounters.py --out docs/encounters.md
 
 reliability: setup
 	$(PY) tools/reliability.py --out docs/reliability.md

@@ -2,6 +2,11 @@
 contacts (60 m x 12 m ships, each within the safety layer's reach), on the start of
 scenarios/traffic_crossing.toml (realistic law) and the same swarm with the paper's law.
 
+And a harbour (issue 27): one agent's whole tick of the realistic law (the AIS picture of the
+scripted ships, the reference with its rules of the road, the contacts' outlines and the law's
+step) with no ship and with 50 AIS targets, most far away or opening, over 10 s of sim time (so
+that the rules layer's decision epochs are in it).
+
 Rounds are interleaved across the points, and the ratios compare numbers of this one run.
 
 Usage: .venv/bin/python bench/bench_contacts.py [--min-time S] [--rounds K]
@@ -21,10 +26,11 @@ import _util
 
 _util.ensure_project_importable()
 
-from protocols.contacts import Contact  # noqa: E402
+from protocols.ais import AisPicture  # noqa: E402
+from protocols.contacts import Contact, TrafficTrack  # noqa: E402
 from protocols.params import LawOptions  # noqa: E402
 from protocols.scenario import load_scenario  # noqa: E402
-from vessel_agent.law import contact_bodies, control_step, law_config  # noqa: E402
+from vessel_agent.law import contact_bodies, control_step, law_config, order_reference, traffic_window  # noqa: E402
 from vessel_agent.law_state import FilterState  # noqa: E402
 
 COUNTS = (0, 1, 5)
@@ -49,6 +55,75 @@ def _step(scn, k: int):  # type: ignore[no-untyped-def]
     return run
 
 
+HARBOUR_SHIPS = 50
+HARBOUR_TICKS = 500  # 10 s at 50 Hz ...
+HARBOUR_FROM_S = 200.0  # ... from this time on (every target has reported: AIS reports every 10 s to 3 min)
+
+
+def harbour_ships(seed: int = 1) -> tuple[TrafficTrack, ...]:
+    """50 AIS targets round a swarm at the origin heading north: 40 between 2 and 6 km away on any
+    course, 6 within 1 km heading away, 3 passing 200–400 m abeam on parallel courses and one
+    crossing ahead 600 m off (a harbour's picture: most of it far or opening)."""
+    rng = np.random.default_rng(seed)
+    ships = []
+    for j in range(HARBOUR_SHIPS):
+        if j < 40:
+            r, a = rng.uniform(2000.0, 6000.0), rng.uniform(0.0, 2 * math.pi)
+            x, y, course, speed = r * math.cos(a), r * math.sin(a), rng.uniform(0.0, 2 * math.pi), rng.uniform(0.0, 8.0)
+        elif j < 46:
+            r, a = rng.uniform(300.0, 1000.0), rng.uniform(0.0, 2 * math.pi)
+            x, y, course, speed = r * math.cos(a), r * math.sin(a), a + rng.uniform(-0.5, 0.5), rng.uniform(2.0, 6.0)
+        elif j < 49:
+            x, y, course, speed = rng.uniform(-100.0, 300.0), (200.0 + 100.0 * (j - 46)) * (-1) ** j, 0.0, rng.uniform(2.0, 5.0)
+        else:
+            x, y, course, speed = 600.0, -300.0, math.pi / 2, 2.0
+        ships.append(TrafficTrack.straight(f"ais{j}", 40.0, 8.0, float(x), float(y), float(course), float(speed)))
+    return tuple(ships)
+
+
+def _harbour(ships: tuple[TrafficTrack, ...]):  # type: ignore[no-untyped-def]
+    """One agent's tick (vessel_agent.process.Agent._law, without its I/O), over HARBOUR_TICKS."""
+    scn = load_scenario(_util.SCENARIOS / "traffic_crossing.toml")
+    scn = dataclasses.replace(scn, contacts=ships)
+    cfg = law_config(scn)
+    states = scn.initial_states()
+    states[:, 0] -= 20.0  # the swarm round the origin ...
+    states[:, 3] = 3.0  # ... under way at 3 m/s
+    reach, horizon = traffic_window(cfg)
+
+    picture = AisPicture(scn.seed)
+    t0 = HARBOUR_FROM_S
+    picture.at(scn.contacts, t0, centre=states[:, :2].mean(axis=0), reach=reach, horizon_s=horizon)  # every ship has reported
+
+    def run() -> None:
+        ref = order_reference(cfg, scn.orders, t0, vessels=len(states))
+        filt = FilterState.initial(1)
+        own = np.array([0])
+        for k in range(HARBOUR_TICKS):
+            t = t0 + k * cfg.dt
+            centroid = states[:, :2].mean(axis=0)
+            seen = picture.at(scn.contacts, t, centre=centroid, reach=reach, horizon_s=horizon) if scn.contacts else ()
+            x_h, x_h_dot = ref(t, centroid, states=states, contacts=seen)
+            bodies = contact_bodies(seen, near=states[:1, :2], cfg=cfg) if seen else ()
+            _, _, filt = control_step(cfg, states, own, x_h, x_h_dot, filt, heading_hint=ref.heading, contacts=bodies)
+
+    return run
+
+
+def harbour(rounds: int = 5) -> dict:
+    points = {0: _harbour(()), HARBOUR_SHIPS: _harbour(harbour_ships())}
+    times: dict[int, list[float]] = {k: [] for k in points}
+    for _ in range(rounds):
+        for k, fn in points.items():
+            times[k].append(_util.timed_round(fn, 1) / HARBOUR_TICKS)
+    base = _util.summarise(times[0])["median_us"]
+    return {
+        "ticks": HARBOUR_TICKS,
+        "rounds": rounds,
+        "ships": {str(k): {**_util.summarise(v), "ratio_to_no_ship": _util.summarise(v)["median_us"] / base} for k, v in times.items()},
+    }
+
+
 def run(min_time: float = 0.2, rounds: int = 5) -> dict:
     real = load_scenario(_util.SCENARIOS / "traffic_crossing.toml")
     paper = dataclasses.replace(real, options=LawOptions.preset("default"), law_preset="default")
@@ -65,6 +140,7 @@ def run(min_time: float = 0.2, rounds: int = 5) -> dict:
             str(k): {**_util.summarise(times[(law, k)]), "ratio_to_no_contact": _util.summarise(times[(law, k)])["median_us"] / base}
             for k in COUNTS
         }
+    out["harbour"] = harbour(rounds)
     return out
 
 
@@ -87,6 +163,21 @@ def render(doc: dict) -> list[str]:
             r = row[str(k)]
             cells.append(f"{r['median_us']:.0f}" + ("" if k == 0 else f" ({r['ratio_to_no_contact']:.2f}×)"))
         lines.append(f"| {law} | " + " | ".join(cells) + " |")
+    h = doc.get("harbour")
+    if h:
+        none, full = h["ships"]["0"], h["ships"][str(HARBOUR_SHIPS)]
+        lines += [
+            "",
+            f"A harbour (issue 27): one agent's whole tick of the realistic law (AIS picture, reference with the rules of "
+            f"the road, contact outlines, law step) over {h['ticks']} ticks from t = {HARBOUR_FROM_S:g} s, with no ship and with {HARBOUR_SHIPS} AIS "
+            f"targets (40 of them 2–6 km away, 6 within 1 km heading away, 3 passing 200–400 m abeam, 1 crossing 600 m "
+            f"ahead; `harbour_ships`); medians of {h['rounds']} interleaved rounds.",
+            "",
+            "| ships | per tick [µs] | ratio |",
+            "|---:|---:|---:|",
+            f"| 0 | {none['median_us']:.0f} | 1.00 |",
+            f"| {HARBOUR_SHIPS} | {full['median_us']:.0f} | {full['ratio_to_no_ship']:.2f}× |",
+        ]
     return [*lines, ""]
 
 
@@ -94,8 +185,9 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--min-time", type=float, default=0.2, help="seconds per point and round")
     ap.add_argument("--rounds", type=int, default=5)
+    ap.add_argument("--harbour", action="store_true", help="only the harbour")
     args = ap.parse_args()
-    print(json.dumps(run(args.min_time, args.rounds), indent=2))
+    print(json.dumps(harbour(args.rounds) if args.harbour else run(args.min_time, args.rounds), indent=2))
     return 0
 
 

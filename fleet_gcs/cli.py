@@ -1,6 +1,6 @@
 """`fleet-gcs`: the ground-control supervisor's command line.
 
-Exit codes: 0 success, 1 the run completed but failed a safety check (pair or obstacle
+Exit codes: 0 success, 1 the run completed but failed a safety check (pair, obstacle or contact
 violation), 2 bad input (arguments or scenario file: nothing ran).
 """
 
@@ -48,6 +48,8 @@ def summary_table(summary: dict[str, Any]) -> str:
         ("settled pair distance [m]", _fmt(summary.get("pair_distance_settled_m"))),
         ("min obstacle clearance [m]", _fmt(summary["min_obstacle_clearance_m"])),
         ("obstacle violations [ticks]", summary["obstacle_violations"]),
+        ("min contact clearance [m]", _fmt(summary.get("min_contact_clearance_m"))),
+        ("contact violations [ticks]", summary.get("contact_violations", 0)),
         ("centroid error RMS [m]", _fmt(summary["centroid_error_rms_m"])),
         ("stalled [s]", _fmt(summary.get("stalled_s"), 2)),
         ("waypoints reached", f"{summary.get('waypoints_reached', '-')} of {len(summary['waypoints'])}"),
@@ -82,7 +84,28 @@ def summary_table(summary: dict[str, Any]) -> str:
             f"{wp['sigma_error']:>9.3f} {_fmt(wp['settling_time_s'], 2):>10} {_fmt(wp.get('reached_at_s'), 2):>11} "
             f"{_fmt(wp.get('arrival_delay_s'), 2):>9}"
         )
+    encounters = summary.get("encounters") or []
+    if encounters:
+        lines.append("")
+        lines.append(f"{'contact':<16} {'class':<18} {'assigned':<18} {'CPA [m]':>8} {'tier':<10} {'began [s]':>9}  rules")
+        for e in encounters:
+            began = (e.get("alteration") or {}).get("began_before_cpa_s")
+            failed = [name for name, ok in (e.get("rules") or {}).items() if not ok]
+            verdict = "-" if e.get("compliant") is None else ("complied" if e["compliant"] else "failed: " + ", ".join(failed))
+            lines.append(
+                f"{e['contact']:<16.16} {e.get('class') or '-':<18} {e.get('assigned') or '-':<18} {_fmt(e.get('cpa_m'), 2):>8} "
+                f"{e['tier']:<10} {_fmt(began, 1):>9}  {verdict}"
+            )
     return "\n".join(lines)
+
+
+def assigned_classes(events: list[dict[str, Any]]) -> dict[str, str]:
+    """The class the rules of the road first gave each contact (its first "enter" event)."""
+    out: dict[str, str] = {}
+    for e in events:
+        if e["event"] == "enter" and e["contact"] not in out:
+            out[e["contact"]] = e["detail"]
+    return out
 
 
 def parse_viewer(words: list[str] | None) -> tuple[str, str | None]:
@@ -149,11 +172,20 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
             flush=True,
         )
 
-    traj, wall = simulate(scn, progress=progress if show else None, on_ticks=tele.send_ticks, on_route=tele.send_route)  # rows = ticks
+    events: list[dict[str, Any]] = []
+
+    def on_rules(vid: int | None, event: tuple[float, str, str, str]) -> None:
+        events.append({"t": event[0], "contact": event[1], "event": event[2], "detail": event[3]})
+
+    traj, wall = simulate(
+        scn, progress=progress if show else None, on_ticks=tele.send_ticks, on_route=tele.send_route, on_rules=on_rules
+    )  # rows = ticks
     tele.close()
     if show:
         print(file=sys.stderr)
-    summary = summarize(scn, traj, engine="inprocess", seed=scn.seed, wall_time_s=wall)
+    summary = summarize(
+        scn, traj, engine="inprocess", seed=scn.seed, wall_time_s=wall, assigned=assigned_classes(events), extra={"rules_events": events}
+    )
     write_outputs(out_dir, summary, traj, scn.vessel_ids)
     if args.json:
         print(json.dumps(summary, indent=2))
@@ -163,7 +195,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
             f"\nwrote {out_dir / 'summary.json'}, {out_dir / 'trajectory.npz'} and {out_dir / 'telemetry.rrd'}"
             f" (open it with: rerun {out_dir / 'telemetry.rrd'})"
         )
-    unsafe = summary["pair_violations"] > 0 or summary["obstacle_violations"] > 0
+    unsafe = summary["pair_violations"] > 0 or summary["obstacle_violations"] > 0 or summary["contact_violations"] > 0
     return EXIT_UNSAFE if unsafe else EXIT_OK
 
 
@@ -239,6 +271,10 @@ def _cmd_up(args: argparse.Namespace) -> int:
             raise ValueError(f"--wait-bound must be >= 0 (0: no bound), got {args.wait_bound}")
         viewer, url = parse_viewer(args.viewer)
         mavlink_out = _mavlink_links(args)
+        ais_out = tuple(_udp_endpoint(e, "--ais-out") for e in args.ais_out)
+        ais_in = _udp_endpoint(args.ais_in, "--ais-in") if args.ais_in else None
+        if ais_out and not scn.contacts:
+            raise ValueError("--ais-out sends the scenario's scripted ships, and it has none ([[contacts]])")
         if args.router_listen and not args.zenoh_router:
             raise ValueError("--router-listen needs --zenoh-router")
     except (ScenarioError, ValueError, KeyError_, RtPriorityError) as exc:
@@ -262,6 +298,8 @@ def _cmd_up(args: argparse.Namespace) -> int:
         mavlink_per_vessel=args.mavlink_per_vessel if args.mavlink_per_vessel is None or args.mavlink_per_vessel != "none" else "",
         mavlink_passphrase_file=args.mavlink_passphrase_file,
         mavlink_per_vessel_commands=args.mavlink_per_vessel_commands,
+        ais_out=ais_out,
+        ais_in=ais_in,
         transport_floor=args.transport_floor,
         vessels=vessels,
         router_listen=args.router_listen,
@@ -381,6 +419,17 @@ def _cmd_client(args: argparse.Namespace) -> int:
         print(f"fleet-gcs: error: --timeout must be > 0 and at most 3600 s, got {args.timeout}", file=sys.stderr)
         return EXIT_BAD_INPUT
     return C.run_client(args, command)
+
+
+def _udp_endpoint(text: str, option: str) -> str:
+    """A UDP ``HOST:PORT`` (``udp:`` in front allowed) for ``option``, checked: ValueError naming it."""
+    from protocols.child import parse_endpoint as udp
+
+    try:
+        host, port = udp(text.removeprefix("udp:"))
+    except ValueError as exc:
+        raise ValueError(f"{option}: {exc}") from None
+    return f"{host}:{port}"
 
 
 def _mavlink_links(args: argparse.Namespace) -> tuple[str, ...] | None:
@@ -574,6 +623,22 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="FILE",
         help="sign the GCS link with SHA-256 of this file's first line, as MAVProxy's `signing key PASSPHRASE` (mode 600); "
         "the per-vessel ports stay unsigned (MAVSDK cannot sign) and then only report, unless --mavlink-per-vessel-commands",
+    )
+    ais = up.add_argument_group("AIS (the traffic as AIS NMEA 0183 over UDP: receivers, recordings, chart plotters)")
+    ais.add_argument(
+        "--ais-out",
+        action="append",
+        default=[],
+        metavar="HOST:PORT",
+        help="send the scripted ships' AIS reports as !AIVDM sentences to this UDP address (repeatable; OpenCPN's "
+        "network input, say 127.0.0.1:10110)",
+    )
+    ais.add_argument(
+        "--ais-in",
+        default=None,
+        metavar="HOST:PORT",
+        help="take AIS NMEA on this UDP address and put every ship heard on the fleet as a contact (a receiver, "
+        "a recording replayed with tools/ais_replay.py); port 0: any free one (run.json names it)",
     )
     ml.add_argument(
         "--mavlink-per-vessel-commands",

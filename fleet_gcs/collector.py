@@ -271,6 +271,17 @@ class RouteBoard:
             if old is None or old.points != msg.points:
                 self._new[msg.vessel_id] = msg
 
+    def assigned(self) -> dict[str, str]:
+        """The encounter class the lowest-numbered vessel that met each ship gave it (every
+        agent's rules of the road reach the same classes in lockstep; in real time they may
+        differ by a tick's view of the swarm)."""
+        out: dict[str, str] = {}
+        with self._lock:
+            for vid in sorted(self.latest):
+                for contact, kind in self.latest[vid].encounters:
+                    out.setdefault(contact, kind)
+        return out
+
     def take_new(self) -> list[payloads.RouteMsg]:
         with self._lock:
             out, self._new = sorted(self._new.values(), key=lambda m: m.vessel_id), {}

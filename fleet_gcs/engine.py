@@ -19,8 +19,8 @@ from protocols.mavlink import quantize_command, quantize_state
 from protocols.vessel import dead_reckon
 from protocols.links import CommandLink, LinkFaults, SwarmLink
 from sitl_plant.plant import Plant
-from protocols.contacts import contacts_at
-from vessel_agent.law import contact_bodies, control_step, law_config, order_reference
+from protocols.ais import AisPicture
+from vessel_agent.law import contact_bodies, control_step, law_config, order_reference, traffic_window
 from vessel_agent.law_state import SCALAR_INTERNALS, FilterState, LawConfig
 
 from protocols.scenario import MAX_DURATION_S, Scenario
@@ -28,6 +28,9 @@ from protocols.scenario import MAX_DURATION_S, Scenario
 ProgressFn = Callable[[float, float], None]  # (sim time, wall time)
 TicksFn = Callable[[dict, int, int], None]  # (trajectory so far, first tick, last tick) of a finished chunk
 RouteFn = Callable[[float, "int | None", tuple], None]  # (sim time, vessel id or None for the swarm's one reference, route)
+# (vessel id or None for the swarm's one reference, (sim time, contact id, event, detail)): what the
+# rules of the road decided (vessel_agent.colregs.RulesOfTheRoad.log)
+RulesFn = Callable[["int | None", tuple[float, str, str, str]], None]
 CHUNK_TICKS = 250  # ticks per telemetry chunk (5 s of sim at 50 Hz)
 
 
@@ -76,6 +79,7 @@ def simulate(
     on_ticks: TicksFn | None = None,
     per_vessel: bool = False,
     on_route: RouteFn | None = None,
+    on_rules: RulesFn | None = None,
 ) -> tuple[dict[str, np.ndarray], float]:
     """Run the scenario; returns the trajectory (ticks 0…K, arrays below) and the wall time.
 
@@ -123,12 +127,12 @@ def simulate(
 
     wall0 = time.perf_counter()
     with np.errstate(all="ignore"):  # a diverging run is reported by the summary, not by warnings
-        _loop(scn, cfg, plant, own, filt, rec, K, dt, progress, wall0, on_ticks, per_vessel, on_route)
+        _loop(scn, cfg, plant, own, filt, rec, K, dt, progress, wall0, on_ticks, per_vessel, on_route, on_rules)
     wall = time.perf_counter() - wall0
     return rec, wall
 
 
-def _loop(scn, cfg, plant, own, filt, rec, K, dt, progress, wall0, on_ticks, per_vessel, on_route):  # type: ignore[no-untyped-def]
+def _loop(scn, cfg, plant, own, filt, rec, K, dt, progress, wall0, on_ticks, per_vessel, on_route, on_rules):  # type: ignore[no-untyped-def]
     last_report = wall0
     chunk_start = 0
     ids = scn.vessel_ids
@@ -136,6 +140,8 @@ def _loop(scn, cfg, plant, own, filt, rec, K, dt, progress, wall0, on_ticks, per
     commands = CommandLink(scn.link_faults, scn.seed, ids)
     swarm = _SwarmViews(scn, cfg) if scn.swarm_faults.active or per_vessel else None
     reference = order_reference(cfg, scn.orders, 0.0, vessels=n)
+    picture = AisPicture(scn.seed)  # the ships as the swarm's AIS receivers know them (protocols.ais)
+    reach, horizon = traffic_window(cfg)  # ... the ones that can matter to it
     last_route = None
     for k in range(K + 1):
         t = k * dt
@@ -144,12 +150,15 @@ def _loop(scn, cfg, plant, own, filt, rec, K, dt, progress, wall0, on_ticks, per
         # engine and `fleet-gcs up --lockstep` compute the same thing.
         seen = np.array([quantize_state(s) for s in state])
         if swarm is None:
-            x_h_law, x_h_dot = reference(t, seen[:, :2].mean(axis=0))
+            centroid = seen[:, :2].mean(axis=0)
+            ships = picture.at(scn.contacts, t, centre=centroid, reach=reach, horizon_s=horizon) if scn.contacts else ()
+            x_h_law, x_h_dot = reference(t, centroid, states=seen, contacts=ships)
             if on_route is not None and reference.route is not None and reference.route is not last_route:
                 last_route = reference.route
                 on_route(t, None, last_route)
+            _rules_events(on_rules, None, reference)
             x_h = reference.target  # the reference itself (the law's may be shifted by its integral action)
-            moving = contact_bodies(contacts_at(scn.contacts, t)) if scn.contacts else ()
+            moving = contact_bodies(ships, near=seen[:, :2], cfg=cfg) if ships else ()
             tau, internals, filt = control_step(cfg, seen, own, x_h_law, x_h_dot, filt, heading_hint=reference.heading, contacts=moving)
             _record(rec, k, internals, slice(None))
         else:  # every agent has its own view of the swarm: one law (and one reference) per vessel
@@ -157,6 +166,8 @@ def _loop(scn, cfg, plant, own, filt, rec, K, dt, progress, wall0, on_ticks, per
             if on_route is not None:
                 for vid, route in swarm.new_routes():
                     on_route(t, vid, route)
+            for vid, ref in zip(swarm.ids, swarm.refs):
+                _rules_events(on_rules, vid, ref)
         rec["t"][k] = t
         rec["state"][k] = state
         rec["tau"][k] = tau
@@ -174,6 +185,16 @@ def _loop(scn, cfg, plant, own, filt, rec, K, dt, progress, wall0, on_ticks, per
             if now - last_report >= 0.5 or k == K:
                 progress(t, now - wall0)
                 last_report = now
+
+
+def _rules_events(on_rules: RulesFn | None, vid: int | None, reference) -> None:  # type: ignore[no-untyped-def]
+    """Hand on what the reference's rules of the road logged since the last call (and forget it)."""
+    rules = reference.rules
+    if rules is not None and rules.log:
+        if on_rules is not None:
+            for event in rules.log:
+                on_rules(vid, event)
+        rules.log.clear()
 
 
 def _record(rec: dict, k: int, internals, rows) -> None:  # type: ignore[no-untyped-def]
@@ -200,6 +221,8 @@ class _SwarmViews:
         self.filts = [FilterState.initial(1) for _ in self.ids]
         self.history: dict[int, np.ndarray] = {}
         self.tracks = scn.contacts
+        self.picture = AisPicture(scn.seed)
+        self.reach, self.horizon = traffic_window(cfg)
         self.sent: dict[int, tuple] = {}  # the route of each vessel last handed on
 
     def step(self, k: int, t: float, seen: np.ndarray, rec: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -208,7 +231,6 @@ class _SwarmViews:
         for old in [m for m in self.history if m < k - self.link.history_ticks]:
             del self.history[old]
         tau = np.zeros((len(self.ids), 2))
-        moving = contact_bodies(contacts_at(self.tracks, t)) if self.tracks else ()
         for i, vid in enumerate(self.ids):
             rows = []
             for j in self.order:
@@ -220,7 +242,10 @@ class _SwarmViews:
             states = np.array(rows)
             own = self.order.index(i)
             ref = self.refs[i]
-            x_h_law, x_h_dot = ref(t, states[:, :2].mean(axis=0))
+            centroid = states[:, :2].mean(axis=0)
+            ships = self.picture.at(self.tracks, t, centre=centroid, reach=self.reach, horizon_s=self.horizon) if self.tracks else ()
+            moving = contact_bodies(ships, near=seen[i : i + 1, :2], cfg=self.cfg) if ships else ()
+            x_h_law, x_h_dot = ref(t, centroid, states=states, contacts=ships)
             tau_i, internals, self.filts[i] = control_step(
                 self.cfg, states, np.array([own]), x_h_law, x_h_dot, self.filts[i], heading_hint=ref.heading, contacts=moving
             )

@@ -60,6 +60,11 @@ class FleetOptions:
     mavlink_per_vessel: str | None = None
     mavlink_passphrase_file: str | None = None
     mavlink_per_vessel_commands: bool = False  # with a passphrase: commands on the unsigned per-vessel ports too
+    # AIS: the traffic process also sends its ships as AIS NMEA over UDP to these HOST:PORTs
+    # (sitl_plant/traffic.py), and a UDP HOST:PORT takes AIS NMEA onto the fleet as contacts
+    # (fleet_gcs/ais_link.py; None: no AIS input).
+    ais_out: tuple[str, ...] = ()
+    ais_in: str | None = None
     # Benchmarks only (bench/bench_floor.py): agents with a no-op law and plants with a no-op hull,
     # the same processes, messages and keys: the transport's own real-time factor.
     transport_floor: bool = False
@@ -308,9 +313,26 @@ class Launcher:
             tz = ["--zenoh-config", opts.zenoh_config] if opts.zenoh_config else []
             for ep in zenoh_endpoint:
                 tz += ["--connect", ep]
+            o = self.scn.geodetic
+            tz += ["--seed", str(self.scn.seed), "--origin", f"{o.lat!r},{o.lon!r},{o.alt!r}"]
+            for ep in opts.ais_out:
+                tz += ["--ais-out", ep]
             # A command line, option beside value: the formatter would put one token per line.
             self.spawn("traffic", 0, [py, "-m", "sitl_plant.traffic", "--fleet", opts.fleet, *fkargs, mode,
                                       "--control-period", repr(self.scn.timing.control_period_s), "--duration", dur, *tz])  # fmt: skip
+        if opts.ais_in and opts.ground_station:
+            # AIS NMEA from UDP onto the fleet as contacts (fleet_gcs/ais_link.py): a Zenoh client
+            # with the ground station's login, like the traffic process.
+            az = ["--zenoh-config", opts.zenoh_config] if opts.zenoh_config else []
+            for ep in zenoh_endpoint:
+                az += ["--connect", ep]
+            pf = self.out / "ports" / "ais_link"
+            pf.parent.mkdir(parents=True, exist_ok=True)
+            pf.unlink(missing_ok=True)
+            # A command line, option beside value: the formatter would put one token per line.
+            link = self.spawn("ais_link", 0, [py, "-m", "fleet_gcs.ais_link", str(self.scenario_file), "--listen", opts.ais_in,
+                                              "--fleet", opts.fleet, *fkargs, mode, "--duration", dur, "--port-file", str(pf), *az])  # fmt: skip
+            link.endpoint = f"udp:{opts.ais_in.rpartition(':')[0]}:{wait_file(pf, link.proc, time.monotonic() + STARTUP_TIMEOUT_S)}"
 
         out, per = opts.gcs_links() if opts.ground_station else ((), "")
         if out or per:
@@ -396,7 +418,7 @@ class Launcher:
         by themselves; routers and relays serve until told to stop."""
         deadline = time.monotonic() + KILL_GRACE_S  # one deadline for all, not one per child
         for c in self.children:
-            if c.role in ("router", "relay", "traffic", "gcs_link"):
+            if c.role in ("router", "relay", "traffic", "gcs_link", "ais_link"):
                 continue
             try:
                 c.proc.wait(timeout=max(0.0, deadline - time.monotonic()))

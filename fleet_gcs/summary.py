@@ -18,6 +18,7 @@ from protocols.obstacles import Obstacle, clearance
 
 from protocols.scenario import Scenario
 
+from .encounters import judge
 from .trajectory_store import MemStore
 
 STALL_WINDOW_S = 5.0  # [s] a stall: over this much sim time the centroid advanced ...
@@ -118,12 +119,15 @@ def score(
     lost_grace_s: float = 0.0,
     obstacles_in_force: Sequence[tuple[Obstacle, int, int]] | None = None,
     contacts_in_force: Sequence[tuple[TrafficTrack, int, int]] | None = None,
+    assigned: dict[str, str] | None = None,
 ) -> dict[str, Any]:
     """The scorecard, read a window of ticks at a time (one window for a run held in memory,
     with the same numbers as a single pass over the arrays). ``obstacles_in_force``: (obstacle,
     first row, end row) for each obstacle and the rows it was in force (obstacles added or
     removed at run time); by default the scenario's obstacles over the whole run.
-    ``contacts_in_force``: likewise for scripted ships (``fleet-gcs contact add|remove``)."""
+    ``contacts_in_force``: likewise for scripted ships (``fleet-gcs contact add|remove``).
+    ``assigned``: the encounter class the swarm's rules layer gave each ship (by id), where the
+    run recorded it (:mod:`fleet_gcs.encounters`)."""
     K = store.rows
     n = len(scn.vessel_ids)
     dt = scn.timing.control_period_s
@@ -353,6 +357,7 @@ def score(
     out["sigma_error_rms"] = float(np.sqrt(sig_sq / K))
 
     out["stalled_s"], out["stall_events"] = _stalls(scn, store, waypoints, dt, K)
+    out["encounters"] = _encounters(scn, store, waypoints, ships, contact_min, assigned or {}, dt)
 
     rms = np.sqrt(sq / max(control_rows, 1))
     chatter = tv / (dt * (control_rows - 1)) if control_rows > 1 else np.zeros_like(tv)
@@ -393,6 +398,50 @@ def score(
     if extra:
         out.update(extra)
     return out
+
+
+def _encounters(
+    scn: Scenario,
+    store: TrajectoryStore,
+    waypoints: list[dict[str, Any]],
+    ships: list[tuple[TrafficTrack, int, int]],
+    cpa: dict[str, float],
+    assigned: dict[str, str],
+    dt: float,
+) -> list[dict[str, Any]]:
+    """Each scripted ship's encounter with the swarm (:func:`fleet_gcs.encounters.judge`), from
+    the centroid and the ship sampled once a second over the rows it was in force."""
+    if not ships:
+        return []
+    stride = max(int(round(1.0 / dt)), 1)
+    ts, cs = [], []
+    for a, b in _windows(store):
+        first = -(-a // stride) * stride
+        rows = np.arange(first, b, stride) - a
+        if rows.size:
+            ts.append(store.read("t", a, b)[rows])
+            cs.append(store.read("centroid", a, b)[rows])
+    times, centroid = np.concatenate(ts), np.concatenate(cs)
+    goals = _goals(scn, waypoints, times)
+    planned = _planned_speed(scn)
+    out = []
+    for tr, k0, k1 in ships:
+        rows = (np.arange(times.size) * stride >= max(k0, 0)) & (np.arange(times.size) * stride < max(k1, 0))
+        low = cpa.get(tr.id, math.inf)
+        c = np.where(rows[:, None], centroid, np.nan)
+        out.append(judge(tr, times, c, goals, low if math.isfinite(low) else None, planned_speed=planned, assigned=assigned.get(tr.id)))
+    return out
+
+
+def _planned_speed(scn: Scenario) -> float:
+    """The speed the swarm's reference cruises at [m/s]: the late-orders pace within the envelope
+    (vessel_agent.law.order_reference), else the law's speed cap."""
+    if scn.options.late_orders and scn.limits.tau_u_max is not None and scn.limits.tau_r_max is not None:
+        from protocols.envelope import Envelope
+
+        env = Envelope.of(scn.hull, scn.limits, scn.realistic, v_max=scn.gains.v_max, xi_r_max=scn.gains.xi_r_max)
+        return scn.realistic.ref_speed_share * env.cruise_speed
+    return scn.gains.v_max
 
 
 def _goals(scn: Scenario, waypoints: list[dict[str, Any]], t: np.ndarray) -> np.ndarray:

@@ -187,8 +187,18 @@ class FleetRun:
             },
             "supervisor": {"pid": os.getpid()},
             "supervisors": supervisors,
+            # Each child's endpoint ("mavlink", its first name, is kept for the tools that read it;
+            # "endpoint" says the same for every role: a plant's MAVLink, the router's Zenoh, the
+            # AIS link's UDP address).
             "processes": [
-                {"role": c.role, "vessel_id": c.vessel_id, "pid": c.proc.pid, "mavlink": c.endpoint, "log": str(c.log_path)}
+                {
+                    "role": c.role,
+                    "vessel_id": c.vessel_id,
+                    "pid": c.proc.pid,
+                    "mavlink": c.endpoint,
+                    "endpoint": c.endpoint,
+                    "log": str(c.log_path),
+                }
                 for c in self.children
             ],
         }
@@ -629,11 +639,12 @@ class FleetRun:
                 lost_grace_s=grace,
                 obstacles_in_force=self.collector.obstacles_in_force(self.collector.ticks),
                 contacts_in_force=self.collector.contacts_in_force(self.collector.ticks),
+                assigned=self.routes.assigned(),
             )
         except OSError as exc:  # the disk store's scratch columns
             return self._finish_without_record(outcome, exc, extra)
         self._write_outputs(summary, store)
-        unsafe = bool(summary["pair_violations"] or summary["obstacle_violations"])
+        unsafe = bool(summary["pair_violations"] or summary["obstacle_violations"] or summary["contact_violations"])
         if self.disk_error is not None:
             code = EXIT_LOST  # the run did not complete as planned, or its record is incomplete
         elif outcome == "down":  # brought down by the operator: still judged on what happened

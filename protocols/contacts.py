@@ -27,6 +27,7 @@ import numpy as np
 from .obstacles import Polygon
 
 KINDS = ("traffic", "vessel")
+AIS_CLASSES = ("A", "B", "exact")  # protocols.ais: a transponder's class, or the scripted truth every tick
 MAX_HULL_M = 500.0  # the longest hull a contact may have [m] (the largest ships are 400 m)
 MAX_SPEED = 30.0  # the fastest contact [m/s] (about 58 kn)
 MAX_COORD = 1.0e6  # |x|, |y| of a contact [m]
@@ -99,6 +100,20 @@ class Contact:
     def velocity(self) -> np.ndarray:
         return self.speed * np.array([math.cos(self.course), math.sin(self.course)])
 
+    def moved(self, *, x: float, y: float, t: float, uncertainty: float) -> Contact:
+        """This contact at another place, time and uncertainty, without validating again: for
+        states derived from a valid one by finite arithmetic (dead reckoning), built every tick
+        for every contact in view (the checks of a new Contact cost 30 µs). ``uncertainty`` is
+        clamped to MAX_UNCERTAINTY_M; x and y must be finite."""
+        out = object.__new__(Contact)
+        for name in Contact.__slots__:  # type: ignore[attr-defined]
+            object.__setattr__(out, name, getattr(self, name))
+        object.__setattr__(out, "x", float(x))
+        object.__setattr__(out, "y", float(y))
+        object.__setattr__(out, "t", float(t))
+        object.__setattr__(out, "uncertainty", min(float(uncertainty), MAX_UNCERTAINTY_M))
+        return out
+
     def at(self, t: float) -> Contact:
         """Dead-reckoned to ``t``: straight on at course and speed for at most DEAD_RECKON_MAX_S,
         then held there; the uncertainty grown by UNCERTAINTY_RATE per second of age all along
@@ -158,8 +173,11 @@ class TrafficTrack:
     R_o: float = 6.0
     extends: bool = False
     course: float = 0.0  # [rad] the heading of a ship whose track has no length (it never moves)
+    ais_class: str = "A"  # how the swarm learns of it (protocols.ais): an AIS class A or B transponder, or "exact"
 
     def __post_init__(self) -> None:
+        if self.ais_class not in AIS_CLASSES:
+            raise ContactError(f"contact {self.id}: ais_class must be one of {', '.join(AIS_CLASSES)}, got {self.ais_class!r}")
         if len(self.points) < 2:
             raise ContactError(f"contact {self.id}: a track needs at least two points (t, x, y)")
         for k, p in enumerate(self.points):
@@ -178,13 +196,24 @@ class TrafficTrack:
 
     @classmethod
     def straight(
-        cls, id: str, length: float, beam: float, x: float, y: float, course: float, speed: float, t0: float = 0.0, **band: float
+        cls,
+        id: str,
+        length: float,
+        beam: float,
+        x: float,
+        y: float,
+        course: float,
+        speed: float,
+        t0: float = 0.0,
+        *,
+        ais_class: str = "A",
+        **band: float,
     ) -> TrafficTrack:
         """A ship at (x, y) from ``t0`` on, holding ``course`` [rad] at ``speed`` [m/s]."""
         _number(f"contact {id}: speed", speed, 0.0, MAX_SPEED)
         _number(f"contact {id}: course", course, -4 * math.pi, 4 * math.pi)
         leg = ((t0, x, y), (t0 + 1.0, x + speed * math.cos(course), y + speed * math.sin(course)))
-        return cls(id, length, beam, leg, extends=True, course=course, **band)
+        return cls(id, length, beam, leg, extends=True, course=course, ais_class=ais_class, **band)
 
     def _course(self, k: int) -> float:
         """The direction of leg k (points k − 1 → k); on a leg where the ship waits (no length),

@@ -39,6 +39,7 @@ Sideslip = Literal["atan2", "atan", "none"]
 SurgeTarget = Literal["signed", "resultant"]
 InsideRing = Literal["clamp", "zero"]
 Safety = Literal["none", "cbf", "orca", "dwa"]
+ContactSafety = Literal["rollout", "vo"]
 
 _CHOICES: dict[str, tuple[str, ...]] = {
     "sigma_gradient": ("exact", "paper"),
@@ -49,6 +50,7 @@ _CHOICES: dict[str, tuple[str, ...]] = {
     "surge_target": ("signed", "resultant"),
     "inside_ring": ("clamp", "zero"),
     "safety": ("none", "cbf", "orca", "dwa"),
+    "contact_safety": ("rollout", "vo"),
 }
 BOOL_OPTIONS = (
     "speed_feedforward",
@@ -61,6 +63,7 @@ BOOL_OPTIONS = (
     "late_orders",
     "obstacle_potential",
     "routes",
+    "colregs",
 )
 
 
@@ -138,12 +141,17 @@ class LawOptions:
     envelope: bool = False  # Ṗ_id planned inside the hull's feasible envelope (speed, braking, turn rate)
     priorities: bool = False  # under saturation: avoidance before formation before tracking
     safety: Safety = "none"  # the safety layer on the velocity: braking barrier, ORCA or dynamic window
+    # ... against contacts (ships): a rollout of the hull's own response over a horizon from its
+    # envelope, turning out of the way (vessel_agent/evasion.py), or the velocity obstacle over
+    # lookahead_s and a barrier that makes up the ship's whole closing speed (the earlier method)
+    contact_safety: ContactSafety = "rollout"
     bounded_layers: bool = False  # sliding-mode layers on feasible reference models, gains within the limits
     anti_windup: bool = False  # a saturated actuator holds its reference model back (back-calculation)
     late_orders: bool = False  # a checkpoint must be reached before the reference moves past it
     obstacle_potential: bool = True  # the realistic plan adds the Eq. 9–13 obstacle field (else obstacles are the safety layer's)
     # --- the mission layer (not in the paper; vessel_agent/routes.py) ---
     routes: bool = True  # waypoints are reached along a route around the obstacles, at a pace, waiting for the swarm
+    colregs: bool = False  # the swarm gives way to traffic as one vessel under the rules of the road (vessel_agent/colregs.py)
 
     def __post_init__(self) -> None:
         for name, allowed in _CHOICES.items():
@@ -155,6 +163,8 @@ class LawOptions:
                 raise ParamError(f"{name} must be true or false, got {getattr(self, name)!r}")
         if (self.safety != "none" or self.bounded_layers or self.anti_windup) and not self.envelope:
             raise ParamError("safety, bounded_layers and anti_windup work on the planned envelope: they need envelope = true")
+        if self.colregs and not (self.late_orders and self.envelope):
+            raise ParamError("colregs moves a late-orders reference within the envelope: it needs late_orders = true and envelope = true")
 
     @property
     def realistic(self) -> bool:
@@ -186,6 +196,7 @@ PRESETS: dict[str, LawOptions] = {
         anti_windup=True,
         late_orders=True,
         obstacle_potential=False,
+        colregs=True,
     ),
     "corrected": LawOptions(
         routes=False,
@@ -249,6 +260,11 @@ class RealisticParams:
     integral_max_m: float = 5.0  # ... shifting the target by at most this [m]
     orca_horizon_s: float = 4.0  # ORCA's time horizon (safety = "orca") [s]
     dwa_horizon_s: float = 4.0  # the dynamic window's prediction horizon (safety = "dwa") [s]
+    # --- the rules of the road (options.colregs; vessel_agent/colregs.py) ---
+    pass_margin_m: float = 10.0  # traffic: the swarm passes a ship this much wider than its own clearance [m]
+    head_on_deg: float = 12.0  # traffic: head-on when each is within this of the other's bow [°]
+    decide_every_s: float = 0.5  # traffic: the manoeuvre is chosen afresh this often [s of sim time]
+    stand_on_s: float = 40.0  # traffic: a stand-on swarm keeps course and speed until the TCPA is below this [s] (Rule 17)
 
     def __post_init__(self) -> None:
         _check_positive(
@@ -276,6 +292,10 @@ class RealisticParams:
                 "lag_max_m",
                 "orca_horizon_s",
                 "dwa_horizon_s",
+                "pass_margin_m",
+                "head_on_deg",
+                "decide_every_s",
+                "stand_on_s",
             ),
         )
         _check_positive(

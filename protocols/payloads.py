@@ -430,6 +430,7 @@ def track_to_json(track: TrafficTrack) -> dict[str, Any]:
         "R_o": track.R_o,
         "extends": track.extends,
         "course": track.course,
+        "ais_class": track.ais_class,
     }
 
 
@@ -437,8 +438,10 @@ def decode_track(doc: Any, where: str = "contact") -> TrafficTrack:
     """One scripted ship from its JSON form (as in ORDERS); raises PayloadError naming ``where``."""
     if not isinstance(doc, dict):
         raise PayloadError(f"{where} must be an object")
-    _keys(doc, where, {"id", "length", "beam", "points", "r_o", "R_o", "extends", "course"})
-    cid, extends, raw = doc["id"], doc["extends"], doc["points"]
+    _keys(doc, where, {"id", "length", "beam", "points", "r_o", "R_o", "extends", "course", "ais_class"})
+    cid, extends, raw, ais_class = doc["id"], doc["extends"], doc["points"], doc["ais_class"]
+    if not isinstance(ais_class, str):
+        raise PayloadError(f"{where}.ais_class must be a string, got {ais_class!r}")
     if not isinstance(cid, str) or not 1 <= len(cid) <= 64:
         raise PayloadError(f"{where}.id must be a string of 1…64 characters, got {cid!r}")
     if not isinstance(extends, bool):
@@ -460,6 +463,7 @@ def decode_track(doc: Any, where: str = "contact") -> TrafficTrack:
             R_o=_num(doc["R_o"], f"{where}.R_o"),
             extends=extends,
             course=_num(doc["course"], f"{where}.course"),
+            ais_class=ais_class,
         )
     except ContactError as exc:
         raise PayloadError(f"{where}: {exc}") from None
@@ -641,6 +645,12 @@ class RouteMsg:
     seq: int  # the orders the route is for
     points: tuple[tuple[float, float], ...]  # at least two
     replans: int = 0
+    # The encounter class the vessel's rules of the road gave each ship (contact id, class), the
+    # newest MAX_ROUTE_ENCOUNTERS (vessel_agent.colregs; the scorecard's "assigned").
+    encounters: tuple[tuple[str, str], ...] = ()
+
+
+MAX_ROUTE_ENCOUNTERS = 64
 
 
 def encode_route(msg: RouteMsg) -> bytes:
@@ -652,6 +662,7 @@ def encode_route(msg: RouteMsg) -> bytes:
         "seq": msg.seq,
         "points": [list(p) for p in msg.points],
         "replans": msg.replans,
+        "encounters": [list(e) for e in msg.encounters[-MAX_ROUTE_ENCOUNTERS:]],
     }
     return json.dumps(doc, allow_nan=False, separators=(",", ":")).encode()
 
@@ -664,18 +675,28 @@ def _count(doc: dict[str, Any], name: str, low: int, high: int) -> int:
 
 
 def decode_route(data: bytes) -> RouteMsg:
-    doc = _json_message(data, "route", {"version", "type", "vessel_id", "tick", "seq", "points", "replans"})
+    doc = _json_message(data, "route", {"version", "type", "vessel_id", "tick", "seq", "points", "replans", "encounters"})
     if doc["type"] != "route":
         raise PayloadError(f"expected type 'route', got {doc['type']!r}")
     raw = doc["points"]
     if not isinstance(raw, list) or not 2 <= len(raw) <= MAX_ROUTE_POINTS:
         raise PayloadError(f"route points must be a list of 2…{MAX_ROUTE_POINTS} [x, y] pairs")
+    enc = doc["encounters"]
+    if not isinstance(enc, list) or len(enc) > MAX_ROUTE_ENCOUNTERS:
+        raise PayloadError(f"route encounters must be a list of at most {MAX_ROUTE_ENCOUNTERS} [contact, class] pairs")
+    pairs = []
+    for i, e in enumerate(enc):
+        ok = isinstance(e, list) and len(e) == 2 and all(isinstance(v, str) and 1 <= len(v) <= 64 and v.isprintable() for v in e)
+        if not ok:
+            raise PayloadError(f"route encounters[{i}] must be a [contact id, class] pair of 1…64 printable characters, got {e!r}")
+        pairs.append((e[0], e[1]))
     return RouteMsg(
         _count(doc, "vessel_id", 1, MAX_VESSELS),
         _count(doc, "tick", 0, 2**32 - 1),
         _count(doc, "seq", 0, 2**63 - 1),
         tuple(_points(raw, "route.points")),
         _count(doc, "replans", 0, 2**32 - 1),
+        tuple(pairs),
     )
 
 

@@ -464,7 +464,8 @@ def _contacts(rd: _Reader, data: dict[str, Any], safe: SafeDistances, taken: set
     """``[[contacts]]``: traffic ships, each either a track of points ``[[t, x, y], ...]`` (``extends``:
     on along the last leg after it) or a start ``x, y`` at ``t0`` with ``course_deg`` and ``speed``;
     ``length`` and ``beam``; the clearance ``r_o`` (default: the pair distance r_r) and the band
-    ``R_o`` (default R_r)."""
+    ``R_o`` (default R_r); ``ais_class`` (``A``, ``B`` or ``exact``, protocols.ais: how the swarm
+    learns of it)."""
     out: list[TrafficTrack] = []
     ids = set(taken)
     for k, item in enumerate(rd.array_of_tables(data, "contacts", "")):
@@ -479,9 +480,10 @@ def _contacts(rd: _Reader, data: dict[str, Any], safe: SafeDistances, taken: set
             r_o=rd.number(item, "r_o", prefix, default=safe.r_r, positive=True),
             R_o=rd.number(item, "R_o", prefix, default=safe.R_r, positive=True),
         )
+        ais_class = rd.string(item, "ais_class", prefix, default="A")
         try:
             if "points" in item:
-                rd.keys(item, prefix, {"id", "length", "beam", "r_o", "R_o", "points", "extends"})
+                rd.keys(item, prefix, {"id", "length", "beam", "r_o", "R_o", "points", "extends", "ais_class"})
                 raw = item["points"]
                 if not isinstance(raw, list) or not all(
                     isinstance(p, list) and len(p) == 3 and all(isinstance(c, (int, float)) and not isinstance(c, bool) for c in p)
@@ -489,9 +491,10 @@ def _contacts(rd: _Reader, data: dict[str, Any], safe: SafeDistances, taken: set
                 ):
                     raise rd.fail(f"{prefix}.points", raw, "expected a list of [t, x, y] number triples")
                 pts = tuple((float(p[0]), float(p[1]), float(p[2])) for p in raw)
-                out.append(TrafficTrack(cid, points=pts, extends=rd.boolean(item, "extends", prefix, default=False), **hull))
+                extends = rd.boolean(item, "extends", prefix, default=False)
+                out.append(TrafficTrack(cid, points=pts, extends=extends, ais_class=ais_class, **hull))  # type: ignore[arg-type]
             else:
-                rd.keys(item, prefix, {"id", "length", "beam", "r_o", "R_o", "x", "y", "course_deg", "speed", "t0"})
+                rd.keys(item, prefix, {"id", "length", "beam", "r_o", "R_o", "x", "y", "course_deg", "speed", "t0", "ais_class"})
                 out.append(
                     TrafficTrack.straight(
                         cid,
@@ -500,6 +503,7 @@ def _contacts(rd: _Reader, data: dict[str, Any], safe: SafeDistances, taken: set
                         course=math.radians(rd.number(item, "course_deg", prefix)),
                         speed=rd.number(item, "speed", prefix, nonnegative=True),
                         t0=rd.number(item, "t0", prefix, default=0.0),
+                        ais_class=ais_class,
                         **hull,
                     )
                 )

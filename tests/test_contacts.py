@@ -150,6 +150,16 @@ def _score(scn, traj) -> dict:  # type: ignore[no-untyped-def]
     return summarize(scn, traj, engine="inprocess", seed=scn.seed, wall_time_s=1.0)
 
 
+class _Blind:
+    """An AIS picture that never shows a ship (a swarm blind to the traffic)."""
+
+    def __init__(self, seed: int) -> None:
+        pass
+
+    def at(self, tracks: tuple, t: float, **_: object) -> tuple:
+        return ()
+
+
 def test_the_swarm_gives_way_to_the_crossing_ship() -> None:
     """The ship's hull crosses the swarm's line from t = 18 s to 32 s; 40 s covers the encounter
     (the whole run, every waypoint reached, is the slow test below)."""
@@ -157,8 +167,11 @@ def test_the_swarm_gives_way_to_the_crossing_ship() -> None:
     s = _score(scn, traj)
     assert s["contact_violations"] == 0 and s["min_contact_clearance_m"] > scn.contacts[0].r_o, s["min_contact_clearance_m"]
     assert s["pair_violations"] == 0 and s["obstacle_violations"] == 0
-    # It met the ship: the closest approach is within the band where the ship was avoided.
-    assert s["min_contact_clearance_m"] < 3.0 * scn.contacts[0].R_o
+    # It met the ship, from the port side: the swarm stood on, then kept out of its way (the rules
+    # of the road, vessel_agent/colregs.py), passing it at a ship's length or less.
+    (e,) = s["encounters"]
+    assert e["class"] == "crossing-stand-on" and e["risk"], e
+    assert s["min_contact_clearance_m"] < scn.contacts[0].length
 
 
 @pytest.mark.slow
@@ -168,8 +181,8 @@ def test_traffic_crossing_is_safe_and_every_waypoint_is_reached(monkeypatch: pyt
     s = _score(scn, traj)
     assert s["contact_violations"] == 0 and s["pair_violations"] == 0 and s["obstacle_violations"] == 0
     assert all(w["reached_at_s"] is not None for w in s["waypoints"]), s["waypoints"]
-    # The same run with a law blind to the ship goes through its hull: the test can fail.
-    monkeypatch.setattr(engine, "contact_bodies", lambda contacts: ())
+    # The same run with a swarm blind to the ship (no AIS picture) goes through its hull: the test can fail.
+    monkeypatch.setattr(engine, "AisPicture", _Blind)
     blind, _ = simulate(with_overrides(scn, duration_s=40.0))
     b = _score(with_overrides(scn, duration_s=40.0), blind)
     assert b["contact_violations"] > 100 and b["min_contact_clearance_m"] < 0.0
@@ -280,7 +293,8 @@ def test_the_ships_report_themselves_from_their_own_process(tmp_path: Path) -> N
             rows = json.loads(run.stdout)["contacts"] if run.returncode == 0 else []
             heard = next((c for c in rows if c["id"] == "ship" and c["age_s"] is not None), None)
             time.sleep(0.3)
-        assert heard is not None and heard["kind"] == "traffic" and 0.0 <= heard["age_s"] < 2.0, heard
+        # An AIS class A report of a ship at 11.7 kn comes every 10 s (protocols.ais).
+        assert heard is not None and heard["kind"] == "traffic" and 0.0 <= heard["age_s"] < 11.0, heard
         assert heard["length_m"] == 60.0 and heard["beam_m"] == 12.0 and abs(heard["speed"] - 6.0) < 1e-6
         proc.wait(timeout=90)  # (the run's own verdict is other tests' business: real time on a busy machine)
     finally:

@@ -250,7 +250,7 @@ def test_a_malformed_status_is_refused(change, problem):
 
 
 def test_route_round_trip_and_rejections() -> None:
-    msg = P.RouteMsg(3, 120, 2, ((20.0, 0.0), (62.5, -45.25), (170.0, 0.0)), 1)
+    msg = P.RouteMsg(3, 120, 2, ((20.0, 0.0), (62.5, -45.25), (170.0, 0.0)), 1, (("ship", "head-on"), ("ais-257000123", "overtaken")))
     assert P.decode_route(P.encode_route(msg)) == msg
     doc = json.loads(P.encode_route(msg))
     for field, value, match in (
@@ -259,6 +259,11 @@ def test_route_round_trip_and_rejections() -> None:
         ("vessel_id", 0, "vessel_id"),
         ("seq", -1, "seq"),
         ("type", "orders", "expected type 'route'"),
+        ("encounters", [["ship"]], "pair"),
+        ("encounters", [["ship", 3]], "pair"),
+        ("encounters", [["", "head-on"]], "pair"),
+        ("encounters", {"ship": "head-on"}, "list"),
+        ("encounters", [["s", "h"]] * 65, "at most 64"),
     ):
         bad = dict(doc, **{field: value})
         with pytest.raises(P.PayloadError, match=match):

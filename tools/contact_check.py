@@ -27,19 +27,29 @@ KEYS = (
 )
 
 
+class _Blind:
+    """An AIS picture that shows no ship (the swarm's rules of the road and its law blind to them)."""
+
+    def __init__(self, seed: int) -> None:
+        pass
+
+    def at(self, tracks: tuple, t: float, **_: object) -> tuple:
+        return ()
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("scenario")
     args = ap.parse_args()
     scn = load_scenario(args.scenario)
-    seeing = engine.contact_bodies
+    seeing = engine.AisPicture
     out = {}
-    for name, bodies in (("law sees the ships", seeing), ("ships hidden from the law", lambda contacts: ())):
-        engine.contact_bodies = bodies
+    for name, picture in (("law sees the ships", seeing), ("ships hidden from the law", _Blind)):
+        engine.AisPicture = picture
         traj, wall = engine.simulate(scn)
         s = summarize(scn, traj, engine="inprocess", seed=scn.seed, wall_time_s=wall)
         out[name] = {k: s.get(k) for k in KEYS} | {"waypoints": len(s["waypoints"])}
-    engine.contact_bodies = seeing
+    engine.AisPicture = seeing
     print(json.dumps({"scenario": scn.name, **out}, indent=2))
     return 0
 

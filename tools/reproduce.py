@@ -284,6 +284,77 @@ def realistic_sections(w: Any) -> None:
     w("")
 
 
+# ----------------------------------------------------------------------------------------------
+# Traffic (issue 27): the ships of scenarios/traffic_*.toml met by the realistic law with its
+# rules of the road and its vessel-level contact safety, each taken out in turn, and the law as
+# it was before (no rules, the velocity obstacle and full-closing-speed barrier against ships).
+
+TRAFFIC = ("traffic_crossing", "traffic_head_on", "traffic_overtaking", "traffic_stopped")
+TRAFFIC_VARIANTS: list[tuple[dict[str, Any], str]] = [
+    ({}, "rules of the road + rollout evasion (the realistic preset)"),
+    ({"colregs": False}, "rollout evasion alone (no rules of the road, no stopped ships in the route)"),
+    ({"contact_safety": "vo"}, "rules of the road + the velocity obstacle and closing-speed barrier"),
+    ({"colregs": False, "contact_safety": "vo"}, "neither: the law before (velocity obstacle over 12 s, closing-speed barrier)"),
+]
+HEADER_TRAFFIC = (
+    "| scenario, law | min contact clr [m] | contact viol. | min pair d [m] | pair viol. | reached | arrival delay per waypoint [s] | "
+    "encounter: class, CPA [m], rules |\n|---|---|---|---|---|---|---|---|"
+)
+
+
+def traffic_row(label: str, s: dict[str, Any]) -> str:
+    delays = " / ".join(f(w["arrival_delay_s"], 1) for w in s["waypoints"])
+    enc = []
+    for e in s.get("encounters", []):
+        verdict = (
+            "-"
+            if e.get("compliant") is None
+            else ("complied" if e["compliant"] else "failed " + ", ".join(k for k, ok in e["rules"].items() if not ok))
+        )
+        enc.append(f"{e.get('class') or '–'}, {f(e.get('cpa_m'), 1)}, {verdict}")
+    return (
+        f"| {label} | {f(s['min_contact_clearance_m'])} | {s['contact_violations']} | {f(s['min_pair_distance_m'])} | "
+        f"{s['pair_violations']} | {s['waypoints_reached']} of {len(s['waypoints'])} | {delays} | {'; '.join(enc) or '–'} |"
+    )
+
+
+def traffic_sections(w: Any) -> None:
+    w("## Traffic (not in the paper): the rules of the road and the contact safety layer side by side")
+    w("")
+    w(
+        "The realistic law against ships that hold course and speed whatever the swarm does: `scenarios/traffic_crossing.toml` "
+        "(a 60 m ship crossing at 90° from port), `traffic_head_on.toml` (60 m, 6 m/s, head-on 3 m off the line), "
+        "`traffic_overtaking.toml` (40 m at 9 m/s from astern) and `traffic_stopped.toml` (30 m, stopped across the "
+        "route); seed 1, the ships seen through AIS (`protocols/ais.py`). Each row changes one part: the rules of the "
+        "road for the swarm as one vessel (`vessel_agent/colregs.py`, option `colregs`) and the vessel-level "
+        "safety against contacts (option `contact_safety`: `rollout`, `vessel_agent/evasion.py`, or `vo`). "
+        "'min contact clr' is the closest any vessel came to a ship's hull outline (negative: inside it); a contact "
+        "violation is a tick with a vessel within the ship's r_o (3 m). The encounter columns are the scorecard's "
+        "(`fleet_gcs/encounters.py`); every generated encounter is in `docs/encounters.md` (`make encounters`)."
+    )
+    w("")
+    w(HEADER_TRAFFIC)
+    scns, labels = [], []
+    for name in TRAFFIC:
+        base = load_scenario(ROOT / "scenarios" / f"{name}.toml")
+        for ov, text in TRAFFIC_VARIANTS:
+            scns.append(with_options(base, "realistic", **ov))
+            labels.append(f"{name}, {text}")
+    results = run_many(scns)
+    for label, s in zip(labels, results):
+        w(traffic_row(label, s))
+    w("")
+    by = {text: [s for (ov, text2), s in zip(TRAFFIC_VARIANTS * len(TRAFFIC), results) if text2 == text] for _, text in TRAFFIC_VARIANTS}
+    parts = []
+    for _, text in TRAFFIC_VARIANTS:
+        rs = by[text]
+        viol = sum(r["contact_violations"] + r["pair_violations"] for r in rs)
+        missed = sum(len(r["waypoints"]) - r["waypoints_reached"] for r in rs)
+        parts.append(f"{text}: {viol} violating ticks, {missed} waypoints missed")
+    w("Over the four scenarios: " + "; ".join(parts) + ".")
+    w("")
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--out", default=str(ROOT / "docs" / "reproduction.md"))
@@ -404,6 +475,7 @@ def main(argv: list[str] | None = None) -> int:
     w("")
 
     realistic_sections(w)
+    traffic_sections(w)
 
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text("\n".join(lines) + "\n")

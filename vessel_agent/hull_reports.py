@@ -9,6 +9,7 @@ import threading
 from typing import Any
 
 from protocols import payloads
+from protocols.ais import dead_reckoned
 from protocols.contacts import Contact, ContactError, vessel_contact
 
 
@@ -82,14 +83,15 @@ class ShipReports:
                 self.latest[contact.id] = (contact, t_us)
 
     def reported(self, t: float, *, unless: set[str] = frozenset()) -> list[tuple[Contact, float]]:  # type: ignore[assignment]
-        """(contact dead-reckoned to time ``t``, age of its report [s]) for each ship reported,
-        but those named in ``unless`` (the ships the orders script)."""
+        """(contact dead-reckoned to time ``t`` as AIS reports are, protocols.ais.dead_reckoned;
+        age of its report [s]) for each ship reported, but those named in ``unless`` (the ships
+        the orders script)."""
         with self._lock:
             items = sorted((k, v) for k, v in self.latest.items() if k not in unless)
         out = []
         for _, (c, _t_us) in items:
             try:
-                out.append((c.at(t), max(0.0, t - c.t)))
+                out.append((dead_reckoned(c, t), max(0.0, t - c.t)))
             except ContactError:
                 self.malformed += 1
         return out

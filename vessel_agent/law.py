@@ -18,7 +18,8 @@ from typing import Any, Sequence
 import numpy as np
 
 from protocols.contacts import Contact
-from protocols.obstacles import within_reach
+from protocols.envelope import Envelope
+from protocols.obstacles import Obstacle, within_reach
 from protocols.orders import Orders
 from protocols.params import Gains
 from protocols.vessel import PSI, R, U, V, earth_velocity
@@ -26,6 +27,8 @@ from protocols.vessel import PSI, R, U, V, earth_velocity
 from .law_state import FilterState, Internals, LawConfig
 from .potentials import pair_gradient, ring_gradient_along
 from .realistic import ASTERN_SHARE, Body, bodies, bounded_layers, prioritised_sum, safe_commands, saturated, steering
+from . import evasion
+from .colregs import RulesConfig
 from .reference import OrderReference, Pace, straight
 from .routes import plan_route
 
@@ -82,19 +85,27 @@ def order_reference(cfg: LawConfig, orders: Orders, t_start: float, *, vessels: 
     obstacles = cfg.obstacles
 
     @functools.lru_cache(maxsize=256)
-    def planned(start: tuple[float, float], goal: tuple[float, float], sigma_d: float) -> tuple[tuple[float, float], ...]:
+    def planned(
+        start: tuple[float, float], goal: tuple[float, float], sigma_d: float, extra: tuple[Obstacle, ...]
+    ) -> tuple[tuple[float, float], ...]:
         # Clear of every obstacle by the safety margin plus twice the swarm's RMS radius √(nσ_d)
         # (Eq. 2: its outer hulls, which a turn swings wider still), else by that radius, else by
         # half of it, else by the margin alone (a narrow passage taken in a file).
         radius = math.sqrt(vessels * sigma_d)
         margins = (p.margin_m + 2.0 * radius, p.margin_m + radius, p.margin_m + 0.5 * radius, p.margin_m)
-        return plan_route(np.array(start), np.array(goal), obstacles, margins, in_file=1)
+        return plan_route(np.array(start), np.array(goal), obstacles + extra, margins, in_file=1)
+
+    def planner(
+        start: tuple[float, float], goal: tuple[float, float], sigma_d: float, extra: tuple[Obstacle, ...] = ()
+    ) -> tuple[tuple[float, float], ...]:
+        # A route is a pure function of its ends, σ_d and the stopped contacts in it (extra,
+        # OrderReference.route_obstacles): a reference waiting at a checkpoint asks for the same
+        # next leg every tick, and planning it each time took 75 % of a real-time agent's CPU
+        # (six agents could not keep 50 Hz on two cores). Memoised, bit for bit.
+        return planned((float(start[0]), float(start[1])), (float(goal[0]), float(goal[1])), float(sigma_d), tuple(extra))
 
     def router(start: tuple[float, float], goal: tuple[float, float], sigma_d: float) -> tuple[tuple[float, float], ...]:
-        # A route is a pure function of its ends and σ_d: a reference waiting at a checkpoint asks
-        # for the same next leg every tick, and planning it each time took 75 % of a real-time
-        # agent's CPU (six agents could not keep 50 Hz on two cores). Memoised, bit for bit.
-        return planned((float(start[0]), float(start[1])), (float(goal[0]), float(goal[1])), float(sigma_d))
+        return planner(start, goal, sigma_d)
 
     return OrderReference(
         orders,
@@ -105,6 +116,31 @@ def order_reference(cfg: LawConfig, orders: Orders, t_start: float, *, vessels: 
         integral_rate=p.integral_rate,
         integral_radius_m=p.integral_radius_m,
         integral_max_m=p.integral_max_m,
+        rules=rules_config(cfg, pace) if opt.colregs else None,
+        obstacles=obstacles,
+        planner=planner if opt.colregs and opt.routes else None,
+    )
+
+
+def rules_config(cfg: LawConfig, pace: Pace) -> RulesConfig:
+    """The rules layer's view of what the swarm can do (:mod:`vessel_agent.colregs`), from the
+    hull's envelope: its reference turns at half a hull's turn rate at cruise (the outer hulls of
+    a turning formation must go round faster), and the horizon is long enough to turn 90° and get clear, two and a half times over (at least 60 s)."""
+    env, p = cfg.envelope, cfg.realistic
+    assert env is not None
+    turn_rate, clear_s, horizon = _rules_times(env, pace.speed)
+    return RulesConfig(
+        horizon_s=horizon,
+        turn_rate=turn_rate,
+        accel=pace.accel,
+        decel=min(2.0 * pace.accel, env.barrier_decel),
+        cruise=pace.speed,
+        pass_margin_m=p.pass_margin_m,
+        margin_m=p.margin_m,
+        head_on=math.radians(p.head_on_deg),
+        decide_every_s=p.decide_every_s,
+        stand_on_s=max(p.stand_on_s, clear_s),  # never later than the swarm needs to get clear on its own
+        clear_s=5.0,
     )
 
 
@@ -195,8 +231,55 @@ def pinv_rows(
     return w[None, :2] + (w[2] / (c * n * n * max(sigma, sigma_floor))) * dev
 
 
-def contact_bodies(contacts: Sequence[Contact]) -> tuple[Body, ...]:
-    """Contacts (as of the tick) as the law's moving bodies: each hull's outline and velocity."""
+# The contact manager's first cull keeps what could come this much nearer than the swarm can run
+# within the horizon: the swarm's own extent, the clearances and the passing distance [m].
+CULL_MARGIN_M = 200.0
+CULL_SLACK_M = 10.0  # the outline cull of contact_bodies is this much looser than the law's own (rounding)
+
+
+def traffic_window(cfg: LawConfig) -> tuple[float, float]:
+    """(reach [m], horizon [s]) within which a contact can matter to the law: the longer of the
+    rules layer's and the evasion's horizons, and twice the distance the swarm runs in it (the
+    rules layer's own cull counts the swarm's speed on top of the closing speed) plus
+    CULL_MARGIN_M. (inf, 0) for the paper's law (no cull: every contact is an obstacle)."""
+    env = cfg.envelope
+    if env is None or not cfg.options.envelope:
+        return math.inf, 0.0
+    horizon = evasion.horizon(env)
+    if cfg.options.colregs:
+        horizon = max(horizon, _rules_times(env, cfg.realistic.ref_speed_share * env.cruise_speed)[2])
+    return 2.0 * env.cruise_speed * horizon + CULL_MARGIN_M, horizon
+
+
+def _rules_times(env: "Envelope", pace_speed: float) -> tuple[float, float, float]:
+    """(the swarm reference's turn rate [rad/s], the time it needs to turn 90° and get clear [s],
+    the rules layer's horizon [s]) for a reference cruising at ``pace_speed``."""
+    turn_rate = 0.5 * float(env.turn_rate(np.array([pace_speed]))[0])
+    clear_s = env.turn_time + 0.5 * math.pi / turn_rate
+    return turn_rate, clear_s, max(60.0, 2.5 * clear_s)
+
+
+def contact_bodies(contacts: Sequence[Contact], *, near: np.ndarray | None = None, cfg: LawConfig | None = None) -> tuple[Body, ...]:
+    """Contacts (as of the tick) as the law's moving bodies: each hull's outline and velocity.
+
+    With ``near`` (own vessels' positions (m, 2)) and ``cfg``: only the contacts that could come
+    within reach of one of them within the evasion's horizon, the own hull running at its cruise
+    speed whichever way (a vectorised lower bound of the distance over the horizon): the rest are
+    opening or passing wide, and cost no outline."""
+    if not contacts:
+        return ()
+    if near is not None and cfg is not None and cfg.envelope is not None and cfg.options.envelope:
+        # The realistic law culls again per vessel, on the outlines (realistic.safe_commands);
+        # this one is CULL_SLACK_M looser, so it never drops what that one would keep.
+        env, p = cfg.envelope, cfg.realistic
+        rows = np.array([(c.x, c.y, c.speed, c.course, 0.5 * math.hypot(c.length, c.beam) + c.r_o + c.uncertainty) for c in contacts])
+        pos = rows[:, :2]
+        vel = rows[:, 2:3] * np.stack([np.cos(rows[:, 3]), np.sin(rows[:, 3])], axis=1)
+        reach = rows[:, 4] + p.margin_m + p.reach_m + CULL_SLACK_M
+        keep = np.zeros(len(contacts), dtype=bool)
+        for q in np.asarray(near, dtype=float).reshape(-1, 2):
+            keep |= evasion.relevant(env, q, pos, vel, reach, evasion.horizon(env))
+        contacts = [c for c, k in zip(contacts, keep) if k]
     return tuple((c.outline(), c.velocity) for c in contacts)
 
 

@@ -55,12 +55,13 @@ from protocols import mavlink as pm
 from protocols import payloads, zenoh_keys
 from protocols.child import OrphanWatch, parse_endpoint, write_port_file
 from protocols.zenoh_config import session_config
-from protocols.contacts import contacts_at
+from protocols.ais import AisPicture
+from protocols.contacts import Contact
 from protocols.links import LinkFaults, SwarmLink
 from protocols.procinfo import cpu_seconds, end_rt_priority, peak_rss_kib
 
 from .hull_reports import HullReports, ShipReports
-from .law import contact_bodies, control_step, law_config, order_reference
+from .law import contact_bodies, control_step, law_config, order_reference, traffic_window
 from .law_state import FilterState, Internals, LawConfig
 from .orders_latch import OrdersLatch
 from .plant_link import PlantLink
@@ -101,6 +102,7 @@ class Agent:
         hub: str = "v1",
         swarm_link: SwarmLink | None = None,
         transport_floor: bool = False,
+        seed: int = 0,
     ) -> None:
         self.dt = cfg.dt  # the control period (orders change the law's obstacles, never its period)
         # Benchmarks only (bench/bench_floor.py): the law is a no-op (zero command, zero internals),
@@ -121,6 +123,10 @@ class Agent:
         # The plants' reports of their hulls: a vessel that left the roster is still avoided.
         self.hulls = HullReports(vessel_id, fleet_key, r_o=cfg.safe.r_r, R_o=cfg.safe.R_r)
         self.ships = ShipReports(fleet_key)  # ships reported on the traffic keys (those not scripted are avoided too)
+        # The scripted ships as this vessel's AIS receiver knows them: the same reports, from the
+        # run's seed, as in the in-process engine (protocols.ais).
+        self.picture = AisPicture(seed)
+        self.window = traffic_window(cfg)  # (reach, horizon): the contacts that can matter
         self.mode = "starting"
         self.mode_running = "lockstep" if lockstep else "realtime"
         self.swarm = SwarmExchange(
@@ -160,6 +166,7 @@ class Agent:
         self.on_started: Callable[[], None] | None = None  # called once, with the first command sent
         self._route_sent: tuple[tuple[float, float], ...] | None = None  # the route last published ...
         self._route_tick = -1  # ... at this tick
+        self._met_sent: tuple[tuple[str, str], ...] = ()  # ... with these encounters
 
     # ------------------------------------------------------------------ Zenoh side
 
@@ -198,16 +205,18 @@ class Agent:
 
     def _send_route(self, tick: int, seq: int, dt: float) -> None:
         """The reference's route, when it changed (new orders, a leg added, a checkpoint passed, a
-        re-plan) and every ROUTE_RESEND_S of sim time (a supervisor that attached later sees it)."""
+        re-plan) or its rules of the road met a new ship, and every ROUTE_RESEND_S of sim time (a
+        supervisor that attached later sees it)."""
         ref = self.reference
         route = ref.route if ref is not None else None
         if route is None:
             return
         every = max(int(round(ROUTE_RESEND_S / dt)), 1)
-        if route is self._route_sent and tick - self._route_tick < every:
+        met = tuple(ref.rules.assigned.items()) if ref.rules is not None else ()
+        if route is self._route_sent and met == self._met_sent and tick - self._route_tick < every:
             return
-        self._route_sent, self._route_tick = route, tick
-        msg = payloads.RouteMsg(self.vessel_id, tick, seq, route, ref.replans)
+        self._route_sent, self._route_tick, self._met_sent = route, tick, met
+        msg = payloads.RouteMsg(self.vessel_id, tick, seq, route, ref.replans, met)
         self.route_pub.put(payloads.seal(self.fleet_key, payloads.encode_route(msg)))
 
     def declare(self) -> None:
@@ -247,7 +256,7 @@ class Agent:
         self.route_pub = s.declare_publisher(zenoh_keys.route(f, self.vessel_id), congestion_control=zenoh.CongestionControl.DROP)
         self.swarm.join()
 
-    def _contacts(self, t: float, orders: payloads.OrdersMsg) -> tuple:
+    def _contacts(self, t: float, orders: payloads.OrdersMsg, centroid: np.ndarray) -> tuple[Contact, ...]:
         """The hulls to avoid that are not the roster's at time ``t``: the scripted ships of the
         orders in force (the scenario's and those added since), the ships reported on the traffic
         keys that the orders do not script (dead-reckoned from their report), and every vessel that
@@ -257,9 +266,11 @@ class Agent:
         roster = set(self.swarm.last_roster)
         scripted = {c.id for c in orders.contacts}
         reported = tuple(c for c, _ in self.ships.reported(t, unless=scripted)) if self.ships.latest else ()
-        hulls = (*contacts_at(orders.contacts, t), *reported, *self.hulls.lost_hulls(roster, t, orders.cleared))
+        reach, horizon = self.window
+        scripted_now = self.picture.at(orders.contacts, t, centre=centroid, reach=reach, horizon_s=horizon) if orders.contacts else ()
+        hulls = (*scripted_now, *reported, *self.hulls.lost_hulls(roster, t, orders.cleared))
         self.counters.contacts = len(hulls)
-        return contact_bodies(hulls) if hulls else ()
+        return hulls
 
     def fetch_orders(self) -> None:
         """Latched orders: ask the supervisor's queryable until it answers (bounded)."""
@@ -288,7 +299,9 @@ class Agent:
             # New orders come into force now (late orders restart their route from where the swarm is).
             self.reference = order_reference(cfg, orders.orders, t, vessels=len(states))
             self.reference_seq = orders.seq
-        x_h, x_h_dot = self.reference(t, states[:, :2].mean(axis=0))
+        centroid = states[:, :2].mean(axis=0)
+        hulls = self._contacts(t, orders, centroid)
+        x_h, x_h_dot = self.reference(t, centroid, states=states, contacts=hulls)
         self._send_route(tick, orders.seq, cfg.dt)
         # Real time: ticks without a state (dropped, or overtaken by a newer one) are time the
         # law's filters must still account for. Lockstep handles every tick: always one period.
@@ -304,7 +317,7 @@ class Agent:
             self.filt,
             elapsed_s=gap * cfg.dt if gap > 1 else None,
             heading_hint=self.reference.heading,
-            contacts=self._contacts(t, orders),
+            contacts=contact_bodies(hulls, near=states[own_idx : own_idx + 1, :2], cfg=cfg) if hulls else (),
         )
         return tau, internals
 
@@ -550,6 +563,7 @@ def serve(
                 hub=zenoh_keys.hub_name(scn.vessel_ids) if hub is None else hub,  # checked by SwarmExchange
                 swarm_link=SwarmLink(swarm_faults, scn.seed if seed is None else seed) if swarm_faults is not None else None,
                 transport_floor=transport_floor,
+                seed=scn.seed if seed is None else seed,
             )
             agent.on_started = watch.started
             signal.signal(signal.SIGTERM, lambda *_: agent.stop_flag.set())

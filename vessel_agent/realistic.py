@@ -43,6 +43,7 @@ import numpy as np
 from protocols.vessel import PSI, R, U, V
 
 from protocols.obstacles import Obstacle, faces_within, within_reach
+from . import evasion
 from .potentials import neighbour_candidates
 from .safety import allowed_closing_speed, barrier_terms, closest_in_interval, closest_in_polygon_disc, orca_constraints
 
@@ -136,6 +137,8 @@ def _safety_constraints(
     neighbours: np.ndarray,
     heading: np.ndarray,
     moving: tuple[Body, ...] = (),
+    *,
+    rollout: bool = False,
 ) -> tuple[tuple[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]:
     """Own vessel ``i``'s half-planes a·v ≤ b: (for the course, for the surge guarantee).
 
@@ -149,7 +152,10 @@ def _safety_constraints(
 
     ``moving``: contacts (hulls that are not the swarm's) as (outline, velocity): obstacles that
     move and do not cooperate, so the whole relative closing speed is ours to stop, and their
-    velocity obstacle is taken at their velocity.
+    velocity obstacle is taken at their velocity. With ``rollout`` (``contact_safety``), a
+    contact's own approach is the evasion's (:mod:`vessel_agent.evasion`): its barrier only
+    keeps the hull from closing on it by its own motion (a receding contact's speed is still
+    ours to use), and it has no velocity obstacle.
     """
     env = cfg.envelope
     assert env is not None
@@ -179,7 +185,9 @@ def _safety_constraints(
             surge_b.append(allowed_closing_speed(h_eff, decel * np.abs(a @ heading), p.recovery_rate))
     here = p_own[None, :]
     look = p.reach_m + env.cruise_speed * p.lookahead_s
-    for obs, vel in bodies(cfg.obstacles, moving):
+    fixed = len(cfg.obstacles)
+    for n_body, (obs, vel) in enumerate(bodies(cfg.obstacles, moving)):
+        contact = n_body >= fixed
         speed = math.hypot(vel[0], vel[1])
         if not within_reach(obs, here, look + speed * p.lookahead_s)[0]:
             continue
@@ -191,7 +199,7 @@ def _safety_constraints(
             a, b = orca_constraints(p_own, v_own, point[None, :], vel[None, :], radius, np.ones(1), p.orca_horizon_s, cfg.dt)
             course_a.append(a), course_b.append(b), surge_a.append(a), surge_b.append(b)
             continue
-        if d0 - obs.r_o - p.margin_m > 0.0:
+        if d0 - obs.r_o - p.margin_m > 0.0 and not (contact and rollout):
             # Look ahead: leave the obstacle's velocity obstacle over the horizon (whole share).
             a, b = orca_constraints(p_own, v_own, point[None, :], vel[None, :], radius, np.ones(1), p.lookahead_s, cfg.dt)
             course_a.append(a), course_b.append(b)
@@ -201,6 +209,8 @@ def _safety_constraints(
         toward = -normal  # against each face's outward normal; the whole closing speed is ours
         h = dist - obs.r_o - p.margin_m
         carried = toward @ vel  # a moving body's own speed towards us is closing speed we must make up
+        if contact and rollout:
+            carried = np.maximum(carried, 0.0)  # ... unless the evasion answers for it
         course_a.append(toward)
         course_b.append(allowed_closing_speed(h, decel * p.steer_share, p.recovery_rate) + carried)
         surge_a.append(toward)
@@ -257,16 +267,30 @@ def safe_commands(
         rows, cols = neighbour_candidates(positions, own, p.reach_m)
     else:
         rows, cols = np.zeros(0, dtype=np.intp), np.zeros(0, dtype=np.intp)
+    rollout = bool(moving) and opt.contact_safety == "rollout"
+    horizon_s = evasion.horizon(env)
+    if moving:  # per vessel, only the contacts that could come within reach of it (the same in every engine)
+        centres, radii, vels, r_os = evasion.bounds(moving)
+        reach = radii + r_os + p.margin_m + p.reach_m
     for k in range(m):
         i = int(own[k])
         heading = np.array([math.cos(psi[k]), math.sin(psi[k])])
-        (a_c, b_c), (a_s, b_s) = _safety_constraints(cfg, i, positions, vel_all, cols[rows == k], heading, moving)
+        mine = moving
+        if moving and np.isfinite(positions[i]).all():
+            mask = evasion.relevant(env, positions[i], centres, vels, reach, horizon_s)
+            mine = tuple(b for b, keep in zip(moving, mask) if keep)
+        if rollout and mine and np.isfinite(states[i]).all() and np.isfinite(v_nom[k]).all():
+            near = evasion.in_reach(env, positions[i], mine, horizon_s, p.margin_m)
+            alt = evasion.evade(env, states[i], v_nom[k], near, horizon_s, p.margin_m, astern_cap)
+            if alt is not None:
+                course[k] = alt  # the plan, out of the ships' way; pairs and obstacles still bind it
+        (a_c, b_c), (a_s, b_s) = _safety_constraints(cfg, i, positions, vel_all, cols[rows == k], heading, mine, rollout=rollout)
         finite = all(np.isfinite(x).all() for x in (a_c, b_c, a_s, b_s, v_nom[k], states[i]))
         if not finite:
             relax[k] = math.inf  # a diverged run: nothing to solve (the scorecard reports the divergence)
             continue
         if a_c.shape[0]:
-            course[k], _ = closest_in_polygon_disc(v_nom[k], a_c, b_c, cap)
+            course[k], _ = closest_in_polygon_disc(course[k], a_c, b_c, cap)
         nominal = float(steering(course[k : k + 1], psi[k : k + 1], u[k : k + 1], v[k : k + 1], astern_cap, turn[k])[1][0])
         if a_s.shape[0] == 0:
             surge[k] = nominal

@@ -11,11 +11,15 @@ from __future__ import annotations
 import math
 from collections import deque
 from dataclasses import dataclass, replace
-from typing import Callable
+from typing import Callable, Sequence
 
 import numpy as np
 
+from protocols.obstacles import Obstacle, Polygon
 from protocols.orders import OrderError, Orders
+from protocols.contacts import Contact
+
+from .colregs import UNDER_WAY_SPEED, RulesConfig, RulesOfTheRoad, wrap
 
 
 @dataclass(frozen=True, slots=True)
@@ -66,6 +70,8 @@ class Progress:
                   the swarm was) through every waypoint whose time has come, around the obstacles
     ``leg_s``     waypoints: how far along the route the reference is [m]
     ``gate_s``    waypoints: where the pending checkpoint lies on the route [m] (−1: not on it)
+    ``entry_speed`` waypoints: the speed the reference has where its route starts (one that
+                  rejoins its route after giving way to a ship is already under way) [m/s]
     """
 
     ref_t: float
@@ -75,6 +81,7 @@ class Progress:
     leg_path: tuple[tuple[float, float], ...] = ()
     leg_s: float = 0.0
     gate_s: float = -1.0
+    entry_speed: float = 0.0
 
     @classmethod
     def start(cls, orders: Orders, t: float) -> "Progress":
@@ -114,9 +121,18 @@ def advance_towards(before: np.ndarray, now: np.ndarray, goal: np.ndarray) -> fl
     return float(move @ to_goal) / dist if dist > 0.0 else float(np.hypot(move[0], move[1]))
 
 
-def replanned(progress: Progress, centroid: tuple[float, float], router: "Router", sigma_d: float) -> Progress:
+def pending_goal(progress: Progress) -> np.ndarray | None:
+    """Where the route leads next: its pending checkpoint, else its end (None: no route yet)."""
+    path, gate_s = progress.leg_path, progress.gate_s
+    if len(path) < 1:
+        return None
+    return _point_on(path, gate_s)[0] if gate_s >= 0.0 else np.asarray(path[-1], dtype=float)
+
+
+def replanned(progress: Progress, centroid: tuple[float, float], router: "Router", sigma_d: float, *, entry_speed: float = 0.0) -> Progress:
     """Waypoint progress with the route to its next goal (the pending checkpoint on the route,
-    else the route's end) planned afresh from where the swarm is; the route beyond that goal is kept."""
+    else the route's end) planned afresh from ``centroid`` (where the swarm is, or its
+    reference), entered at ``entry_speed``; the route beyond that goal is kept."""
     path, gate_s = progress.leg_path, progress.gate_s
     if len(path) < 1:
         return progress
@@ -127,7 +143,7 @@ def replanned(progress: Progress, centroid: tuple[float, float], router: "Router
         goal, rest = np.asarray(path[-1], dtype=float), ()
     head = router(centroid, (float(goal[0]), float(goal[1])), sigma_d)
     new_gate = _path_length(head) if gate_s >= 0.0 else -1.0
-    return replace(progress, leg_path=tuple(head) + tuple(rest), leg_s=0.0, gate_s=new_gate)
+    return replace(progress, leg_path=tuple(head) + tuple(rest), leg_s=0.0, gate_s=new_gate, entry_speed=float(entry_speed))
 
 
 def _bends_before(progress: Progress) -> bool:
@@ -144,6 +160,39 @@ def _bends_before(progress: Progress) -> bool:
 
 Router = Callable[[tuple[float, float], tuple[float, float], float], tuple[tuple[float, float], ...]]
 """(start, goal, σ_d) → the route between them, start first and goal last."""
+Planner = Callable[[tuple[float, float], tuple[float, float], float, tuple[Obstacle, ...]], tuple[tuple[float, float], ...]]
+"""(start, goal, σ_d, obstacles besides the fixed ones) → the route between them."""
+
+ROUTE_CHECK_S = 0.5  # [s] how often the stopped contacts are looked at for the route
+ROUTE_GRID_M = 1.0  # [m] a stopped contact's outline enters the route on this grid (a route is re-planned only when it moves)
+
+
+def _no_wider(new: tuple[Obstacle, ...], old: tuple[Obstacle, ...]) -> bool:
+    """Whether ``new`` holds the same outlines as ``old``, each kept clear of by no more than before."""
+    if len(new) != len(old):
+        return False
+    return all(
+        a.id == b.id and getattr(a, "vertices", None) == getattr(b, "vertices", None) and a.r_o <= b.r_o for a, b in zip(new, old)
+    )
+
+
+def route_obstacles(contacts: Sequence[Contact], centroid: np.ndarray, radius: float) -> tuple[Obstacle, ...]:
+    """The contacts a route must go round: ships that are stopped (not under way: slower than
+    vessel_agent.colregs.UNDER_WAY_SPEED; the rules of the road take the others), and swarm hulls
+    adrift outside the swarm's disc (one still among the survivors is their safety layer's). Each
+    is its hull's outline kept clear of by its r_o and its uncertainty, on a ROUTE_GRID_M grid."""
+    out: list[Obstacle] = []
+    cx, cy = float(centroid[0]), float(centroid[1])
+    for c in contacts:
+        if c.kind == "traffic" and c.speed >= UNDER_WAY_SPEED:
+            continue
+        if c.kind == "vessel" and math.hypot(c.x - cx, c.y - cy) <= radius + c.r_o + c.uncertainty:
+            continue
+        grid = ROUTE_GRID_M
+        corners = tuple((round(float(p[0]) / grid) * grid, round(float(p[1]) / grid) * grid) for p in c.corners())
+        r_o = math.ceil((c.r_o + c.uncertainty) / grid) * grid
+        out.append(Polygon(f"route:{c.id}", corners, R_o=r_o + 1.0, r_o=r_o, checked=False))
+    return tuple(sorted(out, key=lambda o: o.id))
 
 
 def straight(start: tuple[float, float], goal: tuple[float, float], sigma_d: float) -> tuple[tuple[float, float], ...]:
@@ -190,16 +239,19 @@ def late_target(
     return _late_waypoints(orders, t, dt, c, progress, gate, reached, gates, near, pace, router)
 
 
-def route_speed(path: tuple[tuple[float, float], ...], s: float, pace: Pace, *, stop_at: float | None = None) -> float:
-    """Speed of the reference ``s`` metres along ``path``: it starts and ends (or stops at
-    ``stop_at``) at the floor speed, accelerates and decelerates at ``pace.accel``, and passes
-    each bend no faster than pace.speed·cos(turn) (a turn of 90° or more at the floor speed)."""
+def route_speed(
+    path: tuple[tuple[float, float], ...], s: float, pace: Pace, *, stop_at: float | None = None, entry_speed: float = 0.0
+) -> float:
+    """Speed of the reference ``s`` metres along ``path``: it starts at the floor speed (or
+    ``entry_speed``, if higher) and ends (or stops at ``stop_at``) at the floor speed,
+    accelerates and decelerates at ``pace.accel``, and passes each bend no faster than
+    pace.speed·cos(turn) (a turn of 90° or more at the floor speed)."""
     pts = np.asarray(path, dtype=float)
     seg = np.diff(pts, axis=0)
     lengths = np.hypot(seg[:, 0], seg[:, 1])
     at = np.concatenate([[0.0], np.cumsum(lengths)])
     v0 = pace.min_speed
-    limits = [(0.0, v0), (float(at[-1]) if stop_at is None else float(stop_at), v0)]
+    limits = [(0.0, max(v0, entry_speed)), (float(at[-1]) if stop_at is None else float(stop_at), v0)]
     for k in range(1, len(pts) - 1):
         a, b = seg[k - 1], seg[k]
         la, lb = lengths[k - 1], lengths[k]
@@ -297,9 +349,11 @@ def _late_waypoints(orders, t, dt, c, progress, gate, reached, gates, near, pace
     length = _path_length(path)
     here, along = _point_on(path, s)
     stop = gate_s if gate_s >= 0.0 and not reached else length  # wait at an unreached checkpoint
+    # The entry speed holds while the route still starts where the reference rejoined it.
+    entry = progress.entry_speed if progress.leg_path and path and path[0] == progress.leg_path[0] else 0.0
     speed = 0.0
     if s < stop - 1e-9:
-        speed = route_speed(path, s, pace, stop_at=stop)
+        speed = route_speed(path, s, pace, stop_at=stop, entry_speed=entry)
         speed *= pace.lag_rate(_lag(c, here, (float(along[0]), float(along[1]))))
     new_s = min(s + speed * dt, stop)
     # The order's timeline runs with the clock, but not past the time of a checkpoint the swarm
@@ -311,7 +365,26 @@ def _late_waypoints(orders, t, dt, c, progress, gate, reached, gates, near, pace
     point, tangent = _point_on(path, new_s)
     x_h = np.array([point[0], point[1], orders.sigma_d(new_t, left=held)])
     x_h_dot = np.array([tangent[0] * speed, tangent[1] * speed, 0.0]) if new_s < stop - 1e-9 else np.zeros(3)
-    return x_h, x_h_dot, Progress(ref_t=float(new_t), gate=gate, reached=reached, leg=leg, leg_path=path, leg_s=new_s, gate_s=gate_s)
+    return (
+        x_h,
+        x_h_dot,
+        Progress(ref_t=float(new_t), gate=gate, reached=reached, leg=leg, leg_path=path, leg_s=new_s, gate_s=gate_s, entry_speed=entry),
+    )
+
+
+def _clock_off_route(orders: Orders, progress: Progress, t: float, dt: float, centroid: np.ndarray, pace: Pace) -> Progress:
+    """The order's timeline while the reference is off its route (giving way): it runs with the
+    clock, as on the route, but not past the time of a checkpoint the swarm has not reached (a
+    checkpoint the centroid passes close to on the way counts as reached)."""
+    gates = checkpoint_gates(orders)
+    gate, reached = progress.gate, progress.reached
+    if gate < len(gates) and not reached:
+        gx, gy = gates[gate][1]
+        reached = math.hypot(float(centroid[0]) - gx, float(centroid[1]) - gy) <= pace.accept_m
+    new_t = min(progress.ref_t + dt, max(t, progress.ref_t))
+    if gate < len(gates) and not reached and new_t >= gates[gate][0] - 1e-9:
+        new_t = max(gates[gate][0], progress.ref_t) if progress.ref_t <= gates[gate][0] else progress.ref_t
+    return replace(progress, ref_t=float(new_t), reached=reached)
 
 
 def _turn(path: tuple[tuple[float, float], ...], extra: tuple[tuple[float, float], ...]) -> float:
@@ -369,6 +442,9 @@ class OrderReference:
         integral_rate: float = 0.0,
         integral_radius_m: float = 10.0,
         integral_max_m: float = 5.0,
+        rules: RulesConfig | None = None,
+        obstacles: tuple[Obstacle, ...] = (),
+        planner: "Planner | None" = None,
     ) -> None:
         self.orders = orders
         self.dt = dt
@@ -383,6 +459,19 @@ class OrderReference:
         self._t = t_start
         self.replans = 0  # routes planned afresh on a stall
         self._history: deque[tuple[float, float]] = deque(maxlen=max(int(round(STALL_WINDOW_S / dt)), 1) + 1)
+        # The rules of the road (late orders only): the encounters, and while the swarm gives way
+        # the reference's own motion off its route (position, velocity, and the course and speed
+        # it turns and accelerates to); None while it follows the route.
+        self.rules = RulesOfTheRoad(rules) if rules is not None and pace is not None else None
+        self.obstacles = obstacles
+        # Contacts that are stopped or adrift are obstacles of the route (``planner`` routes round
+        # the fixed obstacles and these), looked at every ROUTE_CHECK_S.
+        self.planner = planner if pace is not None else None
+        self.route_obstacles: tuple[Obstacle, ...] = ()
+        self._next_route_check = -math.inf
+        self._evade: np.ndarray | None = None  # [x, y, vx, vy]
+        self._evade_to = (0.0, 0.0)  # (course [rad], speed [m/s])
+        self._last_dot = np.zeros(3)
 
     def _stalled(self, centroid: np.ndarray) -> bool:
         """True when the centroid advanced less than STALL_ADVANCE_M towards the reference's goal
@@ -397,14 +486,27 @@ class OrderReference:
             return False
         return advance_towards(np.asarray(self._history[0]), np.asarray(c), goal) < STALL_ADVANCE_M
 
-    def __call__(self, t: float, centroid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def __call__(
+        self, t: float, centroid: np.ndarray, *, states: np.ndarray | None = None, contacts: Sequence[Contact] = ()
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """X_h and Ẋ_h at ``t`` for a swarm whose centroid is ``centroid``; with the rules of the
+        road, ``states`` (n, 6: every roster vessel's, for the swarm's extent and velocity) and
+        the ``contacts`` as of ``t``."""
         self._t = t
         if self.pace is None:
             x_h, x_h_dot = self.orders.target(t)
             self.target = x_h
             return x_h, x_h_dot
-        x_h, x_h_dot, self.progress = late_target(self.orders, t, self.dt, centroid, self.progress, self.pace, self.router)
-        if self.orders.kind == "waypoints" and self.router is not straight and self._stalled(centroid):
+        if self.planner is not None and (contacts or self.route_obstacles):
+            self._check_route(t, np.asarray(centroid, dtype=float), states, contacts)
+        if self.rules is not None and states is not None and (contacts or self.rules.encounters or self._evade is not None):
+            give_way = self._give_way(t, np.asarray(centroid, dtype=float), states, contacts)
+            if give_way is not None:
+                self.target, self._last_dot = give_way
+                return give_way
+        x_h, x_h_dot, self.progress = late_target(self.orders, t, self.dt, centroid, self.progress, self.pace, self._route)
+        routed = self.router is not straight or bool(self.route_obstacles)
+        if self.orders.kind == "waypoints" and routed and self._stalled(centroid):
             # On a stall, re-plan from where the swarm is, if an obstacle lies between it and its
             # goal (the new route bends): a route planned from where the swarm was (before it
             # was pushed off it) starts afresh. A stall in open water (a swarm slow to turn
@@ -412,11 +514,11 @@ class OrderReference:
             # centroid would only slow the approach down. Checked once per stall window.
             self._history.clear()
             c = (float(centroid[0]), float(centroid[1]))
-            fresh = replanned(self.progress, c, self.router, self.orders.sigma_d(self.progress.ref_t))
+            fresh = replanned(self.progress, c, self._route, self.orders.sigma_d(self.progress.ref_t))
             if fresh is not self.progress and _bends_before(fresh):
                 self.progress = fresh
                 self.replans += 1
-                x_h, x_h_dot, self.progress = late_target(self.orders, t, self.dt, centroid, self.progress, self.pace, self.router)
+                x_h, x_h_dot, self.progress = late_target(self.orders, t, self.dt, centroid, self.progress, self.pace, self._route)
         self.target = x_h
         if self.integral_rate > 0.0:
             err = np.asarray(centroid, dtype=float)[:2] - x_h[:2]
@@ -431,7 +533,155 @@ class OrderReference:
                 self.integral = np.zeros(2)
             x_h = x_h.copy()
             x_h[:2] -= self.integral_rate * self.integral
+        self._last_dot = x_h_dot
         return x_h, x_h_dot
+
+    # ------------------------------------------------------------------ the rules of the road
+
+    def _route(self, start: tuple[float, float], goal: tuple[float, float], sigma_d: float) -> tuple[tuple[float, float], ...]:
+        """The router, round the stopped contacts too while there are any."""
+        if self.route_obstacles and self.planner is not None:
+            return self.planner(start, goal, sigma_d, self.route_obstacles)
+        return self.router(start, goal, sigma_d)
+
+    def _check_route(self, t: float, centroid: np.ndarray, states: np.ndarray | None, contacts: Sequence[Contact]) -> None:
+        """Every ROUTE_CHECK_S: the contacts that are stopped (or adrift outside the swarm) become
+        obstacles of the route, and a change of them re-plans the route from where the reference is."""
+        if t < self._next_route_check - 1e-9:
+            return
+        self._next_route_check = t + ROUTE_CHECK_S
+        radius = 0.0
+        if states is not None and len(states):
+            pos = np.asarray(states, dtype=float)[:, :2]
+            radius = float(np.hypot(*(pos - np.asarray(centroid, dtype=float)[None, :2]).T).max())
+        extra = route_obstacles(contacts, centroid, radius)
+        if _no_wider(extra, self.route_obstacles):
+            return  # the same outlines, no wider: an AIS target's uncertainty shrinks at each report
+        self.route_obstacles = extra
+        pr = self.progress
+        if self.orders.kind == "waypoints" and pr.leg >= 0 and pr.leg_path and self._evade is None:
+            here = (float(self.target[0]), float(self.target[1]))
+            speed = min(math.hypot(float(self._last_dot[0]), float(self._last_dot[1])), self.pace.speed if self.pace else 0.0)
+            self.progress = replanned(pr, here, self._route, self.orders.sigma_d(pr.ref_t), entry_speed=speed)
+            self.replans += 1
+
+    def _route_intent(self, centroid: np.ndarray) -> tuple[float, float] | None:
+        """(course [rad], speed [m/s]) the swarm would hold now to follow its orders: the route's
+        direction at the reference's cruise speed (0 once there is nowhere left to go), from the
+        reference's own point while it is off the route. None: no direction is known."""
+        assert self.pace is not None
+        pr = self.progress
+        here = self._evade[:2] if self._evade is not None else np.asarray(self.target[:2], dtype=float)
+        if self.orders.kind == "waypoints":
+            goal = pending_goal(pr)
+            if goal is None:
+                return None
+            if self._evade is not None:
+                leg = self._route((float(here[0]), float(here[1])), (float(goal[0]), float(goal[1])), self.orders.sigma_d(pr.ref_t))
+                aim = np.asarray(leg[1] if len(leg) > 1 else goal, dtype=float)
+            else:
+                aim = None
+        else:
+            goal, _ = self.orders.target(pr.ref_t)
+            goal = np.asarray(goal[:2], dtype=float)
+            aim = goal if self._evade is not None else None
+        far = math.hypot(float(goal[0] - centroid[0]), float(goal[1] - centroid[1])) > self.pace.accept_m
+        if aim is None:
+            course = self.heading
+            if course is None:
+                d = goal - centroid[:2]
+                if float(np.hypot(d[0], d[1])) <= 1e-9:
+                    return None
+                course = math.atan2(float(d[1]), float(d[0]))
+        else:
+            d = aim - here
+            course = math.atan2(float(d[1]), float(d[0])) if float(np.hypot(d[0], d[1])) > 1e-9 else float(self._evade_to[0])
+        return course, (self.pace.speed if far else 0.0)
+
+    def _next_goal(self) -> np.ndarray | None:
+        """Where the orders lead next: the route's pending goal (waypoints), the target (a track)."""
+        if self.orders.kind == "waypoints":
+            return pending_goal(self.progress)
+        return np.asarray(self.orders.target(self.progress.ref_t)[0][:2], dtype=float)
+
+    def _give_way(
+        self, t: float, centroid: np.ndarray, states: np.ndarray, contacts: Sequence[Contact]
+    ) -> tuple[np.ndarray, np.ndarray] | None:
+        """X_h and Ẋ_h while the swarm gives way to traffic (None: it follows its route)."""
+        rules, pace = self.rules, self.pace
+        assert rules is not None and pace is not None
+        if rules.due(t):
+            intent = self._route_intent(centroid)
+            if intent is not None:
+                # The rules layer plans the reference's own motion (which moves exactly as its
+                # rollout does), and counts the swarm as the disc round the reference that holds
+                # every hull: the centroid's lag behind it is in the radius.
+                if self._evade is not None:
+                    here, v_ref = self._evade[:2], self._evade[2:]
+                else:
+                    here, v_ref = np.asarray(self.target[:2], dtype=float), np.asarray(self._last_dot[:2], dtype=float)
+                pos = np.asarray(states, dtype=float)[:, :2]
+                radius = float(np.hypot(*(pos - here[None, :]).T).max())
+                m = rules.decide(
+                    t, here, v_ref, radius, intent[0], intent[1], contacts, self.obstacles + self.route_obstacles, goal=self._next_goal()
+                )
+                if m.nominal and self._evade is not None:
+                    self._rejoin()
+                elif not m.nominal:
+                    if self._evade is None:  # leave the route from where the reference is, at its speed
+                        self._evade = np.concatenate(
+                            [np.asarray(self.target[:2], dtype=float), np.asarray(self._last_dot[:2], dtype=float)]
+                        )
+                        self._history.clear()
+                        self.integral = np.zeros(2)
+                    self._evade_to = (intent[0] + m.offset, m.speed)
+        if self._evade is None:
+            return None
+        return self._evasion_step(centroid)
+
+    def _evasion_step(self, centroid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The reference off its route: it turns onto the manoeuvre's course at the swarm's turn
+        rate, reaches its speed at the swarm's acceleration, and waits for a swarm that lags."""
+        rules, pace = self.rules, self.pace
+        assert rules is not None and pace is not None and self._evade is not None
+        cfg, dt = rules.cfg, self.dt
+        p, v = self._evade[:2], self._evade[2:]
+        course_to, speed_to = self._evade_to
+        speed = math.hypot(float(v[0]), float(v[1]))
+        course = math.atan2(float(v[1]), float(v[0])) if speed > 1e-6 else course_to
+        turn = float(wrap(course_to - course))
+        course += math.copysign(min(abs(turn), cfg.turn_rate * dt), turn)
+        dv = speed_to - speed
+        speed += math.copysign(min(abs(dv), (cfg.accel if dv > 0.0 else cfg.decel) * dt), dv)
+        v = speed * np.array([math.cos(course), math.sin(course)])
+        unit = (math.cos(course), math.sin(course)) if speed > 1e-6 else (0.0, 0.0)
+        rate = pace.lag_rate(_lag((float(centroid[0]), float(centroid[1])), p, unit))
+        p = p + v * rate * dt
+        self._evade = np.concatenate([p, v])
+        self.progress = _clock_off_route(self.orders, self.progress, self._t, dt, centroid, pace)
+        x_h = np.array([p[0], p[1], self.orders.sigma_d(self.progress.ref_t)])
+        return x_h, np.array([v[0] * rate, v[1] * rate, 0.0])
+
+    def _rejoin(self) -> None:
+        """Back to the orders from where the reference is: a fresh route to the pending goal
+        (waypoints), entered at the reference's speed; a track's target, which waited, goes on."""
+        assert self._evade is not None
+        p, v = self._evade[:2], self._evade[2:]
+        if self.orders.kind == "waypoints" and self.progress.leg_path:
+            self.progress = replanned(
+                self.progress,
+                (float(p[0]), float(p[1])),
+                self._route,
+                self.orders.sigma_d(self.progress.ref_t),
+                entry_speed=min(math.hypot(float(v[0]), float(v[1])), self.pace.speed if self.pace else 0.0),
+            )
+        self._evade = None
+        self._history.clear()
+
+    @property
+    def giving_way(self) -> bool:
+        """True while the reference is off its route, giving way to traffic."""
+        return self._evade is not None
 
     @property
     def route(self) -> tuple[tuple[float, float], ...] | None:
@@ -445,9 +695,12 @@ class OrderReference:
     @property
     def heading(self) -> float | None:
         """The direction the reference is heading [rad], or None (on the clock, or unknown): the
-        tangent of its route where it stands, or where a stopped reference will go next."""
+        tangent of its route where it stands, or where a stopped reference will go next (while
+        it gives way to traffic: the course it is turning to)."""
         if self.pace is None:
             return None
+        if self._evade is not None:
+            return float(self._evade_to[0])
         pr = self.progress
         if self.orders.kind == "waypoints" and len(pr.leg_path) >= 2:
             pts = np.asarray(pr.leg_path, dtype=float)

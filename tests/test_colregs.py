@@ -1,0 +1,238 @@
+"""The rules of the road (vessel_agent/colregs.py), the contact evasion (vessel_agent/evasion.py),
+stopped contacts in the route (vessel_agent/reference.py) and the encounter scoring
+(fleet_gcs/encounters.py): known answers and invariants, no fleet."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from fleet_gcs.encounters import judge, tier
+from protocols.contacts import Contact, TrafficTrack
+from protocols.scenario import load_scenario
+from vessel_agent import colregs as C
+from vessel_agent import evasion
+from vessel_agent.law import contact_bodies, law_config, order_reference, rules_config
+from vessel_agent.reference import route_obstacles
+
+SCN = "scenarios/traffic_crossing.toml"
+
+
+def ship(
+    x: float, y: float, course_deg: float, speed: float, *, length: float = 60.0, beam: float = 12.0, kind: str = "traffic"
+) -> Contact:
+    return Contact("s", kind, length, beam, x, y, math.radians(course_deg), speed, 0.0)
+
+
+def test_cpa_has_the_known_answers() -> None:
+    # Head-on, 10 m apart laterally, closing at 10 m/s from 100 m: CPA in 10 s at 10 m.
+    tcpa, dcpa = C.cpa(np.array([[100.0, 10.0]]), np.array([[-10.0, 0.0]]))
+    assert tcpa[0] == pytest.approx(10.0) and dcpa[0] == pytest.approx(10.0)
+    # Opening: the CPA is in the past.
+    tcpa, _ = C.cpa(np.array([[100.0, 0.0]]), np.array([[5.0, 0.0]]))
+    assert tcpa[0] < 0.0
+    # At rest relative to each other: now, at the present range.
+    tcpa, dcpa = C.cpa(np.array([[3.0, 4.0]]), np.zeros((1, 2)))
+    assert tcpa[0] == 0.0 and dcpa[0] == pytest.approx(5.0)
+
+
+def test_relative_bearing_is_nautical() -> None:
+    # Own course north (x); a point east (y > 0) is abeam to starboard, 90°.
+    b = C.relative_bearing(0.0, np.array([[0.0, 1.0], [1.0, 0.0], [0.0, -1.0], [-1.0, 0.0]]))
+    assert np.degrees(b) == pytest.approx([90.0, 0.0, 270.0, 180.0])
+
+
+@pytest.mark.parametrize(
+    ("rel", "course_deg", "expected"),
+    [
+        ((300.0, 3.0), 180.0, C.HEAD_ON),  # reciprocal courses, nearly on the line
+        ((200.0, 200.0), -90.0, C.CROSSING_GIVE_WAY),  # from starboard, heading west
+        ((200.0, -200.0), 90.0, C.CROSSING_STAND_ON),  # from port, heading east
+        ((-150.0, 0.0), 0.0, C.OVERTAKEN),  # dead astern, same course
+        ((-100.0, -80.0), 20.0, C.OVERTAKEN),  # more than 22.5° abaft the port beam
+        ((100.0, 0.0), 0.0, C.OVERTAKING),  # dead ahead, same course: we come up on it
+    ],
+)
+def test_the_encounter_classes_follow_the_sectors(rel: tuple[float, float], course_deg: float, expected: str) -> None:
+    got = C.classify(0.0, np.array(rel), math.radians(course_deg), 4.0, head_on=math.radians(12.0))
+    assert got == expected
+
+
+def test_a_contact_not_under_way_has_no_rules_class() -> None:
+    assert C.classify(0.0, np.array([100.0, 0.0]), 0.0, 0.1, head_on=0.2) == C.NOT_UNDER_COMMAND
+
+
+def _rules() -> tuple[C.RulesOfTheRoad, float]:
+    cfg = law_config(load_scenario(SCN))
+    ref = order_reference(cfg, load_scenario(SCN).orders, 0.0, vessels=6)
+    assert ref.pace is not None
+    return C.RulesOfTheRoad(rules_config(cfg, ref.pace)), ref.pace.speed
+
+
+def test_a_head_on_ship_is_given_way_to_starboard_in_ample_time() -> None:
+    rules, cruise = _rules()
+    contact = ship(400.0, 3.0, 180.0, 6.0)  # 400 m ahead, closing at 10.5 m/s: 38 s to go
+    m = rules.decide(0.0, np.zeros(2), np.array([cruise, 0.0]), 10.0, 0.0, cruise, [contact])
+    assert rules.encounters["s"].kind == C.HEAD_ON
+    assert not m.nominal and m.offset >= math.radians(30.0)  # starboard, and large enough to be apparent
+
+
+def test_a_crossing_ship_from_port_is_stood_on_while_it_has_time_to_act() -> None:
+    rules, cruise = _rules()
+    # From port, 420 m off: the TCPA is about 67 s, within the horizon but beyond the stand-on time.
+    assert rules.cfg.stand_on_s < 90.0
+    contact = ship(300.0, -300.0, 90.0, 4.5)
+    m = rules.decide(0.0, np.zeros(2), np.array([cruise, 0.0]), 10.0, 0.0, cruise, [contact])
+    assert rules.encounters["s"].kind == C.CROSSING_STAND_ON
+    assert m.nominal
+
+
+def test_a_stand_on_swarm_acts_once_rule_17_lets_it_and_never_to_port() -> None:
+    rules, cruise = _rules()
+    contact = ship(120.0, -120.0, 90.0, 4.5)  # from port, about 27 s to go: below the stand-on time
+    m = rules.decide(0.0, np.zeros(2), np.array([cruise, 0.0]), 10.0, 0.0, cruise, [contact])
+    assert rules.encounters["s"].kind == C.CROSSING_STAND_ON
+    assert not m.nominal and m.offset >= 0.0  # Rule 17(c): no alteration to port
+
+
+def test_a_ship_that_passes_wide_is_culled() -> None:
+    rules, cruise = _rules()
+    far = [ship(5000.0, 0.0, 180.0, 6.0), ship(100.0, 300.0, 0.0, 4.5), ship(-300.0, 0.0, 180.0, 6.0)]
+    found = C.assess(rules.cfg, np.zeros(2), np.array([cruise, 0.0]), 10.0, far)
+    assert found.danger == []
+    m = rules.decide(0.0, np.zeros(2), np.array([cruise, 0.0]), 10.0, 0.0, cruise, far)
+    assert m.nominal and not rules.encounters
+
+
+def test_an_encounter_ends_once_the_ship_is_past_and_the_swarm_rejoins() -> None:
+    rules, cruise = _rules()
+    contact = ship(400.0, 3.0, 180.0, 6.0)
+    assert not rules.decide(0.0, np.zeros(2), np.array([cruise, 0.0]), 10.0, 0.0, cruise, [contact]).nominal
+    gone = ship(-300.0, 3.0, 180.0, 6.0)  # now astern and opening
+    t = 0.0
+    for _ in range(40):
+        t += rules.cfg.decide_every_s
+        m = rules.decide(t, np.zeros(2), np.array([cruise, 0.0]), 10.0, 0.0, cruise, [gone])
+    assert m.nominal and not rules.encounters
+    assert [e[2] for e in rules.log][-2:] == ["leave", "resume"]
+
+
+def _env():  # type: ignore[no-untyped-def]
+    env = law_config(load_scenario(SCN)).envelope
+    assert env is not None
+    return env
+
+
+def test_a_plan_that_keeps_clear_is_left_alone() -> None:
+    env = _env()
+    state = np.array([0.0, 0.0, 0.0, 4.0, 0.0, 0.0])
+    far = contact_bodies([ship(0.0, 200.0, 0.0, 4.0)])  # alongside, 200 m off, same course
+    assert evasion.evade(env, state, np.array([4.0, 0.0]), list(far), evasion.horizon(env), 1.0, 3.0) is None
+
+
+def test_a_hull_overtaken_by_a_faster_ship_turns_out_of_its_track() -> None:
+    env = _env()
+    horizon = evasion.horizon(env)
+    assert horizon > 20.0  # long enough for a hull that turns at 7°/s
+    state = np.array([0.0, 0.0, 0.0, 4.0, 0.0, 0.0])
+    plan = np.array([4.0, 0.0])
+    astern = list(contact_bodies([ship(-90.0, 0.0, 0.0, 9.0, length=40.0, beam=8.0)]))  # 70 m behind its bow, closing at 5 m/s
+    pos, times = evasion.rollout(env, state, np.array([0.0]), np.array([4.0]), horizon)
+    assert evasion.clearances(pos, times, astern, 1.0).min() < 0.0  # holding on, it is run down
+    alt = evasion.evade(env, state, plan, astern, horizon, 1.0, 3.0)
+    assert alt is not None
+    course = math.atan2(alt[1], alt[0])
+    assert abs(course) >= math.radians(15.0) and math.hypot(*alt) > 0.0  # out of the track ahead, not braking on the line
+    pos, times = evasion.rollout(env, state, np.array([course]), np.array([math.hypot(*alt)]), horizon)
+    assert evasion.clearances(pos, times, astern, 1.0).min() >= 0.0
+
+
+def test_the_fast_rectangle_clearance_equals_the_polygon_one() -> None:
+    body = contact_bodies([Contact("a", "traffic", 60, 12, 10, 20, 0.7, 6, 0.0)])[0]
+    pts = np.random.default_rng(1).uniform(-80.0, 80.0, (5, 7, 2))
+    fast = evasion.clearances(pts, np.zeros(5), [body], 0.0)
+    exact = body[0].nearest(pts.reshape(-1, 2))[0].reshape(5, 7) - body[0].r_o
+    assert np.abs(fast - exact).max() < 1e-9
+    assert (fast < 0.0).any() and (fast > 0.0).any()  # the sample has points inside and out
+
+
+def test_stopped_ships_and_lost_hulls_outside_the_swarm_are_route_obstacles() -> None:
+    moving = ship(100.0, 0.0, 90.0, 5.0)
+    stopped = Contact("stopped", "traffic", 30.0, 8.0, 110.0, 0.0, math.radians(90.0), 0.0, 0.0)
+    inside = Contact("vessel-3", "vessel", 0.01, 0.01, 2.0, 1.0, 0.0, 0.3, 0.0)
+    outside = Contact("vessel-4", "vessel", 0.01, 0.01, 80.0, 0.0, 0.0, 0.3, 0.0)
+    got = route_obstacles([moving, stopped, inside, outside], np.zeros(2), 10.0)
+    assert [o.id for o in got] == ["route:stopped", "route:vessel-4"]
+    assert got[0].r_o >= stopped.r_o
+    # Quantised: a metre's worth of noise in a report moves no route.
+    jitter = Contact("stopped", "traffic", 30.0, 8.0, 110.3, 0.2, math.radians(90.0), 0.0, 0.0)
+    assert route_obstacles([jitter], np.zeros(2), 10.0)[0] == got[0]
+
+
+def test_the_encounter_tiers() -> None:
+    assert tier(-0.5, 3.0) == "collision"
+    assert tier(2.0, 3.0) == "near miss"
+    assert tier(3.5, 3.0) == "clear"
+    assert tier(None, 3.0) == "clear"
+
+
+def _judged(swarm_y: np.ndarray) -> dict:
+    """A head-on ship on y = 3 heading south at 6 m/s, and a swarm heading north at 4.5 m/s whose
+    centroid's lateral position follows ``swarm_y`` (one sample a second)."""
+    times = np.arange(0.0, len(swarm_y), 1.0)
+    track = TrafficTrack.straight("s", 60.0, 12.0, 400.0, 3.0, math.pi, 6.0)
+    centroid = np.stack([4.5 * times, swarm_y], axis=1)
+    goals = np.tile([1000.0, 0.0], (len(times), 1))
+    cpa = float(np.min(np.hypot(400.0 - 6.0 * times - centroid[:, 0], 3.0 - centroid[:, 1]))) - 6.0
+    return judge(track, times, centroid, goals, cpa, planned_speed=4.5)
+
+
+def test_a_starboard_alteration_in_ample_time_complies_with_rule_14() -> None:
+    times = np.arange(0.0, 80.0, 1.0)
+    y = np.clip((times - 5.0) * 3.0, 0.0, 40.0)  # to starboard from t = 5 s, 40 m off the line
+    got = _judged(y)
+    assert got["class"] == C.HEAD_ON
+    assert got["alteration"]["starboard_deg"] >= 30.0
+    assert got["alteration"]["began_before_cpa_s"] >= 20.0
+    assert got["passed"]["ship_on_swarm_side"] == "port"
+    assert got["compliant"], got["rules"]
+
+
+def test_a_port_alteration_fails_rule_14() -> None:
+    times = np.arange(0.0, 80.0, 1.0)
+    got = _judged(-np.clip((times - 5.0) * 3.0, 0.0, 40.0))
+    assert got["class"] == C.HEAD_ON
+    assert not got["compliant"]
+    assert not got["rules"]["rule 14: port to port"]
+
+
+def test_lockstep_up_equals_simulate_while_the_swarm_gives_way(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """Every agent computes the same AIS picture and the same rules-of-the-road decisions as the
+    in-process engine: `up --lockstep` of the head-on scenario, during the swarm's turn to
+    starboard (it begins at once: the ship is 300 m off), is `simulate` to the float32 recording."""
+    import json
+    import subprocess
+    import sys
+
+    from fleet_gcs.engine import simulate, with_overrides
+
+    path = "scenarios/traffic_head_on.toml"
+    out = tmp_path / "run"
+    run = subprocess.run([sys.executable, "-m", "fleet_gcs.cli", "up", path, "--out", str(out), "--quiet", "--duration", "20"],
+                         capture_output=True, text=True, timeout=600)  # fmt: skip
+    assert run.returncode == 0, run.stderr[-2000:]
+    scn = with_overrides(load_scenario(path), duration_s=20.0)
+    ref, _ = simulate(scn)
+    with np.load(out / "trajectory.npz") as got:
+        assert got["present"].all()
+        assert np.hypot(*(got["state"][:, :, :2] - ref["state"][:, :, :2]).transpose(2, 0, 1)).max() < 1e-4
+    # The swarm did turn away in those 20 s (so the test compares a manoeuvre, not a straight run).
+    c = ref["state"][:, :, :2].mean(axis=1)
+    move = c[-1] - c[-251]  # over the last 5 s
+    assert math.atan2(move[1], move[0]) > math.radians(10.0)  # already heading to starboard of north
+    summary = json.loads((out / "summary.json").read_text())
+    (e,) = summary["encounters"]
+    assert summary["contact_violations"] == 0 and e["class"] == C.HEAD_ON
+    assert e["assigned"] == C.HEAD_ON  # what the agents' rules of the road said, from their route messages
