@@ -171,9 +171,7 @@ def _no_wider(new: tuple[Obstacle, ...], old: tuple[Obstacle, ...]) -> bool:
     """Whether ``new`` holds the same outlines as ``old``, each kept clear of by no more than before."""
     if len(new) != len(old):
         return False
-    return all(
-        a.id == b.id and getattr(a, "vertices", None) == getattr(b, "vertices", None) and a.r_o <= b.r_o for a, b in zip(new, old)
-    )
+    return all(a.id == b.id and getattr(a, "vertices", None) == getattr(b, "vertices", None) and a.r_o <= b.r_o for a, b in zip(new, old))
 
 
 def route_obstacles(contacts: Sequence[Contact], centroid: np.ndarray, radius: float) -> tuple[Obstacle, ...]:
