@@ -138,7 +138,7 @@ def judge(
     k_cpa = int(np.argmin(np.where(valid, clr, np.inf)))
     out["t_start_s"], out["t_cpa_s"], out["risk"] = float(times[s0]), float(times[k_cpa]), risk is not None
     # The swarm's velocity from the centroid's track (central differences of the 1 Hz samples).
-    vel = np.gradient(centroid, times, axis=0)
+    vel = np.nan_to_num(np.gradient(centroid, times, axis=0))  # (0 where the ship was not in force: never looked at)
     speed = np.hypot(vel[:, 0], vel[:, 1])
     course0 = _planned_course(centroid[s0], goals[s0], centroid[min(s0 + 1, len(times) - 1)])
     if speed[s0] > 1.0:
@@ -216,6 +216,30 @@ def judge(
     out["rules"] = rules
     out["compliant"] = all(rules.values())
     return out
+
+
+def excuse_stand_on_acting_for_others(encounters: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """With several ships at once, a stand-on swarm that altered while it was giving way to
+    another ship (its alteration began inside that encounter, before that ship's CPA) kept to the
+    rules: Rule 17 binds it to one ship, Rules 14–16 to the other, and it cannot hold its course
+    for the one while it turns for the other. Such a stand-on rule is marked kept, and
+    ``acting_for`` names the ship."""
+    give = [e for e in encounters if e.get("class") in GIVE_WAY and e.get("risk") and e.get("t_start_s") is not None]
+    for e in encounters:
+        rules = e.get("rules") or {}
+        if rules.get("rule 17(a): stood on") is not False:
+            continue
+        began = (e.get("alteration") or {}).get("began_before_cpa_s")
+        if began is None:
+            continue
+        onset = e["t_cpa_s"] - began
+        for other in give:
+            if other is not e and other["t_start_s"] - 1.0 <= onset <= other["t_cpa_s"]:
+                rules["rule 17(a): stood on"] = True
+                e["acting_for"] = other["contact"]
+                e["compliant"] = all(rules.values())
+                break
+    return encounters
 
 
 __all__ = ["judge", "tier", "OVERTAKEN", "OVERTAKING", "HEAD_ON", "CROSSING_GIVE_WAY", "CROSSING_STAND_ON"]

@@ -18,7 +18,7 @@ from protocols.obstacles import Obstacle, clearance
 
 from protocols.scenario import Scenario
 
-from .encounters import judge
+from .encounters import excuse_stand_on_acting_for_others, judge
 from .trajectory_store import MemStore
 
 STALL_WINDOW_S = 5.0  # [s] a stall: over this much sim time the centroid advanced ...
@@ -423,14 +423,17 @@ def _encounters(
             cs.append(store.read("centroid", a, b)[rows])
     times, centroid = np.concatenate(ts), np.concatenate(cs)
     goals = _goals(scn, waypoints, times)
-    planned = _planned_speed(scn)
+    # What "holding its course" means in speed: what the swarm cruises at (the 90th percentile of
+    # its centroid's speed over the run), at most its reference's pace.
+    speed = np.hypot(*np.nan_to_num(np.gradient(centroid, times, axis=0)).T) if len(times) > 2 else np.zeros(1)
+    planned = min(_planned_speed(scn), max(float(np.percentile(speed, 90)), 0.5))
     out = []
     for tr, k0, k1 in ships:
         rows = (np.arange(times.size) * stride >= max(k0, 0)) & (np.arange(times.size) * stride < max(k1, 0))
         low = cpa.get(tr.id, math.inf)
         c = np.where(rows[:, None], centroid, np.nan)
         out.append(judge(tr, times, c, goals, low if math.isfinite(low) else None, planned_speed=planned, assigned=assigned.get(tr.id)))
-    return out
+    return excuse_stand_on_acting_for_others(out)
 
 
 def _planned_speed(scn: Scenario) -> float:

@@ -7,8 +7,9 @@ the truth. It sees the ship's AIS position reports (ITU-R M.1371):
   course), every 6 s at 14–23 kn (2 s while changing course), every 2 s faster; a class B
   ("CS") one every 30 s above 2 kn and every 3 min below. A ship counts as changing course when
   its course differs by more than ``TURNING_DEG`` between now and a few seconds on. The first
-  report comes at a seeded share of the first interval (ships do not report in step), each next
-  one an interval later, at the interval of the speed and turning of the report before.
+  report comes a seeded share of an interval before the run's start (ships do not report in
+  step, and every one has been heard when the run begins), each next one an interval later, at
+  the interval of the speed and turning of the report before.
 * **What.** The position at the report's time with a GNSS error (a seeded normal error of
   ``POSITION_SIGMA_M`` per axis: the "high accuracy" flag, better than 10 m), course and speed
   over ground at AIS resolution (0.1°, 0.1 kn), true heading (1°).
@@ -78,8 +79,19 @@ class AisTrack:
             return False
         return abs(math.remainder(b.course - a.course, 2.0 * math.pi)) > math.radians(TURNING_DEG)
 
+    def _truth(self, t: float) -> Contact | None:
+        """The ship's true state at ``t``; before the run (t < 0), its state at the start run
+        back along its course (it was under way before the scenario began)."""
+        if t >= 0.0:
+            return self.track.state_at(t)
+        now = self.track.state_at(0.0)
+        if now is None:
+            return None
+        back = now.speed * t
+        return now.moved(x=now.x + back * math.cos(now.course), y=now.y + back * math.sin(now.course), t=t, uncertainty=0.0)
+
     def _report(self, k: int, t: float) -> tuple[Contact | None, float]:
-        truth = self.track.state_at(t)
+        truth = self._truth(t)
         if truth is None:
             return None, report_interval(self.ais_class, 0.0, False)
         interval = report_interval(self.ais_class, truth.speed, self._turning(t))
@@ -99,11 +111,13 @@ class AisTrack:
 
     def last_report(self, t: float) -> tuple[float, Contact | None, float] | None:
         """The last report at or before ``t``: (time, report or None if the ship was out of the
-        world, interval to the next); None before the first. The reports' clock starts at t = 0."""
+        world, interval to the next); None before the first. The first report comes within one
+        interval before t = 0 (the ship was reporting before the run began: at its start every
+        ship is known, as of a report up to one interval old)."""
         if not self._reports:
             truth = self.track.state_at(0.0)
             interval = report_interval(self.ais_class, truth.speed if truth is not None else 0.0, False)
-            t0 = self._phase * interval
+            t0 = (self._phase - 1.0) * interval
             self._reports.append((t0, *self._report(0, t0)))
         while self._reports[-1][0] + self._reports[-1][2] <= t + 1e-9:
             t_prev, _, interval = self._reports[-1]

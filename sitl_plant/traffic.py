@@ -41,7 +41,7 @@ from typing import Any
 from protocols import payloads
 from protocols import zenoh_keys as K
 from protocols.child import EXIT_BAD_INPUT, EXIT_OK, EXIT_STARTUP, OrphanWatch, add_mode_flags, parse_endpoint, report_line
-from protocols.ais import AisPicture
+from protocols.ais import AisPicture, dead_reckoned
 from protocols.ais_nmea import mmsi_for, position_sentences, static_sentences
 from protocols.contacts import Contact, TrafficTrack
 from protocols.fleet_clock import FleetClock
@@ -97,7 +97,10 @@ class Traffic:
             track = self.picture.track(tr)
             report = track.last_report(t)
             if report is not None and report[1] is not None and report[0] > last + 1e-9:
-                out.append((tr, report[0], report[1]))
+                if report[0] < 0.0:  # made before the run began (protocols.ais): as the receiver knows it at t = 0
+                    out.append((tr, 0.0, dead_reckoned(report[1], 0.0, tr.ais_class)))
+                else:
+                    out.append((tr, report[0], report[1]))
         return out
 
     def report(self, pub_for: Any, t: float, exact_every: float, nmea: "NmeaOut | None" = None) -> None:

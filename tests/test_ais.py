@@ -50,7 +50,7 @@ def test_reports_are_the_same_in_every_process_and_differ_between_seeds() -> Non
     assert other.last_report(60.0) != ra
     times = [r[0] for r in a._reports]
     assert np.allclose(np.diff(times), 10.0)  # 11.7 kn, holding course: every 10 s
-    assert 0.0 <= times[0] < 10.0  # a seeded phase
+    assert -10.0 <= times[0] < 0.0  # a seeded phase, before the run's start
     b_class = ais.AisTrack(_ship(ais_class="B"), 7)
     b_class.last_report(200.0)
     assert np.allclose(np.diff([r[0] for r in b_class._reports]), 30.0)
@@ -70,7 +70,7 @@ def test_reported_positions_carry_the_gnss_error_and_stay_within_the_accuracy_fl
     tr = _ship()
     track = ais.AisTrack(tr, 3)
     track.last_report(3000.0)
-    err = np.array([math.hypot(c.x - tr.state_at(t).x, c.y - tr.state_at(t).y) for t, c, _ in track._reports])  # type: ignore[union-attr]
+    err = np.array([math.hypot(c.x - tr.state_at(t).x, c.y - tr.state_at(t).y) for t, c, _ in track._reports if t >= 0.0])  # type: ignore[union-attr]
     assert len(err) >= 299
     assert 1.5 < err.mean() < 3.5  # Rayleigh with σ = 2 m per axis: mean 2.5 m
     assert err.max() < 10.0  # "high accuracy": better than 10 m
@@ -86,7 +86,7 @@ def test_between_reports_a_ship_is_dead_reckoned_and_grows_uncertain() -> None:
     assert later.uncertainty == pytest.approx(ais.POSITION_BOUND_M + 0.5 * ais.MANOEUVRE_ACCEL * 64.0)
     truth = tr.state_at(t_k + 8.0)
     assert truth is not None and math.hypot(later.x - truth.x, later.y - truth.y) < later.uncertainty
-    assert track.at(-5.0) is None or track.at(-5.0).t == -5.0  # before the first report: nothing, or held
+    assert track.at(0.0) is not None  # every ship has reported when the run begins
     exact = ais.AisTrack(_ship(ais_class="exact"), 3)
     assert exact.at(12.3) == tr.state_at(12.3)
 
@@ -197,7 +197,8 @@ def test_the_traffic_process_sends_every_ais_report_as_nmea(tmp_path: Path) -> N
     (track,) = scn.contacts
     schedule = ais.AisTrack(track, scn.seed)
     schedule.last_report(25.0)
-    expected = [(t, c) for t, c, _ in schedule._reports if t <= 25.0]
+    # The report made before the run began goes out at t = 0, as known then (dead-reckoned).
+    expected = [(max(t, 0.0), ais.dead_reckoned(c, 0.0) if t < 0.0 else c) for t, c, _ in schedule._reports if t <= 25.0]
     positions = [pyais_decode(line).asdict() for line in lines if line.startswith("!AIVDM,1,1")]
     statics = [line for line in lines if line.startswith("!AIVDM,2,")]
     assert len(statics) == 2  # the type 5 message, once at the start
@@ -205,7 +206,7 @@ def test_the_traffic_process_sends_every_ais_report_as_nmea(tmp_path: Path) -> N
     for (t_k, report), p in zip(expected, positions):
         x, y, _ = from_wgs84(scn.geodetic, p["lat"], p["lon"])
         truth = track.state_at(t_k)
-        assert truth is not None and math.hypot(x - truth.x, y - truth.y) < 10.0
+        assert truth is not None and math.hypot(x - truth.x, y - truth.y) < 10.0 + report.uncertainty - ais.POSITION_BOUND_M
         assert math.hypot(x - report.x, y - report.y) < 0.5 and p["second"] == int(t_k) % 60
         assert p["mmsi"] == mmsi_for(track.id)
     summary = json.loads((out / "summary.json").read_text())

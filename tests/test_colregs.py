@@ -236,3 +236,29 @@ def test_lockstep_up_equals_simulate_while_the_swarm_gives_way(tmp_path) -> None
     (e,) = summary["encounters"]
     assert summary["contact_violations"] == 0 and e["class"] == C.HEAD_ON
     assert e["assigned"] == C.HEAD_ON  # what the agents' rules of the road said, from their route messages
+
+
+def test_a_stand_on_swarm_lets_a_slow_crossing_ship_pass_rather_than_run_off_with_it() -> None:
+    """A ship from port, slower than the swarm, that does not give way: once Rule 17 lets the
+    swarm act, turning to starboard would run it alongside the ship for good, and back to its
+    goal it would cross ahead of it; it stops and lets it pass instead (the progress, way-back and
+    crossing-ahead costs)."""
+    rules, cruise = _rules()
+    contact = ship(222.5, -90.0, 90.0, 2.25)
+    m = rules.decide(10.0, np.array([45.0, 0.0]), np.array([4.0, 0.0]), 10.0, 0.0, cruise, [contact], goal=np.array([420.0, 0.0]))
+    assert rules.encounters["s"].kind == C.CROSSING_STAND_ON
+    assert not m.nominal and m.offset == 0.0 and m.speed < 0.5 * cruise
+
+
+def test_a_swarm_at_rest_weighs_the_time_its_hulls_need_to_turn() -> None:
+    """Holding at a waypoint on a ship's track, the ship coming up from astern: hulls at rest
+    facing north must turn in place before they go anywhere else, so the swarm runs on ahead."""
+    rules, cruise = _rules()
+    contact = ship(-80.0, 0.0, 0.0, 2.25, length=40.0, beam=8.0)
+    m = rules.decide(0.0, np.zeros(2), np.zeros(2), 10.0, 0.0, 0.0, [contact], goal=np.zeros(2), hull_heading=0.0)
+    assert rules.encounters["s"].kind == C.OVERTAKEN
+    assert not m.nominal and m.offset == 0.0 and m.speed == pytest.approx(cruise)
+    # Facing east, the same swarm has no such reason to go north (its hulls would have to turn).
+    rules, _ = _rules()
+    m = rules.decide(0.0, np.zeros(2), np.zeros(2), 10.0, 0.0, 0.0, [contact], goal=np.zeros(2), hull_heading=math.pi / 2)
+    assert not m.nominal and m.offset != 0.0

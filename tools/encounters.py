@@ -94,7 +94,7 @@ def suite() -> list[Encounter]:
     for ratio in (0.25, 0.5, 0.75):
         meet = overtaken_meet(ratio)
         # The goal lies well beyond where the swarm catches up with the ship: it must get past.
-        goal = max(GOAL_X, 50.0 * math.ceil((START_X + PLANNED_SPEED * (meet - ACCEL_LAG_S) + 400.0) / 50.0))
+        goal = max(GOAL_X, 50.0 * math.ceil((START_X + PLANNED_SPEED * (meet - ACCEL_LAG_S) + 500.0) / 50.0))
         for course, off in ((0.0, 0.0), (10.0, 0.0), (0.0, 8.0)):
             out.append(
                 Encounter(

@@ -30,7 +30,8 @@ manoeuvre chosen last is held, so the cost per control tick stays small):
    horizon with the swarm's own turn rate and acceleration, against every contact that matters
    dead-reckoned on its course. Each gets a cost: hazard (inside the swarm's clearance; inside the
    passing distance; a way back to the route that would still run into the ship, for a manoeuvre
-   that only runs ahead of it), the rules (a port alteration while giving way; passing ahead of a
+   that only runs ahead of it), the rules (a port alteration while giving way, or one too small to
+   be readily apparent (half speed alone); passing ahead of a
    ship one crosses; a starboard-to-starboard head-on pass; a stand-on swarm that alters before
    Rule 17 lets it; a port alteration for a crossing ship on the port side), and deviation
    (course offset, speed lost, the distance to the goal lost against standing on, a change of the
@@ -89,10 +90,12 @@ COST_OBSTACLE = 1000.0  # the swarm's disc inside a fixed obstacle's clearance
 COST_PORT = 60.0  # a port alteration while giving way (Rules 14, 15, 16) or for a crossing ship to port (17(c))
 COST_AHEAD = 60.0  # passing ahead of a crossing ship the swarm gives way to (Rule 15)
 COST_STARBOARD_PASS = 60.0  # head-on, passed starboard to starboard (Rule 14)
+COST_NOT_APPARENT = 30.0  # a give-way alteration too small to be readily apparent (Rule 8)
 COST_STAND_ON = 200.0  # a stand-on swarm that alters before Rule 17 lets it
 COST_OFFSET = 6.0  # per 90° of course offset
 COST_SPEED = 10.0  # per cruise speed lost
-OWN_TRACK_ERROR = 0.15  # the swarm's own predicted track is off by up to this share of the distance run
+OWN_TRACK_ERROR = 0.05  # the swarm's own predicted track is off by up to this share of the distance run ...
+OWN_TRACK_ERROR_MAX_M = 20.0  # ... and by at most this [m]
 COST_PROGRESS = 20.0  # per horizon's run at cruise of distance to the goal lost against standing on
 COST_BLOCKED = 25.0  # the way back to the route from the horizon's end still runs into the contact
 COST_CHANGE = 20.0  # a manoeuvre other than the last one (hysteresis: the swarm takes tens of seconds to follow one)
@@ -148,18 +151,21 @@ class RulesConfig:
 
     horizon_s: float  # the rollout's horizon [s]: long enough to turn away and get clear
     turn_rate: float  # the swarm reference's turn rate [rad/s]
+    hull_turn_rate: float  # a hull's turn rate at rest [rad/s] ...
+    spin_s: float  # ... and the time its yaw takes to reach it [s]
     accel: float  # the reference's acceleration [m/s²]
     decel: float  # ... and deceleration [m/s²]
     cruise: float  # the reference's cruise speed [m/s]
     pass_margin_m: float  # the passing distance beyond the swarm's clearance [m]
     margin_m: float  # the safety margin every clearance carries [m]
+    lag_m: float  # how far the centroid may fall behind its reference while it turns [m] (the pace's lag_max_m)
     head_on: float  # [rad]
     decide_every_s: float  # decision epoch [s]
     stand_on_s: float  # Rule 17: a stand-on swarm may act once the TCPA is below this [s]
     clear_s: float  # an encounter is over once it has been out of danger this long [s]
 
     def __post_init__(self) -> None:
-        for name in ("horizon_s", "turn_rate", "accel", "decel", "cruise", "decide_every_s", "head_on"):
+        for name in ("horizon_s", "turn_rate", "hull_turn_rate", "accel", "decel", "cruise", "decide_every_s", "head_on"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
@@ -219,7 +225,7 @@ def assess(cfg: RulesConfig, centroid: np.ndarray, velocity: np.ndarray, radius:
         return Assessment([], np.zeros(0), np.zeros(0), np.zeros(0))
     pos = np.array([(c.x, c.y) for c in contacts])
     vel = np.array([c.velocity for c in contacts])
-    need = radius + np.array([c.r_o + c.uncertainty for c in contacts]) + cfg.margin_m  # the disc's clearance
+    need = radius + np.array([c.r_o + c.uncertainty for c in contacts]) + cfg.margin_m + cfg.lag_m  # the disc's clearance
     rel_p = pos - np.asarray(centroid, dtype=float)[None, :]
     rel_v = vel - np.asarray(velocity, dtype=float)[None, :]
     reach = _hull_offsets(contacts)
@@ -261,6 +267,7 @@ class RulesOfTheRoad:
     # The class first given to each contact met (the newest LOG_MAX): what the scorecard reports as
     # "assigned" (fleet_gcs.encounters).
     assigned: dict[str, str] = field(default_factory=dict)
+    last_costs: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
     # (t, contact, event, detail): what was decided, for the record (the engine drains it every
     # tick; an agent keeps the newest LOG_MAX of it)
     log: deque[tuple[float, str, str, str]] = field(default_factory=lambda: deque(maxlen=LOG_MAX))
@@ -279,11 +286,13 @@ class RulesOfTheRoad:
         contacts: Sequence[Contact],
         obstacles: tuple[Obstacle, ...] = (),
         goal: np.ndarray | None = None,
+        hull_heading: float | None = None,
     ) -> Manoeuvre:
         """The manoeuvre at epoch ``t``: ``course`` [rad] and ``speed`` [m/s] are the route's
         (what standing on means: ``speed`` 0 for a swarm that holds station), ``velocity`` the
         centroid's now, ``radius`` the swarm's; ``goal``, where the route leads next (the way
-        back to it after a manoeuvre is judged towards it)."""
+        back to it after a manoeuvre is judged towards it); ``hull_heading``, the hulls' mean
+        heading (a swarm at rest must turn its hulls before it can go anywhere)."""
         cfg = self.cfg
         self.next_epoch = t + cfg.decide_every_s
         ships = [c for c in contacts if c.kind == "traffic" and c.speed >= UNDER_WAY_SPEED]
@@ -328,7 +337,7 @@ class RulesOfTheRoad:
             self.manoeuvre = NOMINAL
             return NOMINAL
         active = [(ships[by_id[cid]], enc) for cid, enc in self.encounters.items()]
-        best = self._choose(centroid, velocity, radius, course, speed, active, obstacles, goal)
+        best = self._choose(centroid, velocity, radius, course, speed, active, obstacles, goal, hull_heading)
         if best != self.manoeuvre:
             self.log.append((t, "", "manoeuvre", best.describe()))
         self.manoeuvre = best
@@ -344,12 +353,13 @@ class RulesOfTheRoad:
         active: list[tuple[Contact, Encounter]],
         obstacles: tuple[Obstacle, ...],
         goal: np.ndarray | None = None,
+        hull_heading: float | None = None,
     ) -> Manoeuvre:
         cfg = self.cfg
         off = np.radians(np.repeat(np.array(OFFSETS_DEG), len(SPEED_FACTORS)))
         sf = np.tile(np.array(SPEED_FACTORS), len(OFFSETS_DEG))
         speeds = sf * cfg.cruise
-        paths, times = rollout(cfg, centroid, velocity, course + off, speeds)  # (S, C, 2), (S,)
+        paths, times = rollout(cfg, centroid, velocity, course + off, speeds, hull_heading=hull_heading)  # (S, C, 2), (S,)
         nominal = (off == 0.0) & np.isclose(speeds, speed)
         cost = COST_OFFSET * np.abs(off) / (0.5 * math.pi) + COST_SPEED * np.abs(speeds - speed) / cfg.cruise
         cost = np.where(nominal, 0.0, cost)
@@ -360,7 +370,7 @@ class RulesOfTheRoad:
         cost = cost + np.where(current, 0.0, COST_CHANGE)
         if not nominal.any():  # a route speed other than the candidates' (slowing into a waypoint)
             off, speeds = np.append(off, 0.0), np.append(speeds, speed)
-            extra, _ = rollout(cfg, centroid, velocity, np.array([course]), np.array([speed]))
+            extra, _ = rollout(cfg, centroid, velocity, np.array([course]), np.array([speed]), hull_heading=hull_heading)
             paths = np.concatenate([paths, extra], axis=1)
             nominal = np.append(nominal, True)
             cost = np.append(cost, 0.0 if self.manoeuvre.nominal else COST_CHANGE)
@@ -371,10 +381,12 @@ class RulesOfTheRoad:
             far = np.hypot(*(paths[-1] - np.asarray(goal, dtype=float)[None, :]).T)
             lost = np.maximum(far - float(far[np.argmax(nominal)]), 0.0)
             cost = cost + COST_PROGRESS * lost / (cfg.cruise * cfg.horizon_s)
+        back, back_times = _way_back(cfg, paths[-1], times[-1], course, goal)
         for c, enc in active:
             # The swarm's own track is uncertain too: it follows its reference late, and slower
             # than planned while it turns; its disc grows with the distance it has yet to run.
-            need = radius + c.r_o + c.uncertainty + cfg.margin_m + OWN_TRACK_ERROR * cfg.cruise * times[:, None]
+            drift = np.minimum(OWN_TRACK_ERROR * cfg.cruise * times[:, None], OWN_TRACK_ERROR_MAX_M)
+            need = radius + c.r_o + c.uncertainty + cfg.margin_m + cfg.lag_m + drift
             heading = c.course if c.heading is None else c.heading
             centre = np.array([c.x, c.y])[None, :] + c.velocity[None, :] * times[:, None]  # (S, 2)
             clr = hull_clearance(centre, np.full(times.shape, heading), c.length, c.beam, paths) - need  # (S, C)
@@ -385,8 +397,8 @@ class RulesOfTheRoad:
             close = np.clip((cfg.pass_margin_m - clr) / cfg.pass_margin_m, 0.0, 1.0)
             if not _expected_to_give_way(cfg, enc, c):
                 cost = cost + COST_COLLISION * inside + COST_CLOSE * (close * weight[:, None]).max(axis=0)
-                cost = cost + COST_BLOCKED * _blocked_after(cfg, c, paths[-1], times[-1], course, need[-1, 0], goal)
-            cost = cost + _rules_cost(cfg, enc, c, off, ~nominal, paths, times, clr)
+                cost = cost + COST_BLOCKED * _blocked_after(c, back, back_times, need[-1, 0])
+            cost = cost + _rules_cost(cfg, enc, c, off, ~nominal, paths, times, clr, back, back_times, speeds, cfg.cruise)
         for obs in obstacles:
             reach = radius + obs.r_o + cfg.margin_m
             if not within_reach(obs, np.asarray(centroid, dtype=float)[None, :], reach + cfg.cruise * cfg.horizon_s)[0]:
@@ -395,29 +407,33 @@ class RulesOfTheRoad:
             bad = (d.reshape(paths.shape[:2]) < reach) * weight[:, None]
             cost = cost + COST_OBSTACLE * bad.max(axis=0)
         k = int(np.argmin(cost))
+        self.last_costs = (off, speeds, cost)  # for diagnostics: each candidate's cost at the last choice
         return NOMINAL if nominal[k] else Manoeuvre(float(off[k]), float(speeds[k]), nominal=False)
 
 
-def _blocked_after(
-    cfg: RulesConfig, c: Contact, ends: np.ndarray, t_end: float, course: float, need: float, goal: np.ndarray | None
-) -> np.ndarray:
-    """(C,) whether, from where each candidate leaves the swarm at the horizon's end, the way back
-    (towards ``goal``, else on the route's course; at cruise, for half a horizon more) would still
-    run into the contact: a manoeuvre that only runs ahead of a ship (one slower than the swarm,
-    on the same way) never resolves the encounter; one that lets it pass does."""
+def _way_back(cfg: RulesConfig, ends: np.ndarray, t_end: float, course: float, goal: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+    """Where each candidate would take the swarm after the horizon, back on its way (towards
+    ``goal``, else on the route's course; at cruise, for half a horizon more): points (T, C, 2) at
+    times (T,) from now [s]."""
     half = 0.5 * cfg.horizon_s
     tau = np.linspace(PREDICT_STEP_S, half, max(int(half / (4.0 * PREDICT_STEP_S)), 2))
-    heading = c.course if c.heading is None else c.heading
-    centre = np.array([c.x, c.y])[None, :] + c.velocity[None, :] * (t_end + tau)[:, None]  # (T, 2)
     if goal is not None:
         d = np.asarray(goal, dtype=float)[None, :] - ends  # (C, 2)
-        norm = np.maximum(np.hypot(d[:, 0], d[:, 1]), 1e-9)[:, None]
-        way = cfg.cruise * np.where(norm > 1e-6, d / norm, np.array([math.cos(course), math.sin(course)]))
-        way = way * np.minimum(1.0, norm / (cfg.cruise * half))  # no farther than the goal
+        norm = np.hypot(d[:, 0], d[:, 1])[:, None]
+        unit = np.where(norm > 1e-6, d / np.maximum(norm, 1e-9), np.array([math.cos(course), math.sin(course)]))
+        way = cfg.cruise * unit * np.minimum(1.0, norm / (cfg.cruise * half))  # no farther than the goal
     else:
         way = np.broadcast_to(cfg.cruise * np.array([math.cos(course), math.sin(course)]), ends.shape)
-    points = ends[None, :, :] + way[None, :, :] * tau[:, None, None]  # (T, C, 2)
-    clr = hull_clearance(centre, np.full(tau.shape, heading), c.length, c.beam, points)
+    return ends[None, :, :] + way[None, :, :] * tau[:, None, None], t_end + tau
+
+
+def _blocked_after(c: Contact, back: np.ndarray, back_times: np.ndarray, need: float) -> np.ndarray:
+    """(C,) whether the way back (:func:`_way_back`) would still run into the contact: a manoeuvre
+    that only runs ahead of a ship (one slower than the swarm, on the same way) never resolves the
+    encounter; one that lets it pass does."""
+    heading = c.course if c.heading is None else c.heading
+    centre = np.array([c.x, c.y])[None, :] + c.velocity[None, :] * back_times[:, None]  # (T, 2)
+    clr = hull_clearance(centre, np.full(back_times.shape, heading), c.length, c.beam, back)
     return (clr < need).any(axis=0)
 
 
@@ -443,13 +459,22 @@ def _rules_cost(
     paths: np.ndarray,
     times: np.ndarray,
     clr: np.ndarray,
+    back: np.ndarray | None = None,
+    back_times: np.ndarray | None = None,
+    speeds: np.ndarray | None = None,
+    cruise: float = 0.0,
 ) -> np.ndarray:
     """The COLREGs penalties of each candidate (course offsets ``off``; ``altered``: not
-    standing on) for one encounter."""
+    standing on) for one encounter; crossing ahead of a ship counts on the way back to the route
+    (``back`` at ``back_times``, :func:`_way_back`) too."""
     cost = np.zeros(off.shape)
     port = off < -1e-9
-    if enc.kind in (HEAD_ON, CROSSING_GIVE_WAY, OVERTAKING):
-        cost += COST_PORT * port  # Rules 14, 15, 16: give way to starboard
+    if enc.kind in GIVE_WAY:
+        cost += COST_PORT * port * (enc.kind != OVERTAKING)  # Rules 14, 15: give way to starboard (an overtaker may pass either side)
+        # Rule 8: large enough to be readily apparent: a course alteration (45° and up here), or
+        # the speed at most a quarter of the cruise speed; half speed alone is not.
+        if speeds is not None and cruise > 0.0:
+            cost += COST_NOT_APPARENT * (altered & (np.abs(off) < 1e-9) & (speeds > 0.25 * cruise))
     if enc.kind in STAND_ON:
         # Rule 17(a): keep course and speed, unless (a)(ii) it is apparent that the give-way
         # vessel does not act (it has not changed course or speed by the time the TCPA is down
@@ -465,13 +490,13 @@ def _rules_cost(
     h = c.course if c.heading is None else c.heading
     ahead = rel[:, 0] * math.cos(h) + rel[:, 1] * math.sin(h)
     side = -rel[:, 0] * math.sin(h) + rel[:, 1] * math.cos(h)  # > 0: the swarm on the contact's starboard
-    if enc.kind == CROSSING_GIVE_WAY:
-        # Rule 15: do not cross ahead of the ship.
-        cost += COST_AHEAD * _crosses_ahead(c, paths, times)
-    elif enc.kind == CROSSING_STAND_ON:
-        # A stand-on swarm that acts (Rule 17) does not cross ahead of the ship either: a ship that
-        # has not given way may yet hold on, and ahead of it is where it goes.
-        cost += COST_AHEAD * (_crosses_ahead(c, paths, times) & altered)
+    if enc.kind in (CROSSING_GIVE_WAY, CROSSING_STAND_ON):
+        ahead = _crosses_ahead(c, paths, times)
+        if back is not None and back_times is not None:
+            ahead |= _crosses_ahead(c, np.concatenate([paths[-1:], back]), np.concatenate([times[-1:], back_times]))
+        # Rule 15: do not cross ahead of the ship. A stand-on swarm that acts (Rule 17) does not
+        # either: a ship that has not given way may yet hold on, and ahead of it is where it goes.
+        cost += COST_AHEAD * (ahead if enc.kind == CROSSING_GIVE_WAY else ahead & altered)
     if enc.kind == HEAD_ON:
         cost += COST_STARBOARD_PASS * ((side > 0.0) & (ahead > -0.5 * c.length))  # pass port to port, not on its starboard
     return cost
@@ -492,12 +517,20 @@ def _crosses_ahead(c: Contact, paths: np.ndarray, times: np.ndarray) -> np.ndarr
 
 
 def rollout(
-    cfg: RulesConfig, centroid: np.ndarray, velocity: np.ndarray, courses: np.ndarray, speeds: np.ndarray
+    cfg: RulesConfig,
+    centroid: np.ndarray,
+    velocity: np.ndarray,
+    courses: np.ndarray,
+    speeds: np.ndarray,
+    *,
+    hull_heading: float | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """The swarm's reference under each candidate (course [rad], speed [m/s]), from its point
     ``centroid`` and ``velocity``: it turns onto the course at the swarm's turn rate and reaches
-    the speed at its acceleration, as :meth:`OrderReference._evasion_step` moves it. Returns
-    positions (S, C, 2) at times (S,) [s]."""
+    the speed at its acceleration, as :meth:`OrderReference._evasion_step` moves it. A reference
+    at rest waits (its lag rule) for hulls heading ``hull_heading`` to turn onto the course in
+    place: their yaw's spin-up and the turn at ``hull_turn_rate``. Returns positions (S, C, 2) at
+    times (S,) [s]."""
     steps = max(int(math.ceil(cfg.horizon_s / PREDICT_STEP_S)), 1)
     times = PREDICT_STEP_S * np.arange(1, steps + 1)
     v0 = np.asarray(velocity, dtype=float)
@@ -505,7 +538,10 @@ def rollout(
     course0 = math.atan2(v0[1], v0[0]) if speed0 > 0.3 else None
     courses = np.asarray(courses, dtype=float)
     speeds = np.asarray(speeds, dtype=float)
-    lag = times[:, None]  # (S, 1)
+    lag = np.broadcast_to(times[:, None], (steps, courses.size))  # (S, C) time since it began to move
+    if course0 is None and hull_heading is not None:
+        wait = cfg.spin_s + np.abs(wrap(courses - hull_heading)) / cfg.hull_turn_rate  # (C,)
+        lag = np.maximum(times[:, None] - wait[None, :], 0.0)
     if course0 is None:
         chi = np.broadcast_to(courses[None, :], (steps, courses.size))
     else:

@@ -132,11 +132,14 @@ def rules_config(cfg: LawConfig, pace: Pace) -> RulesConfig:
     return RulesConfig(
         horizon_s=horizon,
         turn_rate=turn_rate,
+        hull_turn_rate=float(env.turn_rate(np.array([0.0]))[0]),
+        spin_s=env.turn_time,
         accel=pace.accel,
         decel=min(2.0 * pace.accel, env.barrier_decel),
         cruise=pace.speed,
         pass_margin_m=p.pass_margin_m,
         margin_m=p.margin_m,
+        lag_m=pace.lag_max_m,
         head_on=math.radians(p.head_on_deg),
         decide_every_s=p.decide_every_s,
         stand_on_s=max(p.stand_on_s, clear_s),  # never later than the swarm needs to get clear on its own

@@ -618,10 +618,21 @@ class OrderReference:
                     here, v_ref = self._evade[:2], self._evade[2:]
                 else:
                     here, v_ref = np.asarray(self.target[:2], dtype=float), np.asarray(self._last_dot[:2], dtype=float)
-                pos = np.asarray(states, dtype=float)[:, :2]
+                arr = np.asarray(states, dtype=float)
+                pos = arr[:, :2]
                 radius = float(np.hypot(*(pos - here[None, :]).T).max())
+                heading = math.atan2(float(np.sin(arr[:, 2]).sum()), float(np.cos(arr[:, 2]).sum()))  # the hulls' mean
                 m = rules.decide(
-                    t, here, v_ref, radius, intent[0], intent[1], contacts, self.obstacles + self.route_obstacles, goal=self._next_goal()
+                    t,
+                    here,
+                    v_ref,
+                    radius,
+                    intent[0],
+                    intent[1],
+                    contacts,
+                    self.obstacles + self.route_obstacles,
+                    goal=self._next_goal(),
+                    hull_heading=heading,
                 )
                 if m.nominal and self._evade is not None:
                     self._rejoin()
