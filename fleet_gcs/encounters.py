@@ -219,12 +219,19 @@ def judge(
 
 
 def excuse_stand_on_acting_for_others(encounters: list[dict[str, Any]]) -> list[dict[str, Any]]:
-    """With several ships at once, a stand-on swarm that altered while it was giving way to
-    another ship (its alteration began inside that encounter, before that ship's CPA) kept to the
-    rules: Rule 17 binds it to one ship, Rules 14–16 to the other, and it cannot hold its course
-    for the one while it turns for the other. Such a stand-on rule is marked kept, and
-    ``acting_for`` names the ship."""
-    give = [e for e in encounters if e.get("class") in GIVE_WAY and e.get("risk") and e.get("t_start_s") is not None]
+    """With several ships at once, a stand-on swarm that altered while it had to act for another
+    ship (giving way to it, or standing on once Rule 17 let it act; its alteration began inside
+    that encounter, before that ship's CPA) kept to the rules: it cannot hold its course for the
+    one while it turns for the other. Such a stand-on rule is marked kept, and ``acting_for``
+    names the ship."""
+    # The encounters in which the swarm had to act: giving way, or standing on once Rule 17 let it.
+    acting = [
+        e
+        for e in encounters
+        if e.get("risk")
+        and e.get("t_start_s") is not None
+        and (e.get("class") in GIVE_WAY or (e.get("class") in STAND_ON and (e.get("rules") or {}).get("rule 17(a): stood on")))
+    ]
     for e in encounters:
         rules = e.get("rules") or {}
         if rules.get("rule 17(a): stood on") is not False:
@@ -233,7 +240,7 @@ def excuse_stand_on_acting_for_others(encounters: list[dict[str, Any]]) -> list[
         if began is None:
             continue
         onset = e["t_cpa_s"] - began
-        for other in give:
+        for other in acting:
             if other is not e and other["t_start_s"] - 1.0 <= onset <= other["t_cpa_s"]:
                 rules["rule 17(a): stood on"] = True
                 e["acting_for"] = other["contact"]

@@ -262,3 +262,28 @@ def test_a_swarm_at_rest_weighs_the_time_its_hulls_need_to_turn() -> None:
     rules, _ = _rules()
     m = rules.decide(0.0, np.zeros(2), np.zeros(2), 10.0, 0.0, 0.0, [contact], goal=np.zeros(2), hull_heading=math.pi / 2)
     assert not m.nominal and m.offset != 0.0
+
+
+def test_a_hull_does_not_evade_a_ship_into_its_neighbour() -> None:
+    """A ship comes up from dead astern; the hull's plan leans to starboard, where a neighbour
+    runs 15 m ahead and 5 m over: without the neighbours, its way out of the ship's track runs
+    into that one's; with them, it takes another way, as clear of the ship."""
+    env = _env()
+    horizon = evasion.horizon(env)
+    ship_body = list(contact_bodies([ship(-60.0, 0.0, 0.0, 9.0, length=40.0, beam=8.0)]))
+    me, plan = np.array([0.0, -1.0, 0.0, 3.0, 0.0, 0.0]), np.array([3.0, 0.9])
+    other, other_vel = np.array([15.0, 4.0]), np.array([3.0, 0.0])
+
+    def gap_and_clearance(alt: np.ndarray) -> tuple[float, float]:
+        course, speed = math.atan2(alt[1], alt[0]), math.hypot(*alt)
+        pos, times = evasion.rollout(env, me, np.array([course]), np.array([speed]), horizon)
+        near = times <= evasion.NEIGHBOUR_LOOK_S
+        gap = float(np.hypot(*(pos[near, 0, :] - (other + other_vel * times[near, None])).T).min())
+        return gap, float(evasion.clearances(pos, times, ship_body, 1.0).min())
+
+    blind = evasion.evade(env, me, plan, ship_body, horizon, 1.0, 3.0)
+    assert blind is not None and gap_and_clearance(blind)[0] < 4.0  # the test can fail
+    seeing = evasion.evade(env, me, plan, ship_body, horizon, 1.0, 3.0, neighbours=(other[None, :], other_vel[None, :], 4.0))
+    assert seeing is not None
+    gap, clearance = gap_and_clearance(seeing)
+    assert gap >= 4.0 and clearance >= 0.0

@@ -324,6 +324,13 @@ class RulesOfTheRoad:
                 self.log.append((t, cid, "leave", "gone"))
                 continue
             enc.tcpa, enc.clearance, enc.range_m = float(found.tcpa[j]), float(found.clearance[j]), float(found.now[j])
+            # Rule 17's clock: the sooner of the CPA as planned and as the swarm now moves (a
+            # swarm still getting under way is closed on faster than its plan says).
+            c = ships[j]
+            rel_now = np.array([[c.x - centroid[0], c.y - centroid[1]]])
+            t_now = float(cpa(rel_now, (c.velocity - np.asarray(velocity, dtype=float))[None, :])[0][0])
+            if 0.0 < t_now < enc.tcpa:
+                enc.tcpa = t_now
             if cid in live:
                 enc.clear_since = None
             elif enc.clear_since is None:

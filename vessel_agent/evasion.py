@@ -44,6 +44,7 @@ Body = tuple[Obstacle, np.ndarray]
 OFFSETS_DEG = (0.0, 15.0, -15.0, 30.0, -30.0, 45.0, -45.0, 60.0, -60.0, 90.0, -90.0, 120.0, -120.0, 150.0, -150.0, 180.0)
 SPEED_SHARES = (1.0, 0.5)  # of the cruise speed
 STEP_S = 1.0  # [s] rollout sampling
+NEIGHBOUR_LOOK_S = 8.0  # [s] how far ahead a candidate is checked against the neighbours' straight runs
 _COS_TURN_IN_PLACE = math.cos(math.radians(60.0))  # as vessel_agent.realistic.steering
 
 
@@ -192,10 +193,23 @@ def _on_collision_course(
 
 
 def evade(
-    env: "Envelope", state: np.ndarray, plan: np.ndarray, moving: list[Body], horizon_s: float, margin: float, astern_cap: float
+    env: "Envelope",
+    state: np.ndarray,
+    plan: np.ndarray,
+    moving: list[Body],
+    horizon_s: float,
+    margin: float,
+    astern_cap: float,
+    *,
+    neighbours: tuple[np.ndarray, np.ndarray, float] | None = None,
 ) -> np.ndarray | None:
     """The velocity (2,) that replaces the ``plan`` (2,) of a hull in ``state`` against the
-    ``moving`` bodies (already culled to those in reach), or None when the plan keeps clear."""
+    ``moving`` bodies (already culled to those in reach), or None when the plan keeps clear.
+
+    ``neighbours``: (positions (k, 2), velocities (k, 2), the distance to keep from them): a
+    candidate that would run into one of them, holding its velocity, within NEIGHBOUR_LOOK_S is
+    not taken while another keeps clear of both (hulls on either side of a ship's track must not
+    turn into each other to get out of it)."""
     if not moving:
         return None
     plan_speed = math.hypot(float(plan[0]), float(plan[1]))
@@ -218,6 +232,14 @@ def evade(
     vel = np.stack([speeds * np.cos(courses), speeds * np.sin(courses)], axis=1)
     miss = np.hypot(*(vel - np.asarray(plan, dtype=float)[None, :]).T)
     safe = worst >= 0.0
+    if neighbours is not None and len(neighbours[0]) and safe.any():
+        near = pos[times <= NEIGHBOUR_LOOK_S]  # (S', C, 2)
+        ts = times[times <= NEIGHBOUR_LOOK_S]
+        others = neighbours[0][None, :, :] + neighbours[1][None, :, :] * ts[:, None, None]  # (S', k, 2)
+        gap = np.hypot(*(near[:, :, None, :] - others[:, None, :, :]).transpose(3, 0, 1, 2)).min(axis=(0, 2))  # (C,)
+        apart = gap >= neighbours[2]
+        if (safe & apart).any():
+            safe = safe & apart
     if safe.any():
         k = int(np.argmin(np.where(safe, miss, np.inf)))
     else:

@@ -281,7 +281,9 @@ def safe_commands(
             mine = tuple(b for b, keep in zip(moving, mask) if keep)
         if rollout and mine and np.isfinite(states[i]).all() and np.isfinite(v_nom[k]).all():
             near = evasion.in_reach(env, positions[i], mine, horizon_s, p.margin_m)
-            alt = evasion.evade(env, states[i], v_nom[k], near, horizon_s, p.margin_m, astern_cap)
+            nb = cols[rows == k]
+            mates = (positions[nb], vel_all[nb], cfg.safe.r_r + p.margin_m)
+            alt = evasion.evade(env, states[i], v_nom[k], near, horizon_s, p.margin_m, astern_cap, neighbours=mates)
             if alt is not None:
                 course[k] = alt  # the plan, out of the ships' way; pairs and obstacles still bind it
         (a_c, b_c), (a_s, b_s) = _safety_constraints(cfg, i, positions, vel_all, cols[rows == k], heading, mine, rollout=rollout)
