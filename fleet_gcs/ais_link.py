@@ -23,10 +23,8 @@ On exit it prints one line ``REPORT {json}`` (datagrams, sentences, reports publ
 from __future__ import annotations
 
 import argparse
-import signal
 import socket
 import sys
-import threading
 import time
 from typing import Any
 
@@ -34,7 +32,17 @@ from protocols import payloads
 from protocols import zenoh_keys as K
 from protocols.ais import POSITION_BOUND_M
 from protocols.ais_nmea import NmeaReader
-from protocols.child import EXIT_BAD_INPUT, EXIT_OK, EXIT_STARTUP, OrphanWatch, add_mode_flags, parse_endpoint, report_line, write_port_file
+from protocols.child import (
+    EXIT_BAD_INPUT,
+    EXIT_OK,
+    EXIT_STARTUP,
+    OrphanWatch,
+    add_mode_flags,
+    parse_endpoint,
+    finish,
+    stop_on_signals,
+    write_port_file,
+)
 from protocols.fleet_clock import FleetClock
 
 PROG = "usv-ais-link"
@@ -123,9 +131,7 @@ def main(argv: list[str] | None = None) -> int:
 
     link = AisLink(fleet, key, scn.timing.control_period_s, origin=scn.geodetic, r_o=scn.safe.r_r, R_o=scn.safe.R_r)
     clock = link.clock
-    stop = threading.Event()
-    for sig in (signal.SIGTERM, signal.SIGINT):
-        signal.signal(sig, lambda *_: stop.set())
+    stop = stop_on_signals()
     watch = OrphanWatch("ais_link", idle=lambda: time.monotonic() - clock.moved)
     conf = session_config(
         connect=args.connect or None, config_file=args.zenoh_config, mode="client", listen=None if args.zenoh_config else []
@@ -160,9 +166,7 @@ def main(argv: list[str] | None = None) -> int:
         for s in subs:
             s.undeclare()
     sock.close()
-    print(report_line(link.report()), flush=True)
-    for sig in (signal.SIGTERM, signal.SIGINT):
-        signal.signal(sig, signal.SIG_IGN)
+    finish(link.report())
     return code
 
 

@@ -30,7 +30,6 @@ import argparse
 import math
 import queue
 import select
-import signal
 import socket
 import sys
 import threading
@@ -45,7 +44,7 @@ from protocols import mavlink as pm
 from protocols import mavlink_gcs as G
 from protocols import payloads
 from protocols import zenoh_keys as K
-from protocols.child import EXIT_BAD_INPUT, EXIT_OK, EXIT_STARTUP, OrphanWatch, add_mode_flags, report_line, write_port_file
+from protocols.child import EXIT_BAD_INPUT, EXIT_OK, EXIT_STARTUP, OrphanWatch, add_mode_flags, finish, stop_on_signals, write_port_file
 from protocols.feasibility import InfeasibleOrder, check_orders
 from protocols.geodetic import from_wgs84, to_wgs84
 from protocols.orders import OrderError, Orders
@@ -1079,9 +1078,7 @@ def main(argv: list[str] | None = None) -> int:
 
     tlog = Tlog(Path(args.tlog) if args.tlog else None)
     gw = Gateway(scn, fleet, key, links, lockstep=args.lockstep, epoch=args.epoch or time.time(), tlog=tlog)
-    stop = threading.Event()
-    for sig in (signal.SIGTERM, signal.SIGINT):
-        signal.signal(sig, lambda *_: stop.set())
+    stop = stop_on_signals()
     watch = OrphanWatch("gcs_link", idle=lambda: time.monotonic() - gw.moved)
     conf = session_config(
         connect=args.connect or None, config_file=args.zenoh_config, mode="client", listen=None if args.zenoh_config else []
@@ -1144,9 +1141,7 @@ def main(argv: list[str] | None = None) -> int:
     for link in links:
         link.close()
     tlog.close()
-    print(report_line(gw.report()), flush=True)
-    for sig in (signal.SIGTERM, signal.SIGINT):
-        signal.signal(sig, signal.SIG_IGN)
+    finish(gw.report())
     return code
 
 

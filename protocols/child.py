@@ -52,6 +52,23 @@ def report_line(report: dict[str, Any]) -> str:
     return REPORT_PREFIX + json.dumps(report)
 
 
+def stop_on_signals() -> threading.Event:
+    """An event that SIGTERM and SIGINT set: a helper process's loop runs until it is set."""
+    stop = threading.Event()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, lambda *_: stop.set())
+    return stop
+
+
+def finish(report: dict[str, Any]) -> None:
+    """Print the REPORT line, then ignore SIGTERM and SIGINT: the supervisor's SIGTERM at the run's
+    end may still come while the interpreter shuts down with its default handlers back (it then
+    killed the process, exit -15, after a clean end)."""
+    print(report_line(report), flush=True)
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, signal.SIG_IGN)
+
+
 def parse_report_line(line: str) -> dict[str, Any] | None:
     """The JSON of a REPORT line, or None for any other line (or a REPORT line cut short)."""
     if not line.startswith(REPORT_PREFIX):

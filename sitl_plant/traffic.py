@@ -31,16 +31,14 @@ from __future__ import annotations
 
 import argparse
 import math
-import signal
 import socket
 import sys
-import threading
 import time
 from typing import Any
 
 from protocols import payloads
 from protocols import zenoh_keys as K
-from protocols.child import EXIT_BAD_INPUT, EXIT_OK, EXIT_STARTUP, OrphanWatch, add_mode_flags, parse_endpoint, report_line
+from protocols.child import EXIT_BAD_INPUT, EXIT_OK, EXIT_STARTUP, OrphanWatch, add_mode_flags, parse_endpoint, finish, stop_on_signals
 from protocols.ais import AisPicture, dead_reckoned
 from protocols.ais_nmea import mmsi_for, position_sentences, static_sentences
 from protocols.contacts import Contact, TrafficTrack
@@ -186,9 +184,7 @@ def main(argv: list[str] | None = None) -> int:
     clock = traffic.clock
     nmea = NmeaOut(targets) if targets else None
     exact_every = REPORT_TICKS * args.control_period if args.lockstep else REPORT_PERIOD_S
-    stop = threading.Event()
-    for sig in (signal.SIGTERM, signal.SIGINT):
-        signal.signal(sig, lambda *_: stop.set())
+    stop = stop_on_signals()
     watch = OrphanWatch("traffic", idle=lambda: time.monotonic() - clock.moved)
     conf = session_config(
         connect=args.connect or None, config_file=args.zenoh_config, mode="client", listen=None if args.zenoh_config else []
@@ -234,11 +230,7 @@ def main(argv: list[str] | None = None) -> int:
         "malformed": clock.malformed,
         "unreportable_ids": sorted(traffic.skipped_ids),
     }
-    print(report_line(doc), flush=True)
-    # Done: the supervisor's SIGTERM at the run's end may still come, while the interpreter shuts
-    # down with its default handlers back (it then killed this process, exit -15, after a clean end).
-    for sig in (signal.SIGTERM, signal.SIGINT):
-        signal.signal(sig, signal.SIG_IGN)
+    finish(doc)
     return code
 
 
