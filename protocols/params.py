@@ -151,7 +151,7 @@ class LawOptions:
     obstacle_potential: bool = True  # the realistic plan adds the Eq. 9–13 obstacle field (else obstacles are the safety layer's)
     # --- the mission layer (not in the paper; vessel_agent/routes.py) ---
     routes: bool = True  # waypoints are reached along a route around the obstacles, at a pace, waiting for the swarm
-    colregs: bool = False  # the swarm gives way to traffic as one vessel under the rules of the road (vessel_agent/colregs.py)
+    colregs: bool = False  # the swarm gives way to traffic as one vessel under the rules of the road (vessel_agent/colregs.py; moves a late-orders reference: without one, on the clock, it has nothing to move)
 
     def __post_init__(self) -> None:
         for name, allowed in _CHOICES.items():
@@ -163,8 +163,8 @@ class LawOptions:
                 raise ParamError(f"{name} must be true or false, got {getattr(self, name)!r}")
         if (self.safety != "none" or self.bounded_layers or self.anti_windup) and not self.envelope:
             raise ParamError("safety, bounded_layers and anti_windup work on the planned envelope: they need envelope = true")
-        if self.colregs and not (self.late_orders and self.envelope):
-            raise ParamError("colregs moves a late-orders reference within the envelope: it needs late_orders = true and envelope = true")
+        if self.colregs and not self.envelope:
+            raise ParamError("colregs plans the swarm's manoeuvres within the envelope: it needs envelope = true")
 
     @property
     def realistic(self) -> bool:
