@@ -13,7 +13,9 @@ second (:func:`judge`):
   ``RISK_M`` of the centroid within ``RISK_HORIZON_S`` (a risk of collision, Rule 7). A ship that
   never posed one is scored for safety only. ``assigned`` is the class the swarm's rules layer gave it, where the run
   recorded one.
-* **The swarm's action** until the closest approach: which way its course first left the planned
+* **The swarm's action** until the closest approach (for a swarm that never closed on the ship
+  by more than ``NEVER_CLOSED_M``: until the ship came abeam, or the run's end;
+  ``never_closed``): which way its course first left the planned
   one (by 10°), the largest alteration of the centroid's course to starboard and to port, its
   largest loss of speed once it was under way (half its planned speed reached), when the first
   alteration (10° of course, or 1 m/s of speed) began before the CPA, the side each passed the
@@ -64,6 +66,7 @@ APPARENT_SPEED_SHARE = 0.5  # ... or a loss of at least this share of the speed
 ALTERED_DEG = 10.0  # an alteration begins with this much course change ...
 ALTERED_SPEED = 1.0  # ... or this much speed lost [m/s] (PSB-MPC's stand-on checker)
 HEAD_ON_DEG = 12.0  # as the rules layer's default
+NEVER_CLOSED_M = 5.0  # a swarm whose range to the hull never fell more than this below its start never closed [m]
 
 
 def tier(cpa_m: float | None, r_o: float) -> str:
@@ -97,6 +100,19 @@ def _risk_starts(
         if float(d.min()) < RISK_M:
             return int(s)
     return None
+
+
+def _abeam(ship: np.ndarray, centroid: np.ndarray, valid: np.ndarray, s0: int, course: float) -> int:
+    """The first sample after ``s0`` at which the ship came abeam of the swarm (its position along
+    the swarm's ``course`` from the centroid changed sign), else the last valid sample."""
+    fwd = np.array([math.cos(course), math.sin(course)])
+    along = (ship[:, :2] - centroid) @ fwd
+    k = np.arange(along.size)
+    seen = valid & (k >= s0)
+    flips = np.nonzero(seen[1:] & seen[:-1] & (np.sign(along[1:]) != np.sign(along[:-1])))[0]
+    if flips.size:
+        return int(flips[0] + 1)
+    return int(np.nonzero(valid)[0][-1])
 
 
 def _tcpa(track: TrafficTrack, t: float, centroid: np.ndarray, course: float, speed: float) -> float:
@@ -148,10 +164,16 @@ def judge(
     ship_speed = float(speeds[0]) if speeds.size else 0.0
     kind = classify(course0, sp[:2] - centroid[s0], float(sp[2]), ship_speed, head_on=math.radians(HEAD_ON_DEG))
     out["class"] = kind
-    # The action, from the start to the closest approach.
+    # The action, from the start to the closest approach. A swarm that never closed on the ship
+    # (its closest approach is within NEVER_CLOSED_M of its range at the encounter's start: it
+    # turned away, or a ship it overtakes is about as fast as it) is judged until it came abeam of the ship, or to the run's end.
+    k_end = k_cpa
+    if k_cpa <= s0 or clr[s0] - clr[k_cpa] <= NEVER_CLOSED_M:
+        k_end = _abeam(ship, centroid, valid, s0, course0)
+        out["never_closed"] = True
+    window = np.arange(s0, max(k_end, s0) + 1)
     # Course and speed count once the swarm is under way (a swarm starting from rest settles
     # its formation at a few knots first: its centroid's course then is no alteration).
-    window = np.arange(s0, max(k_cpa, s0) + 1)
     cruise = max(float(speed[window].max()) if window.size else 0.0, 1e-9)
     under_way = np.maximum.accumulate(speed[window]) >= min(0.5 * planned_speed, cruise)
     dev = np.degrees(wrap(np.arctan2(vel[window, 1], vel[window, 0]) - course0))
@@ -170,11 +192,11 @@ def judge(
         "starboard_deg": starboard,
         "port_deg": port,
         "speed_lost_ms": speed_lost,
-        "began_before_cpa_s": None if onset is None else float(times[k_cpa] - times[onset]),
+        "began_before_cpa_s": None if onset is None else float(times[k_end] - times[onset]),
     }
     # Sides at the closest approach, and whether the swarm crossed ahead of the ship's bow.
-    rel = ship[k_cpa, :2] - centroid[k_cpa]
-    own_course = float(math.atan2(vel[k_cpa, 1], vel[k_cpa, 0])) if speed[k_cpa] > 0.5 else course0
+    rel = ship[k_end, :2] - centroid[k_end]
+    own_course = float(math.atan2(vel[k_end, 1], vel[k_end, 0])) if speed[k_end] > 0.5 else course0
     bearing = float(np.mod(math.atan2(rel[1], rel[0]) - own_course, 2.0 * math.pi))
     h = ship[:, 2]
     q = centroid - ship[:, :2]
@@ -186,7 +208,7 @@ def judge(
     crossed_ahead = bool(np.any(along[flips + 1] > 0.5 * track.length))
     out["passed"] = {
         "ship_on_swarm_side": "starboard" if bearing < math.pi else "port",
-        "swarm_on_ship_side": "starboard" if across[k_cpa] > 0.0 else "port",
+        "swarm_on_ship_side": "starboard" if across[k_end] > 0.0 else "port",
         "crossed_ahead_of_bow": crossed_ahead,
     }
     apparent = max(starboard, port) >= APPARENT_DEG or speed_lost >= APPARENT_SPEED_SHARE * max(cruise, 1e-9)

@@ -287,3 +287,67 @@ def test_a_hull_does_not_evade_a_ship_into_its_neighbour() -> None:
     assert seeing is not None
     gap, clearance = gap_and_clearance(seeing)
     assert gap >= 4.0 and clearance >= 0.0
+
+
+def test_an_overtaking_swarm_takes_a_lane_past_a_slow_ship_and_keeps_it_until_past_the_bow() -> None:
+    rules, cruise = _rules()
+    slow = ship(120.0, 0.0, 0.0, 0.5 * cruise, length=40.0, beam=8.0)  # ahead on the route, at half our speed
+    goal = np.array([1000.0, 0.0])
+    m = rules.decide(0.0, np.zeros(2), np.array([cruise, 0.0]), 10.0, 0.0, cruise, [slow], goal=goal)
+    assert rules.encounters["s"].kind == C.OVERTAKING
+    # Overtaking alone: a lane past the ship (never a course offset that takes the swarm off
+    # round its goal), wide enough for the passing distance.
+    assert m.lane is not None and m.lane_of == "s"
+    assert abs(m.lane[3]) >= 0.5 * slow.beam + 10.0 + rules.cfg.pass_margin_m
+    # The lane's course: closing it at 45°, then along it.
+    lane = np.array([m.lane])
+    far_off = C.lane_course(np.zeros((1, 2)), lane)[0]
+    assert math.isclose(abs(far_off), math.radians(C.LANE_INTERCEPT_DEG))
+    on_it = np.array([[0.0, m.lane[3]]])
+    assert abs(float(C.lane_course(on_it, lane)[0])) < 1e-9
+    # Beside the ship in its lane the encounter holds (its range alone would let it go) ...
+    t = 0.0
+    for _ in range(20):
+        t += rules.cfg.decide_every_s
+        beside = np.array([slow.x + 10.0, m.lane[3]])
+        rules.decide(t, beside, np.array([cruise, 0.0]), 10.0, 0.0, cruise, [slow], goal=goal)
+    assert "s" in rules.encounters
+    # ... and ends once the swarm is past the bow.
+    past = np.array([slow.x + 150.0, m.lane[3]])
+    for _ in range(20):
+        t += rules.cfg.decide_every_s
+        m = rules.decide(t, past, np.array([cruise, 0.0]), 10.0, 0.0, cruise, [slow], goal=goal)
+    assert m.nominal and "s" not in rules.encounters
+
+
+def test_the_lane_rollout_reaches_the_lane_and_runs_along_it() -> None:
+    rules, cruise = _rules()
+    lanes = np.array([(0.0, 0.0, 0.0, 50.0), (0.0, 0.0, 0.0, -50.0)])
+    paths, _ = C.rollout_lane(rules.cfg, np.zeros(2), np.array([cruise, 0.0]), lanes, np.full(2, cruise))
+    assert np.allclose(paths[-1, :, 1], [50.0, -50.0], atol=2.0)  # on the lanes by the horizon's end
+    assert paths[-1, 0, 0] > 0.8 * cruise * rules.cfg.horizon_s - 60.0  # and running along them
+
+
+def test_a_ship_beyond_the_goal_is_never_overtaken() -> None:
+    rules, cruise = _rules()
+    ahead = ship(120.0, 0.0, 0.0, 0.5 * cruise, length=40.0, beam=8.0)
+    assert C._in_the_way(rules.cfg, np.zeros(2), 10.0, ahead, np.array([1000.0, 0.0]))
+    assert not C._in_the_way(rules.cfg, np.zeros(2), 10.0, ahead, np.array([60.0, 0.0]))
+
+
+def test_a_swarm_that_never_closed_on_the_ship_is_judged_until_it_came_abeam() -> None:
+    # A ship 100 m ahead at half the swarm's planned speed; the swarm turns 90 m to port at once
+    # and passes it there, slowly: its closest approach to the hull is at the start.
+    times = np.arange(0.0, 200.0, 1.0)
+    track = TrafficTrack.straight("s", 40.0, 8.0, 120.0, 0.0, 0.0, 2.25)
+    y = -np.clip((times - 3.0) * 8.0, 0.0, 90.0)
+    centroid = np.stack([20.0 + 3.0 * times, y], axis=1)
+    goals = np.tile([1000.0, 0.0], (len(times), 1))
+    ship_xy = track.positions(times)[:, :2]
+    cpa = float(np.min(np.hypot(*(ship_xy - centroid).T))) - 20.0
+    got = judge(track, times, centroid, goals, cpa, planned_speed=4.5)
+    assert got["class"] == C.OVERTAKING and got.get("never_closed")
+    assert got["alteration"]["port_deg"] >= 30.0
+    assert got["alteration"]["began_before_cpa_s"] >= 100.0  # the ship came abeam about 133 s in
+    assert got["passed"]["ship_on_swarm_side"] == "starboard"
+    assert got["compliant"], got["rules"]

@@ -233,7 +233,9 @@ def render(results: list[dict[str, Any]], baselines: dict[float, dict[str, Any]]
         "",
         "CPA: the least clearance of any vessel from the ship's hull outline [m]. Alteration: the centroid's largest course",
         "change to starboard / port [°] and speed lost [m/s] before the CPA; began: how long before the CPA [s]. Passed: the",
-        "side of the swarm the ship passed on. Delay: arrival at the waypoint after the swarm alone [s].",
+        "side of the swarm the ship passed on. A swarm that never closed on the ship (an overtaking swarm that kept its",
+        "distance) is judged until the ship came abeam, or to the run's end, instead of the CPA: marked *.",
+        "Delay: arrival at the waypoint after the swarm alone [s].",
         "",
         "| encounter | ship | class | assigned | CPA [m] | tier | alteration | began [s] | passed | rules failed | pairs < r_r | delay [s] |",
         "| --- | --- | --- | --- | ---: | --- | --- | ---: | --- | --- | ---: | ---: |",
@@ -248,7 +250,7 @@ def render(results: list[dict[str, Any]], baselines: dict[float, dict[str, Any]]
             passed = (e.get("passed") or {}).get("ship_on_swarm_side", "-")
             lines.append(
                 f"| {r['name']} | {e['contact']} | {e.get('class') or '-'} | {e.get('assigned') or '-'} | {_f(e.get('cpa_m'))} | "
-                f"{e['tier']} | {alteration} | {_f(alt.get('began_before_cpa_s'), 0)} | {passed} | "
+                f"{e['tier']} | {alteration} | {_f(alt.get('began_before_cpa_s'), 0)}{'*' if e.get('never_closed') else ''} | {passed} | "
                 f"{', '.join(failed) or '-'} | {r['pair_violations']} | {_f(delay)} |"
             )
     return "\n".join(lines) + "\n"

@@ -99,6 +99,12 @@ OWN_TRACK_ERROR_MAX_M = 20.0  # ... and by at most this [m]
 COST_PROGRESS = 20.0  # per horizon's run at cruise of distance to the goal lost against standing on
 COST_BLOCKED = 25.0  # the way back to the route from the horizon's end still runs into the contact
 COST_CHANGE = 20.0  # a manoeuvre other than the last one (hysteresis: the swarm takes tens of seconds to follow one)
+# Overtaking (Rule 13): besides the course offsets, the swarm may take a lane parallel to the
+# overtaken ship's track, on either side, as wide as its passing distance; it closes the lane at
+# up to LANE_INTERCEPT_DEG (readily apparent) and runs along it until it is past the ship's bow.
+LANE_INTERCEPT_DEG = 45.0
+LANE_BAND_M = 10.0  # within this of the lane the intercept angle tapers off [m]
+LANE_SPARE_M = 5.0  # the lane lies this much beyond the passing distance [m]
 
 
 def wrap(a: np.ndarray | float) -> np.ndarray:
@@ -179,9 +185,19 @@ class Manoeuvre:
     offset: float = 0.0
     speed: float = 0.0
     nominal: bool = True
+    # An overtaking swarm's lane (:func:`lane_course`): (x, y, course [rad], lateral [m, + to
+    # starboard]) of a line parallel to the overtaken ship's track, and that ship's id. None: the
+    # course is the route's plus ``offset``.
+    lane: tuple[float, float, float, float] | None = None
+    lane_of: str = ""
 
     def describe(self) -> str:
-        return "stand on" if self.nominal else f"{math.degrees(self.offset):+.0f} deg at {self.speed:.1f} m/s"
+        if self.nominal:
+            return "stand on"
+        if self.lane is not None:
+            side = "starboard" if self.lane[3] > 0.0 else "port"
+            return f"lane to {side} of {self.lane_of} at {self.speed:.1f} m/s"
+        return f"{math.degrees(self.offset):+.0f} deg at {self.speed:.1f} m/s"
 
 
 NOMINAL = Manoeuvre()
@@ -207,6 +223,7 @@ class Assessment:
     """What :func:`assess` found at one epoch."""
 
     danger: list[int]  # indices of the contacts that matter
+    near: frozenset[int]  # ... and of those within the horizon's reach at all (the rest are culled)
     tcpa: np.ndarray  # (k,) per contact [s]
     clearance: np.ndarray  # (k,) the swarm disc's clearance at CPA, on the planned course [m]
     now: np.ndarray  # (k,) ... and now [m]
@@ -222,7 +239,7 @@ def assess(cfg: RulesConfig, centroid: np.ndarray, velocity: np.ndarray, radius:
     around ``centroid``, moving at ``velocity``), and which of them matter within the horizon."""
     k = len(contacts)
     if k == 0:
-        return Assessment([], np.zeros(0), np.zeros(0), np.zeros(0))
+        return Assessment([], frozenset(), np.zeros(0), np.zeros(0), np.zeros(0))
     pos = np.array([(c.x, c.y) for c in contacts])
     vel = np.array([c.velocity for c in contacts])
     need = radius + np.array([c.r_o + c.uncertainty for c in contacts]) + cfg.margin_m + cfg.lag_m  # the disc's clearance
@@ -253,7 +270,7 @@ def assess(cfg: RulesConfig, centroid: np.ndarray, velocity: np.ndarray, radius:
             clearance[j] = float(d.min()) - need[j]
             now[j] = float(d[0]) - need[j]
     danger = [int(j) for j in idx if clearance[j] < cfg.pass_margin_m or now[j] < cfg.pass_margin_m]
-    return Assessment(danger, tcpa, clearance, now)
+    return Assessment(danger, frozenset(int(j) for j in idx), tcpa, clearance, now)
 
 
 @dataclass(slots=True)
@@ -331,7 +348,9 @@ class RulesOfTheRoad:
             t_now = float(cpa(rel_now, (c.velocity - np.asarray(velocity, dtype=float))[None, :])[0][0])
             if 0.0 < t_now < enc.tcpa:
                 enc.tcpa = t_now
-            if cid in live:
+            # An overtaking swarm keeps out of the way until it is past the ship's bow (or has
+            # dropped back out of the picture): leaving beside it would take it back across its track.
+            if cid in live or (enc.kind == OVERTAKING and j in found.near and _in_the_way(cfg, centroid, radius, c, goal)):
                 enc.clear_since = None
             elif enc.clear_since is None:
                 enc.clear_since = t
@@ -345,7 +364,7 @@ class RulesOfTheRoad:
             return NOMINAL
         active = [(ships[by_id[cid]], enc) for cid, enc in self.encounters.items()]
         best = self._choose(centroid, velocity, radius, course, speed, active, obstacles, goal, hull_heading)
-        if best != self.manoeuvre:
+        if best.describe() != self.manoeuvre.describe():
             self.log.append((t, "", "manoeuvre", best.describe()))
         self.manoeuvre = best
         return best
@@ -366,12 +385,23 @@ class RulesOfTheRoad:
         off = np.radians(np.repeat(np.array(OFFSETS_DEG), len(SPEED_FACTORS)))
         sf = np.tile(np.array(SPEED_FACTORS), len(OFFSETS_DEG))
         speeds = sf * cfg.cruise
+        if all(enc.kind == OVERTAKING for _, enc in active):
+            # Overtaking alone (Rule 13: keep out of the way, on either side): a lane past the
+            # ship, or the route at a speed that stays astern of it (as fast as the ship goes along
+            # it: following). A course offset held for long only takes the swarm off round its goal.
+            along = [float(np.dot(c.velocity, (math.cos(course), math.sin(course)))) for c, _ in active]
+            follow = min(max(min(along), 0.0), cfg.cruise)
+            keep = off == 0.0
+            off = np.append(off[keep], 0.0)
+            speeds = np.append(speeds[keep], follow)
         paths, times = rollout(cfg, centroid, velocity, course + off, speeds, hull_heading=hull_heading)  # (S, C, 2), (S,)
         nominal = (off == 0.0) & np.isclose(speeds, speed)
         cost = COST_OFFSET * np.abs(off) / (0.5 * math.pi) + COST_SPEED * np.abs(speeds - speed) / cfg.cruise
         cost = np.where(nominal, 0.0, cost)
         if self.manoeuvre.nominal:
             current = nominal
+        elif self.manoeuvre.lane is not None:
+            current = np.zeros(off.shape, dtype=bool)  # (a lane is among the lane candidates below)
         else:
             current = np.isclose(off, self.manoeuvre.offset) & np.isclose(speeds, self.manoeuvre.speed)
         cost = cost + np.where(current, 0.0, COST_CHANGE)
@@ -381,6 +411,29 @@ class RulesOfTheRoad:
             paths = np.concatenate([paths, extra], axis=1)
             nominal = np.append(nominal, True)
             cost = np.append(cost, 0.0 if self.manoeuvre.nominal else COST_CHANGE)
+        # Lanes past every ship the swarm overtakes, at cruise (candidates after the fixed ones).
+        lanes: list[tuple[tuple[float, float, float, float], str]] = []
+        for c, enc in active:
+            if enc.kind == OVERTAKING:
+                lanes += [(tuple(float(x) for x in row), c.id) for row in overtaking_lanes(cfg, radius, c)]
+        n_fixed = off.size
+        if lanes:
+            rows = np.array([lane for lane, _ in lanes])
+            lane_speeds = np.full(len(lanes), cfg.cruise)
+            extra, _ = rollout_lane(cfg, centroid, velocity, rows, lane_speeds, hull_heading=hull_heading)
+            lane_off = wrap(lane_course(np.tile(np.asarray(centroid, dtype=float), (len(lanes), 1)), rows) - course)
+            held = self.manoeuvre.lane
+            lane_cost = COST_OFFSET * np.abs(lane_off) / (0.5 * math.pi) + COST_SPEED * np.abs(lane_speeds - speed) / cfg.cruise
+            lane_cost += np.array(
+                [
+                    0.0 if held is not None and of == self.manoeuvre.lane_of and (held[3] > 0.0) == (ln[3] > 0.0) else COST_CHANGE
+                    for ln, of in lanes
+                ]
+            )
+            off, speeds = np.append(off, lane_off), np.append(speeds, lane_speeds)
+            paths = np.concatenate([paths, extra], axis=1)
+            nominal = np.append(nominal, np.zeros(len(lanes), dtype=bool))
+            cost = np.append(cost, lane_cost)
         weight = 1.0 - 0.5 * times / cfg.horizon_s  # the nearer a hazard, the worse
         if goal is not None:
             # Progress: how much farther from its goal a candidate leaves the swarm than standing on
@@ -415,7 +468,12 @@ class RulesOfTheRoad:
             cost = cost + COST_OBSTACLE * bad.max(axis=0)
         k = int(np.argmin(cost))
         self.last_costs = (off, speeds, cost)  # for diagnostics: each candidate's cost at the last choice
-        return NOMINAL if nominal[k] else Manoeuvre(float(off[k]), float(speeds[k]), nominal=False)
+        if nominal[k]:
+            return NOMINAL
+        if k >= n_fixed:
+            lane, of = lanes[k - n_fixed]
+            return Manoeuvre(float(off[k]), float(speeds[k]), nominal=False, lane=lane, lane_of=of)
+        return Manoeuvre(float(off[k]), float(speeds[k]), nominal=False)
 
 
 def _way_back(cfg: RulesConfig, ends: np.ndarray, t_end: float, course: float, goal: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
@@ -479,8 +537,10 @@ def _rules_cost(
     if enc.kind in GIVE_WAY:
         cost += COST_PORT * port * (enc.kind != OVERTAKING)  # Rules 14, 15: give way to starboard (an overtaker may pass either side)
         # Rule 8: large enough to be readily apparent: a course alteration (45° and up here), or
-        # the speed at most a quarter of the cruise speed; half speed alone is not.
-        if speeds is not None and cruise > 0.0:
+        # the speed at most a quarter of the cruise speed; half speed alone is not. (An overtaking
+        # swarm that stays astern of the ship keeps out of its way by speed: there is no risk of
+        # collision for an alteration to show.)
+        if speeds is not None and cruise > 0.0 and enc.kind != OVERTAKING:
             cost += COST_NOT_APPARENT * (altered & (np.abs(off) < 1e-9) & (speeds > 0.25 * cruise))
     if enc.kind in STAND_ON:
         # Rule 17(a): keep course and speed, unless (a)(ii) it is apparent that the give-way
@@ -521,6 +581,90 @@ def _crosses_ahead(c: Contact, paths: np.ndarray, times: np.ndarray) -> np.ndarr
     along = rel @ fwd  # (S, C)
     flip = np.sign(side[1:]) != np.sign(side[:-1])  # (S-1, C)
     return (flip & (along[1:] > 0.0)).any(axis=0)
+
+
+def lane_course(points: np.ndarray, lane: np.ndarray) -> np.ndarray:
+    """The course [rad] towards and along each lane from each point: ``points`` (C, 2), ``lane``
+    (C, 4) rows of (x, y, course, lateral) (see :class:`Manoeuvre`). Off the lane by more than
+    LANE_BAND_M the swarm closes it at LANE_INTERCEPT_DEG; nearer, at a proportionally smaller angle."""
+    points = np.asarray(points, dtype=float).reshape(-1, 2)
+    lane = np.asarray(lane, dtype=float).reshape(-1, 4)
+    h = lane[:, 2]
+    e = -(points[:, 0] - lane[:, 0]) * np.sin(h) + (points[:, 1] - lane[:, 1]) * np.cos(h)  # + starboard of the line
+    return h + np.clip((lane[:, 3] - e) / LANE_BAND_M, -1.0, 1.0) * math.radians(LANE_INTERCEPT_DEG)
+
+
+def overtaking_lanes(cfg: RulesConfig, radius: float, c: Contact) -> np.ndarray:
+    """(2, 4): the lanes on the starboard and port side of an overtaken contact's track (see
+    :class:`Manoeuvre`), wide enough that the swarm's disc, with its own track error, passes the
+    hull outside the passing distance."""
+    drift = min(OWN_TRACK_ERROR * cfg.cruise * cfg.horizon_s, OWN_TRACK_ERROR_MAX_M)
+    need = radius + c.r_o + c.uncertainty + cfg.margin_m + cfg.lag_m + drift
+    wide = 0.5 * c.beam + need + cfg.pass_margin_m + LANE_SPARE_M
+    h = c.course if c.heading is None else c.heading
+    return np.array([(c.x, c.y, h, wide), (c.x, c.y, h, -wide)])
+
+
+def ahead_of_bow(cfg: RulesConfig, centroid: np.ndarray, radius: float, c: Contact) -> bool:
+    """Whether the swarm's disc is wholly ahead of the contact's bow (an overtaking swarm is past it)."""
+    h = c.course if c.heading is None else c.heading
+    along = (float(centroid[0]) - c.x) * math.cos(h) + (float(centroid[1]) - c.y) * math.sin(h)
+    return along > 0.5 * c.length + radius + c.r_o + c.uncertainty + cfg.margin_m + cfg.lag_m
+
+
+def _in_the_way(cfg: RulesConfig, centroid: np.ndarray, radius: float, c: Contact, goal: np.ndarray | None) -> bool:
+    """Whether a ship the swarm overtakes is still in its way: the swarm is not yet past its bow,
+    and its stern is nearer than the swarm's goal (a ship beyond the goal is never overtaken)."""
+    if ahead_of_bow(cfg, centroid, radius, c):
+        return False
+    if goal is None:
+        return True
+    h = c.course if c.heading is None else c.heading
+    fwd = np.array([math.cos(h), math.sin(h)])
+    stern = float(np.dot(np.array([c.x, c.y]) - np.asarray(centroid, dtype=float), fwd)) - 0.5 * c.length
+    return stern < float(np.dot(np.asarray(goal, dtype=float) - np.asarray(centroid, dtype=float), fwd)) + radius + c.r_o
+
+
+def rollout_lane(
+    cfg: RulesConfig,
+    centroid: np.ndarray,
+    velocity: np.ndarray,
+    lanes: np.ndarray,
+    speeds: np.ndarray,
+    *,
+    hull_heading: float | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """As :func:`rollout`, for a reference that follows a lane (``lanes`` (C, 4), see
+    :func:`lane_course`) at ``speeds`` (C,), as :meth:`OrderReference._evasion_step` moves it."""
+    steps = max(int(math.ceil(cfg.horizon_s / PREDICT_STEP_S)), 1)
+    times = PREDICT_STEP_S * np.arange(1, steps + 1)
+    lanes = np.asarray(lanes, dtype=float).reshape(-1, 4)
+    speeds = np.asarray(speeds, dtype=float)
+    n = lanes.shape[0]
+    v0 = np.asarray(velocity, dtype=float)
+    speed0 = math.hypot(v0[0], v0[1])
+    p = np.tile(np.asarray(centroid, dtype=float), (n, 1))
+    at_rest = speed0 <= 0.3
+    chi = lane_course(p, lanes) if at_rest else np.full(n, math.atan2(v0[1], v0[0]))
+    wait = np.zeros(n)
+    if at_rest and hull_heading is not None:
+        wait = cfg.spin_s + np.abs(wrap(chi - hull_heading)) / cfg.hull_turn_rate
+    spd = np.full(n, speed0)
+    out = np.empty((steps, n, 2))
+    for i, t in enumerate(times):
+        moving = t > wait
+        target = lane_course(p, lanes)
+        if at_rest:
+            chi = np.where(moving, target, chi)
+        else:
+            step = np.clip(wrap(target - chi), -cfg.turn_rate * PREDICT_STEP_S, cfg.turn_rate * PREDICT_STEP_S)
+            chi = chi + step
+        dv = speeds - spd
+        rate = np.where(dv >= 0.0, cfg.accel, cfg.decel) * PREDICT_STEP_S
+        spd = np.where(moving, spd + np.clip(dv, -rate, rate), spd)
+        p = p + (spd * np.where(moving, 1.0, 0.0))[:, None] * np.stack([np.cos(chi), np.sin(chi)], axis=1) * PREDICT_STEP_S
+        out[i] = p
+    return out, times
 
 
 def rollout(

@@ -19,7 +19,7 @@ from protocols.obstacles import Obstacle, Polygon
 from protocols.orders import OrderError, Orders
 from protocols.contacts import Contact
 
-from .colregs import UNDER_WAY_SPEED, RulesConfig, RulesOfTheRoad, wrap
+from .colregs import UNDER_WAY_SPEED, RulesConfig, RulesOfTheRoad, lane_course, wrap
 
 
 @dataclass(frozen=True, slots=True)
@@ -469,6 +469,7 @@ class OrderReference:
         self._next_route_check = -math.inf
         self._evade: np.ndarray | None = None  # [x, y, vx, vy]
         self._evade_to = (0.0, 0.0)  # (course [rad], speed [m/s])
+        self._evade_lane: np.ndarray | None = None  # (1, 4): an overtaking lane (colregs.lane_course), or None
         self._last_dot = np.zeros(3)
 
     def _stalled(self, centroid: np.ndarray) -> bool:
@@ -644,6 +645,7 @@ class OrderReference:
                         self._history.clear()
                         self.integral = np.zeros(2)
                     self._evade_to = (intent[0] + m.offset, m.speed)
+                    self._evade_lane = None if m.lane is None else np.array([m.lane], dtype=float)
         if self._evade is None:
             return None
         return self._evasion_step(centroid)
@@ -656,6 +658,9 @@ class OrderReference:
         cfg, dt = rules.cfg, self.dt
         p, v = self._evade[:2], self._evade[2:]
         course_to, speed_to = self._evade_to
+        if self._evade_lane is not None:  # along an overtaking lane: its course from where the reference is
+            course_to = float(lane_course(p[None, :], self._evade_lane)[0])
+            self._evade_to = (course_to, speed_to)
         speed = math.hypot(float(v[0]), float(v[1]))
         course = math.atan2(float(v[1]), float(v[0])) if speed > 1e-6 else course_to
         turn = float(wrap(course_to - course))
