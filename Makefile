@@ -20,7 +20,6 @@ demo: setup
 
 # The tiers: `make test` (what CI runs) leaves out the tests marked slow (long multi-process and
 # real-time runs, about 15 minutes more): `make test-slow` runs those, `make test-all` both.
-# 3 min 50 s and 4 min 46 s on fresh clones on 2026-12-24 with the set-up, 3.5 to 7.9 min that afternoon (4 min 24 s at ede8669, 7 min 52 s at bcaad76); 6 min 47 s to 8 min 36 s on 2026-12-18 (a slower day).
 # make test runs two test files at a time (pytest-xdist, one file per worker: a file's fleets and
 # fixtures stay together), then the tests marked realtime alone: a real-time fleet beside another
 # run would miss its deadlines.

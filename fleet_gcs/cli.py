@@ -403,8 +403,8 @@ def _cmd_client(args: argparse.Namespace) -> int:
         if name == "track":
             return C.load_track(args.file)
         if name == "obstacle_add_circle":
-            oid = args.id or f"circle-{int(time.time() * 1000) % 100000}"
-            return P.AddObstacle(C.circle_obstacle(oid, args.x, args.y, args.R_o, args.r_o, args.radius))
+            oid = args.id if args.id is not None else f"circle-{int(time.time() * 1000) % 100000}"  # --id "" is refused, not renamed
+            return C.build(P.AddObstacle, C.circle_obstacle(oid, args.x, args.y, args.R_o, args.r_o, args.radius))
         if name == "obstacle_add_polygon":
             return P.AddObstacle(C.load_polygon(args.file))
         if name == "obstacle_remove":

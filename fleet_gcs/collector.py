@@ -12,6 +12,7 @@ import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import zenoh
@@ -132,28 +133,13 @@ class Collector:
     def obstacles_in_force(self, ticks: int) -> list[tuple[Obstacle, int, int]]:
         """(obstacle, first tick, end tick) for every obstacle and the ticks 0…``ticks`` it was in
         force: the scenario's, and those added or removed at run time."""
-        spans = []
-        hist = self.obstacle_history
-        for i, (k0, obstacles) in enumerate(hist):
-            k1 = hist[i + 1][0] if i + 1 < len(hist) else ticks + 1
-            spans += [(obs, k0, k1) for obs in obstacles]
-        return spans
+        return _merged_spans(self.obstacle_history, ticks)
 
     def contacts_in_force(self, ticks: int) -> list[tuple[TrafficTrack, int, int]]:
         """(ship, first tick, end tick) for every scripted ship and the ticks 0…``ticks`` it was in
         force: the scenario's, and those added or removed at run time (one span per ship while
         it stays in force)."""
-        spans: list[tuple[TrafficTrack, int, int]] = []
-        hist = self.contact_history
-        for i, (k0, tracks) in enumerate(hist):
-            k1 = hist[i + 1][0] if i + 1 < len(hist) else ticks + 1
-            for tr in tracks:
-                last = next((j for j in range(len(spans) - 1, -1, -1) if spans[j][0] == tr), None)
-                if last is not None and spans[last][2] == k0:
-                    spans[last] = (tr, spans[last][1], k1)  # in force on: one span
-                else:
-                    spans.append((tr, k0, k1))
-        return spans
+        return _merged_spans(self.contact_history, ticks)
 
     def ready_tick(self) -> int:
         """The newest tick for which every vessel still reporting has sent its telemetry."""
@@ -286,3 +272,25 @@ class RouteBoard:
         with self._lock:
             out, self._new = sorted(self._new.values(), key=lambda m: m.vessel_id), {}
         return out
+
+
+def _merged_spans(hist: list[tuple[int, Any]], ticks: int) -> list[tuple[Any, int, int]]:
+    """(item, first tick, end tick) from a history of (tick, items in force from then): one span
+    per item for as long as it stays in force unchanged, however many orders came meanwhile (issue
+    28: one span per item and order made scoring grow with orders × run length). Items are told
+    apart by id, and a changed item with the same id starts a new span."""
+    spans: list[tuple[Any, int, int]] = []
+    open_at: dict[str, int] = {}  # id → index in spans of its span still open
+    for i, (k0, items) in enumerate(hist):
+        k1 = hist[i + 1][0] if i + 1 < len(hist) else ticks + 1
+        now: dict[str, int] = {}
+        for item in items:
+            j = open_at.get(item.id)
+            if j is not None and spans[j][2] == k0 and (spans[j][0] is item or spans[j][0] == item):
+                spans[j] = (spans[j][0], spans[j][1], k1)  # in force on: one span
+            else:
+                j = len(spans)
+                spans.append((item, k0, k1))
+            now[item.id] = j
+        open_at = now
+    return spans

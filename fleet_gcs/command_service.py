@@ -28,6 +28,7 @@ from protocols import commands as PC
 from protocols import payloads, zenoh_keys
 from protocols.commands import CommandError
 from protocols.orders import Orders
+from protocols.obstacles import Obstacle
 from protocols.scenario import Scenario
 
 from vessel_agent.hull_reports import HullReports, ShipReports
@@ -38,6 +39,9 @@ from .run_folder import append_orders
 COMMAND_MAX_AGE_S = 30.0
 CLEAR_AFTER_S = 3.0  # a lost vessel's hull may be cleared once its plant has not reported it for this long
 VESSEL_CONTACT = re.compile(r"^vessel-([1-9][0-9]{0,2})$")
+VESSEL_LIKE = re.compile(
+    r"^vessel-[0-9]+$", re.IGNORECASE
+)  # no new contact or obstacle may look like a vessel's hull (vessel-0, vessel-01)
 ACK_TIMEOUT_S = 3.0  # how long an order waits for every vessel's acknowledgement
 STATUS_TIMEOUT_S = 2.0
 
@@ -182,6 +186,23 @@ class CommandService:
         c = np.mean(latest, axis=0)
         return float(c[0]), float(c[1])
 
+    def _check_clear_of_vessels(self, obs: Obstacle) -> None:
+        """An obstacle added at run time must not lie over a vessel: a hull inside its r_o band has
+        no safe way out (as a scenario whose vessel starts in one is refused)."""
+        with self.collector.lock:
+            latest = {vid: m.state[:2] for vid, m in self.collector.latest.items()}
+        if not latest:
+            return
+        ids = list(latest)
+        d, _ = obs.nearest(np.array([latest[v] for v in ids], dtype=float))
+        inside = [v for v, dv in zip(ids, d) if dv < obs.r_o]
+        if inside:
+            k = ids.index(inside[0])
+            raise CommandError(
+                f"obstacle add: {obs.id!r} would lie over vessel {inside[0]} ({float(d[k]):.1f} m from it, within its r_o = {obs.r_o:g} m);"
+                f" vessels inside: {inside}"
+            )
+
     def command(self, payload: bytes) -> dict[str, Any]:
         """Validate and carry out one ground-station command (protocols.commands); returns the reply."""
         issued = PC.decode_command(payload)
@@ -209,6 +230,9 @@ class CommandService:
                 orders = Orders("waypoints", (t_now,), ((cmd.x, cmd.y),), (0.0,), (sigma,))
             elif isinstance(cmd, PC.SetSigma):
                 orders = dataclasses.replace(orders, sigma_times=(0.0,), sigma_values=(cmd.sigma,))
+                if before_hold is not None:  # acknowledged during a hold: the mission resumed to keeps it
+                    kept = dataclasses.replace(before_hold.orders, sigma_times=(0.0,), sigma_values=(cmd.sigma,))
+                    before_hold = dataclasses.replace(before_hold, orders=kept)
             elif isinstance(cmd, PC.Track):
                 times = tuple(t_now + t for t in cmd.times)
                 orders = Orders("track", times, cmd.points, (0.0,), (sigma_now if cmd.sigma is None else cmd.sigma,))
@@ -224,12 +248,18 @@ class CommandService:
             elif isinstance(cmd, PC.Resume):
                 if before_hold is None:
                     raise CommandError("nothing to resume: the fleet is not holding")
-                orders, obstacles = before_hold.orders, before_hold.obstacles
+                # The mission of before the hold (its kind, points and times, with any σ_d set
+                # since); the obstacles, contacts and clearances in force now, every one of them
+                # acknowledged since the hold included.
+                orders = before_hold.orders
                 before_hold = None
             elif isinstance(cmd, PC.AddObstacle):
                 obs = cmd.obstacle
                 if any(o.id == obs.id for o in obstacles):
                     raise CommandError(f"an obstacle with id {obs.id!r} exists already")
+                if any(c.id == obs.id for c in contacts) or VESSEL_LIKE.match(obs.id):
+                    raise CommandError(f"obstacle add: {obs.id!r} is a contact's id (ids are shared by obstacles and contacts)")
+                self._check_clear_of_vessels(obs)
                 obstacles = (*obstacles, obs)
             elif isinstance(cmd, PC.RemoveObstacle):
                 if not any(o.id == cmd.id for o in obstacles):
@@ -291,7 +321,7 @@ class CommandService:
         taken = {c.id for c in contacts} | {o.id for o in obstacles}
         if track.id in taken:
             raise CommandError(f"contact_add: the id {track.id!r} is taken (by a contact or an obstacle)")
-        if VESSEL_CONTACT.match(track.id):
+        if VESSEL_LIKE.match(track.id):
             raise CommandError(f"contact_add: {track.id!r} names a vessel of the swarm (vessel-<id> is a lost vessel's hull)")
         try:
             return dataclasses.replace(track, points=tuple((t + t_now, x, y) for t, x, y in track.points))

@@ -18,6 +18,7 @@ from typing import Any
 
 from protocols import commands as C
 from protocols import payloads, zenoh_keys
+from protocols.contacts import MAX_SPEED as CONTACT_MAX_SPEED
 from protocols.contacts import ContactError, TrafficTrack
 from protocols.obstacles import Circle, ObstacleError, Polygon
 from protocols.zenoh_config import check_endpoint
@@ -130,12 +131,20 @@ def straight_ship(args: Any) -> TrafficTrack:
             _num(args.beam, "--beam", positive=True),
             _num(args.x, "X"),
             _num(args.y, "Y"),
-            math.radians(_num(args.course, "--course")),
-            _num(args.speed, "--speed"),
+            math.radians(_bounded(args.course, "--course", -720.0, 720.0, "°")),  # stated in the option's own unit
+            _bounded(args.speed, "--speed", 0.0, CONTACT_MAX_SPEED, " m/s"),
             **band,
         )
     except ContactError as exc:
         raise CommandInputError(str(exc)) from None
+
+
+def _bounded(value: Any, name: str, lo: float, hi: float, unit: str) -> float:
+    """A finite number in [lo, hi], refused in the unit the option is given in."""
+    v = _num(value, name) if isinstance(value, (int, float)) and math.isfinite(value) and abs(value) <= 1e7 else None
+    if v is None or not lo <= v <= hi:
+        raise CommandInputError(f"{name} must be a number in [{lo:g}, {hi:g}]{unit}, got {value!r}")
+    return v
 
 
 def fleet_key(run_dir: str | None, key_file: str | None) -> bytes | None:
@@ -206,7 +215,10 @@ def ask(session: Any, fleet: str, payload: bytes, timeout: float, key: bytes | N
             except payloads.PayloadError:
                 continue  # not our ground station's answer
             except C.CommandError as exc:
-                return {"ok": False, "error": str(exc)}
+                why = str(exc)
+                if key is None and "not JSON" in why:  # a keyed fleet's reply, read without its key
+                    why += " (a fleet with a key seals its replies: give --run DIR with its fleet.key, or --fleet-key-file)"
+                return {"ok": False, "error": why}
     return None
 
 
@@ -300,10 +312,13 @@ def run_client(args: Any, command_fn: Any) -> int:
             return EXIT_BAD_INPUT
         print(f"no supervisor is running the fleet: stopped its {stopped} running process(es) ({gone} had already ended)")
         return EXIT_OK
+    t0 = time.monotonic()
     reply = send(fleet, connect, zconf, payload, args.timeout, key)
     if reply is None:
+        waited = time.monotonic() - t0
         hint = f" (if its supervisor died, `fleet-gcs attach {args.run}` takes the fleet over)" if args.run else ""
-        print(f"fleet-gcs: error: no ground station of fleet {fleet!r} answered within {args.timeout:g} s{hint}", file=sys.stderr)
+        when = f"within {args.timeout:g} s" if waited >= args.timeout - 0.5 else f"(none could be reached; gave up after {waited:.0f} s)"
+        print(f"fleet-gcs: error: no ground station of fleet {fleet!r} answered {when}{hint}", file=sys.stderr)
         return EXIT_NO_FLEET
     print_reply(reply, as_json=args.json)
     if reply.get("infeasible"):

@@ -27,13 +27,15 @@ malformed and foreign datagrams, signing counters).
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import collections
 import math
-import queue
 import select
 import socket
 import sys
 import threading
 import time
+import traceback
 from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -46,14 +48,14 @@ from protocols import payloads
 from protocols import zenoh_keys as K
 from protocols.child import EXIT_BAD_INPUT, EXIT_OK, EXIT_STARTUP, OrphanWatch, add_mode_flags, finish, stop_on_signals, write_port_file
 from protocols.feasibility import InfeasibleOrder, check_orders
-from protocols.geodetic import from_wgs84, to_wgs84
+from protocols.geodetic import GeodeticError, from_wgs84, to_wgs84
 from protocols.orders import OrderError, Orders
 from protocols.scenario import Scenario, ScenarioError, load_scenario
 
 PROG = "usv-mavlink-gateway"
 mav2 = G.mavlink2
 LOST_S = 3.0  # a vessel without a state this long is not reported (its heartbeat stops)
-PEER_EXPIRY_S = 30.0  # a udpin / tcpin ground station silent this long is forgotten
+PEER_EXPIRY_S = 30.0  # a udpin ground station silent this long is forgotten (a TCP one: when it disconnects)
 MAX_PEERS = 16
 COMMAND_TIMEOUT_S = 15.0
 MISSION_RETRY_S = 1.0
@@ -63,6 +65,93 @@ MISSION_TYPE = mav2.MAV_MISSION_TYPE_MISSION
 UNSUPPORTED_REPEAT_S = 5.0
 IN_PROGRESS_AFTER_S = 0.25  # a verdict slower than this is announced as MAV_RESULT_IN_PROGRESS ...
 IN_PROGRESS_EVERY_S = 1.0  # ... and again this often until it comes
+MAX_QUEUED_JOBS = 32  # commands waiting for the supervisor; one more is TEMPORARILY_REJECTED
+
+
+@dataclasses.dataclass(slots=True)
+class Job:
+    """One command waiting for the worker. ``kind``: "target" (a goto: a newer one replaces it),
+    "urgent" (a mode change: it goes before every target, and drops the waiting ones) or "other";
+    ``cancel(why)`` answers it without running it (None: nothing to answer)."""
+
+    run: Callable[[], None]
+    kind: str = "other"
+    cancel: Callable[[str], None] | None = None
+
+
+class JobQueue:
+    """The gateway's commands for the supervisor, bounded, with the operator first (issue 28: 5000
+    gotos in 5 s once queued without end, and a HOLD waited behind them for minutes).
+
+    * A new target replaces every target still waiting (each is answered by its ``cancel``).
+    * An urgent job (HOLD, GUIDED, AUTO) drops every waiting target and goes before the rest.
+    * Beyond ``limit`` waiting jobs, :meth:`put` refuses (the caller answers TEMPORARILY_REJECTED);
+      urgent jobs are always taken.
+    * ``None`` (the end) is taken last, whatever waits."""
+
+    def __init__(self, limit: int = MAX_QUEUED_JOBS) -> None:
+        self.limit = limit
+        self.items: collections.deque[Job] = collections.deque()
+        self.cv = threading.Condition()
+        self.closed = False
+
+    def put(self, job: Job | Callable[[], None] | None) -> bool:
+        dropped: list[Job] = []
+        with self.cv:
+            if job is None:
+                self.closed = True
+                self.cv.notify_all()
+                return True
+            if not isinstance(job, Job):
+                job = Job(job)
+            if job.kind in ("target", "urgent"):
+                dropped = [j for j in self.items if j.kind == "target"]
+                self.items = collections.deque(j for j in self.items if j.kind != "target")
+            if job.kind != "urgent" and len(self.items) >= self.limit:
+                return False
+            if job.kind == "urgent":
+                n = sum(1 for j in self.items if j.kind == "urgent")  # after the urgent ones already waiting
+                self.items.insert(n, job)
+            else:
+                self.items.append(job)
+            self.cv.notify()
+        why = "overtaken by a mode change" if job.kind == "urgent" else "superseded by a newer target"
+        for j in dropped:
+            if j.cancel is not None:
+                j.cancel(why)
+        return True
+
+    def drop_targets(self, why: str) -> int:
+        """Answer and drop every waiting target (someone else's later order overrides them)."""
+        with self.cv:
+            dropped = [j for j in self.items if j.kind == "target"]
+            self.items = collections.deque(j for j in self.items if j.kind != "target")
+        for j in dropped:
+            if j.cancel is not None:
+                j.cancel(why)
+        return len(dropped)
+
+    def get(self) -> Job | None:
+        with self.cv:
+            while not self.items and not self.closed:
+                self.cv.wait()
+            return self.items.popleft() if self.items else None
+
+    def __len__(self) -> int:
+        with self.cv:
+            return len(self.items)
+
+    def qsize(self) -> int:
+        return len(self)
+
+    def empty(self) -> bool:
+        return len(self) == 0
+
+    def get_nowait(self) -> Job:
+        with self.cv:
+            if not self.items:
+                raise IndexError("no job waits")
+            return self.items.popleft()
 
 
 class Tlog:
@@ -139,7 +228,9 @@ class Link:
     def send(self, frames: list[bytes]) -> None:
         now = time.monotonic()
         for peer in list(self.peers.values()):
-            if self.endpoint.kind != "udpout" and now - peer.seen > PEER_EXPIRY_S:
+            # A silent udpin station is forgotten; a TCP one stays while its connection does (a
+            # listen-only station, a logger or a plotter, sends nothing: issue 28).
+            if self.endpoint.kind == "udpin" and now - peer.seen > PEER_EXPIRY_S:
                 self.drop(peer)
                 continue
             for data in frames:
@@ -233,7 +324,7 @@ class Gateway:
         # The last job queued when it is a streamed target not yet run: a newer target replaces it.
         self.streamed_slot: list[tuple[Link, int, PC.Command]] | None = None
         self.homes = {v.id: to_wgs84(self.origin, float(v.state[0]), float(v.state[1])) for v in scn.vessels}
-        self.jobs: queue.Queue[Callable[[], None] | None] = queue.Queue()
+        self.jobs = JobQueue()
         self.session: Any = None
         self.counts: Counter = Counter()
         self.moved = time.monotonic()
@@ -269,10 +360,17 @@ class Gateway:
             if first:
                 self.mission_seq = msg.seq  # the scenario's mission (or the one in force when we joined)
                 self._mission_from_orders(msg.orders)
+            # Someone else's orders, or the ones in force when this link (re)started: a fleet on
+            # hold is in HOLD, whatever the orders look like (a restarted link once said GUIDED).
+            foreign = msg.seq != self.our_seq
             if msg.seq != self.our_seq:
                 self.mode = self._mode_of(msg.orders)
-                if not first:
-                    self.jobs.put(self._refresh_holding)  # someone else (the CLI) changed the orders
+        if foreign:
+            # Someone else (the CLI, another station) changed the orders: a goto queued before
+            # them never overrides them.
+            n = self.jobs.drop_targets("overridden by a later order from another station")
+            self.counts["targets_overridden"] += n
+            self.jobs.put(self._refresh_holding)
 
     def _mode_of(self, orders: Orders) -> str:
         return "AUTO" if orders.kind == "track" or len(orders.points) > 1 else "GUIDED"
@@ -419,6 +517,16 @@ class Gateway:
             self.send(link, vid, [G.command_ack(link.encoder(vid), int(msg.command), mav2.MAV_RESULT_DENIED, src)])
         elif msg.get_type().startswith("MISSION_ITEM"):
             self.send(link, vid, [G.mission_ack(link.encoder(vid), mav2.MAV_MISSION_INVALID, src)])
+        elif msg.get_type() == "PARAM_SET":
+            # A refused PARAM_SET (a NaN or infinite value) is answered as every other refusal is:
+            # with the value in force, so that the station stops retrying.
+            raw = getattr(msg, "param_id", b"")
+            name = (raw.decode("ascii", "replace") if isinstance(raw, bytes) else str(raw)).split("\x00")[0]
+            table = self.params(vid)
+            names = [n for n, _ in table]
+            if name in names:
+                i = names.index(name)
+                self.send(link, vid, [G.param_value(link.encoder(vid), name, table[i][1], len(table), i)])
         self.say(link, vid, why)
 
     def _target(self, link: Link, req: G.Request) -> int | None:
@@ -431,6 +539,20 @@ class Gateway:
         return None
 
     def handle(self, link: Link, addr: Any, req: G.Request) -> None:
+        """Answer one decoded request. No input may stop the link: a handler that fails all the
+        same (a bug) is counted, answered with MAV_RESULT_FAILED (a command) or a STATUSTEXT, and
+        logged, and the link goes on."""
+        try:
+            self._handle(link, addr, req)
+        except Exception as exc:  # noqa: BLE001 - the link outlives any one message
+            self.counts["handler_errors"] += 1
+            print(f"{PROG}: {req.kind} from {req.source} failed:\n{traceback.format_exc()}", file=sys.stderr, flush=True)
+            vid = self._target(link, req) or self.scn.vessel_ids[0]
+            if req.kind in ("COMMAND_LONG", "COMMAND_INT"):
+                self._ack_now(link, vid, int(req.fields.get("command", 0)), req.source, mav2.MAV_RESULT_FAILED)
+            self.say(link, vid, f"{req.kind} failed: {type(exc).__name__}: {exc}")
+
+    def _handle(self, link: Link, addr: Any, req: G.Request) -> None:
         self.counts[f"in_{req.kind}"] += 1
         if req.kind in ("HEARTBEAT", "REQUEST_DATA_STREAM"):
             return
@@ -481,11 +603,37 @@ class Gateway:
         except Exception as exc:  # noqa: BLE001 - zenoh raises its own ZError (a session closing under us at the end of a run)
             return {"ok": False, "error": f"the ground station could not be reached: {exc}"}
 
-    def _apply(self, link: Link, vid: int, cmd: PC.Command, done: Callable[[bool, str], None], mode: str | None = None) -> None:
-        """Send ``cmd`` to the supervisor from the worker; ``done(ok, why)`` with its verdict."""
+    def _apply(
+        self,
+        link: Link,
+        vid: int,
+        cmd: PC.Command,
+        done: Callable[..., None],
+        mode: str | None = None,
+        *,
+        kind: str = "other",
+    ) -> None:
+        """Send ``cmd`` to the supervisor from the worker; ``done(ok, why)`` with its verdict.
+        ``kind``: see :class:`Job` (a target that waits may be answered TEMPORARILY_REJECTED,
+        through ``done(False, why, result)``, without being sent)."""
+
+        def refuse(why: str) -> None:  # answered without being sent: TEMPORARILY_REJECTED where it is a COMMAND_ACK
+            if getattr(done, "takes_result", False):
+                done(False, why, mav2.MAV_RESULT_TEMPORARILY_REJECTED)
+            else:
+                done(False, why)
+
+        def cancel(why: str) -> None:
+            self.counts["targets_superseded"] += 1
+            refuse(why)
+
         with self.lock:
             self.streamed_slot = None  # a streamed target after this one must not be taken before it
-            self.jobs.put(lambda: self._run(link, vid, cmd, done, mode))
+        job = Job(lambda: self._run(link, vid, cmd, done, mode), kind, cancel)
+        if not self.jobs.put(job):
+            self.counts["jobs_refused_full"] += 1
+            self.say_limited(link, vid, "queue", f"{cmd.NAME}: {MAX_QUEUED_JOBS} commands wait already; try again")
+            refuse("queue full")
 
     def _apply_streamed(self, link: Link, vid: int, cmd: PC.Command) -> None:
         """A target from a message with no ACK (SET_POSITION_TARGET_*, which MAVROS and companion
@@ -506,7 +654,15 @@ class Gateway:
                     ln, v, c = slot[0]
                 self._run(ln, v, c, lambda ok, why: None, "GUIDED")
 
-            self.jobs.put(job)
+            def cancel(_why: str) -> None:
+                with self.lock:
+                    if self.streamed_slot is slot:
+                        self.streamed_slot = None
+                self.counts["targets_superseded"] += 1
+
+            if not self.jobs.put(Job(job, "target", cancel)):
+                self.streamed_slot = None
+                self.counts["jobs_refused_full"] += 1
 
     def _run(self, link: Link, vid: int, cmd: PC.Command, done: Callable[[bool, str], None], mode: str | None) -> None:
         """In the worker: ``cmd`` to the supervisor, then ``done(ok, why)`` with its verdict."""
@@ -523,8 +679,8 @@ class Gateway:
                     if mode is not None:
                         self.mode = mode
             self.counts["commands_ok" if ok else "commands_refused"] += 1
-            if not ok:
-                self.say(link, vid, f"{cmd.NAME}: {why}"[:200])
+            if not ok:  # the supervisor's words often name the command already: not twice
+                self.say(link, vid, (why if why.startswith(f"{cmd.NAME}:") else f"{cmd.NAME}: {why}")[:200])
         finally:
             done(ok, why)  # whatever happened above: a pending ACK must end (IN_PROGRESS would go on for ever)
 
@@ -536,14 +692,16 @@ class Gateway:
         with self.lock:
             self.pending_acks.append(pending)
 
-        def done(ok: bool, _why: str) -> None:
-            result = mav2.MAV_RESULT_ACCEPTED if ok else mav2.MAV_RESULT_DENIED
+        def done(ok: bool, _why: str, result: int | None = None) -> None:
+            if result is None:
+                result = mav2.MAV_RESULT_ACCEPTED if ok else mav2.MAV_RESULT_DENIED
             with self.lock:
                 if pending in self.pending_acks:
                     self.pending_acks.remove(pending)
                 self.counts[_result_name(result)] += 1
                 self.send(link, vid, [G.command_ack(link.encoder(vid), command, result, source)])
 
+        done.takes_result = True  # type: ignore[attr-defined]
         return done
 
     def progress_acks(self) -> None:
@@ -568,6 +726,16 @@ class Gateway:
         if cmd == mav2.MAV_CMD_DO_SET_MODE:
             self.set_mode(link, vid, src, cmd, p[1])
         elif cmd == mav2.MAV_CMD_DO_REPOSITION:
+            frame = req.fields.get("frame")
+            if req.kind == "COMMAND_INT" and frame not in G.GLOBAL_FRAMES:
+                # COMMAND_INT's frame says what x and y are: a local NED point (metres · 1e4) of the
+                # scenario's frame, or nothing the swarm can take.
+                if frame == mav2.MAV_FRAME_LOCAL_NED:
+                    self.goto_xy(link, vid, src, cmd, req.fields["x_m"], req.fields["y_m"])
+                else:
+                    self._ack_now(link, vid, cmd, src, mav2.MAV_RESULT_DENIED,
+                                  f"DO_REPOSITION: frame {frame} is not supported: a global frame or LOCAL_NED (1)")  # fmt: skip
+                return
             lat, lon = (req.fields["lat"], req.fields["lon"]) if req.kind == "COMMAND_INT" else (p[4], p[5])
             if not (math.isfinite(lat) and math.isfinite(lon)) or not (-90 <= lat <= 90 and -180 <= lon <= 180):
                 self._ack_now(link, vid, cmd, src, mav2.MAV_RESULT_DENIED, f"DO_REPOSITION: no valid latitude/longitude ({lat}, {lon})")
@@ -636,11 +804,11 @@ class Gateway:
             if current == "AUTO":  # AUTO later resumes from the item in force now, as ArduPilot does
                 with self.lock:
                     self.resume_from = max(1, self._mission_current(self.sim_time()))
-            self._apply(link, vid, PC.Hold(), self._ack(link, vid, ack_cmd, src), mode=name)
+            self._apply(link, vid, PC.Hold(), self._ack(link, vid, ack_cmd, src), mode=name, kind="urgent")
             return
-        self.start_mission(link, vid, self.resume_from, self._ack(link, vid, ack_cmd, src))
+        self.start_mission(link, vid, self.resume_from, self._ack(link, vid, ack_cmd, src), urgent=True)
 
-    def start_mission(self, link: Link, vid: int, first: int, done: Callable[[bool, str], None]) -> None:
+    def start_mission(self, link: Link, vid: int, first: int, done: Callable[..., None], *, urgent: bool = False) -> None:
         with self.lock:
             items = [it for it in self.mission if it.seq >= first]
         if not items:
@@ -654,13 +822,14 @@ class Gateway:
             done(False, str(exc))
             return
 
-        def started(ok: bool, why: str) -> None:
+        def started(ok: bool, why: str, result: int | None = None) -> None:
             if ok:
                 with self.lock:
                     self.mission_seq, self.mission_start = self.our_seq, first
-            done(ok, why)
+            done(ok, why) if result is None else done(ok, why, result)
 
-        self._apply(link, vid, cmd, started, mode="AUTO")
+        started.takes_result = getattr(done, "takes_result", False)  # type: ignore[attr-defined]
+        self._apply(link, vid, cmd, started, mode="AUTO", kind="urgent" if urgent else "other")
 
     def _waypoints(self, items: list[G.MissionItem]) -> PC.Waypoints:
         pts = []
@@ -670,7 +839,13 @@ class Gateway:
         return PC.Waypoints(tuple(pts), tuple(max(0.0, it.params[0]) for it in items))
 
     def goto(self, link: Link, vid: int, src: tuple[int, int], command: int | None, lat: float, lon: float) -> None:
-        x, y, _ = from_wgs84(self.origin, lat, lon)
+        try:
+            x, y, _ = from_wgs84(self.origin, lat, lon)
+        except GeodeticError as exc:
+            if command is not None:
+                self._ack_now(link, vid, command, src, mav2.MAV_RESULT_DENIED)
+            self.say(link, vid, f"goto: {exc}")
+            return
         self.goto_xy(link, vid, src, command, x, y)
 
     def goto_xy(self, link: Link, vid: int, src: tuple[int, int], command: int | None, x: float, y: float) -> None:
@@ -686,7 +861,7 @@ class Gateway:
         if command is None:
             self._apply_streamed(link, vid, cmd)
         else:
-            self._apply(link, vid, cmd, self._ack(link, vid, command, src), mode="GUIDED")
+            self._apply(link, vid, cmd, self._ack(link, vid, command, src), mode="GUIDED", kind="target")
 
     def goto_local(self, link: Link, vid: int, f: dict[str, Any]) -> None:
         """SET_POSITION_TARGET_LOCAL_NED: LOCAL_NED is a point of the scenario's frame; the other
@@ -725,11 +900,20 @@ class Gateway:
     def mission_message(self, link: Link, addr: Any, vid: int, req: G.Request) -> None:
         k, f, src = req.kind, req.fields, req.source
         enc = link.encoder(vid)
+        if k == "MISSION_CLEAR_ALL" and f.get("mission_type") == mav2.MAV_MISSION_TYPE_ALL:
+            self.clear_mission(link, vid, src, mav2.MAV_MISSION_TYPE_ALL)  # the mission; there is no fence nor rally list
+            return
         if f.get("mission_type", 0) != MISSION_TYPE and k != "MISSION_SET_CURRENT":
             if k in ("MISSION_REQUEST_LIST",):
-                self.send(link, vid, [G.mission_count(enc, 0, src)])  # no fence, no rally points
+                self.send(link, vid, [G.mission_count(enc, 0, src, f["mission_type"])])  # no fence, no rally points
             elif k != "MISSION_ACK":
                 self.send(link, vid, [G.mission_ack(enc, mav2.MAV_MISSION_UNSUPPORTED, src, f["mission_type"])])
+            return
+        if k == "MISSION_ACK":
+            # The station ends an upload it is sending (a NACK of an item, or its own cancel):
+            # no more requests for it, and no ACK of ours after its own.
+            if self.transfers.pop((link.index, addr, vid), None) is not None:
+                self.counts["uploads_ended_by_station"] += 1
             return
         if k == "MISSION_REQUEST_LIST":
             with self.lock:
@@ -866,14 +1050,14 @@ class Gateway:
             self.mission = mission
         self.start_mission(link, vid, 1, applied)
 
-    def clear_mission(self, link: Link, vid: int, src: tuple[int, int]) -> None:
+    def clear_mission(self, link: Link, vid: int, src: tuple[int, int], mission_type: int = 0) -> None:
         enc = link.encoder(vid)
         if self.mode == "AUTO" and self.mission_seq >= 0 and self.orders is not None and self.orders.seq == self.mission_seq:
             # ArduPilot stops a running mission that is cleared: the swarm holds where it is.
             self._apply(link, vid, PC.Hold(), lambda ok, why: None, mode="HOLD")
         with self.lock:
             self.mission, self.resume_from, self.mission_seq = [], 1, -1
-        self.send(link, vid, [G.mission_ack(enc, mav2.MAV_MISSION_ACCEPTED, src)])
+        self.send(link, vid, [G.mission_ack(enc, mav2.MAV_MISSION_ACCEPTED, src, mission_type)])
 
     # ------------------------------------------------------------------ parameters
 
@@ -928,7 +1112,7 @@ class Gateway:
     def worker(self) -> None:
         while (job := self.jobs.get()) is not None:
             try:
-                job()
+                job.run()
             except Exception as exc:  # noqa: BLE001 - a job must never take the gateway down
                 self.counts["job_errors"] += 1
                 print(f"{PROG}: job failed: {exc!r}", file=sys.stderr, flush=True)

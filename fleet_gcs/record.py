@@ -26,6 +26,9 @@ def record(args: argparse.Namespace) -> int:
         fleet, connect, zconf = resolve_fleet(run_dir=args.run, fleet=args.fleet, connect=args.connect, zenoh_config=args.zenoh_config)
         if not args.run:
             raise CommandInputError("record needs --run DIR (it reads the fleet's scenario from the run folder)")
+        if (Path(args.run) / "summary.json").exists():
+            # Issue 28: it used to wait, record nothing and exit 0.
+            raise RunEnded(f"the run in {args.run} has ended: nothing to record (its recording is {Path(args.run) / 'telemetry.rrd'})")
         scn = load_scenario(Path(args.run) / "scenario.toml")
         if args.duration is not None and not args.duration > 0:
             raise CommandInputError(f"--duration must be > 0, got {args.duration}")
@@ -35,6 +38,9 @@ def record(args: argparse.Namespace) -> int:
             raise CommandInputError(f"{out}: exists (record writes a new file; choose another name)")
         if not out.parent.is_dir() or not os.access(out.parent, os.W_OK):
             raise CommandInputError(f"{out}: its folder {out.parent} does not exist or cannot be written")
+    except RunEnded as exc:
+        print(f"fleet-gcs: error: {exc}", file=sys.stderr)
+        return 1
     except (CommandInputError, ScenarioError, zenoh_keys.KeyError_) as exc:
         print(f"fleet-gcs: error: {exc}", file=sys.stderr)
         return 2
@@ -63,8 +69,15 @@ def record(args: argparse.Namespace) -> int:
         sub.undeclare()
     _flush(collector, tele, scn, final=True)
     tele.close()
+    if collector.received == 0:
+        print(f"fleet-gcs: error: no telemetry from fleet {fleet!r} (has its run ended?); {args.out} holds no states", file=sys.stderr)
+        return 1
     print(f"recorded {collector.received} telemetry samples to {args.out}")
     return 0
+
+
+class RunEnded(Exception):
+    """The run folder's run is over: there is no fleet to record."""
 
 
 def _flush(collector: Collector, tele: RerunTelemetry, scn, *, final: bool) -> None:  # type: ignore[no-untyped-def]

@@ -539,10 +539,14 @@ class FleetRun:
             outcome = "nothing ran: no vessel reported a single tick"  # every agent exited without running
         planned_rows = (self.collector.ticks + 1) * len(self.scn.vessel_ids)
         if self.options.endless or (
-            outcome != "complete" and self.collector.max_tick < self.collector.ticks and planned_rows > RECORD_MAX_ROWS
+            outcome != "complete"
+            and self.collector.max_tick < self.collector.ticks
+            and (outcome == "down" or planned_rows > RECORD_MAX_ROWS)
         ):
-            # No fixed end, or ended early with a plan too long to hold: the run is as long as the
-            # fleet ran, so the record's memory is what ran, never what --duration planned.
+            # No fixed end, brought down by the operator (an ordinary end: nobody is lost for
+            # stopping when told to, and nothing after the end is scored), or ended early with a
+            # plan too long to hold: the run is as long as the fleet ran, so the record and the
+            # scorecard are what ran, never what --duration planned.
             K = max(self.collector.max_tick, 1)
             self.collector.ticks = K
             self.scn = dataclasses.replace(self.scn, duration_s=K * self.scn.timing.control_period_s)

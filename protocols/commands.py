@@ -156,6 +156,13 @@ class AddObstacle:
     NAME: ClassVar[str] = "obstacle_add"
     obstacle: Obstacle
 
+    def __post_init__(self) -> None:
+        # An id an operator can type back to remove it: 1-64 printable characters, as a contact's
+        # (issue 28: "" could never be removed, and a 5000-character id was taken).
+        oid = getattr(self.obstacle, "id", None)
+        if not isinstance(oid, str) or not 1 <= len(oid) <= 64 or not oid.isprintable() or oid != oid.strip():
+            raise CommandError(f"the obstacle id must be 1-64 printable characters with no blank at either end, got {oid!r}")
+
 
 @dataclass(frozen=True, slots=True)
 class RemoveObstacle:

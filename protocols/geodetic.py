@@ -75,11 +75,22 @@ def _axes(o: Origin) -> tuple[tuple[float, float, float], tuple[float, float, fl
     return (-sp * cl, -sp * sl, cp), (-sl, cl, 0.0), (-cp * cl, -cp * sl, -sp)
 
 
+# The local frame's valid range, both ways: a point more than this from the origin along any
+# axis is refused (the tangent plane is no map of it: a point 1000 km off is already 78 km below
+# the plane, and one across the globe would fold back onto it).
+LOCAL_RANGE_M = 1e6
+
+
+def _check_local(x: float, y: float, z: float, what: str = "local") -> None:
+    """The one rule of the local frame's range (both conversions keep to it)."""
+    for name, v in (("x", x), ("y", y), ("z", z)):
+        if not math.isfinite(v) or abs(v) > LOCAL_RANGE_M:
+            raise GeodeticError(f"{what} {name} must be finite and within {LOCAL_RANGE_M / 1000:g} km of the origin, got {v!r}")
+
+
 def to_wgs84(origin: Origin, x: float, y: float, z: float = 0.0) -> tuple[float, float, float]:
     """(lat [°], lon [°], height [m]) of the local point x north, y east, z down [m]."""
-    for name, v in (("x", x), ("y", y), ("z", z)):
-        if not math.isfinite(v) or abs(v) > 1e6:
-            raise GeodeticError(f"local {name} must be finite and within 1000 km of the origin, got {v!r}")
+    _check_local(x, y, z)
     ox, oy, oz = _ecef(origin.lat, origin.lon, origin.alt)
     n, e, d = _axes(origin)
     return _geodetic(
@@ -90,10 +101,22 @@ def to_wgs84(origin: Origin, x: float, y: float, z: float = 0.0) -> tuple[float,
 
 
 def from_wgs84(origin: Origin, lat: float, lon: float, alt: float = 0.0) -> tuple[float, float, float]:
-    """(x north, y east, z down) [m] of a geodetic point, in the origin's local frame."""
-    Origin(lat, lon, alt)  # the same range checks as an origin's
+    """(x north, y east, z down) [m] of a geodetic point, in the origin's local frame. A point out
+    of WGS-84's ranges, or off the local frame's (:data:`LOCAL_RANGE_M` along any axis, the
+    vertical one included), is refused with a :class:`GeodeticError` that names it."""
+    for name, value, lo, hi in (("lat", lat, -90.0, 90.0), ("lon", lon, -180.0, 180.0), ("alt", alt, -1e4, 1e5)):
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or not lo <= value <= hi:
+            raise GeodeticError(f"{name} must be a number in [{lo:g}, {hi:g}], got {value!r}")
     px, py, pz = _ecef(lat, lon, alt)
     ox, oy, oz = _ecef(origin.lat, origin.lon, origin.alt)
     dx, dy, dz = px - ox, py - oy, pz - oz
     n, e, d = _axes(origin)
-    return (dx * n[0] + dy * n[1] + dz * n[2], dx * e[0] + dy * e[1] + dz * e[2], dx * d[0] + dy * d[1] + dz * d[2])
+    x, y, z = dx * n[0] + dy * n[1] + dz * n[2], dx * e[0] + dy * e[1] + dz * e[2], dx * d[0] + dy * d[1] + dz * d[2]
+    try:
+        _check_local(x, y, z)
+    except GeodeticError:
+        raise GeodeticError(
+            f"({lat!r}, {lon!r}) is off the local frame: more than {LOCAL_RANGE_M / 1000:g} km from the origin"
+            f" ({origin.lat:g}, {origin.lon:g}) along north, east or down"
+        ) from None
+    return x, y, z

@@ -223,12 +223,20 @@ def timesync(mav: mavlink2.MAVLink, tc1_ns: int, ts1: int) -> bytes:
 
 
 def statustext(mav: mavlink2.MAVLink, text: str, *, severity: int = mavlink2.MAV_SEVERITY_WARNING) -> list[bytes]:
-    """STATUSTEXT frames of ``text`` (50 bytes each; a longer text in chunks sharing an id)."""
+    """STATUSTEXT frames of ``text`` (50 bytes each; a longer text in chunks sharing an id, cut
+    between characters: a chunk never ends inside a multi-byte UTF-8 character)."""
     raw = text.encode("utf-8", "replace")
     if len(raw) <= 50:
         return [mav.statustext_encode(severity, raw, 0, 0).pack(mav)]
     ident = (hash(text) & 0x7FFF) + 1
-    return [mav.statustext_encode(severity, raw[i : i + 50], ident, k).pack(mav) for k, i in enumerate(range(0, len(raw), 50))]
+    chunks, i = [], 0
+    while i < len(raw):
+        j = min(i + 50, len(raw))
+        while j < len(raw) and j > i + 1 and (raw[j] & 0xC0) == 0x80:  # raw[j] continues a character: cut before it
+            j -= 1
+        chunks.append(raw[i:j])
+        i = j
+    return [mav.statustext_encode(severity, c, ident, k).pack(mav) for k, c in enumerate(chunks)]
 
 
 @dataclass(frozen=True, slots=True)
@@ -244,8 +252,8 @@ class MissionItem:
     alt: float
 
 
-def mission_count(mav: mavlink2.MAVLink, count: int, target: tuple[int, int]) -> bytes:
-    return mav.mission_count_encode(target[0], target[1], count, mavlink2.MAV_MISSION_TYPE_MISSION).pack(mav)
+def mission_count(mav: mavlink2.MAVLink, count: int, target: tuple[int, int], mission_type: int = 0) -> bytes:
+    return mav.mission_count_encode(target[0], target[1], count, mission_type).pack(mav)
 
 
 def mission_item_int(mav: mavlink2.MAVLink, item: MissionItem, current: int, target: tuple[int, int]) -> bytes:
@@ -408,7 +416,9 @@ def decode_request(msg: Any) -> Request | None:
     elif kind == "COMMAND_INT":
         p = _no_inf(kind, (*(float(getattr(msg, f"param{i}")) for i in range(1, 5)), float("nan"), float("nan"), float(msg.z)))
         f = {"command": int(msg.command), "params": p, "frame": int(msg.frame), "lat": msg.x * 1e-7, "lon": msg.y * 1e-7}
-        if int(msg.x) != 0 or int(msg.y) != 0:
+        # x, y as the frame gives them: degrees · 1e7 in a global frame, metres · 1e4 in a local one.
+        f["x_m"], f["y_m"] = msg.x * 1e-4, msg.y * 1e-4
+        if f["frame"] in GLOBAL_FRAMES and (int(msg.x) != 0 or int(msg.y) != 0):
             _latlon(kind, f["lat"], f["lon"])
     elif kind == "SET_MODE":
         f = {"base_mode": int(msg.base_mode), "custom_mode": int(msg.custom_mode)}

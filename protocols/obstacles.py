@@ -17,6 +17,9 @@ import numpy as np
 DistanceMode = Literal["exact", "discretised"]
 
 
+CHUNK_CELLS = 200_000  # points × edges taken at once by a polygon's distances (about 10 MB per temporary)
+
+
 class ObstacleError(ValueError):
     """An invalid obstacle definition."""
 
@@ -196,6 +199,16 @@ class Polygon:
         return self._samples
 
     def nearest(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        points = np.asarray(points, dtype=float).reshape(-1, 2)
+        block = max(1, CHUNK_CELLS // max(len(self._verts), len(getattr(self, "_samples", ())), 1))
+        if len(points) > block:
+            # Points × edges at a time, in blocks: scoring a long run against a large polygon once
+            # took 1.2 GB for 10 000 points (issue 28); the answer is the same.
+            parts = [self._nearest(points[i : i + block]) for i in range(0, len(points), block)]
+            return np.concatenate([d for d, _ in parts]), np.concatenate([n for _, n in parts])
+        return self._nearest(points)
+
+    def _nearest(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         verts = self._verts
         if self.distance == "exact":
             dist, foot = _segments_nearest(points, verts, self._next)
@@ -213,8 +226,14 @@ class Polygon:
 
     def exact_clearance(self, points: np.ndarray) -> np.ndarray:
         """Signed distance to the true outline, whatever ``distance`` mode the law uses."""
-        dist, _ = _segments_nearest(points, self._verts, self._next)
-        return np.where(_inside(points, self._verts, self._next), -dist, dist)
+        points = np.asarray(points, dtype=float).reshape(-1, 2)
+        block = max(1, CHUNK_CELLS // max(len(self._verts), 1))
+        out = np.empty(len(points))
+        for i in range(0, len(points), block):
+            p = points[i : i + block]
+            dist, _ = _segments_nearest(p, self._verts, self._next)
+            out[i : i + block] = np.where(_inside(p, self._verts, self._next), -dist, dist)
+        return out
 
 
 Obstacle = Circle | Polygon

@@ -20,7 +20,7 @@ import numpy as np
 from protocols.vessel import ActuatorLimits, DisturbanceParams, HullError, HullParams
 from protocols.links import LinkFaults
 from protocols.feasibility import InfeasibleOrder, check_orders
-from protocols.contacts import ContactError, TrafficTrack
+from protocols.contacts import ContactError, TrafficTrack, contacts_at, hull_clearance
 from protocols.geodetic import DEFAULT_ORIGIN, GeodeticError, Origin
 from protocols.obstacles import Circle, Obstacle, ObstacleError, Polygon, clearance, polygon_problem
 from protocols.orders import OrderError, Orders
@@ -349,6 +349,16 @@ def parse_scenario(data: dict[str, Any], *, path: str = "<scenario>") -> Scenari
                     f"vessels[{k}]",
                     [ves.state[0], ves.state[1]],
                     f"starts {clr:.2f} m from obstacle {obs.id!r}, inside its r_o = {obs.r_o:g} m",
+                )
+        # A ship in force at the start whose hull's r_o already holds a vessel (issue 28: it passed).
+        for c in contacts_at(contacts, 0.0):
+            clr = float(hull_clearance(np.array([[c.x, c.y]]), np.array([c.heading if c.heading is not None else c.course]),
+                                       c.length, c.beam, np.array([[ves.state[:2]]]))[0, 0])  # fmt: skip
+            if clr <= c.r_o:
+                raise rd.fail(
+                    f"vessels[{k}]",
+                    [ves.state[0], ves.state[1]],
+                    f"starts {clr:.2f} m from the hull of contact {c.id!r}, inside its r_o = {c.r_o:g} m",
                 )
 
     try:  # an order no swarm can carry out is refused here, not flown into

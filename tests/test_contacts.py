@@ -327,3 +327,16 @@ def test_ship_reports_keep_the_newest_and_leave_the_scripted_ones_to_the_schedul
     ((c, age),) = board.reported(6.0)
     assert c.id == "tug" and age == pytest.approx(2.0) and c.x == pytest.approx(12.0)  # dead-reckoned from x = 8 at t = 4
     assert board.reported(6.0, unless={"tug"}) == []  # scripted: the orders' schedule is used instead
+
+
+def test_a_ship_that_starts_on_top_of_a_vessel_is_refused(tmp_path: Path) -> None:
+    """Issue 28: it passed the loader (a vessel in an obstacle's r_o is refused)."""
+    v = load_scenario(SIM2).vessels[2].state
+    path = tmp_path / "bad.toml"
+    path.write_text(
+        _with_contacts(
+            f'[[contacts]]\nid = "ferry"\nlength = 30.0\nbeam = 8.0\nx = {v[0] + 5.0}\ny = {v[1]}\ncourse_deg = 0.0\nspeed = 2.0\n'
+        )
+    )
+    with pytest.raises(ScenarioError, match=r"vessels\[\d\].*hull of contact .ferry.*inside its r_o"):
+        load_scenario(path)

@@ -122,6 +122,19 @@ def test_goto_status_hold_down(live_fleet) -> None:
     rc, text, _ = gcs("obstacle", "remove", "buoy", "--run", str(out))
     assert rc == 0, text
     seq = status(out)["orders_seq"]
+    # Issue 28: ids an operator could never type back or that look like a hull's, and an obstacle
+    # over a vessel, are refused by name and change nothing.
+    c, _, _ = swarm(status(out))
+    far = [str(round(c[0] + 500.0, 1)), str(round(c[1], 1))]
+    for ident, why in (("", "1-64"), ("x" * 5000, "1-64"), ("vessel-0", "contact's id")):
+        rc, text, err = gcs("obstacle", "add", "circle", *far, "10", "5", "--radius", "3", "--id", ident, "--run", str(out))
+        assert rc != 0 and why in text + err, (ident[:20], text, err)
+    v = status(out)["vessels"][0]
+    rc, text, err = gcs(
+        "obstacle", "add", "circle", str(v["x"]), str(v["y"]), "10", "5", "--radius", "3", "--id", "onit", "--run", str(out)
+    )
+    assert rc != 0 and "would lie over vessel" in text + err, (text, err)
+    assert status(out)["orders_seq"] == seq
 
     # Orders the vessels would refuse (a track point beyond the coordinate bound once the
     # supervisor adds its clock) are refused whole: the orders in force stay, and later orders
@@ -140,6 +153,11 @@ def test_goto_status_hold_down(live_fleet) -> None:
     assert status(out)["holding"] is True
     rc, text, _ = gcs("sigma", "8", "--run", str(out))  # an edit while holding: still on hold
     assert rc == 0 and status(out)["holding"] is True
+    # Obstacle edits while holding (issue 28: `resume` used to undo all three edits).
+    c, _, _ = swarm(status(out))
+    rc, text, _ = gcs("obstacle", "add", "circle", str(round(c[0], 1)), str(round(c[1] + 400.0, 1)), "10", "5", "--id", "reef",
+                      "--run", str(out))  # fmt: skip
+    assert rc == 0, text
     rc, text, _ = gcs("goto", "75", "95", "--run", str(out))  # a goto after the hold: no longer holding, still resumable
     assert rc == 0 and (status(out)["holding"], status(out)["resumable"]) == (False, True)
     rc, text, _ = gcs("hold", "--run", str(out))  # a second hold: still the same mission to resume to
@@ -162,8 +180,15 @@ def test_goto_status_hold_down(live_fleet) -> None:
         doc = json.loads(orders_json)
         return doc["orders"], doc["obstacles"]
 
-    assert mission_of(resumed) == mission_of(mission)  # the goto of before the first hold, not the first hold point
+    # The goto of before the first hold, not the first hold point, with what was acknowledged
+    # during the hold kept: σ_d = 8 and the reef.
+    got, want = mission_of(resumed), mission_of(mission)
+    assert got[0]["kind"] == want[0]["kind"] and got[0]["points"] == want[0]["points"] and got[0]["times"] == want[0]["times"]
+    assert got[0]["sigma_values"] == [8.0], got[0]
+    assert [o["id"] for o in got[1]] == [o["id"] for o in want[1]] + ["reef"], got[1]
     assert (status(out)["holding"], status(out)["resumable"]) == (False, False)
+    rc, text, _ = gcs("obstacle", "remove", "reef", "--run", str(out))
+    assert rc == 0, text
 
     # Contacts on a live fleet (issue 15): a ship added from now on, listed with the hulls, in
     # every vessel's orders; bad ids refused; removed again. Scored and drawn from when it was added.
@@ -180,7 +205,9 @@ def test_goto_status_hold_down(live_fleet) -> None:
     rc, text, _ = gcs("contact", "remove", "vessel-3", "--run", str(out))
     assert rc == 1 and "not a lost vessel's hull" in text, text
     rc, _, err = gcs("contact", "add", "fast", "0", "0", "--speed", "1e9", "--run", str(out))
-    assert rc == 2 and "speed" in err, err
+    assert rc == 2 and "--speed must be a number in [0, 30] m/s" in err, err  # the limit, not "absurd (> 1e+07)"
+    rc, _, err = gcs("contact", "add", "spin", "0", "0", "--course", "1e5", "--run", str(out))
+    assert rc == 2 and "[-720, 720]°" in err, err  # in degrees, as the option is given
     assert status(out)["orders_seq"] == seq  # nothing of that changed the orders
     rc, text, _ = gcs("contact", "list", "--run", str(out), "--json")
     (ship,) = json.loads(text)["contacts"]
@@ -241,6 +268,9 @@ def test_commands_without_a_fleet_fail_clearly(tmp_path: Path) -> None:
     assert rc == 2 and "--run" in err
     rc, _, err = gcs("status", "--connect", "tcp/127.0.0.1:9", "--timeout", "1")
     assert rc == 3 and "no ground station" in err
+    # Nobody to reach: it says how long it tried, not the --timeout it never waited (issue 28).
+    rc, _, err = gcs("status", "--connect", "tcp/127.0.0.1:9", "--timeout", "30")
+    assert rc == 3 and "none could be reached" in err and "within 30 s" not in err, err
     (tmp_path / "track.toml").write_text("[[points]]\nt = 5.0\nx = 1.0\ny = 2.0\n[[points]]\nt = 1.0\nx = 3.0\ny = 4.0\n")
     rc, _, err = gcs("track", str(tmp_path / "track.toml"), "--connect", "tcp/127.0.0.1:9")
     assert rc == 2 and "increasing" in err
@@ -482,3 +512,38 @@ def test_bad_client_input_is_one_line_and_exit_2(tmp_path: Path) -> None:
         assert rc == 2 and problem in err and "Traceback" not in err, (args, rc, err)
         assert len(err.strip().splitlines()) == 1, err
     assert not (tmp_path / "u").exists()
+
+
+def test_down_of_a_lockstep_run_is_an_ordinary_end(tmp_path: Path) -> None:
+    """Issue 28: a lockstep run planned for 5000 s and brought down once it has run a few seconds
+    exits 0, loses nobody, reports the seconds that ran, and scores and records only those."""
+    out = tmp_path / "down"
+    scn = ROOT / "scenarios" / "paper_sim2.toml"
+    proc = subprocess.Popen([*GCS, "up", str(scn), "--out", str(out), "--lockstep", "--duration", "5000", "--quiet"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
+    try:
+        wait_until(lambda: (run_is_up(out), None), 90, "run.json: every process up")
+
+        def ran() -> tuple[bool, object]:
+            rc, text, _ = gcs("status", "--run", str(out), "--json")
+            t = json.loads(text).get("sim_time_s") if rc == 0 else None
+            return t is not None and t > 8.0, t
+
+        wait_until(ran, 120, "8 s of lockstep stepping")
+        rc, text, err = gcs("down", "--run", str(out))
+        assert rc == 0, err
+        _, stderr = proc.communicate(timeout=120)
+        assert proc.returncode == 0, stderr[-2000:]
+    finally:
+        interrupt(proc)
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["outcome"] == "down" and summary["lost_vessels"] == [], summary["lost_vessels"]
+    assert 8.0 < summary["sim_time_s"] < 1000.0, summary["sim_time_s"]
+    with np.load(out / "trajectory.npz") as traj:
+        t = traj["t"]
+    assert abs(float(t[-1]) - summary["sim_time_s"]) < 0.1 and len(t) < 1000.0 / 0.02  # no padding to the plan
+    for cp in summary["waypoints"]:  # nothing due after the end is scored
+        assert cp["time_s"] <= summary["sim_time_s"] + 1e-6, cp
+    # `record` on the ended run says so (it used to wait, record nothing and exit 0).
+    rc, _, err = gcs("record", str(tmp_path / "late.rrd"), "--run", str(out), "--duration", "1")
+    assert rc == 1 and "has ended" in err and not (tmp_path / "late.rrd").exists(), err

@@ -336,6 +336,13 @@ def test_parameters_and_missions_refuse_bad_input_and_change_nothing(fleet) -> N
         p = st.recv(["PARAM_VALUE"], 20.0, lambda m: m.param_id == "SWM_SIGMA_D" and abs(m.param_value - 9.0) < 1e-6)
         assert p is not None, st.texts
         assert _orders_seq(out) == seq + 1
+        # NaN and inf: refused like every other value, with the value in force (it used to get no
+        # PARAM_VALUE at all, so a station retried and timed out).
+        for bad in (float("nan"), float("inf")):
+            st.mav.param_set_send(1, 1, b"SWM_SIGMA_D", bad, mav.MAV_PARAM_TYPE_REAL32)
+            p = st.recv(["PARAM_VALUE"], 10.0, lambda m: m.param_id == "SWM_SIGMA_D")
+            assert p is not None and abs(p.param_value - 9.0) < 1e-6, p
+        assert _orders_seq(out) == seq + 1
         # DO_REPOSITION (COMMAND_INT, lat/lon ·1e7): the swarm's goto, and the vessels show GUIDED.
         lat, lon, _ = to_wgs84(DEFAULT_ORIGIN, 150.0, 160.0)
         st.mav.command_int_send(3, 1, mav.MAV_FRAME_GLOBAL_INT, mav.MAV_CMD_DO_REPOSITION, 0, 0, -1, 0, 0, 0,
@@ -381,6 +388,26 @@ def test_parameters_and_missions_refuse_bad_input_and_change_nothing(fleet) -> N
         assert ack is not None and ack.result == mav.MAV_RESULT_DENIED
         assert any("latitude" in t for t in st.texts) or st.recv(["STATUSTEXT"], 3.0, lambda m: "latitude" in m.text) is not None
         assert _orders_seq(out) == seq
+        # A latitude in range but off the local frame (89.95°, 2950 km away): it once raised in the
+        # link, and six of them took the fleet off every ground station. Each is DENIED, said why,
+        # and the link stays up and commandable.
+        for _ in range(8):
+            st.mav.command_int_send(3, 1, mav.MAV_FRAME_GLOBAL_INT, mav.MAV_CMD_DO_REPOSITION, 0, 0, -1, 0, 0, 0, 899500000, 0, 0)
+            ack = st.recv(["COMMAND_ACK"], 5.0, lambda m: m.command == mav.MAV_CMD_DO_REPOSITION)
+            assert ack is not None and ack.result == mav.MAV_RESULT_DENIED
+            st.mav.set_position_target_global_int_send(0, 3, 1, mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, 0b110111111000,
+                                                         0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0)  # fmt: skip
+        assert (
+            any("off the local frame" in t for t in st.texts)
+            or st.recv(["STATUSTEXT"], 3.0, lambda m: "off the local frame" in m.text) is not None
+        ), st.texts
+        assert _orders_seq(out) == seq
+        lat, lon, _ = to_wgs84(DEFAULT_ORIGIN, 120.0, 130.0)
+        st.mav.command_int_send(3, 1, mav.MAV_FRAME_GLOBAL_INT, mav.MAV_CMD_DO_REPOSITION, 0, 0, -1, 0, 0, 0,
+                                  int(round(lat * 1e7)), int(round(lon * 1e7)), 0)  # fmt: skip
+        ack = st.recv(["COMMAND_ACK"], 20.0, lambda m: m.command == mav.MAV_CMD_DO_REPOSITION and m.result != mav.MAV_RESULT_IN_PROGRESS)
+        assert ack is not None and ack.result == mav.MAV_RESULT_ACCEPTED, st.texts
+        assert _orders_seq(out) == seq + 1
     finally:
         st.close()
 
@@ -645,7 +672,115 @@ def test_mission_download_set_current_and_clear_in_process(tmp_path: Path) -> No
         st.mav.mission_request_list_send(1, 1, 0)
         count = pump(lambda m: m.get_type() == "MISSION_COUNT")
         assert count is not None and count.count == 1  # the home alone
+        # Issue 28: a fence or rally list is answered as what it is (empty), not as a mission ...
+        for mtype in (mav.MAV_MISSION_TYPE_FENCE, mav.MAV_MISSION_TYPE_RALLY):
+            st.mav.mission_request_list_send(1, 1, mtype)
+            count = pump(lambda m: m.get_type() == "MISSION_COUNT")
+            assert count is not None and (count.count, count.mission_type) == (0, mtype)
+        # ... MISSION_CLEAR_ALL of every type is done and acknowledged with its type ...
+        st.mav.mission_clear_all_send(1, 1, mav.MAV_MISSION_TYPE_ALL)
+        ack = pump(lambda m: m.get_type() == "MISSION_ACK")
+        assert ack is not None and (ack.type, ack.mission_type) == (mav.MAV_MISSION_ACCEPTED, mav.MAV_MISSION_TYPE_ALL)
+        # ... and a station that ends its own upload (a NACK of the item asked for) is asked no more
+        # and hears no second ACK.
+        st.mav.mission_count_send(1, 1, 3, 0)
+        assert pump(lambda m: m.get_type() == "MISSION_REQUEST_INT" and m.seq == 0) is not None
+        st.mav.mission_ack_send(1, 1, mav.MAV_MISSION_ERROR, 0)
+        late = pump(lambda m: m.get_type() in ("MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK"), 2.5)
+        assert late is None and gw.transfers == {}, late
     finally:
+        st.close()
+        link.close()
+        gw.tlog.close()
+
+
+def test_a_flood_of_gotos_waits_as_one_and_a_hold_goes_first(tmp_path: Path) -> None:
+    """Issue 28: 5000 DO_REPOSITION in a few seconds once queued without end (the link sent 2200
+    IN_PROGRESS a second, and a HOLD got no verdict within 60 s). Now a newer goto replaces the
+    one waiting (answered TEMPORARILY_REJECTED), and a HOLD goes before every goto and is
+    acknowledged at once. The supervisor here answers each command after 50 ms."""
+    import threading
+
+    from fleet_gcs.mavlink_gateway import MAX_QUEUED_JOBS, Gateway, Link, Tlog
+    from protocols.scenario import load_scenario
+
+    scn = load_scenario(SIM1)
+    port = free_port()
+    link = Link(0, G.parse_endpoint(f"udpin:127.0.0.1:{port}"), None, None)
+    link.open()
+    gw = Gateway(scn, "t", None, [link], lockstep=True, epoch=1.7e9, tlog=Tlog(tmp_path / "gcs.tlog"))
+    gw.mode = "GUIDED"
+    asked: list[PC.Command] = []
+
+    def ask(cmd: PC.Command) -> dict:
+        asked.append(cmd)
+        time.sleep(0.05)
+        return {"ok": True, "seq": len(asked)}
+
+    gw._ask = ask  # type: ignore[method-assign]
+    worker = threading.Thread(target=gw.worker, daemon=True)
+    worker.start()
+    st = Station(f"udpout:127.0.0.1:{port}", sign=False)
+    finals: dict[int, list[int]] = {mav.MAV_CMD_DO_REPOSITION: [], mav.MAV_CMD_DO_SET_MODE: []}
+    in_progress = 0
+
+    def pump(seconds: float, until=lambda: False) -> bool:  # type: ignore[no-untyped-def]
+        nonlocal in_progress
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            gw.poll(0.002)
+            gw.progress_acks()
+            while (m := st.m.recv_match(blocking=False)) is not None:
+                if m.get_type() == "COMMAND_ACK" and m.command in finals:
+                    if m.result == mav.MAV_RESULT_IN_PROGRESS:
+                        in_progress += 1
+                    else:
+                        finals[m.command].append(m.result)
+            if until():
+                return True
+        return until()
+
+    try:
+        st.m.mav.heartbeat_send(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+        lat0, lon0, _ = to_wgs84(DEFAULT_ORIGIN, 100.0, 100.0)
+        n = 5000
+        for k in range(n):
+            st.m.mav.command_int_send(1, 1, mav.MAV_FRAME_GLOBAL_INT, mav.MAV_CMD_DO_REPOSITION, 0, 0, -1, 0, 0, 0,
+                                      int(round(lat0 * 1e7)) + k, int(round(lon0 * 1e7)), 0)  # fmt: skip
+            if k % 10 == 9:
+                pump(0.003)
+            assert gw.jobs.qsize() <= MAX_QUEUED_JOBS
+        t0 = time.monotonic()
+        st.m.mav.command_long_send(1, 1, mav.MAV_CMD_DO_SET_MODE, 0, 1, G.MODES["HOLD"], 0, 0, 0, 0, 0)
+        assert pump(2.0, lambda: bool(finals[mav.MAV_CMD_DO_SET_MODE])), (
+            len(asked),
+            gw.jobs.qsize(),
+            dict(gw.counts),
+            len(finals[mav.MAV_CMD_DO_REPOSITION]),
+        )
+        took = time.monotonic() - t0
+        assert finals[mav.MAV_CMD_DO_SET_MODE] == [mav.MAV_RESULT_ACCEPTED] and gw.mode == "HOLD"
+        hold_at = next(i for i, c in enumerate(asked) if isinstance(c, PC.Hold))
+        assert all(not isinstance(c, PC.Goto) for c in asked[hold_at + 1 :]), asked[hold_at:]  # nothing queued overrode it
+        # Every goto got its verdict: carried out, or replaced by a newer one while it waited.
+        assert pump(5.0, lambda: len(finals[mav.MAV_CMD_DO_REPOSITION]) >= n), len(finals[mav.MAV_CMD_DO_REPOSITION])
+        got = finals[mav.MAV_CMD_DO_REPOSITION]
+        sent = sum(isinstance(c, PC.Goto) for c in asked)
+        assert got.count(mav.MAV_RESULT_ACCEPTED) == sent and got.count(mav.MAV_RESULT_TEMPORARILY_REJECTED) == n - sent
+        assert sent < n // 10 and in_progress < 5 * sent + 10, (sent, in_progress)
+        print(f"{n} gotos: {sent} sent to the supervisor, {n - sent} replaced while waiting; HOLD acknowledged after {took:.2f} s")
+        # COMMAND_INT's frame is read (it used to be ignored: every x, y was taken as lat, lon).
+        finals[mav.MAV_CMD_DO_REPOSITION].clear()
+        st.m.mav.command_int_send(1, 1, mav.MAV_FRAME_LOCAL_NED, mav.MAV_CMD_DO_REPOSITION, 0, 0, -1, 0, 0, 0, 1_200_000, 1_305_000, 0)
+        assert pump(5.0, lambda: bool(finals[mav.MAV_CMD_DO_REPOSITION]))
+        assert finals[mav.MAV_CMD_DO_REPOSITION] == [mav.MAV_RESULT_ACCEPTED] and asked[-1] == PC.Goto(120.0, 130.5), asked[-1]
+        finals[mav.MAV_CMD_DO_REPOSITION].clear()
+        st.m.mav.command_int_send(1, 1, mav.MAV_FRAME_BODY_FRD, mav.MAV_CMD_DO_REPOSITION, 0, 0, -1, 0, 0, 0, 10_000, 0, 0)
+        assert pump(5.0, lambda: bool(finals[mav.MAV_CMD_DO_REPOSITION]))
+        assert finals[mav.MAV_CMD_DO_REPOSITION] == [mav.MAV_RESULT_DENIED] and asked[-1] == PC.Goto(120.0, 130.5)
+    finally:
+        gw.jobs.put(None)
+        worker.join(timeout=5)
         st.close()
         link.close()
         gw.tlog.close()
@@ -761,3 +896,44 @@ def test_a_gcs_link_killed_mid_run_comes_back(tmp_path: Path) -> None:
             st.close()
         interrupt(proc)
     assert "the MAVLink GCS link exited with code -9: restarted (1/5)" in proc.stderr.read()
+
+
+def test_a_listen_only_tcp_station_is_kept_while_connected(tmp_path: Path, monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    """Issue 28: a TCP ground station that only listens (a logger, a plotter) was dropped after
+    PEER_EXPIRY_S of silence; it stays while its connection does, and goes when it closes."""
+    import fleet_gcs.mavlink_gateway as GW
+
+    monkeypatch.setattr(GW, "PEER_EXPIRY_S", 0.3)
+    port = free_port()
+    link = GW.Link(0, G.parse_endpoint(f"tcpin:127.0.0.1:{port}"), None, None)
+    link.open()
+    gw = GW.Gateway(load_scenario_sim1(), "t", None, [link], lockstep=True, epoch=1.7e9, tlog=GW.Tlog(tmp_path / "gcs.tlog"))
+    client = socket.create_connection(("127.0.0.1", port), timeout=5)
+    try:
+        end = time.monotonic() + 5.0
+        while not link.peers and time.monotonic() < end:
+            gw.poll(0.01)
+        assert link.peers
+        end = time.monotonic() + 1.2  # four expiry times of silence
+        while time.monotonic() < end:
+            gw.poll(0.01)
+        frame = G.statustext(link.encoder(1), "still here")
+        link.send(frame)
+        client.settimeout(3.0)
+        assert client.recv(4096) == b"".join(frame) and link.peers
+        client.close()
+        end = time.monotonic() + 5.0
+        while link.peers and time.monotonic() < end:
+            gw.poll(0.01)
+            link.send(frame)
+        assert not link.peers  # gone once it closed
+    finally:
+        client.close()
+        link.close()
+        gw.tlog.close()
+
+
+def load_scenario_sim1():  # type: ignore[no-untyped-def]
+    from protocols.scenario import load_scenario
+
+    return load_scenario(SIM1)

@@ -58,6 +58,31 @@ def test_a_far_local_point_is_refused() -> None:
         to_wgs84(DEFAULT_ORIGIN, 2e6, 0.0)
 
 
+@pytest.mark.parametrize(
+    "lat, lon",
+    [
+        (89.95, 0.0),  # near the pole: no origin, but a point may be there; this one is 2950 km off
+        (0.0, 0.0),  # it once folded onto (-5594 km, -1150 km)
+        (-DEFAULT_ORIGIN.lat, DEFAULT_ORIGIN.lon - 180.0),  # the antipode: it once became a point 34 km north
+        (DEFAULT_ORIGIN.lat + 9.5, DEFAULT_ORIGIN.lon),  # 1057 km north
+    ],
+)
+def test_a_point_off_the_local_frame_is_refused_by_one_rule(lat: float, lon: float) -> None:
+    with pytest.raises(GeodeticError, match="off the local frame"):
+        from_wgs84(DEFAULT_ORIGIN, lat, lon)
+
+
+def test_points_near_a_polar_origin_and_far_within_range_convert() -> None:
+    o = Origin(89.9, 0.0)
+    x, y, _ = from_wgs84(o, 89.95, 0.0)  # a point nearer the pole than an origin may be
+    assert abs(x - 5580.0) < 20.0 and abs(y) < 1e-6
+    far = from_wgs84(DEFAULT_ORIGIN, DEFAULT_ORIGIN.lat + 8.0, DEFAULT_ORIGIN.lon)  # 890 km north: within range
+    assert math.dist(from_wgs84(DEFAULT_ORIGIN, *to_wgs84(DEFAULT_ORIGIN, *far)), far) < 1e-3
+    for bad, name in (((91.0, 0.0, 0.0), "lat"), ((0.0, float("inf"), 0.0), "lon"), ((1.0, 1.0, 1e9), "alt")):
+        with pytest.raises(GeodeticError, match=name):
+            from_wgs84(DEFAULT_ORIGIN, *bad)
+
+
 def test_a_scenario_names_its_origin_or_gets_the_default(tmp_path) -> None:  # type: ignore[no-untyped-def]
     from pathlib import Path
 

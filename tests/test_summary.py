@@ -55,3 +55,16 @@ def test_a_run_where_nothing_ran_claims_no_clearance(short_run) -> None:  # type
     # It used to report the clearance of vessels parked at 10¹² m: 1.4·10¹² m.
     assert got["min_obstacle_clearance_m"] is None and got["obstacle_violations"] == 0
     assert got["min_pair_distance_m"] is None
+
+
+def test_obstacle_spans_merge_while_unchanged_however_many_orders_came() -> None:
+    """Issue 28: every order made a new span per obstacle, so scoring grew with orders × run length."""
+    from fleet_gcs.collector import _merged_spans
+    from protocols.obstacles import Circle
+
+    reef, buoy = Circle("reef", 0.0, 0.0, 5.0, 6.0, 3.0), Circle("buoy", 50.0, 0.0, 1.0, 4.0, 2.0)
+    moved = Circle("buoy", 60.0, 0.0, 1.0, 4.0, 2.0)
+    hist = [(10 * k, (reef, buoy)) for k in range(200)]  # 200 orders that left both in force
+    hist += [(2000, (reef,)), (2100, (reef, buoy)), (2200, (reef, moved))]
+    spans = _merged_spans(hist, 2500)
+    assert spans == [(reef, 0, 2501), (buoy, 0, 2000), (buoy, 2100, 2200), (moved, 2200, 2501)]

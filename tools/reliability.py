@@ -24,6 +24,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 TESTS = [
     "tests/test_fuzz_decoders.py",
+    "tests/test_fuzz_gateway.py",
     "tests/test_sitl_fleet.py::test_kill_9_of_one_agent",
     "tests/test_sitl_fleet.py::test_kill_9_of_one_plant",
     "tests/test_sitl_fleet.py::test_a_plant_restarted_mid_run_is_followed_by_its_agent",

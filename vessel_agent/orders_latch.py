@@ -76,7 +76,7 @@ class OrdersLatch:
             self.cfg = dataclasses.replace(self.base_cfg, obstacles=msg.obstacles)
             self.counters.orders_applied += 1
             self.cond.notify_all()
-        log.info("orders seq %d applied (%s, %d obstacles)", msg.seq, msg.orders.kind, len(msg.obstacles))
+        log.debug("orders seq %d applied (%s, %d obstacles)", msg.seq, msg.orders.kind, len(msg.obstacles))
         return True, msg.seq, "applied"
 
     def answer(self, data: bytes, *, origin: str = "order query") -> payloads.OrderAck:

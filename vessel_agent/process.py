@@ -45,6 +45,7 @@ import socket
 import sys
 import threading
 import time
+from collections import deque
 from collections.abc import Callable
 from typing import Any
 
@@ -78,6 +79,44 @@ def _floor_internals() -> Internals:
     """The internals of a no-op law (the transport floor): zeros, shaped as one own vessel's."""
     z1 = np.zeros(1)
     return Internals(np.zeros(3), np.zeros(2), 0.0, z1, z1, z1, z1, z1, z1, z1, np.zeros((1, 2)), np.zeros((1, 2)), z1, z1)
+
+
+JITTER_WINDOW = 100_000  # periods whose deviations the jitter percentiles are taken over (33 min at 50 Hz)
+
+
+class PeriodJitter:
+    """The control period's jitter in bounded memory: |gap − dt| of the newest JITTER_WINDOW
+    periods (for p50 and p99), and over the whole run the largest and the missed deadlines (a
+    period with no command at all: a gap of 1.5 periods or more)."""
+
+    def __init__(self, dt: float) -> None:
+        self.dt = dt
+        self.last: float | None = None
+        self.devs: deque[float] = deque(maxlen=JITTER_WINDOW)
+        self.periods = 0
+        self.max_ms = 0.0
+        self.missed = 0
+
+    def tick(self, wall: float) -> None:
+        if self.last is not None:
+            gap = wall - self.last
+            dev = abs(gap - self.dt) * 1e3
+            self.devs.append(dev)
+            self.periods += 1
+            self.max_ms = max(self.max_ms, dev)
+            self.missed += int(gap >= 1.5 * self.dt)
+        self.last = wall
+
+    def summary(self) -> dict[str, float | int | None]:
+        if self.periods < 2:
+            return {"p50_ms": None, "p99_ms": None, "max_ms": None, "missed_deadlines": None}
+        dev = np.fromiter(self.devs, dtype=float, count=len(self.devs))
+        return {
+            "p50_ms": float(np.percentile(dev, 50)),
+            "p99_ms": float(np.percentile(dev, 99)),
+            "max_ms": self.max_ms,
+            "missed_deadlines": self.missed,
+        }
 
 
 class Agent:
@@ -155,7 +194,9 @@ class Agent:
         self.reference_seq: int | None = None  # ... and their seq (new orders: a new reference)
         self.reset_counter: int | None = None
         self.started_wall = time.time()
-        self.tick_walls: list[float] = []
+        # Period jitter, bounded for a run of days (issue 28: a float per tick for the whole run):
+        # the deviations of the newest JITTER_WINDOW periods, and the whole run's worst and misses.
+        self.jitter = PeriodJitter(self.dt)
         self.last_tick = -1
         self.last_state: np.ndarray | None = None
         self.last_state_wall: float | None = None
@@ -364,7 +405,7 @@ class Agent:
             hook()
         self.last_cmd, self.last_tick, self.last_tau = data, tick, tau[0]
         self.counters.ticks += 1
-        self.tick_walls.append(time.monotonic())
+        self.jitter.tick(time.monotonic())
         self.telemetry_pub.put(
             payloads.seal(
                 self.fleet_key,
@@ -465,18 +506,7 @@ class Agent:
         return True
 
     def report(self) -> dict[str, Any]:
-        walls = np.array(self.tick_walls)
-        jitter: dict[str, float | int | None] = {"p50_ms": None, "p99_ms": None, "max_ms": None, "missed_deadlines": None}
-        if len(walls) > 2:
-            gaps = np.diff(walls)
-            dev = np.abs(gaps - self.dt) * 1e3
-            # A missed deadline: a control period with no command at all (a gap of 1.5 periods or more).
-            jitter = {
-                "p50_ms": float(np.percentile(dev, 50)),
-                "p99_ms": float(np.percentile(dev, 99)),
-                "max_ms": float(dev.max()),
-                "missed_deadlines": int((gaps >= 1.5 * self.dt).sum()),
-            }
+        jitter = self.jitter.summary()
         return {
             "role": "vessel-agent",
             "vessel_id": self.vessel_id,
