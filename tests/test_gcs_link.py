@@ -487,6 +487,55 @@ def test_mavproxy_sees_the_fleet_uploads_a_mission_and_holds(fleet, tmp_path: Pa
 
 
 @pytest.mark.realtime
+def test_a_hold_from_mavproxy_is_taken_at_once_after_a_flood_of_gotos(fleet, tmp_path: Path) -> None:
+    """Issue 28: after 5000 DO_REPOSITION in 5 s from one station, an operator's HOLD got no verdict
+    within 60 s and was overridden by the backlog. Here MAVProxy runs its mission (AUTO); once
+    that is in force a signed pymavlink station sends 5000 gotos in about 5 s; MAVProxy's `mode
+    HOLD` comes after them, is ACCEPTED within 2 s, and stays in force."""
+    out = fleet["out"]
+    points = [(35.0, 35.0), (65.0, 35.0)]
+    mission = _mission_file(tmp_path / "mission.waypoints", points)
+    # A command line, option beside value: the formatter would put one token per line.
+    drive = subprocess.Popen([sys.executable, str(ROOT / "tools" / "mavproxy_drive.py"), "--port", str(fleet["ports"]["mavproxy"]),
+                              "--vehicles", "6", "--mission", str(mission), "--target", "2", "--timeout", "120", "--dwell", "10",
+                              "--mavproxy", str(BIN / "mavproxy.py"), "--passphrase", PASSPHRASE],
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
+    st = Station(f"udpin:127.0.0.1:{fleet['ports']['pymavlink']}")
+    try:
+
+        def mission_in_force() -> tuple[bool, object]:
+            last = json.loads(json.loads((out / "orders.jsonl").read_text().splitlines()[-1])["orders"])["orders"]
+            return last["kind"] == "waypoints" and np.allclose(last["points"], points, atol=0.05), last["points"]
+
+        wait_until(mission_in_force, 100, "MAVProxy's mission in force (AUTO)")
+        t0 = time.monotonic()
+        lat, lon, _ = to_wgs84(DEFAULT_ORIGIN, 150.0, 160.0)
+        for k in range(5000):
+            st.m.mav.command_int_send(2, 1, mav.MAV_FRAME_GLOBAL_INT, mav.MAV_CMD_DO_REPOSITION, 0, 0, -1, 0, 0, 0,
+                                      int(round(lat * 1e7)) + k, int(round(lon * 1e7)), 0)  # fmt: skip
+            if k % 100 == 99:
+                st.drain()
+                time.sleep(max(0.0, t0 + 5.0 * (k + 1) / 5000 - time.monotonic()))
+        flood_s = time.monotonic() - t0
+        stdout, stderr = drive.communicate(timeout=150)
+    finally:
+        st.close()
+        if drive.poll() is None:
+            drive.kill()
+    rep = json.loads(stdout.strip().splitlines()[-1])
+    print(f"5000 gotos in {flood_s:.1f} s; MAVProxy's HOLD acknowledged after {rep['mode_ack_s'].get('HOLD')} s")
+    assert rep["ok"], (rep.get("error"), rep["log_tail"][-15:], stderr[-1000:])
+    assert rep["mode_ack_s"]["HOLD"] <= 2.0, rep["mode_ack_s"]
+    assert rep["modes_seen"][-1] == "HOLD" and status(out)["holding"], rep["modes_seen"]
+
+    end = time.monotonic() + 2.0  # a window for what a backlog would bring after the hold (it used to within seconds)
+    while time.monotonic() < end:
+        assert status(out)["holding"], "a queued goto overrode the HOLD"
+    last = json.loads(json.loads((out / "orders.jsonl").read_text().splitlines()[-1])["orders"])["orders"]
+    assert last["kind"] == "waypoints" and len(last["points"]) == 1 and not np.allclose(last["points"][0], [150.0, 160.0], atol=5.0)
+
+
+@pytest.mark.realtime
 def test_mavtogpx_gives_each_vessels_track_from_the_gcs_tlog(fleet, tmp_path: Path) -> None:
     out, proc = fleet["out"], fleet["proc"]
     rc, _, err = gcs("down", "--run", str(out))

@@ -21,7 +21,8 @@ listens on, and in one MAVProxy session this script
    wrongly signed frames alike, so only then does a fleet that does not sign right go undetected;
 5. quits MAVProxy (stdin closed, then SIGTERM, then SIGKILL to its process group), never running past
    ``--timeout``, and prints one JSON line: ok, detected, positions ({sysid: [lat, lon]}), upload_ok,
-   acks, modes_seen, log_tail (its last 40 output lines, stderr merged), quit (what ended it) and, if
+   acks, modes_seen, mode_ack_s (seconds from each ``mode`` command to its final ACK), log_tail (its
+   last 40 output lines, stderr merged), quit (what ended it) and, if
    something failed, error. Exit status 0 if ok.
 
     python tools/mavproxy_drive.py --port 14550 --vehicles 3 --mission m.waypoints --target 2 --timeout 60
@@ -216,7 +217,8 @@ def run(args: argparse.Namespace) -> dict:
     t0 = time.monotonic()
     hard_deadline = t0 + args.timeout
     deadline = hard_deadline - min(SHUTDOWN_S, args.timeout * 0.25)
-    out: dict = {"ok": False, "detected": [], "positions": {}, "upload_ok": False, "acks": [], "modes_seen": [], "log_tail": []}
+    out: dict = {"ok": False, "detected": [], "positions": {}, "upload_ok": False, "acks": [], "modes_seen": [], "log_tail": [],
+                 "mode_ack_s": {}}  # fmt: skip
     mission = Path(args.mission).resolve()
     if not mission.is_file():
         out["error"] = f"no mission file {mission}"
@@ -353,7 +355,7 @@ def drive(mp: MAVProxy, args: argparse.Namespace, mission: Path, deadline: float
             return f"'wp list' read back {out['readback']} of {count} items"
 
     for mode in ("AUTO", "HOLD"):
-        err = set_mode(mp, mode, deadline)
+        err = set_mode(mp, mode, deadline, out["mode_ack_s"])
         if err:
             return err
         if mode == "AUTO":
@@ -366,10 +368,13 @@ def set_vehicle(sysid: int) -> re.Pattern[str]:
     return re.compile(rf"Set vehicle {sysid} \(link \d+\)")
 
 
-def set_mode(mp: MAVProxy, mode: str, deadline: float) -> str | None:
+def set_mode(mp: MAVProxy, mode: str, deadline: float, took: dict | None = None) -> str | None:
+    """``mode MODE``, its final COMMAND_ACK and the HEARTBEAT showing it; ``took[MODE]``: seconds from
+    the command to its final ACK."""
     deadline = min(deadline, time.monotonic() + STEP_S)
     with mp.cond:
         before = len(mp.modes)
+    t0 = time.monotonic()
     mark = mp.send(f"mode {mode}")
     got = mp.expect([COMMAND_ACK, NO_MODE], mark, deadline)
     while got is not None and got[0] == 0 and (got[1].group(1) != "DO_SET_MODE" or got[1].group(2) == "IN_PROGRESS"):
@@ -377,6 +382,8 @@ def set_mode(mp: MAVProxy, mode: str, deadline: float) -> str | None:
         got = mp.expect([COMMAND_ACK, NO_MODE], got[2] + 1, deadline)
     if got is None:
         return f"no COMMAND_ACK for 'mode {mode}'"
+    if took is not None:
+        took[mode] = round(time.monotonic() - t0, 3)
     if got[0] == 1:
         return f"'mode {mode}': {mp.snapshot()[0][got[2]]}"
     if got[1].group(2) != "ACCEPTED":
