@@ -66,6 +66,7 @@ class CommandService:
         self.on_down = on_down  # `fleet-gcs down`: the run ends
         self.orders_msg = initial_orders(scn, 1)
         self.before_hold: payloads.OrdersMsg | None = None  # what `resume` restores
+        self._persisted: payloads.OrdersMsg | None = None  # the orders of orders.jsonl's last line (contacts are written as they change)
         # Whether the orders in force are a hold's (σ_d, obstacle and contact edits keep it; a goto,
         # track or mission after a hold ends it, while `resume` can still restore before_hold).
         self.held = False
@@ -82,6 +83,7 @@ class CommandService:
     def take_over(self, history: list[tuple[int, payloads.OrdersMsg]], before_hold: payloads.OrdersMsg | None) -> None:
         """`fleet-gcs attach`: the orders another supervisor latched (orders.jsonl) are in force."""
         self.orders_msg = history[-1][1]
+        self._persisted = history[-1][1]  # the next line of orders.jsonl follows on from its last
         self.before_hold = before_hold
         self.held = before_hold is not None  # orders.jsonl does not say whether a goto followed the hold
         with self.collector.lock:
@@ -96,7 +98,8 @@ class CommandService:
     def persist(self, tick: int) -> None:
         """The orders in force (and what `resume` would restore) on disk in DIR/orders.jsonl, so a
         supervisor that takes over after a crash (`fleet-gcs attach`) serves the same latched orders."""
-        append_orders(self.out, tick, self.orders_msg, self.before_hold)
+        append_orders(self.out, tick, self.orders_msg, self.before_hold, self._persisted)
+        self._persisted = self.orders_msg
 
     def declare(self, session: zenoh.Session, fleet_key: bytes | None) -> list[Any]:
         """The orders queryable and publisher and the command queryable on ``session``; returns

@@ -10,6 +10,7 @@ plant; while it runs, ``record/`` holds the trajectory in parts (fleet_gcs.traje
 
 from __future__ import annotations
 
+import dataclasses
 import fcntl
 import json
 import math
@@ -143,18 +144,46 @@ def write_stored_outputs(out_dir: Path, summary: dict[str, Any], store: DiskStor
     write_npz(out_dir / TRAJECTORY_NPZ, store, names, {"vessel_ids": np.array(vessel_ids)})
 
 
-def append_orders(out_dir: Path, tick: int, orders: payloads.OrdersMsg, before_hold: payloads.OrdersMsg | None) -> None:
+def append_orders(
+    out_dir: Path,
+    tick: int,
+    orders: payloads.OrdersMsg,
+    before_hold: payloads.OrdersMsg | None,
+    previous: payloads.OrdersMsg | None = None,
+) -> None:
     """One line of orders.jsonl: the orders in force from ``tick`` on and what `resume` would
-    restore, on disk (fsync) before any vessel is told."""
-    line = {
-        "tick": tick,
-        "orders": payloads.encode_orders(orders).decode(),
-        "before_hold": None if before_hold is None else payloads.encode_orders(before_hold).decode(),
-    }
+    restore, on disk (fsync) before any vessel is told.
+
+    Contacts are written as they change, not on every line (issue 28: with 500 contacts every
+    order carried all of them, and the file grew quadratically): given the ``previous`` line's
+    orders, a line says which ships were added (in full) and which ids were removed since; the
+    first line (``previous`` None) lists them all. ``before_hold`` carries no contacts (`resume`
+    keeps those in force)."""
+    line: dict[str, Any] = {"tick": tick}
+    if previous is None:
+        line["orders"] = payloads.encode_orders(orders).decode()
+    else:
+        before = {c.id: c for c in previous.contacts}
+        now = [c.id for c in orders.contacts]
+        added = [c for c in orders.contacts if before.get(c.id) != c]  # new, or changed
+        removed = [cid for cid in before if cid not in set(now)]
+        line["orders"] = payloads.encode_orders(dataclasses.replace(orders, contacts=tuple(added))).decode()
+        line["contacts_removed"] = removed
+        if _contact_order([c.id for c in previous.contacts], removed, [c.id for c in added]) != now:
+            line["contacts_order"] = now  # only where the order is not the plain one
+    line["before_hold"] = None if before_hold is None else payloads.encode_orders(dataclasses.replace(before_hold, contacts=())).decode()
     with open(out_dir / ORDERS_JSONL, "a") as fh:
         fh.write(json.dumps(line) + "\n")
         fh.flush()
         os.fsync(fh.fileno())
+
+
+def _contact_order(before: list[str], removed: list[str], added: list[str]) -> list[str]:
+    """The plain order of contacts after a change: those before (less the removed, a changed one
+    where it was), then the new ones."""
+    gone = set(removed)
+    out = [cid for cid in before if cid not in gone]
+    return out + [cid for cid in added if cid not in set(out)]
 
 
 def load_orders(out_dir: Path) -> tuple[list[tuple[int, payloads.OrdersMsg]], payloads.OrdersMsg | None]:
@@ -173,6 +202,14 @@ def load_orders(out_dir: Path) -> tuple[list[tuple[int, payloads.OrdersMsg]], pa
         try:
             doc = json.loads(line)
             msg = payloads.decode_orders(doc["orders"].encode())
+            if "contacts_removed" in doc and history:  # contacts as they changed since the line before
+                prev = history[-1][1].contacts
+                kept = {c.id: c for c in prev}
+                kept.update({c.id: c for c in msg.contacts})
+                order = doc.get("contacts_order") or _contact_order(
+                    [c.id for c in prev], doc["contacts_removed"], [c.id for c in msg.contacts]
+                )
+                msg = dataclasses.replace(msg, contacts=tuple(kept[cid] for cid in order))
             before_hold = payloads.decode_orders(doc["before_hold"].encode()) if doc.get("before_hold") else None
             history.append((int(doc["tick"]), msg))
         except (ValueError, KeyError, TypeError, AttributeError) as exc:

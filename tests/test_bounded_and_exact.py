@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 from vessel_agent.process import JITTER_WINDOW, PeriodJitter
 
 
@@ -35,3 +37,44 @@ def test_a_long_statustext_is_cut_between_characters() -> None:
         assert "\ufffd" not in part and len(part.encode("utf-8")) <= 50, part  # each chunk decodes on its own
         parts.append(part)
     assert "".join(parts) == text and len(frames) > 1
+
+
+def test_orders_on_disk_carry_contacts_as_they_change(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """Issue 28: every line of orders.jsonl carried every contact (21.6 MB for 513 lines with 500
+    ships). Lines now carry what changed; what `attach` reads back is the same history."""
+    import dataclasses
+    from pathlib import Path
+
+    from fleet_gcs.command_service import initial_orders
+    from fleet_gcs.run_folder import ORDERS_JSONL, append_orders, load_orders
+    from protocols.contacts import TrafficTrack
+    from protocols.scenario import load_scenario
+
+    scn = load_scenario(Path(__file__).resolve().parents[1] / "scenarios" / "paper_sim2.toml")
+    msg = initial_orders(scn, 0)
+    history, prev = [], None
+    for k in range(300):  # a ship added on each order, then sigma changes that leave them all in force
+        track = TrafficTrack.straight(f"ship-{k}", 30.0, 6.0, 2000.0 + 10.0 * k, -500.0, 0.5, 2.0)
+        msg = dataclasses.replace(msg, seq=msg.seq + 1, contacts=(*msg.contacts, track))
+        if k % 3 == 2:
+            msg = dataclasses.replace(msg, seq=msg.seq + 1, contacts=tuple(c for c in msg.contacts if c.id != f"ship-{k - 1}"))
+        append_orders(tmp_path, 10 * k, msg, None, prev)
+        history.append((10 * k, msg))
+        prev = msg
+    for k in range(300, 400):
+        msg = dataclasses.replace(msg, seq=msg.seq + 1, orders=dataclasses.replace(msg.orders, sigma_times=(0.0,), sigma_values=(5.0 + k / 100,)))
+        append_orders(tmp_path, 10 * k, msg, msg, prev)
+        history.append((10 * k, msg))
+        prev = msg
+    got, before_hold = load_orders(tmp_path)
+    assert got == history
+    assert before_hold is not None and before_hold.contacts == () and before_hold.orders == msg.orders
+    one_listing = len(json.dumps(json.loads(payloads_encode(msg))["contacts"]))
+    size = (tmp_path / ORDERS_JSONL).stat().st_size
+    assert size < 3 * one_listing + 400 * 2000, (size, one_listing)  # linear in what changed, not orders × contacts
+
+
+def payloads_encode(msg):  # type: ignore[no-untyped-def]
+    from protocols import payloads
+
+    return payloads.encode_orders(msg).decode()
