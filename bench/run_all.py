@@ -34,6 +34,7 @@ import bench_engine  # noqa: E402
 import bench_floor  # noqa: E402
 import bench_lockstep  # noqa: E402
 import bench_scale  # noqa: E402
+import bench_scoring  # noqa: E402
 
 PROFILE_N = 100
 PROFILE_CALLS = 2000
@@ -572,6 +573,8 @@ def render_markdown(doc: dict[str, Any]) -> str:
         lines += bench_floor.render(doc["floor"])
     if doc.get("contacts"):
         lines += bench_contacts.render(doc["contacts"])
+    if doc.get("scoring"):
+        lines += bench_scoring.render(doc["scoring"])
     lines += [
         "### Measured apart",
         "",
@@ -1271,6 +1274,8 @@ def main(argv: list[str] | None = None) -> int:
     fl = bench_floor.run()
     print("[bench] contacts in the control step ...", file=sys.stderr, flush=True)
     ct = bench_contacts.run()
+    print("[bench] scoring a run: orders 1-1000, a polygon of 10-1999 vertices ...", file=sys.stderr, flush=True)
+    scoring = bench_scoring.run()
     print(f"[bench] profile (single step, n = {PROFILE_N}) ...", file=sys.stderr, flush=True)
     prof = bench_control_step.profile(PROFILE_N, PROFILE_CALLS, PROFILE_TOP)
     doc = {
@@ -1285,6 +1290,7 @@ def main(argv: list[str] | None = None) -> int:
         "scale": sc,
         "floor": fl,
         "contacts": ct,
+        "scoring": scoring,
     }
     json.dump(doc, sys.stdout, indent=2)
     print()

@@ -14,7 +14,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from protocols.contacts import POINT_HULL_M, TrafficTrack, hull_clearance
-from protocols.obstacles import Obstacle, clearance
+from protocols.obstacles import Obstacle, Polygon, clearance
 
 from protocols.scenario import Scenario
 
@@ -41,6 +41,51 @@ def min_pair_distance(positions: np.ndarray) -> np.ndarray:
     diff = positions[:, iu, :] - positions[:, ju, :]
     d = np.hypot(diff[..., 0], diff[..., 1])
     return np.where(np.isnan(d), np.inf, d).min(axis=1)
+
+
+EDGE_CHUNK = 32  # a large polygon's edges are bounded in boxes of this many for the scorecard's cull
+
+
+def _box_distance(boxes: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """(k,) the distance from each point to the nearest of ``boxes`` (m, 4: x0, y0, x1, y1), in blocks."""
+    out = np.empty(len(points))
+    step = max(1, 200_000 // len(boxes))
+    for i in range(0, len(points), step):
+        q = points[i : i + step, None, :]
+        dx = np.maximum(np.maximum(boxes[None, :, 0] - q[..., 0], q[..., 0] - boxes[None, :, 2]), 0.0)
+        dy = np.maximum(np.maximum(boxes[None, :, 1] - q[..., 1], q[..., 1] - boxes[None, :, 3]), 0.0)
+        out[i : i + step] = np.sqrt((dx * dx + dy * dy).min(axis=1))
+    return out
+
+
+def _clearance_where(obs: Obstacle, points: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """The signed clearance of ``points`` (k, 2) from ``obs`` where ``mask``, +inf elsewhere and
+    wherever it cannot matter to the scorecard: a point whose distance to the obstacle's bounding
+    box exceeds both its r_o (no violation) and the exact clearance of the point nearest the box
+    (not the least clearance) is never measured exactly. The scorecard's figures are unchanged;
+    its cost follows the points near the obstacle, not the run's length times the outline's size."""
+    out = np.full(len(points), np.inf)
+    idx = np.nonzero(mask)[0]
+    if idx.size == 0:
+        return out
+    p = points[idx]
+    lb = _box_distance(np.array([obs.bbox]), p)
+    if isinstance(obs, Polygon) and len(obs.vertices) > 2 * EDGE_CHUNK:
+        # Tighter for a large outline: the nearest of its edges' boxes, a chunk of edges at a time
+        # (a point inside the outline's own box may be inside the outline: it is always measured).
+        v = np.asarray(obs.vertices, dtype=float)
+        w = np.roll(v, -1, axis=0)
+        lo, hi = np.minimum(v, w), np.maximum(v, w)
+        cuts = np.arange(0, len(v), EDGE_CHUNK)
+        boxes = np.stack([np.minimum.reduceat(lo[:, 0], cuts), np.minimum.reduceat(lo[:, 1], cuts),
+                          np.maximum.reduceat(hi[:, 0], cuts), np.maximum.reduceat(hi[:, 1], cuts)], axis=1)  # fmt: skip
+        lb = np.where(lb > 0.0, _box_distance(boxes, p), 0.0)
+    j = int(np.argmin(lb))
+    with np.errstate(invalid="ignore"):
+        u = float(clearance(obs, p[j : j + 1])[0])
+        near = lb <= max(u, obs.r_o)
+        out[idx[near]] = clearance(obs, p[near])
+    return out
 
 
 def obstacle_clearances(scn: Scenario, positions: np.ndarray) -> np.ndarray:
@@ -186,10 +231,8 @@ def score(
             ks = np.arange(a, b)
             for obs, k0, k1 in spans:
                 in_force = (ks >= max(k0, 0)) & (ks < max(k1, 0))
-                with np.errstate(invalid="ignore"):
-                    clr = clearance(obs, flat).reshape(b - a, n)
                 # Only present vessels, only while the obstacle was in force, count.
-                clr = np.where(valid & in_force[:, None], clr, np.inf)
+                clr = _clearance_where(obs, flat, (valid & in_force[:, None]).reshape(-1)).reshape(b - a, n)
                 hit = (clr < obs.r_o).any(axis=1)
                 hit_any |= hit
                 by_min[obs.id] = min(by_min.get(obs.id, np.inf), float(clr.min()))
