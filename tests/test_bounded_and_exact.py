@@ -62,7 +62,9 @@ def test_orders_on_disk_carry_contacts_as_they_change(tmp_path) -> None:  # type
         history.append((10 * k, msg))
         prev = msg
     for k in range(300, 400):
-        msg = dataclasses.replace(msg, seq=msg.seq + 1, orders=dataclasses.replace(msg.orders, sigma_times=(0.0,), sigma_values=(5.0 + k / 100,)))
+        msg = dataclasses.replace(
+            msg, seq=msg.seq + 1, orders=dataclasses.replace(msg.orders, sigma_times=(0.0,), sigma_values=(5.0 + k / 100,))
+        )
         append_orders(tmp_path, 10 * k, msg, msg, prev)
         history.append((10 * k, msg))
         prev = msg

@@ -10,6 +10,7 @@ mavtogpx on the recorded GCS tlog after the run.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
@@ -986,3 +987,31 @@ def load_scenario_sim1():  # type: ignore[no-untyped-def]
     from protocols.scenario import load_scenario
 
     return load_scenario(SIM1)
+
+
+def test_a_link_that_starts_while_the_fleet_holds_says_hold(tmp_path: Path) -> None:
+    """Issue 28: a restarted GCS link read the hold point as a goto and said GUIDED. The link asks
+    the supervisor (here a function that answers as it does while holding) about the first orders
+    it hears, too."""
+    from fleet_gcs.command_service import initial_orders
+    from fleet_gcs.mavlink_gateway import Gateway, Link, Tlog
+    from protocols import payloads
+    from protocols.orders import Orders
+    from protocols.scenario import load_scenario
+
+    scn = load_scenario(SIM1)
+    link = Link(0, G.parse_endpoint(f"udpin:127.0.0.1:{free_port()}"), None, None)
+    link.open()
+    gw = Gateway(scn, "t", None, [link], lockstep=True, epoch=1.7e9, tlog=Tlog(tmp_path / "gcs.tlog"))
+    try:
+        hold = Orders("waypoints", (12.0,), ((40.0, 40.0),), (0.0,), (8.0,))
+        msg = dataclasses.replace(initial_orders(scn, 0), seq=7, orders=hold)
+        gw._ask = lambda cmd: {"ok": True, "holding": True, "orders_seq": 7}  # type: ignore[method-assign]
+        gw.on_orders(payloads.seal(None, payloads.encode_orders(msg)))
+        assert gw.mode == "GUIDED"  # what the orders alone look like ...
+        while not gw.jobs.empty():
+            gw.jobs.get_nowait().run()
+        assert gw.mode == "HOLD"  # ... and what the fleet is doing
+    finally:
+        link.close()
+        gw.tlog.close()
