@@ -89,7 +89,7 @@ def run(rounds: int = 3) -> dict:
 def render(doc: dict) -> list[str]:
     """RESULTS.md's section."""
     lines = [
-        "### Scoring a run: flat in the orders and the polygon size (issue 28)",
+        "### Scoring a run, against the orders and the polygon size (issue 28)",
         "",
         f"`bench/bench_scoring.py`: the scorecard of one {doc['duration_s']:g} s run of `paper_sim2` (6 vessels, 10 001 ticks), "
         "each point in its own process (peak RSS), best of "
