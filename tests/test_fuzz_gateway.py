@@ -10,13 +10,13 @@ played by a function, for the gateway's own handlers are what is tried)."""
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as mavlink2
 
+import ledger
 from protocols import mavlink as pm
 from protocols import mavlink_gcs as G
 from protocols.scenario import load_scenario
@@ -190,9 +190,19 @@ def test_no_message_stops_the_gateway_and_every_command_gets_its_verdict(tmp_pat
         box.sent.clear()
         _SENDER.srcSystem = sysid
         data = m.pack(_SENDER)  # type: ignore[attr-defined]
+        before = (box.gw.mode, len(box.gw.mission), box.gw.resume_from, box.gw.our_seq)
         box.gw.receive(box.link, data, ("127.0.0.1", 14550))  # nothing may escape
         while not box.gw.jobs.empty():  # the worker's turn: every queued command is carried out
             box.gw.jobs.get_nowait().run()
+        # Refused: a final ACK other than ACCEPTED, or words (a STATUSTEXT) and no ACCEPTED; a
+        # refused input must leave the link's mode, mission and orders as they were.
+        results = [r for _, r in _acks(box.sent) if r != mavlink2.MAV_RESULT_IN_PROGRESS]
+        worded = any(pm.parse_datagram(mavlink2.MAVLink(None), f)[0][:1] and
+                     pm.parse_datagram(mavlink2.MAVLink(None), f)[0][0].get_type() == "STATUSTEXT" for f in box.sent)  # fmt: skip
+        refused = bool(results) and mavlink2.MAV_RESULT_ACCEPTED not in results or (not results and worded)
+        after = (box.gw.mode, len(box.gw.mission), box.gw.resume_from, box.gw.our_seq)
+        ledger.tally("MAVLink to the GCS link's handlers (every message type)", "test_no_message_stops_the_gateway_and_every_command_gets_its_verdict",
+                     rejected=refused, state_changed=refused and after != before)  # fmt: skip
         if kind in ("COMMAND_LONG", "COMMAND_INT"):
             target, comp = int(m.target_system), int(m.target_component)  # type: ignore[attr-defined]
             ours = target == 0 or (target in SCN.vessel_ids and comp in (0, G.COMPONENT))
@@ -208,4 +218,4 @@ def test_no_message_stops_the_gateway_and_every_command_gets_its_verdict(tmp_pat
     finally:
         box.close()
     assert len(tried) >= 15, tried  # every message type was tried
-    assert not math.isnan(sum(tried.values()))
+    assert sum(tried.values()) >= FUZZ.max_examples, tried  # (a stateful test may run more)
