@@ -83,7 +83,9 @@ def _clearance_where(obs: Obstacle, points: np.ndarray, mask: np.ndarray) -> np.
     j = int(np.argmin(lb))
     with np.errstate(invalid="ignore"):
         u = float(clearance(obs, p[j : j + 1])[0])
-        near = lb <= max(u, obs.r_o)
+        # (a bound may round above the distance it bounds: a margin, and the nearest point itself)
+        near = lb <= max(u, obs.r_o) + 1e-6 * (1.0 + abs(u))
+        near[j] = True
         out[idx[near]] = clearance(obs, p[near])
     return out
 
