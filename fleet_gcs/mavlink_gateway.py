@@ -107,19 +107,20 @@ class JobQueue:
             if job.kind in ("target", "urgent"):
                 dropped = [j for j in self.items if j.kind == "target"]
                 self.items = collections.deque(j for j in self.items if j.kind != "target")
-            if job.kind != "urgent" and len(self.items) >= self.limit:
-                return False
-            if job.kind == "urgent":
+            full = job.kind != "urgent" and len(self.items) >= self.limit
+            if full:
+                pass  # refused below, after the targets it replaced are answered
+            elif job.kind == "urgent":
                 n = sum(1 for j in self.items if j.kind == "urgent")  # after the urgent ones already waiting
                 self.items.insert(n, job)
             else:
                 self.items.append(job)
             self.cv.notify()
         why = "overtaken by a mode change" if job.kind == "urgent" else "superseded by a newer target"
-        for j in dropped:
+        for j in dropped:  # every job taken out is answered, whether or not the new one is taken
             if j.cancel is not None:
                 j.cancel(why)
-        return True
+        return not full
 
     def drop_targets(self, why: str) -> int:
         """Answer and drop every waiting target (someone else's later order overrides them)."""

@@ -166,7 +166,8 @@ def append_orders(
         before = {c.id: c for c in previous.contacts}
         now = [c.id for c in orders.contacts]
         added = [c for c in orders.contacts if before.get(c.id) != c]  # new, or changed
-        removed = [cid for cid in before if cid not in set(now)]
+        still = set(now)
+        removed = [cid for cid in before if cid not in still]
         line["orders"] = payloads.encode_orders(dataclasses.replace(orders, contacts=tuple(added))).decode()
         line["contacts_removed"] = removed
         if _contact_order([c.id for c in previous.contacts], removed, [c.id for c in added]) != now:
