@@ -487,6 +487,7 @@ def test_mavproxy_sees_the_fleet_uploads_a_mission_and_holds(fleet, tmp_path: Pa
     assert status(out)["holding"], "HOLD did not put the fleet on hold"
 
 
+@pytest.mark.slow
 @pytest.mark.realtime
 def test_a_hold_from_mavproxy_is_taken_at_once_after_a_flood_of_gotos(fleet, tmp_path: Path) -> None:
     """Issue 28: after 5000 DO_REPOSITION in 5 s from one station, an operator's HOLD got no verdict
@@ -498,7 +499,7 @@ def test_a_hold_from_mavproxy_is_taken_at_once_after_a_flood_of_gotos(fleet, tmp
     mission = _mission_file(tmp_path / "mission.waypoints", points)
     # A command line, option beside value: the formatter would put one token per line.
     drive = subprocess.Popen([sys.executable, str(ROOT / "tools" / "mavproxy_drive.py"), "--port", str(fleet["ports"]["mavproxy"]),
-                              "--vehicles", "6", "--mission", str(mission), "--target", "2", "--timeout", "120", "--dwell", "10",
+                              "--vehicles", "6", "--mission", str(mission), "--target", "2", "--timeout", "120", "--dwell", "14",
                               "--mavproxy", str(BIN / "mavproxy.py"), "--passphrase", PASSPHRASE],
                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
     st = Station(f"udpin:127.0.0.1:{fleet['ports']['pymavlink']}")
@@ -509,6 +510,11 @@ def test_a_hold_from_mavproxy_is_taken_at_once_after_a_flood_of_gotos(fleet, tmp
             return last["kind"] == "waypoints" and np.allclose(last["points"], points, atol=0.05), last["points"]
 
         wait_until(mission_in_force, 100, "MAVProxy's mission in force (AUTO)")
+        # MAVProxy waits to see AUTO in vessel 2's HEARTBEAT: the flood (whose gotos are GUIDED)
+        # starts once two of those HEARTBEATs, a second apart, have gone out to every station.
+        for _ in range(2):
+            hb = st.recv(["HEARTBEAT"], 10.0, lambda m: m.get_srcSystem() == 2 and m.custom_mode == G.MODES["AUTO"])
+            assert hb is not None, "vessel 2 never showed AUTO"
         t0 = time.monotonic()
         lat, lon, _ = to_wgs84(DEFAULT_ORIGIN, 150.0, 160.0)
         for k in range(5000):
