@@ -14,7 +14,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from protocols.contacts import POINT_HULL_M, TrafficTrack, hull_clearance
-from protocols.obstacles import Obstacle, Polygon, clearance
+from protocols.obstacles import EDGE_CHUNK, Obstacle, Polygon, box_distance, clearance
 
 from protocols.scenario import Scenario
 
@@ -43,18 +43,12 @@ def min_pair_distance(positions: np.ndarray) -> np.ndarray:
     return np.where(np.isnan(d), np.inf, d).min(axis=1)
 
 
-EDGE_CHUNK = 32  # a large polygon's edges are bounded in boxes of this many for the scorecard's cull
-
-
 def _box_distance(boxes: np.ndarray, points: np.ndarray) -> np.ndarray:
     """(k,) the distance from each point to the nearest of ``boxes`` (m, 4: x0, y0, x1, y1), in blocks."""
     out = np.empty(len(points))
     step = max(1, 200_000 // len(boxes))
     for i in range(0, len(points), step):
-        q = points[i : i + step, None, :]
-        dx = np.maximum(np.maximum(boxes[None, :, 0] - q[..., 0], q[..., 0] - boxes[None, :, 2]), 0.0)
-        dy = np.maximum(np.maximum(boxes[None, :, 1] - q[..., 1], q[..., 1] - boxes[None, :, 3]), 0.0)
-        out[i : i + step] = np.sqrt((dx * dx + dy * dy).min(axis=1))
+        out[i : i + step] = box_distance(boxes, points[i : i + step]).min(axis=1)
     return out
 
 
@@ -71,15 +65,9 @@ def _clearance_where(obs: Obstacle, points: np.ndarray, mask: np.ndarray) -> np.
     p = points[idx]
     lb = _box_distance(np.array([obs.bbox]), p)
     if isinstance(obs, Polygon) and len(obs.vertices) > 2 * EDGE_CHUNK:
-        # Tighter for a large outline: the nearest of its edges' boxes, a chunk of edges at a time
-        # (a point inside the outline's own box may be inside the outline: it is always measured).
-        v = np.asarray(obs.vertices, dtype=float)
-        w = np.roll(v, -1, axis=0)
-        lo, hi = np.minimum(v, w), np.maximum(v, w)
-        cuts = np.arange(0, len(v), EDGE_CHUNK)
-        boxes = np.stack([np.minimum.reduceat(lo[:, 0], cuts), np.minimum.reduceat(lo[:, 1], cuts),
-                          np.maximum.reduceat(hi[:, 0], cuts), np.maximum.reduceat(hi[:, 1], cuts)], axis=1)  # fmt: skip
-        lb = np.where(lb > 0.0, _box_distance(boxes, p), 0.0)
+        # Tighter for a large outline: the nearest of its index's root boxes (a point inside the
+        # outline's own box may be inside the outline: it is always measured).
+        lb = np.where(lb > 0.0, _box_distance(obs.chunks.levels[-1][0], p), 0.0)
     j = int(np.argmin(lb))
     with np.errstate(invalid="ignore"):
         u = float(clearance(obs, p[j : j + 1])[0])

@@ -46,7 +46,7 @@ os.environ.setdefault("RERUN_ANALYTICS", "0")
 import rerun as rr
 import rerun.blueprint as rrb
 
-from protocols.contacts import Contact, TrafficTrack, hull_clearance
+from protocols.contacts import Contact, TrafficTrack, hull_clearance, track_positions
 from protocols.obstacles import Circle, Polygon
 
 from . import map_geometry as mg
@@ -194,6 +194,7 @@ def stuck_sinks() -> bool:
 # when each was sent at every flush, bench/bench_contacts.py); a near one at every flush.
 FAR_DRAW_M = 1000.0
 FAR_DRAW_SPAN_S = 30.0
+CONTACT_CELLS = 400_000  # ship-ticks × vessels measured at once by the closest-contact series
 CLOSE_FLUSH_S = 30.0  # the longest wait for the recording's last flush at the end of a run
 SINK_DIED = "shut down prematurely"  # what rerun-sdk 0.46 raises once its file writer has failed
 
@@ -480,20 +481,29 @@ class RerunTelemetry:
         came to any hull per tick. A ship farther than FAR_DRAW_M from every vessel is drawn once
         FAR_DRAW_SPAN_S of its track is pending (and at the end, :meth:`close`): Rerun's cost is
         per call, and a harbour's hundreds of far ships cost the supervisor a call each per flush."""
-        closest = np.full(len(t), np.inf)
-        for tr, t_from in self.ships:
-            where = tr.positions(t)
-            where[t < t_from - 1e-9] = np.nan  # a ship added at run time is not on the map before
+        tracks = [tr for tr, _ in self.ships]
+        t_from = np.array([t0 for _, t0 in self.ships])
+        where = track_positions(tracks, t)  # (S, K, 3): every ship at once
+        where[t[None, :] < t_from[:, None] - 1e-9] = np.nan  # a ship added at run time is not on the map before
+        S, K = where.shape[:2]
+        vessels = np.nan_to_num(masked, nan=1e12)
+        nearest = np.empty((S, K))
+        step = max(1, CONTACT_CELLS // max(K * vessels.shape[1], 1))  # ships at a time: bounded temporaries
+        for a in range(0, S, step):
+            part = where[a : a + step].reshape(-1, 3)
+            size = {name: np.repeat([getattr(tr, name) for tr in tracks[a : a + step]], K) for name in ("length", "beam")}
+            points = np.broadcast_to(vessels, (len(part) // K, *vessels.shape)).reshape(len(part), *vessels.shape[1:])
             with np.errstate(invalid="ignore"):
-                clr = hull_clearance(where[:, :2], where[:, 2], tr.length, tr.beam, np.nan_to_num(masked, nan=1e12))
-            nearest = np.nanmin(np.where(np.isfinite(clr), clr, np.inf), axis=1)
-            closest = np.fmin(closest, nearest)
-            keep = ring & np.isfinite(where).all(axis=1)
-            if keep.any():
-                pending = self._undrawn.setdefault(tr.id, (tr, []))[1]
-                pending.append((t[keep], where[keep]))
-                if nearest.min() < FAR_DRAW_M or float(t[keep][-1] - pending[0][0][0]) >= FAR_DRAW_SPAN_S:
-                    self._draw_ship(tr.id)
+                clr = hull_clearance(part[:, :2], part[:, 2], size["length"], size["beam"], points)
+            nearest[a : a + step] = np.where(np.isfinite(clr), clr, np.inf).min(axis=1).reshape(-1, K)
+        closest = nearest.min(axis=0) if S else np.full(len(t), np.inf)
+        shown = ring[None, :] & np.isfinite(where).all(axis=2)
+        for i in np.nonzero(shown.any(axis=1))[0]:
+            tr, keep = tracks[i], shown[i]
+            pending = self._undrawn.setdefault(tr.id, (tr, []))[1]
+            pending.append((t[keep], where[i, keep]))
+            if nearest[i].min() < FAR_DRAW_M or float(t[keep][-1] - pending[0][0][0]) >= FAR_DRAW_SPAN_S:
+                self._draw_ship(tr.id)
         scalars("swarm/min/contact", np.where(np.isfinite(closest), closest, np.nan))
 
     def _draw_ship(self, ship_id: str) -> None:

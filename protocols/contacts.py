@@ -20,6 +20,7 @@ Only numpy and the standard library are imported.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -271,6 +272,35 @@ class TrafficTrack:
         return out
 
 
+def track_positions(tracks: Sequence[TrafficTrack], times: np.ndarray) -> np.ndarray:
+    """(S, k, 3): :meth:`TrafficTrack.positions` of every track at once (the same arithmetic,
+    bit for bit), so that a harbour of hundreds of ships costs a few array operations per call,
+    not a Python call per ship."""
+    t = np.asarray(times, dtype=float).reshape(-1)
+    S = len(tracks)
+    if S == 0:
+        return np.empty((0, len(t), 3))
+    n = np.array([len(tr.points) for tr in tracks])
+    width = int(n.max())
+    pts = np.zeros((S, width, 3))
+    courses = np.zeros((S, width))
+    for i, tr in enumerate(tracks):
+        pts[i, : n[i]] = tr.points
+        courses[i, 1 : n[i]] = [tr._course(j) for j in range(1, n[i])]
+    # _pose's leg: 1 + how many of the times of points 1 … n − 2 are before t (searchsorted's "left")
+    inner = np.where(np.arange(1, width - 1)[None, :] <= (n - 2)[:, None], pts[:, 1 : width - 1, 0], np.inf)
+    k = 1 + np.count_nonzero(inner[:, None, :] < t[None, :, None], axis=2)  # (S, k)
+    rows = np.arange(S)[:, None]
+    (t0, x0, y0), (t1, x1, y1) = np.moveaxis(pts[rows, k - 1], 2, 0), np.moveaxis(pts[rows, k], 2, 0)
+    last = np.array([tr.extends for tr in tracks])[:, None] & (k == (n - 1)[:, None])
+    frac = np.maximum((t - t0) / (t1 - t0), 0.0)
+    s = np.where(last, frac, np.minimum(frac, 1.0))
+    x, y = x0 + s * (x1 - x0), y0 + s * (y1 - y0)
+    out = np.stack([x, y, courses[rows, k]], axis=2)
+    out[~((np.abs(x) <= MAX_COORD) & (np.abs(y) <= MAX_COORD))] = np.nan
+    return out
+
+
 def contacts_at(tracks: tuple[TrafficTrack, ...], t: float) -> tuple[Contact, ...]:
     """The scripted ships' states at ``t`` (those still in the world)."""
     return tuple(c for c in (tr.state_at(t) for tr in tracks) if c is not None)
@@ -279,8 +309,13 @@ def contacts_at(tracks: tuple[TrafficTrack, ...], t: float) -> tuple[Contact, ..
 def hull_clearance(centre: np.ndarray, heading: np.ndarray, length: float, beam: float, points: np.ndarray) -> np.ndarray:
     """Signed distance [m] from points to a rectangular hull, for many ticks at once: ``centre``
     (k, 2) and ``heading`` (k,) of the hull at each tick, ``points`` (k, n, 2) → (k, n); negative
-    inside. NaN where the hull's centre is NaN (not in the world)."""
+    inside. NaN where the hull's centre is NaN (not in the world). ``length`` and ``beam`` [m]
+    may also be given per tick, (k,): hulls of different ships at once."""
     centre = np.asarray(centre, dtype=float)
+    if np.ndim(length):
+        length = np.asarray(length, dtype=float)[:, None]
+    if np.ndim(beam):
+        beam = np.asarray(beam, dtype=float)[:, None]
     c, s = np.cos(heading)[:, None], np.sin(heading)[:, None]
     rel = np.asarray(points, dtype=float) - centre[:, None, :]
     along = np.abs(rel[..., 0] * c + rel[..., 1] * s)

@@ -160,6 +160,7 @@ class Polygon:
     _verts: np.ndarray = field(init=False, repr=False, compare=False)
     _next: np.ndarray = field(init=False, repr=False, compare=False)
     _samples: np.ndarray = field(init=False, repr=False, compare=False)
+    _chunks: EdgeChunks | None = field(init=False, repr=False, compare=False, default=None)
 
     def __post_init__(self) -> None:
         verts = np.array(self.vertices, dtype=float)
@@ -225,8 +226,13 @@ class Polygon:
         return np.where(inside, -dist, dist), normal
 
     def exact_clearance(self, points: np.ndarray) -> np.ndarray:
-        """Signed distance to the true outline, whatever ``distance`` mode the law uses."""
+        """Signed distance to the true outline, whatever ``distance`` mode the law uses.
+
+        A large outline is measured through its edge chunks (``EdgeChunks``): the answer is the
+        brute-force one, and the cost follows the edges near each point, not the outline's size."""
         points = np.asarray(points, dtype=float).reshape(-1, 2)
+        if len(self._verts) > 2 * EDGE_CHUNK:
+            return self.chunks.clearance(points)
         block = max(1, CHUNK_CELLS // max(len(self._verts), 1))
         out = np.empty(len(points))
         for i in range(0, len(points), block):
@@ -234,6 +240,156 @@ class Polygon:
             dist, _ = _segments_nearest(p, self._verts, self._next)
             out[i : i + block] = np.where(_inside(p, self._verts, self._next), -dist, dist)
         return out
+
+    @property
+    def chunks(self) -> EdgeChunks:
+        """The outline's edges in runs of ``EDGE_CHUNK`` with their bounding boxes (built once)."""
+        if self._chunks is None:
+            object.__setattr__(self, "_chunks", EdgeChunks(self._verts, self._next))
+        return self._chunks  # type: ignore[return-value]
+
+
+EDGE_CHUNK = 32  # edges per leaf of a large outline's index (``EdgeChunks``)
+EDGE_FANOUT = 8  # nodes per node above the leaves
+
+
+def box_distance(boxes: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """(k, c) distance from each point (k, 2) to each box (c, 4: x0, y0, x1, y1); 0 inside a box."""
+    q = points[:, None, :]
+    dx = np.maximum(np.maximum(boxes[None, :, 0] - q[..., 0], q[..., 0] - boxes[None, :, 2]), 0.0)
+    dy = np.maximum(np.maximum(boxes[None, :, 1] - q[..., 1], q[..., 1] - boxes[None, :, 3]), 0.0)
+    return np.sqrt(dx * dx + dy * dy)
+
+
+class EdgeChunks:
+    """A polygon's edges cut into runs of ``EDGE_CHUNK`` (the leaves), each with its bounding box,
+    and the leaves grouped ``EDGE_FANOUT`` at a time into a tree of boxes, up to a root level of
+    at most ``EDGE_FANOUT`` nodes: a bounding-volume tree in the outline's own order.
+
+    A point descends only into the nodes whose box is no farther than the nearest outline point
+    found so far (the first vertex of every node it meets is one), and is measured exactly against
+    the leaf whose box is nearest, then against the leaves still no farther than that answer. Its
+    ray for the even-odd test meets only the nodes whose box spans its y to its right. Distances and
+    signs are those of the brute-force rule (the same arithmetic per point and edge); the cost
+    follows the edges near each point, not the outline's size."""
+
+    def __init__(self, verts: np.ndarray, nxt: np.ndarray) -> None:
+        m = len(verts)
+        c = -(-m // EDGE_CHUNK)
+        pad = c * EDGE_CHUNK - m
+        # The last chunk is padded with zero-length edges at the outline's first vertex: a point of
+        # the outline for the distance, and never a crossing for the even-odd test.
+        a = np.vstack([verts, np.repeat(verts[:1], pad, axis=0)]).reshape(c, EDGE_CHUNK, 2)
+        b = np.vstack([nxt, np.repeat(verts[:1], pad, axis=0)]).reshape(c, EDGE_CHUNK, 2)
+        self.a, self.b = a, b
+        boxes = np.concatenate([np.minimum(a, b).min(axis=1), np.maximum(a, b).max(axis=1)], axis=1)
+        firsts = a[:, 0, :]
+        # levels[0] are the leaves; levels[-1] the root level. Node j of level L+1 holds nodes
+        # j·F … j·F+F-1 of level L.
+        self.levels: list[tuple[np.ndarray, np.ndarray]] = [(boxes, firsts)]
+        while len(boxes) > EDGE_FANOUT:
+            cuts = np.arange(0, len(boxes), EDGE_FANOUT)
+            boxes = np.stack([np.minimum.reduceat(boxes[:, 0], cuts), np.minimum.reduceat(boxes[:, 1], cuts),
+                              np.maximum.reduceat(boxes[:, 2], cuts), np.maximum.reduceat(boxes[:, 3], cuts)], axis=1)  # fmt: skip
+            firsts = firsts[cuts]
+            self.levels.append((boxes, firsts))
+        self.boxes = self.levels[0][0]  # (c, 4) the leaves' boxes
+        root = self.levels[-1][0]
+        self.bbox = np.array([[root[:, 0].min(), root[:, 1].min(), root[:, 2].max(), root[:, 3].max()]])
+
+    def _dist(self, points: np.ndarray, chunk: np.ndarray) -> np.ndarray:
+        """(k,) distance from point i to the edges of chunk[i] (as ``_segments_nearest``)."""
+        a, b = self.a[chunk], self.b[chunk]  # (k, E, 2)
+        ab = b - a
+        ab2 = np.einsum("kmj,kmj->km", ab, ab)
+        ap = points[:, None, :] - a
+        t = np.clip(np.einsum("kmj,kmj->km", ap, ab) / np.where(ab2 > 0, ab2, 1.0), 0.0, 1.0)
+        diff = points[:, None, :] - (a + t[..., None] * ab)
+        return np.sqrt(np.einsum("kmj,kmj->km", diff, diff).min(axis=1))
+
+    def _crossings(self, points: np.ndarray, chunk: np.ndarray) -> np.ndarray:
+        """(k,) how many edges of chunk[i] the ray from point i towards +x crosses (as ``_inside``)."""
+        a, b = self.a[chunk], self.b[chunk]
+        x, y = points[:, 0:1], points[:, 1:2]
+        crosses = (a[..., 1] > y) != (b[..., 1] > y)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            x_at = a[..., 0] + (y - a[..., 1]) * (b[..., 0] - a[..., 0]) / (b[..., 1] - a[..., 1])
+        return np.count_nonzero(crosses & (x < x_at), axis=1)
+
+    def _children(self, level: int, rows: np.ndarray, nodes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The (point, node) pairs of level ``level - 1`` under the given pairs of ``level``."""
+        below = len(self.levels[level - 1][0])
+        start = nodes * EDGE_FANOUT
+        count = np.minimum(EDGE_FANOUT, below - start)
+        rows = np.repeat(rows, count)
+        offset = np.arange(len(rows)) - np.repeat(np.cumsum(count) - count, count)
+        return rows, np.repeat(start, count) + offset
+
+    def clearance(self, points: np.ndarray) -> np.ndarray:
+        """Signed distance (k,) from each point to the outline: negative inside."""
+        block = max(1, CHUNK_CELLS // (EDGE_FANOUT * EDGE_CHUNK))
+        out = np.empty(len(points))
+        for i in range(0, len(points), block):
+            out[i : i + block] = self._clearance(points[i : i + block])
+        return out
+
+    def _clearance(self, p: np.ndarray) -> np.ndarray:
+        dist = self._distance(p)
+        inside = np.zeros(len(p), dtype=bool)
+        in_box = np.nonzero(_pair_box_distance(self.bbox[np.zeros(len(p), dtype=np.intp)], p) == 0.0)[0]
+        if in_box.size:
+            inside[in_box] = self._crossing_count(p[in_box]) % 2 == 1
+        return np.where(inside, -dist, dist)
+
+    def _distance(self, p: np.ndarray) -> np.ndarray:
+        top = len(self.levels) - 1
+        n_root = len(self.levels[top][0])
+        rows = np.repeat(np.arange(len(p)), n_root)
+        nodes = np.tile(np.arange(n_root), len(p))
+        ub = np.full(len(p), np.inf)
+        for level in range(top, -1, -1):
+            boxes, firsts = self.levels[level]
+            np.minimum.at(ub, rows, np.hypot(*(p[rows] - firsts[nodes]).T))  # a point of the outline
+            # (a box's distance may round above the distance it bounds: a relative margin)
+            lb = _pair_box_distance(boxes[nodes], p[rows])
+            keep = lb <= ub[rows] * (1.0 + 1e-9) + 1e-9
+            rows, nodes, lb = rows[keep], nodes[keep], lb[keep]
+            if level:
+                rows, nodes = self._children(level, rows, nodes)
+        # The leaves: first the nearest box of each point, then the others still in reach.
+        order = np.lexsort((lb, rows))
+        rows, nodes, lb = rows[order], nodes[order], lb[order]
+        head = np.r_[True, rows[1:] != rows[:-1]]
+        best = np.full(len(p), np.inf)
+        best[rows[head]] = self._dist(p[rows[head]], nodes[head])
+        rest = ~head & (lb <= best[rows] * (1.0 + 1e-9) + 1e-9)
+        if rest.any():
+            np.minimum.at(best, rows[rest], self._dist(p[rows[rest]], nodes[rest]))
+        return best
+
+    def _crossing_count(self, q: np.ndarray) -> np.ndarray:
+        top = len(self.levels) - 1
+        n_root = len(self.levels[top][0])
+        rows = np.repeat(np.arange(len(q)), n_root)
+        nodes = np.tile(np.arange(n_root), len(q))
+        for level in range(top, -1, -1):
+            bx = self.levels[level][0][nodes]
+            y, x = q[rows, 1], q[rows, 0]
+            meets = (bx[:, 1] <= y) & (y <= bx[:, 3]) & (x <= bx[:, 2])
+            rows, nodes = rows[meets], nodes[meets]
+            if level:
+                rows, nodes = self._children(level, rows, nodes)
+        count = np.zeros(len(q), dtype=np.int64)
+        if rows.size:
+            np.add.at(count, rows, self._crossings(q[rows], nodes))
+        return count
+
+
+def _pair_box_distance(boxes: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """(k,) distance from point i (k, 2) to box i (k, 4); 0 inside its box."""
+    dx = np.maximum(np.maximum(boxes[:, 0] - points[:, 0], points[:, 0] - boxes[:, 2]), 0.0)
+    dy = np.maximum(np.maximum(boxes[:, 1] - points[:, 1], points[:, 1] - boxes[:, 3]), 0.0)
+    return np.sqrt(dx * dx + dy * dy)
 
 
 Obstacle = Circle | Polygon

@@ -93,6 +93,36 @@ def test_a_track_is_followed_leg_by_leg() -> None:
     assert np.isnan(on.positions(np.array([1e6]))).all()
 
 
+def test_all_tracks_at_once_equal_each_track_alone() -> None:
+    """The review's harbour path (issue 28): every ship's poses in one call, bit for bit those of
+    each track alone, on tracks of 2 to 6 points with waits, stops and ships that hold on; and
+    the hulls' clearances with a length and beam per ship equal those of each ship alone."""
+    from protocols.contacts import track_positions
+
+    rng = np.random.default_rng(5)
+    tracks = []
+    for j in range(60):
+        n = int(rng.integers(2, 7))
+        t = np.cumsum(rng.uniform(10.0, 40.0, n)) - 20.0
+        xy = np.cumsum(rng.uniform(-60.0, 60.0, (n, 2)), axis=0)
+        if n > 2 and j % 3 == 0:
+            xy[1] = xy[0]  # waits on its second leg
+        tracks.append(TrafficTrack(f"s{j}", float(rng.uniform(20, 80)), float(rng.uniform(3, 15)),
+                                   tuple((float(a), float(b), float(c)) for a, (b, c) in zip(t, xy)), extends=bool(j % 2)))  # fmt: skip
+    times = np.linspace(-40.0, 400.0, 777)
+    every = track_positions(tracks, times)
+    for i, tr in enumerate(tracks):
+        np.testing.assert_array_equal(every[i], tr.positions(times))
+    pts = rng.uniform(-300.0, 300.0, (len(times), 4, 2))
+    lengths = np.repeat([tr.length for tr in tracks], len(times))
+    beams = np.repeat([tr.beam for tr in tracks], len(times))
+    flat = every.reshape(-1, 3)
+    together = hull_clearance(flat[:, :2], flat[:, 2], lengths, beams, np.tile(pts, (len(tracks), 1, 1)))
+    for i, tr in enumerate(tracks):
+        alone = hull_clearance(every[i, :, :2], every[i, :, 2], tr.length, tr.beam, pts)
+        np.testing.assert_array_equal(together[i * len(times) : (i + 1) * len(times)], alone)
+
+
 @pytest.mark.parametrize(
     "points, match",
     [

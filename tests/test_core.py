@@ -268,6 +268,27 @@ def test_polygon_exact_distance_hand_computed():
     np.testing.assert_allclose(sq.exact_clearance(pts), d, atol=1e-12)
 
 
+@pytest.mark.parametrize("m", [65, 130, 700, 1999])
+def test_large_outline_index_equals_brute_force(m):
+    """A large polygon is measured through its edge index (issue 28: scoring flat in the outline's
+    size): on random wavy rings, concave ones included, the signed distances equal the brute-force
+    rule's bit for bit, on random points, vertices, edge midpoints and points inside."""
+    from protocols.obstacles import _inside, _segments_nearest
+
+    rng = np.random.default_rng(m)
+    ang = np.sort(rng.uniform(0.0, 2.0 * math.pi, m))
+    r = 40.0 + 15.0 * np.sin(7.0 * ang) + rng.uniform(-0.5, 0.5, m)
+    v = np.c_[r * np.cos(ang), r * np.sin(ang)]
+    poly = Polygon("ring", tuple(map(tuple, v)), R_o=8.0, r_o=4.0)
+    nxt = np.roll(v, -1, axis=0)
+    pts = np.vstack([rng.uniform(-80.0, 80.0, (3000, 2)), v, 0.5 * (v + nxt), 0.3 * v])
+    d, _ = _segments_nearest(pts, v, nxt)
+    ref = np.where(_inside(pts, v, nxt), -d, d)
+    got = poly.exact_clearance(pts)
+    assert (got < 0).sum() > 100 and (got > 0).sum() > 100
+    np.testing.assert_array_equal(got, ref)
+
+
 def test_polygon_discretised_distance_close_to_exact():
     spacing = 1.0
     exact = Polygon("bank", BANK, R_o=10.0, r_o=5.0)
