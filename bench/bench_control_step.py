@@ -211,7 +211,7 @@ class RealisticCase:
         ]
         if over:
             raise RuntimeError(f"realistic step exceeds the actuator limits ({', '.join(over)}) at n={self.n}: {tau}")
-        self.relax = float(np.asarray(internals.extra["relax"])[0])
+        self.relax = float(np.asarray(internals.relax)[0])
         self.tau = tau[0].tolist()
 
     def load(self) -> dict[str, Any]:

@@ -19,6 +19,7 @@ from typing import Any, Sequence
 
 from protocols.child import STATE_EXCHANGES
 
+from . import package_version
 from .exit_codes import EXIT_BAD_INPUT, EXIT_OK, EXIT_UNSAFE
 from protocols.scenario import ScenarioError, load_scenario
 from .run_folder import RunFolderError, json_safe, lock_holder, write_outputs
@@ -140,8 +141,7 @@ def _warn(scn: Any, quiet: bool) -> None:
 
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
-    from .engine import simulate, with_overrides
-    from .summary import summarize
+    from .engine import with_overrides
 
     try:
         scn = with_overrides(load_scenario(args.scenario), seed=args.seed, duration_s=args.duration, **_faults(args))
@@ -156,9 +156,24 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     except ValueError as exc:
         print(f"fleet-gcs: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
+    from .run_folder import claim
+
+    try:
+        lock = claim(out_dir, overwrite=args.overwrite)  # as `up` does: a used folder only with --overwrite
+    except RunFolderError as exc:
+        print(f"fleet-gcs: error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    try:
+        return _simulate_into(args, scn, out_dir, viewer, url, show)
+    finally:
+        os.close(lock)
+
+
+def _simulate_into(args: argparse.Namespace, scn: Any, out_dir: Path, viewer: Any, url: Any, show: bool) -> int:
+    from .engine import simulate
+    from .summary import summarize
     from .telemetry import RerunTelemetry
 
-    out_dir.mkdir(parents=True, exist_ok=True)
     tele = RerunTelemetry(scn, out_dir / "telemetry.rrd", engine="inprocess", seed=scn.seed, viewer=viewer, url=url)
     if tele.viewer_uri and not args.quiet:
         print(f"Rerun viewer: rerun --connect {tele.viewer_uri}", file=sys.stderr)
@@ -527,24 +542,15 @@ def _faults(args: argparse.Namespace, *, lockstep: bool = True) -> dict[str, Any
     return out
 
 
-def _package_version() -> str:
-    """The installed distribution's version (pyproject.toml), or "unknown" from a bare checkout."""
-    from importlib.metadata import PackageNotFoundError, version
-
-    try:
-        return version("usv-swarm-sitl")
-    except PackageNotFoundError:
-        return "unknown"
-
-
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="fleet-gcs", description="Ground-control supervisor for a USV swarm SITL.")
-    parser.add_argument("--version", action="version", version=f"%(prog)s {_package_version()}")
+    parser.add_argument("--version", action="version", version=f"%(prog)s {package_version()}")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     sim = sub.add_parser("simulate", help="run a scenario in one process (the reference engine)")
     sim.add_argument("scenario", help="scenario TOML file (see scenarios/)")
-    sim.add_argument("--out", required=True, help="output folder for summary.json and trajectory.npz")
+    sim.add_argument("--out", required=True, help="output folder for summary.json, trajectory.npz and telemetry.rrd")
+    sim.add_argument("--overwrite", action="store_true", help="clear a --out folder that holds another run")
     sim.add_argument("--seed", type=int, default=None, help="override the scenario's seed")
     sim.add_argument("--duration", type=float, default=None, help="override the scenario's duration [s]")
     _fault_options(sim, relay=False)

@@ -20,8 +20,9 @@ from protocols.vessel import dead_reckon
 from protocols.links import CommandLink, LinkFaults, SwarmLink
 from sitl_plant.plant import Plant
 from protocols.ais import AisPicture
-from vessel_agent.law import contact_bodies, control_step, law_config, order_reference, traffic_window
-from vessel_agent.law_state import SCALAR_INTERNALS, FilterState, LawConfig
+from vessel_agent.controller import VesselController
+from vessel_agent.law import law_config
+from vessel_agent.law_state import SCALAR_INTERNALS, LawConfig
 
 from protocols.scenario import MAX_DURATION_S, Scenario
 
@@ -106,8 +107,6 @@ def simulate(
         initial_state=scn.initial_states(),
         step_s=scn.timing.integration_step_s,
     )
-    own = np.arange(n)
-    filt = FilterState.initial(n)
     rec = {
         "t": np.zeros(K + 1),
         "state": np.zeros((K + 1, n, 6)),
@@ -127,21 +126,23 @@ def simulate(
 
     wall0 = time.perf_counter()
     with np.errstate(all="ignore"):  # a diverging run is reported by the summary, not by warnings
-        _loop(scn, cfg, plant, own, filt, rec, K, dt, progress, wall0, on_ticks, per_vessel, on_route, on_rules)
+        _loop(scn, cfg, plant, rec, K, dt, progress, wall0, on_ticks, per_vessel, on_route, on_rules)
     wall = time.perf_counter() - wall0
     return rec, wall
 
 
-def _loop(scn, cfg, plant, own, filt, rec, K, dt, progress, wall0, on_ticks, per_vessel, on_route, on_rules):  # type: ignore[no-untyped-def]
+def _loop(scn, cfg, plant, rec, K, dt, progress, wall0, on_ticks, per_vessel, on_route, on_rules):  # type: ignore[no-untyped-def]
     last_report = wall0
     chunk_start = 0
     ids = scn.vessel_ids
     n = len(ids)
     commands = CommandLink(scn.link_faults, scn.seed, ids)
     swarm = _SwarmViews(scn, cfg) if scn.swarm_faults.active or per_vessel else None
-    reference = order_reference(cfg, scn.orders, 0.0, vessels=n)
-    picture = AisPicture(scn.seed)  # the ships as the swarm's AIS receivers know them (protocols.ais)
-    reach, horizon = traffic_window(cfg)  # ... the ones that can matter to it
+    # The whole swarm as one controller, every vessel own, with one reference (what every agent's
+    # own would be: each sees the same states at the same tick).
+    whole = VesselController(cfg, scn.seed, own=n)
+    whole.follow(cfg, scn.orders, 0.0, vessels=n)
+    own = np.arange(n)
     last_route = None
     for k in range(K + 1):
         t = k * dt
@@ -150,16 +151,13 @@ def _loop(scn, cfg, plant, own, filt, rec, K, dt, progress, wall0, on_ticks, per
         # engine and `fleet-gcs up --lockstep` compute the same thing.
         seen = np.array([quantize_state(s) for s in state])
         if swarm is None:
-            centroid = seen[:, :2].mean(axis=0)
-            ships = picture.at(scn.contacts, t, centre=centroid, reach=reach, horizon_s=horizon) if scn.contacts else ()
-            x_h_law, x_h_dot = reference(t, centroid, states=seen, contacts=ships)
+            tau, internals, x_h_dot = whole.tick(t, seen, own, tracks=scn.contacts)
+            reference = whole.reference
             if on_route is not None and reference.route is not None and reference.route is not last_route:
                 last_route = reference.route
                 on_route(t, None, last_route)
             _rules_events(on_rules, None, reference)
             x_h = reference.target  # the reference itself (the law's may be shifted by its integral action)
-            moving = contact_bodies(ships, near=seen[:, :2], cfg=cfg) if ships else ()
-            tau, internals, filt = control_step(cfg, seen, own, x_h_law, x_h_dot, filt, heading_hint=reference.heading, contacts=moving)
             _record(rec, k, internals, slice(None))
         else:  # every agent has its own view of the swarm: one law (and one reference) per vessel
             tau, x_h, x_h_dot = swarm.step(k, t, seen, rec)
@@ -217,12 +215,12 @@ class _SwarmViews:
         self.ids = scn.vessel_ids
         self.link = SwarmLink(scn.swarm_faults, scn.seed)
         self.order = sorted(range(len(self.ids)), key=lambda i: self.ids[i])  # roster order (by id)
-        self.refs = [order_reference(cfg, scn.orders, 0.0, vessels=len(self.ids)) for _ in self.ids]
-        self.filts = [FilterState.initial(1) for _ in self.ids]
+        picture = AisPicture(scn.seed)  # one for all: the reports are the seed's, whoever reads them
+        self.controllers = [VesselController(cfg, scn.seed, picture=picture) for _ in self.ids]
+        for c in self.controllers:
+            c.follow(cfg, scn.orders, 0.0, vessels=len(self.ids))
         self.history: dict[int, np.ndarray] = {}
         self.tracks = scn.contacts
-        self.picture = AisPicture(scn.seed)
-        self.reach, self.horizon = traffic_window(cfg)
         self.sent: dict[int, tuple] = {}  # the route of each vessel last handed on
 
     def step(self, k: int, t: float, seen: np.ndarray, rec: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -240,19 +238,16 @@ class _SwarmViews:
                 m = self.link.source_tick(vid, self.ids[j], k)
                 rows.append(dead_reckon(self.history[m][j], (k - m) * dt) if m < k else self.history[m][j])
             states = np.array(rows)
-            own = self.order.index(i)
-            ref = self.refs[i]
-            centroid = states[:, :2].mean(axis=0)
-            ships = self.picture.at(self.tracks, t, centre=centroid, reach=self.reach, horizon_s=self.horizon) if self.tracks else ()
-            moving = contact_bodies(ships, near=seen[i : i + 1, :2], cfg=self.cfg) if ships else ()
-            x_h_law, x_h_dot = ref(t, centroid, states=states, contacts=ships)
-            tau_i, internals, self.filts[i] = control_step(
-                self.cfg, states, np.array([own]), x_h_law, x_h_dot, self.filts[i], heading_hint=ref.heading, contacts=moving
-            )
+            tau_i, internals, x_h_dot = self.controllers[i].tick(t, states, np.array([self.order.index(i)]), tracks=self.tracks)
             tau[i] = tau_i[0]
             _record(rec, k, internals, slice(i, i + 1))
         first = self.refs[self.order[0]]
         return tau, first.target, x_h_dot
+
+    @property
+    def refs(self) -> list:  # type: ignore[type-arg]
+        """Each vessel's reference, in scenario order."""
+        return [c.reference for c in self.controllers]
 
     def new_routes(self) -> list[tuple[int, tuple]]:
         """(vessel id, route) for each vessel whose reference's route changed since the last call."""

@@ -12,6 +12,7 @@ import math
 import numpy as np
 
 from protocols.obstacles import Circle, Obstacle, Polygon
+from protocols.vessel import earth_velocity
 
 # Okabe & Ito's colour-blind-safe set (its black dropped: the viewer's background is black), then
 # Tableau's strong tones; beyond that, hues spaced by the golden angle.
@@ -130,9 +131,8 @@ _HULL = np.array([[0.5, 0.0], [0.2, 0.2], [-0.5, 0.2], [-0.5, -0.2], [0.2, -0.2]
 def placed(shape: np.ndarray, positions: np.ndarray, psi: np.ndarray) -> np.ndarray:
     """(K, M, 2): the body-frame outline ``shape`` (M, 2; x along the bow) at K poses, each at
     ``positions`` (K, 2) turned by its heading ψ (K,)."""
-    c, s = np.cos(psi)[:, None], np.sin(psi)[:, None]
-    hx, hy = shape[:, 0][None, :], shape[:, 1][None, :]
-    return np.stack([positions[:, :1] + c * hx - s * hy, positions[:, 1:2] + s * hx + c * hy], axis=-1)
+    ex, ey = earth_velocity(shape[:, 0][None, :], shape[:, 1][None, :], np.cos(psi)[:, None], np.sin(psi)[:, None])
+    return np.stack([positions[:, :1] + ex, positions[:, 1:2] + ey], axis=-1)
 
 
 def hull_markers(positions: np.ndarray, psi: np.ndarray, length: float) -> np.ndarray:

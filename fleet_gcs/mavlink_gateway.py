@@ -51,6 +51,7 @@ from protocols.feasibility import InfeasibleOrder, check_orders
 from protocols.geodetic import GeodeticError, from_wgs84, to_wgs84
 from protocols.orders import OrderError, Orders
 from protocols.scenario import Scenario, ScenarioError, load_scenario
+from protocols.vessel import earth_velocity
 
 PROG = "usv-mavlink-gateway"
 mav2 = G.mavlink2
@@ -408,7 +409,7 @@ class Gateway:
             tick, tus, s, _ = st
             x, y, psi, u, v, r = (float(c) for c in s)
             lat, lon, alt = to_wgs84(self.origin, x, y)
-            vn, ve = u * math.cos(psi) - v * math.sin(psi), u * math.sin(psi) + v * math.cos(psi)
+            vn, ve = earth_velocity(u, v, math.cos(psi), math.sin(psi))
             return G.VesselView(vid, tus // 1000, lat, lon, alt, x, y, vn, ve, psi, r, u, self.mode, self.homes.get(vid, (lat, lon, alt)),
                                 (self.origin.lat, self.origin.lon, self.origin.alt), self._mission_current(tus * 1e-6),
                                 len(self.mission) + 1, self._swarm(tus * 1e-6) if swarm is None else swarm)  # fmt: skip
@@ -878,7 +879,7 @@ class Gateway:
                 return
             px, py, psi = (float(c) for c in st[2][:3])
             if frame == "body":
-                x, y = x * math.cos(psi) - y * math.sin(psi), x * math.sin(psi) + y * math.cos(psi)
+                x, y = earth_velocity(x, y, math.cos(psi), math.sin(psi))
             x, y = px + x, py + y
         self.goto_xy(link, vid, (0, 0), None, x, y)
 

@@ -19,6 +19,7 @@ from protocols.obstacles import EDGE_CHUNK, Obstacle, Polygon, box_distance, cle
 from protocols.scenario import Scenario
 
 from .encounters import excuse_stand_on_acting_for_others, judge
+from . import package_version
 from .trajectory_store import MemStore
 
 STALL_WINDOW_S = 5.0  # [s] a stall: over this much sim time the centroid advanced ...
@@ -136,6 +137,9 @@ def _settling_time(store: TrajectoryStore, dist_of: Any, t0: float, t1: float, t
     if first_t is None or last >= threshold:
         return None
     return (first_t if last_above_t is None else last_above_t) - t0
+
+
+SCHEMA_VERSION = 1  # of summary.json (docs/summary-format.md): raised when a key changes meaning or goes
 
 
 def summarize(scn: Scenario, traj: dict[str, np.ndarray], **kw: Any) -> dict[str, Any]:
@@ -306,10 +310,13 @@ def score(
         last_present = np.where(rows_present, a + (b - a - 1) - np.argmax(present[::-1], axis=0), last_present)
 
     out: dict[str, Any] = {
+        "schema_version": SCHEMA_VERSION,
+        "package_version": package_version(),
         "engine": engine,
         "diverged_at_s": diverged_at,
         "scenario": scn.name,
         "scenario_file": scn.path,
+        "scenario_sha256": scn.source_sha256,
         "law_preset": scn.law_preset,
         "link_faults": scn.link_faults.as_dict() if scn.link_faults.active else None,
         "swarm_faults": scn.swarm_faults.as_dict() if scn.swarm_faults.active else None,

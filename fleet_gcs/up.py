@@ -44,7 +44,8 @@ from .collector import Collector, RouteBoard, vessel_layout
 from .command_service import CommandService, initial_orders
 from .launcher import STARTUP_TIMEOUT_S, Child, FleetOptions, Launcher
 from .run_folder import FLEET_KEY, RUN_JSON, SCENARIO_TOML, SUMMARY_JSON, claim, tlog_path, write_json, write_stored_outputs
-from .summary import score
+from . import package_version
+from .summary import SCHEMA_VERSION, score
 from .trajectory_store import RECORD_DIR, DiskStore, Store, assemble, backfill_adrift, backfill_from_tlogs, part_ticks, release, reserve
 
 ALL_HOLDING_S = 2.0  # every agent out of the roster for this long before the end: the run cannot advance
@@ -718,6 +719,8 @@ class FleetRun:
         problem = f"{exc.strerror or exc} ({getattr(exc, 'filename', None) or self.out})"
         print(f"fleet-gcs: error: cannot write the run's record: {problem}; its parts stay in {self.out / RECORD_DIR}", file=sys.stderr)
         summary = {
+            "schema_version": SCHEMA_VERSION,
+            "package_version": package_version(),
             "scenario": self.scn.name,
             "engine": "sitl-" + self.options.mode,
             "seed": self.scn.seed,

@@ -26,6 +26,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from .obstacles import Polygon
+from .vessel import earth_velocity
 
 KINDS = ("traffic", "vessel")
 AIS_CLASSES = ("A", "B", "exact")  # protocols.ais: a transponder's class, or the scripted truth every tick
@@ -333,7 +334,7 @@ POINT_HULL_M = 0.01
 def vessel_contact(vessel_id: int, time_usec: int, state: np.ndarray, *, r_o: float, R_o: float) -> Contact:
     """A swarm vessel's hull as a contact, from its plant's report (x, y, ψ, u, v, r at ``time_usec``)."""
     x, y, psi, u, v = (float(c) for c in state[:5])
-    vx, vy = u * math.cos(psi) - v * math.sin(psi), u * math.sin(psi) + v * math.cos(psi)
+    vx, vy = earth_velocity(u, v, math.cos(psi), math.sin(psi))
     return Contact(
         f"vessel-{vessel_id}",
         "vessel",

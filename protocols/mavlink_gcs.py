@@ -178,7 +178,10 @@ def stream(mav: mavlink2.MAVLink, name: str, v: VesselView) -> list[bytes]:
         return [heartbeat(mav, v.mode)]
     if name == "SYS_STATUS":
         sensors = mavlink2.MAV_SYS_STATUS_SENSOR_GPS | mavlink2.MAV_SYS_STATUS_SENSOR_3D_MAG | mavlink2.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
-        msg = mav.sys_status_encode(sensors, sensors, sensors, 0, 12600, -1, -1, 0, 0, 0, 0, 0, 0)
+        # The GEOFENCE health bit as ArduPilot sets it: healthy while no fence is breached (none is
+        # kept here), present and enabled only with a fence. Without it MAVProxy says "fence breach".
+        health = sensors | mavlink2.MAV_SYS_STATUS_GEOFENCE
+        msg = mav.sys_status_encode(sensors, sensors, health, 0, 12600, -1, -1, 0, 0, 0, 0, 0, 0)
     elif name == "GPS_RAW_INT":
         cog = _cdeg(math.atan2(v.ve, v.vn)) if speed > 0.05 else 65535
         msg = mav.gps_raw_int_encode(v.time_boot_ms * 1000, mavlink2.GPS_FIX_TYPE_3D_FIX, _deg7(v.lat), _deg7(v.lon),

@@ -9,6 +9,8 @@ value. See ``scenarios/paper_sim2.toml`` for a commented example.
 
 from __future__ import annotations
 
+import dataclasses
+import hashlib
 import math
 import tomllib
 from dataclasses import dataclass, fields
@@ -82,6 +84,7 @@ class Scenario:
     swarm_faults: LinkFaults = LinkFaults(name="swarm")  # the exchange of swarm states
     warnings: tuple[str, ...] = ()  # what the orders can reach only late (protocols.feasibility)
     geodetic: Origin = DEFAULT_ORIGIN  # where the local frame's origin is on WGS-84 ([geodetic])
+    source_sha256: str | None = None  # SHA-256 of the file's bytes as read (None: not read from a file)
 
     @property
     def vessel_ids(self) -> tuple[int, ...]:
@@ -209,14 +212,17 @@ def load_scenario(path: str | Path) -> Scenario:
     path = str(path)
     try:
         with open(path, "rb") as fh:
-            data = tomllib.load(fh)
+            raw = fh.read()
+        data = tomllib.loads(raw.decode("utf-8"))
     except FileNotFoundError:
         raise ScenarioError(f"{path}: no such file") from None
+    except UnicodeDecodeError as exc:
+        raise ScenarioError(f"{path}: not valid TOML: not UTF-8 text ({exc.reason} at byte {exc.start})") from None
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"{path}: not valid TOML: {exc}") from None
     except OSError as exc:
         raise ScenarioError(f"{path}: cannot read: {exc}") from None
-    return parse_scenario(data, path=path)
+    return dataclasses.replace(parse_scenario(data, path=path), source_sha256=hashlib.sha256(raw).hexdigest())
 
 
 def parse_scenario(data: dict[str, Any], *, path: str = "<scenario>") -> Scenario:

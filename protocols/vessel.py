@@ -112,9 +112,17 @@ class DisturbanceParams:
         return np.array([self.xi_u_max, self.xi_v_max, self.xi_r_max])
 
 
+def wrap(angle: np.ndarray | float) -> np.ndarray:
+    """An angle wrapped to (−π, π] (Fossen's ``ssa``), for floats and arrays alike: the one place
+    it is written."""
+    a = np.mod(np.asarray(angle, dtype=float) + math.pi, 2.0 * math.pi) - math.pi
+    return np.where(a == -math.pi, math.pi, a)
+
+
 def earth_velocity(u, v, c, s):  # type: ignore[no-untyped-def]
     """Eq. 1's kinematics: body velocities (u, v) on heading ψ (``c`` = cos ψ, ``s`` = sin ψ) as
-    earth-frame rates (ẋ, ẏ). Floats or numpy arrays alike; the one place this rotation is written."""
+    earth-frame rates (ẋ, ẏ); any body-frame vector (an offset, an outline's points) turns to the
+    earth frame the same way. Floats or numpy arrays alike; the one place this rotation is written."""
     return u * c - v * s, u * s + v * c
 
 

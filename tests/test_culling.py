@@ -185,8 +185,8 @@ def test_unknown_search_is_refused():
 def _internals_close(a, b) -> None:
     for f in fields(a):
         x, y = getattr(a, f.name), getattr(b, f.name)
-        if f.name == "extra":
-            assert x.keys() == y.keys()
+        if x is None or y is None:  # an optional field (Internals.relax: the realistic law's)
+            assert x is None and y is None, f.name
             continue
         if np.asarray(x).dtype.kind in "iub":
             np.testing.assert_array_equal(x, y, err_msg=f.name)

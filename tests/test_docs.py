@@ -35,3 +35,21 @@ def test_the_readmes_commands_are_make_targets() -> None:
     make = (ROOT / "Makefile").read_text()
     for target in re.findall(r"^make ([\w-]+)", (ROOT / "README.md").read_text(), flags=re.M) + ["demo", "check", "test"]:
         assert re.search(rf"^{re.escape(target)}:", make, flags=re.M), target
+
+
+def test_every_key_of_a_simulate_summary_is_documented(tmp_path: Path) -> None:
+    """docs/summary-format.md names every key of summary.json (a ship, an encounter with its rules,
+    a waypoint and rules events in it); the version fields say what wrote it."""
+    import hashlib
+    import json
+
+    from fleet_gcs.cli import main
+    from summary_keys import undocumented
+
+    scenario = ROOT / "scenarios" / "traffic_crossing.toml"
+    assert main(["simulate", str(scenario), "--out", str(tmp_path / "o"), "--quiet", "--duration", "12"]) == 0
+    summary = json.loads((tmp_path / "o" / "summary.json").read_text())
+    assert summary["encounters"] and summary["rules_events"] and summary["waypoints"]
+    assert not undocumented(summary), undocumented(summary)
+    assert summary["schema_version"] == 1 and summary["package_version"] not in ("", None)
+    assert summary["scenario_sha256"] == hashlib.sha256(scenario.read_bytes()).hexdigest()

@@ -21,15 +21,74 @@ SIM1 = ROOT / "scenarios" / "paper_sim1.toml"
 GCS = [sys.executable, "-m", "fleet_gcs.cli"]
 
 
-def gcs(*args: str, timeout: float = 60.0) -> tuple[int, str, str]:
+def gcs_process(*args: str, timeout: float = 60.0) -> tuple[int, str, str]:
+    """``fleet-gcs ARGS`` as its own process, as an operator's shell runs it."""
     run = subprocess.run([*GCS, *args], capture_output=True, text=True, timeout=timeout)
     return run.returncode, run.stdout, run.stderr
 
 
-def status(run_dir: Path) -> dict:
-    rc, out, err = gcs("status", "--run", str(run_dir), "--json")
+def gcs(*args: str, timeout: float = 60.0) -> tuple[int, str, str]:
+    """``fleet-gcs ARGS`` through the CLI's own entry (``fleet_gcs.cli.main``: parsing, checks,
+    a Zenoh session of its own, the reply printed) in this process, its output captured: the
+    same code as :func:`gcs_process` without an interpreter's start per command (about half a
+    second, times the 40 commands of a test). The fixtures and some commands still run it as a
+    process."""
+    import contextlib
+    import io
+
+    from fleet_gcs.cli import main
+
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        try:
+            code = main(list(args))
+        except SystemExit as exc:  # argparse's refusals
+            code = exc.code if isinstance(exc.code, int) else 2
+    return code, out.getvalue(), err.getvalue()
+
+
+def cli_status(run_dir: Path) -> dict:
+    """`fleet-gcs status --json`, as a ground station's operator runs it (a process per call)."""
+    rc, out, err = gcs_process("status", "--run", str(run_dir), "--json")
     assert rc == 0, err
     return json.loads(out)
+
+
+_WATCHERS: dict[Path, tuple] = {}  # run folder → (Zenoh session, fleet, key) of the tests' observer
+
+
+def status(run_dir: Path) -> dict:
+    """The same reply as :func:`cli_status`, asked over one Zenoh session per run folder: the
+    tests' many observations cost a CLI process each (about a second) before. Commands still go
+    through the CLI."""
+    import zenoh
+
+    from fleet_gcs.commands import ask, fleet_key, resolve_fleet
+    from protocols import commands as C
+    from protocols.zenoh_config import session_config
+
+    if run_dir not in _WATCHERS:
+        fleet, connect, _ = resolve_fleet(run_dir=str(run_dir), fleet=None, connect=None, zenoh_config=None)
+        session = zenoh.open(session_config(listen=[], connect=connect))
+        _WATCHERS[run_dir] = (session, fleet, fleet_key(str(run_dir), None))
+    session, fleet, key = _WATCHERS[run_dir]
+    reply = ask(session, fleet, C.encode_command(C.Status()), 15.0, key)
+    assert reply is not None and reply.get("ok"), reply
+    return reply
+
+
+def wait_sim(run_dir: Path, seconds: float) -> dict:
+    """Until the fleet's clock has run ``seconds`` on (a condition, not a fixed sleep); its status then."""
+    t0 = status(run_dir)["sim_time_s"]
+    return wait_until(
+        lambda: ((st := status(run_dir))["sim_time_s"] >= t0 + seconds, st), 30.0 + 3.0 * seconds, f"{seconds:g} s of the fleet's time"
+    )
+
+
+def close_watcher(run_dir: Path) -> None:
+    held = _WATCHERS.pop(run_dir, None)
+    if held is not None:
+        held[0].close()
 
 
 def swarm(st: dict) -> tuple[np.ndarray, float, float]:
@@ -61,12 +120,9 @@ def wait_until(fn, deadline_s: float, what: str):  # type: ignore[no-untyped-def
     raise AssertionError(f"{what} did not happen within {deadline_s:g} s (last: {last})")
 
 
-@pytest.fixture()
-def live_fleet(tmp_path: Path):
-    out = tmp_path / "live"
-    # A command line, option beside value: the formatter would put one token per line.
+def _fleet(out: Path, *mode: str):  # type: ignore[no-untyped-def]
     # --seed 5, not the file's 1: a supervisor that takes over must keep the run's seed.
-    proc = subprocess.Popen([*GCS, "up", str(SIM1), "--out", str(out), "--realtime", "--duration", "0", "--quiet", "--seed", "5"],
+    proc = subprocess.Popen([*GCS, "up", str(SIM1), "--out", str(out), *mode, "--quiet", "--seed", "5"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
     try:
         wait_until(lambda: (run_is_up(out), None), 60, "run.json: every process up")
@@ -77,17 +133,30 @@ def live_fleet(tmp_path: Path):
                    60, "six live vessels with states")  # fmt: skip
         yield out, proc
     finally:
+        close_watcher(out)
         interrupt(proc)
 
 
-@pytest.mark.realtime
-def test_goto_status_hold_down(live_fleet) -> None:
-    out, proc = live_fleet
-    st = status(out)
-    assert len(st["vessels"]) == 6 and all(v["alive"] for v in st["vessels"])
-    assert all(v["mode"] == "realtime" for v in st["vessels"])
+@pytest.fixture()
+def live_fleet(tmp_path: Path):
+    """Simulation 1's fleet in real time, with no fixed end."""
+    yield from _fleet(tmp_path / "live", "--realtime", "--duration", "0")
 
-    rc, text, _ = gcs("goto", "70", "95", "--sigma", "9", "--run", str(out))
+
+@pytest.fixture()
+def lockstep_fleet(tmp_path: Path):
+    """The same fleet in lockstep, its end far beyond the test's (the commands are the same in
+    both modes, and a lockstep fleet can run beside the other tests of `make test`)."""
+    yield from _fleet(tmp_path / "lockstep", "--lockstep", "--duration", "3000")
+
+
+def test_goto_status_hold_down(lockstep_fleet) -> None:
+    out, proc = lockstep_fleet
+    st = cli_status(out)
+    assert len(st["vessels"]) == 6 and all(v["alive"] for v in st["vessels"])
+    assert all(v["mode"] == "lockstep" for v in st["vessels"])
+
+    rc, text, _ = gcs_process("goto", "70", "95", "--sigma", "9", "--run", str(out))
     assert rc == 0 and "acknowledged by 6 vessel(s) [1, 2, 3, 4, 5, 6]" in text, text
 
     # The swarm turns towards the goto (its convergence is the law's, checked in-process by the
@@ -168,8 +237,7 @@ def test_goto_status_hold_down(live_fleet) -> None:
         return speed < 0.6, (c.tolist(), speed)
 
     c_hold = np.array(wait_until(stopped, 60, "the swarm stopping")[0])
-    time.sleep(2.0)
-    c_later, _, speed = swarm(status(out))
+    c_later, _, speed = swarm(wait_sim(out, 2.0))
     assert np.hypot(*(c_later - c_hold)) < 1.5 and speed < 0.8
 
     rc, text, _ = gcs("resume", "--run", str(out))
@@ -215,14 +283,14 @@ def test_goto_status_hold_down(live_fleet) -> None:
     assert abs(ship["x"] - float(far[0])) < 1.0 and ship["y"] > float(far[1]) and abs(ship["speed"] - 2.0) < 1e-9
     orders_doc = json.loads(json.loads((out / "orders.jsonl").read_text().splitlines()[-1])["orders"])
     assert [tr["id"] for tr in orders_doc["contacts"]] == ["tanker"]
-    time.sleep(1.0)
+    wait_sim(out, 1.0)
     rc, text, _ = gcs("contact", "remove", "tanker", "--run", str(out))
     assert rc == 0 and "acknowledged by 6" in text, text
     rc, text, _ = gcs("contact", "list", "--run", str(out))
     assert rc == 0 and "no contacts" in text, text
 
     pids = [p["pid"] for p in json.loads((out / "run.json").read_text())["processes"]]
-    rc, text, _ = gcs("down", "--run", str(out))
+    rc, text, _ = gcs_process("down", "--run", str(out))
     assert rc == 0
     assert proc.wait(timeout=60) == 0
     for pid in pids:
@@ -419,11 +487,13 @@ def test_kill_9_of_the_supervisor_then_a_new_one_attaches(live_fleet) -> None:
 
     out, proc = live_fleet
     before = status(out)
-    time.sleep(2.0)
+    wait_sim(out, 2.0)
+    close_watcher(out)  # its session was the supervisor's peer: the new one is asked afresh
     proc.kill()
     killed_at = time.time()
     proc.wait(timeout=10)
-    time.sleep(3.0)  # unsupervised
+    # Unsupervised: the plants run on, logging.
+    wait_until(lambda: (max(w for w, _ in _tlog_ticks(out / "vessel-1.tlog", 0.02)) > killed_at + 2.0, None), 30, "the tlog past the kill")
 
     # Data: the recording is on disk up to at most a second before the kill.
     ticks = _tlog_ticks(out / "vessel-1.tlog", 0.02)
@@ -441,14 +511,13 @@ def test_kill_9_of_the_supervisor_then_a_new_one_attaches(live_fleet) -> None:
             return alive == [True] * 6, alive
 
         wait_until(answers, 30, "the new supervisor sees six live vessels")
-        st = status(out)
+        st = cli_status(out)
         assert st["orders_seq"] == before["orders_seq"]
         assert all(v["orders_seq"] == before["orders_seq"] for v in st["vessels"])  # they kept their orders
         rc, text, err = gcs("goto", "70", "95", "--sigma", "9", "--run", str(out))
         assert rc == 0 and "acknowledged by 6 vessel(s)" in text, text + err
         c0 = swarm(status(out))[0]
-        time.sleep(5.0)
-        c1 = swarm(status(out))[0]
+        c1 = swarm(wait_sim(out, 5.0))[0]
         assert np.hypot(*(c1 - [70, 95])) < np.hypot(*(c0 - [70, 95])) - 3.0, (c0, c1)
         rc, text, err = gcs("down", "--run", str(out))
         assert rc == 0, err

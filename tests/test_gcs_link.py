@@ -130,6 +130,10 @@ def test_the_local_frame_maps_to_wgs84_on_the_wire() -> None:
     assert abs(x - 120.0) < 0.01 and abs(y + 45.0) < 0.01 and gp.hdg == 10000
     (lp,), _ = pm.parse_datagram(rx, G.stream(tx, "LOCAL_POSITION_NED", v)[0])  # the scenario's own frame, as PX4 and ArduPilot send it
     assert (lp.x, lp.y, lp.z, lp.vx, lp.vy) == (120.0, -45.0, 0.0, 1.0, 0.0)
+    # SYS_STATUS as ArduPilot's: the GEOFENCE health bit set (no fence breached), not present.
+    (ss,), _ = pm.parse_datagram(rx, G.stream(tx, "SYS_STATUS", v)[0])
+    fence = mav.MAV_SYS_STATUS_GEOFENCE
+    assert ss.onboard_control_sensors_health & fence and not ss.onboard_control_sensors_present & fence
 
 
 # ------------------------------------------------------------------------------ a live fleet
@@ -474,6 +478,8 @@ def test_mavproxy_sees_the_fleet_uploads_a_mission_and_holds(fleet, tmp_path: Pa
     assert "Got MISSION_ACK: TYPE_MISSION: ACCEPTED" in rep["acks"], rep["acks"]
     assert rep["acks"].count("Got COMMAND_ACK: DO_SET_MODE: ACCEPTED") == 2, rep["acks"]
     assert rep["modes_seen"][-2:] == ["AUTO", "HOLD"], rep["modes_seen"]
+    # SYS_STATUS's GEOFENCE health bit as ArduPilot sets it: no false alarm on connecting.
+    assert not any("breach" in line for line in rep["fence_said"]), rep["fence_said"]
     # The swarm followed the mission while in AUTO: the orders were its waypoints (1e-7° of
     # MAVProxy's truncation apart), the centroid came towards the first; HOLD holds the fleet.
     orders = [json.loads(json.loads(line)["orders"])["orders"] for line in (out / "orders.jsonl").read_text().splitlines()]

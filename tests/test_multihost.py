@@ -218,18 +218,20 @@ def test_kill_9_of_a_whole_host_leaves_the_rest_of_the_fleet_running(tmp_path: P
     with np.load(tmp_path / "s" / "trajectory.npz") as traj:
         present, state, t = traj["present"], traj["state"], traj["t"]
     assert present[-1, :6].all() and not present[-1, 6:].any()
-    # Printed, not asserted: the survivors' distances after the loss. Each lost hull's uncertainty
-    # (1 m/s of its last report's age) used to grow its hard keep-out and squeezed them (0.14 m in
-    # one run); it now widens its band, and test_sitl_fleet's kill of half a lockstep fleet asserts
-    # that. Here, in real time on 2 cores, the agents miss 100-170 deadlines each and the paper's
-    # law, its commands held late, spins hulls (|r| up to 242 rad/s): 4.15 m in one run, 1.89 m
-    # in the next. That is the WAN test's overload, which its own test asserts against.
+    # The survivors' distances after the loss. Each lost hull's uncertainty (1 m/s of its last
+    # report's age) used to grow its hard keep-out and squeezed them (0.14 m in one run); it now
+    # widens its band, and test_sitl_fleet's kill of half a lockstep fleet asserts r_r for that.
+    # Here, in real time on 2 cores, the agents miss 100-170 deadlines each and the paper's law,
+    # its commands held late, spins hulls (|r| up to 242 rad/s): 4.15 m in one run, 1.89 m in the
+    # next, short of r_r. Asserted: the survivors are not squeezed into each other (1 m apart at
+    # least, seven times the old 0.14 m).
     after = t >= 8.0
     pos = state[after][:, :6, :2]
     d = np.hypot(*(pos[:, :, None, :] - pos[:, None, :, :]).transpose(3, 0, 1, 2))
     d[:, np.arange(6), np.arange(6)] = np.inf
     print(f"whole run: {summary['pair_violations']} pair-violation ticks, closest pair {summary['min_pair_distance_m']:.2f} m; "
           f"survivors after the loss: closest {float(d.min()):.2f} m")  # fmt: skip
+    assert float(d.min()) >= 1.0, float(d.min())
 
 
 @pytest.mark.slow

@@ -438,6 +438,29 @@ def test_cli_short_run_writes_outputs(tmp_path, capsys):
     assert "paper_sim2" in capsys.readouterr().out
 
 
+def test_simulate_refuses_a_used_folder_and_bad_outs_in_one_line(tmp_path, capsys):
+    """As `up` does (issue 29): an earlier run's folder only with --overwrite, and a file or the
+    current folder as --out are refused with one line and exit 2, leaving everything as it was."""
+    out = tmp_path / "o"
+    assert main(["simulate", str(SIM2), "--out", str(out), "--duration", "0.1", "--quiet"]) == 0
+    before = {p.name: p.stat().st_mtime_ns for p in out.iterdir()}
+    capsys.readouterr()
+    assert main(["simulate", str(SIM2), "--out", str(out), "--duration", "0.1", "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "--overwrite" in err and "summary.json" in err and len(err.strip().splitlines()) == 1
+    assert {p.name: p.stat().st_mtime_ns for p in out.iterdir()} == before
+    assert main(["simulate", str(SIM2), "--out", str(out), "--duration", "0.2", "--quiet", "--overwrite"]) == 0
+    assert json.loads((out / "summary.json").read_text())["sim_time_s"] == pytest.approx(0.2)
+    a_file = tmp_path / "f.txt"
+    a_file.write_text("mine")
+    for bad, says in ((str(a_file), "not a folder"), ("", "current directory"), (".", "current directory")):
+        capsys.readouterr()
+        assert main(["simulate", str(SIM2), "--out", bad, "--duration", "0.1", "--quiet"]) == 2
+        err = capsys.readouterr().err
+        assert says in err and "Traceback" not in err and len(err.strip().splitlines()) == 1, err
+    assert a_file.read_text() == "mine"
+
+
 def test_a_reader_that_goes_away_ends_the_cli_quietly(tmp_path):
     """`fleet-gcs report DIR | head -0`: the reader has closed the pipe before the CLI writes; it
     ends as a Unix tool does on SIGPIPE (exit 141), with no traceback."""

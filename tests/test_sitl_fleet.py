@@ -20,7 +20,7 @@ import numpy as np
 import ledger
 import pytest
 
-from fleet_gcs.engine import simulate
+from fleet_gcs.engine import simulate, with_overrides
 from protocols.scenario import load_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -98,15 +98,23 @@ def _alive(pid: int) -> bool:
         return False
 
 
+# Simulation 2's first 40 s in lockstep (its first two checkpoints, at 20 and 40 s: the scorecard
+# leaves out those after the end). The whole 60 s is equal to `simulate` too (test_lockstep_sim1_matches_simulate
+# and tests/test_lockstep_any.py check whole runs bit for bit), and `simulate` meets the paper's
+# assertions on all of it (tests/test_paper_scenarios.py).
+SIM2_S = 40.0
+SIM2_TICKS = round(SIM2_S * 50)
+
+
 @pytest.fixture(scope="module")
 def lockstep_sim2(tmp_path_factory: pytest.TempPathFactory) -> tuple[int, dict, Path]:
     out = tmp_path_factory.mktemp("up-sim2")
-    rc, summary = _up(out, SIM2)
+    rc, summary = _up(out, SIM2, "--duration", repr(SIM2_S))
     return rc, summary, out
 
 
-def _max_position_difference(out: Path, scenario: Path) -> float:
-    ref, _ = simulate(load_scenario(scenario))
+def _max_position_difference(out: Path, scenario: Path, duration_s: float | None = None) -> float:
+    ref, _ = simulate(with_overrides(load_scenario(scenario), duration_s=duration_s))
     with np.load(out / "trajectory.npz") as got:
         assert got["present"].all()
         d = np.hypot(*(got["state"][:, :, :2] - ref["state"][:, :, :2]).transpose(2, 0, 1))
@@ -124,13 +132,16 @@ def test_lockstep_sim2_is_real_processes(lockstep_sim2) -> None:
         [("agent", i) for i in range(1, 7)] + [("plant", i) for i in range(1, 7)]
     )
     assert all(p["exit_code"] == 0 for p in procs)
+    from summary_keys import undocumented
+
+    assert not undocumented(summary), undocumented(summary)  # docs/summary-format.md names every key
     for p in procs:
         c = p["counters"]
         assert c is not None, p
         if p["role"] == "plant":
-            assert c["accepted"] == 3000 and c["malformed"] == 0
+            assert c["accepted"] == SIM2_TICKS and c["malformed"] == 0
         else:
-            assert c["ticks"] == 3001 and c["wait_timeouts"] == 0 and c["stale_states"] == 0
+            assert c["ticks"] == SIM2_TICKS + 1 and c["wait_timeouts"] == 0 and c["stale_states"] == 0
     run = json.loads((out / "run.json").read_text())
     assert run["fleet"] == "default" and run["zenoh"]["endpoints"][0].startswith("tcp/127.0.0.1:")
     assert all(p["mavlink"].startswith("udp:127.0.0.1:") for p in run["processes"])
@@ -143,6 +154,7 @@ def test_lockstep_sim2_meets_the_safety_assertions(lockstep_sim2) -> None:
     _, summary, _ = lockstep_sim2
     assert summary["pair_violations"] == 0 and summary["min_pair_distance_m"] > 3.0
     assert summary["obstacle_violations"] == 0
+    assert len(summary["waypoints"]) >= 1 and summary["sim_time_s"] == pytest.approx(SIM2_S)
     for w in summary["waypoints"]:
         assert w["centroid_error_m"] < 3.0 and abs(w["sigma_error"]) <= 1.0, w
 
@@ -152,7 +164,7 @@ def test_lockstep_sim2_matches_simulate(lockstep_sim2) -> None:
     # The in-process engine reads states and applies commands as the MAVLink float32 fields
     # carry them, so the runs are equal to the bit; the residual is the float32 recording of
     # positions (< 1e-4 m). tests/test_lockstep_any.py checks it exactly on generated scenarios.
-    assert _max_position_difference(out, SIM2) < 1e-4
+    assert _max_position_difference(out, SIM2, SIM2_S) < 1e-4
 
 
 @pytest.mark.slow
@@ -169,7 +181,7 @@ def test_a_state_hub_gives_the_same_run_and_its_loss_is_survived(lockstep_sim2, 
     states are the same float64 values either way, so the trajectory equals the mesh run's (the
     fixture) bit for bit."""
     out = tmp_path / "hub"
-    proc = _start(out, SIM2, "--state-exchange", "hub")
+    proc = _start(out, SIM2, "--state-exchange", "hub", "--duration", repr(SIM2_S))
     try:
         _wait_ticks(out, 1, 150, proc)
         run = json.loads((out / "run.json").read_text())
@@ -192,8 +204,8 @@ def test_a_state_hub_gives_the_same_run_and_its_loss_is_survived(lockstep_sim2, 
     assert procs[("hub", 0)]["exit_code"] == -signal.SIGKILL
     for vid in range(1, 7):
         c = procs[("agent", vid)]["counters"]
-        assert c["ticks"] == 3001 and c["wait_timeouts"] == 0 and c["stale_states"] == 0
-        assert c["hub_fallbacks"] == 1 and 100 < c["batches_received"] < 2900, c
+        assert c["ticks"] == SIM2_TICKS + 1 and c["wait_timeouts"] == 0 and c["stale_states"] == 0
+        assert c["hub_fallbacks"] == 1 and 100 < c["batches_received"] < SIM2_TICKS - 100, c
     _, _, mesh = lockstep_sim2
     with np.load(out / "trajectory.npz") as got, np.load(mesh / "trajectory.npz") as ref:
         assert got["present"].all()
@@ -209,7 +221,7 @@ def test_tlog_is_readable_by_pymavlink(lockstep_sim2) -> None:
     kinds: dict[str, int] = {}
     while (msg := log.recv_match()) is not None:
         kinds[msg.get_type()] = kinds.get(msg.get_type(), 0) + 1
-    assert kinds["ODOMETRY"] >= 3001 and kinds["HIL_ACTUATOR_CONTROLS"] >= 3000
+    assert kinds["ODOMETRY"] >= SIM2_TICKS + 1 and kinds["HIL_ACTUATOR_CONTROLS"] >= SIM2_TICKS
 
 
 def test_rt_priority_is_refused_before_anything_starts(tmp_path: Path) -> None:
@@ -362,12 +374,13 @@ def test_kill_9_of_one_agent_with_the_realistic_law(tmp_path: Path, after_ticks:
 @pytest.mark.slow
 @pytest.mark.parametrize("mode", ["--lockstep", "--realtime"])
 def test_kill_9_of_one_agent(tmp_path: Path, mode: str) -> None:
-    """Issue 15: a vessel whose agent died is a hull adrift, seen, avoided and scored. Killed at
-    t ≈ 20 s of Simulation 2 (it used to drift into the survivors' way unseen: 1.25 m in lockstep,
-    2.59 m in real time, with 0 violations reported). The closest approach is printed and checked
-    against the scorecard, not against r_r: the paper's law does not keep r_r from a hull lost at
-    12 m/s mid-manoeuvre (0.42-1.87 m for kills at 20.2-20.6 s in lockstep, 5.23 m at 20.06 s;
-    README). The realistic law's test above asserts r_r."""
+    """Issue 15: a vessel whose agent died is a hull adrift, seen by every survivor, never struck,
+    and scored. Killed at t ≈ 20 s of Simulation 2 (it used to drift into the survivors' way
+    unseen: 1.25 m in lockstep, 2.59 m in real time, with 0 violations reported). The paper's law
+    does not keep r_r from a hull lost at 12 m/s mid-manoeuvre (0.42-1.87 m for kills at 20.2-20.6 s
+    in lockstep, 5.23 m at 20.06 s): asserted here is that no survivor touches it (a clearance
+    above 0 from its outline) and that the scorecard measures the same approach. The realistic
+    law's test above asserts r_r."""
     out = tmp_path / "kill"
     rc, summary = _kill_mid_run(out, "agent", 3, mode, "--duration", "40", after_ticks=1000)
     _record_fault(
@@ -400,6 +413,7 @@ def test_kill_9_of_one_agent(tmp_path: Path, mode: str) -> None:
     # Measured from trajectory.npz: the survivors against the drifting hull.
     closest = _closest_to_the_drifting_hull(out, 3)
     print(f"{mode[2:]}: closest approach to the drifting hull {closest:.2f} m, {summary['contact_violations']} contact-violation ticks")
+    assert closest - 0.005 > 0.0, closest  # nobody struck the hull adrift
     # The scorecard measures the same approach (from the hull's outline, 0.005 m inside its centre).
     assert summary["min_contact_clearance_by_contact_m"]["vessel-3"] == pytest.approx(closest - 0.005, abs=1e-6)
     assert (summary["contact_violations"] == 0) == (closest - 0.005 >= 3.0)

@@ -21,7 +21,7 @@ listens on, and in one MAVProxy session this script
    wrongly signed frames alike, so only then does a fleet that does not sign right go undetected;
 5. quits MAVProxy (stdin closed, then SIGTERM, then SIGKILL to its process group), never running past
    ``--timeout``, and prints one JSON line: ok, detected, positions ({sysid: [lat, lon]}), upload_ok,
-   acks, modes_seen, mode_ack_s (seconds from each ``mode`` command to its final ACK), log_tail (its
+   acks, modes_seen, fence_said (what MAVProxy's fence module said), mode_ack_s (seconds from each ``mode`` command to its final ACK), log_tail (its
    last 40 output lines, stderr merged), quit (what ended it) and, if
    something failed, error. Exit status 0 if ok.
 
@@ -268,6 +268,7 @@ def run(args: argparse.Namespace) -> dict:
             out["acks"] = [m.group(0) for m in (ACK_LINE.search(line) for line in lines) if m]
             out["modes_seen"] = modes
             out["log_tail"] = lines[-TAIL:]
+            out["fence_said"] = [line for line in lines if "fence" in line.lower()]  # e.g. a false "fence breach"
         if script is not None and script.exists():
             script.unlink()
         if state_ctx is not None:

@@ -51,7 +51,7 @@ def ensure_vulkan() -> None:
 def simulate(scenario: str, out: Path) -> Path:
     gcs = Path(sys.executable).with_name("fleet-gcs")
     # A command line, option beside value: the formatter would put one token per line.
-    subprocess.run([str(gcs), "simulate", str(ROOT / "scenarios" / f"{scenario}.toml"), "--out", str(out), "--quiet"],
+    subprocess.run([str(gcs), "simulate", str(ROOT / "scenarios" / f"{scenario}.toml"), "--out", str(out), "--quiet", "--overwrite"],
                    check=True, stdout=subprocess.DEVNULL)  # fmt: skip
     return out / "telemetry.rrd"
 

@@ -56,6 +56,7 @@ import numpy as np
 
 from protocols.contacts import Contact, hull_clearance
 from protocols.obstacles import Obstacle, within_reach
+from protocols.vessel import wrap
 
 # Encounter classes (the swarm's view of one contact).
 HEAD_ON = "head-on"
@@ -105,12 +106,6 @@ COST_CHANGE = 20.0  # a manoeuvre other than the last one (hysteresis: the swarm
 LANE_INTERCEPT_DEG = 45.0
 LANE_BAND_M = 10.0  # within this of the lane the intercept angle tapers off [m]
 LANE_SPARE_M = 5.0  # the lane lies this much beyond the passing distance [m]
-
-
-def wrap(a: np.ndarray | float) -> np.ndarray:
-    """To (−π, π]."""
-    out = np.mod(np.asarray(a, dtype=float) + math.pi, 2.0 * math.pi) - math.pi
-    return np.where(out == -math.pi, math.pi, out)
 
 
 def cpa(rel_p: np.ndarray, rel_v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -35,6 +35,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from protocols.obstacles import Obstacle, within_reach
+from protocols.vessel import earth_velocity
 
 if TYPE_CHECKING:
     from protocols.envelope import Envelope
@@ -175,7 +176,7 @@ def _on_collision_course(
     far the hull's real path can stray from that line while it settles onto the plan (its
     velocity error times the time its heading and speed take to settle). The rest need no rollout."""
     x, y, psi, u, v = (float(state[i]) for i in range(5))
-    vx, vy = u * math.cos(psi) - v * math.sin(psi), u * math.sin(psi) + v * math.cos(psi)
+    vx, vy = earth_velocity(u, v, math.cos(psi), math.sin(psi))
     r_max = float(env.turn_rate(np.array([abs(u)]))[0])
     turn = abs(math.remainder(plan_course - psi, 2.0 * math.pi))
     settle = 0.5 * r_max / env.yaw_decel + turn / r_max + abs(plan_speed - u) / env.brake_decel

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import functools
 import math
+from dataclasses import dataclass
 from typing import Any, Sequence
 
 import numpy as np
@@ -22,7 +23,7 @@ from protocols.envelope import Envelope
 from protocols.obstacles import Obstacle, within_reach
 from protocols.orders import Orders
 from protocols.params import Gains
-from protocols.vessel import PSI, R, U, V, earth_velocity
+from protocols.vessel import PSI, R, U, V, earth_velocity, wrap
 
 from .law_state import FilterState, Internals, LawConfig
 from .potentials import pair_gradient, ring_gradient_along
@@ -31,12 +32,6 @@ from . import evasion
 from .colregs import RulesConfig
 from .reference import OrderReference, Pace, straight
 from .routes import plan_route
-
-
-def wrap(angle: np.ndarray | float) -> np.ndarray:
-    """Wrap to (−π, π] (Fossen's ``ssa``)."""
-    a = np.mod(np.asarray(angle, dtype=float) + math.pi, 2.0 * math.pi) - math.pi
-    return np.where(a == -math.pi, math.pi, a)
 
 
 def sat(s: np.ndarray, kappa: float) -> np.ndarray:
@@ -356,51 +351,25 @@ def control_step(
     gap = cfg.dt if elapsed_s is None else float(elapsed_s)
     if not (math.isfinite(gap) and gap >= cfg.dt * (1.0 - 1e-9)):
         raise ValueError(f"elapsed_s must be at least one period ({cfg.dt} s), got {elapsed_s!r}")
+    sw = _swarm_terms(cfg, states, own, x_h, pair_search, contacts)
     if opt.envelope:  # the realistic layers (trap 13): vessel_agent/realistic.py
-        return _realistic_step(cfg, states, own, x_h, x_h_dot, filt, pair_search=pair_search, gap=gap, hint=heading_hint, moving=contacts)
+        return _realistic_step(cfg, sw, x_h_dot, filt, pair_search=pair_search, gap=gap, hint=heading_hint, moving=contacts)
     filt = _coast_paper_filter(g, filt, gap, cfg.dt)
-    states = np.asarray(states, dtype=float)
-    own = np.asarray(own, dtype=int)
-    n = states.shape[0]
-    positions = states[:, :2]
-    me = states[own]
+    positions, own, me, n = sw.positions, sw.own, sw.me, sw.positions.shape[0]
+    centroid, sigma, e_h = sw.centroid, sw.sigma, sw.e_h
     psi, u, v = me[:, PSI], me[:, U], me[:, V]
-    vel_own = np.stack(earth_velocity(u, v, np.cos(psi), np.sin(psi)), axis=1)  # earth-frame Ṗ_i
-
-    # --- 3.1 flocking: X_s, e_h (Eqs. 2–3) ---
-    centroid, sigma = swarm_stats(positions)
-    e_h = np.array([centroid[0] - x_h[0], centroid[1] - x_h[1], sigma - x_h[2]])
     k_diag = np.array([g.k11, g.k22, g.k33])
-
-    # --- 3.2 potentials: φ_i = ∂Φ/∂P_i (Eq. 14) ---
-    vel_all = None
-    if opt.pair_damping:
-        ca, sa = np.cos(states[:, PSI]), np.sin(states[:, PSI])
-        ua, va = states[:, U], states[:, V]
-        vel_all = np.stack([ua * ca - va * sa, ua * sa + va * ca], axis=1)
-    pair_grad, pair_clamps = pair_gradient(
-        positions,
-        own,
-        cfg.safe.R_r,
-        cfg.safe.r_r,
-        exact=opt.pair_gradient == "exact",
-        clamp=opt.inside_ring == "clamp",
-        velocities=vel_all,
-        search=pair_search,
-    )
-    obs_grad, obs_clamps = obstacle_gradient(cfg, positions[own], vel_own, contacts)
-    phi = g.k1 * obs_grad + g.k2 * pair_grad
 
     # --- 3.2.3 desired velocity Ṗ_id ---
     if opt.feedback == "pinv":
         # Trap 4: Ṗ_d = J_s⁺(Ẋ_h − K₁e_h) − k₃φ gives ė_h = −K₁e_h, independent of n.
-        pdot_d = pinv_rows(positions, own, x_h_dot - k_diag * e_h, opt.sigma_gradient, g.sigma_floor, (centroid, sigma)) - g.k3 * phi
+        pdot_d = pinv_rows(positions, own, x_h_dot - k_diag * e_h, opt.sigma_gradient, g.sigma_floor, (centroid, sigma)) - g.k3 * sw.phi
     else:
         # Eq. 17 as printed: Ṗ_d = −(J_sᵀK₁e_h + k₃φ) + J_s⁺Ẋ_h.
         c = sigma_gradient_coefficient(n, opt.sigma_gradient)
         dev = positions[own] - centroid
         jt_ke = np.array([g.k11 * e_h[0], g.k22 * e_h[1]])[None, :] / n + g.k33 * e_h[2] * c * dev
-        pdot_d = -(jt_ke + g.k3 * phi) + pinv_rows(positions, own, x_h_dot, opt.sigma_gradient, g.sigma_floor, (centroid, sigma))
+        pdot_d = -(jt_ke + g.k3 * sw.phi) + pinv_rows(positions, own, x_h_dot, opt.sigma_gradient, g.sigma_floor, (centroid, sigma))
     # Trap 12: the APF gradient is unbounded as d → r, so ‖Ṗ_id‖ is saturated at v_max.
     speed_raw = np.hypot(pdot_d[:, 0], pdot_d[:, 1])
     scale = np.where(speed_raw > g.v_max, g.v_max / np.maximum(speed_raw, 1e-300), 1.0)
@@ -418,32 +387,90 @@ def control_step(
             beta = np.where(moving & (np.abs(u) > 1e-9), np.arctan(v / np.where(u == 0, 1.0, u)), 0.0)
     else:
         beta = np.zeros_like(u)
-    psi_d_raw = chi_d - beta
-    started = filt.started
-    # Unwrap onto a continuous branch (trap 10): near the last ψ_id, or near ψ on the first tick.
-    ref = np.where(started, filt.psi_id, psi)
-    psi_d = ref + wrap(psi_d_raw - ref)
-    # When V_id ≈ 0 the desired heading is undefined: hold the last one (or the current heading).
-    psi_d = np.where(speed_d > g.hold_speed, psi_d, ref)
+    psi_d = _continuous_heading(g, filt, psi, chi_d - beta, speed_d)
 
     tau_u, tau_r, theta, s1, s2, surge_d, new = _paper_layers(cfg, me, psi_d, speed_d, speed, filt, gap)
-    internals = Internals(
-        e_h=e_h,
-        centroid=centroid,
-        sigma=sigma,
-        theta=theta,
-        speed=speed,
-        speed_d=speed_d,
-        surge_d=surge_d,
-        psi_d=psi_d,
-        s1=s1,
-        s2=s2,
-        grad=phi,
-        pdot_d=pdot_d,
-        pair_clamps=pair_clamps,
-        obstacle_clamps=obs_clamps,
+    return np.stack([tau_u, tau_r], axis=1), sw.internals(theta, speed, speed_d, surge_d, psi_d, s1, s2, pdot_d), new
+
+
+@dataclass(frozen=True, slots=True)
+class _SwarmTerms:
+    """What both laws compute alike from the roster's states (Sections 3.1 and 3.2): the own
+    rows, every vessel's earth-frame velocity, the flocking error and the potential gradients."""
+
+    states: np.ndarray  # (n, 6) the roster's states
+    positions: np.ndarray  # (n, 2)
+    own: np.ndarray  # (m,) indices
+    me: np.ndarray  # (m, 6) the own vessels' states
+    vel_all: np.ndarray  # (n, 2) earth-frame Ṗ of every vessel [m/s]
+    centroid: np.ndarray  # (2,)
+    sigma: float  # [m²]
+    e_h: np.ndarray  # (3,) X_s − X_h
+    pair_grad: np.ndarray  # (m, 2)
+    pair_clamps: np.ndarray  # (m,)
+    obs_grad: np.ndarray  # (m, 2)
+    obs_clamps: np.ndarray  # (m,)
+    phi: np.ndarray  # (m, 2) φ_i = k₁·obstacle gradient + k₂·pair gradient (Eq. 14)
+
+    def internals(self, theta, speed, speed_d, surge_d, psi_d, s1, s2, pdot_d) -> Internals:  # type: ignore[no-untyped-def]
+        """The tick's internals: these terms with the layers' own (Internals' fields)."""
+        return Internals(
+            e_h=self.e_h,
+            centroid=self.centroid,
+            sigma=self.sigma,
+            theta=theta,
+            speed=speed,
+            speed_d=speed_d,
+            surge_d=surge_d,
+            psi_d=psi_d,
+            s1=s1,
+            s2=s2,
+            grad=self.phi,
+            pdot_d=pdot_d,
+            pair_clamps=self.pair_clamps,
+            obstacle_clamps=self.obs_clamps,
+        )
+
+
+def _swarm_terms(
+    cfg: LawConfig, states: np.ndarray, own: np.ndarray, x_h: np.ndarray, pair_search: str, moving: tuple[Body, ...]
+) -> _SwarmTerms:
+    """Sections 3.1 (X_s, e_h: Eqs. 2–3) and 3.2 (φ_i = ∂Φ/∂P_i: Eqs. 8–14) for the own vessels.
+    The realistic law leaves the obstacle field out unless ``options.obstacle_potential`` (its
+    safety layer keeps the obstacles): neither used nor reported then."""
+    g, opt = cfg.gains, cfg.options
+    states = np.asarray(states, dtype=float)
+    own = np.asarray(own, dtype=int)
+    positions = states[:, :2]
+    vel_all = np.stack(earth_velocity(states[:, U], states[:, V], np.cos(states[:, PSI]), np.sin(states[:, PSI])), axis=1)
+    centroid, sigma = swarm_stats(positions)
+    e_h = np.array([centroid[0] - x_h[0], centroid[1] - x_h[1], sigma - x_h[2]])
+    pair_grad, pair_clamps = pair_gradient(
+        positions,
+        own,
+        cfg.safe.R_r,
+        cfg.safe.r_r,
+        exact=opt.pair_gradient == "exact",
+        clamp=opt.inside_ring == "clamp",
+        velocities=vel_all if opt.pair_damping else None,
+        search=pair_search,
     )
-    return np.stack([tau_u, tau_r], axis=1), internals, new
+    if not opt.envelope or opt.obstacle_potential:
+        obs_grad, obs_clamps = obstacle_gradient(cfg, positions[own], vel_all[own], moving)
+    else:
+        obs_grad, obs_clamps = np.zeros_like(pair_grad), np.zeros(own.shape[0], dtype=int)
+    phi = g.k1 * obs_grad + g.k2 * pair_grad
+    return _SwarmTerms(
+        states, positions, own, states[own], vel_all, centroid, sigma, e_h, pair_grad, pair_clamps, obs_grad, obs_clamps, phi
+    )
+
+
+def _continuous_heading(g: Gains, filt: FilterState, psi: np.ndarray, psi_d_raw: np.ndarray, speed_d: np.ndarray) -> np.ndarray:
+    """ψ_id unwrapped onto a continuous branch (trap 10): near the last ψ_id, or near ψ on the
+    first tick; held (the last one, or the current heading) where V_id ≈ 0 leaves it undefined."""
+    ref = np.where(filt.started, filt.psi_id, psi)
+    psi_d = ref + wrap(psi_d_raw - ref)
+    return np.where(speed_d > g.hold_speed, psi_d, ref)
 
 
 def _paper_layers(
@@ -525,9 +552,7 @@ def _paper_layers(
 
 def _realistic_step(
     cfg: LawConfig,
-    states: np.ndarray,
-    own: np.ndarray,
-    x_h: np.ndarray,
+    sw: _SwarmTerms,
     x_h_dot: np.ndarray,
     filt: FilterState,
     *,
@@ -542,36 +567,10 @@ def _realistic_step(
     g, opt, p_real = cfg.gains, cfg.options, cfg.realistic
     env = cfg.envelope
     assert env is not None
-    states = np.asarray(states, dtype=float)
-    own = np.asarray(own, dtype=int)
-    n = states.shape[0]
-    positions = states[:, :2]
-    me = states[own]
+    states, positions, own, me, vel_all, n = sw.states, sw.positions, sw.own, sw.me, sw.vel_all, sw.positions.shape[0]
+    centroid, sigma, e_h, pair_grad, obs_grad = sw.centroid, sw.sigma, sw.e_h, sw.pair_grad, sw.obs_grad
     psi, u, v = me[:, PSI], me[:, U], me[:, V]
-    ca, sa = np.cos(states[:, PSI]), np.sin(states[:, PSI])
-    ua, va = states[:, U], states[:, V]
-    vel_all = np.stack([ua * ca - va * sa, ua * sa + va * ca], axis=1)  # earth-frame Ṗ of every vessel
-    vel_own = vel_all[own]
-
-    # --- 3.1 flocking and 3.2 potentials, as in the paper's law ---
-    centroid, sigma = swarm_stats(positions)
-    e_h = np.array([centroid[0] - x_h[0], centroid[1] - x_h[1], sigma - x_h[2]])
     k_diag = np.array([g.k11, g.k22, g.k33])
-    pair_grad, pair_clamps = pair_gradient(
-        positions,
-        own,
-        cfg.safe.R_r,
-        cfg.safe.r_r,
-        exact=opt.pair_gradient == "exact",
-        clamp=opt.inside_ring == "clamp",
-        velocities=vel_all if opt.pair_damping else None,
-        search=pair_search,
-    )
-    if opt.obstacle_potential:
-        obs_grad, obs_clamps = obstacle_gradient(cfg, positions[own], vel_own, moving)
-    else:  # obstacles are the safety layer's alone: the field is neither used nor reported
-        obs_grad, obs_clamps = np.zeros_like(pair_grad), np.zeros(own.shape[0], dtype=int)
-    phi = g.k1 * obs_grad + g.k2 * pair_grad
 
     # --- the three tasks of Ṗ_id = J_s⁺(Ẋ_h − K₁e_h) − k₃φ, split (trap 4: J_s⁺ feedback) ---
     w = x_h_dot - k_diag * e_h
@@ -603,8 +602,7 @@ def _realistic_step(
     if opt.priorities:
         v_plan = prioritised_sum([v_obstacle + v_spacing, v_form, v_track], cap)
     else:  # ablation: the paper's sum (Eq. 17), unbounded potentials included, saturated as a whole
-        v_plan = saturated(-g.k3 * phi + v_form + v_track, cap)
-    v_avoid = v_obstacle + v_spacing
+        v_plan = saturated(-g.k3 * sw.phi + v_form + v_track, cap)
 
     # --- safety: the course velocity and the surge target that keep every closing speed stoppable ---
     still = math.hypot(x_h_dot[0], x_h_dot[1]) <= g.hold_speed
@@ -615,9 +613,7 @@ def _realistic_step(
     speed_d = np.hypot(course[:, 0], course[:, 1])
     hint_vec = None if hint is None else np.array([math.cos(hint), math.sin(hint)])
     psi_d_raw, _ = steering(course, psi, u, v, ASTERN_SHARE * env.cruise_speed, hint=hint_vec, turn_speed=p_real.turn_speed)
-    ref = np.where(started, filt.psi_id, psi)
-    psi_d = ref + wrap(psi_d_raw - ref)
-    psi_d = np.where(speed_d > g.hold_speed, psi_d, ref)
+    psi_d = _continuous_heading(g, filt, psi, psi_d_raw, speed_d)
     speed = np.hypot(u, v)
 
     if opt.bounded_layers:
@@ -634,21 +630,6 @@ def _realistic_step(
     else:  # ablation: the paper's sliding-mode layers on the realistic plan (the plant clips them)
         filt = _coast_paper_filter(g, filt, gap, cfg.dt)
         tau_u, tau_r, theta, s1, s2, _, new = _paper_layers(cfg, me, psi_d, speed_d, speed, filt, gap, surge_target=surge_d)
-    internals = Internals(
-        e_h=e_h,
-        centroid=centroid,
-        sigma=sigma,
-        theta=theta,
-        speed=speed,
-        speed_d=speed_d,
-        surge_d=surge_d,
-        psi_d=psi_d,
-        s1=s1,
-        s2=s2,
-        grad=phi,
-        pdot_d=course,
-        pair_clamps=pair_clamps,
-        obstacle_clamps=obs_clamps,
-        extra={"plan": v_plan, "relax": relax, "v_avoid": v_avoid, "v_form": v_form, "v_track": v_track},
-    )
+    internals = sw.internals(theta, speed, speed_d, surge_d, psi_d, s1, s2, course)
+    internals.relax = relax
     return np.stack([tau_u, tau_r], axis=1), internals, new

@@ -92,4 +92,4 @@ class Internals:
     pdot_d: np.ndarray  # (m, 2) Ṗ_id after saturation [m/s]
     pair_clamps: np.ndarray  # (m,) pairs inside r_r + δ this tick (trap 6)
     obstacle_clamps: np.ndarray  # (m,) obstacles inside r_o + δ this tick
-    extra: dict[str, np.ndarray] = field(default_factory=dict)
+    relax: np.ndarray | None = None  # (m,) the realistic safety layer's barrier relaxation (None: the paper's law)

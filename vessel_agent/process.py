@@ -56,17 +56,16 @@ from protocols import mavlink as pm
 from protocols import payloads, zenoh_keys
 from protocols.child import OrphanWatch, parse_endpoint, write_port_file
 from protocols.zenoh_config import session_config
-from protocols.ais import AisPicture
 from protocols.contacts import Contact
 from protocols.links import LinkFaults, SwarmLink
 from protocols.procinfo import cpu_seconds, end_rt_priority, peak_rss_kib
 
+from .controller import VesselController
 from .hull_reports import HullReports, ShipReports
-from .law import contact_bodies, control_step, law_config, order_reference, traffic_window
-from .law_state import FilterState, Internals, LawConfig
+from .law import law_config
+from .law_state import Internals, LawConfig
 from .orders_latch import OrdersLatch
 from .plant_link import PlantLink
-from .reference import OrderReference
 from .status import AgentCounters, status_doc
 from .swarm_exchange import SwarmExchange
 
@@ -163,10 +162,9 @@ class Agent:
         self.hulls = HullReports(vessel_id, fleet_key, r_o=cfg.safe.r_r, R_o=cfg.safe.R_r)
         self.ships = ShipReports(fleet_key)  # ships reported on the traffic keys (those not scripted are avoided too)
         self._scripted_of: tuple[Any, ...] | None = None  # the orders' ships that ``ships`` was told are scripted
-        # The scripted ships as this vessel's AIS receiver knows them: the same reports, from the
-        # run's seed, as in the in-process engine (protocols.ais).
-        self.picture = AisPicture(seed)
-        self.window = traffic_window(cfg)  # (reach, horizon): the contacts that can matter
+        # The reference, the scripted ships as this vessel's AIS receiver knows them (the same
+        # reports, from the run's seed, as in the in-process engine) and the law's filters.
+        self.controller = VesselController(cfg, seed)
         self.mode = "starting"
         self.mode_running = "lockstep" if lockstep else "realtime"
         self.swarm = SwarmExchange(
@@ -190,9 +188,7 @@ class Agent:
             cfg, vessel_id=vessel_id, fleet=fleet, fleet_key=fleet_key, counters=self.counters, cond=self.swarm.view.cond
         )
         self.plant = PlantLink(sock, vessel_id=vessel_id, lockstep=lockstep, key=key, counters=self.counters)
-        self.filt = FilterState.initial(1)
-        self.reference: OrderReference | None = None  # what the law follows for the orders in force
-        self.reference_seq: int | None = None  # ... and their seq (new orders: a new reference)
+        self.reference_seq: int | None = None  # the seq of the orders the controller follows
         self.reset_counter: int | None = None
         self.started_wall = time.time()
         # Period jitter, bounded for a run of days (issue 28: a float per tick for the whole run):
@@ -249,7 +245,7 @@ class Agent:
         """The reference's route, when it changed (new orders, a leg added, a checkpoint passed, a
         re-plan) or its rules of the road met a new ship, and every ROUTE_RESEND_S of sim time (a
         supervisor that attached later sees it)."""
-        ref = self.reference
+        ref = self.controller.reference
         route = ref.route if ref is not None else None
         if route is None:
             return
@@ -298,23 +294,18 @@ class Agent:
         self.route_pub = s.declare_publisher(zenoh_keys.route(f, self.vessel_id), congestion_control=zenoh.CongestionControl.DROP)
         self.swarm.join()
 
-    def _contacts(self, t: float, orders: payloads.OrdersMsg, centroid: np.ndarray) -> tuple[Contact, ...]:
-        """The hulls to avoid that are not the roster's at time ``t``: the scripted ships of the
-        orders in force (the scenario's and those added since), the ships reported on the traffic
-        keys that the orders do not script (dead-reckoned from their report), and every vessel that
-        left the roster (its agent is gone) as its plant last reported it, unless the operator
-        cleared it."""
+    def _contacts(self, t: float, orders: payloads.OrdersMsg) -> tuple[Contact, ...]:
+        """The hulls to avoid at time ``t`` besides the orders' scripted ships (which the
+        controller sees through its AIS picture): the ships reported on the traffic keys that the
+        orders do not script (dead-reckoned from their report), and every vessel that left the
+        roster (its agent is gone) as its plant last reported it, unless the operator cleared it."""
         # The roster of this tick's states: a vessel is either a neighbour or a contact, never both.
         roster = set(self.swarm.last_roster)
         if orders.contacts is not self._scripted_of:  # the orders' ships changed: named once, not every tick
             self._scripted_of = orders.contacts
             self.ships.script(frozenset(c.id for c in orders.contacts))
         reported = tuple(c for c, _ in self.ships.unscripted(t)) if self.ships.latest else ()
-        reach, horizon = self.window
-        scripted_now = self.picture.at(orders.contacts, t, centre=centroid, reach=reach, horizon_s=horizon) if orders.contacts else ()
-        hulls = (*scripted_now, *reported, *self.hulls.lost_hulls(roster, t, orders.cleared))
-        self.counters.contacts = len(hulls)
-        return hulls
+        return (*reported, *self.hulls.lost_hulls(roster, t, orders.cleared))
 
     def fetch_orders(self) -> None:
         """Latched orders: ask the supervisor's queryable until it answers (bounded)."""
@@ -339,30 +330,25 @@ class Agent:
 
     def _law(self, tick: int, t: float, states: np.ndarray, own_idx: int, orders: Any, cfg: LawConfig) -> tuple[np.ndarray, Internals]:
         """One tick of the paper's upper layers for this vessel: the reference, then the law."""
-        if self.reference is None or self.reference_seq != orders.seq:
+        if self.controller.reference is None or self.reference_seq != orders.seq:
             # New orders come into force now (late orders restart their route from where the swarm is).
-            self.reference = order_reference(cfg, orders.orders, t, vessels=len(states))
+            self.controller.follow(cfg, orders.orders, t, vessels=len(states))
             self.reference_seq = orders.seq
-        centroid = states[:, :2].mean(axis=0)
-        hulls = self._contacts(t, orders, centroid)
-        x_h, x_h_dot = self.reference(t, centroid, states=states, contacts=hulls)
-        self._send_route(tick, orders.seq, cfg.dt)
         # Real time: ticks without a state (dropped, or overtaken by a newer one) are time the
         # law's filters must still account for. Lockstep handles every tick: always one period.
         gap = tick - self.last_tick if self.last_tick >= 0 else 1
         if gap > 1:
             self.counters.ticks_skipped += gap - 1
-        tau, internals, self.filt = control_step(
-            cfg,
+        tau, internals, _ = self.controller.tick(
+            t,
             states,
             np.array([own_idx]),
-            x_h,
-            x_h_dot,
-            self.filt,
+            tracks=orders.contacts,
+            others=self._contacts(t, orders),
             elapsed_s=gap * cfg.dt if gap > 1 else None,
-            heading_hint=self.reference.heading,
-            contacts=contact_bodies(hulls, near=states[own_idx : own_idx + 1, :2], cfg=cfg) if hulls else (),
         )
+        self.counters.contacts = len(self.controller.hulls)
+        self._send_route(tick, orders.seq, cfg.dt)
         return tau, internals
 
     def on_plant_state(self, rep: pm.StateReport) -> bool:
@@ -374,7 +360,7 @@ class Agent:
             # new state, as at the first tick, and forget the last command.
             log.warning("plant restarted (reset counter %d -> %d) at tick %d: filters restart", self.reset_counter, rep.reset_counter, tick)
             self.counters.plant_restarts += 1
-            self.filt = FilterState.initial(1)
+            self.controller.restart()
             self.last_tick, self.last_cmd = min(self.last_tick, tick - 1), None
         self.reset_counter = rep.reset_counter
         if tick == self.last_tick and self.last_cmd is not None:

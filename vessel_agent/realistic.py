@@ -40,28 +40,24 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from protocols.vessel import PSI, R, U, V
+from protocols.vessel import PSI, R, U, V, wrap
 
-from protocols.obstacles import Obstacle, faces_within, within_reach
+from protocols.obstacles import faces_within, within_reach
 from . import evasion
 from .potentials import neighbour_candidates
-from .safety import allowed_closing_speed, barrier_terms, closest_in_interval, closest_in_polygon_disc, orca_constraints
+from .safety import (
+    Body,
+    allowed_closing_speed,
+    barrier_terms,
+    bodies,
+    closest_in_interval,
+    closest_in_polygon_disc,
+    orca_constraints,
+)
 
 if TYPE_CHECKING:
     from protocols.envelope import Envelope
     from .law_state import FilterState, LawConfig
-
-# A body the law keeps clear of: an obstacle's outline and its velocity over ground [m/s] (zero
-# for a fixed obstacle; a contact's for a moving one, vessel_agent.law.contact_bodies).
-Body = tuple[Obstacle, np.ndarray]
-_STILL = np.zeros(2)
-_STILL.flags.writeable = False
-
-
-def bodies(static: tuple[Obstacle, ...], moving: tuple[Body, ...] = ()) -> list[Body]:
-    """The fixed obstacles (at rest) and the moving bodies, in that order."""
-    return [(o, _STILL) for o in static] + list(moving)
-
 
 # Below this surge speed the sideslip angle is computed against it instead (a drifting hull at
 # rest has an undefined, jumping β).
@@ -75,11 +71,6 @@ _HYSTERESIS = math.radians(20.0)
 # Heading error beyond which a hull turns in place instead of making way [rad].
 TURN_IN_PLACE = math.radians(60.0)
 _COS_TURN_IN_PLACE = math.cos(TURN_IN_PLACE)
-
-
-def _wrap(a: np.ndarray) -> np.ndarray:
-    out = np.mod(np.asarray(a, dtype=float) + math.pi, 2.0 * math.pi) - math.pi
-    return np.where(out == -math.pi, math.pi, out)
 
 
 def _sat(x: np.ndarray) -> np.ndarray:
@@ -148,7 +139,7 @@ def _safety_constraints(
     body at bearing β off the bow only at a·|cos β| (``heading``: the own bow's unit vector). The course also keeps out of each obstacle's velocity obstacle
     over the look-ahead horizon (a cone of half-angle asin(R/d): courses that would graze it
     turn early, each vessel to the side it is on, so a swarm splits around an islet instead of
-    piling up in front of it). ``orca``: ORCA's half-planes for both.
+    piling up in front of it). ``orca``: ORCA's half-planes for both (:mod:`vessel_agent.ablations`).
 
     ``moving``: contacts (hulls that are not the swarm's) as (outline, velocity): obstacles that
     move and do not cooperate, so the whole relative closing speed is ours to stop, and their
@@ -157,12 +148,15 @@ def _safety_constraints(
     keeps the hull from closing on it by its own motion (a receding contact's speed is still
     ours to use), and it has no velocity obstacle.
     """
+    if cfg.options.safety == "orca":  # an ablation, apart from the hot path
+        from .ablations import orca_half_planes
+
+        return orca_half_planes(cfg, i, positions, vel_all, neighbours, moving)
     env = cfg.envelope
     assert env is not None
     p = cfg.realistic
     p_own = positions[i]
     v_own = vel_all[i]
-    orca = cfg.options.safety == "orca"
     decel = env.barrier_decel
     course_a: list[np.ndarray] = []
     course_b: list[np.ndarray] = []
@@ -171,18 +165,12 @@ def _safety_constraints(
     k = neighbours.size
     if k:
         safe = np.full(k, cfg.safe.r_r + p.margin_m)
-        if orca:
-            a, b = orca_constraints(
-                p_own, v_own, positions[neighbours], vel_all[neighbours], safe, np.full(k, 0.5), p.orca_horizon_s, cfg.dt
-            )
-            course_a.append(a), course_b.append(b), surge_a.append(a), surge_b.append(b)
-        else:
-            a, receding, h = barrier_terms(p_own, positions[neighbours], vel_all[neighbours], safe)
-            h_eff = pair_gap(h, receding, env.lead_decel)
-            course_a.append(a)
-            course_b.append(allowed_closing_speed(h_eff, decel * p.steer_share, p.recovery_rate))
-            surge_a.append(a)
-            surge_b.append(allowed_closing_speed(h_eff, decel * np.abs(a @ heading), p.recovery_rate))
+        a, receding, h = barrier_terms(p_own, positions[neighbours], vel_all[neighbours], safe)
+        h_eff = pair_gap(h, receding, env.lead_decel)
+        course_a.append(a)
+        course_b.append(allowed_closing_speed(h_eff, decel * p.steer_share, p.recovery_rate))
+        surge_a.append(a)
+        surge_b.append(allowed_closing_speed(h_eff, decel * np.abs(a @ heading), p.recovery_rate))
     here = p_own[None, :]
     look = p.reach_m + env.cruise_speed * p.lookahead_s
     fixed = len(cfg.obstacles)
@@ -195,10 +183,6 @@ def _safety_constraints(
         d0, n0 = float(d[0]), normal[0]
         point = p_own - d0 * n0 if d0 > 0.0 else p_own + n0  # the nearest outline point (inside: push out)
         radius = np.array([obs.r_o + p.margin_m])
-        if orca:
-            a, b = orca_constraints(p_own, v_own, point[None, :], vel[None, :], radius, np.ones(1), p.orca_horizon_s, cfg.dt)
-            course_a.append(a), course_b.append(b), surge_a.append(a), surge_b.append(b)
-            continue
         if d0 - obs.r_o - p.margin_m > 0.0 and not (contact and rollout):
             # Look ahead: leave the obstacle's velocity obstacle over the horizon (whole share).
             a, b = orca_constraints(p_own, v_own, point[None, :], vel[None, :], radius, np.ones(1), p.lookahead_s, cfg.dt)
@@ -261,8 +245,10 @@ def safe_commands(
     relax = np.zeros(m)
     if opt.safety == "none":
         return course, surge, relax
-    if opt.safety == "dwa":
-        return _dynamic_window(cfg, states, own, v_nom, vel_all, moving)
+    if opt.safety == "dwa":  # an ablation, apart from the hot path
+        from .ablations import dynamic_window
+
+        return dynamic_window(cfg, states, own, v_nom, vel_all, moving, astern_share=ASTERN_SHARE)
     if positions.shape[0] > 1:
         rows, cols = neighbour_candidates(positions, own, p.reach_m)
     else:
@@ -340,13 +326,13 @@ def steering(
     """
     speed = np.hypot(vel[:, 0], vel[:, 1])
     chi = np.arctan2(vel[:, 1], vel[:, 0])
-    off_bow = np.abs(_wrap(psi - chi))
+    off_bow = np.abs(wrap(psi - chi))
     switch = math.radians(90.0) + math.radians(30.0) * np.minimum(speed / max(astern_cap, 1e-9), 1.0)
     switch = switch + np.where(u > ASTERN_HYSTERESIS_SPEED, _HYSTERESIS, 0.0) - np.where(u < -ASTERN_HYSTERESIS_SPEED, _HYSTERESIS, 0.0)
     astern = off_bow > switch
     beta = np.arctan2(v, np.maximum(np.abs(u), SIDESLIP_MIN_SPEED))
     psi_d = np.where(astern, chi + math.pi, chi - beta)
-    theta = _wrap(psi - psi_d)
+    theta = wrap(psi - psi_d)
     ahead_surge = np.sqrt(np.maximum(speed * speed - v * v, 0.0))
     along = np.clip((np.cos(theta) - _COS_TURN_IN_PLACE) / (1.0 - _COS_TURN_IN_PLACE), 0.0, 1.0)
     with np.errstate(divide="ignore"):
@@ -358,84 +344,6 @@ def steering(
         aim_y = w * np.sin(psi_d) + (1.0 - w) * hint[1]
         psi_d = np.where(np.hypot(aim_x, aim_y) > 1e-9, np.arctan2(aim_y, aim_x), psi_d)
     return psi_d, surge
-
-
-def _dynamic_window(
-    cfg: "LawConfig", states: np.ndarray, own: np.ndarray, v_nom: np.ndarray, vel_all: np.ndarray, moving: tuple[Body, ...] = ()
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Dynamic window (Fox, Burgard & Thrun 1997) over (surge speed, turn rate) pairs reachable
-    within one second, rolled out for the horizon at constant speed and rate against the
-    neighbours' constant velocities and the obstacles; a pair is admissible if its closest
-    approach leaves the braking distance of its speed. Among the admissible pairs the one whose
-    end-of-horizon velocity is nearest to the plan wins (clearance breaks ties); with none
-    admissible, the one with the largest clearance."""
-    env = cfg.envelope
-    assert env is not None
-    p = cfg.realistic
-    cap = env.cruise_speed
-    positions = states[:, :2]
-    m = own.shape[0]
-    course = np.zeros((m, 2))
-    surge = np.zeros(m)
-    relax = np.zeros(m)
-    horizon = p.dwa_horizon_s
-    steps = 8
-    ts = np.linspace(horizon / steps, horizon, steps)  # (S,)
-    window_s = 1.0
-    for k in range(m):
-        i = int(own[k])
-        x, y, psi, u, v, r = states[i]
-        lo_a, hi_a = env.surge_accel_bounds(np.array([u]), np.array([v]), np.array([r]))
-        us = np.linspace(max(-ASTERN_SHARE * cap, u + lo_a[0] * window_s), min(cap, u + hi_a[0] * window_s), 9)
-        r_cap = float(env.turn_rate(np.array([abs(u)]))[0])
-        lo_r, hi_r = env.yaw_accel_bounds(np.array([r]), np.array([u]), np.array([v]))
-        rs = np.linspace(max(-r_cap, r + lo_r[0] * window_s), min(r_cap, r + hi_r[0] * window_s), 9)
-        U_, R_ = np.meshgrid(us, rs, indexing="ij")
-        U_, R_ = U_.ravel(), R_.ravel()  # (C,)
-        heading = psi + R_[:, None] * ts[None, :]  # (C, S)
-        # Position by exact integration of a constant-speed arc (sway held).
-        with np.errstate(divide="ignore", invalid="ignore"):
-            straight = np.abs(R_) < 1e-6
-            rr = np.where(straight, 1.0, R_)[:, None]
-            dx = np.where(
-                straight[:, None],
-                (U_[:, None] * np.cos(psi) - v * np.sin(psi)) * ts[None, :],
-                (U_[:, None] * (np.sin(heading) - math.sin(psi)) + v * (np.cos(heading) - math.cos(psi))) / rr,
-            )
-            dy = np.where(
-                straight[:, None],
-                (U_[:, None] * np.sin(psi) + v * np.cos(psi)) * ts[None, :],
-                (-U_[:, None] * (np.cos(heading) - math.cos(psi)) + v * (np.sin(heading) - math.sin(psi))) / rr,
-            )
-        px, py = x + dx, y + dy  # (C, S)
-        clearance = np.full(U_.shape, np.inf)
-        others = [j for j in range(positions.shape[0]) if j != i and np.hypot(*(positions[j] - positions[i])) < p.reach_m]
-        for j in others:
-            ox = positions[j, 0] + vel_all[j, 0] * ts[None, :]
-            oy = positions[j, 1] + vel_all[j, 1] * ts[None, :]
-            d = np.hypot(px - ox, py - oy).min(axis=1) - (cfg.safe.r_r + p.margin_m)
-            clearance = np.minimum(clearance, d)
-        for obs, vel in bodies(cfg.obstacles, moving):
-            if not within_reach(obs, positions[i : i + 1], p.reach_m + (cap + math.hypot(vel[0], vel[1])) * horizon)[0]:
-                continue
-            # In the body's own frame: a moving one stands still and our rollout moves by −vel·t.
-            qx, qy = px - vel[0] * ts[None, :], py - vel[1] * ts[None, :]
-            d, _ = obs.nearest(np.stack([qx.ravel(), qy.ravel()], axis=1))
-            clearance = np.minimum(clearance, d.reshape(px.shape).min(axis=1) - (obs.r_o + p.margin_m))
-        end_vel = np.stack([U_ * np.cos(heading[:, -1]), U_ * np.sin(heading[:, -1])], axis=1)
-        miss = np.hypot(*(end_vel - v_nom[k][None, :]).T)
-        admissible = clearance >= env.stopping_distance(np.maximum(U_, 0.0))
-        if admissible.any():
-            score = np.where(admissible, miss - 1e-3 * np.minimum(clearance, 10.0), np.inf)
-        else:
-            relax[k] = float(-clearance.max())
-            score = -clearance
-        best = int(np.argmin(score))
-        surge[k] = U_[best]
-        # The lower layer takes a heading: the one this turn rate reaches over the horizon.
-        ang = psi + R_[best] * horizon
-        course[k] = max(abs(U_[best]), 1e-3) * np.array([math.cos(ang), math.sin(ang)])
-    return course, surge, relax
 
 
 def bounded_layers(
@@ -469,7 +377,7 @@ def bounded_layers(
         psi_ref = psi_ref + rate_ref * (gap - dt)
 
     # --- heading reference: rate- and acceleration-limited second-order model ---
-    err = _wrap(psi_d - psi_ref)
+    err = wrap(psi_d - psi_ref)
     r_cap = env.turn_rate(np.abs(u))
     urgency = np.clip(speed_d / p.turn_speed, 0.0, 1.0)
     r_lim = np.minimum(r_cap * urgency, np.sqrt(2.0 * env.yaw_decel * np.abs(err)))
@@ -480,7 +388,7 @@ def bounded_layers(
     # --- yaw: sliding surface S₁ = (r − ψ̇_ref) + λ(ψ − ψ_ref) (Eq. 25 on the reference) ---
     lam = p.heading_slope
     k_r = env.reach_gain_r
-    s1 = (r - rate_ref) + lam * _wrap(psi - psi_ref)
+    s1 = (r - rate_ref) + lam * wrap(psi - psi_ref)
     tau_r = (
         hull.m33 * (acc_ref - lam * (r - rate_ref) - k_r * _sat(s1 / (k_r / p.yaw_bandwidth)))
         - (hull.m11 - hull.m22) * u * v

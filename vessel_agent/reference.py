@@ -19,7 +19,10 @@ from protocols.obstacles import Obstacle, Polygon
 from protocols.orders import OrderError, Orders
 from protocols.contacts import Contact
 
-from .colregs import UNDER_WAY_SPEED, RulesConfig, RulesOfTheRoad, lane_course, wrap
+from protocols.vessel import wrap
+
+from .colregs import UNDER_WAY_SPEED, RulesConfig, RulesOfTheRoad, lane_course
+from .routes import route_length
 
 
 @dataclass(frozen=True, slots=True)
@@ -138,18 +141,18 @@ def replanned(progress: Progress, centroid: tuple[float, float], router: "Router
         return progress
     if gate_s >= 0.0:
         goal = _point_on(path, gate_s)[0]
-        rest = _split_after(path, gate_s) if gate_s < _path_length(path) - 1e-9 else ()
+        rest = _split_after(path, gate_s) if gate_s < route_length(path) - 1e-9 else ()
     else:
         goal, rest = np.asarray(path[-1], dtype=float), ()
     head = router(centroid, (float(goal[0]), float(goal[1])), sigma_d)
-    new_gate = _path_length(head) if gate_s >= 0.0 else -1.0
+    new_gate = route_length(head) if gate_s >= 0.0 else -1.0
     return replace(progress, leg_path=tuple(head) + tuple(rest), leg_s=0.0, gate_s=new_gate, entry_speed=float(entry_speed))
 
 
 def _bends_before(progress: Progress) -> bool:
     """Whether the route bends (goes round something) before its pending checkpoint, else its end."""
     path, gate_s = progress.leg_path, progress.gate_s
-    stop = gate_s if gate_s >= 0.0 else _path_length(path)
+    stop = gate_s if gate_s >= 0.0 else route_length(path)
     run = 0.0
     for a, b in zip(path[:-2], path[1:-1]):
         run += math.hypot(b[0] - a[0], b[1] - a[1])
@@ -311,18 +314,13 @@ def _lag(centroid: tuple[float, float], ref: np.ndarray, tangent: tuple[float, f
     return max(dx * tangent[0] + dy * tangent[1], 0.0)
 
 
-def _path_length(path: tuple[tuple[float, float], ...]) -> float:
-    pts = np.asarray(path, dtype=float)
-    return float(np.hypot(*np.diff(pts, axis=0).T).sum()) if len(pts) > 1 else 0.0
-
-
 def _late_waypoints(orders, t, dt, c, progress, gate, reached, gates, near, pace, router):  # type: ignore[no-untyped-def]
     pts, times = orders.points, orders.times
     leg, path, s, gate_s, ref_t = progress.leg, progress.leg_path, progress.leg_s, progress.gate_s, progress.ref_t
     if leg < 0:  # the first tick: the route to the waypoint in force starts where the swarm is
         leg = max(int(np.searchsorted(times, ref_t, side="right")) - 1, 0)
         path, s = router(c, pts[leg], orders.sigma_d(ref_t)), 0.0
-        gate_s = _path_length(path) if gate == leg else -1.0
+        gate_s = route_length(path) if gate == leg else -1.0
     # A waypoint whose time has come extends the route. A late swarm passes through the waypoint
     # before it (if it reaches it) when the route bends there by at most pace.through_turn; else
     # it stops there first (a hull turning a wide corner at speed swings its neighbours wide).
@@ -335,7 +333,7 @@ def _late_waypoints(orders, t, dt, c, progress, gate, reached, gates, near, pace
         path = path + extra[1:]
         leg += 1
         if gate == leg:
-            gate_s = _path_length(path)
+            gate_s = route_length(path)
     # Pass the pending checkpoint once it is reached and the reference has come to it.
     while gate_s >= 0.0 and reached and s >= gate_s - 1e-9 and gate < len(gates):
         cut = _point_on(path, gate_s)[0]
@@ -343,8 +341,8 @@ def _late_waypoints(orders, t, dt, c, progress, gate, reached, gates, near, pace
         path, s = ((float(cut[0]), float(cut[1])),) + rest, max(s - gate_s, 0.0)
         gate += 1
         reached = near(gate)
-        gate_s = _path_length(path) if gate == leg else -1.0
-    length = _path_length(path)
+        gate_s = route_length(path) if gate == leg else -1.0
+    length = route_length(path)
     here, along = _point_on(path, s)
     stop = gate_s if gate_s >= 0.0 and not reached else length  # wait at an unreached checkpoint
     # The entry speed holds while the route still starts where the reference rejoined it.

@@ -34,8 +34,21 @@ import math
 
 import numpy as np
 
+from protocols.obstacles import Obstacle
+
 _EPS = 1e-12
 _BISECTION_STEPS = 60
+
+# A body the law keeps clear of: an obstacle's outline and its velocity over ground [m/s] (zero
+# for a fixed obstacle; a contact's for a moving one, vessel_agent.law.contact_bodies).
+Body = tuple[Obstacle, np.ndarray]
+_STILL = np.zeros(2)
+_STILL.flags.writeable = False
+
+
+def bodies(static: tuple[Obstacle, ...], moving: tuple[Body, ...] = ()) -> list[Body]:
+    """The fixed obstacles (at rest) and the moving bodies, in that order."""
+    return [(o, _STILL) for o in static] + list(moving)
 
 
 # ----------------------------------------------------------------------------------------------
