@@ -4,7 +4,7 @@ VENV   ?= .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: setup demo check test test-slow test-all bench reproduce encounters reliability realtime-check screenshots clean
+.PHONY: setup demo check test test-slow test-all bench docs reproduce encounters reliability realtime-check screenshots clean
 
 setup: $(STAMP)
 
@@ -45,6 +45,10 @@ test-all: setup
 
 bench: setup
 	@$(PY) bench/run_all.py
+
+# The scenario file's reference (docs/scenario-format.md), made from the reader itself.
+docs: setup
+	$(PY) tools/scenario_format.py --out docs/scenario-format.md
 
 reproduce: setup
 	$(PY) tools/reproduce.py --out docs/reproduction.md

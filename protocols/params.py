@@ -84,18 +84,18 @@ def _check_positive(obj: object, names: tuple[str, ...], *, allow_zero: bool = F
 class Gains:
     """Control parameters of Section 4 (defaults: Simulation 1)."""
 
-    k1: float = 10.0  # obstacle potential weight (Eq. 14)
-    k2: float = 5.0  # pair potential weight (Eq. 14)
-    k3: float = 1.0  # potential weight in V₁ (Eq. 15)
-    k4: float = 20.0  # yaw sliding gain (Eq. 31)
-    k5: float = 20.0  # surge sliding gain (Eq. 42)
-    kappa: float = 0.5  # boundary-layer thickness κ (Eq. 33)
-    zeta: float = 1.0  # heading filter damping ζ (Eq. 22)
+    k1: float = 10.0  # obstacle potential weight (Eq. 14) [1]
+    k2: float = 5.0  # pair potential weight (Eq. 14) [1]
+    k3: float = 1.0  # potential weight in V₁ (Eq. 15): desired speed per unit of gradient [m²/s]
+    k4: float = 20.0  # yaw sliding gain (Eq. 31) [rad/s²]
+    k5: float = 20.0  # surge sliding gain (Eq. 42) [m/s²]
+    kappa: float = 0.5  # boundary-layer thickness κ (Eq. 33) [1/s for S₁, m/s for S₂]
+    zeta: float = 1.0  # heading filter damping ζ (Eq. 22) [1]
     omega: float = 5.0  # heading filter natural frequency ω [rad/s] (Eq. 22)
     lambda1: float = 20.0  # sliding-surface slope λ₁ [1/s] (Eq. 25)
-    k11: float = 0.5  # K₁ = diag(k11, k22, k33) (Eq. 15)
-    k22: float = 0.5
-    k33: float = 0.5
+    k11: float = 0.5  # K₁ = diag(k11, k22, k33) (Eq. 15): centroid x error gain [1/s]
+    k22: float = 0.5  # ... centroid y error gain [1/s]
+    k33: float = 0.5  # ... σ error gain [1/s]
     xi_r_max: float = 0.1  # yaw disturbance bound the controller assumes [rad/s²] (Eq. 31)
     v_max: float = 12.0  # saturation of ‖Ṗ_id‖ [m/s] (trap 12; not in the paper)
     sigma_floor: float = 0.5  # σ floor for J_s⁺ [m²] (trap 2; not in the paper)
@@ -114,8 +114,8 @@ class Gains:
 class SafeDistances:
     """Maximum and minimum safe distance between vessels, R_r > r_r > 0 [m] (Eq. 7)."""
 
-    R_r: float = 6.0
-    r_r: float = 3.0
+    R_r: float = 6.0  # the pair potential's reach: beyond it two vessels do not repel [m]
+    r_r: float = 3.0  # the least distance two vessels keep (a violation below it) [m]
 
     def __post_init__(self) -> None:
         _check_positive(self, ("R_r", "r_r"))
@@ -127,14 +127,14 @@ class SafeDistances:
 class LawOptions:
     """Resolutions of the paper's traps (see the module docstring and ``docs/reproduction.md``)."""
 
-    sigma_gradient: SigmaGradient = "exact"  # trap 1
-    feedback: Feedback = "pinv"  # trap 4
-    obstacle_damping: ObstacleDamping = "one_plus"  # trap 8
-    pair_gradient: PairGradient = "per_pair"  # trap 7
-    sideslip: Sideslip = "atan2"  # trap 10
-    surge_target: SurgeTarget = "signed"  # trap 17
-    speed_feedforward: bool = True  # trap 11
-    heading_speed_reduction: bool = True  # trap 18
+    sigma_gradient: SigmaGradient = "exact"  # ∂σ/∂P_i: the exact 2/n² or Eq. 5's printed 2(n−1)/n³ (trap 1)
+    feedback: Feedback = "pinv"  # the flocking feedback through J_s⁺ or, as Eq. 17 prints it, J_sᵀ (trap 4)
+    obstacle_damping: ObstacleDamping = "one_plus"  # Eqs. 10–11's closing factor: ≥ 1, as Eq. 10, or none (Eq. 13; trap 8)
+    pair_gradient: PairGradient = "per_pair"  # the pair potential's gradient per pair or of the whole sum (trap 7)
+    sideslip: Sideslip = "atan2"  # the sideslip in ψ_id = χ_id − β: atan2(v, u), the printed arctan(v/u), or none (trap 10)
+    surge_target: SurgeTarget = "signed"  # regulate the signed surge u → √(V_id² − v²), or the resultant speed as printed (trap 17)
+    speed_feedforward: bool = True  # feed forward m₁₁·u̇_d, from a filtered difference (trap 11)
+    heading_speed_reduction: bool = True  # the surge demand scaled by cos θ while the heading is wrong (trap 18)
     inside_ring: InsideRing = "clamp"  # trap 6: repel at r + δ inside r, or Φ = 0 as printed
     pair_damping: bool = True  # trap 18: the Eq. 10–11 closing-speed factor on pair repulsion too
     # --- the realistic layers (trap 13, not in the paper; vessel_agent/realistic.py) ---

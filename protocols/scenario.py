@@ -12,6 +12,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import math
+import re
 import tomllib
 from dataclasses import dataclass, fields
 from pathlib import Path
@@ -102,9 +103,28 @@ class Scenario:
 # Typed access to the parsed TOML with errors that name file, key and value.
 
 
+def _table_of(prefix: str) -> str:
+    """The table a key path belongs to, as a scenario file writes it: ``vessels[3]`` →
+    ``[[vessels]]``, ``orders.points[0]`` → ``[[orders.points]]``, ``timing`` → ``[timing]``."""
+    if not prefix:
+        return ""
+    if prefix.endswith("]"):
+        return "[[" + re.sub(r"\[\d+\]$", "", prefix) + "]]"
+    return f"[{prefix}]"
+
+
 class _Reader:
+    """Typed reads of the parsed TOML. Each read is also recorded in ``schema`` (table → key →
+    what the reader asked of it: kind, default, check), so that the scenario reference
+    (docs/scenario-format.md, tools/scenario_format.py) is made from the reader itself."""
+
     def __init__(self, path: str) -> None:
         self.path = path
+        self.schema: dict[str, dict[str, dict[str, Any]]] = {}
+        self.forms: dict[str, list[frozenset[str]]] = {}  # table → the key sets it may take (one per form)
+
+    def _note(self, prefix: str, key: str, **info: Any) -> None:
+        self.schema.setdefault(_table_of(prefix), {}).setdefault(key, {}).update({k: v for k, v in info.items() if v is not None})
 
     def fail(self, key: str, value: Any, problem: str) -> ScenarioError:
         return ScenarioError(f"{self.path}: {key} = {value!r}: {problem}")
@@ -120,6 +140,9 @@ class _Reader:
         return value
 
     def keys(self, data: dict[str, Any], prefix: str, allowed: set[str]) -> None:
+        forms = self.forms.setdefault(_table_of(prefix), [])
+        if frozenset(allowed) not in forms:
+            forms.append(frozenset(allowed))
         for key in data:
             if key not in allowed:
                 full = f"{prefix}.{key}" if prefix else key
@@ -136,6 +159,7 @@ class _Reader:
         nonnegative: bool = False,
     ) -> float:
         full = f"{prefix}.{key}" if prefix else key
+        self._note(prefix, key, kind="number", default=default, check="> 0" if positive else ">= 0" if nonnegative else None)
         if key not in data:
             if default is None:
                 raise ScenarioError(f"{self.path}: {full} is missing")
@@ -154,6 +178,7 @@ class _Reader:
 
     def integer(self, data: dict[str, Any], key: str, prefix: str, *, default: int | None = None) -> int:
         full = f"{prefix}.{key}" if prefix else key
+        self._note(prefix, key, kind="integer", default=default)
         if key not in data:
             if default is None:
                 raise ScenarioError(f"{self.path}: {full} is missing")
@@ -165,6 +190,7 @@ class _Reader:
 
     def string(self, data: dict[str, Any], key: str, prefix: str, *, default: str | None = None) -> str:
         full = f"{prefix}.{key}" if prefix else key
+        self._note(prefix, key, kind="string", default=default)
         if key not in data:
             if default is None:
                 raise ScenarioError(f"{self.path}: {full} is missing")
@@ -176,6 +202,7 @@ class _Reader:
 
     def boolean(self, data: dict[str, Any], key: str, prefix: str, *, default: bool) -> bool:
         full = f"{prefix}.{key}" if prefix else key
+        self._note(prefix, key, kind="boolean", default=default)
         value = data.get(key, default)
         if not isinstance(value, bool):
             raise self.fail(full, value, "expected true or false")
@@ -210,10 +237,55 @@ def _from_fields(cls: type, rd: _Reader, data: dict[str, Any], prefix: str, **nu
 def load_scenario(path: str | Path) -> Scenario:
     """Parse and validate a scenario file; raises :class:`ScenarioError`."""
     path = str(path)
+    data, raw = _read_toml(path)
+    data, bases = _with_base(data, path, ())
+    digest = hashlib.sha256(raw)
+    for more in bases:  # the file, then each base in the chain
+        digest.update(more)
+    return dataclasses.replace(parse_scenario(data, path=path), source_sha256=digest.hexdigest())
+
+
+MAX_BASE_DEPTH = 8  # [scenario] base = ...: how many files a chain of bases may hold
+
+
+def _with_base(data: dict[str, Any], path: str, chain: tuple[str, ...]) -> tuple[dict[str, Any], list[bytes]]:
+    """The file's tables over those of the file its ``[scenario] base`` names (relative to it; a
+    base may name its own): a table the file gives is merged key by key into the base's (arrays of
+    tables, [[vessels]] and the like, and [[orders.points]] inside [orders], are replaced whole).
+    Returns the merged tables and the bytes of each base file, in the chain's order."""
+    head = data.get("scenario")
+    if not isinstance(head, dict) or "base" not in head:
+        return data, []
+    base = head["base"]
+    if not isinstance(base, str) or not base:
+        raise ScenarioError(f"{path}: scenario.base = {base!r}: expected the path of a scenario file")
+    target = str((Path(path).parent / base).resolve())
+    here = str(Path(path).resolve())
+    if target in (*chain, here):
+        raise ScenarioError(f"{path}: scenario.base = {base!r}: a cycle of bases ({' -> '.join((*chain, here, target))})")
+    if len(chain) + 1 >= MAX_BASE_DEPTH:
+        raise ScenarioError(f"{path}: scenario.base = {base!r}: more than {MAX_BASE_DEPTH} files in the chain of bases")
+    try:
+        below, raw = _read_toml(target)
+    except ScenarioError as exc:
+        raise ScenarioError(f"{path}: scenario.base = {base!r}: {exc}") from None
+    below, deeper = _with_base(below, target, (*chain, here))
+    merged = dict(below)
+    for key, value in data.items():
+        if isinstance(value, dict) and isinstance(below.get(key), dict):
+            merged[key] = {**below[key], **value}
+        else:
+            merged[key] = value
+    merged["scenario"] = {k: v for k, v in merged["scenario"].items() if k != "base"}
+    return merged, [raw, *deeper]
+
+
+def _read_toml(path: str) -> tuple[dict[str, Any], bytes]:
+    """The parsed file and its bytes; ScenarioError naming the file and what is wrong."""
     try:
         with open(path, "rb") as fh:
             raw = fh.read()
-        data = tomllib.loads(raw.decode("utf-8"))
+        return tomllib.loads(raw.decode("utf-8")), raw
     except FileNotFoundError:
         raise ScenarioError(f"{path}: no such file") from None
     except UnicodeDecodeError as exc:
@@ -222,13 +294,36 @@ def load_scenario(path: str | Path) -> Scenario:
         raise ScenarioError(f"{path}: not valid TOML: {exc}") from None
     except OSError as exc:
         raise ScenarioError(f"{path}: cannot read: {exc}") from None
-    return dataclasses.replace(parse_scenario(data, path=path), source_sha256=hashlib.sha256(raw).hexdigest())
 
 
 def parse_scenario(data: dict[str, Any], *, path: str = "<scenario>") -> Scenario:
+    return _parse(data, _Reader(path))
+
+
+def scenario_schema(paths: list[str | Path]) -> tuple[dict[str, dict[str, dict[str, Any]]], dict[str, list[frozenset[str]]]]:
+    """What the reader asks of a scenario file, from reading ``paths``: (table → key → {kind,
+    default, check}, table → the key sets it accepts, one per form). Every table's accepted keys
+    are complete whatever the files hold; kinds and defaults are those of the keys the reader
+    consulted in them."""
+    schema: dict[str, dict[str, dict[str, Any]]] = {}
+    forms: dict[str, list[frozenset[str]]] = {}
+    for path in paths:
+        rd = _Reader(str(path))
+        _parse(_with_base(_read_toml(str(path))[0], str(path), ())[0], rd)
+        for table, keys in rd.schema.items():
+            for key, info in keys.items():
+                schema.setdefault(table, {}).setdefault(key, {}).update(info)
+        for table, sets in rd.forms.items():
+            for keys_ in sets:
+                if keys_ not in forms.setdefault(table, []):
+                    forms[table].append(keys_)
+    return schema, forms
+
+
+def _parse(data: dict[str, Any], rd: _Reader) -> Scenario:
+    path = rd.path
     if not isinstance(data, dict):
         raise ScenarioError(f"{path}: a scenario is a table of tables, got {type(data).__name__}")
-    rd = _Reader(path)
     rd.keys(
         data,
         "",
@@ -251,7 +346,9 @@ def parse_scenario(data: dict[str, Any], *, path: str = "<scenario>") -> Scenari
     )
 
     head = rd.table(data, "scenario")
-    rd.keys(head, "scenario", {"name", "description", "seed", "duration_s"})
+    rd.keys(head, "scenario", {"name", "description", "seed", "duration_s", "base"})
+    if "base" in head:  # load_scenario merges the base's tables and takes the key away
+        raise rd.fail("scenario.base", head["base"], "a base is read from a scenario file (load_scenario), not from parsed tables")
     name = rd.string(head, "name", "scenario")
     description = rd.string(head, "description", "scenario", default="")
     seed = rd.integer(head, "seed", "scenario")

@@ -60,8 +60,8 @@ class ActuatorLimits:
     |τ_u| ≤ 450 kN and |τ_r| ≤ 1.5 MN·m.
     """
 
-    tau_u_max: float | None = None  # [N]
-    tau_r_max: float | None = None  # [N·m]
+    tau_u_max: float | None = None  # the surge force's bound |τ_u| [N] (none: unbounded, the paper's)
+    tau_r_max: float | None = None  # the yaw moment's bound |τ_r| [N·m] (none: unbounded)
 
     def __post_init__(self) -> None:
         for name in ("tau_u_max", "tau_r_max"):
@@ -93,12 +93,12 @@ class DisturbanceParams:
     generator seeded with (scenario seed, vessel id): every vessel has its own stream.
     """
 
-    enabled: bool = True
-    xi_u_max: float = 0.2  # [m/s²]
-    xi_v_max: float = 0.2  # [m/s²]
-    xi_r_max: float = 0.1  # [rad/s²]
-    hold_s: float = 1.0  # [s]
-    symmetric: bool = False
+    enabled: bool = True  # the disturbance acts at all
+    xi_u_max: float = 0.2  # surge acceleration bound [m/s²]
+    xi_v_max: float = 0.2  # sway acceleration bound [m/s²]
+    xi_r_max: float = 0.1  # yaw acceleration bound [rad/s²]
+    hold_s: float = 1.0  # each draw is held this long (a whole number of integration steps) [s]
+    symmetric: bool = False  # draw on [−1, 1) × the bound instead of [0, 1) (zero mean)
 
     def __post_init__(self) -> None:
         for name in ("xi_u_max", "xi_v_max", "xi_r_max"):

@@ -190,7 +190,7 @@ def test_pair_potential_outside_ring_is_zero():
 # 4. obstacle potential gradient (Eqs. 9–13), distances (Eq. 12, trap 9)
 
 SQUARE = ((0.0, 0.0), (10.0, 0.0), (10.0, 10.0), (0.0, 10.0))
-# The north bank of paper_sim2: irregular, non-convex.
+# The east bank of paper_sim2 (y east of the channel): irregular, non-convex.
 BANK = (
     (130.0, 118.0),
     (137.0, 115.5),

@@ -305,9 +305,8 @@ def test_goto_status_hold_down(lockstep_fleet) -> None:
     assert _matches(out / "telemetry.rrd", "/map/world/contacts/tanker/hull", temporal=True) == 1
 
 
-@pytest.mark.realtime
-def test_an_order_while_a_vessel_is_dead_names_it(live_fleet) -> None:
-    out, _ = live_fleet
+def test_an_order_while_a_vessel_is_dead_names_it(lockstep_fleet) -> None:
+    out, _ = lockstep_fleet
     run = json.loads((out / "run.json").read_text())
     victim = next(p["pid"] for p in run["processes"] if p["role"] == "agent" and p["vessel_id"] == 5)
     os.kill(victim, signal.SIGKILL)
@@ -377,8 +376,7 @@ def test_record_attaches_to_a_running_fleet(live_fleet, tmp_path: Path) -> None:
     assert empty_views(rrd) == []  # the recorder's file opens on the same filled review
 
 
-@pytest.mark.realtime
-def test_a_rogue_peer_cannot_move_the_fleet(live_fleet) -> None:
+def test_a_rogue_peer_cannot_move_the_fleet(lockstep_fleet) -> None:
     """Every Zenoh payload is sealed with the fleet key (DIR/fleet.key, 0600): a rogue peer on the
     same network publishes forged orders and states, queries the vessels with orders of its own,
     and replays a genuine order and a genuine command it captured; the fleet obeys only the
@@ -391,7 +389,7 @@ def test_a_rogue_peer_cannot_move_the_fleet(live_fleet) -> None:
     from protocols.zenoh_config import session_config
     from protocols.orders import Orders
 
-    out, _ = live_fleet
+    out, _ = lockstep_fleet
     assert ((out / "fleet.key").stat().st_mode & 0o777) == 0o600
     run = json.loads((out / "run.json").read_text())
     fleet = run["fleet"]

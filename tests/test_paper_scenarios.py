@@ -232,7 +232,7 @@ def test_sim2_telemetry_rrd_holds_the_paper_figures(sim2: tuple[dict, dict, Path
         assert rows.get(path) == ticks + 1, path
     assert rows.get("/map/follow") == ticks + 1
     assert abs(rows.get("/map/world/sigma_ring", 0) - 1 - samples) <= 1
-    for obs in ("islet", "north-bank", "south-bank"):
+    for obs in ("islet", "east-bank", "west-bank"):
         for band in ("shore", "fill", "R_o", "r_o"):
             assert rows.get(f"/map/world/obstacles/{obs}/{band}") == 1
     assert rows.get("/__properties/run") == 1

@@ -21,7 +21,7 @@ from protocols.obstacles import Circle, Polygon
 
 ROOT = Path(__file__).resolve().parents[1]
 
-BANK = load_scenario(ROOT / "scenarios" / "paper_sim2.toml").obstacles[1]  # the wavy north bank
+BANK = load_scenario(ROOT / "scenarios" / "paper_sim2.toml").obstacles[1]  # the wavy east bank
 L_SHAPE = Polygon("L", ((0, 0), (60, 0), (60, 15), (15, 15), (15, 80), (0, 80)), R_o=10.0, r_o=5.0)
 
 

@@ -344,8 +344,8 @@ def test_unknown_obstacle_kind(tmp_path):
 
 
 def test_duplicate_obstacle_id(tmp_path):
-    path = write_variant(tmp_path, lambda d: d["obstacles"][2].update(id="north-bank"))
-    assert_names(rejected(path), path, "obstacles[2].id", "north-bank", "duplicate")
+    path = write_variant(tmp_path, lambda d: d["obstacles"][2].update(id="east-bank"))
+    assert_names(rejected(path), path, "obstacles[2].id", "east-bank", "duplicate")
 
 
 @pytest.mark.parametrize("step", [0.003, 0.03, 0.0075])

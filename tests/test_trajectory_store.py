@@ -21,7 +21,7 @@ from protocols.scenario import load_scenario
 ROOT = Path(__file__).resolve().parents[1]
 
 
-@pytest.fixture(scope="module", params=[("paper_sim2", 45.0), ("realistic_sim2", 30.0)])
+@pytest.fixture(scope="module", params=[("paper_sim2", 45.0), ("realistic_sim2", 15.0)])
 def run_with_gaps(request):  # type: ignore[no-untyped-def]
     """Simulation 2 (obstacles, waypoints; the realistic one with actuator limits), with vessel 3
     gone for the last 3 s and vessel 5 missing ticks 200-260: every kind of metric has work."""

@@ -89,11 +89,11 @@ def layout(kind: str, rng: np.random.Generator) -> tuple[list[dict[str, Any]], f
     angle = rng.uniform(0.4, 0.8) * rng.choice([-1.0, 1.0])
     x0 = rng.uniform(60, 80)
     bank = np.array([[0, 0], [length, 0], [length, 40], [0, 40]], dtype=float)
-    north = _place(bank + [0, width / 2], angle, np.array([x0, 0.0]))
-    south = _place(bank * [1, -1] + [0, -width / 2], angle, np.array([x0, 0.0]))
-    south = south[::-1]
+    east = _place(bank + [0, width / 2], angle, np.array([x0, 0.0]))  # x north, y east: +y is east
+    west = _place(bank * [1, -1] + [0, -width / 2], angle, np.array([x0, 0.0]))
+    west = west[::-1]
     end = np.array([x0, 0.0]) + (length + rng.uniform(20, 35)) * np.array([math.cos(angle), math.sin(angle)])
-    obs = [{"id": "north-bank", "kind": "polygon", "points": north}, {"id": "south-bank", "kind": "polygon", "points": south}]
+    obs = [{"id": "east-bank", "kind": "polygon", "points": east}, {"id": "west-bank", "kind": "polygon", "points": west}]
     return obs, float(end[0]), float(end[1])
 
 
