@@ -55,6 +55,20 @@ class InfeasibleCommand(CommandError):
     """An order no swarm can carry out (protocols.feasibility): refused as bad input."""
 
 
+@dataclasses.dataclass(slots=True)
+class _Draft:
+    """The orders one command edits, from those in force (``cur``) at sim time ``t_now``."""
+
+    cur: payloads.OrdersMsg
+    t_now: float
+    sigma_now: float  # σ_d in force now
+    orders: Orders
+    obstacles: tuple[Obstacle, ...]
+    contacts: tuple[TrafficTrack, ...]
+    cleared: tuple[Any, ...]
+    before_hold: payloads.OrdersMsg | None  # the mission a resume goes back to
+
+
 class CommandService:
     """The orders in force and the commands that change them; bound to a Zenoh session by :meth:`bind`."""
 
@@ -207,80 +221,37 @@ class CommandService:
             )
 
     def command(self, payload: bytes) -> dict[str, Any]:
-        """Validate and carry out one ground-station command (protocols.commands); returns the reply."""
+        """Validate and carry out one ground-station command (protocols.commands); returns the reply.
+
+        A query (status, the lists, down) is answered by its handler. An edit of the orders runs
+        its handler on a draft of the orders in force (:class:`_Draft`); the draft is checked as
+        every vessel would check it, then sent, and put back if a vessel refuses it."""
         issued = PC.decode_command(payload)
         cmd = issued.command
         self._check_fresh(issued)
-        if isinstance(cmd, PC.Down):
-            self.on_down()
-            return {"ok": True, "cmd": cmd.NAME}
-        if isinstance(cmd, PC.ListObstacles):
-            return {"ok": True, "cmd": cmd.NAME, "obstacles": [payloads.obstacle_to_json(o) for o in self.orders_msg.obstacles]}
-        if isinstance(cmd, PC.Status):
-            return self._status()
-        if isinstance(cmd, PC.ListContacts):
-            t = self.collector.now_tick() * self.scn.timing.control_period_s
-            return {"ok": True, "cmd": cmd.NAME, "sim_time_s": t, "contacts": self._contacts(set(self.collector.live_vessels()), t)}
+        query = self._QUERIES.get(type(cmd))
+        if query is not None:
+            return query(self, cmd)
+        edit = self._EDITS.get(type(cmd))
+        if edit is None:
+            raise CommandError(f"{cmd.NAME}: not a command this ground station carries out")
         with self.lock:
             tick = self.collector.now_tick()
             t_now = tick * self.scn.timing.control_period_s
             cur, prev_hold = self.orders_msg, self.before_hold
-            before_hold = prev_hold
-            orders, obstacles, contacts, cleared = cur.orders, cur.obstacles, cur.contacts, cur.cleared
-            sigma_now = orders.sigma_d(t_now)
-            if isinstance(cmd, PC.Goto):
-                sigma = sigma_now if cmd.sigma is None else cmd.sigma
-                orders = Orders("waypoints", (t_now,), ((cmd.x, cmd.y),), (0.0,), (sigma,))
-            elif isinstance(cmd, PC.SetSigma):
-                orders = dataclasses.replace(orders, sigma_times=(0.0,), sigma_values=(cmd.sigma,))
-                if before_hold is not None:  # acknowledged during a hold: the mission resumed to keeps it
-                    kept = dataclasses.replace(before_hold.orders, sigma_times=(0.0,), sigma_values=(cmd.sigma,))
-                    before_hold = dataclasses.replace(before_hold, orders=kept)
-            elif isinstance(cmd, PC.Track):
-                times = tuple(t_now + t for t in cmd.times)
-                orders = Orders("track", times, cmd.points, (0.0,), (sigma_now if cmd.sigma is None else cmd.sigma,))
-            elif isinstance(cmd, PC.Waypoints):
-                orders = Orders(
-                    "waypoints", self._mission_times(cmd, t_now), cmd.points, (0.0,), (sigma_now if cmd.sigma is None else cmd.sigma,)
-                )
-            elif isinstance(cmd, PC.Hold):
-                # Idempotent: a second hold keeps the mission of before the first to resume to.
-                before_hold = cur if before_hold is None else before_hold
-                cx, cy = self._centroid()
-                orders = Orders("waypoints", (t_now,), ((cx, cy),), (0.0,), (sigma_now,))
-            elif isinstance(cmd, PC.Resume):
-                if before_hold is None:
-                    raise CommandError("nothing to resume: the fleet is not holding")
-                # The mission of before the hold (its kind, points and times, with any σ_d set
-                # since); the obstacles, contacts and clearances in force now, every one of them
-                # acknowledged since the hold included.
-                orders = before_hold.orders
-                before_hold = None
-            elif isinstance(cmd, PC.AddObstacle):
-                obs = cmd.obstacle
-                if any(o.id == obs.id for o in obstacles):
-                    raise CommandError(f"an obstacle with id {obs.id!r} exists already")
-                if any(c.id == obs.id for c in contacts) or VESSEL_LIKE.match(obs.id):
-                    raise CommandError(f"obstacle add: {obs.id!r} is a contact's id (ids are shared by obstacles and contacts)")
-                self._check_clear_of_vessels(obs)
-                obstacles = (*obstacles, obs)
-            elif isinstance(cmd, PC.RemoveObstacle):
-                if not any(o.id == cmd.id for o in obstacles):
-                    raise CommandError(f"no obstacle with id {cmd.id!r}")
-                obstacles = tuple(o for o in obstacles if o.id != cmd.id)
-            elif isinstance(cmd, PC.AddContact):
-                contacts = (*contacts, self._placed(cmd.track, t_now, contacts, obstacles))
-            elif isinstance(cmd, PC.RemoveContact):
-                if any(c.id == cmd.id for c in contacts):
-                    contacts = tuple(c for c in contacts if c.id != cmd.id)
-                else:
-                    cleared = self._cleared(cmd.id, cleared, t_now)
-            new = payloads.OrdersMsg(cur.seq + 1, cur.vessels, orders, obstacles, cur.start_at, contacts, cleared)
+            d = _Draft(cur, t_now, cur.orders.sigma_d(t_now), cur.orders, cur.obstacles, cur.contacts, cur.cleared, prev_hold)
+            edit(self, cmd, d)
+            new = payloads.OrdersMsg(cur.seq + 1, cur.vessels, d.orders, d.obstacles, cur.start_at, d.contacts, d.cleared)
             warnings: list[str] = []
-            if isinstance(cmd, (PC.Goto, PC.SetSigma, PC.Track, PC.Waypoints)):
+            if isinstance(cmd, self._MISSIONS + (PC.SetSigma,)):
                 try:  # an order no swarm can carry out: refused, naming the obstacle or bound
                     warnings = check_orders(
-                        orders, obstacles, n_vessels=len(self.scn.vessels), r_r=self.scn.safe.r_r, v_max=self.scn.gains.v_max, what=cmd.NAME
+                        d.orders,
+                        d.obstacles,
+                        n_vessels=len(self.scn.vessels),
+                        r_r=self.scn.safe.r_r,
+                        v_max=self.scn.gains.v_max,
+                        what=cmd.NAME,
                     )
                 except InfeasibleOrder as exc:
                     raise InfeasibleCommand(str(exc)) from None
@@ -288,11 +259,11 @@ class CommandService:
                 payloads.decode_orders(payloads.encode_orders(new))
             except payloads.PayloadError as exc:
                 raise CommandError(f"{cmd.NAME}: the vessels would refuse these orders: {exc}") from None
-            self.before_hold = before_hold
+            self.before_hold = d.before_hold
             prev_held = self.held
             if isinstance(cmd, PC.Hold):
                 self.held = True
-            elif isinstance(cmd, (PC.Goto, PC.Track, PC.Waypoints, PC.Resume)):
+            elif isinstance(cmd, self._MISSIONS + (PC.Resume,)):
                 self.held = False
             result = self._send_orders(cmd.NAME, new, tick)
             if warnings:
@@ -305,6 +276,101 @@ class CommandService:
                 again = self._send_orders(cmd.NAME, back, tick)
                 result["restored"] = {k: again[k] for k in ("seq", "acknowledged", "missing", "rejected")}
             return result
+
+    # ------------------------------------------------------------------ queries
+
+    def _on_down(self, cmd: PC.Down) -> dict[str, Any]:
+        self.on_down()
+        return {"ok": True, "cmd": cmd.NAME}
+
+    def _on_list_obstacles(self, cmd: PC.ListObstacles) -> dict[str, Any]:
+        return {"ok": True, "cmd": cmd.NAME, "obstacles": [payloads.obstacle_to_json(o) for o in self.orders_msg.obstacles]}
+
+    def _on_status(self, cmd: PC.Status) -> dict[str, Any]:
+        return self._status()
+
+    def _on_list_contacts(self, cmd: PC.ListContacts) -> dict[str, Any]:
+        t = self.collector.now_tick() * self.scn.timing.control_period_s
+        return {"ok": True, "cmd": cmd.NAME, "sim_time_s": t, "contacts": self._contacts(set(self.collector.live_vessels()), t)}
+
+    # ------------------------------------------------------------------ edits of the orders
+
+    def _on_goto(self, cmd: PC.Goto, d: _Draft) -> None:
+        sigma = d.sigma_now if cmd.sigma is None else cmd.sigma
+        d.orders = Orders("waypoints", (d.t_now,), ((cmd.x, cmd.y),), (0.0,), (sigma,))
+
+    def _on_set_sigma(self, cmd: PC.SetSigma, d: _Draft) -> None:
+        d.orders = dataclasses.replace(d.orders, sigma_times=(0.0,), sigma_values=(cmd.sigma,))
+        if d.before_hold is not None:  # acknowledged during a hold: the mission resumed to keeps it
+            kept = dataclasses.replace(d.before_hold.orders, sigma_times=(0.0,), sigma_values=(cmd.sigma,))
+            d.before_hold = dataclasses.replace(d.before_hold, orders=kept)
+
+    def _on_track(self, cmd: PC.Track, d: _Draft) -> None:
+        times = tuple(d.t_now + t for t in cmd.times)
+        d.orders = Orders("track", times, cmd.points, (0.0,), (d.sigma_now if cmd.sigma is None else cmd.sigma,))
+
+    def _on_waypoints(self, cmd: PC.Waypoints, d: _Draft) -> None:
+        d.orders = Orders(
+            "waypoints", self._mission_times(cmd, d.t_now), cmd.points, (0.0,), (d.sigma_now if cmd.sigma is None else cmd.sigma,)
+        )
+
+    def _on_hold(self, cmd: PC.Hold, d: _Draft) -> None:
+        # Idempotent: a second hold keeps the mission of before the first to resume to.
+        d.before_hold = d.cur if d.before_hold is None else d.before_hold
+        cx, cy = self._centroid()
+        d.orders = Orders("waypoints", (d.t_now,), ((cx, cy),), (0.0,), (d.sigma_now,))
+
+    def _on_resume(self, cmd: PC.Resume, d: _Draft) -> None:
+        if d.before_hold is None:
+            raise CommandError("nothing to resume: the fleet is not holding")
+        # The mission of before the hold (its kind, points and times, with any σ_d set since);
+        # the obstacles, contacts and clearances in force now, every one of them acknowledged
+        # since the hold included.
+        d.orders = d.before_hold.orders
+        d.before_hold = None
+
+    def _on_add_obstacle(self, cmd: PC.AddObstacle, d: _Draft) -> None:
+        obs = cmd.obstacle
+        if any(o.id == obs.id for o in d.obstacles):
+            raise CommandError(f"an obstacle with id {obs.id!r} exists already")
+        if any(c.id == obs.id for c in d.contacts) or VESSEL_LIKE.match(obs.id):
+            raise CommandError(f"obstacle add: {obs.id!r} is a contact's id (ids are shared by obstacles and contacts)")
+        self._check_clear_of_vessels(obs)
+        d.obstacles = (*d.obstacles, obs)
+
+    def _on_remove_obstacle(self, cmd: PC.RemoveObstacle, d: _Draft) -> None:
+        if not any(o.id == cmd.id for o in d.obstacles):
+            raise CommandError(f"no obstacle with id {cmd.id!r}")
+        d.obstacles = tuple(o for o in d.obstacles if o.id != cmd.id)
+
+    def _on_add_contact(self, cmd: PC.AddContact, d: _Draft) -> None:
+        d.contacts = (*d.contacts, self._placed(cmd.track, d.t_now, d.contacts, d.obstacles))
+
+    def _on_remove_contact(self, cmd: PC.RemoveContact, d: _Draft) -> None:
+        if any(c.id == cmd.id for c in d.contacts):
+            d.contacts = tuple(c for c in d.contacts if c.id != cmd.id)
+        else:
+            d.cleared = self._cleared(cmd.id, d.cleared, d.t_now)
+
+    _MISSIONS: tuple[type, ...] = (PC.Goto, PC.Track, PC.Waypoints)  # orders that set a mission (and end a hold)
+    _QUERIES: dict[type, Callable[..., dict[str, Any]]] = {
+        PC.Down: _on_down,
+        PC.ListObstacles: _on_list_obstacles,
+        PC.Status: _on_status,
+        PC.ListContacts: _on_list_contacts,
+    }
+    _EDITS: dict[type, Callable[..., None]] = {
+        PC.Goto: _on_goto,
+        PC.SetSigma: _on_set_sigma,
+        PC.Track: _on_track,
+        PC.Waypoints: _on_waypoints,
+        PC.Hold: _on_hold,
+        PC.Resume: _on_resume,
+        PC.AddObstacle: _on_add_obstacle,
+        PC.RemoveObstacle: _on_remove_obstacle,
+        PC.AddContact: _on_add_contact,
+        PC.RemoveContact: _on_remove_contact,
+    }
 
     def _mission_times(self, cmd: PC.Waypoints, t_now: float) -> tuple[float, ...]:
         """When each waypoint of a mission becomes X_h: the first now, each next once the one

@@ -140,3 +140,17 @@ def test_replies_survive_the_wire_and_a_bad_one_is_named():
         C.decode_reply(b'{"ok": false}')
     with pytest.raises(ValueError):
         C.encode_reply({"ok": True, "sim_time_s": float("nan")})
+
+
+def test_every_command_type_has_exactly_one_handler() -> None:
+    """The ground station carries out each command type through one handler of its own (issue 29:
+    it was a 90-line isinstance chain): a query, or an edit of the orders."""
+    import typing
+
+    from fleet_gcs.command_service import CommandService
+    from protocols import commands as C
+
+    kinds = set(typing.get_args(C.Command))
+    assert kinds == set(C.COMMAND_TYPES)
+    queries, edits = set(CommandService._QUERIES), set(CommandService._EDITS)
+    assert not queries & edits and queries | edits == kinds

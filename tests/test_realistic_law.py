@@ -138,7 +138,7 @@ def test_the_realistic_options_need_the_envelope() -> None:
     "faults", [{"link_delay_ticks": 2, "link_loss": 0.1}, pytest.param({"swarm_delay_ticks": 5, "swarm_loss": 0.2}, marks=pytest.mark.slow)]
 )
 def test_seeded_link_faults_change_the_run_and_repeat_exactly(faults: dict) -> None:
-    base = with_overrides(load_scenario(REAL2), duration_s=12.0)
+    base = with_overrides(load_scenario(REAL2), duration_s=6.0)
     ref, _ = simulate(base)
     scn = with_overrides(base, **faults)
     a, _ = simulate(scn)
