@@ -39,13 +39,14 @@ from protocols import payloads, zenoh_keys
 from protocols.scenario import Scenario
 from protocols.zenoh_config import free_tcp_port, session_config
 
-from .exit_codes import EXIT_INTERRUPTED, EXIT_LOST, EXIT_OK, EXIT_UNSAFE
+from .exit_codes import EXIT_LOST
 from .collector import Collector, RouteBoard, vessel_layout
 from .command_service import CommandService, initial_orders
 from .launcher import STARTUP_TIMEOUT_S, Child, FleetOptions, Launcher
 from .run_folder import FLEET_KEY, RUN_JSON, SCENARIO_TOML, SUMMARY_JSON, claim, tlog_path, write_json, write_stored_outputs
 from . import package_version
 from .summary import SCHEMA_VERSION, score
+from .verdict import exit_code, left_the_fleet
 from .trajectory_store import RECORD_DIR, DiskStore, Store, assemble, backfill_adrift, backfill_from_tlogs, part_ticks, release, reserve
 
 ALL_HOLDING_S = 2.0  # every agent out of the roster for this long before the end: the run cannot advance
@@ -587,12 +588,7 @@ class FleetRun:
         # Lost: its agent did not run to the end (it says so in its report), or, without a report,
         # its telemetry and tlog stop before the last tick.
         agent_last = {p["vessel_id"]: (p["report"] or {}).get("last_tick") for p in processes if p["role"] == "agent"}
-        present_last = dict(zip(self.scn.vessel_ids, reported))  # telemetry only (-1: never reported)
-        lost = sorted(
-            v
-            for v in self.scn.vessel_ids
-            if max(agent_last.get(v) if agent_last.get(v) is not None else -1, present_last[v]) < self.scn.ticks - grace_ticks
-        )
+        lost = left_the_fleet(self.scn.vessel_ids, agent_last, reported, self.scn.ticks, grace_ticks)
         agent_reports = [p["report"] for p in processes if p["role"] == "agent" and p["report"]]
         jit = [r["period_jitter"] for r in agent_reports if r.get("period_jitter", {}).get("p50_ms") is not None]
         extra = {
@@ -650,18 +646,14 @@ class FleetRun:
             return self._finish_without_record(outcome, exc, extra)
         self._write_outputs(summary, store)
         unsafe = bool(summary["pair_violations"] or summary["obstacle_violations"] or summary["contact_violations"])
-        if self.disk_error is not None:
-            code = EXIT_LOST  # the run did not complete as planned, or its record is incomplete
-        elif outcome == "down":  # brought down by the operator: still judged on what happened
-            code = EXIT_LOST if summary["lost_vessels"] else EXIT_UNSAFE if unsafe else EXIT_OK
-        elif self.interrupted or outcome == "interrupted":
-            code = EXIT_INTERRUPTED
-        elif outcome != "complete" or summary["lost_vessels"] or lost:
-            code = EXIT_LOST
-        elif unsafe:
-            code = EXIT_UNSAFE
-        else:
-            code = EXIT_OK
+        code = exit_code(
+            outcome,
+            lost=lost,
+            scored_lost=summary["lost_vessels"],
+            unsafe=unsafe,
+            disk_error=self.disk_error is not None,
+            interrupted=self.interrupted,
+        )
         return summary, code
 
     def _lay_out_record(self, finished: set[int], *, in_memory: bool) -> tuple[Store, list[int], int, int]:

@@ -764,7 +764,8 @@ def test_a_flood_of_gotos_waits_as_one_and_a_hold_goes_first(tmp_path: Path) -> 
     acknowledged at once. The supervisor here answers each command after 50 ms."""
     import threading
 
-    from fleet_gcs.mavlink_gateway import MAX_QUEUED_JOBS, Gateway, Link, Tlog
+    from fleet_gcs.gateway_link import MAX_QUEUED_JOBS
+    from fleet_gcs.mavlink_gateway import Gateway, Link, Tlog
     from protocols.scenario import load_scenario
 
     scn = load_scenario(SIM1)
@@ -966,9 +967,10 @@ def test_a_gcs_link_killed_mid_run_comes_back(tmp_path: Path) -> None:
 def test_a_listen_only_tcp_station_is_kept_while_connected(tmp_path: Path, monkeypatch) -> None:  # type: ignore[no-untyped-def]
     """Issue 28: a TCP ground station that only listens (a logger, a plotter) was dropped after
     PEER_EXPIRY_S of silence; it stays while its connection does, and goes when it closes."""
+    import fleet_gcs.gateway_link as GL
     import fleet_gcs.mavlink_gateway as GW
 
-    monkeypatch.setattr(GW, "PEER_EXPIRY_S", 0.3)
+    monkeypatch.setattr(GL, "PEER_EXPIRY_S", 0.3)
     port = free_port()
     link = GW.Link(0, G.parse_endpoint(f"tcpin:127.0.0.1:{port}"), None, None)
     link.open()

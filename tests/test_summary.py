@@ -68,3 +68,27 @@ def test_obstacle_spans_merge_while_unchanged_however_many_orders_came() -> None
     hist += [(2000, (reef,)), (2100, (reef, buoy)), (2200, (reef, moved))]
     spans = _merged_spans(hist, 2500)
     assert spans == [(reef, 0, 2501), (buoy, 0, 2000), (buoy, 2100, 2200), (moved, 2200, 2501)]
+
+
+def test_the_run_verdict_and_its_exit_code_are_pure() -> None:
+    """fleet_gcs.verdict (issue 29: the finish as a pure exit code): every outcome against the
+    exit-code table, and who left the fleet from the agents' reports and the telemetry."""
+    from fleet_gcs.exit_codes import EXIT_INTERRUPTED, EXIT_LOST, EXIT_OK, EXIT_UNSAFE
+    from fleet_gcs.verdict import exit_code, left_the_fleet
+
+    def code(outcome: str, **kw: object) -> int:
+        facts = {"lost": [], "scored_lost": [], "unsafe": False, "disk_error": False, "interrupted": False, **kw}
+        return exit_code(outcome, **facts)  # type: ignore[arg-type]
+
+    assert code("complete") == EXIT_OK and code("complete", unsafe=True) == EXIT_UNSAFE
+    assert code("complete", lost=[3]) == EXIT_LOST and code("complete", scored_lost=[{"id": 3}]) == EXIT_LOST
+    assert code("down") == EXIT_OK and code("down", unsafe=True) == EXIT_UNSAFE  # an ordinary end
+    assert code("down", lost=[3]) == EXIT_OK  # stopped when told to: not lost
+    assert code("down", scored_lost=[{"id": 3}]) == EXIT_LOST
+    assert code("interrupted") == EXIT_INTERRUPTED and code("complete", interrupted=True) == EXIT_INTERRUPTED
+    assert code("stalled") == EXIT_LOST and code("no vessel left in the fleet") == EXIT_LOST
+    assert code("complete", disk_error=True) == EXIT_LOST and code("down", disk_error=True) == EXIT_LOST
+    # Vessel 2 stopped at tick 50 (its agent and its telemetry); vessel 3 has no report and its telemetry ends at 98
+    # (within the grace of 2); vessel 4 has neither.
+    assert left_the_fleet([1, 2, 3, 4], {1: 100, 2: 50, 3: None}, [100, 50, 98, -1], 100, 2) == [2, 4]
+    assert left_the_fleet([1, 2], {}, [100, 99], 100, 0) == [2]
