@@ -31,7 +31,7 @@ from protocols.orders import Orders
 from protocols.obstacles import Obstacle
 from protocols.scenario import Scenario
 
-from vessel_agent.hull_reports import HullReports, ShipReports
+from protocols.hull_reports import HullReports, ShipReports
 
 from .collector import Collector
 from .run_folder import append_orders

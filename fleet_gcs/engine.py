@@ -140,7 +140,7 @@ def _loop(scn, cfg, plant, rec, K, dt, progress, wall0, on_ticks, per_vessel, on
     swarm = _SwarmViews(scn, cfg) if scn.swarm_faults.active or per_vessel else None
     # The whole swarm as one controller, every vessel own, with one reference (what every agent's
     # own would be: each sees the same states at the same tick).
-    whole = VesselController(cfg, scn.seed, own=n)
+    whole = VesselController(cfg, scn.seed, own=n, picture=AisPicture(scn.seed))  # the ships as its AIS receivers know them
     whole.follow(cfg, scn.orders, 0.0, vessels=n)
     own = np.arange(n)
     last_route = None

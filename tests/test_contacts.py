@@ -285,7 +285,7 @@ def test_a_report_that_cannot_be_a_contact_is_counted_not_raised() -> None:
 
     from protocols import payloads
     from protocols import zenoh_keys as K
-    from vessel_agent.hull_reports import HullReports
+    from protocols.hull_reports import HullReports
 
     reports = HullReports(1, None, r_o=3.0, R_o=6.0)
     for vid, x in ((2, 2.0e6), (3, 10.0)):
@@ -341,7 +341,7 @@ def test_ship_reports_keep_the_newest_and_leave_the_scripted_ones_to_the_schedul
     from types import SimpleNamespace
 
     from protocols import payloads
-    from vessel_agent.hull_reports import ShipReports
+    from protocols.hull_reports import ShipReports
 
     key = b"k" * 32
     board = ShipReports(key)

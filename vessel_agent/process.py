@@ -61,7 +61,7 @@ from protocols.links import LinkFaults, SwarmLink
 from protocols.procinfo import cpu_seconds, end_rt_priority, peak_rss_kib
 
 from .controller import VesselController
-from .hull_reports import HullReports, ShipReports
+from protocols.hull_reports import HullReports, ShipReports
 from .law import law_config
 from .law_state import Internals, LawConfig
 from .orders_latch import OrdersLatch

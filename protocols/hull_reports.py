@@ -8,9 +8,9 @@ from __future__ import annotations
 import threading
 from typing import Any
 
-from protocols import payloads
-from protocols.ais import dead_reckoned
-from protocols.contacts import Contact, ContactError, vessel_contact
+from . import payloads
+from .ais import dead_reckoned
+from .contacts import Contact, ContactError, vessel_contact
 
 
 class HullReports:
