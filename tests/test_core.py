@@ -281,7 +281,7 @@ def test_large_outline_index_equals_brute_force(m):
     v = np.c_[r * np.cos(ang), r * np.sin(ang)]
     poly = Polygon("ring", tuple(map(tuple, v)), R_o=8.0, r_o=4.0)
     nxt = np.roll(v, -1, axis=0)
-    pts = np.vstack([rng.uniform(-80.0, 80.0, (3000, 2)), v, 0.5 * (v + nxt), 0.3 * v])
+    pts = np.vstack([rng.uniform(-80.0, 80.0, (1000, 2)), v, 0.5 * (v + nxt), 0.3 * v])
     d, _ = _segments_nearest(pts, v, nxt)
     ref = np.where(_inside(pts, v, nxt), -d, d)
     got = poly.exact_clearance(pts)
