@@ -63,10 +63,16 @@ class ShipReports:
     """Latest report per ship on ``usv/<fleet>/traffic/<id>/contact`` (the traffic process's, or
     anyone's on the fleet's network holding its key), filled by a Zenoh callback."""
 
-    def __init__(self, fleet_key: bytes | None) -> None:
+    def __init__(self, fleet_key: bytes | None, *, keep_scripted: bool = True) -> None:
         self.fleet_key = fleet_key
+        # False (an agent, which knows the scripted ships from its orders): their reports are
+        # dropped by the key's ship id, before the signature and the JSON are checked (a
+        # harbour's hundreds of scripted ships cost an agent next to nothing). True (the
+        # supervisor's `contact list`, which gives their reports' age): every report is kept.
+        self.keep_scripted = keep_scripted
         self.latest: dict[str, tuple[Contact, int]] = {}
         self.malformed = 0
+        self.skipped = 0  # scripted ships' reports dropped unread (keep_scripted False)
         self._lock = threading.Lock()
         self._scripted: frozenset[str] = frozenset()  # ships the orders script (:meth:`script`) ...
         self._others: dict[str, tuple[Contact, int]] = {}  # ... and the latest reports of the rest
@@ -81,6 +87,11 @@ class ShipReports:
             self._others = {k: v for k, v in self.latest.items() if k not in ids}
 
     def on_sample(self, sample: Any) -> None:
+        if not self.keep_scripted:
+            parts = str(sample.key_expr).split("/")
+            if len(parts) >= 2 and parts[-2] in self._scripted:
+                self.skipped += 1  # (a forged key only drops a report this reader would not use)
+                return
         try:
             contact, t_us = payloads.decode_contact_report(payloads.unseal(self.fleet_key, bytes(sample.payload)))
             if str(sample.key_expr).split("/")[-2:-1] != [contact.id]:

@@ -369,6 +369,15 @@ def test_ship_reports_keep_the_newest_and_leave_the_scripted_ones_to_the_schedul
     board.script(frozenset())
     ((c, age),) = board.unscripted(6.0)
     assert c.id == "tug" and age == pytest.approx(1.0)
+    # An agent's board (issue 28: 500 far scripted ships): their reports are dropped by the key's
+    # ship id, unread; the others' are read and checked as before.
+    agent = ShipReports(key, keep_scripted=False)
+    agent.script(frozenset({"tug"}))
+    agent.on_sample(sample("tug", 4.0))
+    agent.on_sample(SimpleNamespace(key_expr="usv/f/traffic/tug/contact", payload=b"not sealed"))
+    assert (agent.skipped, agent.malformed, agent.latest) == (2, 0, {})
+    agent.on_sample(SimpleNamespace(key_expr="usv/f/traffic/ferry/contact", payload=b"not sealed"))
+    assert agent.malformed == 1
 
 
 def test_a_ship_that_starts_on_top_of_a_vessel_is_refused(tmp_path: Path) -> None:

@@ -160,7 +160,9 @@ class Agent:
         self.fleet_key = fleet_key  # Zenoh payloads are sealed with it: a rogue peer cannot inject
         # The plants' reports of their hulls: a vessel that left the roster is still avoided.
         self.hulls = HullReports(vessel_id, fleet_key, r_o=cfg.safe.r_r, R_o=cfg.safe.R_r)
-        self.ships = ShipReports(fleet_key)  # ships reported on the traffic keys (those not scripted are avoided too)
+        # Ships reported on the traffic keys: those the orders do not script are avoided too (the
+        # scripted ones' reports are dropped unread: the agent has their schedule).
+        self.ships = ShipReports(fleet_key, keep_scripted=False)
         self._scripted_of: tuple[Any, ...] | None = None  # the orders' ships that ``ships`` was told are scripted
         # The reference, the scripted ships as this vessel's AIS receiver knows them (the same
         # reports, from the run's seed, as in the in-process engine) and the law's filters.
