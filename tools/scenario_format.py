@@ -111,8 +111,8 @@ MEANING = {
     },
     "[orders]": {
         "kind": "`waypoints` (X_h holds each point from its time on) or `track` (piecewise linear on the clock)",
-        "points": "the array [[orders.points]]",
-        "sigma": "the array [[orders.sigma]]",
+        "points": "the points, as the tables [[orders.points]] below",
+        "sigma": "the σ_d schedule, as the tables [[orders.sigma]] below",
     },
     "[[orders.points]]": {"t": "from this time on [s], strictly increasing", "x": "north [m]", "y": "east [m]"},
     "[[orders.sigma]]": {"t": "from this time on [s], strictly increasing", "sigma_d": "the desired distance variance σ_d [m²]"},
@@ -287,7 +287,7 @@ def render() -> str:
                 if not any(name in f for f in forms[table]):
                     raise SystemExit(f"{table} {name}: a field the reader does not accept")
             if table == "[gains]":
-                rows.insert(0, ("K1", "[k11, k22, k33]", "", "", "the three K₁ gains at once"))
+                rows.insert(0, ("K1", "array of 3 numbers", "none", "", "the three K₁ gains at once (over k11, k22, k33 given apart)"))
         else:
             keys: list[str] = []
             for form in forms[table]:
