@@ -16,7 +16,7 @@ import numpy as np
 
 from protocols.obstacles import within_reach
 
-from .safety import Body, bodies, orca_constraints
+from .safety import Body, bodies, bodies_in_reach, orca_constraints
 
 if TYPE_CHECKING:
     from .law_state import LawConfig
@@ -40,16 +40,8 @@ def orca_half_planes(
         safe = np.full(k, cfg.safe.r_r + p.margin_m)
         a, b = orca_constraints(p_own, v_own, positions[neighbours], vel_all[neighbours], safe, np.full(k, 0.5), p.orca_horizon_s, cfg.dt)
         a_all.append(a), b_all.append(b)
-    here = p_own[None, :]
     look = p.reach_m + env.cruise_speed * p.lookahead_s
-    for obs, vel in bodies(cfg.obstacles, moving):
-        speed = math.hypot(vel[0], vel[1])
-        if not within_reach(obs, here, look + speed * p.lookahead_s)[0]:
-            continue
-        d, normal = obs.nearest(here)
-        d0, n0 = float(d[0]), normal[0]
-        point = p_own - d0 * n0 if d0 > 0.0 else p_own + n0  # the nearest outline point (inside: push out)
-        radius = np.array([obs.r_o + p.margin_m])
+    for _, _, vel, _, _, point, radius in bodies_in_reach(cfg.obstacles, moving, p_own, look, p.lookahead_s, p.margin_m):
         a, b = orca_constraints(p_own, v_own, point[None, :], vel[None, :], radius, np.ones(1), p.orca_horizon_s, cfg.dt)
         a_all.append(a), b_all.append(b)
     both = (np.concatenate(a_all), np.concatenate(b_all)) if a_all else (np.zeros((0, 2)), np.zeros(0))

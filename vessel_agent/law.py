@@ -27,7 +27,8 @@ from protocols.vessel import PSI, R, U, V, earth_velocity, wrap
 
 from .law_state import FilterState, Internals, LawConfig
 from .potentials import pair_gradient, ring_gradient_along
-from .realistic import ASTERN_SHARE, Body, bodies, bounded_layers, prioritised_sum, safe_commands, saturated, steering
+from .realistic import ASTERN_SHARE, bounded_layers, prioritised_sum, safe_commands, saturated, steering
+from .safety import Body, bodies
 from . import evasion
 from .colregs import RulesConfig
 from .reference import OrderReference, Pace, straight

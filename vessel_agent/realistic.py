@@ -42,14 +42,14 @@ import numpy as np
 
 from protocols.vessel import PSI, R, U, V, wrap
 
-from protocols.obstacles import faces_within, within_reach
+from protocols.obstacles import faces_within
 from . import evasion
 from .potentials import neighbour_candidates
 from .safety import (
     Body,
     allowed_closing_speed,
+    bodies_in_reach,
     barrier_terms,
-    bodies,
     closest_in_interval,
     closest_in_polygon_disc,
     orca_constraints,
@@ -171,18 +171,10 @@ def _safety_constraints(
         course_b.append(allowed_closing_speed(h_eff, decel * p.steer_share, p.recovery_rate))
         surge_a.append(a)
         surge_b.append(allowed_closing_speed(h_eff, decel * np.abs(a @ heading), p.recovery_rate))
-    here = p_own[None, :]
     look = p.reach_m + env.cruise_speed * p.lookahead_s
     fixed = len(cfg.obstacles)
-    for n_body, (obs, vel) in enumerate(bodies(cfg.obstacles, moving)):
+    for n_body, obs, vel, speed, d0, point, radius in bodies_in_reach(cfg.obstacles, moving, p_own, look, p.lookahead_s, p.margin_m):
         contact = n_body >= fixed
-        speed = math.hypot(vel[0], vel[1])
-        if not within_reach(obs, here, look + speed * p.lookahead_s)[0]:
-            continue
-        d, normal = obs.nearest(here)
-        d0, n0 = float(d[0]), normal[0]
-        point = p_own - d0 * n0 if d0 > 0.0 else p_own + n0  # the nearest outline point (inside: push out)
-        radius = np.array([obs.r_o + p.margin_m])
         if d0 - obs.r_o - p.margin_m > 0.0 and not (contact and rollout):
             # Look ahead: leave the obstacle's velocity obstacle over the horizon (whole share).
             a, b = orca_constraints(p_own, v_own, point[None, :], vel[None, :], radius, np.ones(1), p.lookahead_s, cfg.dt)

@@ -34,7 +34,9 @@ import math
 
 import numpy as np
 
-from protocols.obstacles import Obstacle
+from collections.abc import Iterator
+
+from protocols.obstacles import Obstacle, within_reach
 
 _EPS = 1e-12
 _BISECTION_STEPS = 60
@@ -49,6 +51,24 @@ _STILL.flags.writeable = False
 def bodies(static: tuple[Obstacle, ...], moving: tuple[Body, ...] = ()) -> list[Body]:
     """The fixed obstacles (at rest) and the moving bodies, in that order."""
     return [(o, _STILL) for o in static] + list(moving)
+
+
+def bodies_in_reach(
+    static: tuple[Obstacle, ...], moving: tuple[Body, ...], p_own: np.ndarray, look: float, lookahead_s: float, margin_m: float
+) -> Iterator[tuple[int, Obstacle, np.ndarray, float, float, np.ndarray, np.ndarray]]:
+    """Each body of :func:`bodies` whose outline may lie within ``look`` of ``p_own``, grown by
+    what the body itself runs in ``lookahead_s``: (its index, the obstacle, its velocity, its
+    speed, the signed distance to its outline, the nearest outline point (from inside: pushed
+    out, a metre along the normal) and the clearance radius r_o + ``margin_m`` as a (1,) array)."""
+    here = p_own[None, :]
+    for k, (obs, vel) in enumerate(bodies(static, moving)):
+        speed = math.hypot(vel[0], vel[1])
+        if not within_reach(obs, here, look + speed * lookahead_s)[0]:
+            continue
+        d, normal = obs.nearest(here)
+        d0, n0 = float(d[0]), normal[0]
+        point = p_own - d0 * n0 if d0 > 0.0 else p_own + n0
+        yield k, obs, vel, speed, d0, point, np.array([obs.r_o + margin_m])
 
 
 # ----------------------------------------------------------------------------------------------
