@@ -81,7 +81,7 @@ def test_the_paper_law_with_the_same_limits_is_unsafe() -> None:
 
 
 def test_realistic_sim1_reaches_the_first_points_of_the_track_safely() -> None:
-    scn = with_overrides(load_scenario(REAL1), duration_s=120.0)
+    scn = with_overrides(load_scenario(REAL1), duration_s=95.0)  # the second point is reached at 84 s
     traj, wall = simulate(scn)
     s = summarize(scn, traj, engine="inprocess", seed=scn.seed, wall_time_s=wall)
     assert s["pair_violations"] == 0
