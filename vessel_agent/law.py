@@ -394,7 +394,7 @@ def control_step(
     return np.stack([tau_u, tau_r], axis=1), sw.internals(theta, speed, speed_d, surge_d, psi_d, s1, s2, pdot_d), new
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)  # (not frozen: built every tick, and a frozen init costs a setattr call per field)
 class _SwarmTerms:
     """What both laws compute alike from the roster's states (Sections 3.1 and 3.2): the own
     rows, every vessel's earth-frame velocity, the flocking error and the potential gradients."""
