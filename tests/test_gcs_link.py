@@ -826,11 +826,17 @@ def test_a_flood_of_gotos_waits_as_one_and_a_hold_goes_first(tmp_path: Path) -> 
         assert finals[mav.MAV_CMD_DO_SET_MODE] == [mav.MAV_RESULT_ACCEPTED] and gw.mode == "HOLD"
         hold_at = next(i for i, c in enumerate(asked) if isinstance(c, PC.Hold))
         assert all(not isinstance(c, PC.Goto) for c in asked[hold_at + 1 :]), asked[hold_at:]  # nothing queued overrode it
-        # Every goto got its verdict: carried out, or replaced by a newer one while it waited.
-        assert pump(5.0, lambda: len(finals[mav.MAV_CMD_DO_REPOSITION]) >= n), len(finals[mav.MAV_CMD_DO_REPOSITION])
-        got = finals[mav.MAV_CMD_DO_REPOSITION]
+        # Every goto that reached the link got exactly one verdict: carried out, or replaced by a
+        # newer one while it waited. (Counted on the link's side: on a loaded machine the kernel
+        # drops a few datagrams of a 5000-datagram burst, either way, as it may on any network.)
+        arrived = lambda: link.counts["frames_in"] - 2  # (the heartbeat and the HOLD apart)
+        verdicts = lambda: gw.counts["ack_ACCEPTED"] + gw.counts["ack_TEMPORARILY_REJECTED"] - 1  # (the HOLD apart)
+        assert pump(5.0, lambda: verdicts() >= arrived()), (verdicts(), arrived())
+        assert verdicts() == arrived() >= 0.98 * n, (verdicts(), arrived())
         sent = sum(isinstance(c, PC.Goto) for c in asked)
-        assert got.count(mav.MAV_RESULT_ACCEPTED) == sent and got.count(mav.MAV_RESULT_TEMPORARILY_REJECTED) == n - sent
+        assert gw.counts["ack_ACCEPTED"] - 1 == sent and gw.counts["ack_TEMPORARILY_REJECTED"] == arrived() - sent
+        got = finals[mav.MAV_CMD_DO_REPOSITION]  # what the station received of them
+        assert len(got) >= 0.98 * n and got.count(mav.MAV_RESULT_ACCEPTED) <= sent, (len(got), sent)
         assert sent < n // 10 and in_progress < 5 * sent + 10, (sent, in_progress)
         print(f"{n} gotos: {sent} sent to the supervisor, {n - sent} replaced while waiting; HOLD acknowledged after {took:.2f} s")
         # COMMAND_INT's frame is read (it used to be ignored: every x, y was taken as lat, lon).
