@@ -274,7 +274,11 @@ class RerunTelemetry:
         self._lost_shown: set[str] = set()
         self._routes_shown: set[str] = set()
         self.ships: list[tuple[TrafficTrack, float]] = [(tr, 0.0) for tr in scn.contacts]  # (ship, in force from [s])
-        self._undrawn: dict[str, tuple[TrafficTrack, list[tuple[np.ndarray, np.ndarray]]]] = {}  # far ships' poses not yet sent
+        # Ships that left (removed, or on a new track) at a time whose ticks a later flush may still
+        # bring: (ship, in force from, until [s]), drawn up to then and dropped once a flush is past it.
+        self._leaving: list[tuple[TrafficTrack, float, float]] = []
+        # Poses not yet sent, per (ship id, in force from): far ships' batches, a leaving ship's last.
+        self._undrawn: dict[tuple[str, float], tuple[TrafficTrack, list[tuple[np.ndarray, np.ndarray]]]] = {}
 
     def _series(self, path: str, name: str, color: tuple[int, ...], width: float = 1.5) -> None:
         self.rec.log(path, rr.SeriesLines(colors=[color], names=[name], widths=[width]), static=True)
@@ -441,7 +445,7 @@ class RerunTelemetry:
                 indexes=[rr.TimeColumn(TIMELINE, duration=t[ring])],
                 columns=rr.LineStrips2D.columns(strips=rings).partition([1] * len(rings)),
             )
-        if self.ships:
+        if self.ships or self._leaving:
             self._send_contacts(t, ring, masked, scalars)
         scalars("swarm/e1", centroid[:, 0] - target[:, 0])
         scalars("swarm/e2", centroid[:, 1] - target[:, 1])
@@ -481,10 +485,13 @@ class RerunTelemetry:
         came to any hull per tick. A ship farther than FAR_DRAW_M from every vessel is drawn once
         FAR_DRAW_SPAN_S of its track is pending (and at the end, :meth:`close`): Rerun's cost is
         per call, and a harbour's hundreds of far ships cost the supervisor a call each per flush."""
-        tracks = [tr for tr, _ in self.ships]
-        t_from = np.array([t0 for _, t0 in self.ships])
+        entries = [(tr, t0, math.inf) for tr, t0 in self.ships] + self._leaving
+        tracks = [tr for tr, _, _ in entries]
+        t_from = np.array([t0 for _, t0, _ in entries])
+        t_until = np.array([t1 for _, _, t1 in entries])
         where = track_positions(tracks, t)  # (S, K, 3): every ship at once
-        where[t[None, :] < t_from[:, None] - 1e-9] = np.nan  # a ship added at run time is not on the map before
+        # On the map only while in force: from when it was added, until it left.
+        where[(t[None, :] < t_from[:, None] - 1e-9) | (t[None, :] >= t_until[:, None] - 1e-9)] = np.nan
         S, K = where.shape[:2]
         vessels = np.nan_to_num(masked, nan=1e12)
         nearest = np.empty((S, K))
@@ -499,17 +506,21 @@ class RerunTelemetry:
         closest = nearest.min(axis=0) if S else np.full(len(t), np.inf)
         shown = ring[None, :] & np.isfinite(where).all(axis=2)
         for i in np.nonzero(shown.any(axis=1))[0]:
-            tr, keep = tracks[i], shown[i]
-            pending = self._undrawn.setdefault(tr.id, (tr, []))[1]
+            tr, keep, key = tracks[i], shown[i], (tracks[i].id, float(t_from[i]))
+            pending = self._undrawn.setdefault(key, (tr, []))[1]
             pending.append((t[keep], where[i, keep]))
             if nearest[i].min() < FAR_DRAW_M or float(t[keep][-1] - pending[0][0][0]) >= FAR_DRAW_SPAN_S:
-                self._draw_ship(tr.id)
+                self._draw_ship(key)
+        if self._leaving and len(t):
+            for tr, t0, t1 in [e for e in self._leaving if t[-1] >= e[2] - 1e-9]:  # past their end: the last of them
+                self._draw_ship((tr.id, t0))
+                self._leaving.remove((tr, t0, t1))
         scalars("swarm/min/contact", np.where(np.isfinite(closest), closest, np.nan))
 
-    def _draw_ship(self, ship_id: str) -> None:
-        """The hull and r_o band of ship ``ship_id`` at each of its pending poses, in two calls:
-        one body-frame outline placed at every pose."""
-        tr, pending = self._undrawn.pop(ship_id, (None, []))
+    def _draw_ship(self, key: tuple[str, float]) -> None:
+        """The hull and r_o band of ship ``key`` (its id, in force from) at each of its pending
+        poses, in two calls: one body-frame outline placed at every pose."""
+        tr, pending = self._undrawn.pop(key, (None, []))
         if tr is None or not pending:
             return
         times = np.concatenate([tk for tk, _ in pending])
@@ -526,9 +537,11 @@ class RerunTelemetry:
         """The scripted ships in force from sim time ``t`` (``fleet-gcs contact add|remove``): a new
         one gets its hull, band and track styled, a removed one is cleared from the map."""
         now = {tr.id: tr for tr in tracks}
-        for tr, _ in self.ships:
+        for tr, t0 in self.ships:
             if now.get(tr.id) != tr:
-                self._draw_ship(tr.id)  # its poses until now, before it goes or takes a new track
+                # It goes or takes a new track: its poses until now, which the ticks of a later
+                # flush may still bring (a lockstep fleet runs on between flushes), are drawn then.
+                self._leaving.append((tr, t0, t))
             if tr.id not in now:
                 self.rec.set_time(TIMELINE, duration=t)
                 self.rec.log(f"map/world/contacts/{tr.id}", rr.Clear(recursive=True))
@@ -627,8 +640,8 @@ class RerunTelemetry:
         """Draw the far ships' pending poses, then flush, close and compact the recording; on a
         dead or stuck file sink (a full disk: the SDK's flush can wait for ever), only note it
         (``failed``) after CLOSE_FLUSH_S."""
-        for ship_id in list(self._undrawn):
-            self._draw_ship(ship_id)
+        for key in list(self._undrawn):
+            self._draw_ship(key)
         try:
             self.rec.flush(timeout_sec=CLOSE_FLUSH_S)
         except Exception as exc:  # noqa: BLE001 - rerun-sdk raises a bare RuntimeError on a dead sink or a timeout

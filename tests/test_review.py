@@ -90,8 +90,8 @@ def test_far_ships_are_drawn_in_batches_and_every_pose_reaches_the_recording(tmp
     for k0 in range(0, K, 100):  # 2 s flushes, as a lockstep supervisor makes them
         tele.send_ticks(traj, k0, min(k0 + 99, K - 1))
         if k0 == 0:
-            assert "far" in tele._undrawn and "ship" not in tele._undrawn  # the far one waits, the near one is on the map
-    assert "far" in tele._undrawn  # drawn twice, 5 s of poses each time; the last 2 s wait ...
+            assert ("far", 0.0) in tele._undrawn and ("ship", 0.0) not in tele._undrawn  # the far one waits, the near one is on the map
+    assert ("far", 0.0) in tele._undrawn  # drawn twice, 5 s of poses each time; the last 2 s wait ...
     tele.close()  # ... until the end
     rows: dict[str, int] = {}
     for c in RrdReader(tmp_path / "t.rrd").stream().filter(content=["/map/world/contacts/**"]).to_chunks():
@@ -100,6 +100,35 @@ def test_far_ships_are_drawn_in_batches_and_every_pose_reaches_the_recording(tmp
     samples = round(float(traj["t"][-1]) / tm.SAMPLE_S) + 1
     for ship in ("ship", "far"):
         assert rows[f"/map/world/contacts/{ship}/hull"] == samples and rows[f"/map/world/contacts/{ship}/r_o"] == samples, rows
+
+
+def test_a_ship_added_and_removed_between_two_flushes_is_drawn(tmp_path: Path) -> None:
+    """A lockstep fleet runs on between the supervisor's flushes: a ship added at 2 s and removed
+    at 3.5 s, both within one flush of 0-6 s (`fleet-gcs contact add`, then `remove`), is drawn
+    at its 10 Hz poses from 2 s to 3.5 s, and the flush after it knows it no more. Before, it was
+    never drawn: the flush came after its removal."""
+    import dataclasses
+
+    from fleet_gcs import telemetry as tm
+    from fleet_gcs.engine import simulate, with_overrides
+    from protocols.contacts import TrafficTrack
+    from rerun.chunk import RrdReader
+
+    scn = with_overrides(load_scenario(ROOT / "scenarios" / "paper_sim1.toml"), duration_s=8.0)
+    traj, _ = simulate(scn)
+    tug = TrafficTrack.straight("tug", 30.0, 6.0, 300.0, 300.0, 0.0, 2.0)
+    tele = tm.RerunTelemetry(dataclasses.replace(scn, contacts=()), tmp_path / "t.rrd", engine="test", seed=1)
+    tele.set_ships(2.0, (tug,))
+    tele.set_ships(3.5, ())
+    tele.send_ticks(traj, 0, 300)  # 0-6 s, after both
+    assert not tele._leaving and not tele._undrawn
+    tele.send_ticks(traj, 301, len(traj["t"]) - 1)
+    tele.close()
+    rows: dict[str, int] = {}
+    for c in RrdReader(tmp_path / "t.rrd").stream().filter(content=["/map/world/contacts/**"]).to_chunks():
+        if not c.is_static:
+            rows[str(c.entity_path)] = rows.get(str(c.entity_path), 0) + c.num_rows
+    assert rows["/map/world/contacts/tug/hull"] == round(1.5 / tm.SAMPLE_S) and rows["/map/world/contacts/tug/r_o"] == 15, rows
 
 
 def test_hatching_lies_inside_the_polygon() -> None:
