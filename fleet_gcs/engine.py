@@ -241,8 +241,7 @@ class _SwarmViews:
             tau_i, internals, x_h_dot = self.controllers[i].tick(t, states, np.array([self.order.index(i)]), tracks=self.tracks)
             tau[i] = tau_i[0]
             _record(rec, k, internals, slice(i, i + 1))
-        first = self.refs[self.order[0]]
-        return tau, first.target, x_h_dot
+        return tau, self.controllers[self.order[0]].reference.target, x_h_dot
 
     @property
     def refs(self) -> list:  # type: ignore[type-arg]

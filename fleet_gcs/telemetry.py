@@ -511,10 +511,11 @@ class RerunTelemetry:
             pending.append((t[keep], where[i, keep]))
             if nearest[i].min() < FAR_DRAW_M or float(t[keep][-1] - pending[0][0][0]) >= FAR_DRAW_SPAN_S:
                 self._draw_ship(key)
-        if self._leaving and len(t):
-            for tr, t0, t1 in [e for e in self._leaving if t[-1] >= e[2] - 1e-9]:  # past their end: the last of them
-                self._draw_ship((tr.id, t0))
-                self._leaving.remove((tr, t0, t1))
+        if self._leaving and len(t):  # a flush past a leaving ship's end: the last of its poses
+            for tr, t0, t1 in self._leaving:
+                if t[-1] >= t1 - 1e-9:
+                    self._draw_ship((tr.id, t0))
+            self._leaving = [e for e in self._leaving if t[-1] < e[2] - 1e-9]
         scalars("swarm/min/contact", np.where(np.isfinite(closest), closest, np.nan))
 
     def _draw_ship(self, key: tuple[str, float]) -> None:

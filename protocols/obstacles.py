@@ -293,7 +293,6 @@ class EdgeChunks:
                               np.maximum.reduceat(boxes[:, 2], cuts), np.maximum.reduceat(boxes[:, 3], cuts)], axis=1)  # fmt: skip
             firsts = firsts[cuts]
             self.levels.append((boxes, firsts))
-        self.boxes = self.levels[0][0]  # (c, 4) the leaves' boxes
         root = self.levels[-1][0]
         self.bbox = np.array([[root[:, 0].min(), root[:, 1].min(), root[:, 2].max(), root[:, 3].max()]])
 
@@ -325,6 +324,12 @@ class EdgeChunks:
         offset = np.arange(len(rows)) - np.repeat(np.cumsum(count) - count, count)
         return rows, np.repeat(start, count) + offset
 
+    def _roots(self, k: int) -> tuple[int, np.ndarray, np.ndarray]:
+        """(the root level, and the (point, node) pairs of k points with every root node)."""
+        top = len(self.levels) - 1
+        n_root = len(self.levels[top][0])
+        return top, np.repeat(np.arange(k), n_root), np.tile(np.arange(n_root), k)
+
     def clearance(self, points: np.ndarray) -> np.ndarray:
         """Signed distance (k,) from each point to the outline: negative inside."""
         block = max(1, CHUNK_CELLS // (EDGE_FANOUT * EDGE_CHUNK))
@@ -336,16 +341,13 @@ class EdgeChunks:
     def _clearance(self, p: np.ndarray) -> np.ndarray:
         dist = self._distance(p)
         inside = np.zeros(len(p), dtype=bool)
-        in_box = np.nonzero(_pair_box_distance(self.bbox[np.zeros(len(p), dtype=np.intp)], p) == 0.0)[0]
+        in_box = np.nonzero(box_distance(self.bbox, p)[:, 0] == 0.0)[0]
         if in_box.size:
             inside[in_box] = self._crossing_count(p[in_box]) % 2 == 1
         return np.where(inside, -dist, dist)
 
     def _distance(self, p: np.ndarray) -> np.ndarray:
-        top = len(self.levels) - 1
-        n_root = len(self.levels[top][0])
-        rows = np.repeat(np.arange(len(p)), n_root)
-        nodes = np.tile(np.arange(n_root), len(p))
+        top, rows, nodes = self._roots(len(p))
         ub = np.full(len(p), np.inf)
         for level in range(top, -1, -1):
             boxes, firsts = self.levels[level]
@@ -368,10 +370,7 @@ class EdgeChunks:
         return best
 
     def _crossing_count(self, q: np.ndarray) -> np.ndarray:
-        top = len(self.levels) - 1
-        n_root = len(self.levels[top][0])
-        rows = np.repeat(np.arange(len(q)), n_root)
-        nodes = np.tile(np.arange(n_root), len(q))
+        top, rows, nodes = self._roots(len(q))
         for level in range(top, -1, -1):
             bx = self.levels[level][0][nodes]
             y, x = q[rows, 1], q[rows, 0]

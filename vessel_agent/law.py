@@ -413,7 +413,7 @@ class _SwarmTerms:
     obs_clamps: np.ndarray  # (m,)
     phi: np.ndarray  # (m, 2) φ_i = k₁·obstacle gradient + k₂·pair gradient (Eq. 14)
 
-    def internals(self, theta, speed, speed_d, surge_d, psi_d, s1, s2, pdot_d) -> Internals:  # type: ignore[no-untyped-def]
+    def internals(self, theta, speed, speed_d, surge_d, psi_d, s1, s2, pdot_d, relax=None) -> Internals:  # type: ignore[no-untyped-def]
         """The tick's internals: these terms with the layers' own (Internals' fields)."""
         return Internals(
             e_h=self.e_h,
@@ -430,6 +430,7 @@ class _SwarmTerms:
             pdot_d=pdot_d,
             pair_clamps=self.pair_clamps,
             obstacle_clamps=self.obs_clamps,
+            relax=relax,
         )
 
 
@@ -631,6 +632,5 @@ def _realistic_step(
     else:  # ablation: the paper's sliding-mode layers on the realistic plan (the plant clips them)
         filt = _coast_paper_filter(g, filt, gap, cfg.dt)
         tau_u, tau_r, theta, s1, s2, _, new = _paper_layers(cfg, me, psi_d, speed_d, speed, filt, gap, surge_target=surge_d)
-    internals = sw.internals(theta, speed, speed_d, surge_d, psi_d, s1, s2, course)
-    internals.relax = relax
+    internals = sw.internals(theta, speed, speed_d, surge_d, psi_d, s1, s2, course, relax)
     return np.stack([tau_u, tau_r], axis=1), internals, new

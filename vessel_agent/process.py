@@ -57,11 +57,11 @@ from protocols import payloads, zenoh_keys
 from protocols.child import OrphanWatch, parse_endpoint, write_port_file
 from protocols.zenoh_config import session_config
 from protocols.contacts import Contact
+from protocols.hull_reports import HullReports, ShipReports
 from protocols.links import LinkFaults, SwarmLink
 from protocols.procinfo import cpu_seconds, end_rt_priority, peak_rss_kib
 
 from .controller import VesselController
-from protocols.hull_reports import HullReports, ShipReports
 from .law import law_config
 from .law_state import Internals, LawConfig
 from .orders_latch import OrdersLatch
