@@ -401,28 +401,39 @@ def clearance(obstacle: Obstacle, points: np.ndarray) -> np.ndarray:
     return obstacle.nearest(points)[0]
 
 
-def faces_within(obstacle: Obstacle, point: np.ndarray, reach: float) -> tuple[np.ndarray, np.ndarray]:
-    """Distances (k,) and outward unit normals (k, 2) from one point to every face of the obstacle
-    nearer than ``reach``: for a polygon, the nearest point of each of its edges (so that a
-    barrier sees a concave corner's other edge before it becomes the nearest); for a circle, its
-    outline. A point inside the obstacle gets the single nearest face, with a negative distance."""
-    p = np.asarray(point, dtype=float).reshape(1, 2)
+def faces_within(
+    obstacle: Obstacle, points: np.ndarray, reach: float, nearest: tuple[np.ndarray, np.ndarray] | None = None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The faces of the obstacle nearer than ``reach`` to each of k points: distances (k, f),
+    outward unit normals (k, f, 2) and which of the f slots are faces within reach (k, f).
+
+    For a polygon, a slot per edge: the nearest point of each edge (so that a barrier sees a
+    concave corner's other edge before it becomes the nearest); for a circle, its outline. A
+    point inside the obstacle gets the single nearest face, with a negative distance, in slot 0.
+    ``nearest``: the obstacle's :meth:`nearest` of the points, if the caller has it. Elementwise:
+    a point's faces do not depend on the other points.
+    """
+    p = np.asarray(points, dtype=float).reshape(-1, 2)
+    d0, n0 = obstacle.nearest(p) if nearest is None else nearest
     if isinstance(obstacle, Circle):
-        d, n = obstacle.nearest(p)
-        keep = d < reach
-        return d[keep], n[keep]
-    d0, n0 = obstacle.nearest(p)
-    if d0[0] <= 0.0:
-        return d0, n0
+        return d0[:, None], n0[:, None, :], (d0 < reach)[:, None]
     a, b = obstacle._verts, obstacle._next
-    ab = b - a
-    ab2 = np.einsum("ij,ij->i", ab, ab)
-    t = np.clip(np.einsum("ij,ij->i", p - a, ab) / np.where(ab2 > 0, ab2, 1.0), 0.0, 1.0)
-    foot = a + t[:, None] * ab
-    rel = p - foot
-    d = np.hypot(rel[:, 0], rel[:, 1])
+    abx, aby = b[:, 0] - a[:, 0], b[:, 1] - a[:, 1]
+    ab2 = abx * abx + aby * aby
+    px, py = p[:, 0:1], p[:, 1:2]
+    t = np.clip(((px - a[:, 0]) * abx + (py - a[:, 1]) * aby) / np.where(ab2 > 0, ab2, 1.0), 0.0, 1.0)
+    rx = px - (a[:, 0] + t * abx)
+    ry = py - (a[:, 1] + t * aby)
+    d = np.hypot(rx, ry)
     keep = (d < reach) & (d > 1e-12)
-    return d[keep], rel[keep] / d[keep][:, None]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        normal = np.stack([rx / d, ry / d], axis=-1)
+    inside = d0 <= 0.0
+    if inside.any():
+        d[inside, 0], normal[inside, 0] = d0[inside], n0[inside]
+        keep[inside] = False
+        keep[inside, 0] = True
+    return d, normal, keep
 
 
 def within_reach(obstacle: Obstacle, points: np.ndarray, reach: float) -> np.ndarray:

@@ -40,7 +40,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from model.obstacles import faces_within
+from model.obstacles import faces_within, within_reach
 from model.vessel import PSI, R, U, V, wrap
 
 from . import evasion
@@ -51,9 +51,9 @@ from .safety import (
     Body,
     allowed_closing_speed,
     barrier_terms,
-    bodies_in_reach,
-    closest_in_interval,
-    closest_in_polygon_disc,
+    bodies,
+    closest_in_interval_many,
+    closest_in_polygon_disc_many,
     orca_constraints,
 )
 from .state import FilterState, Internals
@@ -124,82 +124,153 @@ def pair_gap(h: np.ndarray, receding: np.ndarray, lead_decel: np.ndarray) -> np.
     return h * np.where(h > 0.0, share, 1.0) + ahead * ahead / (2.0 * lead_decel)
 
 
-def _safety_constraints(
+class _Rows:
+    """Every own vessel's half-planes a·v ≤ b, in padded (m, K) blocks: row j of vessel k is a
+    constraint where ``on[k, j]``. The course solves all of a vessel's rows (``b_course``); the
+    surge guarantee those with ``surge[k, j]`` (``b_surge``). A vessel's rows keep their order:
+    neighbours, then each body in turn (its velocity obstacle, then its faces)."""
+
+    def __init__(self, m: int) -> None:
+        self.m = m
+        self.blocks: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None, np.ndarray]] = []
+
+    def add(self, who: np.ndarray, a: np.ndarray, b_course: np.ndarray, b_surge: np.ndarray | None, on: np.ndarray) -> int:
+        """Rows for vessels ``who`` (s,): a (s, f, 2), b (s, f), on (s, f); no ``b_surge``: the
+        course's only. Returns the block's place (:meth:`put` fills a reserved one later)."""
+        self.blocks.append((who, a, b_course, b_surge, on))
+        return len(self.blocks) - 1
+
+    def put(self, place: int, a: np.ndarray, b_course: np.ndarray) -> None:
+        who, _, _, b_surge, on = self.blocks[place]
+        self.blocks[place] = (who, a, b_course, b_surge, on)
+
+    def stack(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        m = self.m
+        width = sum(a.shape[1] for _, a, _, _, _ in self.blocks)
+        a_all = np.zeros((m, width, 2))
+        bc, bs = np.zeros((m, width)), np.zeros((m, width))
+        on, surge = np.zeros((m, width), dtype=bool), np.zeros((m, width), dtype=bool)
+        col = 0
+        for who, a, b_course, b_surge, mask in self.blocks:
+            f = a.shape[1]
+            cols = slice(col, col + f)
+            a_all[who, cols], bc[who, cols], on[who, cols] = a, b_course, mask
+            if b_surge is not None:
+                bs[who, cols], surge[who, cols] = b_surge, mask
+            col += f
+        return a_all, bc, bs, on, surge
+
+
+def _barrier_rows(
     cfg: "LawConfig",
-    i: int,
+    own: np.ndarray,
     positions: np.ndarray,
     vel_all: np.ndarray,
-    neighbours: np.ndarray,
+    rows: np.ndarray,
+    cols: np.ndarray,
     heading: np.ndarray,
-    moving: tuple[Body, ...] = (),
+    moving: tuple[Body, ...],
+    relevant: np.ndarray | None,
     *,
     rollout: bool = False,
-) -> tuple[tuple[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]:
-    """Own vessel ``i``'s half-planes a·v ≤ b: (for the course, for the surge guarantee).
+) -> _Rows:
+    """Every own vessel's half-planes a·v ≤ b, built for all own vessels at once.
 
-    ``cbf``: the braking barrier against every neighbour (:func:`pair_gap`) and the nearest point
-    of every obstacle within reach; the course plans with ``steer_share`` of the deceleration,
-    the surge guarantee with all of it, projected: braking the surge at a slows the approach on a
-    body at bearing β off the bow only at a·|cos β| (``heading``: the own bow's unit vector). The course also keeps out of each obstacle's velocity obstacle
-    over the look-ahead horizon (a cone of half-angle asin(R/d): courses that would graze it
-    turn early, each vessel to the side it is on, so a swarm splits around an islet instead of
-    piling up in front of it). ``orca``: ORCA's half-planes for both (:mod:`vessel_agent.law.ablations`).
+    ``cbf``: the braking barrier against every neighbour (:func:`pair_gap`; the pairs ``rows``
+    into ``own``, ``cols`` into ``positions``) and the nearest point of every face of every
+    obstacle within reach; the course plans with ``steer_share`` of the deceleration, the surge
+    guarantee with all of it, projected: braking the surge at a slows the approach on a body at
+    bearing β off the bow only at a·|cos β| (``heading`` (m, 2): each own bow's unit vector). The
+    course also keeps out of each obstacle's velocity obstacle over the look-ahead horizon (a cone
+    of half-angle asin(R/d): courses that would graze it turn early, each vessel to the side it is
+    on, so a swarm splits around an islet instead of piling up in front of it).
 
-    ``moving``: contacts (hulls that are not the swarm's) as (outline, velocity): obstacles that
+    ``moving``: contacts (hulls that are not the swarm's) as (outline, velocity), where
+    ``relevant`` (m, contacts) says they may come within reach of each vessel: obstacles that
     move and do not cooperate, so the whole relative closing speed is ours to stop, and their
     velocity obstacle is taken at their velocity. With ``rollout`` (``contact_safety``), a
     contact's own approach is the evasion's (:mod:`vessel_agent.law.evasion`): its barrier only
     keeps the hull from closing on it by its own motion (a receding contact's speed is still
     ours to use), and it has no velocity obstacle.
-    """
-    if cfg.options.safety == "orca":  # an ablation, apart from the hot path
-        from .ablations import orca_half_planes
 
-        return orca_half_planes(cfg, i, positions, vel_all, neighbours, moving)
+    Every operation is elementwise over the rows, so a vessel's constraints are the same
+    whichever own vessels share the batch: an agent's one vessel gets the numbers the in-process
+    engine gets for it.
+    """
     env = cfg.envelope
     assert env is not None
     p = cfg.realistic
-    p_own = positions[i]
-    v_own = vel_all[i]
+    m = own.shape[0]
+    p_own, v_own = positions[own], vel_all[own]
     decel = env.barrier_decel
-    course_a: list[np.ndarray] = []
-    course_b: list[np.ndarray] = []
-    surge_a: list[np.ndarray] = []
-    surge_b: list[np.ndarray] = []
-    k = neighbours.size
-    if k:
-        safe = np.full(k, cfg.safe.r_r + p.margin_m)
-        a, receding, h = barrier_terms(p_own, positions[neighbours], vel_all[neighbours], safe)
+    hx, hy = heading[:, 0], heading[:, 1]
+    out = _Rows(m)
+    if rows.size:
+        # Each vessel's neighbours in a row of their own, in the order the search gave them.
+        order = np.argsort(rows, kind="stable")
+        r_s, c_s = rows[order], cols[order]
+        counts = np.bincount(r_s, minlength=m)
+        slot = np.arange(r_s.size) - (np.cumsum(counts) - counts)[r_s]
+        idx = np.repeat(own[:, None], int(counts.max()), axis=1)
+        on = np.zeros(idx.shape, dtype=bool)
+        idx[r_s, slot], on[r_s, slot] = c_s, True
+        safe = np.full(idx.shape, cfg.safe.r_r + p.margin_m)
+        a, receding, h = barrier_terms(p_own[:, None, :], positions[idx], vel_all[idx], safe)
         h_eff = pair_gap(h, receding, env.lead_decel)
-        course_a.append(a)
-        course_b.append(allowed_closing_speed(h_eff, decel * p.steer_share, p.recovery_rate))
-        surge_a.append(a)
-        surge_b.append(allowed_closing_speed(h_eff, decel * np.abs(a @ heading), p.recovery_rate))
+        along = np.abs(a[..., 0] * hx[:, None] + a[..., 1] * hy[:, None])
+        b_course = allowed_closing_speed(h_eff, decel * p.steer_share, p.recovery_rate)
+        out.add(np.arange(m), a, b_course, allowed_closing_speed(h_eff, decel * along, p.recovery_rate), on)
     look = p.reach_m + env.cruise_speed * p.lookahead_s
     fixed = len(cfg.obstacles)
-    for n_body, obs, vel, speed, d0, point, radius in bodies_in_reach(cfg.obstacles, moving, p_own, look, p.lookahead_s, p.margin_m):
+    # The bodies' velocity obstacles are solved in one call after the loop, each in its place.
+    cones: list[tuple[int, np.ndarray, np.ndarray, np.ndarray, np.ndarray, float]] = []
+    for n_body, (obs, vel) in enumerate(bodies(cfg.obstacles, moving)):
+        speed = math.hypot(vel[0], vel[1])
+        near = within_reach(obs, p_own, look + speed * p.lookahead_s)
         contact = n_body >= fixed
-        if d0 - obs.r_o - p.margin_m > 0.0 and not (contact and rollout):
-            # Look ahead: leave the obstacle's velocity obstacle over the horizon (whole share).
-            a, b = orca_constraints(p_own, v_own, point[None, :], vel[None, :], radius, np.ones(1), p.lookahead_s, cfg.dt)
-            course_a.append(a), course_b.append(b)
-        dist, normal = faces_within(obs, p_own, p.reach_m + obs.r_o + speed * p.lookahead_s)
-        if dist.size == 0:
+        if contact and relevant is not None:
+            near &= relevant[:, n_body - fixed]
+        who = np.flatnonzero(near)
+        if who.size == 0:
             continue
+        here = p_own[who]
+        d0, n0 = obs.nearest(here)
+        if not (contact and rollout):
+            # Look ahead: leave the obstacle's velocity obstacle over the horizon (whole share).
+            clear = d0 - obs.r_o - p.margin_m > 0.0
+            if clear.any():
+                vo = who[clear]
+                point = here[clear] - d0[clear, None] * n0[clear]
+                place = out.add(vo, np.zeros((vo.size, 1, 2)), np.zeros((vo.size, 1)), None, np.ones((vo.size, 1), dtype=bool))
+                cones.append((place, vo, here[clear], point, np.broadcast_to(vel, point.shape), obs.r_o + p.margin_m))
+        dist, normal, on = faces_within(obs, here, p.reach_m + obs.r_o + speed * p.lookahead_s, (d0, n0))
         toward = -normal  # against each face's outward normal; the whole closing speed is ours
         h = dist - obs.r_o - p.margin_m
-        carried = toward @ vel  # a moving body's own speed towards us is closing speed we must make up
+        carried = toward[..., 0] * vel[0] + toward[..., 1] * vel[1]  # a moving body's own speed towards us is closing speed we must make up
         if contact and rollout:
             carried = np.maximum(carried, 0.0)  # ... unless the evasion answers for it
-        course_a.append(toward)
-        course_b.append(allowed_closing_speed(h, decel * p.steer_share, p.recovery_rate) + carried)
-        surge_a.append(toward)
-        surge_b.append(allowed_closing_speed(h, decel * np.abs(toward @ heading), p.recovery_rate) + carried)
-
-    def stack(a: list[np.ndarray], b: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
-        return (np.concatenate(a), np.concatenate(b)) if a else (np.zeros((0, 2)), np.zeros(0))
-
-    return stack(course_a, course_b), stack(surge_a, surge_b)
+        along = np.abs(toward[..., 0] * hx[who, None] + toward[..., 1] * hy[who, None])
+        with np.errstate(invalid="ignore"):  # the unused slots (a point's own edge, at d = 0)
+            b_course = allowed_closing_speed(h, decel * p.steer_share, p.recovery_rate) + carried
+            b_surge = allowed_closing_speed(h, decel * along, p.recovery_rate) + carried
+        out.add(who, toward, b_course, b_surge, on)
+    if cones:
+        a, b = orca_constraints(
+            np.concatenate([q for _, _, q, _, _, _ in cones]),
+            np.concatenate([v_own[vo] for _, vo, _, _, _, _ in cones]),
+            np.concatenate([pt for _, _, _, pt, _, _ in cones]),
+            np.concatenate([vel for _, _, _, _, vel, _ in cones]),
+            np.concatenate([np.full(vo.size, r) for _, vo, _, _, _, r in cones]),
+            np.ones(sum(vo.size for _, vo, _, _, _, _ in cones)),
+            p.lookahead_s,
+            cfg.dt,
+        )
+        start = 0
+        for place, vo, _, _, _, _ in cones:
+            rows_of = slice(start, start + vo.size)
+            out.put(place, a[rows_of, None, :], b[rows_of, None])
+            start += vo.size
+    return out
 
 
 def turn_per_gain(cfg: "LawConfig", u: np.ndarray) -> np.ndarray:
@@ -250,50 +321,57 @@ def safe_commands(
         rows, cols = np.zeros(0, dtype=np.intp), np.zeros(0, dtype=np.intp)
     rollout = bool(moving) and opt.contact_safety == "rollout"
     horizon_s = evasion.horizon(env)
+    heading = np.stack([np.cos(psi), np.sin(psi)], axis=1)
+    surge = np.zeros(m)  # every vessel's is set below
+    relevant = None
     if moving:  # per vessel, only the contacts that could come within reach of it (the same in every engine)
         centres, radii, vels, r_os = evasion.bounds(moving)
         reach = radii + r_os + p.margin_m + p.reach_m
-    surge = np.zeros(m)  # every vessel's is set below
-    surge_rows: list[tuple[int, np.ndarray, np.ndarray, np.ndarray]] = []  # (k, heading, a, b) of each surge guarantee
-    diverged: list[int] = []
-    for k in range(m):
-        i = int(own[k])
-        heading = np.array([math.cos(psi[k]), math.sin(psi[k])])
-        mine = moving
-        if moving and np.isfinite(positions[i]).all():
-            mask = evasion.relevant(env, positions[i], centres, vels, reach, horizon_s)
-            mine = tuple(b for b, keep in zip(moving, mask) if keep)
-        if rollout and mine and np.isfinite(states[i]).all() and np.isfinite(v_nom[k]).all():
-            near = evasion.in_reach(env, positions[i], mine, horizon_s, p.margin_m)
-            nb = cols[rows == k]
-            mates = (positions[nb], vel_all[nb], cfg.safe.r_r + p.margin_m)
-            alt = evasion.evade(env, states[i], v_nom[k], near, horizon_s, p.margin_m, astern_cap, neighbours=mates)
-            if alt is not None:
-                course[k] = alt  # the plan, out of the ships' way; pairs and obstacles still bind it
-        (a_c, b_c), (a_s, b_s) = _safety_constraints(cfg, i, positions, vel_all, cols[rows == k], heading, mine, rollout=rollout)
-        if not np.isfinite(np.concatenate((a_c.ravel(), b_c, a_s.ravel(), b_s, v_nom[k], states[i]))).all():
-            relax[k] = math.inf  # a diverged run: nothing to solve (the scorecard reports the divergence)
-            diverged.append(k)
-            continue
-        if a_c.shape[0]:
-            course[k], _ = closest_in_polygon_disc(course[k], a_c, b_c, cap)
-        surge_rows.append((k, heading, a_s, b_s))
-    if diverged:  # their plan's own surge, unguarded
-        d = np.array(diverged)
+        relevant = np.ones((m, len(moving)), dtype=bool)
+        for k in range(m):
+            i = int(own[k])
+            if np.isfinite(positions[i]).all():
+                relevant[k] = evasion.relevant(env, positions[i], centres, vels, reach, horizon_s)
+            mine = tuple(b for b, keep in zip(moving, relevant[k]) if keep)
+            if rollout and mine and np.isfinite(states[i]).all() and np.isfinite(v_nom[k]).all():
+                near = evasion.in_reach(env, positions[i], mine, horizon_s, p.margin_m)
+                nb = cols[rows == k]
+                mates = (positions[nb], vel_all[nb], cfg.safe.r_r + p.margin_m)
+                alt = evasion.evade(env, states[i], v_nom[k], near, horizon_s, p.margin_m, astern_cap, neighbours=mates)
+                if alt is not None:
+                    course[k] = alt  # the plan, out of the ships' way; pairs and obstacles still bind it
+    if opt.safety == "orca":  # an ablation, apart from the hot path: its rows, one vessel at a time
+        from .ablations import orca_half_planes
+
+        rows_of = _Rows(m)
+        for k in range(m):
+            mine = moving if relevant is None else tuple(b for b, keep in zip(moving, relevant[k]) if keep)
+            (a_o, b_o), _ = orca_half_planes(cfg, int(own[k]), positions, vel_all, cols[rows == k], mine)
+            rows_of.add(np.array([k]), a_o[None], b_o[None], b_o[None], np.ones((1, b_o.size), dtype=bool))
+    else:
+        rows_of = _barrier_rows(cfg, own, positions, vel_all, rows, cols, heading, moving, relevant, rollout=rollout)
+    a_all, b_course, b_surge, on, surge_on = rows_of.stack()
+    # A vessel whose state, plan or constraints are not finite has diverged: nothing to solve (the
+    # scorecard reports the divergence); its plan's own surge, unguarded.
+    finite = np.isfinite(a_all).all(axis=2) & np.isfinite(b_course) & np.isfinite(b_surge)
+    diverged = ~((finite | ~on).all(axis=1) & np.isfinite(v_nom).all(axis=1) & np.isfinite(states[own]).all(axis=1))
+    ok = np.flatnonzero(~diverged)
+    if diverged.any():
+        relax[diverged] = math.inf
+        d = np.flatnonzero(diverged)
         surge[d] = steering(v_nom[d], psi[d], u[d], v[d], astern_cap, turn[d])[1]
-    if not surge_rows:
+    if ok.size == 0:
         return course, surge, relax
-    # The surge each course asks for, for every vessel at once (elementwise: the same numbers as
-    # one vessel at a time, which is what an agent computes).
-    ks = np.array([k for k, _, _, _ in surge_rows])
-    nominal = steering(course[ks], psi[ks], u[ks], v[ks], astern_cap, turn[ks])[1]
-    for (k, heading, a_s, b_s), nom in zip(surge_rows, nominal):
-        if a_s.shape[0] == 0:
-            surge[k] = float(nom)
-            continue
-        # The guarantee, on the surge speed with the heading and sway as they are.
-        side = np.array([-math.sin(psi[k]), math.cos(psi[k])])
-        surge[k], relax[k] = closest_in_interval(float(nom), a_s @ heading, b_s - v[k] * (a_s @ side), -astern_cap, cap)
+    course[ok], _ = closest_in_polygon_disc_many(course[ok], a_all[ok], b_course[ok], on[ok], cap)
+    # The surge each course asks for, then the guarantee on it, with the heading and sway as they
+    # are (elementwise: the same numbers as one vessel at a time, which is what an agent computes).
+    nominal = steering(course[ok], psi[ok], u[ok], v[ok], astern_cap, turn[ok])[1]
+    hx, hy = heading[ok, 0:1], heading[ok, 1:2]
+    a_s = a_all[ok]
+    along = a_s[..., 0] * hx + a_s[..., 1] * hy
+    across = a_s[..., 0] * -hy + a_s[..., 1] * hx
+    guarded, relax[ok] = closest_in_interval_many(nominal, along, b_surge[ok] - v[ok, None] * across, surge_on[ok], -astern_cap, cap)
+    surge[ok] = np.where(surge_on[ok].any(axis=1), guarded, nominal)  # nothing in reach: the course's own surge
     return course, surge, relax
 
 

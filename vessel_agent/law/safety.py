@@ -72,30 +72,48 @@ def bodies_in_reach(
 
 # ----------------------------------------------------------------------------------------------
 # 2-D: nearest point of a convex polygon ∩ disc
+#
+# Both solvers work on Python floats: a problem has a few dozen constraints, and numpy's cost per
+# call on arrays that small is many times the arithmetic. The operations (+, −, ×, ÷, √, min, max)
+# are IEEE's, so the answers are those of the same steps on numpy scalars.
 
 
-def _feasible_2d(p: np.ndarray, a: np.ndarray, b: np.ndarray, radius: float) -> np.ndarray | None:
-    """The exact optimum of min |v − p|² s.t. a·v ≤ b, |v| ≤ radius, or None if infeasible."""
-    norm = math.hypot(p[0], p[1])
-    v = p.copy() if norm <= radius else p * (radius / norm)
-    for k in range(a.shape[0]):
-        ak, bk = a[k], b[k]
-        if ak[0] * v[0] + ak[1] * v[1] <= bk + 1e-12 * (1.0 + abs(bk)):
+def _in_disc(p: np.ndarray, radius: float) -> np.ndarray:
+    """``p`` (..., 2) brought into the disc |v| ≤ radius: the optimum before any constraint."""
+    norm = np.hypot(p[..., 0], p[..., 1])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where((norm <= radius)[..., None], p, p * (radius / norm)[..., None])
+
+
+def _satisfied(a: np.ndarray, b: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """(...) whether a·v ≤ b, to the solver's tolerance (``a`` (..., 2), ``v`` broadcastable)."""
+    return a[..., 0] * v[..., 0] + a[..., 1] * v[..., 1] <= b + 1e-12 * (1.0 + np.abs(b))
+
+
+def _feasible_2d(
+    px: float, py: float, ax: list[float], ay: list[float], b: list[float], radius: float, start: tuple[float, float]
+) -> tuple[float, float] | None:
+    """The exact optimum of min |v − p|² s.t. a·v ≤ b, |v| ≤ radius (``start``: p in the disc),
+    or None if infeasible."""
+    vx, vy = start
+    for k in range(len(b)):
+        akx, aky, bk = ax[k], ay[k], b[k]
+        if akx * vx + aky * vy <= bk + 1e-12 * (1.0 + abs(bk)):
             continue
         # The optimum lies on the line ak·v = bk: v = q + t·d with q = bk·ak, d ⊥ ak.
         disc = radius * radius - bk * bk
         if disc < 0.0:
             return None
-        q = bk * ak
-        d = np.array([-ak[1], ak[0]])
+        qx, qy = bk * akx, bk * aky
+        dx, dy = -aky, akx
         half = math.sqrt(disc)
         t_lo, t_hi = -half, half
         for j in range(k):
-            aj = a[j]
-            slope = aj[0] * d[0] + aj[1] * d[1]
-            room = b[j] - (aj[0] * q[0] + aj[1] * q[1])
+            ajx, ajy, bj = ax[j], ay[j], b[j]
+            slope = ajx * dx + ajy * dy
+            room = bj - (ajx * qx + ajy * qy)
             if abs(slope) < _EPS:
-                if room < -1e-12 * (1.0 + abs(b[j])):
+                if room < -1e-12 * (1.0 + abs(bj)):
                     return None  # parallel and on the wrong side
                 continue
             if slope > 0.0:
@@ -104,9 +122,9 @@ def _feasible_2d(p: np.ndarray, a: np.ndarray, b: np.ndarray, radius: float) -> 
                 t_lo = max(t_lo, room / slope)
         if t_lo > t_hi + 1e-12:
             return None
-        t = min(max(d[0] * (p[0] - q[0]) + d[1] * (p[1] - q[1]), t_lo), t_hi)
-        v = q + t * d
-    return v
+        t = min(max(dx * (px - qx) + dy * (py - qy), t_lo), t_hi)
+        vx, vy = qx + t * dx, qy + t * dy
+    return vx, vy
 
 
 def closest_in_polygon_disc(p: np.ndarray, a: np.ndarray, b: np.ndarray, radius: float) -> tuple[np.ndarray, float]:
@@ -115,20 +133,23 @@ def closest_in_polygon_disc(p: np.ndarray, a: np.ndarray, b: np.ndarray, radius:
     Returns (v, δ): δ = 0 when the constraints are feasible; otherwise δ > 0 is the smallest
     uniform relaxation (a·v ≤ b + δ) that is, and v the nearest point for it.
     """
-    p = np.asarray(p, dtype=float)
-    a = np.asarray(a, dtype=float).reshape(-1, 2)
-    b = np.asarray(b, dtype=float).reshape(-1)
     if radius < 0 or not math.isfinite(radius):
         raise ValueError(f"radius must be finite and >= 0, got {radius!r}")
-    v = _feasible_2d(p, a, b, radius)
+    p = np.asarray(p, dtype=float).reshape(2)
+    px, py = float(p[0]), float(p[1])
+    start = tuple(_in_disc(p, radius).tolist())
+    a = np.asarray(a, dtype=float).reshape(-1, 2)
+    ax, ay = a[:, 0].tolist(), a[:, 1].tolist()
+    bl = np.asarray(b, dtype=float).reshape(-1).tolist()
+    v = _feasible_2d(px, py, ax, ay, bl, radius, start)
     if v is not None:
-        return v, 0.0
+        return np.array(v), 0.0
     # Infeasible: v = 0 satisfies a·v ≤ b + δ for δ ≥ max(−b), so the smallest δ lies in (0, that].
-    lo, hi = 0.0, max(float(np.max(-b)), 0.0) + 1e-9
-    best = _feasible_2d(p, a, b + hi, radius)
+    lo, hi = 0.0, max(max(-x for x in bl), 0.0) + 1e-9
+    best = _feasible_2d(px, py, ax, ay, [x + hi for x in bl], radius, start)
     for _ in range(_BISECTION_STEPS):
         mid = 0.5 * (lo + hi)
-        cand = _feasible_2d(p, a, b + mid, radius)
+        cand = _feasible_2d(px, py, ax, ay, [x + mid for x in bl], radius, start)
         if cand is None:
             lo = mid
         else:
@@ -136,23 +157,21 @@ def closest_in_polygon_disc(p: np.ndarray, a: np.ndarray, b: np.ndarray, radius:
         if hi - lo <= 1e-9 * (1.0 + hi):
             break
     assert best is not None
-    return best, hi
+    return np.array(best), hi
 
 
 # ----------------------------------------------------------------------------------------------
 # 1-D: nearest point of an interval cut by constraints a·u ≤ c
 
 
-def _interval(a: np.ndarray, c: np.ndarray, lo: float, hi: float) -> tuple[float, float]:
-    up = a > _EPS
-    down = a < -_EPS
-    if up.any():
-        hi = min(hi, float(np.min(c[up] / a[up])))
-    if down.any():
-        lo = max(lo, float(np.max(c[down] / a[down])))
-    flat = ~(up | down)
-    if flat.any() and float(np.min(c[flat])) < 0.0:
-        return 1.0, 0.0  # a constraint no u can help with, and violated: empty
+def _interval(a: list[float], c: list[float], lo: float, hi: float) -> tuple[float, float]:
+    for ak, ck in zip(a, c):
+        if ak > _EPS:
+            hi = min(hi, ck / ak)
+        elif ak < -_EPS:
+            lo = max(lo, ck / ak)
+        elif ck < 0.0:
+            return 1.0, 0.0  # a constraint no u can help with, and violated: empty
     return lo, hi
 
 
@@ -164,23 +183,67 @@ def closest_in_interval(target: float, a: np.ndarray, c: np.ndarray, lo: float, 
     """
     if not lo <= hi:
         raise ValueError(f"need lo <= hi, got {lo!r} > {hi!r}")
-    a = np.asarray(a, dtype=float).reshape(-1)
-    c = np.asarray(c, dtype=float).reshape(-1)
-    l, h = _interval(a, c, lo, hi)
+    al = np.asarray(a, dtype=float).reshape(-1).tolist()
+    cl = np.asarray(c, dtype=float).reshape(-1).tolist()
+    target = float(target)
+    l, h = _interval(al, cl, lo, hi)
     if l <= h:
         return min(max(target, l), h), 0.0
-    lo_d, hi_d = 0.0, max(float(np.max(np.abs(a))) * max(abs(lo), abs(hi)) - float(np.min(c)), 0.0) + 1e-9
+    lo_d, hi_d = 0.0, max(max(abs(x) for x in al) * max(abs(lo), abs(hi)) - min(cl), 0.0) + 1e-9
     for _ in range(_BISECTION_STEPS):
         mid = 0.5 * (lo_d + hi_d)
-        l, h = _interval(a, c + mid, lo, hi)
+        l, h = _interval(al, [x + mid for x in cl], lo, hi)
         if l <= h:
             hi_d = mid
         else:
             lo_d = mid
         if hi_d - lo_d <= 1e-9 * (1.0 + hi_d):
             break
-    l, h = _interval(a, c + hi_d, lo, hi)
+    l, h = _interval(al, [x + hi_d for x in cl], lo, hi)
     return min(max(target, l), h), hi_d
+
+
+# ----------------------------------------------------------------------------------------------
+# Many problems at once (one per own vessel, constraints in padded rows)
+
+
+def closest_in_polygon_disc_many(
+    p: np.ndarray, a: np.ndarray, b: np.ndarray, on: np.ndarray, radius: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`closest_in_polygon_disc` for m problems: ``p`` (m, 2), ``a`` (m, K, 2), ``b`` (m, K),
+    problem k's constraints the rows j with ``on[k, j]``. Returns (v (m, 2), δ (m,)).
+
+    The common case, a preferred velocity that breaks no constraint, is screened for all problems
+    at once with the solver's own test; the rest are solved one by one. Each answer is the one
+    problem's alone, to the bit."""
+    v = _in_disc(np.asarray(p, dtype=float), radius)
+    delta = np.zeros(v.shape[0])
+    ok = (_satisfied(a, b, v[:, None, :]) | ~on).all(axis=1)
+    for k in np.flatnonzero(~ok):
+        v[k], delta[k] = closest_in_polygon_disc(p[k], a[k, on[k]], b[k, on[k]], radius)
+    return v, delta
+
+
+def closest_in_interval_many(
+    target: np.ndarray, a: np.ndarray, c: np.ndarray, on: np.ndarray, lo: float, hi: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`closest_in_interval` for m problems: ``target`` (m,), ``a`` and ``c`` (m, K),
+    problem k's constraints where ``on[k]``. Returns (u (m,), δ (m,)); each answer is the one
+    problem's alone, to the bit (min and max are exact; the infeasible ones are solved one by one)."""
+    if not lo <= hi:
+        raise ValueError(f"need lo <= hi, got {lo!r} > {hi!r}")
+    up, down = on & (a > _EPS), on & (a < -_EPS)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        q = c / a
+    h = np.minimum(hi, np.min(np.where(up, q, np.inf), axis=1, initial=np.inf))
+    l = np.maximum(lo, np.max(np.where(down, q, -np.inf), axis=1, initial=-np.inf))
+    empty = (on & ~up & ~down & (c < 0.0)).any(axis=1)  # a constraint no u can help with, and violated
+    fits = ~empty & (l <= h)
+    u = np.where(fits, np.minimum(np.maximum(target, l), h), 0.0)
+    delta = np.zeros(u.shape[0])
+    for k in np.flatnonzero(~fits):
+        u[k], delta[k] = closest_in_interval(float(target[k]), a[k, on[k]], c[k, on[k]], lo, hi)
+    return u, delta
 
 
 # ----------------------------------------------------------------------------------------------
@@ -202,17 +265,23 @@ def barrier_terms(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The braking-distance barrier's geometry against other bodies: (a, base, h).
 
-    ``others`` (k, 2): positions (vessels, or nearest outline points); ``safe_dist`` (k,): the
-    distance to keep. a (k, 2) is the unit vector towards each body, h (k,) the distance left
-    before the safe distance, and base (k,) the body's own speed towards us (its velocity
-    projected on a; zero without ``others_vel``). The half-planes are then
-    a·v ≤ base + share·√(2·decel·h) (:func:`allowed_closing_speed`).
+    ``others`` (..., 2): positions (vessels, or nearest outline points); ``p_own`` (2,) or
+    broadcastable against them; ``safe_dist`` (...): the distance to keep. a (..., 2) is the unit
+    vector towards each body, h (...) the distance left before the safe distance, and base (...)
+    the body's own speed towards us (its velocity projected on a; zero without ``others_vel``).
+    The half-planes are then a·v ≤ base + share·√(2·decel·h) (:func:`allowed_closing_speed`).
+    Elementwise: a body's terms do not depend on the others in the batch.
     """
-    rel = np.asarray(others, dtype=float) - np.asarray(p_own, dtype=float)[None, :]
-    d = np.hypot(rel[:, 0], rel[:, 1])
-    unit = rel / np.where(d > _EPS, d, 1.0)[:, None]
-    unit[d <= _EPS] = (1.0, 0.0)
-    base = np.zeros(d.shape) if others_vel is None else np.einsum("ij,ij->i", np.asarray(others_vel, dtype=float), unit)
+    rel = np.asarray(others, dtype=float) - np.asarray(p_own, dtype=float)
+    d = np.hypot(rel[..., 0], rel[..., 1])
+    near = d <= _EPS
+    unit = rel / np.where(near, 1.0, d)[..., None]
+    unit[near] = (1.0, 0.0)
+    if others_vel is None:
+        base = np.zeros(d.shape)
+    else:
+        vel = np.asarray(others_vel, dtype=float)
+        base = vel[..., 0] * unit[..., 0] + vel[..., 1] * unit[..., 1]
     return unit, base, d - np.asarray(safe_dist, dtype=float)
 
 
@@ -235,47 +304,55 @@ def orca_constraints(
     must change by at least ``share``·w (½ for a neighbour, 1 for an obstacle), giving the
     half-plane through v_own + share·w with outward normal w/|w|. A pair already closer than R
     uses the horizon ``dt`` (one control period), to separate at once.
+
+    ``others`` (k, 2); ``p_own`` and ``v_own`` (2,), or (k, 2) for one own vessel per row.
+    Elementwise over the rows.
     """
-    rel_p = np.asarray(others, dtype=float) - np.asarray(p_own, dtype=float)[None, :]
-    rel_v = np.asarray(v_own, dtype=float)[None, :] - np.asarray(others_vel, dtype=float)
-    k = rel_p.shape[0]
-    a = np.zeros((k, 2))
-    b = np.zeros(k)
-    for j in range(k):
-        p, v, R = rel_p[j], rel_v[j], float(combined_radius[j])
-        dist2 = float(p @ p)
-        R2 = R * R
-        if dist2 > R2:
-            inv_tau = 1.0 / horizon_s
-            w = v - inv_tau * p  # from the cutoff disc's centre to the relative velocity
-            w2 = float(w @ w)
-            dot = float(w @ p)
-            if dot < 0.0 and dot * dot > R2 * w2:
-                # Project on the cutoff disc.
-                wl = math.sqrt(w2)
-                unit_w = w / wl if wl > _EPS else -p / math.sqrt(dist2)
-                normal = unit_w
-                change = (R * inv_tau - wl) * unit_w
-            else:
-                # Project on a leg of the cone.
-                leg = math.sqrt(max(dist2 - R2, 0.0))
-                if p[0] * w[1] - p[1] * w[0] > 0.0:  # left leg
-                    direction = np.array([p[0] * leg - p[1] * R, p[0] * R + p[1] * leg]) / dist2
-                else:  # right leg
-                    direction = -np.array([p[0] * leg + p[1] * R, -p[0] * R + p[1] * leg]) / dist2
-                change = float(v @ direction) * direction - v
-                normal = np.array([-direction[1], direction[0]])  # the leg's left normal: out of the cone
-        else:
-            inv_dt = 1.0 / dt
-            w = v - inv_dt * p
-            wl = math.hypot(w[0], w[1])
-            unit_w = w / wl if wl > _EPS else -p / max(math.sqrt(dist2), _EPS)
-            normal = unit_w
-            change = (R * inv_dt - wl) * unit_w
-        # Allowed: (v_new − (v_own + share·change))·normal ≥ 0  ⇔  (−normal)·v_new ≤ −normal·(v_own + share·change)
-        nl = math.hypot(normal[0], normal[1])
-        normal = normal / nl if nl > _EPS else np.array([1.0, 0.0])
-        point = np.asarray(v_own, dtype=float) + float(share[j]) * change
-        a[j] = -normal
-        b[j] = -float(normal @ point)
-    return a, b
+    p_own = np.asarray(p_own, dtype=float)
+    v_own = np.broadcast_to(np.asarray(v_own, dtype=float), np.shape(others))
+    px, py = (np.asarray(others, dtype=float) - p_own).T
+    rv = v_own - np.asarray(others_vel, dtype=float)
+    vx, vy = rv[:, 0], rv[:, 1]
+    R = np.asarray(combined_radius, dtype=float).reshape(-1)
+    share = np.asarray(share, dtype=float).reshape(-1)
+    dist2 = px * px + py * py
+    R2 = R * R
+    outside = dist2 > R2
+    with np.errstate(divide="ignore", invalid="ignore"):
+        # Outside the combined radius: the truncated cone over the horizon.
+        inv_tau = 1.0 / horizon_s
+        wx, wy = vx - inv_tau * px, vy - inv_tau * py  # from the cutoff disc's centre to the relative velocity
+        w2 = wx * wx + wy * wy
+        dot = wx * px + wy * py
+        on_disc = (dot < 0.0) & (dot * dot > R2 * w2)
+        wl = np.sqrt(w2)
+        dist = np.sqrt(dist2)
+        ux = np.where(wl > _EPS, wx / wl, -px / dist)
+        uy = np.where(wl > _EPS, wy / wl, -py / dist)
+        disc_cx, disc_cy = (R * inv_tau - wl) * ux, (R * inv_tau - wl) * uy
+        # ... or a leg of the cone: left when p × w > 0.
+        leg = np.sqrt(np.maximum(dist2 - R2, 0.0))
+        left = px * wy - py * wx > 0.0
+        dx = np.where(left, (px * leg - py * R) / dist2, -((px * leg + py * R) / dist2))
+        dy = np.where(left, (px * R + py * leg) / dist2, -((-px * R + py * leg) / dist2))
+        along = vx * dx + vy * dy
+        leg_cx, leg_cy = along * dx - vx, along * dy - vy
+        # Inside: separate within one control period.
+        inv_dt = 1.0 / dt
+        ix, iy = vx - inv_dt * px, vy - inv_dt * py
+        il = np.hypot(ix, iy)
+        safe_dist = np.maximum(dist, _EPS)
+        iux = np.where(il > _EPS, ix / il, -px / safe_dist)
+        iuy = np.where(il > _EPS, iy / il, -py / safe_dist)
+        in_cx, in_cy = (R * inv_dt - il) * iux, (R * inv_dt - il) * iuy
+    nx = np.where(outside, np.where(on_disc, ux, -dy), iux)
+    ny = np.where(outside, np.where(on_disc, uy, dx), iuy)
+    cx = np.where(outside, np.where(on_disc, disc_cx, leg_cx), in_cx)
+    cy = np.where(outside, np.where(on_disc, disc_cy, leg_cy), in_cy)
+    # Allowed: (v_new − (v_own + share·change))·normal ≥ 0  ⇔  (−normal)·v_new ≤ −normal·(v_own + share·change)
+    nl = np.hypot(nx, ny)
+    unit = nl > _EPS
+    with np.errstate(divide="ignore", invalid="ignore"):
+        nx, ny = np.where(unit, nx / nl, 1.0), np.where(unit, ny / nl, 0.0)
+    qx, qy = v_own[:, 0] + share * cx, v_own[:, 1] + share * cy
+    return np.stack([-nx, -ny], axis=1), -(nx * qx + ny * qy)
