@@ -37,7 +37,7 @@ from model.links import (
     SwarmLink,
     draw,
 )
-from model.obstacles import Circle, Polygon
+from model.obstacles import Circle, Polygon, faces_within
 from model.orders import OrderError, Orders
 from model.params import RealisticParams
 from model.vessel import ActuatorLimits, HullParams
@@ -48,7 +48,9 @@ from vessel_agent.law.safety import (
     allowed_closing_speed,
     barrier_terms,
     closest_in_interval,
+    closest_in_interval_many,
     closest_in_polygon_disc,
+    closest_in_polygon_disc_many,
     orca_constraints,
 )
 
@@ -245,6 +247,75 @@ def test_closest_in_interval_known_answers() -> None:
     assert delta == pytest.approx(2.0, abs=1e-8) and u == pytest.approx(-1.0, abs=1e-8)
     with pytest.raises(ValueError):
         closest_in_interval(0.0, none, none, 1.0, 0.0)
+
+
+def _padded(rng: np.random.Generator, problems: list[tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Problems' rows (a (k, …), b (k,)) in padded (m, K) blocks, the unused slots filled with noise
+    (the solvers must not read them) and the used ones scattered among them."""
+    width = max(b.size for _, b in problems) + 3
+    tail = problems[0][0].shape[1:]
+    a_all = rng.uniform(-50.0, 50.0, (len(problems), width, *tail))
+    b_all = rng.uniform(-50.0, 50.0, (len(problems), width))
+    on = np.zeros((len(problems), width), dtype=bool)
+    for k, (a, b) in enumerate(problems):
+        slots = np.sort(rng.choice(width, b.size, replace=False))
+        a_all[k, slots], b_all[k, slots], on[k, slots] = a, b, True
+    return a_all, b_all, on
+
+
+def test_the_batched_solvers_give_each_problem_its_own_answer_to_the_bit() -> None:
+    # Many problems at once (an in-process swarm) must equal each alone (an agent): the batch
+    # screens the feasible start for all, and hands the rest to the one-problem solvers.
+    rng = np.random.default_rng(30)
+    for _ in range(40):
+        m = int(rng.integers(1, 12))
+        cases = [_random_2d_instance(rng) for _ in range(m)]
+        radius = cases[0][3]
+        p = np.array([c[0] for c in cases])
+        a_all, b_all, on = _padded(rng, [(c[1], c[2]) for c in cases])
+        v, delta = closest_in_polygon_disc_many(p, a_all, b_all, on, radius)
+        for k, (pk, a, b, _) in enumerate(cases):
+            vk, dk = closest_in_polygon_disc(pk, a, b, radius)
+            assert v[k].tolist() == vk.tolist() and delta[k] == dk
+        targets = rng.uniform(-6.0, 6.0, m)
+        rows = []
+        for _ in range(m):
+            k = int(rng.integers(0, 6))
+            a = rng.uniform(-2.0, 2.0, k)
+            a[rng.uniform(size=k) < 0.15] = 0.0  # flat constraints too
+            rows.append((a, rng.uniform(-3.0, 3.0, k)))
+        rows[0] = (np.zeros(0), np.zeros(0))  # and one with none
+        a_all, c_all, on = _padded(rng, [(a[:, None], c) for a, c in rows])
+        u, du = closest_in_interval_many(targets, a_all[..., 0], c_all, on, -1.5, 2.0)
+        for k, (a, c) in enumerate(rows):
+            assert (u[k], du[k]) == closest_in_interval(float(targets[k]), a, c, -1.5, 2.0)
+
+
+def test_orca_rows_and_faces_are_elementwise() -> None:
+    # One call for many own vessels (one row each) equals a call per vessel, to the bit.
+    rng = np.random.default_rng(31)
+    k = 40
+    p_own, v_own = rng.uniform(-20.0, 20.0, (k, 2)), rng.uniform(-4.0, 4.0, (k, 2))
+    others, vel = rng.uniform(-20.0, 20.0, (k, 2)), rng.uniform(-4.0, 4.0, (k, 2))
+    radius, share = rng.uniform(0.5, 30.0, k), rng.choice([0.5, 1.0], k)  # inside the radius too
+    a, b = orca_constraints(p_own, v_own, others, vel, radius, share, 12.0, 0.02)
+    for j in range(k):
+        a1, b1 = orca_constraints(p_own[j], v_own[j], others[j : j + 1], vel[j : j + 1], radius[j : j + 1], share[j : j + 1], 12.0, 0.02)
+        assert a1[0].tolist() == a[j].tolist() and b1[0] == b[j]
+    poly = Polygon(id="p", vertices=((0.0, 0.0), (10.0, 0.0), (10.0, 4.0), (4.0, 4.0), (4.0, 10.0), (0.0, 10.0)), R_o=5.0, r_o=2.0)
+    circle = Circle(id="c", x=3.0, y=-8.0, radius=2.0, R_o=5.0, r_o=2.0)
+    points = rng.uniform(-5.0, 15.0, (60, 2))  # inside and outside the L, and around the circle
+    for obs in (poly, circle):
+        d, n, on = faces_within(obs, points, 8.0)
+        assert on.any() and (~on).any()
+        for j, q in enumerate(points):
+            d1, n1, on1 = faces_within(obs, q, 8.0)
+            assert on1[0].tolist() == on[j].tolist()
+            assert d1[0][on1[0]].tolist() == d[j][on[j]].tolist() and n1[0][on1[0]].tolist() == n[j][on[j]].tolist()
+            # The faces: within reach, and the nearest among them is the obstacle's distance.
+            dist, _ = obs.nearest(q[None, :])
+            if on[j].any():
+                assert np.all(d[j][on[j]] < 8.0) and d[j][on[j]].min() == pytest.approx(dist[0], abs=1e-12)
 
 
 # ----------------------------------------------------------------------------------------------
