@@ -161,6 +161,7 @@ class Polygon:
     _next: np.ndarray = field(init=False, repr=False, compare=False)
     _samples: np.ndarray = field(init=False, repr=False, compare=False)
     _chunks: EdgeChunks | None = field(init=False, repr=False, compare=False, default=None)
+    _bbox: tuple[float, float, float, float] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         verts = np.array(self.vertices, dtype=float)
@@ -182,6 +183,8 @@ class Polygon:
             )
         object.__setattr__(self, "_verts", verts)
         object.__setattr__(self, "_next", nxt)
+        lo, hi = verts.min(axis=0), verts.max(axis=0)
+        object.__setattr__(self, "_bbox", (float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1])))
         samples = []
         for a, b, length in zip(verts, nxt, lengths):
             k = max(1, math.ceil(float(length) / self.spacing_m))
@@ -191,8 +194,7 @@ class Polygon:
 
     @property
     def bbox(self) -> tuple[float, float, float, float]:
-        v = self._verts
-        return (float(v[:, 0].min()), float(v[:, 1].min()), float(v[:, 0].max()), float(v[:, 1].max()))
+        return self._bbox
 
     @property
     def outline_points(self) -> np.ndarray:

@@ -145,20 +145,28 @@ class _Rows:
         self.blocks[place] = (who, a, b_course, b_surge, on)
 
     def stack(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(a (m, K, 2), b_course (m, K), b_surge (m, K), on (m, K), surge (m, K)), the blocks side
+        by side; a block's rows for vessels it does not have are off."""
         m = self.m
-        width = sum(a.shape[1] for _, a, _, _, _ in self.blocks)
-        a_all = np.zeros((m, width, 2))
-        bc, bs = np.zeros((m, width)), np.zeros((m, width))
-        on, surge = np.zeros((m, width), dtype=bool), np.zeros((m, width), dtype=bool)
-        col = 0
+        if not self.blocks:
+            return np.zeros((m, 0, 2)), np.zeros((m, 0)), np.zeros((m, 0)), np.zeros((m, 0), dtype=bool), np.zeros((m, 0), dtype=bool)
+        parts: list[list[np.ndarray]] = [[], [], [], [], []]
         for who, a, b_course, b_surge, mask in self.blocks:
-            f = a.shape[1]
-            cols = slice(col, col + f)
-            a_all[who, cols], bc[who, cols], on[who, cols] = a, b_course, mask
-            if b_surge is not None:
-                bs[who, cols], surge[who, cols] = b_surge, mask
-            col += f
-        return a_all, bc, bs, on, surge
+            if b_surge is None:
+                b_surge, surge = np.zeros(b_course.shape), np.zeros(mask.shape, dtype=bool)
+            else:
+                surge = mask
+            block = (a, b_course, b_surge, mask, surge)
+            if who.size != m:  # spread over all m vessels
+                f = a.shape[1]
+                full = (np.zeros((m, f, 2)), np.zeros((m, f)), np.zeros((m, f)), np.zeros((m, f), dtype=bool), np.zeros((m, f), dtype=bool))
+                for whole, part in zip(full, block):
+                    whole[who] = part
+                block = full
+            for acc, part in zip(parts, block):
+                acc.append(part)
+        a_all, bc, bs, on, surge_on = (np.concatenate(acc, axis=1) for acc in parts)
+        return a_all, bc, bs, on, surge_on
 
 
 def _barrier_rows(
@@ -207,13 +215,16 @@ def _barrier_rows(
     out = _Rows(m)
     if rows.size:
         # Each vessel's neighbours in a row of their own, in the order the search gave them.
-        order = np.argsort(rows, kind="stable")
-        r_s, c_s = rows[order], cols[order]
-        counts = np.bincount(r_s, minlength=m)
-        slot = np.arange(r_s.size) - (np.cumsum(counts) - counts)[r_s]
-        idx = np.repeat(own[:, None], int(counts.max()), axis=1)
-        on = np.zeros(idx.shape, dtype=bool)
-        idx[r_s, slot], on[r_s, slot] = c_s, True
+        if m == 1:  # an agent: the one row is the search's
+            idx, on = cols[None, :], np.ones((1, cols.size), dtype=bool)
+        else:
+            order = np.argsort(rows, kind="stable")
+            r_s, c_s = rows[order], cols[order]
+            counts = np.bincount(r_s, minlength=m)
+            slot = np.arange(r_s.size) - (np.cumsum(counts) - counts)[r_s]
+            idx = np.repeat(own[:, None], int(counts.max()), axis=1)
+            on = np.zeros(idx.shape, dtype=bool)
+            idx[r_s, slot], on[r_s, slot] = c_s, True
         safe = np.full(idx.shape, cfg.safe.r_r + p.margin_m)
         a, receding, h = barrier_terms(p_own[:, None, :], positions[idx], vel_all[idx], safe)
         h_eff = pair_gap(h, receding, env.lead_decel)
@@ -352,16 +363,34 @@ def safe_commands(
         rows_of = _barrier_rows(cfg, own, positions, vel_all, rows, cols, heading, moving, relevant, rollout=rollout)
     a_all, b_course, b_surge, on, surge_on = rows_of.stack()
     # A vessel whose state, plan or constraints are not finite has diverged: nothing to solve (the
-    # scorecard reports the divergence); its plan's own surge, unguarded.
-    finite = np.isfinite(a_all).all(axis=2) & np.isfinite(b_course) & np.isfinite(b_surge)
-    diverged = ~((finite | ~on).all(axis=1) & np.isfinite(v_nom).all(axis=1) & np.isfinite(states[own]).all(axis=1))
-    ok = np.flatnonzero(~diverged)
-    if diverged.any():
+    # scorecard reports the divergence); its plan's own surge, unguarded. (A finite sum of all
+    # the numbers in use says at once that none is infinite or NaN.)
+    mine = states[own]
+    with np.errstate(over="ignore", invalid="ignore"):
+        total = float(np.sum(np.where(on[..., None], a_all, 0.0))) + float(np.sum(np.where(on, b_course + b_surge, 0.0)))
+        total += float(np.sum(v_nom)) + float(np.sum(mine))
+    if math.isfinite(total):
+        ok: np.ndarray | slice = slice(None)
+    else:
+        finite = np.isfinite(a_all).all(axis=2) & np.isfinite(b_course) & np.isfinite(b_surge)
+        diverged = ~((finite | ~on).all(axis=1) & np.isfinite(v_nom).all(axis=1) & np.isfinite(mine).all(axis=1))
         relax[diverged] = math.inf
         d = np.flatnonzero(diverged)
         surge[d] = steering(v_nom[d], psi[d], u[d], v[d], astern_cap, turn[d])[1]
-    if ok.size == 0:
-        return course, surge, relax
+        ok = np.flatnonzero(~diverged)
+        if ok.size == 0:
+            return course, surge, relax
+    course[ok], _ = closest_in_polygon_disc_many(course[ok], a_all[ok], b_course[ok], on[ok], cap)
+    # The surge each course asks for, then the guarantee on it, with the heading and sway as they
+    # are (elementwise: the same numbers as one vessel at a time, which is what an agent computes).
+    nominal = steering(course[ok], psi[ok], u[ok], v[ok], astern_cap, turn[ok])[1]
+    hx, hy = heading[ok, 0:1], heading[ok, 1:2]
+    a_s = a_all[ok]
+    along = a_s[..., 0] * hx + a_s[..., 1] * hy
+    across = a_s[..., 0] * -hy + a_s[..., 1] * hx
+    guarded, relax[ok] = closest_in_interval_many(nominal, along, b_surge[ok] - v[ok, None] * across, surge_on[ok], -astern_cap, cap)
+    surge[ok] = np.where(surge_on[ok].any(axis=1), guarded, nominal)  # nothing in reach: the course's own surge
+    return course, surge, relax
     course[ok], _ = closest_in_polygon_disc_many(course[ok], a_all[ok], b_course[ok], on[ok], cap)
     # The surge each course asks for, then the guarantee on it, with the heading and sway as they
     # are (elementwise: the same numbers as one vessel at a time, which is what an agent computes).

@@ -216,9 +216,11 @@ def closest_in_polygon_disc_many(
     The common case, a preferred velocity that breaks no constraint, is screened for all problems
     at once with the solver's own test; the rest are solved one by one. Each answer is the one
     problem's alone, to the bit."""
-    v = _in_disc(np.asarray(p, dtype=float), radius)
+    p = np.asarray(p, dtype=float)
+    v = _in_disc(p, radius)
     delta = np.zeros(v.shape[0])
-    ok = (_satisfied(a, b, v[:, None, :]) | ~on).all(axis=1)
+    # The screen is the solver's own first test: for a problem or two, the solver is cheaper.
+    ok = (_satisfied(a, b, v[:, None, :]) | ~on).all(axis=1) if v.shape[0] > 2 else np.zeros(v.shape[0], dtype=bool)
     for k in np.flatnonzero(~ok):
         v[k], delta[k] = closest_in_polygon_disc(p[k], a[k, on[k]], b[k, on[k]], radius)
     return v, delta
@@ -308,51 +310,72 @@ def orca_constraints(
     ``others`` (k, 2); ``p_own`` and ``v_own`` (2,), or (k, 2) for one own vessel per row.
     Elementwise over the rows.
     """
-    p_own = np.asarray(p_own, dtype=float)
-    v_own = np.broadcast_to(np.asarray(v_own, dtype=float), np.shape(others))
-    px, py = (np.asarray(others, dtype=float) - p_own).T
-    rv = v_own - np.asarray(others_vel, dtype=float)
-    vx, vy = rv[:, 0], rv[:, 1]
-    R = np.asarray(combined_radius, dtype=float).reshape(-1)
-    share = np.asarray(share, dtype=float).reshape(-1)
+    others = np.asarray(others, dtype=float).reshape(-1, 2)
+    rel_p = (others - np.asarray(p_own, dtype=float)).tolist()
+    own_v = np.broadcast_to(np.asarray(v_own, dtype=float), others.shape)
+    rel_v = (own_v - np.asarray(others_vel, dtype=float)).tolist()
+    rows = [
+        _orca_row(px, py, vx, vy, float(R), float(s), ox, oy, horizon_s, dt)
+        for (px, py), (vx, vy), R, s, (ox, oy) in zip(
+            rel_p,
+            rel_v,
+            np.asarray(combined_radius, dtype=float).reshape(-1).tolist(),
+            np.asarray(share, dtype=float).reshape(-1).tolist(),
+            own_v.tolist(),
+        )
+    ]
+    a = np.array([(ax, ay) for ax, ay, _ in rows]).reshape(-1, 2)
+    return a, np.array([b for _, _, b in rows])
+
+
+def _orca_row(
+    px: float, py: float, vx: float, vy: float, R: float, share: float, ox: float, oy: float, horizon_s: float, dt: float
+) -> tuple[float, float, float]:
+    """One ORCA half-plane (a_x, a_y, b) for the relative position p and velocity v, on Python
+    floats (a few dozen operations: numpy's cost per call would be many times theirs)."""
     dist2 = px * px + py * py
     R2 = R * R
-    outside = dist2 > R2
-    with np.errstate(divide="ignore", invalid="ignore"):
-        # Outside the combined radius: the truncated cone over the horizon.
+    if dist2 > R2:
         inv_tau = 1.0 / horizon_s
         wx, wy = vx - inv_tau * px, vy - inv_tau * py  # from the cutoff disc's centre to the relative velocity
         w2 = wx * wx + wy * wy
         dot = wx * px + wy * py
-        on_disc = (dot < 0.0) & (dot * dot > R2 * w2)
-        wl = np.sqrt(w2)
-        dist = np.sqrt(dist2)
-        ux = np.where(wl > _EPS, wx / wl, -px / dist)
-        uy = np.where(wl > _EPS, wy / wl, -py / dist)
-        disc_cx, disc_cy = (R * inv_tau - wl) * ux, (R * inv_tau - wl) * uy
-        # ... or a leg of the cone: left when p × w > 0.
-        leg = np.sqrt(np.maximum(dist2 - R2, 0.0))
-        left = px * wy - py * wx > 0.0
-        dx = np.where(left, (px * leg - py * R) / dist2, -((px * leg + py * R) / dist2))
-        dy = np.where(left, (px * R + py * leg) / dist2, -((-px * R + py * leg) / dist2))
-        along = vx * dx + vy * dy
-        leg_cx, leg_cy = along * dx - vx, along * dy - vy
-        # Inside: separate within one control period.
+        if dot < 0.0 and dot * dot > R2 * w2:
+            # Project on the cutoff disc.
+            wl = math.sqrt(w2)
+            if wl > _EPS:
+                ux, uy = wx / wl, wy / wl
+            else:
+                dist = math.sqrt(dist2)
+                ux, uy = -px / dist, -py / dist
+            nx, ny = ux, uy
+            cx, cy = (R * inv_tau - wl) * ux, (R * inv_tau - wl) * uy
+        else:
+            # Project on a leg of the cone.
+            leg = math.sqrt(max(dist2 - R2, 0.0))
+            if px * wy - py * wx > 0.0:  # left leg
+                dx, dy = (px * leg - py * R) / dist2, (px * R + py * leg) / dist2
+            else:  # right leg
+                dx, dy = -((px * leg + py * R) / dist2), -((-px * R + py * leg) / dist2)
+            along = vx * dx + vy * dy
+            cx, cy = along * dx - vx, along * dy - vy
+            nx, ny = -dy, dx  # the leg's left normal: out of the cone
+    else:
         inv_dt = 1.0 / dt
-        ix, iy = vx - inv_dt * px, vy - inv_dt * py
-        il = np.hypot(ix, iy)
-        safe_dist = np.maximum(dist, _EPS)
-        iux = np.where(il > _EPS, ix / il, -px / safe_dist)
-        iuy = np.where(il > _EPS, iy / il, -py / safe_dist)
-        in_cx, in_cy = (R * inv_dt - il) * iux, (R * inv_dt - il) * iuy
-    nx = np.where(outside, np.where(on_disc, ux, -dy), iux)
-    ny = np.where(outside, np.where(on_disc, uy, dx), iuy)
-    cx = np.where(outside, np.where(on_disc, disc_cx, leg_cx), in_cx)
-    cy = np.where(outside, np.where(on_disc, disc_cy, leg_cy), in_cy)
+        wx, wy = vx - inv_dt * px, vy - inv_dt * py
+        wl = math.sqrt(wx * wx + wy * wy)
+        if wl > _EPS:
+            ux, uy = wx / wl, wy / wl
+        else:
+            dist = max(math.sqrt(dist2), _EPS)
+            ux, uy = -px / dist, -py / dist
+        nx, ny = ux, uy
+        cx, cy = (R * inv_dt - wl) * ux, (R * inv_dt - wl) * uy
     # Allowed: (v_new − (v_own + share·change))·normal ≥ 0  ⇔  (−normal)·v_new ≤ −normal·(v_own + share·change)
-    nl = np.hypot(nx, ny)
-    unit = nl > _EPS
-    with np.errstate(divide="ignore", invalid="ignore"):
-        nx, ny = np.where(unit, nx / nl, 1.0), np.where(unit, ny / nl, 0.0)
-    qx, qy = v_own[:, 0] + share * cx, v_own[:, 1] + share * cy
-    return np.stack([-nx, -ny], axis=1), -(nx * qx + ny * qy)
+    nl = math.sqrt(nx * nx + ny * ny)
+    if nl > _EPS:
+        nx, ny = nx / nl, ny / nl
+    else:
+        nx, ny = 1.0, 0.0
+    qx, qy = ox + share * cx, oy + share * cy
+    return -nx, -ny, -(nx * qx + ny * qy)
