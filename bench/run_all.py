@@ -491,6 +491,15 @@ def render_markdown(doc: dict[str, Any]) -> str:
             for r in en["results"]
         ],
     )
+    twins = en.get("realistic_speed_vs_paper_law") or {}
+    if twins:
+        lines += [
+            "",
+            "The realistic law's speed as a share of the paper law's on the same scenario (`NAME@default` is "
+            "NAME with the paper's law; best walls of this run; issue 30 asks for ≥ 0.8): "
+            + ", ".join(f"{name} {_f(r)}" for name, r in twins.items())
+            + ".",
+        ]
     lines += [""]
     ls = doc.get("lockstep")
     if ls:
