@@ -1063,11 +1063,14 @@ def test_the_safety_layer_steps_each_vessel_as_alone_and_leaves_a_diverged_one_u
     vel = np.stack(earth_velocity(states[:, U], states[:, V], np.cos(states[:, PSI]), np.sin(states[:, PSI])), axis=1)
     v_nom = rng.uniform(-4.0, 4.0, (5, 2))
     own = np.array([0, 1, 3, 4])
-    course, surge, relax = safe_commands(cfg, states, own, v_nom[own], vel, "auto")
+    course, surge, relax, heading = safe_commands(cfg, states, own, v_nom[own], vel, "auto")
     for k, i in enumerate(own):
-        c1, s1, r1 = safe_commands(cfg, states, np.array([i]), v_nom[i : i + 1], vel, "auto")
+        c1, s1, r1, h1 = safe_commands(cfg, states, np.array([i]), v_nom[i : i + 1], vel, "auto")
         assert np.array_equal(course[k], c1[0], equal_nan=True) and np.array_equal(surge[k], s1[0], equal_nan=True), i
-        assert np.array_equal(relax[k], r1[0]), i
+        assert np.array_equal(relax[k], r1[0]) and np.array_equal(heading[k], h1[0], equal_nan=True), i
+    # The heading is the course's, as steering gives it.
+    alone = steering(course, states[own, PSI], states[own, U], states[own, V], ASTERN_SHARE * cfg.envelope.cruise_speed)[0]
+    assert np.array_equal(heading, alone, equal_nan=True)
     k3 = 2  # own index of vessel 3
     assert relax[k3] == math.inf and np.isfinite(relax[[0, 1, 3]]).all()
     cap = ASTERN_SHARE * cfg.envelope.cruise_speed

@@ -134,15 +134,9 @@ class _Rows:
         self.m = m
         self.blocks: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None, np.ndarray]] = []
 
-    def add(self, who: np.ndarray, a: np.ndarray, b_course: np.ndarray, b_surge: np.ndarray | None, on: np.ndarray) -> int:
-        """Rows for vessels ``who`` (s,): a (s, f, 2), b (s, f), on (s, f); no ``b_surge``: the
-        course's only. Returns the block's place (:meth:`put` fills a reserved one later)."""
+    def add(self, who: np.ndarray, a: np.ndarray, b_course: np.ndarray, b_surge: np.ndarray | None, on: np.ndarray) -> None:
+        """Rows for vessels ``who`` (s,): a (s, f, 2), b (s, f), on (s, f); no ``b_surge``: the course's only."""
         self.blocks.append((who, a, b_course, b_surge, on))
-        return len(self.blocks) - 1
-
-    def put(self, place: int, a: np.ndarray, b_course: np.ndarray) -> None:
-        who, _, _, b_surge, on = self.blocks[place]
-        self.blocks[place] = (who, a, b_course, b_surge, on)
 
     def stack(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(a (m, K, 2), b_course (m, K), b_surge (m, K), on (m, K), surge (m, K)), the blocks side
@@ -233,11 +227,16 @@ def _barrier_rows(
         out.add(np.arange(m), a, b_course, allowed_closing_speed(h_eff, decel * along, p.recovery_rate), on)
     look = p.reach_m + env.cruise_speed * p.lookahead_s
     fixed = len(cfg.obstacles)
-    # The bodies' velocity obstacles are solved in one call after the loop, each in its place.
-    cones: list[tuple[int, np.ndarray, np.ndarray, np.ndarray, np.ndarray, float]] = []
+    # The fixed obstacles' bounding-box test for every vessel at once (within_reach's, elementwise).
+    if fixed:
+        box = np.array([obs.bbox for obs in cfg.obstacles])
+        px, py = p_own[:, 0:1], p_own[:, 1:2]
+        dx = np.maximum(np.maximum(box[:, 0] - px, px - box[:, 2]), 0.0)
+        dy = np.maximum(np.maximum(box[:, 1] - py, py - box[:, 3]), 0.0)
+        fixed_near = dx * dx + dy * dy < look * look
     for n_body, (obs, vel) in enumerate(bodies(cfg.obstacles, moving)):
         speed = math.hypot(vel[0], vel[1])
-        near = within_reach(obs, p_own, look + speed * p.lookahead_s)
+        near = fixed_near[:, n_body] if n_body < fixed else within_reach(obs, p_own, look + speed * p.lookahead_s)
         contact = n_body >= fixed
         if contact and relevant is not None:
             near &= relevant[:, n_body - fixed]
@@ -252,8 +251,11 @@ def _barrier_rows(
             if clear.any():
                 vo = who[clear]
                 point = here[clear] - d0[clear, None] * n0[clear]
-                place = out.add(vo, np.zeros((vo.size, 1, 2)), np.zeros((vo.size, 1)), None, np.ones((vo.size, 1), dtype=bool))
-                cones.append((place, vo, here[clear], point, np.broadcast_to(vel, point.shape), obs.r_o + p.margin_m))
+                radius = np.full(vo.size, obs.r_o + p.margin_m)
+                a, b = orca_constraints(
+                    here[clear], v_own[vo], point, np.broadcast_to(vel, point.shape), radius, np.ones(vo.size), p.lookahead_s, cfg.dt
+                )
+                out.add(vo, a[:, None, :], b[:, None], None, np.ones((vo.size, 1), dtype=bool))
         dist, normal, on = faces_within(obs, here, p.reach_m + obs.r_o + speed * p.lookahead_s, (d0, n0))
         toward = -normal  # against each face's outward normal; the whole closing speed is ours
         h = dist - obs.r_o - p.margin_m
@@ -265,22 +267,6 @@ def _barrier_rows(
             b_course = allowed_closing_speed(h, decel * p.steer_share, p.recovery_rate) + carried
             b_surge = allowed_closing_speed(h, decel * along, p.recovery_rate) + carried
         out.add(who, toward, b_course, b_surge, on)
-    if cones:
-        a, b = orca_constraints(
-            np.concatenate([q for _, _, q, _, _, _ in cones]),
-            np.concatenate([v_own[vo] for _, vo, _, _, _, _ in cones]),
-            np.concatenate([pt for _, _, _, pt, _, _ in cones]),
-            np.concatenate([vel for _, _, _, _, vel, _ in cones]),
-            np.concatenate([np.full(vo.size, r) for _, vo, _, _, _, r in cones]),
-            np.ones(sum(vo.size for _, vo, _, _, _, _ in cones)),
-            p.lookahead_s,
-            cfg.dt,
-        )
-        start = 0
-        for place, vo, _, _, _, _ in cones:
-            rows_of = slice(start, start + vo.size)
-            out.put(place, a[rows_of, None, :], b[rows_of, None])
-            start += vo.size
     return out
 
 
@@ -302,9 +288,13 @@ def safe_commands(
     *,
     station_keeping: bool = False,
     moving: tuple[Body, ...] = (),
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    hint: np.ndarray | None = None,
+    turn_speed: float = 1.0,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """The safety layer: (the course velocity (m, 2), the surge speed target (m,), the barrier's
-    relaxation δ per own vessel (m,): > 0 when the constraints could not all be met).
+    relaxation δ per own vessel (m,): > 0 when the constraints could not all be met, and the
+    course's desired heading (m,), raw, with the swarm's heading ``hint`` and ``turn_speed`` as
+    :func:`steering` takes them: one steering call gives a vessel's heading and its surge).
 
     ``station_keeping``: the reference stands still, so the demands are position errors and the
     surge is bounded by the turning circle (:func:`steering`); on a moving reference the demand
@@ -321,21 +311,23 @@ def safe_commands(
     turn = turn_per_gain(cfg, u) if station_keeping else np.full(m, math.inf)
     relax = np.zeros(m)
     if opt.safety == "none":
-        return course, steering(v_nom, psi, u, v, astern_cap, turn)[1], relax
+        psi_d, surge = steering(v_nom, psi, u, v, astern_cap, turn, hint=hint, turn_speed=turn_speed)
+        return course, surge, relax, psi_d
     if opt.safety == "dwa":  # an ablation, apart from the hot path
         from .ablations import dynamic_window
 
-        return dynamic_window(cfg, states, own, v_nom, vel_all, moving, astern_share=ASTERN_SHARE)
+        course, surge, relax = dynamic_window(cfg, states, own, v_nom, vel_all, moving, astern_share=ASTERN_SHARE)
+        return course, surge, relax, steering(course, psi, u, v, astern_cap, hint=hint, turn_speed=turn_speed)[0]
     if positions.shape[0] > 1:
         rows, cols = neighbour_candidates(positions, own, p.reach_m)
     else:
         rows, cols = np.zeros(0, dtype=np.intp), np.zeros(0, dtype=np.intp)
     rollout = bool(moving) and opt.contact_safety == "rollout"
-    horizon_s = evasion.horizon(env)
     heading = np.stack([np.cos(psi), np.sin(psi)], axis=1)
-    surge = np.zeros(m)  # every vessel's is set below
+    surge, psi_d = np.zeros(m), np.zeros(m)  # every vessel's are set below
     relevant = None
     if moving:  # per vessel, only the contacts that could come within reach of it (the same in every engine)
+        horizon_s = evasion.horizon(env)
         centres, radii, vels, r_os = evasion.bounds(moving)
         reach = radii + r_os + p.margin_m + p.reach_m
         relevant = np.ones((m, len(moving)), dtype=bool)
@@ -364,11 +356,11 @@ def safe_commands(
     a_all, b_course, b_surge, on, surge_on = rows_of.stack()
     # A vessel whose state, plan or constraints are not finite has diverged: nothing to solve (the
     # scorecard reports the divergence); its plan's own surge, unguarded. (A finite sum of all
-    # the numbers in use says at once that none is infinite or NaN.)
+    # the numbers says at once that none is infinite or NaN; the unused slots are finite but
+    # for a hull exactly on an obstacle's edge, and then the exact test below decides.)
     mine = states[own]
     with np.errstate(over="ignore", invalid="ignore"):
-        total = float(np.sum(np.where(on[..., None], a_all, 0.0))) + float(np.sum(np.where(on, b_course + b_surge, 0.0)))
-        total += float(np.sum(v_nom)) + float(np.sum(mine))
+        total = float(np.sum(a_all)) + float(np.sum(b_course)) + float(np.sum(b_surge)) + float(np.sum(v_nom)) + float(np.sum(mine))
     if math.isfinite(total):
         ok: np.ndarray | slice = slice(None)
     else:
@@ -377,31 +369,22 @@ def safe_commands(
         relax[diverged] = math.inf
         d = np.flatnonzero(diverged)
         surge[d] = steering(v_nom[d], psi[d], u[d], v[d], astern_cap, turn[d])[1]
+        psi_d[d] = steering(course[d], psi[d], u[d], v[d], astern_cap, hint=hint, turn_speed=turn_speed)[0]
         ok = np.flatnonzero(~diverged)
         if ok.size == 0:
-            return course, surge, relax
+            return course, surge, relax, psi_d
     course[ok], _ = closest_in_polygon_disc_many(course[ok], a_all[ok], b_course[ok], on[ok], cap)
-    # The surge each course asks for, then the guarantee on it, with the heading and sway as they
-    # are (elementwise: the same numbers as one vessel at a time, which is what an agent computes).
-    nominal = steering(course[ok], psi[ok], u[ok], v[ok], astern_cap, turn[ok])[1]
+    # The heading and surge each course asks for, then the guarantee on the surge, with the heading
+    # and sway as they are (elementwise: the same numbers as one vessel at a time, which is what
+    # an agent computes).
+    psi_d[ok], nominal = steering(course[ok], psi[ok], u[ok], v[ok], astern_cap, turn[ok], hint=hint, turn_speed=turn_speed)
     hx, hy = heading[ok, 0:1], heading[ok, 1:2]
     a_s = a_all[ok]
     along = a_s[..., 0] * hx + a_s[..., 1] * hy
     across = a_s[..., 0] * -hy + a_s[..., 1] * hx
     guarded, relax[ok] = closest_in_interval_many(nominal, along, b_surge[ok] - v[ok, None] * across, surge_on[ok], -astern_cap, cap)
     surge[ok] = np.where(surge_on[ok].any(axis=1), guarded, nominal)  # nothing in reach: the course's own surge
-    return course, surge, relax
-    course[ok], _ = closest_in_polygon_disc_many(course[ok], a_all[ok], b_course[ok], on[ok], cap)
-    # The surge each course asks for, then the guarantee on it, with the heading and sway as they
-    # are (elementwise: the same numbers as one vessel at a time, which is what an agent computes).
-    nominal = steering(course[ok], psi[ok], u[ok], v[ok], astern_cap, turn[ok])[1]
-    hx, hy = heading[ok, 0:1], heading[ok, 1:2]
-    a_s = a_all[ok]
-    along = a_s[..., 0] * hx + a_s[..., 1] * hy
-    across = a_s[..., 0] * -hy + a_s[..., 1] * hx
-    guarded, relax[ok] = closest_in_interval_many(nominal, along, b_surge[ok] - v[ok, None] * across, surge_on[ok], -astern_cap, cap)
-    surge[ok] = np.where(surge_on[ok].any(axis=1), guarded, nominal)  # nothing in reach: the course's own surge
-    return course, surge, relax
+    return course, surge, relax, psi_d
 
 
 def steering(
@@ -592,14 +575,14 @@ def realistic_step(
         v_plan = saturated(-g.k3 * sw.phi + v_form + v_track, cap)
 
     # --- safety: the course velocity and the surge target that keep every closing speed stoppable ---
+    # --- and Eqs. 20–21: the desired speed and heading of that course (trap 10) ---
     still = math.hypot(x_h_dot[0], x_h_dot[1]) <= g.hold_speed
-    course, surge_d, relax = safe_commands(cfg, states, own, v_plan, vel_all, pair_search, station_keeping=still, moving=moving)
-
-    # --- Eqs. 20–21: desired speed and heading of the course (trap 10) ---
+    hint_vec = None if hint is None else np.array([math.cos(hint), math.sin(hint)])
+    course, surge_d, relax, psi_d_raw = safe_commands(
+        cfg, states, own, v_plan, vel_all, pair_search, station_keeping=still, moving=moving, hint=hint_vec, turn_speed=p_real.turn_speed
+    )
     started = filt.started
     speed_d = np.hypot(course[:, 0], course[:, 1])
-    hint_vec = None if hint is None else np.array([math.cos(hint), math.sin(hint)])
-    psi_d_raw, _ = steering(course, psi, u, v, ASTERN_SHARE * env.cruise_speed, hint=hint_vec, turn_speed=p_real.turn_speed)
     psi_d = continuous_heading(g, filt, psi, psi_d_raw, speed_d)
     speed = np.hypot(u, v)
 

@@ -135,9 +135,9 @@ def closest_in_polygon_disc(p: np.ndarray, a: np.ndarray, b: np.ndarray, radius:
     """
     if radius < 0 or not math.isfinite(radius):
         raise ValueError(f"radius must be finite and >= 0, got {radius!r}")
-    p = np.asarray(p, dtype=float).reshape(2)
-    px, py = float(p[0]), float(p[1])
-    start = tuple(_in_disc(p, radius).tolist())
+    px, py = (float(x) for x in np.asarray(p, dtype=float).reshape(2))
+    norm = float(np.hypot(px, py))  # numpy's hypot, as _in_disc has it for many problems
+    start = (px, py) if norm <= radius else (px * (radius / norm), py * (radius / norm))
     a = np.asarray(a, dtype=float).reshape(-1, 2)
     ax, ay = a[:, 0].tolist(), a[:, 1].tolist()
     bl = np.asarray(b, dtype=float).reshape(-1).tolist()
@@ -217,10 +217,14 @@ def closest_in_polygon_disc_many(
     at once with the solver's own test; the rest are solved one by one. Each answer is the one
     problem's alone, to the bit."""
     p = np.asarray(p, dtype=float)
+    if p.shape[0] <= 2:  # a problem or two: the one-problem solver is cheaper than the screen
+        v, delta = np.empty(p.shape), np.empty(p.shape[0])
+        for k in range(p.shape[0]):
+            v[k], delta[k] = closest_in_polygon_disc(p[k], a[k, on[k]], b[k, on[k]], radius)
+        return v, delta
     v = _in_disc(p, radius)
     delta = np.zeros(v.shape[0])
-    # The screen is the solver's own first test: for a problem or two, the solver is cheaper.
-    ok = (_satisfied(a, b, v[:, None, :]) | ~on).all(axis=1) if v.shape[0] > 2 else np.zeros(v.shape[0], dtype=bool)
+    ok = (_satisfied(a, b, v[:, None, :]) | ~on).all(axis=1)  # the solver's own first test
     for k in np.flatnonzero(~ok):
         v[k], delta[k] = closest_in_polygon_disc(p[k], a[k, on[k]], b[k, on[k]], radius)
     return v, delta
@@ -234,6 +238,9 @@ def closest_in_interval_many(
     problem's alone, to the bit (min and max are exact; the infeasible ones are solved one by one)."""
     if not lo <= hi:
         raise ValueError(f"need lo <= hi, got {lo!r} > {hi!r}")
+    if target.shape[0] <= 2:  # a problem or two: the one-problem solver is cheaper
+        solved = [closest_in_interval(float(t), a[k, on[k]], c[k, on[k]], lo, hi) for k, t in enumerate(target.tolist())]
+        return np.array([u for u, _ in solved]).reshape(-1), np.array([d for _, d in solved]).reshape(-1)
     up, down = on & (a > _EPS), on & (a < -_EPS)
     with np.errstate(divide="ignore", invalid="ignore"):
         q = c / a
@@ -241,7 +248,8 @@ def closest_in_interval_many(
     l = np.maximum(lo, np.max(np.where(down, q, -np.inf), axis=1, initial=-np.inf))
     empty = (on & ~up & ~down & (c < 0.0)).any(axis=1)  # a constraint no u can help with, and violated
     fits = ~empty & (l <= h)
-    u = np.where(fits, np.minimum(np.maximum(target, l), h), 0.0)
+    clipped = np.where(l > target, l, target)  # min(max(target, l), h) as Python's min and max do it
+    u = np.where(fits, np.where(h < clipped, h, clipped), 0.0)
     delta = np.zeros(u.shape[0])
     for k in np.flatnonzero(~fits):
         u[k], delta[k] = closest_in_interval(float(target[k]), a[k, on[k]], c[k, on[k]], lo, hi)
