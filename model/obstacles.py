@@ -159,9 +159,10 @@ class Polygon:
     checked: bool = field(default=True, repr=False, compare=False)
     _verts: np.ndarray = field(init=False, repr=False, compare=False)
     _next: np.ndarray = field(init=False, repr=False, compare=False)
-    _samples: np.ndarray = field(init=False, repr=False, compare=False)
+    _samples: np.ndarray | None = field(init=False, repr=False, compare=False, default=None)
     _chunks: EdgeChunks | None = field(init=False, repr=False, compare=False, default=None)
     _bbox: tuple[float, float, float, float] = field(init=False, repr=False, compare=False)
+    _lengths: np.ndarray = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         verts = np.array(self.vertices, dtype=float)
@@ -185,12 +186,7 @@ class Polygon:
         object.__setattr__(self, "_next", nxt)
         lo, hi = verts.min(axis=0), verts.max(axis=0)
         object.__setattr__(self, "_bbox", (float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1])))
-        samples = []
-        for a, b, length in zip(verts, nxt, lengths):
-            k = max(1, math.ceil(float(length) / self.spacing_m))
-            t = np.arange(k)[:, None] / k
-            samples.append(a + t * (b - a))
-        object.__setattr__(self, "_samples", np.vstack(samples))
+        object.__setattr__(self, "_lengths", lengths)
 
     @property
     def bbox(self) -> tuple[float, float, float, float]:
@@ -198,12 +194,21 @@ class Polygon:
 
     @property
     def outline_points(self) -> np.ndarray:
-        """The Eq. 12 discretisation of the outline (l, 2)."""
-        return self._samples
+        """The Eq. 12 discretisation of the outline (l, 2), built on first use (a contact's hull,
+        rebuilt every tick, never needs it)."""
+        if self._samples is None:
+            samples = []
+            for a, b, length in zip(self._verts, self._next, self._lengths):
+                k = max(1, math.ceil(float(length) / self.spacing_m))
+                t = np.arange(k)[:, None] / k
+                samples.append(a + t * (b - a))
+            object.__setattr__(self, "_samples", np.vstack(samples))
+        return self._samples  # type: ignore[return-value]
 
     def nearest(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         points = np.asarray(points, dtype=float).reshape(-1, 2)
-        block = max(1, CHUNK_CELLS // max(len(self._verts), len(getattr(self, "_samples", ())), 1))
+        outline = self.outline_points if self.distance == "discretised" else self._verts
+        block = max(1, CHUNK_CELLS // max(len(self._verts), len(outline), 1))
         if len(points) > block:
             # Points × edges at a time, in blocks: scoring a long run against a large polygon once
             # took 1.2 GB for 10 000 points (issue 28); the answer is the same.
@@ -216,10 +221,11 @@ class Polygon:
         if self.distance == "exact":
             dist, foot = _segments_nearest(points, verts, self._next)
         else:  # Eq. 12: nearest of the discretised outline points
-            diff = points[:, None, :] - self._samples[None, :, :]
+            samples = self.outline_points
+            diff = points[:, None, :] - samples[None, :, :]
             d2 = np.einsum("kmj,kmj->km", diff, diff)
             j = np.argmin(d2, axis=1)
-            dist, foot = np.sqrt(d2[np.arange(len(points)), j]), self._samples[j]
+            dist, foot = np.sqrt(d2[np.arange(len(points)), j]), samples[j]
         inside = _inside(points, verts, self._next)
         rel = points - foot
         safe = np.where(dist > 1e-12, dist, 1.0)

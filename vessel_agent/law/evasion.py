@@ -88,22 +88,35 @@ def _rectangle(obs: Obstacle) -> tuple[np.ndarray, np.ndarray, float, float] | N
     verts = getattr(obs, "vertices", None)
     if verts is None or len(verts) != 4:
         return None
-    v = np.asarray(verts, dtype=float)
-    along, across = v[0] - v[1], v[0] - v[3]
-    la, lb = math.hypot(along[0], along[1]), math.hypot(across[0], across[1])
-    if la <= 0.0 or lb <= 0.0 or abs(float(along @ across)) > 1e-6 * la * lb or not np.allclose(v[0] + v[2], v[1] + v[3]):
+    (x0, y0), (x1, y1), (x2, y2), (x3, y3) = verts
+    ax, ay, cx, cy = x0 - x1, y0 - y1, x0 - x3, y0 - y3
+    la, lb = math.hypot(ax, ay), math.hypot(cx, cy)
+    if la <= 0.0 or lb <= 0.0 or abs(ax * cx + ay * cy) > 1e-6 * la * lb:
         return None
-    return 0.25 * v.sum(axis=0), along / la, 0.5 * la, 0.5 * lb
+    # The diagonals bisect each other (numpy's allclose, written out: |a − b| ≤ 1e-8 + 1e-5·|b|).
+    for a, b in ((x0 + x2, x1 + x3), (y0 + y2, y1 + y3)):
+        if not abs(a - b) <= 1e-8 + 1e-5 * abs(b):
+            return None
+    v = np.asarray(verts, dtype=float)
+    return 0.25 * v.sum(axis=0), np.array([ax / la, ay / la]), 0.5 * la, 0.5 * lb
 
 
-def clearances(pos: np.ndarray, times: np.ndarray, bodies: list[Body], margin: float) -> np.ndarray:
+def clearances(
+    pos: np.ndarray,
+    times: np.ndarray,
+    bodies: list[Body],
+    margin: float,
+    rects: list[tuple[np.ndarray, np.ndarray, float, float] | None] | None = None,
+) -> np.ndarray:
     """(S, C) the least clearance of each rolled-out point from the bodies dead-reckoned at their
-    velocities, beyond each one's ``r_o`` plus ``margin`` (negative: inside)."""
+    velocities, beyond each one's ``r_o`` plus ``margin`` (negative: inside). ``rects``: each
+    body's :func:`_rectangle`, if the caller has them."""
     S, C, _ = pos.shape
     out = np.full((S, C), np.inf)
-    for obs, vel in bodies:
+    if rects is None:
+        rects = [_rectangle(obs) for obs, _ in bodies]
+    for (obs, vel), rect in zip(bodies, rects):
         rel = pos - vel[None, None, :] * times[:, None, None]  # in the body's own frame it stands still
-        rect = _rectangle(obs)
         if rect is not None:  # a hull: the rectangle's exact signed distance, in its own frame
             centre, axis, a, b = rect
             q = rel - centre[None, None, :]
@@ -218,8 +231,9 @@ def evade(
     moving = _on_collision_course(env, state, plan, plan_course, plan_speed, moving, horizon_s, margin)
     if not moving:
         return None
+    rects = [_rectangle(obs) for obs, _ in moving]
     pos, times = rollout(env, state, np.array([plan_course]), np.array([plan_speed]), horizon_s)
-    if float(clearances(pos, times, moving, margin).min()) >= 0.0:
+    if float(clearances(pos, times, moving, margin, rects).min()) >= 0.0:
         return None
     cap = env.cruise_speed
     psi = float(state[2])
@@ -228,7 +242,7 @@ def evade(
     courses = np.concatenate([psi + offs, [psi, psi]])
     speeds = np.concatenate([shares * cap, [0.0, -astern_cap]])
     pos, times = rollout(env, state, courses, speeds, horizon_s)
-    clr = clearances(pos, times, moving, margin)  # (S, C)
+    clr = clearances(pos, times, moving, margin, rects)  # (S, C)
     worst = clr.min(axis=0)
     vel = np.stack([speeds * np.cos(courses), speeds * np.sin(courses)], axis=1)
     miss = np.hypot(*(vel - np.asarray(plan, dtype=float)[None, :]).T)
