@@ -4,7 +4,7 @@ VENV   ?= .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: setup demo check test test-slow test-all bench docs reproduce encounters reliability realtime-check screenshots clean
+.PHONY: setup demo check test test-slow test-all bench docs reproduce encounters reliability realtime-check lockstep-stress screenshots clean
 
 setup: $(STAMP)
 
@@ -65,6 +65,10 @@ reliability: setup
 # Five 180 s real-time runs of the realistic law over a lossy, delayed radio.
 realtime-check: setup
 	$(PY) tools/realtime_check.py --out docs/realtime-links.md
+
+# Many lockstep runs of 24 vessels, mesh and hub, every lost state or batch counted (issue 30).
+lockstep-stress: setup
+	$(PY) tools/lockstep_stress.py --out docs/lockstep-stress.md
 
 # The review as the real Rerun viewer draws it (headless, software Vulkan; installs Debian's
 # mesa-vulkan-drivers if missing): PNGs of the default layout to docs/screenshots.
