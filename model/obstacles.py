@@ -447,7 +447,12 @@ def faces_within(
 def within_reach(obstacle: Obstacle, points: np.ndarray, reach: float) -> np.ndarray:
     """Mask of the points that may lie closer than ``reach`` to the obstacle (a bounding-box test:
     a point outside the box grown by ``reach`` is certainly farther). Lets the law skip far obstacles."""
-    x0, y0, x1, y1 = obstacle.bbox
-    dx = np.maximum(np.maximum(x0 - points[:, 0], points[:, 0] - x1), 0.0)
-    dy = np.maximum(np.maximum(y0 - points[:, 1], points[:, 1] - y1), 0.0)
+    return boxes_within_reach(np.array([obstacle.bbox]), points, reach)[:, 0]
+
+
+def boxes_within_reach(boxes: np.ndarray, points: np.ndarray, reach: float) -> np.ndarray:
+    """(k, c) :func:`within_reach` of each point (k, 2) for each bounding box (c, 4: x0, y0, x1, y1)."""
+    px, py = points[:, 0:1], points[:, 1:2]
+    dx = np.maximum(np.maximum(boxes[:, 0] - px, px - boxes[:, 2]), 0.0)
+    dy = np.maximum(np.maximum(boxes[:, 1] - py, py - boxes[:, 3]), 0.0)
     return dx * dx + dy * dy < reach * reach

@@ -38,6 +38,8 @@ sys.path.insert(0, str(ROOT / "bench"))
 
 import bench_scale  # noqa: E402  (the swarm's scenario file, as the scale benchmark writes it)
 
+from model.scenario import load_scenario  # noqa: E402
+
 FLEET_GCS = [sys.executable, "-m", "fleet_gcs.cli"]
 RESEND_LINE = "sending this vessel's states again"
 EXCHANGES = ("mesh", "hub")
@@ -77,7 +79,8 @@ def one_run(scenario: Path, out: Path, exchange: str, seed: int, timeout_s: floa
     return row
 
 
-def render(rows: list[dict[str, Any]], args: argparse.Namespace, took_s: float) -> str:
+def render(rows: list[dict[str, Any]], args: argparse.Namespace, took_s: float, ticks_per_run: int) -> str:
+    """The document; ``ticks_per_run``: the vessel-ticks of one run (its scenario's ticks × vessels)."""
     lines = [
         "# Lockstep under stress: lost states and batches",
         "",
@@ -92,7 +95,6 @@ def render(rows: list[dict[str, Any]], args: argparse.Namespace, took_s: float) 
         "wait timeouts | fallbacks to the mesh |",
         "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
-    ticks_per_run = int(round(args.duration * 50.0)) * args.vessels
     for ex in EXCHANGES:
         mine = [r for r in rows if r["exchange"] == ex]
         if not mine:
@@ -129,12 +131,14 @@ def main(argv: list[str] | None = None) -> int:
     rows = []
     with tempfile.TemporaryDirectory(prefix="lockstep-stress-") as tmp:
         scenario = bench_scale.swarm_toml(args.vessels, args.duration, Path(tmp))
+        ticks_per_run = load_scenario(scenario).ticks * args.vessels
         for k in range(args.runs):
             for ex in exchanges:  # interleaved: a slow phase of the machine hits both alike
                 row = one_run(scenario, Path(tmp) / f"run-{ex}-{k}", ex, seed=1 + k, timeout_s=args.timeout)
                 rows.append(row)
                 print(f"run {k + 1}/{args.runs} {ex}: {json.dumps(row)}", file=sys.stderr, flush=True)
-    Path(args.out).write_text(render(rows, args, time.monotonic() - t0), encoding="utf-8")
+        text = render(rows, args, time.monotonic() - t0, ticks_per_run)
+    Path(args.out).write_text(text, encoding="utf-8")
     print(f"wrote {args.out}", file=sys.stderr)
     return 0
 

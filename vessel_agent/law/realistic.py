@@ -40,7 +40,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from model.obstacles import faces_within, within_reach
+from model.obstacles import boxes_within_reach, faces_within, within_reach
 from model.vessel import PSI, R, U, V, wrap
 
 from . import evasion
@@ -227,13 +227,9 @@ def _barrier_rows(
         out.add(np.arange(m), a, b_course, allowed_closing_speed(h_eff, decel * along, p.recovery_rate), on)
     look = p.reach_m + env.cruise_speed * p.lookahead_s
     fixed = len(cfg.obstacles)
-    # The fixed obstacles' bounding-box test for every vessel at once (within_reach's, elementwise).
+    # The fixed obstacles' bounding-box test for every vessel at once.
     if fixed:
-        box = np.array([obs.bbox for obs in cfg.obstacles])
-        px, py = p_own[:, 0:1], p_own[:, 1:2]
-        dx = np.maximum(np.maximum(box[:, 0] - px, px - box[:, 2]), 0.0)
-        dy = np.maximum(np.maximum(box[:, 1] - py, py - box[:, 3]), 0.0)
-        fixed_near = dx * dx + dy * dy < look * look
+        fixed_near = boxes_within_reach(np.array([obs.bbox for obs in cfg.obstacles]), p_own, look)
     for n_body, (obs, vel) in enumerate(bodies(cfg.obstacles, moving)):
         speed = math.hypot(vel[0], vel[1])
         near = fixed_near[:, n_body] if n_body < fixed else within_reach(obs, p_own, look + speed * p.lookahead_s)
@@ -335,8 +331,10 @@ def safe_commands(
             i = int(own[k])
             if np.isfinite(positions[i]).all():
                 relevant[k] = evasion.relevant(env, positions[i], centres, vels, reach, horizon_s)
+            if not rollout:
+                continue
             mine = tuple(b for b, keep in zip(moving, relevant[k]) if keep)
-            if rollout and mine and np.isfinite(states[i]).all() and np.isfinite(v_nom[k]).all():
+            if mine and np.isfinite(states[i]).all() and np.isfinite(v_nom[k]).all():
                 near = evasion.in_reach(env, positions[i], mine, horizon_s, p.margin_m)
                 nb = cols[rows == k]
                 mates = (positions[nb], vel_all[nb], cfg.safe.r_r + p.margin_m)
@@ -358,14 +356,14 @@ def safe_commands(
     # scorecard reports the divergence); its plan's own surge, unguarded. (A finite sum of all
     # the numbers says at once that none is infinite or NaN; the unused slots are finite but
     # for a hull exactly on an obstacle's edge, and then the exact test below decides.)
-    mine = states[own]
+    own_states = states[own]
     with np.errstate(over="ignore", invalid="ignore"):
-        total = float(np.sum(a_all)) + float(np.sum(b_course)) + float(np.sum(b_surge)) + float(np.sum(v_nom)) + float(np.sum(mine))
+        total = float(np.sum(a_all)) + float(np.sum(b_course)) + float(np.sum(b_surge)) + float(np.sum(v_nom)) + float(np.sum(own_states))
     if math.isfinite(total):
         ok: np.ndarray | slice = slice(None)
     else:
         finite = np.isfinite(a_all).all(axis=2) & np.isfinite(b_course) & np.isfinite(b_surge)
-        diverged = ~((finite | ~on).all(axis=1) & np.isfinite(v_nom).all(axis=1) & np.isfinite(mine).all(axis=1))
+        diverged = ~((finite | ~on).all(axis=1) & np.isfinite(v_nom).all(axis=1) & np.isfinite(own_states).all(axis=1))
         relax[diverged] = math.inf
         d = np.flatnonzero(diverged)
         surge[d] = steering(v_nom[d], psi[d], u[d], v[d], astern_cap, turn[d])[1]
