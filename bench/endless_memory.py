@@ -4,11 +4,12 @@ for days.)
     .venv/bin/python bench/endless_memory.py [--seconds 240] [--commit REV] [--scenario FILE]
 
 Runs ``fleet-gcs up SCENARIO --realtime --duration 0`` (no fixed end: real time only) for
-``--seconds`` of wall time, samples the supervisor's resident memory (VmRSS) every 2 s, then
-stops it with SIGINT. ``--commit`` runs another commit instead, from a temporary git worktree, so
-the same script measures before and after a change. Prints JSON: the samples, the vessel-ticks
-run, and the growth of VmRSS from the first quarter of the run to its end per 100 000
-vessel-ticks.
+``--seconds`` of wall time, samples the supervisor's resident memory (VmRSS) every 2 s, and that
+of its children (the plants and agents, summed), then stops it with SIGINT. ``--commit`` runs
+another commit instead, from a temporary git worktree, so the same script measures before and
+after a change. Prints JSON: the samples, the vessel-ticks run, the growth of VmRSS from the
+first quarter of the run (or from ``--baseline-s``) to its end, in MiB and per 100 000
+vessel-ticks, and the recording's files at the end.
 
 ``--rerun-only`` measures the recording alone, in this process: RerunTelemetry (the supervisor's
 Rerun file sink) fed ``--vessel-ticks`` of a short in-process run's ticks, 25 ticks a flush, as
@@ -41,15 +42,26 @@ def _kib(pid: int, field: str) -> int:
     return 0
 
 
-def measure(tree: Path, scenario: str, seconds: float, out: Path) -> dict[str, object]:
+def _children_kib(pid: int) -> int:
+    """The summed VmRSS of ``pid``'s children (a fleet's plants and agents)."""
+    try:
+        kids = Path(f"/proc/{pid}/task/{pid}/children").read_text().split()
+    except OSError:
+        return 0
+    return sum(_kib(int(k), "VmRSS") for k in kids)
+
+
+def measure(tree: Path, scenario: str, seconds: float, out: Path, baseline_s: float | None = None) -> dict[str, object]:
     cmd = [sys.executable, "-m", "fleet_gcs.cli", "up", scenario, "--realtime", "--duration", "0", "--out", str(out), "--quiet"]
     proc = subprocess.Popen(cmd, cwd=tree, env=dict(os.environ, PYTHONPATH=str(tree)), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     samples: list[tuple[float, int]] = []
+    children: list[int] = []
     t0 = time.monotonic()
     try:
         while time.monotonic() - t0 < seconds and proc.poll() is None:
             time.sleep(2.0)
             samples.append((round(time.monotonic() - t0, 1), _kib(proc.pid, "VmRSS")))
+            children.append(_children_kib(proc.pid))
         if proc.poll() is not None:
             raise RuntimeError(f"fleet-gcs up ended by itself (exit {proc.returncode}): {proc.stderr.read().decode()[-500:]}")
         peak = _kib(proc.pid, "VmHWM")
@@ -60,15 +72,23 @@ def measure(tree: Path, scenario: str, seconds: float, out: Path) -> dict[str, o
             proc.kill()
     summary = json.loads((out / "summary.json").read_text())
     ticks = round(summary["sim_time_s"] * summary["control_rate_hz"]) * summary["vessels"]
-    quarter = samples[len(samples) // 4][1]
+    b = len(samples) // 4 if baseline_s is None else next((k for k, (t, _) in enumerate(samples) if t >= baseline_s), len(samples) - 1)
+    base, share = samples[b][1], 1.0 - samples[b][0] / samples[-1][0]  # the share of the run after the baseline
     return {
         "exit_code": proc.returncode,
         "vessel_ticks": ticks,
         "rss_kib_samples": samples,
-        "rss_first_quarter_mib": quarter / 1024,
+        "children_rss_kib_samples": children,
+        "baseline_s": samples[b][0],
+        "rss_baseline_mib": base / 1024,
         "rss_end_mib": samples[-1][1] / 1024,
+        "growth_mib": (samples[-1][1] - base) / 1024,
+        "children_rss_baseline_mib": children[b] / 1024,
+        "children_rss_end_mib": children[-1] / 1024,
         "peak_rss_mib": peak / 1024,
-        "growth_mib_per_100k_vessel_ticks": (samples[-1][1] - quarter) / 1024 / max(ticks * 0.75 / 1e5, 1e-9),
+        "growth_mib_per_100k_vessel_ticks": (samples[-1][1] - base) / 1024 / max(ticks * share / 1e5, 1e-9),
+        "recordings": summary.get("recordings"),
+        "recording_mib": sum(p.stat().st_size for p in out.glob("telemetry*.rrd")) / 2**20,
         "stderr_tail": err.decode(errors="replace")[-300:],
     }
 
@@ -112,6 +132,9 @@ def main() -> int:
     ap.add_argument("--vessel-ticks", type=int, default=60_000, help="with --rerun-only: how much to record")
     ap.add_argument("--commit", default=None, help="measure this commit (a temporary git worktree) instead of the working tree")
     ap.add_argument("--scenario", default="scenarios/paper_sim2.toml")
+    ap.add_argument(
+        "--baseline-s", type=float, default=None, help="growth from the sample at this many seconds (default: a quarter of the run)"
+    )
     args = ap.parse_args()
     if args.rerun_only:
         print(json.dumps({"rerun_only": True, **rerun_only(args.vessel_ticks)}, indent=1))
@@ -122,7 +145,7 @@ def main() -> int:
             tree = Path(tmp) / "tree"
             subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", str(tree), args.commit], check=True, capture_output=True)
         try:
-            result = measure(tree, args.scenario, args.seconds, Path(tmp) / "run")
+            result = measure(tree, args.scenario, args.seconds, Path(tmp) / "run", args.baseline_s)
         finally:
             if args.commit:
                 subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(tree)], capture_output=True)

@@ -21,7 +21,7 @@ from protocols.child import STATE_EXCHANGES, HelpDefaults
 
 from . import package_version
 from .exit_codes import EXIT_BAD_INPUT, EXIT_OK, EXIT_UNSAFE
-from .run_folder import RunFolderError, json_safe, lock_holder, write_outputs
+from .run_folder import RunFolderError, json_safe, lock_holder, open_command, write_outputs
 
 
 def _fmt(value: Any, digits: int = 3) -> str:
@@ -207,7 +207,7 @@ def _simulate_into(args: argparse.Namespace, scn: Any, out_dir: Path, viewer: An
         print(summary_table(summary))
         print(
             f"\nwrote {out_dir / 'summary.json'}, {out_dir / 'trajectory.npz'} and {out_dir / 'telemetry.rrd'}"
-            f" (open it with: rerun {out_dir / 'telemetry.rrd'})"
+            f"{f' in {len(tele.paths)} parts' if len(tele.paths) > 1 else ''} (open it with: {open_command(tele.paths)})"
         )
     unsafe = summary["pair_violations"] > 0 or summary["obstacle_violations"] > 0 or summary["contact_violations"] > 0
     return EXIT_UNSAFE if unsafe else EXIT_OK

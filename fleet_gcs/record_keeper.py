@@ -22,12 +22,15 @@ from model.scenario import Scenario
 from .collector import Collector, RouteBoard, vessel_layout
 from .command_service import CommandService
 from .launcher import FleetOptions
-from .run_folder import SUMMARY_JSON, tlog_path, write_json, write_stored_outputs
+from .run_folder import SUMMARY_JSON, recording_files, tlog_path, write_json, write_stored_outputs
 from .trajectory_store import RECORD_DIR, DiskStore, Store, assemble, backfill_adrift, backfill_from_tlogs, part_ticks, release
 
 # Samples queued between two drains of the monitor loop; a ring, so a slow supervisor drops the
-# oldest telemetry and never holds Zenoh's threads (the agents publish it with DROP anyway).
-TELEMETRY_CHANNEL_CAPACITY = 1 << 16
+# oldest telemetry and never holds Zenoh's threads (the agents publish it with DROP anyway). 6.5 s
+# of 50 vessels in real time. Not more: zenoh's ring keeps each slot's last sample until it is
+# overwritten, and at 1 << 16 slots that was 26 MB of the supervisor's memory, filled in the first
+# 4 minutes of a 6-vessel run (the growth bench/ENDLESS.md once counted against the recording).
+TELEMETRY_CHANNEL_CAPACITY = 1 << 14
 # Completed ticks go to the record on disk a part at a time (trajectory_store.part_ticks), and at
 # least this often: a supervisor killed -9 loses no more telemetry than that (the tlogs keep the states).
 ARCHIVE_PERIOD_S = 10.0
@@ -208,7 +211,7 @@ class RecordKeeper:
         recording, compacted, with the footer a killed supervisor's file lacks), by the Rerun CLI."""
         from .telemetry import optimize
 
-        parts = [self.out / rrd for rrd in recordings if (self.out / rrd).exists()]
+        parts = [path for rrd in recordings for path in recording_files(self.out / rrd)]  # each with its parts
         problem = optimize(parts, self.out / "telemetry.full.rrd")
         if problem is not None:
             print(f"fleet-gcs: could not merge the recordings: {problem}", file=sys.stderr)

@@ -9,13 +9,10 @@ it here.
 
 from __future__ import annotations
 
-import os
 from dataclasses import dataclass
 from pathlib import Path
 
-os.environ.setdefault("RERUN_ANALYTICS", "0")
-
-from rerun.chunk import RrdReader
+from .rerun_sdk import RrdReader
 
 
 @dataclass(frozen=True)

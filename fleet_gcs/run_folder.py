@@ -247,3 +247,25 @@ def read_run_json(out_dir: Path) -> dict[str, Any]:
     except (UnicodeDecodeError, json.JSONDecodeError, KeyError, TypeError) as exc:
         raise RunFolderError(f"{path}: not a run.json written by fleet-gcs up ({exc})") from None
     return doc
+
+
+def part_path(first: Path, k: int) -> Path:
+    """The file of part ``k`` (0: the first) of the recording whose first file is ``first``:
+    telemetry.rrd, telemetry.2.rrd, telemetry.3.rrd, ..."""
+    return first if k == 0 else first.with_name(f"{first.stem}.{k + 1}{first.suffix}")
+
+
+def recording_files(first: Path) -> list[Path]:
+    """The files of the recording that starts at ``first``, in order, as far as they exist."""
+    files = []
+    while (path := part_path(first, len(files))).exists():
+        files.append(path)
+    return files
+
+
+def open_command(files: Sequence[Path]) -> str:
+    """The command that opens a recording's files in the viewer, as one recording."""
+    if len(files) <= 1:
+        return f"rerun {files[0]}" if files else "rerun"
+    first = files[0]
+    return f"rerun {first} {first.with_name(f'{first.stem}.[0-9]*{first.suffix}')}"

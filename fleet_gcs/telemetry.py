@@ -25,7 +25,13 @@ Every vessel has one colour in every view (``map_geometry.vessel_color``). The b
 and the whole-path map (Figs. 5, 11) above, the plots below, their time axes linked. Recording
 properties: scenario, seed, engine, project version. Data is sent in column chunks
 (``send_columns``) as ticks complete, so a viewer attached live (``--viewer spawn|serve|connect
-URL``) follows the run; ``close`` compacts the file (``rerun rrd optimize``).
+URL``, a second stream of the same recording) follows the run.
+
+The file is written in parts of PART_ROWS vessel-ticks (telemetry.rrd, telemetry.2.rrd, ...), each
+with its own statics and blueprint, and each compacted by ``rerun rrd optimize`` once it is closed:
+the supervisor's memory stays flat however long the run (``bench/endless_memory.py``). A run
+shorter than one part has one file, as it always had; the parts of a longer one open together as
+one recording (``rerun DIR/telemetry.rrd DIR/telemetry.[0-9]*.rrd``).
 """
 
 from __future__ import annotations
@@ -36,21 +42,19 @@ import os
 import shutil
 import subprocess
 import sys
+import uuid
 from pathlib import Path
 from typing import Any, Callable
 
 import numpy as np
-
-os.environ.setdefault("RERUN_ANALYTICS", "0")
-
-import rerun as rr
-import rerun.blueprint as rrb
 
 from model.contacts import Contact, TrafficTrack, hull_clearance, track_positions
 from model.obstacles import Circle, Polygon
 from model.scenario import Scenario
 
 from . import map_geometry as mg
+from .rerun_sdk import rr, rrb
+from .run_folder import part_path
 
 APPLICATION_ID = "usv-swarm-sitl"
 TIMELINE = "sim_time"
@@ -197,6 +201,29 @@ FAR_DRAW_SPAN_S = 30.0
 CONTACT_CELLS = 400_000  # ship-ticks × vessels measured at once by the closest-contact series
 CLOSE_FLUSH_S = 30.0  # the longest wait for the recording's last flush at the end of a run
 SINK_DIED = "shut down prematurely"  # what rerun-sdk 0.46 raises once its file writer has failed
+# The recording goes to files (parts) of this many vessel-ticks each (about 0.9 kB a vessel-tick as
+# written, a quarter of that compacted). Each file sink is footerless: a footer's chunk manifest is
+# kept in memory until the sink closes (rerun-sdk's FileSink docs), and that was the supervisor's
+# growth of 71 MiB per 100 000 vessel-ticks. A part is compacted (``rerun rrd optimize``, which
+# writes the footer) once it is closed, in the background, so that neither a run of days nor its
+# end needs memory in proportion to the whole recording (the CLI holds a part: ~1.3× its size).
+PART_ROWS = 300_000
+
+
+class _Both:
+    """The file's recording stream and the live viewer's: each call goes to both, in that order."""
+
+    def __init__(self, *streams: Any) -> None:
+        self.streams = streams
+
+    def __getattr__(self, name: str) -> Callable[..., None]:
+        calls = [getattr(stream, name) for stream in self.streams]
+
+        def each(*args: Any, **kwargs: Any) -> None:
+            for call in calls:
+                call(*args, **kwargs)
+
+        return each
 
 
 def viewer_executable() -> str | None:
@@ -231,6 +258,7 @@ class RerunTelemetry:
         viewer: str = "none",
         url: str | None = None,
         recording_id: str | None = None,
+        part_rows: int = PART_ROWS,
     ) -> None:
         if viewer not in VIEWER_MODES:
             raise TelemetryError(f"--viewer must be one of {', '.join(VIEWER_MODES)}, got {viewer!r}")
@@ -241,31 +269,42 @@ class RerunTelemetry:
         self.colors = {vid: mg.vessel_color(i) for i, vid in enumerate(self.ids)}
         self.focus = focus_vessel(self.ids)
         self.rrd_path = Path(rrd_path)
-        self.rec = rr.RecordingStream(APPLICATION_ID, recording_id=recording_id)
-        sinks: list[Any] = [rr.FileSink(str(rrd_path))]
+        # The parts of one recording share its id: opened together they are one recording.
+        self.recording_id = recording_id if recording_id is not None else str(uuid.uuid4())
+        # The file's stream, alone: a new part replaces its sink, and that must not touch a viewer's.
+        self.file = rr.RecordingStream(APPLICATION_ID, recording_id=self.recording_id)
+        self.rec: Any = self.file  # every call of the recording goes here (with a viewer: to both streams)
+        self.live: Any = None  # the live viewer's stream (--viewer spawn|serve|connect), the same recording id
         self.viewer_uri: str | None = None
+        viewer_sink: Any = None
+        if viewer != "none":
+            self.live = rr.RecordingStream(APPLICATION_ID, recording_id=self.recording_id)
         if viewer == "spawn":
             try:  # the venv's viewer, also when the venv is not on PATH
-                rr.spawn(connect=False, executable_path=viewer_executable(), recording=self.rec)
+                rr.spawn(connect=False, executable_path=viewer_executable(), recording=self.live)
             except RuntimeError as exc:
                 raise TelemetryError(f"--viewer spawn: {str(exc).splitlines()[0]}") from None
-            sinks.append(rr.GrpcSink())
+            viewer_sink = rr.GrpcSink()
         elif viewer == "serve":
-            server = rr.GrpcServerSink(bind_ip="127.0.0.1")
-            self.viewer_uri = server.uri
-            sinks.append(server)
+            viewer_sink = rr.GrpcServerSink(bind_ip="127.0.0.1")
+            self.viewer_uri = viewer_sink.uri
         elif viewer == "connect":
-            sinks.append(rr.GrpcSink(url))
-        self.rec.set_sinks(*sinks, default_blueprint=blueprint(scn))
+            viewer_sink = rr.GrpcSink(url)
+        self.part_rows = part_rows
+        self.rows_in_part = 0  # vessel-ticks sent to the current part
+        self.paths = [self.rrd_path]  # the recording's files, in order: the first is rrd_path
+        self._compacting: tuple[subprocess.Popen[bytes], Path, Path] | None = None  # (process, part, output)
+        self._to_compact: list[Path] = []  # closed parts waiting for their compaction
+        self.file.set_sinks(rr.FileSink(str(rrd_path), write_footer=False), default_blueprint=blueprint(scn))
+        if self.live is not None:
+            self.live.set_sinks(viewer_sink, default_blueprint=blueprint(scn))
+            self.rec = _Both(self.file, self.live)
         try:
-            version = importlib.metadata.version("usv-swarm-sitl")
+            self.version = importlib.metadata.version("usv-swarm-sitl")
         except importlib.metadata.PackageNotFoundError:
-            version = "unknown"
-        self.rec.send_recording_name(f"{scn.name} ({engine}, seed {seed})")
-        self.rec.send_property(
-            "run", rr.AnyValues(scenario=scn.name, scenario_file=scn.path, seed=int(seed), engine=engine, version=version)
-        )
-        self._static()
+            self.version = "unknown"
+        self.engine, self.seed = engine, int(seed)
+        self._heading()
         self.sent_until = -1
         self.failed: str | None = None  # why the file sink died (sync, close), if it did
         # The last trail point of each vessel and the last σ-ring time, across calls.
@@ -279,6 +318,15 @@ class RerunTelemetry:
         self._leaving: list[tuple[TrafficTrack, float, float]] = []
         # Poses not yet sent, per (ship id, in force from): far ships' batches, a leaving ship's last.
         self._undrawn: dict[tuple[str, float], tuple[TrafficTrack, list[tuple[np.ndarray, np.ndarray]]]] = {}
+
+    def _heading(self) -> None:
+        """What every part opens with: the recording's name and properties, and the statics."""
+        self.rec.send_recording_name(f"{self.scn.name} ({self.engine}, seed {self.seed})")
+        self.rec.send_property(
+            "run",
+            rr.AnyValues(scenario=self.scn.name, scenario_file=self.scn.path, seed=self.seed, engine=self.engine, version=self.version),
+        )
+        self._static()
 
     def _series(self, path: str, name: str, color: tuple[int, ...], width: float = 1.5) -> None:
         self.rec.log(path, rr.SeriesLines(colors=[color], names=[name], widths=[width]), static=True)
@@ -373,6 +421,10 @@ class RerunTelemetry:
         ``sent_until`` (the last tick sent). Calls come in time order."""
         if k1 < k0:
             return
+        self._poll_compaction()
+        if self.part_rows > 0 and self.rows_in_part >= self.part_rows and self.failed is None:
+            self._next_part()
+        self.rows_in_part += (k1 - k0 + 1) * len(self.ids)
         rec = self.rec
         sl = slice(k0, k1 + 1)
         t = traj["t"][sl]
@@ -633,36 +685,108 @@ class RerunTelemetry:
             columns=rr.LineStrips2D.columns(strips=list(segments)).partition([1] * len(tk)),
         )
 
+    def _next_part(self) -> None:
+        """Close the current file and go on in the next part: everything sent so far is flushed to
+        the old file, the new one opens with the recording's name, properties, blueprint and
+        statics (each part opens alone too), and the old one is compacted in the background."""
+        try:
+            self.file.flush(timeout_sec=CLOSE_FLUSH_S)
+        except Exception as exc:  # noqa: BLE001 - a dead sink (a full disk): stay on it, as close() would find
+            self.failed = f"Rerun could not write {self.paths[-1].name}: {str(exc).splitlines()[0] if str(exc) else exc!r}"
+            return
+        path = part_path(self.rrd_path, len(self.paths))
+        self.file.set_sinks(rr.FileSink(str(path), write_footer=False), default_blueprint=blueprint(self.scn))
+        self._to_compact.append(self.paths[-1])
+        self.paths.append(path)
+        self.rows_in_part = 0
+        both, self.rec = self.rec, self.file  # the viewer has had all of this already
+        try:
+            self._heading()
+            self._restyle()
+        finally:
+            self.rec = both
+        self._poll_compaction()
+
+    def _restyle(self) -> None:
+        """The styles that came during the run (ships added, routes, lost hulls), in a new part."""
+        if self.ships and not self.scn.contacts:
+            self._series("swarm/min/contact", "closest contact", CONTACT_COLOR)
+            self._series("swarm/min/r_c", f"contact r_o = {self.ships[0][0].r_o:g} m", (180, 40, 140), 1.0)
+        for tr, t0 in self.ships:
+            self._style_ship(tr, ship_path(tr, t0, self.scn.duration_s))
+        for path in sorted(self._routes_shown):
+            label = "route" if path.endswith("/swarm") else f"route {path.rsplit('/', 1)[1]}"
+            self.rec.log(
+                path, rr.LineStrips2D.from_fields(colors=[ROUTE_COLOR], radii=[-1.0], labels=[label], show_labels=False), static=True
+            )
+        for cid in sorted(self._lost_shown):
+            base = f"map/world/contacts/{cid}"
+            self.rec.log(f"{base}/hull", rr.LineStrips2D.from_fields(colors=[CONTACT_COLOR], radii=[-1.5], labels=[cid], show_labels=True), static=True)  # fmt: skip
+            self.rec.log(f"{base}/r_o", rr.LineStrips2D.from_fields(colors=[(230, 60, 60)], radii=[-1.0]), static=True)
+
+    def _poll_compaction(self, wait: bool = False) -> None:
+        """Compaction of the closed parts, one at a time, niced, in ``rerun rrd optimize``
+        processes: a finished one replaces its part (a failed one leaves the part as written,
+        footerless but whole); the next starts. ``wait``: until every closed part is done."""
+        while True:
+            if self._compacting is not None:
+                proc, part, out = self._compacting
+                if proc.poll() is None:
+                    if not wait:
+                        return
+                    proc.wait()
+                self._compacting = None
+                if proc.returncode == 0 and out.exists() and out.stat().st_size > 0:
+                    os.replace(out, part)
+                else:
+                    out.unlink(missing_ok=True)
+            if not self._to_compact:
+                return
+            part = self._to_compact.pop(0)
+            out = part.with_name(part.name + ".optimizing")
+            nice = shutil.which("nice")  # behind the fleet on a busy machine (no preexec_fn: Zenoh's threads)
+            cmd = [*([nice, "-n", "19"] if nice else []), sys.executable, "-m", "rerun", "rrd", "optimize", str(part), "-o", str(out)]
+            env = {**os.environ, "RERUN_ANALYTICS": "0"}
+            self._compacting = (subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env), part, out)
+
     def sync(self) -> None:
         """Push what has been sent through Rerun's batcher to the file (bounded wait): what a
         crash of this process would otherwise lose. A file sink that died (its writes failed:
         a full disk) is noted in :attr:`failed`; a slow disk is not an error."""
         try:
-            self.rec.flush(timeout_sec=1.0)
+            self.file.flush(timeout_sec=1.0)
         except Exception as exc:  # noqa: BLE001 - a slow disk must not take the supervisor down
             if SINK_DIED in str(exc):
-                self.failed = f"Rerun could not write {self.rrd_path.name}: {exc}"
+                self.failed = f"Rerun could not write {self.paths[-1].name}: {exc}"
 
     def close(self) -> None:
-        """Draw the far ships' pending poses, then flush, close and compact the recording; on a
-        dead or stuck file sink (a full disk: the SDK's flush can wait for ever), only note it
+        """Draw the far ships' pending poses, then flush, close and compact the recording's files;
+        on a dead or stuck file sink (a full disk: the SDK's flush can wait for ever), only note it
         (``failed``) after CLOSE_FLUSH_S."""
         for key in list(self._undrawn):
             self._draw_ship(key)
+        if self.live is not None:
+            try:
+                self.live.flush(timeout_sec=CLOSE_FLUSH_S)
+                self.live.disconnect()
+            except Exception:  # noqa: BLE001 - a viewer that went away takes nothing from the file
+                rr.unregister_shutdown()
+                _STUCK.append(self.live)
         try:
-            self.rec.flush(timeout_sec=CLOSE_FLUSH_S)
+            self.file.flush(timeout_sec=CLOSE_FLUSH_S)
         except Exception as exc:  # noqa: BLE001 - rerun-sdk raises a bare RuntimeError on a dead sink or a timeout
-            self.failed = f"Rerun could not write {self.rrd_path.name}: {str(exc).splitlines()[0] if str(exc) else exc!r}"
+            self.failed = f"Rerun could not write {self.paths[-1].name}: {str(exc).splitlines()[0] if str(exc) else exc!r}"
             # The SDK's own exit hook flushes every recording again, and the stream's destructor
             # disconnects its sink, both with no timeout: on this sink each waits for ever and the
             # process never exits (seen on a full disk). What could be written has been: the hook
             # goes, the stream is kept from its destructor, and the command ends the process
             # without Python's finalisation (``stuck_sinks``, fleet_gcs.cli.main).
             rr.unregister_shutdown()
-            _STUCK.append(self.rec)
+            _STUCK.append(self.file)
             return
-        self.rec.disconnect()
-        compact(self.rrd_path)
+        self.file.disconnect()
+        self._to_compact.append(self.paths[-1])
+        self._poll_compaction(wait=True)
 
 
 def optimize(inputs: list[Path], output: Path, timeout_s: float = 300.0) -> str | None:
@@ -678,18 +802,3 @@ def optimize(inputs: list[Path], output: Path, timeout_s: float = 300.0) -> str 
     if not output.exists() or output.stat().st_size == 0:
         return f"{output} was not written"
     return None
-
-
-def compact(path: Path) -> bool:
-    """Rewrite ``path`` compacted, atomically: the live run wrote small chunks as ticks came in; a
-    review opens the compacted file. On any failure the original file stays and False is returned."""
-    tmp = path.with_name(path.name + ".optimizing")
-    try:
-        if optimize([path], tmp) is not None:
-            return False
-        os.replace(tmp, path)
-        return True
-    except OSError:
-        return False
-    finally:
-        tmp.unlink(missing_ok=True)

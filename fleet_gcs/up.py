@@ -46,7 +46,7 @@ from .exit_codes import EXIT_LOST
 from .launcher import STARTUP_TIMEOUT_S, Child, FleetOptions, Launcher
 from .other_hosts import OtherHosts
 from .record_keeper import RECORD_MAX_ROWS, TELEMETRY_CHANNEL_CAPACITY, RecordKeeper
-from .run_folder import FLEET_KEY, RUN_JSON, SCENARIO_TOML, SUMMARY_JSON, claim, write_json
+from .run_folder import FLEET_KEY, RUN_JSON, SCENARIO_TOML, SUMMARY_JSON, claim, recording_files, write_json
 from .summary import SCHEMA_VERSION, score
 from .trajectory_store import RECORD_DIR, release, reserve
 from .verdict import exit_code, left_the_fleet
@@ -476,7 +476,8 @@ class FleetRun:
             },
             "commands_refused": self.commands.refused,
             "plant_restarts": self.launcher.plant_restarts,
-            "recordings": [sv["rrd"] for sv in self._supervisors()] + ([merged] if merged else []),
+            "recordings": [p.name for sv in self._supervisors() for p in recording_files(self.out / sv["rrd"])]
+            + ([merged] if merged else []),
             "scored_after_the_run": self.unsupervised_end,  # by `attach`: the fleet finished unsupervised
             "vessels_left_fleet": lost,
             "stale_states_used": stale,

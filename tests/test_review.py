@@ -136,6 +136,55 @@ def test_a_ship_added_and_removed_between_two_flushes_is_drawn(tmp_path: Path) -
     assert rows["/map/world/contacts/tug/track"] == 1, rows
 
 
+def test_a_long_recording_goes_to_parts_each_compacted_that_open_as_one_recording(tmp_path: Path) -> None:
+    """A recording longer than a part: the file sink moves on to telemetry.2.rrd, .3.rrd, ... Every
+    part is one recording (the same id), opens alone (its blueprint, statics and the styles that
+    came during the run: a ship added, a route), is compacted once closed (a few chunks per entity,
+    where a flush made one each), and together they hold every tick once, in order."""
+    import dataclasses
+
+    from rerun.chunk import RrdReader
+
+    from fleet_gcs import telemetry as tm
+    from fleet_gcs.engine import simulate, with_overrides
+    from fleet_gcs.run_folder import open_command, recording_files
+    from model.contacts import TrafficTrack
+
+    scn = with_overrides(load_scenario(ROOT / "scenarios" / "paper_sim1.toml"), duration_s=5.9)
+    traj, _ = simulate(scn)
+    n, K = len(scn.vessel_ids), len(traj["t"])
+    first = tmp_path / "telemetry.rrd"
+    tele = tm.RerunTelemetry(dataclasses.replace(scn, contacts=()), first, engine="test", seed=1, part_rows=100 * n)
+    tug = TrafficTrack.straight("tug", 30.0, 6.0, 300.0, 300.0, 0.0, 2.0)
+    for k0 in range(0, K, 20):  # 0.4 s flushes: five to a part
+        if k0 == 60:
+            tele.set_ships(1.2, (tug,))
+            tele.send_route(1.2, None, ((0.0, 0.0), (100.0, 50.0)))
+        tele.send_ticks(traj, k0, min(k0 + 19, K - 1))
+    tele.close()
+    files = recording_files(first)
+    assert files == tele.paths and [f.name for f in files] == ["telemetry.rrd", "telemetry.2.rrd", "telemetry.3.rrd"]
+    assert not list(tmp_path.glob("*.optimizing"))
+    assert open_command(files) == f"rerun {first} {tmp_path / 'telemetry.[0-9]*.rrd'}"
+    ticks, t_last = 0, -1.0
+    for k, part in enumerate(files):
+        reader = RrdReader(part)
+        assert [r.recording_id for r in reader.recordings()] == [tele.recording_id] and reader.blueprints(), part
+        assert empty_views(part) == [], part  # every view has something to show in this part alone
+        chunks = list(reader.stream().to_chunks())
+        static = {str(c.entity_path) for c in chunks if c.is_static}
+        assert {f"/map/world/obstacles/{o.id}/shore" for o in scn.obstacles} <= static
+        assert {f"/vessel/{vid}/psi" for vid in scn.vessel_ids} <= static  # the series styles
+        if k >= 1:  # parts opened after the ship and the route came
+            assert {"/map/world/contacts/tug/hull", "/map/world/route/swarm", "/swarm/min/contact"} <= static, part
+        psi = [c for c in chunks if str(c.entity_path) == f"/vessel/{scn.vessel_ids[0]}/psi" and not c.is_static]
+        assert len(psi) <= 2, (part, len(psi))  # compacted (written: one chunk per flush)
+        times = np.concatenate([c.to_record_batch().column("sim_time").to_numpy() for c in psi]).astype(float) / 1e9
+        assert times.min() > t_last, part  # the parts follow each other
+        t_last, ticks = float(times.max()), ticks + len(times)
+    assert ticks == K  # every tick once
+
+
 def test_hatching_lies_inside_the_polygon() -> None:
     from model.obstacles import clearance
 

@@ -55,8 +55,10 @@ MAX_EXTRAPOLATION_TICKS = 5
 RESEND_AFTER_S = payloads.LOCKSTEP_RESEND_S  # lockstep: this vessel's last states again after a stall this long
 # Samples queued for the control loop. A ring: when full (a loop that is not stepping: its plant
 # is lost) the oldest go, and Zenoh's threads are never held back. Stepping, the loop drains it
-# every tick, far below this.
-SWARM_CHANNEL_CAPACITY = 1 << 16
+# every tick, far below this (80 ticks of 50 vessels' states). Not more: zenoh's ring keeps each
+# slot's last sample until it is overwritten, so its memory grows until as many samples as it has
+# slots have passed (65 536 slots of 260-byte samples: 16 MB, measured with eclipse-zenoh 1.10.2).
+SWARM_CHANNEL_CAPACITY = 1 << 12
 STATE_EXCHANGES = ("mesh", "hub")
 
 
