@@ -145,7 +145,8 @@ def main() -> int:
             tree = Path(tmp) / "tree"
             subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", str(tree), args.commit], check=True, capture_output=True)
         try:
-            result = measure(tree, args.scenario, args.seconds, Path(tmp) / "run", args.baseline_s)
+            run = Path(args.keep).resolve() if args.keep else Path(tmp) / "run"
+            result = measure(tree, args.scenario, args.seconds, run, args.baseline_s)
         finally:
             if args.commit:
                 subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(tree)], capture_output=True)
