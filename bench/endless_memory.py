@@ -132,6 +132,7 @@ def main() -> int:
     ap.add_argument("--vessel-ticks", type=int, default=60_000, help="with --rerun-only: how much to record")
     ap.add_argument("--commit", default=None, help="measure this commit (a temporary git worktree) instead of the working tree")
     ap.add_argument("--scenario", default="scenarios/paper_sim2.toml")
+    ap.add_argument("--keep", default=None, help="keep the run folder here (to open its recording afterwards)")
     ap.add_argument(
         "--baseline-s", type=float, default=None, help="growth from the sample at this many seconds (default: a quarter of the run)"
     )
