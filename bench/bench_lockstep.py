@@ -79,7 +79,7 @@ def pieces(scenario: Path) -> dict[str, float]:
         "mavlink_command_parse_us": _per_call_us(lambda: pm.decode_actuator_controls(pm.parse_datagram(a, cmd)[0][0])),
         "payload_state_encode_decode_us": _per_call_us(lambda: P.decode_state(P.encode_state(1, 1, 1, states[0]))),
         "payload_telemetry_encode_us": _per_call_us(lambda: P.encode_telemetry(tm)),
-        "payload_telemetry_decode_us": _per_call_us(lambda: P.decode_telemetry(tel)),
+        "payload_telemetry_decode_us": _per_call_us(lambda: P.decode_telemetry(tel)),  # one tick
         "payload_states_decoded_per_agent_tick": float(n - 1),
     }
 

@@ -67,30 +67,32 @@ class Collector:
 
     def on_telemetry(self, sample: zenoh.Sample) -> None:
         try:
-            msg = payloads.decode_telemetry(payloads.unseal(self.key, sample.payload.to_bytes()))
-            if zenoh_keys.vessel_id_of(str(sample.key_expr)) != msg.vessel_id or msg.vessel_id not in self.ids:
+            msgs = payloads.decode_telemetry(payloads.unseal(self.key, sample.payload.to_bytes()))
+            vid = msgs[0].vessel_id
+            if zenoh_keys.vessel_id_of(str(sample.key_expr)) != vid or vid not in self.ids:
                 raise payloads.PayloadError("telemetry from a vessel that is not in this fleet's key")
         except (payloads.PayloadError, zenoh_keys.KeyError_):
             with self.lock:
                 self.malformed += 1
             return
-        self.add(msg)
+        self.add(*msgs)
 
-    def add(self, msg: payloads.TelemetryMsg) -> None:
-        """One vessel's telemetry of one tick (already checked)."""
+    def add(self, *msgs: payloads.TelemetryMsg) -> None:
+        """One vessel's telemetry of some ticks, in tick order (already checked)."""
         with self.lock:
-            self.received += 1
             self.last_rx = time.monotonic()
             if self.first_rx is None:
                 self.first_rx = self.last_rx
-            self.max_tick = max(self.max_tick, msg.tick)
-            if msg.tick <= self.archived_until:
-                self.late += 1
-                return
-            self.rows.setdefault(msg.vessel_id, {})[msg.tick] = msg
-            newest = self.latest.get(msg.vessel_id)
-            if newest is None or msg.tick >= newest.tick:
-                self.latest[msg.vessel_id] = msg
+            for msg in msgs:
+                self.received += 1
+                self.max_tick = max(self.max_tick, msg.tick)
+                if msg.tick <= self.archived_until:
+                    self.late += 1
+                    continue
+                self.rows.setdefault(msg.vessel_id, {})[msg.tick] = msg
+                newest = self.latest.get(msg.vessel_id)
+                if newest is None or msg.tick >= newest.tick:
+                    self.latest[msg.vessel_id] = msg
 
     def on_liveliness(self, sample: zenoh.Sample) -> None:
         try:

@@ -50,8 +50,11 @@ _BATCH_HEAD = struct.Struct("<3sBcIH")
 _BATCH_ENTRY = struct.Struct("<HIQ6d")
 _BATCH_DTYPE = np.dtype([("id", "<u2"), ("tick", "<u4"), ("time_usec", "<u8"), ("state", "<f8", (6,))])
 assert _BATCH_DTYPE.itemsize == _BATCH_ENTRY.size
-# The header, then the tick record's floats and its counts (protocols/tick_record.py).
-_TELEMETRY = struct.Struct(f"<3sBcHIQ{TR.WIRE_FLOATS}d{'H' * len(TR.COUNT_FIELDS)}")
+# TELEMETRY: one vessel's ticks in one sample. The header (with the vessel id and how many ticks),
+# then per tick its tick, time stamp, the tick record's floats and its counts (protocols/tick_record.py).
+_TELEMETRY_HEAD = struct.Struct("<3sBcHB")
+_TELEMETRY_RECORD = struct.Struct(f"<IQ{TR.WIRE_FLOATS}d{'H' * len(TR.COUNT_FIELDS)}")
+MAX_TELEMETRY_TICKS = 50  # ticks in one TELEMETRY sample at most (an agent sends 0.1 s of ticks: 5 at 50 Hz)
 MAX_COORD = 1.0e7  # [m] anything farther from the origin is absurd
 MAX_ORDER_POINTS = 10_000
 MAX_VESSELS = 250
@@ -332,7 +335,8 @@ def decode_status(data: bytes) -> VesselStatus:
     )
 
 
-def encode_telemetry(msg: Any) -> bytes:
+def encode_telemetry_record(msg: Any) -> bytes:
+    """One tick of a vessel's telemetry, as it goes into a TELEMETRY sample (:func:`telemetry_sample`)."""
     values: list[float] = []
     for name, _, stop in _FLOAT_SLOTS:
         v = getattr(msg, name)
@@ -341,22 +345,48 @@ def encode_telemetry(msg: Any) -> bytes:
         else:
             values.extend(map(float, v))
     counts = [min(getattr(msg, name), 65535) for name in _COUNT_NAMES]
-    return _TELEMETRY.pack(MAGIC, VERSION, b"T", msg.vessel_id, msg.tick, msg.time_usec, *values, *counts)
+    return _TELEMETRY_RECORD.pack(msg.tick, msg.time_usec, *values, *counts)
 
 
-def decode_telemetry(data: bytes) -> Any:
+def telemetry_sample(vessel_id: int, records: Sequence[bytes]) -> bytes:
+    """TELEMETRY: vessel ``vessel_id``'s ticks (:func:`encode_telemetry_record`, in tick order)."""
+    if not 1 <= len(records) <= MAX_TELEMETRY_TICKS:
+        raise ValueError(f"a TELEMETRY sample holds 1…{MAX_TELEMETRY_TICKS} ticks, got {len(records)}")
+    return _TELEMETRY_HEAD.pack(MAGIC, VERSION, b"T", vessel_id, len(records)) + b"".join(records)
+
+
+def encode_telemetry(*msgs: Any) -> bytes:
+    """TELEMETRY of one vessel's ticks ``msgs`` (in tick order)."""
+    return telemetry_sample(msgs[0].vessel_id, [encode_telemetry_record(m) for m in msgs])
+
+
+def decode_telemetry(data: bytes) -> list[Any]:
+    """A TELEMETRY sample's ticks, each checked (ids, finite values, sane positions), their ticks
+    strictly increasing (a real-time agent may skip a tick that had no state)."""
     data = bytes(data)
-    _check_header(data, b"T", _TELEMETRY.size)
-    f = _TELEMETRY.unpack(data)
-    vid, tick, t_us = f[3:6]
-    floats = np.array(f[6 : 6 + TR.WIRE_FLOATS])
-    state = floats[0:6]
-    _check_state(vid, state)
-    if not np.all(np.isfinite(floats)):
-        raise PayloadError(f"telemetry of vessel {vid} has non-finite values")
-    fields: dict[str, Any] = {name: floats[a:b] if b is not None else float(floats[a]) for name, a, b in _FLOAT_SLOTS}
-    fields.update(zip(_COUNT_NAMES, f[6 + TR.WIRE_FLOATS :]))
-    return TelemetryMsg(vessel_id=vid, tick=tick, time_usec=t_us, **fields)
+    if len(data) < _TELEMETRY_HEAD.size:
+        raise PayloadError(f"payload too short ({len(data)} bytes)")
+    _check_header(data, b"T", len(data))
+    vid, count = _TELEMETRY_HEAD.unpack_from(data)[3:]
+    if not 1 <= count <= MAX_TELEMETRY_TICKS:
+        raise PayloadError(f"TELEMETRY must hold 1…{MAX_TELEMETRY_TICKS} ticks, says {count}")
+    size = _TELEMETRY_HEAD.size + count * _TELEMETRY_RECORD.size
+    if len(data) != size:
+        raise PayloadError(f"TELEMETRY of {count} ticks must be {size} bytes, got {len(data)}")
+    out: list[Any] = []
+    for f in _TELEMETRY_RECORD.iter_unpack(memoryview(data)[_TELEMETRY_HEAD.size :]):
+        tick, t_us = f[0], f[1]
+        if out and tick <= out[-1].tick:
+            raise PayloadError(f"TELEMETRY ticks must increase (tick {tick} after {out[-1].tick})")
+        floats = np.array(f[2 : 2 + TR.WIRE_FLOATS])
+        state = floats[0:6]
+        _check_state(vid, state)
+        if not np.all(np.isfinite(floats)):
+            raise PayloadError(f"telemetry of vessel {vid} has non-finite values")
+        fields: dict[str, Any] = {name: floats[a:b] if b is not None else float(floats[a]) for name, a, b in _FLOAT_SLOTS}
+        fields.update(zip(_COUNT_NAMES, f[2 + TR.WIRE_FLOATS :]))
+        out.append(TelemetryMsg(vessel_id=vid, tick=tick, time_usec=t_us, **fields))
+    return out
 
 
 # ------------------------------------------------------------------------------------ orders

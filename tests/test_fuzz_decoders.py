@@ -56,18 +56,18 @@ def test_decode_state_never_crashes(data: bytes) -> None:
     assert 1 <= msg.vessel_id <= 250 and np.all(np.isfinite(msg.state))
 
 
-VALID_TELEMETRY = P.encode_telemetry(
-    P.TelemetryMsg(3, 9, 1, np.arange(6.0), np.zeros(2), 0, 0, 0, 0, 0, 0, 0, np.zeros(3), np.zeros(2), np.zeros(2), 0, 0, 6, 0)
-)
+_TICK = P.TelemetryMsg(3, 9, 1, np.arange(6.0), np.zeros(2), 0, 0, 0, 0, 0, 0, 0, np.zeros(3), np.zeros(2), np.zeros(2), 0, 0, 6, 0)
+VALID_TELEMETRY = P.encode_telemetry(_TICK, P.TelemetryMsg(**{**{f: getattr(_TICK, f) for f in _TICK.__slots__}, "tick": 10}))
 
 
 @FUZZ
 @given(_mutations(VALID_TELEMETRY))
 def test_decode_telemetry_never_crashes(data: bytes) -> None:
-    msg = _decoded_or_tallied(P.decode_telemetry, data, "Zenoh TELEMETRY payload", "test_decode_telemetry_never_crashes")
-    if msg is None:
+    msgs = _decoded_or_tallied(P.decode_telemetry, data, "Zenoh TELEMETRY payload", "test_decode_telemetry_never_crashes")
+    if msgs is None:
         return
-    assert np.all(np.isfinite(msg.state)) and np.all(np.isfinite(msg.tau))
+    assert 1 <= len(msgs) <= P.MAX_TELEMETRY_TICKS and all(a.tick < b.tick for a, b in zip(msgs, msgs[1:]))
+    assert all(np.all(np.isfinite(m.state)) and np.all(np.isfinite(m.tau)) for m in msgs)
 
 
 VALID_BATCH = P.encode_state_batch(

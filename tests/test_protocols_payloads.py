@@ -76,7 +76,7 @@ def test_telemetry_round_trip() -> None:
         6,
         2,
     )
-    d = P.decode_telemetry(P.encode_telemetry(m))
+    [d] = P.decode_telemetry(P.encode_telemetry(m))
     for f in (
         "vessel_id",
         "tick",
@@ -99,6 +99,18 @@ def test_telemetry_round_trip() -> None:
     bad = dataclasses.replace(m, speed=math.inf)
     with pytest.raises(P.PayloadError, match="non-finite"):
         P.decode_telemetry(P.encode_telemetry(bad))
+    # Several ticks in one sample (an agent sends 0.1 s of ticks at a time): each comes back.
+    ticks = [dataclasses.replace(m, tick=9 + k, time_usec=180_000 + 20_000 * k, speed=2.0 + k) for k in range(5)]
+    back = P.decode_telemetry(P.encode_telemetry(*ticks))
+    assert [(b.tick, b.time_usec, b.speed) for b in back] == [(t.tick, t.time_usec, t.speed) for t in ticks]
+    with pytest.raises(P.PayloadError, match="ticks must increase"):
+        P.decode_telemetry(P.encode_telemetry(ticks[1], ticks[0]))
+    with pytest.raises(P.PayloadError, match="must be 792 bytes"):
+        P.decode_telemetry(P.encode_telemetry(*ticks[:4])[:-1])
+    with pytest.raises(P.PayloadError, match="1…50 ticks"):
+        P.decode_telemetry(P.encode_telemetry(m)[:7] + b"\x00" + P.encode_telemetry(m)[8:])
+    with pytest.raises(ValueError, match="1…50 ticks"):
+        P.telemetry_sample(3, [P.encode_telemetry_record(m)] * 51)
 
 
 def _orders_doc() -> dict:
@@ -176,7 +188,8 @@ def test_binary_payload_sizes_are_those_protocols_readme_gives() -> None:
     per_vessel = (len(batches[1]) - len(batches[0])) // 3
     fixed = len(batches[0]) - per_vessel
     assert f"STATE (binary, {len(state)} bytes)" in readme
-    assert f"TELEMETRY (binary, {len(P.encode_telemetry(tele))} bytes)" in readme
+    one, two = len(P.encode_telemetry(tele)), len(P.encode_telemetry(tele, dataclasses.replace(tele, tick=3)))
+    assert f"TELEMETRY (binary, {2 * one - two} + {two - one}·k bytes)" in readme
     assert f"STATES (binary, {fixed} + {per_vessel}·n bytes)" in readme
 
 
@@ -319,7 +332,9 @@ def test_one_tick_record_schema_serves_the_law_the_payload_and_both_records():
     k = 3
     msg = P.TelemetryMsg(1, k, 0, rec["state"][k, 0], rec["tau"][k, 0], roster=3, stale=0,
                          **{f.name: rec[f.name][k, 0] if f.shape else rec[f.name][k, 0].item() for f in TR.INTERNALS_FIELDS})  # fmt: skip
-    back = P.decode_telemetry(P.encode_telemetry(msg))
+    [back] = P.decode_telemetry(P.encode_telemetry(msg))
     for f in TR.LAW_FIELDS:
         np.testing.assert_array_equal(getattr(back, f.name), rec[f.name][k, 0], err_msg=f.name)
-    assert P._TELEMETRY.size == 19 + 8 * TR.WIRE_FLOATS + 2 * len(TR.COUNT_FIELDS) == 203  # header, floats, counts
+    assert (
+        P._TELEMETRY_HEAD.size + P._TELEMETRY_RECORD.size == 8 + 12 + 8 * TR.WIRE_FLOATS + 2 * len(TR.COUNT_FIELDS) == 204
+    )  # header, a tick

@@ -651,9 +651,9 @@ def test_a_whole_fleet_runs_through_the_authenticated_router(tmp_path: Path, exc
         assert hub_puts == {zenoh_keys.hub_states(FLEET, zenoh_keys.hub_name(VESSEL_IDS)): 301}, hub_puts
     for i in VESSEL_IDS:
         puts = collections.Counter(d["key"] for d in decisions if d["user"] == f"vessel-{i}" and d["message"] == "Put (ingress)")
-        # The agent's state and telemetry every tick; its plant's contact report every 5th (300 / 5),
-        # under the vessel's own login.
-        assert puts == {zenoh_keys.state(FLEET, i): 301, zenoh_keys.telemetry(FLEET, i): 301, zenoh_keys.contact(FLEET, i): 60}, (i, puts)
+        # The agent's state every tick, its telemetry 5 ticks at a time (the last tick alone: 300 / 5
+        # + 1), its plant's contact report every 5th tick (300 / 5), under the vessel's own login.
+        assert puts == {zenoh_keys.state(FLEET, i): 301, zenoh_keys.telemetry(FLEET, i): 61, zenoh_keys.contact(FLEET, i): 60}, (i, puts)
     # The orders, and at the end the run's end (every host's agents stop on it).
     gcs_puts = {d["key"] for d in decisions if d["user"] == "gcs" and d["message"] == "Put (ingress)"}
     assert gcs_puts == {zenoh_keys.orders(FLEET), zenoh_keys.gcs_ended(FLEET)}, gcs_puts

@@ -73,6 +73,10 @@ from .swarm_exchange import SwarmExchange
 log = logging.getLogger("vessel-agent")
 
 ROUTE_RESEND_S = 5.0  # [s of sim time] an unchanged route is published again this often
+# Telemetry goes to the supervisor this much sim time at a time, one sample per vessel (5 ticks at
+# 50 Hz): a Zenoh sample costs ~0.1 ms of CPU on each side whatever its size, and the supervisor
+# received n of them a tick. The live view lags by as much; the last ticks go at the end.
+TELEMETRY_BATCH_S = 0.1
 
 
 def _floor_internals() -> Internals:
@@ -208,6 +212,8 @@ class Agent:
         self._route_sent: tuple[tuple[float, float], ...] | None = None  # the route last published ...
         self._route_tick = -1  # ... at this tick
         self._met_sent: tuple[tuple[str, str], ...] = ()  # ... with these encounters
+        self.telemetry_ticks = min(max(1, round(TELEMETRY_BATCH_S / cfg.dt)), payloads.MAX_TELEMETRY_TICKS)
+        self._telemetry: list[bytes] = []  # ticks not yet sent (payloads.encode_telemetry_record)
 
     # ------------------------------------------------------------------ Zenoh side
 
@@ -398,25 +404,32 @@ class Agent:
         self.last_cmd, self.last_tick, self.last_tau = data, tick, tau[0]
         self.counters.ticks += 1
         self.jitter.tick(time.monotonic())
-        self.telemetry_pub.put(
-            payloads.seal(
-                self.fleet_key,
-                payloads.encode_telemetry(
-                    payloads.TelemetryMsg(
-                        vessel_id=self.vessel_id,
-                        tick=tick,
-                        time_usec=rep.time_usec,
-                        state=rep.state,
-                        tau=tau[0],
-                        roster=roster,
-                        stale=stale,
-                        **internals_row(internals, 0),
-                    )
-                ),
+        self._telemetry.append(
+            payloads.encode_telemetry_record(
+                payloads.TelemetryMsg(
+                    vessel_id=self.vessel_id,
+                    tick=tick,
+                    time_usec=rep.time_usec,
+                    state=rep.state,
+                    tau=tau[0],
+                    roster=roster,
+                    stale=stale,
+                    **internals_row(internals, 0),
+                )
             )
         )
-        self.counters.zenoh_sent += 1
-        return tick >= self.ticks_total
+        done = tick >= self.ticks_total
+        if done or len(self._telemetry) >= self.telemetry_ticks:
+            self.send_telemetry()
+        return done
+
+    def send_telemetry(self) -> None:
+        """The ticks not yet sent, as one TELEMETRY sample (full, at the end, or on the way out)."""
+        if self._telemetry:
+            data = payloads.telemetry_sample(self.vessel_id, self._telemetry)
+            self._telemetry = []
+            self.telemetry_pub.put(payloads.seal(self.fleet_key, data))
+            self.counters.zenoh_sent += 1
 
     def run(self) -> dict[str, Any]:
         self.declare()
@@ -451,9 +464,11 @@ class Agent:
                 # The plant is gone. Hold, leave the roster so the swarm stops waiting for this
                 # vessel, and keep answering status (and, in real time, wait for a restart).
                 log.error("plant lost (%s): leaving the roster and holding", why)
+                self.send_telemetry()
                 self.mode = "plant lost"
                 self.counters.plant_lost += 1
                 self.swarm.leave()
+        self.send_telemetry()  # stopped before the end (SIGTERM, the run's end): what is left
         if self.mode != "plant lost":
             self.mode = "finished"
         # Off real-time priority first: building the report takes ~10 ms of CPU (measured), and at
