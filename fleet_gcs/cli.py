@@ -673,7 +673,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="mesh: every agent receives every vessel's state (n(n-1) deliveries a tick); "
         "hub: a state hub process on each host with vessels sends that host's agents one batch a tick "
         "(2n deliveries on one host; the agents fall back to the mesh if their hub dies); "
-        "auto (default): hub with --vessels fewer than all (a fleet over several hosts), else mesh",
+        "auto (default): hub with --vessels fewer than all (a fleet over several hosts) or 12 vessels or more on this host, else mesh",
     )
     up.add_argument(
         "--hub-zenoh-config",

@@ -37,6 +37,13 @@ HOST_JSON = "host.json"
 REALTIME_END_GRACE_S = 5.0  # real time: how long an agent may run on after every plant of this host has ended
 
 
+# On one host the mesh costs n(n - 1) Zenoh deliveries a tick, the hub 2n and one more process:
+# even at 6 vessels (lockstep 2.24x mesh, 2.36x hub), ahead from 12 (0.72x against 1.23x; at 24,
+# 0.276x against 0.573x: bench/RESULTS.md, "Lockstep real-time factor against n"). Below this the
+# mesh stays: no process that every tick depends on.
+HUB_FROM_VESSELS = 12
+
+
 def state_exchange_for(
     choice: str, vessels: tuple[int, ...] | None, scn: Scenario, *, split: bool = False, hub_login_missing: bool = False
 ) -> str:
@@ -48,11 +55,12 @@ def state_exchange_for(
     several hosts). ``hub_login_missing``: the vessels log in one by one (``--vessel-zenoh-config``)
     and no login names the hub (``--hub-zenoh-config``): on a router with access control a hub
     without its own login may not publish, and its agents would wait out their start barrier, so
-    auto keeps the mesh."""
+    auto keeps the mesh. On one host, auto is ``hub`` from HUB_FROM_VESSELS vessels on it."""
     if choice != "auto":
         return choice
     share = split or (vessels is not None and set(vessels) != set(scn.vessel_ids))
-    return "hub" if share and not hub_login_missing else "mesh"
+    here = len(vessels) if vessels is not None else len(scn.vessel_ids)
+    return "hub" if (share or here >= HUB_FROM_VESSELS) and not hub_login_missing else "mesh"
 
 
 def parse_vessels(text: str, scn: Scenario) -> tuple[int, ...]:

@@ -26,6 +26,7 @@ a stall.
 
 from __future__ import annotations
 
+import hashlib
 import hmac
 import json
 import math
@@ -778,13 +779,29 @@ def decode_run_end(data: bytes) -> tuple[str, float]:
 # ------------------------------------------------------------------------------------ fleet key
 
 TAG_BYTES = 16  # HMAC-SHA256 truncated to 128 bits
+# A fleet key's HMAC with its key already absorbed, copied for each payload: hmac.digest sets the
+# key up again on every call (OpenSSL's one-shot), 2.7× the cost of a copy (4.8 against 1.8 µs,
+# measured), for every state an agent receives. A process has one key or two; a few are kept.
+_MACS: dict[bytes, Any] = {}
+_MAX_MACS = 8
+
+
+def _tag(key: bytes, body: bytes) -> bytes:
+    base = _MACS.get(key)
+    if base is None:
+        if len(_MACS) >= _MAX_MACS:
+            _MACS.clear()
+        base = _MACS[key] = hmac.new(key, digestmod=hashlib.sha256)
+    mac = base.copy()
+    mac.update(body)
+    return mac.digest()[:TAG_BYTES]
 
 
 def seal(key: bytes | None, data: bytes) -> bytes:
     """Append the fleet key's HMAC-SHA256 tag (nothing without a key: an open fleet)."""
     if key is None:
         return data
-    return data + hmac.digest(key, data, "sha256")[:TAG_BYTES]
+    return data + _tag(key, data)
 
 
 def unseal(key: bytes | None, data: bytes) -> bytes:
@@ -795,6 +812,6 @@ def unseal(key: bytes | None, data: bytes) -> bytes:
     if len(data) < TAG_BYTES:
         raise PayloadError("payload has no fleet signature")
     body, tag = data[:-TAG_BYTES], data[-TAG_BYTES:]
-    if not hmac.compare_digest(hmac.digest(key, body, "sha256")[:TAG_BYTES], tag):
+    if not hmac.compare_digest(_tag(key, body), tag):
         raise PayloadError("bad fleet signature (not from this fleet's key)")
     return body

@@ -31,8 +31,10 @@ WHY_NOT = netns_hosts.unavailable()
 needs_netns = pytest.mark.skipif(WHY_NOT is not None, reason=f"cannot make network namespaces here: {WHY_NOT}")
 
 
-def test_the_state_exchange_defaults_to_a_hub_per_host_only_for_a_split_fleet() -> None:
-    from fleet_gcs.join import state_exchange_for
+def test_the_state_exchange_defaults_to_a_hub_per_host_for_a_split_or_large_fleet() -> None:
+    import dataclasses
+
+    from fleet_gcs.join import HUB_FROM_VESSELS, state_exchange_for
 
     scn = load_scenario(SIM1)  # vessels 1-6
     assert state_exchange_for("auto", None, scn) == "mesh"  # one host runs the whole fleet
@@ -43,6 +45,12 @@ def test_the_state_exchange_defaults_to_a_hub_per_host_only_for_a_split_fleet() 
     assert state_exchange_for("auto", (1, 2, 3, 4, 5, 6), scn, split=True) == "hub"  # `join` of every vessel
     # Per-vessel logins and none for the hub: a hub could not publish on a router with an ACL.
     assert state_exchange_for("auto", (1, 2, 3), scn, split=True, hub_login_missing=True) == "mesh"
+    # Many vessels on one host: the mesh's n(n - 1) deliveries a tick cost more than the hub.
+    big = dataclasses.replace(scn, vessels=tuple(dataclasses.replace(scn.vessels[0], id=k + 1) for k in range(HUB_FROM_VESSELS)))
+    assert state_exchange_for("auto", None, big) == "hub" and state_exchange_for("auto", big.vessel_ids[:-1], big) == "hub"
+    small = dataclasses.replace(big, vessels=big.vessels[:-1])
+    assert state_exchange_for("auto", None, small) == "mesh"
+    assert state_exchange_for("auto", None, big, hub_login_missing=True) == "mesh"
 
 
 def _wait_run_json(out: Path, proc: subprocess.Popen, deadline_s: float = 60.0) -> dict:
