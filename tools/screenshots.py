@@ -8,6 +8,10 @@ lavapipe, no GPU and no X server needed), moves the time cursor and lets the vie
 the run. Installs Debian's ``mesa-vulkan-drivers`` first if the machine has no Vulkan driver.
 
     python tools/screenshots.py --out docs/screenshots
+    python tools/screenshots.py --run DIR --at 600 3600 --out SHOTS   # a run's own recording, all its parts
+
+With ``--run`` it shoots the recording of a run folder that exists (every part of a long run:
+telemetry.rrd, telemetry.2.rrd, ...) and fails unless the viewer opens them as one recording.
 """
 
 from __future__ import annotations
@@ -56,16 +60,21 @@ def simulate(scenario: str, out: Path) -> Path:
     return out / "telemetry.rrd"
 
 
-def shoot(rrd: Path, times: tuple[float, ...], out: Path, stem: str, port: int, settle_s: float) -> list[str]:
-    """Screenshots of ``rrd`` at ``times``; returns the problems the viewer reported."""
+def shoot(rrd: Path | list[Path], times: tuple[float, ...], out: Path, stem: str, port: int, settle_s: float) -> list[str]:
+    """Screenshots of ``rrd`` (a file, or the files of one recording) at ``times``; returns the
+    problems the viewer reported."""
     import rerun as rr
 
     os.environ.setdefault("WGPU_BACKEND", "vulkan")
     os.environ["PATH"] = f"{Path(sys.executable).parent}{os.pathsep}{os.environ.get('PATH', '')}"
     viewer = rr.Viewer.spawn(headless=True, port=port, hide_welcome_screen=True, extra_args=["--window-size", WINDOW])
     problems: list[str] = []
+    files = [rrd] if isinstance(rrd, Path) else rrd
     try:
-        viewer.open(str(rrd))
+        viewer.open([str(f) for f in files])
+        recordings = viewer.get_state().recordings
+        if len(recordings) != 1:
+            problems.append(f"{stem}: {len(files)} files opened as {len(recordings)} recordings, not one")
         for t in times:
             viewer.set_time("sim_time", duration=t, play_state="paused")
             time.sleep(settle_s)  # chunks load on demand, and the start-up notices fade
@@ -85,13 +94,25 @@ def main() -> int:
     ap.add_argument("--out", default=str(ROOT / "docs" / "screenshots"))
     ap.add_argument("--only", help="one scenario of the list")
     ap.add_argument("--settle", type=float, default=8.0, help="seconds the viewer gets before each screenshot")
+    ap.add_argument("--run", help="a run folder: shoot its own recording (every part) instead of the scenarios above")
+    ap.add_argument("--at", type=float, nargs="+", default=[10.0], help="with --run: sim times [s] of the screenshots")
     args = ap.parse_args()
     from fleet_gcs.review import empty_views
+    from fleet_gcs.run_folder import recording_files
 
     ensure_vulkan()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     problems: list[str] = []
+    if args.run:
+        files = recording_files(Path(args.run) / "telemetry.rrd")
+        if not files:
+            print(f"screenshots: no telemetry.rrd in {args.run}", file=sys.stderr)
+            return 2
+        problems += [p for f in files for p in empty_views(f)]
+        problems += shoot(files, tuple(args.at), out, Path(args.run).name, 9889, args.settle)
+        print(json.dumps({"files": [f.name for f in files], "problems": problems}, indent=1, ensure_ascii=False))
+        return 1 if problems else 0
     with tempfile.TemporaryDirectory(prefix="usv-shots-") as tmp:
         for k, (scenario, times) in enumerate(SHOTS):
             if args.only and scenario != args.only:
