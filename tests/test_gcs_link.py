@@ -947,7 +947,10 @@ def test_a_gcs_link_killed_mid_run_comes_back(tmp_path: Path) -> None:
         st = Station(f"udpin:127.0.0.1:{port}", sign=False)
         assert st.recv(["HEARTBEAT"], 10.0) is not None
         (first,) = links()
-        size_before = (out / "gcs.tlog").stat().st_size
+        # The gateway's tlog is buffered: wait for its first write to reach the file (a loaded machine
+        # runs the fleet slower, and an 8 KiB buffer fills later).
+        tlog = out / "gcs.tlog"
+        size_before = wait_until(lambda: (tlog.stat().st_size > 0, tlog.stat().st_size), 60, "the first write of gcs.tlog")
         os.kill(first["pid"], signal.SIGKILL)
         t_kill = time.monotonic()
         wait_until(lambda: (len(links()) == 2, links()), 20, "a second gcs_link in run.json")
@@ -961,7 +964,8 @@ def test_a_gcs_link_killed_mid_run_comes_back(tmp_path: Path) -> None:
         print(f"gcs_link kill -9: every vessel's HEARTBEAT back {back:.1f} s after the kill")
         assert beats == {1, 2, 3, 4, 5, 6}, beats
         assert proc.poll() is None and all(v["alive"] for v in status(out)["vessels"])
-        assert (out / "gcs.tlog").stat().st_size > size_before  # appended to, not started afresh
+        # Appended to, not started afresh.
+        wait_until(lambda: (tlog.stat().st_size > size_before, tlog.stat().st_size), 60, f"gcs.tlog beyond its {size_before} bytes")
         assert (out / "logs" / "gcs_link-0.1.log").exists()
     finally:
         if st is not None:
