@@ -457,7 +457,7 @@ class RerunTelemetry:
                 ti = idx if keep.all() else [rr.TimeColumn(TIMELINE, duration=t[keep])]
                 hulls = mg.hull_markers(p, psi, length)
                 rec.send_columns(
-                    f"map/world/vessel/{vid}", indexes=ti, columns=rr.LineStrips2D.columns(strips=list(hulls)).partition([1] * len(p))
+                    f"map/world/vessel/{vid}", indexes=ti, columns=rr.LineStrips2D.columns(strips=hulls).partition([1] * len(p))
                 )
                 self._send_trail(vid, t[keep], p)
             else:
@@ -495,7 +495,7 @@ class RerunTelemetry:
             rec.send_columns(
                 "map/world/sigma_ring",
                 indexes=[rr.TimeColumn(TIMELINE, duration=t[ring])],
-                columns=rr.LineStrips2D.columns(strips=rings).partition([1] * len(rings)),
+                columns=rr.LineStrips2D.columns(strips=np.array(rings)).partition([1] * len(rings)),
             )
         if self.ships or self._leaving:
             self._send_contacts(t, ring, masked, scalars)
@@ -682,7 +682,7 @@ class RerunTelemetry:
         self.rec.send_columns(
             f"map/world/trail/{vid}",
             indexes=[rr.TimeColumn(TIMELINE, duration=tk)],
-            columns=rr.LineStrips2D.columns(strips=list(segments)).partition([1] * len(tk)),
+            columns=rr.LineStrips2D.columns(strips=segments).partition([1] * len(tk)),
         )
 
     def _next_part(self) -> None:
