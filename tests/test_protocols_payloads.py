@@ -177,6 +177,23 @@ def test_sealed_state_is_checked_against_its_key() -> None:
         P.decode_sealed_state(b"x" * 32, "usv/default/vessel/3/state", data)
 
 
+def test_the_fleet_seal_is_hmac_sha256_whatever_keys_came_before() -> None:
+    """The seal keeps a few keys' HMACs set up; with many keys in turn (more than it keeps), each
+    payload's tag is still HMAC-SHA256 of its key, truncated, and another key's tag is refused."""
+    import hmac
+
+    body = P.encode_state(3, 10, 200_000, np.arange(6.0))
+    keys = [bytes([k]) * 32 for k in range(3 * P._MAX_MACS)]
+    for _ in range(2):
+        for key in keys:
+            sealed = P.seal(key, body)
+            assert sealed == body + hmac.digest(key, body, "sha256")[: P.TAG_BYTES]
+            assert P.unseal(key, sealed) == body
+            with pytest.raises(P.PayloadError, match="fleet signature"):
+                P.unseal(bytes([255]) * 32, sealed)
+    assert len(P._MACS) <= P._MAX_MACS
+
+
 def test_binary_payload_sizes_are_those_protocols_readme_gives() -> None:
     """protocols/README.md states each binary payload's size; they are what the encoders make."""
     readme = (Path(__file__).resolve().parents[1] / "protocols" / "README.md").read_text()
