@@ -208,6 +208,7 @@ SINK_DIED = "shut down prematurely"  # what rerun-sdk 0.46 raises once its file 
 # writes the footer) once it is closed, in the background, so that neither a run of days nor its
 # end needs memory in proportion to the whole recording (the CLI holds a part: ~1.3× its size).
 PART_ROWS = 300_000
+OPTIMIZE_TIMEOUT_S = 300.0  # the longest a compaction may take (then the file stays as written)
 
 
 class _Both:
@@ -295,9 +296,10 @@ class RerunTelemetry:
         self.paths = [self.rrd_path]  # the recording's files, in order: the first is rrd_path
         self._compacting: tuple[subprocess.Popen[bytes], Path, Path] | None = None  # (process, part, output)
         self._to_compact: list[Path] = []  # closed parts waiting for their compaction
-        self.file.set_sinks(rr.FileSink(str(rrd_path), write_footer=False), default_blueprint=blueprint(scn))
+        self.blueprint = blueprint(scn)  # every part's, and the live viewer's
+        self.file.set_sinks(rr.FileSink(str(rrd_path), write_footer=False), default_blueprint=self.blueprint)
         if self.live is not None:
-            self.live.set_sinks(viewer_sink, default_blueprint=blueprint(scn))
+            self.live.set_sinks(viewer_sink, default_blueprint=self.blueprint)
             self.rec = _Both(self.file, self.live)
         try:
             self.version = importlib.metadata.version("usv-swarm-sitl")
@@ -311,7 +313,7 @@ class RerunTelemetry:
         self._trail_last: dict[int, tuple[float, np.ndarray]] = {}
         self._ring_last = -math.inf
         self._lost_shown: set[str] = set()
-        self._routes_shown: set[str] = set()
+        self._routes_shown: dict[str, str] = {}  # route entity → its label
         self.ships: list[tuple[TrafficTrack, float]] = [(tr, 0.0) for tr in scn.contacts]  # (ship, in force from [s])
         # Ships that left (removed, or on a new track) at a time whose ticks a later flush may still
         # bring: (ship, in force from, until [s]), drawn up to then and dropped once a flush is past it.
@@ -407,8 +409,7 @@ class RerunTelemetry:
             self._series("swarm/min/obstacle", "closest obstacle", (245, 170, 60))
             self._series("swarm/min/r_o", f"r_o = {min(o.r_o for o in scn.obstacles):g} m", (180, 40, 40), 1.0)
         if scn.contacts:
-            self._series("swarm/min/contact", "closest contact", CONTACT_COLOR)
-            self._series("swarm/min/r_c", f"contact r_o = {min(c.r_o for c in scn.contacts):g} m", (180, 40, 140), 1.0)
+            self._style_contact_series(min(c.r_o for c in scn.contacts))
         for tr in scn.contacts:
             self._style_ship(tr, ship_path(tr, 0.0, scn.duration_s))
         for name, value, unit in (("tau_u", scn.limits.tau_u_max, 1e3), ("tau_r", scn.limits.tau_r_max, 1e6)):
@@ -611,30 +612,39 @@ class RerunTelemetry:
                 ships.append(known[tr.id])
                 continue
             if not self.ships and tr.id not in known:
-                self._series("swarm/min/contact", "closest contact", CONTACT_COLOR)
-                self._series("swarm/min/r_c", f"contact r_o = {tr.r_o:g} m", (180, 40, 140), 1.0)
+                self._style_contact_series(tr.r_o)
             self._style_ship(tr, ship_path(tr, t, self.scn.duration_s))
             ships.append((tr, t))
         self.ships = ships
 
-    def _style_ship(self, tr: TrafficTrack, path: np.ndarray) -> None:
-        base = f"map/world/contacts/{tr.id}"
-        self.rec.log(f"{base}/track", rr.LineStrips2D([path], colors=[CONTACT_COLOR + (120,)], radii=[-0.75]), static=True)
+    def _style_contact_series(self, r_o: float) -> None:
+        self._series("swarm/min/contact", "closest contact", CONTACT_COLOR)
+        self._series("swarm/min/r_c", f"contact r_o = {r_o:g} m", (180, 40, 140), 1.0)
+
+    def _style_hull(self, cid: str) -> None:
+        """A contact's hull (labelled) and r_o band: a scripted ship's, or a lost vessel's."""
+        base = f"map/world/contacts/{cid}"
         self.rec.log(
-            f"{base}/hull", rr.LineStrips2D.from_fields(colors=[CONTACT_COLOR], radii=[-1.5], labels=[tr.id], show_labels=True), static=True
+            f"{base}/hull", rr.LineStrips2D.from_fields(colors=[CONTACT_COLOR], radii=[-1.5], labels=[cid], show_labels=True), static=True
         )
         self.rec.log(f"{base}/r_o", rr.LineStrips2D.from_fields(colors=[(230, 60, 60)], radii=[-1.0]), static=True)
+
+    def _style_ship(self, tr: TrafficTrack, path: np.ndarray) -> None:
+        self.rec.log(
+            f"map/world/contacts/{tr.id}/track", rr.LineStrips2D([path], colors=[CONTACT_COLOR + (120,)], radii=[-0.75]), static=True
+        )
+        self._style_hull(tr.id)
+
+    def _style_route(self, path: str, label: str) -> None:
+        self.rec.log(path, rr.LineStrips2D.from_fields(colors=[ROUTE_COLOR], radii=[-1.0], labels=[label], show_labels=False), static=True)
 
     def send_route(self, t: float, vessel_id: int | None, points: tuple[tuple[float, float], ...]) -> None:
         """The route a reference follows round the obstacles, from sim time ``t`` on: that of
         vessel ``vessel_id``'s agent, or (None) the in-process engine's one reference."""
         path = f"map/world/route/{'swarm' if vessel_id is None else vessel_id}"
         if path not in self._routes_shown:
-            self._routes_shown.add(path)
-            label = "route" if vessel_id is None else f"route {vessel_id}"
-            self.rec.log(
-                path, rr.LineStrips2D.from_fields(colors=[ROUTE_COLOR], radii=[-1.0], labels=[label], show_labels=False), static=True
-            )
+            self._routes_shown[path] = label = "route" if vessel_id is None else f"route {vessel_id}"
+            self._style_route(path, label)
         idx = [rr.TimeColumn(TIMELINE, duration=[t])]
         strip = np.asarray(points, dtype=float).reshape(-1, 2)
         self.rec.send_columns(path, indexes=idx, columns=rr.LineStrips2D.columns(strips=[strip]).partition([1]))
@@ -651,9 +661,7 @@ class RerunTelemetry:
             base = f"map/world/contacts/{c.id}"
             if c.id not in self._lost_shown:
                 self._lost_shown.add(c.id)
-                style = rr.LineStrips2D.from_fields(colors=[CONTACT_COLOR], radii=[-1.5], labels=[c.id], show_labels=True)
-                self.rec.log(f"{base}/hull", style, static=True)
-                self.rec.log(f"{base}/r_o", rr.LineStrips2D.from_fields(colors=[(230, 60, 60)], radii=[-1.0]), static=True)
+                self._style_hull(c.id)
             psi = c.course if c.heading is None else c.heading
             marker = mg.hull_markers(np.array([[c.x, c.y]]), np.array([psi]), self.scn.safe.r_r)[0]
             self.rec.send_columns(f"{base}/hull", indexes=idx, columns=rr.LineStrips2D.columns(strips=[marker]).partition([1]))
@@ -695,7 +703,7 @@ class RerunTelemetry:
             self.failed = f"Rerun could not write {self.paths[-1].name}: {str(exc).splitlines()[0] if str(exc) else exc!r}"
             return
         path = part_path(self.rrd_path, len(self.paths))
-        self.file.set_sinks(rr.FileSink(str(path), write_footer=False), default_blueprint=blueprint(self.scn))
+        self.file.set_sinks(rr.FileSink(str(path), write_footer=False), default_blueprint=self.blueprint)
         self._to_compact.append(self.paths[-1])
         self.paths.append(path)
         self.rows_in_part = 0
@@ -710,19 +718,13 @@ class RerunTelemetry:
     def _restyle(self) -> None:
         """The styles that came during the run (ships added, routes, lost hulls), in a new part."""
         if self.ships and not self.scn.contacts:
-            self._series("swarm/min/contact", "closest contact", CONTACT_COLOR)
-            self._series("swarm/min/r_c", f"contact r_o = {self.ships[0][0].r_o:g} m", (180, 40, 140), 1.0)
+            self._style_contact_series(self.ships[0][0].r_o)
         for tr, t0 in self.ships:
             self._style_ship(tr, ship_path(tr, t0, self.scn.duration_s))
-        for path in sorted(self._routes_shown):
-            label = "route" if path.endswith("/swarm") else f"route {path.rsplit('/', 1)[1]}"
-            self.rec.log(
-                path, rr.LineStrips2D.from_fields(colors=[ROUTE_COLOR], radii=[-1.0], labels=[label], show_labels=False), static=True
-            )
+        for path, label in sorted(self._routes_shown.items()):
+            self._style_route(path, label)
         for cid in sorted(self._lost_shown):
-            base = f"map/world/contacts/{cid}"
-            self.rec.log(f"{base}/hull", rr.LineStrips2D.from_fields(colors=[CONTACT_COLOR], radii=[-1.5], labels=[cid], show_labels=True), static=True)  # fmt: skip
-            self.rec.log(f"{base}/r_o", rr.LineStrips2D.from_fields(colors=[(230, 60, 60)], radii=[-1.0]), static=True)
+            self._style_hull(cid)
 
     def _poll_compaction(self, wait: bool = False) -> None:
         """Compaction of the closed parts, one at a time, niced, in ``rerun rrd optimize``
@@ -734,7 +736,11 @@ class RerunTelemetry:
                 if proc.poll() is None:
                     if not wait:
                         return
-                    proc.wait()
+                    try:
+                        proc.wait(timeout=OPTIMIZE_TIMEOUT_S)
+                    except subprocess.TimeoutExpired:
+                        proc.kill()  # the part stays as written
+                        proc.wait()
                 self._compacting = None
                 if proc.returncode == 0 and out.exists() and out.stat().st_size > 0:
                     os.replace(out, part)
@@ -745,9 +751,11 @@ class RerunTelemetry:
             part = self._to_compact.pop(0)
             out = part.with_name(part.name + ".optimizing")
             nice = shutil.which("nice")  # behind the fleet on a busy machine (no preexec_fn: Zenoh's threads)
-            cmd = [*([nice, "-n", "19"] if nice else []), sys.executable, "-m", "rerun", "rrd", "optimize", str(part), "-o", str(out)]
-            env = {**os.environ, "RERUN_ANALYTICS": "0"}
-            self._compacting = (subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env), part, out)
+            cmd, env = _optimize_command([part], out)
+            proc = subprocess.Popen(
+                [*([nice, "-n", "19"] if nice else []), *cmd], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env
+            )
+            self._compacting = (proc, part, out)
 
     def sync(self) -> None:
         """Push what has been sent through Rerun's batcher to the file (bounded wait): what a
@@ -789,12 +797,17 @@ class RerunTelemetry:
         self._poll_compaction(wait=True)
 
 
-def optimize(inputs: list[Path], output: Path, timeout_s: float = 300.0) -> str | None:
+def _optimize_command(inputs: list[Path], output: Path) -> tuple[list[str], dict[str, str]]:
+    """``rerun rrd optimize`` of ``inputs`` into ``output``: the command line and its environment."""
+    return [sys.executable, "-m", "rerun", "rrd", "optimize", *map(str, inputs), "-o", str(output)], {**os.environ, "RERUN_ANALYTICS": "0"}
+
+
+def optimize(inputs: list[Path], output: Path, timeout_s: float = OPTIMIZE_TIMEOUT_S) -> str | None:
     """Rerun's own chunk compaction (``rerun rrd optimize``) of one or more recordings into
     ``output`` (several files merge into one). Returns None on success, else what went wrong."""
-    cmd = [sys.executable, "-m", "rerun", "rrd", "optimize", *map(str, inputs), "-o", str(output)]
+    cmd, env = _optimize_command(inputs, output)
     try:
-        done = subprocess.run(cmd, capture_output=True, timeout=timeout_s, env={**os.environ, "RERUN_ANALYTICS": "0"})
+        done = subprocess.run(cmd, capture_output=True, timeout=timeout_s, env=env)
     except (OSError, subprocess.SubprocessError) as exc:
         return str(exc)
     if done.returncode != 0:
