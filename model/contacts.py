@@ -136,11 +136,18 @@ class Contact:
     def corners(self) -> np.ndarray:
         """The hull's outline (4, 2): a rectangle of length × beam centred on (x, y) along its heading."""
         h = self.course if self.heading is None else self.heading
-        fwd = np.array([math.cos(h), math.sin(h)])
-        side = np.array([-fwd[1], fwd[0]])
+        fx, fy = math.cos(h), math.sin(h)
+        sx, sy = -fy, fx
         a, b = 0.5 * self.length, 0.5 * self.beam
-        c = np.array([self.x, self.y])
-        return np.array([c + a * fwd + b * side, c - a * fwd + b * side, c - a * fwd - b * side, c + a * fwd - b * side])
+        x, y = self.x, self.y
+        return np.array(
+            [
+                (x + a * fx + b * sx, y + a * fy + b * sy),
+                (x - a * fx + b * sx, y - a * fy + b * sy),
+                (x - a * fx - b * sx, y - a * fy - b * sy),
+                (x + a * fx - b * sx, y + a * fy - b * sy),
+            ]
+        )
 
     def outline(self) -> Polygon:
         """The hull as a polygon obstacle. A ship's clearance ``r_o`` is grown by the uncertainty
@@ -152,13 +159,8 @@ class Contact:
         The measured hulls keep the hard clearances; the uncertain region repels softly."""
         grow = self.uncertainty
         r_o = self.r_o + (0.0 if self.kind == "vessel" else grow)
-        return Polygon(
-            f"contact:{self.id}",
-            tuple((float(p[0]), float(p[1])) for p in self.corners()),
-            R_o=self.R_o + grow,
-            r_o=r_o,
-            checked=False,  # a rectangle of positive sides is always a simple polygon
-        )
+        # A rectangle of positive finite sides is always a simple polygon.
+        return Polygon.trusted(f"contact:{self.id}", self.corners(), R_o=self.R_o + grow, r_o=r_o)
 
 
 @dataclass(frozen=True, slots=True)

@@ -157,6 +157,16 @@ class Envelope:
         rates = (-lin + np.sqrt(lin * lin + 4.0 * h.d_rr * self.moment_ref)) / (2.0 * h.d_rr)
         return np.minimum(rates, self.params.turn_rate_gain * r0)
 
+    def turn_rate_at(self, u: float) -> float:
+        """:meth:`turn_rate` at one surge speed, on Python floats: the same operations (+, −, ×,
+        ÷, √, min, max are IEEE's), so the same number, without numpy's cost per call."""
+        h = self.hull
+        c = (h.m22 - h.m11) * h.m11 / h.d_v
+        lin = max(h.d_r - c * u * u, 0.25 * h.d_r)
+        r0 = _positive_root(h.d_rr, h.d_r, self.moment_ref)
+        rate = (-lin + math.sqrt(lin * lin + 4.0 * h.d_rr * self.moment_ref)) / (2.0 * h.d_rr)
+        return min(rate, self.params.turn_rate_gain * r0)
+
     @property
     def turn_time(self) -> float:
         """Time the heading reference needs to reach the zero-speed turn rate from rest [s]."""

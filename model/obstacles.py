@@ -162,7 +162,7 @@ class Polygon:
     _samples: np.ndarray | None = field(init=False, repr=False, compare=False, default=None)
     _chunks: EdgeChunks | None = field(init=False, repr=False, compare=False, default=None)
     _bbox: tuple[float, float, float, float] = field(init=False, repr=False, compare=False)
-    _lengths: np.ndarray = field(init=False, repr=False, compare=False)
+    _lengths: np.ndarray | None = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         verts = np.array(self.vertices, dtype=float)
@@ -188,6 +188,34 @@ class Polygon:
         object.__setattr__(self, "_bbox", (float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1])))
         object.__setattr__(self, "_lengths", lengths)
 
+    @classmethod
+    def trusted(cls, id: str, corners: np.ndarray, *, R_o: float, r_o: float) -> "Polygon":
+        """An exact outline that is simple by construction from finite numbers (a contact's hull
+        rectangle, built every tick for every ship in view), made without the dataclass's checks
+        but the band's: the same polygon as ``Polygon(id, corners, R_o=R_o, r_o=r_o,
+        checked=False)`` at a fraction of its cost. ``corners`` (k, 2) float, not copied."""
+        _check_band(R_o, r_o)
+        out = object.__new__(cls)
+        vertices = tuple(map(tuple, corners.tolist()))
+        xs, ys = [p[0] for p in vertices], [p[1] for p in vertices]
+        for name, value in (
+            ("id", id),
+            ("vertices", vertices),
+            ("R_o", R_o),
+            ("r_o", r_o),
+            ("distance", "exact"),
+            ("spacing_m", 0.5),
+            ("checked", False),
+            ("_verts", corners),
+            ("_next", np.concatenate([corners[1:], corners[:1]])),  # np.roll(corners, -1, axis=0)
+            ("_samples", None),
+            ("_chunks", None),
+            ("_bbox", (min(xs), min(ys), max(xs), max(ys))),
+            ("_lengths", None),
+        ):
+            object.__setattr__(out, name, value)
+        return out
+
     @property
     def bbox(self) -> tuple[float, float, float, float]:
         return self._bbox
@@ -198,7 +226,8 @@ class Polygon:
         rebuilt every tick, never needs it)."""
         if self._samples is None:
             samples = []
-            for a, b, length in zip(self._verts, self._next, self._lengths):
+            lengths = np.hypot(*(self._next - self._verts).T) if self._lengths is None else self._lengths
+            for a, b, length in zip(self._verts, self._next, lengths):
                 k = max(1, math.ceil(float(length) / self.spacing_m))
                 t = np.arange(k)[:, None] / k
                 samples.append(a + t * (b - a))
@@ -442,6 +471,52 @@ def faces_within(
         keep[inside] = False
         keep[inside, 0] = True
     return d, normal, keep
+
+
+def outlines_faces(
+    verts: np.ndarray, nxt: np.ndarray, points: np.ndarray, reach: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """:meth:`Polygon.nearest` (exact) and :func:`faces_within` of k points against c polygons of
+    e vertices each at once (``verts`` (c, e, 2), ``nxt`` each rolled by one, ``reach`` (c,)):
+    (d0 (k, c), n0 (k, c, 2), distances (k, c, e), normals (k, c, e, 2), within (k, c, e)).
+
+    A ship's hulls in one pass instead of one polygon at a time (issue 30). The arithmetic per
+    point and edge is the one-polygon functions', in their order, so the numbers are theirs to
+    the bit (a test holds it)."""
+    p = np.asarray(points, dtype=float).reshape(-1, 2)
+    vx, vy, abx, aby = verts[..., 0], verts[..., 1], nxt[..., 0] - verts[..., 0], nxt[..., 1] - verts[..., 1]  # (c, e)
+    ab2 = abx * abx + aby * aby
+    px, py = p[:, 0, None, None], p[:, 1, None, None]
+    # Each edge's nearest point: faces_within's arithmetic, which is _segments_nearest's too.
+    t = np.clip(((px - vx) * abx + (py - vy) * aby) / np.where(ab2 > 0, ab2, 1.0), 0.0, 1.0)
+    rx = px - (vx + t * abx)  # (k, c, e)
+    ry = py - (vy + t * aby)
+    # Polygon.nearest: the nearest edge's distance, signed by the even-odd rule (_inside).
+    d2 = rx * rx + ry * ry
+    k, c, e = d2.shape
+    j = np.argmin(d2, axis=2).ravel() + e * np.arange(k * c)  # the nearest edge of each (point, polygon), flat
+    dist = np.sqrt(d2.ravel()[j]).reshape(k, c)
+    rel = np.stack([rx.ravel()[j], ry.ravel()[j]], axis=-1).reshape(k, c, 2)  # the point less its nearest foot
+    xb, yb = nxt[..., 0], nxt[..., 1]
+    crosses = (vy > py) != (yb > py)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        x_at = vx + (py - vy) * (xb - vx) / (yb - vy)
+    inside = (crosses & (px < x_at)).sum(axis=2) % 2 == 1  # (k, c)
+    safe = np.where(dist > 1e-12, dist, 1.0)
+    n0 = np.where(dist[..., None] > 1e-12, rel / safe[..., None], 0.0)
+    n0 = np.where(inside[..., None], -n0, n0)
+    d0 = np.where(inside, -dist, dist)
+    # faces_within: every edge within reach.
+    d = np.hypot(rx, ry)
+    keep = (d < np.asarray(reach, dtype=float)[None, :, None]) & (d > 1e-12)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        normal = np.stack([rx / d, ry / d], axis=-1)
+    hit = d0 <= 0.0
+    if hit.any():
+        d[hit, 0], normal[hit, 0] = d0[hit], n0[hit]
+        keep[hit] = False
+        keep[hit, 0] = True
+    return d0, n0, d, normal, keep
 
 
 def within_reach(obstacle: Obstacle, points: np.ndarray, reach: float) -> np.ndarray:

@@ -391,3 +391,98 @@ def test_a_ship_that_starts_on_top_of_a_vessel_is_refused(tmp_path: Path) -> Non
     )
     with pytest.raises(ScenarioError, match=r"vessels\[\d\].*hull of contact .ferry.*inside its r_o"):
         load_scenario(path)
+
+
+def _hulls(rng: np.random.Generator, count: int) -> list:
+    """Ships' outlines of random size, place and heading, as the law gets them."""
+    ships = [
+        _ship(
+            id=f"s{j}",
+            length=float(rng.uniform(20.0, 120.0)),
+            beam=float(rng.uniform(2.0, 20.0)),
+            x=float(rng.uniform(-80, 80)),
+            y=float(rng.uniform(-80, 80)),
+            heading=float(rng.uniform(-4.0, 4.0)),
+            t=0.0,
+        )  # fmt: skip
+        for j in range(count)
+    ]
+    return [s.outline() for s in ships]
+
+
+def test_the_hulls_measured_in_one_pass_are_each_polygon_measured_alone_to_the_bit() -> None:
+    """model.obstacles.outlines_faces (the realistic law's faces of every ship at once) gives the
+    numbers of Polygon.nearest and faces_within one hull at a time, for points outside, inside,
+    on a corner and on an edge."""
+    from model.obstacles import faces_within, outlines_faces
+
+    rng = np.random.default_rng(30)
+    for trial in range(60):
+        outlines = _hulls(rng, int(rng.integers(1, 7)))
+        pts = rng.uniform(-120.0, 120.0, (int(rng.integers(2, 9)), 2))
+        pts[0] = outlines[0].vertices[0]  # on a corner
+        pts[1] = 0.5 * (np.array(outlines[-1].vertices[1]) + np.array(outlines[-1].vertices[2]))  # on an edge
+        if len(pts) > 2:
+            pts[2] = np.mean(outlines[0].vertices, axis=0)  # inside
+        reach = rng.uniform(5.0, 60.0, len(outlines))
+        verts = np.stack([o._verts for o in outlines])
+        d0, n0, d, normal, on = outlines_faces(verts, np.stack([o._next for o in outlines]), pts, reach)
+        for i, o in enumerate(outlines):
+            e0, m0 = o.nearest(pts)
+            e, em, ek = faces_within(o, pts, float(reach[i]), (e0, m0))
+            for got, want in ((d0[:, i], e0), (n0[:, i], m0), (d[:, i], e), (normal[:, i], em), (on[:, i], ek)):
+                assert np.array_equal(got, want, equal_nan=True), (trial, i)
+
+
+def test_a_hull_outline_is_the_polygon_the_checked_constructor_makes() -> None:
+    from model.obstacles import ObstacleError, Polygon
+
+    for o in _hulls(np.random.default_rng(5), 8):
+        p = Polygon(o.id, o.vertices, R_o=o.R_o, r_o=o.r_o, checked=False)
+        assert o == p and o.bbox == p.bbox
+        assert np.array_equal(o._verts, p._verts) and np.array_equal(o._next, p._next)
+        assert np.array_equal(o.outline_points, p.outline_points)  # built on first use from the same edges
+    with pytest.raises(ObstacleError, match="r_o must be < R_o"):
+        Polygon.trusted("x", np.zeros((4, 2)), R_o=3.0, r_o=3.0)
+
+
+def test_the_realistic_step_among_many_ships_is_the_one_ship_at_a_time_step_to_the_bit(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The safety layer takes every ship's faces in one block and the evasion measures every hull
+    in one pass: the commands are those of one block and one hull at a time, with the ships near
+    (evading) and with a swarm of several own vessels (the engine)."""
+    from vessel_agent.law import evasion, realistic
+    from vessel_agent.law.state import FilterState
+    from vessel_agent.law.step import contact_bodies, control_step, law_config
+
+    scn = load_scenario(CROSSING)
+    cfg = law_config(scn)
+    states = scn.initial_states()
+    states[:, 3] = 3.0
+    me = states[0, :2]
+    x_h = np.array([*states[:, :2].mean(axis=0) + [30.0, 0.0], 8.0])
+    ships = [
+        _ship(id=f"s{j}", x=float(me[0]) + 20.0 + 5.0 * j, y=float(me[1]) - 15.0 + 6.0 * j, speed=6.0, t=0.0, heading=0.3 * j)
+        for j in range(5)
+    ]
+    bodies = contact_bodies(ships)
+    pos, times = evasion.rollout(cfg.envelope, states[0], np.array([0.0, 1.0, 2.0]), np.array([3.0, 1.5, 0.0]), 30.0)
+    together = evasion.clearances(pos, times, list(bodies), 1.0)
+    assert np.array_equal(together, np.min([evasion.clearances(pos, times, [b], 1.0) for b in bodies], axis=0))
+    assert (together < 0.0).any()  # some candidate runs into a ship: the evasion is at work
+    runs = {}
+    for batched in (True, False):
+        if not batched:
+            monkeypatch.setattr(realistic, "_hull_batch", lambda moving: None)
+        for own in (np.array([0]), np.arange(len(states))):
+            tau, internals, _ = control_step(cfg, states, own, x_h, np.zeros(3), FilterState.initial(len(own)), contacts=bodies)
+            runs[batched, len(own)] = (tau, internals.grad)
+    for m in (1, len(states)):
+        assert np.array_equal(runs[True, m][0], runs[False, m][0]) and np.array_equal(runs[True, m][1], runs[False, m][1])
+
+
+def test_the_turn_rate_of_one_speed_is_the_array_one_to_the_bit() -> None:
+    from vessel_agent.law.step import law_config
+
+    env = law_config(load_scenario(CROSSING)).envelope
+    speeds = np.concatenate([np.linspace(0.0, 12.0, 997), [1e-300, 3.3333333333333335, 7.0]])
+    assert [env.turn_rate_at(float(u)) for u in speeds] == env.turn_rate(speeds).tolist()

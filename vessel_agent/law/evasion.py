@@ -34,7 +34,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from model.obstacles import Obstacle, within_reach
+from model.obstacles import Obstacle, boxes_within_reach
 from model.vessel import earth_velocity
 
 if TYPE_CHECKING:
@@ -46,6 +46,8 @@ OFFSETS_DEG = (0.0, 15.0, -15.0, 30.0, -30.0, 45.0, -45.0, 60.0, -60.0, 90.0, -9
 SPEED_SHARES = (1.0, 0.5)  # of the cruise speed
 STEP_S = 1.0  # [s] rollout sampling
 NEIGHBOUR_LOOK_S = 8.0  # [s] how far ahead a candidate is checked against the neighbours' straight runs
+_OFFSETS = np.radians(np.repeat(np.array(OFFSETS_DEG), len(SPEED_SHARES)))  # each course offset at each speed share
+_SHARES = np.tile(np.array(SPEED_SHARES), len(OFFSETS_DEG))
 _COS_TURN_IN_PLACE = math.cos(math.radians(60.0))  # as vessel_agent.law.realistic.steering
 
 
@@ -57,15 +59,22 @@ def horizon(env: "Envelope") -> float:
     return 1.5 * (env.turn_time + 0.5 * math.pi / r_max)
 
 
+@functools.lru_cache(maxsize=8)
+def _sample_times(steps: int) -> np.ndarray:
+    """(steps, 1) the rollout's sample times, read-only (built once per horizon)."""
+    t = STEP_S * np.arange(1, steps + 1)[:, None]
+    t.setflags(write=False)
+    return t
+
+
 def rollout(env: "Envelope", state: np.ndarray, courses: np.ndarray, speeds: np.ndarray, horizon_s: float) -> tuple[np.ndarray, np.ndarray]:
     """Positions (S, C, 2) at times (S,) of one hull (``state`` x, y, ψ, u, v, r) told to hold
     each (course [rad], surge speed [m/s]) candidate: the heading turns at the envelope's rate
     after the yaw's spin-up time, the surge follows at its acceleration or braking and is cut
     while the heading is more than 60° off (turn in place), as the realistic layers do."""
     x, y, psi, u = (float(state[i]) for i in range(4))
-    steps = max(int(math.ceil(horizon_s / STEP_S)), 1)
-    t = STEP_S * np.arange(1, steps + 1)[:, None]  # (S, 1)
-    r_max = float(env.turn_rate(np.array([abs(u)]))[0])
+    t = _sample_times(max(int(math.ceil(horizon_s / STEP_S)), 1))  # (S, 1)
+    r_max = env.turn_rate_at(abs(u))
     spin = r_max / env.yaw_decel  # time to reach the turn rate [s]
     turn = np.mod(np.asarray(courses, dtype=float) - psi + math.pi, 2.0 * math.pi) - math.pi  # (C,)
     heading = psi + np.sign(turn) * np.minimum(np.abs(turn), r_max * np.maximum(t - 0.5 * spin, 0.0))  # (S, C)
@@ -77,8 +86,9 @@ def rollout(env: "Envelope", state: np.ndarray, courses: np.ndarray, speeds: np.
     surge = np.clip(want, u - env.brake_decel * t, u + accel * t)
     back = speeds < 0.0
     heading = np.where(back[None, :], psi, heading)
-    vel = np.stack([surge * np.cos(heading), surge * np.sin(heading)], axis=2)  # (S, C, 2)
-    pos = np.array([x, y])[None, None, :] + np.cumsum(vel, axis=0) * STEP_S
+    pos = np.empty(heading.shape + (2,))  # (S, C, 2): the velocities summed over the steps, per axis
+    pos[..., 0] = x + np.cumsum(surge * np.cos(heading), axis=0) * STEP_S
+    pos[..., 1] = y + np.cumsum(surge * np.sin(heading), axis=0) * STEP_S
     return pos, t[:, 0]
 
 
@@ -101,30 +111,51 @@ def _rectangle(obs: Obstacle) -> tuple[np.ndarray, np.ndarray, float, float] | N
     return 0.25 * v.sum(axis=0), np.array([ax / la, ay / la]), 0.5 * la, 0.5 * lb
 
 
-def clearances(
-    pos: np.ndarray,
-    times: np.ndarray,
-    bodies: list[Body],
-    margin: float,
-    rects: list[tuple[np.ndarray, np.ndarray, float, float] | None] | None = None,
-) -> np.ndarray:
+Rects = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]
+
+
+def rectangles(bodies: list[Body]) -> Rects:
+    """Which bodies' outlines are rectangles (:func:`_rectangle`, a contact's hull) (k,), and
+    their (centres (r, 2), unit axes (r, 2), half lengths (r,), half beams (r,))."""
+    each = [_rectangle(obs) for obs, _ in bodies]
+    rects = [r for r in each if r is not None]
+    is_rect = np.array([r is not None for r in each], dtype=bool)
+    if not rects:
+        return is_rect, np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0), np.zeros(0)
+    return (
+        is_rect,
+        np.array([r[0] for r in rects]),
+        np.array([r[1] for r in rects]),
+        np.array([r[2] for r in rects]),
+        np.array([r[3] for r in rects]),
+    )
+
+
+def clearances(pos: np.ndarray, times: np.ndarray, bodies: list[Body], margin: float, rects: Rects | None = None) -> np.ndarray:
     """(S, C) the least clearance of each rolled-out point from the bodies dead-reckoned at their
-    velocities, beyond each one's ``r_o`` plus ``margin`` (negative: inside). ``rects``: each
-    body's :func:`_rectangle`, if the caller has them."""
+    velocities, beyond each one's ``r_o`` plus ``margin`` (negative: inside). ``rects``: the
+    bodies' :func:`rectangles`, if the caller has them. The hulls are measured all in one pass,
+    with the arithmetic of one at a time (the same numbers)."""
     S, C, _ = pos.shape
+    is_rect, centre, axis, a, b = rectangles(bodies) if rects is None else rects
     out = np.full((S, C), np.inf)
-    if rects is None:
-        rects = [_rectangle(obs) for obs, _ in bodies]
-    for (obs, vel), rect in zip(bodies, rects):
+    if centre.shape[0]:  # hulls: each rectangle's exact signed distance, in its own frame
+        hulls = [body for body, r in zip(bodies, is_rect) if r]
+        vel = np.array([v for _, v in hulls], dtype=float)  # (r, 2)
+        r_o = np.array([obs.r_o for obs, _ in hulls])
+        tt = times[None, :, None]
+        qx = pos[None, ..., 0] - vel[:, None, None, 0] * tt - centre[:, None, None, 0]  # (r, S, C)
+        qy = pos[None, ..., 1] - vel[:, None, None, 1] * tt - centre[:, None, None, 1]
+        ax, ay = axis[:, None, None, 0], axis[:, None, None, 1]
+        dx = np.abs(qx * ax + qy * ay) - a[:, None, None]
+        dy = np.abs(qy * ax - qx * ay) - b[:, None, None]
+        d = np.where((dx > 0.0) | (dy > 0.0), np.hypot(np.maximum(dx, 0.0), np.maximum(dy, 0.0)), np.maximum(dx, dy))
+        out = (d - r_o[:, None, None] - margin).min(axis=0)
+    for (obs, vel), r in zip(bodies, is_rect):
+        if r:
+            continue
         rel = pos - vel[None, None, :] * times[:, None, None]  # in the body's own frame it stands still
-        if rect is not None:  # a hull: the rectangle's exact signed distance, in its own frame
-            centre, axis, a, b = rect
-            q = rel - centre[None, None, :]
-            dx = np.abs(q[..., 0] * axis[0] + q[..., 1] * axis[1]) - a
-            dy = np.abs(q[..., 1] * axis[0] - q[..., 0] * axis[1]) - b
-            d = np.where((dx > 0.0) | (dy > 0.0), np.hypot(np.maximum(dx, 0.0), np.maximum(dy, 0.0)), np.maximum(dx, dy))
-        else:
-            d = obs.nearest(rel.reshape(-1, 2))[0].reshape(S, C)
+        d = obs.nearest(rel.reshape(-1, 2))[0].reshape(S, C)
         out = np.minimum(out, d - obs.r_o - margin)
     return out
 
@@ -154,13 +185,13 @@ def bounds(moving: tuple[Body, ...]) -> tuple[np.ndarray, np.ndarray, np.ndarray
 
 def in_reach(env: "Envelope", p_own: np.ndarray, moving: tuple[Body, ...], horizon_s: float, margin: float) -> list[Body]:
     """The bodies that could come within their clearance of a hull at ``p_own`` within the horizon."""
+    if not moving:
+        return []
     here = np.asarray(p_own, dtype=float).reshape(1, 2)
-    out = []
-    for obs, vel in moving:
-        reach = (math.hypot(float(vel[0]), float(vel[1])) + env.cruise_speed) * horizon_s + obs.r_o + margin
-        if within_reach(obs, here, reach)[0]:
-            out.append((obs, vel))
-    return out
+    cruise = env.cruise_speed
+    reach = np.array([(math.hypot(float(vel[0]), float(vel[1])) + cruise) * horizon_s + obs.r_o + margin for obs, vel in moving])
+    keep = boxes_within_reach(np.array([obs.bbox for obs, _ in moving]), here, reach)[0]  # within_reach of each, at once
+    return [body for body, k in zip(moving, keep.tolist()) if k]
 
 
 def _bound(obs: Obstacle) -> tuple[float, float, float]:
@@ -190,7 +221,7 @@ def _on_collision_course(
     velocity error times the time its heading and speed take to settle). The rest need no rollout."""
     x, y, psi, u, v = (float(state[i]) for i in range(5))
     vx, vy = earth_velocity(u, v, math.cos(psi), math.sin(psi))
-    r_max = float(env.turn_rate(np.array([abs(u)]))[0])
+    r_max = env.turn_rate_at(abs(u))
     turn = abs(math.remainder(plan_course - psi, 2.0 * math.pi))
     settle = 0.5 * r_max / env.yaw_decel + turn / r_max + abs(plan_speed - u) / env.brake_decel
     slack = math.hypot(vx - float(plan[0]), vy - float(plan[1])) * min(settle, horizon_s)
@@ -231,16 +262,14 @@ def evade(
     moving = _on_collision_course(env, state, plan, plan_course, plan_speed, moving, horizon_s, margin)
     if not moving:
         return None
-    rects = [_rectangle(obs) for obs, _ in moving]
+    rects = rectangles(moving)
     pos, times = rollout(env, state, np.array([plan_course]), np.array([plan_speed]), horizon_s)
     if float(clearances(pos, times, moving, margin, rects).min()) >= 0.0:
         return None
     cap = env.cruise_speed
     psi = float(state[2])
-    offs = np.radians(np.repeat(np.array(OFFSETS_DEG), len(SPEED_SHARES)))
-    shares = np.tile(np.array(SPEED_SHARES), len(OFFSETS_DEG))
-    courses = np.concatenate([psi + offs, [psi, psi]])
-    speeds = np.concatenate([shares * cap, [0.0, -astern_cap]])
+    courses = np.concatenate([psi + _OFFSETS, [psi, psi]])
+    speeds = np.concatenate([_SHARES * cap, [0.0, -astern_cap]])
     pos, times = rollout(env, state, courses, speeds, horizon_s)
     clr = clearances(pos, times, moving, margin, rects)  # (S, C)
     worst = clr.min(axis=0)
@@ -251,7 +280,9 @@ def evade(
         near = pos[times <= NEIGHBOUR_LOOK_S]  # (S', C, 2)
         ts = times[times <= NEIGHBOUR_LOOK_S]
         others = neighbours[0][None, :, :] + neighbours[1][None, :, :] * ts[:, None, None]  # (S', k, 2)
-        gap = np.hypot(*(near[:, :, None, :] - others[:, None, :, :]).transpose(3, 0, 1, 2)).min(axis=(0, 2))  # (C,)
+        gap = (
+            np.hypot(near[:, :, None, 0] - others[:, None, :, 0], near[:, :, None, 1] - others[:, None, :, 1]).min(axis=2).min(axis=0)
+        )  # (C,)
         apart = gap >= neighbours[2]
         if (safe & apart).any():
             safe = safe & apart

@@ -40,7 +40,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from model.obstacles import boxes_within_reach, faces_within, within_reach
+from model.obstacles import Polygon, boxes_within_reach, faces_within, outlines_faces, within_reach
 from model.vessel import PSI, R, U, V, wrap
 
 from . import evasion
@@ -230,7 +230,8 @@ def _barrier_rows(
     # The fixed obstacles' bounding-box test for every vessel at once.
     if fixed:
         fixed_near = boxes_within_reach(np.array([obs.bbox for obs in cfg.obstacles]), p_own, look)
-    for n_body, (obs, vel) in enumerate(bodies(cfg.obstacles, moving)):
+    hulls = _hull_batch(moving) if rollout else None
+    for n_body, (obs, vel) in enumerate(bodies(cfg.obstacles, () if hulls is not None else moving)):
         speed = math.hypot(vel[0], vel[1])
         near = fixed_near[:, n_body] if n_body < fixed else within_reach(obs, p_own, look + speed * p.lookahead_s)
         contact = n_body >= fixed
@@ -263,7 +264,65 @@ def _barrier_rows(
             b_course = allowed_closing_speed(h, decel * p.steer_share, p.recovery_rate) + carried
             b_surge = allowed_closing_speed(h, decel * along, p.recovery_rate) + carried
         out.add(who, toward, b_course, b_surge, on)
+    if hulls is not None:
+        _hull_rows(cfg, out, p_own, hx, hy, hulls, relevant)
     return out
+
+
+def _hull_batch(moving: tuple[Body, ...]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
+    """(vertices (c, e, 2), each rolled by one, velocities (c, 2), r_o (c,)) of contacts whose
+    outlines are exact polygons of one vertex count (the ships' hull rectangles), or None."""
+    if not moving:
+        return None
+    outlines = [obs for obs, _ in moving]
+    if not all(isinstance(o, Polygon) and o.distance == "exact" for o in outlines):
+        return None
+    if len({len(o.vertices) for o in outlines}) != 1:
+        return None
+    verts = np.stack([o._verts for o in outlines])
+    nxt = np.stack([o._next for o in outlines])
+    return verts, nxt, np.array([vel for _, vel in moving], dtype=float).reshape(-1, 2), np.array([o.r_o for o in outlines])
+
+
+def _hull_rows(
+    cfg: "LawConfig",
+    out: _Rows,
+    p_own: np.ndarray,
+    hx: np.ndarray,
+    hy: np.ndarray,
+    hulls: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray],
+    relevant: np.ndarray | None,
+) -> None:
+    """:func:`_barrier_rows`' faces of every contact (``contact_safety = "rollout"``) in one
+    pass over all contacts (:func:`model.obstacles.outlines_faces`): one block whose slots are each
+    contact's faces in turn, on only where that contact is within reach of the vessel. The rows
+    that are on, in their order, are those of one block per contact, to the bit."""
+    env, p = cfg.envelope, cfg.realistic
+    assert env is not None
+    verts, nxt, vel, r_o = hulls
+    c, e = verts.shape[0], verts.shape[1]
+    speed = np.hypot(vel[:, 0], vel[:, 1])
+    look = p.reach_m + env.cruise_speed * p.lookahead_s
+    lo, hi = verts.min(axis=1), verts.max(axis=1)
+    near = boxes_within_reach(np.concatenate([lo, hi], axis=1), p_own, look + speed * p.lookahead_s)  # (m, c)
+    if relevant is not None:
+        near &= relevant
+    who = np.flatnonzero(near.any(axis=1))
+    if who.size == 0:
+        return
+    here = p_own[who]
+    _, _, dist, normal, on = outlines_faces(verts, nxt, here, p.reach_m + r_o + speed * p.lookahead_s)
+    on &= near[who][:, :, None]
+    toward = -normal
+    h = dist - r_o[None, :, None] - p.margin_m
+    carried = np.maximum(toward[..., 0] * vel[None, :, None, 0] + toward[..., 1] * vel[None, :, None, 1], 0.0)
+    along = np.abs(toward[..., 0] * hx[who, None, None] + toward[..., 1] * hy[who, None, None])
+    decel = env.barrier_decel
+    with np.errstate(invalid="ignore"):  # the unused slots (a point's own edge, at d = 0)
+        b_course = allowed_closing_speed(h, decel * p.steer_share, p.recovery_rate) + carried
+        b_surge = allowed_closing_speed(h, decel * along, p.recovery_rate) + carried
+    s = who.size
+    out.add(who, toward.reshape(s, c * e, 2), b_course.reshape(s, c * e), b_surge.reshape(s, c * e), on.reshape(s, c * e))
 
 
 def turn_per_gain(cfg: "LawConfig", u: np.ndarray) -> np.ndarray:
