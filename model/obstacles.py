@@ -474,15 +474,18 @@ def faces_within(
 
 
 def outlines_faces(
-    verts: np.ndarray, nxt: np.ndarray, points: np.ndarray, reach: np.ndarray
+    verts: np.ndarray, nxt: np.ndarray, points: np.ndarray, reach: np.ndarray, edges: np.ndarray | None = None
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """:meth:`Polygon.nearest` (exact) and :func:`faces_within` of k points against c polygons of
     e vertices each at once (``verts`` (c, e, 2), ``nxt`` each rolled by one, ``reach`` (c,)):
     (d0 (k, c), n0 (k, c, 2), distances (k, c, e), normals (k, c, e, 2), within (k, c, e)).
 
-    A ship's hulls in one pass instead of one polygon at a time (issue 30). The arithmetic per
-    point and edge is the one-polygon functions', in their order, so the numbers are theirs to
-    the bit (a test holds it)."""
+    ``edges`` (c, e): which edges are the polygon's; the others pad a polygon of fewer vertices
+    with zero-length edges at its first vertex, and are never nearest, never crossed, never within.
+
+    A ship's hulls, or an area's islets, in one pass instead of one polygon at a time (issue 30).
+    The arithmetic per point and edge is the one-polygon functions', in their order, so the
+    numbers are theirs to the bit (a test holds it)."""
     p = np.asarray(points, dtype=float).reshape(-1, 2)
     vx, vy, abx, aby = verts[..., 0], verts[..., 1], nxt[..., 0] - verts[..., 0], nxt[..., 1] - verts[..., 1]  # (c, e)
     ab2 = abx * abx + aby * aby
@@ -494,7 +497,9 @@ def outlines_faces(
     # Polygon.nearest: the nearest edge's distance, signed by the even-odd rule (_inside).
     d2 = rx * rx + ry * ry
     k, c, e = d2.shape
-    j = np.argmin(d2, axis=2).ravel() + e * np.arange(k * c)  # the nearest edge of each (point, polygon), flat
+    j = np.argmin(d2 if edges is None else np.where(edges, d2, np.inf), axis=2).ravel() + e * np.arange(
+        k * c
+    )  # the nearest edge of each (point, polygon), flat
     dist = np.sqrt(d2.ravel()[j]).reshape(k, c)
     rel = np.stack([rx.ravel()[j], ry.ravel()[j]], axis=-1).reshape(k, c, 2)  # the point less its nearest foot
     xb, yb = nxt[..., 0], nxt[..., 1]
@@ -509,6 +514,8 @@ def outlines_faces(
     # faces_within: every edge within reach.
     d = np.hypot(rx, ry)
     keep = (d < np.asarray(reach, dtype=float)[None, :, None]) & (d > 1e-12)
+    if edges is not None:
+        keep &= edges
     with np.errstate(divide="ignore", invalid="ignore"):
         normal = np.stack([rx / d, ry / d], axis=-1)
     hit = d0 <= 0.0
@@ -517,6 +524,57 @@ def outlines_faces(
         keep[hit] = False
         keep[hit, 0] = True
     return d0, n0, d, normal, keep
+
+
+class OutlineSet:
+    """Circles and small exact polygons measured together (:func:`outlines_faces`): the fixed
+    obstacles of an area, built once per set. Each polygon is padded to the largest vertex count
+    with zero-length edges; a circle is a row of padding with its own nearest point.
+    :meth:`faces` gives each obstacle's :meth:`nearest` and :func:`faces_within`, to the bit."""
+
+    MAX_VERTICES = 64  # larger outlines are measured on their own (their padding would cost more than it saves)
+
+    def __init__(self, obstacles: "tuple[Obstacle, ...] | list[Obstacle]") -> None:
+        if not obstacles or not all(self.takes(o) for o in obstacles):
+            raise ObstacleError(f"an outline set takes circles and exact polygons of at most {OutlineSet.MAX_VERTICES} vertices")
+        polys = [o for o in obstacles if isinstance(o, Polygon)]
+        e = max((len(o.vertices) for o in polys), default=1)
+        c = len(obstacles)
+        self.verts, self.nxt = np.zeros((c, e, 2)), np.zeros((c, e, 2))
+        self.edges = np.zeros((c, e), dtype=bool)
+        self.circle = np.array([isinstance(o, Circle) for o in obstacles], dtype=bool)
+        for i, o in enumerate(obstacles):
+            if isinstance(o, Polygon):
+                k = len(o.vertices)
+                self.verts[i, :k], self.nxt[i, :k], self.edges[i, :k] = o._verts, o._next, True
+                self.verts[i, k:] = self.nxt[i, k:] = o._verts[0]
+            else:
+                self.verts[i] = self.nxt[i] = (o.x, o.y)  # type: ignore[union-attr]
+        circles = [o for o in obstacles if isinstance(o, Circle)]
+        self.centres = np.array([(o.x, o.y) for o in circles], dtype=float).reshape(-1, 2)
+        self.radii = np.array([o.radius for o in circles], dtype=float)
+        self.r_o = np.array([o.r_o for o in obstacles], dtype=float)
+
+    @classmethod
+    def takes(cls, obs: "Obstacle") -> bool:
+        return isinstance(obs, Circle) or (isinstance(obs, Polygon) and obs.distance == "exact" and len(obs.vertices) <= cls.MAX_VERTICES)
+
+    def faces(self, points: np.ndarray, reach: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """:func:`outlines_faces` of every obstacle of the set; a circle's face is slot 0."""
+        p = np.asarray(points, dtype=float).reshape(-1, 2)
+        d0, n0, d, normal, keep = outlines_faces(self.verts, self.nxt, p, reach, self.edges)
+        if self.radii.size:  # Circle.nearest and faces_within of each circle
+            rel = p[:, None, :] - self.centres[None, :, :]
+            dist_c = np.hypot(rel[..., 0], rel[..., 1])
+            safe = np.where(dist_c > 1e-12, dist_c, 1.0)
+            nc = np.where(dist_c[..., None] > 1e-12, rel / safe[..., None], np.array([1.0, 0.0]))
+            dc = dist_c - self.radii
+            col = self.circle
+            d0[:, col], n0[:, col] = dc, nc
+            d[:, col, 0], normal[:, col, 0] = dc, nc
+            keep[:, col] = False
+            keep[:, col, 0] = dc < np.asarray(reach, dtype=float)[col]
+        return d0, n0, d, normal, keep
 
 
 def within_reach(obstacle: Obstacle, points: np.ndarray, reach: float) -> np.ndarray:

@@ -174,3 +174,80 @@ def test_link_delay_holds_the_command_for_the_delayed_ticks() -> None:
 def test_bad_fault_options_are_refused_by_name(kw: dict, match: str) -> None:
     with pytest.raises(ValueError, match=match):
         with_overrides(load_scenario(REAL2), **kw)
+
+
+def _area(rng: np.random.Generator) -> tuple:
+    """Circles and polygons of several vertex counts, a large one among them."""
+    from model.obstacles import Circle, Polygon
+
+    out: list = []
+    for j in range(int(rng.integers(2, 7))):
+        cx, cy = (float(v) for v in rng.uniform(-60.0, 60.0, 2))
+        if rng.random() < 0.35:
+            out.append(Circle(f"c{j}", cx, cy, float(rng.choice([0.0, rng.uniform(1.0, 15.0)])), R_o=12.0, r_o=4.0))
+            continue
+        k = int(rng.choice([3, 5, 9, 80]))  # 80: above OutlineSet.MAX_VERTICES, measured alone
+        angles = np.linspace(0.0, 2 * np.pi, k, endpoint=False) + rng.uniform(0.0, 0.3 * 2 * np.pi / k, k)  # star-shaped: simple
+        radii = rng.uniform(6.0, 20.0, k)
+        pts = tuple((cx + float(r * np.cos(a)), cy + float(r * np.sin(a))) for r, a in zip(radii, angles))
+        out.append(Polygon(f"p{j}", pts, R_o=10.0, r_o=3.0))
+    return tuple(out)
+
+
+def test_an_areas_obstacles_measured_together_are_each_measured_alone_to_the_bit() -> None:
+    from model.obstacles import OutlineSet, faces_within
+
+    rng = np.random.default_rng(31)
+    for trial in range(40):
+        area = tuple(o for o in _area(rng) if OutlineSet.takes(o))
+        if not area:
+            continue
+        pts = rng.uniform(-80.0, 80.0, (7, 2))
+        first = area[0]
+        pts[0] = first.vertices[0] if hasattr(first, "vertices") else (first.x, first.y)  # on a corner, or a circle's centre
+        reach = rng.uniform(5.0, 40.0, len(area))
+        d0, n0, d, normal, on = OutlineSet(area).faces(pts, reach)
+        for i, o in enumerate(area):
+            e0, m0 = o.nearest(pts)
+            e, em, ek = faces_within(o, pts, float(reach[i]), (e0, m0))
+            f = e.shape[1]
+            assert np.array_equal(d0[:, i], e0) and np.array_equal(n0[:, i], m0), (trial, i)
+            assert np.array_equal(on[:, i, :f], ek) and not on[:, i, f:].any(), (trial, i)
+            assert np.array_equal(np.where(ek, d[:, i, :f], 0.0), np.where(ek, e, 0.0)), (trial, i)
+            assert np.array_equal(np.where(ek[..., None], normal[:, i, :f], 0.0), np.where(ek[..., None], em, 0.0)), (trial, i)
+
+
+def test_the_realistic_step_among_fixed_obstacles_taken_together_is_the_one_at_a_time_step_to_the_bit(monkeypatch) -> None:
+    """The safety layer takes runs of small obstacles as one block (realistic._fixed_runs): the
+    commands are those of one block per obstacle, for one own vessel (an agent) and for all."""
+    from vessel_agent.law import realistic
+    from vessel_agent.law.state import FilterState
+    from vessel_agent.law.step import control_step
+
+    scn = load_scenario(Path(__file__).resolve().parents[1] / "scenarios" / "realistic_sim2.toml")
+    rng = np.random.default_rng(7)
+    got: dict = {}
+    for together in (True, False):
+        if not together:
+            monkeypatch.setattr(realistic, "_fixed_runs", lambda obstacles: [(i, i + 1, None) for i in range(len(obstacles))])
+        rng = np.random.default_rng(7)
+        for trial in range(12):
+            area = _area(rng)
+            cfg = law_config(dataclasses.replace(scn, obstacles=area))
+            states = scn.initial_states()
+            states[:, :2] = rng.uniform(-50.0, 50.0, (len(states), 2))
+            states[:, 2] = rng.uniform(-np.pi, np.pi, len(states))
+            states[:, 3] = rng.uniform(0.0, 5.0, len(states))
+            x_h = np.array([*states[:, :2].mean(axis=0) + rng.uniform(-30.0, 30.0, 2), 8.0])
+            for own in (np.array([0]), np.arange(len(states))):
+                tau, internals, _ = control_step(cfg, states, own, x_h, np.zeros(3), FilterState.initial(len(own)))
+                got[together, trial, len(own)] = (tau, internals.grad)
+                if together and len(own) > 1:
+                    open_water = dataclasses.replace(cfg, obstacles=())
+                    free = control_step(open_water, states, own, x_h, np.zeros(3), FilterState.initial(len(own)))[0]
+                    got["moved", trial] = not np.array_equal(tau, free)
+    assert sum(got.pop(("moved", t)) for t in range(12)) >= 6  # the obstacles were in reach and bound the commands
+    for key, (tau, grad) in got.items():
+        if key[0]:
+            other = got[False, key[1], key[2]]
+            assert np.array_equal(tau, other[0]) and np.array_equal(grad, other[1]), key

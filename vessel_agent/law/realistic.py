@@ -40,7 +40,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from model.obstacles import Polygon, boxes_within_reach, faces_within, outlines_faces, within_reach
+from model.obstacles import Obstacle, OutlineSet, Polygon, boxes_within_reach, faces_within, outlines_faces, within_reach
 from model.vessel import PSI, R, U, V, wrap
 
 from . import evasion
@@ -48,10 +48,10 @@ from .flocking import SwarmTerms, sigma_gradient_coefficient
 from .paper import coast_paper_filter, continuous_heading, paper_layers
 from .potentials import neighbour_candidates
 from .safety import (
+    _STILL,
     Body,
     allowed_closing_speed,
     barrier_terms,
-    bodies,
     closest_in_interval_many,
     closest_in_polygon_disc_many,
     orca_constraints,
@@ -132,11 +132,21 @@ class _Rows:
 
     def __init__(self, m: int) -> None:
         self.m = m
-        self.blocks: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None, np.ndarray]] = []
+        self.blocks: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None, np.ndarray, np.ndarray | None]] = []
 
-    def add(self, who: np.ndarray, a: np.ndarray, b_course: np.ndarray, b_surge: np.ndarray | None, on: np.ndarray) -> None:
-        """Rows for vessels ``who`` (s,): a (s, f, 2), b (s, f), on (s, f); no ``b_surge``: the course's only."""
-        self.blocks.append((who, a, b_course, b_surge, on))
+    def add(
+        self,
+        who: np.ndarray,
+        a: np.ndarray,
+        b_course: np.ndarray,
+        b_surge: np.ndarray | None,
+        on: np.ndarray,
+        *,
+        surge: np.ndarray | None = None,
+    ) -> None:
+        """Rows for vessels ``who`` (s,): a (s, f, 2), b (s, f), on (s, f); no ``b_surge``: the
+        course's only; ``surge`` (s, f): which of them the surge guarantee takes (default: ``on``)."""
+        self.blocks.append((who, a, b_course, b_surge, on, surge))
 
     def stack(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(a (m, K, 2), b_course (m, K), b_surge (m, K), on (m, K), surge (m, K)), the blocks side
@@ -145,11 +155,11 @@ class _Rows:
         if not self.blocks:
             return np.zeros((m, 0, 2)), np.zeros((m, 0)), np.zeros((m, 0)), np.zeros((m, 0), dtype=bool), np.zeros((m, 0), dtype=bool)
         parts: list[list[np.ndarray]] = [[], [], [], [], []]
-        for who, a, b_course, b_surge, mask in self.blocks:
+        for who, a, b_course, b_surge, mask, surge_of in self.blocks:
             if b_surge is None:
                 b_surge, surge = np.zeros(b_course.shape), np.zeros(mask.shape, dtype=bool)
             else:
-                surge = mask
+                surge = mask if surge_of is None else surge_of
             block = (a, b_course, b_surge, mask, surge)
             if who.size != m:  # spread over all m vessels
                 f = a.shape[1]
@@ -230,43 +240,149 @@ def _barrier_rows(
     # The fixed obstacles' bounding-box test for every vessel at once.
     if fixed:
         fixed_near = boxes_within_reach(np.array([obs.bbox for obs in cfg.obstacles]), p_own, look)
+    for start, stop, batch in _fixed_runs(cfg.obstacles):
+        if batch is not None:
+            _outline_rows(cfg, out, batch, fixed_near[:, start:stop], p_own, v_own, hx, hy)
+        else:
+            _body_rows(cfg, out, cfg.obstacles[start], _STILL, fixed_near[:, start], p_own, v_own, hx, hy, contact=False, rollout=rollout)
     hulls = _hull_batch(moving) if rollout else None
-    for n_body, (obs, vel) in enumerate(bodies(cfg.obstacles, () if hulls is not None else moving)):
-        speed = math.hypot(vel[0], vel[1])
-        near = fixed_near[:, n_body] if n_body < fixed else within_reach(obs, p_own, look + speed * p.lookahead_s)
-        contact = n_body >= fixed
-        if contact and relevant is not None:
-            near &= relevant[:, n_body - fixed]
-        who = np.flatnonzero(near)
-        if who.size == 0:
-            continue
-        here = p_own[who]
-        d0, n0 = obs.nearest(here)
-        if not (contact and rollout):
-            # Look ahead: leave the obstacle's velocity obstacle over the horizon (whole share).
-            clear = d0 - obs.r_o - p.margin_m > 0.0
-            if clear.any():
-                vo = who[clear]
-                point = here[clear] - d0[clear, None] * n0[clear]
-                radius = np.full(vo.size, obs.r_o + p.margin_m)
-                a, b = orca_constraints(
-                    here[clear], v_own[vo], point, np.broadcast_to(vel, point.shape), radius, np.ones(vo.size), p.lookahead_s, cfg.dt
-                )
-                out.add(vo, a[:, None, :], b[:, None], None, np.ones((vo.size, 1), dtype=bool))
-        dist, normal, on = faces_within(obs, here, p.reach_m + obs.r_o + speed * p.lookahead_s, (d0, n0))
-        toward = -normal  # against each face's outward normal; the whole closing speed is ours
-        h = dist - obs.r_o - p.margin_m
-        carried = toward[..., 0] * vel[0] + toward[..., 1] * vel[1]  # a moving body's own speed towards us is closing speed we must make up
-        if contact and rollout:
-            carried = np.maximum(carried, 0.0)  # ... unless the evasion answers for it
-        along = np.abs(toward[..., 0] * hx[who, None] + toward[..., 1] * hy[who, None])
-        with np.errstate(invalid="ignore"):  # the unused slots (a point's own edge, at d = 0)
-            b_course = allowed_closing_speed(h, decel * p.steer_share, p.recovery_rate) + carried
-            b_surge = allowed_closing_speed(h, decel * along, p.recovery_rate) + carried
-        out.add(who, toward, b_course, b_surge, on)
+    if hulls is None:
+        for n, (obs, vel) in enumerate(moving):
+            speed = math.hypot(vel[0], vel[1])
+            near = within_reach(obs, p_own, look + speed * p.lookahead_s)
+            if relevant is not None:
+                near &= relevant[:, n]
+            _body_rows(cfg, out, obs, vel, near, p_own, v_own, hx, hy, contact=True, rollout=rollout)
     if hulls is not None:
         _hull_rows(cfg, out, p_own, hx, hy, hulls, relevant)
     return out
+
+
+def _body_rows(
+    cfg: "LawConfig",
+    out: _Rows,
+    obs: Obstacle,
+    vel: np.ndarray,
+    near: np.ndarray,
+    p_own: np.ndarray,
+    v_own: np.ndarray,
+    hx: np.ndarray,
+    hy: np.ndarray,
+    *,
+    contact: bool,
+    rollout: bool,
+) -> None:
+    """:func:`_barrier_rows`' rows of one body (fixed, or a contact) for the vessels ``near`` it:
+    its velocity obstacle (but a contact's under ``rollout``), then its faces."""
+    env, p = cfg.envelope, cfg.realistic
+    assert env is not None
+    decel = env.barrier_decel
+    who = np.flatnonzero(near)
+    if who.size == 0:
+        return
+    speed = math.hypot(vel[0], vel[1])
+    here = p_own[who]
+    d0, n0 = obs.nearest(here)
+    if not (contact and rollout):
+        # Look ahead: leave the obstacle's velocity obstacle over the horizon (whole share).
+        clear = d0 - obs.r_o - p.margin_m > 0.0
+        if clear.any():
+            vo = who[clear]
+            point = here[clear] - d0[clear, None] * n0[clear]
+            radius = np.full(vo.size, obs.r_o + p.margin_m)
+            a, b = orca_constraints(
+                here[clear], v_own[vo], point, np.broadcast_to(vel, point.shape), radius, np.ones(vo.size), p.lookahead_s, cfg.dt
+            )
+            out.add(vo, a[:, None, :], b[:, None], None, np.ones((vo.size, 1), dtype=bool))
+    dist, normal, on = faces_within(obs, here, p.reach_m + obs.r_o + speed * p.lookahead_s, (d0, n0))
+    toward = -normal  # against each face's outward normal; the whole closing speed is ours
+    h = dist - obs.r_o - p.margin_m
+    carried = toward[..., 0] * vel[0] + toward[..., 1] * vel[1]  # a moving body's own speed towards us is closing speed we must make up
+    if contact and rollout:
+        carried = np.maximum(carried, 0.0)  # ... unless the evasion answers for it
+    along = np.abs(toward[..., 0] * hx[who, None] + toward[..., 1] * hy[who, None])
+    with np.errstate(invalid="ignore"):  # the unused slots (a point's own edge, at d = 0)
+        b_course = allowed_closing_speed(h, decel * p.steer_share, p.recovery_rate) + carried
+        b_surge = allowed_closing_speed(h, decel * along, p.recovery_rate) + carried
+    out.add(who, toward, b_course, b_surge, on)
+
+
+_RUNS: dict[int, tuple[tuple[Obstacle, ...], list[tuple[int, int, OutlineSet | None]]]] = {}
+
+
+def _fixed_runs(obstacles: tuple[Obstacle, ...]) -> list[tuple[int, int, OutlineSet | None]]:
+    """The fixed obstacles in order as (start, stop, set): each run of those an
+    :class:`~model.obstacles.OutlineSet` takes, as one set, and each other one alone (None).
+    Built once per tuple of obstacles (a law configuration's)."""
+    hit = _RUNS.get(id(obstacles))
+    if hit is not None and hit[0] is obstacles:
+        return hit[1]
+    runs: list[tuple[int, int, OutlineSet | None]] = []
+    start = 0
+    for i, obs in enumerate(obstacles):
+        if not OutlineSet.takes(obs):
+            if i > start:
+                runs.append((start, i, OutlineSet(obstacles[start:i])))
+            runs.append((i, i + 1, None))
+            start = i + 1
+    if len(obstacles) > start:
+        runs.append((start, len(obstacles), OutlineSet(obstacles[start:])))
+    if len(_RUNS) >= 16:
+        _RUNS.clear()
+    _RUNS[id(obstacles)] = (obstacles, runs)
+    return runs
+
+
+def _outline_rows(
+    cfg: "LawConfig",
+    out: _Rows,
+    batch: OutlineSet,
+    near: np.ndarray,
+    p_own: np.ndarray,
+    v_own: np.ndarray,
+    hx: np.ndarray,
+    hy: np.ndarray,
+) -> None:
+    """:func:`_body_rows` of a run of fixed obstacles at once: one block whose slots are, for each
+    obstacle in turn, its velocity obstacle and its faces, each on only where the one-body rows
+    would have it (``near`` (m, c): the vessels within reach of each). The rows that are on, in
+    their order, are those of the one-body blocks, to the bit."""
+    env, p = cfg.envelope, cfg.realistic
+    assert env is not None
+    who = np.flatnonzero(near.any(axis=1))
+    if who.size == 0:
+        return
+    s, (c, e) = who.size, batch.edges.shape
+    here = p_own[who]
+    r_o = batch.r_o
+    d0, n0, dist, normal, on = batch.faces(here, p.reach_m + r_o)  # at rest: no reach of its own
+    mine = near[who]  # (s, c)
+    on &= mine[:, :, None]
+    # The velocity obstacles, of the vessels clear of each obstacle.
+    vo_a, vo_b, vo_on = np.zeros((s, c, 2)), np.zeros((s, c)), (d0 - r_o - p.margin_m > 0.0) & mine
+    rows, cols = np.nonzero(vo_on)
+    if rows.size:
+        point = here[rows] - d0[rows, cols, None] * n0[rows, cols]
+        radius = r_o[cols] + p.margin_m
+        a, b = orca_constraints(
+            here[rows], v_own[who[rows]], point, np.zeros(point.shape), radius, np.ones(rows.size), p.lookahead_s, cfg.dt
+        )
+        vo_a[rows, cols], vo_b[rows, cols] = a, b
+    # The faces, as _body_rows has them for a body at rest.
+    toward = -normal
+    h = dist - r_o[None, :, None] - p.margin_m
+    carried = toward[..., 0] * _STILL[0] + toward[..., 1] * _STILL[1]
+    along = np.abs(toward[..., 0] * hx[who, None, None] + toward[..., 1] * hy[who, None, None])
+    decel = env.barrier_decel
+    with np.errstate(invalid="ignore"):
+        b_course = allowed_closing_speed(h, decel * p.steer_share, p.recovery_rate) + carried
+        b_surge = allowed_closing_speed(h, decel * along, p.recovery_rate) + carried
+    a_all = np.concatenate([vo_a[:, :, None, :], toward], axis=2).reshape(s, c * (e + 1), 2)
+    bc_all = np.concatenate([vo_b[:, :, None], b_course], axis=2).reshape(s, c * (e + 1))
+    bs_all = np.concatenate([np.zeros((s, c, 1)), b_surge], axis=2).reshape(s, c * (e + 1))
+    on_all = np.concatenate([vo_on[:, :, None], on], axis=2).reshape(s, c * (e + 1))
+    surge_all = np.concatenate([np.zeros((s, c, 1), dtype=bool), on], axis=2).reshape(s, c * (e + 1))
+    out.add(who, a_all, bc_all, bs_all, on_all, surge=surge_all)
 
 
 def _hull_batch(moving: tuple[Body, ...]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
