@@ -54,6 +54,10 @@ def summary_table(summary: dict[str, Any]) -> str:
         ("stalled [s]", _fmt(summary.get("stalled_s"), 2)),
         ("waypoints reached", f"{summary.get('waypoints_reached', '-')} of {len(summary['waypoints'])}"),
     ]
+    for k, w in enumerate(summary["waypoints"]):  # why each one missed was (issue 31)
+        if w.get("missed_because"):
+            closest = "" if w.get("closest_m") is None else f", closest {w['closest_m']:.2f} m at {w['closest_at_s']:.1f} s"
+            rows.append((f"  waypoint {k + 1} missed", f"{', '.join(w['missed_because'])}{closest}"))
     plaus = summary.get("plausibility")
     if plaus:
 

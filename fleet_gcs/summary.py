@@ -8,6 +8,7 @@ the control ticks (the instants the law sees).
 from __future__ import annotations
 
 import math
+from collections import deque
 from collections.abc import Iterator, Sequence
 from typing import Any, Protocol
 
@@ -370,6 +371,7 @@ def score(
             if after.size:
                 reached = float(t[after[0]])
                 break
+        approach = _approach(store, tgt[:2], leg_t0, reached)
         c_k, s_k = store.read("centroid", k, k + 1)[0], float(store.read("sigma", k, k + 1)[0])
         waypoints.append(
             {
@@ -383,6 +385,7 @@ def score(
                 "leg_start_s": float(leg_t0),
                 "reached_at_s": reached,
                 "arrival_delay_s": None if reached is None else reached - float(tc),
+                **approach,
             }
         )
         leg_start = tc
@@ -396,6 +399,9 @@ def score(
     out["sigma_error_rms"] = float(np.sqrt(sig_sq / K))
 
     out["stalled_s"], out["stall_events"] = _stalls(scn, store, waypoints, dt, K)
+    for w in waypoints:  # why each waypoint not reached was missed (issue 31)
+        w["missed_because"] = _missed_because(w, out["stall_events"])
+        del w["_circled_rad"], w["_overshoot_m"], w["_closing_m"]
     out["encounters"] = _encounters(scn, store, waypoints, ships, contact_min, assigned or {}, dt)
 
     rms = np.sqrt(sq / max(control_rows, 1))
@@ -562,6 +568,102 @@ def _stalls(
                 close(a + int(i))
     close(K)
     return float(stalled * dt), events
+
+
+# Why a waypoint was missed (issue 31): the centroid went round it at least this much within
+# CIRCLING_NEAR_M of it (three quarters of a turn), ...
+CIRCLING_RAD = 1.5 * math.pi
+CIRCLING_NEAR_M = 4.0 * REACHED_RADIUS
+# ... or it was still closing on it by at least STALL_ADVANCE_M over the run's last STALL_WINDOW_S.
+
+
+def _approach(store: TrajectoryStore, target: np.ndarray, t0: float, reached: float | None) -> dict[str, Any]:
+    """How the centroid came at a checkpoint from ``t0`` until it reached it (or the run's end):
+    its closest distance and when; and, kept for :func:`_missed_because`, how far it went past
+    the target along its way in (from where it was at ``t0``), how far the centroid's bearing from
+    the target turned while within CIRCLING_NEAR_M of it (the most in one stay), and how much
+    nearer it got over the last STALL_WINDOW_S."""
+    closest, closest_at = math.inf, None
+    origin: np.ndarray | None = None
+    past = -math.inf
+    swept, run_lo, run_hi, prev = 0.0, math.inf, -math.inf, None  # the bearing's unwrapped span per stay
+    tail: deque[tuple[float, float]] = deque()  # (t, distance) over the last STALL_WINDOW_S
+    for a, b in _windows(store):
+        t = store.read("t", a, b)
+        sel = (t >= t0 - 1e-9) & (t <= (math.inf if reached is None else reached) + 1e-9)
+        if not sel.any():
+            continue
+        c = store.read("centroid", a, b)[sel]
+        tt = t[sel]
+        ok = np.isfinite(c).all(axis=1)
+        c, tt = c[ok], tt[ok]
+        if not len(c):
+            continue
+        rel = c - target[None, :]
+        d = np.hypot(rel[:, 0], rel[:, 1])
+        i = int(np.argmin(d))
+        if d[i] < closest:
+            closest, closest_at = float(d[i]), float(tt[i])
+        if origin is None:
+            origin = c[0]
+        way = target - origin
+        norm = math.hypot(float(way[0]), float(way[1]))
+        if norm > 0.0:
+            past = max(past, float(np.max(rel @ (way / norm))))
+        bearing = np.arctan2(rel[:, 1], rel[:, 0])
+        near = np.flatnonzero(d < CIRCLING_NEAR_M)
+        if near.size and near[0] != 0:
+            prev = None  # the stay carried from the window before ended
+        for run in np.split(near, np.flatnonzero(np.diff(near) > 1) + 1) if near.size else ():
+            if run[0] != 0:
+                prev, run_lo, run_hi = None, math.inf, -math.inf
+            seg = bearing[run]
+            first = float(seg[0]) if prev is None else prev + math.remainder(float(seg[0]) - prev, 2.0 * math.pi)
+            turns = np.mod(np.diff(seg) + math.pi, 2.0 * math.pi) - math.pi  # each tick's turn of the bearing
+            unwrapped = first + np.concatenate(([0.0], np.cumsum(turns)))
+            run_lo, run_hi = min(run_lo, float(unwrapped.min())), max(run_hi, float(unwrapped.max()))
+            swept = max(swept, run_hi - run_lo)
+            prev = float(unwrapped[-1])
+        if not near.size or near[-1] != len(d) - 1:
+            prev, run_lo, run_hi = None, math.inf, -math.inf
+        step = float(tt[-1] - tt[0]) / (len(tt) - 1) if len(tt) > 1 else 0.0
+        keep = len(tt) if step <= 0.0 else min(len(tt), int(STALL_WINDOW_S / step) + 2)  # enough for the last window
+        tail.extend(zip(tt[-keep:].tolist(), d[-keep:].tolist()))
+        horizon = tail[-1][0] - STALL_WINDOW_S
+        while len(tail) > 1 and tail[1][0] <= horizon:
+            tail.popleft()
+    closing = tail[0][1] - tail[-1][1] if len(tail) > 1 and tail[-1][0] - tail[0][0] >= STALL_WINDOW_S - 1e-6 else 0.0
+    return {
+        "closest_m": None if closest_at is None else closest,
+        "closest_at_s": closest_at,
+        "_overshoot_m": past,
+        "_circled_rad": swept,
+        "_closing_m": closing,
+    }
+
+
+def _missed_because(w: dict[str, Any], stalls: list[dict[str, Any]]) -> list[str] | None:
+    """Why the centroid never came within the reached radius of a checkpoint (None: it did), in
+    the scorecard's words: ``overshoot`` (it went more than the radius past the target along its
+    way in), ``circling`` (it went round the target, three quarters of a turn or more, close to it),
+    ``stalled`` (a stall towards it, :func:`_stalls`), ``still_closing`` (the run ended while it was
+    getting nearer), or ``held_off`` (none of these: it stopped short)."""
+    if w["reached_at_s"] is not None:
+        return None
+    why = []
+    if w["_overshoot_m"] > REACHED_RADIUS:
+        why.append("overshoot")
+    if w["_circled_rad"] >= CIRCLING_RAD:
+        why.append("circling")
+    goal = w["target"][:2]
+    if any(
+        e["goal"] is not None and math.hypot(e["goal"][0] - goal[0], e["goal"][1] - goal[1]) < 1e-6 and e["end_s"] > w["leg_start_s"]
+        for e in stalls
+    ):
+        why.append("stalled")
+    if w["_closing_m"] >= STALL_ADVANCE_M:
+        why.append("still_closing")
+    return why or ["held_off"]
 
 
 def _peak(current: float | None, values: np.ndarray, mask: np.ndarray) -> float | None:

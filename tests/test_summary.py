@@ -92,3 +92,43 @@ def test_the_run_verdict_and_its_exit_code_are_pure() -> None:
     # (within the grace of 2); vessel 4 has neither.
     assert left_the_fleet([1, 2, 3, 4], {1: 100, 2: 50, 3: None}, [100, 50, 98, -1], 100, 2) == [2, 4]
     assert left_the_fleet([1, 2], {}, [100, 99], 100, 0) == [2]
+
+
+def _why(path_xy: np.ndarray, target: tuple[float, float], *, window: int, stalls: list | None = None) -> tuple[dict, list | None]:
+    """The arrival diagnosis of a centroid path (one row per 0.02 s) against a target from t = 0."""
+    from fleet_gcs.summary import REACHED_RADIUS, _approach, _missed_because
+    from fleet_gcs.trajectory_store import MemStore
+
+    t = 0.02 * np.arange(len(path_xy))
+    store = MemStore(len(t), window=window, arrays={"t": t, "centroid": np.asarray(path_xy, dtype=float)})
+    d = np.hypot(*(path_xy - np.array(target)).T)
+    hit = np.flatnonzero(d < REACHED_RADIUS)
+    reached = float(t[hit[0]]) if hit.size else None
+    w = {"reached_at_s": reached, "target": [*target, 8.0], "leg_start_s": 0.0} | _approach(store, np.array(target), 0.0, reached)
+    return w, _missed_because(w, stalls or [])
+
+
+@pytest.mark.parametrize("window", [7, 100, 100_000])  # the store's read windows: a stay near the target crosses them
+def test_the_scorecard_says_why_a_waypoint_was_missed(window: int) -> None:
+    s = np.linspace(0.0, 1.0, 3000)[:, None]
+    # Straight in to 1 m off it: reached, no reason.
+    w, why = _why(np.hstack([100.0 * s, 0.0 * s]) + [0.0, 1.0], (100.0, 0.0), window=window)
+    assert why is None and w["closest_m"] < 3.0  # until it was reached
+    # Past it 5 m to the side, and 20 m on: an overshoot, not circling.
+    w, why = _why(np.hstack([120.0 * s, 0.0 * s + 5.0]), (100.0, 0.0), window=window)
+    assert why == ["overshoot"] and w["closest_m"] == pytest.approx(5.0, abs=0.05)
+    # Round it twice at 4 m, having come in from 50 m off to one side: circling (and past it on the way round).
+    ang = np.linspace(0.0, 4.0 * np.pi, 6000)
+    ring = np.stack([100.0 + 4.0 * np.cos(ang), 4.0 * np.sin(ang)], axis=1)
+    come = np.hstack([100.0 + 4.0 * s, -50.0 + 50.0 * s])
+    w, why = _why(np.vstack([come, ring]), (100.0, 0.0), window=window)
+    assert why == ["overshoot", "circling"] and w["closest_m"] == pytest.approx(4.0, abs=0.05)
+    # Half-way round, at 4 m: not circling.
+    half = ring[:1500]
+    assert "circling" not in _why(np.vstack([come, half]), (100.0, 0.0), window=window)[1]
+    # Still getting nearer when the run ended; stopped 10 m short: held off.
+    assert _why(np.hstack([80.0 * s, 0.0 * s]), (100.0, 0.0), window=window)[1] == ["still_closing"]
+    stop = np.vstack([np.hstack([90.0 * s, 0.0 * s]), np.full((1000, 2), [90.0, 0.0])])
+    assert _why(stop, (100.0, 0.0), window=window)[1] == ["held_off"]
+    stall = [{"goal": [100.0, 0.0], "end_s": 70.0, "start_s": 60.0}]
+    assert _why(stop, (100.0, 0.0), window=window, stalls=stall)[1] == ["stalled"]

@@ -154,7 +154,8 @@ def main() -> int:
             row = {"layout": name} | row
             print(json.dumps(row), flush=True)
             if row["pair_violations"] or row["obstacle_violations"] or row["waypoints_reached"] < row["waypoints"]:
-                bad.append(f"{name}/seed {row['seed']}")
+                why = sorted({r for reasons in row.get("missed_because", {}).values() for r in reasons})
+                bad.append(f"{name}/seed {row['seed']}" + (f" (missed: {', '.join(why)})" if why else ""))
     print(json.dumps({"runs": len(jobs), "unlimited": args.unlimited, "failed": bad}))
     return 1 if bad else 0
 

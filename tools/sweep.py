@@ -69,6 +69,9 @@ def one(job: tuple[dict[str, Any], str, int]) -> dict[str, Any]:
     s = summarize(scn, traj, engine="inprocess", seed=seed, wall_time_s=wall)
     row = {"seed": seed} | {k: s.get(k) for k in KEYS}
     row["waypoints"] = len(s["waypoints"])
+    missed = {f"{k}": w["missed_because"] for k, w in enumerate(s["waypoints"]) if w["missed_because"]}
+    if missed:  # why, per waypoint index (the scorecard's waypoints[].missed_because)
+        row["missed_because"] = missed
     return row
 
 
