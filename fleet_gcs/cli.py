@@ -32,6 +32,13 @@ def _fmt(value: Any, digits: int = 3) -> str:
     return str(value)
 
 
+def _passages(passages: list[dict[str, Any]]) -> str:
+    if not passages:
+        return "none"
+    total = sum(p["duration_s"] for p in passages)
+    return f"{len(passages)}, {total:.1f} s in all, narrowest {min(p['narrowest_m'] for p in passages):.1f} m"
+
+
 def summary_table(summary: dict[str, Any]) -> str:
     """The scorecard as a plain-text table (what `make demo` prints)."""
     rows = [
@@ -52,6 +59,7 @@ def summary_table(summary: dict[str, Any]) -> str:
         ("contact violations [ticks]", summary.get("contact_violations", 0)),
         ("centroid error RMS [m]", _fmt(summary["centroid_error_rms_m"])),
         ("stalled [s]", _fmt(summary.get("stalled_s"), 2)),
+        ("narrow passages", _passages(summary.get("passages", []))),
         ("waypoints reached", f"{summary.get('waypoints_reached', '-')} of {len(summary['waypoints'])}"),
     ]
     for k, w in enumerate(summary["waypoints"]):  # why each one missed was (issue 31)

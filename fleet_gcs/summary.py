@@ -16,6 +16,7 @@ import numpy as np
 
 from model.contacts import POINT_HULL_M, TrafficTrack, hull_clearance
 from model.obstacles import EDGE_CHUNK, Obstacle, Polygon, box_distance, clearance
+from model.passages import chord_widths
 from model.scenario import Scenario
 
 from . import package_version
@@ -399,6 +400,8 @@ def score(
     out["sigma_error_rms"] = float(np.sqrt(sig_sq / K))
 
     out["stalled_s"], out["stall_events"] = _stalls(scn, store, waypoints, dt, K)
+    out["passages"] = _passages(scn, store, spans, dt, K)
+    out["passage_s"] = float(sum(p["duration_s"] for p in out["passages"]))
     for w in waypoints:  # why each waypoint not reached was missed (issue 31)
         w["missed_because"] = _missed_because(w, out["stall_events"])
         del w["_circled_rad"], w["_overshoot_m"], w["_closing_m"]
@@ -664,6 +667,71 @@ def _missed_because(w: dict[str, Any], stalls: list[dict[str, Any]]) -> list[str
     if w["_closing_m"] >= STALL_ADVANCE_M:
         why.append("still_closing")
     return why or ["held_off"]
+
+
+# The passages a run went through (issue 31): where the narrowest chord of free water through the
+# centroid (model.passages) was narrower than the formation asked for, sampled every
+# PASSAGE_STEP_S; at most MAX_PASSAGES listed.
+PASSAGE_STEP_S = 0.5
+PASSAGE_EXIT = 1.2  # a passage ends where the water is this much wider than the formation's width
+MAX_PASSAGES = 100
+
+
+def _passages(scn: Scenario, store: TrajectoryStore, spans: list[tuple[Obstacle, int, int]], dt: float, K: int) -> list[dict[str, Any]]:
+    """Each stretch of the run in a passage: water across the centroid narrower than the
+    formation's width, 2·√(n·σ_d) (its RMS diameter, Eq. 2) plus twice the largest r_o of the
+    obstacles in force. When it was entered and left, the narrowest water and the width asked
+    for there, and the pairs inside: the closest pair and the ticks with a pair under r_r."""
+    if not spans:
+        return []
+    n = len(scn.vessel_ids)
+    step = max(1, int(round(PASSAGE_STEP_S / dt)))
+    ks = np.arange(0, K, step)
+    # Every step-th row (the first row of a window at or after a is a + (−a mod step)).
+    cen = np.concatenate([store.read("centroid", a, b)[(-a) % step :: step] for a, b in _windows(store)]) if K else np.zeros((0, 2))
+    sig_d = np.concatenate([store.read("target", a, b)[(-a) % step :: step, 2] for a, b in _windows(store)]) if K else np.zeros(0)
+    width, need = np.full(len(ks), np.inf), np.full(len(ks), 0.0)
+    # The obstacles in force at each sample (usually the same set all run): one measure per set.
+    sets: dict[tuple[int, ...], list[int]] = {}
+    for i, k in enumerate(ks.tolist()):
+        sets.setdefault(tuple(j for j, (_, k0, k1) in enumerate(spans) if k0 <= k < k1), []).append(i)
+    for members, rows in sets.items():
+        if not members:
+            continue
+        obs = [spans[j][0] for j in members]
+        idx = np.array(rows)
+        ok = np.isfinite(cen[idx]).all(axis=1)
+        width[idx[ok]] = chord_widths(cen[idx[ok]], obs)
+        need[idx] = 2.0 * np.sqrt(n * np.maximum(sig_d[idx], 0.0)) + 2.0 * max(o.r_o for o in obs)
+    # In a passage from where the water is narrower than asked for until it is PASSAGE_EXIT wider
+    # again (a wavy bank does not cut one channel into many passages).
+    narrow = np.zeros(len(ks), dtype=bool)
+    inside = False
+    for i, (wi, ni) in enumerate(zip(width.tolist(), need.tolist())):
+        inside = wi < (PASSAGE_EXIT * ni if inside else ni)
+        narrow[i] = inside
+    out: list[dict[str, Any]] = []
+    edges = np.diff(np.concatenate(([0], narrow.astype(np.int8), [0])))
+    for i0, i1 in zip(np.flatnonzero(edges > 0), np.flatnonzero(edges < 0)):
+        if len(out) >= MAX_PASSAGES:
+            break
+        k0, k1 = int(ks[i0]), min(int(ks[i1 - 1]) + step, K)
+        j = i0 + int(np.argmin(width[i0:i1]))
+        dmin = np.concatenate([store.read("dmin", a, b) for a, b in _windows(store, k0, k1)])
+        t0 = float(store.read("t", k0, k0 + 1)[0])
+        out.append(
+            {
+                "entered_s": t0,
+                "left_s": t0 + (k1 - k0) * dt,
+                "duration_s": (k1 - k0) * dt,
+                "narrowest_m": float(width[j]),
+                "needed_m": float(need[j]),
+                "where": [float(cen[j, 0]), float(cen[j, 1])],
+                "min_pair_distance_m": float(np.nanmin(dmin)) if np.isfinite(dmin).any() else None,
+                "pair_violations": int(np.count_nonzero(dmin < scn.safe.r_r)),
+            }
+        )
+    return out
 
 
 def _peak(current: float | None, values: np.ndarray, mask: np.ndarray) -> float | None:

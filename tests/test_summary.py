@@ -132,3 +132,54 @@ def test_the_scorecard_says_why_a_waypoint_was_missed(window: int) -> None:
     assert _why(stop, (100.0, 0.0), window=window)[1] == ["held_off"]
     stall = [{"goal": [100.0, 0.0], "end_s": 70.0, "start_s": 60.0}]
     assert _why(stop, (100.0, 0.0), window=window, stalls=stall)[1] == ["stalled"]
+
+
+def _banks(width: float) -> tuple:
+    """Two banks 100 m long along x from x = 0, ``width`` apart round y = 0."""
+    from model.obstacles import Polygon
+
+    h = 0.5 * width
+    return (
+        Polygon("north", ((0.0, h), (100.0, h), (100.0, h + 30.0), (0.0, h + 30.0)), R_o=10.0, r_o=5.0),
+        Polygon("south", ((0.0, -h - 30.0), (100.0, -h - 30.0), (100.0, -h), (0.0, -h)), R_o=10.0, r_o=5.0),
+    )
+
+
+def test_the_water_is_as_wide_as_the_narrowest_chord_through_a_point() -> None:
+    from model.obstacles import Circle
+    from model.passages import chord_widths
+
+    banks = _banks(20.0)
+    got = chord_widths(np.array([[50.0, 0.0], [50.0, 7.0], [10.0, -9.0], [50.0, 20.0], [-60.0, 0.0]]), banks, reach=200.0)
+    assert got[:3] == pytest.approx([20.0, 20.0, 20.0], abs=1e-9)  # across the channel, wherever in it
+    assert got[3] == 0.0  # on land
+    assert got[4] > 100.0  # out in the open, beside the banks' ends
+    islets = (Circle("a", 0.0, 10.0, 3.0, R_o=10.0, r_o=4.0), Circle("b", 0.0, -10.0, 3.0, R_o=10.0, r_o=4.0))
+    assert chord_widths(np.array([[0.0, 0.0], [0.0, 5.0]]), islets) == pytest.approx([14.0, 14.0], abs=0.05)
+
+
+def test_the_scorecard_lists_the_passages_a_run_went_through() -> None:
+    """A centroid run along a channel: a passage from its mouth to its end where the formation is
+    wider than the water, none where the water is wider than the formation."""
+    from fleet_gcs.summary import PASSAGE_STEP_S, _passages
+    from fleet_gcs.trajectory_store import MemStore
+
+    scn = load_scenario(Path(__file__).resolve().parents[1] / "scenarios" / "paper_sim2.toml")
+    n, dt = len(scn.vessel_ids), scn.timing.control_period_s
+    t = dt * np.arange(10_001)  # 200 s at 1 m/s, from x = -50
+    cen = np.stack([-50.0 + t, np.zeros_like(t)], axis=1)
+    dmin = np.full(len(t), 4.0)
+    dmin[7000] = 2.0  # a pair under r_r once, at x = 90: in the channel
+    sigma_d = 8.0  # the formation's width: 2·√(6·8) + 2·5 = 23.9 m
+    arrays = {"t": t, "centroid": cen, "dmin": dmin, "target": np.column_stack([cen, np.full(len(t), sigma_d)])}
+    for window in (333, None):
+        store = MemStore(len(t), window=window, arrays=arrays)
+        narrow = _passages(scn, store, [(o, 0, len(t)) for o in _banks(20.0)], dt, len(t))
+        assert len(narrow) == 1, narrow
+        p = narrow[0]
+        assert p["entered_s"] == pytest.approx(50.0, abs=PASSAGE_STEP_S + dt) and p["left_s"] == pytest.approx(
+            150.0, abs=PASSAGE_STEP_S + dt
+        )
+        assert p["narrowest_m"] == pytest.approx(20.0) and p["needed_m"] == pytest.approx(2.0 * np.sqrt(n * sigma_d) + 10.0)
+        assert p["pair_violations"] == 1 and p["min_pair_distance_m"] == 2.0
+        assert _passages(scn, store, [(o, 0, len(t)) for o in _banks(30.0)], dt, len(t)) == []
