@@ -237,3 +237,29 @@ def test_the_route_is_in_the_recording_and_on_both_maps(tmp_path: Path) -> None:
     assert len(maps) == 2 and all(any(_matches(rrd, e.lstrip("+ "), temporal=True) for e in v.expressions) for v in maps)
     assert _matches(rrd, "/map/world/route/**", temporal=True) == 1
     assert empty_views(rrd) == []
+
+
+@pytest.mark.parametrize("kind", ["straight", "bend", "s-bend"])
+def test_a_generated_channel_is_as_wide_as_asked_all_along_and_its_waypoints_are_in_it(kind: str) -> None:
+    """tools/channels.py: valid banks (the scenario reader takes them), the water between them as
+    wide as asked along each stretch (wider only round a bend, where the chord cuts the corner),
+    and every waypoint but the last in the channel."""
+    import tomllib
+
+    from model.passages import chord_widths
+    from model.scenario import parse_scenario
+    from tools.channels import centre_line
+    from tools.channels import scenario as channel
+
+    with open(ROOT / "scenarios" / "realistic_sim2.toml", "rb") as fh:
+        base = tomllib.load(fh)
+    for width, n in ((20.0, 12), (35.0, 6)):
+        scn = parse_scenario(channel(base, kind, width, n, 3.0, 8.0), path="<channel>")
+        assert len(scn.vessel_ids) == n
+        line = centre_line(kind)
+        stretch = np.concatenate([a + np.linspace(0.3, 0.7, 9)[:, None] * (b - a) for a, b in zip(line[:-1], line[1:])])
+        assert chord_widths(stretch, scn.obstacles) == pytest.approx(width, abs=1e-6)
+        whole = np.concatenate([a + np.linspace(0.0, 1.0, 40)[:, None] * (b - a) for a, b in zip(line[:-1], line[1:])])
+        assert (chord_widths(whole, scn.obstacles) >= width - 1e-6).all()
+        inside = chord_widths(np.asarray(scn.orders.points[:-1]), scn.obstacles)
+        assert ((inside >= width - 1e-6) & (inside <= 1.5 * width)).all()
