@@ -679,8 +679,8 @@ MAX_PASSAGES = 100
 
 def _passages(scn: Scenario, store: TrajectoryStore, spans: list[tuple[Obstacle, int, int]], dt: float, K: int) -> list[dict[str, Any]]:
     """Each stretch of the run in a passage: water across the centroid narrower than the
-    formation's width, 2·√(n·σ_d) (its RMS diameter, Eq. 2) plus twice the largest r_o of the
-    obstacles in force. When it was entered and left, the narrowest water and the width asked
+    formation's width, 2·√(n·σ_d) (its RMS diameter, Eq. 2; σ_d of the scenario's orders at that
+    time) plus twice the largest r_o of the obstacles in force. When it was entered and left, the narrowest water and the width asked
     for there, and the pairs inside: the closest pair and the ticks with a pair under r_r."""
     if not spans:
         return []
@@ -689,7 +689,10 @@ def _passages(scn: Scenario, store: TrajectoryStore, spans: list[tuple[Obstacle,
     ks = np.arange(0, K, step)
     # Every step-th row (the first row of a window at or after a is a + (−a mod step)).
     cen = np.concatenate([store.read("centroid", a, b)[(-a) % step :: step] for a, b in _windows(store)]) if K else np.zeros((0, 2))
-    sig_d = np.concatenate([store.read("target", a, b)[(-a) % step :: step, 2] for a, b in _windows(store)]) if K else np.zeros(0)
+    t_s = np.concatenate([store.read("t", a, b)[(-a) % step :: step] for a, b in _windows(store)]) if K else np.zeros(0)
+    # The formation the orders ask for (the reference asks a smaller one in narrow water: that
+    # it fits is the point, not a reason to call the water wide).
+    sig_d = np.array([scn.orders.sigma_d(float(t)) for t in t_s.tolist()])
     width, need = np.full(len(ks), np.inf), np.full(len(ks), 0.0)
     # The obstacles in force at each sample (usually the same set all run): one measure per set.
     sets: dict[tuple[int, ...], list[int]] = {}

@@ -263,3 +263,32 @@ def test_a_generated_channel_is_as_wide_as_asked_all_along_and_its_waypoints_are
         assert (chord_widths(whole, scn.obstacles) >= width - 1e-6).all()
         inside = chord_widths(np.asarray(scn.orders.points[:-1]), scn.obstacles)
         assert ((inside >= width - 1e-6) & (inside <= 1.5 * width)).all()
+
+
+def test_in_narrow_water_the_reference_asks_for_a_formation_that_fits_and_only_there() -> None:
+    """The realistic law's reference caps σ_d where the water across its route is narrower than
+    the formation (step.passage_sigma): in a 20 m channel six hulls' outer ones (1.5 × the RMS
+    radius) keep r_o plus the margin off both banks; in open water there is no cap. The paper's
+    law keeps its orders."""
+    import tomllib
+
+    from tools.channels import centre_line
+    from tools.channels import scenario as channel
+    from vessel_agent.law.step import NARROW_SPREAD, law_config, order_reference, passage_sigma
+
+    with open(ROOT / "scenarios" / "realistic_sim2.toml", "rb") as fh:
+        base = tomllib.load(fh)
+    scn = parse_scenario(channel(base, "straight", 20.0, 6, 3.0, 8.0), path="<channel>")
+    cfg = law_config(scn)
+    route = tuple(map(tuple, centre_line("straight").tolist()))
+    cap = passage_sigma(cfg, 6)
+    keep = 3.0 + cfg.realistic.margin_m
+    inside = cap(route, 90.0)
+    assert inside == pytest.approx(((10.0 - keep) / NARROW_SPREAD) ** 2 / 6) and inside < scn.orders.sigma_d(0.0)
+    assert NARROW_SPREAD * np.sqrt(6 * inside) + keep <= 10.0 + 1e-9  # the outer hulls keep off both banks
+    out_route = ((-200.0, 0.0), (-100.0, 0.0))
+    assert cap(out_route, 50.0) == math.inf or cap(out_route, 50.0) >= scn.orders.sigma_d(0.0)
+    ref = order_reference(cfg, scn.orders, 0.0, vessels=6)
+    assert ref.narrows is not None
+    paper = load_scenario(ROOT / "scenarios" / "paper_sim2.toml")  # routed round its obstacles, on the paper's law
+    assert order_reference(law_config(paper), paper.orders, 0.0, vessels=6).narrows is None

@@ -170,8 +170,8 @@ def test_the_scorecard_lists_the_passages_a_run_went_through() -> None:
     cen = np.stack([-50.0 + t, np.zeros_like(t)], axis=1)
     dmin = np.full(len(t), 4.0)
     dmin[7000] = 2.0  # a pair under r_r once, at x = 90: in the channel
-    sigma_d = 8.0  # the formation's width: 2·√(6·8) + 2·5 = 23.9 m
-    arrays = {"t": t, "centroid": cen, "dmin": dmin, "target": np.column_stack([cen, np.full(len(t), sigma_d)])}
+    # The formation asked for: 2·√(6·σ_d) + 2·5 m, σ_d of the orders (8 m², then 7: 23.9 m, then 23.0 m).
+    arrays = {"t": t, "centroid": cen, "dmin": dmin}
     for window in (333, None):
         store = MemStore(len(t), window=window, arrays=arrays)
         narrow = _passages(scn, store, [(o, 0, len(t)) for o in _banks(20.0)], dt, len(t))
@@ -180,6 +180,7 @@ def test_the_scorecard_lists_the_passages_a_run_went_through() -> None:
         assert p["entered_s"] == pytest.approx(50.0, abs=PASSAGE_STEP_S + dt) and p["left_s"] == pytest.approx(
             150.0, abs=PASSAGE_STEP_S + dt
         )
-        assert p["narrowest_m"] == pytest.approx(20.0) and p["needed_m"] == pytest.approx(2.0 * np.sqrt(n * sigma_d) + 10.0)
+        at = p["where"][0] + 50.0  # [s]: the centroid runs at 1 m/s from x = -50
+        assert p["narrowest_m"] == pytest.approx(20.0) and p["needed_m"] == pytest.approx(2.0 * np.sqrt(n * scn.orders.sigma_d(at)) + 10.0)
         assert p["pair_violations"] == 1 and p["min_pair_distance_m"] == 2.0
         assert _passages(scn, store, [(o, 0, len(t)) for o in _banks(30.0)], dt, len(t)) == []

@@ -161,6 +161,8 @@ def _bends_before(progress: Progress) -> bool:
 
 
 Router = Callable[[tuple[float, float], tuple[float, float], float], tuple[tuple[float, float], ...]]
+# The σ_d a route allows round a point on it: (route, metres along it) -> σ_d cap [m²] (inf: none).
+Narrows = Callable[[tuple[tuple[float, float], ...], float], float]
 """(start, goal, σ_d) → the route between them, start first and goal last."""
 Planner = Callable[[tuple[float, float], tuple[float, float], float, tuple[Obstacle, ...]], tuple[tuple[float, float], ...]]
 """(start, goal, σ_d, obstacles besides the fixed ones) → the route between them."""
@@ -440,8 +442,10 @@ class OrderReference:
         rules: RulesConfig | None = None,
         obstacles: tuple[Obstacle, ...] = (),
         planner: "Planner | None" = None,
+        narrows: "Narrows | None" = None,
     ) -> None:
         self.orders = orders
+        self.narrows = narrows if pace is not None else None
         self.dt = dt
         self.pace = pace
         self.router = router
@@ -515,6 +519,11 @@ class OrderReference:
                 self.progress = fresh
                 self.replans += 1
                 x_h, x_h_dot, self.progress = late_target(self.orders, t, self.dt, centroid, self.progress, self.pace, self._route)
+        if self.narrows is not None and self.orders.kind == "waypoints" and len(self.progress.leg_path) >= 2:
+            cap = self.narrows(self.progress.leg_path, self.progress.leg_s)
+            if cap < x_h[2]:  # a smaller formation where the water on the route is narrow (issue 31)
+                x_h = x_h.copy()
+                x_h[2] = cap
         self.target = x_h
         if self.integral_rate > 0.0:
             err = np.asarray(centroid, dtype=float)[:2] - x_h[:2]

@@ -27,15 +27,17 @@ import numpy as np
 
 from model.contacts import Contact
 from model.envelope import Envelope
+from model.feasibility import sigma_floor
 from model.obstacles import Obstacle
 from model.orders import Orders
+from model.passages import chord_widths
 
 from . import evasion
 from .colregs import RulesConfig
 from .flocking import swarm_terms
 from .paper import paper_step
 from .realistic import realistic_step
-from .reference import OrderReference, Pace, straight
+from .reference import Narrows, OrderReference, Pace, straight
 from .routes import plan_route
 from .safety import Body
 from .state import FilterState, Internals, LawConfig
@@ -104,6 +106,8 @@ def order_reference(cfg: LawConfig, orders: Orders, t_start: float, *, vessels: 
     def router(start: tuple[float, float], goal: tuple[float, float], sigma_d: float) -> tuple[tuple[float, float], ...]:
         return planner(start, goal, sigma_d)
 
+    narrows = passage_sigma(cfg, vessels) if routed and env is not None else None
+
     return OrderReference(
         orders,
         t_start,
@@ -116,7 +120,48 @@ def order_reference(cfg: LawConfig, orders: Orders, t_start: float, *, vessels: 
         rules=rules_config(cfg, pace) if opt.colregs else None,
         obstacles=obstacles,
         planner=planner if opt.colregs and opt.routes else None,
+        narrows=narrows,
     )
+
+
+# Narrow water on the route (issue 31): the reference asks for a smaller formation where the
+# water across the route is narrower than the formation; the cap holds over a stretch of the
+# route from NARROW_BEHIND_M behind the reference (where the lagging centroid still is) to
+# NARROW_AHEAD_M ahead (the swarm contracts before it gets there).
+NARROW_STEP_M = 2.0
+NARROW_AHEAD_M = 30.0
+NARROW_BEHIND_M = 20.0
+NARROW_SPREAD = 1.5  # a formation's outer hulls lie this far out against its RMS radius √(nσ)
+
+
+def passage_sigma(cfg: LawConfig, vessels: int) -> Narrows:
+    """The σ_d cap of a route round a point on it: the largest σ whose formation (outer hulls at
+    NARROW_SPREAD × √(nσ) from the centroid) keeps every hull r_o plus the barrier's margin off
+    both banks, over the stretch of the route round the point; never below the σ that n hulls
+    r_r apart can reach (model.feasibility.sigma_floor)."""
+    obstacles, p = cfg.obstacles, cfg.realistic
+    floor = sigma_floor(vessels, cfg.safe.r_r + p.margin_m)
+
+    @functools.lru_cache(maxsize=64)
+    def caps(route: tuple[tuple[float, float], ...]) -> tuple[np.ndarray, np.ndarray]:
+        pts = np.asarray(route, dtype=float)
+        seg = np.hypot(*np.diff(pts, axis=0).T)
+        at = np.concatenate([[0.0], np.cumsum(seg)])
+        s = np.arange(0.0, at[-1] + NARROW_STEP_M, NARROW_STEP_M)
+        samples = np.stack([np.interp(s, at, pts[:, 0]), np.interp(s, at, pts[:, 1])], axis=1)
+        width = chord_widths(samples, obstacles)
+        keep = max((o.r_o for o in obstacles), default=0.0) + p.margin_m
+        radius = np.maximum(0.5 * width - keep, 0.0) / NARROW_SPREAD
+        return s, np.maximum(radius * radius / max(vessels, 1), floor)
+
+    def cap(route: tuple[tuple[float, float], ...], s: float) -> float:
+        if not obstacles:
+            return math.inf
+        at, sig = caps(route)
+        near = (at >= s - NARROW_BEHIND_M) & (at <= s + NARROW_AHEAD_M)
+        return float(sig[near].min()) if near.any() else math.inf
+
+    return cap
 
 
 def rules_config(cfg: LawConfig, pace: Pace) -> RulesConfig:
