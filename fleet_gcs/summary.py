@@ -16,7 +16,7 @@ import numpy as np
 
 from model.contacts import POINT_HULL_M, TrafficTrack, hull_clearance
 from model.obstacles import EDGE_CHUNK, Obstacle, Polygon, box_distance, clearance
-from model.passages import chord_widths
+from model.passages import OUTER_SPREAD, banks_r_o, chord_widths
 from model.scenario import Scenario
 
 from . import package_version
@@ -679,8 +679,8 @@ MAX_PASSAGES = 100
 
 def _passages(scn: Scenario, store: TrajectoryStore, spans: list[tuple[Obstacle, int, int]], dt: float, K: int) -> list[dict[str, Any]]:
     """Each stretch of the run in a passage: water across the centroid narrower than the
-    formation's width, 2·√(n·σ_d) (its RMS diameter, Eq. 2; σ_d of the scenario's orders at that
-    time) plus twice the largest r_o of the obstacles in force. When it was entered and left, the narrowest water and the width asked
+    formation's width, 2·OUTER_SPREAD·√(n·σ_d) (its outer hulls round its RMS radius, Eq. 2; σ_d of the scenario's orders at that
+    time) plus twice the r_o of the banks (model.passages.banks_r_o). When it was entered and left, the narrowest water and the width asked
     for there, and the pairs inside: the closest pair and the ticks with a pair under r_r."""
     if not spans:
         return []
@@ -704,8 +704,9 @@ def _passages(scn: Scenario, store: TrajectoryStore, spans: list[tuple[Obstacle,
         obs = [spans[j][0] for j in members]
         idx = np.array(rows)
         ok = np.isfinite(cen[idx]).all(axis=1)
-        width[idx[ok]] = chord_widths(cen[idx[ok]], obs)
-        need[idx] = 2.0 * np.sqrt(n * np.maximum(sig_d[idx], 0.0)) + 2.0 * max(o.r_o for o in obs)
+        here = idx[ok]
+        width[here] = chord_widths(cen[here], obs)
+        need[here] = 2.0 * OUTER_SPREAD * np.sqrt(n * np.maximum(sig_d[here], 0.0)) + 2.0 * banks_r_o(cen[here], obs, width[here])
     # In a passage from where the water is narrower than asked for until it is PASSAGE_EXIT wider
     # again (a wavy bank does not cut one channel into many passages).
     narrow = np.zeros(len(ks), dtype=bool)

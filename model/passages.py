@@ -21,6 +21,7 @@ import numpy as np
 from .obstacles import Circle, Obstacle, Polygon, clearance
 
 ANGLES = 18  # chord directions over half a turn (every 10°)
+OUTER_SPREAD = 1.2  # a formation's outer hulls lie this far out against its RMS radius √(nσ) (Eq. 2)
 CHUNK_POINTS = 2048  # points measured at once (bounded temporaries against a large outline)
 
 
@@ -74,4 +75,17 @@ def chord_widths(points: np.ndarray, obstacles: Sequence[Obstacle], reach: float
         for obs in obstacles:
             inside |= clearance(obs, q) < 0.0
         out[i : i + CHUNK_POINTS] = np.where(inside, 0.0, width)
+    return out
+
+
+def banks_r_o(points: np.ndarray, obstacles: Sequence[Obstacle], widths: np.ndarray) -> np.ndarray:
+    """(k,) the largest r_o of the obstacles that bound the water at each point: those whose
+    outline lies within the point's chord width (:func:`chord_widths`) of it; 0 where none does
+    (open water). A far islet's wide band does not narrow a channel elsewhere."""
+    p = np.asarray(points, dtype=float).reshape(-1, 2)
+    w = np.asarray(widths, dtype=float).reshape(-1)
+    out = np.zeros(p.shape[0])
+    for obs in obstacles:
+        near = clearance(obs, p) <= w
+        out = np.where(near, np.maximum(out, obs.r_o), out)
     return out

@@ -267,7 +267,7 @@ def test_a_generated_channel_is_as_wide_as_asked_all_along_and_its_waypoints_are
 
 def test_in_narrow_water_the_reference_asks_for_a_formation_that_fits_and_only_there() -> None:
     """The realistic law's reference caps σ_d where the water across its route is narrower than
-    the formation (step.passage_sigma): in a 20 m channel six hulls' outer ones (1.5 × the RMS
+    the formation (step.passage_sigma): in a 20 m channel six hulls' outer ones (1.2 × the RMS
     radius) keep r_o plus the margin off both banks; in open water there is no cap. The paper's
     law keeps its orders."""
     import tomllib
@@ -290,5 +290,10 @@ def test_in_narrow_water_the_reference_asks_for_a_formation_that_fits_and_only_t
     assert cap(out_route, 50.0) == math.inf or cap(out_route, 50.0) >= scn.orders.sigma_d(0.0)
     ref = order_reference(cfg, scn.orders, 0.0, vessels=6)
     assert ref.narrows is not None
+    # Simulation 2's channel (31–33 m, its banks' r_o 5 m) takes six vessels at σ_d = 8 as they
+    # are: the islet's wider r_o (10 m, 60 m away) does not count there.
+    real2 = load_scenario(ROOT / "scenarios" / "realistic_sim2.toml")
+    through = ((110.0, 100.0), (195.0, 100.0))
+    assert min(passage_sigma(law_config(real2), 6)(through, s) for s in np.arange(0.0, 86.0, 5.0)) > 8.0
     paper = load_scenario(ROOT / "scenarios" / "paper_sim2.toml")  # routed round its obstacles, on the paper's law
     assert order_reference(law_config(paper), paper.orders, 0.0, vessels=6).narrows is None

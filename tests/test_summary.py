@@ -163,6 +163,7 @@ def test_the_scorecard_lists_the_passages_a_run_went_through() -> None:
     wider than the water, none where the water is wider than the formation."""
     from fleet_gcs.summary import PASSAGE_STEP_S, _passages
     from fleet_gcs.trajectory_store import MemStore
+    from model.passages import OUTER_SPREAD
 
     scn = load_scenario(Path(__file__).resolve().parents[1] / "scenarios" / "paper_sim2.toml")
     n, dt = len(scn.vessel_ids), scn.timing.control_period_s
@@ -170,7 +171,7 @@ def test_the_scorecard_lists_the_passages_a_run_went_through() -> None:
     cen = np.stack([-50.0 + t, np.zeros_like(t)], axis=1)
     dmin = np.full(len(t), 4.0)
     dmin[7000] = 2.0  # a pair under r_r once, at x = 90: in the channel
-    # The formation asked for: 2·√(6·σ_d) + 2·5 m, σ_d of the orders (8 m², then 7: 23.9 m, then 23.0 m).
+    # The formation asked for: 2·1.2·√(6·σ_d) + 2·5 m, σ_d of the orders (8 m², then 7: 26.6 m, then 25.6 m).
     arrays = {"t": t, "centroid": cen, "dmin": dmin}
     for window in (333, None):
         store = MemStore(len(t), window=window, arrays=arrays)
@@ -181,6 +182,7 @@ def test_the_scorecard_lists_the_passages_a_run_went_through() -> None:
             150.0, abs=PASSAGE_STEP_S + dt
         )
         at = p["where"][0] + 50.0  # [s]: the centroid runs at 1 m/s from x = -50
-        assert p["narrowest_m"] == pytest.approx(20.0) and p["needed_m"] == pytest.approx(2.0 * np.sqrt(n * scn.orders.sigma_d(at)) + 10.0)
+        need = 2.0 * OUTER_SPREAD * np.sqrt(n * scn.orders.sigma_d(at)) + 10.0
+        assert p["narrowest_m"] == pytest.approx(20.0) and p["needed_m"] == pytest.approx(need)
         assert p["pair_violations"] == 1 and p["min_pair_distance_m"] == 2.0
-        assert _passages(scn, store, [(o, 0, len(t)) for o in _banks(30.0)], dt, len(t)) == []
+        assert _passages(scn, store, [(o, 0, len(t)) for o in _banks(30.0)], dt, len(t)) == []  # 30 m > 26.6 m

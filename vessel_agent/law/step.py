@@ -30,7 +30,7 @@ from model.envelope import Envelope
 from model.feasibility import sigma_floor
 from model.obstacles import Obstacle
 from model.orders import Orders
-from model.passages import chord_widths
+from model.passages import OUTER_SPREAD, banks_r_o, chord_widths
 
 from . import evasion
 from .colregs import RulesConfig
@@ -131,14 +131,14 @@ def order_reference(cfg: LawConfig, orders: Orders, t_start: float, *, vessels: 
 NARROW_STEP_M = 2.0
 NARROW_AHEAD_M = 30.0
 NARROW_BEHIND_M = 20.0
-NARROW_SPREAD = 1.5  # a formation's outer hulls lie this far out against its RMS radius √(nσ)
+NARROW_SPREAD = OUTER_SPREAD  # the formation's outer hulls against its RMS radius √(nσ)
 
 
 def passage_sigma(cfg: LawConfig, vessels: int) -> Narrows:
     """The σ_d cap of a route round a point on it: the largest σ whose formation (outer hulls at
-    NARROW_SPREAD × √(nσ) from the centroid) keeps every hull r_o plus the barrier's margin off
-    both banks, over the stretch of the route round the point; never below the σ that n hulls
-    r_r apart can reach (model.feasibility.sigma_floor)."""
+    NARROW_SPREAD × √(nσ) from the centroid) keeps every hull r_o (the banks', model.passages.
+    banks_r_o) plus the barrier's margin off both banks, over the stretch of the route round the
+    point; never below the σ that n hulls r_r apart can reach (model.feasibility.sigma_floor)."""
     obstacles, p = cfg.obstacles, cfg.realistic
     floor = sigma_floor(vessels, cfg.safe.r_r + p.margin_m)
 
@@ -150,7 +150,7 @@ def passage_sigma(cfg: LawConfig, vessels: int) -> Narrows:
         s = np.arange(0.0, at[-1] + NARROW_STEP_M, NARROW_STEP_M)
         samples = np.stack([np.interp(s, at, pts[:, 0]), np.interp(s, at, pts[:, 1])], axis=1)
         width = chord_widths(samples, obstacles)
-        keep = max((o.r_o for o in obstacles), default=0.0) + p.margin_m
+        keep = banks_r_o(samples, obstacles, width) + p.margin_m
         radius = np.maximum(0.5 * width - keep, 0.0) / NARROW_SPREAD
         return s, np.maximum(radius * radius / max(vessels, 1), floor)
 
