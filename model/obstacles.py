@@ -461,8 +461,19 @@ def faces_within(
     t = np.clip(((px - a[:, 0]) * abx + (py - a[:, 1]) * aby) / np.where(ab2 > 0, ab2, 1.0), 0.0, 1.0)
     rx = px - (a[:, 0] + t * abx)
     ry = py - (a[:, 1] + t * aby)
+    return _faces_in_reach(rx, ry, reach, d0, n0)
+
+
+def _faces_in_reach(
+    rx: np.ndarray, ry: np.ndarray, reach: np.ndarray | float, d0: np.ndarray, n0: np.ndarray, edges: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The faces of :func:`faces_within` from each edge's offset (rx, ry) (..., e) from the point
+    to its nearest point on the edge: distances, outward normals and which are within ``reach``
+    (and among ``edges``); a point inside (d0 ≤ 0) gets its nearest face (d0, n0) in slot 0 alone."""
     d = np.hypot(rx, ry)
     keep = (d < reach) & (d > 1e-12)
+    if edges is not None:
+        keep &= edges
     with np.errstate(divide="ignore", invalid="ignore"):
         normal = np.stack([rx / d, ry / d], axis=-1)
     inside = d0 <= 0.0
@@ -511,18 +522,7 @@ def outlines_faces(
     n0 = np.where(dist[..., None] > 1e-12, rel / safe[..., None], 0.0)
     n0 = np.where(inside[..., None], -n0, n0)
     d0 = np.where(inside, -dist, dist)
-    # faces_within: every edge within reach.
-    d = np.hypot(rx, ry)
-    keep = (d < np.asarray(reach, dtype=float)[None, :, None]) & (d > 1e-12)
-    if edges is not None:
-        keep &= edges
-    with np.errstate(divide="ignore", invalid="ignore"):
-        normal = np.stack([rx / d, ry / d], axis=-1)
-    hit = d0 <= 0.0
-    if hit.any():
-        d[hit, 0], normal[hit, 0] = d0[hit], n0[hit]
-        keep[hit] = False
-        keep[hit, 0] = True
+    d, normal, keep = _faces_in_reach(rx, ry, np.asarray(reach, dtype=float)[None, :, None], d0, n0, edges)  # faces_within
     return d0, n0, d, normal, keep
 
 

@@ -40,7 +40,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from model.obstacles import Obstacle, OutlineSet, Polygon, boxes_within_reach, faces_within, outlines_faces, within_reach
+from model.obstacles import Obstacle, OutlineSet, boxes_within_reach, faces_within, within_reach
 from model.vessel import PSI, R, U, V, wrap
 
 from . import evasion
@@ -276,7 +276,6 @@ def _body_rows(
     its velocity obstacle (but a contact's under ``rollout``), then its faces."""
     env, p = cfg.envelope, cfg.realistic
     assert env is not None
-    decel = env.barrier_decel
     who = np.flatnonzero(near)
     if who.size == 0:
         return
@@ -300,10 +299,7 @@ def _body_rows(
     carried = toward[..., 0] * vel[0] + toward[..., 1] * vel[1]  # a moving body's own speed towards us is closing speed we must make up
     if contact and rollout:
         carried = np.maximum(carried, 0.0)  # ... unless the evasion answers for it
-    along = np.abs(toward[..., 0] * hx[who, None] + toward[..., 1] * hy[who, None])
-    with np.errstate(invalid="ignore"):  # the unused slots (a point's own edge, at d = 0)
-        b_course = allowed_closing_speed(h, decel * p.steer_share, p.recovery_rate) + carried
-        b_surge = allowed_closing_speed(h, decel * along, p.recovery_rate) + carried
+    b_course, b_surge = _closing_bounds(cfg, toward, h, carried, hx[who, None], hy[who, None])
     out.add(who, toward, b_course, b_surge, on)
 
 
@@ -372,11 +368,7 @@ def _outline_rows(
     toward = -normal
     h = dist - r_o[None, :, None] - p.margin_m
     carried = toward[..., 0] * _STILL[0] + toward[..., 1] * _STILL[1]
-    along = np.abs(toward[..., 0] * hx[who, None, None] + toward[..., 1] * hy[who, None, None])
-    decel = env.barrier_decel
-    with np.errstate(invalid="ignore"):
-        b_course = allowed_closing_speed(h, decel * p.steer_share, p.recovery_rate) + carried
-        b_surge = allowed_closing_speed(h, decel * along, p.recovery_rate) + carried
+    b_course, b_surge = _closing_bounds(cfg, toward, h, carried, hx[who, None, None], hy[who, None, None])
     a_all = np.concatenate([vo_a[:, :, None, :], toward], axis=2).reshape(s, c * (e + 1), 2)
     bc_all = np.concatenate([vo_b[:, :, None], b_course], axis=2).reshape(s, c * (e + 1))
     bs_all = np.concatenate([np.zeros((s, c, 1)), b_surge], axis=2).reshape(s, c * (e + 1))
@@ -385,19 +377,12 @@ def _outline_rows(
     out.add(who, a_all, bc_all, bs_all, on_all, surge=surge_all)
 
 
-def _hull_batch(moving: tuple[Body, ...]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
-    """(vertices (c, e, 2), each rolled by one, velocities (c, 2), r_o (c,)) of contacts whose
-    outlines are exact polygons of one vertex count (the ships' hull rectangles), or None."""
-    if not moving:
+def _hull_batch(moving: tuple[Body, ...]) -> tuple[OutlineSet, np.ndarray] | None:
+    """(the outlines as one set, velocities (c, 2)) of contacts whose outlines an
+    :class:`~model.obstacles.OutlineSet` takes (the ships' hull rectangles), or None."""
+    if not moving or not all(OutlineSet.takes(obs) for obs, _ in moving):
         return None
-    outlines = [obs for obs, _ in moving]
-    if not all(isinstance(o, Polygon) and o.distance == "exact" for o in outlines):
-        return None
-    if len({len(o.vertices) for o in outlines}) != 1:
-        return None
-    verts = np.stack([o._verts for o in outlines])
-    nxt = np.stack([o._next for o in outlines])
-    return verts, nxt, np.array([vel for _, vel in moving], dtype=float).reshape(-1, 2), np.array([o.r_o for o in outlines])
+    return OutlineSet([obs for obs, _ in moving]), np.array([vel for _, vel in moving], dtype=float).reshape(-1, 2)
 
 
 def _hull_rows(
@@ -406,39 +391,50 @@ def _hull_rows(
     p_own: np.ndarray,
     hx: np.ndarray,
     hy: np.ndarray,
-    hulls: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray],
+    hulls: tuple[OutlineSet, np.ndarray],
     relevant: np.ndarray | None,
 ) -> None:
     """:func:`_barrier_rows`' faces of every contact (``contact_safety = "rollout"``) in one
-    pass over all contacts (:func:`model.obstacles.outlines_faces`): one block whose slots are each
-    contact's faces in turn, on only where that contact is within reach of the vessel. The rows
-    that are on, in their order, are those of one block per contact, to the bit."""
+    pass over all contacts (:meth:`model.obstacles.OutlineSet.faces`): one block whose slots are
+    each contact's faces in turn, on only where that contact is within reach of the vessel. The
+    rows that are on, in their order, are those of one block per contact, to the bit."""
     env, p = cfg.envelope, cfg.realistic
     assert env is not None
-    verts, nxt, vel, r_o = hulls
-    c, e = verts.shape[0], verts.shape[1]
+    batch, vel = hulls
+    (c, e), r_o = batch.edges.shape, batch.r_o
     speed = np.hypot(vel[:, 0], vel[:, 1])
     look = p.reach_m + env.cruise_speed * p.lookahead_s
-    lo, hi = verts.min(axis=1), verts.max(axis=1)
+    lo, hi = batch.verts.min(axis=1), batch.verts.max(axis=1)  # the padding repeats a vertex: each outline's box
     near = boxes_within_reach(np.concatenate([lo, hi], axis=1), p_own, look + speed * p.lookahead_s)  # (m, c)
     if relevant is not None:
         near &= relevant
     who = np.flatnonzero(near.any(axis=1))
     if who.size == 0:
         return
-    here = p_own[who]
-    _, _, dist, normal, on = outlines_faces(verts, nxt, here, p.reach_m + r_o + speed * p.lookahead_s)
+    _, _, dist, normal, on = batch.faces(p_own[who], p.reach_m + r_o + speed * p.lookahead_s)
     on &= near[who][:, :, None]
     toward = -normal
     h = dist - r_o[None, :, None] - p.margin_m
     carried = np.maximum(toward[..., 0] * vel[None, :, None, 0] + toward[..., 1] * vel[None, :, None, 1], 0.0)
-    along = np.abs(toward[..., 0] * hx[who, None, None] + toward[..., 1] * hy[who, None, None])
+    b_course, b_surge = _closing_bounds(cfg, toward, h, carried, hx[who, None, None], hy[who, None, None])
+    s = who.size
+    out.add(who, toward.reshape(s, c * e, 2), b_course.reshape(s, c * e), b_surge.reshape(s, c * e), on.reshape(s, c * e))
+
+
+def _closing_bounds(
+    cfg: "LawConfig", toward: np.ndarray, h: np.ndarray, carried: np.ndarray, hx: np.ndarray, hy: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """(b_course, b_surge) of faces ``toward`` (..., 2) at distance-to-go ``h``: the barrier's
+    closing-speed bounds plus the body's ``carried`` speed towards us; the course with
+    ``steer_share`` of the deceleration, the surge with all of it projected on the bow (hx, hy)."""
+    env, p = cfg.envelope, cfg.realistic
+    assert env is not None
     decel = env.barrier_decel
+    along = np.abs(toward[..., 0] * hx + toward[..., 1] * hy)
     with np.errstate(invalid="ignore"):  # the unused slots (a point's own edge, at d = 0)
         b_course = allowed_closing_speed(h, decel * p.steer_share, p.recovery_rate) + carried
         b_surge = allowed_closing_speed(h, decel * along, p.recovery_rate) + carried
-    s = who.size
-    out.add(who, toward.reshape(s, c * e, 2), b_course.reshape(s, c * e), b_surge.reshape(s, c * e), on.reshape(s, c * e))
+    return b_course, b_surge
 
 
 def turn_per_gain(cfg: "LawConfig", u: np.ndarray) -> np.ndarray:
